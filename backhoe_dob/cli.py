@@ -1,0 +1,62 @@
+"""``backhoe-dob``: the command line of the suite.
+
+Each subcommand lives in ``backhoe_dob.commands.<name>`` with ``add_arguments(parser)`` and
+``run(args) -> int``.  Any error a user can act on is one line on stderr and exit code 2.
+"""
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+from .core.errors import BackhoeError
+
+COMMANDS = {
+    'simulate': 'Run the dig cycle offline (no ROS) and print the Table 3 errors',
+    'run': 'Start the four nodes as processes over DDS and print the same table',
+    'analyze': 'Table 3 errors, plots and CSV from a recorded bag',
+    'replay': 'Republish a recorded bag with its timing',
+    'frontend': 'WebSocket gateway and live web page for operators',
+}
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse that reports a usage error as one line (exit 2)."""
+
+    def error(self, message: str) -> None:  # noqa: D102 - argparse API
+        self.exit(2, f'{self.prog}: error: {message}\n')
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(prog='backhoe-dob', description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest='command', required=True, parser_class=_Parser)
+    for name, help_text in COMMANDS.items():
+        try:
+            module = importlib.import_module(f'backhoe_dob.commands.{name}')
+        except ModuleNotFoundError as exc:
+            if exc.name == f'backhoe_dob.commands.{name}':
+                continue  # subcommand not part of this build
+            raise
+        p = sub.add_parser(name, help=help_text, description=help_text)
+        module.add_arguments(p)
+        p.set_defaults(_run=module.run)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args._run(args) or 0)
+    except BackhoeError as exc:
+        print(f'backhoe-dob {args.command}: error: {exc}', file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f'backhoe-dob {args.command}: interrupted', file=sys.stderr)
+        return 130
+    except BrokenPipeError:
+        return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,85 @@
+"""Options and output shared by the subcommands (simulate, run, analyze)."""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from typing import Any
+
+import yaml
+
+from ..core.config import PARAM_BY_NAME, SuiteConfig, load_config
+from ..core.errors import ConfigError
+
+
+def add_config_arguments(p: argparse.ArgumentParser) -> None:
+    """--preset/--params/--set/--no-dob/--duration/--engine."""
+    src = p.add_mutually_exclusive_group()
+    src.add_argument('--preset', metavar='NAME',
+                     help='gains preset: paper-sim, paper-cosim, tuned, tuned-mismatch')
+    src.add_argument('--params', metavar='FILE', help='ROS parameter file to use instead of '
+                     'the package default config/backhoe_dob.yaml')
+    p.add_argument('--set', metavar='NAME=VALUE', action='append', default=[],
+                   help='override one parameter (YAML value), e.g. --set k0=[50,50,50]')
+    p.add_argument('--no-dob', action='store_true', help='CTC alone, without the observer')
+    p.add_argument('--duration', type=float, metavar='S', help='sim time to run [s]')
+    p.add_argument('--engine', choices=('pinocchio', 'mujoco'), help='plant physics engine')
+
+
+def parse_overrides(items: list[str]) -> dict[str, Any]:
+    """``NAME=VALUE`` strings to a dict, values read as YAML."""
+    out: dict[str, Any] = {}
+    for item in items:
+        name, sep, text = item.partition('=')
+        if not sep or not name:
+            raise ConfigError(f'--set needs NAME=VALUE, got {item!r}')
+        if name not in PARAM_BY_NAME:
+            raise ConfigError(f'--set: unknown parameter {name!r}')
+        try:
+            out[name] = yaml.safe_load(text)
+        except yaml.YAMLError:
+            raise ConfigError(f'--set {name}: cannot read value {text!r}') from None
+    return out
+
+
+def config_from_args(args: argparse.Namespace) -> SuiteConfig:
+    """The configuration the options describe."""
+    overrides = parse_overrides(args.set)
+    if args.no_dob:
+        overrides['use_dob'] = False
+    if args.duration is not None:
+        if not args.duration > 0:
+            raise ConfigError(f'--duration must be > 0, got {args.duration}')
+        overrides['duration'] = args.duration
+    if getattr(args, 'engine', None):
+        overrides['engine'] = args.engine
+    return load_config(args.params, args.preset, overrides)
+
+
+def print_json(obj: dict[str, Any]) -> None:
+    json.dump(obj, sys.stdout, indent=None)
+    sys.stdout.write('\n')
+
+
+class Progress:
+    """A one-line progress bar on a terminal's stderr; silent elsewhere."""
+
+    def __init__(self, label: str, total_s: float, enabled: bool | None = None) -> None:
+        self.label = label
+        self.total_s = total_s
+        self.enabled = sys.stderr.isatty() if enabled is None else enabled
+        self._last = -1
+
+    def __call__(self, fraction: float) -> None:
+        if not self.enabled:
+            return
+        pct = int(fraction * 100)
+        if pct == self._last:
+            return
+        self._last = pct
+        bar = '#' * (pct // 4)
+        sys.stderr.write(f'\r{self.label} [{bar:<25}] {pct:3d}% '
+                         f'{fraction * self.total_s:5.1f}/{self.total_s:.1f} s')
+        if fraction >= 1.0:
+            sys.stderr.write('\n')
+        sys.stderr.flush()

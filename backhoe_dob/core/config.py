@@ -1,0 +1,424 @@
+"""Configuration: one parameter table for the nodes and the offline simulator.
+
+Every tunable of the suite is a ROS parameter with a unique name (see :data:`PARAMS`), so
+one YAML file with a ``ros__parameters`` block per node (``config/backhoe_dob.yaml``)
+configures a ROS run, and :func:`load_config` reads the very same file (plus a preset
+overlay and ``--set`` style overrides) for an offline run.  Values are validated by frozen
+dataclasses; an invalid one raises a single :class:`ConfigError` naming it.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, fields
+from pathlib import Path
+from typing import Any, Mapping
+
+import numpy as np
+import yaml
+
+from .errors import ConfigError
+from .soil import SoilParams
+
+PACKAGE_DIR = Path(__file__).resolve().parents[1]
+
+
+def share_dir() -> Path:
+    """The package's data folder (config/, launch/): source tree or ament install."""
+    src = PACKAGE_DIR.parent / 'config'
+    if src.is_dir():
+        return PACKAGE_DIR.parent
+    try:  # installed with colcon: share/backhoe_dob
+        from ament_index_python.packages import get_package_share_directory
+        return Path(get_package_share_directory('backhoe_dob'))
+    except Exception:  # noqa: BLE001 - any failure means: not installed that way
+        return PACKAGE_DIR.parent
+
+
+def config_dir() -> Path:
+    """Folder holding backhoe.urdf, backhoe_dob.yaml and presets/."""
+    return share_dir() / 'config'
+
+
+DEFAULT_PARAMS_FILE = 'backhoe_dob.yaml'
+NODES = ('plant_node', 'trajectory_node', 'controller_node', 'observer_node')
+SHARED = '/**'
+
+
+@dataclass(frozen=True)
+class ParamSpec:
+    """One ROS parameter: where it lives, its default, and how to describe it.
+
+    ``node`` is ``'/**'`` for values every node reads (declared by each of them).
+    """
+
+    name: str
+    node: str
+    default: Any
+    description: str
+    read_only: bool = False
+    min_value: float | None = None
+    max_value: float | None = None
+
+
+def _p(name, node, default, description, **kw) -> ParamSpec:
+    return ParamSpec(name, node, default, description, **kw)
+
+
+_SOIL = SoilParams()
+PARAMS: tuple[ParamSpec, ...] = (
+    # shared
+    _p('joint_names', SHARED, ['boom', 'stick', 'bucket'],
+       'Joints of the dig model, in vector order; messages are mapped by these names',
+       read_only=True),
+    _p('urdf_path', SHARED, '', 'URDF of the backhoe; empty = the package\'s backhoe.urdf',
+       read_only=True),
+    _p('locked_joints', SHARED, ['swing'],
+       'Joints locked at zero (Pinocchio reduced model); [swing] = planar dig model',
+       read_only=True),
+    _p('dt', SHARED, 0.001, 'Plant step and control period [s]', read_only=True,
+       min_value=1e-5, max_value=0.1),
+    _p('mode', SHARED, 'lockstep',
+       'lockstep: the plant steps when the command for its state arrives; realtime: on a '
+       'wall-clock timer', read_only=True),
+    _p('nominal_mass_scale', SHARED, [1.0],
+       'Estimated/true link mass ratio of the controller and observer model (1 or n values)',
+       read_only=True),
+    _p('nominal_inertia_scale', SHARED, [1.0],
+       'Estimated/true link inertia ratio of the controller and observer model',
+       read_only=True),
+    # plant
+    _p('integrator', 'plant_node', 'rk4', 'rk4 or semi_implicit', read_only=True),
+    _p('engine', 'plant_node', 'pinocchio', 'Physics engine of the plant', read_only=True),
+    _p('duration', 'plant_node', 0.0,
+       'Sim time to run [s]; 0 = the dig cycle plus settle_time', min_value=0.0),
+    _p('settle_time', 'plant_node', 0.5, 'Time simulated after the dig cycle ends [s]',
+       min_value=0.0),
+    _p('position_noise', 'plant_node', 0.0, 'Encoder noise, standard deviation [rad]',
+       min_value=0.0),
+    _p('velocity_noise', 'plant_node', 0.0, 'Velocity noise, standard deviation [rad/s]',
+       min_value=0.0),
+    _p('seed', 'plant_node', 0, 'Seed of the sensor-noise generator', min_value=0),
+    _p('command_timeout', 'plant_node', 0.05,
+       'Realtime mode: hydraulic hold when no fresh command for this long [s]',
+       min_value=1e-4),
+    *(_p(f'soil.{f.name}', 'plant_node',
+         list(getattr(_SOIL, f.name)) if isinstance(getattr(_SOIL, f.name), tuple)
+         else getattr(_SOIL, f.name),
+         f'Soil model (eq. 5): {f.name}')
+      for f in fields(SoilParams)),
+    # trajectory
+    _p('cycle_times', 'trajectory_node', [0.0, 1.5, 3.0, 5.0, 6.5, 8.0],
+       'Times of the dig-cycle waypoints [s]'),
+    _p('cycle_waypoints', 'trajectory_node',
+       [1.90, 0.45, -1.5708, 1.85, 0.02, -2.1817, 1.47, -0.20, -2.6180,
+        1.00, -0.22, -3.0543, 0.80, -0.02, -4.0143, 0.90, 0.45, -4.1888],
+       'Waypoints x [m], z [m], bucket angle [rad], flattened: approach, ground contact, '
+       'end of 30 deg penetration, end of drag, curl, lift out'),
+    _p('sample_period', 'trajectory_node', 0.01,
+       'Spacing of the published reference samples [s]', min_value=1e-4, max_value=1.0),
+    # controller
+    _p('kp', 'controller_node', [900.0, 900.0, 900.0], 'Proportional gains K_p [1/s²]',
+       min_value=0.0),
+    _p('kd', 'controller_node', [60.0, 60.0, 60.0], 'Derivative gains K_d [1/s]',
+       min_value=0.0),
+    _p('torque_limit', 'controller_node', [],
+       'Actuator limits [N m]; empty = the URDF effort limits'),
+    _p('use_dob', 'controller_node', True,
+       'Add the disturbance estimate to the command (CTC + DOB)'),
+    _p('estimate_timeout', 'controller_node', 0.05,
+       'Drop the compensation when the estimate is older than this [s]', min_value=1e-4),
+    _p('estimate_fade_time', 'controller_node', 0.2,
+       'Time to fade the compensation to zero (and back) [s]', min_value=0.0),
+    _p('state_timeout', 'controller_node', 0.05,
+       'Stop commanding when joint_states is older than this [s]', min_value=1e-4),
+    # observer
+    _p('k0', 'observer_node', [150.0, 150.0, 150.0], 'Observer gains K_0 [1/s]',
+       min_value=0.0),
+    _p('observer_form', 'observer_node', 'momentum',
+       'momentum: exact (Ṁ v included); paper: Ṁ v omitted as in the paper'),
+)
+
+PARAM_BY_NAME: dict[str, ParamSpec] = {p.name: p for p in PARAMS}
+
+
+def node_params(node: str) -> tuple[ParamSpec, ...]:
+    """Parameters a node declares: the shared ones and its own."""
+    return tuple(p for p in PARAMS if p.node in (SHARED, node))
+
+
+# -- validated configuration ------------------------------------------------------------
+def _vec(name: str, value: Any, n: int, *, positive: bool = False, nonneg: bool = True
+         ) -> np.ndarray:
+    """A per-joint vector from one value or n values, checked."""
+    arr = np.atleast_1d(np.asarray(value, dtype=float)) if _is_numeric(value) else None
+    if arr is None or arr.ndim != 1:
+        raise ConfigError(f'{name} must be a number or a list of {n} numbers, got {value!r}')
+    if arr.size == 1:
+        arr = np.full(n, float(arr[0]))
+    if arr.size != n:
+        raise ConfigError(f'{name} needs 1 or {n} values (one per joint), got {arr.size}')
+    if not np.all(np.isfinite(arr)):
+        raise ConfigError(f'{name} must be finite, got {value!r}')
+    if positive and np.any(arr <= 0):
+        raise ConfigError(f'{name} must be > 0, got {arr.tolist()}')
+    if nonneg and np.any(arr < 0):
+        raise ConfigError(f'{name} must be >= 0, got {arr.tolist()}')
+    return arr
+
+
+def _is_numeric(value: Any) -> bool:
+    vals = value if isinstance(value, (list, tuple, np.ndarray)) else [value]
+    return all(isinstance(x, (int, float, np.floating, np.integer)) and not isinstance(x, bool)
+               for x in vals)
+
+
+def _num(name: str, value: Any, *, lo: float | None = None, hi: float | None = None,
+         strict_lo: bool = False) -> float:
+    if not _is_numeric(value) or isinstance(value, (list, tuple)):
+        raise ConfigError(f'{name} must be a number, got {value!r}')
+    x = float(value)
+    if not math.isfinite(x):
+        raise ConfigError(f'{name} must be finite, got {value!r}')
+    if lo is not None and (x <= lo if strict_lo else x < lo):
+        raise ConfigError(f'{name} must be {">" if strict_lo else ">="} {lo}, got {x}')
+    if hi is not None and x > hi:
+        raise ConfigError(f'{name} must be <= {hi}, got {x}')
+    return x
+
+
+def _choice(name: str, value: Any, choices: tuple[str, ...]) -> str:
+    if value not in choices:
+        raise ConfigError(f'{name} must be one of {", ".join(choices)}; got {value!r}')
+    return value
+
+
+def _bool(name: str, value: Any) -> bool:
+    if not isinstance(value, bool):
+        raise ConfigError(f'{name} must be true or false, got {value!r}')
+    return value
+
+
+@dataclass(frozen=True)
+class SuiteConfig:
+    """The whole suite's configuration, validated.
+
+    Build it with :func:`load_config` or :meth:`from_values` (a flat ``{name: value}``
+    mapping of :data:`PARAMS` names; missing names take their defaults).
+    """
+
+    values: Mapping[str, Any] = field(repr=False)
+    joint_names: tuple[str, ...]
+    urdf_path: Path
+    locked_joints: tuple[str, ...]
+    dt: float
+    mode: str
+    nominal_mass_scale: np.ndarray
+    nominal_inertia_scale: np.ndarray
+    integrator: str
+    engine: str
+    duration: float
+    settle_time: float
+    position_noise: float
+    velocity_noise: float
+    seed: int
+    command_timeout: float
+    soil: SoilParams
+    cycle_times: tuple[float, ...]
+    cycle_waypoints: tuple[tuple[float, float, float], ...]
+    sample_period: float
+    kp: np.ndarray
+    kd: np.ndarray
+    torque_limit: np.ndarray | None
+    use_dob: bool
+    estimate_timeout: float
+    estimate_fade_time: float
+    state_timeout: float
+    k0: np.ndarray
+    observer_form: str
+
+    @classmethod
+    def from_values(cls, values: Mapping[str, Any]) -> SuiteConfig:
+        """Validate a flat mapping of parameter names to values."""
+        unknown = sorted(set(values) - set(PARAM_BY_NAME))
+        if unknown:
+            raise ConfigError(f'unknown parameter {unknown[0]!r}')
+        v = {p.name: p.default for p in PARAMS}
+        v.update(values)
+        names = v['joint_names']
+        if (not isinstance(names, (list, tuple)) or not names
+                or not all(isinstance(x, str) and x for x in names)
+                or len(set(names)) != len(names)):
+            raise ConfigError(f'joint_names must be distinct non-empty names, got {names!r}')
+        n = len(names)
+        urdf = v['urdf_path']
+        if not isinstance(urdf, str):
+            raise ConfigError(f'urdf_path must be a path, got {urdf!r}')
+        urdf_path = Path(urdf) if urdf else config_dir() / 'backhoe.urdf'
+        if not urdf_path.is_file():
+            raise ConfigError(f'urdf_path: file not found: {urdf_path}')
+        locked = v['locked_joints']
+        if not isinstance(locked, (list, tuple)) or not all(isinstance(x, str) for x in locked):
+            raise ConfigError(f'locked_joints must be a list of joint names, got {locked!r}')
+        soil_kw = {}
+        for f in fields(SoilParams):
+            key = f'soil.{f.name}'
+            val = v[key]
+            if isinstance(f.default, tuple):
+                arr = _vec(key, val, len(val) if isinstance(val, (list, tuple)) else 1,
+                           nonneg=False)
+                soil_kw[f.name] = tuple(float(x) for x in arr)
+            else:
+                soil_kw[f.name] = _num(key, val, lo=0.0)
+        for key in ('soil.width', 'soil.bucket_volume', 'soil.fade_depth', 'soil.v_eps'):
+            if soil_kw[key[5:]] <= 0:
+                raise ConfigError(f'{key} must be > 0, got {soil_kw[key[5:]]}')
+        if not 0.0 <= soil_kw['beta'] <= 0.5:
+            raise ConfigError(f'soil.beta must be within [0, 0.5] rad, got {soil_kw["beta"]}')
+        gx, gz = soil_kw['ground_x'], soil_kw['ground_z']
+        if len(gx) < 2 or len(gx) != len(gz) or any(b <= a for a, b in zip(gx, gx[1:])):
+            raise ConfigError('soil.ground_x must increase strictly and match soil.ground_z '
+                              '(at least two points)')
+        times = _vec('cycle_times', v['cycle_times'], len(v['cycle_times'])
+                     if isinstance(v['cycle_times'], (list, tuple)) else 1)
+        wp = v['cycle_waypoints']
+        if not isinstance(wp, (list, tuple)) or len(wp) != 3 * len(times):
+            raise ConfigError(f'cycle_waypoints needs 3 values (x, z, angle) per time: '
+                              f'{3 * len(times)} for {len(times)} times')
+        wpa = _vec('cycle_waypoints', wp, len(wp), nonneg=False)
+        torque_limit = v['torque_limit']
+        tl = None if (isinstance(torque_limit, (list, tuple)) and len(torque_limit) == 0) \
+            else _vec('torque_limit', torque_limit, n, positive=True)
+        seed = v['seed']
+        if not isinstance(seed, int) or isinstance(seed, bool) or seed < 0:
+            raise ConfigError(f'seed must be a non-negative integer, got {seed!r}')
+        return cls(
+            values=dict(v),
+            joint_names=tuple(names),
+            urdf_path=urdf_path,
+            locked_joints=tuple(locked),
+            dt=_num('dt', v['dt'], lo=1e-5, hi=0.1),
+            mode=_choice('mode', v['mode'], ('lockstep', 'realtime')),
+            nominal_mass_scale=_vec('nominal_mass_scale', v['nominal_mass_scale'], n,
+                                    positive=True),
+            nominal_inertia_scale=_vec('nominal_inertia_scale', v['nominal_inertia_scale'], n,
+                                       positive=True),
+            integrator=_choice('integrator', v['integrator'], ('rk4', 'semi_implicit')),
+            engine=_choice('engine', v['engine'], ('pinocchio', 'mujoco')),
+            duration=_num('duration', v['duration'], lo=0.0),
+            settle_time=_num('settle_time', v['settle_time'], lo=0.0),
+            position_noise=_num('position_noise', v['position_noise'], lo=0.0),
+            velocity_noise=_num('velocity_noise', v['velocity_noise'], lo=0.0),
+            seed=seed,
+            command_timeout=_num('command_timeout', v['command_timeout'], lo=0.0,
+                                 strict_lo=True),
+            soil=SoilParams(**soil_kw),
+            cycle_times=tuple(times.tolist()),
+            cycle_waypoints=tuple(tuple(wpa[i:i + 3].tolist()) for i in range(0, len(wpa), 3)),
+            sample_period=_num('sample_period', v['sample_period'], lo=1e-4, hi=1.0),
+            kp=_vec('kp', v['kp'], n),
+            kd=_vec('kd', v['kd'], n),
+            torque_limit=tl,
+            use_dob=_bool('use_dob', v['use_dob']),
+            estimate_timeout=_num('estimate_timeout', v['estimate_timeout'], lo=0.0,
+                                  strict_lo=True),
+            estimate_fade_time=_num('estimate_fade_time', v['estimate_fade_time'], lo=0.0),
+            state_timeout=_num('state_timeout', v['state_timeout'], lo=0.0, strict_lo=True),
+            k0=_vec('k0', v['k0'], n),
+            observer_form=_choice('observer_form', v['observer_form'], ('momentum', 'paper')),
+        )
+
+    def replace(self, **changes: Any) -> SuiteConfig:
+        """A copy with some parameters changed (validated again)."""
+        values = dict(self.values)
+        values.update(changes)
+        return SuiteConfig.from_values(values)
+
+    @property
+    def run_duration(self) -> float:
+        """Sim time of a run [s]: ``duration`` or the dig cycle plus ``settle_time``."""
+        return self.duration if self.duration > 0 else self.cycle_times[-1] + self.settle_time
+
+
+# -- files --------------------------------------------------------------------------------
+def flatten(block: Mapping[str, Any], prefix: str = '') -> dict[str, Any]:
+    """Nested YAML mapping to ROS dotted names: ``{soil: {k_p: 1}}`` -> ``{'soil.k_p': 1}``."""
+    out: dict[str, Any] = {}
+    for key, val in block.items():
+        name = f'{prefix}{key}'
+        if isinstance(val, Mapping):
+            out.update(flatten(val, name + '.'))
+        else:
+            out[name] = val
+    return out
+
+
+def read_params_file(path: str | Path) -> dict[str, Any]:
+    """Flat ``{name: value}`` from a ROS parameter file (``node: ros__parameters: ...``).
+
+    Blocks are merged in file order; a name that belongs to another node's block than the
+    one it is given in is an error, so a typo cannot silently configure nothing.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise ConfigError(f'parameter file not found: {path}')
+    try:
+        doc = yaml.safe_load(path.read_text())
+    except (yaml.YAMLError, UnicodeDecodeError) as exc:
+        first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        raise ConfigError(f'cannot parse parameter file {path}: {first}') from None
+    if doc is None:
+        return {}
+    if not isinstance(doc, Mapping):
+        raise ConfigError(f'parameter file {path} must map node names to ros__parameters')
+    values: dict[str, Any] = {}
+    for node, block in doc.items():
+        node_name = str(node).lstrip('/')
+        node_key = SHARED if node_name in ('**', '*') else node_name
+        if not isinstance(block, Mapping) or 'ros__parameters' not in block:
+            raise ConfigError(f'{path}: block {node!r} has no ros__parameters')
+        params = block['ros__parameters'] or {}
+        if not isinstance(params, Mapping):
+            raise ConfigError(f'{path}: {node}.ros__parameters must be a mapping')
+        for name, val in flatten(params).items():
+            spec = PARAM_BY_NAME.get(name)
+            if spec is None:
+                raise ConfigError(f'{path}: unknown parameter {name!r} in block {node!r}')
+            if node_key != SHARED and spec.node not in (SHARED, node_key):
+                raise ConfigError(f'{path}: parameter {name!r} belongs to {spec.node}, '
+                                  f'not {node_name}')
+            values[name] = val
+    return values
+
+
+def preset_names() -> list[str]:
+    """Presets shipped in config/presets/."""
+    return sorted(p.stem for p in (config_dir() / 'presets').glob('*.yaml'))
+
+
+def preset_path(name: str) -> Path:
+    """Path of a shipped preset, or a ConfigError listing the known ones."""
+    path = config_dir() / 'presets' / f'{name}.yaml'
+    if not path.is_file():
+        raise ConfigError(f'unknown preset {name!r}; known: {", ".join(preset_names())}')
+    return path
+
+
+def load_config(params_file: str | Path | None = None, preset: str | None = None,
+                overrides: Mapping[str, Any] | None = None) -> SuiteConfig:
+    """The suite's configuration: package defaults, then a params file, preset, overrides.
+
+    Parameters
+    ----------
+    params_file : path, optional
+        A ROS parameter file; default the package's ``config/backhoe_dob.yaml``.
+    preset : str, optional
+        Name of a preset in ``config/presets`` applied on top.
+    overrides : mapping, optional
+        Flat ``{name: value}`` applied last.
+    """
+    values = read_params_file(params_file or config_dir() / DEFAULT_PARAMS_FILE)
+    if preset:
+        values.update(read_params_file(preset_path(preset)))
+    if overrides:
+        values.update(overrides)
+    return SuiteConfig.from_values(values)

@@ -1,0 +1,225 @@
+"""Dig-cycle reference: a C² bucket-tip path in the dig plane mapped to joint space.
+
+The desired cycle (paper Fig. 5) is given as waypoints of the task coordinates
+``s = (x, z, phi)`` — bucket-tip position in the dig plane [m] and absolute bucket angle
+[rad] — with times.  Between waypoints each coordinate follows a quintic Hermite segment
+whose end values, rates and accelerations come from a clamped cubic spline through the
+waypoints (rest at both ends), so ``s(t)`` is C² and starts and ends at rest.  Joint
+references follow from the analytic inverse kinematics of the model::
+
+    q_d = IK(s),    v_d = J⁻¹ ṡ,    a_d = J⁻¹ (s̈ - J̇ v_d)
+
+and are sampled into a :class:`ReferenceTable` (what the trajectory node publishes as a
+``JointTrajectory``); the controller evaluates the table with the same quintic Hermite
+interpolation, so an offline run and a ROS run see the very same reference.
+"""
+from __future__ import annotations
+
+import bisect
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from .errors import ConfigError, KinematicsError
+from .model import BackhoeModel
+
+Array = NDArray[np.float64]
+
+
+def quintic_coefficients(p0: Array, v0: Array, a0: Array, p1: Array, v1: Array, a1: Array,
+                         T: float) -> Array:
+    """Coefficients c (6, d) of p(τ) = Σ c_k τ^k, τ ∈ [0, T], matching p, ṗ, p̈ at both ends."""
+    T2, T3, T4, T5 = T * T, T ** 3, T ** 4, T ** 5
+    c3 = (20 * (p1 - p0) - (8 * v1 + 12 * v0) * T - (3 * a0 - a1) * T2) / (2 * T3)
+    c4 = (30 * (p0 - p1) + (14 * v1 + 16 * v0) * T + (3 * a0 - 2 * a1) * T2) / (2 * T4)
+    c5 = (12 * (p1 - p0) - 6 * (v1 + v0) * T - (a0 - a1) * T2) / (2 * T5)
+    return np.stack([p0, v0, a0 / 2.0, c3, c4, c5])
+
+
+class PiecewiseQuintic:
+    """C² interpolation through knots with given values, rates and accelerations.
+
+    Parameters
+    ----------
+    t : (m,) array
+        Strictly increasing knot times [s].
+    p, v, a : (m, d) arrays
+        Values, first and second derivatives at the knots.
+
+    Outside ``[t[0], t[-1]]`` the first/last value is held with zero rate and acceleration.
+    """
+
+    def __init__(self, t: Array, p: Array, v: Array, a: Array) -> None:
+        t = np.asarray(t, dtype=float)
+        if t.ndim != 1 or len(t) < 2 or np.any(np.diff(t) <= 0):
+            raise ConfigError('knot times must be strictly increasing (at least two)')
+        self.t = t
+        self.p = np.asarray(p, dtype=float)
+        self.v = np.asarray(v, dtype=float)
+        self.a = np.asarray(a, dtype=float)
+        self._t_list = t.tolist()
+        dt = np.diff(t)
+        d = self.p.shape[1]
+        # Per segment one (6, 3d) matrix K with [1, s, ..., s⁵] @ K = [p, ṗ, p̈]: a single
+        # small matmul per evaluation instead of three Horner loops over arrays.
+        k = np.arange(6, dtype=float)
+        self._K = []
+        for i in range(len(dt)):
+            c = quintic_coefficients(self.p[i], self.v[i], self.a[i], self.p[i + 1],
+                                     self.v[i + 1], self.a[i + 1], dt[i])
+            K = np.zeros((6, 3 * d))
+            K[:, :d] = c
+            K[:5, d:2 * d] = c[1:] * k[1:, None]
+            K[:4, 2 * d:] = c[2:] * (k[2:] * (k[2:] - 1))[:, None]
+            self._K.append(K)
+        self._d = d
+        self._zero = np.zeros(d)
+
+    @property
+    def start(self) -> float:
+        return self._t_list[0]
+
+    @property
+    def end(self) -> float:
+        return self._t_list[-1]
+
+    def evaluate(self, t: float) -> tuple[Array, Array, Array]:
+        """Value, rate and acceleration at time t [s]."""
+        tl = self._t_list
+        if t <= tl[0]:
+            return self.p[0].copy(), self._zero.copy(), self._zero.copy()
+        if t >= tl[-1]:
+            return self.p[-1].copy(), self._zero.copy(), self._zero.copy()
+        i = bisect.bisect_right(tl, t) - 1
+        s = t - tl[i]
+        s2 = s * s
+        out = np.array((1.0, s, s2, s2 * s, s2 * s2, s2 * s2 * s)) @ self._K[i]
+        d = self._d
+        return out[:d], out[d:2 * d], out[2 * d:]
+
+
+def clamped_cubic_derivatives(t: Array, p: Array) -> tuple[Array, Array]:
+    """Rates and accelerations at the knots of the clamped cubic spline (zero end rates)."""
+    m = len(t)
+    h = np.diff(t)
+    # Solve for the second derivatives (moments) of the clamped spline.
+    A = np.zeros((m, m))
+    r = np.zeros((m, p.shape[1]))
+    A[0, 0], A[0, 1] = 2 * h[0], h[0]
+    r[0] = 6 * ((p[1] - p[0]) / h[0])
+    A[-1, -2], A[-1, -1] = h[-1], 2 * h[-1]
+    r[-1] = -6 * ((p[-1] - p[-2]) / h[-1])
+    for i in range(1, m - 1):
+        A[i, i - 1], A[i, i], A[i, i + 1] = h[i - 1], 2 * (h[i - 1] + h[i]), h[i]
+        r[i] = 6 * ((p[i + 1] - p[i]) / h[i] - (p[i] - p[i - 1]) / h[i - 1])
+    acc = np.linalg.solve(A, r)
+    vel = np.zeros_like(p)
+    for i in range(1, m - 1):
+        vel[i] = (p[i + 1] - p[i]) / h[i] - h[i] * (2 * acc[i] + acc[i + 1]) / 6
+    return vel, acc
+
+
+@dataclass(frozen=True)
+class ReferenceTable:
+    """Joint-space reference sampled on a time grid: what ``reference_trajectory`` carries.
+
+    Attributes
+    ----------
+    t_ns : (m,) int array
+        Sample times from the start of the cycle [ns] (``time_from_start``).
+    q, v, a : (m, n) arrays
+        Desired positions [rad], rates [rad/s] and accelerations [rad/s²].
+    joint_names : tuple of str
+    """
+
+    t_ns: NDArray[np.int64]
+    q: Array
+    v: Array
+    a: Array
+    joint_names: tuple[str, ...]
+
+    def __post_init__(self) -> None:
+        n = len(self.joint_names)
+        m = len(self.t_ns)
+        for name in ('q', 'v', 'a'):
+            arr = getattr(self, name)
+            if arr.shape != (m, n):
+                raise ConfigError(f'reference {name} has shape {arr.shape}, expected {(m, n)}')
+            if not np.all(np.isfinite(arr)):
+                raise ConfigError(f'reference {name} has non-finite values')
+        if m < 2 or np.any(np.diff(self.t_ns) <= 0):
+            raise ConfigError('reference times must be strictly increasing (at least two)')
+
+    @property
+    def duration(self) -> float:
+        """Time of the last sample [s]."""
+        return float(self.t_ns[-1]) * 1e-9
+
+    def sampler(self) -> PiecewiseQuintic:
+        """Interpolator of the table (exact at the samples, C² between)."""
+        return PiecewiseQuintic(self.t_ns.astype(float) * 1e-9, self.q, self.v, self.a)
+
+
+class DigCycle:
+    """The planned dig cycle from task-space waypoints.
+
+    Parameters
+    ----------
+    model : BackhoeModel
+        Model whose inverse kinematics maps the tip path to joints.
+    times : sequence of float
+        Waypoint times [s], strictly increasing, starting at 0.
+    waypoints : sequence of (x, z, phi)
+        Bucket-tip position [m] and absolute bucket angle [rad] at each time.
+    """
+
+    def __init__(self, model: BackhoeModel, times, waypoints) -> None:
+        t = np.asarray(times, dtype=float)
+        s = np.asarray(waypoints, dtype=float)
+        if s.ndim != 2 or s.shape[1] != 3 or len(s) != len(t) or len(t) < 2:
+            raise ConfigError('dig cycle needs as many (x, z, phi) waypoints as times (>= 2)')
+        if not (np.all(np.isfinite(t)) and np.all(np.isfinite(s))):
+            raise ConfigError('dig cycle waypoints and times must be finite')
+        if t[0] != 0.0 or np.any(np.diff(t) <= 0):
+            raise ConfigError('dig cycle times must start at 0 and increase strictly')
+        self.model = model
+        vel, acc = clamped_cubic_derivatives(t, s)
+        acc[0] = acc[-1] = 0.0
+        self.task = PiecewiseQuintic(t, s, vel, acc)
+        for k, w in enumerate(s):
+            try:
+                model.planar_inverse(*w)
+            except KinematicsError as exc:
+                raise ConfigError(f'dig cycle waypoint {k}: {exc}') from None
+
+    @property
+    def duration(self) -> float:
+        """End of the cycle [s]."""
+        return self.task.end
+
+    def joint_reference(self, t: float) -> tuple[Array, Array, Array]:
+        """q_d, v_d, a_d of the planar joints at time t [s]."""
+        s, sd, sdd = self.task.evaluate(t)
+        q = self.model.planar_inverse(s[0], s[1], s[2])
+        J, _ = self.model.planar_jacobian(q)
+        v = np.linalg.solve(J, sd)
+        a = np.linalg.solve(J, sdd - self.model.planar_bias_acceleration(q, v))
+        return q, v, a
+
+    def table(self, period: float) -> ReferenceTable:
+        """Sample the cycle every ``period`` seconds (the last sample at the cycle's end)."""
+        if not period > 0:
+            raise ConfigError('reference sample period must be > 0')
+        end_ns = int(round(self.duration * 1e9))
+        step_ns = int(round(period * 1e9))
+        t_ns = np.arange(0, end_ns, step_ns, dtype=np.int64)
+        t_ns = np.append(t_ns, end_ns)
+        # Joints outside the dig plane (the swing of a 4-DOF model) are held at zero.
+        idx = list(self.model.planar_indices)
+        q = np.zeros((len(t_ns), self.model.nv))
+        v = np.zeros_like(q)
+        a = np.zeros_like(q)
+        for i, tn in enumerate(t_ns):
+            q[i, idx], v[i, idx], a[i, idx] = self.joint_reference(tn * 1e-9)
+        return ReferenceTable(t_ns=t_ns, q=q, v=v, a=a, joint_names=self.model.joint_names)

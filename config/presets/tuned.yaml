@@ -1,0 +1,9 @@
+# Ours, chosen by measurement (README "Tuning"): closed-loop poles at 30 rad/s (critically
+# damped, K_p = 900, K_d = 60) and observer at K_0 = 150 1/s, about 1/40 of the 1 kHz rate.
+controller_node:
+  ros__parameters:
+    kp: [900.0, 900.0, 900.0]
+    kd: [60.0, 60.0, 60.0]
+observer_node:
+  ros__parameters:
+    k0: [150.0, 150.0, 150.0]

@@ -1,0 +1,37 @@
+"""ament_python build of backhoe_dob (also installable with plain pip)."""
+from glob import glob
+
+from setuptools import find_packages, setup
+
+package_name = 'backhoe_dob'
+
+NODES = [
+    'plant_node',
+    'trajectory_node',
+    'controller_node',
+    'observer_node',
+]
+
+setup(
+    name=package_name,
+    version='0.1.0',
+    packages=find_packages(exclude=['test', 'test.*']),
+    data_files=[
+        ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
+        ('share/' + package_name, ['package.xml']),
+        ('share/' + package_name + '/launch', glob('launch/*.launch.py')),
+        ('share/' + package_name + '/config', glob('config/*.yaml') + glob('config/*.urdf')),
+    ],
+    package_data={package_name: ['web/*']},
+    install_requires=['setuptools'],
+    zip_safe=True,
+    maintainer='backhoe_dob maintainers',
+    maintainer_email='maintainers@backhoe-dob.org',
+    description='Disturbance observer-assisted computed-torque control of a robotic backhoe',
+    license='Apache-2.0',
+    tests_require=['pytest'],
+    entry_points={
+        'console_scripts': [f'{n} = {package_name}.nodes.{n}:main' for n in NODES]
+        + ['backhoe-dob = backhoe_dob.cli:main'],
+    },
+)
