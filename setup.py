@@ -10,6 +10,10 @@ NODES = [
     'trajectory_node',
     'controller_node',
     'observer_node',
+    'recorder_node',
+    'replay_node',
+    'haptic_bridge_node',
+    'frontend_node',
 ]
 
 setup(
@@ -21,6 +25,7 @@ setup(
         ('share/' + package_name, ['package.xml']),
         ('share/' + package_name + '/launch', glob('launch/*.launch.py')),
         ('share/' + package_name + '/config', glob('config/*.yaml') + glob('config/*.urdf')),
+        ('share/' + package_name + '/config/presets', glob('config/presets/*.yaml')),
     ],
     package_data={package_name: ['web/*']},
     install_requires=['setuptools'],

@@ -5,11 +5,13 @@
 # presets/ override a few of them.  Units are SI.
 /**:
   ros__parameters:
+    preset: ''                           # gains preset applied on top of this file
     joint_names: [boom, stick, bucket]   # vector order; messages are mapped by name
     urdf_path: ''                        # '' = the package's config/backhoe.urdf
     locked_joints: [swing]               # planar dig model of the paper's section 4.1
     dt: 0.001                            # plant step and control period [s]
     mode: lockstep                       # lockstep | realtime
+    exit_when_done: false                # plant: after duration; replay: at the bag's end
     nominal_mass_scale: [1.0]            # controller/observer model: estimated/true mass
     nominal_inertia_scale: [1.0]         # ... and inertia (1 value or one per joint)
 plant_node:
@@ -21,6 +23,7 @@ plant_node:
     position_noise: 0.0                  # encoder noise std [rad]
     velocity_noise: 0.0                  # velocity noise std [rad/s]
     seed: 0
+    wait_for_subscribers: 0              # start once joint_states has this many readers
     command_timeout: 0.05                # realtime: hydraulic hold after this [s]
     soil:                                # eq. (5); see README "Chosen parameters"
       k_p: 1.0                           # specific resistance factor [-]
@@ -48,6 +51,16 @@ trajectory_node:
                       0.80, -0.02, -4.0143,
                       0.90, 0.45, -4.1888]
     sample_period: 0.01                  # spacing of reference samples [s]
+    trajectory_mode: cycle               # cycle | teleop (switchable at run time)
+    teleop:                              # teleop mode: integrates teleop/bucket_twist
+      max_tip_speed: 0.3                 # [m/s]
+      max_curl_rate: 0.8                 # [rad/s]
+      max_tip_accel: 1.5                 # [m/s^2]
+      max_curl_accel: 4.0                # [rad/s^2]
+      deadman_timeout: 0.15              # [s] sim time without a command -> brake to rest
+      workspace: [0.6, 2.3, -0.4, 1.4]   # tip box x_min, x_max, z_min, z_max [m]
+      phi_range: [-4.5, -1.0]            # absolute bucket angle [rad]
+      publish_period: 0.02               # [s] wall time between reference segments
 controller_node:
   ros__parameters:
     kp: [900.0, 900.0, 900.0]            # K_p [1/s^2] (preset tuned)
@@ -57,7 +70,48 @@ controller_node:
     estimate_timeout: 0.05               # [s]
     estimate_fade_time: 0.2              # [s]
     state_timeout: 0.05                  # [s]
+recorder_node:
+  ros__parameters:
+    bag_path: ''                         # '' = bags/backhoe_<date>_<time>
+    record_topics: []                    # [] = every topic of the suite
+    flush_period: 0.1                    # [s] lost at most on a hard kill
+replay_node:
+  ros__parameters:
+    bag: ''                              # bag directory or .mcap to replay
+    rate: 1.0                            # speed factor
+    loop: false
+    replay_topics: []                    # [] = every recorded topic but clock
+    remap: []                            # ['joint_states:=/other/joint_states', ...]
+    publish_clock: false                 # also replay the recorded clock
+    start_delay: 2.0                     # [s] at most, waiting for every topic's reader
 observer_node:
   ros__parameters:
     k0: [150.0, 150.0, 150.0]            # K_0 [1/s]
     observer_form: momentum              # momentum | paper
+haptic_bridge_node:
+  ros__parameters:
+    haptic:                              # bucket_wrench_estimate -> haptic/force_feedback
+      axis_map: [0.0, -1.0, 0.0,         # device = A * base, row-major; default 3D Systems
+                 0.0, 0.0, 1.0,          # Touch (x right, y up, z to the operator, who
+                 -1.0, 0.0, 0.0]         # faces the bucket)
+      scale: 0.008                       # device N per bucket N
+      deadband: 5.0                      # [N] of estimated bucket force
+      cutoff_hz: 15.0                    # low-pass [Hz]; 0 = none
+      rate_limit: 40.0                   # [N/s]; 0 = none
+      max_force: 2.0                     # [N] saturation (a Touch renders ~3 N)
+      max_input_force: 100000.0          # [N] larger estimates are rejected
+      stale_timeout: 0.1                 # [s] without a valid estimate = stale
+      stale_ramp_time: 0.25              # [s] ramp to zero once stale
+      output_rate: 500.0                 # [Hz] least publishing rate
+      joint_scale: [300.0, 300.0, 100.0] # [N m] shown as +-1 on haptic/joint_feedback
+      frame_id: haptic_device
+frontend_node:
+  ros__parameters:
+    frontend:                            # backhoe-dob frontend: WebSocket gateway + page
+      host: 127.0.0.1                    # listen address (0.0.0.0 = every interface)
+      port: 8765                         # Foxglove WebSocket
+      http_port: 8766                    # web page; 0 = none
+      rate: 100.0                        # [Hz] streamed messages per topic
+      max_message_bytes: 4096            # larger client messages are rejected
+      max_tip_speed: 0.3                 # [m/s] client commands clamped to this
+      max_curl_rate: 0.8                 # [rad/s]

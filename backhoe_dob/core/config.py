@@ -67,6 +67,9 @@ def _p(name, node, default, description, **kw) -> ParamSpec:
 _SOIL = SoilParams()
 PARAMS: tuple[ParamSpec, ...] = (
     # shared
+    _p('preset', SHARED, '',
+       'Gains preset applied on top of the parameter file: paper-sim, paper-cosim, tuned, '
+       'tuned-mismatch; empty = none', read_only=True),
     _p('joint_names', SHARED, ['boom', 'stick', 'bucket'],
        'Joints of the dig model, in vector order; messages are mapped by these names',
        read_only=True),
@@ -80,6 +83,9 @@ PARAMS: tuple[ParamSpec, ...] = (
     _p('mode', SHARED, 'lockstep',
        'lockstep: the plant steps when the command for its state arrives; realtime: on a '
        'wall-clock timer', read_only=True),
+    _p('exit_when_done', SHARED, False,
+       'Shut the node down when its work is done: the plant after duration, the replay at '
+       'the end of the bag (backhoe-dob run sets it)'),
     _p('nominal_mass_scale', SHARED, [1.0],
        'Estimated/true link mass ratio of the controller and observer model (1 or n values)',
        read_only=True),
@@ -98,6 +104,10 @@ PARAMS: tuple[ParamSpec, ...] = (
     _p('velocity_noise', 'plant_node', 0.0, 'Velocity noise, standard deviation [rad/s]',
        min_value=0.0),
     _p('seed', 'plant_node', 0, 'Seed of the sensor-noise generator', min_value=0),
+
+    _p('wait_for_subscribers', 'plant_node', 0,
+       'Do not start before joint_states has this many subscribers (backhoe-dob run: 3, '
+       'so the recorder sees the first state)', min_value=0, max_value=100),
     _p('command_timeout', 'plant_node', 0.05,
        'Realtime mode: hydraulic hold when no fresh command for this long [s]',
        min_value=1e-4),
@@ -131,12 +141,120 @@ PARAMS: tuple[ParamSpec, ...] = (
        'Time to fade the compensation to zero (and back) [s]', min_value=0.0),
     _p('state_timeout', 'controller_node', 0.05,
        'Stop commanding when joint_states is older than this [s]', min_value=1e-4),
+    # recorder
+    _p('bag_path', 'recorder_node', '', 'New bag directory; empty = bags/backhoe_<time>',
+       read_only=True),
+    _p('record_topics', 'recorder_node', [],
+       'Topics to record; empty = all of the suite\'s', read_only=True),
+    _p('flush_period', 'recorder_node', 0.1,
+       'Chunk period [s]: at most this much is lost on a hard kill', read_only=True,
+       min_value=0.001, max_value=0.25),
+    # replay
+    _p('bag', 'replay_node', '', 'Bag to replay: directory or .mcap', read_only=True),
+    _p('rate', 'replay_node', 1.0, 'Replay speed factor', read_only=True, min_value=1e-3,
+       max_value=1e3),
+    _p('loop', 'replay_node', False, 'Start over at the end', read_only=True),
+    _p('replay_topics', 'replay_node', [], 'Topics to replay; empty = all but clock',
+       read_only=True),
+    _p('remap', 'replay_node', [], 'Topic remaps FROM:=TO', read_only=True),
+    _p('publish_clock', 'replay_node', False, 'Also replay the recorded clock',
+       read_only=True),
+    _p('start_delay', 'replay_node', 2.0,
+       'Start when every topic has a reader, or after this long at the latest [s]',
+       read_only=True, min_value=0.0, max_value=60.0),
     # observer
     _p('k0', 'observer_node', [150.0, 150.0, 150.0], 'Observer gains K_0 [1/s]',
        min_value=0.0),
     _p('observer_form', 'observer_node', 'momentum',
        'momentum: exact (Ṁ v included); paper: Ṁ v omitted as in the paper'),
+    # haptic bridge, teleop and frontend gateway (issue 5) go below this line
+    # -- haptic_bridge_node
+    _p('haptic.axis_map', 'haptic_bridge_node',
+       [0.0, -1.0, 0.0, 0.0, 0.0, 1.0, -1.0, 0.0, 0.0],
+       'Device force per unit base-frame force, 3x3 row-major (default: 3D Systems Touch, x '
+       'right, y up, z towards the operator, who faces the bucket)'),
+    _p('haptic.scale', 'haptic_bridge_node', 0.008,
+       'Device newtons per newton of estimated bucket force', min_value=0.0),
+    _p('haptic.deadband', 'haptic_bridge_node', 5.0,
+       'Estimated bucket forces below this magnitude render nothing [N]', min_value=0.0),
+    _p('haptic.cutoff_hz', 'haptic_bridge_node', 15.0,
+       'Low-pass cut-off of the rendered force [Hz]; 0 = no filter', min_value=0.0),
+    _p('haptic.rate_limit', 'haptic_bridge_node', 40.0,
+       'Largest change of the rendered force [N/s]; 0 = no limit', min_value=0.0),
+    _p('haptic.max_force', 'haptic_bridge_node', 2.0,
+       'Saturation of the rendered force magnitude [N] (a Touch renders about 3 N)',
+       min_value=0.0),
+    _p('haptic.max_input_force', 'haptic_bridge_node', 1.0e5,
+       'Estimates of larger magnitude are rejected as implausible [N]', min_value=0.0),
+    _p('haptic.stale_timeout', 'haptic_bridge_node', 0.1,
+       'The estimate is stale after this long without a valid one [s]', min_value=0.0),
+    _p('haptic.stale_ramp_time', 'haptic_bridge_node', 0.25,
+       'Once stale, the force ramps linearly to zero over this time [s]', min_value=0.0),
+    _p('haptic.output_rate', 'haptic_bridge_node', 500.0,
+       'Least publishing rate of the feedback topics (ramps, keep-alive) [Hz]',
+       read_only=True, min_value=1.0, max_value=2000.0),
+    _p('haptic.joint_scale', 'haptic_bridge_node', [300.0, 300.0, 100.0],
+       'Loading torque shown as full scale (±1) on haptic/joint_feedback [N m], 1 or n values'),
+    _p('haptic.frame_id', 'haptic_bridge_node', 'haptic_device',
+       'frame_id of haptic/force_feedback'),
+    # -- trajectory_node teleop mode
+    _p('trajectory_mode', 'trajectory_node', 'cycle',
+       'cycle: publish the dig cycle; teleop: integrate teleop/bucket_twist into short '
+       'reference segments (switchable at run time)'),
+    _p('teleop.max_tip_speed', 'trajectory_node', 0.3, 'Largest bucket-tip speed [m/s]',
+       min_value=0.0, max_value=5.0),
+    _p('teleop.max_curl_rate', 'trajectory_node', 0.8, 'Largest bucket curl rate [rad/s]',
+       min_value=0.0, max_value=10.0),
+    _p('teleop.max_tip_accel', 'trajectory_node', 1.5, 'Largest tip acceleration [m/s²]',
+       min_value=0.0, max_value=100.0),
+    _p('teleop.max_curl_accel', 'trajectory_node', 4.0,
+       'Largest curl acceleration [rad/s²]', min_value=0.0, max_value=1000.0),
+    _p('teleop.deadman_timeout', 'trajectory_node', 0.15,
+       'Without a teleop/bucket_twist for this long (sim time) the reference brakes to rest '
+       '[s]', min_value=0.0, max_value=10.0),
+    _p('teleop.workspace', 'trajectory_node', [0.6, 2.3, -0.4, 1.4],
+       'Bucket-tip box x_min, x_max, z_min, z_max [m]'),
+    _p('teleop.phi_range', 'trajectory_node', [-4.5, -1.0],
+       'Range of the absolute bucket angle [rad]'),
+    _p('teleop.publish_period', 'trajectory_node', 0.02,
+       'Wall time between two published teleop segments [s]', min_value=0.001,
+       max_value=1.0),
+    # -- frontend_node (WebSocket gateway and web page)
+    _p('frontend.host', 'frontend_node', '127.0.0.1',
+       'Address the WebSocket and HTTP servers listen on (0.0.0.0 = every interface)',
+       read_only=True),
+    _p('frontend.port', 'frontend_node', 8765, 'Foxglove WebSocket port', read_only=True,
+       min_value=0, max_value=65535),
+    _p('frontend.http_port', 'frontend_node', 8766,
+       'HTTP port of the web page; 0 = no page', read_only=True, min_value=0,
+       max_value=65535),
+    _p('frontend.rate', 'frontend_node', 100.0,
+       'Messages per second streamed per topic [Hz]', min_value=0.0, max_value=1000.0),
+    _p('frontend.max_message_bytes', 'frontend_node', 4096,
+       'Client messages larger than this are rejected [bytes]', min_value=64,
+       max_value=1048576),
+    _p('frontend.max_tip_speed', 'frontend_node', 0.3,
+       'Client teleop commands are clamped to this tip speed [m/s]', min_value=0.0,
+       max_value=5.0),
+    _p('frontend.max_curl_rate', 'frontend_node', 0.8,
+       'Client teleop commands are clamped to this curl rate [rad/s]', min_value=0.0,
+       max_value=10.0),
 )
+
+#: Extra checks of the raw values for parameters without a SuiteConfig field (haptic,
+#: teleop, frontend...): each takes the flat mapping and raises ConfigError.
+EXTRA_VALIDATORS: list = []
+
+
+def _validate_issue5(values: Mapping[str, Any]) -> None:
+    """haptic_bridge_node, trajectory teleop and frontend_node values (issue 5)."""
+    from .haptic import validate_params as haptic
+    from .teleop import validate_params as teleop
+    haptic(values)
+    teleop(values)
+
+
+EXTRA_VALIDATORS.append(_validate_issue5)
 
 PARAM_BY_NAME: dict[str, ParamSpec] = {p.name: p for p in PARAMS}
 
@@ -186,6 +304,12 @@ def _num(name: str, value: Any, *, lo: float | None = None, hi: float | None = N
     return x
 
 
+def _count(name: str, value: Any) -> int:
+    if not isinstance(value, int) or isinstance(value, bool) or value < 0:
+        raise ConfigError(f'{name} must be a non-negative integer, got {value!r}')
+    return value
+
+
 def _choice(name: str, value: Any, choices: tuple[str, ...]) -> str:
     if value not in choices:
         raise ConfigError(f'{name} must be one of {", ".join(choices)}; got {value!r}')
@@ -207,6 +331,7 @@ class SuiteConfig:
     """
 
     values: Mapping[str, Any] = field(repr=False)
+    preset: str
     joint_names: tuple[str, ...]
     urdf_path: Path
     locked_joints: tuple[str, ...]
@@ -222,6 +347,8 @@ class SuiteConfig:
     velocity_noise: float
     seed: int
     command_timeout: float
+    exit_when_done: bool
+    wait_for_subscribers: int
     soil: SoilParams
     cycle_times: tuple[float, ...]
     cycle_waypoints: tuple[tuple[float, float, float], ...]
@@ -244,6 +371,27 @@ class SuiteConfig:
             raise ConfigError(f'unknown parameter {unknown[0]!r}')
         v = {p.name: p.default for p in PARAMS}
         v.update(values)
+        if not isinstance(v['bag_path'], str):
+            raise ConfigError(f'bag_path must be a path, got {v["bag_path"]!r}')
+        rt = v['record_topics']
+        if not isinstance(rt, (list, tuple)) or not all(isinstance(x, str) for x in rt):
+            raise ConfigError(f'record_topics must be a list of topic names, got {rt!r}')
+        _num('flush_period', v['flush_period'], lo=0.001, hi=0.25)
+        if not isinstance(v['bag'], str):
+            raise ConfigError(f'bag must be a path, got {v["bag"]!r}')
+        _num('rate', v['rate'], lo=1e-3, hi=1e3)
+        _num('start_delay', v['start_delay'], lo=0.0, hi=60.0)
+        for key in ('replay_topics', 'remap'):
+            val = v[key]
+            if not isinstance(val, (list, tuple)) or not all(isinstance(x, str) for x in val):
+                raise ConfigError(f'{key} must be a list of strings, got {val!r}')
+        for key in ('loop', 'publish_clock'):
+            _bool(key, v[key])
+        for check in EXTRA_VALIDATORS:
+            check(v)
+        preset = v['preset']
+        if not isinstance(preset, str) or (preset and preset not in preset_names()):
+            raise ConfigError(f'unknown preset {preset!r}; known: {", ".join(preset_names())}')
         names = v['joint_names']
         if (not isinstance(names, (list, tuple)) or not names
                 or not all(isinstance(x, str) and x for x in names)
@@ -293,6 +441,7 @@ class SuiteConfig:
             raise ConfigError(f'seed must be a non-negative integer, got {seed!r}')
         return cls(
             values=dict(v),
+            preset=preset,
             joint_names=tuple(names),
             urdf_path=urdf_path,
             locked_joints=tuple(locked),
@@ -311,6 +460,8 @@ class SuiteConfig:
             seed=seed,
             command_timeout=_num('command_timeout', v['command_timeout'], lo=0.0,
                                  strict_lo=True),
+            exit_when_done=_bool('exit_when_done', v['exit_when_done']),
+            wait_for_subscribers=_count('wait_for_subscribers', v['wait_for_subscribers']),
             soil=SoilParams(**soil_kw),
             cycle_times=tuple(times.tolist()),
             cycle_waypoints=tuple(tuple(wpa[i:i + 3].tolist()) for i in range(0, len(wpa), 3)),
@@ -417,8 +568,10 @@ def load_config(params_file: str | Path | None = None, preset: str | None = None
         Flat ``{name: value}`` applied last.
     """
     values = read_params_file(params_file or config_dir() / DEFAULT_PARAMS_FILE)
+    preset = preset or values.get('preset') or (overrides or {}).get('preset')
     if preset:
         values.update(read_params_file(preset_path(preset)))
+        values['preset'] = preset
     if overrides:
         values.update(overrides)
     return SuiteConfig.from_values(values)

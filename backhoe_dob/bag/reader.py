@@ -1,0 +1,1099 @@
+"""Read rosbag2 MCAP bags without ROS, including bags whose writer was killed.
+
+:func:`open_bag` accepts a bag directory (with or without ``metadata.yaml``) or a bare
+``.mcap`` file.  A cleanly closed file is indexed from its summary (footer → summary section →
+chunk indexes and statistics).  A file without a valid footer — the writer was SIGKILLed, or
+the file was cut at any byte — is read by streaming its records from the start until the
+first damaged or missing one; every complete chunk before it is recovered, and
+:attr:`Bag.report` says how many messages were recovered and where the damage is.
+
+All failures raise :class:`~backhoe_dob.bag.schemas.BagError` with a one-line message.
+"""
+from __future__ import annotations
+
+import heapq
+import mmap
+import os
+import struct
+import zlib
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from types import TracebackType
+from typing import Any, Iterable, Iterator
+
+import numpy as np
+import yaml
+from numpy.typing import NDArray
+
+from .cdr import Codec, JointStateArrays, decode_joint_states
+from .schemas import BagError, Field, parse_message_definition
+
+MCAP_MAGIC = b'\x89MCAP0\r\n'
+JOINT_STATE = 'sensor_msgs/msg/JointState'
+
+_RECORD_HEAD = struct.Struct('<BQ')
+_MESSAGE_FIELDS = struct.Struct('<HIQQ')
+_CHUNK_HEAD = struct.Struct('<QQQII')
+_CHUNK_INDEX_HEAD = struct.Struct('<QQQQI')
+_INDEX_HEAD = struct.Struct('<BQHI')
+_FOOTER = struct.Struct('<BQQQI')
+_U16, _U32, _U64 = struct.Struct('<H'), struct.Struct('<I'), struct.Struct('<Q')
+_CHANNEL_OFFSET = struct.Struct('<HQ')
+_MAX_UNCOMPRESSED = 1 << 32
+_BATCH_BYTES = 64 << 20
+
+_JOINT_STATE_FIELDS = {
+    'sensor_msgs/JointState': (
+        Field('header', 'std_msgs/Header'), Field('name', 'string', 'sequence'),
+        Field('position', 'float64', 'sequence'), Field('velocity', 'float64', 'sequence'),
+        Field('effort', 'float64', 'sequence')),
+    'std_msgs/Header': (Field('stamp', 'builtin_interfaces/Time'), Field('frame_id', 'string')),
+    'builtin_interfaces/Time': (Field('sec', 'int32'), Field('nanosec', 'uint32')),
+}
+
+
+@dataclass(frozen=True)
+class TopicInfo:
+    """A topic of a bag.
+
+    Attributes
+    ----------
+    name
+        Topic name as recorded.
+    msgtype
+        ``pkg/msg/Type`` (the MCAP schema name).
+    message_count
+        Messages readable on the topic.
+    serialization_format
+        ``cdr``.
+    offered_qos_profiles
+        QoS profiles in rosbag2's form (list of dicts), from the channel metadata.
+    type_description_hash
+        ``RIHS01_...`` or ``''``.
+    """
+
+    name: str
+    msgtype: str
+    message_count: int
+    serialization_format: str = 'cdr'
+    offered_qos_profiles: list[dict[str, Any]] = field(default_factory=list)
+    type_description_hash: str = ''
+
+
+@dataclass(frozen=True)
+class RecoveryReport:
+    """What could be read from a bag file.
+
+    Attributes
+    ----------
+    recovered_messages
+        Messages that can be read.
+    truncated
+        True if the file does not end as a closed MCAP file (cut, or the writer was killed),
+        or a damaged record stopped the scan.
+    message
+        One sentence for a human.
+    damage_offset
+        Byte offset of the first unreadable record, if any.
+    """
+
+    recovered_messages: int
+    truncated: bool
+    message: str
+    damage_offset: int | None = None
+
+
+class _Damage(Exception):
+    def __init__(self, offset: int, reason: str) -> None:
+        super().__init__(reason)
+        self.offset = offset
+        self.reason = reason
+
+
+class _Cursor:
+    """Bounds-checked little-endian field reader over ``data[pos:end]``."""
+
+    __slots__ = ('data', 'pos', 'end')
+
+    def __init__(self, data: Any, pos: int, end: int) -> None:
+        self.data, self.pos, self.end = data, pos, end
+
+    def _take(self, n: int) -> int:
+        start = self.pos
+        if n < 0 or start + n > self.end:
+            raise _Damage(start, 'a field runs past the end of its record')
+        self.pos = start + n
+        return start
+
+    def u8(self) -> int:
+        return int(self.data[self._take(1)])
+
+    def u16(self) -> int:
+        return int(_U16.unpack_from(self.data, self._take(2))[0])
+
+    def u32(self) -> int:
+        return int(_U32.unpack_from(self.data, self._take(4))[0])
+
+    def u64(self) -> int:
+        return int(_U64.unpack_from(self.data, self._take(8))[0])
+
+    def raw(self, n: int) -> bytes:
+        start = self._take(n)
+        return bytes(self.data[start:start + n])
+
+    def string(self) -> str:
+        try:
+            return self.raw(self.u32()).decode('utf-8')
+        except UnicodeDecodeError:
+            raise _Damage(self.pos, 'a string is not UTF-8') from None
+
+    def string_map(self) -> dict[str, str]:
+        stop = self.pos + self.u32()
+        if stop > self.end:
+            raise _Damage(self.pos, 'a map runs past the end of its record')
+        result = {}
+        while self.pos < stop:
+            key = self.string()
+            result[key] = self.string()
+        return result
+
+
+class _Chunk:
+    """Where one chunk's records are, and how its messages are indexed."""
+
+    __slots__ = ('offset', 'records_start', 'compressed_size', 'uncompressed_size',
+                 'compression', 'crc', 'start_time', 'end_time', 'index', 'counts')
+
+    def __init__(self, offset: int, cursor: _Cursor) -> None:
+        self.offset = offset
+        body = cursor._take(32)
+        self.start_time, self.end_time, self.uncompressed_size, self.crc, name_length = (
+            _CHUNK_HEAD.unpack_from(cursor.data, body))
+        self.compression = cursor.raw(name_length).decode('ascii', 'replace')
+        self.compressed_size = cursor.u64()
+        self.records_start = cursor._take(self.compressed_size)
+        if self.compression not in ('', 'lz4', 'zstd'):
+            raise _Damage(offset, f'chunk compression {self.compression!r} is not supported')
+        if self.compression == '' and self.uncompressed_size != self.compressed_size:
+            raise _Damage(offset, 'an uncompressed chunk has two sizes')
+        if self.uncompressed_size > _MAX_UNCOMPRESSED:
+            raise _Damage(offset, 'a chunk claims more than 4 GiB of records')
+        # channel id -> file offset of its Message Index record (None: not usable)
+        self.index: dict[int, int] | None = {}
+        self.counts: dict[int, int] = {}
+
+
+def _record_at(data: Any, pos: int, end: int) -> tuple[int, int, int]:
+    if pos + 9 > end:
+        raise _Damage(pos, 'the file ends inside a record header')
+    opcode, length = _RECORD_HEAD.unpack_from(data, pos)
+    if length > end - pos - 9:
+        raise _Damage(pos, 'the file ends inside a record')
+    return opcode, pos + 9, pos + 9 + length
+
+
+def _scan_messages(data: Any, start: int, end: int,
+                   on_other: Any = None) -> tuple[list[int], list[int], list[int], list[int]]:
+    """Channel ids, log times, record offsets and record ends of the messages in a region."""
+    channels, times, offsets, stops = [], [], [], []
+    pos = start
+    while pos < end:
+        opcode, body, stop = _record_at(data, pos, end)
+        if opcode == 0x05:
+            if stop - body < 22:
+                raise _Damage(pos, 'a message record is too short')
+            channel, _, log_time, _ = _MESSAGE_FIELDS.unpack_from(data, body)
+            channels.append(channel)
+            times.append(log_time)
+            offsets.append(pos)
+            stops.append(stop)
+        elif on_other is not None:
+            on_other(opcode, body, stop)
+        pos = stop
+    return channels, times, offsets, stops
+
+
+class Bag:
+    """An opened bag; create it with :func:`open_bag`.
+
+    Attributes
+    ----------
+    path
+        What was opened (directory or file).
+    mcap_path
+        The MCAP file read.
+    metadata
+        ``rosbag2_bagfile_information`` from metadata.yaml, or ``None``.
+    report
+        :class:`RecoveryReport` of the file.
+    """
+
+    def __init__(self, path: Path, mcap_path: Path, metadata: dict[str, Any] | None,
+                 notes: list[str]) -> None:
+        self.path = path
+        self.mcap_path = mcap_path
+        self.metadata = metadata
+        self._schemas: dict[int, tuple[str, str, bytes]] = {}
+        self._channels: dict[int, tuple[str, str, int, dict[str, str]]] = {}
+        self._chunks: list[_Chunk] = []
+        self._loose: list[tuple[int, int, int, int]] = []  # channel, log time, offset, stop
+        self._counts: dict[int, int] = {}
+        self._codecs: dict[str, Codec] = {}
+        self._start_time = 0
+        self._end_time = 0
+        self._verify_crc = False
+        self._mm: mmap.mmap | None = None
+        self._buf: NDArray[np.uint8] | None = None
+        try:
+            size = mcap_path.stat().st_size
+        except OSError as exc:
+            raise BagError(f'cannot read {mcap_path}: {exc.strerror}') from None
+        if size == 0:
+            raise BagError(f'{mcap_path} is empty (0 bytes): no MCAP data was ever written')
+        try:
+            with open(mcap_path, 'rb') as f:
+                self._mm = mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ)
+        except (OSError, ValueError) as exc:
+            raise BagError(f'cannot read {mcap_path}: {exc}') from None
+        self._size = len(self._mm)
+        self._buf = np.frombuffer(self._mm, dtype=np.uint8)
+        try:
+            self.report = self._index(notes)
+        except BagError:
+            self.close()
+            raise
+        except Exception as exc:  # noqa: BLE001 - a corrupt file must end as one BagError
+            self.close()
+            raise BagError(f'{mcap_path} cannot be read: {type(exc).__name__}: {exc}') from None
+
+    # -- public API -------------------------------------------------------------------------
+
+    @property
+    def message_count(self) -> int:
+        """Messages readable in the bag."""
+        return sum(self._counts.values())
+
+    @property
+    def start_time_ns(self) -> int:
+        """Earliest log time (0 if empty)."""
+        return self._start_time
+
+    @property
+    def end_time_ns(self) -> int:
+        """Latest log time (0 if empty)."""
+        return self._end_time
+
+    def topics(self) -> dict[str, TopicInfo]:
+        """Topics with their types, readable message counts and offered QoS."""
+        result: dict[str, TopicInfo] = {}
+        for channel_id, (topic, encoding, schema_id, meta) in self._channels.items():
+            count = self._counts.get(channel_id, 0)
+            if topic in result:  # several channels on one topic: add them up
+                result[topic] = replace(result[topic],
+                                        message_count=result[topic].message_count + count)
+                continue
+            result[topic] = TopicInfo(topic, self._msgtype(schema_id), count, encoding,
+                                      _parse_qos(meta.get('offered_qos_profiles', '')),
+                                      meta.get('topic_type_hash', ''))
+        return result
+
+    def messages(self, topics: str | Iterable[str] | None = None
+                 ) -> Iterator[tuple[str, str, int, bytes]]:
+        """Yield ``(topic, msgtype, log_time_ns, cdr_bytes)`` in log-time order.
+
+        Parameters
+        ----------
+        topics
+            A topic name, several, or ``None`` for all.  A relative name (``joint_states``)
+            also matches ``/joint_states`` or a unique ``/<ns>/joint_states``.
+
+        Raises
+        ------
+        BagError
+            If a topic is not in the bag, the bag is closed, or a chunk is corrupt.
+        """
+        wanted = self._select(topics)
+        names = {cid: (self._channels[cid][0], self._msgtype(self._channels[cid][2]))
+                 for cid in wanted}
+        return self._merge(wanted, names)
+
+    def decode(self, msgtype: str, data: bytes | memoryview) -> dict[str, Any]:
+        """Decode CDR ``data`` of type ``msgtype`` with the bag's own schema.
+
+        Returns
+        -------
+        dict
+            Nested dicts; numeric arrays as NumPy arrays (see :class:`~backhoe_dob.bag.cdr.Codec`).
+
+        Raises
+        ------
+        BagError
+            If the bag has no schema for ``msgtype`` or the data does not match it.
+        """
+        return self._codec(msgtype).decode(data)
+
+    def joint_states(self, topic: str = 'joint_states') -> JointStateArrays:
+        """All ``sensor_msgs/msg/JointState`` messages of ``topic`` as arrays, in log-time order.
+
+        Vectorized (see :func:`~backhoe_dob.bag.cdr.decode_joint_states`): a one-hour 1 kHz
+        topic decodes in seconds.
+
+        Raises
+        ------
+        BagError
+            If the topic is missing, is not a standard JointState, or names other joints.
+        """
+        channels = self._select(topic)
+        for cid in channels:
+            self._check_joint_state(cid)
+        parts: list[JointStateArrays] = []
+        logs: list[NDArray[np.int64]] = []
+        names: tuple[str, ...] | None = None
+        for buf, offsets, lengths, times in self._batches(channels):
+            part = decode_joint_states(buf, offsets, lengths, names=names)
+            names = part.names if names is None else names
+            parts.append(part)
+            logs.append(times)
+        if not parts:
+            empty = decode_joint_states(b'', [], [])
+            return replace(empty, log_time_ns=np.empty(0, np.int64))
+        log_time = np.concatenate(logs)
+        order = np.argsort(log_time, kind='stable')
+        return JointStateArrays(
+            parts[0].names,
+            np.concatenate([p.stamp_ns for p in parts])[order],
+            np.concatenate([p.position for p in parts])[order],
+            np.concatenate([p.velocity for p in parts])[order],
+            np.concatenate([p.effort for p in parts])[order],
+            log_time[order])
+
+    def close(self) -> None:
+        """Release the file; idempotent."""
+        self._buf = None
+        if self._mm is not None:
+            try:
+                self._mm.close()
+            except BufferError:  # a NumPy view is still alive; the GC will release it
+                pass
+            self._mm = None
+
+    def __enter__(self) -> Bag:
+        return self
+
+    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
+                 tb: TracebackType | None) -> None:
+        self.close()
+
+    def __repr__(self) -> str:
+        return (f'<Bag {str(self.path)!r}: {self.message_count} messages on '
+                f'{len(self.topics())} topics{", truncated" if self.report.truncated else ""}>')
+
+    # -- indexing -----------------------------------------------------------------------------
+
+    def _index(self, notes: list[str]) -> RecoveryReport:
+        mm, size = self._mm, self._size
+        head = bytes(mm[:8])
+        if head != MCAP_MAGIC[:len(head)]:
+            raise BagError(f'{self.mcap_path} is not an MCAP file (it does not start with the '
+                           'MCAP magic bytes)')
+        if size < 8:
+            return self._finish_stream(notes, size, 'the file ends inside the MCAP magic', False)
+        summary_problem = ''
+        try:
+            if self._read_summary():
+                return self._finish_summary(notes)
+            summary_problem = 'it has no summary'
+        except _Damage as damage:
+            summary_problem = damage.reason
+        self._schemas.clear()
+        self._channels.clear()
+        self._chunks.clear()
+        self._loose.clear()
+        return self._stream(notes, summary_problem)
+
+    def _footer(self) -> tuple[int, int, int, int] | None:
+        size = self._size
+        if size < 8 + 9 + 29 or bytes(self._mm[size - 8:]) != MCAP_MAGIC:
+            return None
+        footer_pos = size - 8 - 29
+        opcode, length, summary_start, offsets_start, crc = _FOOTER.unpack_from(
+            self._mm, footer_pos)
+        if opcode != 0x02 or length != 20:
+            return None
+        return footer_pos, summary_start, offsets_start, crc
+
+    def _read_summary(self) -> bool:
+        footer = self._footer()
+        if footer is None:
+            raise _Damage(self._size, 'the file does not end with an MCAP footer')
+        footer_pos, summary_start, offsets_start, crc = footer
+        if summary_start == 0:
+            return False
+        if not 8 < summary_start <= footer_pos:
+            raise _Damage(footer_pos, 'the footer points outside the file')
+        summary_end = offsets_start if offsets_start else footer_pos
+        if not summary_start <= summary_end <= footer_pos:
+            raise _Damage(footer_pos, 'the footer points outside the file')
+        if crc and zlib.crc32(self._mm[summary_start:footer_pos + 25]) != crc:
+            raise _Damage(summary_start, 'the summary fails its CRC')
+        statistics = None
+        pos = summary_start
+        chunk_count = 0
+        while pos < summary_end:
+            opcode, body, stop = _record_at(self._mm, pos, summary_end)
+            cursor = _Cursor(self._mm, body, stop)
+            if opcode == 0x03:
+                self._add_schema(cursor)
+            elif opcode == 0x04:
+                self._add_channel(cursor)
+            elif opcode == 0x08:
+                self._add_chunk_index(cursor)
+                chunk_count += 1
+            elif opcode == 0x0B:
+                statistics = self._statistics(cursor)
+            pos = stop
+        for chunk in self._chunks:
+            for cid in (chunk.index or {}):
+                if cid not in self._channels:
+                    raise _Damage(chunk.offset, f'a chunk index names unknown channel {cid}')
+        if statistics is None:
+            if chunk_count == 0:
+                return False
+            self._count_from_chunks()
+        else:
+            total, counts, start, end = statistics
+            indexed = chunk_count > 0 or total == 0
+            if not indexed:
+                return False  # messages outside chunks: only a scan finds them
+            self._counts = {cid: n for cid, n in counts.items() if n}
+            if not counts and total:
+                self._count_from_chunks()
+            self._start_time, self._end_time = start, end
+        return True
+
+    def _finish_summary(self, notes: list[str]) -> RecoveryReport:
+        if not self._counts and self._chunks:
+            self._count_from_chunks()
+        if self._chunks and not self._start_time and not self._end_time:
+            self._start_time = min(c.start_time for c in self._chunks)
+            self._end_time = max(c.end_time for c in self._chunks)
+        self._chunks.sort(key=lambda c: (c.start_time, c.offset))
+        self._check_encodings()
+        count = self.message_count
+        note = ''.join(f' ({n})' for n in notes)
+        return RecoveryReport(count, False, f'{self.mcap_path.name} was closed cleanly: '
+                              f'{count} messages on {len(self.topics())} topics{note}.')
+
+    def _stream(self, notes: list[str], summary_problem: str) -> RecoveryReport:
+        mm, size = self._mm, self._size
+        self._verify_crc = True
+        pos = 8
+        try:
+            opcode, _, stop = _record_at(mm, pos, size)
+            if opcode != 0x01:
+                raise BagError(f'{self.mcap_path} is not an MCAP file (no header record)')
+            pos = stop
+        except _Damage:
+            return self._finish_stream(notes, pos, 'the file ends inside the MCAP header', False)
+        last: _Chunk | None = None
+        ended = False
+        reason = ''
+        try:
+            while pos < size:
+                opcode, body, stop = _record_at(mm, pos, size)
+                cursor = _Cursor(mm, body, stop)
+                if opcode == 0x07:
+                    if last is None or last.index is None:
+                        pass  # an index of a chunk we could not use
+                    else:
+                        cid = cursor.u16()
+                        nbytes = cursor.u32()
+                        if nbytes % 16 or body + 6 + nbytes > stop:
+                            raise _Damage(pos, 'a message index record is malformed')
+                        last.index[cid] = pos
+                        last.counts[cid] = last.counts.get(cid, 0) + nbytes // 16
+                    pos = stop
+                    continue
+                if last is not None:
+                    self._settle_chunk(last)  # its index group is complete
+                    last = None
+                if opcode == 0x03:
+                    self._add_schema(cursor)
+                elif opcode == 0x04:
+                    self._add_channel(cursor)
+                elif opcode == 0x05:
+                    if stop - body < 22:
+                        raise _Damage(pos, 'a message record is too short')
+                    channel, _, log_time, _ = _MESSAGE_FIELDS.unpack_from(mm, body)
+                    if channel not in self._channels:
+                        raise _Damage(pos, f'a message refers to unknown channel {channel}')
+                    self._loose.append((channel, log_time, pos, stop))
+                elif opcode == 0x06:
+                    last = _Chunk(pos, cursor)
+                    self._check_chunk(last)
+                    self._chunks.append(last)
+                elif opcode in (0x0F, 0x02):
+                    ended = True
+                    pos = stop
+                    break
+                elif opcode in (0x00, 0x01):
+                    raise _Damage(pos, f'a record has the invalid opcode 0x{opcode:02x}')
+                pos = stop
+        except _Damage as damage:
+            pos = damage.offset
+            reason = damage.reason
+        if last is not None:
+            last.index = None  # its index group may be cut: count by scanning
+            try:
+                self._settle_chunk(last)
+            except _Damage as damage:
+                pos, reason = damage.offset, damage.reason
+                ended = False
+        # a chunk that failed to settle (and anything after the damage) is dropped
+        self._chunks = [c for c in self._chunks if c.offset < pos]
+        for channel, _, _, _ in self._loose:
+            self._counts[channel] = self._counts.get(channel, 0) + 1
+        self._chunks.sort(key=lambda c: (c.start_time, c.offset))
+        times = [(c.start_time, c.end_time) for c in self._chunks if any(c.counts.values())]
+        times += [(t, t) for _, t, _, _ in self._loose]
+        if times:
+            self._start_time = min(t[0] for t in times)
+            self._end_time = max(t[1] for t in times)
+        if ended:
+            truncated = self._footer() is None
+            return self._finish_stream(notes, pos if truncated else None,
+                                       summary_problem or 'no summary', True, complete=True)
+        return self._finish_stream(notes, pos, reason or 'the file ends after a record', True)
+
+    def _finish_stream(self, notes: list[str], damage: int | None, reason: str,
+                       have_header: bool, complete: bool = False) -> RecoveryReport:
+        self._check_encodings()
+        count = self.message_count
+        name = self.mcap_path.name
+        note = ''.join(f' ({n})' for n in notes)
+        if complete and damage is None:
+            return RecoveryReport(count, False, f'{name} has no usable summary ({reason}); '
+                                  f'scanning it found all {count} messages{note}.')
+        if complete:
+            return RecoveryReport(count, True, f'{name} was cut after its data section '
+                                  f'({reason}); all {count} messages were recovered{note}.',
+                                  damage)
+        last = (f', the last at log time {self._end_time} ns' if count else '')
+        return RecoveryReport(
+            count, True, f'{name} is truncated (writer killed or file cut): {reason} at byte '
+            f'{damage} of {self._size}; recovered {count} messages from the complete chunks '
+            f'before it{last}{note}.', damage)
+
+    def _add_schema(self, cursor: _Cursor) -> None:
+        sid = cursor.u16()
+        name = cursor.string()
+        encoding = cursor.string()
+        data = cursor.raw(cursor.u32())
+        if sid:
+            self._schemas[sid] = (name, encoding, data)
+
+    def _add_channel(self, cursor: _Cursor) -> None:
+        cid = cursor.u16()
+        sid = cursor.u16()
+        topic = cursor.string()
+        encoding = cursor.string()
+        meta = cursor.string_map()
+        if sid and sid not in self._schemas:
+            raise _Damage(cursor.pos, f'channel {topic!r} refers to unknown schema {sid}')
+        self._channels[cid] = (topic, encoding, sid, meta)
+
+    def _add_chunk_index(self, cursor: _Cursor) -> None:
+        _, _, offset, length, nbytes = _CHUNK_INDEX_HEAD.unpack_from(cursor.data,
+                                                                     cursor._take(36))
+        start = cursor._take(nbytes)
+        if nbytes % 10:
+            raise _Damage(start, 'a chunk index has a malformed offset map')
+        offsets = dict(_CHANNEL_OFFSET.iter_unpack(cursor.data[start:start + nbytes]))
+        if offset + length > self._size:
+            raise _Damage(offset, 'a chunk index points outside the file')
+        opcode, body, end = _record_at(self._mm, offset, offset + length)
+        if opcode != 0x06:
+            raise _Damage(offset, 'a chunk index does not point at a chunk')
+        chunk = _Chunk(offset, _Cursor(self._mm, body, end))
+        chunk.index = offsets if offsets else None
+        for cid, where in offsets.items():
+            if not 0 < where < self._size - 15:
+                raise _Damage(offset, 'a message index offset points outside the file')
+        self._chunks.append(chunk)
+
+    def _statistics(self, cursor: _Cursor) -> tuple[int, dict[int, int], int, int]:
+        total = cursor.u64()
+        cursor.u16()
+        cursor.u32()
+        cursor.u32()
+        cursor.u32()
+        cursor.u32()
+        start, end = cursor.u64(), cursor.u64()
+        stop = cursor.pos + cursor.u32()
+        counts: dict[int, int] = {}
+        while cursor.pos < stop:
+            cid = cursor.u16()
+            counts[cid] = cursor.u64()
+        return total, counts, start, end
+
+    def _check_chunk(self, chunk: _Chunk) -> None:
+        """Decompress and CRC-check a chunk found by streaming (damage stops the scan)."""
+        try:
+            records = self._records(chunk)
+        except BagError as exc:
+            raise _Damage(chunk.offset, str(exc)) from None
+        del records
+
+    def _settle_chunk(self, chunk: _Chunk) -> None:
+        """Fix a streamed chunk's per-channel counts, scanning it when its index is unusable
+        or names channels not yet seen (defined inside the chunk)."""
+        if chunk.index and all(cid in self._channels for cid in chunk.index):
+            for cid, n in chunk.counts.items():
+                self._counts[cid] = self._counts.get(cid, 0) + n
+            return
+        chunk.index = None
+        chunk.counts = {}
+        buf, base = self._records(chunk)
+
+        def other(opcode: int, body: int, stop: int) -> None:
+            if opcode == 0x03:
+                self._add_schema(_Cursor(buf, body, stop))
+            elif opcode == 0x04:
+                self._add_channel(_Cursor(buf, body, stop))
+
+        try:
+            channels, _, _, _ = _scan_messages(buf, base, base + chunk.uncompressed_size, other)
+        except _Damage as damage:
+            raise _Damage(chunk.offset, f'chunk records are malformed ({damage.reason})') from None
+        counts: dict[int, int] = {}
+        for cid in channels:
+            counts[cid] = counts.get(cid, 0) + 1
+        for cid in counts:
+            if cid not in self._channels:
+                raise _Damage(chunk.offset, f'a message refers to unknown channel {cid}')
+        chunk.counts = counts
+        for cid, n in counts.items():
+            self._counts[cid] = self._counts.get(cid, 0) + n
+
+    def _count_from_chunks(self) -> None:
+        self._counts = {}
+        for chunk in self._chunks:
+            self._chunk_tables(chunk, None)  # fills chunk.counts
+            for cid, n in chunk.counts.items():
+                self._counts[cid] = self._counts.get(cid, 0) + n
+
+    def _check_encodings(self) -> None:
+        for topic, encoding, sid, _ in self._channels.values():
+            if encoding != 'cdr':
+                raise BagError(f'{self.mcap_path} is not a ROS 2 bag: topic {topic!r} has '
+                               f'message encoding {encoding!r}, not cdr')
+            if sid and self._schemas[sid][1] not in ('ros2msg', 'ros2idl'):
+                raise BagError(f'{self.mcap_path} is not a ROS 2 bag: the schema of topic '
+                               f'{topic!r} is {self._schemas[sid][1]!r}, not ros2msg')
+
+    # -- reading ------------------------------------------------------------------------------
+
+    def _open_mm(self) -> mmap.mmap:
+        if self._mm is None:
+            raise BagError(f'the bag {self.path} is closed')
+        return self._mm
+
+    def _msgtype(self, schema_id: int) -> str:
+        return self._schemas[schema_id][0] if schema_id in self._schemas else ''
+
+    def _records(self, chunk: _Chunk) -> tuple[Any, int]:
+        """The chunk's uncompressed records as (buffer, start offset in it)."""
+        mm = self._open_mm()
+        start, size = chunk.records_start, chunk.compressed_size
+        if chunk.compression == '':
+            buf: Any = mm
+            base = start
+            if self._verify_crc and chunk.crc and zlib.crc32(mm[start:start + size]) != chunk.crc:
+                raise BagError(f'the chunk at byte {chunk.offset} fails its CRC')
+            return buf, base
+        raw = mm[start:start + size]
+        try:
+            if chunk.compression == 'lz4':
+                import lz4.frame
+                data = lz4.frame.decompress(raw)
+            else:
+                import zstandard
+                data = zstandard.ZstdDecompressor().decompress(
+                    raw, max_output_size=chunk.uncompressed_size)
+        except ImportError as exc:
+            raise BagError(f'reading {chunk.compression} chunks needs {exc.name}') from None
+        except Exception as exc:  # noqa: BLE001 - lz4 and zstandard raise their own types
+            raise BagError(f'the {chunk.compression} chunk at byte {chunk.offset} does not '
+                           f'decompress: {exc}') from None
+        if len(data) != chunk.uncompressed_size:
+            raise BagError(f'the chunk at byte {chunk.offset} decompresses to {len(data)} '
+                           f'bytes, not {chunk.uncompressed_size}')
+        if self._verify_crc and chunk.crc and zlib.crc32(data) != chunk.crc:
+            raise BagError(f'the chunk at byte {chunk.offset} fails its CRC')
+        return data, 0
+
+    def _chunk_tables(self, chunk: _Chunk, wanted: set[int] | None
+                      ) -> dict[int, tuple[Any, NDArray[np.int64], NDArray[np.int64],
+                                           NDArray[np.int64]]]:
+        """Per channel: (buffer, record offsets, record ends, log times) of a chunk's messages,
+        from the message indexes when they check out, else by scanning the records."""
+        buf, base = self._records(chunk)
+        end = base + chunk.uncompressed_size
+        tables = {}
+        if chunk.index is not None:
+            try:
+                mm = self._open_mm()
+                for cid, where in chunk.index.items():
+                    if wanted is not None and cid not in wanted:
+                        continue
+                    cursor = _Cursor(mm, where, self._size)
+                    if cursor.u8() != 0x07:
+                        raise _Damage(where, 'no message index')
+                    cursor.u64()
+                    if cursor.u16() != cid:
+                        raise _Damage(where, 'wrong channel')
+                    nbytes = cursor.u32()
+                    start = cursor._take(nbytes)
+                    if nbytes % 16:
+                        raise _Damage(where, 'bad length')
+                    entries = np.frombuffer(mm, '<u8', nbytes // 8, start).reshape(-1, 2)
+                    rec = entries[:, 1].astype(np.int64) + base
+                    times = entries[:, 0].astype(np.int64)
+                    if rec.size and (rec.min() < base or rec.max() > end - 31):
+                        raise _Damage(where, 'offsets outside the chunk')
+                    if rec.size:
+                        array = self._buf if buf is mm else np.frombuffer(buf, np.uint8)
+                        head = np.lib.stride_tricks.sliding_window_view(array, 31)[rec]
+                    else:
+                        head = np.zeros((0, 31), np.uint8)
+                    lengths = np.ascontiguousarray(head[:, 1:9]).view('<u8')[:, 0]
+                    channel = np.ascontiguousarray(head[:, 9:11]).view('<u2')[:, 0]
+                    if (lengths > _MAX_UNCOMPRESSED).any():
+                        raise _Damage(where, 'index does not match the records')
+                    stops = rec + 9 + lengths.astype(np.int64)
+                    if ((head[:, 0] != 0x05).any() or (channel != cid).any()
+                            or (lengths < 22).any() or (stops > end).any()):
+                        raise _Damage(where, 'index does not match the records')
+                    tables[cid] = (buf, rec, stops, times)
+                    chunk.counts[cid] = rec.shape[0]
+                return tables
+            except _Damage:
+                tables = {}
+        try:
+            channels, times_l, offsets, stops_l = _scan_messages(buf, base, end)
+        except _Damage as damage:
+            raise BagError(f'the chunk at byte {chunk.offset} is corrupt ({damage.reason})'
+                           ) from None
+        ch = np.asarray(channels, np.int64)
+        all_times = np.asarray(times_l, np.uint64).astype(np.int64)
+        all_offsets = np.asarray(offsets, np.int64)
+        all_stops = np.asarray(stops_l, np.int64)
+        chunk.counts = {}
+        for cid in np.unique(ch).tolist():
+            mask = ch == cid
+            chunk.counts[cid] = int(mask.sum())
+            if wanted is None or cid in wanted:
+                tables[cid] = (buf, all_offsets[mask], all_stops[mask], all_times[mask])
+        return tables
+
+    def _select(self, topics: str | Iterable[str] | None) -> set[int]:
+        self._open_mm()
+        if topics is None:
+            return set(self._channels)
+        names = [topics] if isinstance(topics, str) else list(topics)
+        wanted: set[int] = set()
+        available = sorted({t for t, _, _, _ in self._channels.values()})
+        for name in names:
+            match = self._resolve(name, available)
+            wanted |= {cid for cid, c in self._channels.items() if c[0] == match}
+        return wanted
+
+    def _resolve(self, name: str, available: list[str]) -> str:
+        if name in available:
+            return name
+        if not name.startswith('/'):
+            if '/' + name in available:
+                return '/' + name
+            tails = [t for t in available if t.endswith('/' + name)]
+            if len(tails) == 1:
+                return tails[0]
+        shown = ', '.join(available) if available else 'none'
+        raise BagError(f'topic {name!r} is not in {self.path} (topics: {shown})')
+
+    def _merge(self, wanted: set[int], names: dict[int, tuple[str, str]]
+               ) -> Iterator[tuple[str, str, int, bytes]]:
+        sources: list[tuple[int, int, Any]] = []  # start time, file offset, chunk or None
+        for chunk in self._chunks:
+            if chunk.index is None or any(cid in wanted for cid in chunk.index):
+                sources.append((chunk.start_time, chunk.offset, chunk))
+        loose = [m for m in self._loose if m[0] in wanted]
+        if loose:
+            sources.append((min(m[1] for m in loose), loose[0][2], None))
+        sources.sort(key=lambda s: (s[0], s[1]))
+        pending: list[tuple[int, int, int, int, bytes]] = []
+        for i, (start, offset, chunk) in enumerate(sources):
+            while pending and pending[0][0] <= start:
+                t, _, _, cid, data = heapq.heappop(pending)
+                yield names[cid][0], names[cid][1], t, data
+            rows = self._source_rows(chunk, loose, wanted)
+            if not rows:
+                continue
+            nxt = sources[i + 1][0] if i + 1 < len(sources) else None
+            last_time = rows[-1][0]
+            if not pending and (nxt is None or last_time <= nxt):
+                for t, _, _, cid, data in rows:
+                    yield names[cid][0], names[cid][1], t, data
+            else:
+                for row in rows:
+                    heapq.heappush(pending, row)
+        while pending:
+            t, _, _, cid, data = heapq.heappop(pending)
+            yield names[cid][0], names[cid][1], t, data
+
+    def _source_rows(self, chunk: _Chunk | None, loose: list[tuple[int, int, int, int]],
+                     wanted: set[int]) -> list[tuple[int, int, int, int, bytes]]:
+        """Sorted (log time, chunk offset, record offset, channel, data) of one source."""
+        mm = self._open_mm()
+        rows = []
+        if chunk is None:
+            for cid, t, pos, stop in loose:
+                rows.append((t, 0, pos, cid, bytes(mm[pos + 31:stop])))
+        else:
+            for cid, (buf, rec, stops, times) in self._chunk_tables(chunk, wanted).items():
+                for t, pos, stop in zip(times.tolist(), rec.tolist(), stops.tolist()):
+                    rows.append((t, chunk.offset, pos, cid, bytes(buf[pos + 31:stop])))
+        rows.sort(key=lambda r: (r[0], r[1], r[2]))
+        return rows
+
+    def _batches(self, channels: set[int]) -> Iterator[tuple[Any, NDArray[np.int64],
+                                                              NDArray[np.int64],
+                                                              NDArray[np.int64]]]:
+        """(buffer, data offsets, data lengths, log times) of the channels' messages, in
+        batches that share one buffer (the mapped file, or joined decompressed chunks).
+
+        Uncompressed chunks with message indexes are handled with a few NumPy operations for
+        the whole file; other chunks one at a time."""
+        mm = self._open_mm()
+        file_parts: list[tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.int64]]] = []
+        indexed: list[tuple[_Chunk, int, NDArray[np.uint64]]] = []
+        slow: list[_Chunk] = []
+        for chunk in self._chunks:
+            if chunk.index is None:
+                slow.append(chunk)
+                continue
+            if chunk.compression:
+                if any(cid in channels for cid in chunk.index):
+                    slow.append(chunk)
+                continue
+            for cid in channels:
+                where = chunk.index.get(cid)
+                if where is None:
+                    continue
+                entries = self._index_entries(where, cid)
+                if entries is None:
+                    slow.append(chunk)
+                    break
+                indexed.append((chunk, cid, entries))
+        if indexed:
+            good, bad = self._check_indexed(indexed)
+            file_parts.append(good)
+            slow.extend(bad)
+        joined: list[bytes] = []
+        joined_parts: list[tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.int64]]] = []
+        joined_size = 0
+        for chunk in sorted(set(slow), key=lambda c: c.offset):
+            tables = self._chunk_tables(chunk, channels)
+            buf = None
+            for buf, rec, stops, times in tables.values():
+                if buf is mm:
+                    file_parts.append((rec, stops, times))
+                else:
+                    joined_parts.append((rec + joined_size, stops + joined_size, times))
+            if tables and buf is not mm:
+                joined.append(buf)
+                joined_size += len(buf)
+            if joined_size >= _BATCH_BYTES:
+                yield self._batch(b''.join(joined), joined_parts)
+                joined, joined_parts, joined_size = [], [], 0
+        loose = [m for m in self._loose if m[0] in channels]
+        if loose:
+            file_parts.append((np.array([m[2] for m in loose], np.int64),
+                               np.array([m[3] for m in loose], np.int64),
+                               np.array([m[1] for m in loose], np.int64)))
+        if joined_parts:
+            yield self._batch(b''.join(joined), joined_parts)
+        if file_parts:
+            yield self._batch(self._buf, file_parts)
+
+    def _index_entries(self, where: int, cid: int) -> NDArray[np.uint64] | None:
+        """The (log time, offset) pairs of a Message Index record, or None if it is not one."""
+        if where + 15 > self._size:
+            return None
+        opcode, length, channel, nbytes = _INDEX_HEAD.unpack_from(self._mm, where)
+        if (opcode != 0x07 or channel != cid or nbytes % 16 or length < 6 + nbytes
+                or where + 15 + nbytes > self._size):
+            return None
+        return np.frombuffer(self._mm, '<u8', nbytes // 8, where + 15)
+
+    def _check_indexed(self, indexed: list[tuple[_Chunk, int, NDArray[np.uint64]]]
+                       ) -> tuple[tuple[NDArray[np.int64], NDArray[np.int64],
+                                        NDArray[np.int64]], list[_Chunk]]:
+        """Check index entries of uncompressed chunks against the records, all at once.
+
+        Returns the (record offsets, record ends, log times) that check out, and the chunks
+        with an entry that does not (to be scanned instead)."""
+        counts = np.array([e.shape[0] // 2 for _, _, e in indexed], np.int64)
+        entries = np.concatenate([e for _, _, e in indexed]).reshape(-1, 2)
+        base = np.repeat(np.array([c.records_start for c, _, _ in indexed], np.int64), counts)
+        end = base + np.repeat(np.array([c.uncompressed_size for c, _, _ in indexed],
+                                        np.int64), counts)
+        cids = np.repeat(np.array([cid for _, cid, _ in indexed], np.int64), counts)
+        owner = np.repeat(np.arange(len(indexed)), counts)
+        offset = entries[:, 1]
+        ok = offset <= np.uint64(_MAX_UNCOMPRESSED)
+        rec = np.where(ok, offset.astype(np.int64), 0) + base
+        ok &= rec + 31 <= end
+        rec = np.where(ok, rec, base)
+        stops = np.zeros_like(rec)
+        if self._size >= 31:
+            windows = np.lib.stride_tricks.sliding_window_view(self._buf, 11)
+            for lo in range(0, rec.shape[0], 1 << 20):
+                part = slice(lo, lo + (1 << 20))
+                head = windows[np.minimum(rec[part], self._size - 11)]
+                length = np.ascontiguousarray(head[:, 1:9]).view('<u8')[:, 0]
+                channel = np.ascontiguousarray(head[:, 9:11]).view('<u2')[:, 0]
+                length = np.minimum(length, np.uint64(_MAX_UNCOMPRESSED)).astype(np.int64)
+                stops[part] = rec[part] + 9 + length
+                ok[part] &= ((head[:, 0] == 0x05) & (channel == cids[part]) & (length >= 22)
+                             & (stops[part] <= end[part]))
+        else:
+            ok[:] = False
+        bad_owners = np.unique(owner[~ok])
+        bad_chunks = [indexed[i][0] for i in bad_owners.tolist()]
+        if bad_chunks:
+            ok &= ~np.isin(owner, bad_owners)
+        times = entries[:, 0].astype(np.int64)
+        return (rec[ok], stops[ok], times[ok]), bad_chunks
+
+    @staticmethod
+    def _batch(buf: Any, parts: list[tuple[NDArray[np.int64], NDArray[np.int64],
+                                           NDArray[np.int64]]]
+               ) -> tuple[Any, NDArray[np.int64], NDArray[np.int64], NDArray[np.int64]]:
+        rec = np.concatenate([p[0] for p in parts])
+        stops = np.concatenate([p[1] for p in parts])
+        times = np.concatenate([p[2] for p in parts])
+        return buf, rec + 31, stops - rec - 31, times
+
+    def _codec(self, msgtype: str) -> Codec:
+        codec = self._codecs.get(msgtype)
+        if codec is None:
+            schema = next((s for s in self._schemas.values() if s[0] == msgtype), None)
+            if schema is None:
+                raise BagError(f'{self.path} has no schema for {msgtype!r}')
+            if schema[1] != 'ros2msg':
+                raise BagError(f'the schema of {msgtype} is {schema[1]!r}; only ros2msg can be '
+                               'decoded')
+            try:
+                text = schema[2].decode('utf-8')
+            except UnicodeDecodeError:
+                raise BagError(f'the schema of {msgtype} is not UTF-8 text') from None
+            codec = self._codecs[msgtype] = Codec(msgtype, text)
+        return codec
+
+    def _check_joint_state(self, cid: int) -> None:
+        topic, _, sid, _ = self._channels[cid]
+        msgtype = self._msgtype(sid)
+        if msgtype != JOINT_STATE:
+            raise BagError(f'topic {topic!r} has type {msgtype or "unknown"}, not {JOINT_STATE}')
+        name, encoding, data = self._schemas[sid]
+        try:
+            fields = parse_message_definition(name, data.decode('utf-8'))
+        except (BagError, UnicodeDecodeError) as exc:
+            raise BagError(f'the schema of {topic!r} is not a readable JointState: {exc}'
+                           ) from None
+        for key, expected in _JOINT_STATE_FIELDS.items():
+            if fields.get(key) != expected:
+                raise BagError(f'the schema of {topic!r} is not the standard {JOINT_STATE} '
+                               f'(its {key} differs)')
+
+
+def _parse_qos(text: str) -> list[dict[str, Any]]:
+    if not text:
+        return []
+    try:
+        value = yaml.safe_load(text)
+    except yaml.YAMLError:
+        return []
+    return value if isinstance(value, list) else []
+
+
+def _read_metadata(directory: Path, notes: list[str]) -> dict[str, Any] | None:
+    path = directory / 'metadata.yaml'
+    if not path.is_file():
+        return None
+    try:
+        data = yaml.safe_load(path.read_text(encoding='utf-8'))
+        info = data['rosbag2_bagfile_information']
+        if not isinstance(info, dict):
+            raise TypeError('not a mapping')
+    except (OSError, UnicodeDecodeError, yaml.YAMLError, KeyError, TypeError) as exc:
+        notes.append(f'metadata.yaml is unreadable and was ignored: {type(exc).__name__}')
+        return None
+    storage = info.get('storage_identifier')
+    if storage not in (None, 'mcap'):
+        raise BagError(f'{directory} is a {storage!r} bag; only mcap storage can be read')
+    return info
+
+
+def open_bag(path: str | os.PathLike[str]) -> Bag:
+    """Open a bag directory or a ``.mcap`` file for reading.
+
+    Parameters
+    ----------
+    path
+        A rosbag2 directory (``metadata.yaml`` optional: a killed recorder may have left only
+        the MCAP file) or an MCAP file.
+
+    Returns
+    -------
+    Bag
+        Use as a context manager, or call :meth:`Bag.close`.
+
+    Raises
+    ------
+    BagError
+        If the path is missing, is a directory that holds no bag, the file is empty or is not
+        MCAP, or its topics are not ROS 2 (``cdr``/``ros2msg``).  A truncated file is *not* an
+        error: see :attr:`Bag.report`.
+    """
+    target = Path(path)
+    notes: list[str] = []
+    if not target.exists():
+        raise BagError(f'{target} does not exist')
+    if target.name == 'metadata.yaml' and target.is_file():
+        target = target.parent
+    metadata = None
+    if target.is_dir():
+        metadata = _read_metadata(target, notes)
+        files = metadata.get('relative_file_paths') if metadata else None
+        if isinstance(files, list) and files:
+            if len(files) > 1:
+                raise BagError(f'{target} is split into {len(files)} files; only one-file bags '
+                               'are supported')
+            mcap_path = target / str(files[0])
+            if not mcap_path.is_file():
+                raise BagError(f'{target}/metadata.yaml lists {files[0]!r}, which is missing')
+        else:
+            found = sorted(p for p in target.glob('*.mcap') if p.is_file())
+            if not found:
+                raise BagError(f'{target} is not a bag: it holds no metadata.yaml and no '
+                               '.mcap file')
+            if len(found) > 1:
+                raise BagError(f'{target} holds {len(found)} .mcap files and no usable '
+                               'metadata.yaml; open one file directly')
+            mcap_path = found[0]
+    elif target.is_file():
+        mcap_path = target
+    else:
+        raise BagError(f'{target} is neither a file nor a directory')
+    return Bag(target, mcap_path, metadata, notes)

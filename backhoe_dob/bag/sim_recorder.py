@@ -1,0 +1,76 @@
+"""``simulate --bag``: an offline run written with the topics and layout of a ROS run.
+
+The messages carry what the nodes would publish at each step (the same stamps, the same
+values), so ``backhoe-dob analyze`` and any bag tool treat both alike.  Log time is the wall
+clock at the start of the run plus sim time.
+"""
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+from ..core.config import SuiteConfig
+from ..core.simulator import SimulationResult, make_nominal_model, make_reference, simulate
+from ..core.wrench import tip_force_from_torque
+from ..topics import TOPIC_BY_NAME
+from .cdr import encode_joint_state
+from .writer import BagWriter
+
+OFFLINE_TOPICS = ('joint_states', 'effort_command', 'reference_trajectory',
+                  'disturbance_estimate', 'disturbance_true', 'bucket_wrench_estimate',
+                  'bucket_wrench_true', 'clock')
+
+
+def _stamp(ns: int) -> dict:
+    return {'sec': ns // 1_000_000_000, 'nanosec': ns % 1_000_000_000}
+
+
+def _qos(name: str) -> dict:
+    reliability, durability, depth = TOPIC_BY_NAME[name].qos
+    return {'history': 'keep_last', 'depth': depth, 'reliability': reliability,
+            'durability': durability}
+
+
+def reference_message(cfg: SuiteConfig) -> dict:
+    """The trajectory node's JointTrajectory as a dict (header stamp 0: the cycle's start)."""
+    table = make_reference(cfg)
+    return {
+        'header': {'stamp': _stamp(0), 'frame_id': 'base_link'},
+        'joint_names': list(table.joint_names),
+        'points': [{'positions': table.q[i], 'velocities': table.v[i],
+                    'accelerations': table.a[i], 'time_from_start': _stamp(int(t))}
+                   for i, t in enumerate(table.t_ns.tolist())],
+    }
+
+
+def simulate_to_bag(cfg: SuiteConfig, path: str | Path, *, progress=None) -> SimulationResult:
+    """Run :func:`simulate` and record it as a bag in ``path`` (a new directory)."""
+    names = list(cfg.joint_names)
+    model = make_nominal_model(cfg)
+    base = time.time_ns()
+    labels = {'source': 'backhoe-dob simulate', 'preset': cfg.preset, 'mode': 'offline',
+              'engine': cfg.engine, 'use_dob': 'true' if cfg.use_dob else 'false'}
+    with BagWriter(path, custom_data=labels) as bag:
+        for name in OFFLINE_TOPICS:
+            bag.add_topic('/' + name, TOPIC_BY_NAME[name].msgtype, qos=_qos(name))
+        bag.write_message('/reference_trajectory', reference_message(cfg), base)
+
+        def wrench(t: int, force) -> dict:
+            return {'header': {'stamp': _stamp(t), 'frame_id': 'base_link'},
+                    'wrench': {'force': {'x': float(force[0]), 'y': float(force[1]),
+                                         'z': float(force[2])}}}
+
+        def on_step(meas, tau_hat, ref, tau) -> None:
+            t = meas.t_ns
+            log = base + t
+            w = bag.write
+            w('/disturbance_true', encode_joint_state(t, names, effort=meas.tau_dis), log)
+            bag.write_message('/bucket_wrench_true', wrench(t, meas.force), log)
+            bag.write_message('/clock', {'clock': _stamp(t)}, log)
+            w('/joint_states', encode_joint_state(t, names, meas.q, meas.v, meas.tau), log)
+            w('/disturbance_estimate', encode_joint_state(t, names, effort=tau_hat), log)
+            bag.write_message('/bucket_wrench_estimate',
+                              wrench(t, tip_force_from_torque(model, meas.q, tau_hat)), log)
+            w('/effort_command', encode_joint_state(t, names, effort=tau), log)
+
+        return simulate(cfg, progress=progress, on_step=on_step)

@@ -1,0 +1,169 @@
+"""controller_node: computed-torque control (core ComputedTorqueController) + compensation.
+
+Inputs ``joint_states``, ``disturbance_estimate``, ``reference_trajectory``; output
+``effort_command`` (JointState effort, stamp = the state it answers).
+
+Lockstep: the command for the state at t_k waits for the estimate stamped t_k (unless
+``use_dob`` is false), exactly as the offline simulator orders them.  Realtime: each state
+is answered at once with the latest estimate, whose weight fades to zero over
+``estimate_fade_time`` once it is older than ``estimate_timeout`` (and back when estimates
+return).  Without a reference or with a stale state nothing is commanded.  Every input is
+checked; a command is published only if finite, and it is saturated to the limits.
+"""
+from __future__ import annotations
+
+import time
+
+import numpy as np
+from rclpy.node import Node
+from sensor_msgs.msg import JointState
+from trajectory_msgs.msg import JointTrajectory
+
+from ..core.errors import BackhoeError, InputError
+from ..core.simulator import make_controller, make_nominal_model
+from ..core.supervision import CompensationFader, Watchdog
+from .conversions import msg_to_reference
+from .diagnostics import OK, WARN, Diagnostics
+from .params import NodeParameters, check_params_files
+from .ros_util import (COMMAND_QOS, STATE_QOS, TRAJECTORY_QOS, JointStateRejected,
+                       ThrottledLogger, arrays_to_joint_state, joint_state_to_arrays,
+                       run_node, stamp_to_ns)
+from .runtime import create_wall_timer
+
+
+class ControllerNode(Node):
+    """Publishes effort_command."""
+
+    def __init__(self) -> None:
+        super().__init__('controller_node')
+        self.params = NodeParameters(self, 'controller_node', on_change=self.reconfigure)
+        cfg = self.cfg = self.params.config
+        self.names = list(cfg.joint_names)
+        self.model = make_nominal_model(cfg)
+        self.controller = make_controller(cfg, self.model)
+        self.lockstep = cfg.mode == 'lockstep'
+        self.log = ThrottledLogger(self.get_logger())
+        self.diag = Diagnostics(self)
+        self.pub = self.create_publisher(JointState, 'effort_command', COMMAND_QOS)
+        self.create_subscription(JointState, 'joint_states', self.on_state, STATE_QOS)
+        self.create_subscription(JointState, 'disturbance_estimate', self.on_estimate,
+                                 STATE_QOS)
+        self.create_subscription(JointTrajectory, 'reference_trajectory', self.on_reference,
+                                 TRAJECTORY_QOS)
+        self._msg = JointState()
+        self.sampler = None
+        self.ref_start_ns = 0
+        self.state_stamp: int | None = None
+        self.pending: tuple[int, np.ndarray, np.ndarray] | None = None
+        self.est_stamp: int | None = None
+        self.est = np.zeros(len(self.names))
+        self.est_arrival_ns: int | None = None
+        self.fader = CompensationFader(int(cfg.estimate_timeout * 1e9),
+                                       int(cfg.estimate_fade_time * 1e9))
+        self.state_watch = Watchdog(int(cfg.state_timeout * 1e9))
+        self.health = create_wall_timer(self, 0.1, self.check_health)
+
+    def reconfigure(self, cfg) -> None:
+        """New gains, limits or use_dob take effect from the next command."""
+        self.cfg = cfg
+        self.controller = make_controller(cfg, self.model)
+        self.fader.timeout_ns = int(cfg.estimate_timeout * 1e9)
+        self.fader.fade_ns = int(cfg.estimate_fade_time * 1e9)
+        self.state_watch.timeout_ns = int(cfg.state_timeout * 1e9)
+        self.get_logger().info(f'gains now kp {cfg.kp.tolist()} kd {cfg.kd.tolist()} '
+                               f'use_dob {cfg.use_dob}')
+
+    # -- inputs --------------------------------------------------------------------------
+    def on_reference(self, msg: JointTrajectory) -> None:
+        try:
+            table = msg_to_reference(msg, self.names)
+        except BackhoeError as exc:
+            self.diag.count('references_rejected')
+            self.get_logger().error(f'rejected reference_trajectory: {exc}')
+            return
+        self.sampler = table.sampler()
+        self.ref_start_ns = stamp_to_ns(msg.header.stamp)
+        self.diag.count('references_accepted')
+        self.get_logger().info(f'reference received: {len(table.t_ns)} samples, '
+                               f'{table.duration:.2f} s')
+        if self.pending is not None:
+            self.try_command()
+
+    def on_estimate(self, msg: JointState) -> None:
+        try:
+            (est,) = joint_state_to_arrays(msg, self.names, ('effort',), self.est_stamp)
+        except JointStateRejected as exc:
+            self.diag.count('estimates_rejected')
+            self.log.warning('est', 'rejected disturbance_estimate: %s', exc.reason)
+            return
+        self.est, self.est_stamp = est, stamp_to_ns(msg.header.stamp)
+        self.est_arrival_ns = time.monotonic_ns()
+        self.diag.count('estimates_accepted')
+        if self.lockstep and self.pending is not None and self.pending[0] == self.est_stamp:
+            self.try_command()
+
+    def on_state(self, msg: JointState) -> None:
+        try:
+            q, v = joint_state_to_arrays(msg, self.names, ('position', 'velocity'),
+                                         self.state_stamp)
+        except JointStateRejected as exc:
+            self.diag.count('states_rejected')
+            self.log.warning('state', 'rejected joint_states: %s', exc.reason)
+            return
+        self.state_stamp = stamp = stamp_to_ns(msg.header.stamp)
+        self.state_watch.feed(time.monotonic_ns())
+        self.diag.count('states_accepted')
+        self.pending = (stamp, q, v)
+        self.try_command()
+
+    # -- output --------------------------------------------------------------------------
+    def try_command(self) -> None:
+        stamp, q, v = self.pending
+        if self.sampler is None:
+            self.log.warning('noref', 'no reference_trajectory yet: not commanding')
+            return
+        use_dob = self.cfg.use_dob
+        if self.lockstep:
+            if use_dob and self.est_stamp != stamp:
+                return  # the estimate for this state is on its way
+            hat = self.est if use_dob else None
+        else:
+            weight = self.fader.update(time.monotonic_ns(), self.est_arrival_ns)
+            hat = self.est * weight if (use_dob and weight > 0.0) else None
+        ref = self.sampler.evaluate((stamp - self.ref_start_ns) * 1e-9)
+        try:
+            tau = self.controller.update(q, v, ref[0], ref[1], ref[2], hat)
+        except InputError as exc:
+            self.diag.count('commands_withheld')
+            self.log.error('nan', 'no command: %s', exc)
+            return
+        self.pending = None
+        if self.controller.saturated.any():
+            self.diag.count('commands_saturated')
+        arrays_to_joint_state(self.names, stamp, effort=tau, msg=self._msg)
+        self.pub.publish(self._msg)
+        self.diag.stamp_ns = stamp
+        self.diag.count('commands_published')
+
+    def check_health(self) -> None:
+        now = time.monotonic_ns()
+        if self.lockstep:
+            return
+        if self.state_stamp is not None and not self.state_watch.fresh(now):
+            self.diag.set(WARN, 'joint_states stale: not commanding')
+        elif self.cfg.use_dob and self.fader.weight < 1.0:
+            self.diag.set(WARN, f'disturbance_estimate stale: compensation at '
+                                f'{self.fader.weight:.0%}')
+        else:
+            self.diag.set(OK, 'ok')
+        if self.cfg.use_dob and self.est_arrival_ns is not None:
+            self.fader.update(now, self.est_arrival_ns)
+
+
+def main(args: list[str] | None = None) -> None:
+    check_params_files(args)
+    run_node(ControllerNode, args, config_errors=(BackhoeError,))
+
+
+if __name__ == '__main__':
+    main()

@@ -1,0 +1,87 @@
+"""observer_node: the disturbance observer (core DisturbanceObserver) on joint_states.
+
+For every new state it publishes ``disturbance_estimate`` (JointState, effort = tau_dis_hat,
+stamp = the state's) and ``bucket_wrench_estimate`` ((Jᵀ)⁺ tau_dis_hat).  A state with the
+stamp of the previous one (a lockstep keep-alive) gets the same estimate again; an older,
+non-finite, wrongly sized or wrongly named one is rejected and counted on ``diagnostics``.
+"""
+from __future__ import annotations
+
+from geometry_msgs.msg import WrenchStamped
+from rclpy.node import Node
+from sensor_msgs.msg import JointState
+
+from ..core.errors import BackhoeError, InputError
+from ..core.simulator import make_nominal_model, make_observer
+from ..core.wrench import tip_force_from_torque
+from .conversions import fill_wrench
+from .diagnostics import Diagnostics
+from .params import NodeParameters, check_params_files
+from .ros_util import (ESTIMATE_QOS, STATE_QOS, JointStateRejected, ThrottledLogger,
+                       arrays_to_joint_state, joint_state_to_arrays, run_node, stamp_to_ns)
+
+FIELDS = ('position', 'velocity', 'effort')
+
+
+class ObserverNode(Node):
+    """Publishes disturbance_estimate and bucket_wrench_estimate."""
+
+    def __init__(self) -> None:
+        super().__init__('observer_node')
+        self.params = NodeParameters(self, 'observer_node', on_change=self.reconfigure)
+        cfg = self.params.config
+        self.names = list(cfg.joint_names)
+        self.model = make_nominal_model(cfg)
+        self.observer = make_observer(cfg, self.model)
+        self.log = ThrottledLogger(self.get_logger())
+        self.diag = Diagnostics(self)
+        self.pub = self.create_publisher(JointState, 'disturbance_estimate', STATE_QOS)
+        self.pub_wrench = self.create_publisher(WrenchStamped, 'bucket_wrench_estimate',
+                                                ESTIMATE_QOS)
+        self.create_subscription(JointState, 'joint_states', self.on_state, STATE_QOS)
+        self._msg = JointState()
+        self._msg_wrench = WrenchStamped()
+        self.last_stamp: int | None = None
+
+    def reconfigure(self, cfg) -> None:
+        """A new K0 (or form) takes effect at once; the estimate carries on from its value."""
+        hat = self.observer.tau_dis_hat
+        self.observer = make_observer(cfg, self.model)
+        self.observer.reset(hat)
+        self.last_stamp = None
+        self.get_logger().info(f'observer gains now {cfg.k0.tolist()} ({cfg.observer_form})')
+
+    def on_state(self, msg: JointState) -> None:
+        try:
+            q, v, tau = joint_state_to_arrays(msg, self.names, FIELDS, self.last_stamp)
+        except JointStateRejected as exc:
+            self.diag.count('states_rejected')
+            self.log.warning('reject', 'rejected joint_states: %s', exc.reason)
+            return
+        stamp = stamp_to_ns(msg.header.stamp)
+        if stamp != self.last_stamp:
+            try:
+                hat = self.observer.update(stamp, q, v, tau)
+            except InputError as exc:
+                self.diag.count('states_rejected')
+                self.log.warning('reject', 'rejected joint_states: %s', exc)
+                return
+            self.last_stamp = stamp
+        else:
+            hat = self.observer.tau_dis_hat
+            self.diag.count('states_repeated')
+        arrays_to_joint_state(self.names, stamp, effort=hat, msg=self._msg)
+        self.pub.publish(self._msg)
+        force = tip_force_from_torque(self.model, q, hat)
+        self.pub_wrench.publish(fill_wrench(self._msg_wrench, stamp, force))
+        self.diag.stamp_ns = stamp
+        self.diag.count('estimates_published')
+
+
+def main(args: list[str] | None = None) -> None:
+    check_params_files(args)
+    run_node(ObserverNode, args, config_errors=(BackhoeError,))
+
+
+if __name__ == '__main__':
+    main()

@@ -1,0 +1,210 @@
+"""plant_node: the simulated backhoe (core Plant) on joint_states / effort_command.
+
+Lockstep: the plant publishes the state at t_k and steps once the command stamped t_k
+arrives (re-publishing the state every 0.2 s until then, so a late-starting graph still
+starts).  Realtime: it steps on a 1/dt wall timer with the latest command; with no fresh
+command for ``command_timeout`` it goes into hydraulic hold (joints locked) and says so on
+``diagnostics``.  It never steps before the first valid command.
+"""
+from __future__ import annotations
+
+import time
+from collections import deque
+
+import numpy as np
+from geometry_msgs.msg import WrenchStamped
+from rclpy.node import Node
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import JointState
+
+from ..core.errors import BackhoeError
+from ..core.simulator import make_plant
+from ..core.supervision import Watchdog
+from .conversions import fill_wrench
+from .diagnostics import OK, WARN, Diagnostics
+from .params import NodeParameters, check_params_files
+from .ros_util import (CLOCK_QOS, COMMAND_QOS, STATE_QOS, JointStateRejected, ThrottledLogger,
+                       arrays_to_joint_state, joint_state_to_arrays, ns_to_stamp, run_node,
+                       stamp_to_ns)
+from .runtime import create_wall_timer
+
+
+class PlantNode(Node):
+    """Publishes joint_states, disturbance_true, bucket_wrench_true, clock."""
+
+    def __init__(self) -> None:
+        super().__init__('plant_node')
+        self.params = NodeParameters(self, 'plant_node')
+        cfg = self.cfg = self.params.config
+        self.plant = make_plant(cfg)
+        self.names = list(cfg.joint_names)
+        self.limit = self.plant.model.effort_limit
+        self.steps_total = int(round(cfg.run_duration / cfg.dt))
+        self.steps = 0
+        self.done = False
+        self.log = ThrottledLogger(self.get_logger())
+        self.diag = Diagnostics(self)
+        self.diag.values['mode'] = cfg.mode
+        self.diag.values['engine'] = cfg.engine
+        self.pub_state = self.create_publisher(JointState, 'joint_states', STATE_QOS)
+        self.pub_true = self.create_publisher(JointState, 'disturbance_true', STATE_QOS)
+        self.pub_wrench = self.create_publisher(WrenchStamped, 'bucket_wrench_true', STATE_QOS)
+        self.pub_clock = self.create_publisher(Clock, 'clock', CLOCK_QOS)
+        self.create_subscription(JointState, 'effort_command', self.on_command, COMMAND_QOS)
+        self._msg_state = JointState()
+        self._msg_true = JointState()
+        self._msg_wrench = WrenchStamped()
+        self._msg_clock = Clock()
+        self.latest_tau: np.ndarray | None = None
+        self.latest_stamp = -1
+        self.watchdog = Watchdog(int(cfg.command_timeout * 1e9))
+        self.published_at: dict[int, int] = {}
+        self._pub_order: deque[int] = deque()
+        self.latency_ns: deque[int] = deque(maxlen=5000)
+        self.started = False
+        self.ready = cfg.wait_for_subscribers == 0
+        self.ready_since: int | None = None
+        if cfg.mode == 'lockstep':
+            self.kick = create_wall_timer(self, 0.2, self.republish)
+            self.gate = create_wall_timer(self, 0.05, self.check_ready)
+            if self.ready:
+                self.publish_state()
+        else:
+            self.tick_timer = create_wall_timer(self, cfg.dt, self.tick)
+        self.get_logger().info(
+            f'plant ready: {cfg.mode}, {cfg.engine}, dt {cfg.dt * 1e3:g} ms, '
+            f'{self.steps_total} steps')
+
+    # -- output --------------------------------------------------------------------------
+    def publish_state(self) -> None:
+        meas = self.plant.measure()
+        t = meas.t_ns
+        arrays_to_joint_state(self.names, t, effort=meas.tau_dis, msg=self._msg_true)
+        self.pub_true.publish(self._msg_true)
+        self.pub_wrench.publish(fill_wrench(self._msg_wrench, t, meas.force))
+        ns_to_stamp(t, self._msg_clock.clock)
+        self.pub_clock.publish(self._msg_clock)
+        arrays_to_joint_state(self.names, t, position=meas.q, velocity=meas.v, effort=meas.tau,
+                              msg=self._msg_state)
+        now = time.monotonic_ns()
+        self.published_at[t] = now
+        self._pub_order.append(t)
+        if len(self._pub_order) > 256:
+            self.published_at.pop(self._pub_order.popleft(), None)
+        self.pub_state.publish(self._msg_state)
+        self.diag.stamp_ns = t
+        self.diag.count('states_published')
+
+    def check_ready(self) -> None:
+        """Start once ``wait_for_subscribers`` readers of joint_states are matched (and
+        0.3 s more, for their other topics to match as well)."""
+        if self.ready:
+            self.destroy_timer(self.gate)
+            return
+        now = time.monotonic_ns()
+        if self.pub_state.get_subscription_count() < self.cfg.wait_for_subscribers:
+            self.ready_since = None
+            return
+        if self.ready_since is None:
+            self.ready_since = now
+        elif now - self.ready_since > 300_000_000:
+            self.ready = True
+            self.publish_state()
+
+    def republish(self) -> None:
+        """Lockstep keep-alive: send the unanswered state again (a no-op for the others)."""
+        if not self.done and self.ready:
+            self.publish_state()
+
+    # -- input ---------------------------------------------------------------------------
+    def on_command(self, msg: JointState) -> None:
+        now = time.monotonic_ns()
+        try:
+            (tau,) = joint_state_to_arrays(msg, self.names, ('effort',))
+        except JointStateRejected as exc:
+            self.diag.count('commands_rejected')
+            self.log.warning('reject', 'rejected effort_command: %s', exc.reason)
+            return
+        stamp = stamp_to_ns(msg.header.stamp)
+        sent = self.published_at.get(stamp)
+        if sent is not None:
+            self.latency_ns.append(now - sent)
+        over = np.abs(tau) > self.limit
+        if over.any():
+            self.diag.count('commands_saturated')
+            tau = np.clip(tau, -self.limit, self.limit)
+        if self.cfg.mode == 'lockstep':
+            if stamp != self.plant.t_ns or self.done:
+                self.diag.count('commands_stale')
+                return
+            self.diag.count('commands_accepted')
+            self.advance(tau)
+        else:
+            if stamp < self.latest_stamp:
+                self.diag.count('commands_stale')
+                return
+            self.diag.count('commands_accepted')
+            self.latest_tau, self.latest_stamp = tau, stamp
+            self.watchdog.feed(now)
+            self.started = True
+
+    def advance(self, tau: np.ndarray) -> None:
+        self.plant.step(tau)
+        self.steps += 1
+        if self.steps >= self.steps_total:
+            self.finish()
+        else:
+            self.publish_state()
+
+    def tick(self) -> None:
+        """Realtime step: the latest command, or hydraulic hold when it is stale."""
+        if self.done:
+            return
+        if not self.started:
+            if self.ready or self.pub_state.get_subscription_count() >= \
+                    self.cfg.wait_for_subscribers:
+                self.ready = True
+                self.publish_state()  # wait at t = 0 for the first command
+            return
+        now = time.monotonic_ns()
+        if self.watchdog.fresh(now):
+            if self.latest_stamp != self.plant.t_ns:
+                self.diag.count('cycles_late_command')
+            if self.plant.held:
+                self.diag.set(OK, 'commands resumed')
+                self.get_logger().info('fresh commands again: leaving hydraulic hold')
+            self.plant.step(self.latest_tau)
+        else:
+            if not self.plant.held:
+                self.diag.set(WARN, 'hydraulic hold: no fresh effort_command')
+                self.get_logger().warning('no fresh effort_command: hydraulic hold')
+            self.diag.count('cycles_held')
+            self.plant.hold()
+        self.steps += 1
+        if self.steps >= self.steps_total:
+            self.finish()
+        else:
+            self.publish_state()
+
+    def finish(self) -> None:
+        """Stop after the last step; the final state is not published, so a run has one
+        state per command, exactly as the offline simulator records it."""
+        self.done = True
+        if self.latency_ns:
+            lat = np.array(self.latency_ns) * 1e-6
+            self.diag.values['latency_ms_p50'] = f'{np.percentile(lat, 50):.3f}'
+            self.diag.values['latency_ms_p99'] = f'{np.percentile(lat, 99):.3f}'
+        self.diag.set(OK, f'done: {self.steps} steps')
+        self.diag.publish()
+        self.get_logger().info(f'done: {self.steps} steps, t = {self.plant.t_ns * 1e-9:.3f} s')
+        if self.cfg.exit_when_done:
+            self.context.try_shutdown()
+
+
+def main(args: list[str] | None = None) -> None:
+    check_params_files(args)
+    run_node(PlantNode, args, config_errors=(BackhoeError,))
+
+
+if __name__ == '__main__':
+    main()

@@ -1,0 +1,387 @@
+"""Helpers every node shares: time stamps, QoS profiles, JointState conversion, throttled
+logging and the ``main()`` wrapper.
+
+Symbols: ``n`` joints; arrays are ``NDArray[np.float64]`` of shape ``(n,)`` in SI units
+(rad, rad/s, N m), ordered as the ``joint_names`` the caller passes, whatever order the
+message uses.
+"""
+from __future__ import annotations
+
+import array
+import math
+import sys
+import time
+from typing import Callable, Iterable, Sequence
+
+from builtin_interfaces.msg import Time
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+import rclpy
+from rclpy.executors import ExternalShutdownException
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import JointState
+
+from backhoe_dob.nodes.runtime import DEFAULT_TIMER_SLACK_NS, ExecutorKind, spin
+
+__all__ = [
+    'CLOCK_QOS',
+    'COMMAND_QOS',
+    'ESTIMATE_QOS',
+    'JOINT_STATE_FIELDS',
+    'JointStateRejected',
+    'NS_PER_S',
+    'STATE_QOS',
+    'TRAJECTORY_QOS',
+    'ThrottledLogger',
+    'arrays_to_joint_state',
+    'joint_state_to_arrays',
+    'ns_to_stamp',
+    'run_node',
+    'stamp_to_ns',
+]
+
+NS_PER_S = 1_000_000_000
+
+JOINT_STATE_FIELDS = ('position', 'velocity', 'effort')
+
+STATE_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST, depth=10,
+    reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
+"""``joint_states``: reliable, keep last 10, volatile (lockstep must not lose a state)."""
+
+COMMAND_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST, depth=10,
+    reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
+"""``effort_command``: reliable, keep last 10, volatile (the plant waits for each one)."""
+
+TRAJECTORY_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST, depth=1,
+    reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+"""Reference trajectory: reliable, transient local, depth 1, so a late joiner gets the last."""
+
+ESTIMATE_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST, depth=1,
+    reliability=ReliabilityPolicy.BEST_EFFORT, durability=DurabilityPolicy.VOLATILE)
+"""Estimates for haptic/teleop frontends: best effort, keep last 1, volatile.
+
+A best-effort subscription matches reliable and best-effort publishers; a *reliable*
+subscription does not match a best-effort publisher, so in-loop consumers should subscribe to
+a reliably published topic instead.
+"""
+
+CLOCK_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST, depth=1,
+    reliability=ReliabilityPolicy.BEST_EFFORT, durability=DurabilityPolicy.VOLATILE)
+"""``/clock``: best effort, keep last 1, volatile, as rclcpp's ``ClockQoS`` and the time
+source rclpy subscribes with."""
+
+
+def stamp_to_ns(stamp: Time) -> int:
+    """``builtin_interfaces/Time`` to integer nanoseconds."""
+    return stamp.sec * NS_PER_S + stamp.nanosec
+
+
+def ns_to_stamp(ns: int, stamp: Time | None = None) -> Time:
+    """Integer nanoseconds to ``builtin_interfaces/Time``.
+
+    Parameters
+    ----------
+    ns : int
+        Time (ns); negative times keep ``0 <= nanosec < 1e9``.
+    stamp : builtin_interfaces.msg.Time, optional
+        Message to fill in place (no allocation); a new one if omitted.
+    """
+    sec, nanosec = divmod(int(ns), NS_PER_S)
+    if stamp is None:
+        return Time(sec=sec, nanosec=nanosec)
+    stamp.sec = sec
+    stamp.nanosec = nanosec
+    return stamp
+
+
+class JointStateRejected(ValueError):
+    """A JointState the receiver must not use; `reason` says why, in one line."""
+
+    def __init__(self, reason: str) -> None:
+        super().__init__(reason)
+        self.reason = reason
+
+
+def joint_state_to_arrays(
+    msg: JointState,
+    joint_names: Sequence[str],
+    fields: Sequence[str] = ('position', 'velocity'),
+    last_stamp_ns: int | None = None,
+) -> tuple[NDArray[np.float64], ...]:
+    """Read `fields` of a JointState by joint name.
+
+    Parameters
+    ----------
+    msg : sensor_msgs.msg.JointState
+        Received state; the joints may come in any order.
+    joint_names : sequence of str, shape (n,)
+        Joints wanted, in the order of the returned arrays. A list is fastest.
+    fields : sequence of {'position', 'velocity', 'effort'}
+        Fields to read; others may be empty or of any length.
+    last_stamp_ns : int, optional
+        Stamp of the last accepted message (ns); an older ``header.stamp`` is rejected
+        (equal is accepted).
+
+    Returns
+    -------
+    tuple of NDArray[np.float64], each shape (n,)
+        One new array per field, in `fields` order.
+
+    Raises
+    ------
+    JointStateRejected
+        Duplicated, unknown or missing names, a field whose length differs from the names,
+        a stamp older than `last_stamp_ns`, or a non-finite value.
+    """
+    names = msg.name
+    n = len(names)
+    raw = []
+    for field in fields:
+        if field not in JOINT_STATE_FIELDS:
+            raise ValueError(f'unknown JointState field {field!r}')
+        values = getattr(msg, field)
+        if len(values) != n:
+            raise JointStateRejected(f'{field} has {len(values)} values for {n} names')
+        # NaN and inf propagate through a sum; a finite sum proves every value finite
+        if not math.isfinite(sum(values)):
+            bad = [i for i, value in enumerate(values) if not math.isfinite(value)]
+            if bad:
+                raise JointStateRejected(
+                    f'non-finite {field} {values[bad[0]]} for joint {names[bad[0]]!r}')
+        raw.append(values)
+    if last_stamp_ns is not None:
+        stamp_ns = stamp_to_ns(msg.header.stamp)
+        if stamp_ns < last_stamp_ns:
+            raise JointStateRejected(
+                f'stamp {stamp_ns * 1e-9:.9f} s is older than the last one '
+                f'({last_stamp_ns * 1e-9:.9f} s)')
+    if names == joint_names or (not isinstance(joint_names, list) and names == list(joint_names)):
+        return tuple(np.array(values, dtype=np.float64) for values in raw)
+    perm = _permutation(names, joint_names)
+    return tuple(np.asarray(values, dtype=np.float64)[perm] for values in raw)
+
+
+_PERMUTATIONS: dict[tuple[tuple[str, ...], tuple[str, ...]], NDArray[np.intp]] = {}
+
+
+def _permutation(names: Sequence[str], joint_names: Sequence[str]) -> NDArray[np.intp]:
+    """Indices into `names` of each of `joint_names`; cached, as senders rarely reorder."""
+    key = (tuple(names), tuple(joint_names))
+    perm = _PERMUTATIONS.get(key)
+    if perm is not None:
+        return perm
+    index = {name: i for i, name in enumerate(names)}
+    if len(index) != len(names):
+        seen = set()
+        for name in names:
+            if name in seen:
+                raise JointStateRejected(f'duplicated joint name {name!r}')
+            seen.add(name)
+    try:
+        perm = np.array([index[name] for name in joint_names], dtype=np.intp)
+    except KeyError as exc:
+        raise JointStateRejected(f'missing joint {exc.args[0]!r}') from None
+    if len(names) != len(joint_names):
+        unknown = sorted(set(names) - set(joint_names))
+        raise JointStateRejected(f'unknown joint {unknown[0]!r}')
+    if len(_PERMUTATIONS) >= 64:
+        _PERMUTATIONS.clear()
+    _PERMUTATIONS[key] = perm
+    return perm
+
+
+def arrays_to_joint_state(
+    joint_names: Sequence[str],
+    stamp_ns: int,
+    *,
+    position: ArrayLike | None = None,
+    velocity: ArrayLike | None = None,
+    effort: ArrayLike | None = None,
+    frame_id: str = '',
+    msg: JointState | None = None,
+) -> JointState:
+    """Fill a JointState from arrays ordered as `joint_names`.
+
+    Parameters
+    ----------
+    joint_names : sequence of str, shape (n,)
+        Joint names, written to ``msg.name``.
+    stamp_ns : int
+        ``header.stamp`` (ns).
+    position, velocity, effort : array_like, shape (n,), optional
+        Values (rad, rad/s, N m); an omitted field is sent empty.
+    frame_id : str
+        ``header.frame_id``.
+    msg : sensor_msgs.msg.JointState, optional
+        Message to reuse: fields of the right length are overwritten in place, so a node
+        publishing at 1 kHz allocates nothing. rclpy serialises on ``publish``, so reuse
+        right after publishing is safe.
+
+    Returns
+    -------
+    sensor_msgs.msg.JointState
+        `msg`, or a new message.
+
+    Raises
+    ------
+    ValueError
+        A field whose length is not ``len(joint_names)``.
+    """
+    n = len(joint_names)
+    if msg is None:
+        msg = JointState()
+        msg.name = list(joint_names)
+    elif msg.name != joint_names:
+        msg.name = list(joint_names)
+    ns_to_stamp(stamp_ns, msg.header.stamp)
+    if msg.header.frame_id != frame_id:
+        msg.header.frame_id = frame_id
+    for field, values in (('position', position), ('velocity', velocity), ('effort', effort)):
+        current = getattr(msg, field)
+        if values is None:
+            if len(current):
+                setattr(msg, field, array.array('d'))
+            continue
+        values = np.asarray(values, dtype=np.float64)
+        if values.shape != (n,):
+            raise ValueError(f'{field} has shape {values.shape}, expected ({n},)')
+        if len(current) == n:
+            np.frombuffer(current, dtype=np.float64)[:] = values
+        else:
+            setattr(msg, field, array.array('d', values.tobytes()))
+    return msg
+
+
+class ThrottledLogger:
+    """Log each kind of message at most once per period, counting what it held back.
+
+    The text is formatted only when it is emitted, so a suppressed call in a 1 kHz callback
+    costs a dictionary look-up.
+
+    Parameters
+    ----------
+    logger : rclpy logger
+        Usually ``node.get_logger()``.
+    period_sec : float
+        Shortest time between two messages of one key (s).
+    clock : callable
+        Monotonic time source (s).
+
+    Examples
+    --------
+    >>> throttled = ThrottledLogger(node.get_logger(), 1.0)
+    >>> throttled.warning('bad_state', 'rejected joint_states: %s', exc.reason)
+    """
+
+    def __init__(self, logger, period_sec: float = 1.0, *,
+                 clock: Callable[[], float] = time.monotonic) -> None:
+        self._logger = logger
+        self._period = float(period_sec)
+        self._clock = clock
+        self._last: dict[str, float] = {}
+        self._suppressed: dict[str, int] = {}
+
+    def _emit(self, level: str, key: str, fmt: str, args: Iterable) -> bool:
+        now = self._clock()
+        last = self._last.get(key)
+        if last is not None and now - last < self._period:
+            self._suppressed[key] = self._suppressed.get(key, 0) + 1
+            return False
+        self._last[key] = now
+        text = fmt % tuple(args) if args else fmt
+        held = self._suppressed.pop(key, 0)
+        if held:
+            text += f' ({held} more like this in the last {now - last:.1f} s)'
+        getattr(self._logger, level)(text)
+        return True
+
+    def debug(self, key: str, fmt: str, *args) -> bool:
+        """Log at DEBUG unless `key` was logged within the period; ``True`` if emitted."""
+        return self._emit('debug', key, fmt, args)
+
+    def info(self, key: str, fmt: str, *args) -> bool:
+        """Log at INFO unless `key` was logged within the period; ``True`` if emitted."""
+        return self._emit('info', key, fmt, args)
+
+    def warning(self, key: str, fmt: str, *args) -> bool:
+        """Log at WARN unless `key` was logged within the period; ``True`` if emitted."""
+        return self._emit('warning', key, fmt, args)
+
+    def error(self, key: str, fmt: str, *args) -> bool:
+        """Log at ERROR unless `key` was logged within the period; ``True`` if emitted."""
+        return self._emit('error', key, fmt, args)
+
+    def suppressed(self, key: str) -> int:
+        """Messages of `key` held back since it was last emitted."""
+        return self._suppressed.get(key, 0)
+
+
+def run_node(
+    node_cls: Callable[..., rclpy.node.Node],
+    args: list[str] | None = None,
+    *,
+    config_errors: tuple[type[BaseException], ...] = (),
+    executor: ExecutorKind = 'lean',
+    timer_slack_ns: int | None = DEFAULT_TIMER_SLACK_NS,
+    node_kwargs: dict | None = None,
+) -> None:
+    """Body of every node's ``main()``: init, construct, spin, clean up.
+
+    ``rclpy.init(args=args)``; construct ``node_cls(**node_kwargs)``; spin it (see
+    `backhoe_dob.nodes.runtime.spin`) until SIGINT, SIGTERM or ``rclpy.shutdown``; then
+    ``destroy_node()`` and ``rclpy.try_shutdown()``. Ctrl-C and external shutdown end
+    quietly with exit status 0.
+
+    Parameters
+    ----------
+    node_cls : callable
+        Node class (or factory).
+    args : list of str, optional
+        Command line for ``rclpy.init`` (``None``: ``sys.argv``).
+    config_errors : tuple of exception classes
+        Errors that mean "bad configuration" (e.g. ``(ConfigError,)``). One raised by the
+        constructor is printed as one line on stderr, without traceback, and the process
+        exits with status 2.
+    executor : {'lean', 'single'}
+        Executor kind.
+    timer_slack_ns : int or None
+        Timer slack for the spinning thread.
+    node_kwargs : dict, optional
+        Keyword arguments for `node_cls`.
+
+    Raises
+    ------
+    SystemExit
+        With status 2 on a configuration error.
+
+    Examples
+    --------
+    >>> def main(args=None):
+    ...     run_node(ControllerNode, args, config_errors=(ConfigError,))
+    """
+    rclpy.init(args=args)
+    node = None
+    error = None
+    try:
+        try:
+            node = node_cls(**(node_kwargs or {}))
+        except config_errors as exc:
+            error = exc
+        else:
+            spin(node, executor=executor, timer_slack_ns=timer_slack_ns)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    if error is not None:
+        name = getattr(node_cls, '__name__', 'node')
+        text = ' '.join(str(error).split()) or type(error).__name__
+        print(f'{name}: configuration error: {text}', file=sys.stderr, flush=True)
+        raise SystemExit(2)

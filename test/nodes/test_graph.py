@@ -1,0 +1,214 @@
+"""The node graph over real Fast DDS: lockstep equals offline, realtime fails to known states."""
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from rosproc import REPO_ROOT, allocate_domain_id, ros_env  # noqa: E402
+
+pytestmark = pytest.mark.ros
+
+NODES = ('plant_node', 'trajectory_node', 'controller_node', 'observer_node')
+DURATION = 2.5  # s of sim time: approach and the first second in the soil
+
+
+def cli(*args, timeout=120, domain=None):
+    env = ros_env(domain if domain is not None else allocate_domain_id())
+    return subprocess.run([sys.executable, '-m', 'backhoe_dob.cli', *args], env=env,
+                          cwd=REPO_ROOT, capture_output=True, text=True, timeout=timeout)
+
+
+@pytest.fixture(scope='module')
+def lockstep_bag(tmp_path_factory):
+    """One lockstep run of the four node processes, recorded."""
+    bag = tmp_path_factory.mktemp('lockstep') / 'bag'
+    r = cli('run', '--duration', str(DURATION), '--bag', str(bag), '--json')
+    assert r.returncode == 0, r.stderr
+    return bag, json.loads(r.stdout)
+
+
+def test_lockstep_run_equals_the_offline_simulation(lockstep_bag):
+    from backhoe_dob.analysis import load_run
+    from backhoe_dob.core.config import load_config
+    from backhoe_dob.core.simulator import simulate
+
+    bag, summary = lockstep_bag
+    ros = load_run(bag)
+    off = simulate(load_config(overrides={'duration': DURATION}))
+    assert len(ros.t) == len(off.t) == int(DURATION / 0.001)
+    np.testing.assert_array_equal(ros.t, off.t)
+    for name in ('q', 'v', 'q_d', 'tau_dis', 'tau_dis_hat'):
+        np.testing.assert_allclose(getattr(ros, name), getattr(off, name), rtol=1e-9,
+                                   atol=1e-12, err_msg=name)
+    # the soil was reached, so the comparison covers the loaded part of the cycle
+    assert np.max(np.abs(off.tau_dis)) > 10.0
+    assert summary['joints'] == ['boom', 'stick', 'bucket']
+
+
+def test_lockstep_run_tracks_and_the_estimate_converges(lockstep_bag):
+    _, summary = lockstep_bag
+    assert max(summary['position_rms_rad']) < 1e-3
+    peaks = np.array(summary['peak_disturbance_nm'])
+    assert np.all(np.array(summary['disturbance_rms_nm']) < 0.05 * np.maximum(peaks, 1.0))
+
+
+def test_run_twice_gives_bit_identical_results(lockstep_bag, tmp_path):
+    from backhoe_dob.analysis import load_run
+
+    bag, _ = lockstep_bag
+    again = tmp_path / 'again'
+    r = cli('run', '--duration', str(DURATION), '--bag', str(again), '--json')
+    assert r.returncode == 0, r.stderr
+    a, b = load_run(bag), load_run(again)
+    for name in ('q', 'v', 'tau_dis_hat'):
+        np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name)
+
+
+@pytest.mark.parametrize('node', NODES)
+def test_bad_parameter_file_stops_the_node_with_one_clear_line(node, tmp_path):
+    bad = tmp_path / 'bad.yaml'
+    bad.write_text('controller_node:\n  ros__parameters:\n    kp: [1.0, 2.0\n')
+    missing = tmp_path / 'missing.yaml'
+    wrong = tmp_path / 'wrong.yaml'
+    wrong.write_text('/**:\n  ros__parameters:\n    kp: [-5.0, 1.0, 1.0]\n    k0: [1.0, 2.0]\n'
+                     '    urdf_path: /no/such.urdf\n')
+    env = ros_env(allocate_domain_id())
+    for path, expect in ((bad, 'cannot parse'), (missing, 'not found'), (wrong, 'urdf_path')):
+        r = subprocess.run([sys.executable, '-m', f'backhoe_dob.nodes.{node}', '--ros-args',
+                            '--params-file', str(path)], env=env, capture_output=True,
+                           text=True, timeout=60, cwd=REPO_ROOT)
+        assert r.returncode == 2, (path.name, r.stderr)
+        lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
+        assert len(lines) == 1 and expect in lines[0], r.stderr
+        assert 'Traceback' not in r.stderr
+
+
+def test_unknown_preset_and_invalid_gain_stop_the_controller(tmp_path):
+    env = ros_env(allocate_domain_id())
+    for arg, expect in (('preset:=nope', 'unknown preset'), ('kd:=[1.0, 2.0]', 'kd needs'),
+                        ('dt:=-1.0', 'dt')):
+        r = subprocess.run([sys.executable, '-m', 'backhoe_dob.nodes.controller_node',
+                            '--ros-args', '-p', arg], env=env, capture_output=True, text=True,
+                           timeout=60, cwd=REPO_ROOT)
+        assert r.returncode != 0 and expect in r.stderr, (arg, r.stderr)
+        assert 'Traceback' not in r.stderr
+
+
+def test_runtime_gain_change_is_validated_like_the_file(ros_procs, ros_client):
+    ros_procs.start_module('backhoe_dob.nodes.controller_node', '--ros-args',
+                           name='controller')
+    assert ros_client.spin_until(
+        lambda: 'controller_node' in ros_client.node.get_node_names(), timeout=20)
+    bad = ros_client.set_parameters('controller_node', {'kp': [-1.0, 1.0, 1.0]})
+    assert not bad[0].successful and 'kp must be >= 0' in bad[0].reason
+    wrong_len = ros_client.set_parameters('controller_node', {'kd': [1.0, 2.0]})
+    assert not wrong_len[0].successful and 'kd needs' in wrong_len[0].reason
+    good = ros_client.set_parameters('controller_node', {'kp': [400.0, 400.0, 400.0]})
+    assert good[0].successful
+    (value,) = ros_client.get_parameters('controller_node', ['kp'])
+    assert list(value) == [400.0, 400.0, 400.0]
+    read_only = ros_client.set_parameters('controller_node', {'dt': 0.002})
+    assert not read_only[0].successful
+
+
+def test_colcon_build_installs_every_executable_where_ros2_run_looks(tmp_path):
+    colcon = Path(sys.executable).with_name('colcon')
+    if not colcon.exists():
+        pytest.skip('colcon is not installed in this environment')
+    src = tmp_path / 'src'
+    src.mkdir()
+    (src / 'backhoe_dob').symlink_to(REPO_ROOT)
+    r = subprocess.run([str(colcon), 'build', '--base-paths', 'src', '--build-base',
+                        'build', '--install-base', 'install'], cwd=tmp_path,
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
+    lib = tmp_path / 'install' / 'backhoe_dob' / 'lib' / 'backhoe_dob'
+    site = next((tmp_path / 'install' / 'backhoe_dob' / 'lib').glob('python3*/site-packages'))
+    env = ros_env(allocate_domain_id())
+    env['PYTHONPATH'] = str(site)
+    env['AMENT_PREFIX_PATH'] = os.pathsep.join(
+        [str(tmp_path / 'install' / 'backhoe_dob'), env.get('AMENT_PREFIX_PATH', '')])
+    share = tmp_path / 'install' / 'backhoe_dob' / 'share' / 'backhoe_dob'
+    assert (share / 'config' / 'backhoe.urdf').is_file()
+    assert (share / 'config' / 'presets' / 'paper-sim.yaml').is_file()
+    assert (share / 'launch' / 'backhoe_dob.launch.py').is_file()
+    for exe in NODES + ('recorder_node',):
+        path = lib / exe
+        assert path.is_file() and os.access(path, os.X_OK), exe
+        # starting it with an invalid value proves it imports, declares and validates
+        r = subprocess.run([str(path), '--ros-args', '-p', 'preset:=no-such-preset'],
+                           env=env, capture_output=True, text=True, timeout=60,
+                           cwd=tmp_path)
+        assert r.returncode == 2 and 'unknown preset' in r.stderr, (exe, r.stderr)
+
+
+def _diag_values(msg, node):
+    for st in msg.status:
+        if st.name.endswith(node):
+            return st.message, {kv.key: kv.value for kv in st.values}
+    return None
+
+
+def test_realtime_plant_holds_when_the_controller_dies_and_resumes(ros_procs, ros_client):
+    from diagnostic_msgs.msg import DiagnosticArray
+    from sensor_msgs.msg import JointState
+
+    args = ('--ros-args', '-p', 'mode:=realtime', '-p', 'duration:=60.0')
+    procs = {node: ros_procs.start_module(f'backhoe_dob.nodes.{node}', *args, name=node)
+             for node in NODES}
+    diags = []
+    ros_client.node.create_subscription(DiagnosticArray, 'diagnostics', diags.append, 50)
+    states = []
+    ros_client.node.create_subscription(JointState, 'joint_states', states.append, 100)
+
+    def plant_status():
+        for m in reversed(diags):
+            got = _diag_values(m, 'plant_node')
+            if got:
+                return got
+        return None
+
+    assert ros_client.spin_until(lambda: (s := plant_status()) is not None
+                                 and int(s[1].get('commands_accepted', 0)) > 500, 30)
+    procs['controller_node'].stop()
+    assert ros_client.spin_until(lambda: 'hydraulic hold' in plant_status()[0], 10)
+    # held: the joints do not move
+    states.clear()
+    ros_client.spin_for(0.3)
+    q = np.array([m.position for m in states[-100:]])
+    assert len(q) > 50 and np.ptp(q, axis=0).max() < 1e-9
+    ros_procs.start_module('backhoe_dob.nodes.controller_node', *args, name='controller2')
+    assert ros_client.spin_until(lambda: 'resumed' in plant_status()[0], 30)
+
+
+def test_realtime_controller_fades_compensation_when_the_observer_dies(ros_procs, ros_client):
+    from diagnostic_msgs.msg import DiagnosticArray
+    from sensor_msgs.msg import JointState
+
+    args = ('--ros-args', '-p', 'mode:=realtime', '-p', 'duration:=60.0',
+            '-p', 'estimate_fade_time:=0.2')
+    procs = {node: ros_procs.start_module(f'backhoe_dob.nodes.{node}', *args, name=node)
+             for node in NODES}
+    diags, cmds = [], []
+    ros_client.node.create_subscription(DiagnosticArray, 'diagnostics', diags.append, 50)
+    ros_client.node.create_subscription(JointState, 'effort_command', cmds.append, 1000)
+    assert ros_client.spin_until(lambda: len(cmds) > 1000, 30)
+    procs['observer_node'].stop()
+    assert ros_client.spin_until(lambda: any(
+        (d := _diag_values(m, 'controller_node')) and 'stale' in d[0] for m in diags), 10)
+    # commands keep coming (CTC alone), finite and without a jump
+    n = len(cmds)
+    ros_client.spin_for(1.0)
+    tail = np.array([m.effort for m in cmds[n - 200:]])
+    assert len(cmds) - n > 300
+    assert np.all(np.isfinite(tail))
+    assert np.abs(np.diff(tail, axis=0)).max() < 50.0
