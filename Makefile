@@ -1,4 +1,5 @@
 # Two commands do all set-up from a fresh clone: `make demo` and `make test`.
+# Both create .venv and install the pinned requirements on first use (idempotent).
 PYTHON ?= python3
 VENV := .venv
 PY := $(VENV)/bin/python
@@ -7,8 +8,9 @@ export PYTHONPATH := $(CURDIR)
 export AMENT_PREFIX_PATH := $(CURDIR)/$(VENV)
 export ROS_AUTOMATIC_DISCOVERY_RANGE ?= LOCALHOST
 export MPLBACKEND := Agg
+DEMO_BAG := bags/demo-$(shell date +%Y%m%d-%H%M%S)
 
-.PHONY: demo test bench lint clean
+.PHONY: demo test test-all bench lint clean
 
 $(STAMP): requirements.txt requirements-dev.txt
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -16,14 +18,21 @@ $(STAMP): requirements.txt requirements-dev.txt
 	$(PY) -m pip install --quiet -r requirements-dev.txt
 	touch $(STAMP)
 
+# The dig cycle on the four nodes over DDS (lockstep), recorded under bags/, then Table 3
+# and Figs. 6-9 from that bag.
 demo: $(STAMP)
-	$(PY) -m backhoe_dob.cli simulate --preset tuned --plots out/demo
+	$(PY) -m backhoe_dob.cli run --preset tuned --bag $(DEMO_BAG)
+	$(PY) -m backhoe_dob.cli analyze $(DEMO_BAG) --plots out/demo --csv out/demo
 
 test: $(STAMP)
 	$(PY) -m pytest -q
 
+# Also the long soaks (marked slow).
+test-all: $(STAMP)
+	$(PY) -m pytest -q -m 'slow or not slow'
+
 bench: $(STAMP)
-	$(PY) bench/bench_offline.py
+	for b in bench/bench_*.py; do $(PY) $$b || exit 1; done
 
 clean:
 	rm -rf out build install log .pytest_cache
