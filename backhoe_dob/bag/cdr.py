@@ -21,8 +21,9 @@ rows of the buffer with one NumPy gather per block, and only the others are deco
 from __future__ import annotations
 
 import struct
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any, Callable, Mapping, NamedTuple, Sequence
+from typing import Any, NamedTuple
 
 import numpy as np
 from numpy.typing import NDArray
@@ -49,7 +50,7 @@ _NO_VALUES = np.empty(0)
 _NO_VALUES.flags.writeable = False
 
 
-class _Truncated(Exception):
+class _TruncatedError(Exception):
     """Raised inside generated decoders when a length points past the end of the data."""
 
 
@@ -101,7 +102,10 @@ def _str_bytes(value: Any) -> bytes:
         return b'\x00'
     if isinstance(value, (bytes, bytearray)):
         return bytes(value) + b'\x00'
-    return str(value).encode('utf-8') + b'\x00'
+    try:
+        return str(value).encode('utf-8') + b'\x00'
+    except UnicodeEncodeError:
+        raise BagError(f'string {value!r} cannot be encoded as UTF-8') from None
 
 
 def _write_string(out: bytearray, value: Any) -> None:
@@ -140,13 +144,13 @@ def _read_string(data: Any, offset: int) -> tuple[str, int]:
         return '', offset
     end = offset + size
     if end > len(data):
-        raise _Truncated(f'a string of {size} bytes at byte {offset - 4} runs past the end')
+        raise _TruncatedError(f'a string of {size} bytes at byte {offset - 4} runs past the end')
     return str(data[offset:end - 1], 'utf-8'), end
 
 
 def _read_strings(data: Any, offset: int, count: int) -> tuple[list[str], int]:
     if count > len(data) - offset:
-        raise _Truncated(f'{count} strings cannot fit in {len(data) - offset} bytes')
+        raise _TruncatedError(f'{count} strings cannot fit in {len(data) - offset} bytes')
     values = []
     for _ in range(count):
         offset += (4 - offset) % 4
@@ -163,13 +167,14 @@ def _read_array(data: Any, offset: int, count: int, size: int,
         offset += (4 - offset) % size
     end = offset + count * size
     if end > len(data):
-        raise _Truncated(f'an array of {count} x {size} bytes at byte {offset} runs past the end')
+        raise _TruncatedError(f'an array of {count} x {size} bytes at byte {offset} runs past '
+                              'the end')
     return np.frombuffer(data, dtype=dtype, count=count, offset=offset).copy(), end
 
 
 def _check_count(data: Any, offset: int, count: int) -> None:
     if count > len(data) - offset:
-        raise _Truncated(f'{count} elements cannot fit in {len(data) - offset} bytes')
+        raise _TruncatedError(f'{count} elements cannot fit in {len(data) - offset} bytes')
 
 
 # --- code generation --------------------------------------------------------------------------
@@ -180,7 +185,8 @@ class _Namespace:
     def __init__(self) -> None:
         self.values: dict[str, Any] = {
             'BagError': BagError, '_PAD': _PAD, '_U32': _U32, '_get': _get, '_fixed': _fixed,
-            '_get_num': _get_num, '_get_byte': _get_byte, '_get_struct': _get_struct, '_get_seq': _get_seq,
+            '_get_num': _get_num, '_get_byte': _get_byte, '_get_struct': _get_struct,
+            '_get_seq': _get_seq,
             '_str_bytes': _str_bytes, '_write_string': _write_string, '_seq_bytes': _seq_bytes,
             '_check_len': _check_len, '_read_string': _read_string, '_read_strings': _read_strings,
             '_read_array': _read_array, '_check_count': _check_count,
@@ -312,7 +318,7 @@ class Codec:
         self.fields = parse_message_definition(msgtype, text)
         self._root = short_msgtype(msgtype)
         self._ns = _Namespace()
-        self._ns.values['_Trunc'] = _Truncated
+        self._ns.values['_Trunc'] = _TruncatedError
         self._enc_names: dict[str, str] = {}
         self._dec_names: dict[str, str] = {}
         enc = _Encoder(self._ns, 1, 8)
@@ -321,7 +327,8 @@ class Codec:
         dec = _Decoder(self._ns, 1, 8)
         value = self._decode_fields(dec, self._root)
         dec.flush()
-        self._ns.sources.append('def _encode_root(m, out):\n' + '\n'.join(enc.lines + ['    pass']))
+        self._ns.sources.append('def _encode_root(m, out):\n'
+                                + '\n'.join(enc.lines + ['    pass']))
         self._ns.sources.append('def _decode_root(b, o):\n'
                                 + '\n'.join(dec.lines + [f'    return {value}, o']))
         self.source = '\n\n'.join(self._ns.sources)
@@ -360,7 +367,7 @@ class Codec:
         check_header(data)
         try:
             value, _ = self._decode_root(data, 4)
-        except (struct.error, _Truncated, ValueError, UnicodeDecodeError) as exc:
+        except (struct.error, _TruncatedError, ValueError, UnicodeDecodeError) as exc:
             raise BagError(f'cannot decode {self.msgtype} from {len(data)} bytes: {exc}') from None
         return value
 
@@ -380,7 +387,8 @@ class Codec:
             block = _Encoder(self._ns, 1, 1)
             self._encode_fields(block, typename, 'm')
             block.flush()
-            self._ns.sources.append(f'def {name}(m, out):\n' + '\n'.join(block.lines + ['    pass']))
+            self._ns.sources.append(f'def {name}(m, out):\n'
+                                    + '\n'.join(block.lines + ['    pass']))
         return self._enc_names[typename]
 
     def _dec_function(self, typename: str) -> str:
@@ -564,7 +572,7 @@ def _joint_state_layout(data: bytes | memoryview) -> _Layout:
         sec, nanosec, length = _STAMP_LEN.unpack_from(data, 4)
         offset = 16 + length
         if offset > size:
-            raise _Truncated('header.frame_id')
+            raise _TruncatedError('header.frame_id')
         spans.append((12, offset))
         frame_id = str(data[16:offset - 1], 'utf-8') if length else ''
         offset += (4 - offset) % 4
@@ -572,14 +580,14 @@ def _joint_state_layout(data: bytes | memoryview) -> _Layout:
         spans.append((offset, offset + 4))
         offset += 4
         if n_names > size - offset:
-            raise _Truncated(f'{n_names} names')
+            raise _TruncatedError(f'{n_names} names')
         names = []
         for _ in range(n_names):
             offset += (4 - offset) % 4
             (length,) = _U32.unpack_from(data, offset)
             stop = offset + 4 + length
             if stop > size:
-                raise _Truncated('a joint name')
+                raise _TruncatedError('a joint name')
             spans.append((offset, stop))
             names.append(str(data[offset + 4:stop - 1], 'utf-8') if length else '')
             offset = stop
@@ -592,14 +600,14 @@ def _joint_state_layout(data: bytes | memoryview) -> _Layout:
             if count:
                 offset += (4 - offset) % 8
                 if offset + 8 * count > size:
-                    raise _Truncated(f'an array of {count} values')
+                    raise _TruncatedError(f'an array of {count} values')
                 arrays.append(np.frombuffer(data, '<f8', count, offset).copy())
             else:
                 arrays.append(_NO_VALUES)
             counts.append(count)
             starts.append(offset)
             offset += 8 * count
-    except (struct.error, _Truncated) as exc:
+    except (struct.error, _TruncatedError) as exc:
         raise BagError(f'JointState CDR of {size} bytes ends early ({exc})') from None
     except UnicodeDecodeError as exc:
         raise BagError(f'JointState CDR holds a name that is not UTF-8: {exc}') from None

@@ -16,10 +16,11 @@ import mmap
 import os
 import struct
 import zlib
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from types import TracebackType
-from typing import Any, Iterable, Iterator
+from typing import Any
 
 import numpy as np
 import yaml
@@ -103,7 +104,7 @@ class RecoveryReport:
     damage_offset: int | None = None
 
 
-class _Damage(Exception):
+class _DamageError(Exception):
     def __init__(self, offset: int, reason: str) -> None:
         super().__init__(reason)
         self.offset = offset
@@ -121,7 +122,7 @@ class _Cursor:
     def _take(self, n: int) -> int:
         start = self.pos
         if n < 0 or start + n > self.end:
-            raise _Damage(start, 'a field runs past the end of its record')
+            raise _DamageError(start, 'a field runs past the end of its record')
         self.pos = start + n
         return start
 
@@ -145,12 +146,12 @@ class _Cursor:
         try:
             return self.raw(self.u32()).decode('utf-8')
         except UnicodeDecodeError:
-            raise _Damage(self.pos, 'a string is not UTF-8') from None
+            raise _DamageError(self.pos, 'a string is not UTF-8') from None
 
     def string_map(self) -> dict[str, str]:
         stop = self.pos + self.u32()
         if stop > self.end:
-            raise _Damage(self.pos, 'a map runs past the end of its record')
+            raise _DamageError(self.pos, 'a map runs past the end of its record')
         result = {}
         while self.pos < stop:
             key = self.string()
@@ -162,7 +163,7 @@ class _Chunk:
     """Where one chunk's records are, and how its messages are indexed."""
 
     __slots__ = ('offset', 'records_start', 'compressed_size', 'uncompressed_size',
-                 'compression', 'crc', 'start_time', 'end_time', 'index', 'counts')
+                 'compression', 'crc', 'start_time', 'end_time', 'index', 'counts', 'verified')
 
     def __init__(self, offset: int, cursor: _Cursor) -> None:
         self.offset = offset
@@ -173,22 +174,23 @@ class _Chunk:
         self.compressed_size = cursor.u64()
         self.records_start = cursor._take(self.compressed_size)
         if self.compression not in ('', 'lz4', 'zstd'):
-            raise _Damage(offset, f'chunk compression {self.compression!r} is not supported')
+            raise _DamageError(offset, f'chunk compression {self.compression!r} is not supported')
         if self.compression == '' and self.uncompressed_size != self.compressed_size:
-            raise _Damage(offset, 'an uncompressed chunk has two sizes')
+            raise _DamageError(offset, 'an uncompressed chunk has two sizes')
         if self.uncompressed_size > _MAX_UNCOMPRESSED:
-            raise _Damage(offset, 'a chunk claims more than 4 GiB of records')
+            raise _DamageError(offset, 'a chunk claims more than 4 GiB of records')
         # channel id -> file offset of its Message Index record (None: not usable)
         self.index: dict[int, int] | None = {}
         self.counts: dict[int, int] = {}
+        self.verified = False
 
 
 def _record_at(data: Any, pos: int, end: int) -> tuple[int, int, int]:
     if pos + 9 > end:
-        raise _Damage(pos, 'the file ends inside a record header')
+        raise _DamageError(pos, 'the file ends inside a record header')
     opcode, length = _RECORD_HEAD.unpack_from(data, pos)
     if length > end - pos - 9:
-        raise _Damage(pos, 'the file ends inside a record')
+        raise _DamageError(pos, 'the file ends inside a record')
     return opcode, pos + 9, pos + 9 + length
 
 
@@ -201,7 +203,7 @@ def _scan_messages(data: Any, start: int, end: int,
         opcode, body, stop = _record_at(data, pos, end)
         if opcode == 0x05:
             if stop - body < 22:
-                raise _Damage(pos, 'a message record is too short')
+                raise _DamageError(pos, 'a message record is too short')
             channel, _, log_time, _ = _MESSAGE_FIELDS.unpack_from(data, body)
             channels.append(channel)
             times.append(log_time)
@@ -241,7 +243,6 @@ class Bag:
         self._codecs: dict[str, Codec] = {}
         self._start_time = 0
         self._end_time = 0
-        self._verify_crc = False
         self._mm: mmap.mmap | None = None
         self._buf: NDArray[np.uint8] | None = None
         try:
@@ -397,13 +398,13 @@ class Bag:
             raise BagError(f'{self.mcap_path} is not an MCAP file (it does not start with the '
                            'MCAP magic bytes)')
         if size < 8:
-            return self._finish_stream(notes, size, 'the file ends inside the MCAP magic', False)
+            return self._finish_stream(notes, size, 'the file ends inside the MCAP magic')
         summary_problem = ''
         try:
             if self._read_summary():
                 return self._finish_summary(notes)
-            summary_problem = 'it has no summary'
-        except _Damage as damage:
+            summary_problem = 'no summary section'
+        except _DamageError as damage:
             summary_problem = damage.reason
         self._schemas.clear()
         self._channels.clear()
@@ -425,17 +426,17 @@ class Bag:
     def _read_summary(self) -> bool:
         footer = self._footer()
         if footer is None:
-            raise _Damage(self._size, 'the file does not end with an MCAP footer')
+            raise _DamageError(self._size, 'the file does not end with an MCAP footer')
         footer_pos, summary_start, offsets_start, crc = footer
         if summary_start == 0:
             return False
         if not 8 < summary_start <= footer_pos:
-            raise _Damage(footer_pos, 'the footer points outside the file')
+            raise _DamageError(footer_pos, 'the footer points outside the file')
         summary_end = offsets_start if offsets_start else footer_pos
         if not summary_start <= summary_end <= footer_pos:
-            raise _Damage(footer_pos, 'the footer points outside the file')
+            raise _DamageError(footer_pos, 'the footer points outside the file')
         if crc and zlib.crc32(self._mm[summary_start:footer_pos + 25]) != crc:
-            raise _Damage(summary_start, 'the summary fails its CRC')
+            raise _DamageError(summary_start, 'the summary fails its CRC')
         statistics = None
         pos = summary_start
         chunk_count = 0
@@ -455,7 +456,7 @@ class Bag:
         for chunk in self._chunks:
             for cid in (chunk.index or {}):
                 if cid not in self._channels:
-                    raise _Damage(chunk.offset, f'a chunk index names unknown channel {cid}')
+                    raise _DamageError(chunk.offset, f'a chunk index names unknown channel {cid}')
         if statistics is None:
             if chunk_count == 0:
                 return False
@@ -486,15 +487,14 @@ class Bag:
 
     def _stream(self, notes: list[str], summary_problem: str) -> RecoveryReport:
         mm, size = self._mm, self._size
-        self._verify_crc = True
         pos = 8
         try:
             opcode, _, stop = _record_at(mm, pos, size)
             if opcode != 0x01:
                 raise BagError(f'{self.mcap_path} is not an MCAP file (no header record)')
             pos = stop
-        except _Damage:
-            return self._finish_stream(notes, pos, 'the file ends inside the MCAP header', False)
+        except _DamageError:
+            return self._finish_stream(notes, pos, 'the file ends inside the MCAP header')
         last: _Chunk | None = None
         ended = False
         reason = ''
@@ -509,7 +509,7 @@ class Bag:
                         cid = cursor.u16()
                         nbytes = cursor.u32()
                         if nbytes % 16 or body + 6 + nbytes > stop:
-                            raise _Damage(pos, 'a message index record is malformed')
+                            raise _DamageError(pos, 'a message index record is malformed')
                         last.index[cid] = pos
                         last.counts[cid] = last.counts.get(cid, 0) + nbytes // 16
                     pos = stop
@@ -523,34 +523,36 @@ class Bag:
                     self._add_channel(cursor)
                 elif opcode == 0x05:
                     if stop - body < 22:
-                        raise _Damage(pos, 'a message record is too short')
+                        raise _DamageError(pos, 'a message record is too short')
                     channel, _, log_time, _ = _MESSAGE_FIELDS.unpack_from(mm, body)
                     if channel not in self._channels:
-                        raise _Damage(pos, f'a message refers to unknown channel {channel}')
+                        raise _DamageError(pos, f'a message refers to unknown channel {channel}')
                     self._loose.append((channel, log_time, pos, stop))
                 elif opcode == 0x06:
-                    last = _Chunk(pos, cursor)
-                    self._check_chunk(last)
-                    self._chunks.append(last)
+                    chunk = _Chunk(pos, cursor)
+                    self._check_chunk(chunk)
+                    self._chunks.append(chunk)
+                    last = chunk
                 elif opcode in (0x0F, 0x02):
                     ended = True
                     pos = stop
                     break
                 elif opcode in (0x00, 0x01):
-                    raise _Damage(pos, f'a record has the invalid opcode 0x{opcode:02x}')
+                    raise _DamageError(pos, f'a record has the invalid opcode 0x{opcode:02x}')
                 pos = stop
-        except _Damage as damage:
+        except _DamageError as damage:
             pos = damage.offset
             reason = damage.reason
         if last is not None:
             last.index = None  # its index group may be cut: count by scanning
             try:
                 self._settle_chunk(last)
-            except _Damage as damage:
+            except _DamageError as damage:
                 pos, reason = damage.offset, damage.reason
                 ended = False
         # a chunk that failed to settle (and anything after the damage) is dropped
         self._chunks = [c for c in self._chunks if c.offset < pos]
+        self._loose = [m for m in self._loose if m[2] < pos]
         for channel, _, _, _ in self._loose:
             self._counts[channel] = self._counts.get(channel, 0) + 1
         self._chunks.sort(key=lambda c: (c.start_time, c.offset))
@@ -562,11 +564,11 @@ class Bag:
         if ended:
             truncated = self._footer() is None
             return self._finish_stream(notes, pos if truncated else None,
-                                       summary_problem or 'no summary', True, complete=True)
-        return self._finish_stream(notes, pos, reason or 'the file ends after a record', True)
+                                       summary_problem or 'no summary section', complete=True)
+        return self._finish_stream(notes, pos, reason or 'the file ends after a complete record')
 
     def _finish_stream(self, notes: list[str], damage: int | None, reason: str,
-                       have_header: bool, complete: bool = False) -> RecoveryReport:
+                       complete: bool = False) -> RecoveryReport:
         self._check_encodings()
         count = self.message_count
         name = self.mcap_path.name
@@ -599,7 +601,7 @@ class Bag:
         encoding = cursor.string()
         meta = cursor.string_map()
         if sid and sid not in self._schemas:
-            raise _Damage(cursor.pos, f'channel {topic!r} refers to unknown schema {sid}')
+            raise _DamageError(cursor.pos, f'channel {topic!r} refers to unknown schema {sid}')
         self._channels[cid] = (topic, encoding, sid, meta)
 
     def _add_chunk_index(self, cursor: _Cursor) -> None:
@@ -607,18 +609,18 @@ class Bag:
                                                                      cursor._take(36))
         start = cursor._take(nbytes)
         if nbytes % 10:
-            raise _Damage(start, 'a chunk index has a malformed offset map')
+            raise _DamageError(start, 'a chunk index has a malformed offset map')
         offsets = dict(_CHANNEL_OFFSET.iter_unpack(cursor.data[start:start + nbytes]))
         if offset + length > self._size:
-            raise _Damage(offset, 'a chunk index points outside the file')
+            raise _DamageError(offset, 'a chunk index points outside the file')
         opcode, body, end = _record_at(self._mm, offset, offset + length)
         if opcode != 0x06:
-            raise _Damage(offset, 'a chunk index does not point at a chunk')
+            raise _DamageError(offset, 'a chunk index does not point at a chunk')
         chunk = _Chunk(offset, _Cursor(self._mm, body, end))
         chunk.index = offsets if offsets else None
-        for cid, where in offsets.items():
+        for where in offsets.values():
             if not 0 < where < self._size - 15:
-                raise _Damage(offset, 'a message index offset points outside the file')
+                raise _DamageError(offset, 'a message index offset points outside the file')
         self._chunks.append(chunk)
 
     def _statistics(self, cursor: _Cursor) -> tuple[int, dict[int, int], int, int]:
@@ -641,19 +643,23 @@ class Bag:
         try:
             records = self._records(chunk)
         except BagError as exc:
-            raise _Damage(chunk.offset, str(exc)) from None
+            raise _DamageError(chunk.offset, str(exc)) from None
         del records
 
     def _settle_chunk(self, chunk: _Chunk) -> None:
         """Fix a streamed chunk's per-channel counts, scanning it when its index is unusable
-        or names channels not yet seen (defined inside the chunk)."""
+        or names channels not yet seen (defined inside the chunk).
+        """
         if chunk.index and all(cid in self._channels for cid in chunk.index):
             for cid, n in chunk.counts.items():
                 self._counts[cid] = self._counts.get(cid, 0) + n
             return
         chunk.index = None
         chunk.counts = {}
-        buf, base = self._records(chunk)
+        try:
+            buf, base = self._records(chunk)
+        except BagError as exc:
+            raise _DamageError(chunk.offset, str(exc)) from None
 
         def other(opcode: int, body: int, stop: int) -> None:
             if opcode == 0x03:
@@ -663,14 +669,15 @@ class Bag:
 
         try:
             channels, _, _, _ = _scan_messages(buf, base, base + chunk.uncompressed_size, other)
-        except _Damage as damage:
-            raise _Damage(chunk.offset, f'chunk records are malformed ({damage.reason})') from None
+        except _DamageError as damage:
+            raise _DamageError(chunk.offset,
+                               f'chunk records are malformed ({damage.reason})') from None
         counts: dict[int, int] = {}
         for cid in channels:
             counts[cid] = counts.get(cid, 0) + 1
         for cid in counts:
             if cid not in self._channels:
-                raise _Damage(chunk.offset, f'a message refers to unknown channel {cid}')
+                raise _DamageError(chunk.offset, f'a message refers to unknown channel {cid}')
         chunk.counts = counts
         for cid, n in counts.items():
             self._counts[cid] = self._counts.get(cid, 0) + n
@@ -706,11 +713,8 @@ class Bag:
         mm = self._open_mm()
         start, size = chunk.records_start, chunk.compressed_size
         if chunk.compression == '':
-            buf: Any = mm
-            base = start
-            if self._verify_crc and chunk.crc and zlib.crc32(mm[start:start + size]) != chunk.crc:
-                raise BagError(f'the chunk at byte {chunk.offset} fails its CRC')
-            return buf, base
+            self._verify(chunk, None)
+            return mm, start
         raw = mm[start:start + size]
         try:
             if chunk.compression == 'lz4':
@@ -728,15 +732,30 @@ class Bag:
         if len(data) != chunk.uncompressed_size:
             raise BagError(f'the chunk at byte {chunk.offset} decompresses to {len(data)} '
                            f'bytes, not {chunk.uncompressed_size}')
-        if self._verify_crc and chunk.crc and zlib.crc32(data) != chunk.crc:
-            raise BagError(f'the chunk at byte {chunk.offset} fails its CRC')
+        self._verify(chunk, data)
         return data, 0
+
+    def _verify(self, chunk: _Chunk, data: bytes | None) -> None:
+        """Check the chunk's CRC (of ``data``, or of its bytes in the file) once."""
+        if chunk.verified or not chunk.crc:
+            return
+        if data is None:
+            with memoryview(self._open_mm()) as view:
+                crc = zlib.crc32(view[chunk.records_start:chunk.records_start
+                                      + chunk.compressed_size])
+        else:
+            crc = zlib.crc32(data)
+        if crc != chunk.crc:
+            raise BagError(f'the chunk at byte {chunk.offset} fails its CRC (the file is '
+                           'corrupt)')
+        chunk.verified = True
 
     def _chunk_tables(self, chunk: _Chunk, wanted: set[int] | None
                       ) -> dict[int, tuple[Any, NDArray[np.int64], NDArray[np.int64],
                                            NDArray[np.int64]]]:
         """Per channel: (buffer, record offsets, record ends, log times) of a chunk's messages,
-        from the message indexes when they check out, else by scanning the records."""
+        from the message indexes when they check out, else by scanning the records.
+        """
         buf, base = self._records(chunk)
         end = base + chunk.uncompressed_size
         tables = {}
@@ -748,19 +767,19 @@ class Bag:
                         continue
                     cursor = _Cursor(mm, where, self._size)
                     if cursor.u8() != 0x07:
-                        raise _Damage(where, 'no message index')
+                        raise _DamageError(where, 'no message index')
                     cursor.u64()
                     if cursor.u16() != cid:
-                        raise _Damage(where, 'wrong channel')
+                        raise _DamageError(where, 'wrong channel')
                     nbytes = cursor.u32()
                     start = cursor._take(nbytes)
                     if nbytes % 16:
-                        raise _Damage(where, 'bad length')
+                        raise _DamageError(where, 'bad length')
                     entries = np.frombuffer(mm, '<u8', nbytes // 8, start).reshape(-1, 2)
                     rec = entries[:, 1].astype(np.int64) + base
                     times = entries[:, 0].astype(np.int64)
                     if rec.size and (rec.min() < base or rec.max() > end - 31):
-                        raise _Damage(where, 'offsets outside the chunk')
+                        raise _DamageError(where, 'offsets outside the chunk')
                     if rec.size:
                         array = self._buf if buf is mm else np.frombuffer(buf, np.uint8)
                         head = np.lib.stride_tricks.sliding_window_view(array, 31)[rec]
@@ -769,19 +788,19 @@ class Bag:
                     lengths = np.ascontiguousarray(head[:, 1:9]).view('<u8')[:, 0]
                     channel = np.ascontiguousarray(head[:, 9:11]).view('<u2')[:, 0]
                     if (lengths > _MAX_UNCOMPRESSED).any():
-                        raise _Damage(where, 'index does not match the records')
+                        raise _DamageError(where, 'index does not match the records')
                     stops = rec + 9 + lengths.astype(np.int64)
                     if ((head[:, 0] != 0x05).any() or (channel != cid).any()
                             or (lengths < 22).any() or (stops > end).any()):
-                        raise _Damage(where, 'index does not match the records')
+                        raise _DamageError(where, 'index does not match the records')
                     tables[cid] = (buf, rec, stops, times)
                     chunk.counts[cid] = rec.shape[0]
                 return tables
-            except _Damage:
+            except _DamageError:
                 tables = {}
         try:
             channels, times_l, offsets, stops_l = _scan_messages(buf, base, end)
-        except _Damage as damage:
+        except _DamageError as damage:
             raise BagError(f'the chunk at byte {chunk.offset} is corrupt ({damage.reason})'
                            ) from None
         ch = np.asarray(channels, np.int64)
@@ -831,7 +850,7 @@ class Bag:
             sources.append((min(m[1] for m in loose), loose[0][2], None))
         sources.sort(key=lambda s: (s[0], s[1]))
         pending: list[tuple[int, int, int, int, bytes]] = []
-        for i, (start, offset, chunk) in enumerate(sources):
+        for i, (start, _, chunk) in enumerate(sources):
             while pending and pending[0][0] <= start:
                 t, _, _, cid, data = heapq.heappop(pending)
                 yield names[cid][0], names[cid][1], t, data
@@ -860,7 +879,8 @@ class Bag:
                 rows.append((t, 0, pos, cid, bytes(mm[pos + 31:stop])))
         else:
             for cid, (buf, rec, stops, times) in self._chunk_tables(chunk, wanted).items():
-                for t, pos, stop in zip(times.tolist(), rec.tolist(), stops.tolist()):
+                for t, pos, stop in zip(times.tolist(), rec.tolist(), stops.tolist(),
+                                        strict=True):
                     rows.append((t, chunk.offset, pos, cid, bytes(buf[pos + 31:stop])))
         rows.sort(key=lambda r: (r[0], r[1], r[2]))
         return rows
@@ -872,7 +892,8 @@ class Bag:
         batches that share one buffer (the mapped file, or joined decompressed chunks).
 
         Uncompressed chunks with message indexes are handled with a few NumPy operations for
-        the whole file; other chunks one at a time."""
+        the whole file; other chunks one at a time.
+        """
         mm = self._open_mm()
         file_parts: list[tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.int64]]] = []
         indexed: list[tuple[_Chunk, int, NDArray[np.uint64]]] = []
@@ -885,6 +906,8 @@ class Bag:
                 if any(cid in channels for cid in chunk.index):
                     slow.append(chunk)
                 continue
+            if any(cid in channels for cid in chunk.index):
+                self._verify(chunk, None)
             for cid in channels:
                 where = chunk.index.get(cid)
                 if where is None:
@@ -941,7 +964,8 @@ class Bag:
         """Check index entries of uncompressed chunks against the records, all at once.
 
         Returns the (record offsets, record ends, log times) that check out, and the chunks
-        with an entry that does not (to be scanned instead)."""
+        with an entry that does not (to be scanned instead).
+        """
         counts = np.array([e.shape[0] // 2 for _, _, e in indexed], np.int64)
         entries = np.concatenate([e for _, _, e in indexed]).reshape(-1, 2)
         base = np.repeat(np.array([c.records_start for c, _, _ in indexed], np.int64), counts)

@@ -90,7 +90,8 @@ def short_msgtype(msgtype: str) -> str:
 
 def interface_prefixes() -> list[Path]:
     """Install prefixes searched for ``share/<pkg>/msg/*.msg``: ``AMENT_PREFIX_PATH``, then
-    ``sys.prefix`` (where the ROS 2 wheels of the venv put them)."""
+    ``sys.prefix`` (where the ROS 2 wheels of the venv put them).
+    """
     prefixes = [Path(p) for p in os.environ.get('AMENT_PREFIX_PATH', '').split(os.pathsep) if p]
     prefixes.append(Path(sys.prefix))
     unique: list[Path] = []
@@ -119,7 +120,7 @@ def _dependencies(text: str, package: str) -> list[str]:
     return sorted(deps)
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _read_msg_file(msgtype: str) -> str:
     path = _interface_file(msgtype, '.msg')
     if path is None:
@@ -133,7 +134,7 @@ def _read_msg_file(msgtype: str) -> str:
         raise BagError(f'cannot read {path}: {exc}') from None
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def message_definition(msgtype: str) -> str:
     """Concatenated ``ros2msg`` definition of ``msgtype``, byte for byte as rosbag2 writes it.
 
@@ -171,7 +172,7 @@ def message_definition(msgtype: str) -> str:
     return append(root, 50)
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def type_description_hash(msgtype: str) -> str:
     """The type's ``RIHS01_...`` hash from the installed ``<Type>.json``, or ``''`` if absent.
 

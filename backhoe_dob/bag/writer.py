@@ -31,9 +31,10 @@ import threading
 import time
 import zlib
 from array import array
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from types import TracebackType
-from typing import Any, Mapping, Sequence
+from typing import Any
 
 import yaml
 
@@ -78,7 +79,7 @@ def _record(opcode: int, body: bytes) -> bytes:
 
 
 def default_qos() -> dict[str, Any]:
-    """rclpy's default publisher profile (keep last 10, reliable, volatile) in rosbag2's form."""
+    """The default publisher profile of rclpy (keep last 10, reliable, volatile), rosbag2 form."""
     return {
         'history': 'keep_last', 'depth': 10, 'reliability': 'reliable',
         'durability': 'volatile', 'deadline': dict(INFINITE_DURATION),
@@ -442,8 +443,7 @@ class BagWriter:
                 self._write_out([_record(_OP_DATA_END, _U32.pack(0))])
                 self._write_summary()
             finally:
-                self._closed = True
-                os.close(self._fd)
+                self._release()
             self._write_yaml()
 
     def __enter__(self) -> BagWriter:
@@ -473,8 +473,17 @@ class BagWriter:
                 written = os.write(self._fd, data)
                 data = data[written:]
         except OSError as exc:
-            raise BagError(f'cannot write {self.mcap_path}: {exc.strerror}') from None
+            # the file now ends in a partial record: stop here, readers recover what precedes
+            self._release()
+            raise BagError(f'cannot write {self.mcap_path}: {exc.strerror}; the bag was closed '
+                           'without its summary') from None
         self._offset += total
+
+    def _release(self) -> None:
+        self._closed = True
+        if self._fd >= 0:
+            os.close(self._fd)
+            self._fd = -1
 
     def _flush_chunk(self) -> None:
         records = self._chunk
