@@ -50,18 +50,38 @@ class ComputedTorqueController:
                tau_dis_hat: Array | None = None) -> Array:
         """Torque command [N m] for the measured state and the reference.
 
+        ``M̂ a_ref + N̂`` is one RNEA call (``inverse_dynamics``), the same quantity as the
+        mass matrix times ``a_ref`` plus the nonlinear effects, in a third of the time.
+
         Raises
         ------
         InputError
-            A non-finite input (the command would be meaningless).
+            An input of the wrong size, or a non-finite one (the command would be
+            meaningless); nothing is returned then.
         """
-        a_ref = a_d + self.kp * (q_d - q) + self.kd * (v_d - v)
-        tau = self.model.mass_matrix(q) @ a_ref + self.model.nonlinear_effects(q, v)
-        if self.use_dob and tau_dis_hat is not None:
-            tau = tau + tau_dis_hat
-        if not math.isfinite(tau @ tau):
+        n = self.model.nv
+        q = np.asarray(q, dtype=float)
+        v = np.asarray(v, dtype=float)
+        try:
+            a_ref = a_d + self.kp * (q_d - q) + self.kd * (v_d - v)
+            if a_ref.shape != (n,) or v.shape != (n,):
+                raise ValueError
+            tau = self.model.inverse_dynamics(q, v, a_ref)
+            if self.use_dob and tau_dis_hat is not None:
+                tau = tau + tau_dis_hat
+                if tau.shape != (n,):
+                    raise ValueError
+        except (ValueError, TypeError):
+            raise InputError(f'controller needs {n} values for each of q, v, q_d, v_d, a_d '
+                             'and the estimate') from None
+        # Checks on a float list: cheaper than numpy reductions for 3-4 joints.
+        tl = tau.tolist()
+        if not all(map(math.isfinite, tl)):
             raise InputError('non-finite state, reference or estimate: no command computed')
         lim = self.torque_limit
-        out = np.minimum(np.maximum(tau, -lim), lim)
-        self.saturated = out != tau
-        return out
+        if any(map(float.__lt__, lim.tolist(), map(abs, tl))):  # some |tau| > limit
+            out = np.minimum(np.maximum(tau, -lim), lim)
+            self.saturated = out != tau
+            return out
+        self.saturated = np.zeros(n, dtype=bool)
+        return tau

@@ -61,12 +61,12 @@ def run_metrics(joints: Sequence[str], q: Array, q_d: Array, tau_dis: Array,
                       peak_disturbance_nm=np.max(np.abs(tau_dis), axis=0))
 
 
-def metrics_json(m: RunMetrics, *, preset: str | None, dob: bool, sim_seconds: float,
+def metrics_json(m: RunMetrics, *, preset: str | None, dob: bool | None, sim_seconds: float,
                  wall_seconds: float, **extra: Any) -> dict[str, Any]:
     """The ``--json`` object shared by simulate, run and analyze."""
     out: dict[str, Any] = {
         'preset': preset,
-        'dob': bool(dob),
+        'dob': None if dob is None else bool(dob),
         'joints': list(m.joints),
         'position_rms_rad': [float(x) for x in m.position_rms_rad],
         'disturbance_rms_nm': [float(x) for x in m.disturbance_rms_nm],

@@ -104,6 +104,15 @@ class BackhoeModel:
         self._planar_idx = tuple(self.joint_names.index(j) for j in PLANAR_JOINTS
                                  if j in self.joint_names)
         self.geometry = self._planar_geometry() if len(self._planar_idx) == 3 else None
+        if self.geometry is not None:  # plain floats for planar_tip_state
+            self._pivot_x, self._pivot_z = (float(x) for x in self.geometry.pivot)
+            self._a2, self._a3, self._a4 = (float(x) for x in self.geometry.lengths)
+        self._swing_idx = (self.joint_names.index('swing') if 'swing' in self.joint_names
+                           else None)
+        #: True when :meth:`planar_tip_state` reproduces Pinocchio's tip kinematics (checked
+        #: at construction): a boom-stick-bucket chain in one plane, at most a swing about
+        #: the vertical through the base origin in front of it, nothing else.
+        self.planar_exact = self._check_planar_exact()
 
     # -- construction helpers ------------------------------------------------------------
     def _scale_inertias(self, mass_scale, inertia_scale) -> None:
@@ -132,6 +141,35 @@ class BackhoeModel:
             self.data.oMf[self.tip_frame_id].translation]
         lengths = np.array([np.linalg.norm(p[k + 1] - p[k]) for k in range(3)])
         return PlanarGeometry(pivot=np.array([p[0][0], p[0][2]]), lengths=lengths)
+
+    def _check_planar_exact(self, samples: int = 8, tol: float = 1e-9) -> bool:
+        """Compare :meth:`planar_tip_state` with Pinocchio at seeded random states."""
+        if self.geometry is None:
+            return False
+        other = [i for i in range(self.nv) if i not in self._planar_idx]
+        if other != ([] if self._swing_idx is None else [self._swing_idx]):
+            return False
+        rng = np.random.default_rng(12345)
+        lo = np.where(np.isfinite(self.lower), self.lower, -math.pi)
+        hi = np.where(np.isfinite(self.upper), self.upper, math.pi)
+        for _ in range(samples):
+            q = rng.uniform(lo, hi)
+            v = rng.normal(size=self.nv)
+            p, J = self.tip_kinematics(q)
+            x, z, xd, zd, jx, jz = self.planar_tip_state(q.tolist(), v.tolist())
+            s = 0.0 if self._swing_idx is None else q[self._swing_idx]
+            ex, ey = math.cos(s), math.sin(s)
+            p_fast = np.array([x * ex, x * ey, z])
+            J_fast = np.array([np.multiply(jx, ex), np.multiply(jx, ey), jz])
+            if self._swing_idx is not None:
+                J_fast[:, self._swing_idx] = (-x * ey, x * ex, 0.0)
+            pd = J @ v
+            if not (np.allclose(p_fast, p, rtol=0.0, atol=tol)
+                    and np.allclose(J_fast, J, rtol=0.0, atol=tol)
+                    and abs(xd - (pd[0] * ex + pd[1] * ey)) <= tol * (1.0 + abs(xd))
+                    and abs(zd - pd[2]) <= tol * (1.0 + abs(zd))):
+                return False
+        return True
 
     # -- dynamics ------------------------------------------------------------------------
     def mass_matrix(self, q: Array) -> Array:
@@ -191,6 +229,54 @@ class BackhoeModel:
         pin.framesForwardKinematics(self.model, self.data, q)
         return self.data.oMf[self.tip_frame_id].copy()
 
+    def planar_tip_state(self, q, v) -> tuple[float, float, float, float, list[float],
+                                               list[float]]:
+        """Bucket tip in the dig (swing) plane by the analytic planar chain, in plain floats.
+
+        With link angles ``phi_k`` (boom, boom + stick, boom + stick + bucket) and lengths
+        ``a_k`` (:class:`PlanarGeometry`)::
+
+            x = x_pivot + Σ a_k cos phi_k,     z = z_pivot + Σ a_k sin phi_k
+            ∂x/∂q_j = -Σ_{k ≥ j} a_k sin phi_k,    ∂z/∂q_j = Σ_{k ≥ j} a_k cos phi_k
+
+        ``x`` is measured along the swing direction (the arm's plane), so the swing joint,
+        if any, has zero entries.  The same numbers as Pinocchio's frame kinematics when
+        :attr:`planar_exact` holds, without building arrays (the plant calls this four
+        times a step).
+
+        Parameters
+        ----------
+        q, v : sequences of n floats
+            Joint angles [rad] and rates [rad/s] in this model's joint order.
+
+        Returns
+        -------
+        (x, z, xd, zd, dx_dq, dz_dq)
+            Tip position [m], its rates [m/s], and the two Jacobian rows (lists of n).
+        """
+        i, j, k = self._planar_idx
+        p2 = q[i]
+        p3 = p2 + q[j]
+        p4 = p3 + q[k]
+        x2, x3, x4 = (self._a2 * math.cos(p2), self._a3 * math.cos(p3),
+                      self._a4 * math.cos(p4))
+        z2, z3, z4 = (self._a2 * math.sin(p2), self._a3 * math.sin(p3),
+                      self._a4 * math.sin(p4))
+        # column j of the Jacobian collects the links beyond joint j
+        jz4, jx4 = x4, -z4
+        jz3, jx3 = x3 + jz4, jx4 - z3
+        jz2, jx2 = x2 + jz3, jx3 - z2
+        vi, vj, vk = v[i], v[j], v[k]
+        xd = jx2 * vi + jx3 * vj + jx4 * vk
+        zd = jz2 * vi + jz3 * vj + jz4 * vk
+        if self._planar_idx == (0, 1, 2) and self.nv == 3:
+            jx, jz = [jx2, jx3, jx4], [jz2, jz3, jz4]
+        else:
+            jx, jz = [0.0] * self.nv, [0.0] * self.nv
+            jx[i], jx[j], jx[k] = jx2, jx3, jx4
+            jz[i], jz[j], jz[k] = jz2, jz3, jz4
+        return (self._pivot_x + x2 + x3 + x4, self._pivot_z + z2 + z3 + z4, xd, zd, jx, jz)
+
     def planar_forward(self, q: Array) -> Array:
         """Tip (x, z) [m] and bucket angle phi [rad] of the planar chain, from q (n,)."""
         g = self._need_geometry()
@@ -241,15 +327,19 @@ class BackhoeModel:
         return q
 
     def planar_jacobian(self, q: Array) -> tuple[Array, Array]:
-        """Jacobian of (x, z, phi) w.r.t. the planar joints, and its product J̇ q̇ helper.
+        """Jacobian of (x, z, phi) w.r.t. the planar joints, and the absolute link angles.
+
+        Parameters
+        ----------
+        q : (n,) array
+            Joint angles of this model [rad] (full vector; the planar joints are picked).
 
         Returns
         -------
         J : (3, 3) array
-            d(x, z, phi)/dq.
-        u : (3, 3) array
-            Unit vectors' perpendicular terms: row k is (-a_k sin phi_k, a_k cos phi_k, 1)
-            of link k, used by :meth:`planar_bias_acceleration`.
+            d(x, z, phi)/d(q_boom, q_stick, q_bucket).
+        phi : (3,) array
+            Absolute link angles phi_k (boom, boom + stick, boom + stick + bucket) [rad].
         """
         g = self._need_geometry()
         a = g.lengths

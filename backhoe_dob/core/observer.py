@@ -70,20 +70,23 @@ class DisturbanceObserver:
                                                                              dtype=float)
         self._t_ns: int | None = None
         self._dt_ns = 0
-        self._kappa = np.zeros(n)
-        self._z = np.zeros(n)
-        self._p = np.zeros(n)
-        self._beta = np.zeros(n)
+        # The per-sample arithmetic is on float lists: for 3-4 joints a numpy ufunc costs
+        # more than the whole Python expression.  Same operations in the same order.
+        self._kappa = [0.0] * n
+        self._dt_kappa = [0.0] * n
+        self._z = [0.0] * n
+        self._p = [0.0] * n
+        self._beta = [0.0] * n
 
-    def _terms(self, q: Array, v: Array) -> tuple[Array, Array]:
+    def _terms(self, q: Array, v: Array) -> tuple[list[float], list[float]]:
         """Momentum p = M v and the state term beta = N - Ṁ v (or N for the paper form)."""
         m = self.model
-        p = m.mass_matrix(q) @ v
+        p = m.mass_matrix(q).dot(v)
         if self.form == 'momentum':
-            beta = m.gravity(q) - v @ m.coriolis_matrix(q, v)
+            beta = m.gravity(q) - v.dot(m.coriolis_matrix(q, v))
         else:
             beta = m.nonlinear_effects(q, v)
-        return p, beta
+        return p.tolist(), beta.tolist()
 
     def update(self, t_ns: int, q: Array, v: Array, tau: Array) -> Array:
         """Take the sample at ``t_ns`` and return the estimate there [N m].
@@ -96,25 +99,47 @@ class DisturbanceObserver:
             Measured joint positions [rad] and rates [rad/s] at ``t_ns``.
         tau : (n,) array
             Torque applied since the previous sample [N m] (ignored on the first sample).
+
+        Raises
+        ------
+        InputError
+            A sample not after the previous one, inputs of the wrong size, or inputs that
+            make the estimate non-finite (the sample is then dropped, the state kept).
         """
-        p, beta = self._terms(q, v)
+        n = self.model.nv
+        q = np.asarray(q, dtype=float)
+        v = np.asarray(v, dtype=float)
+        if q.shape != (n,) or v.shape != (n,):
+            raise InputError(f'observer needs q and v of {n} values, got {q.shape}, {v.shape}')
         if self._t_ns is None:
-            self._t_ns, self._p, self._beta = t_ns, p, beta
+            p, beta = self._terms(q, v)
+            if not all(map(math.isfinite, p + beta)):
+                # a first sample with non-finite terms would poison every later one
+                raise InputError('observer input is too large to start from; sample dropped')
+            self._t_ns = t_ns
+            self._p, self._beta = p, beta
             return self.tau_dis_hat
         dt_ns = t_ns - self._t_ns
         if dt_ns <= 0:
             raise InputError(f'observer sample at {t_ns} ns is not after {self._t_ns} ns')
-        dt = dt_ns * 1e-9
-        kappa, z = self._kappa, self._z
+        tau_l = np.asarray(tau, dtype=float).tolist()
+        if len(tau_l) != n:
+            raise InputError(f'observer needs {n} torques, got {len(tau_l)}')
+        p, beta = self._terms(q, v)
+        hat = self.tau_dis_hat.tolist()
+        kappa, dt_kappa, z = self._kappa, self._dt_kappa, self._z
         if dt_ns != self._dt_ns:
             # New step size: change the discrete gain, keeping the estimate continuous.
-            kappa = (1.0 - np.exp(-self.k0 * dt)) / dt
-            z = self.tau_dis_hat + kappa * self._p
-        z = z + dt * kappa * (tau - 0.5 * (self._beta + beta) - self.tau_dis_hat)
-        tau_hat = z - kappa * p
-        if not math.isfinite(tau_hat @ tau_hat):
+            dt = dt_ns * 1e-9
+            kappa_a = (1.0 - np.exp(-self.k0 * dt)) / dt
+            kappa, dt_kappa = kappa_a.tolist(), (dt * kappa_a).tolist()
+            z = [h + k * p0 for h, k, p0 in zip(hat, kappa, self._p)]
+        z = [zi + dk * (ti - 0.5 * (b0 + b1) - hi)
+             for zi, dk, ti, b0, b1, hi in zip(z, dt_kappa, tau_l, self._beta, beta, hat)]
+        tau_hat = [zi - k * pi for zi, k, pi in zip(z, kappa, p)]
+        if not all(map(math.isfinite, tau_hat)):
             raise InputError('observer input made the estimate non-finite; sample dropped')
-        self._kappa, self._z, self._dt_ns = kappa, z, dt_ns
-        self.tau_dis_hat = tau_hat
+        self._kappa, self._dt_kappa, self._z, self._dt_ns = kappa, dt_kappa, z, dt_ns
+        self.tau_dis_hat = out = np.array(tau_hat)
         self._t_ns, self._p, self._beta = t_ns, p, beta
-        return tau_hat
+        return out

@@ -6,14 +6,16 @@ step ``dt`` the commanded torque is held (zero-order hold) and::
     M(q) q̈ + N(q, v) = tau - tau_dis(q, v, v_d),   tau_dis = J(q)ᵀ F_L    (eqs. 1, 2)
     v̇_d = b h |ṗ_tip|   (until the bucket is full)
 
-is integrated with Pinocchio's ABA, by classic RK4 (default) or semi-implicit Euler.
+is integrated with Pinocchio's ABA, by classic RK4 (default) or semi-implicit Euler.  The
+stage arithmetic runs on plain floats (the state has 3 or 4 joints, where a numpy ufunc
+costs more than the whole Python loop); only ABA sees arrays.
 Sensor noise (Gaussian, seeded) is added to what :meth:`Plant.measure` returns, never to
 the state.  In hydraulic hold the joints are locked where they are.
 """
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 from numpy.typing import NDArray
@@ -27,9 +29,8 @@ Array = NDArray[np.float64]
 INTEGRATORS = ('rk4', 'semi_implicit')
 
 
-@dataclass(frozen=True)
-class Measurement:
-    """What the plant's sensors report at ``t_ns``.
+class Measurement(NamedTuple):
+    """What the plant's sensors report at ``t_ns`` (immutable; a NamedTuple, cheap to make).
 
     Attributes
     ----------
@@ -86,6 +87,9 @@ class Plant:
         self.seed = seed
         self._swing = (model.joint_names.index('swing') if 'swing' in model.joint_names
                        else None)
+        # The analytic planar kinematics (validated against Pinocchio by the model) give the
+        # tip state in plain floats; other chains go through Pinocchio's frame Jacobian.
+        self._planar = model.planar_exact
         self.reset(np.zeros(model.nv))
 
     def reset(self, q0: Array, v0: Array | None = None) -> None:
@@ -103,22 +107,47 @@ class Plant:
         self._zero_force = np.zeros(3)
 
     # -- load ----------------------------------------------------------------------------
-    def load(self, q: Array, v: Array, v_d: float) -> tuple[Array, Array, float]:
-        """Loading torque tau_dis (n,), load F_L (3,) [N] and filling rate [m³/s]."""
-        m = self.model
-        px, py, pz = m.tip_position(q).tolist()
+    def _tip_load(self, q: list[float], v: list[float], v_d: float
+                  ) -> tuple[list[float], tuple[float, float, float], float] | None:
+        """Load at a state given as float lists: tau_dis, F_L, fill; None out of the ground.
+
+        ``tau_dis = Jᵀ F_L`` with ``F_L = (F_x e_x, F_x e_y, F_z)``, ``e`` the swing
+        direction: only the in-plane rows of J (∂x/∂q, ∂z/∂q along the swing plane) enter.
+        """
         if self._swing is None:
             ex, ey = 1.0, 0.0
         else:
-            ex, ey = math.cos(q[self._swing]), math.sin(q[self._swing])
-        x = px * ex + py * ey
-        if self.soil.depth(x, pz) <= 0.0:
+            s = q[self._swing]
+            ex, ey = math.cos(s), math.sin(s)
+        soil = self.soil
+        if self._planar:
+            x, z, xd, zd, jx, jz = self.model.planar_tip_state(q, v)
+            h = soil.ground_height(x) - z
+            if h <= 0.0:
+                return None
+        else:
+            qa = np.array(q)
+            px, py, z = self.model.tip_position(qa).tolist()
+            x = px * ex + py * ey
+            h = soil.ground_height(x) - z
+            if h <= 0.0:
+                return None
+            J = self.model.tip_jacobian(qa)
+            vx, vy, zd = J.dot(np.array(v)).tolist()
+            xd = vx * ex + vy * ey
+            jx = (J[0] * ex + J[1] * ey).tolist()
+            jz = J[2].tolist()
+        Fx, Fz, _, fill = soil.load_at_depth(h, xd, zd, v_d)
+        return ([Fx * a + Fz * b for a, b in zip(jx, jz)], (Fx * ex, Fx * ey, Fz), fill)
+
+    def load(self, q: Array, v: Array, v_d: float) -> tuple[Array, Array, float]:
+        """Loading torque tau_dis (n,), load F_L (3,) [N] and filling rate [m³/s]."""
+        out = self._tip_load(np.asarray(q, dtype=float).tolist(),
+                             np.asarray(v, dtype=float).tolist(), v_d)
+        if out is None:
             return self._zero_torque, self._zero_force, 0.0
-        J = m.tip_jacobian(q)
-        vx, vy, vz = (J @ v).tolist()
-        Fx, Fz, _, fill = self.soil.load(x, pz, vx * ex + vy * ey, vz, v_d)
-        F = np.array((Fx * ex, Fx * ey, Fz))
-        return F @ J, F, fill
+        tau_dis, F, fill = out
+        return np.array(tau_dis), np.array(F), fill
 
     def _current_load(self) -> tuple[Array, Array, float]:
         """Load at the current state, computed once per step (measure and RK4 share it)."""
@@ -126,34 +155,49 @@ class Plant:
             self._load = self.load(self.q, self.v, self.v_d)
         return self._load
 
-    def _accel(self, q: Array, v: Array, v_d: float, tau: Array) -> tuple[Array, float]:
-        tau_dis, _, fill = self.load(q, v, v_d)
-        return self.model.forward_dynamics(q, v, tau - tau_dis), fill
+    def _accel(self, q: list[float], v: list[float], v_d: float, tau: Array,
+               tau_list: list[float]) -> tuple[list[float], float]:
+        """q̈ (list) by ABA and the filling rate at a state given as float lists."""
+        out = self._tip_load(q, v, v_d)
+        if out is None:
+            tau_net, fill = tau, 0.0  # tau - 0, exactly
+        else:
+            tau_net = np.array([t - d for t, d in zip(tau_list, out[0])])
+            fill = out[2]
+        return (self.model.forward_dynamics(np.array(q), np.array(v), tau_net).tolist(),
+                fill)
 
     # -- stepping ------------------------------------------------------------------------
     def step(self, tau: Array) -> None:
         """Advance one step with ``tau`` held [N m]."""
         tau = np.array(tau, dtype=float)
-        q, v, vd, h = self.q, self.v, self.v_d, self.dt
+        h, vd = self.dt, self.v_d
         tau_dis, _, f1 = self._current_load()
-        a1 = self.model.forward_dynamics(q, v, tau - tau_dis)
+        a1 = self.model.forward_dynamics(self.q, self.v, tau - tau_dis).tolist()
+        q, v = self.q.tolist(), self.v.tolist()
         if self.integrator == 'semi_implicit':
-            v_new = v + h * a1
-            q_new = q + h * v_new
+            v_new = [b + h * a for b, a in zip(v, a1)]
+            q_new = [p + h * b for p, b in zip(q, v_new)]
             vd_new = vd + h * f1
         else:
+            tl = tau.tolist()
             hh = 0.5 * h
-            q2, v2 = q + hh * v, v + hh * a1
-            a2, f2 = self._accel(q2, v2, vd + hh * f1, tau)
-            q3, v3 = q + hh * v2, v + hh * a2
-            a3, f3 = self._accel(q3, v3, vd + hh * f2, tau)
-            q4, v4 = q + h * v3, v + h * a3
-            a4, f4 = self._accel(q4, v4, vd + h * f3, tau)
+            q2 = [p + hh * b for p, b in zip(q, v)]
+            v2 = [b + hh * a for b, a in zip(v, a1)]
+            a2, f2 = self._accel(q2, v2, vd + hh * f1, tau, tl)
+            q3 = [p + hh * b for p, b in zip(q, v2)]
+            v3 = [b + hh * a for b, a in zip(v, a2)]
+            a3, f3 = self._accel(q3, v3, vd + hh * f2, tau, tl)
+            q4 = [p + h * b for p, b in zip(q, v3)]
+            v4 = [b + h * a for b, a in zip(v, a3)]
+            a4, f4 = self._accel(q4, v4, vd + h * f3, tau, tl)
             h6 = h / 6.0
-            q_new = q + h6 * (v + v4 + 2.0 * (v2 + v3))
-            v_new = v + h6 * (a1 + a4 + 2.0 * (a2 + a3))
+            q_new = [p + h6 * (b1 + b4 + 2.0 * (b2 + b3))
+                     for p, b1, b2, b3, b4 in zip(q, v, v2, v3, v4)]
+            v_new = [b + h6 * (c1 + c4 + 2.0 * (c2 + c3))
+                     for b, c1, c2, c3, c4 in zip(v, a1, a2, a3, a4)]
             vd_new = vd + h6 * (f1 + f4 + 2.0 * (f2 + f3))
-        self.q, self.v = q_new, v_new
+        self.q, self.v = np.array(q_new), np.array(v_new)
         self.v_d = min(vd_new, self.soil.params.bucket_volume)
         self.tau = tau
         self.held = False
@@ -171,10 +215,8 @@ class Plant:
     def measure(self) -> Measurement:
         """Sensor reading at the current time, with the true load for logging."""
         tau_dis, F, _ = self._current_load()
-        q, v = self.q, self.v
-        if self.position_noise > 0.0:
-            q = q + self.rng.normal(0.0, self.position_noise, q.shape)
-        if self.velocity_noise > 0.0:
-            v = v + self.rng.normal(0.0, self.velocity_noise, v.shape)
-        return Measurement(t_ns=self.t_ns, q=q.copy(), v=v.copy(), tau=self.tau.copy(),
-                           tau_dis=tau_dis, force=F)
+        q = (self.q + self.rng.normal(0.0, self.position_noise, self.q.shape)
+             if self.position_noise > 0.0 else self.q.copy())
+        v = (self.v + self.rng.normal(0.0, self.velocity_noise, self.v.shape)
+             if self.velocity_noise > 0.0 else self.v.copy())
+        return Measurement(self.t_ns, q, v, self.tau.copy(), tau_dis, F)

@@ -145,7 +145,8 @@ def simulate(cfg: SuiteConfig, *, progress: Callable[[float], None] | None = Non
         Called with the fraction done, about 100 times a run.
     on_step : callable, optional
         ``on_step(measurement, tau_dis_hat, (q_d, v_d, a_d), tau)`` after every step's
-        command, e.g. to write a bag.
+        command, e.g. to write a bag.  The arrays it is handed are the run's records:
+        read them, do not write to them.
     """
     true_model = make_true_model(cfg)
     nominal = make_nominal_model(cfg)
@@ -156,34 +157,42 @@ def simulate(cfg: SuiteConfig, *, progress: Callable[[float], None] | None = Non
     controller = make_controller(cfg, nominal)
     steps = int(round(cfg.run_duration / cfg.dt))
     n = true_model.nv
-    out = {k: np.empty((steps, n)) for k in ('q', 'v', 'q_d', 'v_d', 'tau', 'tau_dis',
-                                              'tau_dis_hat')}
-    force = np.empty((steps, 3))
-    t = np.empty(steps)
+    # One list per series, stacked after the loop: appending costs ~50 ns where writing a
+    # row of a preallocated array costs ~0.6 µs.  Every array appended is a fresh one (or a
+    # constant zero array) that nothing writes to later.
+    rec: dict[str, list] = {k: [] for k in ('t', 'q', 'v', 'q_d', 'v_d', 'tau', 'tau_dis',
+                                             'tau_dis_hat', 'force')}
+    t_l, q_l, v_l, qd_l, vd_l, tau_l, dis_l, hat_l, f_l = rec.values()
+    measure, observe, evaluate = plant.measure, observer.update, sampler.evaluate
+    command, step = controller.update, plant.step
     every = max(1, steps // 100)
     start = time.perf_counter()
     for k in range(steps):
-        meas = plant.measure()
-        tau_hat = observer.update(meas.t_ns, meas.q, meas.v, meas.tau)
+        meas = measure()
+        tau_hat = observe(meas.t_ns, meas.q, meas.v, meas.tau)
         ts = meas.t_ns * 1e-9
-        ref = sampler.evaluate(ts)
-        tau = controller.update(meas.q, meas.v, ref[0], ref[1], ref[2], tau_hat)
-        plant.step(tau)
-        t[k] = ts
-        out['q'][k] = meas.q
-        out['v'][k] = meas.v
-        out['q_d'][k] = ref[0]
-        out['v_d'][k] = ref[1]
-        out['tau'][k] = tau
-        out['tau_dis'][k] = meas.tau_dis
-        out['tau_dis_hat'][k] = tau_hat
-        force[k] = meas.force
+        ref = evaluate(ts)
+        tau = command(meas.q, meas.v, ref[0], ref[1], ref[2], tau_hat)
+        step(tau)
+        t_l.append(ts)
+        q_l.append(meas.q)
+        v_l.append(meas.v)
+        qd_l.append(ref[0])
+        vd_l.append(ref[1])
+        tau_l.append(tau)
+        dis_l.append(meas.tau_dis)
+        hat_l.append(tau_hat)
+        f_l.append(meas.force)
         if on_step is not None:
             on_step(meas, tau_hat, ref, tau)
         if progress is not None and k % every == 0:
             progress(k / steps)
-    wall = time.perf_counter() - start
+    out = {k: np.array(v, dtype=float).reshape(steps, n) for k, v in rec.items()
+           if k not in ('t', 'force')}
+    out['t'] = np.array(t_l, dtype=float).reshape(steps)
+    out['force'] = np.array(f_l, dtype=float).reshape(steps, 3)
+    wall = time.perf_counter() - start  # the stacking is part of the loop's cost
     if progress is not None:
         progress(1.0)
-    return SimulationResult(joint_names=tuple(cfg.joint_names), t=t, force=force,
-                            use_dob=cfg.use_dob, wall_seconds=wall, **out)
+    return SimulationResult(joint_names=tuple(cfg.joint_names), use_dob=cfg.use_dob,
+                            wall_seconds=wall, **out)

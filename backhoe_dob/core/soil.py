@@ -69,11 +69,11 @@ class SoilParams:
     """
 
     k_p: float = 1.0
-    k_s: float = 1000.0
+    k_s: float = 250.0
     width: float = 0.6
     mu: float = 0.1
     pressure_force: float = 1.0
-    eps: float = 1000.0
+    eps: float = 250.0
     prism_volume: float = 0.05
     bucket_volume: float = 0.1
     beta: float = 0.1
@@ -136,6 +136,11 @@ class SoilModel:
         h = self.ground_height(x) - z
         if h <= 0.0:
             return 0.0, 0.0, 0.0, 0.0
+        return self.load_at_depth(h, xd, zd, v_d)
+
+    def load_at_depth(self, h: float, xd: float, zd: float, v_d: float
+                      ) -> tuple[float, float, float, float]:
+        """:meth:`load` for a tip already known to be ``h > 0`` below the ground [m]."""
         p = self.params
         r = h / p.fade_depth
         gate = 1.0 if r >= 1.0 else r * r * (3.0 - 2.0 * r)

@@ -94,7 +94,7 @@ class PiecewiseQuintic:
         i = bisect.bisect_right(tl, t) - 1
         s = t - tl[i]
         s2 = s * s
-        out = np.array((1.0, s, s2, s2 * s, s2 * s2, s2 * s2 * s)) @ self._K[i]
+        out = np.array((1.0, s, s2, s2 * s, s2 * s2, s2 * s2 * s)).dot(self._K[i])
         d = self._d
         return out[:d], out[d:2 * d], out[2 * d:]
 
@@ -201,10 +201,18 @@ class DigCycle:
     def joint_reference(self, t: float) -> tuple[Array, Array, Array]:
         """q_d, v_d, a_d of the planar joints at time t [s]."""
         s, sd, sdd = self.task.evaluate(t)
-        q = self.model.planar_inverse(s[0], s[1], s[2])
-        J, _ = self.model.planar_jacobian(q)
+        m = self.model
+        q = m.planar_inverse(s[0], s[1], s[2])
+        # The model's planar helpers take full joint vectors (a 4-DOF model has the swing
+        # in front); joints outside the dig plane sit at zero.
+        idx = list(m.planar_indices)
+        q_full = np.zeros(m.nv)
+        q_full[idx] = q
+        J, _ = m.planar_jacobian(q_full)
         v = np.linalg.solve(J, sd)
-        a = np.linalg.solve(J, sdd - self.model.planar_bias_acceleration(q, v))
+        v_full = np.zeros(m.nv)
+        v_full[idx] = v
+        a = np.linalg.solve(J, sdd - m.planar_bias_acceleration(q_full, v_full))
         return q, v, a
 
     def table(self, period: float) -> ReferenceTable:

@@ -1,0 +1,58 @@
+"""composed: plant, trajectory, controller and observer in one process, one executor.
+
+The same node classes as the four executables, served by one lean executor, so the loop's
+messages never leave the process's DDS participant for another process and the 2-core
+scheduler has one process to run instead of four.  Parameters work as for the separate
+nodes (each node reads its own block of the same parameter file).  ``backhoe-dob run
+--composed`` uses it; ``bench/bench_graph.py`` compares it with the four processes.
+"""
+from __future__ import annotations
+
+import sys
+
+import rclpy
+from rclpy.executors import ExternalShutdownException
+
+from ..core.errors import BackhoeError
+from .controller_node import ControllerNode
+from .observer_node import ObserverNode
+from .params import check_params_files
+from .plant_node import PlantNode
+from .runtime import LeanExecutor
+from .trajectory_node import TrajectoryNode
+
+NODE_CLASSES = (TrajectoryNode, ControllerNode, ObserverNode, PlantNode)
+
+
+def main(args: list[str] | None = None) -> None:
+    check_params_files(args)
+    rclpy.init(args=args)
+    nodes = []
+    error = None
+    executor = None
+    try:
+        try:
+            for cls in NODE_CLASSES:
+                nodes.append(cls())
+        except BackhoeError as exc:
+            error = f'{cls.__name__}: configuration error: {" ".join(str(exc).split())}'
+        else:
+            executor = LeanExecutor()
+            for node in nodes:
+                executor.add_node(node)
+            executor.spin()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if executor is not None:
+            executor.shutdown()
+        for node in reversed(nodes):
+            node.destroy_node()
+        rclpy.try_shutdown()
+    if error:
+        print(error, file=sys.stderr, flush=True)
+        raise SystemExit(2)
+
+
+if __name__ == '__main__':
+    main()
