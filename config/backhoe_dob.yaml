@@ -24,14 +24,15 @@ plant_node:
     velocity_noise: 0.0                  # velocity noise std [rad/s]
     seed: 0
     wait_for_subscribers: 0              # start once joint_states has this many readers
+    start_gate: false                    # true: hold at t = 0 until set false at run time
     command_timeout: 0.05                # realtime: hydraulic hold after this [s]
     soil:                                # eq. (5); see README "Chosen parameters"
       k_p: 1.0                           # specific resistance factor [-]
-      k_s: 1000.0                        # specific cutting resistance [N/m^2]
+      k_s: 250.0                         # specific cutting resistance [N/m^2]
       width: 0.6                         # cut width b [m] (Table 2: 60 cm)
       mu: 0.1                            # bucket-soil friction (Table 2)
       pressure_force: 1.0                # N [N] (Table 2)
-      eps: 1000.0                        # filling resistance [N/m^3]
+      eps: 250.0                         # filling resistance [N/m^3]
       prism_volume: 0.05                 # v_s [m^3]
       bucket_volume: 0.1                 # v_b [m^3]
       beta: 0.1                          # resultant tilt [rad] (Table/eq. 4: 0.1)
@@ -41,12 +42,14 @@ plant_node:
       v_eps: 0.01                        # load fades out below this tip speed [m/s]
 trajectory_node:
   ros__parameters:
-    cycle_times: [0.0, 1.5, 3.0, 5.0, 6.5, 8.0]
-    # x [m], z [m], bucket angle [rad] per waypoint: approach, ground contact, end of the
-    # 30 deg penetration, end of drag, curl, lift out
+    cycle_times: [0.0, 1.5, 2.3, 3.3, 5.0, 6.5, 8.0]
+    # x [m], z [m], bucket angle [rad] per waypoint: approach, three points on the 30 deg
+    # penetration line (the ground is crossed between the 2nd and 3rd), end of drag, curl,
+    # lift out
     cycle_waypoints: [1.90, 0.45, -1.5708,
-                      1.85, 0.02, -2.1817,
-                      1.47, -0.20, -2.6180,
+                      1.95, 0.06, -2.0944,
+                      1.75, -0.055, -2.3562,
+                      1.50, -0.20, -2.618,
                       1.00, -0.22, -3.0543,
                       0.80, -0.02, -4.0143,
                       0.90, 0.45, -4.1888]
@@ -94,7 +97,7 @@ haptic_bridge_node:
       axis_map: [0.0, -1.0, 0.0,         # device = A * base, row-major; default 3D Systems
                  0.0, 0.0, 1.0,          # Touch (x right, y up, z to the operator, who
                  -1.0, 0.0, 0.0]         # faces the bucket)
-      scale: 0.008                       # device N per bucket N
+      scale: 0.02                        # device N per bucket N (70 N of drag: 1.3 N)
       deadband: 5.0                      # [N] of estimated bucket force
       cutoff_hz: 15.0                    # low-pass [Hz]; 0 = none
       rate_limit: 40.0                   # [N/s]; 0 = none
@@ -103,14 +106,14 @@ haptic_bridge_node:
       stale_timeout: 0.1                 # [s] without a valid estimate = stale
       stale_ramp_time: 0.25              # [s] ramp to zero once stale
       output_rate: 500.0                 # [Hz] least publishing rate
-      joint_scale: [300.0, 300.0, 100.0] # [N m] shown as +-1 on haptic/joint_feedback
+      joint_scale: [150.0, 150.0, 50.0]  # [N m] shown as +-1 on haptic/joint_feedback
       frame_id: haptic_device
 frontend_node:
   ros__parameters:
     frontend:                            # backhoe-dob frontend: WebSocket gateway + page
       host: 127.0.0.1                    # listen address (0.0.0.0 = every interface)
-      port: 8765                         # Foxglove WebSocket
-      http_port: 8766                    # web page; 0 = none
+      port: 8765                         # Foxglove WebSocket; 0 = any free port
+      http_port: 8766                    # web page; 0 = any free port, -1 = none
       rate: 100.0                        # [Hz] streamed messages per topic
       max_message_bytes: 4096            # larger client messages are rejected
       max_tip_speed: 0.3                 # [m/s] client commands clamped to this

@@ -38,6 +38,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument('--timeout', type=float, default=None, metavar='S',
                    help='give up after S wall seconds (default: 20 + 5 x sim time)')
     p.add_argument('--log-dir', metavar='DIR', help='keep each node\'s output in DIR')
+    p.add_argument('--composed', action='store_true',
+                   help='run the four nodes in one process (one executor) instead of four')
 
 
 def params_yaml(cfg: SuiteConfig) -> dict:
@@ -102,7 +104,7 @@ class Graph:
         """Name and last line of a node that exited with an error, if any."""
         for name, p in self.procs.items():
             rc = p.poll()
-            if rc is not None and (rc != 0 or name != 'plant_node'):
+            if rc is not None and (rc != 0 or name not in ('plant_node', 'composed')):
                 lines = self.logs[name].read_text(errors='replace').strip().splitlines()
                 return f'{name} exited with code {rc}: {lines[-1] if lines else "no output"}'
         return None
@@ -120,11 +122,35 @@ class Graph:
                 p.wait()
 
 
+def open_start_gate(node, executor, timeout: float) -> None:
+    """Set the plant's ``start_gate`` false through its parameter service."""
+    from rcl_interfaces.srv import SetParameters
+    from rclpy.parameter import Parameter
+
+    client = node.create_client(SetParameters, 'plant_node/set_parameters')
+    end = time.monotonic() + timeout
+    while not client.service_is_ready():
+        executor.spin_once(0.05)
+        if time.monotonic() > end:
+            raise BackhoeError('plant_node offers no parameter service: cannot start it')
+    future = client.call_async(SetParameters.Request(
+        parameters=[Parameter('start_gate', value=False).to_parameter_msg()]))
+    while not future.done():
+        executor.spin_once(0.05)
+        if time.monotonic() > end:
+            raise BackhoeError('plant_node did not answer the start request')
+    result = future.result().results[0]
+    if not result.successful:
+        raise BackhoeError(f'plant_node refused to start: {result.reason}')
+    node.destroy_client(client)
+
+
 def run(args: argparse.Namespace) -> int:
     if args.mode:
         args.set = list(args.set) + [f'mode={args.mode}']
-    # three readers of joint_states: controller, observer and our recorder
-    cfg = config_from_args(args).replace(exit_when_done=True, wait_for_subscribers=3)
+    # the plant holds at t = 0 until we open its start gate, once our recorder is matched
+    # with every publisher (a reliable volatile topic keeps nothing for a late reader)
+    cfg = config_from_args(args).replace(exit_when_done=True, start_gate=True)
     from ..analysis import load_run
     from ..nodes.recorder_node import Recorder
 
@@ -164,17 +190,18 @@ def run(args: argparse.Namespace) -> int:
         # The plant starts last, once the recorder is matched with the other three nodes'
         # publishers: a reliable volatile topic keeps nothing for a late reader, and DDS
         # discovery between processes can take a second or more on a loaded machine.
-        for name in GRAPH[1:]:
+        for name in (('composed',) if args.composed else GRAPH):
             graph.start(name)
-        waiting = ('effort_command', 'disturbance_estimate', 'reference_trajectory')
-        while any(t.lstrip('/') in waiting for t in recorder.unmatched()):
+        plant = graph.procs['composed' if args.composed else 'plant_node']
+        needed = {'joint_states', 'effort_command', 'reference_trajectory',
+                  'disturbance_estimate', 'disturbance_true', 'bucket_wrench_true'}
+        while needed & {t.lstrip('/') for t in recorder.unmatched()}:
             executor.spin_once(0.05)
             problem = graph.failed()
             if problem or time.monotonic() - start > timeout:
-                raise BackhoeError(problem or f'the nodes did not appear within {timeout:.0f}'
-                                   f' s (logs in {log_dir})')
-        graph.start('plant_node')
-        plant = graph.procs['plant_node']
+                raise BackhoeError(problem or f'the nodes did not appear within '
+                                   f'{timeout:.0f} s (logs in {log_dir})')
+        open_start_gate(node, executor, timeout)
         states = node.resolve_topic_name('joint_states')
         while plant.poll() is None:
             executor.spin_once(0.05)
@@ -187,7 +214,7 @@ def run(args: argparse.Namespace) -> int:
                 error = f'no result after {timeout:.0f} s (logs in {log_dir})'
                 break
         if error is None and plant.returncode != 0:
-            error = graph.failed() or f'plant_node exited with code {plant.returncode}'
+            error = graph.failed() or f'the plant exited with code {plant.returncode}'
         # drain what is still in flight
         end = time.monotonic() + 0.5
         while time.monotonic() < end:

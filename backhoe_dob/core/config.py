@@ -108,6 +108,9 @@ PARAMS: tuple[ParamSpec, ...] = (
     _p('wait_for_subscribers', 'plant_node', 0,
        'Do not start before joint_states has this many subscribers (backhoe-dob run: 3, '
        'so the recorder sees the first state)', min_value=0, max_value=100),
+    _p('start_gate', 'plant_node', False,
+       'Hold at t = 0 until this is set false at run time (backhoe-dob run opens it once '
+       'its recorder is matched with every publisher)'),
     _p('command_timeout', 'plant_node', 0.05,
        'Realtime mode: hydraulic hold when no fresh command for this long [s]',
        min_value=1e-4),
@@ -117,13 +120,13 @@ PARAMS: tuple[ParamSpec, ...] = (
          f'Soil model (eq. 5): {f.name}')
       for f in fields(SoilParams)),
     # trajectory
-    _p('cycle_times', 'trajectory_node', [0.0, 1.5, 3.0, 5.0, 6.5, 8.0],
+    _p('cycle_times', 'trajectory_node', [0.0, 1.5, 2.3, 3.3, 5.0, 6.5, 8.0],
        'Times of the dig-cycle waypoints [s]'),
     _p('cycle_waypoints', 'trajectory_node',
-       [1.90, 0.45, -1.5708, 1.85, 0.02, -2.1817, 1.47, -0.20, -2.6180,
-        1.00, -0.22, -3.0543, 0.80, -0.02, -4.0143, 0.90, 0.45, -4.1888],
-       'Waypoints x [m], z [m], bucket angle [rad], flattened: approach, ground contact, '
-       'end of 30 deg penetration, end of drag, curl, lift out'),
+       [1.90, 0.45, -1.5708, 1.95, 0.06, -2.0944, 1.75, -0.055, -2.3562,
+        1.50, -0.20, -2.618, 1.00, -0.22, -3.0543, 0.80, -0.02, -4.0143, 0.90, 0.45, -4.1888],
+       'Waypoints x [m], z [m], bucket angle [rad], flattened: approach, three points on '
+       'the 30 deg penetration line, end of drag, curl, lift out'),
     _p('sample_period', 'trajectory_node', 0.01,
        'Spacing of the published reference samples [s]', min_value=1e-4, max_value=1.0),
     # controller
@@ -173,7 +176,7 @@ PARAMS: tuple[ParamSpec, ...] = (
        [0.0, -1.0, 0.0, 0.0, 0.0, 1.0, -1.0, 0.0, 0.0],
        'Device force per unit base-frame force, 3x3 row-major (default: 3D Systems Touch, x '
        'right, y up, z towards the operator, who faces the bucket)'),
-    _p('haptic.scale', 'haptic_bridge_node', 0.008,
+    _p('haptic.scale', 'haptic_bridge_node', 0.02,
        'Device newtons per newton of estimated bucket force', min_value=0.0),
     _p('haptic.deadband', 'haptic_bridge_node', 5.0,
        'Estimated bucket forces below this magnitude render nothing [N]', min_value=0.0),
@@ -193,7 +196,7 @@ PARAMS: tuple[ParamSpec, ...] = (
     _p('haptic.output_rate', 'haptic_bridge_node', 500.0,
        'Least publishing rate of the feedback topics (ramps, keep-alive) [Hz]',
        read_only=True, min_value=1.0, max_value=2000.0),
-    _p('haptic.joint_scale', 'haptic_bridge_node', [300.0, 300.0, 100.0],
+    _p('haptic.joint_scale', 'haptic_bridge_node', [150.0, 150.0, 50.0],
        'Loading torque shown as full scale (±1) on haptic/joint_feedback [N m], 1 or n values'),
     _p('haptic.frame_id', 'haptic_bridge_node', 'haptic_device',
        'frame_id of haptic/force_feedback'),
@@ -223,11 +226,12 @@ PARAMS: tuple[ParamSpec, ...] = (
     _p('frontend.host', 'frontend_node', '127.0.0.1',
        'Address the WebSocket and HTTP servers listen on (0.0.0.0 = every interface)',
        read_only=True),
-    _p('frontend.port', 'frontend_node', 8765, 'Foxglove WebSocket port', read_only=True,
-       min_value=0, max_value=65535),
-    _p('frontend.http_port', 'frontend_node', 8766,
-       'HTTP port of the web page; 0 = no page', read_only=True, min_value=0,
+    _p('frontend.port', 'frontend_node', 8765,
+       'Foxglove WebSocket port; 0 = any free port', read_only=True, min_value=0,
        max_value=65535),
+    _p('frontend.http_port', 'frontend_node', 8766,
+       'HTTP port of the web page; 0 = any free port, -1 = no page', read_only=True,
+       min_value=-1, max_value=65535),
     _p('frontend.rate', 'frontend_node', 100.0,
        'Messages per second streamed per topic [Hz]', min_value=0.0, max_value=1000.0),
     _p('frontend.max_message_bytes', 'frontend_node', 4096,
@@ -349,6 +353,7 @@ class SuiteConfig:
     command_timeout: float
     exit_when_done: bool
     wait_for_subscribers: int
+    start_gate: bool
     soil: SoilParams
     cycle_times: tuple[float, ...]
     cycle_waypoints: tuple[tuple[float, float, float], ...]
@@ -462,6 +467,7 @@ class SuiteConfig:
                                  strict_lo=True),
             exit_when_done=_bool('exit_when_done', v['exit_when_done']),
             wait_for_subscribers=_count('wait_for_subscribers', v['wait_for_subscribers']),
+            start_gate=_bool('start_gate', v['start_gate']),
             soil=SoilParams(**soil_kw),
             cycle_times=tuple(times.tolist()),
             cycle_waypoints=tuple(tuple(wpa[i:i + 3].tolist()) for i in range(0, len(wpa), 3)),

@@ -52,3 +52,45 @@ class Watchdog:
 
     def fresh(self, now_ns: int) -> bool:
         return self.last_ns is not None and now_ns - self.last_ns <= self.timeout_ns
+
+
+class StampGate:
+    """Accept header stamps that move forward by a plausible step; resync when stale.
+
+    A stamp is accepted when it is not older than the last accepted one and at most
+    ``max_jump_ns`` ahead of it.  A stamp that fails this is still accepted, as a new start
+    (``resynced``), when the last acceptance is older than ``stale_ns`` of wall time: the
+    sender restarted, or a forged stamp got in, and the gate re-synchronizes instead of
+    locking the loop out for good.
+
+    Returns of :meth:`check`: ``None`` to accept, else the reason to reject.
+    """
+
+    def __init__(self, max_jump_ns: int, stale_ns: int) -> None:
+        self.max_jump_ns = int(max_jump_ns)
+        self.stale_ns = int(stale_ns)
+        self.last_stamp: int | None = None
+        self.last_wall: int | None = None
+        self.resynced = False
+
+    def check(self, stamp_ns: int, wall_ns: int) -> str | None:
+        self.resynced = False
+        if self.last_stamp is None:
+            return None
+        reason = None
+        if stamp_ns < self.last_stamp:
+            reason = (f'stamp {stamp_ns * 1e-9:.9f} s is older than the last one '
+                      f'({self.last_stamp * 1e-9:.9f} s)')
+        elif stamp_ns - self.last_stamp > self.max_jump_ns:
+            reason = (f'stamp {stamp_ns * 1e-9:.3f} s jumps more than '
+                      f'{self.max_jump_ns * 1e-9:g} s ahead of the last one '
+                      f'({self.last_stamp * 1e-9:.3f} s)')
+        if reason and wall_ns - self.last_wall > self.stale_ns:
+            # only a stamp that would be rejected resynchronizes a stale stream, so a
+            # plausible stream is never re-based (lockstep stays deterministic after a stall)
+            self.resynced = True
+            return None
+        return reason
+
+    def accept(self, stamp_ns: int, wall_ns: int) -> None:
+        self.last_stamp, self.last_wall = stamp_ns, wall_ns

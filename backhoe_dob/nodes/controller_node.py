@@ -21,7 +21,7 @@ from trajectory_msgs.msg import JointTrajectory
 
 from ..core.errors import BackhoeError, InputError
 from ..core.simulator import make_controller, make_nominal_model
-from ..core.supervision import CompensationFader, Watchdog
+from ..core.supervision import CompensationFader, StampGate, Watchdog
 from .conversions import msg_to_reference
 from .diagnostics import OK, WARN, Diagnostics
 from .params import NodeParameters, check_params_files
@@ -29,6 +29,9 @@ from .ros_util import (COMMAND_QOS, STATE_QOS, TRAJECTORY_QOS, JointStateRejecte
                        ThrottledLogger, arrays_to_joint_state, joint_state_to_arrays,
                        run_node, stamp_to_ns)
 from .runtime import create_wall_timer
+
+
+MAX_STAMP_JUMP_NS = 1_000_000_000
 
 
 class ControllerNode(Node):
@@ -61,6 +64,9 @@ class ControllerNode(Node):
         self.fader = CompensationFader(int(cfg.estimate_timeout * 1e9),
                                        int(cfg.estimate_fade_time * 1e9))
         self.state_watch = Watchdog(int(cfg.state_timeout * 1e9))
+        # stamps move forward by at most a second; a stale stream may restart anywhere
+        self.state_gate = StampGate(MAX_STAMP_JUMP_NS, int(cfg.state_timeout * 1e9))
+        self.est_gate = StampGate(MAX_STAMP_JUMP_NS, int(cfg.estimate_timeout * 1e9))
         self.health = create_wall_timer(self, 0.1, self.check_health)
 
     def reconfigure(self, cfg) -> None:
@@ -70,6 +76,8 @@ class ControllerNode(Node):
         self.fader.timeout_ns = int(cfg.estimate_timeout * 1e9)
         self.fader.fade_ns = int(cfg.estimate_fade_time * 1e9)
         self.state_watch.timeout_ns = int(cfg.state_timeout * 1e9)
+        self.state_gate.stale_ns = int(cfg.state_timeout * 1e9)
+        self.est_gate.stale_ns = int(cfg.estimate_timeout * 1e9)
         self.get_logger().info(f'gains now kp {cfg.kp.tolist()} kd {cfg.kd.tolist()} '
                                f'use_dob {cfg.use_dob}')
 
@@ -90,28 +98,45 @@ class ControllerNode(Node):
             self.try_command()
 
     def on_estimate(self, msg: JointState) -> None:
+        now = time.monotonic_ns()
         try:
-            (est,) = joint_state_to_arrays(msg, self.names, ('effort',), self.est_stamp)
+            (est,) = joint_state_to_arrays(msg, self.names, ('effort',))
         except JointStateRejected as exc:
             self.diag.count('estimates_rejected')
             self.log.warning('est', 'rejected disturbance_estimate: %s', exc.reason)
             return
-        self.est, self.est_stamp = est, stamp_to_ns(msg.header.stamp)
-        self.est_arrival_ns = time.monotonic_ns()
+        stamp = stamp_to_ns(msg.header.stamp)
+        reason = self.est_gate.check(stamp, now)
+        if reason is None and np.any(np.abs(est) > self.controller.torque_limit):
+            reason = 'estimate beyond the actuator limits'
+        if reason:
+            self.diag.count('estimates_rejected')
+            self.log.warning('est', 'rejected disturbance_estimate: %s', reason)
+            return
+        self.est_gate.accept(stamp, now)
+        self.est, self.est_stamp = est, stamp
+        self.est_arrival_ns = now
         self.diag.count('estimates_accepted')
         if self.lockstep and self.pending is not None and self.pending[0] == self.est_stamp:
             self.try_command()
 
     def on_state(self, msg: JointState) -> None:
+        now = time.monotonic_ns()
         try:
-            q, v = joint_state_to_arrays(msg, self.names, ('position', 'velocity'),
-                                         self.state_stamp)
+            q, v = joint_state_to_arrays(msg, self.names, ('position', 'velocity'))
         except JointStateRejected as exc:
             self.diag.count('states_rejected')
             self.log.warning('state', 'rejected joint_states: %s', exc.reason)
             return
-        self.state_stamp = stamp = stamp_to_ns(msg.header.stamp)
-        self.state_watch.feed(time.monotonic_ns())
+        stamp = stamp_to_ns(msg.header.stamp)
+        reason = self.state_gate.check(stamp, now)
+        if reason:
+            self.diag.count('states_rejected')
+            self.log.warning('state', 'rejected joint_states: %s', reason)
+            return
+        self.state_gate.accept(stamp, now)
+        self.state_stamp = stamp
+        self.state_watch.feed(now)
         self.diag.count('states_accepted')
         self.pending = (stamp, q, v)
         self.try_command()

@@ -7,12 +7,15 @@ non-finite, wrongly sized or wrongly named one is rejected and counted on ``diag
 """
 from __future__ import annotations
 
+import time
+
 from geometry_msgs.msg import WrenchStamped
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
 from ..core.errors import BackhoeError, InputError
 from ..core.simulator import make_nominal_model, make_observer
+from ..core.supervision import StampGate
 from ..core.wrench import tip_force_from_torque
 from .conversions import fill_wrench
 from .diagnostics import Diagnostics
@@ -21,6 +24,7 @@ from .ros_util import (ESTIMATE_QOS, STATE_QOS, JointStateRejected, ThrottledLog
                        arrays_to_joint_state, joint_state_to_arrays, run_node, stamp_to_ns)
 
 FIELDS = ('position', 'velocity', 'effort')
+STALE_NS = 100_000_000  # no state for 0.1 s: the next one may restart the stream
 
 
 class ObserverNode(Node):
@@ -42,6 +46,7 @@ class ObserverNode(Node):
         self._msg = JointState()
         self._msg_wrench = WrenchStamped()
         self.last_stamp: int | None = None
+        self.gate = StampGate(1_000_000_000, STALE_NS)
 
     def reconfigure(self, cfg) -> None:
         """A new K0 (or form) takes effect at once; the estimate carries on from its value."""
@@ -52,13 +57,25 @@ class ObserverNode(Node):
         self.get_logger().info(f'observer gains now {cfg.k0.tolist()} ({cfg.observer_form})')
 
     def on_state(self, msg: JointState) -> None:
+        now = time.monotonic_ns()
         try:
-            q, v, tau = joint_state_to_arrays(msg, self.names, FIELDS, self.last_stamp)
+            q, v, tau = joint_state_to_arrays(msg, self.names, FIELDS)
         except JointStateRejected as exc:
             self.diag.count('states_rejected')
             self.log.warning('reject', 'rejected joint_states: %s', exc.reason)
             return
         stamp = stamp_to_ns(msg.header.stamp)
+        reason = self.gate.check(stamp, now)
+        if reason:
+            self.diag.count('states_rejected')
+            self.log.warning('reject', 'rejected joint_states: %s', reason)
+            return
+        self.gate.accept(stamp, now)
+        if self.gate.resynced:
+            # the stream restarted (or a bad stamp got in): carry the estimate over
+            self.observer.reset(self.observer.tau_dis_hat)
+            self.last_stamp = None
+            self.diag.count('resyncs')
         if stamp != self.last_stamp:
             try:
                 hat = self.observer.update(stamp, q, v, tau)

@@ -34,7 +34,7 @@ class PlantNode(Node):
 
     def __init__(self) -> None:
         super().__init__('plant_node')
-        self.params = NodeParameters(self, 'plant_node')
+        self.params = NodeParameters(self, 'plant_node', on_change=self.reconfigure)
         cfg = self.cfg = self.params.config
         self.plant = make_plant(cfg)
         self.names = list(cfg.joint_names)
@@ -62,7 +62,7 @@ class PlantNode(Node):
         self._pub_order: deque[int] = deque()
         self.latency_ns: deque[int] = deque(maxlen=5000)
         self.started = False
-        self.ready = cfg.wait_for_subscribers == 0
+        self.ready = cfg.wait_for_subscribers == 0 and not cfg.start_gate
         self.ready_since: int | None = None
         if cfg.mode == 'lockstep':
             self.kick = create_wall_timer(self, 0.2, self.republish)
@@ -87,13 +87,25 @@ class PlantNode(Node):
         arrays_to_joint_state(self.names, t, position=meas.q, velocity=meas.v, effort=meas.tau,
                               msg=self._msg_state)
         now = time.monotonic_ns()
+        if t not in self.published_at:
+            # a state re-sent while waiting keeps one entry: the window holds 256 stamps,
+            # not 256 copies of t = 0 that would evict it and refuse every command
+            self._pub_order.append(t)
+            if len(self._pub_order) > 256:
+                self.published_at.pop(self._pub_order.popleft(), None)
         self.published_at[t] = now
-        self._pub_order.append(t)
-        if len(self._pub_order) > 256:
-            self.published_at.pop(self._pub_order.popleft(), None)
         self.pub_state.publish(self._msg_state)
         self.diag.stamp_ns = t
         self.diag.count('states_published')
+
+    def reconfigure(self, cfg) -> None:
+        """Run-time changes: only the start gate and the command timeout act while running."""
+        self.cfg = cfg
+        self.watchdog.timeout_ns = int(cfg.command_timeout * 1e9)
+
+    def gates_open(self) -> bool:
+        return (not self.cfg.start_gate and self.pub_state.get_subscription_count()
+                >= self.cfg.wait_for_subscribers)
 
     def check_ready(self) -> None:
         """Start once ``wait_for_subscribers`` readers of joint_states are matched (and
@@ -102,7 +114,7 @@ class PlantNode(Node):
             self.destroy_timer(self.gate)
             return
         now = time.monotonic_ns()
-        if self.pub_state.get_subscription_count() < self.cfg.wait_for_subscribers:
+        if not self.gates_open():
             self.ready_since = None
             return
         if self.ready_since is None:
@@ -140,7 +152,8 @@ class PlantNode(Node):
             self.diag.count('commands_accepted')
             self.advance(tau)
         else:
-            if stamp < self.latest_stamp:
+            if sent is None or stamp < self.latest_stamp:
+                # a command must answer one of the states we published lately
                 self.diag.count('commands_stale')
                 return
             self.diag.count('commands_accepted')
@@ -161,8 +174,7 @@ class PlantNode(Node):
         if self.done:
             return
         if not self.started:
-            if self.ready or self.pub_state.get_subscription_count() >= \
-                    self.cfg.wait_for_subscribers:
+            if self.ready or self.gates_open():
                 self.ready = True
                 self.publish_state()  # wait at t = 0 for the first command
             return

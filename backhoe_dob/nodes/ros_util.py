@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import array
 import math
+import os
 import sys
 import time
 from typing import Callable, Iterable, Sequence
@@ -297,7 +298,16 @@ class ThrottledLogger:
         held = self._suppressed.pop(key, 0)
         if held:
             text += f' ({held} more like this in the last {now - last:.1f} s)'
-        getattr(self._logger, level)(text)
+        # rclpy keys its logging call sites by source line and refuses a second severity at
+        # one site ("Logger severity cannot be changed between calls"): one line per level.
+        if level == 'debug':
+            self._logger.debug(text)
+        elif level == 'info':
+            self._logger.info(text)
+        elif level == 'warning':
+            self._logger.warning(text)
+        else:
+            self._logger.error(text)
         return True
 
     def debug(self, key: str, fmt: str, *args) -> bool:
@@ -348,7 +358,8 @@ def run_node(
         constructor is printed as one line on stderr, without traceback, and the process
         exits with status 2.
     executor : {'lean', 'single'}
-        Executor kind.
+        Executor kind; the environment variable ``BACKHOE_EXECUTOR`` (``lean`` or
+        ``single``) overrides it, so a benchmark can compare the two on unchanged nodes.
     timer_slack_ns : int or None
         Timer slack for the spinning thread.
     node_kwargs : dict, optional
@@ -364,6 +375,11 @@ def run_node(
     >>> def main(args=None):
     ...     run_node(ControllerNode, args, config_errors=(ConfigError,))
     """
+    kind = os.environ.get('BACKHOE_EXECUTOR', '').strip() or executor
+    if kind not in ('lean', 'single'):
+        print(f'BACKHOE_EXECUTOR must be lean or single, got {kind!r}', file=sys.stderr,
+              flush=True)
+        raise SystemExit(2)
     rclpy.init(args=args)
     node = None
     error = None
@@ -373,7 +389,7 @@ def run_node(
         except config_errors as exc:
             error = exc
         else:
-            spin(node, executor=executor, timer_slack_ns=timer_slack_ns)
+            spin(node, executor=kind, timer_slack_ns=timer_slack_ns)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:

@@ -212,3 +212,13 @@ def test_realtime_controller_fades_compensation_when_the_observer_dies(ros_procs
     assert len(cmds) - n > 300
     assert np.all(np.isfinite(tail))
     assert np.abs(np.diff(tail, axis=0)).max() < 50.0
+
+
+def test_composed_single_process_run_gives_the_same_numbers(lockstep_bag):
+    _, four_processes = lockstep_bag
+    r = cli('run', '--composed', '--duration', str(DURATION), '--json')
+    assert r.returncode == 0, r.stderr
+    one = json.loads(r.stdout)
+    assert one['samples'] == four_processes['samples'] == int(DURATION / 0.001)
+    for key in ('position_rms_rad', 'disturbance_rms_nm', 'peak_disturbance_nm'):
+        assert one[key] == four_processes[key], key
