@@ -58,21 +58,25 @@ def _reference(bag) -> tuple[ReferenceTable, int]:
     for _topic, msgtype, _log, data in bag.messages('reference_trajectory'):
         last = (msgtype, data)
     d = bag.decode(*last)
-    pts = d['points']
-    if len(pts) < 2:
-        raise BagError('reference_trajectory has fewer than two points')
-    t = np.array([p['time_from_start']['sec'] * 1_000_000_000
-                  + p['time_from_start']['nanosec'] for p in pts], dtype=np.int64)
     try:
+        pts = d['points']
+        if len(pts) < 2:
+            raise BagError('reference_trajectory has fewer than two points')
+        t = np.array([p['time_from_start']['sec'] * 1_000_000_000
+                      + p['time_from_start']['nanosec'] for p in pts], dtype=np.int64)
+        stamp = d['header']['stamp']
+        start = stamp['sec'] * 1_000_000_000 + stamp['nanosec']
         table = ReferenceTable(
             t_ns=t, q=np.array([p['positions'] for p in pts], dtype=float),
             v=np.array([p['velocities'] for p in pts], dtype=float),
             a=np.array([p['accelerations'] for p in pts], dtype=float),
             joint_names=tuple(d['joint_names']))
-    except Exception as exc:  # noqa: BLE001 - any inconsistency is a bad bag
-        raise BagError(f'reference_trajectory is unusable: {exc}') from None
-    stamp = d['header']['stamp']
-    return table, stamp['sec'] * 1_000_000_000 + stamp['nanosec']
+    except BagError:
+        raise
+    except Exception as exc:  # noqa: BLE001 - any inconsistency (or another schema) is a bad bag
+        raise BagError(f'reference_trajectory is unusable: {type(exc).__name__}: {exc}'
+                       ) from None
+    return table, start
 
 
 def load_run(path: str | Path) -> RunSeries:
@@ -126,7 +130,7 @@ def load_run(path: str | Path) -> RunSeries:
     hat = take('disturbance_estimate', 'effort')
     dis = take('disturbance_true', 'effort')
     sampler = table.sampler()
-    q_d = np.array([sampler.evaluate((s - start) * 1e-9)[0] for s in common.tolist()])
+    q_d = sampler.evaluate_many((common - start) * 1e-9)[0]
     stamps = common
     t = np.array(stamps, dtype=float) * 1e-9
     return RunSeries(joint_names=names, t=t, q=q, v=v, q_d=q_d, tau=tau, tau_dis=dis,

@@ -99,6 +99,35 @@ class PiecewiseQuintic:
         return out[:d], out[d:2 * d], out[2 * d:]
 
 
+    def evaluate_many(self, t: Array) -> tuple[Array, Array, Array]:
+        """:meth:`evaluate` at many times at once: (m, d) values, rates, accelerations.
+
+        Vectorized per segment (the analysis samples a one-hour bag's 3.6 M stamps with it).
+        """
+        t = np.asarray(t, dtype=float)
+        d = self._d
+        out = np.zeros((len(t), 3 * d))
+        order = np.argsort(t, kind='stable')
+        ts = t[order]
+        bounds = np.searchsorted(ts, self.t, side='right')
+        tl = self._t_list
+        for i, K in enumerate(self._K):
+            lo, hi = bounds[i], bounds[i + 1]
+            if i == 0:
+                lo = np.searchsorted(ts, tl[0], side='right')
+            if hi > lo:
+                s = ts[lo:hi] - tl[i]
+                s2 = s * s
+                S = np.stack((np.ones_like(s), s, s2, s2 * s, s2 * s2, s2 * s2 * s), axis=1)
+                out[order[lo:hi]] = S @ K
+        before = t <= tl[0]
+        after = t >= tl[-1]
+        out[before, :d] = self.p[0]
+        out[after, :d] = self.p[-1]
+        out[before | after, d:] = 0.0
+        return out[:, :d], out[:, d:2 * d], out[:, 2 * d:]
+
+
 def clamped_cubic_derivatives(t: Array, p: Array) -> tuple[Array, Array]:
     """Rates and accelerations at the knots of the clamped cubic spline (zero end rates)."""
     m = len(t)

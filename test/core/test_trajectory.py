@@ -176,3 +176,16 @@ def test_knot_times_must_increase():
     with pytest.raises(ConfigError):
         PiecewiseQuintic(np.array([0.0, 1.0, 1.0]), np.zeros((3, 1)), np.zeros((3, 1)),
                          np.zeros((3, 1)))
+
+
+def test_vectorized_sampling_equals_pointwise_sampling_in_any_order():
+    from backhoe_dob.core.config import load_config
+    from backhoe_dob.core.simulator import make_reference
+
+    sampler = make_reference(load_config()).sampler()
+    rng = np.random.default_rng(3)
+    t = np.concatenate([rng.uniform(-1.0, 9.0, 2000), sampler.t[:5], [sampler.end, 99.0]])
+    rng.shuffle(t)
+    many = np.hstack(sampler.evaluate_many(t))
+    one = np.array([np.concatenate(sampler.evaluate(x)) for x in t])
+    np.testing.assert_allclose(many, one, rtol=1e-12, atol=1e-10)
