@@ -401,3 +401,18 @@ def run_node(
         text = ' '.join(str(error).split()) or type(error).__name__
         print(f'{name}: configuration error: {text}', file=sys.stderr, flush=True)
         raise SystemExit(2)
+
+
+PUBLISH_DEPTH = 1000
+
+
+def publisher_qos(profile: QoSProfile, depth: int = PUBLISH_DEPTH) -> QoSProfile:
+    """`profile` with a deep history, for the publishers of logged topics.
+
+    A reliable KEEP_LAST writer overwrites what a slow reader has not acknowledged yet, so
+    with depth 10 a recorder that stalls for 10 ms at 1 kHz loses messages (seen: 89 states
+    lost during a 90 ms stall on a loaded machine).  Readers in the loop keep their shallow
+    depth, so a late controller never works through a backlog of stale states.
+    """
+    return QoSProfile(history=profile.history, depth=depth, reliability=profile.reliability,
+                      durability=profile.durability)

@@ -1,11 +1,13 @@
 """Lean executor for the 1 kHz nodes: rclpy's wait set, driven directly.
 
 ``rclpy.executors.SingleThreadedExecutor`` rebuilds its wait set, wraps every callback in a
-``Task`` coroutine and walks a generator for each callback it runs; at 1 kHz in Python that
-costs a late cycle in about 13 (7.7 %, p99 6.5 ms on the development machine). `LeanExecutor`
-keeps one ``_rclpy.WaitSet`` per set of entities, re-adds the handles before each wait (rcl
-clears the ones that were not ready) and calls the callbacks directly: 0.03 % late cycles, p99
-0.8 ms on the same machine (``bench/bench_executor.py`` measures both).
+``Task`` coroutine and walks a generator for each callback it runs, which at 1 kHz in Python
+costs late cycles and CPU. `LeanExecutor` keeps one ``_rclpy.WaitSet`` per set of entities,
+re-adds the handles before each wait (rcl clears the ones that were not ready) and calls the
+callbacks directly: about 20 us of overhead per wait for a node with one subscription, its
+parameter services and QoS event handlers. ``bench/bench_executor.py`` compares the two; on
+the 2-CPU development machine, lockstep ping-pong between two processes ran 2,300 steps/s
+lean vs 1,200 single-threaded, at about half the CPU.
 
 What it dispatches, in this order after each wait: deadline timers (`DeadlineTimer`, a
 Python-side deadline on ``CLOCK_MONOTONIC``), rcl timers (``node.create_timer``, any clock;
@@ -22,12 +24,12 @@ wakes the executor, which rebuilds its wait set before the next wait. Handles in
 are held "in use", so an entity destroyed from another thread is freed only after the executor
 lets it go, never under ``rcl_wait``.
 
-Timer precision (1 kHz, measured on the development machine with this executor): an rcl
-steady timer fires a median 70 us and p99 90 us after its due time with the kernel's default
-50 us timer slack; with the slack cut to 1 us (`set_timer_slack_ns`, done by default) it fires
+Timer precision (1 kHz, idle development machine, timer alone; ``bench_executor.py`` (c)):
+an rcl steady timer fires a median 70 us and p99 90 us after its due time with the kernel's
+default 50 us timer slack; with the slack cut to 1 us (`set_timer_slack_ns`, done by default)
 a median 20 us and p99 30 us late. A `DeadlineTimer` with ``busy_wait_sec=100e-6`` waits in
 the wait set until 100 us before the deadline and spins the rest: p99 under 1 us, for about
-8 % of a core at 1 kHz.
+8 % of a core more at 1 kHz. On a loaded machine scheduling delays dominate all of these.
 
 Signals: ``rclpy.init`` installs handlers for SIGINT and SIGTERM that shut the context down
 and trigger every registered "sigint" guard condition; the executor registers one, so a wait

@@ -1,0 +1,262 @@
+"""Shared node helpers: stamps, QoS, JointState by name, throttled logging, run_node."""
+from __future__ import annotations
+
+import copy
+import signal
+import sys
+import textwrap
+
+from builtin_interfaces.msg import Time
+import numpy as np
+import pytest
+from rclpy.qos import DurabilityPolicy, ReliabilityPolicy
+from sensor_msgs.msg import JointState
+
+from backhoe_dob.nodes.ros_util import (
+    arrays_to_joint_state, CLOCK_QOS, COMMAND_QOS, ESTIMATE_QOS, joint_state_to_arrays,
+    JointStateRejected, ns_to_stamp, STATE_QOS, stamp_to_ns, ThrottledLogger, TRAJECTORY_QOS)
+
+JOINTS = ['swing', 'boom', 'arm']
+
+
+def _state(names=JOINTS, position=(0.1, 0.2, 0.3), velocity=(1.0, 2.0, 3.0), stamp_ns=5_000):
+    msg = JointState()
+    msg.name = list(names)
+    msg.position = [float(x) for x in position]
+    msg.velocity = [float(x) for x in velocity]
+    msg.header.stamp = ns_to_stamp(stamp_ns)
+    return msg
+
+
+# -- stamps and QoS ------------------------------------------------------------------------
+
+@pytest.mark.parametrize('ns', [0, 1, 999_999_999, 1_000_000_000, 1_712_345_678_123_456_789,
+                                -1, -1_500_000_000])
+def test_stamp_round_trips_through_nanoseconds(ns):
+    stamp = ns_to_stamp(ns)
+    assert 0 <= stamp.nanosec < 1_000_000_000
+    assert stamp_to_ns(stamp) == ns
+
+
+def test_ns_to_stamp_fills_a_given_stamp_in_place():
+    stamp = Time()
+    assert ns_to_stamp(2_500_000_000, stamp) is stamp
+    assert (stamp.sec, stamp.nanosec) == (2, 500_000_000)
+
+
+def test_qos_profiles_match_the_suite_contract():
+    for qos in (STATE_QOS, COMMAND_QOS):
+        assert qos.reliability == ReliabilityPolicy.RELIABLE
+        assert qos.durability == DurabilityPolicy.VOLATILE
+    assert STATE_QOS.depth == 10
+    assert TRAJECTORY_QOS.reliability == ReliabilityPolicy.RELIABLE
+    assert TRAJECTORY_QOS.durability == DurabilityPolicy.TRANSIENT_LOCAL
+    assert TRAJECTORY_QOS.depth == 1
+    assert ESTIMATE_QOS.reliability == ReliabilityPolicy.BEST_EFFORT
+    assert CLOCK_QOS.reliability == ReliabilityPolicy.BEST_EFFORT and CLOCK_QOS.depth == 1
+
+
+# -- JointState by name ------------------------------------------------------------------
+
+def test_joint_state_to_arrays_maps_by_name_not_by_order():
+    msg = _state(names=['arm', 'swing', 'boom'], position=(3.0, 1.0, 2.0),
+                 velocity=(30.0, 10.0, 20.0))
+    q, v = joint_state_to_arrays(msg, JOINTS)
+    np.testing.assert_array_equal(q, [1.0, 2.0, 3.0])
+    np.testing.assert_array_equal(v, [10.0, 20.0, 30.0])
+    assert q.dtype == np.float64
+
+
+def test_joint_state_to_arrays_returns_copies():
+    msg = _state()
+    (q,) = joint_state_to_arrays(msg, JOINTS, ('position',))
+    q[0] = 99.0
+    assert msg.position[0] == pytest.approx(0.1)
+
+
+def test_joint_state_to_arrays_reads_only_requested_fields():
+    msg = _state()
+    msg.effort = [4.0, 5.0, 6.0]
+    msg.velocity = []  # not asked for, so its length does not matter
+    (tau,) = joint_state_to_arrays(msg, tuple(JOINTS), fields=('effort',))
+    np.testing.assert_array_equal(tau, [4.0, 5.0, 6.0])
+
+
+@pytest.mark.parametrize('edit, reason', [
+    (lambda m: m.position.__setitem__(1, float('nan')),
+     "non-finite position nan for joint 'boom'"),
+    (lambda m: m.velocity.__setitem__(2, float('inf')), "non-finite velocity inf for joint 'arm'"),
+    (lambda m: setattr(m, 'velocity', [1.0, 2.0]), 'velocity has 2 values for 3 names'),
+    (lambda m: setattr(m, 'name', ['swing', 'boom', 'bucket']), "missing joint 'arm'"),
+    (lambda m: setattr(m, 'name', ['swing', 'boom', 'boom']), "duplicated joint name 'boom'"),
+], ids=['nan', 'inf', 'wrong_length', 'missing', 'duplicated'])
+def test_joint_state_to_arrays_rejects_bad_states_with_a_reason(edit, reason):
+    msg = _state()
+    edit(msg)
+    with pytest.raises(JointStateRejected) as info:
+        joint_state_to_arrays(msg, JOINTS)
+    assert info.value.reason == reason
+    assert isinstance(info.value, ValueError)
+
+
+def test_joint_state_to_arrays_rejects_unknown_joint():
+    msg = _state(names=JOINTS + ['bucket'], position=(1, 2, 3, 4), velocity=(1, 2, 3, 4))
+    with pytest.raises(JointStateRejected, match="unknown joint 'bucket'"):
+        joint_state_to_arrays(msg, JOINTS)
+
+
+def test_joint_state_to_arrays_rejects_stamp_older_than_last():
+    msg = _state(stamp_ns=1_000)
+    with pytest.raises(JointStateRejected, match='older than the last'):
+        joint_state_to_arrays(msg, JOINTS, last_stamp_ns=1_001)
+    joint_state_to_arrays(msg, JOINTS, last_stamp_ns=1_000)  # same stamp is accepted
+
+
+def test_joint_state_to_arrays_rejects_with_reordered_names_too():
+    msg = _state(names=['arm', 'swing', 'boom'])
+    msg.position[0] = float('nan')
+    with pytest.raises(JointStateRejected, match="joint 'arm'"):
+        joint_state_to_arrays(msg, JOINTS)
+    bad = copy.deepcopy(msg)
+    bad.name = ['arm', 'arm', 'boom']
+    with pytest.raises(JointStateRejected, match='duplicated'):
+        joint_state_to_arrays(bad, JOINTS, ('velocity',))
+
+
+def test_joint_state_to_arrays_refuses_an_unknown_field():
+    with pytest.raises(ValueError, match='unknown JointState field'):
+        joint_state_to_arrays(_state(), JOINTS, ('acceleration',))
+
+
+def test_arrays_to_joint_state_round_trips_by_name():
+    rng = np.random.default_rng(7)
+    q, v, tau = rng.normal(size=(3, 3))
+    msg = arrays_to_joint_state(JOINTS, 1_234_567_890_123, position=q, velocity=v, effort=tau,
+                                frame_id='base')
+    assert msg.name == JOINTS and msg.header.frame_id == 'base'
+    assert stamp_to_ns(msg.header.stamp) == 1_234_567_890_123
+    back = joint_state_to_arrays(msg, JOINTS, ('position', 'velocity', 'effort'))
+    for a, b in zip(back, (q, v, tau)):
+        np.testing.assert_array_equal(a, b)
+
+
+def test_arrays_to_joint_state_reuses_the_message_in_place():
+    msg = arrays_to_joint_state(JOINTS, 1, position=[1.0, 2.0, 3.0], velocity=[0.0] * 3)
+    position = msg.position
+    again = arrays_to_joint_state(JOINTS, 2, position=np.array([4.0, 5.0, 6.0]), msg=msg)
+    assert again is msg and msg.position is position
+    assert list(msg.position) == [4.0, 5.0, 6.0]
+    assert len(msg.velocity) == 0  # omitted fields go out empty
+    assert stamp_to_ns(msg.header.stamp) == 2
+
+
+def test_arrays_to_joint_state_rejects_wrong_length():
+    with pytest.raises(ValueError, match='shape'):
+        arrays_to_joint_state(JOINTS, 0, position=[1.0, 2.0])
+
+
+# -- throttled logger ----------------------------------------------------------------------
+
+class _FakeLogger:
+    def __init__(self):
+        self.lines = []
+
+    def __getattr__(self, level):
+        return lambda text: self.lines.append((level, text))
+
+
+def test_throttled_logger_emits_once_per_period_and_counts_the_rest():
+    now = [0.0]
+    logger = _FakeLogger()
+    throttled = ThrottledLogger(logger, 1.0, clock=lambda: now[0])
+    assert throttled.warning('bad', 'rejected: %s', 'nan')
+    for _ in range(5):
+        now[0] += 0.1
+        assert not throttled.warning('bad', 'rejected: %s', 'nan')
+    assert throttled.suppressed('bad') == 5
+    assert throttled.error('other', 'different key')  # keys throttle independently
+    now[0] = 1.05
+    assert throttled.warning('bad', 'rejected: %s', 'inf')
+    assert logger.lines == [
+        ('warning', 'rejected: nan'),
+        ('error', 'different key'),
+        ('warning', 'rejected: inf (5 more like this in the last 1.1 s)'),
+    ]
+
+
+def test_throttled_logger_does_not_format_suppressed_messages():
+    class Loud:
+        def __str__(self):
+            raise AssertionError('formatted a suppressed message')
+
+    throttled = ThrottledLogger(_FakeLogger(), 10.0, clock=lambda: 0.0)
+    throttled.info('k', 'plain')
+    throttled.info('k', '%s', Loud())
+
+
+# -- run_node ------------------------------------------------------------------------------
+
+_BAD_CONFIG = textwrap.dedent('''
+    from rclpy.node import Node
+    from backhoe_dob.nodes.ros_util import run_node
+
+    class ConfigError(ValueError):
+        pass
+
+    class BadNode(Node):
+        def __init__(self):
+            super().__init__('bad')
+            raise ConfigError('K0 must be positive,\\n  got -1.0')
+
+    run_node(BadNode, config_errors=(ConfigError,))
+''')
+
+_OTHER_ERROR = _BAD_CONFIG.replace('config_errors=(ConfigError,)', 'config_errors=(KeyError,)')
+
+
+@pytest.mark.ros
+def test_run_node_turns_config_error_into_one_line_and_exit_2(ros_procs):
+    proc = ros_procs.start([sys.executable, '-c', _BAD_CONFIG], name='bad_config')
+    assert proc.wait(timeout=20.0) == 2, proc.output()
+    assert proc.stderr().splitlines() == [
+        'BadNode: configuration error: K0 must be positive, got -1.0'], proc.output()
+
+
+@pytest.mark.ros
+def test_run_node_lets_other_constructor_errors_through(ros_procs):
+    proc = ros_procs.start([sys.executable, '-c', _OTHER_ERROR], name='other_error')
+    assert proc.wait(timeout=20.0) == 1, proc.output()
+    assert 'Traceback' in proc.stderr()
+
+
+_SPINNER = textwrap.dedent('''
+    from rclpy.node import Node
+    from backhoe_dob.nodes.ros_util import run_node
+
+    class Spinner(Node):
+        def __init__(self):
+            super().__init__('spinner')
+            self.declare_parameter('answer', 0)
+            print('answer', self.get_parameter('answer').value, flush=True)
+
+    run_node(Spinner)
+''')
+
+
+@pytest.mark.ros
+def test_run_node_passes_ros_args_and_exits_0_on_sigterm(ros_procs):
+    proc = ros_procs.start(
+        [sys.executable, '-c', _SPINNER, '--ros-args', '-p', 'answer:=42'], name='spinner')
+    proc.wait_for_line('^answer 42$', timeout=20.0)
+    proc.send_signal(signal.SIGTERM)
+    assert proc.wait(timeout=10.0) == 0, proc.output()
+
+
+def test_throttled_logger_drives_a_real_rclpy_logger_at_every_level():
+    # rclpy refuses a second severity from one call site; each level needs its own line
+    import rclpy.logging
+
+    throttled = ThrottledLogger(rclpy.logging.get_logger('throttle_test'), 0.0)
+    for emit in (throttled.debug, throttled.info, throttled.warning, throttled.error,
+                 throttled.info):
+        assert emit('k', 'level check %d', 1)

@@ -1,0 +1,377 @@
+"""LeanExecutor over real rclpy and Fast DDS: ping-pong between processes, parameter services,
+timers, guard conditions, and signals.
+
+Run as a script, this file is the peer process: ``python test_runtime.py pong --executor lean``.
+"""
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+import signal
+import sys
+import threading
+import time
+
+import numpy as np
+import pytest
+
+REPO_ROOT = Path(__file__).resolve().parents[2]
+if __name__ == '__main__':
+    sys.path.insert(0, str(REPO_ROOT))
+
+from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult  # noqa: E402
+import rclpy  # noqa: E402
+from rclpy.context import Context  # noqa: E402
+from rclpy.node import Node  # noqa: E402
+from sensor_msgs.msg import JointState  # noqa: E402
+from std_msgs.msg import String  # noqa: E402
+
+from backhoe_dob.nodes.ros_util import (  # noqa: E402
+    arrays_to_joint_state, COMMAND_QOS, joint_state_to_arrays, run_node, STATE_QOS, stamp_to_ns)
+from backhoe_dob.nodes.runtime import (  # noqa: E402
+    create_wall_timer, ExternalShutdownException, LeanExecutor, make_executor)
+
+JOINTS = ['swing', 'boom', 'arm']
+PEER = Path(__file__).resolve()
+
+pytestmark = pytest.mark.ros
+
+
+# -- peer process ------------------------------------------------------------------------
+
+class PongNode(Node):
+    """Answers each ``ping`` JointState with a ``pong`` of the same stamp, effort = gain * q."""
+
+    def __init__(self) -> None:
+        super().__init__('pong')
+        self.gain = self.declare_parameter(
+            'gain', 2.0, ParameterDescriptor(description='effort = gain * position')).value
+        self.add_on_set_parameters_callback(self._validate)
+        self.add_post_set_parameters_callback(self._apply)
+        self._out = JointState()
+        self._pub = self.create_publisher(JointState, 'pong', COMMAND_QOS)
+        self.create_subscription(JointState, 'ping', self._on_ping, STATE_QOS)
+        self._ticks = 0
+        create_wall_timer(self, 0.001, self._on_tick)
+        print('ready', flush=True)
+
+    def _on_ping(self, msg: JointState) -> None:
+        (q,) = joint_state_to_arrays(msg, JOINTS, ('position',))
+        self._pub.publish(arrays_to_joint_state(
+            JOINTS, stamp_to_ns(msg.header.stamp), position=q, effort=self.gain * q,
+            msg=self._out))
+
+    def _on_tick(self) -> None:
+        self._ticks += 1
+        if self._ticks == 100:
+            print('ticks 100', flush=True)
+
+    def _validate(self, params) -> SetParametersResult:
+        for p in params:
+            if p.name == 'gain' and not p.value > 0.0:
+                return SetParametersResult(successful=False, reason='gain must be positive')
+        return SetParametersResult(successful=True)
+
+    def _apply(self, params) -> None:
+        for p in params:
+            if p.name == 'gain':
+                self.gain = p.value
+                print(f'gain={p.value}', flush=True)
+
+
+def _peer_main(argv: list[str]) -> None:
+    parser = argparse.ArgumentParser()
+    parser.add_argument('role', choices=['pong'])
+    parser.add_argument('--executor', choices=['lean', 'single'], default='lean')
+    opts, ros_args = parser.parse_known_args(argv)
+    run_node(PongNode, ros_args, executor=opts.executor)
+
+
+# -- fixtures ----------------------------------------------------------------------------
+
+@pytest.fixture
+def context():
+    """A private, initialised rclpy context on a fresh domain."""
+    from rosproc import allocate_domain_id
+
+    ctx = Context()
+    rclpy.init(context=ctx, domain_id=allocate_domain_id())
+    try:
+        yield ctx
+    finally:
+        rclpy.try_shutdown(context=ctx)
+
+
+@pytest.fixture
+def node(context):
+    n = Node('runtime_test', context=context)
+    try:
+        yield n
+    finally:
+        n.destroy_node()
+
+
+def _start_pong(ros_procs, executor: str = 'lean'):
+    proc = ros_procs.start_script(PEER, 'pong', '--executor', executor, name=f'pong-{executor}')
+    proc.wait_for_line('^ready$', timeout=20.0)
+    return proc
+
+
+def _ping_pong(node: Node, exe, steps: int, *, timeout: float = 20.0) -> tuple[list, float]:
+    """Lockstep: send state k, wait for the answer stamped k, repeat. Returns answers, steps/s."""
+    answers: dict[int, JointState] = {}
+    pub = node.create_publisher(JointState, 'ping', STATE_QOS)
+    node.create_subscription(
+        JointState, 'pong', lambda m: answers.setdefault(stamp_to_ns(m.header.stamp), m),
+        COMMAND_QOS)
+    end = time.monotonic() + timeout
+    while pub.get_subscription_count() < 1:
+        exe.spin_once(timeout_sec=0.05)
+        assert time.monotonic() < end, 'pong never subscribed'
+    out = JointState()
+    start = None
+    for k in range(1, steps + 1):
+        stamp_ns = k * 1_000_000
+        q = np.array([0.1, 0.2, 0.3]) * k
+        sent = 0.0
+        while stamp_ns not in answers:
+            now = time.monotonic()
+            assert now < end, f'no answer to step {k}'
+            if now - sent > 0.1:  # first send, or resend while discovery completes
+                pub.publish(arrays_to_joint_state(JOINTS, stamp_ns, position=q, msg=out))
+                sent = now
+            exe.spin_once(timeout_sec=0.1)
+        if k == 1:
+            start = time.perf_counter()
+    rate = (steps - 1) / (time.perf_counter() - start)
+    return [answers[k * 1_000_000] for k in range(1, steps + 1)], rate
+
+
+# -- tests -------------------------------------------------------------------------------
+
+@pytest.mark.parametrize('peer_executor', ['lean', 'single'])
+def test_lean_executor_ping_pongs_with_another_process(ros_procs, ros_client, peer_executor):
+    _start_pong(ros_procs, peer_executor)
+    node = Node('ping', context=ros_client.context)
+    exe = LeanExecutor(node)
+    try:
+        answers, rate = _ping_pong(node, exe, 300)
+    finally:
+        exe.shutdown()
+        node.destroy_node()
+    for k, msg in enumerate(answers, start=1):
+        q, tau = joint_state_to_arrays(msg, JOINTS, ('position', 'effort'))
+        np.testing.assert_allclose(q, np.array([0.1, 0.2, 0.3]) * k, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(tau, 2.0 * q, rtol=0, atol=1e-12)
+    print(f'lockstep lean <-> {peer_executor}: {rate:.0f} steps/s')
+    assert rate > 50.0, ros_procs.output()
+
+
+def test_parameter_set_through_service_while_lean_executor_spins(ros_procs, ros_client):
+    pong = _start_pong(ros_procs, 'lean')
+    results = ros_client.set_parameters('/pong', {'gain': 3.5})
+    assert [r.successful for r in results] == [True], ros_procs.output()
+    pong.wait_for_line(r'^gain=3\.5$')
+    assert ros_client.get_parameters('/pong', ['gain']) == [3.5]
+    rejected = ros_client.set_parameters('/pong', {'gain': -1.0})
+    assert not rejected[0].successful and 'positive' in rejected[0].reason
+    assert ros_client.get_parameters('/pong', ['gain']) == [3.5]
+    # the control path still answers after the service traffic
+    node = Node('ping', context=ros_client.context)
+    exe = LeanExecutor(node)
+    try:
+        answers, _ = _ping_pong(node, exe, 5)
+    finally:
+        exe.shutdown()
+        node.destroy_node()
+    (tau,) = joint_state_to_arrays(answers[-1], JOINTS, ('effort',))
+    np.testing.assert_allclose(tau, 3.5 * np.array([0.5, 1.0, 1.5]), rtol=1e-12)
+
+
+def test_wall_timer_fires_at_its_rate_in_lean_executor(node):
+    ticks: list[int] = []
+    create_wall_timer(node, 0.001, lambda: ticks.append(time.monotonic_ns()))
+    exe = LeanExecutor(node)
+    start = time.monotonic_ns()
+    while time.monotonic_ns() - start < 500_000_000:
+        exe.spin_once(timeout_sec=0.1)
+    elapsed = time.monotonic_ns() - start
+    exe.shutdown()
+    # never faster than its period; a loaded machine may skip slots, an idle one skips none
+    assert 100 <= len(ticks) <= elapsed // 1_000_000 + 2
+
+
+def test_deadline_timer_keeps_its_grid_and_counts_missed_slots(node):
+    calls: list[int] = []
+    exe = LeanExecutor(node)
+    timer = exe.create_deadline_timer(0.002, lambda: calls.append(time.monotonic_ns()),
+                                      busy_wait_sec=100e-6)
+    first_due = timer.next_ns
+    end = time.monotonic() + 0.3
+    while time.monotonic() < end:
+        exe.spin_once(timeout_sec=0.1)
+    assert 120 <= len(calls) + timer.missed <= 151
+    lateness = (np.array(calls) - first_due) % timer.period_ns
+    assert np.median(lateness) < 500_000  # ns; typically ~2 us with the busy wait
+    calls_before, missed_before = len(calls), timer.missed
+    time.sleep(0.011)  # five slots go by unserved
+    exe.spin_once(timeout_sec=0.0)
+    assert timer.missed - missed_before >= 4
+    assert len(calls) == calls_before + 1
+    timer.cancel()
+    assert exe.spin_once(timeout_sec=0.01) == 0
+    exe.shutdown()
+
+
+def test_guard_condition_triggered_from_another_thread_wakes_lean_executor(node):
+    fired = threading.Event()
+    gc = node.create_guard_condition(fired.set)
+    exe = LeanExecutor(node)
+    threading.Timer(0.05, gc.trigger).start()
+    start = time.monotonic()
+    while not fired.is_set() and time.monotonic() - start < 5.0:
+        exe.spin_once(timeout_sec=10.0)
+    exe.shutdown()
+    assert fired.is_set()
+
+
+def test_spin_once_times_out_with_nothing_to_do(node):
+    exe = LeanExecutor(node)
+    start = time.monotonic()
+    assert exe.spin_once(timeout_sec=0.05) == 0
+    assert 0.04 < time.monotonic() - start < 1.0
+    exe.shutdown()
+
+
+def test_lean_executor_serves_raw_and_message_info_subscriptions(node):
+    got: dict[str, list] = {'plain': [], 'raw': [], 'info': []}
+    node.create_subscription(String, 'chat', lambda m: got['plain'].append(m.data), 10)
+    node.create_subscription(String, 'chat', lambda m: got['raw'].append(m), 10, raw=True)
+    node.create_subscription(String, 'chat', lambda m, info: got['info'].append(info), 10)
+    pub = node.create_publisher(String, 'chat', 10)
+    exe = LeanExecutor(node)
+    end = time.monotonic() + 5.0
+    sent = 0
+    while min(len(v) for v in got.values()) < 3 and time.monotonic() < end:
+        if sent < 3 and pub.get_subscription_count() >= 3:
+            pub.publish(String(data=f'hello {sent}'))
+            sent += 1
+        exe.spin_once(timeout_sec=0.05)
+    exe.shutdown()
+    assert got['plain'] == ['hello 0', 'hello 1', 'hello 2']
+    assert all(isinstance(m, bytes) and b'hello' in m for m in got['raw'])
+    assert all(info['source_timestamp'] > 0 for info in got['info'])
+
+
+def test_entities_created_and_destroyed_in_callbacks_take_effect(node):
+    got: list[str] = []
+    subs = []
+    pub = node.create_publisher(String, 'late', 10)
+
+    def make_subscription():
+        if not subs:
+            subs.append(node.create_subscription(String, 'late', lambda m: got.append(m.data),
+                                                 10))
+
+    timer = node.create_timer(0.01, make_subscription)
+    exe = LeanExecutor(node)
+    end = time.monotonic() + 5.0
+    while pub.get_subscription_count() < 1 and time.monotonic() < end:
+        exe.spin_once(timeout_sec=0.05)
+    node.destroy_timer(timer)
+    pub.publish(String(data='one'))
+    while not got and time.monotonic() < end:
+        exe.spin_once(timeout_sec=0.05)
+    assert got == ['one']
+    node.destroy_subscription(subs[0])
+    pub.publish(String(data='two'))
+    for _ in range(5):
+        exe.spin_once(timeout_sec=0.02)
+    exe.shutdown()
+    assert got == ['one']
+
+
+def test_lean_executor_serves_clients_and_services_of_its_node(node):
+    from rcl_interfaces.srv import GetParameters
+
+    node.declare_parameter('answer', 42)
+    client = node.create_client(GetParameters, 'runtime_test/get_parameters')
+    exe = LeanExecutor(node)
+    end = time.monotonic() + 5.0
+    while not client.service_is_ready() and time.monotonic() < end:
+        exe.spin_once(timeout_sec=0.05)
+    future = client.call_async(GetParameters.Request(names=['answer']))
+    while not future.done() and time.monotonic() < end:
+        exe.spin_once(timeout_sec=0.05)
+    exe.shutdown()
+    assert future.done()
+    assert future.result().values[0].integer_value == 42
+
+
+def test_lean_executor_delivers_qos_events(node):
+    from rclpy.event_handler import SubscriptionEventCallbacks
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+
+    events = []
+    node.create_subscription(
+        String, 'mismatch', lambda m: None,
+        QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE),
+        event_callbacks=SubscriptionEventCallbacks(incompatible_qos=events.append))
+    node.create_publisher(String, 'mismatch',
+                          QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT))
+    exe = LeanExecutor(node)
+    end = time.monotonic() + 5.0
+    while not events and time.monotonic() < end:
+        exe.spin_once(timeout_sec=0.05)
+    exe.shutdown()
+    assert events and events[0].total_count >= 1
+
+
+def test_lean_executor_rejects_async_callbacks(node):
+    async def callback(msg):
+        pass
+
+    node.create_subscription(String, 'chat', callback, 10)
+    exe = LeanExecutor(node)
+    with pytest.raises(TypeError, match='async'):
+        exe.spin_once(timeout_sec=0.0)
+    exe.shutdown()
+
+
+def test_make_executor_offers_lean_and_single_threaded(node):
+    from rclpy.executors import SingleThreadedExecutor
+
+    lean = make_executor(node, 'lean')
+    assert isinstance(lean, LeanExecutor) and node.executor is lean
+    lean.shutdown()
+    single = make_executor(node, 'single')
+    assert isinstance(single, SingleThreadedExecutor)
+    single.shutdown()
+    with pytest.raises(ValueError, match='lean'):
+        make_executor(node, 'events')
+
+
+def test_shutdown_of_context_stops_spin_in_another_thread(context, node):
+    exe = LeanExecutor(node)
+    thread = threading.Thread(target=exe.spin)
+    thread.start()
+    time.sleep(0.1)
+    rclpy.shutdown(context=context)
+    thread.join(5.0)
+    assert not thread.is_alive()
+    with pytest.raises(ExternalShutdownException):
+        exe.spin_once(timeout_sec=0.0)
+
+
+@pytest.mark.parametrize('executor', ['lean', 'single'])
+@pytest.mark.parametrize('sig', [signal.SIGTERM, signal.SIGINT], ids=['SIGTERM', 'SIGINT'])
+def test_signal_stops_a_spinning_node_with_exit_0(ros_procs, executor, sig):
+    pong = _start_pong(ros_procs, executor)
+    pong.wait_for_line('^ticks 100$')  # spinning, timers firing
+    pong.send_signal(sig)
+    assert pong.wait(timeout=10.0) == 0, pong.output()
+    assert 'Traceback' not in pong.stderr(), pong.output()
+
+
+if __name__ == '__main__':
+    _peer_main(sys.argv[1:])
