@@ -27,7 +27,7 @@ from .diagnostics import OK, WARN, Diagnostics
 from .params import NodeParameters, check_params_files
 from .ros_util import (COMMAND_QOS, STATE_QOS, TRAJECTORY_QOS, JointStateRejected,
                        ThrottledLogger, arrays_to_joint_state, joint_state_to_arrays,
-                       run_node, stamp_to_ns)
+                       publisher_qos, run_node, stamp_to_ns)
 from .runtime import create_wall_timer
 
 
@@ -47,7 +47,8 @@ class ControllerNode(Node):
         self.lockstep = cfg.mode == 'lockstep'
         self.log = ThrottledLogger(self.get_logger())
         self.diag = Diagnostics(self)
-        self.pub = self.create_publisher(JointState, 'effort_command', COMMAND_QOS)
+        self.pub = self.create_publisher(JointState, 'effort_command',
+                                         publisher_qos(COMMAND_QOS))
         self.create_subscription(JointState, 'joint_states', self.on_state, STATE_QOS)
         self.create_subscription(JointState, 'disturbance_estimate', self.on_estimate,
                                  STATE_QOS)

@@ -21,7 +21,8 @@ from .conversions import fill_wrench
 from .diagnostics import Diagnostics
 from .params import NodeParameters, check_params_files
 from .ros_util import (ESTIMATE_QOS, STATE_QOS, JointStateRejected, ThrottledLogger,
-                       arrays_to_joint_state, joint_state_to_arrays, run_node, stamp_to_ns)
+                       arrays_to_joint_state, joint_state_to_arrays, publisher_qos, run_node,
+                       stamp_to_ns)
 
 FIELDS = ('position', 'velocity', 'effort')
 STALE_NS = 100_000_000  # no state for 0.1 s: the next one may restart the stream
@@ -39,7 +40,8 @@ class ObserverNode(Node):
         self.observer = make_observer(cfg, self.model)
         self.log = ThrottledLogger(self.get_logger())
         self.diag = Diagnostics(self)
-        self.pub = self.create_publisher(JointState, 'disturbance_estimate', STATE_QOS)
+        self.pub = self.create_publisher(JointState, 'disturbance_estimate',
+                                         publisher_qos(STATE_QOS))
         self.pub_wrench = self.create_publisher(WrenchStamped, 'bucket_wrench_estimate',
                                                 ESTIMATE_QOS)
         self.create_subscription(JointState, 'joint_states', self.on_state, STATE_QOS)

@@ -24,8 +24,8 @@ from .conversions import fill_wrench
 from .diagnostics import OK, WARN, Diagnostics
 from .params import NodeParameters, check_params_files
 from .ros_util import (CLOCK_QOS, COMMAND_QOS, STATE_QOS, JointStateRejected, ThrottledLogger,
-                       arrays_to_joint_state, joint_state_to_arrays, ns_to_stamp, run_node,
-                       stamp_to_ns)
+                       arrays_to_joint_state, joint_state_to_arrays, ns_to_stamp, publisher_qos,
+                       run_node, stamp_to_ns)
 from .runtime import create_wall_timer
 
 
@@ -46,9 +46,11 @@ class PlantNode(Node):
         self.diag = Diagnostics(self)
         self.diag.values['mode'] = cfg.mode
         self.diag.values['engine'] = cfg.engine
-        self.pub_state = self.create_publisher(JointState, 'joint_states', STATE_QOS)
-        self.pub_true = self.create_publisher(JointState, 'disturbance_true', STATE_QOS)
-        self.pub_wrench = self.create_publisher(WrenchStamped, 'bucket_wrench_true', STATE_QOS)
+        self.pub_state = self.create_publisher(JointState, 'joint_states', publisher_qos(STATE_QOS))
+        self.pub_true = self.create_publisher(JointState, 'disturbance_true',
+                                              publisher_qos(STATE_QOS))
+        self.pub_wrench = self.create_publisher(WrenchStamped, 'bucket_wrench_true',
+                                                publisher_qos(STATE_QOS))
         self.pub_clock = self.create_publisher(Clock, 'clock', CLOCK_QOS)
         self.create_subscription(JointState, 'effort_command', self.on_command, COMMAND_QOS)
         self._msg_state = JointState()
