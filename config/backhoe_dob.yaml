@@ -77,6 +77,7 @@ recorder_node:
   ros__parameters:
     bag_path: ''                         # '' = bags/backhoe_<date>_<time>
     record_topics: []                    # [] = every topic of the suite
+    compression: none                    # none | lz4 | zstd (MCAP chunks)
     flush_period: 0.1                    # [s] lost at most on a hard kill
 replay_node:
   ros__parameters:

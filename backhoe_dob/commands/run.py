@@ -34,6 +34,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument('--mode', choices=('lockstep', 'realtime'), help='timing mode '
                    '(default: the parameter file\'s, lockstep)')
     p.add_argument('--bag', metavar='DIR', help='keep the recorded bag in DIR')
+    p.add_argument('--compression', choices=('none', 'lz4', 'zstd'), default='none',
+                   help='MCAP chunk compression of the bag (default none, as rosbag2)')
     p.add_argument('--json', action='store_true', help='print one JSON object')
     p.add_argument('--timeout', type=float, default=None, metavar='S',
                    help='give up after S wall seconds (default: 20 + 5 x sim time)')
@@ -178,7 +180,8 @@ def run(args: argparse.Namespace) -> int:
     recorder = Recorder(node, bag_dir, [t for t in ('joint_states', 'effort_command',
                         'reference_trajectory', 'disturbance_estimate', 'disturbance_true',
                         'bucket_wrench_estimate', 'bucket_wrench_true', 'clock',
-                        'diagnostics')], custom_data=run_labels(cfg, 'backhoe-dob run'))
+                        'diagnostics')], custom_data=run_labels(cfg, 'backhoe-dob run'),
+                        compression=args.compression)
     executor = LeanExecutor(node)
     progress = Progress('run', cfg.run_duration, enabled=False if args.json else None)
     timeout = args.timeout or 20.0 + 5.0 * cfg.run_duration

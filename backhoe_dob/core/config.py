@@ -149,6 +149,8 @@ PARAMS: tuple[ParamSpec, ...] = (
        read_only=True),
     _p('record_topics', 'recorder_node', [],
        'Topics to record; empty = all of the suite\'s', read_only=True),
+    _p('compression', 'recorder_node', 'none',
+       'MCAP chunk compression: none (rosbag2\'s default), lz4 or zstd', read_only=True),
     _p('flush_period', 'recorder_node', 0.1,
        'Chunk period [s]: at most this much is lost on a hard kill', read_only=True,
        min_value=0.001, max_value=0.25),
@@ -382,6 +384,7 @@ class SuiteConfig:
         if not isinstance(rt, (list, tuple)) or not all(isinstance(x, str) for x in rt):
             raise ConfigError(f'record_topics must be a list of topic names, got {rt!r}')
         _num('flush_period', v['flush_period'], lo=0.001, hi=0.25)
+        _choice('compression', v['compression'], ('none', 'lz4', 'zstd'))
         if not isinstance(v['bag'], str):
             raise ConfigError(f'bag must be a path, got {v["bag"]!r}')
         _num('rate', v['rate'], lo=1e-3, hi=1e3)

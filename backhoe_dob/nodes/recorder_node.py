@@ -71,13 +71,15 @@ class Recorder:
     """
 
     def __init__(self, node: Node, path: str | Path, topics, flush_period: float = 0.1,
-                 custom_data: dict[str, str] | None = None) -> None:
+                 custom_data: dict[str, str] | None = None, compression: str = 'none'
+                 ) -> None:
         unknown = [t for t in topics if t not in TOPIC_BY_NAME]
         if unknown:
             raise ConfigError(f'recorder: unknown topic {unknown[0]!r}; known: '
                               f'{", ".join(TOPIC_BY_NAME)}')
         self.node = node
-        self.bag = BagWriter(path, flush_period_s=flush_period, custom_data=custom_data)
+        self.bag = BagWriter(path, flush_period_s=flush_period, custom_data=custom_data,
+                             compression=compression)
         self.counts: dict[str, int] = {}
         self._subs = []
         for name in topics:
@@ -116,7 +118,8 @@ class RecorderNode(Node):
         cfg = self.params.config.values
         path = Path(cfg['bag_path']) if cfg['bag_path'] else default_bag_path()
         topics = list(cfg['record_topics']) or [t.name for t in TOPICS]
-        self.recorder = Recorder(self, path, topics, float(cfg['flush_period']))
+        self.recorder = Recorder(self, path, topics, float(cfg['flush_period']),
+                                 compression=cfg['compression'])
         self.get_logger().info(f'recording {len(topics)} topics into {path}')
 
     def destroy_node(self) -> None:
