@@ -1,21 +1,53 @@
-"""trajectory_node: publishes the planned dig cycle on ``reference_trajectory``.
+"""trajectory_node: publishes the reference on ``reference_trajectory``: the dig cycle, or
+short segments integrated from teleop commands.
 
-The cycle is sampled every ``sample_period`` into a JointTrajectory with positions,
-velocities and accelerations, published once with transient-local durability so a
-controller that starts later still receives it, and again after a run-time change of the
-cycle parameters.
+``trajectory_mode: cycle`` (default): the cycle is sampled every ``sample_period`` into a
+JointTrajectory with positions, velocities and accelerations, published once with
+transient-local durability so a controller that starts later still receives it, and again
+after a run-time change of the cycle parameters.
+
+``trajectory_mode: teleop`` (settable at run time, e.g. ``ros2 param set /trajectory_node
+trajectory_mode teleop``): ``teleop/bucket_twist`` (TwistStamped: linear.x, linear.z = tip
+velocity in the dig plane [m/s], angular.y = bucket curl rate [rad/s]) is integrated by
+:class:`backhoe_dob.core.teleop.TeleopIntegrator` into a reference that stays inside
+``teleop.workspace``, ``teleop.phi_range``, the reach and the joint limits, with the speed
+and acceleration limits ``teleop.*``.  Sim time comes from ``clock``.  Every
+``teleop.publish_period`` of wall time the integrator advances to the latest sim time and,
+when its prediction changed (a new command, the hold of the current one to be extended, the
+start), publishes it as a JointTrajectory stamped with that sim time: the next fraction of a
+second assuming no further command, i.e. the current command until the deadman
+(``teleop.deadman_timeout`` without a message) and then the braking to rest.  So the
+controller always has a reference that ends at rest, even if this node or the operator's
+link dies.  Teleop starts from the current reference (or the cycle's first waypoint, held by
+a segment at rest until ``clock`` arrives).
+
+Switching back to ``cycle`` publishes a rest-to-rest move from the current teleop pose to
+the cycle's first waypoint followed by the cycle, stamped with the current sim time.
 """
 from __future__ import annotations
 
+import math
+import time
+
+import numpy as np
+from geometry_msgs.msg import TwistStamped
 from rclpy.node import Node
+from rosgraph_msgs.msg import Clock
 from trajectory_msgs.msg import JointTrajectory
 
-from ..core.errors import BackhoeError
+from ..core.errors import BackhoeError, InputError
 from ..core.simulator import make_nominal_model, make_reference
+from ..core.teleop import (BucketTwist, TeleopConfig, TeleopIntegrator, clamp_twist,
+                           task_state_of)
+from ..core.trajectory import DigCycle, ReferenceTable
 from .conversions import reference_to_msg
-from .diagnostics import Diagnostics
+from .diagnostics import OK, WARN, Diagnostics
 from .params import NodeParameters, check_params_files
-from .ros_util import TRAJECTORY_QOS, run_node
+from .ros_util import (CLOCK_QOS, ESTIMATE_QOS, TRAJECTORY_QOS, ThrottledLogger, run_node,
+                       stamp_to_ns)
+from .runtime import create_wall_timer
+
+CYCLE_PARAMS = ('cycle_times', 'cycle_waypoints', 'sample_period')
 
 
 class TrajectoryNode(Node):
@@ -23,30 +55,221 @@ class TrajectoryNode(Node):
 
     def __init__(self) -> None:
         super().__init__('trajectory_node')
-        self.params = NodeParameters(self, 'trajectory_node', on_change=self.publish_cycle,
-                                     check=self.check_cycle)
-        self.model = make_nominal_model(self.params.config)
+        self.params = NodeParameters(self, 'trajectory_node', on_change=self.reconfigure,
+                                     check=self.check_config)
+        cfg = self.cfg = self.params.config
+        self.model = make_nominal_model(cfg)
+        self.names = list(cfg.joint_names)
         self.diag = Diagnostics(self)
+        self.log = ThrottledLogger(self.get_logger())
         self.pub = self.create_publisher(JointTrajectory, 'reference_trajectory',
                                          TRAJECTORY_QOS)
-        self.publish_cycle(self.params.config)
+        self.create_subscription(TwistStamped, 'teleop/bucket_twist', self.on_twist,
+                                 ESTIMATE_QOS)
+        self.mode = cfg.values['trajectory_mode']
+        self.teleop_cfg = TeleopConfig.from_values(cfg.values)
+        self.integrator = TeleopIntegrator(self.model, self.teleop_cfg)
+        self.teleop_ready = False
+        self.sim_ns: int | None = None
+        self.clock_sub = None
+        self.teleop_timer = None
+        self.table: ReferenceTable | None = None  # last published reference ...
+        self.table_start_ns = 0                  # ... and its header.stamp
+        self.sampler = None
+        self.last_publish = -math.inf            # wall time of the last teleop segment
+        self.published_cmd: BucketTwist | None = None
+        self.published_rest = False
+        self.diag.values['trajectory_mode'] = self.mode
+        if self.mode == 'cycle':
+            self.publish_cycle(cfg)
+        else:
+            self.enter_teleop()
 
-    def check_cycle(self, cfg) -> None:
-        """Reject a cycle the arm cannot follow (out of reach or outside joint limits)."""
+    # -- parameters ----------------------------------------------------------------------
+    def check_config(self, cfg) -> None:
+        """Reject a cycle the arm cannot follow, or invalid teleop limits."""
         make_reference(cfg)
+        TeleopConfig.from_values(cfg.values)
 
-    def publish_cycle(self, cfg) -> None:
+    def reconfigure(self, cfg) -> None:
+        old, self.cfg = self.cfg, cfg
+        self.teleop_cfg = TeleopConfig.from_values(cfg.values)
+        self.integrator.configure(self.teleop_cfg)
+        mode = cfg.values['trajectory_mode']
+        cycle_changed = any(old.values[k] != cfg.values[k] for k in CYCLE_PARAMS)
+        if mode != self.mode:
+            self.get_logger().info(f'trajectory_mode: {self.mode} -> {mode}')
+            self.mode = mode
+            self.diag.values['trajectory_mode'] = mode
+            if mode == 'teleop':
+                self.enter_teleop()
+            else:
+                self.leave_teleop()
+        elif mode == 'cycle' and cycle_changed:
+            self.publish_cycle(cfg)
+        if mode == 'teleop' and self.teleop_timer is not None and \
+                abs(self.teleop_timer.timer_period_ns - self.teleop_cfg.publish_period * 1e9) > 1:
+            self.teleop_timer.cancel()
+            self.destroy_timer(self.teleop_timer)
+            self.teleop_timer = create_wall_timer(self, self.teleop_cfg.publish_period,
+                                                  self.teleop_tick)
+
+    # -- cycle ---------------------------------------------------------------------------
+    def publish_cycle(self, cfg, start_ns: int = 0, lead_in: ReferenceTable | None = None
+                      ) -> bool:
         try:
             table = make_reference(cfg, self.model)
         except BackhoeError as exc:  # a run-time change that IK cannot follow
             self.get_logger().error(f'dig cycle not published: {exc}')
             self.diag.count('cycles_rejected')
-            return
-        self.pub.publish(reference_to_msg(table))
+            return False
+        if lead_in is not None:
+            shift = int(lead_in.t_ns[-1])
+            table = ReferenceTable(
+                t_ns=np.concatenate([lead_in.t_ns, table.t_ns[1:] + shift]),
+                q=np.vstack([lead_in.q, table.q[1:]]), v=np.vstack([lead_in.v, table.v[1:]]),
+                a=np.vstack([lead_in.a, table.a[1:]]), joint_names=table.joint_names)
+        self._publish(table, start_ns)
         self.diag.count('cycles_published')
         self.diag.values['duration_s'] = f'{table.duration:.3f}'
         self.get_logger().info(f'dig cycle published: {len(table.t_ns)} samples, '
                                f'{table.duration:.2f} s')
+        return True
+
+    def _publish(self, table: ReferenceTable, start_ns: int) -> None:
+        self.pub.publish(reference_to_msg(table, start_ns))
+        self.table, self.table_start_ns, self.sampler = table, int(start_ns), None
+
+    def reference_pose(self, t_ns: int) -> tuple[np.ndarray, np.ndarray]:
+        """Task pose and rate of the last published reference at sim time ``t_ns`` (the
+        cycle's first waypoint before any)."""
+        if self.table is None:
+            return np.array(self.cfg.cycle_waypoints[0]), np.zeros(3)
+        if self.sampler is None:
+            self.sampler = self.table.sampler()
+        q, v, _ = self.sampler.evaluate((t_ns - self.table_start_ns) * 1e-9)
+        return task_state_of(self.model, q, v)
+
+    # -- teleop --------------------------------------------------------------------------
+    def enter_teleop(self) -> None:
+        self.teleop_ready = False
+        self.published_cmd, self.published_rest = None, False
+        if self.clock_sub is None:
+            self.clock_sub = self.create_subscription(Clock, 'clock', self.on_clock, CLOCK_QOS)
+        if self.teleop_timer is None:
+            self.teleop_timer = create_wall_timer(self, self.teleop_cfg.publish_period,
+                                                  self.teleop_tick)
+        if self.sim_ns is None and self.table is None:
+            self.publish_rest(0)
+        self.diag.set(OK, 'teleop: waiting for clock' if self.sim_ns is None else 'teleop')
+
+    def publish_rest(self, start_ns: int) -> None:
+        """Hold the reference pose: a two-sample segment at rest, until teleop runs (so the
+        controller has a reference from the start, as in cycle mode)."""
+        s, _ = self.reference_pose(start_ns)
+        it = TeleopIntegrator(self.model, self.teleop_cfg)
+        try:
+            it.reset(start_ns, s)
+        except BackhoeError as exc:
+            self.get_logger().error(f'teleop start pose not usable: {exc}')
+            return
+        t_ns, q, v, a = it.segment(horizon=self.teleop_cfg.sample_period)
+        self._publish(ReferenceTable(t_ns=t_ns, q=q, v=v, a=a,
+                                     joint_names=self.model.joint_names), start_ns)
+
+    def leave_teleop(self) -> None:
+        if self.teleop_timer is not None:
+            self.teleop_timer.cancel()
+            self.destroy_timer(self.teleop_timer)
+            self.teleop_timer = None
+        if self.sim_ns is None or not self.teleop_ready:
+            self.publish_cycle(self.cfg)
+            return
+        self.integrator.step(self.sim_ns)
+        s0 = self.integrator.pose
+        w0 = np.array(self.cfg.cycle_waypoints[0])
+        tc = self.teleop_cfg
+        dist = max(math.hypot(*(w0[:2] - s0[:2])) / tc.max_tip_speed,
+                   abs(w0[2] - s0[2]) / tc.max_curl_rate)
+        duration = max(1.0, 1.875 * dist)  # peak rate of a rest-to-rest quintic: 1.875 L/T
+        try:
+            lead_in = DigCycle(self.model, [0.0, duration], [s0, w0]).table(
+                self.cfg.sample_period)
+        except BackhoeError as exc:
+            self.get_logger().error(f'cannot move from the teleop pose to the cycle start: '
+                                    f'{exc}; holding still (teleop closer to '
+                                    f'{np.round(w0[:2], 2).tolist()} m)')
+            self.diag.count('cycle_lead_in_failed')
+            self.diag.set(WARN, 'cycle: cannot reach its start from the teleop pose')
+            self.teleop_ready = False
+            return
+        self.publish_cycle(self.cfg, self.sim_ns, lead_in)
+        self.teleop_ready = False
+        self.diag.set(OK, 'cycle')
+
+    def on_clock(self, msg: Clock) -> None:
+        t = stamp_to_ns(msg.clock)
+        if self.sim_ns is not None and t < self.sim_ns - 1_000_000_000 and self.teleop_ready:
+            self.get_logger().warning('sim time went back: restarting teleop at the reference')
+            self.teleop_ready = False
+        self.sim_ns = t
+
+    def on_twist(self, msg: TwistStamped) -> None:
+        tc = self.teleop_cfg
+        try:
+            tw = clamp_twist(msg.twist.linear.x, msg.twist.linear.z, msg.twist.angular.y,
+                             max_tip_speed=tc.max_tip_speed, max_curl_rate=tc.max_curl_rate)
+        except InputError as exc:
+            self.diag.count('twists_rejected')
+            self.log.warning('twist', 'rejected teleop/bucket_twist: %s', exc)
+            return
+        if self.mode != 'teleop':
+            self.diag.count('twists_ignored')
+            self.log.info('cycle', 'teleop/bucket_twist ignored: trajectory_mode is %s',
+                          self.mode)
+            return
+        self.diag.count('twists_accepted')
+        self.integrator.command(tw)
+
+    def teleop_tick(self) -> None:
+        if self.sim_ns is None:
+            return
+        now = self.sim_ns
+        if not self.teleop_ready:
+            s, sd = self.reference_pose(now)
+            try:
+                self.integrator.reset(now, s, sd)
+            except BackhoeError as exc:
+                self.log.error('start', 'teleop cannot start: %s', exc)
+                self.diag.set(WARN, 'teleop: reference pose outside the teleop limits')
+                return
+            self.teleop_ready = True
+            self.published_cmd, self.published_rest = None, False
+            self.diag.set(OK, 'teleop')
+            self.get_logger().info('teleop: reference starts at '
+                                   f'{np.round(self.integrator.pose, 3).tolist()}')
+        pending = self.integrator.pending
+        self.integrator.step(now)
+        it = self.integrator
+        wall = time.monotonic()
+        resting = it.at_rest and it.deadman_expired()
+        if resting and self.published_rest:
+            return  # the last segment already ends here, at rest
+        changed = self.published_cmd is None or it.cmd != self.published_cmd
+        extend = pending and wall - self.last_publish >= 0.5 * self.teleop_cfg.deadman_timeout
+        if not (changed or extend or (resting and not self.published_rest)):
+            return
+        t_ns, q, v, a = it.segment()
+        self._publish(ReferenceTable(t_ns=t_ns, q=q, v=v, a=a,
+                                     joint_names=self.model.joint_names), it.t_ns)
+        self.last_publish = wall
+        self.published_cmd = it.cmd
+        self.published_rest = resting
+        self.diag.count('segments_published')
+        self.diag.stamp_ns = it.t_ns
+        self.diag.values['tip'] = ', '.join(f'{x:.3f}' for x in it.pose)
+        if it.blocked:
+            self.diag.values['steps_blocked'] = str(it.blocked)
 
 
 def main(args: list[str] | None = None) -> None:

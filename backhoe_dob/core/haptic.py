@@ -1,0 +1,332 @@
+"""Force feedback for haptic devices from the estimated bucket load: the shaping, ROS-free.
+
+Symbols (SI units): ``F`` estimated force of the bucket on the soil, base frame (x forward,
+z up) [N]; ``f`` force rendered by the device, device frame [N]; ``A`` (3, 3) axis map from
+the dig frame to the device frame; ``s`` scale [device N per bucket N]; times ``t`` in
+integer nanoseconds of any monotonic clock.
+
+:class:`ForceShaper` runs, at every :meth:`ForceShaper.update`::
+
+    F  ->  deadband      F (1 - d / |F|)⁺             (continuous: no step at |F| = d)
+       ->  map, scale    u = s A F
+       ->  low-pass      y += (1 - exp(-2π f_c Δt)) (u - y)    exact for any Δt
+       ->  saturation    y |y|⁻¹ min(|y|, f_max)       direction kept
+       ->  rate limit    |f_k - f_{k-1}| <= r Δt       along the straight line
+       ->  f
+
+Saturation and the rate limit act on the Euclidean norm, so the direction is kept and the
+output stays inside the ``f_max`` ball (a straight step between two points of a ball stays in
+it).  When no valid input came for longer than ``stale_timeout`` the output ramps linearly
+from its value at that moment to zero over ``stale_ramp_time`` (the rate limit does not
+slow this ramp down, so the time is kept) and stays there; the next valid input starts the
+filter from the current output, so the force comes back through the rate limit, never with
+a jump.  A non-finite, wrongly sized or implausibly large input raises :class:`InputError`
+and changes nothing; the output is always finite.
+
+:class:`JointFeedbackShaper` does the same per joint for one-lever-per-joint rigs:
+``tau_dis_hat / joint_scale`` low-passed, clipped to [-1, 1] per joint, rate limited per
+joint, with the same stale ramp.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from functools import cached_property
+from typing import Any, Mapping
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from .errors import ConfigError, InputError
+
+Array = NDArray[np.float64]
+
+#: Axis map of a 3D Systems Touch (OpenHaptics frame: x right, y up, z towards the user)
+#: held by an operator who faces the bucket: forward -> away (-z), up -> up (+y),
+#: left (+y of the base) -> left (-x).  Row-major, ``f = A F``.
+TOUCH_AXIS_MAP = (0.0, -1.0, 0.0,
+                  0.0, 0.0, 1.0,
+                  -1.0, 0.0, 0.0)
+
+
+@dataclass(frozen=True)
+class HapticConfig:
+    """Shaping of the bucket force into a device force (see the module docstring).
+
+    Attributes
+    ----------
+    axis_map : (3, 3) array
+        ``A``: device force per unit base-frame force, row-major from 9 values.
+    scale : float
+        ``s`` [device N per bucket N], > 0.
+    deadband : float
+        ``d``: bucket forces below this magnitude render nothing [N], >= 0.
+    cutoff_hz : float
+        Low-pass cut-off ``f_c`` [Hz]; 0 = no filter.
+    rate_limit : float
+        Largest output change ``r`` [N/s]; 0 = no limit.
+    max_force : float
+        Saturation ``f_max`` of the output magnitude [N], > 0 (a Touch renders about 3 N).
+    max_input_force : float
+        A larger input magnitude is rejected as implausible [N].
+    stale_timeout : float
+        Input older than this counts as stale [s], > 0.
+    stale_ramp_time : float
+        Time to ramp the output to zero once stale [s]; 0 = at once.
+    joint_scale : (n,) array
+        Loading torque mapped to ±1 on ``haptic/joint_feedback`` [N m], > 0.
+    """
+
+    axis_map: Array
+    scale: float = 0.02
+    deadband: float = 5.0
+    cutoff_hz: float = 15.0
+    rate_limit: float = 40.0
+    max_force: float = 2.0
+    max_input_force: float = 1.0e5
+    stale_timeout: float = 0.1
+    stale_ramp_time: float = 0.25
+    joint_scale: Array = None  # type: ignore[assignment]
+
+    @cached_property
+    def joint_scale_list(self) -> list[float]:
+        """joint_scale as floats."""
+        return [float(x) for x in self.joint_scale]
+
+    @cached_property
+    def axis_rows(self) -> tuple[tuple[float, float, float], ...]:
+        """The axis map as three row tuples of floats."""
+        return tuple(tuple(float(x) for x in row) for row in self.axis_map)
+
+    @classmethod
+    def from_values(cls, values: Mapping[str, Any], n_joints: int | None = None
+                    ) -> HapticConfig:
+        """Validated config from the flat parameter mapping (``haptic.*`` names).
+
+        Raises
+        ------
+        ConfigError
+            Naming the offending parameter.
+        """
+        def num(name, lo=None, strict=False):
+            x = values[f'haptic.{name}']
+            if isinstance(x, bool) or not isinstance(x, (int, float)) or not math.isfinite(x):
+                raise ConfigError(f'haptic.{name} must be a finite number, got {x!r}')
+            if lo is not None and (x <= lo if strict else x < lo):
+                raise ConfigError(f'haptic.{name} must be {">" if strict else ">="} {lo}, '
+                                  f'got {x}')
+            return float(x)
+
+        A = _floats('haptic.axis_map', values['haptic.axis_map'], 9)
+        js = values['haptic.joint_scale']
+        scale = _floats('haptic.joint_scale', js, len(js) if isinstance(js, (list, tuple))
+                        else 1)
+        if n_joints is not None and scale.size not in (1, n_joints):
+            raise ConfigError(f'haptic.joint_scale needs 1 or {n_joints} values, '
+                              f'got {scale.size}')
+        if np.any(scale <= 0):
+            raise ConfigError(f'haptic.joint_scale must be > 0, got {scale.tolist()}')
+        if n_joints is not None and scale.size == 1:
+            scale = np.full(n_joints, scale[0])
+        if not np.any(A):
+            raise ConfigError('haptic.axis_map must not be all zeros')
+        cfg = cls(axis_map=A.reshape(3, 3), scale=num('scale', 0.0, True),
+                  deadband=num('deadband', 0.0), cutoff_hz=num('cutoff_hz', 0.0),
+                  rate_limit=num('rate_limit', 0.0), max_force=num('max_force', 0.0, True),
+                  max_input_force=num('max_input_force', 0.0, True),
+                  stale_timeout=num('stale_timeout', 0.0, True),
+                  stale_ramp_time=num('stale_ramp_time', 0.0), joint_scale=scale)
+        if cfg.max_input_force <= cfg.deadband:
+            raise ConfigError('haptic.max_input_force must exceed haptic.deadband')
+        return cfg
+
+
+def _floats(name: str, value: Any, n: int) -> Array:
+    vals = value if isinstance(value, (list, tuple, np.ndarray)) else [value]
+    if len(vals) != n or not all(isinstance(x, (int, float, np.floating, np.integer))
+                                 and not isinstance(x, bool) for x in vals):
+        raise ConfigError(f'{name} needs {n} numbers, got {value!r}')
+    arr = np.asarray(vals, dtype=float)
+    if not np.all(np.isfinite(arr)):
+        raise ConfigError(f'{name} must be finite, got {value!r}')
+    return arr
+
+
+def validate_params(values: Mapping[str, Any]) -> None:
+    """Check the ``haptic.*`` values of a flat parameter mapping (an ``EXTRA_VALIDATORS``
+    entry of :mod:`backhoe_dob.core.config`); raises ConfigError."""
+    HapticConfig.from_values(values)
+
+
+class _RampedShaper:
+    """Low-pass, saturation, rate limit and the stale ramp on a vector; the subclasses say
+    what saturation and the rate limit measure (a norm or each component).
+
+    The arithmetic is on plain floats: at 1 kHz on 3-vectors that is several times cheaper
+    than numpy's per-call overhead.
+    """
+
+    def __init__(self, dim: int, cfg: HapticConfig) -> None:
+        self.dim = dim
+        self.cfg = cfg
+        self.reset()
+
+    def reset(self) -> None:
+        """Zero output, no input seen."""
+        self._out = [0.0] * self.dim
+        self.output = np.zeros(self.dim)
+        self._target = [0.0] * self.dim
+        self._filtered = [0.0] * self.dim
+        self._t_ns: int | None = None
+        self._input_ns: int | None = None
+        self._stale_from: list[float] | None = None
+        self._stale_since: int | None = None
+
+    def configure(self, cfg: HapticConfig) -> None:
+        """New settings from the next update on; the output carries on from its value."""
+        self.cfg = cfg
+
+    @property
+    def stale(self) -> bool:
+        """No valid input within ``stale_timeout`` of the last update (or none yet)."""
+        return self._stale_since is not None or self._input_ns is None
+
+    def _shape_input(self, x: list[float]) -> list[float]:
+        raise NotImplementedError
+
+    def _saturate(self, y: list[float]) -> list[float]:
+        raise NotImplementedError
+
+    def _limit_step(self, step: list[float], max_step: float) -> list[float]:
+        raise NotImplementedError
+
+    def _check(self, value: ArrayLike) -> list[float]:
+        try:
+            x = [float(v) for v in value]
+        except (TypeError, ValueError):
+            raise InputError(f'input must be {self.dim} numbers, got {value!r}') from None
+        if len(x) != self.dim:
+            raise InputError(f'input has {len(x)} values, expected {self.dim}')
+        if not all(math.isfinite(v) for v in x):
+            raise InputError(f'non-finite input {x}')
+        return x
+
+    def update(self, t_ns: int, value: ArrayLike | None = None) -> Array:
+        """Advance to time ``t_ns`` with a new input (or ``None``: none arrived).
+
+        Returns
+        -------
+        (dim,) array
+            The output at ``t_ns`` (a copy), always finite.
+
+        Raises
+        ------
+        InputError
+            ``value`` non-finite, wrongly sized or implausible; nothing changed.
+        """
+        cfg = self.cfg
+        target = None if value is None else self._shape_input(self._check(value))
+        t_ns = int(t_ns)
+        dt = 0.0 if self._t_ns is None else max(0, t_ns - self._t_ns) * 1e-9
+        self._t_ns = t_ns if self._t_ns is None else max(t_ns, self._t_ns)
+        if target is not None:
+            if self._stale_since is not None:  # back from stale: restart from the output
+                self._filtered = list(self._out)
+                self._stale_since = self._stale_from = None
+            self._target = target
+            self._input_ns = self._t_ns
+        elif self._input_ns is not None and self._stale_since is None and \
+                self._t_ns - self._input_ns > cfg.stale_timeout * 1e9:
+            self._stale_since = self._input_ns + int(cfg.stale_timeout * 1e9)
+            self._stale_from = list(self._out)
+        if self._stale_since is not None:
+            ramp = cfg.stale_ramp_time
+            k = 0.0 if ramp <= 0 else max(0.0, 1.0 - (self._t_ns - self._stale_since)
+                                          * 1e-9 / ramp)
+            out = [v * k for v in self._stale_from]
+        elif self._input_ns is None:
+            out = self._out
+        else:
+            if cfg.cutoff_hz > 0:
+                alpha = 1.0 - math.exp(-2.0 * math.pi * cfg.cutoff_hz * dt)
+                self._filtered = [f + alpha * (g - f)
+                                  for f, g in zip(self._filtered, self._target)]
+            else:
+                self._filtered = list(self._target)
+            out = self._saturate(self._filtered)
+            if cfg.rate_limit > 0:
+                step = self._limit_step([a - b for a, b in zip(out, self._out)],
+                                        cfg.rate_limit * dt)
+                out = [b + s for b, s in zip(self._out, step)]
+        if not all(math.isfinite(v) for v in out):  # cannot happen with finite inputs
+            self.reset()
+            out = self._out
+        self._out = list(out)
+        self.output = np.array(self._out)
+        return self.output.copy()
+
+
+class ForceShaper(_RampedShaper):
+    """Bucket force (base frame) -> device force (device frame); see the module docstring.
+
+    Examples
+    --------
+    >>> shaper = ForceShaper(cfg)
+    >>> f = shaper.update(t_ns, (120.0, 0.0, -40.0))   # on a new estimate
+    >>> f = shaper.update(t_ns)                        # on a timer tick without one
+    """
+
+    def __init__(self, cfg: HapticConfig) -> None:
+        super().__init__(3, cfg)
+
+    def _shape_input(self, F: list[float]) -> list[float]:
+        cfg = self.cfg
+        mag = math.sqrt(F[0] * F[0] + F[1] * F[1] + F[2] * F[2])
+        if mag > cfg.max_input_force:
+            raise InputError(f'implausible force {mag:.3g} N (> {cfg.max_input_force:g} N)')
+        if mag <= cfg.deadband:
+            return [0.0, 0.0, 0.0]
+        k = cfg.scale * (1.0 - cfg.deadband / mag)
+        return [k * (r[0] * F[0] + r[1] * F[1] + r[2] * F[2]) for r in cfg.axis_rows]
+
+    def _saturate(self, y: list[float]) -> list[float]:
+        mag = math.sqrt(y[0] * y[0] + y[1] * y[1] + y[2] * y[2])
+        if mag <= self.cfg.max_force:
+            return y
+        k = self.cfg.max_force / mag
+        return [v * k for v in y]
+
+    def _limit_step(self, step: list[float], max_step: float) -> list[float]:
+        mag = math.sqrt(sum(v * v for v in step))
+        if mag <= max_step:
+            return step
+        k = max_step / mag
+        return [v * k for v in step]
+
+
+class JointFeedbackShaper(_RampedShaper):
+    """Loading torque (n,) [N m] -> normalized lever feedback in [-1, 1] per joint.
+
+    ``tau_dis_hat / joint_scale``, low-passed with ``cutoff_hz``, clipped to [-1, 1] per
+    joint, each joint's change limited to ``rate_limit / max_force`` per second (the force
+    channel's full-scale slew), the same stale ramp.  No deadband.
+    """
+
+    def __init__(self, cfg: HapticConfig, n: int | None = None) -> None:
+        super().__init__(len(cfg.joint_scale) if n is None else n, cfg)
+
+    def _shape_input(self, tau: list[float]) -> list[float]:
+        cfg = self.cfg
+        scale = cfg.joint_scale_list
+        if len(scale) == 1:
+            scale = scale * len(tau)
+        if any(abs(v) > cfg.max_input_force for v in tau):
+            raise InputError(f'implausible torque {max(abs(v) for v in tau):.3g} N m')
+        return [v / s for v, s in zip(tau, scale)]
+
+    def _saturate(self, y: list[float]) -> list[float]:
+        return [min(1.0, max(-1.0, v)) for v in y]
+
+    def _limit_step(self, step: list[float], max_step: float) -> list[float]:
+        m = max_step / self.cfg.max_force
+        return [min(m, max(-m, v)) for v in step]

@@ -1,0 +1,686 @@
+"""Teleoperation of the bucket: command validation, integration into a reference, deadman.
+
+ROS-free.  Symbols (SI units): task coordinates ``s = (x, z, phi)`` — bucket-tip position in
+the dig plane [m] (x forward, z up) and absolute bucket angle [rad] (sum of the joint angles,
+counted from +x towards +z); ``u`` the commanded rate ``(ẋ, ż, φ̇)`` from a
+``teleop/bucket_twist`` (linear.x, linear.z [m/s], angular.y [rad/s]); times ``t`` integer
+nanoseconds (the trajectory node uses sim time).
+
+:class:`TeleopIntegrator` turns the latest command into a smooth task-space reference; per
+substep of length h::
+
+    u   = command, or 0 once it is older than deadman_timeout (the deadman)
+    u   <- braked towards the workspace bounds
+    ṡ   <- ṡ + clip(u - ṡ, a_max h)        tip by its norm, phi on its own   (rate limited)
+    ṡ   <- held to the braking curves: |ṡ_i| <= sqrt(2 a_i d_i) of each workspace bound and
+           |q̇_j| <= min(sqrt(2 α d_j), v_max,j) of each joint (d: distance to the bound, or
+           to the joint limit minus JOINT_MARGIN), by scaling ṡ (or ṡ without one of its
+           axes) uniformly: a limit stops the motion that drives into it, never steers it
+    s   <- s + (ṡ_old + ṡ) h / 2            (exact for constant acceleration over h)
+
+so the reference rate is continuous, its acceleration bounded, and it never leaves the
+workspace, the reach or the joint limits (a substep that would, short of rounding, is not
+taken: the reference stays and its rate drops to zero).  :meth:`TeleopIntegrator.rollout`
+predicts the next ``horizon`` seconds as if no further command came: the current command for
+what is left of its deadman window, then the braking to rest.  The trajectory node publishes
+that prediction as a short JointTrajectory; a new command takes effect from the next
+:meth:`TeleopIntegrator.step` on, so consecutive segments agree where they meet, and if the
+node dies the controller still follows a reference that ends at rest.
+
+Commands from outside (the gateway, a joystick driver) pass :func:`clamp_twist` — finite
+numbers only, tip speed and curl rate clamped — and the JSON ones :func:`parse_twist_json`
+first, which bounds their size and shape.
+"""
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass, replace
+from typing import Any, Mapping, NamedTuple
+
+import numpy as np
+from numpy.typing import NDArray
+
+from .errors import ConfigError, InputError, KinematicsError
+from .model import BackhoeModel
+
+Array = NDArray[np.float64]
+
+TRAJECTORY_MODES = ('cycle', 'teleop')
+
+#: Joints stop this far inside their URDF limits [rad].
+JOINT_MARGIN = 0.03
+#: Deceleration assumed when braking a joint towards its limit [rad/s²].
+JOINT_BRAKE_ACCEL = 2.0
+#: Fraction of each joint's URDF velocity limit the reference may use.
+VELOCITY_FRACTION = 0.8
+#: Fraction of the task deceleration limit the workspace braking plans with (the rest is
+#: margin for the rate-limited follower).
+BRAKE_FRACTION = 0.8
+#: Longest integration substep [s].
+MAX_SUBSTEP = 0.01
+#: Spacing of the knots of a published segment [s].  The controller builds a quintic
+#: interpolator over the knots of every segment it receives (about 0.16 ms a knot), so a
+#: segment carries few knots; between them the interpolation (exact positions, rates and
+#: accelerations at the knots) follows the predicted path to well under a millimetre.
+KNOT_PERIOD = 0.05
+
+
+class BucketTwist(NamedTuple):
+    """A teleop command: tip velocity in the dig plane [m/s] and bucket curl rate [rad/s]."""
+
+    vx: float
+    vz: float
+    wy: float
+
+
+ZERO_TWIST = BucketTwist(0.0, 0.0, 0.0)
+
+
+@dataclass(frozen=True)
+class TeleopConfig:
+    """Limits of the teleop reference (``teleop.*`` parameters of trajectory_node).
+
+    Attributes
+    ----------
+    max_tip_speed : float
+        Largest tip speed |(ẋ, ż)| [m/s].
+    max_curl_rate : float
+        Largest |φ̇| [rad/s].
+    max_tip_accel : float
+        Largest tip acceleration [m/s²].
+    max_curl_accel : float
+        Largest |φ̈| [rad/s²].
+    deadman_timeout : float
+        A command older than this is replaced by zero [s].
+    workspace : (4,) array
+        x_min, x_max, z_min, z_max of the tip [m].
+    phi_range : (2,) array
+        phi_min, phi_max of the bucket angle [rad].
+    publish_period : float
+        Wall time between two published segments [s].
+    sample_period : float
+        Spacing of the samples of a segment [s].
+    """
+
+    max_tip_speed: float = 0.3
+    max_curl_rate: float = 0.8
+    max_tip_accel: float = 1.5
+    max_curl_accel: float = 4.0
+    deadman_timeout: float = 0.15
+    workspace: Array = None  # type: ignore[assignment]
+    phi_range: Array = None  # type: ignore[assignment]
+    publish_period: float = 0.02
+    sample_period: float = 0.01
+
+    def __post_init__(self) -> None:
+        if self.workspace is None:
+            object.__setattr__(self, 'workspace', np.array([0.6, 2.3, -0.4, 1.4]))
+        if self.phi_range is None:
+            object.__setattr__(self, 'phi_range', np.array([-4.5, -1.0]))
+
+    @classmethod
+    def from_values(cls, values: Mapping[str, Any]) -> TeleopConfig:
+        """Validated config from the flat parameter mapping; raises ConfigError."""
+        def num(name, lo=0.0, hi=None):
+            x = values[name]
+            if isinstance(x, bool) or not isinstance(x, (int, float)) or not math.isfinite(x):
+                raise ConfigError(f'{name} must be a finite number, got {x!r}')
+            if x <= lo or (hi is not None and x > hi):
+                raise ConfigError(f'{name} must be in ({lo}, {hi if hi else "inf"}], got {x}')
+            return float(x)
+
+        mode = values['trajectory_mode']
+        if mode not in TRAJECTORY_MODES:
+            raise ConfigError(f'trajectory_mode must be one of {", ".join(TRAJECTORY_MODES)}; '
+                              f'got {mode!r}')
+        ws = _numbers('teleop.workspace', values['teleop.workspace'], 4)
+        if not (ws[0] < ws[1] and ws[2] < ws[3]):
+            raise ConfigError('teleop.workspace must be [x_min, x_max, z_min, z_max] with '
+                              f'min < max, got {ws.tolist()}')
+        pr = _numbers('teleop.phi_range', values['teleop.phi_range'], 2)
+        if not pr[0] < pr[1]:
+            raise ConfigError(f'teleop.phi_range must be [min, max], got {pr.tolist()}')
+        return cls(max_tip_speed=num('teleop.max_tip_speed', hi=5.0),
+                   max_curl_rate=num('teleop.max_curl_rate', hi=10.0),
+                   max_tip_accel=num('teleop.max_tip_accel', hi=100.0),
+                   max_curl_accel=num('teleop.max_curl_accel', hi=1000.0),
+                   deadman_timeout=num('teleop.deadman_timeout', hi=10.0),
+                   workspace=ws, phi_range=pr,
+                   publish_period=num('teleop.publish_period', lo=1e-3 - 1e-12, hi=1.0),
+                   sample_period=num('sample_period', hi=1.0))
+
+    @property
+    def horizon(self) -> float:
+        """Length of a predicted segment [s]: the deadman window, the braking, two samples."""
+        stop = max(self.max_tip_speed / self.max_tip_accel,
+                   self.max_curl_rate / self.max_curl_accel)
+        return self.deadman_timeout + stop / BRAKE_FRACTION + 2 * self.sample_period
+
+
+def _numbers(name: str, value: Any, n: int) -> Array:
+    vals = value if isinstance(value, (list, tuple, np.ndarray)) else [value]
+    if len(vals) != n or not all(isinstance(x, (int, float, np.floating, np.integer))
+                                 and not isinstance(x, bool) for x in vals):
+        raise ConfigError(f'{name} needs {n} numbers, got {value!r}')
+    arr = np.asarray(vals, dtype=float)
+    if not np.all(np.isfinite(arr)):
+        raise ConfigError(f'{name} must be finite, got {value!r}')
+    return arr
+
+
+# -- commands from outside ------------------------------------------------------------------
+def clamp_twist(vx: float, vz: float, wy: float, *, max_tip_speed: float,
+                max_curl_rate: float) -> BucketTwist:
+    """A command inside the limits: tip speed clamped by its norm (direction kept), curl rate
+    by its magnitude.
+
+    Raises
+    ------
+    InputError
+        A component that is not a finite number.
+    """
+    vals = []
+    for name, x in (('linear.x', vx), ('linear.z', vz), ('angular.y', wy)):
+        if isinstance(x, bool) or not isinstance(x, (int, float)):
+            raise InputError(f'{name} must be a number, got {type(x).__name__}')
+        x = float(x)
+        if not math.isfinite(x):
+            raise InputError(f'{name} is not finite ({x})')
+        vals.append(x)
+    vx, vz, wy = vals
+    speed = math.hypot(vx, vz)
+    if speed > max_tip_speed:
+        vx, vz = vx * max_tip_speed / speed, vz * max_tip_speed / speed
+    wy = min(max(wy, -max_curl_rate), max_curl_rate)
+    return BucketTwist(vx, vz, wy)
+
+
+def _vector(obj: Any, where: str) -> tuple[float, float, float]:
+    if obj is None:
+        return 0.0, 0.0, 0.0
+    if not isinstance(obj, dict):
+        raise InputError(f'{where} must be an object with x, y, z')
+    extra = set(obj) - {'x', 'y', 'z'}
+    if extra:
+        raise InputError(f'{where} has unknown field {sorted(extra)[0]!r}')
+    out = []
+    for k in ('x', 'y', 'z'):
+        x = obj.get(k, 0.0)
+        if isinstance(x, bool) or not isinstance(x, (int, float)):
+            raise InputError(f'{where}.{k} must be a number')
+        if not math.isfinite(float(x)):
+            raise InputError(f'{where}.{k} is not finite')
+        out.append(float(x))
+    return out[0], out[1], out[2]
+
+
+def parse_twist_json(data: bytes | str, *, max_bytes: int, max_tip_speed: float,
+                     max_curl_rate: float) -> BucketTwist:
+    """A teleop command from JSON: a ``geometry_msgs/TwistStamped`` or ``Twist`` as JSON.
+
+    Accepted shapes (other top-level fields are ignored, e.g. ``header``)::
+
+        {"twist": {"linear": {"x": 0.1, "z": 0.0}, "angular": {"y": 0.2}}}
+        {"linear": {"x": 0.1, "y": 0, "z": 0.0}, "angular": {"x": 0, "y": 0.2, "z": 0}}
+
+    Only linear.x, linear.z and angular.y are used (the dig plane); the others must be numbers
+    but are ignored.  Missing components are zero.  The result is clamped (:func:`clamp_twist`).
+
+    Raises
+    ------
+    InputError
+        Larger than ``max_bytes``, not UTF-8 JSON, not of those shapes, or a value that is not
+        a finite number (JSON ``NaN``/``Infinity`` included).
+    """
+    if len(data) > max_bytes:
+        raise InputError(f'message of {len(data)} bytes exceeds {max_bytes}')
+    try:
+        text = data.decode('utf-8') if isinstance(data, (bytes, bytearray)) else data
+        obj = json.loads(text, parse_constant=_reject_constant)
+    except (UnicodeDecodeError, ValueError) as exc:
+        raise InputError(f'not JSON: {str(exc).splitlines()[0][:80]}') from None
+    if not isinstance(obj, dict):
+        raise InputError('a twist must be a JSON object')
+    body = obj['twist'] if 'twist' in obj else obj
+    if not isinstance(body, dict) or not ({'linear', 'angular'} & set(body)):
+        raise InputError('a twist needs "linear" and/or "angular" (or "twist": {...})')
+    lin = _vector(body.get('linear'), 'linear')
+    ang = _vector(body.get('angular'), 'angular')
+    return clamp_twist(lin[0], lin[2], ang[1], max_tip_speed=max_tip_speed,
+                       max_curl_rate=max_curl_rate)
+
+
+def _reject_constant(name: str) -> float:
+    raise ValueError(f'{name} is not a finite number')
+
+
+# -- kinematics helpers ---------------------------------------------------------------------
+class PlanarArm:
+    """The boom-stick-bucket chain of a model in plain floats (the integrator's inner loop).
+
+    ``ik`` and ``jacobian`` are the model's ``planar_inverse`` (elbow-up branch) and
+    ``planar_jacobian`` without building arrays; ``lower``/``upper`` are the planar joints'
+    limits and ``vmax`` their usable velocity limits (VELOCITY_FRACTION of the URDF's).
+    """
+
+    def __init__(self, model: BackhoeModel) -> None:
+        g = model.geometry
+        if g is None:
+            raise KinematicsError('teleop needs a boom-stick-bucket chain')
+        self.model = model
+        self.idx = list(model.planar_indices)
+        self.px, self.pz = (float(x) for x in g.pivot)
+        self.a = tuple(float(x) for x in g.lengths)
+        self.lower = tuple(float(x) for x in model.lower[self.idx])
+        self.upper = tuple(float(x) for x in model.upper[self.idx])
+        vl = model.velocity_limit[self.idx]
+        self.vmax = tuple(VELOCITY_FRACTION * float(v) if math.isfinite(v) and v > 0
+                          else math.inf for v in vl)
+
+    def ik(self, x: float, z: float, phi: float) -> tuple[float, float, float] | None:
+        """Planar joint angles of the pose, or None when out of reach (limits unchecked)."""
+        a2, a3, a4 = self.a
+        wx = x - a4 * math.cos(phi) - self.px
+        wz = z - a4 * math.sin(phi) - self.pz
+        c3 = (wx * wx + wz * wz - a2 * a2 - a3 * a3) / (2.0 * a2 * a3)
+        if not -1.0 <= c3 <= 1.0:
+            return None
+        q3 = -math.acos(c3)
+        q2 = math.atan2(wz, wx) - math.atan2(a3 * math.sin(q3), a2 + a3 * math.cos(q3))
+        return q2, q3, phi - q2 - q3
+
+    def violation(self, q: tuple[float, float, float] | None, margin: float = 0.0) -> float:
+        """How far q is outside the limits (minus margin) [rad]; inf for None."""
+        if q is None:
+            return math.inf
+        return sum(max(0.0, lo + margin - x, x - hi + margin)
+                   for x, lo, hi in zip(q, self.lower, self.upper))
+
+    def jacobian(self, q) -> tuple[list[list[float]], list[float]]:
+        """d(x, z, phi)/dq (3 rows of 3) and the absolute link angles."""
+        a2, a3, a4 = self.a
+        p2 = q[0]
+        p3 = p2 + q[1]
+        p4 = p3 + q[2]
+        s2, s3, s4 = a2 * math.sin(p2), a3 * math.sin(p3), a4 * math.sin(p4)
+        c2, c3, c4 = a2 * math.cos(p2), a3 * math.cos(p3), a4 * math.cos(p4)
+        return ([[-(s2 + s3 + s4), -(s3 + s4), -s4],
+                 [c2 + c3 + c4, c3 + c4, c4],
+                 [1.0, 1.0, 1.0]], [p2, p3, p4])
+
+    def joint_rates_per_task_rate(self, q) -> list[list[float]] | None:
+        """J⁻¹ (rows: joints), None at a singularity."""
+        J, _ = self.jacobian(q)
+        return _inv3(J)
+
+
+def _inv3(m: list[list[float]]) -> list[list[float]] | None:
+    (a, b, c), (d, e, f), (g, h, i) = m
+    A, B, C = e * i - f * h, -(d * i - f * g), d * h - e * g
+    det = a * A + b * B + c * C
+    if abs(det) < 1e-12:
+        return None
+    r = 1.0 / det
+    return [[A * r, -(b * i - c * h) * r, (b * f - c * e) * r],
+            [B * r, (a * i - c * g) * r, -(a * f - c * d) * r],
+            [C * r, -(a * h - b * g) * r, (a * e - b * d) * r]]
+
+
+def _dot(r, u) -> float:
+    return r[0] * u[0] + r[1] * u[1] + r[2] * u[2]
+
+
+def _joint_scale(R, sd, ups, downs) -> float:
+    """Largest k in [0, 1] with -downs_j <= k (J⁻¹ ṡ)_j <= ups_j for every joint j."""
+    k = 1.0
+    for j in range(3):
+        rate = _dot(R[j], sd)
+        if rate > 1e-15:
+            k = min(k, ups[j] / rate)
+        elif rate < -1e-15:
+            k = min(k, downs[j] / -rate)
+    return max(0.0, k)
+
+
+def joint_state_of(model: BackhoeModel, s, sd, sdd=None, arm: PlanarArm | None = None
+                   ) -> tuple[Array, Array, Array]:
+    """Joint angles, rates and accelerations (full vectors of ``model``) of a task state.
+
+    ``q = IK(s)``, ``v = J⁻¹ ṡ``, ``a = J⁻¹ (s̈ - J̇ v)``; joints outside the dig plane are 0.
+
+    Raises
+    ------
+    KinematicsError
+        ``s`` out of reach or at a singularity (the joint limits are not checked here).
+    """
+    arm = arm or PlanarArm(model)
+    qp = arm.ik(float(s[0]), float(s[1]), float(s[2]))
+    R = None if qp is None else arm.joint_rates_per_task_rate(qp)
+    if R is None:
+        raise KinematicsError(f'bucket pose {np.round(np.asarray(s, float), 3).tolist()} is '
+                              'out of reach')
+    vp = [_dot(r, sd) for r in R]
+    q, v, a = np.zeros(model.nv), np.zeros(model.nv), np.zeros(model.nv)
+    q[arm.idx] = qp
+    v[arm.idx] = vp
+    if sdd is not None:
+        _, phi = arm.jacobian(qp)
+        w = (vp[0], vp[0] + vp[1], vp[0] + vp[1] + vp[2])
+        bx = -sum(ak * wk * wk * math.cos(pk) for ak, wk, pk in zip(arm.a, w, phi))
+        bz = -sum(ak * wk * wk * math.sin(pk) for ak, wk, pk in zip(arm.a, w, phi))
+        rhs = (float(sdd[0]) - bx, float(sdd[1]) - bz, float(sdd[2]))
+        a[arm.idx] = [_dot(r, rhs) for r in R]
+    return q, v, a
+
+
+def task_state_of(model: BackhoeModel, q: Array, v: Array) -> tuple[Array, Array]:
+    """Task coordinates s and rates ṡ = J v of joint angles/rates (full vectors)."""
+    s = model.planar_forward(q)
+    J, _ = model.planar_jacobian(q)
+    return s, J @ np.array([v[i] for i in model.planar_indices])
+
+
+# -- the integrator -------------------------------------------------------------------------
+@dataclass(frozen=True)
+class TaskSample:
+    """One point of a predicted segment: time from its start [ns], s, ṡ, s̈ (3,) each."""
+
+    t_ns: int
+    s: Array
+    sd: Array
+    sdd: Array
+
+
+class TeleopIntegrator:
+    """Integrates teleop commands into a bounded, rate-limited task reference.
+
+    Parameters
+    ----------
+    model : BackhoeModel
+        Nominal model: reach, joint limits and velocity limits.
+    cfg : TeleopConfig
+
+    Notes
+    -----
+    Call :meth:`reset` with the pose to start from, :meth:`command` on every received
+    command (it applies from the next :meth:`step`), :meth:`step` to advance to a time, and
+    :meth:`rollout` / :meth:`segment` for the reference to publish.
+
+    Each substep of length h: the desired rate ``u`` (command or zero) is braked towards
+    the workspace bounds; the rate follows it within the acceleration limits; then the rate
+    is held to the braking curves ``|ṡ_i| <= min(sqrt(2 a_i d_i), d_i / h)`` of the workspace
+    (``d_i`` distance to the bound) and ``|q̇_j| <= min(sqrt(2 α d_j), d_j / h, v_max,j)`` of
+    each joint (``d_j`` distance to its limit minus JOINT_MARGIN, ``α`` JOINT_BRAKE_ACCEL),
+    so the rate is continuous and brakes with a bounded deceleration into any limit.
+    """
+
+    def __init__(self, model: BackhoeModel, cfg: TeleopConfig) -> None:
+        self.model = model
+        self.arm = PlanarArm(model)
+        self.cfg = cfg
+        self.t_ns: int | None = None
+        self.s = [0.0, 0.0, 0.0]
+        self.sd = [0.0, 0.0, 0.0]
+        self.sdd = [0.0, 0.0, 0.0]
+        self.cmd = ZERO_TWIST
+        self.cmd_ns: int | None = None
+        self._pending: BucketTwist | None = None
+        self.blocked = 0  # substeps not taken because they would leave the limits
+
+    # -- state --------------------------------------------------------------------------
+    def configure(self, cfg: TeleopConfig) -> None:
+        """New limits from the next step on."""
+        self.cfg = cfg
+
+    def reset(self, t_ns: int, s, sd=None) -> None:
+        """Start at pose ``s`` (clamped into the workspace) with rate ``sd`` (default rest).
+
+        Raises
+        ------
+        KinematicsError
+            ``s`` (after clamping) out of reach or outside the joint limits.
+        """
+        s = self.clamp_pose([float(x) for x in s])
+        if self.arm.violation(self.arm.ik(*s)) > 0.0:
+            raise KinematicsError(f'teleop cannot start at ({s[0]:.3f}, {s[1]:.3f}, '
+                                  f'{s[2]:.3f}): out of reach or outside the joint limits')
+        self.t_ns = int(t_ns)
+        self.s = s
+        sd = [0.0, 0.0, 0.0] if sd is None else [float(x) for x in sd]
+        self.sd = sd if all(math.isfinite(x) for x in sd) else [0.0, 0.0, 0.0]
+        self.sdd = [0.0, 0.0, 0.0]
+        self.cmd, self.cmd_ns, self._pending = ZERO_TWIST, None, None
+
+    def clamp_pose(self, s) -> list[float]:
+        """``s`` clamped into the workspace box and phi range."""
+        ws, pr = self.cfg.workspace, self.cfg.phi_range
+        return [min(max(s[0], float(ws[0])), float(ws[1])),
+                min(max(s[1], float(ws[2])), float(ws[3])),
+                min(max(s[2], float(pr[0])), float(pr[1]))]
+
+    def command(self, twist: BucketTwist) -> None:
+        """A new command (clamped to the limits); applies from the next :meth:`step`, which
+        also starts its deadman window."""
+        self._pending = clamp_twist(*twist, max_tip_speed=self.cfg.max_tip_speed,
+                                    max_curl_rate=self.cfg.max_curl_rate)
+
+    def deadman_expired(self, t_ns: int | None = None) -> bool:
+        """No command, or the last one is older than ``deadman_timeout`` at ``t_ns``."""
+        t = self.t_ns if t_ns is None else t_ns
+        return (self.cmd_ns is None or t is None
+                or t - self.cmd_ns > self.cfg.deadman_timeout * 1e9)
+
+    @property
+    def pending(self) -> bool:
+        """A command arrived that the next :meth:`step` takes up."""
+        return self._pending is not None
+
+    @property
+    def at_rest(self) -> bool:
+        """The reference rate is zero."""
+        return all(abs(x) < 1e-12 for x in self.sd)
+
+    @property
+    def pose(self) -> Array:
+        """Current s = (x, z, phi) as an array."""
+        return np.array(self.s)
+
+    # -- integration --------------------------------------------------------------------
+    def step(self, t_ns: int) -> None:
+        """Advance to ``t_ns`` (earlier times are ignored), then take up a pending command."""
+        if self.t_ns is None:
+            raise InputError('teleop integrator used before reset')
+        t_ns = int(t_ns)
+        if t_ns > self.t_ns:
+            self._advance(t_ns)
+        if self._pending is not None:
+            self.cmd, self.cmd_ns, self._pending = self._pending, self.t_ns, None
+
+    def _advance(self, t_end: int) -> None:
+        h_max = int(MAX_SUBSTEP * 1e9)
+        while self.t_ns < t_end:
+            self._substep(min(h_max, t_end - self.t_ns))
+
+    def _bounds(self):
+        cfg = self.cfg
+        ws, pr = cfg.workspace, cfg.phi_range
+        return ((float(ws[0]), float(ws[1]), cfg.max_tip_accel),
+                (float(ws[2]), float(ws[3]), cfg.max_tip_accel),
+                (float(pr[0]), float(pr[1]), cfg.max_curl_accel))
+
+    def _substep(self, h_ns: int) -> None:
+        cfg, arm = self.cfg, self.arm
+        h = h_ns * 1e-9
+        s, sd0 = self.s, self.sd
+        bounds = self._bounds()
+        # desired rate, braked towards the workspace bounds
+        if self.deadman_expired():
+            u = [0.0, 0.0, 0.0]
+        else:
+            u = [self.cmd.vx, self.cmd.vz, self.cmd.wy]
+        for i, (lo, hi, acc) in enumerate(bounds):
+            a = BRAKE_FRACTION * acc
+            u[i] = min(max(u[i], -math.sqrt(2.0 * a * max(0.0, s[i] - lo))),
+                       math.sqrt(2.0 * a * max(0.0, hi - s[i])))
+        # rate follows within the acceleration limits
+        d0, d1, d2 = u[0] - sd0[0], u[1] - sd0[1], u[2] - sd0[2]
+        dtip = math.hypot(d0, d1)
+        lim = cfg.max_tip_accel * h
+        if dtip > lim:
+            d0, d1 = d0 * lim / dtip, d1 * lim / dtip
+        limc = cfg.max_curl_accel * h
+        d2 = min(max(d2, -limc), limc)
+        sd = [sd0[0] + d0, sd0[1] + d1, sd0[2] + d2]
+        # held to the braking curves of the workspace ...
+        for i, (lo, hi, acc) in enumerate(bounds):
+            up = max(0.0, hi - s[i])
+            down = max(0.0, s[i] - lo)
+            sd[i] = min(max(sd[i], -min(math.sqrt(2.0 * acc * down), down / h)),
+                        min(math.sqrt(2.0 * acc * up), up / h))
+        # ... and of the joints
+        qp = arm.ik(*s)
+        R = None if qp is None else arm.joint_rates_per_task_rate(qp)
+        if R is not None:
+            ups, downs = [], []
+            for j in range(3):
+                du = max(0.0, arm.upper[j] - JOINT_MARGIN - qp[j])
+                dd = max(0.0, qp[j] - arm.lower[j] - JOINT_MARGIN)
+                vm = arm.vmax[j]
+                ups.append(min(math.sqrt(2.0 * JOINT_BRAKE_ACCEL * du), du / h, vm))
+                downs.append(min(math.sqrt(2.0 * JOINT_BRAKE_ACCEL * dd), dd / h, vm))
+            # largest uniform scale of the rate (or of the rate without one of its axes)
+            # that keeps every joint on its curve: a limit stops the motion that drives into
+            # it and lets the operator's other axes go on, never steering elsewhere
+            best_k, best = _joint_scale(R, sd, ups, downs), sd
+            if best_k < 1.0:
+                norm = (cfg.max_tip_speed, cfg.max_tip_speed, cfg.max_curl_rate)
+                progress = best_k * sum(abs(x) / n for x, n in zip(sd, norm))
+                for i in range(3):
+                    if sd[i] != 0.0:
+                        cand = [0.0 if m == i else sd[m] for m in range(3)]
+                        k = _joint_scale(R, cand, ups, downs)
+                        p = k * sum(abs(x) / n for x, n in zip(cand, norm))
+                        if p > progress + 1e-12:
+                            best_k, best, progress = k, cand, p
+            sd = [best_k * x for x in best]
+        s_new = self.clamp_pose([s[i] + (sd0[i] + sd[i]) * 0.5 * h for i in range(3)])
+        q_new = arm.ik(*s_new)
+        if arm.violation(q_new) > 0.0 and arm.violation(q_new) >= arm.violation(qp):
+            self.blocked += 1  # would leave the limits: stay (cannot happen short of rounding)
+            self.sd, self.sdd = [0.0, 0.0, 0.0], [0.0, 0.0, 0.0]
+        else:
+            self.sdd = [(sd[i] - sd0[i]) / h for i in range(3)]
+            self.s, self.sd = s_new, sd
+        self.t_ns += h_ns
+
+    # -- prediction ---------------------------------------------------------------------
+    def rollout(self, horizon: float | None = None, period: float | None = None
+                ) -> list[TaskSample]:
+        """The reference from now for ``horizon`` seconds if no new command came.
+
+        Samples every ``period`` (default ``cfg.sample_period``), times relative to now; the
+        first is the current state.  With the default horizon the last samples are at rest
+        (with a shorter one the last sample is set to rest).  The integrator is not changed.
+        """
+        cfg = self.cfg
+        horizon = cfg.horizon if horizon is None else horizon
+        period = cfg.sample_period if period is None else period
+        step_ns = max(1, int(round(period * 1e9)))
+        n = max(2, int(math.ceil(horizon * 1e9 / step_ns)) + 1)
+        sim = self._copy()
+        if sim._pending is not None:
+            sim.cmd, sim.cmd_ns, sim._pending = sim._pending, sim.t_ns, None
+        t0 = sim.t_ns
+        out = [TaskSample(0, np.array(sim.s), np.array(sim.sd), np.array(sim.sdd))]
+        for k in range(1, n):
+            if sim.at_rest and sim.deadman_expired(t0 + k * step_ns):
+                rest = np.array(sim.s)  # nothing moves any more: no need to integrate
+                out.extend(TaskSample(i * step_ns, rest, np.zeros(3), np.zeros(3))
+                           for i in range(k, n))
+                break
+            sim._advance(t0 + k * step_ns)
+            out.append(TaskSample(k * step_ns, np.array(sim.s), np.array(sim.sd),
+                                  np.array(sim.sdd)))
+        last = out[-1]
+        if np.any(np.abs(last.sd) > 1e-12):
+            out[-1] = replace(last, sd=np.zeros(3), sdd=np.zeros(3))
+        if np.any(np.abs(out[-1].sdd) > 0):
+            out[-1] = replace(out[-1], sdd=np.zeros(3))
+        return out
+
+    def _copy(self) -> TeleopIntegrator:
+        other = TeleopIntegrator.__new__(TeleopIntegrator)
+        other.__dict__.update(self.__dict__)
+        other.s, other.sd, other.sdd = list(self.s), list(self.sd), list(self.sdd)
+        return other
+
+    def segment(self, horizon: float | None = None, period: float | None = None,
+                knot_period: float = KNOT_PERIOD
+                ) -> tuple[NDArray[np.int64], Array, Array, Array]:
+        """:meth:`rollout` in joint space at knots ``knot_period`` apart (and the last one):
+        ``t_ns`` (m,), ``q``, ``v``, ``a`` (m, nv)."""
+        samples = self.rollout(horizon, period)
+        step = samples[1].t_ns if len(samples) > 1 else 1
+        every = max(1, int(round(knot_period * 1e9 / step)))
+        keep = list(range(0, len(samples), every))
+        if keep[-1] != len(samples) - 1:
+            keep.append(len(samples) - 1)
+        samples = [samples[i] for i in keep]
+        m, nv = len(samples), self.model.nv
+        t = np.array([p.t_ns for p in samples], dtype=np.int64)
+        q, v, a = np.zeros((m, nv)), np.zeros((m, nv)), np.zeros((m, nv))
+        for i, p in enumerate(samples):
+            q[i], v[i], a[i] = joint_state_of(self.model, p.s, p.sd, p.sdd, self.arm)
+        return t, q, v, a
+
+
+# -- the gateway's parameters -----------------------------------------------------------------
+def validate_params(values: Mapping[str, Any]) -> None:
+    """Check the teleop (trajectory_node) and ``frontend.*`` values of a flat parameter
+    mapping (an ``EXTRA_VALIDATORS`` entry); raises ConfigError."""
+    TeleopConfig.from_values(values)
+    FrontendConfig.from_values(values)
+
+
+@dataclass(frozen=True)
+class FrontendConfig:
+    """The gateway's settings (``frontend.*`` parameters of frontend_node).
+
+    Ports: 0 = any free port; ``http_port`` -1 = no web page.
+    """
+
+    host: str = '127.0.0.1'
+    port: int = 8765
+    http_port: int = 8766
+    rate: float = 100.0
+    max_message_bytes: int = 4096
+    max_tip_speed: float = 0.3
+    max_curl_rate: float = 0.8
+
+    @classmethod
+    def from_values(cls, values: Mapping[str, Any]) -> FrontendConfig:
+        """Validated settings from the flat parameter mapping; raises ConfigError."""
+        host = values['frontend.host']
+        if not isinstance(host, str) or not host or any(c.isspace() for c in host):
+            raise ConfigError(f'frontend.host must be a host name or address, got {host!r}')
+        ports = {}
+        for name, lo in (('port', 0), ('http_port', -1)):
+            p = values[f'frontend.{name}']
+            if isinstance(p, bool) or not isinstance(p, int) or not lo <= p <= 65535:
+                raise ConfigError(f'frontend.{name} must be a port {lo}..65535, got {p!r}')
+            ports[name] = p
+        if ports['http_port'] > 0 and ports['http_port'] == ports['port']:
+            raise ConfigError('frontend.http_port must differ from frontend.port')
+        mb = values['frontend.max_message_bytes']
+        if isinstance(mb, bool) or not isinstance(mb, int) or not 64 <= mb <= 1_048_576:
+            raise ConfigError(f'frontend.max_message_bytes must be 64..1048576, got {mb!r}')
+        nums = {}
+        for name, hi in (('rate', 1000.0), ('max_tip_speed', 5.0), ('max_curl_rate', 10.0)):
+            x = values[f'frontend.{name}']
+            if isinstance(x, bool) or not isinstance(x, (int, float)) or not (
+                    math.isfinite(x) and 0 < x <= hi):
+                raise ConfigError(f'frontend.{name} must be in (0, {hi:g}], got {x!r}')
+            nums[name] = float(x)
+        return cls(host=host, port=ports['port'], http_port=ports['http_port'],
+                   max_message_bytes=mb, **nums)

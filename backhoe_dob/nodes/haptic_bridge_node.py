@@ -1,0 +1,181 @@
+"""haptic_bridge_node: the estimated bucket load as a force a haptic device can render.
+
+Inputs ``bucket_wrench_estimate`` (WrenchStamped, base frame, force of the bucket on the
+soil) and ``disturbance_estimate`` (JointState effort = tau_dis_hat); outputs
+``haptic/force_feedback`` (WrenchStamped in ``haptic.frame_id``: the device force [N], torque
+zero) and ``haptic/joint_feedback`` (JointState effort in [-1, 1] per joint, for one lever per
+joint).  Both are shaped by :mod:`backhoe_dob.core.haptic` (axis map, scale, deadband,
+low-pass, saturation, rate limit; ramp to zero once the estimate is stale) on the steady
+clock, published at once for every accepted estimate and at least ``haptic.output_rate``
+times a second otherwise, so a ramp reaches the device even when estimates stop.  An input
+is subscribed only while its output has a reader (checked ten times a second).  Stamps
+are the estimate's (sim time), advanced by the wall time since it arrived.  Non-finite,
+wrongly sized, implausible or wrongly framed inputs are rejected and counted on
+``diagnostics``; the outputs are always finite.
+"""
+from __future__ import annotations
+
+import time
+
+from geometry_msgs.msg import WrenchStamped
+from rclpy.node import Node
+from sensor_msgs.msg import JointState
+
+from ..core.errors import BackhoeError, InputError
+from ..core.haptic import ForceShaper, HapticConfig, JointFeedbackShaper
+from .conversions import BASE_FRAME
+from .diagnostics import OK, WARN, Diagnostics
+from .params import NodeParameters, check_params_files
+from .ros_util import (ESTIMATE_QOS, JointStateRejected, ThrottledLogger,
+                       arrays_to_joint_state, joint_state_to_arrays, ns_to_stamp, run_node,
+                       stamp_to_ns)
+from .runtime import create_wall_timer
+
+
+class _Channel:
+    """One shaped output: its shaper, when it last published, the stamp to extrapolate."""
+
+    def __init__(self, shaper) -> None:
+        self.shaper = shaper
+        self.published_ns = 0
+        self.stamp_ns = 0
+        self.arrival_ns = 0
+
+    def stamp(self, now_ns: int) -> int:
+        return self.stamp_ns + max(0, now_ns - self.arrival_ns) if self.arrival_ns else 0
+
+
+class HapticBridgeNode(Node):
+    """Publishes haptic/force_feedback and haptic/joint_feedback."""
+
+    def __init__(self) -> None:
+        super().__init__('haptic_bridge_node')
+        self.params = NodeParameters(self, 'haptic_bridge_node', on_change=self.reconfigure,
+                                     check=self.check_config)
+        cfg = self.params.config
+        self.names = list(cfg.joint_names)
+        hc = HapticConfig.from_values(cfg.values, n_joints=len(self.names))
+        self.frame_id = cfg.values['haptic.frame_id']
+        self.force = _Channel(ForceShaper(hc))
+        self.joints = _Channel(JointFeedbackShaper(hc, len(self.names)))
+        self.period_ns = int(1e9 / cfg.values['haptic.output_rate'])
+        self.log = ThrottledLogger(self.get_logger())
+        self.diag = Diagnostics(self)
+        self.pub_force = self.create_publisher(WrenchStamped, 'haptic/force_feedback',
+                                               ESTIMATE_QOS)
+        self.pub_joints = self.create_publisher(JointState, 'haptic/joint_feedback',
+                                                ESTIMATE_QOS)
+        self.sub_wrench = None
+        self.sub_estimate = None
+        self._msg_force = WrenchStamped()
+        self._msg_joints = JointState()
+        self.timer = create_wall_timer(self, self.period_ns * 1e-9, self.tick)
+        self.health = create_wall_timer(self, 0.1, self.check_health)
+        self.check_readers()
+        self.get_logger().info(f'haptic bridge ready: max {hc.max_force:g} N, scale '
+                               f'{hc.scale:g} N/N, {cfg.values["haptic.output_rate"]:g} Hz')
+
+    def check_config(self, cfg) -> None:
+        HapticConfig.from_values(cfg.values, n_joints=len(cfg.joint_names))
+
+    def reconfigure(self, cfg) -> None:
+        """New shaping from the next update on; the outputs carry on from their values."""
+        hc = HapticConfig.from_values(cfg.values, n_joints=len(self.names))
+        self.force.shaper.configure(hc)
+        self.joints.shaper.configure(hc)
+        self.frame_id = cfg.values['haptic.frame_id']
+        self.get_logger().info(f'haptic shaping now max {hc.max_force:g} N, scale '
+                               f'{hc.scale:g} N/N, cut-off {hc.cutoff_hz:g} Hz')
+
+    # -- inputs --------------------------------------------------------------------------
+    def on_wrench(self, msg: WrenchStamped) -> None:
+        now = time.monotonic_ns()
+        frame = msg.header.frame_id
+        f = msg.wrench.force
+        try:
+            if frame and frame != BASE_FRAME:
+                raise InputError(f'frame {frame!r} is not {BASE_FRAME!r}')
+            out = self.force.shaper.update(now, (f.x, f.y, f.z))
+        except InputError as exc:
+            self.diag.count('wrenches_rejected')
+            self.log.warning('wrench', 'rejected bucket_wrench_estimate: %s', exc)
+            return
+        self.diag.count('wrenches_accepted')
+        self.force.stamp_ns, self.force.arrival_ns = stamp_to_ns(msg.header.stamp), now
+        self.publish_force(now, out)
+
+    def on_estimate(self, msg: JointState) -> None:
+        now = time.monotonic_ns()
+        try:
+            (tau,) = joint_state_to_arrays(msg, self.names, ('effort',))
+            out = self.joints.shaper.update(now, tau)
+        except (JointStateRejected, InputError) as exc:
+            self.diag.count('estimates_rejected')
+            self.log.warning('estimate', 'rejected disturbance_estimate: %s', exc)
+            return
+        self.diag.count('estimates_accepted')
+        self.joints.stamp_ns, self.joints.arrival_ns = stamp_to_ns(msg.header.stamp), now
+        self.publish_joints(now, out)
+
+    # -- outputs -------------------------------------------------------------------------
+    def publish_force(self, now: int, out) -> None:
+        m = self._msg_force
+        ns_to_stamp(self.force.stamp(now), m.header.stamp)
+        m.header.frame_id = self.frame_id
+        m.wrench.force.x, m.wrench.force.y, m.wrench.force.z = (float(x) for x in out)
+        self.pub_force.publish(m)
+        self.force.published_ns = now
+        self.diag.count('forces_published')
+
+    def publish_joints(self, now: int, out) -> None:
+        arrays_to_joint_state(self.names, self.joints.stamp(now), effort=out,
+                              msg=self._msg_joints)
+        self.pub_joints.publish(self._msg_joints)
+        self.joints.published_ns = now
+        self.diag.count('joint_feedback_published')
+
+    def tick(self) -> None:
+        """Keep both outputs flowing (and ramping) when no estimate comes."""
+        now = time.monotonic_ns()
+        if now - self.force.published_ns >= self.period_ns:
+            self.publish_force(now, self.force.shaper.update(now))
+        if now - self.joints.published_ns >= self.period_ns:
+            self.publish_joints(now, self.joints.shaper.update(now))
+
+    def check_readers(self) -> None:
+        """Read an estimate only while its feedback topic has a reader: an idle bridge (no
+        device connected) costs the 1 kHz loop's machine nothing."""
+        if self.pub_force.get_subscription_count() > 0:
+            if self.sub_wrench is None:
+                self.sub_wrench = self.create_subscription(
+                    WrenchStamped, 'bucket_wrench_estimate', self.on_wrench, ESTIMATE_QOS)
+        elif self.sub_wrench is not None:
+            self.destroy_subscription(self.sub_wrench)
+            self.sub_wrench = None
+        if self.pub_joints.get_subscription_count() > 0:
+            if self.sub_estimate is None:
+                self.sub_estimate = self.create_subscription(
+                    JointState, 'disturbance_estimate', self.on_estimate, ESTIMATE_QOS)
+        elif self.sub_estimate is not None:
+            self.destroy_subscription(self.sub_estimate)
+            self.sub_estimate = None
+
+    def check_health(self) -> None:
+        self.check_readers()
+        if self.force.shaper.stale:
+            self.diag.set(WARN, 'bucket_wrench_estimate stale: force feedback at zero or '
+                                'ramping to it')
+        elif self.joints.shaper.stale:
+            self.diag.set(WARN, 'disturbance_estimate stale: joint feedback ramped to zero')
+        else:
+            self.diag.set(OK, 'ok')
+        self.diag.values['force_n'] = ', '.join(f'{x:.3f}' for x in self.force.shaper.output)
+
+
+def main(args: list[str] | None = None) -> None:
+    check_params_files(args)
+    run_node(HapticBridgeNode, args, config_errors=(BackhoeError,))
+
+
+if __name__ == '__main__':
+    main()

@@ -1,0 +1,120 @@
+"""haptic_bridge_node over real DDS: shaped force, stale ramp, normalized joint feedback,
+rejected input counted on diagnostics."""
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+import pytest
+from diagnostic_msgs.msg import DiagnosticArray
+from geometry_msgs.msg import WrenchStamped
+from sensor_msgs.msg import JointState
+
+from backhoe_dob.core.config import PARAMS
+from backhoe_dob.core.haptic import ForceShaper, HapticConfig
+from backhoe_dob.nodes.ros_util import ESTIMATE_QOS, STATE_QOS, ns_to_stamp
+
+pytestmark = pytest.mark.ros
+
+NODE = 'backhoe_dob.nodes.haptic_bridge_node'
+F_BUCKET = (60.0, 0.0, -30.0)
+
+
+def _wrench(force, stamp_ns=0, frame='base_link'):
+    msg = WrenchStamped()
+    ns_to_stamp(stamp_ns, msg.header.stamp)
+    msg.header.frame_id = frame
+    msg.wrench.force.x, msg.wrench.force.y, msg.wrench.force.z = force
+    return msg
+
+
+def _steady_force():
+    cfg = HapticConfig.from_values({p.name: p.default for p in PARAMS})
+    shaper = ForceShaper(cfg)
+    for k in range(2000):
+        out = shaper.update(k * 1_000_000, F_BUCKET)
+    return out
+
+
+@pytest.fixture
+def bridge(ros_procs, ros_client):
+    proc = ros_procs.start_module(NODE, '--ros-args', '-p', 'haptic.stale_timeout:=0.1',
+                                  '-p', 'haptic.stale_ramp_time:=0.2')
+    proc.wait_for_line('haptic bridge ready', stream='any', timeout=20)
+    node = ros_client.node
+    got = {'force': [], 'joints': [], 'diag': {}}
+
+    def on_diag(msg):
+        for st in msg.status:
+            if st.name.endswith('haptic_bridge_node'):
+                got['diag'] = {kv.key: kv.value for kv in st.values}
+
+    node.create_subscription(WrenchStamped, 'haptic/force_feedback',
+                             lambda m: got['force'].append(
+                                 (time.monotonic(), m.wrench.force.x, m.wrench.force.y,
+                                  m.wrench.force.z)), ESTIMATE_QOS)
+    node.create_subscription(JointState, 'haptic/joint_feedback',
+                             lambda m: got['joints'].append(list(m.effort)), ESTIMATE_QOS)
+    node.create_subscription(DiagnosticArray, 'diagnostics', on_diag, 10)
+    pub_w = node.create_publisher(WrenchStamped, 'bucket_wrench_estimate', ESTIMATE_QOS)
+    pub_e = node.create_publisher(JointState, 'disturbance_estimate', STATE_QOS)
+    assert ros_client.spin_until(lambda: pub_w.get_subscription_count() > 0
+                                 and pub_e.get_subscription_count() > 0
+                                 and len(got['force']) > 0, timeout=15), ros_procs.output()
+    return ros_client, pub_w, pub_e, got, proc
+
+
+def _stream(client, pub, make, seconds, period=0.002):
+    end = time.monotonic() + seconds
+    k = 0
+    while time.monotonic() < end:
+        pub.publish(make(k))
+        k += 1
+        client.spin_for(period)
+
+
+def test_force_feedback_follows_the_estimate_then_ramps_to_zero_when_it_goes_stale(bridge):
+    client, pub_w, _, got, proc = bridge
+    _stream(client, pub_w, lambda k: _wrench(F_BUCKET, k * 2_000_000), 0.6)
+    expected = _steady_force()
+    f_on = np.array(got['force'][-1][1:])
+    np.testing.assert_allclose(f_on, expected, atol=0.02)
+    assert 1.0 < np.linalg.norm(f_on) < 2.0  # not saturated
+    t_stop = time.monotonic()
+    got['force'].clear()
+    client.spin_for(0.6)  # no estimate: stale after 0.1 s, zero 0.2 s later
+    trace = np.array(got['force'])
+    mags = np.linalg.norm(trace[:, 1:], axis=1)
+    assert mags[-1] == 0.0 and np.all(np.isfinite(mags))
+    zero_at = trace[int(np.argmax(mags == 0.0)), 0] - t_stop
+    assert zero_at < 0.1 + 0.2 + 0.15, f'force reached zero {zero_at:.3f} s after the stop'
+    # published at ~500 Hz while ramping: no step larger than a ramp increment plus jitter
+    assert np.max(np.abs(np.diff(mags))) < 0.25 * np.linalg.norm(f_on), mags
+
+
+def test_joint_feedback_is_the_normalized_estimate_and_bad_input_is_counted(bridge):
+    client, pub_w, pub_e, got, proc = bridge
+
+    def estimate(k):
+        msg = JointState()
+        ns_to_stamp(k * 2_000_000, msg.header.stamp)
+        msg.name = ['boom', 'stick', 'bucket']
+        msg.effort = [75.0, -600.0, 25.0]
+        return msg
+
+    _stream(client, pub_e, estimate, 0.5)
+    np.testing.assert_allclose(got['joints'][-1], [0.5, -1.0, 0.5], atol=0.01)
+    for msg in (_wrench((math.nan, 0.0, 0.0)), _wrench((math.inf, 1.0, 0.0)),
+                _wrench((1e9, 0.0, 0.0)), _wrench((10.0, 0.0, 0.0), frame='bucket')):
+        pub_w.publish(msg)
+        client.spin_for(0.02)  # best effort, keep last 1: one at a time
+    bad = estimate(0)
+    bad.effort = [math.nan, 0.0, 0.0]
+    pub_e.publish(bad)
+    assert client.spin_until(lambda: int(got['diag'].get('wrenches_rejected', 0)) >= 4
+                             and int(got['diag'].get('estimates_rejected', 0)) >= 1,
+                             timeout=5), got['diag']
+    assert all(np.all(np.isfinite(f[1:])) for f in got['force'])
+    assert all(np.all(np.isfinite(j)) for j in got['joints'])
+    assert proc.returncode is None

@@ -1,0 +1,208 @@
+"""Teleop over real DDS: a twist moves the bucket tip in the commanded direction, the deadman
+stops it; the gateway republishes client commands clamped and survives malformed ones."""
+from __future__ import annotations
+
+import json
+import math
+import time
+import urllib.request
+
+import numpy as np
+import pytest
+from geometry_msgs.msg import TwistStamped
+from sensor_msgs.msg import JointState
+
+from backhoe_dob.commands.frontend import FoxgloveClient
+from backhoe_dob.core.config import load_config
+from backhoe_dob.core.simulator import make_nominal_model
+from backhoe_dob.nodes.ros_util import ESTIMATE_QOS, joint_state_to_arrays, stamp_to_ns
+
+pytestmark = pytest.mark.ros
+
+JOINTS = ['boom', 'stick', 'bucket']
+# Lockstep: sim time runs at the loop's pace (about 0.7 x wall time here), so the test does
+# not depend on the machine keeping a 1 kHz wall-clock loop; teleop and its deadman run on
+# sim time either way.
+MODE = ('-p', 'mode:=lockstep')
+
+
+def start_teleop_graph(ros_procs, mode=MODE):
+    """trajectory (teleop), controller, observer, then the plant."""
+    traj = ros_procs.start_module('backhoe_dob.nodes.trajectory_node', '--ros-args', *mode,
+                                  '-p', 'trajectory_mode:=teleop', name='trajectory')
+    ctrl = ros_procs.start_module('backhoe_dob.nodes.controller_node', '--ros-args', *mode,
+                                  name='controller')
+    ros_procs.start_module('backhoe_dob.nodes.observer_node', '--ros-args', *mode,
+                           name='observer')
+    ctrl.wait_for_line('reference received', stream='any', timeout=30)
+    ros_procs.start_module('backhoe_dob.nodes.plant_node', '--ros-args', *mode,
+                           '-p', 'duration:=120.0', name='plant')
+    return traj
+
+
+class TipWatch:
+    """Latest bucket-tip pose (x, z, phi) and sim time from joint_states."""
+
+    def __init__(self, client) -> None:
+        self.model = make_nominal_model(load_config())
+        self.s = None
+        self.t_ns = 0
+        client.node.create_subscription(JointState, 'joint_states', self._on, ESTIMATE_QOS)
+
+    def _on(self, msg) -> None:
+        (q,) = joint_state_to_arrays(msg, JOINTS, ('position',))
+        self.s = self.model.planar_forward(q)
+        self.t_ns = stamp_to_ns(msg.header.stamp)
+
+
+def drive(client, pub, tip, twist, sim_seconds, period=0.03, timeout=30.0):
+    """Send `twist` (None: nothing) every `period` wall seconds for `sim_seconds` of sim time
+    (lockstep runs at the loop's pace, not the wall clock's)."""
+    t_end = tip.t_ns + int(sim_seconds * 1e9)
+    end = time.monotonic() + timeout
+    while tip.t_ns < t_end:
+        assert time.monotonic() < end, 'sim time stalled'
+        if twist is not None:
+            msg = TwistStamped()
+            msg.twist.linear.x, msg.twist.linear.z, msg.twist.angular.y = twist
+            pub.publish(msg)
+        client.spin_for(period)
+
+
+def test_twist_moves_the_bucket_tip_and_the_deadman_stops_it(ros_procs, ros_client):
+    start_teleop_graph(ros_procs)
+    tip = TipWatch(ros_client)
+    pub = ros_client.node.create_publisher(TwistStamped, 'teleop/bucket_twist', 10)
+    assert ros_client.spin_until(lambda: tip.t_ns > 300_000_000, timeout=30), \
+        ros_procs.output()
+    s0 = tip.s.copy()
+    np.testing.assert_allclose(s0, [1.9, 0.45, -1.5708], atol=0.01)
+    drive(ros_client, pub, tip, (0.2, 0.0, 0.0), 1.0)
+    s1 = tip.s.copy()
+    assert s1[0] - s0[0] > 0.1, (s0, s1)  # 0.2 m/s for 1 s after a 0.13 s ramp
+    assert abs(s1[1] - s0[1]) < 0.02 and abs(s1[2] - s0[2]) < 0.03, (s0, s1)
+    drive(ros_client, pub, tip, None, 0.7)  # no more commands: deadman, then braking to rest
+    s2 = tip.s.copy()
+    drive(ros_client, pub, tip, None, 0.3)
+    s3 = tip.s.copy()
+    assert s2[0] - s1[0] < 0.1, 'the tip coasted too far after the last command'
+    assert np.all(np.abs(s3 - s2) < 0.005), (s2, s3)
+    drive(ros_client, pub, tip, (0.0, -0.2, 0.0), 0.8)
+    s4 = tip.s.copy()
+    assert s3[1] - s4[1] > 0.07 and abs(s4[0] - s3[0]) < 0.02, (s3, s4)
+
+
+def test_gateway_republishes_valid_commands_clamped_and_rejects_the_rest(ros_procs,
+                                                                         ros_client):
+    gw = ros_procs.start_module('backhoe_dob.nodes.frontend_node', '--ros-args',
+                                '-p', 'frontend.port:=0', '-p', 'frontend.http_port:=0',
+                                '-p', 'frontend.max_message_bytes:=512', name='frontend')
+    m = gw.wait_for_line(r'frontend ready: ws://127\.0\.0\.1:(\d+), page '
+                         r'http://127\.0\.0\.1:(\d+)/', stream='any', timeout=30)
+    ws_port, http_port = int(m.group(1)), int(m.group(2))
+    page_cfg = json.loads(urllib.request.urlopen(
+        f'http://127.0.0.1:{http_port}/config.json', timeout=5).read())
+    assert page_cfg['ws_port'] == ws_port and page_cfg['lengths'][0] == pytest.approx(1.42)
+    got = []
+    sub = ros_client.node.create_subscription(TwistStamped, 'teleop/bucket_twist', got.append,
+                                              10)
+    assert ros_client.spin_until(lambda: sub.get_publisher_count() > 0, timeout=15)
+    with FoxgloveClient(f'ws://127.0.0.1:{ws_port}') as fc:
+        fc.advertise('teleop/bucket_twist')
+        fc.advertise('effort_command', 'sensor_msgs/msg/JointState')  # refused
+        ros_client.spin_for(0.3)
+        bad = [b'{"twist": {"linear": {"x": NaN}}}', b'{"linear": {"x": 1e999}}', b'nope',
+               b'{"linear": {"x": "fast"}}', b'[]', b'{"linear": {"x": 0.1}}' + b' ' * 600,
+               '\u00ff'.encode('latin-1')]
+        for payload in bad:
+            fc.publish('teleop/bucket_twist', payload)
+            time.sleep(0.01)
+        fc.publish('effort_command', {'effort': [1e9, 0, 0]})
+        fc.send_raw(b'\x01\x63\x00\x00\x00{}')  # unknown channel
+        fc.send_raw(b'\xff\x00')                # unknown opcode
+        fc.send_raw('{"op": "advertise", "channels": 5}')
+        time.sleep(0.05)
+        fc.publish('teleop/bucket_twist', {'twist': {'linear': {'x': 3.0, 'z': 4.0},
+                                                     'angular': {'y': -9.0}}})
+        assert ros_client.spin_until(lambda: len(got) >= 1, timeout=5)
+        status = None
+        fc.subscribe('frontend/status')
+        end = time.monotonic() + 3
+        while time.monotonic() < end:
+            r = fc.receive(1.0)
+            if r and r[2]['commands_rejected'] >= len(bad) + 2:
+                status = r[2]
+                break
+    assert status is not None, fc.status
+    assert len(got) == 1, [g.twist for g in got]
+    t = got[0].twist
+    assert (t.linear.x, t.linear.z, t.angular.y) == pytest.approx((0.18, 0.24, -0.8))
+    assert all(math.isfinite(v) for v in (t.linear.x, t.linear.z, t.angular.y))
+    # the client went away after commanding: the gateway stops the bucket at once
+    assert ros_client.spin_until(lambda: len(got) >= 2, timeout=5)
+    assert (got[-1].twist.linear.x, got[-1].twist.linear.z) == (0.0, 0.0)
+    assert gw.returncode is None, gw.output()
+
+
+def test_trajectory_mode_switches_at_run_time_between_cycle_and_teleop(ros_procs, ros_client):
+    from rosgraph_msgs.msg import Clock
+    from trajectory_msgs.msg import JointTrajectory
+
+    from backhoe_dob.core.teleop import task_state_of
+    from backhoe_dob.nodes.conversions import msg_to_reference
+    from backhoe_dob.nodes.ros_util import CLOCK_QOS, TRAJECTORY_QOS, ns_to_stamp
+    ros_procs.start_module('backhoe_dob.nodes.trajectory_node', name='trajectory')
+    node = ros_client.node
+    refs = []
+    node.create_subscription(JointTrajectory, 'reference_trajectory', refs.append,
+                             TRAJECTORY_QOS)
+    assert ros_client.spin_until(lambda: len(refs) >= 1, timeout=20), ros_procs.output()
+    assert len(refs[0].points) > 100  # the dig cycle, from t = 0
+    clock = node.create_publisher(Clock, 'clock', CLOCK_QOS)
+    pub = node.create_publisher(TwistStamped, 'teleop/bucket_twist', 10)
+    sim = {'t': 5_000_000_000}
+
+    def advance(seconds, twist=None):
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            sim['t'] += 5_000_000
+            clock.publish(Clock(clock=ns_to_stamp(sim['t'])))
+            if twist is not None:
+                msg = TwistStamped()
+                msg.twist.linear.x, msg.twist.linear.z, msg.twist.angular.y = twist
+                pub.publish(msg)
+            ros_client.spin_for(0.005)
+
+    advance(0.3)
+    refs.clear()
+    res = ros_client.set_parameters('/trajectory_node', {'trajectory_mode': 'teleop'})
+    assert res[0].successful, res[0].reason
+    def span():
+        return (stamp_to_ns(refs[-1].header.stamp) - stamp_to_ns(refs[0].header.stamp)) * 1e-9
+
+    end = time.monotonic() + 15
+    while (len(refs) < 4 or span() < 0.5) and time.monotonic() < end:
+        advance(0.1, (0.0, 0.2, 0.0))  # a loaded machine ticks less often
+    assert len(refs) >= 4 and span() >= 0.5
+    model = make_nominal_model(load_config())
+    first, last = (msg_to_reference(r, JOINTS) for r in (refs[0], refs[-1]))
+    z_first = task_state_of(model, first.q[0], first.v[0])[0][1]
+    s_last, sd_last = task_state_of(model, last.q[0], last.v[0])
+    # up at 0.2 m/s once the ramp (from the cycle's rate, at most 0.4 m/s away) is done
+    assert s_last[1] - z_first > 0.2 * (span() - 0.3), (z_first, s_last, span())
+    assert sd_last[1] == pytest.approx(0.2, abs=1e-6)
+    assert stamp_to_ns(refs[-1].header.stamp) > 5_000_000_000  # stamped in sim time
+    np.testing.assert_allclose(last.v[-1], 0.0, atol=1e-12)     # every segment ends at rest
+    refs.clear()
+    res = ros_client.set_parameters('/trajectory_node', {'trajectory_mode': 'cycle'})
+    assert res[0].successful
+    advance(0.2)
+    assert ros_client.spin_until(lambda: len(refs) >= 1, timeout=5)
+    ros_client.spin_for(0.1)
+    assert len(refs) == 1
+    back = msg_to_reference(refs[0], JOINTS)
+    s0 = task_state_of(model, back.q[0], back.v[0])[0]
+    assert s0[1] == pytest.approx(s_last[1], abs=0.05)  # the lead-in starts where teleop was
+    assert back.duration > 8.0                           # lead-in, then the whole cycle
+    res = ros_client.set_parameters('/trajectory_node', {'trajectory_mode': 'joystick'})
+    assert not res[0].successful and 'trajectory_mode' in res[0].reason

@@ -1,0 +1,207 @@
+"""The live page in real headless Chromium: it loads, its numbers follow a simulated dig,
+rumble follows the load, and a key press moves the simulated bucket."""
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+from geometry_msgs.msg import WrenchStamped
+from sensor_msgs.msg import JointState
+
+from backhoe_dob.core.config import load_config
+from backhoe_dob.core.simulator import make_nominal_model, simulate
+from backhoe_dob.nodes.conversions import fill_wrench
+from backhoe_dob.nodes.ros_util import STATE_QOS, arrays_to_joint_state
+
+from webutil import start_gateway
+
+pytestmark = pytest.mark.ros
+
+JOINTS = ['boom', 'stick', 'bucket']
+FAKE_GAMEPAD = """
+window.__rumble = [];
+const pad = {id: 'fake pad', connected: true, index: 0, axes: [0, 0, 0, 0], buttons: [],
+             vibrationActuator: {type: 'dual-rumble', playEffect: (type, p) => {
+               window.__rumble.push([type, p.strongMagnitude, p.weakMagnitude]);
+               return Promise.resolve('complete'); }}};
+window.__pad = pad;
+navigator.getGamepads = () => [pad];
+"""
+
+
+@pytest.fixture(scope='module')
+def dig():
+    """An offline dig cycle (the suite's simulator) to replay: samples during the drag."""
+    return simulate(load_config(overrides={'duration': 4.6}))
+
+
+def _wait(page, expr, timeout=15.0):
+    page.wait_for_function(expr, timeout=timeout * 1000)
+
+
+def _publisher_set(client):
+    node = client.node
+    pubs = {
+        'joint_states': node.create_publisher(JointState, 'joint_states', STATE_QOS),
+        'disturbance_estimate': node.create_publisher(JointState, 'disturbance_estimate',
+                                                      STATE_QOS),
+        'disturbance_true': node.create_publisher(JointState, 'disturbance_true', STATE_QOS),
+        'bucket_wrench_estimate': node.create_publisher(WrenchStamped,
+                                                        'bucket_wrench_estimate', 10),
+        'bucket_wrench_true': node.create_publisher(WrenchStamped, 'bucket_wrench_true', 10),
+    }
+    assert client.spin_until(lambda: all(p.get_subscription_count() > 0
+                                         for p in pubs.values()), timeout=15)
+    return pubs
+
+
+def _replay(client, pubs, dig, k, force_hat=None):
+    """Publish sample k of the simulated dig on every topic the page shows."""
+    t_ns = int(round(dig.t[k] * 1e9))
+    pubs['joint_states'].publish(arrays_to_joint_state(JOINTS, t_ns, position=dig.q[k],
+                                                       velocity=dig.v[k], effort=dig.tau[k]))
+    pubs['disturbance_estimate'].publish(arrays_to_joint_state(JOINTS, t_ns,
+                                                               effort=dig.tau_dis_hat[k]))
+    pubs['disturbance_true'].publish(arrays_to_joint_state(JOINTS, t_ns, effort=dig.tau_dis[k]))
+    f_hat = dig.force[k] if force_hat is None else force_hat
+    pubs['bucket_wrench_estimate'].publish(fill_wrench(WrenchStamped(), t_ns, f_hat))
+    pubs['bucket_wrench_true'].publish(fill_wrench(WrenchStamped(), t_ns, dig.force[k]))
+
+
+def test_page_loads_and_its_numbers_follow_a_replayed_dig(ros_procs, ros_client, browser_page,
+                                                           dig):
+    _, ws_port, http_port = start_gateway(ros_procs)
+    page = browser_page
+    page.add_init_script(FAKE_GAMEPAD)
+    page.goto(f'http://127.0.0.1:{http_port}/', wait_until='load')
+    assert page.title().startswith('backhoe_dob')
+    _wait(page, 'window.backhoe && window.backhoe.connected')
+    pubs = _publisher_set(ros_client)
+    model = make_nominal_model(load_config())
+    ks = [int(i) for i in np.searchsorted(dig.t, [2.0, 3.2, 4.5])]
+    for k in ks:
+        # replay the neighbourhood of the sample for a while (the gateway streams at 100 Hz)
+        end = time.monotonic() + 0.6
+        while time.monotonic() < end:
+            _replay(ros_client, pubs, dig, k)
+            ros_client.spin_for(0.01)
+        _wait(page, f'window.backhoe.t !== null && Math.abs(window.backhoe.t - {dig.t[k]}) '
+                    '< 1e-6')
+        page.wait_for_timeout(150)  # a few animation frames
+        x, z, phi = model.planar_forward(dig.q[k])
+        assert float(page.text_content('#tip-x')) == pytest.approx(x, abs=1e-3)
+        assert float(page.text_content('#tip-z')) == pytest.approx(z, abs=1e-3)
+        assert float(page.text_content('#phi')) == pytest.approx(phi, abs=1e-3)
+        assert float(page.text_content('#t')) == pytest.approx(dig.t[k], abs=0.006)
+        for j, name in enumerate(JOINTS):
+            assert float(page.text_content(f'#tau-hat-{name}')) == pytest.approx(
+                dig.tau_dis_hat[k][j], abs=0.06)
+            assert float(page.text_content(f'#tau-true-{name}')) == pytest.approx(
+                dig.tau_dis[k][j], abs=0.06)
+        f = np.linalg.norm(dig.force[k])
+        assert float(page.text_content('#force-hat')) == pytest.approx(f, abs=0.06)
+    assert page.evaluate('window.backhoe.history.length') > 10
+    # rumble follows the estimated load: |F̂| / 150 N, on the gamepad's actuator
+    page.evaluate('window.__rumble = []')
+    for f_hat, expected in (((75.0, 0.0, 0.0), 0.5), ((0.0, 0.0, 135.0), 0.9)):
+        end = time.monotonic() + 0.5
+        while time.monotonic() < end:
+            _replay(ros_client, pubs, dig, ks[-1], force_hat=f_hat)
+            ros_client.spin_for(0.01)
+        _wait(page, f'window.__rumble.length > 0 && Math.abs(window.__rumble.at(-1)[1] - '
+                    f'{expected}) < 1e-6')
+    assert page.errors == []
+
+
+def test_gamepad_stick_sends_teleop_commands(ros_procs, ros_client, browser_page):
+    from geometry_msgs.msg import TwistStamped
+    _, ws_port, http_port = start_gateway(ros_procs)
+    got = []
+    sub = ros_client.node.create_subscription(TwistStamped, 'teleop/bucket_twist', got.append,
+                                              10)
+    assert ros_client.spin_until(lambda: sub.get_publisher_count() > 0, timeout=15)
+    page = browser_page
+    page.add_init_script(FAKE_GAMEPAD)
+    page.goto(f'http://127.0.0.1:{http_port}/')
+    _wait(page, 'window.backhoe && window.backhoe.connected')
+    page.wait_for_timeout(300)  # the client channel is advertised
+    page.evaluate('window.__pad.axes = [1.0, -1.0, -0.5, 0]')
+    assert ros_client.spin_until(lambda: len(got) >= 5, timeout=10)
+    t = got[-1].twist
+    # full forward and up: clamped to the tip speed, direction kept; curl from the right stick
+    assert (t.linear.x, t.linear.z) == pytest.approx((0.3 / 2 ** 0.5, 0.3 / 2 ** 0.5),
+                                                     abs=1e-6)
+    assert t.angular.y == pytest.approx(-0.8 * (0.5 - 0.15) / 0.85, abs=1e-6)
+    page.evaluate('window.__pad.axes = [0, 0, 0, 0]')
+    assert ros_client.spin_until(lambda: got[-1].twist.linear.x == 0.0, timeout=5)
+    assert page.errors == []
+
+
+def test_a_key_press_moves_the_simulated_bucket(ros_procs, ros_client, browser_page):
+    mode = ('-p', 'mode:=lockstep')
+    ros_procs.start_module('backhoe_dob.nodes.trajectory_node', '--ros-args', *mode,
+                           '-p', 'trajectory_mode:=teleop', name='trajectory')
+    ctrl = ros_procs.start_module('backhoe_dob.nodes.controller_node', '--ros-args', *mode,
+                                  name='controller')
+    ros_procs.start_module('backhoe_dob.nodes.observer_node', '--ros-args', *mode,
+                           name='observer')
+    _, ws_port, http_port = start_gateway(ros_procs)
+    ctrl.wait_for_line('reference received', stream='any', timeout=30)
+    ros_procs.start_module('backhoe_dob.nodes.plant_node', '--ros-args', *mode,
+                           '-p', 'duration:=120.0', name='plant')
+    page = browser_page
+    page.goto(f'http://127.0.0.1:{http_port}/')
+    _wait(page, 'window.backhoe.connected && window.backhoe.t > 0.3', timeout=40)
+    page.wait_for_timeout(300)
+    x0, z0, phi0 = page.evaluate('window.backhoe.tip')
+    t0 = page.evaluate('window.backhoe.t')
+    page.keyboard.down('ArrowRight')
+    _wait(page, f'window.backhoe.t > {t0} + 0.6', timeout=30)  # sim time: lockstep pace
+    x1, z1, phi1 = page.evaluate('window.backhoe.tip')
+    t1 = page.evaluate('window.backhoe.t')
+    page.keyboard.up('ArrowRight')
+    assert page.evaluate('window.backhoe.commandsSent') > 5
+    # 0.3 m/s after a 0.2 s ramp, less the reference-to-tip lag
+    assert x1 - x0 > 0.5 * 0.3 * (t1 - t0 - 0.2), (t0, x0, t1, x1)
+    assert abs(z1 - z0) < 0.02 and abs(phi1 - phi0) < 0.03
+    _wait(page, f'window.backhoe.t > {t1} + 0.6', timeout=30)  # released: deadman, braking
+    x2, t2 = page.evaluate('[window.backhoe.tip[0], window.backhoe.t]')
+    _wait(page, f'window.backhoe.t > {t2} + 0.3', timeout=30)
+    assert abs(page.evaluate('window.backhoe.tip[0]') - x2) < 0.004
+    page.keyboard.down('KeyS')  # down
+    _wait(page, f'window.backhoe.t > {t2} + 1.0', timeout=30)
+    page.keyboard.up('KeyS')
+    assert page.evaluate('window.backhoe.tip[1]') < z1 - 0.05
+    assert page.errors == []
+
+
+def test_frontend_command_serves_the_page_and_stops_cleanly(ros_procs):
+    import signal
+    import urllib.request
+    proc = ros_procs.start_module('backhoe_dob.cli', 'frontend', '--port', '0',
+                                  '--http-port', '0', '--rate', '200', name='cli')
+    m = proc.wait_for_line(r'frontend ready: ws://127\.0\.0\.1:(\d+), page '
+                           r'http://127\.0\.0\.1:(\d+)/ \(200 Hz', stream='any', timeout=30)
+    base = f'http://127.0.0.1:{m.group(2)}'
+    for path, needle in (('/', b'<canvas id="side"'), ('/app.js', b'foxglove.sdk.v1'),
+                         ('/style.css', b'.bar'), ('/config.json', b'"ws_port"')):
+        body = urllib.request.urlopen(base + path, timeout=5).read()
+        assert needle in body, path
+    with pytest.raises(urllib.error.HTTPError):
+        urllib.request.urlopen(base + '/../setup.py', timeout=5)
+    proc.send_signal(signal.SIGINT)
+    assert proc.wait(15) == 0, proc.output()
+
+
+def test_frontend_command_reports_a_busy_port_in_one_line(ros_procs):
+    import socket
+    with socket.socket() as sock:
+        sock.bind(('127.0.0.1', 0))
+        sock.listen()
+        port = sock.getsockname()[1]
+        proc = ros_procs.start_module('backhoe_dob.cli', 'frontend', '--port', str(port),
+                                      '--http-port', '-1', name='busy')
+        assert proc.wait(30) == 2, proc.output()
+    err = proc.stderr().strip().splitlines()
+    assert err and 'frontend.port' in err[-1] and 'Traceback' not in proc.stderr()
