@@ -44,7 +44,10 @@ class ObserverNode(Node):
                                          publisher_qos(STATE_QOS))
         self.pub_wrench = self.create_publisher(WrenchStamped, 'bucket_wrench_estimate',
                                                 ESTIMATE_QOS)
-        self.create_subscription(JointState, 'joint_states', self.on_state, STATE_QOS)
+        # every state counts for the integration, so a busy observer works through a short
+        # backlog (100) rather than dropping states; each costs ~50 us
+        self.create_subscription(JointState, 'joint_states', self.on_state,
+                                 publisher_qos(STATE_QOS, 100))
         self._msg = JointState()
         self._msg_wrench = WrenchStamped()
         self.last_stamp: int | None = None
