@@ -290,6 +290,18 @@ def _vec(name: str, value: Any, n: int, *, positive: bool = False, nonneg: bool 
     return arr
 
 
+def fixed_vector(name: str, value: Any, n: int) -> np.ndarray:
+    """Exactly ``n`` finite numbers (booleans refused) as an array, or a ConfigError."""
+    vals = value if isinstance(value, (list, tuple, np.ndarray)) else [value]
+    if len(vals) != n or not all(isinstance(x, (int, float, np.floating, np.integer))
+                                 and not isinstance(x, bool) for x in vals):
+        raise ConfigError(f'{name} needs {n} numbers, got {value!r}')
+    arr = np.asarray(vals, dtype=float)
+    if not np.all(np.isfinite(arr)):
+        raise ConfigError(f'{name} must be finite, got {value!r}')
+    return arr
+
+
 def _is_numeric(value: Any) -> bool:
     vals = value if isinstance(value, (list, tuple, np.ndarray)) else [value]
     return all(isinstance(x, (int, float, np.floating, np.integer)) and not isinstance(x, bool)

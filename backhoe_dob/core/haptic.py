@@ -37,6 +37,7 @@ from typing import Any, Mapping
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from .config import fixed_vector
 from .errors import ConfigError, InputError
 
 Array = NDArray[np.float64]
@@ -141,15 +142,7 @@ class HapticConfig:
         return cfg
 
 
-def _floats(name: str, value: Any, n: int) -> Array:
-    vals = value if isinstance(value, (list, tuple, np.ndarray)) else [value]
-    if len(vals) != n or not all(isinstance(x, (int, float, np.floating, np.integer))
-                                 and not isinstance(x, bool) for x in vals):
-        raise ConfigError(f'{name} needs {n} numbers, got {value!r}')
-    arr = np.asarray(vals, dtype=float)
-    if not np.all(np.isfinite(arr)):
-        raise ConfigError(f'{name} must be finite, got {value!r}')
-    return arr
+_floats = fixed_vector  # one checker for every fixed-length parameter vector
 
 
 def validate_params(values: Mapping[str, Any]) -> None:

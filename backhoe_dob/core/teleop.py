@@ -41,6 +41,7 @@ from typing import Any, Mapping, NamedTuple
 import numpy as np
 from numpy.typing import NDArray
 
+from .config import fixed_vector
 from .errors import ConfigError, InputError, KinematicsError
 from .model import BackhoeModel
 
@@ -158,15 +159,7 @@ class TeleopConfig:
         return self.deadman_timeout + stop / BRAKE_FRACTION + 2 * self.sample_period
 
 
-def _numbers(name: str, value: Any, n: int) -> Array:
-    vals = value if isinstance(value, (list, tuple, np.ndarray)) else [value]
-    if len(vals) != n or not all(isinstance(x, (int, float, np.floating, np.integer))
-                                 and not isinstance(x, bool) for x in vals):
-        raise ConfigError(f'{name} needs {n} numbers, got {value!r}')
-    arr = np.asarray(vals, dtype=float)
-    if not np.all(np.isfinite(arr)):
-        raise ConfigError(f'{name} must be finite, got {value!r}')
-    return arr
+_numbers = fixed_vector  # one checker for every fixed-length parameter vector
 
 
 # -- commands from outside ------------------------------------------------------------------

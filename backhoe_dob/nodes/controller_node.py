@@ -22,7 +22,7 @@ from trajectory_msgs.msg import JointTrajectory
 from ..core.errors import BackhoeError, InputError
 from ..core.simulator import make_controller, make_nominal_model
 from ..core.supervision import CompensationFader, StampGate, Watchdog
-from .conversions import msg_to_reference
+from .conversions import accept_joint_state, msg_to_reference
 from .diagnostics import OK, WARN, Diagnostics
 from .params import NodeParameters, check_params_files
 from .ros_util import (COMMAND_QOS, STATE_QOS, TRAJECTORY_QOS, JointStateRejected,
@@ -83,6 +83,12 @@ class ControllerNode(Node):
                                f'use_dob {cfg.use_dob}')
 
     # -- inputs --------------------------------------------------------------------------
+    def beyond_limits(self, arrays) -> str | None:
+        """An estimate the actuators could not even cancel is not a plausible one."""
+        if np.any(np.abs(arrays[0]) > self.controller.torque_limit):
+            return 'estimate beyond the actuator limits'
+        return None
+
     def on_reference(self, msg: JointTrajectory) -> None:
         try:
             table = msg_to_reference(msg, self.names)
@@ -100,21 +106,11 @@ class ControllerNode(Node):
 
     def on_estimate(self, msg: JointState) -> None:
         now = time.monotonic_ns()
-        try:
-            (est,) = joint_state_to_arrays(msg, self.names, ('effort',))
-        except JointStateRejected as exc:
-            self.diag.count('estimates_rejected')
-            self.log.warning('est', 'rejected disturbance_estimate: %s', exc.reason)
+        got = accept_joint_state(msg, self.names, ('effort',), self.est_gate, now, self.diag,
+                                 self.log, 'estimates', check=self.beyond_limits)
+        if got is None:
             return
-        stamp = stamp_to_ns(msg.header.stamp)
-        reason = self.est_gate.check(stamp, now)
-        if reason is None and np.any(np.abs(est) > self.controller.torque_limit):
-            reason = 'estimate beyond the actuator limits'
-        if reason:
-            self.diag.count('estimates_rejected')
-            self.log.warning('est', 'rejected disturbance_estimate: %s', reason)
-            return
-        self.est_gate.accept(stamp, now)
+        (est,), stamp = got
         self.est, self.est_stamp = est, stamp
         self.est_arrival_ns = now
         self.diag.count('estimates_accepted')
@@ -123,19 +119,11 @@ class ControllerNode(Node):
 
     def on_state(self, msg: JointState) -> None:
         now = time.monotonic_ns()
-        try:
-            q, v = joint_state_to_arrays(msg, self.names, ('position', 'velocity'))
-        except JointStateRejected as exc:
-            self.diag.count('states_rejected')
-            self.log.warning('state', 'rejected joint_states: %s', exc.reason)
+        got = accept_joint_state(msg, self.names, ('position', 'velocity'), self.state_gate,
+                                 now, self.diag, self.log, 'states')
+        if got is None:
             return
-        stamp = stamp_to_ns(msg.header.stamp)
-        reason = self.state_gate.check(stamp, now)
-        if reason:
-            self.diag.count('states_rejected')
-            self.log.warning('state', 'rejected joint_states: %s', reason)
-            return
-        self.state_gate.accept(stamp, now)
+        (q, v), stamp = got
         self.state_stamp = stamp
         self.state_watch.feed(now)
         self.diag.count('states_accepted')

@@ -7,8 +7,9 @@ from geometry_msgs.msg import WrenchStamped
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
 from ..core.errors import ConfigError
+from ..core.supervision import StampGate
 from ..core.trajectory import ReferenceTable
-from .ros_util import NS_PER_S, ns_to_stamp
+from .ros_util import NS_PER_S, JointStateRejected, joint_state_to_arrays, ns_to_stamp, stamp_to_ns
 
 BASE_FRAME = 'base_link'
 
@@ -73,3 +74,26 @@ def fill_wrench(msg: WrenchStamped, stamp_ns: int, force) -> WrenchStamped:
     fx, fy, fz = (float(x) for x in force)
     msg.wrench.force.x, msg.wrench.force.y, msg.wrench.force.z = fx, fy, fz
     return msg
+
+
+def accept_joint_state(msg, names, fields, gate: StampGate, now_ns: int, diag, log,
+                       what: str, check=None):
+    """Arrays of ``fields`` by name and the stamp, or None after counting the rejection.
+
+    A message is rejected (counted as ``<what>_rejected`` on diagnostics, warned about at
+    most once a second) when :func:`joint_state_to_arrays` refuses it, when its stamp does
+    not pass ``gate``, or when ``check(arrays)`` returns a reason.
+    """
+    try:
+        arrays = joint_state_to_arrays(msg, names, fields)
+    except JointStateRejected as exc:
+        reason = exc.reason
+    else:
+        stamp = stamp_to_ns(msg.header.stamp)
+        reason = gate.check(stamp, now_ns) or (check(arrays) if check else None)
+        if reason is None:
+            gate.accept(stamp, now_ns)
+            return arrays, stamp
+    diag.count(f'{what}_rejected')
+    log.warning(what, 'rejected %s: %s', what, reason)
+    return None

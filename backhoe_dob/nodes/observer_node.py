@@ -17,7 +17,7 @@ from ..core.errors import BackhoeError, InputError
 from ..core.simulator import make_nominal_model, make_observer
 from ..core.supervision import StampGate
 from ..core.wrench import tip_force_from_torque
-from .conversions import fill_wrench
+from .conversions import accept_joint_state, fill_wrench
 from .diagnostics import Diagnostics
 from .params import NodeParameters, check_params_files
 from .ros_util import (ESTIMATE_QOS, STATE_QOS, JointStateRejected, ThrottledLogger,
@@ -63,19 +63,11 @@ class ObserverNode(Node):
 
     def on_state(self, msg: JointState) -> None:
         now = time.monotonic_ns()
-        try:
-            q, v, tau = joint_state_to_arrays(msg, self.names, FIELDS)
-        except JointStateRejected as exc:
-            self.diag.count('states_rejected')
-            self.log.warning('reject', 'rejected joint_states: %s', exc.reason)
+        got = accept_joint_state(msg, self.names, FIELDS, self.gate, now, self.diag, self.log,
+                                 'states')
+        if got is None:
             return
-        stamp = stamp_to_ns(msg.header.stamp)
-        reason = self.gate.check(stamp, now)
-        if reason:
-            self.diag.count('states_rejected')
-            self.log.warning('reject', 'rejected joint_states: %s', reason)
-            return
-        self.gate.accept(stamp, now)
+        (q, v, tau), stamp = got
         if self.gate.resynced:
             # the stream restarted (or a bad stamp got in): carry the estimate over
             self.observer.reset(self.observer.tau_dis_hat)
