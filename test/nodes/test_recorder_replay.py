@@ -74,9 +74,12 @@ def test_replaying_joint_states_into_a_live_observer_reproduces_its_estimate(rec
     def keep(m):
         got.setdefault(m.header.stamp.sec * 10**9 + m.header.stamp.nanosec, np.array(m.effort))
     from backhoe_dob.nodes.ros_util import STATE_QOS
-    ros_client.node.create_subscription(JointState, 'disturbance_estimate', keep, STATE_QOS)
+    sub = ros_client.node.create_subscription(JointState, 'disturbance_estimate', keep,
+                                              STATE_QOS)
     ros_procs.start_module('backhoe_dob.nodes.observer_node', name='observer')
-    time.sleep(2.0)
+    # the first estimates must reach us: wait until we are matched with the observer
+    assert ros_client.spin_until(lambda: sub.get_publisher_count() > 0, 30)
+    ros_client.spin_for(0.5)
     ros_procs.start_module('backhoe_dob.cli', 'replay', str(recorded), '--topics',
                            'joint_states', '--rate', '1.0', name='replay')
     assert ros_client.spin_until(lambda: len(got) >= 2000, 60), len(got)
