@@ -110,6 +110,10 @@ class NodeParameters:
             spec = PARAM_BY_NAME.get(p.name)
             if spec is None or spec not in self.specs:
                 continue  # e.g. use_sim_time: not ours
+            if p.type_ == Parameter.Type.NOT_SET:
+                # rclpy would undeclare it: gone from get/list and refused by every later set
+                return SetParametersResult(successful=False,
+                                           reason=f'{p.name} cannot be unset; give it a value')
             changes[p.name] = _value(spec, p.value)
         if not changes:
             return SetParametersResult(successful=True)

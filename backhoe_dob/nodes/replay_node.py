@@ -14,6 +14,7 @@ from __future__ import annotations
 import time
 
 from rclpy.node import Node
+from rclpy.serialization import deserialize_message
 
 from ..bag.reader import open_bag
 from ..core.errors import BackhoeError, ConfigError
@@ -33,6 +34,25 @@ def parse_remaps(items) -> dict[str, str]:
             raise ConfigError(f'remap must be FROM:=TO, got {item!r}')
         out[src.lstrip('/')] = dst
     return out
+
+
+def _message_class(bag: str, topic: str, msgtype: str, sample: bytes | None):
+    """The installed class of a recorded topic's type, checked against its first message:
+    a type not installed here, or messages that are not that type as installed (another
+    schema under the same name), are refused rather than published undecodable."""
+    try:
+        cls = get_message(msgtype)
+    except (ImportError, AttributeError, ValueError):
+        raise ConfigError(f'{bag}: topic {topic!r} has type {msgtype!r}, which is not '
+                          'installed here') from None
+    if sample is not None:
+        try:
+            deserialize_message(bytes(sample), cls)
+        except Exception:  # noqa: BLE001 - rclpy raises RMWError (or others) for bad bytes
+            raise ConfigError(f'{bag}: the messages of topic {topic!r} do not decode as '
+                              f'{msgtype} as installed here (recorded with another schema)'
+                              ) from None
+    return cls
 
 
 class ReplayNode(Node):
@@ -66,12 +86,16 @@ class ReplayNode(Node):
             bag.close()
         if not self.messages:
             raise ConfigError(f'{v["bag"]}: nothing to replay')
+        first = {}
+        for topic, _log, data in self.messages:
+            first.setdefault(topic, data)
         self.pubs = {}
         for topic in names:
+            cls = _message_class(v['bag'], topic, types[topic], first.get(topic))
             out = remaps.get(topic.lstrip('/'), remaps.get(bare(topic), bare(topic)))
             spec = TOPIC_BY_NAME.get(bare(topic))
             qos = subscription_qos(spec) if spec else 100
-            self.pubs[topic] = self.create_publisher(get_message(types[topic]), out, qos)
+            self.pubs[topic] = self.create_publisher(cls, out, qos)
         self.log0 = self.messages[0][1]
         self.index = 0
         self.created = time.monotonic_ns()

@@ -1,0 +1,334 @@
+"""Graph benchmark: the four suite nodes as processes over Fast DDS (issue 3's speed figures).
+
+Realtime rows: ``plant_node``, ``trajectory_node``, ``controller_node`` and ``observer_node``
+in ``mode: realtime`` at 500 Hz and 1 kHz (dt 2 ms / 1 ms) for ``--seconds`` each (20 s by
+default, after 1 s of warm-up).  Latency is from a state's publication to the arrival of the
+command that answers it (paired by stamp), measured by a probe in this process that
+subscribes to both ``joint_states`` and ``effort_command`` (raw, LeanExecutor) and keeps the
+receive time of every message: median, p99 and max over every cycle.  The plant measures the
+same thing on its side (publish to receive) for its last 5000 cycles and reports p50/p99 on
+``diagnostics`` at the end: both are shown.  An overrun is a plant cycle that starts without
+the command for the previous state (the plant counts ``cycles_late_command``; a cycle with no
+fresh command at all is a hold, ``cycles_held``): overrun fraction = (late + held) / cycles.
+
+Lockstep rows: the same four processes in ``mode: lockstep`` (every step waits for the
+command, which waits for the estimate): steps per second of wall time and the real-time
+factor, from the plant's diagnostics over ``--lockstep-seconds``.
+
+Executors: each row runs once per ``--executors`` kind, selected in every node by the
+environment variable ``BACKHOE_EXECUTOR`` (read in ``backhoe_dob.nodes.ros_util.run_node``).
+
+Usage (from the repository root)::
+
+    PYTHONPATH=. AMENT_PREFIX_PATH=$PWD/.venv ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST \\
+        .venv/bin/python bench/bench_graph.py                  # 500 Hz + 1 kHz, lean + single
+    ... bench/bench_graph.py --rates 1000 --executors lean --seconds 10 --domain 212 --json
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+from pathlib import Path
+import signal
+import struct
+import subprocess
+import sys
+import tempfile
+import time
+
+REPO_ROOT = Path(__file__).resolve().parents[1]
+if str(REPO_ROOT) not in sys.path:
+    sys.path.insert(0, str(REPO_ROOT))
+
+import numpy as np  # noqa: E402
+
+NODES = ('trajectory_node', 'controller_node', 'observer_node', 'plant_node')
+_STAMP = struct.Struct('<iI')  # header.stamp right after the 4-byte CDR encapsulation
+
+
+def _stamp_of(data: bytes) -> int:
+    sec, nsec = _STAMP.unpack_from(data, 4)
+    return sec * 1_000_000_000 + nsec
+
+
+class Graph:
+    """The node processes of one row; `stop` ends each by pid (SIGINT, then SIGKILL)."""
+
+    def __init__(self, domain: int, executor: str, params: dict, log_dir: Path) -> None:
+        self.procs: dict[str, subprocess.Popen] = {}
+        self.env = dict(os.environ, ROS_DOMAIN_ID=str(domain), BACKHOE_EXECUTOR=executor,
+                        ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST', PYTHONUNBUFFERED='1',
+                        PYTHONPATH=os.pathsep.join(
+                            [str(REPO_ROOT), os.environ.get('PYTHONPATH', '')]))
+        self.env.setdefault('AMENT_PREFIX_PATH', sys.prefix)
+        self.args = ['--ros-args']
+        for k, v in params.items():
+            self.args += ['-p', f'{k}:={v}']
+        self.log_dir = log_dir
+
+    def start(self, name: str) -> subprocess.Popen:
+        log = open(self.log_dir / f'{name}.log', 'wb')
+        self.procs[name] = subprocess.Popen(
+            [sys.executable, '-m', f'backhoe_dob.nodes.{name}', *self.args], stdout=log,
+            stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, env=self.env, cwd=REPO_ROOT,
+            start_new_session=True)
+        log.close()
+        return self.procs[name]
+
+    def pids(self) -> dict[str, int]:
+        return {n: p.pid for n, p in self.procs.items() if p.poll() is None}
+
+    def stop(self) -> None:
+        for p in self.procs.values():
+            if p.poll() is None:
+                p.send_signal(signal.SIGINT)
+        end = time.monotonic() + 5.0
+        for p in self.procs.values():
+            try:
+                p.wait(max(0.1, end - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait()
+
+
+class Probe:
+    """In-process node: raw receive times of joint_states / effort_command, diagnostics."""
+
+    def __init__(self, domain: int, *, states: bool = True) -> None:
+        import rclpy
+        from rclpy.context import Context
+        from diagnostic_msgs.msg import DiagnosticArray
+        from sensor_msgs.msg import JointState
+
+        from backhoe_dob.nodes.ros_util import COMMAND_QOS, STATE_QOS
+        from backhoe_dob.nodes.runtime import LeanExecutor
+
+        self.context = Context()
+        rclpy.init(context=self.context, domain_id=domain)
+        self.node = rclpy.create_node('bench_graph_probe', context=self.context,
+                                      start_parameter_services=False)
+        self.exe = LeanExecutor(self.node)
+        self.state_rows: list[tuple[int, int]] = []
+        self.cmd_rows: list[tuple[int, int]] = []
+        self.diag: dict[str, tuple[float, int, dict]] = {}
+        self.recording = False
+        if states:
+            self.node.create_subscription(JointState, 'joint_states', self._keep(
+                self.state_rows), STATE_QOS, raw=True)
+            self.node.create_subscription(JointState, 'effort_command', self._keep(
+                self.cmd_rows), COMMAND_QOS, raw=True)
+        self.node.create_subscription(DiagnosticArray, 'diagnostics', self._on_diag, 50)
+
+    def _keep(self, rows):
+        now, append = time.monotonic_ns, rows.append
+
+        def on_msg(data: bytes) -> None:
+            if self.recording:
+                append((now(), _stamp_of(data)))
+        return on_msg
+
+    def _on_diag(self, msg) -> None:
+        stamp = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+        for st in msg.status:
+            self.diag[st.name.rsplit('/', 1)[-1]] = (
+                time.monotonic(), stamp, {kv.key: kv.value for kv in st.values}, st.message)
+
+    def spin_for(self, seconds: float) -> None:
+        end = time.monotonic() + seconds
+        while (left := end - time.monotonic()) > 0:
+            self.exe.spin_once(min(0.05, left))
+
+    def spin_until(self, cond, timeout: float) -> bool:
+        end = time.monotonic() + timeout
+        while not cond():
+            if time.monotonic() > end:
+                return False
+            self.exe.spin_once(0.02)
+        return True
+
+    def nodes(self) -> list[str]:
+        return self.node.get_node_names()
+
+    def close(self) -> None:
+        import rclpy
+        self.exe.shutdown()
+        self.node.destroy_node()
+        rclpy.try_shutdown(context=self.context)
+
+
+def _count(diag: dict, key: str) -> int:
+    try:
+        return int(diag.get(key, 0))
+    except ValueError:
+        return 0
+
+
+def realtime_row(domain: int, executor: str, rate: int, seconds: float, log_dir: Path,
+                 probe_states: bool = True) -> dict:
+    dt = 1.0 / rate
+    warm = 1.0
+    params = {'mode': 'realtime', 'dt': dt, 'duration': seconds + warm,
+              'exit_when_done': 'true'}
+    graph = Graph(domain, executor, params, log_dir)
+    probe = Probe(domain, states=probe_states)
+    load0 = os.getloadavg()
+    try:
+        for name in NODES[:-1]:
+            graph.start(name)
+        if not probe.spin_until(lambda: all(n in probe.nodes() for n in NODES[:-1]), 60):
+            raise RuntimeError(f'nodes did not appear (logs in {log_dir})')
+        probe.spin_for(1.0)  # for every reader to match every writer
+        probe.recording = True
+        plant = graph.start('plant_node')
+        if not probe.spin_until(lambda: plant.poll() is not None, seconds + warm + 60):
+            raise RuntimeError(f'plant did not finish (logs in {log_dir})')
+        probe.spin_for(0.3)
+        final = probe.diag.get('plant_node')
+    finally:
+        graph.stop()
+        probe.close()
+    if final is None:
+        raise RuntimeError('no plant diagnostics received')
+    _, stamp, values, message = final
+    cycles = round(stamp * 1e-9 / dt)
+    late, held = _count(values, 'cycles_late_command'), _count(values, 'cycles_held')
+    row = {'mode': 'realtime', 'executor': executor, 'rate_hz': rate, 'seconds': seconds,
+           'cycles': cycles, 'late': late, 'held': held,
+           'overrun_fraction': (late + held) / max(1, cycles),
+           'plant_p50_ms': float(values.get('latency_ms_p50', 'nan')),
+           'plant_p99_ms': float(values.get('latency_ms_p99', 'nan')),
+           'plant_message': message, 'load_avg': [round(x, 2) for x in load0]}
+    if probe_states:
+        row.update(_latency(probe.state_rows, probe.cmd_rows, warm, dt))
+    return row
+
+
+def _latency(state_rows, cmd_rows, warm: float, dt: float) -> dict:
+    """Probe latency per stamp: first command receive minus last state receive."""
+    if not state_rows or not cmd_rows:
+        return {'probe_cycles': 0}
+    s = np.array(state_rows, dtype=np.int64)
+    c = np.array(cmd_rows, dtype=np.int64)
+    # the state sent for each stamp (the t = 0 state is re-sent while waiting: take its last)
+    order = np.lexsort((s[:, 0], s[:, 1]))
+    s = s[order]
+    last = np.r_[s[1:, 1] != s[:-1, 1], True]
+    s_stamp, s_recv = s[last, 1], s[last, 0]
+    order = np.lexsort((c[:, 0], c[:, 1]))
+    c = c[order]
+    first = np.r_[True, c[1:, 1] != c[:-1, 1]]
+    c_stamp, c_recv = c[first, 1], c[first, 0]
+    keep = s_stamp >= warm * 1e9
+    s_stamp, s_recv = s_stamp[keep], s_recv[keep]
+    idx = np.searchsorted(c_stamp, s_stamp)
+    idx = np.minimum(idx, len(c_stamp) - 1)
+    answered = c_stamp[idx] == s_stamp
+    lat = (c_recv[idx[answered]] - s_recv[answered]) * 1e-6
+    lat = lat[lat >= 0]
+    return {'probe_cycles': int(len(s_stamp)), 'unanswered': int((~answered).sum()),
+            'lat_median_ms': float(np.median(lat)), 'lat_p99_ms': float(np.percentile(lat, 99)),
+            'lat_max_ms': float(lat.max()),
+            'probe_over_period': float(((lat > dt * 1e3).sum() + (~answered).sum())
+                                       / max(1, len(s_stamp)))}
+
+
+def lockstep_row(domain: int, executor: str, rate: int, seconds: float, log_dir: Path
+                 ) -> dict:
+    dt = 1.0 / rate
+    params = {'mode': 'lockstep', 'dt': dt, 'duration': 600.0, 'wait_for_subscribers': 2}
+    graph = Graph(domain, executor, params, log_dir)
+    probe = Probe(domain, states=False)
+    load0 = os.getloadavg()
+    try:
+        for name in NODES:
+            graph.start(name)
+
+        def plant_stamp():
+            d = probe.diag.get('plant_node')
+            return d[1] if d else 0
+        if not probe.spin_until(lambda: plant_stamp() > 1e9, 90):
+            raise RuntimeError(f'lockstep did not run (logs in {log_dir})')
+        w0, s0 = probe.diag['plant_node'][0], plant_stamp()
+        probe.spin_until(lambda: probe.diag['plant_node'][0] - w0 >= seconds, seconds + 10)
+        w1, s1 = probe.diag['plant_node'][0], plant_stamp()
+    finally:
+        graph.stop()
+        probe.close()
+    steps = (s1 - s0) * 1e-9 / dt
+    return {'mode': 'lockstep', 'executor': executor, 'rate_hz': rate, 'seconds': w1 - w0,
+            'steps_per_s': steps / (w1 - w0), 'realtime_factor': steps * dt / (w1 - w0),
+            'load_avg': [round(x, 2) for x in load0]}
+
+
+def _fmt(x, spec='.3f'):
+    return format(x, spec) if isinstance(x, (int, float)) and np.isfinite(x) else '-'
+
+
+def print_table(rows: list[dict]) -> None:
+    print('\nrealtime (4 processes, Fast DDS, latency = state published -> its command '
+          'received)')
+    print(f'{"exec":6} {"rate":>6} {"cycles":>7} {"median ms":>10} {"p99 ms":>8} '
+          f'{"max ms":>8} {"plant p50/p99 ms":>17} {"late":>6} {"held":>5} {"overrun":>8} '
+          f'{"load":>5}')
+    for r in rows:
+        if r['mode'] != 'realtime':
+            continue
+        print(f'{r["executor"]:6} {r["rate_hz"]:>4}Hz {r["cycles"]:>7} '
+              f'{_fmt(r.get("lat_median_ms")):>10} {_fmt(r.get("lat_p99_ms")):>8} '
+              f'{_fmt(r.get("lat_max_ms"), ".2f"):>8} '
+              f'{_fmt(r["plant_p50_ms"]) + "/" + _fmt(r["plant_p99_ms"]):>17} '
+              f'{r["late"]:>6} {r["held"]:>5} {r["overrun_fraction"]:>8.2%} '
+              f'{r["load_avg"][0]:>5.2f}')
+    lock = [r for r in rows if r['mode'] == 'lockstep']
+    if lock:
+        print('\nlockstep (4 processes: plant -> observer -> controller -> plant per step)')
+        print(f'{"exec":6} {"dt":>6} {"steps/s":>9} {"x real time":>12} {"load":>5}')
+        for r in lock:
+            print(f'{r["executor"]:6} {1e3 / r["rate_hz"]:>4.0f}ms {r["steps_per_s"]:>9.0f} '
+                  f'{r["realtime_factor"]:>12.2f} {r["load_avg"][0]:>5.2f}')
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument('--rates', type=int, nargs='+', default=[500, 1000], metavar='HZ')
+    p.add_argument('--executors', nargs='+', default=['lean', 'single'],
+                   choices=['lean', 'single'])
+    p.add_argument('--seconds', type=float, default=20.0, help='realtime run per row [s]')
+    p.add_argument('--lockstep-seconds', type=float, default=10.0,
+                   help='lockstep measurement per row [s]; 0 = none')
+    p.add_argument('--lockstep-rate', type=int, default=1000, metavar='HZ')
+    p.add_argument('--no-probe', action='store_true',
+                   help='do not subscribe to the 1 kHz topics (plant-side figures only)')
+    p.add_argument('--domain', type=int, default=int(os.environ.get('ROS_DOMAIN_ID') or 210))
+    p.add_argument('--json', metavar='FILE', help='also write the rows as JSON')
+    args = p.parse_args(argv)
+    os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    rows = []
+    with tempfile.TemporaryDirectory(prefix='bench_graph_') as tmp:
+        for executor in args.executors:
+            for rate in args.rates:
+                log_dir = Path(tmp) / f'rt_{executor}_{rate}'
+                log_dir.mkdir()
+                print(f'realtime {rate} Hz, {executor} ...', file=sys.stderr, flush=True)
+                rows.append(realtime_row(args.domain, executor, rate, args.seconds, log_dir,
+                                         probe_states=not args.no_probe))
+            if args.lockstep_seconds > 0:
+                log_dir = Path(tmp) / f'ls_{executor}'
+                log_dir.mkdir()
+                print(f'lockstep {args.lockstep_rate} Hz, {executor} ...', file=sys.stderr,
+                      flush=True)
+                rows.append(lockstep_row(args.domain, executor, args.lockstep_rate,
+                                         args.lockstep_seconds, log_dir))
+    print_table(rows)
+    print(f'\n{os.cpu_count()} CPUs; load average at the start of each row in the last '
+          'column.\nrerun: PYTHONPATH=. AMENT_PREFIX_PATH=$PWD/.venv '
+          'ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST .venv/bin/python bench/bench_graph.py '
+          + ' '.join(sys.argv[1:] if argv is None else argv))
+    if args.json:
+        Path(args.json).write_text(json.dumps(rows, indent=1))
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

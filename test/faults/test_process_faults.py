@@ -1,0 +1,232 @@
+"""Killed and restarted nodes in realtime mode: every one fails to a known state and back.
+
+Already covered in ``test/nodes/test_graph.py``: a stopped controller (plant holds, then
+resumes) and a stopped observer (compensation drops).  Here: SIGKILL (no goodbye) of the
+trajectory node, the plant and the observer, each restarted as a new process, with the
+transitions read from ``diagnostics`` and the commands checked message by message.
+
+The graph runs at 500 Hz (dt 2 ms): the transitions do not depend on the rate, and half the
+CPU of 1 kHz keeps the loop on time on a shared 2-core machine while a restarted process
+imports (the 1 kHz figures are ``bench/bench_graph.py``'s job).
+"""
+from __future__ import annotations
+
+import dataclasses
+import re
+import signal
+import time
+
+import numpy as np
+import pytest
+
+from . import (answered, compensation_terms, decode_states, fault_client,  # noqa: F401
+               realtime_args, reference_sampler, ros_procs, start_graph)
+
+pytestmark = pytest.mark.ros
+
+DT = 0.002
+RATE = 1.0 / DT
+# a nominal model 20 % light: the estimate is large everywhere, so its fade shows
+MISMATCH = {'nominal_mass_scale': [0.8]}
+GAP = 125  # longest run of unanswered states allowed (0.25 s): room for a CPU stall of a
+# shared 2-core machine, where a stopped controller would leave every state unanswered
+
+
+def _kill(proc) -> float:
+    proc.send_signal(signal.SIGKILL)
+    proc.wait(10)
+    return time.monotonic()
+
+
+def _since(rows, t: float):
+    return decode_states([r for r in rows if r[0] >= t * 1e9])
+
+
+def _start(ros_procs, fault_client, **params):
+    from sensor_msgs.msg import JointState
+    from trajectory_msgs.msg import JointTrajectory
+
+    from backhoe_dob.nodes.ros_util import COMMAND_QOS, STATE_QOS, TRAJECTORY_QOS
+
+    args = realtime_args(dt=DT, **params)
+    procs = start_graph(ros_procs, *args)
+    fault_client.watch_diagnostics()
+    rec = {'cmds': fault_client.record(JointState, 'effort_command', COMMAND_QOS),
+           'states': fault_client.record(JointState, 'joint_states', STATE_QOS),
+           'est': fault_client.record(JointState, 'disturbance_estimate', STATE_QOS),
+           'ref': fault_client.record(JointTrajectory, 'reference_trajectory',
+                                      TRAJECTORY_QOS)}
+    fault_client.wait_matched()
+    n0 = len(rec['cmds'])
+    assert fault_client.spin_until(lambda: len(rec['cmds']) > n0 + RATE, 60), \
+        ros_procs.output()
+    return procs, args, rec
+
+
+def _held(client) -> int:
+    return client.latest('plant_node').count('cycles_held')
+
+
+def test_killed_trajectory_node_leaves_the_controller_commanding_and_a_restart_republishes(
+        ros_procs, fault_client):
+    procs, args, rec = _start(ros_procs, fault_client)
+    fault_client.wait_status('plant_node', lambda s: s.count('commands_accepted') > 0)
+    held_before = _held(fault_client)
+    t_kill = _kill(procs['trajectory_node'])
+    fault_client.spin_for(1.5)
+    recv, cmds = _since(rec['cmds'], t_kill)
+    # commands go on without the trajectory node: finite, in order, every state answered
+    assert len(cmds) > 0.5 * 1.5 * RATE, len(cmds)
+    assert np.all(np.isfinite(cmds.effort)) and np.all(np.diff(cmds.stamp_ns) > 0)
+    fraction, gap, n = answered(rec['states'], rec['cmds'], t_kill)
+    print(f'trajectory_node dead: {fraction:.1%} of {n} states answered, longest gap {gap}')
+    assert fraction > 0.95 and gap < GAP, (fraction, gap, n)
+    ctl = fault_client.wait_status('controller_node', lambda s: True, after=t_kill + 0.2)
+    assert ctl.count('references_accepted') == 1
+    assert 'joint_states stale' not in ctl.message
+
+    t_restart = time.monotonic()
+    ros_procs.start_module('backhoe_dob.nodes.trajectory_node', '--ros-args', *args,
+                           name='trajectory_node2')
+    traj = fault_client.wait_status('trajectory_node', lambda s: s.count('cycles_published')
+                                    >= 1, timeout=40, after=t_restart)
+    assert traj.count('cycles_published') == 1
+    ctl = fault_client.wait_status('controller_node',
+                                   lambda s: s.count('references_accepted') >= 2, timeout=10,
+                                   after=t_restart)
+    assert ctl.count('references_accepted') == 2 and ctl.count('references_rejected') == 0
+    fault_client.spin_for(0.5)
+    # the same cycle again: the reference the controller follows did not move
+    (first, _), (second, _) = (reference_sampler(rec['ref'][:1]),
+                               reference_sampler(rec['ref'][-1:]))
+    assert len(rec['ref']) == 2
+    for t in (0.0, 1.0, 4.0, 8.0):
+        np.testing.assert_array_equal(first.evaluate(t)[0], second.evaluate(t)[0])
+    recv, cmds = _since(rec['cmds'], t_kill - 0.5)
+    assert np.all(np.isfinite(cmds.effort))
+    fraction, gap, n = answered(rec['states'], rec['cmds'], t_kill - 0.5)
+    held = _held(fault_client) - held_before
+    print(f'trajectory_node killed and restarted: {fraction:.1%} of {n} states answered, '
+          f'longest gap {gap}, plant held {held} cycles, references_accepted 1 -> 2')
+    assert fraction > 0.95 and gap < GAP, (fraction, gap, n)
+    # the plant was commanded throughout (a hold would mean > 50 ms without a command)
+    assert held < 0.02 * (time.monotonic() - t_kill) * RATE
+
+
+def test_killed_plant_stops_the_commands_at_its_last_state_and_a_new_plant_is_commanded(
+        ros_procs, fault_client):
+    procs, args, rec = _start(ros_procs, fault_client)
+    t_kill = _kill(procs['plant_node'])
+    stale = fault_client.wait_status('controller_node', lambda s: 'joint_states stale' in
+                                     s.message, timeout=5, after=t_kill)
+    fault_client.spin_for(1.2)
+    s_recv, states = decode_states(rec['states'])
+    c_recv, cmds = decode_states(rec['cmds'])
+    last_state_ns, last_state_recv = int(states.stamp_ns.max()), int(s_recv.max())
+    # nothing answers a state that was never sent, nothing comes after the last one
+    assert cmds.stamp_ns.max() <= last_state_ns
+    assert c_recv.max() - last_state_recv < 50_000_000, (c_recv.max() - last_state_recv) / 1e6
+    print(f'plant killed: last command {(c_recv.max() - last_state_recv) / 1e6:.2f} ms after '
+          f'the last state, stamps <= the last state\'s; "joint_states stale" after '
+          f'{stale.wall - t_kill:.2f} s')
+    after = [s for s in fault_client.status['controller_node'] if s.wall >= stale.wall]
+    assert len(after) >= 2 and all('joint_states stale' in s.message for s in after)
+    assert len({s.count('commands_published') for s in after}) == 1  # not commanding
+    assert stale.level == 1  # WARN
+
+    # a new plant starts again at t = 0: the controller re-synchronises and commands it
+    t_restart = time.monotonic()
+    ros_procs.start_module('backhoe_dob.nodes.plant_node', '--ros-args', *args,
+                           name='plant_node2')
+    ok = fault_client.wait_status('controller_node', lambda s: 'joint_states' not in s.message,
+                                  timeout=40, after=t_restart)
+    fault_client.spin_for(1.0)
+    c_recv, cmds = _since(rec['cmds'], t_restart)
+    assert len(cmds) > 0.3 * RATE and cmds.stamp_ns.min() == 0  # the new run from t = 0
+    assert np.all(np.isfinite(cmds.effort))
+    assert ok.count('commands_published') > stale.count('commands_published')
+    plant = fault_client.wait_status('plant_node', lambda s: s.count('commands_accepted')
+                                     > 0.3 * RATE, timeout=5, after=t_restart)
+    assert plant.message != 'hydraulic hold: no fresh effort_command'
+
+
+def _weight(status) -> float | None:
+    """Compensation weight the controller reports: 1.0 when ok, None for other warnings."""
+    if status.message == 'ok':
+        return 1.0
+    m = re.search(r'compensation at (\d+)%', status.message)
+    return int(m.group(1)) / 100 if m else None
+
+
+def test_killed_observer_fades_the_compensation_out_and_a_restart_fades_it_back(
+        ros_procs, fault_client):
+    fade = 2.5  # s: over twice the 1 s diagnostics period, so the ramps show on it
+    procs, args, rec = _start(ros_procs, fault_client, estimate_fade_time=fade,
+                              **MISMATCH)
+    fault_client.wait_status('controller_node', lambda s: s.message == 'ok', timeout=20)
+    fault_client.spin_for(1.0)
+    before = fault_client.latest('controller_node')
+    t_kill = _kill(procs['observer_node'])
+    fault_client.wait_status('controller_node', lambda s: _weight(s) == 0.0, timeout=fade + 4,
+                             after=t_kill)
+    t_restart = time.monotonic()
+    ros_procs.start_module('backhoe_dob.nodes.observer_node', '--ros-args', *args,
+                           name='observer_node2')
+    back = fault_client.wait_status('controller_node', lambda s: s.message == 'ok',
+                                    timeout=40, after=t_restart)
+    fault_client.spin_for(0.5)
+
+    # diagnostics: down through intermediate values to 0 %, back up through them to ok
+    def weights(t0, t1):
+        return [w for s in fault_client.status['controller_node']
+                if t0 < s.wall <= t1 and (w := _weight(s)) is not None]
+    down, up = weights(t_kill, t_restart), weights(t_restart, back.wall)
+    assert down[-1] == 0.0 and all(a >= b for a, b in zip(down, down[1:])), down
+    assert any(0.0 < w < 1.0 for w in down), down
+    assert all(a <= b for a, b in zip(up, up[1:])) and up[-1] == 1.0, up
+    assert any(0.0 < w < 1.0 for w in up), up
+    assert back.count('estimates_accepted') > before.count('estimates_accepted')
+
+    # the commands themselves: finite, in order, and the compensation term (command minus
+    # the CTC recomputed from the state it answers) ramps with the weight, without a jump
+    _, states = decode_states(rec['states'])
+    e_recv, est = decode_states(rec['est'])
+    recv, cmds = decode_states(rec['cmds'])
+    moving = cmds.stamp_ns[cmds.stamp_ns > 0]  # (t = 0 is answered again while it waits)
+    assert np.all(np.isfinite(cmds.effort)) and np.all(np.diff(moving) > 0)
+    fraction, gap, n = answered(rec['states'], rec['cmds'], t_kill - 0.5)
+    assert fraction > 0.95 and gap < GAP, (fraction, gap, n)  # CTC alone goes on
+    sampler, start = reference_sampler(rec['ref'])
+    win = recv >= (t_kill - 0.3) * 1e9
+    recv, cmds = recv[win], dataclasses.replace(cmds, stamp_ns=cmds.stamp_ns[win],
+                                                position=cmds.position[win],
+                                                velocity=cmds.velocity[win],
+                                                effort=cmds.effort[win])
+    stamps, comp, sat = compensation_terms(states, cmds, sampler, start, **MISMATCH,
+                                           estimate_fade_time=fade)
+    assert len(stamps) > 0.9 * len(cmds.stamp_ns)
+    t_cmd = recv[np.isin(cmds.stamp_ns, stamps)] * 1e-9
+    # the estimate the controller holds once the observer is dead: the last one it got
+    frozen = est.effort[e_recv < t_kill * 1e9][-1]
+    assert frozen.dot(frozen) > 100.0  # the mass mismatch makes it large throughout
+    w = comp.dot(frozen) / frozen.dot(frozen)
+    out = (t_cmd > t_kill + 0.1) & (t_cmd < t_restart) & ~sat
+    assert out.sum() > 100
+    w_out = w[out]
+    t_out = t_cmd[out]
+    ramp = t_out[w_out < 0.05][0] - t_out[w_out < 0.95][0]
+    print(f'observer killed: diagnostics {down}, restarted: {up}; compensation weight '
+          f'{w_out[0]:.3f} -> {w_out[-1]:.3f}, 95 % -> 5 % in {ramp:.2f} s (fade {fade} s), '
+          f'largest step {np.abs(np.diff(w_out)).max():.4f}')
+    assert abs(w_out[0] - 1.0) < 0.1 and abs(w_out[-1]) < 0.01, (w_out[0], w_out[-1])
+    assert abs(ramp - 0.9 * fade) < 0.3, ramp
+    assert np.all(np.diff(w_out) <= 0.01)  # never rises while the observer is dead
+    gaps = np.diff(t_cmd[out])
+    assert np.all(np.abs(np.diff(w_out)) <= gaps / fade + 0.02)  # a ramp, not a step
+    # back in: the compensation ends equal to the latest estimate the controller received
+    tail = slice(-100, None)
+    e_idx = np.searchsorted(e_recv, t_cmd[tail] * 1e9) - 1
+    ratio = [c.dot(est.effort[i]) / est.effort[i].dot(est.effort[i])
+             for c, i, s in zip(comp[tail], e_idx, sat[tail]) if not s]
+    print(f'observer back: compensation / latest estimate = {np.median(ratio):.3f}')
+    assert len(ratio) > 50 and abs(np.median(ratio) - 1.0) < 0.05, np.median(ratio)
