@@ -17,7 +17,7 @@ from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 
-from ..core.errors import BackhoeError
+from ..core.errors import BackhoeError, ConfigError
 from ..core.simulator import make_plant
 from ..core.supervision import Watchdog
 from .conversions import fill_wrench
@@ -29,12 +29,20 @@ from .ros_util import (CLOCK_QOS, COMMAND_QOS, STATE_QOS, JointStateRejected, Th
 from .runtime import create_wall_timer
 
 
+RUNTIME_PARAMS = ('start_gate', 'command_timeout', 'exit_when_done')
+
+
+def _differs(a, b) -> bool:
+    return np.asarray(a).tolist() != np.asarray(b).tolist() if not isinstance(a, str) else a != b
+
+
 class PlantNode(Node):
     """Publishes joint_states, disturbance_true, bucket_wrench_true, clock."""
 
     def __init__(self) -> None:
         super().__init__('plant_node')
-        self.params = NodeParameters(self, 'plant_node', on_change=self.reconfigure)
+        self.params = NodeParameters(self, 'plant_node', on_change=self.reconfigure,
+                                     check=self.check_change)
         cfg = self.cfg = self.params.config
         self.plant = make_plant(cfg)
         self.names = list(cfg.joint_names)
@@ -99,6 +107,16 @@ class PlantNode(Node):
         self.pub_state.publish(self._msg_state)
         self.diag.stamp_ns = t
         self.diag.count('states_published')
+
+    def check_change(self, cfg) -> None:
+        """Refuse run-time changes the running plant would not apply (soil, noise...)."""
+        current = getattr(self, 'cfg', None)
+        if current is None:
+            return
+        for name, value in cfg.values.items():
+            if name not in RUNTIME_PARAMS and _differs(value, current.values[name]):
+                raise ConfigError(f'{name} cannot change while the plant runs (only '
+                                  f'{", ".join(RUNTIME_PARAMS)} can); restart the node')
 
     def reconfigure(self, cfg) -> None:
         """Run-time changes: only the start gate and the command timeout act while running."""
