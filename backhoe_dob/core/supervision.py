@@ -94,3 +94,23 @@ class StampGate:
 
     def accept(self, stamp_ns: int, wall_ns: int) -> None:
         self.last_stamp, self.last_wall = stamp_ns, wall_ns
+
+
+def implausible_state(q, v=None, tau=None, *, lower, upper, velocity_limit, effort_limit,
+                      margin: float = 10.0) -> str | None:
+    """Why a measured state cannot be real, or None.
+
+    Finite is not enough: a velocity of 1e200 rad/s passes every finiteness check yet
+    poisons an observer's momentum for seconds.  Positions more than ``margin`` rad outside
+    the joint limits, and rates or torques beyond ``margin`` times the actuator limits, are
+    refused.
+    """
+    import numpy as np
+
+    if np.any(q < lower - margin) or np.any(q > upper + margin):
+        return f'position {np.round(q, 3).tolist()} rad is far outside the joint limits'
+    if v is not None and np.any(np.abs(v) > margin * velocity_limit):
+        return f'velocity {v.tolist()} rad/s is beyond {margin:g}x the velocity limits'
+    if tau is not None and np.any(np.abs(tau) > margin * effort_limit):
+        return f'effort {tau.tolist()} N m is beyond {margin:g}x the actuator limits'
+    return None

@@ -21,7 +21,7 @@ from trajectory_msgs.msg import JointTrajectory
 
 from ..core.errors import BackhoeError, InputError
 from ..core.simulator import make_controller, make_nominal_model
-from ..core.supervision import CompensationFader, StampGate, Watchdog
+from ..core.supervision import CompensationFader, StampGate, Watchdog, implausible_state
 from .conversions import accept_joint_state, msg_to_reference
 from .diagnostics import OK, WARN, Diagnostics
 from .params import NodeParameters, check_params_files
@@ -83,6 +83,11 @@ class ControllerNode(Node):
                                f'use_dob {cfg.use_dob}')
 
     # -- inputs --------------------------------------------------------------------------
+    def implausible(self, arrays) -> str | None:
+        m = self.model
+        return implausible_state(arrays[0], arrays[1], lower=m.lower, upper=m.upper,
+                                 velocity_limit=m.velocity_limit, effort_limit=m.effort_limit)
+
     def beyond_limits(self, arrays) -> str | None:
         """An estimate the actuators could not even cancel is not a plausible one."""
         if np.any(np.abs(arrays[0]) > self.controller.torque_limit):
@@ -120,7 +125,7 @@ class ControllerNode(Node):
     def on_state(self, msg: JointState) -> None:
         now = time.monotonic_ns()
         got = accept_joint_state(msg, self.names, ('position', 'velocity'), self.state_gate,
-                                 now, self.diag, self.log, 'states')
+                                 now, self.diag, self.log, 'states', check=self.implausible)
         if got is None:
             return
         (q, v), stamp = got

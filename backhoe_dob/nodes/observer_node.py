@@ -15,7 +15,7 @@ from sensor_msgs.msg import JointState
 
 from ..core.errors import BackhoeError, InputError
 from ..core.simulator import make_nominal_model, make_observer
-from ..core.supervision import StampGate
+from ..core.supervision import StampGate, implausible_state
 from ..core.wrench import tip_force_from_torque
 from .conversions import accept_joint_state, fill_wrench
 from .diagnostics import Diagnostics
@@ -61,10 +61,16 @@ class ObserverNode(Node):
         self.last_stamp = None
         self.get_logger().info(f'observer gains now {cfg.k0.tolist()} ({cfg.observer_form})')
 
+    def implausible(self, arrays) -> str | None:
+        m = self.model
+        q, v, tau = arrays
+        return implausible_state(q, v, tau, lower=m.lower, upper=m.upper,
+                                 velocity_limit=m.velocity_limit, effort_limit=m.effort_limit)
+
     def on_state(self, msg: JointState) -> None:
         now = time.monotonic_ns()
         got = accept_joint_state(msg, self.names, FIELDS, self.gate, now, self.diag, self.log,
-                                 'states')
+                                 'states', check=self.implausible)
         if got is None:
             return
         (q, v, tau), stamp = got
