@@ -73,15 +73,16 @@ def test_replaying_joint_states_into_a_live_observer_reproduces_its_estimate(rec
 
     def keep(m):
         got.setdefault(m.header.stamp.sec * 10**9 + m.header.stamp.nanosec, np.array(m.effort))
-    from backhoe_dob.nodes.ros_util import STATE_QOS
+    from backhoe_dob.nodes.ros_util import STATE_QOS, publisher_qos
+    # a deep reader history: the test's Python executor must not drop estimates under load
     sub = ros_client.node.create_subscription(JointState, 'disturbance_estimate', keep,
-                                              STATE_QOS)
+                                              publisher_qos(STATE_QOS))
     ros_procs.start_module('backhoe_dob.nodes.observer_node', name='observer')
     # the first estimates must reach us: wait until we are matched with the observer
     assert ros_client.spin_until(lambda: sub.get_publisher_count() > 0, 30)
     ros_client.spin_for(0.5)
     ros_procs.start_module('backhoe_dob.cli', 'replay', str(recorded), '--topics',
-                           'joint_states', '--rate', '1.0', name='replay')
+                           'joint_states', '--rate', '0.5', name='replay')
     assert ros_client.spin_until(lambda: len(got) >= 2000, 60), len(got)
     stamps = np.round(series.t * 1e9).astype(np.int64)
     replayed = np.array([got[int(s)] for s in stamps])
