@@ -1,5 +1,5 @@
-# Ours, chosen by measurement (README "Tuning"): closed-loop poles at 30 rad/s (critically
-# damped, K_p = 900, K_d = 60) and observer at K_0 = 150 1/s, about 1/40 of the 1 kHz rate.
+# Ours, chosen by measurement (README "Results against Table 3"): closed-loop poles at 30 rad/s
+# (critically damped, K_p = 900, K_d = 60) and observer at K_0 = 150 1/s (K_0 dt = 0.15 at 1 kHz).
 controller_node:
   ros__parameters:
     kp: [900.0, 900.0, 900.0]
