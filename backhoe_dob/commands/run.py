@@ -5,7 +5,13 @@ parameter file that every node loads, starts plant, trajectory, controller and o
 the installed executables (``lib/backhoe_dob/<node>`` of an ament prefix, else
 ``python -m backhoe_dob.nodes.<node>``), records their topics in-process into a bag, waits
 until the plant has simulated the run, stops every process it started (SIGINT, then
-SIGTERM/SIGKILL) and prints the same table as ``simulate`` from the bag.
+SIGKILL to their process group) and prints the same table as ``simulate`` from the bag.
+
+Nothing it starts outlives it: the nodes run in one process group of their own (so a
+terminal's Ctrl-C reaches only ``run``, which stops them in order), and each asks the kernel
+for a SIGTERM when ``run`` dies, even by SIGKILL (``ros_util.PARENT_ENV``). Its temporary directory
+(parameter file, node logs, the bag unless ``--bag``) is removed on every exit but a
+SIGKILL of ``run`` itself.
 """
 from __future__ import annotations
 
@@ -86,21 +92,26 @@ def pick_domain_id() -> int:
 
 
 class Graph:
-    """The node processes of one run; ends every one of them."""
+    """The node processes of one run, in one process group; ends every one of them."""
 
     def __init__(self, params_file: Path, env: dict, log_dir: Path) -> None:
+        from ..nodes.ros_util import PARENT_ENV
         self.procs: dict[str, subprocess.Popen] = {}
         self.logs: dict[str, Path] = {}
-        self.params_file, self.env, self.log_dir = params_file, env, log_dir
+        self.params_file, self.log_dir = params_file, log_dir
+        self.env = dict(env, **{PARENT_ENV: str(os.getpid())})
+        self.pgid = 0  # 0: the first node starts the group
 
     def start(self, name: str) -> None:
         log = self.log_dir / f'{name}.log'
         self.logs[name] = log
         with open(log, 'wb') as out:
-            self.procs[name] = subprocess.Popen(
+            p = subprocess.Popen(
                 node_command(name) + ['--ros-args', '--params-file', str(self.params_file)],
                 stdout=out, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                env=self.env, start_new_session=True)
+                env=self.env, process_group=self.pgid)
+        self.procs[name] = p
+        self.pgid = self.pgid or p.pid
 
     def failed(self) -> str | None:
         """Name and last line of a node that exited with an error, if any."""
@@ -112,6 +123,7 @@ class Graph:
         return None
 
     def stop(self, grace: float = 5.0) -> None:
+        """SIGINT to every node, then SIGKILL to the group after `grace` seconds."""
         alive = [p for p in self.procs.values() if p.poll() is None]
         for p in alive:
             p.send_signal(signal.SIGINT)
@@ -122,6 +134,11 @@ class Graph:
             except subprocess.TimeoutExpired:
                 p.kill()
                 p.wait()
+        if self.pgid:
+            try:  # anything a node started and left behind
+                os.killpg(self.pgid, signal.SIGKILL)
+            except (ProcessLookupError, PermissionError):
+                pass
 
 
 def open_start_gate(node, executor, timeout: float) -> None:
@@ -153,6 +170,16 @@ def run(args: argparse.Namespace) -> int:
     # the plant holds at t = 0 until we open its start gate, once our recorder is matched
     # with every publisher (a reliable volatile topic keeps nothing for a late reader)
     cfg = config_from_args(args).replace(exit_when_done=True, start_gate=True)
+    if args.bag and Path(args.bag).exists():
+        raise BackhoeError(f'--bag {args.bag} already exists; choose a new directory')
+    work = Path(tempfile.mkdtemp(prefix='backhoe_run_'))
+    try:
+        return _run(args, cfg, work)
+    finally:
+        shutil.rmtree(work, ignore_errors=True)
+
+
+def _run(args: argparse.Namespace, cfg: SuiteConfig, work: Path) -> int:
     from ..analysis import load_run
     from ..nodes.recorder_node import Recorder
 
@@ -160,14 +187,14 @@ def run(args: argparse.Namespace) -> int:
     from rclpy.executors import ExternalShutdownException
     from rclpy.node import Node
 
+    from ..nodes.ros_util import ShutdownSignals
     from ..nodes.runtime import LeanExecutor
 
-    work = Path(tempfile.mkdtemp(prefix='backhoe_run_'))
     log_dir = Path(args.log_dir) if args.log_dir else work
     log_dir.mkdir(parents=True, exist_ok=True)
+    logs_hint = f'logs in {log_dir}' if args.log_dir else \
+        'rerun with --log-dir DIR to keep each node\'s output'
     bag_dir = Path(args.bag) if args.bag else work / 'bag'
-    if bag_dir.exists():
-        raise BackhoeError(f'--bag {bag_dir} already exists; choose a new directory')
     params_file = work / 'params.yaml'
     params_file.write_text(yaml.safe_dump(params_yaml(cfg), sort_keys=False))
     domain = pick_domain_id()
@@ -175,6 +202,10 @@ def run(args: argparse.Namespace) -> int:
     env.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     os.environ['ROS_DOMAIN_ID'] = str(domain)
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    # Ctrl-C, SIGTERM and a closed terminal (SIGHUP, made a SIGTERM) start one orderly stop
+    # that a second Ctrl-C does not cut short: the nodes are stopped, the bag closed
+    signals = ShutdownSignals(15.0, name='backhoe-dob run').install()
+    previous_hup = signal.signal(signal.SIGHUP, lambda *_: os.kill(os.getpid(), signal.SIGTERM))
     rclpy.init(args=[])
     node = Node('backhoe_dob_run')
     recorder = Recorder(node, bag_dir, [t for t in ('joint_states', 'effort_command',
@@ -189,6 +220,8 @@ def run(args: argparse.Namespace) -> int:
     start = time.monotonic()
     error = None
     try:
+        if signals.requested:
+            raise ExternalShutdownException()
         graph = Graph(params_file, env, log_dir)
         # The plant starts last, once the recorder is matched with the other three nodes'
         # publishers: a reliable volatile topic keeps nothing for a late reader, and DDS
@@ -203,7 +236,7 @@ def run(args: argparse.Namespace) -> int:
             problem = graph.failed()
             if problem or time.monotonic() - start > timeout:
                 raise BackhoeError(problem or f'the nodes did not appear within '
-                                   f'{timeout:.0f} s (logs in {log_dir})')
+                                   f'{timeout:.0f} s ({logs_hint})')
         open_start_gate(node, executor, timeout)
         states = node.resolve_topic_name('joint_states')
         while plant.poll() is None:
@@ -214,7 +247,7 @@ def run(args: argparse.Namespace) -> int:
                 error = problem
                 break
             if time.monotonic() - start > timeout:
-                error = f'no result after {timeout:.0f} s (logs in {log_dir})'
+                error = f'no result after {timeout:.0f} s ({logs_hint})'
                 break
         if error is None and plant.returncode != 0:
             error = graph.failed() or f'the plant exited with code {plant.returncode}'
@@ -223,7 +256,7 @@ def run(args: argparse.Namespace) -> int:
         while time.monotonic() < end:
             executor.spin_once(0.02)
     except (KeyboardInterrupt, ExternalShutdownException):
-        error = 'interrupted'
+        error = KeyboardInterrupt  # the CLI says 'interrupted' and exits 130
     finally:
         if graph is not None:
             graph.stop()
@@ -231,15 +264,18 @@ def run(args: argparse.Namespace) -> int:
         executor.shutdown()
         node.destroy_node()
         rclpy.try_shutdown()
+        signals.done()
+        signals.restore()  # Ctrl-C interrupts the analysis below as usual
+        signal.signal(signal.SIGHUP, previous_hup)
     wall = time.monotonic() - start
+    if error is KeyboardInterrupt:
+        raise KeyboardInterrupt
     if error:
         raise BackhoeError(error)
     progress(1.0)
     series = load_run(bag_dir)
     m = run_metrics(series.joint_names, series.q, series.q_d, series.tau_dis,
                     series.tau_dis_hat)
-    if not args.bag:
-        shutil.rmtree(work, ignore_errors=True)
     if args.json:
         print_json(metrics_json(m, preset=args.preset, dob=cfg.use_dob,
                                 sim_seconds=series.sim_seconds, wall_seconds=wall,

@@ -18,6 +18,7 @@ from .controller_node import ControllerNode
 from .observer_node import ObserverNode
 from .params import check_params_files
 from .plant_node import PlantNode
+from .ros_util import prepare_process
 from .runtime import LeanExecutor
 from .trajectory_node import TrajectoryNode
 
@@ -26,6 +27,7 @@ NODE_CLASSES = (TrajectoryNode, ControllerNode, ObserverNode, PlantNode)
 
 def main(args: list[str] | None = None) -> None:
     check_params_files(args)
+    signals = prepare_process('composed')  # one clean stop; ends with backhoe-dob run
     rclpy.init(args=args)
     nodes = []
     error = None
@@ -49,6 +51,7 @@ def main(args: list[str] | None = None) -> None:
         for node in reversed(nodes):
             node.destroy_node()
         rclpy.try_shutdown()
+        signals.done()
     if error:
         print(error, file=sys.stderr, flush=True)
         raise SystemExit(2)

@@ -124,9 +124,11 @@ class RecorderNode(Node):
 
     def destroy_node(self) -> None:
         self.recorder.close()
-        self.get_logger().info(
-            f'bag closed: {self.recorder.bag.message_count} messages')
+        logger = self.get_logger()
         super().destroy_node()
+        # after the node is gone: with the context already shut down (SIGINT), a line
+        # logged before would fail to reach rosout and say so on stderr
+        logger.info(f'bag closed: {self.recorder.bag.message_count} messages')
 
 
 def main(args: list[str] | None = None) -> None:

@@ -8,9 +8,12 @@ message uses.
 from __future__ import annotations
 
 import array
+import ctypes
 import math
 import os
+import signal
 import sys
+import threading
 import time
 from typing import Callable, Iterable, Sequence
 
@@ -31,12 +34,17 @@ __all__ = [
     'JOINT_STATE_FIELDS',
     'JointStateRejected',
     'NS_PER_S',
+    'PARENT_ENV',
     'STATE_QOS',
     'TRAJECTORY_QOS',
+    'SHUTDOWN_TIMEOUT_S',
+    'ShutdownSignals',
     'ThrottledLogger',
     'arrays_to_joint_state',
+    'die_with_parent',
     'joint_state_to_arrays',
     'ns_to_stamp',
+    'prepare_process',
     'run_node',
     'stamp_to_ns',
 ]
@@ -331,6 +339,120 @@ class ThrottledLogger:
         return self._suppressed.get(key, 0)
 
 
+SHUTDOWN_TIMEOUT_S = 8.0
+"""Longest clean shutdown after the first SIGINT/SIGTERM before the process exits anyway (s).
+
+Below launch's own escalation (SIGTERM after 5 s, SIGKILL after 10 s), which it would
+otherwise end with a SIGKILL that loses the recorder's summary."""
+
+
+class ShutdownSignals:
+    """SIGINT and SIGTERM start one clean shutdown; later ones are ignored.
+
+    A terminal's Ctrl-C under ``ros2 launch`` reaches every node twice: from the terminal
+    (to the whole process group) and from launch, which forwards it. Python's default
+    SIGINT handler raises ``KeyboardInterrupt`` wherever the second one lands, in
+    ``destroy_node`` or while the recorder writes its summary, so the node died with a
+    traceback and exit -2 and the bag lost its index. Installed before ``rclpy.init``,
+    this handler is the one rclpy's own handler chains to: rclpy shuts the context down
+    (which ends the spin), and this one only notes the signal, never raises. If the
+    shutdown has not finished `timeout` seconds after the first signal, the process exits
+    at once with status 1 and one line on stderr.
+
+    Parameters
+    ----------
+    timeout : float
+        Hard limit of the clean shutdown (s).
+    name : str
+        Label of the stderr line.
+    """
+
+    def __init__(self, timeout: float = SHUTDOWN_TIMEOUT_S, name: str = 'node') -> None:
+        self.timeout = float(timeout)
+        self.name = name
+        self.received: list[int] = []
+        self._timer: threading.Timer | None = None
+        self._previous: dict[int, object] = {}
+
+    @property
+    def requested(self) -> bool:
+        """A signal has arrived: the process is shutting down."""
+        return bool(self.received)
+
+    def install(self) -> ShutdownSignals:
+        """Take over SIGINT and SIGTERM (main thread only; before ``rclpy.init``)."""
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            self._previous[sig] = signal.signal(sig, self._handle)
+        return self
+
+    def restore(self) -> None:
+        """Give SIGINT and SIGTERM back to the handlers found by `install`."""
+        for sig, handler in self._previous.items():
+            signal.signal(sig, handler)
+        self._previous.clear()
+
+    def _handle(self, signum: int, frame) -> None:
+        self.received.append(signum)
+        if len(self.received) > 1:
+            return  # the shutdown the first one started is under way
+        self._timer = threading.Timer(self.timeout, self._expire)
+        self._timer.daemon = True
+        self._timer.start()
+
+    def _expire(self) -> None:
+        print(f'{self.name}: clean shutdown took longer than {self.timeout:g} s; exiting',
+              file=sys.stderr, flush=True)
+        os._exit(1)
+
+    def done(self) -> None:
+        """The clean shutdown finished: stop the timer and ignore SIGINT and SIGTERM.
+
+        The process is about to exit; Python's finalization would put the default
+        handlers back, and a late second signal would then kill it with status -2.
+        """
+        if self._timer is not None:
+            self._timer.cancel()
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, signal.SIG_IGN)
+
+
+PARENT_ENV = 'BACKHOE_PARENT_PID'
+"""Environment variable naming the process a node must not outlive (``backhoe-dob run``)."""
+
+_PR_SET_PDEATHSIG = 1
+
+
+def die_with_parent(env: dict[str, str] | None = None) -> bool:
+    """Ask the kernel for a SIGTERM when the process named by `PARENT_ENV` dies.
+
+    ``backhoe-dob run`` sets it for its nodes, so killing ``run`` by any means (SIGKILL
+    included) ends them cleanly. If the parent is already gone, SIGTERM comes at once.
+    Linux only; elsewhere and without the variable it does nothing.
+
+    Returns
+    -------
+    bool
+        Whether the request was made.
+    """
+    value = (os.environ if env is None else env).get(PARENT_ENV, '')
+    if not value.isdigit() or not sys.platform.startswith('linux'):
+        return False
+    libc = ctypes.CDLL(None, use_errno=True)
+    if libc.prctl(_PR_SET_PDEATHSIG, int(signal.SIGTERM), 0, 0, 0) != 0:
+        return False
+    if os.getppid() != int(value):  # it died before we asked
+        os.kill(os.getpid(), signal.SIGTERM)
+    return True
+
+
+def prepare_process(name: str, timeout: float = SHUTDOWN_TIMEOUT_S) -> ShutdownSignals:
+    """What every node process does before ``rclpy.init``: `ShutdownSignals` and
+    `die_with_parent`. Returns the installed `ShutdownSignals`."""
+    signals = ShutdownSignals(timeout, name=name).install()
+    die_with_parent()
+    return signals
+
+
 def run_node(
     node_cls: Callable[..., rclpy.node.Node],
     args: list[str] | None = None,
@@ -344,8 +466,9 @@ def run_node(
 
     ``rclpy.init(args=args)``; construct ``node_cls(**node_kwargs)``; spin it (see
     `backhoe_dob.nodes.runtime.spin`) until SIGINT, SIGTERM or ``rclpy.shutdown``; then
-    ``destroy_node()`` and ``rclpy.try_shutdown()``. Ctrl-C and external shutdown end
-    quietly with exit status 0.
+    ``destroy_node()`` and ``rclpy.try_shutdown()``. The first SIGINT or SIGTERM starts a
+    clean shutdown that later ones do not interrupt (`ShutdownSignals`); it ends quietly
+    with exit status 0.
 
     Parameters
     ----------
@@ -380,14 +503,22 @@ def run_node(
         print(f'BACKHOE_EXECUTOR must be lean or single, got {kind!r}', file=sys.stderr,
               flush=True)
         raise SystemExit(2)
+    name = getattr(node_cls, '__name__', 'node')
+    signals = prepare_process(name)
     rclpy.init(args=args)
     node = None
     error = None
     try:
+        if signals.requested:  # before rclpy's handler was there to shut the context down
+            raise ExternalShutdownException()
         try:
             node = node_cls(**(node_kwargs or {}))
         except config_errors as exc:
             error = exc
+        except Exception:
+            if not signals.requested:
+                raise
+            # interrupted while starting: the shut-down context refused an entity
         else:
             spin(node, executor=kind, timer_slack_ns=timer_slack_ns)
     except (KeyboardInterrupt, ExternalShutdownException):
@@ -396,8 +527,8 @@ def run_node(
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()
+        signals.done()
     if error is not None:
-        name = getattr(node_cls, '__name__', 'node')
         text = ' '.join(str(error).split()) or type(error).__name__
         print(f'{name}: configuration error: {text}', file=sys.stderr, flush=True)
         raise SystemExit(2)
