@@ -1,8 +1,13 @@
-# backhoe_dob parameters: one ros__parameters block per node, shared values under /**.
-# `ros2 run backhoe_dob <node> --ros-args --params-file config/backhoe_dob.yaml`, or
-# `backhoe-dob simulate --params config/backhoe_dob.yaml` offline: both read this file.
-# The values here are the defaults (a test keeps them equal to the code's); presets in
-# presets/ override a few of them.  Units are SI.
+# backhoe_dob parameters, every one under /** (all nodes): each node declares its own and
+# ignores the rest.  Why not one block per node: rclpy applies the blocks of all parameter
+# files and -p options in the order their node names first appear, so a `controller_node:`
+# block here would beat a later `-p use_dob:=false` (a `/**` assignment).  With everything
+# under /**, whatever comes later on the command line wins, as users expect:
+#   ros2 run backhoe_dob controller_node --ros-args --params-file config/backhoe_dob.yaml \
+#       -p use_dob:=false
+# `backhoe-dob simulate --params config/backhoe_dob.yaml` reads the same file offline.
+# The values here are the defaults (a test keeps them equal to the code's, which declares
+# them too); presets in presets/ override a few of them.  Units are SI.
 /**:
   ros__parameters:
     preset: ''                           # gains preset applied on top of this file
@@ -14,8 +19,7 @@
     exit_when_done: false                # plant: after duration; replay: at the bag's end
     nominal_mass_scale: [1.0]            # controller/observer model: estimated/true mass
     nominal_inertia_scale: [1.0]         # ... and inertia (1 value or one per joint)
-plant_node:
-  ros__parameters:
+    # -- plant_node
     integrator: rk4                      # rk4 | semi_implicit
     engine: pinocchio                    # pinocchio | mujoco
     duration: 0.0                        # [s]; 0 = dig cycle + settle_time
@@ -40,8 +44,7 @@ plant_node:
       ground_z: [0.0, 0.0]
       fade_depth: 0.02                   # load fades in over this cut depth [m]
       v_eps: 0.01                        # load fades out below this tip speed [m/s]
-trajectory_node:
-  ros__parameters:
+    # -- trajectory_node
     cycle_times: [0.0, 1.5, 2.3, 3.3, 5.0, 6.5, 8.0]
     # x [m], z [m], bucket angle [rad] per waypoint: approach, three points on the 30 deg
     # penetration line (the ground is crossed between the 2nd and 3rd), end of drag, curl,
@@ -64,8 +67,7 @@ trajectory_node:
       workspace: [0.6, 2.3, -0.4, 1.4]   # tip box x_min, x_max, z_min, z_max [m]
       phi_range: [-4.5, -1.0]            # absolute bucket angle [rad]
       publish_period: 0.02               # [s] wall time between reference segments
-controller_node:
-  ros__parameters:
+    # -- controller_node
     kp: [900.0, 900.0, 900.0]            # K_p [1/s^2] (preset tuned)
     kd: [60.0, 60.0, 60.0]               # K_d [1/s]
     torque_limit: []                     # [N m]; empty = URDF effort limits
@@ -73,14 +75,12 @@ controller_node:
     estimate_timeout: 0.05               # [s]
     estimate_fade_time: 0.2              # [s]
     state_timeout: 0.05                  # [s]
-recorder_node:
-  ros__parameters:
+    # -- recorder_node
     bag_path: ''                         # '' = bags/backhoe_<date>_<time>
     record_topics: []                    # [] = every topic of the suite
     compression: none                    # none | lz4 | zstd (MCAP chunks)
     flush_period: 0.1                    # [s] lost at most on a hard kill
-replay_node:
-  ros__parameters:
+    # -- replay_node
     bag: ''                              # bag directory or .mcap to replay
     rate: 1.0                            # speed factor
     loop: false
@@ -88,12 +88,10 @@ replay_node:
     remap: []                            # ['joint_states:=/other/joint_states', ...]
     publish_clock: false                 # also replay the recorded clock
     start_delay: 2.0                     # [s] at most, waiting for every topic's reader
-observer_node:
-  ros__parameters:
+    # -- observer_node
     k0: [150.0, 150.0, 150.0]            # K_0 [1/s]
     observer_form: momentum              # momentum | paper
-haptic_bridge_node:
-  ros__parameters:
+    # -- haptic_bridge_node
     haptic:                              # bucket_wrench_estimate -> haptic/force_feedback
       axis_map: [0.0, -1.0, 0.0,         # device = A * base, row-major; default 3D Systems
                  0.0, 0.0, 1.0,          # Touch (x right, y up, z to the operator, who
@@ -109,8 +107,7 @@ haptic_bridge_node:
       output_rate: 500.0                 # [Hz] least publishing rate
       joint_scale: [150.0, 150.0, 50.0]  # [N m] shown as +-1 on haptic/joint_feedback
       frame_id: haptic_device
-frontend_node:
-  ros__parameters:
+    # -- frontend_node
     frontend:                            # backhoe-dob frontend: WebSocket gateway + page
       host: 127.0.0.1                    # listen address (0.0.0.0 = every interface)
       port: 8765                         # Foxglove WebSocket; 0 = any free port

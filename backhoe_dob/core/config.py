@@ -8,7 +8,6 @@ dataclasses; an invalid one raises a single :class:`ConfigError` naming it.
 """
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any, Mapping
@@ -16,8 +15,16 @@ from typing import Any, Mapping
 import numpy as np
 import yaml
 
+from . import paramfile
 from .errors import ConfigError
+from .haptic import validate_params as validate_haptic
 from .soil import SoilParams
+from .teleop import validate_params as validate_teleop
+from .validate import boolean as _bool
+from .validate import choice as _choice
+from .validate import count as _count
+from .validate import joint_vector as _vec
+from .validate import number as _num
 
 PACKAGE_DIR = Path(__file__).resolve().parents[1]
 
@@ -44,11 +51,38 @@ NODES = ('plant_node', 'trajectory_node', 'controller_node', 'observer_node')
 SHARED = '/**'
 
 
+#: ROS parameter types of the table (rcl_interfaces/ParameterType names, lower case).
+KINDS = ('bool', 'integer', 'double', 'string', 'double_array', 'string_array')
+
+
+def kind_of(value: Any) -> str:
+    """The parameter type a default value implies (an empty list implies none)."""
+    if isinstance(value, bool):
+        return 'bool'
+    if isinstance(value, int):
+        return 'integer'
+    if isinstance(value, float):
+        return 'double'
+    if isinstance(value, str):
+        return 'string'
+    if isinstance(value, (list, tuple)) and value:
+        if all(isinstance(x, str) for x in value):
+            return 'string_array'
+        if all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in value):
+            return 'double_array'
+    raise ValueError(f'no parameter type for default {value!r}: give kind=')
+
+
 @dataclass(frozen=True)
 class ParamSpec:
-    """One ROS parameter: where it lives, its default, and how to describe it.
+    """One ROS parameter: where it lives, its type and default, and how to describe it.
 
-    ``node`` is ``'/**'`` for values every node reads (declared by each of them).
+    ``node`` is ``'/**'`` for values every node reads (declared by each of them).  `kind`
+    is the ROS type the node declares it with (statically: a set of another type is
+    refused, but integers are accepted where a double is meant).  `min_value` and
+    `max_value` bound a number or every element of an array; `choices` lists the values a
+    string may take; `constraints` says in words what else is checked.  All of it goes into
+    the node's ``ParameterDescriptor`` and into ``docs/parameters.md``.
     """
 
     name: str
@@ -58,10 +92,31 @@ class ParamSpec:
     read_only: bool = False
     min_value: float | None = None
     max_value: float | None = None
+    kind: str = ''
+    choices: tuple[str, ...] = ()
+    constraints: str = ''
+
+    def __post_init__(self) -> None:
+        if not self.kind:
+            object.__setattr__(self, 'kind', kind_of(self.default))
+        if self.kind not in KINDS:
+            raise ValueError(f'{self.name}: unknown kind {self.kind!r}')
+
+    @property
+    def is_array(self) -> bool:
+        return self.kind.endswith('_array')
 
 
 def _p(name, node, default, description, **kw) -> ParamSpec:
     return ParamSpec(name, node, default, description, **kw)
+
+
+def _soil(name, description, **kw) -> ParamSpec:
+    default = getattr(_SOIL, name)
+    if isinstance(default, tuple):
+        default = list(default)
+    return ParamSpec(f'soil.{name}', 'plant_node', default, f'Soil (eq. 5): {description}',
+                     read_only=True, **kw)
 
 
 _SOIL = SoilParams()
@@ -69,10 +124,11 @@ PARAMS: tuple[ParamSpec, ...] = (
     # shared
     _p('preset', SHARED, '',
        'Gains preset applied on top of the parameter file: paper-sim, paper-cosim, tuned, '
-       'tuned-mismatch; empty = none', read_only=True),
+       'tuned-mismatch; empty = none', read_only=True,
+       choices=('', 'paper-sim', 'paper-cosim', 'tuned', 'tuned-mismatch')),
     _p('joint_names', SHARED, ['boom', 'stick', 'bucket'],
        'Joints of the dig model, in vector order; messages are mapped by these names',
-       read_only=True),
+       read_only=True, constraints='distinct, non-empty names'),
     _p('urdf_path', SHARED, '', 'URDF of the backhoe; empty = the package\'s backhoe.urdf',
        read_only=True),
     _p('locked_joints', SHARED, ['swing'],
@@ -82,60 +138,84 @@ PARAMS: tuple[ParamSpec, ...] = (
        min_value=1e-5, max_value=0.1),
     _p('mode', SHARED, 'lockstep',
        'lockstep: the plant steps when the command for its state arrives; realtime: on a '
-       'wall-clock timer', read_only=True),
+       'wall-clock timer', read_only=True, choices=('lockstep', 'realtime')),
     _p('exit_when_done', SHARED, False,
        'Shut the node down when its work is done: the plant after duration, the replay at '
        'the end of the bag (backhoe-dob run sets it)'),
     _p('nominal_mass_scale', SHARED, [1.0],
-       'Estimated/true link mass ratio of the controller and observer model (1 or n values)',
-       read_only=True),
+       'Estimated/true link mass ratio of the controller and observer model',
+       read_only=True, constraints='1 or one per joint, each > 0'),
     _p('nominal_inertia_scale', SHARED, [1.0],
        'Estimated/true link inertia ratio of the controller and observer model',
-       read_only=True),
+       read_only=True, constraints='1 or one per joint, each > 0'),
     # plant
-    _p('integrator', 'plant_node', 'rk4', 'rk4 or semi_implicit', read_only=True),
-    _p('engine', 'plant_node', 'pinocchio', 'Physics engine of the plant', read_only=True),
+    # plant: only start_gate, command_timeout and exit_when_done act while it runs
+    _p('integrator', 'plant_node', 'rk4', 'Integrator of the plant dynamics',
+       read_only=True, choices=('rk4', 'semi_implicit')),
+    _p('engine', 'plant_node', 'pinocchio', 'Physics engine of the plant', read_only=True,
+       choices=('pinocchio', 'mujoco')),
     _p('duration', 'plant_node', 0.0,
-       'Sim time to run [s]; 0 = the dig cycle plus settle_time', min_value=0.0),
+       'Sim time to run [s]; 0 = the dig cycle plus settle_time', min_value=0.0,
+       read_only=True),
     _p('settle_time', 'plant_node', 0.5, 'Time simulated after the dig cycle ends [s]',
-       min_value=0.0),
+       min_value=0.0, read_only=True),
     _p('position_noise', 'plant_node', 0.0, 'Encoder noise, standard deviation [rad]',
-       min_value=0.0),
+       min_value=0.0, read_only=True),
     _p('velocity_noise', 'plant_node', 0.0, 'Velocity noise, standard deviation [rad/s]',
-       min_value=0.0),
-    _p('seed', 'plant_node', 0, 'Seed of the sensor-noise generator', min_value=0),
+       min_value=0.0, read_only=True),
+    _p('seed', 'plant_node', 0, 'Seed of the sensor-noise generator', min_value=0,
+       read_only=True),
 
     _p('wait_for_subscribers', 'plant_node', 0,
        'Do not start before joint_states has this many subscribers (backhoe-dob run: 3, '
-       'so the recorder sees the first state)', min_value=0, max_value=100),
+       'so the recorder sees the first state)', min_value=0, max_value=100,
+       read_only=True),
     _p('start_gate', 'plant_node', False,
        'Hold at t = 0 until this is set false at run time (backhoe-dob run opens it once '
        'its recorder is matched with every publisher)'),
     _p('command_timeout', 'plant_node', 0.05,
        'Realtime mode: hydraulic hold when no fresh command for this long [s]',
        min_value=1e-4),
-    *(_p(f'soil.{f.name}', 'plant_node',
-         list(getattr(_SOIL, f.name)) if isinstance(getattr(_SOIL, f.name), tuple)
-         else getattr(_SOIL, f.name),
-         f'Soil model (eq. 5): {f.name}')
-      for f in fields(SoilParams)),
+    _soil('k_p', 'Specific resistance factor k_p [-]', min_value=0.0),
+    _soil('k_s', 'Specific cutting resistance k_s [N/m²]', min_value=0.0),
+    _soil('width', 'Cut width b [m]', min_value=0.0, constraints='> 0'),
+    _soil('mu', 'Bucket-soil friction coefficient μ [-]', min_value=0.0),
+    _soil('pressure_force', 'Pressure force N of the bucket on the soil [N]',
+          min_value=0.0),
+    _soil('eps', 'Filling resistance coefficient ε [N/m³]', min_value=0.0),
+    _soil('prism_volume', 'Volume of the soil prism ahead of the bucket v_s [m³]',
+          min_value=0.0),
+    _soil('bucket_volume', 'Bucket volume v_b [m³]', min_value=0.0, constraints='> 0'),
+    _soil('beta', 'Tilt β of the resultant towards the path normal [rad] (the paper: '
+          '0.1 ≤ β ≤ 0.45)', min_value=0.0, max_value=0.5),
+    _soil('ground_x', 'Ground profile z(x): x of its points [m], held flat beyond the ends',
+          constraints='at least 2, strictly increasing, as many as soil.ground_z'),
+    _soil('ground_z', 'Ground profile z(x): z of its points [m]',
+          constraints='as many as soil.ground_x'),
+    _soil('fade_depth', 'Cut depth over which the load fades in [m]', min_value=0.0,
+          constraints='> 0'),
+    _soil('v_eps', 'Tip speed below which the load fades out [m/s]', min_value=0.0,
+          constraints='> 0'),
     # trajectory
     _p('cycle_times', 'trajectory_node', [0.0, 1.5, 2.3, 3.3, 5.0, 6.5, 8.0],
-       'Times of the dig-cycle waypoints [s]'),
+       'Times of the dig-cycle waypoints [s]', min_value=0.0,
+       constraints='increasing, one per waypoint'),
     _p('cycle_waypoints', 'trajectory_node',
        [1.90, 0.45, -1.5708, 1.95, 0.06, -2.0944, 1.75, -0.055, -2.3562,
         1.50, -0.20, -2.618, 1.00, -0.22, -3.0543, 0.80, -0.02, -4.0143, 0.90, 0.45, -4.1888],
        'Waypoints x [m], z [m], bucket angle [rad], flattened: approach, three points on '
-       'the 30 deg penetration line, end of drag, curl, lift out'),
+       'the 30 deg penetration line, end of drag, curl, lift out',
+       constraints='3 per time, reachable'),
     _p('sample_period', 'trajectory_node', 0.01,
        'Spacing of the published reference samples [s]', min_value=1e-4, max_value=1.0),
     # controller
     _p('kp', 'controller_node', [900.0, 900.0, 900.0], 'Proportional gains K_p [1/s²]',
-       min_value=0.0),
+       min_value=0.0, constraints='1 or one per joint'),
     _p('kd', 'controller_node', [60.0, 60.0, 60.0], 'Derivative gains K_d [1/s]',
-       min_value=0.0),
+       min_value=0.0, constraints='1 or one per joint'),
     _p('torque_limit', 'controller_node', [],
-       'Actuator limits [N m]; empty = the URDF effort limits'),
+       'Actuator limits [N m]; empty = the URDF effort limits', kind='double_array',
+       constraints='empty, 1 or one per joint, each > 0'),
     _p('use_dob', 'controller_node', True,
        'Add the disturbance estimate to the command (CTC + DOB)'),
     _p('estimate_timeout', 'controller_node', 0.05,
@@ -148,9 +228,10 @@ PARAMS: tuple[ParamSpec, ...] = (
     _p('bag_path', 'recorder_node', '', 'New bag directory; empty = bags/backhoe_<time>',
        read_only=True),
     _p('record_topics', 'recorder_node', [],
-       'Topics to record; empty = all of the suite\'s', read_only=True),
+       'Topics to record; empty = all of the suite\'s', read_only=True, kind='string_array'),
     _p('compression', 'recorder_node', 'none',
-       'MCAP chunk compression: none (rosbag2\'s default), lz4 or zstd', read_only=True),
+       'MCAP chunk compression: none (rosbag2\'s default), lz4 or zstd', read_only=True,
+       choices=('none', 'lz4', 'zstd')),
     _p('flush_period', 'recorder_node', 0.1,
        'Chunk period [s]: at most this much is lost on a hard kill', read_only=True,
        min_value=0.001, max_value=0.25),
@@ -160,8 +241,9 @@ PARAMS: tuple[ParamSpec, ...] = (
        max_value=1e3),
     _p('loop', 'replay_node', False, 'Start over at the end', read_only=True),
     _p('replay_topics', 'replay_node', [], 'Topics to replay; empty = all but clock',
-       read_only=True),
-    _p('remap', 'replay_node', [], 'Topic remaps FROM:=TO', read_only=True),
+       read_only=True, kind='string_array'),
+    _p('remap', 'replay_node', [], 'Topic remaps FROM:=TO', read_only=True,
+       kind='string_array'),
     _p('publish_clock', 'replay_node', False, 'Also replay the recorded clock',
        read_only=True),
     _p('start_delay', 'replay_node', 2.0,
@@ -169,15 +251,17 @@ PARAMS: tuple[ParamSpec, ...] = (
        read_only=True, min_value=0.0, max_value=60.0),
     # observer
     _p('k0', 'observer_node', [150.0, 150.0, 150.0], 'Observer gains K_0 [1/s]',
-       min_value=0.0),
+       min_value=0.0, constraints='1 or one per joint'),
     _p('observer_form', 'observer_node', 'momentum',
-       'momentum: exact (Ṁ v included); paper: Ṁ v omitted as in the paper'),
+       'momentum: exact (Ṁ v included); paper: Ṁ v omitted as in the paper',
+       choices=('momentum', 'paper')),
     # haptic bridge, teleop and frontend gateway (issue 5) go below this line
     # -- haptic_bridge_node
     _p('haptic.axis_map', 'haptic_bridge_node',
        [0.0, -1.0, 0.0, 0.0, 0.0, 1.0, -1.0, 0.0, 0.0],
        'Device force per unit base-frame force, 3x3 row-major (default: 3D Systems Touch, x '
-       'right, y up, z towards the operator, who faces the bucket)'),
+       'right, y up, z towards the operator, who faces the bucket)',
+       constraints='9 numbers'),
     _p('haptic.scale', 'haptic_bridge_node', 0.02,
        'Device newtons per newton of estimated bucket force', min_value=0.0),
     _p('haptic.deadband', 'haptic_bridge_node', 5.0,
@@ -199,13 +283,14 @@ PARAMS: tuple[ParamSpec, ...] = (
        'Least publishing rate of the feedback topics (ramps, keep-alive) [Hz]',
        read_only=True, min_value=1.0, max_value=2000.0),
     _p('haptic.joint_scale', 'haptic_bridge_node', [150.0, 150.0, 50.0],
-       'Loading torque shown as full scale (±1) on haptic/joint_feedback [N m], 1 or n values'),
+       'Loading torque shown as full scale (±1) on haptic/joint_feedback [N m]',
+       constraints='1 or one per joint, each > 0'),
     _p('haptic.frame_id', 'haptic_bridge_node', 'haptic_device',
        'frame_id of haptic/force_feedback'),
     # -- trajectory_node teleop mode
     _p('trajectory_mode', 'trajectory_node', 'cycle',
        'cycle: publish the dig cycle; teleop: integrate teleop/bucket_twist into short '
-       'reference segments (switchable at run time)'),
+       'reference segments (switchable at run time)', choices=('cycle', 'teleop')),
     _p('teleop.max_tip_speed', 'trajectory_node', 0.3, 'Largest bucket-tip speed [m/s]',
        min_value=0.0, max_value=5.0),
     _p('teleop.max_curl_rate', 'trajectory_node', 0.8, 'Largest bucket curl rate [rad/s]',
@@ -218,9 +303,9 @@ PARAMS: tuple[ParamSpec, ...] = (
        'Without a teleop/bucket_twist for this long (sim time) the reference brakes to rest '
        '[s]', min_value=0.0, max_value=10.0),
     _p('teleop.workspace', 'trajectory_node', [0.6, 2.3, -0.4, 1.4],
-       'Bucket-tip box x_min, x_max, z_min, z_max [m]'),
+       'Bucket-tip box x_min, x_max, z_min, z_max [m]', constraints='4 numbers, min < max'),
     _p('teleop.phi_range', 'trajectory_node', [-4.5, -1.0],
-       'Range of the absolute bucket angle [rad]'),
+       'Range of the absolute bucket angle [rad]', constraints='2 numbers, min < max'),
     _p('teleop.publish_period', 'trajectory_node', 0.02,
        'Wall time between two published teleop segments [s]', min_value=0.001,
        max_value=1.0),
@@ -252,15 +337,7 @@ PARAMS: tuple[ParamSpec, ...] = (
 EXTRA_VALIDATORS: list = []
 
 
-def _validate_issue5(values: Mapping[str, Any]) -> None:
-    """haptic_bridge_node, trajectory teleop and frontend_node values (issue 5)."""
-    from .haptic import validate_params as haptic
-    from .teleop import validate_params as teleop
-    haptic(values)
-    teleop(values)
-
-
-EXTRA_VALIDATORS.append(_validate_issue5)
+EXTRA_VALIDATORS.extend((validate_haptic, validate_teleop))
 
 PARAM_BY_NAME: dict[str, ParamSpec] = {p.name: p for p in PARAMS}
 
@@ -271,75 +348,6 @@ def node_params(node: str) -> tuple[ParamSpec, ...]:
 
 
 # -- validated configuration ------------------------------------------------------------
-def _vec(name: str, value: Any, n: int, *, positive: bool = False, nonneg: bool = True
-         ) -> np.ndarray:
-    """A per-joint vector from one value or n values, checked."""
-    arr = np.atleast_1d(np.asarray(value, dtype=float)) if _is_numeric(value) else None
-    if arr is None or arr.ndim != 1:
-        raise ConfigError(f'{name} must be a number or a list of {n} numbers, got {value!r}')
-    if arr.size == 1:
-        arr = np.full(n, float(arr[0]))
-    if arr.size != n:
-        raise ConfigError(f'{name} needs 1 or {n} values (one per joint), got {arr.size}')
-    if not np.all(np.isfinite(arr)):
-        raise ConfigError(f'{name} must be finite, got {value!r}')
-    if positive and np.any(arr <= 0):
-        raise ConfigError(f'{name} must be > 0, got {arr.tolist()}')
-    if nonneg and np.any(arr < 0):
-        raise ConfigError(f'{name} must be >= 0, got {arr.tolist()}')
-    return arr
-
-
-def fixed_vector(name: str, value: Any, n: int) -> np.ndarray:
-    """Exactly ``n`` finite numbers (booleans refused) as an array, or a ConfigError."""
-    vals = value if isinstance(value, (list, tuple, np.ndarray)) else [value]
-    if len(vals) != n or not all(isinstance(x, (int, float, np.floating, np.integer))
-                                 and not isinstance(x, bool) for x in vals):
-        raise ConfigError(f'{name} needs {n} numbers, got {value!r}')
-    arr = np.asarray(vals, dtype=float)
-    if not np.all(np.isfinite(arr)):
-        raise ConfigError(f'{name} must be finite, got {value!r}')
-    return arr
-
-
-def _is_numeric(value: Any) -> bool:
-    vals = value if isinstance(value, (list, tuple, np.ndarray)) else [value]
-    return all(isinstance(x, (int, float, np.floating, np.integer)) and not isinstance(x, bool)
-               for x in vals)
-
-
-def _num(name: str, value: Any, *, lo: float | None = None, hi: float | None = None,
-         strict_lo: bool = False) -> float:
-    if not _is_numeric(value) or isinstance(value, (list, tuple)):
-        raise ConfigError(f'{name} must be a number, got {value!r}')
-    x = float(value)
-    if not math.isfinite(x):
-        raise ConfigError(f'{name} must be finite, got {value!r}')
-    if lo is not None and (x <= lo if strict_lo else x < lo):
-        raise ConfigError(f'{name} must be {">" if strict_lo else ">="} {lo}, got {x}')
-    if hi is not None and x > hi:
-        raise ConfigError(f'{name} must be <= {hi}, got {x}')
-    return x
-
-
-def _count(name: str, value: Any) -> int:
-    if not isinstance(value, int) or isinstance(value, bool) or value < 0:
-        raise ConfigError(f'{name} must be a non-negative integer, got {value!r}')
-    return value
-
-
-def _choice(name: str, value: Any, choices: tuple[str, ...]) -> str:
-    if value not in choices:
-        raise ConfigError(f'{name} must be one of {", ".join(choices)}; got {value!r}')
-    return value
-
-
-def _bool(name: str, value: Any) -> bool:
-    if not isinstance(value, bool):
-        raise ConfigError(f'{name} must be true or false, got {value!r}')
-    return value
-
-
 @dataclass(frozen=True)
 class SuiteConfig:
     """The whole suite's configuration, validated.
@@ -512,50 +520,22 @@ class SuiteConfig:
 
 
 # -- files --------------------------------------------------------------------------------
-def flatten(block: Mapping[str, Any], prefix: str = '') -> dict[str, Any]:
-    """Nested YAML mapping to ROS dotted names: ``{soil: {k_p: 1}}`` -> ``{'soil.k_p': 1}``."""
-    out: dict[str, Any] = {}
-    for key, val in block.items():
-        name = f'{prefix}{key}'
-        if isinstance(val, Mapping):
-            out.update(flatten(val, name + '.'))
-        else:
-            out[name] = val
-    return out
-
-
 def read_params_file(path: str | Path) -> dict[str, Any]:
     """Flat ``{name: value}`` from a ROS parameter file (``node: ros__parameters: ...``).
 
-    Blocks are merged in file order; a name that belongs to another node's block than the
-    one it is given in is an error, so a typo cannot silently configure nothing.
+    Values are typed as rcl types them (:mod:`backhoe_dob.core.paramfile`), so ``1e-3`` is
+    a number here as it is in a node. Blocks are merged in file order; a name given in the
+    block of a node it does not belong to is an error, so a typo cannot silently configure
+    nothing. ``/**`` (or any wildcard) blocks may hold every node's parameters.
     """
-    path = Path(path)
-    if not path.is_file():
-        raise ConfigError(f'parameter file not found: {path}')
-    try:
-        doc = yaml.safe_load(path.read_text())
-    except (yaml.YAMLError, UnicodeDecodeError) as exc:
-        first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
-        raise ConfigError(f'cannot parse parameter file {path}: {first}') from None
-    if doc is None:
-        return {}
-    if not isinstance(doc, Mapping):
-        raise ConfigError(f'parameter file {path} must map node names to ros__parameters')
     values: dict[str, Any] = {}
-    for node, block in doc.items():
-        node_name = str(node).lstrip('/')
-        node_key = SHARED if node_name in ('**', '*') else node_name
-        if not isinstance(block, Mapping) or 'ros__parameters' not in block:
-            raise ConfigError(f'{path}: block {node!r} has no ros__parameters')
-        params = block['ros__parameters'] or {}
-        if not isinstance(params, Mapping):
-            raise ConfigError(f'{path}: {node}.ros__parameters must be a mapping')
-        for name, val in flatten(params).items():
+    for node, params in paramfile.load(path).items():
+        node_name = node.rsplit('/', 1)[-1]
+        for name, val in params.items():
             spec = PARAM_BY_NAME.get(name)
             if spec is None:
                 raise ConfigError(f'{path}: unknown parameter {name!r} in block {node!r}')
-            if node_key != SHARED and spec.node not in (SHARED, node_key):
+            if '*' not in node and spec.node not in (SHARED, node_name):
                 raise ConfigError(f'{path}: parameter {name!r} belongs to {spec.node}, '
                                   f'not {node_name}')
             values[name] = val

@@ -37,7 +37,7 @@ from typing import Any, Mapping
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from .config import fixed_vector
+from .validate import fixed_vector
 from .errors import ConfigError, InputError
 
 Array = NDArray[np.float64]

@@ -41,7 +41,7 @@ from typing import Any, Mapping, NamedTuple
 import numpy as np
 from numpy.typing import NDArray
 
-from .config import fixed_vector
+from .validate import fixed_vector
 from .errors import ConfigError, InputError, KinematicsError
 from .model import BackhoeModel
 

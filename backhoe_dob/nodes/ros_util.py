@@ -25,6 +25,7 @@ from rclpy.executors import ExternalShutdownException
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 
+from backhoe_dob.nodes.params import use_command_line
 from backhoe_dob.nodes.runtime import DEFAULT_TIMER_SLACK_NS, ExecutorKind, spin
 
 __all__ = [
@@ -505,6 +506,7 @@ def run_node(
         raise SystemExit(2)
     name = getattr(node_cls, '__name__', 'node')
     signals = prepare_process(name)
+    use_command_line(args)
     rclpy.init(args=args)
     node = None
     error = None
