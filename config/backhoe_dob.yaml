@@ -30,7 +30,7 @@
     wait_for_subscribers: 0              # start once joint_states has this many readers
     start_gate: false                    # true: hold at t = 0 until set false at run time
     command_timeout: 0.05                # realtime: hydraulic hold after this [s]
-    soil:                                # eq. (5); see README "Chosen parameters"
+    soil:                                # eq. (5); see docs/method.md "Chosen parameters"
       k_p: 1.0                           # specific resistance factor [-]
       k_s: 250.0                         # specific cutting resistance [N/m^2]
       width: 0.6                         # cut width b [m] (Table 2: 60 cm)
@@ -75,6 +75,9 @@
     estimate_timeout: 0.05               # [s]
     estimate_fade_time: 0.2              # [s]
     state_timeout: 0.05                  # [s]
+    command_interface: joint_state       # joint_state | forward_command (ros2_control)
+    command_controller: effort_controller  # forward_command: <this>/commands
+    command_joints: []                   # forward_command joint order; [] = joint_names
     # -- recorder_node
     bag_path: ''                         # '' = bags/backhoe_<date>_<time>
     record_topics: []                    # [] = every topic of the suite

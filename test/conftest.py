@@ -6,6 +6,7 @@ session through :func:`closed_loop` and shared by every test that reads them.
 from __future__ import annotations
 
 from pathlib import Path
+import sys
 from typing import Any
 
 import numpy as np
@@ -16,6 +17,8 @@ from backhoe_dob.core.model import BackhoeModel
 from backhoe_dob.core.simulator import SimulationResult, simulate
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
+# test/ is not a package for every subfolder; its helper modules (rosproc) import from here
+sys.path.insert(0, str(Path(__file__).resolve().parent))
 URDF = REPO_ROOT / 'config' / 'backhoe.urdf'
 
 #: The 4-DOF chain (swing free) as configuration overrides.
@@ -71,6 +74,34 @@ def closed_loop():
             _RUNS[key] = simulate(load_config(preset=preset, overrides=overrides))
         return _RUNS[key]
     return run
+
+
+@pytest.fixture
+def ros_procs(tmp_path):
+    """A `rosproc.ProcessSet` on a fresh ROS domain; every process is ended afterwards.
+
+    Start processes with ``ros_procs.start_module('backhoe_dob.nodes.plant_node', ...)``,
+    ``start_script(path, ...)`` or ``start(argv)``; their output is in ``tmp_path``.
+    """
+    from rosproc import ProcessSet
+
+    procs = ProcessSet(tmp_path / 'ros_logs')
+    try:
+        yield procs
+    finally:
+        procs.close()
+
+
+@pytest.fixture
+def ros_client(ros_procs):
+    """A `rosproc.RosClient` node in the test process, on ``ros_procs.domain_id``."""
+    from rosproc import RosClient
+
+    client = RosClient(ros_procs.domain_id)
+    try:
+        yield client
+    finally:
+        client.close()
 
 
 def pytest_collection_modifyitems(config, items):

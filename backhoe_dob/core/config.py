@@ -123,8 +123,7 @@ _SOIL = SoilParams()
 PARAMS: tuple[ParamSpec, ...] = (
     # shared
     _p('preset', SHARED, '',
-       'Gains preset applied on top of the parameter file: paper-sim, paper-cosim, tuned, '
-       'tuned-mismatch; empty = none', read_only=True,
+       'Gains preset applied on top of the parameter file; empty = none', read_only=True,
        choices=('', 'paper-sim', 'paper-cosim', 'tuned', 'tuned-mismatch')),
     _p('joint_names', SHARED, ['boom', 'stick', 'bucket'],
        'Joints of the dig model, in vector order; messages are mapped by these names',
@@ -176,26 +175,24 @@ PARAMS: tuple[ParamSpec, ...] = (
     _p('command_timeout', 'plant_node', 0.05,
        'Realtime mode: hydraulic hold when no fresh command for this long [s]',
        min_value=1e-4),
-    _soil('k_p', 'Specific resistance factor k_p [-]', min_value=0.0),
-    _soil('k_s', 'Specific cutting resistance k_s [N/m²]', min_value=0.0),
-    _soil('width', 'Cut width b [m]', min_value=0.0, constraints='> 0'),
-    _soil('mu', 'Bucket-soil friction coefficient μ [-]', min_value=0.0),
-    _soil('pressure_force', 'Pressure force N of the bucket on the soil [N]',
+    _soil('k_p', 'specific resistance factor k_p [-]', min_value=0.0),
+    _soil('k_s', 'specific cutting resistance k_s [N/m²]', min_value=0.0),
+    _soil('width', 'cut width b [m]', constraints='> 0'),
+    _soil('mu', 'bucket-soil friction coefficient μ [-]', min_value=0.0),
+    _soil('pressure_force', 'pressure force N of the bucket on the soil [N]',
           min_value=0.0),
-    _soil('eps', 'Filling resistance coefficient ε [N/m³]', min_value=0.0),
-    _soil('prism_volume', 'Volume of the soil prism ahead of the bucket v_s [m³]',
+    _soil('eps', 'filling resistance coefficient ε [N/m³]', min_value=0.0),
+    _soil('prism_volume', 'volume of the soil prism ahead of the bucket v_s [m³]',
           min_value=0.0),
-    _soil('bucket_volume', 'Bucket volume v_b [m³]', min_value=0.0, constraints='> 0'),
-    _soil('beta', 'Tilt β of the resultant towards the path normal [rad] (the paper: '
+    _soil('bucket_volume', 'bucket volume v_b [m³]', constraints='> 0'),
+    _soil('beta', 'tilt β of the resultant towards the path normal [rad] (the paper: '
           '0.1 ≤ β ≤ 0.45)', min_value=0.0, max_value=0.5),
-    _soil('ground_x', 'Ground profile z(x): x of its points [m], held flat beyond the ends',
+    _soil('ground_x', 'ground profile z(x): x of its points [m], held flat beyond the ends',
           constraints='at least 2, strictly increasing, as many as soil.ground_z'),
-    _soil('ground_z', 'Ground profile z(x): z of its points [m]',
+    _soil('ground_z', 'ground profile z(x): z of its points [m]',
           constraints='as many as soil.ground_x'),
-    _soil('fade_depth', 'Cut depth over which the load fades in [m]', min_value=0.0,
-          constraints='> 0'),
-    _soil('v_eps', 'Tip speed below which the load fades out [m/s]', min_value=0.0,
-          constraints='> 0'),
+    _soil('fade_depth', 'cut depth over which the load fades in [m]', constraints='> 0'),
+    _soil('v_eps', 'tip speed below which the load fades out [m/s]', constraints='> 0'),
     # trajectory
     _p('cycle_times', 'trajectory_node', [0.0, 1.5, 2.3, 3.3, 5.0, 6.5, 8.0],
        'Times of the dig-cycle waypoints [s]', min_value=0.0,
@@ -224,6 +221,21 @@ PARAMS: tuple[ParamSpec, ...] = (
        'Time to fade the compensation to zero (and back) [s]', min_value=0.0),
     _p('state_timeout', 'controller_node', 0.05,
        'Stop commanding when joint_states is older than this [s]', min_value=1e-4),
+    # ros2_control: joint_states from joint_state_broadcaster, commands to an effort
+    # forward_command_controller (docs/ros2.md)
+    _p('command_interface', 'controller_node', 'joint_state',
+       'joint_state: effort_command (sensor_msgs/JointState, by name); forward_command: '
+       'std_msgs/Float64MultiArray on <command_controller>/commands in command_joints order, '
+       'for a ros2_control forward_command_controller (needs mode realtime; joint_states may '
+       'then carry other joints too)', read_only=True,
+       choices=('joint_state', 'forward_command')),
+    _p('command_controller', 'controller_node', 'effort_controller',
+       'Name of the ros2_control forward_command_controller (forward_command only)',
+       read_only=True, constraints='a ROS name'),
+    _p('command_joints', 'controller_node', [],
+       'Joint order of the commands, the forward_command_controller\'s joints parameter; '
+       'empty = joint_names', read_only=True, kind='string_array',
+       constraints='empty or the joint_names in any order'),
     # recorder
     _p('bag_path', 'recorder_node', '', 'New bag directory; empty = bags/backhoe_<time>',
        read_only=True),
@@ -415,6 +427,20 @@ class SuiteConfig:
                 raise ConfigError(f'{key} must be a list of strings, got {val!r}')
         for key in ('loop', 'publish_clock'):
             _bool(key, v[key])
+        _choice('command_interface', v['command_interface'],
+                PARAM_BY_NAME['command_interface'].choices)
+        if v['command_interface'] == 'forward_command' and v['mode'] != 'realtime':
+            raise ConfigError('command_interface forward_command needs mode realtime: a '
+                              'ros2_control robot does not wait for each command')
+        ctl = v['command_controller']
+        if not isinstance(ctl, str) or not ctl or any(c.isspace() for c in ctl):
+            raise ConfigError(f'command_controller must be a controller name, got {ctl!r}')
+        cj = v['command_joints']
+        if not isinstance(cj, (list, tuple)) or not all(isinstance(x, str) for x in cj):
+            raise ConfigError(f'command_joints must be a list of joint names, got {cj!r}')
+        if cj and sorted(cj) != sorted(v['joint_names']):
+            raise ConfigError(f'command_joints must be the joint_names {list(v["joint_names"])} '
+                              f'in some order, got {list(cj)}')
         for check in EXTRA_VALIDATORS:
             check(v)
         preset = v['preset']

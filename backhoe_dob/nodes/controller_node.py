@@ -3,6 +3,12 @@
 Inputs ``joint_states``, ``disturbance_estimate``, ``reference_trajectory``; output
 ``effort_command`` (JointState effort, stamp = the state it answers).
 
+With ``command_interface: forward_command`` it drives a ros2_control robot instead:
+``joint_states`` as ``joint_state_broadcaster`` publishes it (every joint of the robot; the
+others are ignored) and the command as ``std_msgs/Float64MultiArray`` on
+``<command_controller>/commands`` in ``command_joints`` order, what an effort
+``forward_command_controller`` takes (docs/ros2.md).
+
 Lockstep: the command for the state at t_k waits for the estimate stamped t_k (unless
 ``use_dob`` is false), exactly as the offline simulator orders them.  Realtime: each state
 is answered at once with the latest estimate, whose weight fades to zero over
@@ -17,6 +23,7 @@ import time
 import numpy as np
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray
 from trajectory_msgs.msg import JointTrajectory
 
 from ..core.errors import BackhoeError, InputError
@@ -47,8 +54,19 @@ class ControllerNode(Node):
         self.lockstep = cfg.mode == 'lockstep'
         self.log = ThrottledLogger(self.get_logger())
         self.diag = Diagnostics(self)
-        self.pub = self.create_publisher(JointState, 'effort_command',
-                                         publisher_qos(COMMAND_QOS))
+        self.forward = cfg.values['command_interface'] == 'forward_command'
+        if self.forward:
+            # ros2_control: an effort forward_command_controller's topic, in its joint order
+            order = list(cfg.values['command_joints']) or self.names
+            self.command_order = np.array([self.names.index(n) for n in order])
+            self.command_topic = f'{cfg.values["command_controller"]}/commands'
+            self._cmd = Float64MultiArray()
+            self.pub = self.create_publisher(Float64MultiArray, self.command_topic,
+                                             COMMAND_QOS)
+        else:
+            self.command_topic = 'effort_command'
+            self.pub = self.create_publisher(JointState, 'effort_command',
+                                             publisher_qos(COMMAND_QOS))
         self.create_subscription(JointState, 'joint_states', self.on_state, STATE_QOS)
         self.create_subscription(JointState, 'disturbance_estimate', self.on_estimate,
                                  STATE_QOS)
@@ -69,6 +87,11 @@ class ControllerNode(Node):
         self.state_gate = StampGate(MAX_STAMP_JUMP_NS, int(cfg.state_timeout * 1e9))
         self.est_gate = StampGate(MAX_STAMP_JUMP_NS, int(cfg.estimate_timeout * 1e9))
         self.health = create_wall_timer(self, 0.1, self.check_health)
+        self.states_fresh: bool | None = None     # what log_streams said last
+        self.estimates_fresh: bool | None = None
+        self.get_logger().info(
+            f'controller ready: {cfg.mode}, kp {cfg.kp.tolist()}, kd {cfg.kd.tolist()}, '
+            f'use_dob {cfg.use_dob}, commands on {self.resolve_topic_name(self.command_topic)}')
 
     def reconfigure(self, cfg) -> None:
         """New gains, limits or use_dob take effect from the next command."""
@@ -125,7 +148,8 @@ class ControllerNode(Node):
     def on_state(self, msg: JointState) -> None:
         now = time.monotonic_ns()
         got = accept_joint_state(msg, self.names, ('position', 'velocity'), self.state_gate,
-                                 now, self.diag, self.log, 'states', check=self.implausible)
+                                 now, self.diag, self.log, 'states', check=self.implausible,
+                                 allow_extra=self.forward)
         if got is None:
             return
         (q, v), stamp = got
@@ -159,13 +183,47 @@ class ControllerNode(Node):
         self.pending = None
         if self.controller.saturated.any():
             self.diag.count('commands_saturated')
-        arrays_to_joint_state(self.names, stamp, effort=tau, msg=self._msg)
-        self.pub.publish(self._msg)
+        if self.forward:
+            self._cmd.data = tau[self.command_order].tolist()
+            self.pub.publish(self._cmd)
+        else:
+            arrays_to_joint_state(self.names, stamp, effort=tau, msg=self._msg)
+            self.pub.publish(self._msg)
         self.diag.stamp_ns = stamp
         self.diag.count('commands_published')
 
+    def log_streams(self, now: int) -> None:
+        """Say once when joint_states or disturbance_estimate stops, and once when it
+        returns (diagnostics says it continuously)."""
+        states = self.state_stamp is None or self.lockstep or self.state_watch.fresh(now)
+        if states != self.states_fresh:
+            if not states:
+                self.get_logger().warning('joint_states stopped: not commanding')
+            elif self.states_fresh is False:
+                self.get_logger().info('joint_states back: commanding again')
+            self.states_fresh = states
+        if not self.cfg.use_dob or self.est_arrival_ns is None or not states:
+            return
+        age = now - self.est_arrival_ns
+        if self.lockstep:  # a state waits for its estimate; stopped = waiting for over 1 s
+            fresh = self.pending is None or age <= 1_000_000_000
+        else:
+            fresh = age <= self.fader.timeout_ns
+        if fresh == self.estimates_fresh:
+            return
+        if not fresh:
+            what = ('not commanding: lockstep waits for the estimate of each state'
+                    if self.lockstep else
+                    f'fading the compensation out over {self.cfg.estimate_fade_time:g} s')
+            self.get_logger().warning(f'disturbance_estimate stopped {age * 1e-9:.2f} s ago: '
+                                      f'{what}')
+        elif self.estimates_fresh is False:
+            self.get_logger().info('disturbance_estimate back: compensating again')
+        self.estimates_fresh = fresh
+
     def check_health(self) -> None:
         now = time.monotonic_ns()
+        self.log_streams(now)
         if self.lockstep:
             return
         if self.state_stamp is not None and not self.state_watch.fresh(now):

@@ -77,7 +77,7 @@ def fill_wrench(msg: WrenchStamped, stamp_ns: int, force) -> WrenchStamped:
 
 
 def accept_joint_state(msg, names, fields, gate: StampGate, now_ns: int, diag, log,
-                       what: str, check=None):
+                       what: str, check=None, allow_extra: bool = False):
     """Arrays of ``fields`` by name and the stamp, or None after counting the rejection.
 
     A message is rejected (counted as ``<what>_rejected`` on diagnostics, warned about at
@@ -85,7 +85,7 @@ def accept_joint_state(msg, names, fields, gate: StampGate, now_ns: int, diag, l
     not pass ``gate``, or when ``check(arrays)`` returns a reason.
     """
     try:
-        arrays = joint_state_to_arrays(msg, names, fields)
+        arrays = joint_state_to_arrays(msg, names, fields, allow_extra=allow_extra)
     except JointStateRejected as exc:
         reason = exc.reason
     else:

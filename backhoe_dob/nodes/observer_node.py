@@ -52,6 +52,9 @@ class ObserverNode(Node):
         self._msg_wrench = WrenchStamped()
         self.last_stamp: int | None = None
         self.gate = StampGate(1_000_000_000, STALE_NS)
+        self.get_logger().info(
+            f'observer ready: {cfg.observer_form} form, k0 {cfg.k0.tolist()}, estimates on '
+            f'{self.pub.topic_name}')
 
     def reconfigure(self, cfg) -> None:
         """A new K0 (or form) takes effect at once; the estimate carries on from its value."""

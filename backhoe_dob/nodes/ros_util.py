@@ -122,6 +122,7 @@ def joint_state_to_arrays(
     joint_names: Sequence[str],
     fields: Sequence[str] = ('position', 'velocity'),
     last_stamp_ns: int | None = None,
+    allow_extra: bool = False,
 ) -> tuple[NDArray[np.float64], ...]:
     """Read `fields` of a JointState by joint name.
 
@@ -136,6 +137,9 @@ def joint_state_to_arrays(
     last_stamp_ns : int, optional
         Stamp of the last accepted message (ns); an older ``header.stamp`` is rejected
         (equal is accepted).
+    allow_extra : bool
+        Accept (and ignore) joints that are not in `joint_names`, as a ros2_control
+        ``joint_state_broadcaster`` publishes every joint of the robot.
 
     Returns
     -------
@@ -145,7 +149,8 @@ def joint_state_to_arrays(
     Raises
     ------
     JointStateRejected
-        Duplicated, unknown or missing names, a field whose length differs from the names,
+        Duplicated, unknown (unless `allow_extra`) or missing names, a field whose length
+        differs from the names,
         a stamp older than `last_stamp_ns`, or a non-finite value.
     """
     names = msg.name
@@ -172,16 +177,17 @@ def joint_state_to_arrays(
                 f'({last_stamp_ns * 1e-9:.9f} s)')
     if names == joint_names or (not isinstance(joint_names, list) and names == list(joint_names)):
         return tuple(np.array(values, dtype=np.float64) for values in raw)
-    perm = _permutation(names, joint_names)
+    perm = _permutation(names, joint_names, allow_extra)
     return tuple(np.asarray(values, dtype=np.float64)[perm] for values in raw)
 
 
-_PERMUTATIONS: dict[tuple[tuple[str, ...], tuple[str, ...]], NDArray[np.intp]] = {}
+_PERMUTATIONS: dict[tuple[tuple[str, ...], tuple[str, ...], bool], NDArray[np.intp]] = {}
 
 
-def _permutation(names: Sequence[str], joint_names: Sequence[str]) -> NDArray[np.intp]:
+def _permutation(names: Sequence[str], joint_names: Sequence[str],
+                 allow_extra: bool = False) -> NDArray[np.intp]:
     """Indices into `names` of each of `joint_names`; cached, as senders rarely reorder."""
-    key = (tuple(names), tuple(joint_names))
+    key = (tuple(names), tuple(joint_names), allow_extra)
     perm = _PERMUTATIONS.get(key)
     if perm is not None:
         return perm
@@ -196,7 +202,7 @@ def _permutation(names: Sequence[str], joint_names: Sequence[str]) -> NDArray[np
         perm = np.array([index[name] for name in joint_names], dtype=np.intp)
     except KeyError as exc:
         raise JointStateRejected(f'missing joint {exc.args[0]!r}') from None
-    if len(names) != len(joint_names):
+    if len(names) != len(joint_names) and not allow_extra:
         unknown = sorted(set(names) - set(joint_names))
         raise JointStateRejected(f'unknown joint {unknown[0]!r}')
     if len(_PERMUTATIONS) >= 64:
@@ -462,6 +468,7 @@ def run_node(
     executor: ExecutorKind = 'lean',
     timer_slack_ns: int | None = DEFAULT_TIMER_SLACK_NS,
     node_kwargs: dict | None = None,
+    shutdown_timeout: float = SHUTDOWN_TIMEOUT_S,
 ) -> None:
     """Body of every node's ``main()``: init, construct, spin, clean up.
 
@@ -488,6 +495,8 @@ def run_node(
         Timer slack for the spinning thread.
     node_kwargs : dict, optional
         Keyword arguments for `node_cls`.
+    shutdown_timeout : float
+        Hard limit of the clean shutdown after the first signal (s).
 
     Raises
     ------
@@ -505,7 +514,7 @@ def run_node(
               flush=True)
         raise SystemExit(2)
     name = getattr(node_cls, '__name__', 'node')
-    signals = prepare_process(name)
+    signals = prepare_process(name, shutdown_timeout)
     use_command_line(args)
     rclpy.init(args=args)
     node = None

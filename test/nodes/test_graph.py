@@ -127,8 +127,9 @@ def test_colcon_build_installs_every_executable_where_ros2_run_looks(tmp_path):
     src = tmp_path / 'src'
     src.mkdir()
     (src / 'backhoe_dob').symlink_to(REPO_ROOT)
-    r = subprocess.run([str(colcon), 'build', '--base-paths', 'src', '--build-base',
-                        'build', '--install-base', 'install'], cwd=tmp_path,
+    # --packages-select, as the docs have it: needs colcon-package-selection (requirements-dev)
+    r = subprocess.run([str(colcon), 'build', '--packages-select', 'backhoe_dob', '--base-paths',
+                        'src', '--build-base', 'build', '--install-base', 'install'], cwd=tmp_path,
                        capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
     lib = tmp_path / 'install' / 'backhoe_dob' / 'lib' / 'backhoe_dob'
