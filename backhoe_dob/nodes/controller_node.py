@@ -39,6 +39,36 @@ from .runtime import create_wall_timer
 
 
 MAX_STAMP_JUMP_NS = 1_000_000_000
+BACK_AFTER_NS = 500_000_000  # fresh estimates for this long before the log says 'back'
+
+
+class StreamNews:
+    """When to say that an input stream stopped or is back.
+
+    "stopped" as soon as it is stale; "back" once it has been fresh for `back_after_ns`,
+    so a stream that flickers around its timeout on a loaded machine is announced once,
+    not at every flicker.
+    """
+
+    def __init__(self, back_after_ns: int = BACK_AFTER_NS) -> None:
+        self.back_after_ns = back_after_ns
+        self.said: str | None = None  # None: nothing yet; 'stopped' or 'back'
+        self.fresh_since: int | None = None
+
+    def update(self, fresh: bool, now_ns: int) -> str | None:
+        """'stopped', 'back' or None (nothing new to say)."""
+        if not fresh:
+            self.fresh_since = None
+            if self.said != 'stopped':
+                self.said = 'stopped'
+                return 'stopped'
+            return None
+        if self.fresh_since is None:
+            self.fresh_since = now_ns
+        if self.said == 'stopped' and now_ns - self.fresh_since >= self.back_after_ns:
+            self.said = 'back'
+            return 'back'
+        return None
 
 
 class ControllerNode(Node):
@@ -87,8 +117,8 @@ class ControllerNode(Node):
         self.state_gate = StampGate(MAX_STAMP_JUMP_NS, int(cfg.state_timeout * 1e9))
         self.est_gate = StampGate(MAX_STAMP_JUMP_NS, int(cfg.estimate_timeout * 1e9))
         self.health = create_wall_timer(self, 0.1, self.check_health)
-        self.states_fresh: bool | None = None     # what log_streams said last
-        self.estimates_fresh: bool | None = None
+        self.states_news = StreamNews()     # what log_streams says about the inputs
+        self.estimates_news = StreamNews()
         self.get_logger().info(
             f'controller ready: {cfg.mode}, kp {cfg.kp.tolist()}, kd {cfg.kd.tolist()}, '
             f'use_dob {cfg.use_dob}, commands on {self.resolve_topic_name(self.command_topic)}')
@@ -196,12 +226,11 @@ class ControllerNode(Node):
         """Say once when joint_states or disturbance_estimate stops, and once when it
         returns (diagnostics says it continuously)."""
         states = self.state_stamp is None or self.lockstep or self.state_watch.fresh(now)
-        if states != self.states_fresh:
-            if not states:
-                self.get_logger().warning('joint_states stopped: not commanding')
-            elif self.states_fresh is False:
-                self.get_logger().info('joint_states back: commanding again')
-            self.states_fresh = states
+        change = self.states_news.update(states, now)
+        if change == 'stopped':
+            self.get_logger().warning('joint_states stopped: not commanding')
+        elif change == 'back':
+            self.get_logger().info('joint_states back: commanding again')
         if not self.cfg.use_dob or self.est_arrival_ns is None or not states:
             return
         age = now - self.est_arrival_ns
@@ -209,17 +238,15 @@ class ControllerNode(Node):
             fresh = self.pending is None or age <= 1_000_000_000
         else:
             fresh = age <= self.fader.timeout_ns
-        if fresh == self.estimates_fresh:
-            return
-        if not fresh:
+        change = self.estimates_news.update(fresh, now)
+        if change == 'stopped':
             what = ('not commanding: lockstep waits for the estimate of each state'
                     if self.lockstep else
                     f'fading the compensation out over {self.cfg.estimate_fade_time:g} s')
             self.get_logger().warning(f'disturbance_estimate stopped {age * 1e-9:.2f} s ago: '
                                       f'{what}')
-        elif self.estimates_fresh is False:
+        elif change == 'back':
             self.get_logger().info('disturbance_estimate back: compensating again')
-        self.estimates_fresh = fresh
 
     def check_health(self) -> None:
         now = time.monotonic_ns()

@@ -1,0 +1,69 @@
+"""What the nodes say in their logs: one line when ready, and a line when an input stream
+the controller needs stops or returns (diagnostics says it continuously; a user watching
+``ros2 launch`` output should not have to subscribe to it)."""
+from __future__ import annotations
+
+import re
+import time
+
+import pytest
+
+pytestmark = pytest.mark.ros
+
+NAMES = ['boom', 'stick', 'bucket']
+
+
+def _state(t_ns: int, effort=(0.0, 0.0, 0.0)):
+    from sensor_msgs.msg import JointState
+
+    msg = JointState(name=NAMES, position=[0.3, -1.2, -1.0], velocity=[0.0] * 3,
+                     effort=list(effort))
+    msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(t_ns, 1_000_000_000)
+    return msg
+
+
+def test_nodes_say_once_that_they_are_ready_and_with_what(ros_procs):
+    procs = {n: ros_procs.start_module(f'backhoe_dob.nodes.{n}', name=n)
+             for n in ('controller_node', 'observer_node')}
+    procs['controller_node'].wait_for_line(
+        r'controller ready: lockstep, kp \[900.0, 900.0, 900.0\], kd \[60.0, 60.0, 60.0\], '
+        r'use_dob True, commands on /effort_command', timeout=60, stream='any')
+    procs['observer_node'].wait_for_line(
+        r'observer ready: momentum form, k0 \[150.0, 150.0, 150.0\], estimates on '
+        r'/disturbance_estimate', timeout=60, stream='any')
+
+
+def test_controller_says_when_the_estimates_stop_and_return(ros_procs, ros_client):
+    from sensor_msgs.msg import JointState
+
+    ros_procs.start_module('backhoe_dob.nodes.trajectory_node', name='trajectory')
+    ctl = ros_procs.start_module(
+        'backhoe_dob.nodes.controller_node', '--ros-args', '-p', 'mode:=realtime',
+        '-p', 'estimate_timeout:=0.3', '-p', 'state_timeout:=2.0', name='controller')
+    ctl.wait_for_line('controller ready', timeout=60, stream='any')
+    states = ros_client.node.create_publisher(JointState, 'joint_states', 10)
+    estimates = ros_client.node.create_publisher(JointState, 'disturbance_estimate', 10)
+    commands = []
+    ros_client.node.create_subscription(JointState, 'effort_command', commands.append, 100)
+    t = [0]
+
+    def tick(with_estimate: bool):
+        t[0] += 10_000_000
+        if with_estimate:
+            estimates.publish(_state(t[0], (1.0, 1.0, 1.0)))
+        states.publish(_state(t[0]))
+        ros_client.spin_for(0.01)
+
+    def feed_until(with_estimate: bool, pattern: str, timeout: float = 30.0):
+        end = time.monotonic() + timeout
+        while not re.search(pattern, ctl.stderr() + ctl.stdout()):
+            assert time.monotonic() < end, ctl.output()
+            tick(with_estimate)
+
+    feed_until(True, 'reference received')
+    assert ros_client.spin_until(lambda: (tick(True), len(commands) > 20)[1], 30)
+    feed_until(False, r'disturbance_estimate stopped \d+\.\d+ s ago: fading the '
+                      r'compensation out over 0\.2 s')
+    feed_until(True, 'disturbance_estimate back: compensating again')
+    text = ctl.stderr() + ctl.stdout()
+    assert text.count('disturbance_estimate stopped') == 1, text  # said once, not per state
