@@ -1,7 +1,7 @@
 """ament_python build of backhoe_dob (also installable with plain pip)."""
 from glob import glob
 
-from setuptools import find_packages, setup
+from setuptools import Extension, find_packages, setup
 
 package_name = 'backhoe_dob'
 
@@ -16,6 +16,16 @@ NODES = [
     'frontend_node',
 ]
 
+# The compiled dynamics kernels (backhoe_dob/core/_kernels.c): plain C against the Python
+# headers, no other build dependency.  -ffp-contract=off keeps the fused offline loop and
+# the objects the nodes call bit-for-bit equal (no FMA contraction in one copy only).
+KERNELS = Extension(
+    f'{package_name}.core._kernels',
+    sources=['backhoe_dob/core/_kernels.c'],
+    extra_compile_args=['-O2', '-ffp-contract=off', '-fno-fast-math'],
+    libraries=['m'],
+)
+
 setup(
     name=package_name,
     version='0.1.0',
@@ -29,7 +39,8 @@ setup(
     ],
     package_data={package_name: ['web/*']},
     install_requires=['setuptools'],
-    zip_safe=True,
+    ext_modules=[KERNELS],
+    zip_safe=False,
     maintainer='backhoe_dob maintainers',
     maintainer_email='maintainers@backhoe-dob.org',
     description='Disturbance observer-assisted computed-torque control of a robotic backhoe',

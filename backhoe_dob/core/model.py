@@ -113,6 +113,21 @@ class BackhoeModel:
         #: at construction): a boom-stick-bucket chain in one plane, at most a swing about
         #: the vertical through the base origin in front of it, nothing else.
         self.planar_exact = self._check_planar_exact()
+        self._kernels = None
+
+    @property
+    def kernels(self):
+        """The compiled kernels of this model (:class:`.kernels.ChainKernels`).
+
+        Built from :attr:`model` on first use and checked against Pinocchio at a few seeded
+        random states (a :class:`ConfigError` if they disagree beyond 1e-9).
+        """
+        if self._kernels is None:
+            from .kernels import ChainKernels, check_chain
+            kern = ChainKernels(self.model, TIP_FRAME)
+            check_chain(kern, self)
+            self._kernels = kern
+        return self._kernels
 
     # -- construction helpers ------------------------------------------------------------
     def _scale_inertias(self, mass_scale, inertia_scale) -> None:

@@ -1,0 +1,1451 @@
+/*
+ * Compiled dynamics kernels of backhoe_dob: a serial chain of revolute joints.
+ *
+ * Why C and not numba (measured, see docs/kernels.md and bench/bench_kernels.py): the
+ * objects of the suite call one small kernel per update from Python, so the call itself is
+ * what costs.  A CPython extension call with a few buffer arguments costs ~0.1-0.3 us where
+ * a numba dispatch costs ~0.5 us plus ~0.15 us per array; the extension imports in about a
+ * millisecond (numba: ~0.5 s import, 1-4 s to load a kernel set from its cache, a minute to
+ * compile it cold, ~200 MB installed, and an import error where no cache can be written).
+ * It builds with the C compiler any Python or colcon build has, at install time.
+ *
+ * Every model parameter comes from Pinocchio (backhoe_dob/core/kernels.py packs a chain
+ * from a pinocchio.Model: joint placements, axes, inertias, armature, tip frame, gravity,
+ * locked joints already folded in by Pinocchio's reduced model), and every model checks
+ * these kernels against Pinocchio when it is built.  Pinocchio stays the source of truth.
+ *
+ * Conventions.  World-frame spatial algebra at the world origin (Featherstone's "world
+ * coordinates" RNEA/CRBA), 6-vectors ordered [linear; angular] as Pinocchio's.  Motion
+ * vector m = (mu, eta), force f = (fl, fa); body inertia at the origin given by its mass m,
+ * first moment h = m c and rotational inertia about the origin I_O = I_c + m(|c|^2 1 - c c^T).
+ *
+ * Parameter and state blocks are flat float64 arrays (numpy) laid out as the structs below;
+ * LAYOUT (exported) gives every field's offset and length so Python can read and write
+ * state fields through views.  No function here allocates, and all of them are reentrant.
+ *
+ * Compiled with -ffp-contract=off: the fused offline loop (run) and the objects called one
+ * by one from the nodes run the very same functions, and forbidding FMA contraction keeps
+ * an inlined copy bit-for-bit equal to a called one.
+ */
+#define PY_SSIZE_T_CLEAN
+#include <Python.h>
+#include <math.h>
+#include <stddef.h>
+#include <stdint.h>
+#include <string.h>
+
+#define MAXN 8   /* joints */
+#define MAXG 64  /* ground profile points */
+
+/* ---------------------------------------------------------------------------------- */
+/* parameter and state blocks                                                          */
+/* ---------------------------------------------------------------------------------- */
+typedef struct {
+    double n;                 /* number of joints */
+    double Rp[MAXN][9];       /* joint placement in the parent joint's frame: rotation */
+    double pp[MAXN][3];       /*   and translation */
+    double u[MAXN][3];        /* unit joint axis in the joint frame */
+    double mass[MAXN];        /* link mass */
+    double lever[MAXN][3];    /* centre of mass in the joint frame */
+    double Icom[MAXN][9];     /* rotational inertia about the centre of mass, joint frame */
+    double armature[MAXN];    /* added to the diagonal of M, as Pinocchio does */
+    double tip_parent;        /* joint (0-based) carrying the tip frame */
+    double tipR[9];           /* tip placement in that joint's frame */
+    double tipp[3];
+    double g[3];              /* gravity acceleration in the world frame */
+} Chain;
+
+typedef struct {
+    double c0, c_cut, c_fill, cb, sb, fade_depth, v_eps, width, bucket_volume;
+    double ng;                /* ground points */
+    double gx[MAXG], gz[MAXG], slope[MAXG];
+} Soil;
+
+typedef struct {
+    Chain chain;
+    Soil soil;
+    double dt;
+    double rk4;               /* 1: classic RK4, 0: semi-implicit Euler */
+    double swing;             /* index of the swing joint, -1: none */
+} PlantP;
+
+typedef struct {
+    double q[MAXN], v[MAXN], v_d, tau[MAXN];
+    double held;
+    double load_valid;        /* the load below is the one at the current state */
+    double tau_dis[MAXN], F[3], fill;
+} PlantS;
+
+typedef struct {
+    Chain chain;
+    double k0[MAXN];
+    double paper;             /* 1: the paper's form, Mdot v omitted */
+} ObsP;
+
+typedef struct {
+    double started;
+    double dt_ns;             /* step of the last update, 0 before the first */
+    double kappa[MAXN], dt_kappa[MAXN], z[MAXN], p[MAXN], beta[MAXN], hat[MAXN];
+} ObsS;
+
+typedef struct {
+    Chain chain;
+    double kp[MAXN], kd[MAXN], lim[MAXN];
+    double use_dob;
+} CtrlP;
+
+/* running sums of a run, for sweeps that keep no time series */
+typedef struct {
+    double steps;
+    double sq_pos[MAXN];      /* sum (q_d - q)^2, measured q */
+    double sq_dis[MAXN];      /* sum (tau_dis - tau_hat)^2 */
+    double max_dis[MAXN];     /* max |tau_dis| */
+    double sq_tau[MAXN];      /* sum tau^2 */
+    double max_tau[MAXN];     /* max |tau| */
+    double saturated[MAXN];   /* steps with the command saturated */
+    double sq_pos_true[MAXN]; /* sum (q_d - q_true)^2 */
+} Sums;
+
+/* ---------------------------------------------------------------------------------- */
+/* small linear algebra (3-vectors, row-major 3x3, spatial 6-vectors)                  */
+/* ---------------------------------------------------------------------------------- */
+static inline void cross3(const double *a, const double *b, double *c)
+{
+    c[0] = a[1] * b[2] - a[2] * b[1];
+    c[1] = a[2] * b[0] - a[0] * b[2];
+    c[2] = a[0] * b[1] - a[1] * b[0];
+}
+
+static inline double dot3(const double *a, const double *b)
+{
+    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2];
+}
+
+static inline void mat3_vec(const double *A, const double *x, double *y)
+{
+    y[0] = A[0] * x[0] + A[1] * x[1] + A[2] * x[2];
+    y[1] = A[3] * x[0] + A[4] * x[1] + A[5] * x[2];
+    y[2] = A[6] * x[0] + A[7] * x[1] + A[8] * x[2];
+}
+
+static inline void mat3_mul(const double *A, const double *B, double *C)
+{
+    for (int i = 0; i < 3; i++)
+        for (int j = 0; j < 3; j++)
+            C[3 * i + j] = A[3 * i] * B[j] + A[3 * i + 1] * B[3 + j] + A[3 * i + 2] * B[6 + j];
+}
+
+/* Rodrigues: rotation by q about the unit axis u */
+static inline void axis_rotation(const double *u, double q, double *R)
+{
+    double s = sin(q), c = cos(q), t = 1.0 - c;
+    double x = u[0], y = u[1], z = u[2];
+    R[0] = c + t * x * x;     R[1] = t * x * y - s * z; R[2] = t * x * z + s * y;
+    R[3] = t * x * y + s * z; R[4] = c + t * y * y;     R[5] = t * y * z - s * x;
+    R[6] = t * x * z - s * y; R[7] = t * y * z + s * x; R[8] = c + t * z * z;
+}
+
+/* motion x motion: (w x mu + nu x eta, w x eta), v = (nu, w) */
+static inline void crm(const double *v, const double *m, double *o)
+{
+    double a[3], b[3];
+    cross3(v + 3, m, a);
+    cross3(v, m + 3, b);
+    o[0] = a[0] + b[0]; o[1] = a[1] + b[1]; o[2] = a[2] + b[2];
+    cross3(v + 3, m + 3, o + 3);
+}
+
+/* motion x force: (w x fl, w x fa + nu x fl) */
+static inline void crf(const double *v, const double *f, double *o)
+{
+    double a[3], b[3];
+    cross3(v + 3, f, o);
+    cross3(v + 3, f + 3, a);
+    cross3(v, f, b);
+    o[3] = a[0] + b[0]; o[4] = a[1] + b[1]; o[5] = a[2] + b[2];
+}
+
+/* spatial inertia (m, h, I_O) times motion (nu, w): (m nu - h x w, h x nu + I_O w) */
+static inline void inertia_apply(double m, const double *h, const double *I, const double *v,
+                                 double *f)
+{
+    double a[3], b[3];
+    cross3(h, v + 3, a);
+    f[0] = m * v[0] - a[0]; f[1] = m * v[1] - a[1]; f[2] = m * v[2] - a[2];
+    cross3(h, v, b);
+    mat3_vec(I, v + 3, a);
+    f[3] = b[0] + a[0]; f[4] = b[1] + a[1]; f[5] = b[2] + a[2];
+}
+
+static inline double dot6(const double *a, const double *b)
+{
+    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2] + a[3] * b[3] + a[4] * b[4] + a[5] * b[5];
+}
+
+/* ---------------------------------------------------------------------------------- */
+/* kinematics and dynamics of the chain                                                */
+/* ---------------------------------------------------------------------------------- */
+typedef struct {
+    int n;
+    double R[MAXN][9], p[MAXN][3];  /* world placement of each joint frame */
+    double S[MAXN][6];              /* joint motion subspace, world frame at the origin */
+    double m[MAXN], h[MAXN][3], I[MAXN][9];  /* body inertia at the world origin */
+} Kin;
+
+static void fk(const Chain *ch, const double *q, Kin *k)
+{
+    int n = (int)ch->n;
+    double Rprev[9] = {1, 0, 0, 0, 1, 0, 0, 0, 1}, pprev[3] = {0, 0, 0};
+    k->n = n;
+    for (int i = 0; i < n; i++) {
+        double Rj[9], t[3], a[3], Rq[9], c[3];
+        double *R = k->R[i], *p = k->p[i], *S = k->S[i], *I = k->I[i];
+        mat3_mul(Rprev, ch->Rp[i], Rj);
+        mat3_vec(Rprev, ch->pp[i], t);
+        p[0] = pprev[0] + t[0]; p[1] = pprev[1] + t[1]; p[2] = pprev[2] + t[2];
+        mat3_vec(Rj, ch->u[i], a);
+        axis_rotation(ch->u[i], q[i], Rq);
+        mat3_mul(Rj, Rq, R);
+        cross3(p, a, S);  /* linear part at the origin: -a x p = p x a */
+        S[3] = a[0]; S[4] = a[1]; S[5] = a[2];
+        double m = ch->mass[i];
+        mat3_vec(R, ch->lever[i], t);
+        c[0] = p[0] + t[0]; c[1] = p[1] + t[1]; c[2] = p[2] + t[2];
+        k->m[i] = m;
+        k->h[i][0] = m * c[0]; k->h[i][1] = m * c[1]; k->h[i][2] = m * c[2];
+        /* I_O = R Icom R^T + m (|c|^2 1 - c c^T) */
+        double RI[9];
+        mat3_mul(R, ch->Icom[i], RI);
+        double cc = dot3(c, c);
+        for (int r = 0; r < 3; r++)
+            for (int s = 0; s < 3; s++) {
+                double v = RI[3 * r] * R[3 * s] + RI[3 * r + 1] * R[3 * s + 1]
+                           + RI[3 * r + 2] * R[3 * s + 2];
+                I[3 * r + s] = v + m * ((r == s ? cc : 0.0) - c[r] * c[s]);
+            }
+        memcpy(Rprev, R, sizeof Rprev);
+        memcpy(pprev, p, sizeof pprev);
+    }
+}
+
+/* RNEA: tau = M a + C v + G (gravity != 0), from the kinematics at q; v, a may be NULL */
+static void rnea_kin(const Chain *ch, const Kin *k, const double *v, const double *a,
+                     int gravity, double *tau)
+{
+    int n = k->n;
+    double F[MAXN][6], vel[6] = {0}, acc[6] = {0};
+    if (gravity) {
+        acc[0] = -ch->g[0]; acc[1] = -ch->g[1]; acc[2] = -ch->g[2];
+    }
+    for (int i = 0; i < n; i++) {
+        const double *S = k->S[i];
+        double qd = v ? v[i] : 0.0, qdd = a ? a[i] : 0.0, vJ[6], c[6], f1[6], f2[6], hv[6];
+        for (int r = 0; r < 6; r++) {
+            vJ[r] = S[r] * qd;
+            vel[r] += vJ[r];
+        }
+        crm(vel, vJ, c);
+        for (int r = 0; r < 6; r++)
+            acc[r] += S[r] * qdd + c[r];
+        inertia_apply(k->m[i], k->h[i], k->I[i], acc, f1);
+        inertia_apply(k->m[i], k->h[i], k->I[i], vel, hv);
+        crf(vel, hv, f2);
+        for (int r = 0; r < 6; r++)
+            F[i][r] = f1[r] + f2[r];
+    }
+    for (int i = n - 1; i >= 0; i--) {
+        tau[i] = dot6(k->S[i], F[i]) + ch->armature[i] * (a ? a[i] : 0.0);
+        if (i > 0)
+            for (int r = 0; r < 6; r++)
+                F[i - 1][r] += F[i][r];
+    }
+}
+
+/* composite inertias of the subtrees i..n-1 */
+static void composite(const Kin *k, double *cm, double (*ch)[3], double (*cI)[9])
+{
+    int n = k->n;
+    for (int i = n - 1; i >= 0; i--) {
+        cm[i] = k->m[i];
+        memcpy(ch[i], k->h[i], sizeof ch[i]);
+        memcpy(cI[i], k->I[i], sizeof cI[i]);
+        if (i < n - 1) {
+            cm[i] += cm[i + 1];
+            for (int r = 0; r < 3; r++) ch[i][r] += ch[i + 1][r];
+            for (int r = 0; r < 9; r++) cI[i][r] += cI[i + 1][r];
+        }
+    }
+}
+
+/* CRBA: M (n x n, row-major) = S_i . (Ic_max(i,j) S_j), plus the armature */
+static void crba_kin(const Chain *ch, const Kin *k, double *M)
+{
+    int n = k->n;
+    double cm[MAXN], chh[MAXN][3], cI[MAXN][9];
+    composite(k, cm, chh, cI);
+    for (int j = 0; j < n; j++) {
+        double f[6];
+        inertia_apply(cm[j], chh[j], cI[j], k->S[j], f);
+        for (int i = 0; i <= j; i++)
+            M[i * n + j] = M[j * n + i] = dot6(k->S[i], f);
+        M[j * n + j] += ch->armature[j];
+    }
+}
+
+/* Cholesky factor in place and solve M x = b (b overwritten); -1 when not positive */
+static int chol_solve(int n, double *M, double *b)
+{
+    for (int j = 0; j < n; j++) {
+        double d = M[j * n + j];
+        for (int k = 0; k < j; k++)
+            d -= M[j * n + k] * M[j * n + k];
+        if (!(d > 0.0))
+            return -1;
+        d = sqrt(d);
+        M[j * n + j] = d;
+        for (int i = j + 1; i < n; i++) {
+            double s = M[i * n + j];
+            for (int k = 0; k < j; k++)
+                s -= M[i * n + k] * M[j * n + k];
+            M[i * n + j] = s / d;
+        }
+    }
+    for (int i = 0; i < n; i++) {
+        double s = b[i];
+        for (int k = 0; k < i; k++)
+            s -= M[i * n + k] * b[k];
+        b[i] = s / M[i * n + i];
+    }
+    for (int i = n - 1; i >= 0; i--) {
+        double s = b[i];
+        for (int k = i + 1; k < n; k++)
+            s -= M[k * n + i] * b[k];
+        b[i] = s / M[i * n + i];
+    }
+    return 0;
+}
+
+/* forward dynamics: a = M^-1 (tau - N), N by RNEA at a = 0 */
+static int fd_kin(const Chain *ch, const Kin *k, const double *v, const double *tau, double *a)
+{
+    int n = k->n;
+    double N[MAXN], M[MAXN * MAXN];
+    rnea_kin(ch, k, v, NULL, 1, N);
+    for (int i = 0; i < n; i++)
+        a[i] = tau[i] - N[i];
+    crba_kin(ch, k, M);
+    return chol_solve(n, M, a);
+}
+
+/* subtree momenta h_i = sum_{k>=i} I_k vel_k, joint velocities vel_i */
+static void momenta(const Kin *k, const double *v, double (*vel)[6], double (*hm)[6])
+{
+    int n = k->n;
+    double acc[6] = {0};
+    for (int i = 0; i < n; i++) {
+        for (int r = 0; r < 6; r++) {
+            acc[r] += k->S[i][r] * v[i];
+            vel[i][r] = acc[r];
+        }
+    }
+    for (int i = n - 1; i >= 0; i--) {
+        inertia_apply(k->m[i], k->h[i], k->I[i], vel[i], hm[i]);
+        if (i < n - 1)
+            for (int r = 0; r < 6; r++)
+                hm[i][r] += hm[i + 1][r];
+    }
+}
+
+/*
+ * Observer terms: momentum p = M v and beta = G - C^T v (momentum form) or beta = N
+ * (paper form).  With h_i the subtree momenta, p_i = S_i . h_i, and since
+ * (Mdot v)_i = (vel_{i-1} x S_i) . h_i + (C v)_i,
+ *     (C^T v)_i = (Mdot v - C v)_i = (vel_{i-1} x S_i) . h_i
+ * (C the Christoffel-consistent Coriolis matrix, Mdot = C + C^T): O(n), no matrix.
+ */
+static void obs_terms(const Chain *ch, const Kin *k, int paper, const double *v, double *p,
+                      double *beta)
+{
+    int n = k->n;
+    double vel[MAXN][6], hm[MAXN][6];
+    momenta(k, v, vel, hm);
+    for (int i = 0; i < n; i++)
+        p[i] = dot6(k->S[i], hm[i]) + ch->armature[i] * v[i];
+    if (paper) {
+        rnea_kin(ch, k, v, NULL, 1, beta);
+        return;
+    }
+    double G[MAXN];
+    rnea_kin(ch, k, NULL, NULL, 1, G);
+    for (int i = 0; i < n; i++) {
+        double ctv = 0.0;
+        if (i > 0) {
+            double dS[6];
+            crm(vel[i - 1], k->S[i], dS);
+            ctv = dot6(dS, hm[i]);
+        }
+        beta[i] = G[i] - ctv;
+    }
+}
+
+/*
+ * Coriolis matrix, Christoffel-consistent (the one Pinocchio's computeCoriolisMatrix
+ * returns): C = (Mdot + P - P^T) / 2 with P = d(M v)/dq at fixed v.
+ *   dh_i/dq_j = S_j x* h_m - Ic_m (S_j x vel_j),  m = max(i, j)
+ *   P_ij = [j < i] (S_j x S_i) . h_i + S_i . dh_i/dq_j
+ *   Mdot_ij = (vel_i x S_i) . Ic_j S_j + S_i . Icdot_j S_j + S_i . Ic_j (vel_j x S_j), i <= j
+ *   Icdot_j x = sum_{k>=j} vel_k x* (I_k x) - I_k (vel_k x x)
+ */
+static void coriolis_kin(const Kin *k, const double *v, double *C)
+{
+    int n = k->n;
+    double vel[MAXN][6], hm[MAXN][6], cm[MAXN], chh[MAXN][3], cI[MAXN][9];
+    double P[MAXN * MAXN], Md[MAXN * MAXN], SxV[MAXN][6];
+    momenta(k, v, vel, hm);
+    composite(k, cm, chh, cI);
+    for (int j = 0; j < n; j++)
+        crm(k->S[j], vel[j], SxV[j]);
+    for (int i = 0; i < n; i++)
+        for (int j = 0; j < n; j++) {
+            int m = i > j ? i : j;
+            double a[6], b[6], val = 0.0;
+            crf(k->S[j], hm[m], a);
+            inertia_apply(cm[m], chh[m], cI[m], SxV[j], b);
+            for (int r = 0; r < 6; r++)
+                a[r] -= b[r];
+            val = dot6(k->S[i], a);
+            if (j < i) {
+                double d[6];
+                crm(k->S[j], k->S[i], d);
+                val += dot6(d, hm[i]);
+            }
+            P[i * n + j] = val;
+        }
+    for (int j = 0; j < n; j++) {
+        double IS[6], Id[6] = {0}, dSj[6], IdS[6];
+        inertia_apply(cm[j], chh[j], cI[j], k->S[j], IS);
+        for (int kk = j; kk < n; kk++) {
+            double f[6], g[6], w[6], x[6];
+            inertia_apply(k->m[kk], k->h[kk], k->I[kk], k->S[j], f);
+            crf(vel[kk], f, g);
+            crm(vel[kk], k->S[j], w);
+            inertia_apply(k->m[kk], k->h[kk], k->I[kk], w, x);
+            for (int r = 0; r < 6; r++)
+                Id[r] += g[r] - x[r];
+        }
+        crm(vel[j], k->S[j], dSj);
+        inertia_apply(cm[j], chh[j], cI[j], dSj, IdS);
+        for (int i = 0; i <= j; i++) {
+            double dSi[6];
+            crm(vel[i], k->S[i], dSi);
+            double val = dot6(dSi, IS) + dot6(k->S[i], Id) + dot6(k->S[i], IdS);
+            Md[i * n + j] = Md[j * n + i] = val;
+        }
+    }
+    for (int i = 0; i < n; i++)
+        for (int j = 0; j < n; j++)
+            C[i * n + j] = 0.5 * (Md[i * n + j] + P[i * n + j] - P[j * n + i]);
+}
+
+/* tip position (3) and linear Jacobian (3 x n, row-major, base-aligned axes) */
+static void tip_kin(const Chain *ch, const Kin *k, double *pos, double *J, double *R)
+{
+    int n = k->n, t = (int)ch->tip_parent;
+    double d[3];
+    mat3_vec(k->R[t], ch->tipp, d);
+    pos[0] = k->p[t][0] + d[0]; pos[1] = k->p[t][1] + d[1]; pos[2] = k->p[t][2] + d[2];
+    if (R)
+        mat3_mul(k->R[t], ch->tipR, R);
+    if (!J)
+        return;
+    for (int j = 0; j < n; j++) {
+        double col[3] = {0, 0, 0};
+        if (j <= t) {
+            double r[3] = {pos[0] - k->p[j][0], pos[1] - k->p[j][1], pos[2] - k->p[j][2]};
+            cross3(k->S[j] + 3, r, col);
+        }
+        J[j] = col[0]; J[n + j] = col[1]; J[2 * n + j] = col[2];
+    }
+}
+
+/* ---------------------------------------------------------------------------------- */
+/* soil load, eqs. (2)-(5) (backhoe_dob/core/soil.py has the derivation)                */
+/* ---------------------------------------------------------------------------------- */
+static double ground_height(const Soil *s, double x)
+{
+    int ng = (int)s->ng;
+    if (x <= s->gx[0])
+        return s->gz[0];
+    if (x >= s->gx[ng - 1])
+        return s->gz[ng - 1];
+    int lo = 0, hi = ng;  /* bisect_right(gx, x) - 1 */
+    while (lo < hi) {
+        int mid = (lo + hi) / 2;
+        if (x < s->gx[mid]) hi = mid; else lo = mid + 1;
+    }
+    int i = lo - 1;
+    return s->gz[i] + s->slope[i] * (x - s->gx[i]);
+}
+
+static void load_at_depth(const Soil *s, double h, double xd, double zd, double vd,
+                          double *Fx, double *Fz, double *fill)
+{
+    double r = h / s->fade_depth;
+    double gate = r >= 1.0 ? 1.0 : r * r * (3.0 - 2.0 * r);
+    double Fr = gate * (s->c_cut * h + s->c0 + s->c_fill * vd);
+    double speed2 = xd * xd + zd * zd;
+    double inv = 1.0 / sqrt(speed2 + s->v_eps * s->v_eps);
+    double ux = xd * inv, uz = zd * inv;
+    double sg = tanh(xd / s->v_eps);
+    double nx = -sg * uz, nz = sg * ux;
+    *Fx = Fr * (s->cb * ux + s->sb * nx);
+    *Fz = Fr * (s->cb * uz + s->sb * nz);
+    *fill = vd >= s->bucket_volume ? 0.0 : s->width * h * sqrt(speed2);
+}
+
+/* load at a state from its kinematics: tau_dis = J^T F_L; returns 0 out of the ground */
+static int tip_load(const PlantP *P, const Kin *k, const double *q, const double *v,
+                    double vd, double *tau_dis, double *F, double *fill)
+{
+    int n = k->n, sw = (int)P->swing;
+    double pos[3], J[3 * MAXN], ex = 1.0, ey = 0.0;
+    if (sw >= 0) {
+        ex = cos(q[sw]);
+        ey = sin(q[sw]);
+    }
+    tip_kin(&P->chain, k, pos, J, NULL);
+    double x = pos[0] * ex + pos[1] * ey, z = pos[2];
+    double h = ground_height(&P->soil, x) - z;
+    if (!(h > 0.0))
+        return 0;
+    double vx = 0, vy = 0, zd = 0;
+    for (int j = 0; j < n; j++) {
+        vx += J[j] * v[j];
+        vy += J[n + j] * v[j];
+        zd += J[2 * n + j] * v[j];
+    }
+    double xd = vx * ex + vy * ey, Fx, Fz;
+    load_at_depth(&P->soil, h, xd, zd, vd, &Fx, &Fz, fill);
+    for (int j = 0; j < n; j++)
+        tau_dis[j] = Fx * (J[j] * ex + J[n + j] * ey) + Fz * J[2 * n + j];
+    F[0] = Fx * ex; F[1] = Fx * ey; F[2] = Fz;
+    return 1;
+}
+
+/* ---------------------------------------------------------------------------------- */
+/* plant                                                                                */
+/* ---------------------------------------------------------------------------------- */
+static void plant_current_load(const PlantP *P, PlantS *S, Kin *k)
+{
+    int n = (int)P->chain.n;
+    if (S->load_valid != 0.0) {
+        if (k)
+            fk(&P->chain, S->q, k);
+        return;
+    }
+    Kin local;
+    Kin *kk = k ? k : &local;
+    fk(&P->chain, S->q, kk);
+    if (!tip_load(P, kk, S->q, S->v, S->v_d, S->tau_dis, S->F, &S->fill)) {
+        for (int j = 0; j < n; j++) S->tau_dis[j] = 0.0;
+        S->F[0] = S->F[1] = S->F[2] = 0.0;
+        S->fill = 0.0;
+    }
+    S->load_valid = 1.0;
+}
+
+/* q-double-dot and filling rate at a stage state */
+static int plant_accel(const PlantP *P, const double *q, const double *v, double vd,
+                       const double *tau, double *a, double *fill)
+{
+    int n = (int)P->chain.n;
+    Kin k;
+    double dis[MAXN], F[3], net[MAXN];
+    fk(&P->chain, q, &k);
+    if (tip_load(P, &k, q, v, vd, dis, F, fill)) {
+        for (int j = 0; j < n; j++) net[j] = tau[j] - dis[j];
+    } else {
+        for (int j = 0; j < n; j++) net[j] = tau[j];
+        *fill = 0.0;
+    }
+    return fd_kin(&P->chain, &k, v, net, a);
+}
+
+static int plant_step_c(const PlantP *P, PlantS *S, const double *tau)
+{
+    int n = (int)P->chain.n;
+    double h = P->dt, vd = S->v_d, a1[MAXN], net[MAXN], f1, qn[MAXN], vn[MAXN], vdn;
+    Kin k;
+    plant_current_load(P, S, &k);
+    for (int j = 0; j < n; j++) net[j] = tau[j] - S->tau_dis[j];
+    f1 = S->fill;
+    if (fd_kin(&P->chain, &k, S->v, net, a1))
+        return -1;
+    if (P->rk4 == 0.0) {
+        for (int j = 0; j < n; j++) {
+            vn[j] = S->v[j] + h * a1[j];
+            qn[j] = S->q[j] + h * vn[j];
+        }
+        vdn = vd + h * f1;
+    } else {
+        double hh = 0.5 * h, q2[MAXN], v2[MAXN], q3[MAXN] = {0}, v3[MAXN] = {0}, q4[MAXN],
+               v4[MAXN];
+        double a2[MAXN], a3[MAXN], a4[MAXN], f2, f3, f4;
+        const double *q = S->q, *v = S->v;
+        for (int j = 0; j < n; j++) { q2[j] = q[j] + hh * v[j]; v2[j] = v[j] + hh * a1[j]; }
+        if (plant_accel(P, q2, v2, vd + hh * f1, tau, a2, &f2)) return -1;
+        for (int j = 0; j < n; j++) { q3[j] = q[j] + hh * v2[j]; v3[j] = v[j] + hh * a2[j]; }
+        if (plant_accel(P, q3, v3, vd + hh * f2, tau, a3, &f3)) return -1;
+        for (int j = 0; j < n; j++) { q4[j] = q[j] + h * v3[j]; v4[j] = v[j] + h * a3[j]; }
+        if (plant_accel(P, q4, v4, vd + h * f3, tau, a4, &f4)) return -1;
+        double h6 = h / 6.0;
+        for (int j = 0; j < n; j++) {
+            qn[j] = q[j] + h6 * (v[j] + v4[j] + 2.0 * (v2[j] + v3[j]));
+            vn[j] = v[j] + h6 * (a1[j] + a4[j] + 2.0 * (a2[j] + a3[j]));
+        }
+        vdn = vd + h6 * (f1 + f4 + 2.0 * (f2 + f3));
+    }
+    for (int j = 0; j < n; j++) {
+        S->q[j] = qn[j];
+        S->v[j] = vn[j];
+        S->tau[j] = tau[j];
+    }
+    S->v_d = vdn < P->soil.bucket_volume ? vdn : P->soil.bucket_volume;
+    S->held = 0.0;
+    S->load_valid = 0.0;
+    return 0;
+}
+
+static void plant_hold_c(const PlantP *P, PlantS *S)
+{
+    int n = (int)P->chain.n;
+    for (int j = 0; j < n; j++) {
+        S->v[j] = 0.0;
+        S->tau[j] = 0.0;
+    }
+    S->held = 1.0;
+    S->load_valid = 0.0;
+}
+
+/* ---------------------------------------------------------------------------------- */
+/* observer (backhoe_dob/core/observer.py has the derivation and discretization)        */
+/* ---------------------------------------------------------------------------------- */
+static int all_finite(int n, const double *x)
+{
+    for (int i = 0; i < n; i++)
+        if (!isfinite(x[i]))
+            return 0;
+    return 1;
+}
+
+/* returns 0, or 1: terms non-finite at the first sample, 2: estimate non-finite */
+static int obs_update_c(const ObsP *P, ObsS *S, int64_t dt_ns, const double *q,
+                        const double *v, const double *tau, double *out)
+{
+    int n = (int)P->chain.n;
+    double p[MAXN], beta[MAXN];
+    Kin k;
+    fk(&P->chain, q, &k);
+    obs_terms(&P->chain, &k, P->paper != 0.0, v, p, beta);
+    if (S->started == 0.0) {
+        if (!all_finite(n, p) || !all_finite(n, beta))
+            return 1;
+        S->started = 1.0;
+        memcpy(S->p, p, n * sizeof(double));
+        memcpy(S->beta, beta, n * sizeof(double));
+        memcpy(out, S->hat, n * sizeof(double));
+        return 0;
+    }
+    double kappa[MAXN], dtk[MAXN], z[MAXN], hat[MAXN];
+    memcpy(kappa, S->kappa, n * sizeof(double));
+    memcpy(dtk, S->dt_kappa, n * sizeof(double));
+    memcpy(z, S->z, n * sizeof(double));
+    if ((double)dt_ns != S->dt_ns) {
+        /* new step size: new discrete gain, the estimate kept continuous */
+        double dt = (double)dt_ns * 1e-9;
+        for (int i = 0; i < n; i++) {
+            kappa[i] = (1.0 - exp(-P->k0[i] * dt)) / dt;
+            dtk[i] = dt * kappa[i];
+            z[i] = S->hat[i] + kappa[i] * S->p[i];
+        }
+    }
+    for (int i = 0; i < n; i++) {
+        z[i] = z[i] + dtk[i] * (tau[i] - 0.5 * (S->beta[i] + beta[i]) - S->hat[i]);
+        hat[i] = z[i] - kappa[i] * p[i];
+    }
+    if (!all_finite(n, hat))
+        return 2;
+    memcpy(S->kappa, kappa, n * sizeof(double));
+    memcpy(S->dt_kappa, dtk, n * sizeof(double));
+    memcpy(S->z, z, n * sizeof(double));
+    S->dt_ns = (double)dt_ns;
+    memcpy(S->hat, hat, n * sizeof(double));
+    memcpy(S->p, p, n * sizeof(double));
+    memcpy(S->beta, beta, n * sizeof(double));
+    memcpy(out, hat, n * sizeof(double));
+    return 0;
+}
+
+/* ---------------------------------------------------------------------------------- */
+/* computed-torque controller, eq. (6) with its sign fixed                              */
+/* ---------------------------------------------------------------------------------- */
+/* returns 0, or -1 for a non-finite command; sat[i] = 1 where the limit clipped */
+static int ctrl_update_c(const CtrlP *P, const double *q, const double *v, const double *qd,
+                         const double *vd, const double *ad, const double *hat, double *tau,
+                         double *sat)
+{
+    int n = (int)P->chain.n;
+    double aref[MAXN] = {0};
+    Kin k;
+    for (int i = 0; i < n; i++)
+        aref[i] = ad[i] + P->kp[i] * (qd[i] - q[i]) + P->kd[i] * (vd[i] - v[i]);
+    fk(&P->chain, q, &k);
+    rnea_kin(&P->chain, &k, v, aref, 1, tau);
+    if (P->use_dob != 0.0 && hat)
+        for (int i = 0; i < n; i++)
+            tau[i] = tau[i] + hat[i];
+    if (!all_finite(n, tau))
+        return -1;
+    for (int i = 0; i < n; i++) {
+        double lim = P->lim[i], t = tau[i];
+        double o = t > lim ? lim : (t < -lim ? -lim : t);
+        sat[i] = o != t ? 1.0 : 0.0;
+        tau[i] = o;
+    }
+    return 0;
+}
+
+/* ---------------------------------------------------------------------------------- */
+/* reference sampling: piecewise quintic (backhoe_dob/core/trajectory.py)              */
+/* ---------------------------------------------------------------------------------- */
+/* knots (m), K ((m-1) x 6 x 3d row-major), first/last values: out = (p, v, a) (3d) */
+static void quintic_eval(const double *knots, Py_ssize_t m, const double *K, int d,
+                         const double *p_first, const double *p_last, double t, double *out)
+{
+    if (t <= knots[0] || t >= knots[m - 1]) {
+        const double *p = t <= knots[0] ? p_first : p_last;
+        for (int j = 0; j < d; j++) {
+            out[j] = p[j];
+            out[d + j] = 0.0;
+            out[2 * d + j] = 0.0;
+        }
+        return;
+    }
+    Py_ssize_t lo = 0, hi = m;  /* bisect_right(knots, t) - 1 */
+    while (lo < hi) {
+        Py_ssize_t mid = (lo + hi) / 2;
+        if (t < knots[mid]) hi = mid; else lo = mid + 1;
+    }
+    Py_ssize_t i = lo - 1;
+    double s = t - knots[i], s2 = s * s;
+    double b[6] = {1.0, s, s2, s2 * s, s2 * s2, s2 * s2 * s};
+    const double *Ki = K + i * 6 * 3 * d;
+    for (int c = 0; c < 3 * d; c++) {
+        double acc = 0.0;
+        for (int r = 0; r < 6; r++)
+            acc += b[r] * Ki[r * 3 * d + c];
+        out[c] = acc;
+    }
+}
+
+/* ---------------------------------------------------------------------------------- */
+/* Python glue                                                                          */
+/* ---------------------------------------------------------------------------------- */
+static PyObject *KernelInputError;  /* bad input: wrong size, not finite (InputError) */
+
+typedef struct {
+    Py_buffer view;
+    int held;
+} Buf;
+
+/* a float64 buffer of at least `need` items (exactly, if exact) */
+static double *buf_get(PyObject *o, Py_ssize_t need, int exact, int writable, Buf *b,
+                       const char *what)
+{
+    int flags = PyBUF_C_CONTIGUOUS | PyBUF_FORMAT | (writable ? PyBUF_WRITABLE : 0);
+    b->held = 0;
+    if (PyObject_GetBuffer(o, &b->view, flags) < 0) {
+        PyErr_Clear();
+        PyErr_Format(KernelInputError, "%s must be a contiguous float64 array", what);
+        return NULL;
+    }
+    b->held = 1;
+    const char *f = b->view.format;
+    if (b->view.itemsize != 8 || !f || !(f[0] == 'd' || ((f[0] == '<' || f[0] == '=' ||
+                                                          f[0] == '@') && f[1] == 'd'))) {
+        PyErr_Format(KernelInputError, "%s must be float64", what);
+        return NULL;
+    }
+    Py_ssize_t len = b->view.len / 8;
+    if (exact ? len != need : len < need) {
+        PyErr_Format(KernelInputError, "%s needs %zd values, got %zd", what, need, len);
+        return NULL;
+    }
+    return (double *)b->view.buf;
+}
+
+static void buf_release(Buf *b, int count)
+{
+    for (int i = 0; i < count; i++)
+        if (b[i].held) {
+            PyBuffer_Release(&b[i].view);
+            b[i].held = 0;
+        }
+}
+
+#define NBLOCK(T) ((Py_ssize_t)(sizeof(T) / sizeof(double)))
+
+static int check_nargs(Py_ssize_t nargs, Py_ssize_t want, const char *name)
+{
+    if (nargs != want) {
+        PyErr_Format(PyExc_TypeError, "%s takes %zd arguments (%zd given)", name, want, nargs);
+        return -1;
+    }
+    return 0;
+}
+
+static int chain_n(const Chain *ch)
+{
+    int n = (int)ch->n;
+    if (n < 1 || n > MAXN) {
+        PyErr_Format(PyExc_ValueError, "chain has %d joints (1..%d supported)", n, MAXN);
+        return -1;
+    }
+    return n;
+}
+
+/* --- chain functions: f(chain, q[, v[, x]], out...) --- */
+enum { K_CRBA, K_RNEA, K_NLE, K_GRAV, K_ABA, K_CORIOLIS, K_TIP, K_MOMENTUM };
+
+static PyObject *chain_call(PyObject *const *args, Py_ssize_t nargs, int which)
+{
+    static const char *names[] = {"crba", "rnea", "nle", "gravity", "aba", "coriolis", "tip",
+                                  "momentum"};
+    static const int nin[] = {1, 3, 2, 1, 3, 2, 1, 2};   /* state arguments after chain */
+    static const int nout[] = {1, 1, 1, 1, 1, 1, 3, 3};
+    Buf b[8];
+    memset(b, 0, sizeof b);
+    PyObject *ret = NULL;
+    if (check_nargs(nargs, 1 + nin[which] + nout[which], names[which]) < 0)
+        return NULL;
+    Chain *ch = (Chain *)buf_get(args[0], NBLOCK(Chain), 1, 0, &b[0], "chain");
+    if (!ch) goto done;
+    int n = chain_n(ch);
+    if (n < 0) goto done;
+    const double *x[3] = {NULL, NULL, NULL};
+    static const char *innames[] = {"q", "v", "a/tau"};
+    for (int i = 0; i < nin[which]; i++) {
+        x[i] = buf_get(args[1 + i], n, 1, 0, &b[1 + i], innames[i]);
+        if (!x[i]) goto done;
+    }
+    double *o[3] = {NULL, NULL, NULL};
+    Py_ssize_t osz[3] = {n, n, n};
+    if (which == K_CRBA || which == K_CORIOLIS) osz[0] = (Py_ssize_t)n * n;
+    if (which == K_TIP) { osz[0] = 3; osz[1] = 3 * (Py_ssize_t)n; osz[2] = 9; }
+    for (int i = 0; i < nout[which]; i++) {
+        o[i] = buf_get(args[1 + nin[which] + i], osz[i], 1, 1, &b[1 + nin[which] + i], "out");
+        if (!o[i]) goto done;
+    }
+    Kin k;
+    fk(ch, x[0], &k);
+    switch (which) {
+    case K_CRBA: crba_kin(ch, &k, o[0]); break;
+    case K_RNEA: rnea_kin(ch, &k, x[1], x[2], 1, o[0]); break;
+    case K_NLE: rnea_kin(ch, &k, x[1], NULL, 1, o[0]); break;
+    case K_GRAV: rnea_kin(ch, &k, NULL, NULL, 1, o[0]); break;
+    case K_ABA:
+        if (fd_kin(ch, &k, x[1], x[2], o[0])) {
+            PyErr_SetString(KernelInputError, "mass matrix is not positive definite");
+            goto done;
+        }
+        break;
+    case K_CORIOLIS: coriolis_kin(&k, x[1], o[0]); break;
+    case K_TIP: tip_kin(ch, &k, o[0], o[1], o[2]); break;
+    case K_MOMENTUM: {
+        /* o[0] = p = M v, o[1] = C^T v, o[2] = G */
+        double beta[MAXN];
+        obs_terms(ch, &k, 0, x[1], o[0], beta);
+        rnea_kin(ch, &k, NULL, NULL, 1, o[2]);
+        for (int i = 0; i < n; i++)
+            o[1][i] = o[2][i] - beta[i];
+        break;
+    }
+    }
+    ret = Py_None;
+    Py_INCREF(ret);
+done:
+    buf_release(b, 8);
+    return ret;
+}
+
+#define CHAIN_FN(name, which) \
+    static PyObject *py_##name(PyObject *self, PyObject *const *args, Py_ssize_t nargs) \
+    { (void)self; return chain_call(args, nargs, which); }
+CHAIN_FN(crba, K_CRBA)
+CHAIN_FN(rnea, K_RNEA)
+CHAIN_FN(nle, K_NLE)
+CHAIN_FN(gravity, K_GRAV)
+CHAIN_FN(aba, K_ABA)
+CHAIN_FN(coriolis, K_CORIOLIS)
+CHAIN_FN(tip, K_TIP)
+CHAIN_FN(momentum, K_MOMENTUM)
+
+/* plant_step(P, S, tau) */
+static PyObject *py_plant_step(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    Buf b[3];
+    memset(b, 0, sizeof b);
+    PyObject *ret = NULL;
+    (void)self;
+    if (check_nargs(nargs, 3, "plant_step") < 0) return NULL;
+    PlantP *P = (PlantP *)buf_get(args[0], NBLOCK(PlantP), 1, 0, &b[0], "plant parameters");
+    PlantS *S = P ? (PlantS *)buf_get(args[1], NBLOCK(PlantS), 1, 1, &b[1], "plant state")
+                  : NULL;
+    if (!S) goto done;
+    int n = chain_n(&P->chain);
+    if (n < 0) goto done;
+    const double *tau = buf_get(args[2], n, 1, 0, &b[2], "tau");
+    if (!tau) goto done;
+    if (plant_step_c(P, S, tau)) {
+        PyErr_SetString(KernelInputError, "mass matrix is not positive definite");
+        goto done;
+    }
+    ret = Py_None;
+    Py_INCREF(ret);
+done:
+    buf_release(b, 3);
+    return ret;
+}
+
+/* plant_hold(P, S) */
+static PyObject *py_plant_hold(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    Buf b[2];
+    memset(b, 0, sizeof b);
+    PyObject *ret = NULL;
+    (void)self;
+    if (check_nargs(nargs, 2, "plant_hold") < 0) return NULL;
+    PlantP *P = (PlantP *)buf_get(args[0], NBLOCK(PlantP), 1, 0, &b[0], "plant parameters");
+    PlantS *S = P ? (PlantS *)buf_get(args[1], NBLOCK(PlantS), 1, 1, &b[1], "plant state")
+                  : NULL;
+    if (S && chain_n(&P->chain) > 0) {
+        plant_hold_c(P, S);
+        ret = Py_None;
+        Py_INCREF(ret);
+    }
+    buf_release(b, 2);
+    return ret;
+}
+
+/* plant_update_load(P, S): the load at the current state into S (cached) */
+static PyObject *py_plant_update_load(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    Buf b[2];
+    memset(b, 0, sizeof b);
+    PyObject *ret = NULL;
+    (void)self;
+    if (check_nargs(nargs, 2, "plant_update_load") < 0) return NULL;
+    PlantP *P = (PlantP *)buf_get(args[0], NBLOCK(PlantP), 1, 0, &b[0], "plant parameters");
+    PlantS *S = P ? (PlantS *)buf_get(args[1], NBLOCK(PlantS), 1, 1, &b[1], "plant state")
+                  : NULL;
+    if (S && chain_n(&P->chain) > 0) {
+        plant_current_load(P, S, NULL);
+        ret = Py_None;
+        Py_INCREF(ret);
+    }
+    buf_release(b, 2);
+    return ret;
+}
+
+/* plant_load(P, q, v, v_d, out_tau_dis, out_F) -> fill rate, or None out of the ground */
+static PyObject *py_plant_load(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    Buf b[5];
+    memset(b, 0, sizeof b);
+    PyObject *ret = NULL;
+    (void)self;
+    if (check_nargs(nargs, 6, "plant_load") < 0) return NULL;
+    PlantP *P = (PlantP *)buf_get(args[0], NBLOCK(PlantP), 1, 0, &b[0], "plant parameters");
+    if (!P) goto done;
+    int n = chain_n(&P->chain);
+    if (n < 0) goto done;
+    const double *q = buf_get(args[1], n, 1, 0, &b[1], "q");
+    const double *v = q ? buf_get(args[2], n, 1, 0, &b[2], "v") : NULL;
+    if (!v) goto done;
+    double vd = PyFloat_AsDouble(args[3]);
+    if (vd == -1.0 && PyErr_Occurred()) goto done;
+    double *dis = buf_get(args[4], n, 1, 1, &b[3], "out");
+    double *F = dis ? buf_get(args[5], 3, 1, 1, &b[4], "out") : NULL;
+    if (!F) goto done;
+    Kin k;
+    double fill;
+    fk(&P->chain, q, &k);
+    if (tip_load(P, &k, q, v, vd, dis, F, &fill)) {
+        ret = PyFloat_FromDouble(fill);
+    } else {
+        ret = Py_None;
+        Py_INCREF(ret);
+    }
+done:
+    buf_release(b, 5);
+    return ret;
+}
+
+/* obs_update(P, S, dt_ns, q, v, tau, out) */
+static PyObject *py_obs_update(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    Buf b[6];
+    memset(b, 0, sizeof b);
+    PyObject *ret = NULL;
+    (void)self;
+    if (check_nargs(nargs, 7, "obs_update") < 0) return NULL;
+    ObsP *P = (ObsP *)buf_get(args[0], NBLOCK(ObsP), 1, 0, &b[0], "observer parameters");
+    ObsS *S = P ? (ObsS *)buf_get(args[1], NBLOCK(ObsS), 1, 1, &b[1], "observer state")
+                : NULL;
+    if (!S) goto done;
+    int n = chain_n(&P->chain);
+    if (n < 0) goto done;
+    long long dt_ns = PyLong_AsLongLong(args[2]);
+    if (dt_ns == -1 && PyErr_Occurred()) goto done;
+    const double *q = buf_get(args[3], n, 1, 0, &b[2], "q");
+    const double *v = q ? buf_get(args[4], n, 1, 0, &b[3], "v") : NULL;
+    const double *tau = v ? buf_get(args[5], n, 1, 0, &b[4], "tau") : NULL;
+    double *out = tau ? buf_get(args[6], n, 1, 1, &b[5], "out") : NULL;
+    if (!out) goto done;
+    int rc = obs_update_c(P, S, (int64_t)dt_ns, q, v, tau, out);
+    if (rc == 1)
+        PyErr_SetString(KernelInputError,
+                        "observer input is too large to start from; sample dropped");
+    else if (rc == 2)
+        PyErr_SetString(KernelInputError,
+                        "observer input made the estimate non-finite; sample dropped");
+    else {
+        ret = Py_None;
+        Py_INCREF(ret);
+    }
+done:
+    buf_release(b, 6);
+    return ret;
+}
+
+/* ctrl_update(P, q, v, q_d, v_d, a_d, hat_or_None, out_tau, out_sat) -> saturated? */
+static PyObject *py_ctrl_update(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    Buf b[9];
+    memset(b, 0, sizeof b);
+    PyObject *ret = NULL;
+    (void)self;
+    if (check_nargs(nargs, 9, "ctrl_update") < 0) return NULL;
+    CtrlP *P = (CtrlP *)buf_get(args[0], NBLOCK(CtrlP), 1, 0, &b[0], "controller parameters");
+    if (!P) goto done;
+    int n = chain_n(&P->chain);
+    if (n < 0) goto done;
+    static const char *nm[] = {"q", "v", "q_d", "v_d", "a_d"};
+    const double *x[5];
+    for (int i = 0; i < 5; i++) {
+        x[i] = buf_get(args[1 + i], n, 1, 0, &b[1 + i], nm[i]);
+        if (!x[i]) goto done;
+    }
+    const double *hat = NULL;
+    if (args[6] != Py_None) {
+        hat = buf_get(args[6], n, 1, 0, &b[6], "estimate");
+        if (!hat) goto done;
+    }
+    double *tau = buf_get(args[7], n, 1, 1, &b[7], "out");
+    double *sat = tau ? buf_get(args[8], n, 1, 1, &b[8], "out") : NULL;
+    if (!sat) goto done;
+    if (ctrl_update_c(P, x[0], x[1], x[2], x[3], x[4], hat, tau, sat)) {
+        PyErr_SetString(KernelInputError,
+                        "non-finite state, reference or estimate: no command computed");
+        goto done;
+    }
+    int any = 0;
+    for (int i = 0; i < n; i++) any |= sat[i] != 0.0;
+    ret = PyBool_FromLong(any);
+done:
+    buf_release(b, 9);
+    return ret;
+}
+
+/* quintic(knots, K, p_first, p_last, t, out) */
+static PyObject *py_quintic(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    Buf b[5];
+    memset(b, 0, sizeof b);
+    PyObject *ret = NULL;
+    (void)self;
+    if (check_nargs(nargs, 6, "quintic") < 0) return NULL;
+    const double *knots = buf_get(args[0], 2, 0, 0, &b[0], "knots");
+    if (!knots) goto done;
+    Py_ssize_t m = b[0].view.len / 8;
+    const double *pf = buf_get(args[2], 1, 0, 0, &b[2], "p_first");
+    if (!pf) goto done;
+    int d = (int)(b[2].view.len / 8);
+    const double *K = buf_get(args[1], (m - 1) * 18 * d, 1, 0, &b[1], "K");
+    const double *pl = K ? buf_get(args[3], d, 1, 0, &b[3], "p_last") : NULL;
+    if (!pl) goto done;
+    double t = PyFloat_AsDouble(args[4]);
+    if (t == -1.0 && PyErr_Occurred()) goto done;
+    double *out = buf_get(args[5], 3 * d, 1, 1, &b[4], "out");
+    if (!out) goto done;
+    quintic_eval(knots, m, K, d, pf, pl, t, out);
+    ret = Py_None;
+    Py_INCREF(ret);
+done:
+    buf_release(b, 5);
+    return ret;
+}
+
+/* ---------------------------------------------------------------------------------- */
+/* the fused closed loop: the node graph's step, in its order, from the same functions  */
+/* ---------------------------------------------------------------------------------- */
+typedef struct {
+    const PlantP *pp; PlantS *ps;
+    const ObsP *op; ObsS *os;
+    const CtrlP *cp;
+    const double *knots; Py_ssize_t m; const double *K; const double *pf, *pl;
+    const double *qnoise, *vnoise;     /* steps x n, or NULL */
+    int64_t t_ns, dt_ns;               /* plant clock; observer's last sample time */
+    int64_t obs_t_ns; int obs_has_t;
+    int64_t ref_start_ns;
+    /* records, steps x ..., each may be NULL */
+    double *rt, *rq, *rv, *rqd, *rvd, *rad, *rtau, *rdis, *rhat, *rF, *rqt;
+    Sums *sums;
+    int n;
+    Py_ssize_t k;                      /* steps done */
+    int error;                         /* 0 ok; 1/2 observer, 3 controller, 4 plant */
+} Loop;
+
+static int loop_step(Loop *L)
+{
+    const PlantP *pp = L->pp;
+    PlantS *ps = L->ps;
+    int n = L->n;
+    Py_ssize_t k = L->k;
+    double q[MAXN], v[MAXN], hat[MAXN], ref[3 * MAXN], tau[MAXN], sat[MAXN];
+    /* 1. plant measure() */
+    plant_current_load(pp, ps, NULL);
+    for (int j = 0; j < n; j++) {
+        q[j] = L->qnoise ? ps->q[j] + L->qnoise[k * n + j] : ps->q[j];
+        v[j] = L->vnoise ? ps->v[j] + L->vnoise[k * n + j] : ps->v[j];
+    }
+    /* 2. observer update(t_k, q, v, tau_{k-1}) */
+    int64_t dt_obs = L->obs_has_t ? L->t_ns - L->obs_t_ns : 0;
+    if (L->obs_has_t && dt_obs <= 0) { L->error = 5; return -1; }
+    int rc = obs_update_c(L->op, L->os, dt_obs, q, v, ps->tau, hat);
+    if (rc) { L->error = rc; return -1; }
+    L->obs_t_ns = L->t_ns;
+    L->obs_has_t = 1;
+    /* 3. reference at t_k and controller */
+    double ts = (double)(L->t_ns - L->ref_start_ns) * 1e-9;
+    quintic_eval(L->knots, L->m, L->K, n, L->pf, L->pl, ts, ref);
+    if (ctrl_update_c(L->cp, q, v, ref, ref + n, ref + 2 * n, hat, tau, sat)) {
+        L->error = 3;
+        return -1;
+    }
+    /* records of step k (the measurement, before the plant moves) */
+    if (L->rt) L->rt[k] = (double)L->t_ns * 1e-9;
+    for (int j = 0; j < n; j++) {
+        Py_ssize_t o = k * n + j;
+        if (L->rq) L->rq[o] = q[j];
+        if (L->rv) L->rv[o] = v[j];
+        if (L->rqd) L->rqd[o] = ref[j];
+        if (L->rvd) L->rvd[o] = ref[n + j];
+        if (L->rad) L->rad[o] = ref[2 * n + j];
+        if (L->rtau) L->rtau[o] = tau[j];
+        if (L->rdis) L->rdis[o] = ps->tau_dis[j];
+        if (L->rhat) L->rhat[o] = hat[j];
+        if (L->rqt) L->rqt[o] = ps->q[j];
+    }
+    if (L->rF) for (int r = 0; r < 3; r++) L->rF[k * 3 + r] = ps->F[r];
+    if (L->sums) {
+        Sums *s = L->sums;
+        s->steps += 1.0;
+        for (int j = 0; j < n; j++) {
+            double e = ref[j] - q[j], et = ref[j] - ps->q[j];
+            double d = ps->tau_dis[j] - hat[j], ad = fabs(ps->tau_dis[j]), at = fabs(tau[j]);
+            s->sq_pos[j] += e * e;
+            s->sq_pos_true[j] += et * et;
+            s->sq_dis[j] += d * d;
+            if (ad > s->max_dis[j]) s->max_dis[j] = ad;
+            s->sq_tau[j] += tau[j] * tau[j];
+            if (at > s->max_tau[j]) s->max_tau[j] = at;
+            s->saturated[j] += sat[j];
+        }
+    }
+    /* 4. plant step(tau_k) */
+    if (plant_step_c(pp, ps, tau)) { L->error = 4; return -1; }
+    L->t_ns += L->dt_ns;
+    L->k = k + 1;
+    return 0;
+}
+
+/* one simulation's arguments as a dict (see kernels.py, FusedLoop) */
+static int loop_from_dict(PyObject *d, Loop *L, Buf *b, Py_ssize_t steps)
+{
+    static const char *keys[] = {"plant_p", "plant_s", "obs_p", "obs_s", "ctrl_p", "knots",
+                                 "K", "p_first", "p_last", "qnoise", "vnoise", "t", "q", "v",
+                                 "q_d", "v_d", "a_d", "tau", "tau_dis", "tau_dis_hat", "force",
+                                 "q_true", "sums"};
+    PyObject *o[23];
+    memset(L, 0, sizeof *L);
+    for (int i = 0; i < 23; i++) {
+        o[i] = PyDict_GetItemString(d, keys[i]);  /* borrowed */
+        if (!o[i]) o[i] = Py_None;
+    }
+#define GET(idx, T, need, exact, wr, name) \
+    ((o[idx] == Py_None) ? NULL : buf_get(o[idx], need, exact, wr, &b[idx], name))
+    L->pp = (const PlantP *)GET(0, PlantP, NBLOCK(PlantP), 1, 0, "plant_p");
+    L->ps = (PlantS *)GET(1, PlantS, NBLOCK(PlantS), 1, 1, "plant_s");
+    L->op = (const ObsP *)GET(2, ObsP, NBLOCK(ObsP), 1, 0, "obs_p");
+    L->os = (ObsS *)GET(3, ObsS, NBLOCK(ObsS), 1, 1, "obs_s");
+    L->cp = (const CtrlP *)GET(4, CtrlP, NBLOCK(CtrlP), 1, 0, "ctrl_p");
+    if (!L->pp || !L->ps || !L->op || !L->os || !L->cp) {
+        if (!PyErr_Occurred())
+            PyErr_SetString(PyExc_ValueError, "loop needs plant, observer and controller");
+        return -1;
+    }
+    int n = chain_n(&L->pp->chain);
+    if (n < 0) return -1;
+    if ((int)L->op->chain.n != n || (int)L->cp->chain.n != n) {
+        PyErr_SetString(PyExc_ValueError, "plant, observer and controller differ in joints");
+        return -1;
+    }
+    L->n = n;
+    L->knots = GET(5, double, 2, 0, 0, "knots");
+    if (!L->knots) { if (!PyErr_Occurred()) PyErr_SetString(PyExc_ValueError, "no knots"); return -1; }
+    L->m = b[5].view.len / 8;
+    L->K = GET(6, double, (L->m - 1) * 18 * n, 1, 0, "K");
+    L->pf = GET(7, double, n, 1, 0, "p_first");
+    L->pl = GET(8, double, n, 1, 0, "p_last");
+    if (!L->K || !L->pf || !L->pl) {
+        if (!PyErr_Occurred()) PyErr_SetString(PyExc_ValueError, "incomplete reference");
+        return -1;
+    }
+    Py_ssize_t sn = steps * n;
+    L->qnoise = GET(9, double, sn, 0, 0, "qnoise");
+    L->vnoise = GET(10, double, sn, 0, 0, "vnoise");
+    L->rt = GET(11, double, steps, 0, 1, "t");
+    L->rq = GET(12, double, sn, 0, 1, "q");
+    L->rv = GET(13, double, sn, 0, 1, "v");
+    L->rqd = GET(14, double, sn, 0, 1, "q_d");
+    L->rvd = GET(15, double, sn, 0, 1, "v_d");
+    L->rad = GET(16, double, sn, 0, 1, "a_d");
+    L->rtau = GET(17, double, sn, 0, 1, "tau");
+    L->rdis = GET(18, double, sn, 0, 1, "tau_dis");
+    L->rhat = GET(19, double, sn, 0, 1, "tau_dis_hat");
+    L->rF = GET(20, double, steps * 3, 0, 1, "force");
+    L->rqt = GET(21, double, sn, 0, 1, "q_true");
+    L->sums = (Sums *)GET(22, Sums, NBLOCK(Sums), 1, 1, "sums");
+#undef GET
+    if (PyErr_Occurred()) return -1;
+    PyObject *x;
+#define GETI(name, dst) \
+    x = PyDict_GetItemString(d, name); \
+    if (!x) { PyErr_Format(PyExc_ValueError, "loop needs %s", name); return -1; } \
+    dst = PyLong_AsLongLong(x); if (PyErr_Occurred()) return -1;
+    GETI("t_ns", L->t_ns)
+    GETI("dt_ns", L->dt_ns)
+    GETI("ref_start_ns", L->ref_start_ns)
+    x = PyDict_GetItemString(d, "obs_t_ns");
+    if (x && x != Py_None) {
+        L->obs_t_ns = PyLong_AsLongLong(x);
+        if (PyErr_Occurred()) return -1;
+        L->obs_has_t = 1;
+    }
+#undef GETI
+    return 0;
+}
+
+static int loop_to_dict(PyObject *d, const Loop *L)
+{
+    PyObject *a = PyLong_FromLongLong(L->t_ns);
+    PyObject *b = L->obs_has_t ? PyLong_FromLongLong(L->obs_t_ns) : (Py_INCREF(Py_None), Py_None);
+    PyObject *c = PyLong_FromSsize_t(L->k);
+    PyObject *e = PyLong_FromLong(L->error);
+    int rc = (a && b && c && e && PyDict_SetItemString(d, "t_ns", a) == 0
+              && PyDict_SetItemString(d, "obs_t_ns", b) == 0
+              && PyDict_SetItemString(d, "done", c) == 0
+              && PyDict_SetItemString(d, "error", e) == 0) ? 0 : -1;
+    Py_XDECREF(a); Py_XDECREF(b); Py_XDECREF(c); Py_XDECREF(e);
+    return rc;
+}
+
+/*
+ * run(sims, steps, offset): step every simulation of the list `sims` (dicts) `steps` times,
+ * all together (step k of every simulation, then step k+1); records are written at rows
+ * offset..offset+steps-1.  Each dict gets back t_ns, obs_t_ns, done and error (0 = ok).
+ * The GIL is released while the loop runs.
+ */
+static PyObject *py_run(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    (void)self;
+    if (check_nargs(nargs, 3, "run") < 0) return NULL;
+    PyObject *sims = args[0];
+    if (!PyList_Check(sims)) {
+        PyErr_SetString(PyExc_TypeError, "run needs a list of simulations");
+        return NULL;
+    }
+    Py_ssize_t steps = PyLong_AsSsize_t(args[1]), offset = PyLong_AsSsize_t(args[2]);
+    if (PyErr_Occurred()) return NULL;
+    if (steps < 0 || offset < 0) {
+        PyErr_SetString(PyExc_ValueError, "steps and offset must be >= 0");
+        return NULL;
+    }
+    Py_ssize_t ns = PyList_GET_SIZE(sims);
+    Loop *loops = PyMem_Calloc(ns ? ns : 1, sizeof(Loop));
+    Buf *bufs = PyMem_Calloc(ns ? ns * 23 : 1, sizeof(Buf));
+    PyObject *ret = NULL;
+    Py_ssize_t ready = 0;
+    if (!loops || !bufs) {
+        PyErr_NoMemory();
+        goto done;
+    }
+    for (Py_ssize_t s = 0; s < ns; s++) {
+        PyObject *d = PyList_GET_ITEM(sims, s);
+        if (!PyDict_Check(d)) {
+            PyErr_SetString(PyExc_TypeError, "each simulation must be a dict");
+            goto done;
+        }
+        ready = s + 1;
+        if (loop_from_dict(d, &loops[s], bufs + s * 23, offset + steps) < 0)
+            goto done;
+        loops[s].k = offset;
+    }
+    Py_BEGIN_ALLOW_THREADS
+    for (Py_ssize_t k = 0; k < steps; k++)
+        for (Py_ssize_t s = 0; s < ns; s++)
+            if (!loops[s].error)
+                loop_step(&loops[s]);
+    Py_END_ALLOW_THREADS
+    for (Py_ssize_t s = 0; s < ns; s++) {
+        loops[s].k -= offset;
+        if (loop_to_dict(PyList_GET_ITEM(sims, s), &loops[s]) < 0)
+            goto done;
+    }
+    ret = Py_None;
+    Py_INCREF(ret);
+done:
+    if (bufs)
+        for (Py_ssize_t s = 0; s < ready; s++)
+            buf_release(bufs + s * 23, 23);
+    PyMem_Free(loops);
+    PyMem_Free(bufs);
+    return ret;
+}
+
+/* ---------------------------------------------------------------------------------- */
+/* module                                                                               */
+/* ---------------------------------------------------------------------------------- */
+static PyMethodDef methods[] = {
+    {"crba", (PyCFunction)(void (*)(void))py_crba, METH_FASTCALL, "crba(chain, q, out_M)"},
+    {"rnea", (PyCFunction)(void (*)(void))py_rnea, METH_FASTCALL, "rnea(chain, q, v, a, out)"},
+    {"nle", (PyCFunction)(void (*)(void))py_nle, METH_FASTCALL, "nle(chain, q, v, out)"},
+    {"gravity", (PyCFunction)(void (*)(void))py_gravity, METH_FASTCALL,
+     "gravity(chain, q, out)"},
+    {"aba", (PyCFunction)(void (*)(void))py_aba, METH_FASTCALL, "aba(chain, q, v, tau, out)"},
+    {"coriolis", (PyCFunction)(void (*)(void))py_coriolis, METH_FASTCALL,
+     "coriolis(chain, q, v, out_C)"},
+    {"tip", (PyCFunction)(void (*)(void))py_tip, METH_FASTCALL,
+     "tip(chain, q, out_pos, out_J, out_R)"},
+    {"momentum", (PyCFunction)(void (*)(void))py_momentum, METH_FASTCALL,
+     "momentum(chain, q, v, out_p, out_CTv, out_G)"},
+    {"plant_step", (PyCFunction)(void (*)(void))py_plant_step, METH_FASTCALL,
+     "plant_step(P, S, tau)"},
+    {"plant_hold", (PyCFunction)(void (*)(void))py_plant_hold, METH_FASTCALL,
+     "plant_hold(P, S)"},
+    {"plant_update_load", (PyCFunction)(void (*)(void))py_plant_update_load, METH_FASTCALL,
+     "plant_update_load(P, S)"},
+    {"plant_load", (PyCFunction)(void (*)(void))py_plant_load, METH_FASTCALL,
+     "plant_load(P, q, v, v_d, out_tau_dis, out_F) -> fill or None"},
+    {"obs_update", (PyCFunction)(void (*)(void))py_obs_update, METH_FASTCALL,
+     "obs_update(P, S, dt_ns, q, v, tau, out)"},
+    {"ctrl_update", (PyCFunction)(void (*)(void))py_ctrl_update, METH_FASTCALL,
+     "ctrl_update(P, q, v, q_d, v_d, a_d, hat, out_tau, out_sat) -> saturated"},
+    {"quintic", (PyCFunction)(void (*)(void))py_quintic, METH_FASTCALL,
+     "quintic(knots, K, p_first, p_last, t, out)"},
+    {"run", (PyCFunction)(void (*)(void))py_run, METH_FASTCALL, "run(sims, steps, offset)"},
+    {NULL, NULL, 0, NULL},
+};
+
+static struct PyModuleDef module = {
+    PyModuleDef_HEAD_INIT, "_kernels",
+    "Compiled dynamics kernels (see backhoe_dob/core/kernels.py)", -1, methods,
+    NULL, NULL, NULL, NULL,
+};
+
+static int add_field(PyObject *d, const char *name, size_t offset, size_t size)
+{
+    PyObject *t = Py_BuildValue("(nn)", (Py_ssize_t)(offset / sizeof(double)),
+                                (Py_ssize_t)(size / sizeof(double)));
+    int rc = t ? PyDict_SetItemString(d, name, t) : -1;
+    Py_XDECREF(t);
+    return rc;
+}
+
+#define FIELD(d, T, f) add_field(d, #f, offsetof(T, f), sizeof(((T *)0)->f))
+
+static PyObject *layout(void)
+{
+    PyObject *all = PyDict_New(), *d;
+    if (!all) return NULL;
+#define BLOCK(T, ...) \
+    d = PyDict_New(); \
+    if (!d || PyDict_SetItemString(all, #T, d) < 0) goto fail; \
+    Py_DECREF(d); \
+    if (add_field(d, "_size", 0, sizeof(T)) < 0) goto fail; \
+    __VA_ARGS__
+    BLOCK(Chain, if (FIELD(d, Chain, n) || FIELD(d, Chain, Rp) || FIELD(d, Chain, pp)
+                     || FIELD(d, Chain, u) || FIELD(d, Chain, mass) || FIELD(d, Chain, lever)
+                     || FIELD(d, Chain, Icom) || FIELD(d, Chain, armature)
+                     || FIELD(d, Chain, tip_parent) || FIELD(d, Chain, tipR)
+                     || FIELD(d, Chain, tipp) || FIELD(d, Chain, g)) goto fail;)
+    BLOCK(Soil, if (FIELD(d, Soil, c0) || FIELD(d, Soil, c_cut) || FIELD(d, Soil, c_fill)
+                    || FIELD(d, Soil, cb) || FIELD(d, Soil, sb) || FIELD(d, Soil, fade_depth)
+                    || FIELD(d, Soil, v_eps) || FIELD(d, Soil, width)
+                    || FIELD(d, Soil, bucket_volume) || FIELD(d, Soil, ng)
+                    || FIELD(d, Soil, gx) || FIELD(d, Soil, gz) || FIELD(d, Soil, slope))
+              goto fail;)
+    BLOCK(PlantP, if (FIELD(d, PlantP, chain) || FIELD(d, PlantP, soil) || FIELD(d, PlantP, dt)
+                      || FIELD(d, PlantP, rk4) || FIELD(d, PlantP, swing)) goto fail;)
+    BLOCK(PlantS, if (FIELD(d, PlantS, q) || FIELD(d, PlantS, v) || FIELD(d, PlantS, v_d)
+                      || FIELD(d, PlantS, tau) || FIELD(d, PlantS, held)
+                      || FIELD(d, PlantS, load_valid) || FIELD(d, PlantS, tau_dis)
+                      || FIELD(d, PlantS, F) || FIELD(d, PlantS, fill)) goto fail;)
+    BLOCK(ObsP, if (FIELD(d, ObsP, chain) || FIELD(d, ObsP, k0) || FIELD(d, ObsP, paper))
+              goto fail;)
+    BLOCK(ObsS, if (FIELD(d, ObsS, started) || FIELD(d, ObsS, dt_ns) || FIELD(d, ObsS, kappa)
+                    || FIELD(d, ObsS, dt_kappa) || FIELD(d, ObsS, z) || FIELD(d, ObsS, p)
+                    || FIELD(d, ObsS, beta) || FIELD(d, ObsS, hat)) goto fail;)
+    BLOCK(CtrlP, if (FIELD(d, CtrlP, chain) || FIELD(d, CtrlP, kp) || FIELD(d, CtrlP, kd)
+                     || FIELD(d, CtrlP, lim) || FIELD(d, CtrlP, use_dob)) goto fail;)
+    BLOCK(Sums, if (FIELD(d, Sums, steps) || FIELD(d, Sums, sq_pos) || FIELD(d, Sums, sq_dis)
+                    || FIELD(d, Sums, max_dis) || FIELD(d, Sums, sq_tau)
+                    || FIELD(d, Sums, max_tau) || FIELD(d, Sums, saturated)
+                    || FIELD(d, Sums, sq_pos_true)) goto fail;)
+#undef BLOCK
+    return all;
+fail:
+    Py_DECREF(all);
+    return NULL;
+}
+
+PyMODINIT_FUNC PyInit__kernels(void)
+{
+    PyObject *m = PyModule_Create(&module);
+    if (!m) return NULL;
+    KernelInputError = PyErr_NewException("backhoe_dob.core._kernels.KernelInputError",
+                                          PyExc_ValueError, NULL);
+    PyObject *lay = layout();
+    if (!KernelInputError || !lay
+        || PyModule_AddObjectRef(m, "KernelInputError", KernelInputError) < 0
+        || PyModule_AddObject(m, "LAYOUT", lay) < 0
+        || PyModule_AddIntConstant(m, "MAXN", MAXN) < 0
+        || PyModule_AddIntConstant(m, "MAXG", MAXG) < 0
+        || PyModule_AddIntConstant(m, "ABI", 1) < 0) {
+        Py_XDECREF(lay);
+        Py_DECREF(m);
+        return NULL;
+    }
+    return m;
+}
