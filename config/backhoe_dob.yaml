@@ -14,6 +14,7 @@
     exit_when_done: false                # plant: after duration; replay: at the bag's end
     nominal_mass_scale: [1.0]            # controller/observer model: estimated/true mass
     nominal_inertia_scale: [1.0]         # ... and inertia (1 value or one per joint)
+    kernels: compiled                    # compiled (C, from the Pinocchio model) | pinocchio
 plant_node:
   ros__parameters:
     integrator: rk4                      # rk4 | semi_implicit

@@ -92,6 +92,10 @@ PARAMS: tuple[ParamSpec, ...] = (
     _p('nominal_inertia_scale', SHARED, [1.0],
        'Estimated/true link inertia ratio of the controller and observer model',
        read_only=True),
+    _p('kernels', SHARED, 'compiled',
+       'compiled: dynamics, plant step, observer, controller and reference in the C kernels '
+       'derived from the Pinocchio model; pinocchio: the same on Pinocchio from Python '
+       '(slower, for re-deriving a result)', read_only=True),
     # plant
     _p('integrator', 'plant_node', 'rk4', 'rk4 or semi_implicit', read_only=True),
     _p('engine', 'plant_node', 'pinocchio', 'Physics engine of the plant', read_only=True),
@@ -381,6 +385,7 @@ class SuiteConfig:
     state_timeout: float
     k0: np.ndarray
     observer_form: str
+    kernels: str
 
     @classmethod
     def from_values(cls, values: Mapping[str, Any]) -> SuiteConfig:
@@ -497,6 +502,7 @@ class SuiteConfig:
             state_timeout=_num('state_timeout', v['state_timeout'], lo=0.0, strict_lo=True),
             k0=_vec('k0', v['k0'], n),
             observer_form=_choice('observer_form', v['observer_form'], ('momentum', 'paper')),
+            kernels=_choice('kernels', v['kernels'], ('compiled', 'pinocchio')),
         )
 
     def replace(self, **changes: Any) -> SuiteConfig:

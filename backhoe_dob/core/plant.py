@@ -11,6 +11,10 @@ stage arithmetic runs on plain floats (the state has 3 or 4 joints, where a nump
 costs more than the whole Python loop); only ABA sees arrays.
 Sensor noise (Gaussian, seeded) is added to what :meth:`Plant.measure` returns, never to
 the state.  In hydraulic hold the joints are locked where they are.
+
+``kernels='compiled'`` (the default) runs the same step in C (:mod:`.kernels`): the state
+then lives in a float64 block the kernels update in place, read and written through the
+same attributes (``q``, ``v``, ``v_d``, ``tau``, ``held``; reading gives a copy).
 """
 from __future__ import annotations
 
@@ -20,7 +24,8 @@ from typing import NamedTuple
 import numpy as np
 from numpy.typing import NDArray
 
-from .errors import ConfigError
+from . import kernels as _kern
+from .errors import ConfigError, InputError
 from .model import BackhoeModel
 from .soil import SoilModel
 
@@ -70,11 +75,14 @@ class Plant:
         Standard deviation of the measurement noise [rad], [rad/s].
     seed : int
         Seed of the noise generator.
+    kernels : {'compiled', 'pinocchio'}, optional
+        Run the step in the compiled kernels or on Pinocchio from Python.
     """
 
     def __init__(self, model: BackhoeModel, soil: SoilModel, *, dt: float,
                  integrator: str = 'rk4', position_noise: float = 0.0,
-                 velocity_noise: float = 0.0, seed: int = 0) -> None:
+                 velocity_noise: float = 0.0, seed: int = 0,
+                 kernels: str | None = None) -> None:
         if integrator not in INTEGRATORS:
             raise ConfigError(f'integrator must be one of {INTEGRATORS}, not {integrator!r}')
         self.model = model
@@ -90,21 +98,98 @@ class Plant:
         # The analytic planar kinematics (validated against Pinocchio by the model) give the
         # tip state in plain floats; other chains go through Pinocchio's frame Jacobian.
         self._planar = model.planar_exact
+        self.kernels = _kern.resolve(kernels)
+        self._compiled = self.kernels == 'compiled'
+        if self._compiled:
+            n = model.nv
+            self._P = _kern.plant_block(model.kernels.chain, soil, dt=dt,
+                                        rk4=integrator == 'rk4',
+                                        swing=-1 if self._swing is None else self._swing)
+            self._S = _kern.block('PlantS')
+            view = lambda key: _kern.field(self._S, 'PlantS', key)  # noqa: E731
+            self._xq, self._xv, self._xtau = view('q')[:n], view('v')[:n], view('tau')[:n]
+            self._xdis, self._xF = view('tau_dis')[:n], view('F')
+            self._xvd, self._xheld, self._xvalid = view('v_d'), view('held'), view('load_valid')
+            self._slices = tuple(slice(_kern.offset('PlantS', key),
+                                       _kern.offset('PlantS', key) + m)
+                                 for key, m in (('q', n), ('v', n), ('tau', n),
+                                                ('tau_dis', n), ('F', 3)))
+            self._bad_input = _kern.kernel_input_error()
         self.reset(np.zeros(model.nv))
+
+    # -- state ---------------------------------------------------------------------------
+    # One set of attributes for both paths; the compiled one keeps them in its state block.
+    @property
+    def q(self) -> Array:
+        """Joint angles [rad] (a copy on the compiled path)."""
+        return self._xq.copy() if self._compiled else self._q
+
+    @q.setter
+    def q(self, value: Array) -> None:
+        if self._compiled:
+            self._xq[:] = value
+            self._xvalid[0] = 0.0
+        else:
+            self._q = np.array(value, dtype=float)
+            self._load = None
+
+    @property
+    def v(self) -> Array:
+        """Joint rates [rad/s]."""
+        return self._xv.copy() if self._compiled else self._v
+
+    @v.setter
+    def v(self, value: Array) -> None:
+        if self._compiled:
+            self._xv[:] = value
+            self._xvalid[0] = 0.0
+        else:
+            self._v = np.array(value, dtype=float)
+            self._load = None
+
+    @property
+    def v_d(self) -> float:
+        """Soil in the bucket [m³]."""
+        return float(self._xvd[0]) if self._compiled else self._v_d
+
+    @v_d.setter
+    def v_d(self, value: float) -> None:
+        if self._compiled:
+            self._xvd[0] = value
+            self._xvalid[0] = 0.0
+        else:
+            self._v_d = float(value)
+            self._load = None
+
+    @property
+    def tau(self) -> Array:
+        """Torque applied over the last step [N m]."""
+        return self._xtau.copy() if self._compiled else self._tau
+
+    @property
+    def held(self) -> bool:
+        """The last step was a hydraulic hold."""
+        return bool(self._xheld[0]) if self._compiled else self._held
 
     def reset(self, q0: Array, v0: Array | None = None) -> None:
         """Start at rest (or at ``v0``) at ``q0``, empty bucket, t = 0."""
         n = self.model.nv
-        self.q = np.array(q0, dtype=float)
-        self.v = np.zeros(n) if v0 is None else np.array(v0, dtype=float)
-        self.v_d = 0.0
+        q = np.array(q0, dtype=float)
+        v = np.zeros(n) if v0 is None else np.array(v0, dtype=float)
+        if q.shape != (n,) or v.shape != (n,):
+            raise InputError(f'plant needs q and v of {n} values')
         self.t_ns = 0
-        self.tau = np.zeros(n)
-        self.held = False
         self.rng = np.random.default_rng(self.seed)
         self._load: tuple[Array, Array, float] | None = None
         self._zero_torque = np.zeros(n)
         self._zero_force = np.zeros(3)
+        if self._compiled:
+            self._S[:] = 0.0
+            self._xq[:], self._xv[:] = q, v
+            return
+        self._q, self._v, self._v_d = q, v, 0.0
+        self._tau = np.zeros(n)
+        self._held = False
 
     # -- load ----------------------------------------------------------------------------
     def _tip_load(self, q: list[float], v: list[float], v_d: float
@@ -142,6 +227,14 @@ class Plant:
 
     def load(self, q: Array, v: Array, v_d: float) -> tuple[Array, Array, float]:
         """Loading torque tau_dis (n,), load F_L (3,) [N] and filling rate [m³/s]."""
+        if self._compiled:
+            tau_dis, F = np.empty(self.model.nv), np.empty(3)
+            fill = _kern._k.plant_load(self._P, np.ascontiguousarray(q, dtype=float),
+                                       np.ascontiguousarray(v, dtype=float), float(v_d),
+                                       tau_dis, F)
+            if fill is None:
+                return self._zero_torque, self._zero_force, 0.0
+            return tau_dis, F, fill
         out = self._tip_load(np.asarray(q, dtype=float).tolist(),
                              np.asarray(v, dtype=float).tolist(), v_d)
         if out is None:
@@ -152,7 +245,7 @@ class Plant:
     def _current_load(self) -> tuple[Array, Array, float]:
         """Load at the current state, computed once per step (measure and RK4 share it)."""
         if self._load is None:
-            self._load = self.load(self.q, self.v, self.v_d)
+            self._load = self.load(self._q, self._v, self._v_d)
         return self._load
 
     def _accel(self, q: list[float], v: list[float], v_d: float, tau: Array,
@@ -170,11 +263,22 @@ class Plant:
     # -- stepping ------------------------------------------------------------------------
     def step(self, tau: Array) -> None:
         """Advance one step with ``tau`` held [N m]."""
+        if self._compiled:
+            try:
+                _kern._k.plant_step(self._P, self._S, tau)
+            except self._bad_input:
+                tau = np.ascontiguousarray(tau, dtype=float)
+                if tau.shape != (self.model.nv,):
+                    raise InputError(f'plant needs {self.model.nv} torques, got '
+                                     f'{tau.shape}') from None
+                _kern._k.plant_step(self._P, self._S, tau)
+            self.t_ns += self.dt_ns
+            return
         tau = np.array(tau, dtype=float)
-        h, vd = self.dt, self.v_d
+        h, vd = self.dt, self._v_d
         tau_dis, _, f1 = self._current_load()
-        a1 = self.model.forward_dynamics(self.q, self.v, tau - tau_dis).tolist()
-        q, v = self.q.tolist(), self.v.tolist()
+        a1 = self.model.forward_dynamics(self._q, self._v, tau - tau_dis).tolist()
+        q, v = self._q.tolist(), self._v.tolist()
         if self.integrator == 'semi_implicit':
             v_new = [b + h * a for b, a in zip(v, a1)]
             q_new = [p + h * b for p, b in zip(q, v_new)]
@@ -197,26 +301,39 @@ class Plant:
             v_new = [b + h6 * (c1 + c4 + 2.0 * (c2 + c3))
                      for b, c1, c2, c3, c4 in zip(v, a1, a2, a3, a4)]
             vd_new = vd + h6 * (f1 + f4 + 2.0 * (f2 + f3))
-        self.q, self.v = np.array(q_new), np.array(v_new)
-        self.v_d = min(vd_new, self.soil.params.bucket_volume)
-        self.tau = tau
-        self.held = False
+        self._q, self._v = np.array(q_new), np.array(v_new)
+        self._v_d = min(vd_new, self.soil.params.bucket_volume)
+        self._tau = tau
+        self._held = False
         self._load = None
         self.t_ns += self.dt_ns
 
     def hold(self) -> None:
         """Hydraulic hold for one step: joints locked where they are, no torque applied."""
-        self.v = np.zeros_like(self.v)
-        self.tau = np.zeros_like(self.tau)
-        self._load = None
-        self.held = True
+        if self._compiled:
+            _kern._k.plant_hold(self._P, self._S)
+        else:
+            self._v = np.zeros_like(self._v)
+            self._tau = np.zeros_like(self._tau)
+            self._load = None
+            self._held = True
         self.t_ns += self.dt_ns
 
     def measure(self) -> Measurement:
         """Sensor reading at the current time, with the true load for logging."""
+        if self._compiled:
+            _kern._k.plant_update_load(self._P, self._S)
+            x = self._S.copy()  # one copy; the reading's arrays are views of it
+            sq, sv, stau, sdis, sF = self._slices
+            q, v = x[sq], x[sv]
+            if self.position_noise > 0.0:
+                q = q + self.rng.normal(0.0, self.position_noise, q.shape)
+            if self.velocity_noise > 0.0:
+                v = v + self.rng.normal(0.0, self.velocity_noise, v.shape)
+            return Measurement(self.t_ns, q, v, x[stau], x[sdis], x[sF])
         tau_dis, F, _ = self._current_load()
-        q = (self.q + self.rng.normal(0.0, self.position_noise, self.q.shape)
-             if self.position_noise > 0.0 else self.q.copy())
-        v = (self.v + self.rng.normal(0.0, self.velocity_noise, self.v.shape)
-             if self.velocity_noise > 0.0 else self.v.copy())
-        return Measurement(self.t_ns, q, v, self.tau.copy(), tau_dis, F)
+        q = (self._q + self.rng.normal(0.0, self.position_noise, self._q.shape)
+             if self.position_noise > 0.0 else self._q.copy())
+        v = (self._v + self.rng.normal(0.0, self.velocity_noise, self._v.shape)
+             if self.velocity_noise > 0.0 else self._v.copy())
+        return Measurement(self.t_ns, q, v, self._tau.copy(), tau_dis, F)

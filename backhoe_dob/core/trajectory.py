@@ -21,6 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from . import kernels as _kern
 from .errors import ConfigError, KinematicsError
 from .model import BackhoeModel
 
@@ -47,10 +48,14 @@ class PiecewiseQuintic:
     p, v, a : (m, d) arrays
         Values, first and second derivatives at the knots.
 
+    kernels : {'compiled', 'pinocchio'}
+        Evaluate in the compiled kernels or with numpy (same formula).
+
     Outside ``[t[0], t[-1]]`` the first/last value is held with zero rate and acceleration.
     """
 
-    def __init__(self, t: Array, p: Array, v: Array, a: Array) -> None:
+    def __init__(self, t: Array, p: Array, v: Array, a: Array, *,
+                 kernels: str | None = None) -> None:
         t = np.asarray(t, dtype=float)
         if t.ndim != 1 or len(t) < 2 or np.any(np.diff(t) <= 0):
             raise ConfigError('knot times must be strictly increasing (at least two)')
@@ -75,6 +80,18 @@ class PiecewiseQuintic:
             self._K.append(K)
         self._d = d
         self._zero = np.zeros(d)
+        self.kernels = _kern.resolve(kernels)
+        if self.kernels == 'compiled':
+            self._Kflat = np.ascontiguousarray(np.stack(self._K), dtype=float)
+            self._first = np.ascontiguousarray(self.p[0])
+            self._last = np.ascontiguousarray(self.p[-1])
+            self.evaluate = self._evaluate_compiled  # type: ignore[method-assign]
+
+    def _evaluate_compiled(self, t: float) -> tuple[Array, Array, Array]:
+        out = np.empty(3 * self._d)
+        _kern._k.quintic(self.t, self._Kflat, self._first, self._last, float(t), out)
+        d = self._d
+        return out[:d], out[d:2 * d], out[2 * d:]
 
     @property
     def start(self) -> float:
@@ -185,9 +202,10 @@ class ReferenceTable:
         """Time of the last sample [s]."""
         return float(self.t_ns[-1]) * 1e-9
 
-    def sampler(self) -> PiecewiseQuintic:
+    def sampler(self, kernels: str | None = None) -> PiecewiseQuintic:
         """Interpolator of the table (exact at the samples, C² between)."""
-        return PiecewiseQuintic(self.t_ns.astype(float) * 1e-9, self.q, self.v, self.a)
+        return PiecewiseQuintic(self.t_ns.astype(float) * 1e-9, self.q, self.v, self.a,
+                                kernels=kernels)
 
 
 class DigCycle:

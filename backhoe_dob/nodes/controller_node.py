@@ -101,7 +101,7 @@ class ControllerNode(Node):
             self.diag.count('references_rejected')
             self.get_logger().error(f'rejected reference_trajectory: {exc}')
             return
-        self.sampler = table.sampler()
+        self.sampler = table.sampler(kernels=self.cfg.kernels)
         self.ref_start_ns = stamp_to_ns(msg.header.stamp)
         self.diag.count('references_accepted')
         self.get_logger().info(f'reference received: {len(table.t_ns)} samples, '

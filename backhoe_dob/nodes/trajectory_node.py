@@ -146,7 +146,7 @@ class TrajectoryNode(Node):
         if self.table is None:
             return np.array(self.cfg.cycle_waypoints[0]), np.zeros(3)
         if self.sampler is None:
-            self.sampler = self.table.sampler()
+            self.sampler = self.table.sampler(kernels=self.cfg.kernels)
         q, v, _ = self.sampler.evaluate((t_ns - self.table_start_ns) * 1e-9)
         return task_state_of(self.model, q, v)
 
