@@ -9,6 +9,11 @@ One step ``k`` (sim time ``t_k = k dt``) is exactly what the ROS graph does in l
 
 The factories below (``make_*``) are what the nodes call too, so both build identical
 objects from one :class:`SuiteConfig`.
+
+With ``kernels: compiled`` the loop itself runs in C (:func:`.kernels.run`): the very same
+kernel functions the objects call, on the objects' own parameter and state blocks, in the
+order above — so it equals calling the objects one by one bit for bit (a test checks), and
+:func:`simulate_batch` steps many such loops together.
 """
 from __future__ import annotations
 
@@ -19,9 +24,10 @@ from typing import Callable
 import numpy as np
 from numpy.typing import NDArray
 
+from . import kernels as _kern
 from .config import SuiteConfig
 from .controller import ComputedTorqueController
-from .errors import ConfigError
+from .errors import ConfigError, InputError
 from .model import BackhoeModel
 from .observer import DisturbanceObserver
 from .plant import Measurement, Plant
@@ -63,7 +69,7 @@ def make_plant(cfg: SuiteConfig, model: BackhoeModel | None = None) -> Plant:
     else:
         plant = Plant(model, SoilModel(cfg.soil), dt=cfg.dt, integrator=cfg.integrator,
                       position_noise=cfg.position_noise, velocity_noise=cfg.velocity_noise,
-                      seed=cfg.seed)
+                      seed=cfg.seed, kernels=cfg.kernels)
     plant.reset(initial_position(cfg, model))
     return plant
 
@@ -85,19 +91,24 @@ def make_reference(cfg: SuiteConfig, model: BackhoeModel | None = None) -> Refer
     return make_dig_cycle(cfg, model).table(cfg.sample_period)
 
 
+def make_sampler(cfg: SuiteConfig, table: ReferenceTable):
+    """The controller's interpolator of a reference table, on the configured kernels."""
+    return table.sampler(kernels=cfg.kernels)
+
+
 def make_controller(cfg: SuiteConfig, model: BackhoeModel | None = None
                     ) -> ComputedTorqueController:
     """CTC on the nominal model; limits from the config or the URDF."""
     model = model or make_nominal_model(cfg)
     limit = cfg.torque_limit if cfg.torque_limit is not None else model.effort_limit
     return ComputedTorqueController(model, kp=cfg.kp, kd=cfg.kd, torque_limit=limit,
-                                    use_dob=cfg.use_dob)
+                                    use_dob=cfg.use_dob, kernels=cfg.kernels)
 
 
 def make_observer(cfg: SuiteConfig, model: BackhoeModel | None = None) -> DisturbanceObserver:
     """Disturbance observer on the nominal model."""
     return DisturbanceObserver(model or make_nominal_model(cfg), k0=cfg.k0,
-                               form=cfg.observer_form)
+                               form=cfg.observer_form, kernels=cfg.kernels)
 
 
 @dataclass
@@ -134,8 +145,84 @@ class SimulationResult:
 StepHook = Callable[[Measurement, Array, tuple[Array, Array, Array], Array], None]
 
 
+@dataclass
+class _Run:
+    """The objects of one closed-loop run, built as the nodes build them."""
+
+    cfg: SuiteConfig
+    plant: Plant
+    sampler: object
+    observer: DisturbanceObserver
+    controller: ComputedTorqueController
+    steps: int
+
+    @classmethod
+    def build(cls, cfg: SuiteConfig) -> _Run:
+        true_model = make_true_model(cfg)
+        nominal = make_nominal_model(cfg)
+        plant = make_plant(cfg, true_model)
+        sampler = make_sampler(cfg, make_reference(cfg, nominal))
+        return cls(cfg, plant, sampler, make_observer(cfg, nominal),
+                   make_controller(cfg, nominal), int(round(cfg.run_duration / cfg.dt)))
+
+    @property
+    def fusable(self) -> bool:
+        """All four objects on the compiled kernels (the MuJoCo plant is not)."""
+        return (isinstance(self.plant, Plant) and self.plant.kernels == 'compiled'
+                and self.observer.kernels == 'compiled'
+                and self.controller.kernels == 'compiled'
+                and getattr(self.sampler, 'kernels', '') == 'compiled')
+
+    def loop_dict(self, records: dict[str, Array] | None, sums: Array | None) -> dict:
+        """The arguments of :func:`.kernels.run` for this run (its objects' own blocks)."""
+        plant, obs, ctrl, smp = self.plant, self.observer, self.controller, self.sampler
+        n = plant.model.nv
+        d = {'plant_p': plant._P, 'plant_s': plant._S, 'obs_p': obs._P, 'obs_s': obs._S,
+             'ctrl_p': ctrl._P, 'knots': smp.t, 'K': smp._Kflat, 'p_first': smp._first,
+             'p_last': smp._last, 't_ns': plant.t_ns, 'dt_ns': plant.dt_ns,
+             'obs_t_ns': obs._t_ns, 'ref_start_ns': 0, 'sums': sums}
+        d.update(self.noise(n))
+        if records is not None:
+            d.update(records)
+        return d
+
+    def noise(self, n: int) -> dict[str, Array]:
+        """The plant's sensor noise for the whole run, drawn as :meth:`Plant.measure` draws
+        it: per step n position then n velocity normals, ``0 + sigma * z``."""
+        plant, steps = self.plant, self.steps
+        sp, sv = plant.position_noise, plant.velocity_noise
+        if sp > 0.0 and sv > 0.0:
+            z = plant.rng.standard_normal((steps, 2, n))
+            return {'qnoise': np.ascontiguousarray(0.0 + sp * z[:, 0]),
+                    'vnoise': np.ascontiguousarray(0.0 + sv * z[:, 1])}
+        if sp > 0.0:
+            return {'qnoise': 0.0 + sp * plant.rng.standard_normal((steps, n))}
+        if sv > 0.0:
+            return {'vnoise': 0.0 + sv * plant.rng.standard_normal((steps, n))}
+        return {}
+
+    def sync(self, d: dict) -> None:
+        """Carry the loop's clocks back to the objects and raise what a step refused."""
+        self.plant.t_ns = d['t_ns']
+        self.observer._t_ns = d['obs_t_ns']
+        self.observer.tau_dis_hat = self.observer._xhat.copy()
+        error = d['error']
+        if error:
+            raise InputError({1: 'observer input is too large to start from; sample dropped',
+                              2: 'observer input made the estimate non-finite; sample '
+                                 'dropped',
+                              3: 'non-finite state, reference or estimate: no command '
+                                 'computed',
+                              4: 'mass matrix is not positive definite'}.get(
+                                  error, f'closed loop stopped (error {error})')
+                             + f' (step {d["done"]})')
+
+
+SERIES = ('t', 'q', 'v', 'q_d', 'v_d', 'tau', 'tau_dis', 'tau_dis_hat', 'force')
+
+
 def simulate(cfg: SuiteConfig, *, progress: Callable[[float], None] | None = None,
-             on_step: StepHook | None = None) -> SimulationResult:
+             on_step: StepHook | None = None, fused: bool = True) -> SimulationResult:
     """Run the dig cycle in one process, no ROS.
 
     Parameters
@@ -146,22 +233,28 @@ def simulate(cfg: SuiteConfig, *, progress: Callable[[float], None] | None = Non
     on_step : callable, optional
         ``on_step(measurement, tau_dis_hat, (q_d, v_d, a_d), tau)`` after every step's
         command, e.g. to write a bag.  The arrays it is handed are the run's records:
-        read them, do not write to them.
+        read them, do not write to them.  (With the fused loop it is called after each
+        hundredth of the run for the steps of that part, in order.)
+    fused : bool
+        With compiled kernels, run the loop in C (default) rather than calling the four
+        objects from Python; both give the same numbers bit for bit.
     """
-    true_model = make_true_model(cfg)
-    nominal = make_nominal_model(cfg)
-    plant = make_plant(cfg, true_model)
-    reference = make_reference(cfg, nominal)
-    sampler = reference.sampler()
-    observer = make_observer(cfg, nominal)
-    controller = make_controller(cfg, nominal)
-    steps = int(round(cfg.run_duration / cfg.dt))
-    n = true_model.nv
+    run = _Run.build(cfg)
+    if fused and run.fusable:
+        return _simulate_fused(run, progress, on_step)
+    return _simulate_objects(run, progress, on_step)
+
+
+def _simulate_objects(run: _Run, progress, on_step) -> SimulationResult:
+    """The loop of the node graph, one object call at a time (any kernels, any engine)."""
+    cfg, plant, sampler, observer, controller = (run.cfg, run.plant, run.sampler,
+                                                 run.observer, run.controller)
+    steps = run.steps
+    n = plant.model.nv
     # One list per series, stacked after the loop: appending costs ~50 ns where writing a
     # row of a preallocated array costs ~0.6 µs.  Every array appended is a fresh one (or a
     # constant zero array) that nothing writes to later.
-    rec: dict[str, list] = {k: [] for k in ('t', 'q', 'v', 'q_d', 'v_d', 'tau', 'tau_dis',
-                                             'tau_dis_hat', 'force')}
+    rec: dict[str, list] = {k: [] for k in SERIES}
     t_l, q_l, v_l, qd_l, vd_l, tau_l, dis_l, hat_l, f_l = rec.values()
     measure, observe, evaluate = plant.measure, observer.update, sampler.evaluate
     command, step = controller.update, plant.step
@@ -195,4 +288,147 @@ def simulate(cfg: SuiteConfig, *, progress: Callable[[float], None] | None = Non
     if progress is not None:
         progress(1.0)
     return SimulationResult(joint_names=tuple(cfg.joint_names), use_dob=cfg.use_dob,
-                            wall_seconds=wall, **out)
+                            wall_seconds=wall, meta={'loop': 'objects',
+                                                     'kernels': observer.kernels}, **out)
+
+
+def _records(steps: int, n: int, *, a_d: bool = False) -> dict[str, Array]:
+    rec = {k: np.empty((steps, n)) for k in SERIES if k not in ('t', 'force')}
+    rec['t'] = np.empty(steps)
+    rec['force'] = np.empty((steps, 3))
+    if a_d:
+        rec['a_d'] = np.empty((steps, n))
+    return rec
+
+
+def _simulate_fused(run: _Run, progress, on_step) -> SimulationResult:
+    """The same loop in C, in chunks of a hundredth of the run (for progress and hooks)."""
+    cfg, plant = run.cfg, run.plant
+    steps, n = run.steps, plant.model.nv
+    start = time.perf_counter()
+    t0_ns = plant.t_ns
+    tau0 = plant.tau
+    rec = _records(steps, n, a_d=on_step is not None)
+    d = run.loop_dict(rec, None)
+    sims = [d]
+    every = max(1, steps // 100) if (progress or on_step) else max(1, steps)
+    done = 0
+    while done < steps:
+        chunk = min(every, steps - done)
+        if progress is not None:
+            progress(done / steps)
+        _kern.run(sims, chunk, done)
+        if d['error']:
+            run.sync(d)
+        if on_step is not None:
+            _replay_hook(on_step, rec, done, done + chunk, t0_ns, plant.dt_ns, tau0)
+        done += chunk
+    run.sync(d)
+    out = {k: rec[k] for k in SERIES}
+    wall = time.perf_counter() - start
+    if progress is not None:
+        progress(1.0)
+    return SimulationResult(joint_names=tuple(cfg.joint_names), use_dob=cfg.use_dob,
+                            wall_seconds=wall, meta={'loop': 'fused', 'kernels': 'compiled'},
+                            **out)
+
+
+def _replay_hook(on_step: StepHook, rec: dict[str, Array], lo: int, hi: int, t0_ns: int,
+                 dt_ns: int, tau0: Array) -> None:
+    """Call ``on_step`` for steps lo..hi-1 from the records, as the object loop would."""
+    for k in range(lo, hi):
+        meas = Measurement(t0_ns + k * dt_ns, rec['q'][k], rec['v'][k],
+                           rec['tau'][k - 1] if k > 0 else tau0, rec['tau_dis'][k],
+                           rec['force'][k])
+        on_step(meas, rec['tau_dis_hat'][k], (rec['q_d'][k], rec['v_d'][k], rec['a_d'][k]),
+                rec['tau'][k])
+
+
+@dataclass
+class BatchResult:
+    """What :func:`simulate_batch` keeps of a run without its time series.
+
+    All per joint, over the run's samples: ``position_rms_rad`` (eq. 15, measured q),
+    ``position_rms_true_rad`` (against the true q), ``disturbance_rms_nm`` (eq. 16),
+    ``peak_disturbance_nm``, ``torque_rms_nm``, ``torque_peak_nm`` and
+    ``saturated_fraction`` (share of steps with the command clipped).
+    """
+
+    joint_names: tuple[str, ...]
+    steps: int
+    position_rms_rad: Array
+    position_rms_true_rad: Array
+    disturbance_rms_nm: Array
+    peak_disturbance_nm: Array
+    torque_rms_nm: Array
+    torque_peak_nm: Array
+    saturated_fraction: Array
+    sim_seconds: float
+    result: SimulationResult | None = None
+
+
+def simulate_batch(cfgs: list[SuiteConfig], *, record: bool = False,
+                   progress: Callable[[float], None] | None = None) -> list[BatchResult]:
+    """Run many closed loops, stepped together in one C loop (compiled kernels only).
+
+    Every configuration gets its own objects (true and nominal models, plant, observer,
+    controller, reference); runs of different lengths are grouped by length.  Running sums
+    give the metrics without keeping time series; ``record=True`` also keeps each run's
+    :class:`SimulationResult` (``BatchResult.result``; memory: 9 series per step).  Each run
+    equals :func:`simulate` of its configuration bit for bit.
+    """
+    runs = [_Run.build(cfg) for cfg in cfgs]
+    for cfg, run in zip(cfgs, runs):
+        if not run.fusable:
+            raise ConfigError('simulate_batch needs kernels: compiled and engine: pinocchio '
+                              f'(got kernels: {cfg.kernels}, engine: {cfg.engine})')
+    out: list[BatchResult | None] = [None] * len(runs)
+    groups: dict[int, list[int]] = {}
+    for i, run in enumerate(runs):
+        groups.setdefault(run.steps, []).append(i)
+    total = sum(r.steps for r in runs) or 1
+    done_total = 0
+    for steps, idx in groups.items():
+        start = time.perf_counter()
+        dicts, recs, sums = [], [], []
+        for i in idx:
+            n = runs[i].plant.model.nv
+            rec = _records(steps, n) if record else None
+            s = _kern.block('Sums')
+            dicts.append(runs[i].loop_dict(rec, s))
+            recs.append(rec)
+            sums.append(s)
+        every = max(1, steps // 100) if progress else max(1, steps)
+        done = 0
+        while done < steps:
+            chunk = min(every, steps - done)
+            _kern.run(dicts, chunk, done)
+            done += chunk
+            if progress is not None:
+                progress((done_total + done * len(idx)) / total)
+        wall = time.perf_counter() - start
+        for j, i in enumerate(idx):
+            runs[i].sync(dicts[j])
+            out[i] = _batch_result(runs[i], sums[j], recs[j], wall / len(idx))
+        done_total += steps * len(idx)
+    return out  # type: ignore[return-value]
+
+
+def _batch_result(run: _Run, s: Array, rec: dict | None, wall: float) -> BatchResult:
+    n = run.plant.model.nv
+    f = lambda key: _kern.field(s, 'Sums', key)[:n].copy()  # noqa: E731
+    steps = max(1.0, float(_kern.field(s, 'Sums', 'steps')[0]))
+    result = None
+    if rec is not None:
+        result = SimulationResult(joint_names=tuple(run.cfg.joint_names),
+                                  use_dob=run.cfg.use_dob, wall_seconds=wall,
+                                  meta={'loop': 'batch', 'kernels': 'compiled'},
+                                  **{k: rec[k] for k in SERIES})
+    return BatchResult(
+        joint_names=tuple(run.cfg.joint_names), steps=run.steps,
+        position_rms_rad=np.sqrt(f('sq_pos') / steps),
+        position_rms_true_rad=np.sqrt(f('sq_pos_true') / steps),
+        disturbance_rms_nm=np.sqrt(f('sq_dis') / steps),
+        peak_disturbance_nm=f('max_dis'), torque_rms_nm=np.sqrt(f('sq_tau') / steps),
+        torque_peak_nm=f('max_tau'), saturated_fraction=f('saturated') / steps,
+        sim_seconds=run.steps * run.cfg.dt, result=result)
