@@ -83,3 +83,13 @@ def pytest_collection_modifyitems(config, items):
         parts = item.path.parts
         if any(p in ('nodes', 'faults', 'web') for p in parts):
             item.add_marker(pytest.mark.flaky(reruns=2, reruns_delay=2))
+
+
+@pytest.fixture(params=['compiled', 'pinocchio'])
+def both_kernels(request, monkeypatch):
+    """Run a test once on the compiled kernels and once on the Pinocchio path (the core
+    objects' default kernels switched for the test)."""
+    from backhoe_dob.core import kernels
+
+    monkeypatch.setattr(kernels, 'DEFAULT', request.param)
+    return request.param

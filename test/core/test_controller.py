@@ -14,6 +14,9 @@ from backhoe_dob.core.errors import InputError
 
 from ..conftest import NO_SOIL, random_states
 
+#: Every test here runs on the compiled kernels and on the Pinocchio path.
+pytestmark = pytest.mark.usefixtures('both_kernels')
+
 JOINTS = ('boom', 'stick', 'bucket')
 INPUTS = ('q', 'v', 'q_d', 'v_d', 'a_d', 'tau_dis_hat')
 KP, KD = np.full(3, 900.0), np.full(3, 60.0)

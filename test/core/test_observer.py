@@ -14,6 +14,9 @@ from backhoe_dob.core.plant import Plant
 from backhoe_dob.core.simulator import initial_position, make_reference
 from backhoe_dob.core.soil import SoilModel, SoilParams
 
+#: Every test here runs on the compiled kernels and on the Pinocchio path.
+pytestmark = pytest.mark.usefixtures('both_kernels')
+
 JOINTS = ('boom', 'stick', 'bucket')
 K0 = 150.0
 T_STEP, T_END = 2.0, 2.6  # the step comes in mid-penetration, with the whole arm moving

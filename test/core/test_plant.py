@@ -14,6 +14,9 @@ from backhoe_dob.core.soil import SoilModel, SoilParams
 
 from ..conftest import URDF, random_states
 
+#: Every test here runs on the compiled kernels and on the Pinocchio path.
+pytestmark = pytest.mark.usefixtures('both_kernels')
+
 FAR_BELOW = SoilParams(ground_z=(-100.0, -100.0))
 
 

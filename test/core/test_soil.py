@@ -13,6 +13,9 @@ from backhoe_dob.core.soil import SoilModel, SoilParams
 
 from ..conftest import random_states
 
+#: Every test here runs on the compiled kernels and on the Pinocchio path.
+pytestmark = pytest.mark.usefixtures('both_kernels')
+
 P = SoilParams()
 
 

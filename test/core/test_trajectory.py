@@ -11,6 +11,9 @@ from backhoe_dob.core.config import load_config
 from backhoe_dob.core.errors import ConfigError
 from backhoe_dob.core.trajectory import DigCycle, PiecewiseQuintic, ReferenceTable
 
+#: Every test here runs on the compiled kernels and on the Pinocchio path.
+pytestmark = pytest.mark.usefixtures('both_kernels')
+
 CFG = load_config()
 DELTA = 1e-7  # one-sided offset from a knot [s]
 

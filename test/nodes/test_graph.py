@@ -27,35 +27,41 @@ def cli(*args, timeout=120, domain=None):
                           cwd=REPO_ROOT, capture_output=True, text=True, timeout=timeout)
 
 
-@pytest.fixture(scope='module')
-def lockstep_bag(tmp_path_factory):
-    """One lockstep run of the four node processes, recorded."""
+@pytest.fixture(scope='module', params=['compiled', 'pinocchio'])
+def lockstep_bag(request, tmp_path_factory):
+    """One lockstep run of the four node processes, recorded, on each kernels path."""
     bag = tmp_path_factory.mktemp('lockstep') / 'bag'
-    r = cli('run', '--duration', str(DURATION), '--bag', str(bag), '--json')
+    r = cli('run', '--duration', str(DURATION), '--bag', str(bag), '--json',
+            '--set', f'kernels={request.param}')
     assert r.returncode == 0, r.stderr
-    return bag, json.loads(r.stdout)
+    return bag, json.loads(r.stdout), request.param
 
 
 def test_lockstep_run_equals_the_offline_simulation(lockstep_bag):
+    """Bit for bit: the nodes call the objects one by one, offline runs the fused loop
+    (compiled) or the same objects (pinocchio)."""
     from backhoe_dob.analysis import load_run
     from backhoe_dob.core.config import load_config
     from backhoe_dob.core.simulator import simulate
 
-    bag, summary = lockstep_bag
+    bag, summary, kernels = lockstep_bag
     ros = load_run(bag)
-    off = simulate(load_config(overrides={'duration': DURATION}))
+    off = simulate(load_config(overrides={'duration': DURATION, 'kernels': kernels}))
+    assert off.meta['kernels'] == kernels
     assert len(ros.t) == len(off.t) == int(DURATION / 0.001)
     np.testing.assert_array_equal(ros.t, off.t)
-    for name in ('q', 'v', 'q_d', 'tau_dis', 'tau_dis_hat'):
-        np.testing.assert_allclose(getattr(ros, name), getattr(off, name), rtol=1e-9,
-                                   atol=1e-12, err_msg=name)
+    for name in ('q', 'v', 'tau_dis', 'tau_dis_hat'):
+        np.testing.assert_array_equal(getattr(ros, name), getattr(off, name), err_msg=name)
+    # q_d of a bag is the recorded plan re-sampled by the analysis (numpy, vectorized), not
+    # the controller's own evaluation: equal to rounding
+    np.testing.assert_allclose(ros.q_d, off.q_d, rtol=1e-14, atol=1e-15)
     # the soil was reached, so the comparison covers the loaded part of the cycle
     assert np.max(np.abs(off.tau_dis)) > 10.0
     assert summary['joints'] == ['boom', 'stick', 'bucket']
 
 
 def test_lockstep_run_tracks_and_the_estimate_converges(lockstep_bag):
-    _, summary = lockstep_bag
+    _, summary, _ = lockstep_bag
     assert max(summary['position_rms_rad']) < 1e-3
     peaks = np.array(summary['peak_disturbance_nm'])
     assert np.all(np.array(summary['disturbance_rms_nm']) < 0.05 * np.maximum(peaks, 1.0))
@@ -64,9 +70,10 @@ def test_lockstep_run_tracks_and_the_estimate_converges(lockstep_bag):
 def test_run_twice_gives_bit_identical_results(lockstep_bag, tmp_path):
     from backhoe_dob.analysis import load_run
 
-    bag, _ = lockstep_bag
+    bag, _, kernels = lockstep_bag
     again = tmp_path / 'again'
-    r = cli('run', '--duration', str(DURATION), '--bag', str(again), '--json')
+    r = cli('run', '--duration', str(DURATION), '--bag', str(again), '--json',
+            '--set', f'kernels={kernels}')
     assert r.returncode == 0, r.stderr
     a, b = load_run(bag), load_run(again)
     for name in ('q', 'v', 'tau_dis_hat'):
@@ -215,8 +222,9 @@ def test_realtime_controller_fades_compensation_when_the_observer_dies(ros_procs
 
 
 def test_composed_single_process_run_gives_the_same_numbers(lockstep_bag):
-    _, four_processes = lockstep_bag
-    r = cli('run', '--composed', '--duration', str(DURATION), '--json')
+    _, four_processes, kernels = lockstep_bag
+    r = cli('run', '--composed', '--duration', str(DURATION), '--json',
+            '--set', f'kernels={kernels}')
     assert r.returncode == 0, r.stderr
     one = json.loads(r.stdout)
     assert one['samples'] == four_processes['samples'] == int(DURATION / 0.001)
