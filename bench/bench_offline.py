@@ -1,19 +1,22 @@
 """Speed of the offline closed loop (``backhoe_dob.core.simulator.simulate``) at 1 kHz.
 
-Three measurements, each the best of ``--repeat`` runs on one core:
+Three measurements, each the best of ``--repeat`` runs on one core, for every kernels path
+(``--kernels compiled pinocchio``, measured in the same run so their ratio is meaningful):
 
-1. **Real-time factor** of the whole loop, as ``backhoe-dob simulate`` runs it: sim seconds
-   per wall second and microseconds per step, for every integrator asked for; and the same
-   from the process's CPU time, which a busy machine (other processes on the cores) does not
-   inflate.  The load average before and after is printed with the table.
+1. **Real-time factor** of the whole loop, as ``backhoe-dob simulate`` runs it (compiled:
+   the fused C loop; pinocchio: the objects from Python), and for compiled also the objects
+   called one by one from Python (what the nodes do): sim seconds per wall second and
+   microseconds per step, for every integrator asked for; and the same from the process's
+   CPU time, which a busy machine (other processes on the cores) does not inflate.  The
+   load average before and after is printed with the table.
 2. **Breakdown** per component, from a copy of the simulator's loop with a clock around each
    call (plant measure, observer, reference sampling, controller, plant step, and the
    bookkeeping that records the step's arrays and stacks them at the end), each the best
    over the runs.  The clocks themselves cost about ``timer`` µs per step, shown on its
    own line.
-3. **Pinocchio share**: every ``pinocchio`` function the core calls is counted and timed
-   (through a proxy of the module), giving calls per step and µs spent inside Pinocchio,
-   i.e. the floor that Python-side work cannot remove.
+3. **Pinocchio share** (pinocchio path): every ``pinocchio`` function the core calls is
+   counted and timed (through a proxy of the module), giving calls per step and µs spent
+   inside Pinocchio, i.e. the floor that Python-side work cannot remove.
 
 Run from the repository root::
 
@@ -39,7 +42,7 @@ from backhoe_dob.core import model as model_module  # noqa: E402
 from backhoe_dob.core.config import load_config  # noqa: E402
 from backhoe_dob.core.simulator import (  # noqa: E402
     make_controller, make_nominal_model, make_observer, make_plant, make_reference,
-    make_true_model, simulate)
+    make_sampler, make_true_model, simulate)
 
 COMPONENTS = ('measure', 'observer', 'reference', 'controller', 'plant step', 'bookkeeping')
 
@@ -47,11 +50,12 @@ COMPONENTS = ('measure', 'observer', 'reference', 'controller', 'plant step', 'b
 def rerun_command(args: argparse.Namespace) -> str:
     parts = ['PYTHONPATH=. .venv/bin/python bench/bench_offline.py', f'--preset {args.preset}',
              f'--duration {args.duration:g}', f'--repeat {args.repeat}',
-             '--integrator ' + ' '.join(args.integrator)]
+             '--integrator ' + ' '.join(args.integrator),
+             '--kernels ' + ' '.join(args.kernels)]
     return ' '.join(parts)
 
 
-def full_loop(cfg, repeat: int) -> dict:
+def full_loop(cfg, repeat: int, fused: bool = True) -> dict:
     """Best-of-``repeat`` time of :func:`simulate`'s loop (setup excluded), wall and CPU.
 
     The CPU figure (``time.process_time``, setup subtracted) is what a run costs when the
@@ -61,12 +65,12 @@ def full_loop(cfg, repeat: int) -> dict:
     setup_cpu = []
     for _ in range(3):
         c0 = time.process_time()
-        simulate(cfg.replace(duration=cfg.dt))
+        simulate(cfg.replace(duration=cfg.dt), fused=fused)
         setup_cpu.append(time.process_time() - c0)
     best_wall, best_cpu = None, None
     for _ in range(repeat):
         c0 = time.process_time()
-        r = simulate(cfg)
+        r = simulate(cfg, fused=fused)
         cpu = time.process_time() - c0 - min(setup_cpu)
         best_wall = r if best_wall is None or r.wall_seconds < best_wall.wall_seconds \
             else best_wall
@@ -87,7 +91,7 @@ def breakdown(cfg, repeat: int) -> dict:
     for _ in range(repeat):
         true_model, nominal = make_true_model(cfg), make_nominal_model(cfg)
         plant = make_plant(cfg, true_model)
-        sampler = make_reference(cfg, nominal).sampler()
+        sampler = make_sampler(cfg, make_reference(cfg, nominal))
         observer = make_observer(cfg, nominal)
         controller = make_controller(cfg, nominal)
         steps = int(round(cfg.run_duration / cfg.dt))
@@ -214,16 +218,22 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument('--repeat', type=int, default=3, help='runs per measurement (best kept)')
     p.add_argument('--integrator', nargs='+', default=['rk4', 'semi_implicit'],
                    choices=('rk4', 'semi_implicit'))
+    p.add_argument('--kernels', nargs='+', default=['compiled', 'pinocchio'],
+                   choices=('compiled', 'pinocchio'))
     p.add_argument('--json', action='store_true', help='print one JSON object instead')
     args = p.parse_args(argv)
     load = os.getloadavg()
     results = {}
-    for integ in args.integrator:
-        cfg = load_config(preset=args.preset,
-                          overrides={'integrator': integ, 'duration': args.duration})
-        results[integ] = {'loop': full_loop(cfg, args.repeat),
-                          'breakdown': breakdown(cfg, args.repeat),
-                          'pinocchio': pinocchio_share(cfg, args.repeat)}
+    for kern in args.kernels:
+        for integ in args.integrator:
+            cfg = load_config(preset=args.preset, overrides={
+                'integrator': integ, 'duration': args.duration, 'kernels': kern})
+            res = {'loop': full_loop(cfg, args.repeat), 'breakdown': breakdown(cfg, args.repeat)}
+            if kern == 'compiled':
+                res['objects'] = full_loop(cfg, args.repeat, fused=False)
+            else:
+                res['pinocchio'] = pinocchio_share(cfg, args.repeat)
+            results[f'{kern} {integ}'] = res
     if args.json:
         json.dump({'preset': args.preset, 'dt': cfg.dt, 'cpus': os.cpu_count(),
                    'load_average': [load[0], os.getloadavg()[0]],
@@ -231,29 +241,40 @@ def main(argv: list[str] | None = None) -> int:
         sys.stdout.write('\n')
         return 0
     print(f'offline loop, preset {args.preset}, dt = {cfg.dt * 1e3:g} ms, '
-          f'{results[args.integrator[0]]["loop"]["sim_seconds"]:.2f} sim s per run, '
+          f'{next(iter(results.values()))["loop"]["sim_seconds"]:.2f} sim s per run, '
           f'best of {args.repeat}; load average {load[0]:.2f} -> {os.getloadavg()[0]:.2f} '
           f'on {os.cpu_count()} CPUs')
     print()
-    print(f'{"integrator":<16}{"real-time factor":>18}{"µs/step":>10}'
+    print(f'{"kernels, loop":<34}{"real-time factor":>18}{"µs/step":>10}'
           f'{"CPU: factor":>14}{"µs/step":>10}')
     for integ, res in results.items():
-        lp = res['loop']
-        print(f'{integ:<16}{lp["rtf"]:>17.1f}x{lp["us_per_step"]:>10.1f}'
-              f'{lp["rtf_cpu"]:>13.1f}x{lp["cpu_us_per_step"]:>10.1f}')
+        rows = [('fused' if integ.startswith('compiled') else 'objects', res['loop'])]
+        if 'objects' in res:
+            rows.append(('objects', res['objects']))
+        for loop, lp in rows:
+            print(f'{integ + ", " + loop:<34}{lp["rtf"]:>17.1f}x{lp["us_per_step"]:>10.1f}'
+                  f'{lp["rtf_cpu"]:>13.1f}x{lp["cpu_us_per_step"]:>10.1f}')
+    for integ in args.integrator:
+        c, p_ = results.get(f'compiled {integ}'), results.get(f'pinocchio {integ}')
+        if c and p_:
+            print(f'ratio compiled/pinocchio, {integ}: fused {c["loop"]["rtf_cpu"] / p_["loop"]["rtf_cpu"]:.1f}x, '
+                  f'objects {c["objects"]["rtf_cpu"] / p_["loop"]["rtf_cpu"]:.1f}x (CPU time)')
     print()
     names = list(COMPONENTS) + ['timer', 'total']
-    head = f'{"µs/step":<16}' + ''.join(f'{integ:>16}' for integ in results)
+    print('breakdown, objects called from Python (as the nodes call them):')
+    head = f'{"µs/step":<16}' + ''.join(f'{integ:>22}' for integ in results)
     print(head)
     print('-' * len(head))
     for name in names:
         cells = ''
         for res in results.values():
             b = res['breakdown']
-            cells += f'{b[name]:>9.1f} ({100 * b[name] / b["total"]:3.0f}%)'
+            cells += f'{b[name]:>15.1f} ({100 * b[name] / b["total"]:3.0f}%)'
         print(f'{name:<16}{cells}')
     print()
     for integ, res in results.items():
+        if 'pinocchio' not in res:
+            continue
         pin_share = res['pinocchio']
         print(f'Pinocchio, {integ}: {pin_share["calls_per_step"]:.1f} calls/step, '
               f'{pin_share["us_per_step"]:.1f} µs/step (timed through a proxy)')

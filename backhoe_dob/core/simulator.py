@@ -157,11 +157,25 @@ class _Run:
     steps: int
 
     @classmethod
-    def build(cls, cfg: SuiteConfig) -> _Run:
-        true_model = make_true_model(cfg)
-        nominal = make_nominal_model(cfg)
+    def build(cls, cfg: SuiteConfig, cache: dict | None = None) -> _Run:
+        """The run's objects; ``cache`` (a dict) shares models and reference tables between
+        runs that would build equal ones (a sweep over gains builds each once)."""
+        def cached(key, make):
+            if cache is None:
+                return make()
+            if key not in cache:
+                cache[key] = make()
+            return cache[key]
+
+        where = (str(cfg.urdf_path), cfg.locked_joints)
+        true_model = cached(('true', *where), lambda: make_true_model(cfg))
+        nominal = cached(('nominal', *where, tuple(cfg.nominal_mass_scale),
+                          tuple(cfg.nominal_inertia_scale)), lambda: make_nominal_model(cfg))
         plant = make_plant(cfg, true_model)
-        sampler = make_sampler(cfg, make_reference(cfg, nominal))
+        # the plan depends on the geometry only (IK), never on the inertia scales
+        table = cached(('reference', *where, cfg.cycle_times, cfg.cycle_waypoints,
+                        cfg.sample_period), lambda: make_reference(cfg, nominal))
+        sampler = cached(('sampler', id(table), cfg.kernels), lambda: make_sampler(cfg, table))
         return cls(cfg, plant, sampler, make_observer(cfg, nominal),
                    make_controller(cfg, nominal), int(round(cfg.run_duration / cfg.dt)))
 
@@ -377,7 +391,8 @@ def simulate_batch(cfgs: list[SuiteConfig], *, record: bool = False,
     :class:`SimulationResult` (``BatchResult.result``; memory: 9 series per step).  Each run
     equals :func:`simulate` of its configuration bit for bit.
     """
-    runs = [_Run.build(cfg) for cfg in cfgs]
+    cache: dict = {}
+    runs = [_Run.build(cfg, cache) for cfg in cfgs]
     for cfg, run in zip(cfgs, runs):
         if not run.fusable:
             raise ConfigError('simulate_batch needs kernels: compiled and engine: pinocchio '

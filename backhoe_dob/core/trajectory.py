@@ -64,25 +64,25 @@ class PiecewiseQuintic:
         self.v = np.asarray(v, dtype=float)
         self.a = np.asarray(a, dtype=float)
         self._t_list = t.tolist()
-        dt = np.diff(t)
+        dt = np.diff(t)[:, None]
         d = self.p.shape[1]
         # Per segment one (6, 3d) matrix K with [1, s, ..., s⁵] @ K = [p, ṗ, p̈]: a single
-        # small matmul per evaluation instead of three Horner loops over arrays.
+        # small matmul per evaluation instead of three Horner loops over arrays.  All
+        # segments at once (a dig cycle has ~850; a loop over them cost 32 ms).
         k = np.arange(6, dtype=float)
-        self._K = []
-        for i in range(len(dt)):
-            c = quintic_coefficients(self.p[i], self.v[i], self.a[i], self.p[i + 1],
-                                     self.v[i + 1], self.a[i + 1], dt[i])
-            K = np.zeros((6, 3 * d))
-            K[:, :d] = c
-            K[:5, d:2 * d] = c[1:] * k[1:, None]
-            K[:4, 2 * d:] = c[2:] * (k[2:] * (k[2:] - 1))[:, None]
-            self._K.append(K)
+        c = quintic_coefficients(self.p[:-1], self.v[:-1], self.a[:-1], self.p[1:],
+                                 self.v[1:], self.a[1:], dt)  # (6, segments, d)
+        c = np.moveaxis(c, 1, 0)  # (segments, 6, d)
+        K = np.zeros((len(dt), 6, 3 * d))
+        K[:, :, :d] = c
+        K[:, :5, d:2 * d] = c[:, 1:] * k[1:, None]
+        K[:, :4, 2 * d:] = c[:, 2:] * (k[2:] * (k[2:] - 1))[:, None]
+        self._K = list(K)
+        self._Kflat = K
         self._d = d
         self._zero = np.zeros(d)
         self.kernels = _kern.resolve(kernels)
         if self.kernels == 'compiled':
-            self._Kflat = np.ascontiguousarray(np.stack(self._K), dtype=float)
             self._first = np.ascontiguousarray(self.p[0])
             self._last = np.ascontiguousarray(self.p[-1])
             self.evaluate = self._evaluate_compiled  # type: ignore[method-assign]
@@ -263,18 +263,60 @@ class DigCycle:
         return q, v, a
 
     def table(self, period: float) -> ReferenceTable:
-        """Sample the cycle every ``period`` seconds (the last sample at the cycle's end)."""
+        """Sample the cycle every ``period`` seconds (the last sample at the cycle's end).
+
+        The samples are :meth:`joint_reference` at every time, computed for all times at
+        once (the same formulas, vectorized: 851 samples took 64 ms one by one).
+        """
         if not period > 0:
             raise ConfigError('reference sample period must be > 0')
         end_ns = int(round(self.duration * 1e9))
         step_ns = int(round(period * 1e9))
         t_ns = np.arange(0, end_ns, step_ns, dtype=np.int64)
         t_ns = np.append(t_ns, end_ns)
+        m = self.model
+        g = m.geometry
+        if g is None:
+            raise ConfigError('the dig cycle needs a boom-stick-bucket chain')
+        s, sd, sdd = self.task.evaluate_many(t_ns * 1e-9)
+        a2, a3, a4 = (float(x) for x in g.lengths)
+        wx = s[:, 0] - a4 * np.cos(s[:, 2]) - g.pivot[0]
+        wz = s[:, 1] - a4 * np.sin(s[:, 2]) - g.pivot[1]
+        c3 = (wx * wx + wz * wz - a2 * a2 - a3 * a3) / (2.0 * a2 * a3)
+        bad = np.nonzero(~((c3 >= -1.0) & (c3 <= 1.0)))[0]
+        if len(bad):
+            k = bad[0]
+            raise KinematicsError(f'bucket tip ({s[k, 0]:.3f}, {s[k, 1]:.3f}) m is out of '
+                                  f'reach at t = {t_ns[k] * 1e-9:.3f} s')
+        q3 = -np.arccos(c3)
+        q2 = np.arctan2(wz, wx) - np.arctan2(a3 * np.sin(q3), a2 + a3 * np.cos(q3))
+        qp = np.stack([q2, q3, s[:, 2] - q2 - q3], axis=1)
+        idx = list(m.planar_indices)
+        lo, hi = m.lower[idx], m.upper[idx]
+        out = np.nonzero(np.any((qp < lo) | (qp > hi), axis=1))[0]
+        if len(out):
+            k = out[0]
+            raise KinematicsError(
+                f'bucket pose ({s[k, 0]:.3f}, {s[k, 1]:.3f}, {s[k, 2]:.3f}) at t = '
+                f'{t_ns[k] * 1e-9:.3f} s needs joints outside their limits '
+                f'(q = {np.round(qp[k], 3).tolist()})')
+        # d(x, z, phi)/dq: column j collects the links k >= j (as planar_jacobian)
+        phi = np.cumsum(qp, axis=1)
+        lengths = np.array([a2, a3, a4])
+        dx, dz = -lengths * np.sin(phi), lengths * np.cos(phi)
+        J = np.empty((len(t_ns), 3, 3))
+        J[:, 0] = np.cumsum(dx[:, ::-1], axis=1)[:, ::-1]
+        J[:, 1] = np.cumsum(dz[:, ::-1], axis=1)[:, ::-1]
+        J[:, 2] = 1.0
+        vp = np.linalg.solve(J, sd[:, :, None])[:, :, 0]
+        w = np.cumsum(vp, axis=1)
+        bias = np.stack([-np.sum(lengths * w * w * np.cos(phi), axis=1),
+                         -np.sum(lengths * w * w * np.sin(phi), axis=1),
+                         np.zeros(len(t_ns))], axis=1)
+        ap = np.linalg.solve(J, (sdd - bias)[:, :, None])[:, :, 0]
         # Joints outside the dig plane (the swing of a 4-DOF model) are held at zero.
-        idx = list(self.model.planar_indices)
-        q = np.zeros((len(t_ns), self.model.nv))
+        q = np.zeros((len(t_ns), m.nv))
         v = np.zeros_like(q)
         a = np.zeros_like(q)
-        for i, tn in enumerate(t_ns):
-            q[i, idx], v[i, idx], a[i, idx] = self.joint_reference(tn * 1e-9)
-        return ReferenceTable(t_ns=t_ns, q=q, v=v, a=a, joint_names=self.model.joint_names)
+        q[:, idx], v[:, idx], a[:, idx] = qp, vp, ap
+        return ReferenceTable(t_ns=t_ns, q=q, v=v, a=a, joint_names=m.joint_names)

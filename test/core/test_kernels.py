@@ -178,3 +178,18 @@ def test_bad_input_is_refused_by_the_compiled_objects_as_by_pinocchio(bad, both_
         with pytest.raises(InputError):
             obs.update(1_000_000, q, z, bad)
     assert np.isfinite(obs.tau_dis_hat).all()
+
+
+def test_without_the_extension_compiled_falls_back_to_pinocchio_with_one_warning(
+        monkeypatch, caplog):
+    """A source tree nobody built still runs, on the Pinocchio path, and says so once."""
+    monkeypatch.setattr(kernels, '_k', None)
+    monkeypatch.setattr(kernels, '_warned', False)
+    monkeypatch.setattr(kernels, 'UNAVAILABLE', 'the compiled kernels are not built (test)')
+    with caplog.at_level('WARNING', logger='backhoe_dob.kernels'):
+        cfg = load_config(overrides={'duration': 0.05})
+        result = simulate(cfg)
+        simulate(cfg)
+    assert result.meta == {'loop': 'objects', 'kernels': 'pinocchio'}
+    warnings = [r for r in caplog.records if 'not built' in r.getMessage()]
+    assert len(warnings) == 1
