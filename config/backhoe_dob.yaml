@@ -95,7 +95,7 @@ observer_node:
 haptic_bridge_node:
   ros__parameters:
     haptic:                              # bucket_wrench_estimate -> haptic/force_feedback
-      axis_map: [0.0, -1.0, 0.0,         # device = A * base, row-major; default 3D Systems
+      axis_map: [0.0, -1.0, 0.0,         # A, row-major: renders -scale A F; default 3D Systems
                  0.0, 0.0, 1.0,          # Touch (x right, y up, z to the operator, who
                  -1.0, 0.0, 0.0]         # faces the bucket)
       scale: 0.02                        # device N per bucket N (70 N of drag: 1.3 N)
@@ -107,7 +107,7 @@ haptic_bridge_node:
       stale_timeout: 0.1                 # [s] without a valid estimate = stale
       stale_ramp_time: 0.25              # [s] ramp to zero once stale
       output_rate: 500.0                 # [Hz] least publishing rate
-      joint_scale: [150.0, 150.0, 50.0]  # [N m] shown as +-1 on haptic/joint_feedback
+      joint_scale: [150.0, 150.0, 50.0]  # [N m] reaction shown as -+1 on haptic/joint_feedback
       frame_id: haptic_device
 frontend_node:
   ros__parameters:

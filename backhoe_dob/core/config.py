@@ -176,8 +176,10 @@ PARAMS: tuple[ParamSpec, ...] = (
     # -- haptic_bridge_node
     _p('haptic.axis_map', 'haptic_bridge_node',
        [0.0, -1.0, 0.0, 0.0, 0.0, 1.0, -1.0, 0.0, 0.0],
-       'Device force per unit base-frame force, 3x3 row-major (default: 3D Systems Touch, x '
-       'right, y up, z towards the operator, who faces the bucket)'),
+       'Device axes of the base axes A, 3x3 row-major: the device renders -scale A F (the '
+       'soil\'s reaction) and a driver moves the bucket at A^T times the hand velocity '
+       '(default: 3D Systems Touch, x right, y up, z towards the operator, who faces the '
+       'bucket)'),
     _p('haptic.scale', 'haptic_bridge_node', 0.02,
        'Device newtons per newton of estimated bucket force', min_value=0.0),
     _p('haptic.deadband', 'haptic_bridge_node', 5.0,
@@ -199,7 +201,8 @@ PARAMS: tuple[ParamSpec, ...] = (
        'Least publishing rate of the feedback topics (ramps, keep-alive) [Hz]',
        read_only=True, min_value=1.0, max_value=2000.0),
     _p('haptic.joint_scale', 'haptic_bridge_node', [150.0, 150.0, 50.0],
-       'Loading torque shown as full scale (±1) on haptic/joint_feedback [N m], 1 or n values'),
+       'Loading torque whose reaction is full scale (∓1) on haptic/joint_feedback [N m], 1 or '
+       'n values'),
     _p('haptic.frame_id', 'haptic_bridge_node', 'haptic_device',
        'frame_id of haptic/force_feedback'),
     # -- trajectory_node teleop mode

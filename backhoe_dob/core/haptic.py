@@ -1,14 +1,47 @@
 """Force feedback for haptic devices from the estimated bucket load: the shaping, ROS-free.
 
 Symbols (SI units): ``F`` estimated force of the bucket on the soil, base frame (x forward,
-z up) [N]; ``f`` force rendered by the device, device frame [N]; ``A`` (3, 3) axis map from
-the dig frame to the device frame; ``s`` scale [device N per bucket N]; times ``t`` in
-integer nanoseconds of any monotonic clock.
+z up) [N]; ``f`` force the device applies to the operator's hand, device frame [N]; ``A``
+(3, 3) axis map from the dig frame to the device frame; ``s`` scale [device N per bucket N];
+``v_hand`` hand velocity, device frame; ``v_b`` bucket-tip velocity, base frame; times ``t``
+in integer nanoseconds of any monotonic clock.
+
+**Sign convention: the device resists the dig.**  The soil pushes back on the bucket with
+``-F``; the device renders that reaction, ``f = -s A F`` (after the deadband).  The teleop
+mapping that goes with it moves the bucket through the same axes as the hand,
+``v_b = k Aᵀ v_hand`` with a gain ``k > 0`` (:func:`bucket_velocity_from_hand`; for the shipped
+maps ``A`` is a rotation, so ``Aᵀ = A⁻¹`` and the bucket goes where the hand goes).  The power
+the device puts into the hand is then::
+
+    f · v_hand = -s (A F) · v_hand = -s F · (Aᵀ v_hand) = -(s / k) F · v_b  <=  0
+
+because the soil only ever takes work from the bucket: eq. (5) gives
+``F = F_r (cos β u + sin β n)`` with ``u`` along the tip's travel, ``n ⊥ u`` and β < π/2, so
+``F · v_b = F_r |v_b| cos β >= 0``.  It holds for any ``A`` (the transpose, not the inverse,
+is what makes it so).  The deadband and the saturation scale a force by a factor in [0, 1],
+and the low-pass and the rate limit move the output along a straight line towards such a
+force, so none of them turns a resisting force into a pushing one while the direction of
+travel holds (``test/core/test_haptic.py`` checks it as a property, open loop and in the
+closed teleop loop).
+
+**Passivity guard.**  That argument is about the true load and the bucket's own motion.  What
+is rendered is an estimate, and the bucket follows the command only within its tracking
+error: at the start of a cut in hard soil the load step deflects the bucket for some
+milliseconds and the estimate follows the deflection, and with a model error (README,
+limits) the estimate carries a steady bias.  Either way its reaction can point along the
+hand (measured in the closed loop: up to 54 % of the rendered force along the hand's motion
+at the start of a hard cut, 86 % for a downward drag with the model 10 % light).  Given the
+commanded bucket velocity ``v`` (the bridge reads it from ``teleop/bucket_twist``),
+:class:`ForceShaper` removes the part of ``F`` that opposes ``v`` before mapping it, so the
+target always has ``F · v >= 0`` and the later stages keep the output in that half-space
+while ``v`` holds: ``f · v_hand <= 0`` exactly.  When the command turns, the force built up
+for the old direction decays through the low-pass and the rate limit.
 
 :class:`ForceShaper` runs, at every :meth:`ForceShaper.update`::
 
     F  ->  deadband      F (1 - d / |F|)⁺             (continuous: no step at |F| = d)
-       ->  map, scale    u = s A F
+       ->  guard         F - min(0, F·v) v / |v|²      v: commanded motion, when known
+       ->  map, scale    u = -s A F                    the reaction, device frame
        ->  low-pass      y += (1 - exp(-2π f_c Δt)) (u - y)    exact for any Δt
        ->  saturation    y |y|⁻¹ min(|y|, f_max)       direction kept
        ->  rate limit    |f_k - f_{k-1}| <= r Δt       along the straight line
@@ -23,9 +56,12 @@ filter from the current output, so the force comes back through the rate limit, 
 a jump.  A non-finite, wrongly sized or implausibly large input raises :class:`InputError`
 and changes nothing; the output is always finite.
 
-:class:`JointFeedbackShaper` does the same per joint for one-lever-per-joint rigs:
-``tau_dis_hat / joint_scale`` low-passed, clipped to [-1, 1] per joint, rate limited per
-joint, with the same stale ramp.
+:class:`JointFeedbackShaper` does the same per joint for one-lever-per-joint rigs: the
+reaction torque ``-tau_dis_hat / joint_scale``, low-passed, clipped to [-1, 1] per joint,
+rate limited per joint, with the same stale ramp.  A lever that drives its joint at a rate
+``q̇_j = k w_j / joint_scale_j`` (``w_j`` the lever's velocity, one ``k > 0`` for all) then
+takes power ``-Σ τ̂_j q̇_j / k <= 0`` from the soil in total (``τ_dis · q̇ = F · v_b``); one
+lever alone may be pushed while the others resist.
 """
 from __future__ import annotations
 
@@ -44,10 +80,41 @@ Array = NDArray[np.float64]
 
 #: Axis map of a 3D Systems Touch (OpenHaptics frame: x right, y up, z towards the user)
 #: held by an operator who faces the bucket: forward -> away (-z), up -> up (+y),
-#: left (+y of the base) -> left (-x).  Row-major, ``f = A F``.
+#: left (+y of the base) -> left (-x).  Row-major; the device renders ``f = -s A F``.
 TOUCH_AXIS_MAP = (0.0, -1.0, 0.0,
                   0.0, 0.0, 1.0,
                   -1.0, 0.0, 0.0)
+
+#: Every axis map the package ships (``haptic.axis_map`` values it documents), by name.
+SHIPPED_AXIS_MAPS = {'touch': TOUCH_AXIS_MAP}
+
+
+def bucket_velocity_from_hand(axis_map: ArrayLike, v_hand: ArrayLike, gain: float = 1.0
+                              ) -> Array:
+    """The teleop mapping that makes the rendered force resist: ``v_b = gain Aᵀ v_hand``.
+
+    A device driver that commands the bucket from the hand's motion uses this mapping (with
+    ``linear.x, linear.z`` of the result on ``teleop/bucket_twist``) so that
+    ``f · v_hand <= 0`` for the force of :class:`ForceShaper` (module docstring).
+
+    Parameters
+    ----------
+    axis_map : (9,) or (3, 3) array
+        ``A`` of ``haptic.axis_map``, row-major.
+    v_hand : (3,) array
+        Hand velocity in the device frame [m/s].
+    gain : float
+        ``k > 0`` [bucket m/s per hand m/s].
+
+    Returns
+    -------
+    (3,) array
+        Bucket-tip velocity in the base frame [m/s] (y is out of the dig plane).
+    """
+    if not gain > 0:
+        raise ValueError(f'gain must be > 0, got {gain}')
+    A = np.asarray(axis_map, dtype=float).reshape(3, 3)
+    return gain * (A.T @ np.asarray(v_hand, dtype=float))
 
 
 @dataclass(frozen=True)
@@ -169,6 +236,7 @@ class _RampedShaper:
         self._out = [0.0] * self.dim
         self.output = np.zeros(self.dim)
         self._target = [0.0] * self.dim
+        self._raw = [0.0] * self.dim
         self._filtered = [0.0] * self.dim
         self._t_ns: int | None = None
         self._input_ns: int | None = None
@@ -187,6 +255,9 @@ class _RampedShaper:
     def _shape_input(self, x: list[float]) -> list[float]:
         raise NotImplementedError
 
+    def _target_of(self, raw: list[float], motion: list[float] | None) -> list[float]:
+        return raw
+
     def _saturate(self, y: list[float]) -> list[float]:
         raise NotImplementedError
 
@@ -204,8 +275,12 @@ class _RampedShaper:
             raise InputError(f'non-finite input {x}')
         return x
 
-    def update(self, t_ns: int, value: ArrayLike | None = None) -> Array:
+    def update(self, t_ns: int, value: ArrayLike | None = None,
+               motion: ArrayLike | None = None) -> Array:
         """Advance to time ``t_ns`` with a new input (or ``None``: none arrived).
+
+        ``motion`` is the commanded bucket velocity (base frame, (3,) [m/s]) where the
+        subclass uses it (:class:`ForceShaper`: the passivity guard), ``None`` if unknown.
 
         Returns
         -------
@@ -218,15 +293,19 @@ class _RampedShaper:
             ``value`` non-finite, wrongly sized or implausible; nothing changed.
         """
         cfg = self.cfg
-        target = None if value is None else self._shape_input(self._check(value))
+        raw = None if value is None else self._shape_input(self._check(value))
+        if motion is not None:
+            motion = [float(v) for v in motion]
+            if len(motion) != 3 or not all(math.isfinite(v) for v in motion):
+                raise InputError(f'motion must be 3 finite numbers, got {motion}')
         t_ns = int(t_ns)
         dt = 0.0 if self._t_ns is None else max(0, t_ns - self._t_ns) * 1e-9
         self._t_ns = t_ns if self._t_ns is None else max(t_ns, self._t_ns)
-        if target is not None:
+        if raw is not None:
             if self._stale_since is not None:  # back from stale: restart from the output
                 self._filtered = list(self._out)
                 self._stale_since = self._stale_from = None
-            self._target = target
+            self._raw = raw
             self._input_ns = self._t_ns
         elif self._input_ns is not None and self._stale_since is None and \
                 self._t_ns - self._input_ns > cfg.stale_timeout * 1e9:
@@ -240,6 +319,7 @@ class _RampedShaper:
         elif self._input_ns is None:
             out = self._out
         else:
+            self._target = self._target_of(self._raw, motion)  # the newest motion, always
             if cfg.cutoff_hz > 0:
                 alpha = 1.0 - math.exp(-2.0 * math.pi * cfg.cutoff_hz * dt)
                 self._filtered = [f + alpha * (g - f)
@@ -267,6 +347,7 @@ class ForceShaper(_RampedShaper):
     >>> shaper = ForceShaper(cfg)
     >>> f = shaper.update(t_ns, (120.0, 0.0, -40.0))   # on a new estimate
     >>> f = shaper.update(t_ns)                        # on a timer tick without one
+    >>> f = shaper.update(t_ns, motion=(-0.2, 0.0, 0.0))   # guarded by the command
     """
 
     def __init__(self, cfg: HapticConfig) -> None:
@@ -279,8 +360,21 @@ class ForceShaper(_RampedShaper):
             raise InputError(f'implausible force {mag:.3g} N (> {cfg.max_input_force:g} N)')
         if mag <= cfg.deadband:
             return [0.0, 0.0, 0.0]
-        k = cfg.scale * (1.0 - cfg.deadband / mag)
-        return [k * (r[0] * F[0] + r[1] * F[1] + r[2] * F[2]) for r in cfg.axis_rows]
+        k = 1.0 - cfg.deadband / mag
+        return [k * F[0], k * F[1], k * F[2]]
+
+    def _target_of(self, F: list[float], motion: list[float] | None) -> list[float]:
+        """Guard, then map: the reaction ``-s A F`` to a deadbanded bucket force ``F``."""
+        if motion is not None:
+            # passivity guard: drop the part of F that opposes the commanded motion, so the
+            # reaction never points along the hand that commands it (module docstring)
+            vv = motion[0] * motion[0] + motion[1] * motion[1] + motion[2] * motion[2]
+            fv = F[0] * motion[0] + F[1] * motion[1] + F[2] * motion[2]
+            if fv < 0.0 and vv > 0.0:
+                c = fv / vv
+                F = [F[0] - c * motion[0], F[1] - c * motion[1], F[2] - c * motion[2]]
+        k = -self.cfg.scale  # the reaction: minus the bucket's force on the soil
+        return [k * (r[0] * F[0] + r[1] * F[1] + r[2] * F[2]) for r in self.cfg.axis_rows]
 
     def _saturate(self, y: list[float]) -> list[float]:
         mag = math.sqrt(y[0] * y[0] + y[1] * y[1] + y[2] * y[2])
@@ -300,9 +394,9 @@ class ForceShaper(_RampedShaper):
 class JointFeedbackShaper(_RampedShaper):
     """Loading torque (n,) [N m] -> normalized lever feedback in [-1, 1] per joint.
 
-    ``tau_dis_hat / joint_scale``, low-passed with ``cutoff_hz``, clipped to [-1, 1] per
-    joint, each joint's change limited to ``rate_limit / max_force`` per second (the force
-    channel's full-scale slew), the same stale ramp.  No deadband.
+    The reaction ``-tau_dis_hat / joint_scale``, low-passed with ``cutoff_hz``, clipped to
+    [-1, 1] per joint, each joint's change limited to ``rate_limit / max_force`` per second
+    (the force channel's full-scale slew), the same stale ramp.  No deadband.
     """
 
     def __init__(self, cfg: HapticConfig, n: int | None = None) -> None:
@@ -315,7 +409,7 @@ class JointFeedbackShaper(_RampedShaper):
             scale = scale * len(tau)
         if any(abs(v) > cfg.max_input_force for v in tau):
             raise InputError(f'implausible torque {max(abs(v) for v in tau):.3g} N m')
-        return [v / s for v, s in zip(tau, scale)]
+        return [-v / s for v, s in zip(tau, scale)]  # the reaction on each joint
 
     def _saturate(self, y: list[float]) -> list[float]:
         return [min(1.0, max(-1.0, v)) for v in y]

@@ -67,6 +67,22 @@ MAX_SUBSTEP = 0.01
 KNOT_PERIOD = 0.05
 
 
+#: Frames a ``teleop/bucket_twist`` may be expressed in: the dig frame ``base_link`` (x
+#: forward, z up), or none given (``''``, as a plain Twist or a hand-typed ``ros2 topic pub``
+#: has), which means ``base_link``.  No transform from any other frame is known here (the
+#: suite runs no tf tree), so a twist in another frame is refused rather than misread.
+TWIST_FRAMES = ('base_link', '')
+
+
+def check_twist_frame(frame_id: Any) -> None:
+    """Raise :class:`InputError` unless ``frame_id`` is one of :data:`TWIST_FRAMES`."""
+    if not isinstance(frame_id, str):
+        raise InputError(f'header.frame_id must be a string, got {type(frame_id).__name__}')
+    if frame_id not in TWIST_FRAMES:
+        raise InputError(f'twist in frame {frame_id[:40]!r}: only base_link (or no frame) '
+                         'is accepted, no transform from it is known')
+
+
 class BucketTwist(NamedTuple):
     """A teleop command: tip velocity in the dig plane [m/s] and bucket curl rate [rad/s]."""
 

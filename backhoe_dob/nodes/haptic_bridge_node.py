@@ -1,10 +1,14 @@
 """haptic_bridge_node: the estimated bucket load as a force a haptic device can render.
 
 Inputs ``bucket_wrench_estimate`` (WrenchStamped, base frame, force of the bucket on the
-soil) and ``disturbance_estimate`` (JointState effort = tau_dis_hat); outputs
-``haptic/force_feedback`` (WrenchStamped in ``haptic.frame_id``: the device force [N], torque
-zero) and ``haptic/joint_feedback`` (JointState effort in [-1, 1] per joint, for one lever per
-joint).  Both are shaped by :mod:`backhoe_dob.core.haptic` (axis map, scale, deadband,
+soil), ``disturbance_estimate`` (JointState effort = tau_dis_hat) and ``teleop/bucket_twist``
+(the commanded motion); outputs ``haptic/force_feedback`` (WrenchStamped in
+``haptic.frame_id``: the force the device applies to the hand [N], torque zero) and
+``haptic/joint_feedback`` (JointState effort in [-1, 1] per joint, for one lever per joint).
+Both carry the soil's *reaction*, so they resist the motion that digs (sign convention and
+passivity: :mod:`backhoe_dob.core.haptic`); while a teleop command is fresh (within
+``haptic.stale_timeout``) the force is guarded by it, so it never points along the commanded
+motion.  Both are shaped by :mod:`backhoe_dob.core.haptic` (axis map, scale, deadband,
 low-pass, saturation, rate limit; ramp to zero once the estimate is stale) on the steady
 clock, published at once for every accepted estimate and at least ``haptic.output_rate``
 times a second otherwise, so a ramp reaches the device even when estimates stop.  An input
@@ -15,14 +19,16 @@ wrongly sized, implausible or wrongly framed inputs are rejected and counted on
 """
 from __future__ import annotations
 
+import math
 import time
 
-from geometry_msgs.msg import WrenchStamped
+from geometry_msgs.msg import TwistStamped, WrenchStamped
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
 from ..core.errors import BackhoeError, InputError
 from ..core.haptic import ForceShaper, HapticConfig, JointFeedbackShaper
+from ..core.teleop import check_twist_frame
 from .conversions import BASE_FRAME
 from .diagnostics import OK, WARN, Diagnostics
 from .params import NodeParameters, check_params_files
@@ -67,6 +73,10 @@ class HapticBridgeNode(Node):
                                                 ESTIMATE_QOS)
         self.sub_wrench = None
         self.sub_estimate = None
+        self.sub_twist = None
+        self.stale_ns = int(hc.stale_timeout * 1e9)
+        self.twist_motion: tuple[float, float, float] | None = None  # commanded tip velocity
+        self.twist_ns = 0                                            # its arrival
         self._msg_force = WrenchStamped()
         self._msg_joints = JointState()
         self.timer = create_wall_timer(self, self.period_ns * 1e-9, self.tick)
@@ -84,6 +94,7 @@ class HapticBridgeNode(Node):
         self.force.shaper.configure(hc)
         self.joints.shaper.configure(hc)
         self.frame_id = cfg.values['haptic.frame_id']
+        self.stale_ns = int(hc.stale_timeout * 1e9)
         self.get_logger().info(f'haptic shaping now max {hc.max_force:g} N, scale '
                                f'{hc.scale:g} N/N, cut-off {hc.cutoff_hz:g} Hz')
 
@@ -95,7 +106,7 @@ class HapticBridgeNode(Node):
         try:
             if frame and frame != BASE_FRAME:
                 raise InputError(f'frame {frame!r} is not {BASE_FRAME!r}')
-            out = self.force.shaper.update(now, (f.x, f.y, f.z))
+            out = self.force.shaper.update(now, (f.x, f.y, f.z), motion=self.motion(now))
         except InputError as exc:
             self.diag.count('wrenches_rejected')
             self.log.warning('wrench', 'rejected bucket_wrench_estimate: %s', exc)
@@ -116,6 +127,27 @@ class HapticBridgeNode(Node):
         self.diag.count('estimates_accepted')
         self.joints.stamp_ns, self.joints.arrival_ns = stamp_to_ns(msg.header.stamp), now
         self.publish_joints(now, out)
+
+    def on_twist(self, msg: TwistStamped) -> None:
+        """The commanded motion that the force must not push along (the passivity guard)."""
+        t = msg.twist
+        try:
+            check_twist_frame(msg.header.frame_id)
+            motion = (float(t.linear.x), 0.0, float(t.linear.z))
+            if not all(math.isfinite(v) for v in motion):
+                raise InputError(f'non-finite twist {motion}')
+        except InputError as exc:
+            self.diag.count('twists_rejected')
+            self.log.warning('twist', 'teleop/bucket_twist not used as the motion: %s', exc)
+            return
+        self.diag.count('twists_accepted')
+        self.twist_motion, self.twist_ns = motion, time.monotonic_ns()
+
+    def motion(self, now: int) -> tuple[float, float, float] | None:
+        """The latest commanded tip velocity while fresh, else None (no guard)."""
+        if self.twist_motion is None or now - self.twist_ns > self.stale_ns:
+            return None
+        return self.twist_motion
 
     # -- outputs -------------------------------------------------------------------------
     def publish_force(self, now: int, out) -> None:
@@ -138,7 +170,7 @@ class HapticBridgeNode(Node):
         """Keep both outputs flowing (and ramping) when no estimate comes."""
         now = time.monotonic_ns()
         if now - self.force.published_ns >= self.period_ns:
-            self.publish_force(now, self.force.shaper.update(now))
+            self.publish_force(now, self.force.shaper.update(now, motion=self.motion(now)))
         if now - self.joints.published_ns >= self.period_ns:
             self.publish_joints(now, self.joints.shaper.update(now))
 
@@ -149,9 +181,13 @@ class HapticBridgeNode(Node):
             if self.sub_wrench is None:
                 self.sub_wrench = self.create_subscription(
                     WrenchStamped, 'bucket_wrench_estimate', self.on_wrench, ESTIMATE_QOS)
+            if self.sub_twist is None:
+                self.sub_twist = self.create_subscription(
+                    TwistStamped, 'teleop/bucket_twist', self.on_twist, ESTIMATE_QOS)
         elif self.sub_wrench is not None:
             self.destroy_subscription(self.sub_wrench)
-            self.sub_wrench = None
+            self.destroy_subscription(self.sub_twist)
+            self.sub_wrench = self.sub_twist = None
         if self.pub_joints.get_subscription_count() > 0:
             if self.sub_estimate is None:
                 self.sub_estimate = self.create_subscription(

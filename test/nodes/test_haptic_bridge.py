@@ -1,5 +1,6 @@
-"""haptic_bridge_node over real DDS: shaped force, stale ramp, normalized joint feedback,
-rejected input counted on diagnostics."""
+"""haptic_bridge_node over real DDS: shaped force (the soil's reaction, guarded by the
+commanded motion), stale ramp, normalized joint feedback, rejected input counted on
+diagnostics."""
 from __future__ import annotations
 
 import math
@@ -8,12 +9,12 @@ import time
 import numpy as np
 import pytest
 from diagnostic_msgs.msg import DiagnosticArray
-from geometry_msgs.msg import WrenchStamped
+from geometry_msgs.msg import TwistStamped, WrenchStamped
 from sensor_msgs.msg import JointState
 
 from backhoe_dob.core.config import PARAMS
-from backhoe_dob.core.haptic import ForceShaper, HapticConfig
-from backhoe_dob.nodes.ros_util import ESTIMATE_QOS, STATE_QOS, ns_to_stamp
+from backhoe_dob.core.haptic import TOUCH_AXIS_MAP, ForceShaper, HapticConfig
+from backhoe_dob.nodes.ros_util import COMMAND_QOS, ESTIMATE_QOS, STATE_QOS, ns_to_stamp
 
 pytestmark = pytest.mark.ros
 
@@ -29,11 +30,18 @@ def _wrench(force, stamp_ns=0, frame='base_link'):
     return msg
 
 
-def _steady_force():
+def _twist(vx, vz, frame='base_link'):
+    msg = TwistStamped()
+    msg.header.frame_id = frame
+    msg.twist.linear.x, msg.twist.linear.z = vx, vz
+    return msg
+
+
+def _steady_force(force=F_BUCKET, motion=None):
     cfg = HapticConfig.from_values({p.name: p.default for p in PARAMS})
     shaper = ForceShaper(cfg)
     for k in range(2000):
-        out = shaper.update(k * 1_000_000, F_BUCKET)
+        out = shaper.update(k * 1_000_000, force, motion=motion)
     return out
 
 
@@ -104,7 +112,7 @@ def test_joint_feedback_is_the_normalized_estimate_and_bad_input_is_counted(brid
         return msg
 
     _stream(client, pub_e, estimate, 0.5)
-    np.testing.assert_allclose(got['joints'][-1], [0.5, -1.0, 0.5], atol=0.01)
+    np.testing.assert_allclose(got['joints'][-1], [-0.5, 1.0, -0.5], atol=0.01)  # reaction
     for msg in (_wrench((math.nan, 0.0, 0.0)), _wrench((math.inf, 1.0, 0.0)),
                 _wrench((1e9, 0.0, 0.0)), _wrench((10.0, 0.0, 0.0), frame='bucket')):
         pub_w.publish(msg)
@@ -117,4 +125,35 @@ def test_joint_feedback_is_the_normalized_estimate_and_bad_input_is_counted(brid
                              timeout=5), got['diag']
     assert all(np.all(np.isfinite(f[1:])) for f in got['force'])
     assert all(np.all(np.isfinite(j)) for j in got['joints'])
+    assert proc.returncode is None
+
+
+def test_force_feedback_resists_the_commanded_motion(bridge):
+    """The rendered force is the reaction and never points along the commanded motion: a
+    forward drag (+x) whose estimate opposes it (model error, a deflected bucket) renders
+    only the part that resists."""
+    client, pub_w, _, got, proc = bridge
+    pub_t = client.node.create_publisher(TwistStamped, 'teleop/bucket_twist', COMMAND_QOS)
+    assert client.spin_until(lambda: pub_t.get_subscription_count() > 0, timeout=15)
+    v_hand = np.reshape(TOUCH_AXIS_MAP, (3, 3)) @ [0.2, 0.0, 0.0]  # hand away: bucket forward
+    pushing = (-60.0, 0.0, -30.0)  # x opposes the command
+
+    def both(k):
+        if k % 10 == 0:
+            pub_t.publish(_twist(0.2, 0.0))
+        return _wrench(pushing, k * 2_000_000)
+
+    _stream(client, pub_w, both, 0.6)
+    f = np.array(got['force'][-1][1:])
+    np.testing.assert_allclose(f, _steady_force(pushing, motion=(0.2, 0.0, 0.0)), atol=0.02)
+    assert np.linalg.norm(f) > 0.2 and f @ v_hand <= 1e-9
+    got['force'].clear()
+    # a twist in another frame is not taken as the motion: counted, and the guard lapses
+    _stream(client, pub_w, lambda k: (pub_t.publish(_twist(0.2, 0.0, frame='map'))
+                                      if k % 10 == 0 else None) or _wrench(pushing, k), 0.6)
+    f = np.array(got['force'][-1][1:])
+    np.testing.assert_allclose(f, _steady_force(pushing), atol=0.02)
+    assert f @ v_hand > 0  # unguarded, this estimate would push the hand
+    assert client.spin_until(lambda: int(got['diag'].get('twists_rejected', 0)) >= 1,
+                             timeout=5), got['diag']
     assert proc.returncode is None
