@@ -60,7 +60,7 @@ trajectory_node:
       max_curl_rate: 0.8                 # [rad/s]
       max_tip_accel: 1.5                 # [m/s^2]
       max_curl_accel: 4.0                # [rad/s^2]
-      deadman_timeout: 0.15              # [s] sim time without a command -> brake to rest
+      deadman_timeout: 0.15              # [s] wall time without a command -> brake to rest
       workspace: [0.6, 2.3, -0.4, 1.4]   # tip box x_min, x_max, z_min, z_max [m]
       phi_range: [-4.5, -1.0]            # absolute bucket angle [rad]
       publish_period: 0.02               # [s] wall time between reference segments

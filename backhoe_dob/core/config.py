@@ -218,8 +218,8 @@ PARAMS: tuple[ParamSpec, ...] = (
     _p('teleop.max_curl_accel', 'trajectory_node', 4.0,
        'Largest curl acceleration [rad/s²]', min_value=0.0, max_value=1000.0),
     _p('teleop.deadman_timeout', 'trajectory_node', 0.15,
-       'Without a teleop/bucket_twist for this long (sim time) the reference brakes to rest '
-       '[s]', min_value=0.0, max_value=10.0),
+       'Without a teleop/bucket_twist for this long (wall time, however fast the simulation '
+       'runs) the reference brakes to rest [s]', min_value=0.0, max_value=10.0),
     _p('teleop.workspace', 'trajectory_node', [0.6, 2.3, -0.4, 1.4],
        'Bucket-tip box x_min, x_max, z_min, z_max [m]'),
     _p('teleop.phi_range', 'trajectory_node', [-4.5, -1.0],

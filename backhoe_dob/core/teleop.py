@@ -6,10 +6,16 @@ counted from +x towards +z); ``u`` the commanded rate ``(ẋ, ż, φ̇)`` from a
 ``teleop/bucket_twist`` (linear.x, linear.z [m/s], angular.y [rad/s]); times ``t`` integer
 nanoseconds (the trajectory node uses sim time).
 
+The deadman is a safety function and runs on the wall clock in the trajectory node: each
+command is held until its *deadline* and the node hands the integrator that deadline in sim
+time (the wall time left of ``deadman_timeout``, times the measured sim/wall pace), and calls
+:meth:`TeleopIntegrator.release` the moment the wall-clock window closes.  Offline, without
+a node, a command's deadline is ``deadman_timeout`` of sim time after it is taken up.
+
 :class:`TeleopIntegrator` turns the latest command into a smooth task-space reference; per
 substep of length h::
 
-    u   = command, or 0 once it is older than deadman_timeout (the deadman)
+    u   = command, or 0 once its deadline has passed (the deadman)
     u   <- braked towards the workspace bounds
     ṡ   <- ṡ + clip(u - ṡ, a_max h)        tip by its norm, phi on its own   (rate limited)
     ṡ   <- held to the braking curves: |ṡ_i| <= sqrt(2 a_i d_i) of each workspace bound and
@@ -21,8 +27,8 @@ substep of length h::
 so the reference rate is continuous, its acceleration bounded, and it never leaves the
 workspace, the reach or the joint limits (a substep that would, short of rounding, is not
 taken: the reference stays and its rate drops to zero).  :meth:`TeleopIntegrator.rollout`
-predicts the next ``horizon`` seconds as if no further command came: the current command for
-what is left of its deadman window, then the braking to rest.  The trajectory node publishes
+predicts the next ``horizon`` seconds as if no further command came: the current command
+until its deadline, then the braking to rest.  The trajectory node publishes
 that prediction as a short JointTrajectory; a new command takes effect from the next
 :meth:`TeleopIntegrator.step` on, so consecutive segments agree where they meet, and if the
 node dies the controller still follows a reference that ends at rest.
@@ -433,8 +439,10 @@ class TeleopIntegrator:
         self.sd = [0.0, 0.0, 0.0]
         self.sdd = [0.0, 0.0, 0.0]
         self.cmd = ZERO_TWIST
-        self.cmd_ns: int | None = None
+        self.cmd_ns: int | None = None        # when the command was taken up (sim time)
+        self.deadline_ns: int | None = None   # when it lapses (sim time)
         self._pending: BucketTwist | None = None
+        self._pending_deadline: int | None = None
         self.blocked = 0  # substeps not taken because they would leave the limits
 
     # -- state --------------------------------------------------------------------------
@@ -459,7 +467,7 @@ class TeleopIntegrator:
         sd = [0.0, 0.0, 0.0] if sd is None else [float(x) for x in sd]
         self.sd = sd if all(math.isfinite(x) for x in sd) else [0.0, 0.0, 0.0]
         self.sdd = [0.0, 0.0, 0.0]
-        self.cmd, self.cmd_ns, self._pending = ZERO_TWIST, None, None
+        self.release()
 
     def clamp_pose(self, s) -> list[float]:
         """``s`` clamped into the workspace box and phi range."""
@@ -470,15 +478,20 @@ class TeleopIntegrator:
 
     def command(self, twist: BucketTwist) -> None:
         """A new command (clamped to the limits); applies from the next :meth:`step`, which
-        also starts its deadman window."""
+        also sets its deadline."""
         self._pending = clamp_twist(*twist, max_tip_speed=self.cfg.max_tip_speed,
                                     max_curl_rate=self.cfg.max_curl_rate)
 
+    def release(self) -> None:
+        """The deadman: drop the current and any pending command now; the rate brakes to
+        rest from the next substep on."""
+        self.cmd, self.cmd_ns, self.deadline_ns = ZERO_TWIST, None, None
+        self._pending = self._pending_deadline = None
+
     def deadman_expired(self, t_ns: int | None = None) -> bool:
-        """No command, or the last one is older than ``deadman_timeout`` at ``t_ns``."""
+        """No command, or the deadline of the last one has passed at ``t_ns``."""
         t = self.t_ns if t_ns is None else t_ns
-        return (self.cmd_ns is None or t is None
-                or t - self.cmd_ns > self.cfg.deadman_timeout * 1e9)
+        return self.deadline_ns is None or t is None or t > self.deadline_ns
 
     @property
     def pending(self) -> bool:
@@ -496,8 +509,12 @@ class TeleopIntegrator:
         return np.array(self.s)
 
     # -- integration --------------------------------------------------------------------
-    def step(self, t_ns: int) -> None:
-        """Advance to ``t_ns`` (earlier times are ignored), then take up a pending command."""
+    def step(self, t_ns: int, deadline_ns: int | None = None) -> None:
+        """Advance to ``t_ns`` (earlier times are ignored), then take up a pending command.
+
+        Its deadline is ``deadline_ns`` (sim time, from the node's wall-clock deadman), or
+        ``deadman_timeout`` after now when not given.
+        """
         if self.t_ns is None:
             raise InputError('teleop integrator used before reset')
         t_ns = int(t_ns)
@@ -505,6 +522,8 @@ class TeleopIntegrator:
             self._advance(t_ns)
         if self._pending is not None:
             self.cmd, self.cmd_ns, self._pending = self._pending, self.t_ns, None
+            self.deadline_ns = (self.t_ns + int(self.cfg.deadman_timeout * 1e9)
+                                if deadline_ns is None else int(deadline_ns))
 
     def _advance(self, t_end: int) -> None:
         h_max = int(MAX_SUBSTEP * 1e9)
@@ -589,18 +608,22 @@ class TeleopIntegrator:
         """The reference from now for ``horizon`` seconds if no new command came.
 
         Samples every ``period`` (default ``cfg.sample_period``), times relative to now; the
-        first is the current state.  With the default horizon the last samples are at rest
-        (with a shorter one the last sample is set to rest).  The integrator is not changed.
+        first is the current state.  With the default horizon (what is left until the
+        command's deadline, then :attr:`TeleopConfig.horizon` less the deadman window) the
+        last samples are at rest (with a shorter one the last sample is set to rest).  The
+        integrator is not changed; a pending command counts as taken up now, with the
+        offline deadline.
         """
         cfg = self.cfg
-        horizon = cfg.horizon if horizon is None else horizon
         period = cfg.sample_period if period is None else period
         step_ns = max(1, int(round(period * 1e9)))
-        n = max(2, int(math.ceil(horizon * 1e9 / step_ns)) + 1)
         sim = self._copy()
-        if sim._pending is not None:
-            sim.cmd, sim.cmd_ns, sim._pending = sim._pending, sim.t_ns, None
+        sim.step(sim.t_ns)  # take up a pending command
         t0 = sim.t_ns
+        if horizon is None:
+            hold = 0.0 if sim.deadline_ns is None else max(0, sim.deadline_ns - t0) * 1e-9
+            horizon = hold + cfg.horizon - cfg.deadman_timeout
+        n = max(2, int(math.ceil(horizon * 1e9 / step_ns)) + 1)
         out = [TaskSample(0, np.array(sim.s), np.array(sim.sd), np.array(sim.sdd))]
         for k in range(1, n):
             if sim.at_rest and sim.deadman_expired(t0 + k * step_ns):

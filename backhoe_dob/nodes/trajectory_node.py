@@ -14,18 +14,27 @@ velocity in the dig plane [m/s], angular.y = bucket curl rate [rad/s]) is integr
 and acceleration limits ``teleop.*``.  Sim time comes from ``clock``.  Every
 ``teleop.publish_period`` of wall time the integrator advances to the latest sim time and,
 when its prediction changed (a new command, the hold of the current one to be extended, the
-start), publishes it as a JointTrajectory stamped with that sim time: the next fraction of a
-second assuming no further command, i.e. the current command until the deadman
-(``teleop.deadman_timeout`` without a message) and then the braking to rest.  So the
-controller always has a reference that ends at rest, even if this node or the operator's
-link dies.  Teleop starts from the current reference (or the cycle's first waypoint, held by
-a segment at rest until ``clock`` arrives).
+start, the deadman), publishes it as a JointTrajectory stamped with that sim time: the next
+fraction of a second assuming no further command, i.e. the current command until its
+deadline and then the braking to rest.  So the controller always has a reference that ends
+at rest, even if this node or the operator's link dies.  Teleop starts from the current
+reference (or the cycle's first waypoint, held by a segment at rest until ``clock``
+arrives).
+
+The deadman runs on the wall clock (a safety function must not slow down with the
+simulation): ``teleop.deadman_timeout`` of wall time after the last accepted twist the
+command is dropped and a braking segment published at the next tick, however fast or slow
+sim time runs.  A command's deadline in sim time is the wall time left, times the sim/wall
+pace measured over the last half second, so the prediction holds it for the same wall time
+too.  Twists in a frame other than ``base_link`` (or none) are refused and counted
+(``twists_rejected``): no transform is known.
 
 Switching back to ``cycle`` publishes a rest-to-rest move from the current teleop pose to
 the cycle's first waypoint followed by the cycle, stamped with the current sim time.
 """
 from __future__ import annotations
 
+from collections import deque
 import math
 import time
 
@@ -37,8 +46,8 @@ from trajectory_msgs.msg import JointTrajectory
 
 from ..core.errors import BackhoeError, InputError
 from ..core.simulator import make_nominal_model, make_reference
-from ..core.teleop import (BucketTwist, TeleopConfig, TeleopIntegrator, clamp_twist,
-                           task_state_of)
+from ..core.teleop import (ZERO_TWIST, BucketTwist, TeleopConfig, TeleopIntegrator,
+                           check_twist_frame, clamp_twist, task_state_of)
 from ..core.trajectory import DigCycle, ReferenceTable
 from .conversions import reference_to_msg
 from .diagnostics import OK, WARN, Diagnostics
@@ -48,6 +57,8 @@ from .ros_util import (CLOCK_QOS, ESTIMATE_QOS, TRAJECTORY_QOS, ThrottledLogger,
 from .runtime import create_wall_timer
 
 CYCLE_PARAMS = ('cycle_times', 'cycle_waypoints', 'sample_period')
+#: Wall time over which the sim/wall pace is measured [s].
+PACE_WINDOW = 0.5
 
 
 class TrajectoryNode(Node):
@@ -79,6 +90,9 @@ class TrajectoryNode(Node):
         self.last_publish = -math.inf            # wall time of the last teleop segment
         self.published_cmd: BucketTwist | None = None
         self.published_rest = False
+        self.twist_wall_ns: int | None = None    # wall time of the last accepted twist
+        self.moving_cmd = False                  # a non-zero command is in force
+        self.pace: deque[tuple[int, int]] = deque()  # (wall ns, sim ns) at the ticks
         self.diag.values['trajectory_mode'] = self.mode
         if self.mode == 'cycle':
             self.publish_cycle(cfg)
@@ -217,6 +231,7 @@ class TrajectoryNode(Node):
     def on_twist(self, msg: TwistStamped) -> None:
         tc = self.teleop_cfg
         try:
+            check_twist_frame(msg.header.frame_id)
             tw = clamp_twist(msg.twist.linear.x, msg.twist.linear.z, msg.twist.angular.y,
                              max_tip_speed=tc.max_tip_speed, max_curl_rate=tc.max_curl_rate)
         except InputError as exc:
@@ -229,12 +244,26 @@ class TrajectoryNode(Node):
                           self.mode)
             return
         self.diag.count('twists_accepted')
+        self.twist_wall_ns = time.monotonic_ns()
         self.integrator.command(tw)
+
+    def sim_pace(self, wall_ns: int) -> float:
+        """Sim seconds per wall second over the last PACE_WINDOW (1 until measured)."""
+        pace = self.pace
+        pace.append((wall_ns, self.sim_ns))
+        while len(pace) > 2 and wall_ns - pace[1][0] >= PACE_WINDOW * 1e9:
+            pace.popleft()
+        (w0, s0), (w1, s1) = pace[0], pace[-1]
+        if w1 - w0 < 0.1 * PACE_WINDOW * 1e9 or s1 < s0:
+            return 1.0
+        return (s1 - s0) / (w1 - w0)
 
     def teleop_tick(self) -> None:
         if self.sim_ns is None:
             return
         now = self.sim_ns
+        wall_ns = time.monotonic_ns()
+        pace = self.sim_pace(wall_ns)
         if not self.teleop_ready:
             s, sd = self.reference_pose(now)
             try:
@@ -248,10 +277,18 @@ class TrajectoryNode(Node):
             self.diag.set(OK, 'teleop')
             self.get_logger().info('teleop: reference starts at '
                                    f'{np.round(self.integrator.pose, 3).tolist()}')
-        pending = self.integrator.pending
-        self.integrator.step(now)
         it = self.integrator
-        wall = time.monotonic()
+        # the deadman, on the wall clock
+        left_ns = (-1 if self.twist_wall_ns is None else
+                   int(self.teleop_cfg.deadman_timeout * 1e9) - (wall_ns - self.twist_wall_ns))
+        if left_ns < 0 and (it.pending or not it.deadman_expired(now)):
+            it.release()
+        pending = it.pending
+        it.step(now, deadline_ns=now + int(max(0, left_ns) * pace))
+        if self.moving_cmd and it.deadman_expired():
+            self.diag.count('deadman_stops')  # a moving command lapsed: no successor came
+        self.moving_cmd = not it.deadman_expired() and it.cmd != ZERO_TWIST
+        wall = wall_ns * 1e-9
         resting = it.at_rest and it.deadman_expired()
         if resting and self.published_rest:
             return  # the last segment already ends here, at rest

@@ -117,6 +117,30 @@ def test_deadman_brings_the_reference_smoothly_to_rest(integ, cfg):
     assert integ.deadman_expired() and integ.at_rest
 
 
+def test_release_drops_the_command_and_brakes_from_the_next_substep(integ, cfg):
+    _drive(integ, (0.3, 0.0, 0.0), 20, 400)
+    integ.command(BucketTwist(0.3, 0.0, 0.0))  # pending too: dropped as well
+    integ.release()
+    assert integ.deadman_expired() and not integ.pending
+    integ.step(401 * MS)
+    assert integ.sd[0] == pytest.approx(0.3 - cfg.max_tip_accel * 1e-3)  # braking at once
+
+
+def test_a_deadline_from_the_node_sets_how_long_a_command_holds(integ, cfg):
+    """The node's wall-clock deadman hands a deadline in sim time (here: a plant at a tenth
+    of real time, 15 ms of sim time for the 150 ms of wall time): the command and the
+    prediction hold until it, not until deadman_timeout of sim time."""
+    _drive(integ, (0.3, 0.0, 0.0), 20, 400)
+    integ.command(BucketTwist(0.3, 0.0, 0.0))
+    integ.step(401 * MS, deadline_ns=416 * MS)
+    samples = integ.rollout(period=0.001)
+    speeds = np.array([p.sd[0] for p in samples])
+    assert speeds[15] == pytest.approx(0.3) and speeds[17] < 0.3  # braking after 15 ms
+    assert speeds[-1] == 0.0 and samples[-1].t_ns * 1e-9 < cfg.horizon - 0.1
+    integ.step(430 * MS)  # substeps of up to 10 ms: the lapse is seen from the next
+    assert integ.deadman_expired() and integ.sd[0] < 0.3
+
+
 def test_a_new_command_applies_from_the_next_step(integ):
     integ.step(10 * MS)
     integ.command(BucketTwist(0.2, 0.0, 0.0))

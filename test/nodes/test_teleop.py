@@ -21,15 +21,18 @@ pytestmark = pytest.mark.ros
 
 JOINTS = ['boom', 'stick', 'bucket']
 # Lockstep: sim time runs at the loop's pace (about 0.7 x wall time here), so the test does
-# not depend on the machine keeping a 1 kHz wall-clock loop; teleop and its deadman run on
-# sim time either way.
+# not depend on the machine keeping a 1 kHz wall-clock loop; teleop integrates in sim time,
+# its deadman counts wall time either way.
 MODE = ('-p', 'mode:=lockstep')
 
 
-def start_teleop_graph(ros_procs, mode=MODE):
-    """trajectory (teleop), controller, observer, then the plant."""
+def start_teleop_graph(ros_procs, mode=MODE, deadman=0.3):
+    """trajectory (teleop), controller, observer, then the plant.  The deadman counts wall
+    time; 0.3 s (not 0.15) so a scheduling stall of this test's own loop on a loaded machine
+    does not stop the bucket between two commands."""
     traj = ros_procs.start_module('backhoe_dob.nodes.trajectory_node', '--ros-args', *mode,
-                                  '-p', 'trajectory_mode:=teleop', name='trajectory')
+                                  '-p', 'trajectory_mode:=teleop',
+                                  '-p', f'teleop.deadman_timeout:={deadman}', name='trajectory')
     ctrl = ros_procs.start_module('backhoe_dob.nodes.controller_node', '--ros-args', *mode,
                                   name='controller')
     ros_procs.start_module('backhoe_dob.nodes.observer_node', '--ros-args', *mode,
@@ -151,7 +154,9 @@ def test_trajectory_mode_switches_at_run_time_between_cycle_and_teleop(ros_procs
     from backhoe_dob.core.teleop import task_state_of
     from backhoe_dob.nodes.conversions import msg_to_reference
     from backhoe_dob.nodes.ros_util import CLOCK_QOS, TRAJECTORY_QOS, ns_to_stamp
-    ros_procs.start_module('backhoe_dob.nodes.trajectory_node', name='trajectory')
+    # deadman 0.5 s of wall time: this test's loop stands in for the operator and may stall
+    ros_procs.start_module('backhoe_dob.nodes.trajectory_node', '--ros-args',
+                           '-p', 'teleop.deadman_timeout:=0.5', name='trajectory')
     node = ros_client.node
     refs = []
     node.create_subscription(JointTrajectory, 'reference_trajectory', refs.append,
@@ -206,3 +211,73 @@ def test_trajectory_mode_switches_at_run_time_between_cycle_and_teleop(ros_procs
     assert back.duration > 8.0                           # lead-in, then the whole cycle
     res = ros_client.set_parameters('/trajectory_node', {'trajectory_mode': 'joystick'})
     assert not res[0].successful and 'trajectory_mode' in res[0].reason
+
+
+def _tip_speed(model, segments, t_ns):
+    """Reference tip speed at sim time ``t_ns``: the newest segment that has started."""
+    from backhoe_dob.core.teleop import task_state_of
+    from backhoe_dob.nodes.conversions import msg_to_reference
+    seg = [m for m in segments if stamp_to_ns(m.header.stamp) <= t_ns][-1]
+    ref = msg_to_reference(seg, JOINTS)
+    q, v, _ = ref.sampler().evaluate((t_ns - stamp_to_ns(seg.header.stamp)) * 1e-9)
+    _, sd = task_state_of(model, q, v)
+    return math.hypot(sd[0], sd[1])
+
+
+def test_the_deadman_counts_wall_time_under_a_slowed_plant(ros_procs, ros_client):
+    """A plant at 5 % of real time (this test drives ``clock``): after the last twist the
+    reference brakes within a fraction of the deadman's 0.15 s of *wall* time.  Counting sim
+    time, it would hold the command for 0.15 s of sim time = 3 s of wall time."""
+    from diagnostic_msgs.msg import DiagnosticArray
+    from rosgraph_msgs.msg import Clock
+    from trajectory_msgs.msg import JointTrajectory
+
+    from backhoe_dob.nodes.ros_util import CLOCK_QOS, TRAJECTORY_QOS, ns_to_stamp
+    ros_procs.start_module('backhoe_dob.nodes.trajectory_node', '--ros-args',
+                           '-p', 'trajectory_mode:=teleop', name='trajectory')
+    node = ros_client.node
+    segments, diag = [], {}
+    node.create_subscription(JointTrajectory, 'reference_trajectory', segments.append,
+                             TRAJECTORY_QOS)
+
+    def on_diag(msg):
+        for st in msg.status:
+            if st.name.endswith('trajectory_node'):
+                diag.update({kv.key: kv.value for kv in st.values})
+
+    node.create_subscription(DiagnosticArray, 'diagnostics', on_diag, 10)
+    clock = node.create_publisher(Clock, 'clock', CLOCK_QOS)
+    pub = node.create_publisher(TwistStamped, 'teleop/bucket_twist', 10)
+    assert ros_client.spin_until(lambda: pub.get_subscription_count() > 0
+                                 and clock.get_subscription_count() > 0, timeout=20)
+    sim = {'t': 1_000_000_000}
+    pace, tick = 0.05, 0.01  # sim advances 0.5 ms per 10 ms of wall time
+    model = make_nominal_model(load_config())
+
+    def advance_until(done, twist=None):
+        end = time.monotonic() + 60
+        while not done():
+            assert time.monotonic() < end, 'stalled'
+            sim['t'] += int(pace * tick * 1e9)
+            clock.publish(Clock(clock=ns_to_stamp(sim['t'])))
+            if twist is not None:
+                msg = TwistStamped()
+                msg.header.frame_id = 'base_link'
+                msg.twist.linear.x = twist
+                pub.publish(msg)
+            ros_client.spin_for(tick)
+
+    # teleop starts at the reference pose, then the twist is held until the tip moves
+    advance_until(lambda: any(stamp_to_ns(m.header.stamp) > 1_000_000_000 for m in segments))
+    advance_until(lambda: _tip_speed(model, segments, sim['t']) > 0.12, twist=0.3)
+    t_release = sim['t']
+    held = _tip_speed(model, segments, t_release)
+    t_later = t_release + 100_000_000
+    advance_until(lambda: sim['t'] >= t_later)  # released: 2 s of wall time
+    ros_client.spin_for(0.2)
+    later = _tip_speed(model, segments, t_later)
+    # braking started within the first ~10 ms of sim time (0.2 s of wall time); on sim time
+    # the command would be held, the tip speeding up to 0.27 m/s by now
+    assert later < 0.5 * held, (held, later)
+    assert ros_client.spin_until(lambda: int(diag.get('deadman_stops', 0)) >= 1, timeout=5), \
+        diag
