@@ -917,6 +917,36 @@ done:
     return ret;
 }
 
+/* plant_step_n(P, S, tau, n): n steps with tau held, as n plant_step calls */
+static PyObject *py_plant_step_n(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    Buf b[3];
+    memset(b, 0, sizeof b);
+    PyObject *ret = NULL;
+    (void)self;
+    if (check_nargs(nargs, 4, "plant_step_n") < 0) return NULL;
+    Py_ssize_t count = PyLong_AsSsize_t(args[3]);
+    if (count == -1 && PyErr_Occurred()) return NULL;
+    PlantP *P = (PlantP *)buf_get(args[0], NBLOCK(PlantP), 1, 0, &b[0], "plant parameters");
+    PlantS *S = P ? (PlantS *)buf_get(args[1], NBLOCK(PlantS), 1, 1, &b[1], "plant state")
+                  : NULL;
+    if (!S) goto done;
+    int n = chain_n(&P->chain);
+    if (n < 0) goto done;
+    const double *tau = buf_get(args[2], n, 1, 0, &b[2], "tau");
+    if (!tau) goto done;
+    for (Py_ssize_t i = 0; i < count; i++)
+        if (plant_step_c(P, S, tau)) {
+            PyErr_SetString(KernelInputError, "mass matrix is not positive definite");
+            goto done;
+        }
+    ret = Py_None;
+    Py_INCREF(ret);
+done:
+    buf_release(b, 3);
+    return ret;
+}
+
 /* plant_hold(P, S) */
 static PyObject *py_plant_hold(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
 {
@@ -1352,6 +1382,8 @@ static PyMethodDef methods[] = {
      "momentum(chain, q, v, out_p, out_CTv, out_G)"},
     {"plant_step", (PyCFunction)(void (*)(void))py_plant_step, METH_FASTCALL,
      "plant_step(P, S, tau)"},
+    {"plant_step_n", (PyCFunction)(void (*)(void))py_plant_step_n, METH_FASTCALL,
+     "plant_step_n(P, S, tau, n)"},
     {"plant_hold", (PyCFunction)(void (*)(void))py_plant_hold, METH_FASTCALL,
      "plant_hold(P, S)"},
     {"plant_update_load", (PyCFunction)(void (*)(void))py_plant_update_load, METH_FASTCALL,

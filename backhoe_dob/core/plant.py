@@ -308,6 +308,21 @@ class Plant:
         self._load = None
         self.t_ns += self.dt_ns
 
+    def step_n(self, tau: Array, n: int) -> None:
+        """``n`` steps with ``tau`` held: the same numbers as ``n`` calls of :meth:`step`
+        (a late realtime tick catches up in one call)."""
+        if n <= 0:
+            return
+        if self._compiled:
+            tau = np.ascontiguousarray(tau, dtype=float)
+            if tau.shape != (self.model.nv,):
+                raise InputError(f'plant needs {self.model.nv} torques, got {tau.shape}')
+            _kern._k.plant_step_n(self._P, self._S, tau, int(n))
+            self.t_ns += int(n) * self.dt_ns
+            return
+        for _ in range(int(n)):
+            self.step(tau)
+
     def hold(self) -> None:
         """Hydraulic hold for one step: joints locked where they are, no torque applied."""
         if self._compiled:

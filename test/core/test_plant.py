@@ -166,3 +166,23 @@ def test_gravity_compensation_holds_the_arm_at_rest(planar_model, integrator):
     for _ in range(200):
         plant.step(planar_model.gravity(plant.q))
     assert_allclose(plant.q, q0, rtol=0, atol=1e-10)
+
+
+def test_step_n_equals_n_steps_bit_for_bit(planar_model):
+    """A late realtime tick catches up with step_n; it must be the same as stepping."""
+    soil = SoilModel(SoilParams())
+    a = Plant(planar_model, soil, dt=0.001)
+    b = Plant(planar_model, soil, dt=0.001)
+    q0 = planar_model.planar_inverse(1.75, -0.1, -2.3562)  # tip 10 cm deep in the soil
+    J, _ = planar_model.planar_jacobian(q0)
+    v0 = np.linalg.solve(J, [-0.3, 0.0, -0.2])  # dragging towards the machine
+    for p in (a, b):
+        p.reset(q0, v0)
+    tau = planar_model.gravity(q0) + np.array([30.0, -20.0, 5.0])
+    for _ in range(37):
+        a.step(tau)
+    b.step_n(tau, 37)
+    assert a.t_ns == b.t_ns == 37_000_000
+    for key in ('q', 'v', 'tau'):
+        np.testing.assert_array_equal(getattr(a, key), getattr(b, key), err_msg=key)
+    assert a.v_d == b.v_d > 0.0
