@@ -14,7 +14,10 @@ Sections (each figure the best of ``--repeat`` rounds; CPU time where the machin
    ``simulate_batch`` on one core (CPU time; sums only, no time series).
 5. **start-up**: wall time of a fresh process importing the core, building both models and
    their kernels (checked against Pinocchio) and the four objects, as a node does, and of
-   ``backhoe-dob simulate --duration 0.01``; median of ``--starts`` processes.
+   ``backhoe-dob simulate --duration 0.01``; median of ``--starts`` processes, warm (files
+   in the OS cache) and, with ``--cold`` (root), after dropping the OS file cache before
+   each process: nothing is compiled at run time, so cold differs from warm only by
+   reading the files.
 6. **numba** (only where numba is importable, e.g. ``pip install numba`` in a scratch venv):
    its import time, dispatch cost of a 3-array kernel, and first-call compile/cache-load.
 
@@ -171,30 +174,41 @@ print(time.perf_counter() - t0)
 '''
 
 
-def startup(starts: int) -> dict[str, float]:
+def _drop_file_cache() -> None:
+    os.sync()
+    Path('/proc/sys/vm/drop_caches').write_text('3\n')
+
+
+def startup(starts: int, cold: bool = False) -> dict[str, float]:
     env = dict(os.environ, PYTHONPATH=str(ROOT))
     out = {}
+    tag = ', cold' if cold else ''
+    prepare = _drop_file_cache if cold else (lambda: None)
     for kern in ('compiled', 'pinocchio'):
         times = []
         for _ in range(starts):
+            prepare()
             r = subprocess.run([sys.executable, '-c', STARTUP % kern], env=env,
                                capture_output=True, text=True, check=True)
             times.append(float(r.stdout.strip()))
-        out[f'core objects, {kern} (in-process s)'] = statistics.median(times)
+        out[f'core objects, {kern} (in-process s{tag})'] = statistics.median(times)
     times = []
     for _ in range(starts):
+        prepare()
         w0 = time.perf_counter()
         subprocess.run([sys.executable, '-m', 'backhoe_dob.cli', 'simulate', '--duration',
                         '0.01', '--json'], env=env, capture_output=True, check=True)
         times.append(time.perf_counter() - w0)
-    out['backhoe-dob simulate --duration 0.01 (process wall s)'] = statistics.median(times)
+    out[f'backhoe-dob simulate --duration 0.01 (process wall s{tag})'] = \
+        statistics.median(times)
     times = []
     for _ in range(starts):
+        prepare()
         w0 = time.perf_counter()
         subprocess.run([sys.executable, '-c', 'import backhoe_dob.core._kernels'], env=env,
                        check=True)
         times.append(time.perf_counter() - w0)
-    out['python -c "import backhoe_dob.core._kernels" (process wall s)'] = \
+    out[f'python -c "import backhoe_dob.core._kernels" (process wall s{tag})'] = \
         statistics.median(times)
     return out
 
@@ -247,6 +261,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument('--batch-duration', type=float, default=0.0,
                    help='sim seconds per batch run (0 = the whole dig cycle)')
     p.add_argument('--starts', type=int, default=5, help='processes per start-up figure')
+    p.add_argument('--cold', action='store_true',
+                   help='also start with the OS file cache dropped (root; slows others)')
     p.add_argument('--json', action='store_true')
     args = p.parse_args(argv)
     if not kernels.available():
@@ -257,11 +273,13 @@ def main(argv: list[str] | None = None) -> int:
            'objects': object_costs(args.calls, args.repeat),
            'batch': batch_rtf(args.batch, args.batch_duration),
            'startup': startup(args.starts), 'numba': numba_costs()}
+    if args.cold:
+        res['startup'].update(startup(args.starts, cold=True))
     res['load_average'] = [load0, os.getloadavg()[0]]
     res['cpus'] = os.cpu_count()
     res['command'] = ('PYTHONPATH=. .venv/bin/python bench/bench_kernels.py --repeat '
                       f'{args.repeat} --calls {args.calls} --batch '
-                      + ' '.join(map(str, args.batch)))
+                      + ' '.join(map(str, args.batch)) + (' --cold' if args.cold else ''))
     if args.json:
         print(json.dumps(res))
         return 0
