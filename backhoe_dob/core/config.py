@@ -147,7 +147,10 @@ PARAMS: tuple[ParamSpec, ...] = (
     _p('nominal_inertia_scale', SHARED, [1.0],
        'Estimated/true link inertia ratio of the controller and observer model',
        read_only=True, constraints='1 or one per joint, each > 0'),
-    # plant
+    _p('kernels', SHARED, 'compiled',
+       'compiled: dynamics, plant step, observer, controller and reference in the C kernels '
+       'derived from the Pinocchio model; pinocchio: the same on Pinocchio from Python '
+       '(slower, for re-deriving a result)', read_only=True, choices=('compiled', 'pinocchio')),
     # plant: only start_gate, command_timeout and exit_when_done act while it runs
     _p('integrator', 'plant_node', 'rk4', 'Integrator of the plant dynamics',
        read_only=True, choices=('rk4', 'semi_implicit')),
@@ -271,9 +274,10 @@ PARAMS: tuple[ParamSpec, ...] = (
     # -- haptic_bridge_node
     _p('haptic.axis_map', 'haptic_bridge_node',
        [0.0, -1.0, 0.0, 0.0, 0.0, 1.0, -1.0, 0.0, 0.0],
-       'Device force per unit base-frame force, 3x3 row-major (default: 3D Systems Touch, x '
-       'right, y up, z towards the operator, who faces the bucket)',
-       constraints='9 numbers'),
+       'Device axes of the base axes A, 3x3 row-major: the device renders -scale A F (the '
+       'soil\'s reaction) and a driver moves the bucket at A^T times the hand velocity '
+       '(default: 3D Systems Touch, x right, y up, z towards the operator, who faces the '
+       'bucket)', constraints='9 numbers'),
     _p('haptic.scale', 'haptic_bridge_node', 0.02,
        'Device newtons per newton of estimated bucket force', min_value=0.0),
     _p('haptic.deadband', 'haptic_bridge_node', 5.0,
@@ -295,7 +299,7 @@ PARAMS: tuple[ParamSpec, ...] = (
        'Least publishing rate of the feedback topics (ramps, keep-alive) [Hz]',
        read_only=True, min_value=1.0, max_value=2000.0),
     _p('haptic.joint_scale', 'haptic_bridge_node', [150.0, 150.0, 50.0],
-       'Loading torque shown as full scale (±1) on haptic/joint_feedback [N m]',
+       'Loading torque whose reaction is full scale (∓1) on haptic/joint_feedback [N m]',
        constraints='1 or one per joint, each > 0'),
     _p('haptic.frame_id', 'haptic_bridge_node', 'haptic_device',
        'frame_id of haptic/force_feedback'),
@@ -312,8 +316,8 @@ PARAMS: tuple[ParamSpec, ...] = (
     _p('teleop.max_curl_accel', 'trajectory_node', 4.0,
        'Largest curl acceleration [rad/s²]', min_value=0.0, max_value=1000.0),
     _p('teleop.deadman_timeout', 'trajectory_node', 0.15,
-       'Without a teleop/bucket_twist for this long (sim time) the reference brakes to rest '
-       '[s]', min_value=0.0, max_value=10.0),
+       'Without a teleop/bucket_twist for this long (wall time, however fast the simulation '
+       'runs) the reference brakes to rest [s]', min_value=0.0, max_value=10.0),
     _p('teleop.workspace', 'trajectory_node', [0.6, 2.3, -0.4, 1.4],
        'Bucket-tip box x_min, x_max, z_min, z_max [m]', constraints='4 numbers, min < max'),
     _p('teleop.phi_range', 'trajectory_node', [-4.5, -1.0],
@@ -401,6 +405,7 @@ class SuiteConfig:
     state_timeout: float
     k0: np.ndarray
     observer_form: str
+    kernels: str
 
     @classmethod
     def from_values(cls, values: Mapping[str, Any]) -> SuiteConfig:
@@ -531,6 +536,7 @@ class SuiteConfig:
             state_timeout=_num('state_timeout', v['state_timeout'], lo=0.0, strict_lo=True),
             k0=_vec('k0', v['k0'], n),
             observer_form=_choice('observer_form', v['observer_form'], ('momentum', 'paper')),
+            kernels=_choice('kernels', v['kernels'], ('compiled', 'pinocchio')),
         )
 
     def replace(self, **changes: Any) -> SuiteConfig:
