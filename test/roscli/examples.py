@@ -14,8 +14,9 @@ from rosproc import REPO_ROOT
 
 DOCS = [REPO_ROOT / 'README.md', *sorted((REPO_ROOT / 'docs').glob('*.md'))]
 
-#: The two set-up commands: `make test` is this suite, `make demo` is `run` plus `analyze`.
-SETUP = ('make demo', 'make test')
+#: The set-up commands: `make test` is this suite (and builds the kernels, `make kernels`),
+#: `make demo` is `run` plus `analyze`.
+SETUP = ('make demo', 'make test', 'make kernels')
 
 
 def _strip_comment(line: str) -> str:
