@@ -10,6 +10,11 @@ gateway slows the control loop.
     them at its rate (100 Hz: every 10th message, sent on arrival); a Foxglove WebSocket
     client in another process on loopback reads them; latency = receipt minus stamp (one
     clock: CLOCK_MONOTONIC is system-wide).
+(d) rate: the haptic bridge's output rate (``haptic.output_rate``, at least 500/s), idle and
+    with estimates at 500 Hz and 1 kHz from this process: messages a second on
+    ``haptic/force_feedback`` and ``haptic/joint_feedback``, counted by the bridge (its
+    ``diagnostics`` counters, over their receipt times) and by a reader here.  ``--fifo``
+    runs the bridge under ``chrt -f 10`` (root) to tell the code's rate from the scheduler's.
 (c) loop: the four nodes run the dig cycle (i) in realtime mode, where the plant measures the
     latency from each state it publishes to the command answering it (p50/p99 on its final
     ``diagnostics``), and (ii) in lockstep, where sim seconds per wall second show the loop's
@@ -20,6 +25,7 @@ Usage::
 
     .venv/bin/python bench/bench_frontend.py                    # all, 10 s each
     .venv/bin/python bench/bench_frontend.py --part ws --seconds 20 --domain 180
+    .venv/bin/python bench/bench_frontend.py --part rate --seconds 10 --domain 75
 """
 from __future__ import annotations
 
@@ -117,12 +123,15 @@ class Source:
                 raise RuntimeError('subscribers not discovered')
             self.exe.spin_once(0.05)
 
-    def run(self, seconds: float) -> None:
-        timer = self.exe.create_deadline_timer(0.001, self.tick, busy_wait_sec=100e-6)
+    def run(self, seconds: float, rate: float = 1000.0) -> None:
+        """Publish at ``rate`` Hz (0: publish nothing, only spin) for ``seconds``."""
+        timer = (self.exe.create_deadline_timer(1.0 / rate, self.tick, busy_wait_sec=100e-6)
+                 if rate > 0 else None)
         end = time.monotonic() + seconds
         while time.monotonic() < end:
             self.exe.spin_once(0.05)
-        self.exe.destroy_deadline_timer(timer)
+        if timer is not None:
+            self.exe.destroy_deadline_timer(timer)
         drain = time.monotonic() + 0.2
         while time.monotonic() < drain:
             self.exe.spin_once(0.02)
@@ -187,6 +196,57 @@ def part_haptic(domain: int, seconds: float, log_dir: Path) -> dict:
         finally:
             src.close()
     return stats(src.haptic_lat)
+
+
+def part_rate(domain: int, seconds: float, log_dir: Path, fifo: bool = False) -> dict:
+    from diagnostic_msgs.msg import DiagnosticArray
+    from geometry_msgs.msg import WrenchStamped
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    from sensor_msgs.msg import JointState
+    keys = {'force': 'forces_published', 'joints': 'joint_feedback_published'}
+    out = {}
+    with ProcessSet(log_dir / 'rate', domain_id=domain) as procs:
+        cmd = [sys.executable, '-m', 'backhoe_dob.nodes.haptic_bridge_node']
+        bridge = procs.start(['chrt', '-f', '10', *cmd] if fifo else cmd, name='haptic')
+        bridge.wait_for_line('haptic bridge ready', stream='any', timeout=30)
+        src = Source(domain)
+        got = {'force': 0, 'joints': 0}
+        diag: list[tuple[float, dict]] = []
+
+        def on_diag(msg):
+            for st in msg.status:
+                if st.name.endswith('haptic_bridge_node'):
+                    diag.append((time.monotonic(), {kv.key: kv.value for kv in st.values}))
+        deep = QoSProfile(depth=1000, reliability=ReliabilityPolicy.BEST_EFFORT)
+        node = src.node
+        node.create_subscription(WrenchStamped, 'haptic/force_feedback',
+                                 lambda _m: got.__setitem__('force', got['force'] + 1), deep)
+        node.create_subscription(JointState, 'haptic/joint_feedback',
+                                 lambda _m: got.__setitem__('joints', got['joints'] + 1), deep)
+        node.create_subscription(DiagnosticArray, 'diagnostics', on_diag, 10)
+        try:
+            src.wait_matched({src.pub_w: 1, src.pub_e: 1})
+            for rate in (0.0, 500.0, 1000.0):
+                src.run(1.0, rate)  # settle
+                before, sent = dict(got), src.published
+                t0 = time.monotonic()
+                src.run(seconds, rate)
+                t1 = time.monotonic()
+                # the bridge's counters: first and last diagnostics (1 Hz) of the window
+                window = [d for d in diag if t0 <= d[0] <= t1]
+                (ta, da), (tb, db) = window[0], window[-1]
+                row = {}
+                for ch, key in keys.items():
+                    row[f'{ch}_bridge_per_s'] = (int(db.get(key, 0)) - int(da.get(key, 0))) \
+                        / (tb - ta)
+                    row[f'{ch}_received_per_s'] = (got[ch] - before[ch]) / (t1 - t0)
+                row['source_per_s'] = (src.published - sent) / (t1 - t0)
+                row['timer_per_s'] = (int(db.get('ticks', 0)) - int(da.get('ticks', 0))) \
+                    / (tb - ta)
+                out[f'{rate:g} Hz in'] = row
+        finally:
+            src.close()
+    return out
 
 
 def part_ws(domain: int, seconds: float, log_dir: Path) -> dict:
@@ -288,10 +348,12 @@ def part_loop(domain: int, seconds: float, log_dir: Path) -> dict:
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument('--part', choices=('haptic', 'ws', 'loop', 'all'), default='all')
+    ap.add_argument('--part', choices=('haptic', 'ws', 'rate', 'loop', 'all'), default='all')
     ap.add_argument('--seconds', type=float, default=10.0, help='measuring time per part [s]')
     ap.add_argument('--domain', type=int, default=180, help='ROS_DOMAIN_ID to use')
     ap.add_argument('--json', action='store_true', help='print one JSON object')
+    ap.add_argument('--fifo', action='store_true',
+                    help='rate: run the haptic bridge under chrt -f 10 (needs root)')
     ap.add_argument('--ws-client', metavar='URL', help=argparse.SUPPRESS)
     ap.add_argument('--topics', default='*', help=argparse.SUPPRESS)
     ap.add_argument('--warmup', type=float, default=1.0, help=argparse.SUPPRESS)
@@ -305,6 +367,8 @@ def main() -> int:
         out['haptic'] = part_haptic(args.domain, args.seconds, log_dir)
     if args.part in ('ws', 'all'):
         out['ws'] = part_ws(args.domain, args.seconds, log_dir)
+    if args.part in ('rate', 'all'):
+        out['rate'] = part_rate(args.domain, args.seconds, log_dir, args.fifo)
     if args.part in ('loop', 'all'):
         out['loop'] = part_loop(args.domain, args.seconds, log_dir)
     if args.json:
@@ -326,6 +390,15 @@ def main() -> int:
             out['ws'].get('disturbance_estimate', {}))
         row('(b) bucket_wrench_estimate -> WebSocket client (100 Hz)',
             out['ws'].get('bucket_wrench_estimate', {}))
+    if 'rate' in out:
+        print()
+        print(f'{"haptic output rate [msg/s] (goal >= 500)":30s} {"sent":>5s} {"timer":>6s} '
+              f'{"force (bridge)":>15s} {"force (read)":>13s} {"joints (bridge)":>16s} '
+              f'{"joints (read)":>14s}')
+        for label, r in out['rate'].items():
+            print(f'{"estimates " + label:30s} {r["source_per_s"]:5.0f} {r["timer_per_s"]:6.0f} '
+                  f'{r["force_bridge_per_s"]:15.0f} {r["force_received_per_s"]:13.0f} '
+                  f'{r["joints_bridge_per_s"]:16.0f} {r["joints_received_per_s"]:14.0f}')
     if 'loop' in out:
         print()
         print(f'{"control loop":34s} {"state->command p50 ms":>22s} {"p99 ms":>8s} '
@@ -338,7 +411,8 @@ def main() -> int:
             pace = f'{r["sim_per_wall"]:.3f}' if 'sim_per_wall' in r else 'did not run'
             print(f'{label:34s} {p50:>22s} {p99:>8s} {late:>6s} {held:>6s} {pace:>15s}')
     print(f'\nrerun: .venv/bin/python bench/bench_frontend.py --part {args.part} '
-          f'--seconds {args.seconds:g} --domain {args.domain}')
+          f'--seconds {args.seconds:g} --domain {args.domain}{" --fifo" if args.fifo else ""}'
+          f'\nload average: {Path("/proc/loadavg").read_text().strip()}')
     return 0
 
 

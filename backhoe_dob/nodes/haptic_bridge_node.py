@@ -65,6 +65,7 @@ class HapticBridgeNode(Node):
         self.force = _Channel(ForceShaper(hc))
         self.joints = _Channel(JointFeedbackShaper(hc, len(self.names)))
         self.period_ns = int(1e9 / cfg.values['haptic.output_rate'])
+        self.last_tick_ns = 0
         self.log = ThrottledLogger(self.get_logger())
         self.diag = Diagnostics(self)
         self.pub_force = self.create_publisher(WrenchStamped, 'haptic/force_feedback',
@@ -167,11 +168,20 @@ class HapticBridgeNode(Node):
         self.diag.count('joint_feedback_published')
 
     def tick(self) -> None:
-        """Keep both outputs flowing (and ramping) when no estimate comes."""
+        """Keep both outputs flowing (and ramping) when no estimate comes: publish what was
+        not published since the previous tick.
+
+        Not "nothing for a period": the timer's grid is fixed and each call is late by a
+        varying amount, so the time since the last publication is a little short of a
+        period about every other tick, and that test skipped those ticks — the output ran
+        at 300-330/s instead of 500/s (``bench/bench_frontend.py --part rate``).
+        """
         now = time.monotonic_ns()
-        if now - self.force.published_ns >= self.period_ns:
+        last, self.last_tick_ns = self.last_tick_ns, now
+        self.diag.count('ticks')
+        if self.force.published_ns <= last:
             self.publish_force(now, self.force.shaper.update(now, motion=self.motion(now)))
-        if now - self.joints.published_ns >= self.period_ns:
+        if self.joints.published_ns <= last:
             self.publish_joints(now, self.joints.shaper.update(now))
 
     def check_readers(self) -> None:

@@ -157,3 +157,32 @@ def test_force_feedback_resists_the_commanded_motion(bridge):
     assert client.spin_until(lambda: int(got['diag'].get('twists_rejected', 0)) >= 1,
                              timeout=5), got['diag']
     assert proc.returncode is None
+
+
+def test_every_timer_tick_publishes_what_no_estimate_published_since_the_last_tick():
+    """The cause of the 300-330/s output: a tick published only if the last message was a
+    full period old, and on the timer's fixed grid that is false about every other tick.
+    In-process, ticks called back to back must each publish; an estimate in between makes
+    the next tick skip that channel only."""
+    import rclpy
+
+    from backhoe_dob.nodes.haptic_bridge_node import HapticBridgeNode
+    from rosproc import allocate_domain_id
+    rclpy.init(args=[], domain_id=allocate_domain_id())
+    node = None
+    try:
+        node = HapticBridgeNode()
+        node.timer.cancel()
+        counts = node.diag.counts
+        for _ in range(5):
+            node.tick()
+        assert counts['forces_published'] == 5 and counts['joint_feedback_published'] == 5
+        node.on_wrench(_wrench(F_BUCKET))
+        node.tick()
+        assert counts['forces_published'] == 6 and counts['joint_feedback_published'] == 6
+        node.tick()
+        assert counts['forces_published'] == 7 and counts['joint_feedback_published'] == 7
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
