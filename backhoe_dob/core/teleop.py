@@ -234,19 +234,24 @@ def parse_twist_json(data: bytes | str, *, max_bytes: int, max_tip_speed: float,
                      max_curl_rate: float) -> BucketTwist:
     """A teleop command from JSON: a ``geometry_msgs/TwistStamped`` or ``Twist`` as JSON.
 
-    Accepted shapes (other top-level fields are ignored, e.g. ``header``)::
+    Accepted shapes, and nothing else::
 
-        {"twist": {"linear": {"x": 0.1, "z": 0.0}, "angular": {"y": 0.2}}}
+        {"header": {"stamp": {"sec": 1, "nanosec": 0}, "frame_id": "base_link"},
+         "twist": {"linear": {"x": 0.1, "z": 0.0}, "angular": {"y": 0.2}}}
         {"linear": {"x": 0.1, "y": 0, "z": 0.0}, "angular": {"x": 0, "y": 0.2, "z": 0}}
 
-    Only linear.x, linear.z and angular.y are used (the dig plane); the others must be numbers
-    but are ignored.  Missing components are zero.  The result is clamped (:func:`clamp_twist`).
+    ``header`` is optional (so are ``stamp``, which may say ``nsec`` for ``nanosec``, and
+    ``frame_id``); the frame must be one of :data:`TWIST_FRAMES`.  Only linear.x, linear.z
+    and angular.y are used (the dig plane); the others must be numbers but are ignored.
+    Missing components are zero.  A field of any other name, at any level, is rejected.  The
+    result is clamped (:func:`clamp_twist`).
 
     Raises
     ------
     InputError
-        Larger than ``max_bytes``, not UTF-8 JSON, not of those shapes, or a value that is not
-        a finite number (JSON ``NaN``/``Infinity`` included).
+        Larger than ``max_bytes``, not UTF-8 JSON, not of those shapes (an unknown field
+        included), a frame other than ``base_link``, or a value that is not a finite number
+        (JSON ``NaN``/``Infinity`` included).
     """
     if len(data) > max_bytes:
         raise InputError(f'message of {len(data)} bytes exceeds {max_bytes}')
@@ -257,13 +262,45 @@ def parse_twist_json(data: bytes | str, *, max_bytes: int, max_tip_speed: float,
         raise InputError(f'not JSON: {str(exc).splitlines()[0][:80]}') from None
     if not isinstance(obj, dict):
         raise InputError('a twist must be a JSON object')
-    body = obj['twist'] if 'twist' in obj else obj
-    if not isinstance(body, dict) or not ({'linear', 'angular'} & set(body)):
+    if 'twist' in obj:  # TwistStamped
+        _only(obj, ('header', 'twist'), 'a TwistStamped')
+        _check_header(obj.get('header'))
+        body = obj['twist']
+        if not isinstance(body, dict):
+            raise InputError('"twist" must be an object with linear and/or angular')
+    else:
+        body = obj
+    _only(body, ('linear', 'angular'), 'a Twist')
+    if not ({'linear', 'angular'} & set(body)):
         raise InputError('a twist needs "linear" and/or "angular" (or "twist": {...})')
     lin = _vector(body.get('linear'), 'linear')
     ang = _vector(body.get('angular'), 'angular')
     return clamp_twist(lin[0], lin[2], ang[1], max_tip_speed=max_tip_speed,
                        max_curl_rate=max_curl_rate)
+
+
+def _only(obj: dict, allowed: tuple[str, ...], what: str) -> None:
+    extra = sorted(str(k) for k in set(obj) - set(allowed))
+    if extra:
+        raise InputError(f'{what} has no field {extra[0][:40]!r} (fields: '
+                         f'{", ".join(allowed)})')
+
+
+def _check_header(header: Any) -> None:
+    if header is None:
+        return
+    if not isinstance(header, dict):
+        raise InputError('header must be an object with stamp and frame_id')
+    _only(header, ('stamp', 'frame_id'), 'header')
+    stamp = header.get('stamp')
+    if stamp is not None:
+        if not isinstance(stamp, dict):
+            raise InputError('header.stamp must be an object with sec and nanosec')
+        _only(stamp, ('sec', 'nanosec', 'nsec'), 'header.stamp')
+        for k, v in stamp.items():
+            if isinstance(v, bool) or not isinstance(v, int) or v < 0:
+                raise InputError(f'header.stamp.{k} must be a non-negative integer')
+    check_twist_frame(header.get('frame_id', ''))
 
 
 def _reject_constant(name: str) -> float:

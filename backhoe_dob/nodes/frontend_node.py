@@ -11,9 +11,10 @@ Protocol: the Foxglove WebSocket protocol (``foxglove.sdk.v1``, served by the
 mirror the ROS ones (``header.stamp`` as ``{sec, nsec}``, sim time).  Clients may advertise a
 channel on ``teleop/bucket_twist`` (or ``/teleop/bucket_twist``) with encoding ``json`` and
 publish ``geometry_msgs/TwistStamped`` (or ``Twist``) as JSON; each message is size-checked,
-parsed and clamped by :func:`backhoe_dob.core.teleop.parse_twist_json` and anything else is
-rejected, logged (throttled) and counted on ``diagnostics`` and the ``frontend/status``
-channel.  When a client that published teleop commands goes away, a zero twist is published
+parsed and clamped by :func:`backhoe_dob.core.teleop.parse_twist_json` (which refuses unknown
+fields at any level and a ``header.frame_id`` other than ``base_link`` or empty, so the
+republished ``base_link`` frame is true) and anything else is rejected, logged (throttled)
+and counted on ``diagnostics`` and the ``frontend/status`` channel.  When a client that published teleop commands goes away, a zero twist is published
 at once.  See README "Frontend protocol" for the schemas.
 
 The web page (``backhoe_dob/web``) is served over HTTP on ``frontend.http_port`` together with

@@ -11,8 +11,9 @@ from backhoe_dob.core.config import PARAMS, load_config
 from backhoe_dob.core.errors import ConfigError, InputError, KinematicsError
 from backhoe_dob.core.simulator import make_nominal_model
 from backhoe_dob.core.teleop import (JOINT_MARGIN, BucketTwist, FrontendConfig, TeleopConfig,
-                                     TeleopIntegrator, clamp_twist, joint_state_of,
-                                     parse_twist_json, task_state_of, validate_params)
+                                     TeleopIntegrator, check_twist_frame, clamp_twist,
+                                     joint_state_of, parse_twist_json, task_state_of,
+                                     validate_params)
 
 MS = 1_000_000
 START = (1.9, 0.45, -1.5708)  # the dig cycle's approach pose
@@ -71,6 +72,9 @@ LIMITS = dict(max_bytes=4096, max_tip_speed=0.3, max_curl_rate=0.8)
     ('{"linear": {"x": 0, "y": 0, "z": 0.1}, "angular": {"x": 0, "y": -0.3, "z": 0.5}}',
      (0.0, 0.1, -0.3)),
     ('{"linear": {"x": 30.0, "z": 40.0}, "angular": {"y": 5}}', (0.18, 0.24, 0.8)),
+    ('{"header": {"stamp": {"sec": 3, "nsec": 4}, "frame_id": "base_link"},'
+     ' "twist": {"angular": {"y": 0.1}}}', (0.0, 0.0, 0.1)),
+    ('{"header": {"frame_id": "base_link"}, "twist": {"linear": {"z": 0.1}}}', (0.0, 0.1, 0.0)),
 ])
 def test_parse_twist_json_reads_twist_and_twist_stamped_and_clamps(text, expected):
     assert parse_twist_json(text.encode(), **LIMITS) == pytest.approx(expected)
@@ -82,10 +86,33 @@ def test_parse_twist_json_reads_twist_and_twist_stamped_and_clamps(text, expecte
     b'{"linear": {"x": "0.1"}}', b'{"linear": {"x": true}}', b'{"linear": [0.1, 0, 0]}',
     b'{"linear": {"x": 0.1, "w": 1}}', b'{"linear": {"x": {"y": 1}}}',
     b'{"linear": {"x": 0.1}}' + b' ' * 5000,
+    # unknown fields, at every level
+    b'{"twist": {"linear": {"x": 0.1}}, "speed": 2}', b'{"linear": {"x": 0.1}, "mode": "fast"}',
+    b'{"linear": {"x": 0.1}, "header": {"frame_id": "base_link"}}',
+    b'{"twist": {"linear": {"x": 0.1}, "boost": 1}}',
+    b'{"header": {"frame_id": "", "seq": 1}, "twist": {"linear": {"x": 0.1}}}',
+    b'{"header": {"stamp": {"sec": 1, "ms": 2}}, "twist": {"linear": {"x": 0.1}}}',
+    # frames without a known transform
+    b'{"header": {"frame_id": "map"}, "twist": {"linear": {"x": 0.1}}}',
+    b'{"header": {"frame_id": "bucket_tip"}, "twist": {"linear": {"x": 0.1}}}',
+    b'{"header": {"frame_id": 5}, "twist": {"linear": {"x": 0.1}}}',
+    b'{"header": {"stamp": {"sec": 1.5}}, "twist": {"linear": {"x": 0.1}}}',
+    b'{"header": [], "twist": {"linear": {"x": 0.1}}}',
 ])
 def test_parse_twist_json_rejects_malformed_or_oversized_messages(data):
     with pytest.raises(InputError):
         parse_twist_json(data, **LIMITS)
+
+
+@pytest.mark.parametrize('frame,ok', [('base_link', True), ('', True), ('map', False),
+                                      ('bucket_tip', False), ('/base_link', False),
+                                      (None, False)])
+def test_only_base_link_or_no_frame_is_a_teleop_frame(frame, ok):
+    if ok:
+        check_twist_frame(frame)
+    else:
+        with pytest.raises(InputError):
+            check_twist_frame(frame)
 
 
 # -- integration --------------------------------------------------------------------------

@@ -116,7 +116,9 @@ def test_gateway_republishes_valid_commands_clamped_and_rejects_the_rest(ros_pro
         ros_client.spin_for(0.3)
         bad = [b'{"twist": {"linear": {"x": NaN}}}', b'{"linear": {"x": 1e999}}', b'nope',
                b'{"linear": {"x": "fast"}}', b'[]', b'{"linear": {"x": 0.1}}' + b' ' * 600,
-               '\u00ff'.encode('latin-1')]
+               '\u00ff'.encode('latin-1'),
+               b'{"header": {"frame_id": "map"}, "twist": {"linear": {"x": 0.1}}}',
+               b'{"twist": {"linear": {"x": 0.1}}, "turbo": true}']
         for payload in bad:
             fc.publish('teleop/bucket_twist', payload)
             time.sleep(0.01)
@@ -281,3 +283,55 @@ def test_the_deadman_counts_wall_time_under_a_slowed_plant(ros_procs, ros_client
     assert later < 0.5 * held, (held, later)
     assert ros_client.spin_until(lambda: int(diag.get('deadman_stops', 0)) >= 1, timeout=5), \
         diag
+
+
+def test_twists_in_other_frames_are_refused_and_counted(ros_procs, ros_client):
+    """A TwistStamped in ``map`` or ``bucket_tip`` must not move the arm as if it were in
+    ``base_link``: refused and counted; the same twist in ``base_link`` moves it."""
+    from diagnostic_msgs.msg import DiagnosticArray
+    from rosgraph_msgs.msg import Clock
+    from trajectory_msgs.msg import JointTrajectory
+
+    from backhoe_dob.nodes.ros_util import CLOCK_QOS, TRAJECTORY_QOS, ns_to_stamp
+    ros_procs.start_module('backhoe_dob.nodes.trajectory_node', '--ros-args',
+                           '-p', 'trajectory_mode:=teleop', name='trajectory')
+    node = ros_client.node
+    segments, diag = [], {}
+    node.create_subscription(JointTrajectory, 'reference_trajectory', segments.append,
+                             TRAJECTORY_QOS)
+
+    def on_diag(msg):
+        for st in msg.status:
+            if st.name.endswith('trajectory_node'):
+                diag.update({kv.key: kv.value for kv in st.values})
+
+    node.create_subscription(DiagnosticArray, 'diagnostics', on_diag, 10)
+    clock = node.create_publisher(Clock, 'clock', CLOCK_QOS)
+    pub = node.create_publisher(TwistStamped, 'teleop/bucket_twist', 10)
+    assert ros_client.spin_until(lambda: pub.get_subscription_count() > 0
+                                 and clock.get_subscription_count() > 0, timeout=20)
+    model = make_nominal_model(load_config())
+    sim = {'t': 1_000_000_000}
+
+    def drive(frame, seconds):
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            sim['t'] += 5_000_000
+            clock.publish(Clock(clock=ns_to_stamp(sim['t'])))
+            if frame is not None:
+                msg = TwistStamped()
+                msg.header.frame_id = frame
+                msg.twist.linear.z = 0.2
+                pub.publish(msg)
+            ros_client.spin_for(0.005)
+
+    end = time.monotonic() + 20
+    while not any(stamp_to_ns(m.header.stamp) > 1_000_000_000 for m in segments):
+        assert time.monotonic() < end, ros_procs.output()
+        drive(None, 0.1)  # teleop starts at the reference pose
+    drive('map', 0.4)
+    drive('bucket_tip', 0.4)
+    assert ros_client.spin_until(lambda: int(diag.get('twists_rejected', 0)) >= 20, timeout=5)
+    assert _tip_speed(model, segments, sim['t']) == 0.0 and 'twists_accepted' not in diag
+    drive('base_link', 0.6)
+    assert _tip_speed(model, segments, sim['t']) > 0.1
