@@ -64,6 +64,8 @@ VELOCITY_FRACTION = 0.8
 #: Fraction of the task deceleration limit the workspace braking plans with (the rest is
 #: margin for the rate-limited follower).
 BRAKE_FRACTION = 0.8
+#: Names of the task coordinates in :attr:`TeleopIntegrator.limits`.
+TASK_AXES = ('tip x', 'tip z', 'bucket angle')
 #: Longest integration substep [s].
 MAX_SUBSTEP = 0.01
 #: Spacing of the knots of a published segment [s].  The controller builds a quintic
@@ -480,7 +482,12 @@ class TeleopIntegrator:
         self.deadline_ns: int | None = None   # when it lapses (sim time)
         self._pending: BucketTwist | None = None
         self._pending_deadline: int | None = None
-        self.blocked = 0  # substeps not taken because they would leave the limits
+        self.blocked = 0
+        #: Bounds that held back the command in the last substep: 'tip x max', 'tip z min',
+        #: 'bucket angle min', ... of the workspace, '<joint> lower'/'upper' of the joints
+        #: (JOINT_MARGIN inside the URDF limit); empty while nothing does.
+        self.limits: tuple[str, ...] = ()
+        self.joint_names = [model.joint_names[i] for i in self.arm.idx]  # substeps not taken because they would leave the limits
 
     # -- state --------------------------------------------------------------------------
     def configure(self, cfg: TeleopConfig) -> None:
@@ -584,10 +591,14 @@ class TeleopIntegrator:
             u = [0.0, 0.0, 0.0]
         else:
             u = [self.cmd.vx, self.cmd.vz, self.cmd.wy]
+        limits = []  # the bounds that hold back the operator's command, this substep
         for i, (lo, hi, acc) in enumerate(bounds):
             a = BRAKE_FRACTION * acc
-            u[i] = min(max(u[i], -math.sqrt(2.0 * a * max(0.0, s[i] - lo))),
+            want = u[i]
+            u[i] = min(max(want, -math.sqrt(2.0 * a * max(0.0, s[i] - lo))),
                        math.sqrt(2.0 * a * max(0.0, hi - s[i])))
+            if u[i] != want:
+                limits.append(f'{TASK_AXES[i]} {"max" if want > 0 else "min"}')
         # rate follows within the acceleration limits
         d0, d1, d2 = u[0] - sd0[0], u[1] - sd0[1], u[2] - sd0[2]
         dtip = math.hypot(d0, d1)
@@ -619,6 +630,11 @@ class TeleopIntegrator:
             # it and lets the operator's other axes go on, never steering elsewhere
             best_k, best = _joint_scale(R, sd, ups, downs), sd
             if best_k < 1.0:
+                for j in range(3):
+                    rate = _dot(R[j], sd)
+                    if rate > ups[j] or rate < -downs[j]:
+                        limits.append(f'{self.joint_names[j]} '
+                                      f'{"upper" if rate > 0 else "lower"}')
                 norm = (cfg.max_tip_speed, cfg.max_tip_speed, cfg.max_curl_rate)
                 progress = best_k * sum(abs(x) / n for x, n in zip(sd, norm))
                 for i in range(3):
@@ -638,6 +654,7 @@ class TeleopIntegrator:
             self.sdd = [(sd[i] - sd0[i]) / h for i in range(3)]
             self.s, self.sd = s_new, sd
         self.t_ns += h_ns
+        self.limits = tuple(limits)
 
     # -- prediction ---------------------------------------------------------------------
     def rollout(self, horizon: float | None = None, period: float | None = None

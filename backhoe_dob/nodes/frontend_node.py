@@ -2,8 +2,10 @@
 
 Streams ``joint_states``, ``disturbance_estimate``, ``disturbance_true``,
 ``bucket_wrench_estimate``, ``bucket_wrench_true`` and ``haptic/force_feedback`` to WebSocket
-clients at up to ``frontend.rate`` messages per second per topic, and republishes teleop
-commands that clients publish as ``teleop/bucket_twist`` (TwistStamped).
+clients at up to ``frontend.rate`` messages per second per topic, the trajectory node's
+teleop state (``teleop/status``: level, message, the limits holding the command back) from
+its ``diagnostics`` as they come, and republishes teleop commands that clients publish as
+``teleop/bucket_twist`` (TwistStamped).
 
 Protocol: the Foxglove WebSocket protocol (``foxglove.sdk.v1``, served by the
 ``foxglove-sdk`` package), so the Foxglove app connects as it is (*Open connection* →
@@ -40,6 +42,7 @@ import time
 from http.server import SimpleHTTPRequestHandler, ThreadingHTTPServer
 from pathlib import Path
 
+from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import TwistStamped, WrenchStamped
 import rclpy
 from rclpy.node import Node
@@ -86,6 +89,13 @@ STATUS_SCHEMA = {
                    'commands_accepted': {'type': 'integer'},
                    'commands_rejected': {'type': 'integer'},
                    'last_rejection': {'type': 'string'}, 'rate': {'type': 'number'}}}
+TELEOP_STATUS_SCHEMA = {
+    'title': 'backhoe_dob/TeleopStatus', 'type': 'object',
+    'properties': {'stamp': _TIME, 'level': {'type': 'integer'},
+                   'message': {'type': 'string'}, 'mode': {'type': 'string'},
+                   'limits': {'type': 'array', 'items': {'type': 'string'}}}}
+#: The channel of the trajectory node's teleop state, from its diagnostics.
+TELEOP_STATUS_TOPIC = 'teleop/status'
 
 #: ROS topic -> (message type, JSON schema) of every streamed topic.
 STREAMED = {
@@ -239,6 +249,12 @@ class FrontendNode(Node):
             'frontend/status', message_encoding='json', context=self.fox_context,
             schema=foxglove.Schema(name=STATUS_SCHEMA['title'], encoding='jsonschema',
                                    data=json.dumps(STATUS_SCHEMA).encode()))
+        self.teleop_channel = foxglove.Channel(
+            TELEOP_STATUS_TOPIC, message_encoding='json', context=self.fox_context,
+            schema=foxglove.Schema(name=TELEOP_STATUS_SCHEMA['title'], encoding='jsonschema',
+                                   data=json.dumps(TELEOP_STATUS_SCHEMA).encode()))
+        self.teleop_clients = 0
+        self.diag_sub = None  # only while a client listens to teleop/status
         try:
             self.server = foxglove.start_server(
                 name='backhoe_dob', host=self.fc.host, port=self.fc.port,
@@ -337,6 +353,12 @@ class FrontendNode(Node):
             elif s.clients == 0 and s.sub is not None:
                 self.sampler.destroy_subscription(s.sub)
                 s.sub = None
+        if self.teleop_clients > 0 and self.diag_sub is None:
+            self.diag_sub = self.create_subscription(DiagnosticArray, 'diagnostics',
+                                                     self.on_diagnostics, 10)
+        elif self.teleop_clients == 0 and self.diag_sub is not None:
+            self.destroy_subscription(self.diag_sub)
+            self.diag_sub = None
         listening = any(s.clients > 0 for s in self.streams.values())
         if listening and self.trigger_sub is None:
             self.trigger_sub = self.create_subscription(
@@ -345,6 +367,19 @@ class FrontendNode(Node):
         elif not listening and self.trigger_sub is not None:
             self.destroy_subscription(self.trigger_sub)
             self.trigger_sub = None
+
+    def on_diagnostics(self, msg: DiagnosticArray) -> None:
+        """Forward the trajectory node's teleop state to teleop/status clients."""
+        for st in msg.status:
+            if not st.name.endswith('/trajectory_node'):
+                continue
+            values = {kv.key: kv.value for kv in st.values}
+            limits = values.get('limits', 'none')
+            level = st.level[0] if isinstance(st.level, (bytes, bytearray)) else int(st.level)
+            status = {'stamp': _stamp(msg.header.stamp), 'level': level,
+                      'message': st.message, 'mode': values.get('trajectory_mode', ''),
+                      'limits': [] if limits == 'none' else limits.split(', ')}
+            self.teleop_channel.log(json.dumps(status).encode())
 
     def forward(self, stream: _Stream, raw: bytes) -> None:
         msg = deserialize_message(raw, stream.msgtype)
@@ -391,6 +426,8 @@ class FrontendNode(Node):
             stream = self.streams_by_channel.get(channel_id)
             if stream is not None:
                 stream.clients = max(0, stream.clients + delta)
+            elif channel_id == self.teleop_channel.id():
+                self.teleop_clients = max(0, self.teleop_clients + delta)
             n = self.subscriptions_by_client.get(client_id, 0) + delta
             if n > 0:
                 self.subscriptions_by_client[client_id] = n

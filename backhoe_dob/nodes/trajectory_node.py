@@ -29,6 +29,10 @@ pace measured over the last half second, so the prediction holds it for the same
 too.  Twists in a frame other than ``base_link`` (or none) are refused and counted
 (``twists_rejected``): no transform is known.
 
+When a workspace bound or a joint's margin holds the command back, ``diagnostics`` say so at
+once (WARN "teleop held at stick upper", value ``limits``; counted as ``limit_holds``), and
+again when the command is free; the gateway shows it on the page.
+
 Switching back to ``cycle`` publishes a rest-to-rest move from the current teleop pose to
 the cycle's first waypoint followed by the cycle, stamped with the current sim time.
 """
@@ -92,6 +96,7 @@ class TrajectoryNode(Node):
         self.published_rest = False
         self.twist_wall_ns: int | None = None    # wall time of the last accepted twist
         self.moving_cmd = False                  # a non-zero command is in force
+        self.limits_shown: tuple[str, ...] = ()  # limits last said on diagnostics
         self.pace: deque[tuple[int, int]] = deque()  # (wall ns, sim ns) at the ticks
         self.diag.values['trajectory_mode'] = self.mode
         if self.mode == 'cycle':
@@ -192,6 +197,8 @@ class TrajectoryNode(Node):
                                      joint_names=self.model.joint_names), start_ns)
 
     def leave_teleop(self) -> None:
+        self.limits_shown = ()
+        self.diag.values.pop('limits', None)
         if self.teleop_timer is not None:
             self.teleop_timer.cancel()
             self.destroy_timer(self.teleop_timer)
@@ -247,6 +254,18 @@ class TrajectoryNode(Node):
         self.twist_wall_ns = time.monotonic_ns()
         self.integrator.command(tw)
 
+    def show_limits(self, limits: tuple[str, ...]) -> None:
+        """Say on diagnostics, at once, which limits hold the operator's command back."""
+        self.limits_shown = limits
+        self.diag.values['limits'] = ', '.join(limits) if limits else 'none'
+        if limits:
+            self.diag.count('limit_holds')
+            self.diag.set(WARN, f'teleop held at {", ".join(limits)}')
+            self.log.info('limits', 'teleop held at %s', ', '.join(limits))
+        else:
+            self.diag.set(OK, 'teleop')
+        self.diag.publish()
+
     def sim_pace(self, wall_ns: int) -> float:
         """Sim seconds per wall second over the last PACE_WINDOW (1 until measured)."""
         pace = self.pace
@@ -288,6 +307,8 @@ class TrajectoryNode(Node):
         if self.moving_cmd and it.deadman_expired():
             self.diag.count('deadman_stops')  # a moving command lapsed: no successor came
         self.moving_cmd = not it.deadman_expired() and it.cmd != ZERO_TWIST
+        if it.limits != self.limits_shown:
+            self.show_limits(it.limits)
         wall = wall_ns * 1e-9
         resting = it.at_rest and it.deadman_expired()
         if resting and self.published_rest:

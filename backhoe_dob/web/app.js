@@ -9,7 +9,8 @@
 'use strict';
 
 const TOPICS = ['joint_states', 'disturbance_estimate', 'disturbance_true',
-                'bucket_wrench_estimate', 'bucket_wrench_true', 'haptic/force_feedback'];
+                'bucket_wrench_estimate', 'bucket_wrench_true', 'haptic/force_feedback',
+                'teleop/status'];
 const COMMAND_PERIOD_MS = 33;     // teleop commands while any input is held (deadman 150 ms)
 const PLOT_SECONDS = 10;
 const FORCE_FULL_SCALE = 150;     // N: full rumble, arrow of ARROW_M metres
@@ -21,6 +22,7 @@ const state = window.backhoe = {
   tauHat: null, tauTrue: null, fHat: null, fTrue: null, fHaptic: null,
   tip: null, msgCount: 0, counts: {}, cmd: [0, 0, 0], commandsSent: 0, input: 'keyboard',
   rumble: 0, rumbleCalls: 0, history: [], peak: 50,
+  teleop: null, limits: [],    // the trajectory node's teleop state: what holds it back
 };
 
 const DEFAULT_CONFIG = {
@@ -127,7 +129,10 @@ function onControl(msg) {
 function onMessage(topic, msg) {
   state.msgCount++;
   state.counts[topic] = (state.counts[topic] || 0) + 1;
-  if (topic === 'joint_states') {
+  if (topic === 'teleop/status') {
+    state.teleop = msg;
+    state.limits = Array.isArray(msg.limits) ? msg.limits.map(String) : [];
+  } else if (topic === 'joint_states') {
     const q = planarQ(msg);
     if (!q) return;
     state.q = q;
@@ -457,6 +462,12 @@ function drawNumbers() {
   setText('cmd-curl', state.cmd[2].toFixed(2));
   setText('input', state.input);
   setText('rumble', `${(100 * state.rumble).toFixed(0)} %`);
+  // a limit that holds the command back: say which, or the operator cannot tell why the
+  // bucket stopped
+  const banner = document.getElementById('limit');
+  const held = state.limits.length > 0;
+  if (banner.hidden === held) banner.hidden = !held;
+  if (held) setText('limit-text', state.limits.join(', '));
 }
 
 function frame() {

@@ -205,3 +205,57 @@ def test_frontend_command_reports_a_busy_port_in_one_line(ros_procs):
         assert proc.wait(30) == 2, proc.output()
     err = proc.stderr().strip().splitlines()
     assert err and 'frontend.port' in err[-1] and 'Traceback' not in proc.stderr()
+
+
+def test_the_page_shows_the_limit_that_stops_teleop(ros_procs, ros_client, browser_page):
+    """Curling the bucket in (Q) drives the stick into its margin: the trajectory node says
+    so on diagnostics at once and the page shows which limit holds the bucket; released,
+    the notice goes."""
+    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+    from rosgraph_msgs.msg import Clock
+
+    from backhoe_dob.nodes.ros_util import CLOCK_QOS, ns_to_stamp
+    ros_procs.start_module('backhoe_dob.nodes.trajectory_node', '--ros-args',
+                           '-p', 'trajectory_mode:=teleop', name='trajectory')
+    _, ws_port, http_port = start_gateway(ros_procs)
+    node = ros_client.node
+    diag = {}
+
+    def on_diag(msg):
+        for st in msg.status:
+            if st.name.endswith('trajectory_node'):
+                diag.update({kv.key: kv.value for kv in st.values}, level=st.level,
+                            message=st.message)
+
+    node.create_subscription(DiagnosticArray, 'diagnostics', on_diag, 10)
+    clock = node.create_publisher(Clock, 'clock', CLOCK_QOS)
+    assert ros_client.spin_until(lambda: clock.get_subscription_count() > 0, timeout=20)
+    page = browser_page
+    page.goto(f'http://127.0.0.1:{http_port}/')
+    _wait(page, 'window.backhoe && window.backhoe.connected')
+    page.wait_for_timeout(300)  # the client channel is advertised
+    sim = {'t': 0}
+
+    def run_clock_until(expr, timeout=30.0):
+        """Sim time at 4x real time (this test is the plant's clock) until ``expr``."""
+        end = time.monotonic() + timeout
+        while not page.evaluate(expr):
+            assert time.monotonic() < end, (expr, diag)
+            for _ in range(4):
+                sim['t'] += 20_000_000
+                clock.publish(Clock(clock=ns_to_stamp(sim['t'])))
+                ros_client.spin_for(0.005)
+
+    run_clock_until('window.backhoe.teleop !== null')
+    assert page.is_hidden('#limit')
+    page.keyboard.down('KeyQ')  # curl in
+    run_clock_until("!document.getElementById('limit').hidden")  # drawn at the next frame
+    assert page.is_visible('#limit')
+    assert page.text_content('#limit-text') == 'stick upper'
+    assert ros_client.spin_until(lambda: diag.get('limits') == 'stick upper', timeout=5), diag
+    assert diag['level'] == DiagnosticStatus.WARN and 'stick upper' in diag['message']
+    assert page.evaluate('window.backhoe.teleop.level') == 1
+    page.keyboard.up('KeyQ')  # released: the page sends a zero twist, nothing holds it back
+    run_clock_until("document.getElementById('limit').hidden")
+    assert page.evaluate('window.backhoe.limits.length') == 0
+    assert page.errors == []
