@@ -5,7 +5,8 @@ parameter file that every node loads, starts plant, trajectory, controller and o
 the installed executables (``lib/backhoe_dob/<node>`` of an ament prefix, else
 ``python -m backhoe_dob.nodes.<node>``), records their topics in-process into a bag, waits
 until the plant has simulated the run, stops every process it started (SIGINT, then
-SIGTERM/SIGKILL) and prints the same table as ``simulate`` from the bag.
+SIGTERM/SIGKILL) and prints the same table as ``simulate`` from the bag.  With ``--haptic``
+it also starts ``haptic_bridge_node`` and records its outputs: the operator's whole chain.
 """
 from __future__ import annotations
 
@@ -27,6 +28,9 @@ from ..core.metrics import format_table, metrics_json, run_metrics
 from .common import Progress, add_config_arguments, config_from_args, print_json
 
 GRAPH = ('plant_node', 'trajectory_node', 'controller_node', 'observer_node')
+#: ``--haptic``: the bridge, and what it publishes (recorded, so the bag shows the feedback).
+HAPTIC = ('haptic_bridge_node',)
+HAPTIC_TOPICS = ['haptic/force_feedback', 'haptic/joint_feedback']
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -42,6 +46,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument('--log-dir', metavar='DIR', help='keep each node\'s output in DIR')
     p.add_argument('--composed', action='store_true',
                    help='run the four nodes in one process (one executor) instead of four')
+    p.add_argument('--haptic', action='store_true',
+                   help='also start haptic_bridge_node and record haptic/force_feedback and '
+                        'haptic/joint_feedback (the operator\'s whole chain)')
 
 
 def params_yaml(cfg: SuiteConfig) -> dict:
@@ -180,7 +187,7 @@ def run(args: argparse.Namespace) -> int:
     recorder = Recorder(node, bag_dir, [t for t in ('joint_states', 'effort_command',
                         'reference_trajectory', 'disturbance_estimate', 'disturbance_true',
                         'bucket_wrench_estimate', 'bucket_wrench_true', 'clock',
-                        'diagnostics')], custom_data=run_labels(cfg, 'backhoe-dob run'),
+                        'diagnostics')] + HAPTIC_TOPICS * args.haptic, custom_data=run_labels(cfg, 'backhoe-dob run'),
                         compression=args.compression)
     executor = LeanExecutor(node)
     progress = Progress('run', cfg.run_duration, enabled=False if args.json else None)
@@ -193,11 +200,12 @@ def run(args: argparse.Namespace) -> int:
         # The plant starts last, once the recorder is matched with the other three nodes'
         # publishers: a reliable volatile topic keeps nothing for a late reader, and DDS
         # discovery between processes can take a second or more on a loaded machine.
-        for name in (('composed',) if args.composed else GRAPH):
+        for name in (('composed',) if args.composed else GRAPH) + HAPTIC * args.haptic:
             graph.start(name)
         plant = graph.procs['composed' if args.composed else 'plant_node']
         needed = {'joint_states', 'effort_command', 'reference_trajectory',
-                  'disturbance_estimate', 'disturbance_true', 'bucket_wrench_true'}
+                  'disturbance_estimate', 'disturbance_true', 'bucket_wrench_true',
+                  *HAPTIC_TOPICS * args.haptic}
         while needed & {t.lstrip('/') for t in recorder.unmatched()}:
             executor.spin_once(0.05)
             problem = graph.failed()

@@ -186,3 +186,39 @@ def test_every_timer_tick_publishes_what_no_estimate_published_since_the_last_ti
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()
+
+
+def test_run_with_haptic_starts_the_bridge_and_records_the_feedback(tmp_path):
+    """``backhoe-dob run --haptic``: one command for the operator's whole chain.  The bag,
+    read back with the independent rosbags reader, holds the bridge's force feedback: it
+    follows the dig (felt during the cut), stays within haptic.max_force, is finite."""
+    import json
+    import subprocess
+    import sys
+
+    from rosbags.highlevel import AnyReader
+    from rosbags.typesys import Stores, get_typestore
+
+    from rosproc import REPO_ROOT, allocate_domain_id, ros_env
+    bag = tmp_path / 'bag'
+    r = subprocess.run([sys.executable, '-m', 'backhoe_dob.cli', 'run', '--haptic',
+                        '--duration', '3.0', '--bag', str(bag), '--json'],
+                       env=ros_env(allocate_domain_id()), cwd=REPO_ROOT, capture_output=True,
+                       text=True, timeout=240)
+    assert r.returncode == 0, r.stderr
+    assert json.loads(r.stdout)['samples'] == 3000
+    forces, joints = [], 0
+    with AnyReader([bag], default_typestore=get_typestore(Stores.ROS2_JAZZY)) as reader:
+        conns = [c for c in reader.connections
+                 if c.topic in ('/haptic/force_feedback', '/haptic/joint_feedback')]
+        for conn, _, raw in reader.messages(connections=conns):
+            msg = reader.deserialize(raw, conn.msgtype)
+            if conn.topic == '/haptic/force_feedback':
+                assert msg.header.frame_id == 'haptic_device'
+                forces.append((msg.wrench.force.x, msg.wrench.force.y, msg.wrench.force.z))
+            else:
+                joints += 1
+    f = np.linalg.norm(np.array(forces), axis=1)
+    assert len(forces) > 1000 and joints > 1000  # an estimate every step, plus keep-alive
+    assert np.all(np.isfinite(f)) and f.max() <= 2.0 + 1e-9
+    assert f.max() > 0.3  # the cut (from 1.5 s on) is felt
