@@ -335,3 +335,24 @@ def test_twists_in_other_frames_are_refused_and_counted(ros_procs, ros_client):
     assert _tip_speed(model, segments, sim['t']) == 0.0 and 'twists_accepted' not in diag
     drive('base_link', 0.6)
     assert _tip_speed(model, segments, sim['t']) > 0.1
+
+
+def test_gateway_speaks_foxglove_sdk_v1_and_refuses_a_websocket_v1_only_client(ros_procs):
+    """What docs/frontends.md says about Foxglove clients: the foxglove-sdk server picks
+    ``foxglove.sdk.v1``; a client that offers only ``foxglove.websocket.v1`` (Lichtblick up
+    to 1.21, clients of the old ws-protocol libraries) gets HTTP 400."""
+    from websockets.exceptions import InvalidStatus
+    from websockets.sync.client import connect
+    gw = ros_procs.start_module('backhoe_dob.nodes.frontend_node', '--ros-args',
+                                '-p', 'frontend.port:=0', '-p', 'frontend.http_port:=-1',
+                                name='frontend')
+    m = gw.wait_for_line(r'frontend ready: ws://127\.0\.0\.1:(\d+)', stream='any', timeout=30)
+    url = f'ws://127.0.0.1:{m.group(1)}'
+    with connect(url, subprotocols=['foxglove.websocket.v1', 'foxglove.sdk.v1'],
+                 open_timeout=10) as ws:
+        assert ws.subprotocol == 'foxglove.sdk.v1'
+        assert json.loads(ws.recv(timeout=10))['op'] == 'serverInfo'
+    with pytest.raises(InvalidStatus) as exc:
+        connect(url, subprotocols=['foxglove.websocket.v1'], open_timeout=10)
+    assert exc.value.response.status_code == 400
+    assert gw.returncode is None
