@@ -15,6 +15,9 @@ gateway slows the control loop.
     ``haptic/force_feedback`` and ``haptic/joint_feedback``, counted by the bridge (its
     ``diagnostics`` counters, over their receipt times) and by a reader here.  ``--fifo``
     runs the bridge under ``chrt -f 10`` (root) to tell the code's rate from the scheduler's.
+(e) passivity (offline, no DDS): the closed teleop loop of ``core.haptic.teleop_dig`` for a
+    few drags, with and without the passivity guard: the largest share of the rendered force
+    along the hand's motion (f · v̂_hand / |f|) and the largest power into the hand.
 (c) loop: the four nodes run the dig cycle (i) in realtime mode, where the plant measures the
     latency from each state it publishes to the command answering it (p50/p99 on its final
     ``diagnostics``), and (ii) in lockstep, where sim seconds per wall second show the loop's
@@ -249,6 +252,39 @@ def part_rate(domain: int, seconds: float, log_dir: Path, fifo: bool = False) ->
     return out
 
 
+#: (label, preset, soil overrides, twist): drags from 15 cm deep in the soil.
+PASSIVITY_CASES = (
+    ('drag towards the machine, default soil', None, {}, (-0.3, -0.05, 0.0)),
+    ('hard cut (k_p k_s = 7,600 N/m²), back and down', None,
+     {'soil.k_p': 1.96, 'soil.k_s': 3885.0, 'soil.eps': 3966.0, 'soil.mu': 0.38,
+      'soil.pressure_force': 29.8, 'soil.beta': 0.42}, (-0.112, -0.112, 0.123)),
+    ('downward drag, tuned-mismatch (model 10 % light)', 'tuned-mismatch', {},
+     (0.0, -0.2, 0.0)),
+    ('upward drag, tuned-mismatch', 'tuned-mismatch', {}, (0.0, 0.25, 0.0)),
+)
+
+
+def part_passivity(seconds: float) -> dict:
+    from backhoe_dob.core.config import load_config
+    from backhoe_dob.core.haptic import TOUCH_AXIS_MAP, teleop_dig
+    A = np.reshape(TOUCH_AXIS_MAP, (3, 3))
+    out = {}
+    for label, preset, soil, twist in PASSIVITY_CASES:
+        cfg = load_config(preset=preset, overrides=soil)
+        v_hand = A @ [twist[0], 0.0, twist[1]]
+        v_hat = v_hand / np.linalg.norm(v_hand)
+        for guard in (False, True):
+            share, power = -np.inf, -np.inf
+            for step in teleop_dig(cfg, twist, (1.5, -0.15, -2.618), seconds, guard=guard):
+                f = np.linalg.norm(step.f)
+                power = max(power, float(step.f @ v_hand))
+                if f > 0:
+                    share = max(share, float(step.f @ v_hat) / f)
+            out[f'{label} | {"guarded" if guard else "unguarded"}'] = {
+                'max_share': share, 'max_power_w': power}
+    return out
+
+
 def part_ws(domain: int, seconds: float, log_dir: Path) -> dict:
     with ProcessSet(log_dir / 'ws', domain_id=domain) as procs:
         _, url = start_gateway(procs)
@@ -348,7 +384,8 @@ def part_loop(domain: int, seconds: float, log_dir: Path) -> dict:
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument('--part', choices=('haptic', 'ws', 'rate', 'loop', 'all'), default='all')
+    ap.add_argument('--part', choices=('haptic', 'ws', 'rate', 'passivity', 'loop', 'all'),
+                    default='all')
     ap.add_argument('--seconds', type=float, default=10.0, help='measuring time per part [s]')
     ap.add_argument('--domain', type=int, default=180, help='ROS_DOMAIN_ID to use')
     ap.add_argument('--json', action='store_true', help='print one JSON object')
@@ -369,6 +406,8 @@ def main() -> int:
         out['ws'] = part_ws(args.domain, args.seconds, log_dir)
     if args.part in ('rate', 'all'):
         out['rate'] = part_rate(args.domain, args.seconds, log_dir, args.fifo)
+    if args.part in ('passivity', 'all'):
+        out['passivity'] = part_passivity(min(args.seconds, 0.5))
     if args.part in ('loop', 'all'):
         out['loop'] = part_loop(args.domain, args.seconds, log_dir)
     if args.json:
@@ -399,6 +438,12 @@ def main() -> int:
             print(f'{"estimates " + label:30s} {r["source_per_s"]:5.0f} {r["timer_per_s"]:6.0f} '
                   f'{r["force_bridge_per_s"]:15.0f} {r["force_received_per_s"]:13.0f} '
                   f'{r["joints_bridge_per_s"]:16.0f} {r["joints_received_per_s"]:14.0f}')
+    if 'passivity' in out:
+        print()
+        print(f'{"closed teleop loop, 0.5 s from rest (Touch map)":62s} '
+              f'{"max share along hand":>21s} {"max power W":>12s}')
+        for label, r in out['passivity'].items():
+            print(f'{label:62s} {100 * r["max_share"]:20.1f}% {r["max_power_w"]:12.2e}')
     if 'loop' in out:
         print()
         print(f'{"control loop":34s} {"state->command p50 ms":>22s} {"p99 ms":>8s} '

@@ -12,13 +12,8 @@ from backhoe_dob.core.config import PARAMS, load_config
 from backhoe_dob.core.errors import ConfigError, InputError
 from backhoe_dob.core.haptic import (SHIPPED_AXIS_MAPS, TOUCH_AXIS_MAP, ForceShaper,
                                      HapticConfig, JointFeedbackShaper,
-                                     bucket_velocity_from_hand, validate_params)
-from backhoe_dob.core.simulator import (make_controller, make_nominal_model, make_observer,
-                                        make_plant, make_true_model)
+                                     bucket_velocity_from_hand, teleop_dig, validate_params)
 from backhoe_dob.core.soil import SoilModel
-from backhoe_dob.core.teleop import (BucketTwist, TeleopConfig, TeleopIntegrator,
-                                     joint_state_of)
-from backhoe_dob.core.wrench import tip_force_from_torque
 
 MS = 1_000_000
 IDENTITY = [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0]
@@ -243,32 +238,10 @@ DIG_START = (1.5, -0.15, -2.618)
 
 
 def _teleop_dig(twist, soil, seconds=0.5, guard=True, preset=None):
-    """The closed teleop loop offline, the node graph's core objects in its order: the
-    integrator turns the held twist into the reference, the controller and the plant dig,
-    the observer estimates, the haptic shaping renders F̂ (guarded by the commanded twist,
-    as the bridge does, unless ``guard`` is false).  Yields (tip reference rate, rendered
-    force f, true load F) per 1 ms step."""
+    """:func:`teleop_dig` from DIG_START: (tip reference rate, rendered f, true load F)."""
     cfg = load_config(preset=preset, overrides=soil)
-    true, nominal = make_true_model(cfg), make_nominal_model(cfg)
-    plant = make_plant(cfg, true)
-    q0 = np.zeros(true.nv)
-    q0[list(true.planar_indices)] = true.planar_inverse(*DIG_START)
-    plant.reset(q0)
-    observer, controller = make_observer(cfg, nominal), make_controller(cfg, nominal)
-    it = TeleopIntegrator(nominal, TeleopConfig.from_values(cfg.values))
-    it.reset(0, DIG_START)
-    shaper = ForceShaper(HapticConfig.from_values(cfg.values))
-    for k in range(int(seconds / cfg.dt)):
-        meas = plant.measure()
-        tau_hat = observer.update(meas.t_ns, meas.q, meas.v, meas.tau)
-        if k % 20 == 0:  # the operator's device sends the twist at 50 Hz
-            it.command(BucketTwist(*twist))
-        it.step(meas.t_ns)
-        q_d, v_d, a_d = joint_state_of(nominal, it.s, it.sd, it.sdd, it.arm)
-        plant.step(controller.update(meas.q, meas.v, q_d, v_d, a_d, tau_hat))
-        f = shaper.update(meas.t_ns, tip_force_from_torque(nominal, meas.q, tau_hat),
-                          motion=(twist[0], 0.0, twist[1]) if guard else None)
-        yield np.array(it.sd[:2]), f, meas.force
+    for step in teleop_dig(cfg, twist, DIG_START, seconds, guard=guard):
+        yield step.tip_rate, step.f, step.F
 
 
 @settings(max_examples=30, deadline=None, suppress_health_check=[HealthCheck.too_slow])
