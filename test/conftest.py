@@ -71,15 +71,3 @@ def closed_loop():
             _RUNS[key] = simulate(load_config(preset=preset, overrides=overrides))
         return _RUNS[key]
     return run
-
-
-def pytest_collection_modifyitems(config, items):
-    """Real processes over DDS on a shared 2-core machine: a test that fails on timing
-    (late discovery, a scheduler stall) gets up to two more tries; a deterministic failure
-    still fails all three.  Offline tests get none."""
-    import pytest
-
-    for item in items:
-        parts = item.path.parts
-        if any(p in ('nodes', 'faults', 'web') for p in parts):
-            item.add_marker(pytest.mark.flaky(reruns=2, reruns_delay=2))

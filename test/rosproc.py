@@ -29,6 +29,10 @@ REPO_ROOT = Path(__file__).resolve().parents[1]
 DEFAULT_DOMAIN_BASE = 40
 DEFAULT_DOMAIN_SPAN = 10
 MAX_DOMAIN_ID = 232  # Fast DDS's port arithmetic stops here
+HANG = 60.0
+"""Default deadline (s) of every wait on a condition: tests wait for counts, stamps and
+lines, never for a wall-clock budget, so a deadline only bounds a hang and may be generous
+(a shared 2-core machine under load is slow, not wrong)."""
 
 _counter = itertools.count()
 
@@ -106,7 +110,7 @@ class RosProcess:
         return (f'--- {self.name} (pid {self.pid}, rc {self.returncode}) {" ".join(self.cmd)}\n'
                 f'--- stdout\n{self.stdout()}--- stderr\n{self.stderr()}')
 
-    def wait_for_line(self, pattern: str, *, timeout: float = 10.0,
+    def wait_for_line(self, pattern: str, *, timeout: float = HANG,
                       stream: str = 'stdout') -> re.Match:
         """Wait until a line matching the regular expression `pattern` appears.
 
@@ -154,7 +158,7 @@ class RosProcess:
         if self.popen.poll() is None:
             self.popen.send_signal(sig)
 
-    def wait(self, timeout: float = 10.0) -> int:
+    def wait(self, timeout: float = HANG) -> int:
         """Wait for exit and return the status; ``subprocess.TimeoutExpired`` if it doesn't."""
         return self.popen.wait(timeout)
 
@@ -264,7 +268,7 @@ class RosClient:
         while time.monotonic() < end:
             self.executor.spin_once(timeout_sec=max(0.0, min(0.05, end - time.monotonic())))
 
-    def spin_until(self, condition: Callable[[], bool], timeout: float = 10.0) -> bool:
+    def spin_until(self, condition: Callable[[], bool], timeout: float = HANG) -> bool:
         """Serve callbacks until `condition()` is true; ``False`` on timeout."""
         end = time.monotonic() + timeout
         while not condition():
@@ -274,7 +278,7 @@ class RosClient:
         return True
 
     def wait_for_messages(self, msg_type, topic: str, count: int = 1, *, qos=10,
-                          timeout: float = 10.0, raw: bool = False) -> list:
+                          timeout: float = HANG, raw: bool = False) -> list:
         """Subscribe to `topic` and return the first `count` messages (fewer on timeout)."""
         got: list = []
         sub = self.node.create_subscription(msg_type, topic, got.append, qos, raw=raw)
@@ -284,7 +288,7 @@ class RosClient:
             self.node.destroy_subscription(sub)
         return got[:count]
 
-    def call(self, srv_type, service: str, request, *, timeout: float = 10.0):
+    def call(self, srv_type, service: str, request, *, timeout: float = HANG):
         """Call a service and return the response; ``TimeoutError`` if none comes."""
         client = self.node.create_client(srv_type, service)
         try:
@@ -298,7 +302,7 @@ class RosClient:
         finally:
             self.node.destroy_client(client)
 
-    def set_parameters(self, node_name: str, values: dict, *, timeout: float = 10.0) -> list:
+    def set_parameters(self, node_name: str, values: dict, *, timeout: float = HANG) -> list:
         """Set parameters of `node_name` (e.g. ``'/plant'``) through its parameter service.
 
         Returns the ``rcl_interfaces/SetParametersResult`` list, one per value.
@@ -313,7 +317,7 @@ class RosClient:
                               timeout=timeout).results)
 
     def get_parameters(self, node_name: str, names: Sequence[str], *,
-                       timeout: float = 10.0) -> list:
+                       timeout: float = HANG) -> list:
         """Get parameters of `node_name` as Python values, in `names` order."""
         from rcl_interfaces.srv import GetParameters
         from rclpy.parameter import parameter_value_to_python

@@ -29,7 +29,7 @@ TEST_DIR = Path(__file__).resolve().parents[1]
 if str(TEST_DIR) not in sys.path:
     sys.path.insert(0, str(TEST_DIR))
 
-from rosproc import REPO_ROOT, ProcessSet, RosProcess  # noqa: E402
+from rosproc import HANG, REPO_ROOT, ProcessSet, RosProcess  # noqa: E402
 
 NODES = ('plant_node', 'trajectory_node', 'controller_node', 'observer_node')
 NAMES = ['boom', 'stick', 'bucket']
@@ -68,9 +68,16 @@ def start_graph(procs: ProcessSet, *args: str, nodes: Sequence[str] = NODES,
     return out
 
 
+#: SCHED_FIFO priority of the realtime graphs under test: other work on a shared machine
+#: (other tests, other users) then cannot starve the loop.  Where it is not permitted the
+#: nodes warn once and run normally (``docs/realtime.md``).
+REALTIME_PRIORITY = 10
+
+
 def realtime_args(dt: float = 0.001, duration: float = 60.0, **params) -> list[str]:
-    """``-p`` arguments for a realtime run."""
-    values = {'mode': 'realtime', 'dt': dt, 'duration': duration, **params}
+    """``-p`` arguments for a realtime run (at `REALTIME_PRIORITY`)."""
+    values = {'mode': 'realtime', 'dt': dt, 'duration': duration,
+              'realtime_priority': REALTIME_PRIORITY, **params}
     out = []
     for k, v in values.items():
         out += ['-p', f'{k}:={v}']
@@ -125,7 +132,7 @@ class FaultClient:
         while (left := end - time.monotonic()) > 0:
             self.executor.spin_once(timeout_sec=min(0.05, left))
 
-    def spin_until(self, condition: Callable[[], bool], timeout: float = 10.0) -> bool:
+    def spin_until(self, condition: Callable[[], bool], timeout: float = HANG) -> bool:
         """Serve callbacks until `condition()`; ``False`` on timeout."""
         end = time.monotonic() + timeout
         while not condition():
@@ -143,7 +150,7 @@ class FaultClient:
             msg_type, topic, lambda data: append((now(), data)), qos, raw=True))
         return got
 
-    def wait_matched(self, timeout: float = 30.0) -> None:
+    def wait_matched(self, timeout: float = HANG) -> None:
         """Until every `record` subscription is matched with a publisher: discovery may
         take seconds for one pair, and what a volatile topic sends before is lost to us."""
         def unmatched():
@@ -172,7 +179,7 @@ class FaultClient:
         return got[-1] if got else None
 
     def wait_status(self, node: str, condition: Callable[[Status], bool],
-                    timeout: float = 10.0, after: float = 0.0) -> Status:
+                    timeout: float = HANG, after: float = 0.0) -> Status:
         """Wait for a diagnostics status of `node` received after `after` (monotonic s)
         that satisfies `condition`; AssertionError with the last one on timeout."""
         found: list[Status] = []
@@ -191,7 +198,7 @@ class FaultClient:
         return found[0]
 
     # -- services ---------------------------------------------------------------------
-    def call(self, srv_type, service: str, request, *, timeout: float = 10.0):
+    def call(self, srv_type, service: str, request, *, timeout: float = HANG):
         """Call a service; ``TimeoutError`` if it does not answer."""
         client = self.node.create_client(srv_type, service)
         try:
@@ -232,7 +239,7 @@ class FaultClient:
             out[name] = list(v) if hasattr(v, '__len__') and not isinstance(v, str) else v
         return out
 
-    def wait_for_node(self, name: str, timeout: float = 30.0) -> None:
+    def wait_for_node(self, name: str, timeout: float = HANG) -> None:
         """Until `name` shows in the ROS graph."""
         assert self.spin_until(lambda: name in self.node.get_node_names(), timeout), \
             f'{name} did not appear in {timeout} s'
@@ -272,9 +279,11 @@ def reference_sampler(rows: Sequence[tuple[int, bytes]]):
 
 
 def held_states(states) -> np.ndarray:
-    """Which states were taken in hydraulic hold: the plant then applies no torque and the
-    joints do not move, so effort and velocity are exactly zero."""
-    return np.all(states.effort == 0.0, axis=1) & np.all(states.velocity == 0.0, axis=1)
+    """Which states were taken in hydraulic hold: the joints are locked, so every velocity
+    is exactly zero (the plant also marks them ``frame_id = 'hydraulic_hold'`` and reports
+    the lock's holding torque as effort; these tests run without sensor noise).  The state
+    at t = 0, at rest before the first command, is not a hold."""
+    return np.all(states.velocity == 0.0, axis=1) & (states.stamp_ns > 0)
 
 
 def tracking_error(states, sampler, start_ns: int, t_from: float, t_to: float, *,
@@ -371,7 +380,7 @@ def relay_counts(proc: RosProcess) -> dict[str, int]:
     return {k: int(v) for k, v in (kv.split('=') for kv in lines[-1].split()[2:])}
 
 
-__all__ = ['NAMES', 'NODES', 'REPO_ROOT', 'RELAY', 'FaultClient', 'Status',
+__all__ = ['HANG', 'NAMES', 'NODES', 'REALTIME_PRIORITY', 'REPO_ROOT', 'RELAY', 'FaultClient', 'Status',
            'compensation_terms', 'decode_states', 'fault_client', 'held_states',
            'realtime_args', 'reference_sampler', 'relay_counts', 'ros_procs', 'start_graph',
            'tracking_error']

@@ -24,6 +24,7 @@ pytestmark = [pytest.mark.ros,
               pytest.mark.filterwarnings('ignore::RuntimeWarning')]
 
 Q0 = np.array([0.5, -1.25, -0.8])
+HANG = 60.0  # s: deadline of every wait on a condition; it only bounds a hang
 NAN, INF = float('nan'), float('inf')
 VALUES = st.one_of(
     st.floats(-1e3, 1e3),
@@ -59,6 +60,19 @@ def joint_state(names, stamp_ns, **fields):
     return m
 
 
+def _wait_quiet(client, rows, quiet: float) -> None:
+    """Serve callbacks until `rows` has not grown for `quiet` seconds (the node under test
+    has worked through its input)."""
+    state = {'n': -1, 'since': 0.0}
+
+    def settled() -> bool:
+        now = time.monotonic()
+        if len(rows) != state['n']:
+            state['n'], state['since'] = len(rows), now
+        return now - state['since'] >= quiet
+    assert client.spin_until(settled, HANG), 'never quiet'
+
+
 def _counts(client, node):
     st_ = client.latest(node)
     return {k: int(v) for k, v in st_.values.items() if v.isdigit()} if st_ else {}
@@ -71,17 +85,17 @@ def test_observer_survives_bad_states_publishes_only_finite_estimates_and_recove
 
     from backhoe_dob.core.config import load_config
     from backhoe_dob.core.simulator import make_nominal_model
-    from backhoe_dob.nodes.ros_util import STATE_QOS
+    from backhoe_dob.nodes.ros_util import STATE_QOS, publisher_qos
 
     gravity = make_nominal_model(load_config()).gravity(Q0)
     proc = ros_procs.start_module('backhoe_dob.nodes.observer_node', name='observer')
     fault_client.watch_diagnostics()
-    est = fault_client.record(JointState, 'disturbance_estimate', STATE_QOS)
+    # a deep reader history: a busy test process must not drop estimates it then misses
+    est = fault_client.record(JointState, 'disturbance_estimate', publisher_qos(STATE_QOS))
     pub = fault_client.node.create_publisher(JointState, 'joint_states', STATE_QOS)
-    assert fault_client.spin_until(lambda: pub.get_subscription_count() > 0 and fault_client
-                                   .node.count_publishers('disturbance_estimate') > 0, 30), \
+    assert fault_client.spin_until(lambda: pub.get_subscription_count() > 0, HANG), \
         ros_procs.output()
-    fault_client.spin_for(0.5)  # for our reader to match the observer's writer too
+    fault_client.wait_matched(HANG)  # our reader matched with the observer's writer too
     clock = {'t': 1_000_000_000}
 
     def good(count=1, pause=0.0):
@@ -98,7 +112,7 @@ def test_observer_survives_bad_states_publishes_only_finite_estimates_and_recove
                             effort=gravity))
     # (good states until 40 estimates came back: our reader may match the observer's
     # writer a little after the observer matched ours)
-    assert fault_client.spin_until(lambda: good(1) or len(est) >= 40, 15), \
+    assert fault_client.spin_until(lambda: good(1) or len(est) >= 40, HANG), \
         'locked out by one bad state'
 
     stamp_of = {'next': lambda t: t + 1_000_000, 'same': lambda t: t,
@@ -130,19 +144,29 @@ def test_observer_survives_bad_states_publishes_only_finite_estimates_and_recove
         check_output()
     batch()
 
-    # good input alone: after a pause (a future stamp that got in goes stale) every state is
-    # answered with its own stamp again, and the estimate is the true disturbance: zero
-    fault_client.spin_for(0.3)
+    # good input alone: after a pause (a future stamp that got in goes stale: 0.1 s without
+    # an accepted state) every state is answered with its own stamp again, and the estimate
+    # is the true disturbance: zero.  The pause starts once the observer is quiet, i.e. has
+    # worked through everything sent.
+    _wait_quiet(fault_client, est, 0.3)
     n0 = len(est)
     first = clock['t'] + 1_000_000
     good(300, pause=0.001)
-    fault_client.spin_for(0.5)
+    last = clock['t']
+
+    def last_answered() -> bool:
+        return len(est) > n0 and last in decode_states(est[n0:])[1].stamp_ns
+    assert fault_client.spin_until(last_answered, HANG), 'the last good state is unanswered'
     check_output()
     _, arr = decode_states(est[n0:])
     answered = set(arr.stamp_ns[arr.stamp_ns >= first].tolist())
     assert len(answered) >= 0.95 * 300, len(answered)
     np.testing.assert_allclose(arr.effort[-1], 0.0, atol=1.0)
-    fault_client.spin_for(1.1)
+    # counters that include every estimate we received
+    n_est = len(est)
+    fault_client.wait_status('observer_node',
+                             lambda s: s.count('estimates_published') >= n_est * 0.99,
+                             timeout=HANG, after=time.monotonic())
     counts = _counts(fault_client, 'observer_node')
     print(f'observer: {len(est)} estimates, all finite; {len(answered)}/300 good states '
           f'answered after the fuzz; final estimate {np.round(arr.effort[-1], 4).tolist()} N m;'
@@ -168,14 +192,17 @@ def test_realtime_plant_survives_bad_commands_clips_to_its_limits_and_recovers(
     cfg = load_config()
     limit = make_true_model(cfg).effort_limit
     ctl = make_controller(cfg)
+    # a long command timeout: this test process is the plant's controller, and a busy
+    # machine delaying it must not put the plant into hydraulic hold (holds are tested
+    # elsewhere)
     proc = ros_procs.start_module('backhoe_dob.nodes.plant_node', '--ros-args', '-p',
                                   'mode:=realtime', '-p', 'dt:=0.002', '-p', 'duration:=600.0',
-                                  name='plant')
+                                  '-p', 'command_timeout:=1.0', name='plant')
     fault_client.watch_diagnostics()
     states = fault_client.record(JointState, 'joint_states', STATE_QOS)
     pub = fault_client.node.create_publisher(JointState, 'effort_command', COMMAND_QOS)
     pending: list = []
-    seen = {'stamps': [], 'answered': 0}
+    seen = {'stamps': [], 'answered': 0, 'mute': False}
     zero = np.zeros(3)
 
     stamp_of = {'current': lambda s: s[-1], 'previous': lambda s: s[max(0, len(s) - 5)],
@@ -186,6 +213,8 @@ def test_realtime_plant_survives_bad_commands_clips_to_its_limits_and_recovers(
         q, v = joint_state_to_arrays(msg, NAMES, ('position', 'velocity'))
         stamp = stamp_to_ns(msg.header.stamp)
         seen['stamps'].append(stamp)
+        if seen['mute']:
+            return
         tau = ctl.update(q, v, Q0, zero, zero, None)
         good = joint_state(NAMES, stamp, effort=tau)
         bad = pending[:]
@@ -205,8 +234,8 @@ def test_realtime_plant_survives_bad_commands_clips_to_its_limits_and_recovers(
             pub.publish(msg)
 
     fault_client.node.create_subscription(JointState, 'joint_states', on_state, STATE_QOS)
-    fault_client.wait_matched()
-    assert fault_client.spin_until(lambda: seen['answered'] > 500, 40), ros_procs.output()
+    fault_client.wait_matched(HANG)
+    assert fault_client.spin_until(lambda: seen['answered'] > 500, HANG), ros_procs.output()
     checked = [0]
 
     def check_output():
@@ -227,19 +256,46 @@ def test_realtime_plant_survives_bad_commands_clips_to_its_limits_and_recovers(
         msgs = msgs + [{'names': NAMES, 'fields': {'effort': huge}, 'stamp': 'current',
                         'burst': 1, 'after': True}]
         pending.extend(msgs)
-        fault_client.spin_until(lambda: not pending, 2)
+        fault_client.spin_until(lambda: not pending, HANG)
         fault_client.spin_for(0.01)
         check_output()
     batch()
-    # a clipped command was applied: some state carries exactly a limit as its torque
-    _, arr = decode_states(states)
-    assert np.any(np.abs(arr.effort) == limit), 'no clipped command reached the plant'
+    # a clipped command is applied: with nothing else sent (a good command for a later
+    # state would replace it), a command far beyond the limits for the current state makes
+    # the plant apply exactly the limits
+    seen['mute'] = True
+    fault_client.spin_for(0.05)  # let what we sent arrive first
+    n_states = len(states)
+    huge = limit * np.array([10.0, -10.0, 10.0])
+    pub.publish(joint_state(NAMES, seen['stamps'][-1], effort=huge))
 
-    # good commands alone: the plant steps on them, without a hold, and settles at Q0
-    before = fault_client.wait_status('plant_node', lambda s: True, after=time.monotonic())
-    fault_client.spin_for(2.0)
+    def clipped() -> bool:
+        if len(states) <= n_states:
+            return False
+        _, arr = decode_states(states[n_states:])
+        return bool(np.any(np.all(np.abs(arr.effort) == limit, axis=1)))
+    assert fault_client.spin_until(clipped, HANG), 'no clipped command reached the plant'
+    seen['mute'] = False
+    # stale commands are refused: one for a stamp the plant never published, and one for a
+    # state older than the one the plant last got a command for
+    stale0 = fault_client.wait_status('plant_node', lambda s: True, after=time.monotonic(),
+                                      timeout=HANG).count('commands_stale')
+    pub.publish(joint_state(NAMES, seen['stamps'][-1] + 1, effort=zero))
+    pub.publish(joint_state(NAMES, seen['stamps'][-1] - 2_000_000, effort=zero))
+    fault_client.wait_status('plant_node', lambda s: s.count('commands_stale') >= stale0 + 2,
+                             timeout=HANG)
+
+    # good commands alone: the plant takes every one (none refused, clipped or stale),
+    # steps on them without a hold, and settles at Q0.  `before` is the second status
+    # after the last bad command was sent: published when the plant had taken them all.
+    now = time.monotonic()
+    first = fault_client.wait_status('plant_node', lambda s: True, after=now, timeout=HANG)
+    before = fault_client.wait_status('plant_node', lambda s: True, after=first.wall,
+                                      timeout=HANG)
+    after = fault_client.wait_status(
+        'plant_node', lambda s: s.count('commands_accepted') - before.count(
+            'commands_accepted') >= 1000, after=before.wall, timeout=HANG)
     arr = check_output()
-    after = fault_client.wait_status('plant_node', lambda s: True, after=time.monotonic())
     counts = {k: int(v) for k, v in after.values.items() if v.isdigit()}
     cycles = (after.stamp_ns - before.stamp_ns) / 2_000_000
     print(f'plant: {len(states)} states, all finite, |tau| <= limits {limit.tolist()}; '
@@ -247,10 +303,12 @@ def test_realtime_plant_survives_bad_commands_clips_to_its_limits_and_recovers(
     assert counts['commands_rejected'] > 20, counts
     assert counts['commands_saturated'] >= 30, counts  # one per example, unless a burst
     # overflowed the plant's queue (keep last 10)
-    assert counts['commands_stale'] > 5, counts
-    # stepping on the good commands (a hold would need 50 ms without one: a CPU stall)
-    assert after.count('commands_accepted') - before.count('commands_accepted') > 0.8 * cycles
-    assert after.count('cycles_held') - before.count('cycles_held') < 0.02 * cycles, counts
+    assert counts['commands_stale'] >= 2, counts
+    for key in ('commands_rejected', 'commands_saturated', 'commands_stale'):
+        assert after.count(key) == before.count(key), (key, before.values, after.values)
+    # stepping on the good commands, never holding (the timeout is a second)
+    assert after.count('cycles_held') == before.count('cycles_held'), counts
+    assert cycles >= 1000, cycles
     assert 'hold' not in after.message
     np.testing.assert_allclose(arr.position[-1], Q0, atol=0.02)
     assert math.isfinite(float(np.abs(arr.velocity[-1]).max()))

@@ -178,7 +178,7 @@ def test_bad_values_are_refused_with_a_reason_and_nothing_changes(graph, node):
     got = client.get_parameters(_fqn(node), list(good))
     assert all(_same(got[k], v) for k, v in good.items())
     if APPLIED[node]:
-        assert client.spin_until(lambda: _applied_lines(proc, node) >= applied + 2, 5), \
+        assert client.spin_until(lambda: _applied_lines(proc, node) >= applied + 2, 60), \
             proc.stderr()[-2000:]
     client.spin_for(0.2)
     assert proc.returncode is None

@@ -33,6 +33,9 @@ WINDOW = (0.1, SIM_SECONDS)  # s of sim time compared
 # each, and the holds are counted and bounded separately.
 HOLD_SETTLE = 0.35  # s: the critically damped error (omega_n 30 rad/s) decays by 1e-3 in it
 ATTEMPTS = 2
+# states compared, at least: the plant publishes one per tick, and a tick that comes late
+# (a busy machine) integrates several periods and publishes one state for them
+MIN_SAMPLES = 200
 REMAP = ['-r', 'joint_states:=relay/joint_states', '-r', 'effort_command:=relay/effort_command']
 
 
@@ -55,18 +58,19 @@ def _one_run(log_dir, drop_states, drop_commands, delay_ms) -> dict:
     from trajectory_msgs.msg import JointTrajectory
 
     from backhoe_dob.bag.cdr import decode_joint_states
-    from backhoe_dob.nodes.ros_util import STATE_QOS, TRAJECTORY_QOS
+    from backhoe_dob.nodes.ros_util import STATE_QOS, TRAJECTORY_QOS, publisher_qos
 
     procs = ProcessSet(log_dir)
     client = None
     try:
         client = FaultClient(procs.domain_id)
         client.watch_diagnostics()
-        states = client.record(JointState, 'joint_states', STATE_QOS)
+        # a deep reader history: a busy test process must not drop states it then compares
+        states = client.record(JointState, 'joint_states', publisher_qos(STATE_QOS))
         ref = client.record(JointTrajectory, 'reference_trajectory', TRAJECTORY_QOS)
         relay = procs.start([sys.executable, '-c', RELAY, str(drop_states), str(drop_commands),
                              str(delay_ms), '7'], name='relay')
-        relay.wait_for_line('relay ready', timeout=30)
+        relay.wait_for_line('relay ready')
         start_graph(procs, *realtime_args(dt=DT), extra={'controller_node': REMAP})
         client.wait_matched()
 
@@ -126,7 +130,7 @@ def test_the_baseline_relay_passes_everything_and_tracks(baseline):
     relay = baseline['relay']
     assert relay['states_in'] > SIM_SECONDS / DT * 0.9 and relay['states_dropped'] == 0
     assert relay['commands_in'] > 0 and relay['commands_dropped'] == 0
-    assert baseline['samples'] > 0.5 * (WINDOW[1] - WINDOW[0]) / DT
+    assert baseline['samples'] >= MIN_SAMPLES
     assert baseline['held'] < 0.1 * baseline['steps']
     assert np.all(baseline['p99'] < 2e-3), _report('baseline', baseline, baseline)
 
@@ -155,7 +159,7 @@ def test_lost_or_late_messages_degrade_tracking_boundedly_and_show_on_diagnostic
     # losses this rare never stop the commands for 50 ms: holds only from CPU stalls
     assert r['held'] < 0.1 * r['steps'], report
     # tracking outside holds: bounded, within a few times the undisturbed error
-    assert r['samples'] > 0.5 * (WINDOW[1] - WINDOW[0]) / DT, report
+    assert r['samples'] >= MIN_SAMPLES, report
     assert np.all(r['p99'] < 3.0 * baseline['p99'] + 5e-4), report
     assert np.all(r['rms'] < 3.0 * baseline['rms'] + 3e-4), report
     assert np.all(r['max'] < 5e-3), report

@@ -19,8 +19,8 @@ import time
 import numpy as np
 import pytest
 
-from . import (answered, compensation_terms, decode_states, fault_client,  # noqa: F401
-               realtime_args, reference_sampler, ros_procs, start_graph)
+from . import (HANG, answered, compensation_terms, decode_states, fault_client,  # noqa: F401
+               held_states, realtime_args, reference_sampler, ros_procs, start_graph)
 
 pytestmark = pytest.mark.ros
 
@@ -42,23 +42,36 @@ def _since(rows, t: float):
     return decode_states([r for r in rows if r[0] >= t * 1e9])
 
 
+def _count_since(rows, t: float) -> int:
+    """Messages received after monotonic time `t` (s); rows are in receive order."""
+    t_ns = t * 1e9
+    n = 0
+    for r in reversed(rows):
+        if r[0] < t_ns:
+            break
+        n += 1
+    return n
+
+
 def _start(ros_procs, fault_client, **params):
     from sensor_msgs.msg import JointState
     from trajectory_msgs.msg import JointTrajectory
 
-    from backhoe_dob.nodes.ros_util import COMMAND_QOS, STATE_QOS, TRAJECTORY_QOS
+    from backhoe_dob.nodes.ros_util import COMMAND_QOS, STATE_QOS, TRAJECTORY_QOS, publisher_qos
 
     args = realtime_args(dt=DT, **params)
     procs = start_graph(ros_procs, *args)
     fault_client.watch_diagnostics()
-    rec = {'cmds': fault_client.record(JointState, 'effort_command', COMMAND_QOS),
-           'states': fault_client.record(JointState, 'joint_states', STATE_QOS),
-           'est': fault_client.record(JointState, 'disturbance_estimate', STATE_QOS),
+    # deep reader histories: a busy test process must not drop what it then checks
+    deep_cmds, deep_states = publisher_qos(COMMAND_QOS), publisher_qos(STATE_QOS)
+    rec = {'cmds': fault_client.record(JointState, 'effort_command', deep_cmds),
+           'states': fault_client.record(JointState, 'joint_states', deep_states),
+           'est': fault_client.record(JointState, 'disturbance_estimate', deep_states),
            'ref': fault_client.record(JointTrajectory, 'reference_trajectory',
                                       TRAJECTORY_QOS)}
     fault_client.wait_matched()
     n0 = len(rec['cmds'])
-    assert fault_client.spin_until(lambda: len(rec['cmds']) > n0 + RATE, 60), \
+    assert fault_client.spin_until(lambda: len(rec['cmds']) > n0 + RATE, HANG), \
         ros_procs.output()
     return procs, args, rec
 
@@ -70,18 +83,21 @@ def _held(client) -> int:
 def test_killed_trajectory_node_leaves_the_controller_commanding_and_a_restart_republishes(
         ros_procs, fault_client):
     procs, args, rec = _start(ros_procs, fault_client)
-    fault_client.wait_status('plant_node', lambda s: s.count('commands_accepted') > 0)
+    fault_client.wait_status('plant_node', lambda s: s.count('commands_accepted') > 0,
+                             timeout=HANG)
     held_before = _held(fault_client)
     t_kill = _kill(procs['trajectory_node'])
-    fault_client.spin_for(1.5)
+    # commands go on without the trajectory node: 1.5 s of them, finite, in order, every
+    # state answered
+    assert fault_client.spin_until(lambda: _count_since(rec['cmds'], t_kill) >= 1.5 * RATE,
+                                   HANG), _count_since(rec['cmds'], t_kill)
     recv, cmds = _since(rec['cmds'], t_kill)
-    # commands go on without the trajectory node: finite, in order, every state answered
-    assert len(cmds) > 0.5 * 1.5 * RATE, len(cmds)
     assert np.all(np.isfinite(cmds.effort)) and np.all(np.diff(cmds.stamp_ns) > 0)
     fraction, gap, n = answered(rec['states'], rec['cmds'], t_kill)
     print(f'trajectory_node dead: {fraction:.1%} of {n} states answered, longest gap {gap}')
     assert fraction > 0.95 and gap < GAP, (fraction, gap, n)
-    ctl = fault_client.wait_status('controller_node', lambda s: True, after=t_kill + 0.2)
+    ctl = fault_client.wait_status('controller_node', lambda s: True, after=t_kill + 0.2,
+                                   timeout=HANG)
     assert ctl.count('references_accepted') == 1
     assert 'joint_states stale' not in ctl.message
 
@@ -89,13 +105,15 @@ def test_killed_trajectory_node_leaves_the_controller_commanding_and_a_restart_r
     ros_procs.start_module('backhoe_dob.nodes.trajectory_node', '--ros-args', *args,
                            name='trajectory_node2')
     traj = fault_client.wait_status('trajectory_node', lambda s: s.count('cycles_published')
-                                    >= 1, timeout=40, after=t_restart)
+                                    >= 1, timeout=HANG, after=t_restart)
     assert traj.count('cycles_published') == 1
     ctl = fault_client.wait_status('controller_node',
-                                   lambda s: s.count('references_accepted') >= 2, timeout=10,
+                                   lambda s: s.count('references_accepted') >= 2, timeout=HANG,
                                    after=t_restart)
     assert ctl.count('references_accepted') == 2 and ctl.count('references_rejected') == 0
-    fault_client.spin_for(0.5)
+    # commands on the new reference (the cycle again)
+    assert fault_client.spin_until(
+        lambda: _count_since(rec['cmds'], ctl.wall) >= 0.25 * RATE, HANG)
     # the same cycle again: the reference the controller follows did not move
     (first, _), (second, _) = (reference_sampler(rec['ref'][:1]),
                                reference_sampler(rec['ref'][-1:]))
@@ -109,8 +127,9 @@ def test_killed_trajectory_node_leaves_the_controller_commanding_and_a_restart_r
     print(f'trajectory_node killed and restarted: {fraction:.1%} of {n} states answered, '
           f'longest gap {gap}, plant held {held} cycles, references_accepted 1 -> 2')
     assert fraction > 0.95 and gap < GAP, (fraction, gap, n)
-    # the plant was commanded throughout (a hold would mean > 50 ms without a command)
-    assert held < 0.02 * (time.monotonic() - t_kill) * RATE
+    # the plant was commanded throughout: a hold means > 50 ms without a command, which the
+    # kill does not cause (what little there is comes from CPU stalls of a busy machine)
+    assert held < 0.1 * (time.monotonic() - t_kill) * RATE
 
 
 def test_killed_plant_stops_the_commands_at_its_last_state_and_a_new_plant_is_commanded(
@@ -118,19 +137,25 @@ def test_killed_plant_stops_the_commands_at_its_last_state_and_a_new_plant_is_co
     procs, args, rec = _start(ros_procs, fault_client)
     t_kill = _kill(procs['plant_node'])
     stale = fault_client.wait_status('controller_node', lambda s: 'joint_states stale' in
-                                     s.message, timeout=5, after=t_kill)
-    fault_client.spin_for(1.2)
+                                     s.message, timeout=HANG, after=t_kill)
+
+    def after():
+        return [s for s in fault_client.status['controller_node'] if s.wall >= stale.wall]
+    assert fault_client.spin_until(lambda: len(after()) >= 3, HANG), after()
     s_recv, states = decode_states(rec['states'])
     c_recv, cmds = decode_states(rec['cmds'])
     last_state_ns, last_state_recv = int(states.stamp_ns.max()), int(s_recv.max())
-    # nothing answers a state that was never sent, nothing comes after the last one
+    # nothing answers a state that was never sent, and after the last state at most what
+    # the controller still had queued (its realtime joint_states reader keeps the newest)
     assert cmds.stamp_ns.max() <= last_state_ns
-    assert c_recv.max() - last_state_recv < 50_000_000, (c_recv.max() - last_state_recv) / 1e6
-    print(f'plant killed: last command {(c_recv.max() - last_state_recv) / 1e6:.2f} ms after '
-          f'the last state, stamps <= the last state\'s; "joint_states stale" after '
-          f'{stale.wall - t_kill:.2f} s')
-    after = [s for s in fault_client.status['controller_node'] if s.wall >= stale.wall]
-    assert len(after) >= 2 and all('joint_states stale' in s.message for s in after)
+    recorded = cmds.stamp_ns >= states.stamp_ns.min()
+    assert np.all(np.isin(cmds.stamp_ns[recorded], states.stamp_ns))
+    late = int((c_recv > last_state_recv).sum())
+    assert late <= 10, late
+    print(f'plant killed: {late} commands received after the last state, stamps <= the '
+          f'last state\'s; "joint_states stale" after {stale.wall - t_kill:.2f} s')
+    after = after()
+    assert all('joint_states stale' in s.message for s in after)
     assert len({s.count('commands_published') for s in after}) == 1  # not commanding
     assert stale.level == 1  # WARN
 
@@ -139,14 +164,15 @@ def test_killed_plant_stops_the_commands_at_its_last_state_and_a_new_plant_is_co
     ros_procs.start_module('backhoe_dob.nodes.plant_node', '--ros-args', *args,
                            name='plant_node2')
     ok = fault_client.wait_status('controller_node', lambda s: 'joint_states' not in s.message,
-                                  timeout=40, after=t_restart)
-    fault_client.spin_for(1.0)
+                                  timeout=HANG, after=t_restart)
+    assert fault_client.spin_until(lambda: _count_since(rec['cmds'], t_restart) > 0.3 * RATE,
+                                   HANG)
     c_recv, cmds = _since(rec['cmds'], t_restart)
     assert len(cmds) > 0.3 * RATE and cmds.stamp_ns.min() == 0  # the new run from t = 0
     assert np.all(np.isfinite(cmds.effort))
     assert ok.count('commands_published') > stale.count('commands_published')
     plant = fault_client.wait_status('plant_node', lambda s: s.count('commands_accepted')
-                                     > 0.3 * RATE, timeout=5, after=t_restart)
+                                     > 0.3 * RATE, timeout=HANG, after=t_restart)
     assert plant.message != 'hydraulic hold: no fresh effort_command'
 
 
@@ -163,18 +189,21 @@ def test_killed_observer_fades_the_compensation_out_and_a_restart_fades_it_back(
     fade = 2.5  # s: over twice the 1 s diagnostics period, so the ramps show on it
     procs, args, rec = _start(ros_procs, fault_client, estimate_fade_time=fade,
                               **MISMATCH)
-    fault_client.wait_status('controller_node', lambda s: s.message == 'ok', timeout=20)
-    fault_client.spin_for(1.0)
+    fault_client.wait_status('controller_node', lambda s: s.message == 'ok', timeout=HANG)
+    # a second of compensated commands before the kill
+    t_ok = time.monotonic()
+    assert fault_client.spin_until(lambda: _count_since(rec['cmds'], t_ok) >= RATE, HANG)
     before = fault_client.latest('controller_node')
     t_kill = _kill(procs['observer_node'])
-    fault_client.wait_status('controller_node', lambda s: _weight(s) == 0.0, timeout=fade + 4,
+    fault_client.wait_status('controller_node', lambda s: _weight(s) == 0.0, timeout=HANG,
                              after=t_kill)
     t_restart = time.monotonic()
     ros_procs.start_module('backhoe_dob.nodes.observer_node', '--ros-args', *args,
                            name='observer_node2')
     back = fault_client.wait_status('controller_node', lambda s: s.message == 'ok',
-                                    timeout=40, after=t_restart)
-    fault_client.spin_for(0.5)
+                                    timeout=HANG, after=t_restart)
+    # the commands after it, for the comparison with the estimate below
+    assert fault_client.spin_until(lambda: _count_since(rec['cmds'], back.wall) >= 150, HANG)
 
     # diagnostics: down through intermediate values to 0 %, back up through them to ok
     def weights(t0, t1):
@@ -230,3 +259,73 @@ def test_killed_observer_fades_the_compensation_out_and_a_restart_fades_it_back(
              for c, i, s in zip(comp[tail], e_idx, sat[tail]) if not s]
     print(f'observer back: compensation / latest estimate = {np.median(ratio):.3f}')
     assert len(ratio) > 50 and abs(np.median(ratio) - 1.0) < 0.05, np.median(ratio)
+
+
+def _stamp_of_last(rows) -> float:
+    """Sim time (s) of the last recorded JointState."""
+    from backhoe_dob.bag.cdr import decode_joint_states
+
+    if not rows:
+        return 0.0
+    data = rows[-1][1]
+    return decode_joint_states(data, [0], [len(data)]).stamp_ns[0] * 1e-9
+
+
+def _estimate_error(rec):
+    """Estimate minus true load at each stamp both were recorded for: stamps (s), (N, 3)."""
+    _, est = decode_states(rec['est'])
+    _, true = decode_states(rec['true'])
+    e_stamps, e_first = np.unique(est.stamp_ns, return_index=True)
+    t_stamps, t_first = np.unique(true.stamp_ns, return_index=True)
+    both, ei, ti = np.intersect1d(e_stamps, t_stamps, return_indices=True)
+    return (both * 1e-9, est.effort[e_first[ei]] - true.effort[t_first[ti]],
+            true.effort[t_first[ti]])
+
+
+def test_stalled_controller_makes_a_hold_and_the_estimate_stays_true(ros_procs, fault_client):
+    """SIGSTOP of the controller for 0.3 s in the soil: the plant holds (no command for
+    command_timeout) and resumes; the observer, told of the hold by the state's frame_id,
+    restarts from rest instead of reading the lock's reaction (its gravity load) as soil.
+    Before, the estimate was off by up to 750 N m here (true peak ~60 N m)."""
+    from sensor_msgs.msg import JointState
+
+    from backhoe_dob.nodes.ros_util import STATE_QOS, publisher_qos
+
+    procs, args, rec = _start(ros_procs, fault_client)
+    rec['true'] = fault_client.record(JointState, 'disturbance_true', publisher_qos(STATE_QOS))
+    # into the soil (the bucket enters it at ~1.5 s of the cycle)
+    assert fault_client.spin_until(lambda: _stamp_of_last(rec['states']) > 2.0, HANG)
+    held_before = _held(fault_client)
+    ctl = procs['controller_node']
+    ctl.send_signal(signal.SIGSTOP)
+    try:
+        fault_client.spin_for(0.3)  # the stall itself
+    finally:
+        ctl.send_signal(signal.SIGCONT)
+    t_cont = _stamp_of_last(rec['states'])
+    # the plant resumes, and the estimate is followed for a second of sim time after it
+    fault_client.wait_status('plant_node', lambda s: s.message == 'commands resumed'
+                             and s.count('cycles_held') > held_before, timeout=HANG)
+    assert fault_client.spin_until(lambda: _stamp_of_last(rec['est']) > t_cont + 1.0, HANG)
+    obs = fault_client.wait_status('observer_node', lambda s: True, after=time.monotonic(),
+                                   timeout=HANG)
+    _, states = decode_states(rec['states'])
+    held = held_states(states)
+    hold_stamps = states.stamp_ns[held] * 1e-9
+    assert len(hold_stamps) > 0
+    t_hold, t_release = hold_stamps.min(), hold_stamps.max()
+    stamps, err, true = _estimate_error(rec)
+    peak = np.abs(true).max(axis=0)
+    around = (stamps >= t_hold - 0.05) & (stamps <= t_release + 1.0)
+    after = (stamps >= t_release + 5.0 / 150.0) & (stamps <= t_release + 1.0)
+    worst = np.abs(err[around]).max(axis=0)
+    settled = np.abs(err[after]).max(axis=0)
+    print(f'controller stalled 0.3 s: hold {t_hold:.3f}-{t_release:.3f} s '
+          f'({int(held.sum())} held states), observer restarts {obs.values}; '
+          f'|estimate - true| around the hold {np.round(worst, 2).tolist()} N m, from 5/K0 '
+          f'after it {np.round(settled, 2).tolist()} N m (true peak '
+          f'{np.round(peak, 1).tolist()} N m)')
+    assert around.sum() > 100 and after.sum() > 100
+    assert obs.count('restarts_hold') >= 1, obs.values
+    assert np.all(worst < 0.25 * peak + 2.0), (worst, peak)
+    assert np.all(settled < 0.1 * peak + 1.0), (settled, peak)

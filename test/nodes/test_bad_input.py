@@ -98,7 +98,7 @@ def test_live_controller_rejects_bad_states_counts_them_and_recovers(ros_procs, 
     pub = ros_client.node.create_publisher(JointState, 'joint_states', STATE_QOS)
     est = ros_client.node.create_publisher(JointState, 'disturbance_estimate', STATE_QOS)
     assert ros_client.spin_until(lambda: pub.get_subscription_count() > 0
-                                 and est.get_subscription_count() > 0, 20)
+                                 and est.get_subscription_count() > 0, 60)
     stamp = [0]
 
     def good(q=(0.5, -1.25, -0.8)):
@@ -110,7 +110,7 @@ def test_live_controller_rejects_bad_states_counts_them_and_recovers(ros_procs, 
         return m
 
     # the controller has its reference once good states are answered
-    assert ros_client.spin_until(lambda: (pub.publish(good()), len(cmds) > 5)[1], 20)
+    assert ros_client.spin_until(lambda: (pub.publish(good()), len(cmds) > 5)[1], 60)
     rng = np.random.default_rng(7)
     strategy = joint_states()
     bad_sent = 0
@@ -126,16 +126,24 @@ def test_live_controller_rejects_bad_states_counts_them_and_recovers(ros_procs, 
     for _ in range(50):
         pub.publish(good())
         ros_client.spin_for(0.004)
-    ros_client.spin_for(1.5)
-    assert len(cmds) > n_before + 20, 'good states are answered again'
+
+    def counts():
+        out = {}
+        for m in diags:
+            for s in m.status:
+                if s.name.endswith('controller_node'):
+                    out = {kv.key: int(kv.value) for kv in s.values if kv.value.isdigit()}
+        return out
+
+    def rejected():
+        c = counts()
+        return c.get('states_rejected', 0) + c.get('estimates_rejected', 0)
+    # good states are answered again, and the rejections show on diagnostics (1 Hz)
+    assert ros_client.spin_until(lambda: len(cmds) > n_before + 20, 60), \
+        'good states are answered again'
+    assert ros_client.spin_until(lambda: rejected() > 0, 60), counts()
     efforts = np.array([list(m.effort) for m in cmds])
     assert efforts.shape[1] == 3
     assert np.all(np.isfinite(efforts)) and np.all(np.abs(efforts) <= LIMIT)
-    counts = {}
-    for m in diags:
-        for s in m.status:
-            if s.name.endswith('controller_node'):
-                counts = {kv.key: int(kv.value) for kv in s.values if kv.value.isdigit()}
-    rejected = counts.get('states_rejected', 0) + counts.get('estimates_rejected', 0)
-    assert rejected > 0 and math.isfinite(rejected)
+    assert math.isfinite(rejected())
     assert bad_sent > 0

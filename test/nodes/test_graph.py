@@ -19,9 +19,14 @@ pytestmark = pytest.mark.ros
 
 NODES = ('plant_node', 'trajectory_node', 'controller_node', 'observer_node')
 DURATION = 2.5  # s of sim time: approach and the first second in the soil
+HANG = 60.0  # s: deadline of every wait on a condition; it only bounds a hang
+# realtime graphs run at SCHED_FIFO priority 10 where permitted, so other work on a shared
+# machine does not starve them (elsewhere the nodes warn once and run normally)
+REALTIME = ('--ros-args', '-p', 'mode:=realtime', '-p', 'duration:=60.0',
+            '-p', 'realtime_priority:=10')
 
 
-def cli(*args, timeout=120, domain=None):
+def cli(*args, timeout=300, domain=None):
     env = ros_env(domain if domain is not None else allocate_domain_id())
     return subprocess.run([sys.executable, '-m', 'backhoe_dob.cli', *args], env=env,
                           cwd=REPO_ROOT, capture_output=True, text=True, timeout=timeout)
@@ -107,7 +112,7 @@ def test_runtime_gain_change_is_validated_like_the_file(ros_procs, ros_client):
     ros_procs.start_module('backhoe_dob.nodes.controller_node', '--ros-args',
                            name='controller')
     assert ros_client.spin_until(
-        lambda: 'controller_node' in ros_client.node.get_node_names(), timeout=20)
+        lambda: 'controller_node' in ros_client.node.get_node_names(), timeout=60)
     bad = ros_client.set_parameters('controller_node', {'kp': [-1.0, 1.0, 1.0]})
     assert not bad[0].successful and 'kp must be >= 0' in bad[0].reason
     wrong_len = ros_client.set_parameters('controller_node', {'kd': [1.0, 2.0]})
@@ -141,7 +146,7 @@ def test_colcon_build_installs_every_executable_where_ros2_run_looks(tmp_path):
     assert (share / 'config' / 'backhoe.urdf').is_file()
     assert (share / 'config' / 'presets' / 'paper-sim.yaml').is_file()
     assert (share / 'launch' / 'backhoe_dob.launch.py').is_file()
-    for exe in NODES + ('recorder_node',):
+    for exe in NODES + ('recorder_node', 'composed_node'):
         path = lib / exe
         assert path.is_file() and os.access(path, os.X_OK), exe
         # starting it with an invalid value proves it imports, declares and validates
@@ -162,7 +167,7 @@ def test_realtime_plant_holds_when_the_controller_dies_and_resumes(ros_procs, ro
     from diagnostic_msgs.msg import DiagnosticArray
     from sensor_msgs.msg import JointState
 
-    args = ('--ros-args', '-p', 'mode:=realtime', '-p', 'duration:=60.0')
+    args = REALTIME
     procs = {node: ros_procs.start_module(f'backhoe_dob.nodes.{node}', *args, name=node)
              for node in NODES}
     diags = []
@@ -178,38 +183,36 @@ def test_realtime_plant_holds_when_the_controller_dies_and_resumes(ros_procs, ro
         return None
 
     assert ros_client.spin_until(lambda: (s := plant_status()) is not None
-                                 and int(s[1].get('commands_accepted', 0)) > 500, 30)
+                                 and int(s[1].get('commands_accepted', 0)) > 500, HANG)
     procs['controller_node'].stop()
-    assert ros_client.spin_until(lambda: 'hydraulic hold' in plant_status()[0], 10)
+    assert ros_client.spin_until(lambda: 'hydraulic hold' in plant_status()[0], HANG)
     # held: the joints do not move
     states.clear()
-    ros_client.spin_for(0.3)
+    assert ros_client.spin_until(lambda: len(states) >= 100, HANG)
     q = np.array([m.position for m in states[-100:]])
-    assert len(q) > 50 and np.ptp(q, axis=0).max() < 1e-9
+    assert np.ptp(q, axis=0).max() < 1e-9
     ros_procs.start_module('backhoe_dob.nodes.controller_node', *args, name='controller2')
-    assert ros_client.spin_until(lambda: 'resumed' in plant_status()[0], 30)
+    assert ros_client.spin_until(lambda: 'resumed' in plant_status()[0], HANG)
 
 
 def test_realtime_controller_fades_compensation_when_the_observer_dies(ros_procs, ros_client):
     from diagnostic_msgs.msg import DiagnosticArray
     from sensor_msgs.msg import JointState
 
-    args = ('--ros-args', '-p', 'mode:=realtime', '-p', 'duration:=60.0',
-            '-p', 'estimate_fade_time:=0.2')
+    args = (*REALTIME, '-p', 'estimate_fade_time:=0.2')
     procs = {node: ros_procs.start_module(f'backhoe_dob.nodes.{node}', *args, name=node)
              for node in NODES}
     diags, cmds = [], []
     ros_client.node.create_subscription(DiagnosticArray, 'diagnostics', diags.append, 50)
     ros_client.node.create_subscription(JointState, 'effort_command', cmds.append, 1000)
-    assert ros_client.spin_until(lambda: len(cmds) > 1000, 30)
+    assert ros_client.spin_until(lambda: len(cmds) > 1000, HANG)
     procs['observer_node'].stop()
     assert ros_client.spin_until(lambda: any(
-        (d := _diag_values(m, 'controller_node')) and 'stale' in d[0] for m in diags), 10)
+        (d := _diag_values(m, 'controller_node')) and 'stale' in d[0] for m in diags), HANG)
     # commands keep coming (CTC alone), finite and without a jump
     n = len(cmds)
-    ros_client.spin_for(1.0)
+    assert ros_client.spin_until(lambda: len(cmds) - n > 300, HANG)
     tail = np.array([m.effort for m in cmds[n - 200:]])
-    assert len(cmds) - n > 300
     assert np.all(np.isfinite(tail))
     assert np.abs(np.diff(tail, axis=0)).max() < 50.0
 

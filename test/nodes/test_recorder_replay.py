@@ -77,13 +77,21 @@ def test_replaying_joint_states_into_a_live_observer_reproduces_its_estimate(rec
     # a deep reader history: the test's Python executor must not drop estimates under load
     sub = ros_client.node.create_subscription(JointState, 'disturbance_estimate', keep,
                                               publisher_qos(STATE_QOS))
-    ros_procs.start_module('backhoe_dob.nodes.observer_node', name='observer')
+    # observer and replay at SCHED_FIFO priority where permitted: starved by other work, the
+    # replay would catch up in bursts beyond the observer's reader history (100), and a
+    # lost state changes every estimate after it
+    ros_procs.start_module('backhoe_dob.nodes.observer_node', '--ros-args', '-p',
+                           'realtime_priority:=10', name='observer')
     # the first estimates must reach us: wait until we are matched with the observer
-    assert ros_client.spin_until(lambda: sub.get_publisher_count() > 0, 30)
-    ros_client.spin_for(0.5)
-    ros_procs.start_module('backhoe_dob.cli', 'replay', str(recorded), '--topics',
-                           'joint_states', '--rate', '0.5', name='replay')
-    assert ros_client.spin_until(lambda: len(got) >= 2000, 60), len(got)
+    assert ros_client.spin_until(lambda: sub.get_publisher_count() > 0, 60)
+    # the replay node itself, told to wait for its reader however long discovery takes
+    # (the CLI's default start_delay, 2 s, starts without one on a loaded machine and the
+    # first states go nowhere), and to stay up until we have everything
+    ros_procs.start_module('backhoe_dob.nodes.replay_node', '--ros-args', '-p',
+                           f'bag:={recorded}', '-p', 'replay_topics:=["joint_states"]', '-p',
+                           'rate:=0.5', '-p', 'start_delay:=60.0', '-p',
+                           'realtime_priority:=10', name='replay')
+    assert ros_client.spin_until(lambda: len(got) >= 2000, 120), len(got)
     stamps = np.round(series.t * 1e9).astype(np.int64)
     replayed = np.array([got[int(s)] for s in stamps])
     np.testing.assert_allclose(replayed, series.tau_dis_hat, rtol=1e-12, atol=1e-9)
@@ -93,18 +101,21 @@ def test_sigkilled_recorder_keeps_all_but_the_last_quarter_second(ros_procs, ros
                                                                   tmp_path):
     from backhoe_dob.bag.reader import open_bag
 
-    args = ('--ros-args', '-p', 'mode:=realtime', '-p', 'duration:=60.0')
+    # at SCHED_FIFO priority where permitted: the bound is the recorder's flush period plus
+    # its scheduling delay, which other work on a shared machine must not stretch
+    args = ('--ros-args', '-p', 'mode:=realtime', '-p', 'duration:=60.0', '-p',
+            'realtime_priority:=10')
     for node in GRAPH:
         ros_procs.start_module(f'backhoe_dob.nodes.{node}', *args, name=node)
     bag = tmp_path / 'killed'
-    rec = ros_procs.start_module('backhoe_dob.nodes.recorder_node', '--ros-args', '-p',
+    rec = ros_procs.start_module('backhoe_dob.nodes.recorder_node', *args[:1], '-p',
                                  f'bag_path:={bag}', '-p', 'record_topics:=["joint_states"]',
-                                 name='recorder')
+                                 *args[-2:], name='recorder')
     from sensor_msgs.msg import JointState
     last = []
     ros_client.node.create_subscription(JointState, 'joint_states',
                                         lambda m: last.append(time.time_ns()), 100)
-    assert ros_client.spin_until(lambda: len(last) > 2000, 40)
+    assert ros_client.spin_until(lambda: len(last) > 2000, 60)
     rec.send_signal(signal.SIGKILL)
     kill_ns = time.time_ns()
     rec.wait(10)

@@ -217,7 +217,7 @@ _OTHER_ERROR = _BAD_CONFIG.replace('config_errors=(ConfigError,)', 'config_error
 @pytest.mark.ros
 def test_run_node_turns_config_error_into_one_line_and_exit_2(ros_procs):
     proc = ros_procs.start([sys.executable, '-c', _BAD_CONFIG], name='bad_config')
-    assert proc.wait(timeout=20.0) == 2, proc.output()
+    assert proc.wait(timeout=60.0) == 2, proc.output()
     assert proc.stderr().splitlines() == [
         'BadNode: configuration error: K0 must be positive, got -1.0'], proc.output()
 
@@ -225,7 +225,7 @@ def test_run_node_turns_config_error_into_one_line_and_exit_2(ros_procs):
 @pytest.mark.ros
 def test_run_node_lets_other_constructor_errors_through(ros_procs):
     proc = ros_procs.start([sys.executable, '-c', _OTHER_ERROR], name='other_error')
-    assert proc.wait(timeout=20.0) == 1, proc.output()
+    assert proc.wait(timeout=60.0) == 1, proc.output()
     assert 'Traceback' in proc.stderr()
 
 
@@ -247,9 +247,9 @@ _SPINNER = textwrap.dedent('''
 def test_run_node_passes_ros_args_and_exits_0_on_sigterm(ros_procs):
     proc = ros_procs.start(
         [sys.executable, '-c', _SPINNER, '--ros-args', '-p', 'answer:=42'], name='spinner')
-    proc.wait_for_line('^answer 42$', timeout=20.0)
+    proc.wait_for_line('^answer 42$', timeout=60.0)
     proc.send_signal(signal.SIGTERM)
-    assert proc.wait(timeout=10.0) == 0, proc.output()
+    assert proc.wait(timeout=60.0) == 0, proc.output()
 
 
 def test_throttled_logger_drives_a_real_rclpy_logger_at_every_level():

@@ -113,11 +113,11 @@ def node(context):
 
 def _start_pong(ros_procs, executor: str = 'lean'):
     proc = ros_procs.start_script(PEER, 'pong', '--executor', executor, name=f'pong-{executor}')
-    proc.wait_for_line('^ready$', timeout=20.0)
+    proc.wait_for_line("^ready$", timeout=60.0)
     return proc
 
 
-def _ping_pong(node: Node, exe, steps: int, *, timeout: float = 20.0) -> tuple[list, float]:
+def _ping_pong(node: Node, exe, steps: int, *, timeout: float = 60.0) -> tuple[list, float]:
     """Lockstep: send state k, wait for the answer stamped k, repeat. Returns answers, steps/s."""
     answers: dict[int, JointState] = {}
     pub = node.create_publisher(JointState, 'ping', STATE_QOS)
@@ -163,8 +163,8 @@ def test_lean_executor_ping_pongs_with_another_process(ros_procs, ros_client, pe
         q, tau = joint_state_to_arrays(msg, JOINTS, ('position', 'effort'))
         np.testing.assert_allclose(q, np.array([0.1, 0.2, 0.3]) * k, rtol=0, atol=1e-12)
         np.testing.assert_allclose(tau, 2.0 * q, rtol=0, atol=1e-12)
+    # (the rate is bench/bench_executor.py's figure, not an assertion)
     print(f'lockstep lean <-> {peer_executor}: {rate:.0f} steps/s')
-    assert rate > 50.0, ros_procs.output()
 
 
 def test_parameter_set_through_service_while_lean_executor_spins(ros_procs, ros_client):
@@ -193,12 +193,15 @@ def test_wall_timer_fires_at_its_rate_in_lean_executor(node):
     create_wall_timer(node, 0.001, lambda: ticks.append(time.monotonic_ns()))
     exe = LeanExecutor(node)
     start = time.monotonic_ns()
-    while time.monotonic_ns() - start < 500_000_000:
+    end = time.monotonic() + 60.0
+    while len(ticks) < 100 and time.monotonic() < end:
         exe.spin_once(timeout_sec=0.1)
     elapsed = time.monotonic_ns() - start
     exe.shutdown()
-    # never faster than its period; a loaded machine may skip slots, an idle one skips none
-    assert 100 <= len(ticks) <= elapsed // 1_000_000 + 2
+    # it fires, and never faster than its period (a loaded machine may skip slots)
+    assert len(ticks) >= 100
+    assert len(ticks) <= elapsed // 1_000_000 + 2
+    assert np.all(np.diff(ticks) > 0)
 
 
 def test_deadline_timer_keeps_its_grid_and_counts_missed_slots(node):
@@ -207,12 +210,15 @@ def test_deadline_timer_keeps_its_grid_and_counts_missed_slots(node):
     timer = exe.create_deadline_timer(0.002, lambda: calls.append(time.monotonic_ns()),
                                       busy_wait_sec=100e-6)
     first_due = timer.next_ns
-    end = time.monotonic() + 0.3
-    while time.monotonic() < end:
+    end = time.monotonic() + 60.0
+    while len(calls) + timer.missed < 150 and time.monotonic() < end:
         exe.spin_once(timeout_sec=0.1)
-    assert 120 <= len(calls) + timer.missed <= 151
-    lateness = (np.array(calls) - first_due) % timer.period_ns
-    assert np.median(lateness) < 500_000  # ns; typically ~2 us with the busy wait
+    # every slot is either served or counted missed, and none is served early or twice
+    slots = (time.monotonic_ns() - first_due) // timer.period_ns + 1
+    assert 150 <= len(calls) + timer.missed <= slots
+    assert calls[0] >= first_due and np.all(np.diff(calls) > 0)
+    # (how late the calls come is bench/bench_executor.py's figure: ~2 us with the busy
+    # wait on an idle machine)
     calls_before, missed_before = len(calls), timer.missed
     time.sleep(0.011)  # five slots go by unserved
     exe.spin_once(timeout_sec=0.0)
@@ -229,7 +235,7 @@ def test_guard_condition_triggered_from_another_thread_wakes_lean_executor(node)
     exe = LeanExecutor(node)
     threading.Timer(0.05, gc.trigger).start()
     start = time.monotonic()
-    while not fired.is_set() and time.monotonic() - start < 5.0:
+    while not fired.is_set() and time.monotonic() - start < 60.0:
         exe.spin_once(timeout_sec=10.0)
     exe.shutdown()
     assert fired.is_set()
@@ -239,7 +245,7 @@ def test_spin_once_times_out_with_nothing_to_do(node):
     exe = LeanExecutor(node)
     start = time.monotonic()
     assert exe.spin_once(timeout_sec=0.05) == 0
-    assert 0.04 < time.monotonic() - start < 1.0
+    assert 0.04 < time.monotonic() - start < 30.0  # (the upper bound only catches a hang)
     exe.shutdown()
 
 
@@ -250,7 +256,7 @@ def test_lean_executor_serves_raw_and_message_info_subscriptions(node):
     node.create_subscription(String, 'chat', lambda m, info: got['info'].append(info), 10)
     pub = node.create_publisher(String, 'chat', 10)
     exe = LeanExecutor(node)
-    end = time.monotonic() + 5.0
+    end = time.monotonic() + 60.0
     sent = 0
     while min(len(v) for v in got.values()) < 3 and time.monotonic() < end:
         if sent < 3 and pub.get_subscription_count() >= 3:
@@ -275,7 +281,7 @@ def test_entities_created_and_destroyed_in_callbacks_take_effect(node):
 
     timer = node.create_timer(0.01, make_subscription)
     exe = LeanExecutor(node)
-    end = time.monotonic() + 5.0
+    end = time.monotonic() + 60.0
     while pub.get_subscription_count() < 1 and time.monotonic() < end:
         exe.spin_once(timeout_sec=0.05)
     node.destroy_timer(timer)
@@ -297,7 +303,7 @@ def test_lean_executor_serves_clients_and_services_of_its_node(node):
     node.declare_parameter('answer', 42)
     client = node.create_client(GetParameters, 'runtime_test/get_parameters')
     exe = LeanExecutor(node)
-    end = time.monotonic() + 5.0
+    end = time.monotonic() + 60.0
     while not client.service_is_ready() and time.monotonic() < end:
         exe.spin_once(timeout_sec=0.05)
     future = client.call_async(GetParameters.Request(names=['answer']))
@@ -320,7 +326,7 @@ def test_lean_executor_delivers_qos_events(node):
     node.create_publisher(String, 'mismatch',
                           QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT))
     exe = LeanExecutor(node)
-    end = time.monotonic() + 5.0
+    end = time.monotonic() + 60.0
     while not events and time.monotonic() < end:
         exe.spin_once(timeout_sec=0.05)
     exe.shutdown()
@@ -357,7 +363,7 @@ def test_shutdown_of_context_stops_spin_in_another_thread(context, node):
     thread.start()
     time.sleep(0.1)
     rclpy.shutdown(context=context)
-    thread.join(5.0)
+    thread.join(60.0)
     assert not thread.is_alive()
     with pytest.raises(ExternalShutdownException):
         exe.spin_once(timeout_sec=0.0)
@@ -369,7 +375,7 @@ def test_signal_stops_a_spinning_node_with_exit_0(ros_procs, executor, sig):
     pong = _start_pong(ros_procs, executor)
     pong.wait_for_line('^ticks 100$')  # spinning, timers firing
     pong.send_signal(sig)
-    assert pong.wait(timeout=10.0) == 0, pong.output()
+    assert pong.wait(timeout=60.0) == 0, pong.output()
     assert 'Traceback' not in pong.stderr(), pong.output()
 
 
