@@ -114,3 +114,82 @@ def implausible_state(q, v=None, tau=None, *, lower, upper, velocity_limit, effo
     if tau is not None and np.any(np.abs(tau) > margin * effort_limit):
         return f'effort {tau.tolist()} N m is beyond {margin:g}x the actuator limits'
     return None
+
+
+class WallClock:
+    """Which fixed-``dt`` plant steps are due at a wall-clock instant (realtime mode).
+
+    The world does not slow down because the computer did: once started, plant step ``k``
+    (from sim time ``k dt`` to ``(k + 1) dt``) is due at wall time
+    ``origin + (k + 1) dt``.  A tick that comes late runs every step that came due since the
+    last one, each over ``dt`` (so sim time stays equal to the wall time elapsed, and every
+    state is stamped with its true time); :attr:`caught_up` counts the extra steps.  Only
+    after a stall longer than ``max_catchup_ns`` (the process itself was stopped) is the
+    rest skipped, counted in :attr:`skipped_ns`, instead of integrated in one burst.
+
+    Times are integer nanoseconds of one monotonic clock.
+    """
+
+    def __init__(self, dt_ns: int, max_catchup_ns: int = 2_000_000_000) -> None:
+        self.dt_ns = int(dt_ns)
+        self.max_steps = max(1, int(max_catchup_ns) // self.dt_ns)
+        self.origin_ns: int | None = None
+        self.caught_up = 0
+        self.late_ticks = 0
+        self.skipped_ns = 0
+
+    @property
+    def started(self) -> bool:
+        return self.origin_ns is not None
+
+    def start(self, now_ns: int, t_ns: int) -> None:
+        """Put the plant's sim time ``t_ns`` one step before ``now_ns``: the first tick
+        runs one step."""
+        self.origin_ns = now_ns - t_ns - self.dt_ns
+
+    def due(self, now_ns: int, t_ns: int) -> int:
+        """Steps owed at ``now_ns`` by a plant at sim time ``t_ns`` (0 if it is ahead).
+
+        Rounded to the nearest step: a timer's jitter about its grid (a tick a little less
+        late than the first one) must not alternate 0 and 2 steps."""
+        owed = (now_ns - self.origin_ns - t_ns + self.dt_ns // 2) // self.dt_ns
+        if owed <= 0:
+            return 0
+        if owed > self.max_steps:
+            skip = owed - self.max_steps
+            self.origin_ns += skip * self.dt_ns
+            self.skipped_ns += skip * self.dt_ns
+            owed = self.max_steps
+        if owed > 1:
+            self.late_ticks += 1
+            self.caught_up += owed - 1
+        return int(owed)
+
+    def step_end_ns(self, t_ns: int) -> int:
+        """Wall time at which the step starting at sim time ``t_ns`` ends."""
+        return self.origin_ns + t_ns + self.dt_ns
+
+
+def holding_torque(plant):
+    """Torque the hydraulic lock applies while it holds the joints still [N m].
+
+    Locked at rest, ``M q̈ + N = tau - tau_dis`` with ``q̈ = v = 0`` gives
+    ``tau = G(q) + tau_dis(q, 0)``: the lock carries gravity and whatever load acts on a
+    bucket at rest.  This is what a held plant really applies and reports in place of zero
+    (with zero, an observer reads the lock's reaction, -G, as soil).  The impulse that
+    stops the joints when the lock engages is not in it: the plant marks held states
+    instead (``HOLD_FRAME``) and the observer restarts from the momentum at rest.
+
+    ``plant`` is a :class:`~backhoe_dob.core.plant.Plant` or a MuJoCo plant (its ``q``,
+    ``v_d``, ``model.gravity`` and ``load``).
+    """
+    import numpy as np
+
+    q = np.asarray(plant.q, dtype=float)
+    tau_dis = plant.load(q, np.zeros_like(q), plant.v_d)[0]
+    return plant.model.gravity(q) + tau_dis
+
+
+HOLD_FRAME = 'hydraulic_hold'
+"""``header.frame_id`` of a ``joint_states`` message taken while (or since the previous one
+was published) the plant was in hydraulic hold; empty otherwise."""

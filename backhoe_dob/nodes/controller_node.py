@@ -16,6 +16,7 @@ import time
 
 import numpy as np
 from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory
 
@@ -32,6 +33,9 @@ from .runtime import create_wall_timer
 
 
 MAX_STAMP_JUMP_NS = 1_000_000_000
+NEWEST_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
+                        reliability=ReliabilityPolicy.RELIABLE,
+                        durability=DurabilityPolicy.VOLATILE)
 
 
 class ControllerNode(Node):
@@ -49,7 +53,10 @@ class ControllerNode(Node):
         self.diag = Diagnostics(self)
         self.pub = self.create_publisher(JointState, 'effort_command',
                                          publisher_qos(COMMAND_QOS))
-        self.create_subscription(JointState, 'joint_states', self.on_state, STATE_QOS)
+        # realtime answers the newest state only: after a stall, a backlog of old states
+        # would be answered one by one, each command already stale when it is sent
+        self.create_subscription(JointState, 'joint_states', self.on_state,
+                                 STATE_QOS if self.lockstep else NEWEST_QOS)
         self.create_subscription(JointState, 'disturbance_estimate', self.on_estimate,
                                  STATE_QOS)
         self.create_subscription(JointTrajectory, 'reference_trajectory', self.on_reference,

@@ -4,6 +4,14 @@ For every new state it publishes ``disturbance_estimate`` (JointState, effort = 
 stamp = the state's) and ``bucket_wrench_estimate`` ((Jᵀ)⁺ tau_dis_hat).  A state with the
 stamp of the previous one (a lockstep keep-alive) gets the same estimate again; an older,
 non-finite, wrongly sized or wrongly named one is rejected and counted on ``diagnostics``.
+
+Holds and gaps (realtime): the observer integrates the momentum balance between two
+states with the torque applied in between, which it cannot know across a gap in
+``joint_states`` (lost or late states) or the impact of a hydraulic lock.  So after a gap
+longer than ``GAP_PERIODS`` periods, and at the first state of a hold (marked
+``frame_id = 'hydraulic_hold'`` by the plant), it restarts from the current momentum and
+keeps its estimate (counted as ``restarts_gap`` / ``restarts_hold``), instead of reading
+the lock's reaction or the missing torque as soil.  Lockstep never has either.
 """
 from __future__ import annotations
 
@@ -15,7 +23,7 @@ from sensor_msgs.msg import JointState
 
 from ..core.errors import BackhoeError, InputError
 from ..core.simulator import make_nominal_model, make_observer
-from ..core.supervision import StampGate, implausible_state
+from ..core.supervision import HOLD_FRAME, StampGate, implausible_state
 from ..core.wrench import tip_force_from_torque
 from .conversions import accept_joint_state, fill_wrench
 from .diagnostics import Diagnostics
@@ -26,6 +34,7 @@ from .ros_util import (ESTIMATE_QOS, STATE_QOS, JointStateRejected, ThrottledLog
 
 FIELDS = ('position', 'velocity', 'effort')
 STALE_NS = 100_000_000  # no state for 0.1 s: the next one may restart the stream
+GAP_PERIODS = 5  # a longer gap between two states restarts the integration
 
 
 class ObserverNode(Node):
@@ -51,6 +60,8 @@ class ObserverNode(Node):
         self._msg = JointState()
         self._msg_wrench = WrenchStamped()
         self.last_stamp: int | None = None
+        self.gap_ns = int(round(GAP_PERIODS * cfg.dt * 1e9))
+        self.held = False
         self.gate = StampGate(1_000_000_000, STALE_NS)
 
     def reconfigure(self, cfg) -> None:
@@ -60,6 +71,12 @@ class ObserverNode(Node):
         self.observer.reset(hat)
         self.last_stamp = None
         self.get_logger().info(f'observer gains now {cfg.k0.tolist()} ({cfg.observer_form})')
+
+    def restart(self, why: str) -> None:
+        """Integrate afresh from the next state's momentum, keeping the estimate."""
+        self.observer.reset(self.observer.tau_dis_hat)
+        self.last_stamp = None
+        self.diag.count(why)
 
     def implausible(self, arrays) -> str | None:
         m = self.model
@@ -74,11 +91,16 @@ class ObserverNode(Node):
         if got is None:
             return
         (q, v, tau), stamp = got
+        held = msg.header.frame_id == HOLD_FRAME
         if self.gate.resynced:
             # the stream restarted (or a bad stamp got in): carry the estimate over
-            self.observer.reset(self.observer.tau_dis_hat)
-            self.last_stamp = None
-            self.diag.count('resyncs')
+            self.restart('resyncs')
+        elif self.last_stamp is not None and stamp != self.last_stamp:
+            if held and not self.held:
+                self.restart('restarts_hold')  # the lock's impact is not soil
+            elif stamp - self.last_stamp > self.gap_ns:
+                self.restart('restarts_gap')  # the torque over the gap is unknown
+        self.held = held
         if stamp != self.last_stamp:
             try:
                 hat = self.observer.update(stamp, q, v, tau)

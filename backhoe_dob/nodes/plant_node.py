@@ -2,9 +2,15 @@
 
 Lockstep: the plant publishes the state at t_k and steps once the command stamped t_k
 arrives (re-publishing the state every 0.2 s until then, so a late-starting graph still
-starts).  Realtime: it steps on a 1/dt wall timer with the latest command; with no fresh
-command for ``command_timeout`` it goes into hydraulic hold (joints locked) and says so on
-``diagnostics``.  It never steps before the first valid command.
+starts).  Realtime: it steps on a 1/dt wall timer with the latest command, and sim time
+tracks wall time: a tick that comes late integrates every period that really elapsed in
+fixed-dt steps (`WallClock`), publishes the state with its true stamp and the torque
+applied on average since the state before, and counts the extra steps.  A step with no
+fresh command (none for ``command_timeout``) is a hydraulic hold: the joints locked where
+they are, the lock's holding torque reported as the applied effort, and the state marked
+``header.frame_id = 'hydraulic_hold'`` (so an observer restarts from rest instead of
+reading the lock's impact as soil); it says so on ``diagnostics``.  It never steps before
+the first valid command.
 """
 from __future__ import annotations
 
@@ -13,13 +19,14 @@ from collections import deque
 
 import numpy as np
 from geometry_msgs.msg import WrenchStamped
+from rclpy.duration import Duration
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 
 from ..core.errors import BackhoeError, ConfigError
 from ..core.simulator import make_plant
-from ..core.supervision import Watchdog
+from ..core.supervision import HOLD_FRAME, WallClock, Watchdog, holding_torque
 from .conversions import fill_wrench
 from .diagnostics import OK, WARN, Diagnostics
 from .params import NodeParameters, check_params_files
@@ -30,6 +37,8 @@ from .runtime import create_wall_timer
 
 
 RUNTIME_PARAMS = ('start_gate', 'command_timeout', 'exit_when_done')
+ACK_TIMEOUT_S = 5.0  # longest wait at exit for the readers to acknowledge every state
+# (a reader killed without goodbye stays matched until its lease ends and never acks)
 
 
 def _differs(a, b) -> bool:
@@ -72,6 +81,10 @@ class PlantNode(Node):
         self._pub_order: deque[int] = deque()
         self.latency_ns: deque[int] = deque(maxlen=5000)
         self.started = False
+        self.clock = WallClock(self.plant.dt_ns)
+        self.applied: np.ndarray | None = None  # realtime: mean torque since the last state
+        self.hold_mark = False  # realtime: a hold since the last state
+        self.hold_tau: np.ndarray | None = None
         self.ready = cfg.wait_for_subscribers == 0 and not cfg.start_gate
         self.ready_since: int | None = None
         if cfg.mode == 'lockstep':
@@ -94,7 +107,9 @@ class PlantNode(Node):
         self.pub_wrench.publish(fill_wrench(self._msg_wrench, t, meas.force))
         ns_to_stamp(t, self._msg_clock.clock)
         self.pub_clock.publish(self._msg_clock)
-        arrays_to_joint_state(self.names, t, position=meas.q, velocity=meas.v, effort=meas.tau,
+        tau = meas.tau if self.applied is None else self.applied
+        arrays_to_joint_state(self.names, t, position=meas.q, velocity=meas.v, effort=tau,
+                              frame_id=HOLD_FRAME if self.hold_mark else '',
                               msg=self._msg_state)
         now = time.monotonic_ns()
         if t not in self.published_at:
@@ -190,7 +205,8 @@ class PlantNode(Node):
             self.publish_state()
 
     def tick(self) -> None:
-        """Realtime step: the latest command, or hydraulic hold when it is stale."""
+        """Realtime: run every step due by now (`WallClock`), each with the latest command
+        if it was fresh at that step's end, else in hydraulic hold; publish the last state."""
         if self.done:
             return
         if not self.started:
@@ -199,24 +215,49 @@ class PlantNode(Node):
                 self.publish_state()  # wait at t = 0 for the first command
             return
         now = time.monotonic_ns()
-        if self.watchdog.fresh(now):
-            if self.latest_stamp != self.plant.t_ns:
-                self.diag.count('cycles_late_command')
-            if self.plant.held:
-                self.diag.set(OK, 'commands resumed')
-                self.get_logger().info('fresh commands again: leaving hydraulic hold')
-            self.plant.step(self.latest_tau)
-        else:
-            if not self.plant.held:
-                self.diag.set(WARN, 'hydraulic hold: no fresh effort_command')
-                self.get_logger().warning('no fresh effort_command: hydraulic hold')
-            self.diag.count('cycles_held')
-            self.plant.hold()
-        self.steps += 1
-        if self.steps >= self.steps_total:
-            self.finish()
-        else:
-            self.publish_state()
+        plant, clock, diag = self.plant, self.clock, self.diag
+        if not clock.started:
+            clock.start(now, plant.t_ns)
+        due = clock.due(now, plant.t_ns)
+        if due == 0:
+            return  # the timer fired a little early: nothing is owed yet
+        last_cmd, timeout = self.watchdog.last_ns, self.watchdog.timeout_ns
+        taus = []
+        held = False
+        for _ in range(due):
+            t = plant.t_ns
+            if last_cmd is not None and clock.step_end_ns(t) - last_cmd <= timeout:
+                if self.latest_stamp != t:
+                    diag.count('cycles_late_command')
+                if plant.held:
+                    diag.set(OK, 'commands resumed')
+                    self.get_logger().info('fresh commands again: leaving hydraulic hold')
+                tau = self.latest_tau
+                plant.step(tau)
+            else:
+                if not plant.held:
+                    diag.set(WARN, 'hydraulic hold: no fresh effort_command')
+                    self.get_logger().warning('no fresh effort_command: hydraulic hold')
+                    self.hold_tau = holding_torque(plant)  # the joints stay where they are
+                tau = self.hold_tau
+                plant.hold()
+                held = True
+                diag.count('cycles_held')
+            taus.append(tau)
+            self.steps += 1
+            if self.steps >= self.steps_total:
+                self.finish()
+                return
+        # the torque applied since the last published state: usually one step's, exactly
+        first = taus[0]
+        self.applied = first if all(t is first for t in taus) else np.mean(taus, axis=0)
+        self.hold_mark = held
+        if due > 1:
+            diag.counts['steps_caught_up'] = clock.caught_up
+            diag.counts['ticks_late'] = clock.late_ticks
+            if clock.skipped_ns:
+                diag.counts['time_skipped_ms'] = clock.skipped_ns // 1_000_000
+        self.publish_state()
 
     def finish(self) -> None:
         """Stop after the last step; the final state is not published, so a run has one
@@ -230,6 +271,17 @@ class PlantNode(Node):
         self.diag.publish()
         self.get_logger().info(f'done: {self.steps} steps, t = {self.plant.t_ns * 1e-9:.3f} s')
         if self.cfg.exit_when_done:
+            # A reliable writer's unacknowledged messages die with the process: a recorder
+            # that lags by a few hundred states (a loaded machine) lost them all when the
+            # plant exited at once (seen: 263 of 2500 states missing from a lockstep bag).
+            end = time.monotonic() + ACK_TIMEOUT_S
+            unacked = [p.topic_name for p in (self.pub_state, self.pub_true, self.pub_wrench)
+                       if not p.wait_for_all_acked(Duration(
+                           nanoseconds=int(max(0.0, end - time.monotonic()) * 1e9)))]
+            if unacked:
+                self.get_logger().warning(
+                    f'exiting with messages not acknowledged after {ACK_TIMEOUT_S:g} s on '
+                    f'{", ".join(unacked)}: a reader of them is gone or stalled')
             self.context.try_shutdown()
 
 
