@@ -172,6 +172,17 @@ PARAMS: tuple[ParamSpec, ...] = (
        min_value=0.0),
     _p('observer_form', 'observer_node', 'momentum',
        'momentum: exact (Ṁ v included); paper: Ṁ v omitted as in the paper'),
+    # real-time scheduling of a node's process, as ros2_control's controller manager does
+    # (issue 11); applied once at start-up, see docs/realtime.md
+    _p('realtime_priority', SHARED, 0,
+       'SCHED_FIFO priority of the node\'s threads (1-99); 0 = the normal scheduler. When '
+       'not permitted: one warning, and the node runs on', read_only=True, min_value=0,
+       max_value=99),
+    _p('cpu_affinity', SHARED, [],
+       'CPUs the node\'s threads may run on; empty = all', read_only=True),
+    _p('lock_memory', SHARED, False,
+       'Lock the process\'s memory in RAM (mlockall) so a page fault never stalls a cycle',
+       read_only=True),
     # haptic bridge, teleop and frontend gateway (issue 5) go below this line
     # -- haptic_bridge_node
     _p('haptic.axis_map', 'haptic_bridge_node',
@@ -261,6 +272,22 @@ def _validate_issue5(values: Mapping[str, Any]) -> None:
 
 
 EXTRA_VALIDATORS.append(_validate_issue5)
+
+
+def _validate_realtime(values: Mapping[str, Any]) -> None:
+    """realtime_priority, cpu_affinity and lock_memory (issue 11)."""
+    prio = values['realtime_priority']
+    if not isinstance(prio, int) or isinstance(prio, bool) or not 0 <= prio <= 99:
+        raise ConfigError(f'realtime_priority must be an integer in [0, 99], got {prio!r}')
+    cpus = values['cpu_affinity']
+    if (not isinstance(cpus, (list, tuple)) or not all(
+            isinstance(c, int) and not isinstance(c, bool) and c >= 0 for c in cpus)
+            or len(set(cpus)) != len(cpus)):
+        raise ConfigError(f'cpu_affinity must be a list of distinct CPU numbers, got {cpus!r}')
+    _bool('lock_memory', values['lock_memory'])
+
+
+EXTRA_VALIDATORS.append(_validate_realtime)
 
 PARAM_BY_NAME: dict[str, ParamSpec] = {p.name: p for p in PARAMS}
 

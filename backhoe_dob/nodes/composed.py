@@ -18,7 +18,7 @@ from .controller_node import ControllerNode
 from .observer_node import ObserverNode
 from .params import check_params_files
 from .plant_node import PlantNode
-from .runtime import LeanExecutor
+from .runtime import LeanExecutor, RealtimeSettings, apply_node_realtime
 from .trajectory_node import TrajectoryNode
 
 NODE_CLASSES = (TrajectoryNode, ControllerNode, ObserverNode, PlantNode)
@@ -37,6 +37,9 @@ def main(args: list[str] | None = None) -> None:
         except BackhoeError as exc:
             error = f'{cls.__name__}: configuration error: {" ".join(str(exc).split())}'
         else:
+            # one process: the strongest scheduling any of its nodes asks for
+            apply_node_realtime(nodes[-1], RealtimeSettings.strongest(
+                RealtimeSettings.of_node(n) for n in nodes))
             executor = LeanExecutor()
             for node in nodes:
                 executor.add_node(node)
