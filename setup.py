@@ -37,6 +37,7 @@ setup(
     tests_require=['pytest'],
     entry_points={
         'console_scripts': [f'{n} = {package_name}.nodes.{n}:main' for n in NODES]
-        + ['backhoe-dob = backhoe_dob.cli:main'],
+        + [f'composed_node = {package_name}.nodes.composed:main',
+           'backhoe-dob = backhoe_dob.cli:main'],
     },
 )

@@ -18,11 +18,23 @@ factor, from the plant's diagnostics over ``--lockstep-seconds``.
 Executors: each row runs once per ``--executors`` kind, selected in every node by the
 environment variable ``BACKHOE_EXECUTOR`` (read in ``backhoe_dob.nodes.ros_util.run_node``).
 
+Deployments (issue 11): ``--composed`` runs the four suite nodes as one process
+(``composed_node``, one lean executor) instead of four; ``--recorder`` adds
+``recorder_node`` (every suite topic into a bag) and ``--gateway`` the Foxglove
+``frontend_node``, both at normal priority; ``--priority P`` gives the suite nodes
+``realtime_priority: P`` (SCHED_FIFO); ``--hogs N`` starts N busy processes (one a core
+loads the machine fully) for the whole run.  Each realtime row also reports sim time over
+wall time (the plant's stamps against the probe's receive times, after warm-up) and the CPU
+time of every process per plant cycle (user + system, from ``/proc/<pid>/stat``), and the
+plant's catch-up steps (``steps_caught_up``).
+
 Usage (from the repository root)::
 
     PYTHONPATH=. AMENT_PREFIX_PATH=$PWD/.venv ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST \\
         .venv/bin/python bench/bench_graph.py                  # 500 Hz + 1 kHz, lean + single
     ... bench/bench_graph.py --rates 1000 --executors lean --seconds 10 --domain 212 --json
+    ... bench/bench_graph.py --rates 1000 --executors lean --composed --recorder --gateway \
+            --priority 50 --hogs 2 --seconds 60 --lockstep-seconds 0
 """
 from __future__ import annotations
 
@@ -44,12 +56,25 @@ if str(REPO_ROOT) not in sys.path:
 import numpy as np  # noqa: E402
 
 NODES = ('trajectory_node', 'controller_node', 'observer_node', 'plant_node')
+COMPOSED = 'composed_node'
+MODULE = {COMPOSED: 'composed'}
 _STAMP = struct.Struct('<iI')  # header.stamp right after the 4-byte CDR encapsulation
+_TICK = os.sysconf('SC_CLK_TCK')
 
 
 def _stamp_of(data: bytes) -> int:
     sec, nsec = _STAMP.unpack_from(data, 4)
     return sec * 1_000_000_000 + nsec
+
+
+def cpu_seconds(pid: int) -> float | None:
+    """User + system CPU time of a process so far [s] (None once it is gone)."""
+    try:
+        with open(f'/proc/{pid}/stat') as f:
+            fields = f.read().rsplit(')', 1)[1].split()
+    except OSError:
+        return None
+    return (int(fields[11]) + int(fields[12])) / _TICK
 
 
 class Graph:
@@ -62,22 +87,32 @@ class Graph:
                         PYTHONPATH=os.pathsep.join(
                             [str(REPO_ROOT), os.environ.get('PYTHONPATH', '')]))
         self.env.setdefault('AMENT_PREFIX_PATH', sys.prefix)
-        self.args = ['--ros-args']
-        for k, v in params.items():
-            self.args += ['-p', f'{k}:={v}']
+        self.params = params
         self.log_dir = log_dir
+        self.cpu: dict[str, float] = {}  # last CPU time read of each process
 
-    def start(self, name: str) -> subprocess.Popen:
+    def start(self, name: str, params: dict | None = None) -> subprocess.Popen:
+        args = ['--ros-args']
+        for k, v in (self.params if params is None else params).items():
+            args += ['-p', f'{k}:={v}']
         log = open(self.log_dir / f'{name}.log', 'wb')
         self.procs[name] = subprocess.Popen(
-            [sys.executable, '-m', f'backhoe_dob.nodes.{name}', *self.args], stdout=log,
-            stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, env=self.env, cwd=REPO_ROOT,
-            start_new_session=True)
+            [sys.executable, '-m', f'backhoe_dob.nodes.{MODULE.get(name, name)}', *args],
+            stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, env=self.env,
+            cwd=REPO_ROOT, start_new_session=True)
         log.close()
         return self.procs[name]
 
     def pids(self) -> dict[str, int]:
         return {n: p.pid for n, p in self.procs.items() if p.poll() is None}
+
+    def sample_cpu(self) -> dict[str, float]:
+        """CPU time of every process now (a process that ended keeps its last reading)."""
+        for name, p in self.procs.items():
+            got = cpu_seconds(p.pid)
+            if got is not None:
+                self.cpu[name] = got
+        return dict(self.cpu)
 
     def stop(self) -> None:
         for p in self.procs.values():
@@ -90,6 +125,20 @@ class Graph:
             except subprocess.TimeoutExpired:
                 p.kill()
                 p.wait()
+
+
+class Hogs:
+    """``n`` busy processes (a Python spin loop each), ended by pid."""
+
+    def __init__(self, n: int) -> None:
+        self.procs = [subprocess.Popen([sys.executable, '-c', 'while True: pass'],
+                                       stdin=subprocess.DEVNULL, start_new_session=True)
+                      for _ in range(n)]
+
+    def stop(self) -> None:
+        for p in self.procs:
+            p.kill()
+            p.wait()
 
 
 class Probe:
@@ -164,28 +213,66 @@ def _count(diag: dict, key: str) -> int:
         return 0
 
 
+def extras_params(args) -> dict[str, dict]:
+    """The optional processes of a row: recorder and gateway, at normal priority."""
+    out = {}
+    if args.recorder:
+        out['recorder_node'] = {'bag_path': str(Path(tempfile.mkdtemp(prefix='bench_bag_'))
+                                                / 'bag')}
+    if args.gateway:
+        out['frontend_node'] = {'frontend.port': 0, 'frontend.http_port': -1}
+    return out
+
+
 def realtime_row(domain: int, executor: str, rate: int, seconds: float, log_dir: Path,
-                 probe_states: bool = True) -> dict:
+                 probe_states: bool = True, *, composed: bool = False, priority: int = 0,
+                 extras: dict | None = None, hogs: int = 0) -> dict:
     dt = 1.0 / rate
     warm = 1.0
     params = {'mode': 'realtime', 'dt': dt, 'duration': seconds + warm,
               'exit_when_done': 'true'}
+    if priority:
+        params['realtime_priority'] = priority
     graph = Graph(domain, executor, params, log_dir)
     probe = Probe(domain, states=probe_states)
     load0 = os.getloadavg()
+    hog = Hogs(hogs) if hogs else None
+    plant_name = COMPOSED if composed else 'plant_node'
+    cpu0 = cpu1 = None
     try:
-        for name in NODES[:-1]:
-            graph.start(name)
-        if not probe.spin_until(lambda: all(n in probe.nodes() for n in NODES[:-1]), 60):
-            raise RuntimeError(f'nodes did not appear (logs in {log_dir})')
-        probe.spin_for(1.0)  # for every reader to match every writer
-        probe.recording = True
-        plant = graph.start('plant_node')
-        if not probe.spin_until(lambda: plant.poll() is not None, seconds + warm + 60):
-            raise RuntimeError(f'plant did not finish (logs in {log_dir})')
+        for name, extra in (extras or {}).items():
+            graph.start(name, extra)
+        if composed:
+            # one process: the plant in it waits at t = 0 for the first command
+            probe.recording = True
+            plant = graph.start(COMPOSED)
+        else:
+            for name in NODES[:-1]:
+                graph.start(name)
+            if not probe.spin_until(lambda: all(n in probe.nodes() for n in NODES[:-1]), 60):
+                raise RuntimeError(f'nodes did not appear (logs in {log_dir})')
+            probe.spin_for(1.0)  # for every reader to match every writer
+            probe.recording = True
+            plant = graph.start('plant_node')
+
+        def warm_done() -> bool:
+            return bool(probe.state_rows) and probe.state_rows[-1][1] >= warm * 1e9
+        if not probe_states:
+            probe.spin_until(lambda: plant.poll() is not None or probe.diag.get(
+                'plant_node', (0, 0))[1] >= warm * 1e9, 120)
+        elif not probe.spin_until(lambda: warm_done() or plant.poll() is not None, 120):
+            raise RuntimeError(f'the plant did not start (logs in {log_dir})')
+        cpu0, t_cpu0 = graph.sample_cpu(), time.monotonic()
+        while plant.poll() is None:
+            probe.spin_for(0.2)
+            cpu1 = graph.sample_cpu()
+            if time.monotonic() - t_cpu0 > seconds + 60:
+                raise RuntimeError(f'plant did not finish (logs in {log_dir})')
         probe.spin_for(0.3)
         final = probe.diag.get('plant_node')
     finally:
+        if hog is not None:
+            hog.stop()
         graph.stop()
         probe.close()
     if final is None:
@@ -194,14 +281,33 @@ def realtime_row(domain: int, executor: str, rate: int, seconds: float, log_dir:
     cycles = round(stamp * 1e-9 / dt)
     late, held = _count(values, 'cycles_late_command'), _count(values, 'cycles_held')
     row = {'mode': 'realtime', 'executor': executor, 'rate_hz': rate, 'seconds': seconds,
+           'composed': composed, 'priority': priority, 'hogs': hogs,
+           'extras': sorted(extras or {}),
            'cycles': cycles, 'late': late, 'held': held,
+           'caught_up': _count(values, 'steps_caught_up'),
            'overrun_fraction': (late + held) / max(1, cycles),
            'plant_p50_ms': float(values.get('latency_ms_p50', 'nan')),
            'plant_p99_ms': float(values.get('latency_ms_p99', 'nan')),
            'plant_message': message, 'load_avg': [round(x, 2) for x in load0]}
+    measured = round((stamp * 1e-9 - warm) / dt)  # plant cycles after warm-up
+    if cpu0 and cpu1 and measured > 0:
+        row['cpu_us_per_cycle'] = {n: round((cpu1[n] - cpu0[n]) / measured * 1e6, 1)
+                                   for n in cpu1 if n in cpu0}
     if probe_states:
         row.update(_latency(probe.state_rows, probe.cmd_rows, warm, dt))
+        row.update(_sim_wall(probe.state_rows, warm))
     return row
+
+
+def _sim_wall(state_rows, warm: float) -> dict:
+    """Sim time over wall time after warm-up: the plant's stamps against receive times."""
+    s = np.array(state_rows, dtype=np.int64)
+    s = s[s[:, 1] >= warm * 1e9]
+    if len(s) < 2:
+        return {}
+    wall = (s[-1, 0] - s[0, 0]) * 1e-9
+    sim = (s[-1, 1] - s[0, 1]) * 1e-9
+    return {'sim_over_wall': sim / wall if wall > 0 else float('nan'), 'sim_seconds': sim}
 
 
 def _latency(state_rows, cmd_rows, warm: float, dt: float) -> dict:
@@ -233,15 +339,15 @@ def _latency(state_rows, cmd_rows, warm: float, dt: float) -> dict:
                                        / max(1, len(s_stamp)))}
 
 
-def lockstep_row(domain: int, executor: str, rate: int, seconds: float, log_dir: Path
-                 ) -> dict:
+def lockstep_row(domain: int, executor: str, rate: int, seconds: float, log_dir: Path,
+                 *, composed: bool = False) -> dict:
     dt = 1.0 / rate
     params = {'mode': 'lockstep', 'dt': dt, 'duration': 600.0, 'wait_for_subscribers': 2}
     graph = Graph(domain, executor, params, log_dir)
     probe = Probe(domain, states=False)
     load0 = os.getloadavg()
     try:
-        for name in NODES:
+        for name in ((COMPOSED,) if composed else NODES):
             graph.start(name)
 
         def plant_stamp():
@@ -250,14 +356,19 @@ def lockstep_row(domain: int, executor: str, rate: int, seconds: float, log_dir:
         if not probe.spin_until(lambda: plant_stamp() > 1e9, 90):
             raise RuntimeError(f'lockstep did not run (logs in {log_dir})')
         w0, s0 = probe.diag['plant_node'][0], plant_stamp()
+        cpu0 = graph.sample_cpu()
         probe.spin_until(lambda: probe.diag['plant_node'][0] - w0 >= seconds, seconds + 10)
         w1, s1 = probe.diag['plant_node'][0], plant_stamp()
+        cpu1 = graph.sample_cpu()
     finally:
         graph.stop()
         probe.close()
     steps = (s1 - s0) * 1e-9 / dt
     return {'mode': 'lockstep', 'executor': executor, 'rate_hz': rate, 'seconds': w1 - w0,
-            'steps_per_s': steps / (w1 - w0), 'realtime_factor': steps * dt / (w1 - w0),
+            'composed': composed, 'steps_per_s': steps / (w1 - w0),
+            'realtime_factor': steps * dt / (w1 - w0),
+            'cpu_us_per_cycle': {n: round((cpu1[n] - cpu0[n]) / max(1.0, steps) * 1e6, 1)
+                                 for n in cpu1 if n in cpu0},
             'load_avg': [round(x, 2) for x in load0]}
 
 
@@ -265,28 +376,47 @@ def _fmt(x, spec='.3f'):
     return format(x, spec) if isinstance(x, (int, float)) and np.isfinite(x) else '-'
 
 
+def _deployment(r: dict) -> str:
+    parts = ['composed' if r.get('composed') else '4 procs']
+    parts += [{'recorder_node': '+rec', 'frontend_node': '+gw'}[e] for e in r.get('extras', ())]
+    if r.get('priority'):
+        parts.append(f'fifo{r["priority"]}')
+    if r.get('hogs'):
+        parts.append(f'{r["hogs"]}hogs')
+    return ' '.join(parts)
+
+
+def _cpu(r: dict) -> str:
+    short = {'plant_node': 'plant', 'controller_node': 'ctl', 'observer_node': 'obs',
+             'trajectory_node': 'traj', 'recorder_node': 'rec', 'frontend_node': 'gw',
+             COMPOSED: 'composed'}
+    return ' '.join(f'{short.get(n, n)} {v:.0f}' for n, v in
+                    sorted((r.get('cpu_us_per_cycle') or {}).items()))
+
+
 def print_table(rows: list[dict]) -> None:
-    print('\nrealtime (4 processes, Fast DDS, latency = state published -> its command '
-          'received)')
-    print(f'{"exec":6} {"rate":>6} {"cycles":>7} {"median ms":>10} {"p99 ms":>8} '
-          f'{"max ms":>8} {"plant p50/p99 ms":>17} {"late":>6} {"held":>5} {"overrun":>8} '
-          f'{"load":>5}')
+    print('\nrealtime (Fast DDS, latency = state published -> its command received; overrun = '
+          'plant steps without the command for their state, late or held)')
+    print(f'{"exec":6} {"deployment":24} {"rate":>6} {"cycles":>7} {"median ms":>10} '
+          f'{"p99 ms":>8} {"max ms":>8} {"late":>6} {"held":>5} {"overrun":>8} '
+          f'{"sim/wall":>9} {"load":>5}  CPU us/cycle')
     for r in rows:
         if r['mode'] != 'realtime':
             continue
-        print(f'{r["executor"]:6} {r["rate_hz"]:>4}Hz {r["cycles"]:>7} '
+        print(f'{r["executor"]:6} {_deployment(r):24} {r["rate_hz"]:>4}Hz {r["cycles"]:>7} '
               f'{_fmt(r.get("lat_median_ms")):>10} {_fmt(r.get("lat_p99_ms")):>8} '
               f'{_fmt(r.get("lat_max_ms"), ".2f"):>8} '
-              f'{_fmt(r["plant_p50_ms"]) + "/" + _fmt(r["plant_p99_ms"]):>17} '
               f'{r["late"]:>6} {r["held"]:>5} {r["overrun_fraction"]:>8.2%} '
-              f'{r["load_avg"][0]:>5.2f}')
+              f'{_fmt(r.get("sim_over_wall"), ".4f"):>9} {r["load_avg"][0]:>5.2f}  {_cpu(r)}')
     lock = [r for r in rows if r['mode'] == 'lockstep']
     if lock:
-        print('\nlockstep (4 processes: plant -> observer -> controller -> plant per step)')
-        print(f'{"exec":6} {"dt":>6} {"steps/s":>9} {"x real time":>12} {"load":>5}')
+        print('\nlockstep (plant -> observer -> controller -> plant per step)')
+        print(f'{"exec":6} {"deployment":10} {"dt":>6} {"steps/s":>9} {"x real time":>12} '
+              f'{"load":>5}  CPU us/step')
         for r in lock:
-            print(f'{r["executor"]:6} {1e3 / r["rate_hz"]:>4.0f}ms {r["steps_per_s"]:>9.0f} '
-                  f'{r["realtime_factor"]:>12.2f} {r["load_avg"][0]:>5.2f}')
+            print(f'{r["executor"]:6} {_deployment(r):10} {1e3 / r["rate_hz"]:>4.0f}ms '
+                  f'{r["steps_per_s"]:>9.0f} {r["realtime_factor"]:>12.2f} '
+                  f'{r["load_avg"][0]:>5.2f}  {_cpu(r)}')
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -300,6 +430,14 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument('--lockstep-rate', type=int, default=1000, metavar='HZ')
     p.add_argument('--no-probe', action='store_true',
                    help='do not subscribe to the 1 kHz topics (plant-side figures only)')
+    p.add_argument('--composed', action='store_true',
+                   help='the four suite nodes in one process (composed_node)')
+    p.add_argument('--recorder', action='store_true', help='also run recorder_node')
+    p.add_argument('--gateway', action='store_true', help='also run frontend_node')
+    p.add_argument('--priority', type=int, default=0, metavar='P',
+                   help='realtime_priority of the suite nodes (SCHED_FIFO; 0 = off)')
+    p.add_argument('--hogs', type=int, default=0, metavar='N',
+                   help='busy processes running during the realtime rows')
     p.add_argument('--domain', type=int, default=int(os.environ.get('ROS_DOMAIN_ID') or 210))
     p.add_argument('--json', metavar='FILE', help='also write the rows as JSON')
     args = p.parse_args(argv)
@@ -312,17 +450,20 @@ def main(argv: list[str] | None = None) -> int:
                 log_dir.mkdir()
                 print(f'realtime {rate} Hz, {executor} ...', file=sys.stderr, flush=True)
                 rows.append(realtime_row(args.domain, executor, rate, args.seconds, log_dir,
-                                         probe_states=not args.no_probe))
+                                         probe_states=not args.no_probe,
+                                         composed=args.composed, priority=args.priority,
+                                         extras=extras_params(args), hogs=args.hogs))
             if args.lockstep_seconds > 0:
                 log_dir = Path(tmp) / f'ls_{executor}'
                 log_dir.mkdir()
                 print(f'lockstep {args.lockstep_rate} Hz, {executor} ...', file=sys.stderr,
                       flush=True)
                 rows.append(lockstep_row(args.domain, executor, args.lockstep_rate,
-                                         args.lockstep_seconds, log_dir))
+                                         args.lockstep_seconds, log_dir,
+                                         composed=args.composed))
     print_table(rows)
-    print(f'\n{os.cpu_count()} CPUs; load average at the start of each row in the last '
-          'column.\nrerun: PYTHONPATH=. AMENT_PREFIX_PATH=$PWD/.venv '
+    print(f'\n{os.cpu_count()} CPUs; load average (1 min) at the start of each row.'
+          '\nrerun: PYTHONPATH=. AMENT_PREFIX_PATH=$PWD/.venv '
           'ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST .venv/bin/python bench/bench_graph.py '
           + ' '.join(sys.argv[1:] if argv is None else argv))
     if args.json:

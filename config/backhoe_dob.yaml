@@ -14,6 +14,9 @@
     exit_when_done: false                # plant: after duration; replay: at the bag's end
     nominal_mass_scale: [1.0]            # controller/observer model: estimated/true mass
     nominal_inertia_scale: [1.0]         # ... and inertia (1 value or one per joint)
+    realtime_priority: 0                 # SCHED_FIFO 1-99, 0 = off (docs/realtime.md)
+    cpu_affinity: []                     # CPUs of the node's threads; [] = all
+    lock_memory: false                   # mlockall: no page faults in a cycle
 plant_node:
   ros__parameters:
     integrator: rk4                      # rk4 | semi_implicit

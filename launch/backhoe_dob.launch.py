@@ -5,14 +5,15 @@
 Arguments: ``params_file`` (default: the package's config/backhoe_dob.yaml), ``preset``
 (paper-sim, paper-cosim, tuned, tuned-mismatch; empty = none), ``mode`` (lockstep |
 realtime), ``use_dob`` (true | false), ``record`` (true | false: also start recorder_node),
-``namespace``.
+``namespace``, ``composed`` (true | false: the four suite nodes in one process, one executor,
+the recommended 1 kHz deployment; see docs/realtime.md).
 """
 import os
 
 from ament_index_python.packages import get_package_share_directory
 from launch import LaunchDescription
 from launch.actions import DeclareLaunchArgument
-from launch.conditions import IfCondition
+from launch.conditions import IfCondition, UnlessCondition
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
 from launch_ros.parameter_descriptions import ParameterValue
@@ -39,7 +40,11 @@ def generate_launch_description():
                               description='also record the topics with recorder_node'),
         DeclareLaunchArgument('namespace', default_value='',
                               description='namespace of the whole suite'),
+        DeclareLaunchArgument('composed', default_value='false',
+                              description='plant, trajectory, controller and observer in one '
+                              'process (composed_node)'),
     ]
+    composed = LaunchConfiguration('composed')
     ns = LaunchConfiguration('namespace')
 
     def node(executable, extra=None, condition=None):
@@ -50,11 +55,17 @@ def generate_launch_description():
                     namespace=ns, parameters=params, output='screen', emulate_tty=True,
                     condition=condition)
 
+    use_dob = {'use_dob': ParameterValue(LaunchConfiguration('use_dob'), value_type=bool)}
+    separate = UnlessCondition(composed)
     return LaunchDescription(args + [
-        node('plant_node'),
-        node('trajectory_node'),
-        node('controller_node', {'use_dob': ParameterValue(LaunchConfiguration('use_dob'),
-                                                           value_type=bool)}),
-        node('observer_node'),
+        node('plant_node', condition=separate),
+        node('trajectory_node', condition=separate),
+        node('controller_node', use_dob, condition=separate),
+        node('observer_node', condition=separate),
+        # one process for the four (no name: it would rename every node in it); each node
+        # reads its own block of the same parameter file
+        Node(package='backhoe_dob', executable='composed_node', namespace=ns,
+             parameters=[params_file, overrides, use_dob], output='screen', emulate_tty=True,
+             condition=IfCondition(composed)),
         node('recorder_node', condition=IfCondition(LaunchConfiguration('record'))),
     ])

@@ -3,9 +3,17 @@
 Writes the resolved configuration (defaults, params file, preset, ``--set``) to one
 parameter file that every node loads, starts plant, trajectory, controller and observer from
 the installed executables (``lib/backhoe_dob/<node>`` of an ament prefix, else
-``python -m backhoe_dob.nodes.<node>``), records their topics in-process into a bag, waits
-until the plant has simulated the run, stops every process it started (SIGINT, then
-SIGTERM/SIGKILL) and prints the same table as ``simulate`` from the bag.
+``python -m backhoe_dob.nodes.<node>``), or all four in one process (``--composed``),
+records their topics in-process into a bag, waits until the plant has simulated the run,
+stops every process it started (SIGINT, then SIGTERM/SIGKILL) and prints the same table as
+``simulate`` from the bag.
+
+It gives up only when nothing progresses for ``--timeout`` wall seconds (a progress
+watchdog: no new state, no node appearing), so a slow machine finishes, a hung graph
+does not wait forever.  A node other than the plant that dies degrades the run rather
+than ending it (the observer: CTC alone, the compensation faded out; the controller: the
+plant holds): it is started again, and what degraded when is listed in the result
+(``degraded`` in ``--json``), with the compensation fades and holds the nodes reported.
 """
 from __future__ import annotations
 
@@ -27,6 +35,9 @@ from ..core.metrics import format_table, metrics_json, run_metrics
 from .common import Progress, add_config_arguments, config_from_args, print_json
 
 GRAPH = ('plant_node', 'trajectory_node', 'controller_node', 'observer_node')
+COMPOSED = 'composed_node'  # the four in one process: executable of backhoe_dob.nodes.composed
+MODULES = {COMPOSED: 'composed'}
+RESTARTS = 3  # a node that dies more often than this ends the run
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -37,8 +48,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument('--compression', choices=('none', 'lz4', 'zstd'), default='none',
                    help='MCAP chunk compression of the bag (default none, as rosbag2)')
     p.add_argument('--json', action='store_true', help='print one JSON object')
-    p.add_argument('--timeout', type=float, default=None, metavar='S',
-                   help='give up after S wall seconds (default: 20 + 5 x sim time)')
+    p.add_argument('--timeout', type=float, default=60.0, metavar='S',
+                   help='give up when nothing progresses for S wall seconds (default 60)')
     p.add_argument('--log-dir', metavar='DIR', help='keep each node\'s output in DIR')
     p.add_argument('--composed', action='store_true',
                    help='run the four nodes in one process (one executor) instead of four')
@@ -68,7 +79,7 @@ def node_command(name: str) -> list[str]:
         exe = Path(prefix) / 'lib' / 'backhoe_dob' / name
         if prefix and exe.is_file() and os.access(exe, os.X_OK):
             return [str(exe)]
-    return [sys.executable, '-m', f'backhoe_dob.nodes.{name}']
+    return [sys.executable, '-m', f'backhoe_dob.nodes.{MODULES.get(name, name)}']
 
 
 def run_labels(cfg: SuiteConfig, source: str) -> dict[str, str]:
@@ -91,25 +102,44 @@ class Graph:
     def __init__(self, params_file: Path, env: dict, log_dir: Path) -> None:
         self.procs: dict[str, subprocess.Popen] = {}
         self.logs: dict[str, Path] = {}
+        self.starts: dict[str, int] = {}
         self.params_file, self.env, self.log_dir = params_file, env, log_dir
 
     def start(self, name: str) -> None:
-        log = self.log_dir / f'{name}.log'
+        n = self.starts.get(name, 0)
+        log = self.log_dir / (f'{name}.log' if n == 0 else f'{name}.{n}.log')
         self.logs[name] = log
+        self.starts[name] = n + 1
         with open(log, 'wb') as out:
             self.procs[name] = subprocess.Popen(
                 node_command(name) + ['--ros-args', '--params-file', str(self.params_file)],
                 stdout=out, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
                 env=self.env, start_new_session=True)
 
-    def failed(self) -> str | None:
-        """Name and last line of a node that exited with an error, if any."""
+    def last_line(self, name: str) -> str:
+        lines = self.logs[name].read_text(errors='replace').strip().splitlines()
+        return lines[-1] if lines else 'no output'
+
+    def exited(self, essential: tuple[str, ...]) -> tuple[str | None, list[tuple[str, int]]]:
+        """(why the run cannot go on, or None; the other nodes that exited, with codes).
+
+        An essential node (the plant, or the composed process) may only exit with 0, when
+        its run is done; any other node that exits is the caller's to restart."""
+        dead = []
         for name, p in self.procs.items():
             rc = p.poll()
-            if rc is not None and (rc != 0 or name not in ('plant_node', 'composed')):
-                lines = self.logs[name].read_text(errors='replace').strip().splitlines()
-                return f'{name} exited with code {rc}: {lines[-1] if lines else "no output"}'
-        return None
+            if rc is None:
+                continue
+            if name in essential:
+                if rc != 0:
+                    return f'{name} exited with code {rc}: {self.last_line(name)}', dead
+            elif rc == 2 or self.starts[name] > RESTARTS:
+                # exit 2 is a configuration error: starting it again would fail again
+                return (f'{name} exited with code {rc} ({self.starts[name]} starts): '
+                        f'{self.last_line(name)}'), dead
+            else:
+                dead.append((name, rc))
+        return None, dead
 
     def stop(self, grace: float = 5.0) -> None:
         alive = [p for p in self.procs.values() if p.poll() is None]
@@ -147,9 +177,61 @@ def open_start_gate(node, executor, timeout: float) -> None:
     node.destroy_client(client)
 
 
+class Degradation:
+    """What degraded when: nodes that died and were started again, and the warnings the
+    nodes raise on ``diagnostics`` (the controller's compensation fading, the plant's
+    hydraulic hold), each with the sim time it was seen at (the newest ``clock``: the
+    recorder may lag behind the graph on a busy machine, the clock keeps only the newest)."""
+
+    WATCHED = ('controller_node', 'plant_node', 'observer_node')
+
+    def __init__(self, node) -> None:
+        from diagnostic_msgs.msg import DiagnosticArray
+        from rosgraph_msgs.msg import Clock
+
+        from ..nodes.ros_util import CLOCK_QOS
+
+        self.seen: list[tuple[float, str]] = []  # (sim time s, what)
+        self.ended = False
+        self.sim_ns = 0
+        self._warned: dict[str, str] = {}
+        node.create_subscription(DiagnosticArray, 'diagnostics', self._on_diag, 50)
+        node.create_subscription(Clock, 'clock', self._on_clock, CLOCK_QOS)
+
+    def _on_clock(self, msg) -> None:
+        self.sim_ns = max(self.sim_ns, msg.clock.sec * 1_000_000_000 + msg.clock.nanosec)
+
+    def note(self, what: str) -> None:
+        if not self.ended:  # what the nodes say once the plant is done is no news
+            self.seen.append((round(self.sim_ns * 1e-9, 3), what))
+
+    def end(self) -> None:
+        self.ended = True
+
+    def _on_diag(self, msg) -> None:
+        for st in msg.status:
+            name = st.name.rsplit('/', 1)[-1]
+            if name not in self.WATCHED:
+                continue
+            level = st.level if isinstance(st.level, int) else ord(st.level)
+            # one event per kind of warning: "compensation at 40 %" -> its part before ':'
+            kind = st.message.split(':')[0] if level else ''
+            if kind != self._warned.get(name, ''):
+                if kind:
+                    self.note(f'{name}: {kind}')
+                elif name in self._warned:
+                    self.note(f'{name}: ok again')
+                self._warned[name] = kind
+
+    def events(self) -> list[dict]:
+        return [{'what': what, 'sim_time': sim} for sim, what in self.seen]
+
+
 def run(args: argparse.Namespace) -> int:
     if args.mode:
         args.set = list(args.set) + [f'mode={args.mode}']
+    if not args.timeout > 0:
+        raise BackhoeError(f'--timeout must be > 0, got {args.timeout}')
     # the plant holds at t = 0 until we open its start gate, once our recorder is matched
     # with every publisher (a reliable volatile topic keeps nothing for a late reader)
     cfg = config_from_args(args).replace(exit_when_done=True, start_gate=True)
@@ -182,42 +264,68 @@ def run(args: argparse.Namespace) -> int:
                         'bucket_wrench_estimate', 'bucket_wrench_true', 'clock',
                         'diagnostics')], custom_data=run_labels(cfg, 'backhoe-dob run'),
                         compression=args.compression)
+    degradation = Degradation(node)
     executor = LeanExecutor(node)
     progress = Progress('run', cfg.run_duration, enabled=False if args.json else None)
-    timeout = args.timeout or 20.0 + 5.0 * cfg.run_duration
+    patience = args.timeout
     graph = None
     start = time.monotonic()
     error = None
+    names = (COMPOSED,) if args.composed else GRAPH
+    essential = (COMPOSED if args.composed else 'plant_node',)
     try:
         graph = Graph(params_file, env, log_dir)
         # The plant starts last, once the recorder is matched with the other three nodes'
         # publishers: a reliable volatile topic keeps nothing for a late reader, and DDS
         # discovery between processes can take a second or more on a loaded machine.
-        for name in (('composed',) if args.composed else GRAPH):
+        for name in names:
             graph.start(name)
-        plant = graph.procs['composed' if args.composed else 'plant_node']
+        plant = graph.procs[essential[0]]
         needed = {'joint_states', 'effort_command', 'reference_trajectory',
                   'disturbance_estimate', 'disturbance_true', 'bucket_wrench_true'}
-        while needed & {t.lstrip('/') for t in recorder.unmatched()}:
+        # progress watchdog: give up only after `patience` seconds in which nothing moved
+        # (a topic matched, a state recorded), never on a fixed budget
+        mark, last_progress = None, time.monotonic()
+        while True:
+            missing = needed & {t.lstrip('/') for t in recorder.unmatched()}
+            if not missing:
+                break
             executor.spin_once(0.05)
-            problem = graph.failed()
-            if problem or time.monotonic() - start > timeout:
-                raise BackhoeError(problem or f'the nodes did not appear within '
-                                   f'{timeout:.0f} s (logs in {log_dir})')
-        open_start_gate(node, executor, timeout)
+            problem, _ = graph.exited(essential + names)
+            if problem:
+                raise BackhoeError(problem)
+            if len(missing) != mark:
+                mark, last_progress = len(missing), time.monotonic()
+            elif time.monotonic() - last_progress > patience:
+                raise BackhoeError(f'the nodes did not appear: no progress in {patience:.0f} s '
+                                   f'(still unmatched: {", ".join(sorted(missing))}; logs in '
+                                   f'{log_dir})')
+        open_start_gate(node, executor, patience)
         states = node.resolve_topic_name('joint_states')
+        mark, last_progress = -1, time.monotonic()
         while plant.poll() is None:
             executor.spin_once(0.05)
-            progress(min(1.0, recorder.counts[states] * cfg.dt / cfg.run_duration))
-            problem = graph.failed()
+            count = recorder.counts[states]
+            progress(min(1.0, count * cfg.dt / cfg.run_duration))
+            problem, dead = graph.exited(essential)
             if problem:
                 error = problem
                 break
-            if time.monotonic() - start > timeout:
-                error = f'no result after {timeout:.0f} s (logs in {log_dir})'
+            for name, rc in dead:
+                # degrade, then recover: CTC alone while the observer is gone (the
+                # controller fades the compensation out), a hold while the controller is
+                degradation.note(f'{name} exited with code {rc}; started again')
+                graph.start(name)
+            now = time.monotonic()
+            if count != mark:
+                mark, last_progress = count, now
+            elif now - last_progress > patience:
+                error = (f'no progress: no new state for {patience:.0f} s (logs in '
+                         f'{log_dir})')
                 break
+        degradation.end()
         if error is None and plant.returncode != 0:
-            error = graph.failed() or f'the plant exited with code {plant.returncode}'
+            error = graph.exited(essential)[0] or f'the plant exited with code {plant.returncode}'
         # drain what is still in flight
         end = time.monotonic() + 0.5
         while time.monotonic() < end:
@@ -238,19 +346,23 @@ def run(args: argparse.Namespace) -> int:
     series = load_run(bag_dir)
     m = run_metrics(series.joint_names, series.q, series.q_d, series.tau_dis,
                     series.tau_dis_hat)
+    degraded = degradation.events()
     if not args.bag:
         shutil.rmtree(work, ignore_errors=True)
     if args.json:
         print_json(metrics_json(m, preset=args.preset, dob=cfg.use_dob,
                                 sim_seconds=series.sim_seconds, wall_seconds=wall,
                                 mode=cfg.mode, engine=cfg.engine, domain_id=domain,
-                                samples=len(series.t), bag=str(bag_dir) if args.bag else None))
+                                samples=len(series.t), composed=bool(args.composed),
+                                degraded=degraded, bag=str(bag_dir) if args.bag else None))
         return 0
     label = 'CTC + DOB' if cfg.use_dob else 'CTC alone'
     print(f'preset: {args.preset or "(parameter file)"}   mode: {cfg.mode}   engine: '
           f'{cfg.engine}   ROS_DOMAIN_ID: {domain}   samples: {len(series.t)}   wall: '
           f'{wall:.2f} s')
     print(format_table([(label, m)]))
+    for event in degraded:
+        print(f'degraded: {event["what"]} (sim t = {event["sim_time"]} s)')
     if args.bag:
         print(f'bag: {bag_dir}')
     return 0

@@ -1,0 +1,193 @@
+"""``backhoe-dob run`` as a user runs it (issue 11): composed realtime, a progress watchdog
+instead of a wall budget, and a killed observer that degrades the run instead of ending it.
+
+Real processes over Fast DDS; faults are injected into the nodes ``run`` starts, found by
+their ROS domain (each test has its own).  Realtime runs use ``realtime_priority`` 10
+(SCHED_FIFO where permitted), as the deployment would.
+"""
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from rosproc import HANG, REPO_ROOT, allocate_domain_id, ros_env  # noqa: E402
+
+pytestmark = pytest.mark.ros
+
+RT = ('--mode', 'realtime', '--set', 'realtime_priority=10')
+
+
+def start_run(*args, domain: int) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, '-m', 'backhoe_dob.cli', 'run', *args],
+                            env=ros_env(domain), cwd=REPO_ROOT, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, start_new_session=True)
+
+
+def finish(proc: subprocess.Popen, timeout: float = 600.0) -> tuple[int, str, str]:
+    try:
+        out, err = proc.communicate(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        os.killpg(proc.pid, signal.SIGKILL)
+        out, err = proc.communicate()
+        raise AssertionError(f'run did not end in {timeout} s\n{err}') from None
+    return proc.returncode, out, err
+
+
+def node_pid(name: str, domain: int, timeout: float = HANG) -> int:
+    """Pid of the ``backhoe_dob.nodes.<name>`` process on ROS domain ``domain``."""
+    want = f'ROS_DOMAIN_ID={domain}'.encode()
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        for pid in os.listdir('/proc'):
+            if not pid.isdigit():
+                continue
+            try:
+                cmd = Path(f'/proc/{pid}/cmdline').read_bytes()
+                env = Path(f'/proc/{pid}/environ').read_bytes().split(b'\0')
+            except OSError:
+                continue
+            if f'backhoe_dob.nodes.{name}'.encode() in cmd and want in env:
+                return int(pid)
+        time.sleep(0.05)
+    raise AssertionError(f'no {name} on domain {domain} in {timeout} s')
+
+
+def states_and_commands(bag: Path):
+    from backhoe_dob.bag.reader import open_bag
+
+    b = open_bag(bag)
+    try:
+        return b.joint_states('joint_states'), b.joint_states('effort_command')
+    finally:
+        b.close()
+
+
+def test_composed_realtime_run_finishes_and_keeps_sim_time(tmp_path):
+    bag = tmp_path / 'bag'
+    code, out, err = finish(start_run('--composed', *RT, '--duration', '1.5', '--bag',
+                                      str(bag), '--json', domain=allocate_domain_id()))
+    assert code == 0, err
+    result = json.loads(out)
+    assert result['composed'] and result['mode'] == 'realtime'
+    # (the last state published may be a few periods before the end: a late last tick)
+    assert result['sim_seconds'] == pytest.approx(1.5, abs=0.02)
+    states, cmds = states_and_commands(bag)
+    stamps = np.unique(states.stamp_ns)
+    # every state is stamped on the dt grid (late ticks integrate whole periods), and the
+    # commands answer states
+    assert np.all(stamps % 1_000_000 == 0)  # dt = 1 ms
+    assert np.all(np.isin(np.unique(cmds.stamp_ns), stamps))
+    assert np.all(np.isfinite(np.array(result['disturbance_rms_nm'])))
+
+
+def test_run_waits_for_a_slowed_plant_as_long_as_it_progresses(tmp_path):
+    """The plant is stopped for 1 s out of every 1.5 s: the run takes far longer than its
+    `--timeout` of 4 s (a fixed budget would give up) but progresses within it, so it
+    finishes."""
+    domain = allocate_domain_id()
+    run = start_run('--duration', '1.0', '--timeout', '4', '--json', domain=domain)
+    plant = node_pid('plant_node', domain)
+    # wait until it is stepping (the recorder saw it start), then slow it down
+    pauses = 0
+    try:
+        while run.poll() is None:
+            time.sleep(0.5)
+            try:
+                os.kill(plant, signal.SIGSTOP)
+                time.sleep(1.0)
+                os.kill(plant, signal.SIGCONT)
+                pauses += 1
+            except ProcessLookupError:
+                break
+    finally:
+        try:
+            os.kill(plant, signal.SIGCONT)
+        except ProcessLookupError:
+            pass
+    code, out, err = finish(run)
+    assert code == 0, err
+    result = json.loads(out)
+    assert result['samples'] == 1000
+    print(f'slowed plant: {pauses} pauses of 1 s, run took {result["wall_seconds"]:.1f} s')
+    assert pauses >= 2 and result['wall_seconds'] > 4.0
+
+
+def test_run_gives_up_when_nothing_progresses(tmp_path):
+    domain = allocate_domain_id()
+    run = start_run('--duration', '30', '--timeout', '3', '--json', domain=domain)
+    plant = node_pid('plant_node', domain)
+    from rosproc import RosClient
+    from sensor_msgs.msg import JointState
+
+    # stop the plant once it steps: from then on nothing progresses
+    with RosClient(domain) as client:
+        got = client.wait_for_messages(JointState, 'joint_states', 20, qos=100)
+        assert len(got) == 20
+    os.kill(plant, signal.SIGSTOP)
+    try:
+        code, out, err = finish(run, timeout=120)
+    finally:
+        try:
+            os.kill(plant, signal.SIGCONT)
+        except ProcessLookupError:
+            pass
+    assert code == 2, (out, err)
+    lines = [ln for ln in err.splitlines() if ln.strip()]
+    assert len(lines) == 1 and 'no progress' in lines[0], err
+    assert 'Traceback' not in err
+
+
+def test_killed_observer_degrades_the_run_which_finishes_and_says_so(tmp_path):
+    """SIGKILL of the observer halfway: CTC alone goes on (the compensation fades out),
+    run starts the observer again, the compensation comes back, the run completes and its
+    JSON lists what degraded; the plant never lacks a command long enough to hold."""
+    domain = allocate_domain_id()
+    bag = tmp_path / 'bag'
+    # at 500 Hz: the four processes need ~1.5 CPUs at 1 kHz (bench/bench_graph.py), more
+    # than a shared 2-core machine has to spare
+    run = start_run(*RT, '--set', 'dt=0.002', '--duration', '12.0', '--bag', str(bag),
+                    '--json', domain=domain)
+    observer = node_pid('observer_node', domain)
+    from rosproc import RosClient
+    from sensor_msgs.msg import JointState
+
+    with RosClient(domain) as client:
+        sim = {'t': 0.0}
+
+        def on_state(m):
+            sim['t'] = m.header.stamp.sec + m.header.stamp.nanosec * 1e-9
+        client.node.create_subscription(JointState, 'joint_states', on_state, 10)
+        assert client.spin_until(lambda: sim['t'] > 2.0, HANG), sim
+    os.kill(observer, signal.SIGKILL)
+    code, out, err = finish(run)
+    assert code == 0, err
+    result = json.loads(out)
+    what = [e['what'] for e in result['degraded']]
+    print(f'degraded: {result["degraded"]}')
+    assert any('observer_node exited with code -9' in w for w in what), what
+    fade = what.index('controller_node: disturbance_estimate stale')
+    assert 'controller_node: ok again' in what[fade:], what
+    assert result['sim_seconds'] == pytest.approx(12.0, abs=0.02)
+    # the commands went on: nearly every state after the kill was answered, and no stretch
+    # without a command came near the 2.1 s gap of before (the bound leaves room for the
+    # CPU stalls of a shared 2-core machine; the 2-period goal is bench/bench_run.py's)
+    states, cmds = states_and_commands(bag)
+    kill_sim = next(e['sim_time'] for e in result['degraded'] if 'exited' in e['what'])
+    stamps = np.unique(states.stamp_ns)
+    stamps = stamps[(stamps >= kill_sim * 1e9) & (stamps < stamps.max())]
+    answered = np.isin(stamps, cmds.stamp_ns)
+    gaps = np.diff(np.r_[stamps[answered], stamps.max()]) // 1_000_000  # ms
+    print(f'after the kill: {answered.mean():.1%} of {len(stamps)} states answered, longest '
+          f'stretch without a command {gaps.max()} ms of sim time')
+    assert answered.mean() > 0.9
+    assert gaps.max() < 250
