@@ -71,3 +71,13 @@ def closed_loop():
             _RUNS[key] = simulate(load_config(preset=preset, overrides=overrides))
         return _RUNS[key]
     return run
+
+
+@pytest.fixture(params=['compiled', 'pinocchio'])
+def both_kernels(request, monkeypatch):
+    """Run a test once on the compiled kernels and once on the Pinocchio path (the core
+    objects' default kernels switched for the test)."""
+    from backhoe_dob.core import kernels
+
+    monkeypatch.setattr(kernels, 'DEFAULT', request.param)
+    return request.param
