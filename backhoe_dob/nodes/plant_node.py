@@ -221,37 +221,47 @@ class PlantNode(Node):
         due = clock.due(now, plant.t_ns)
         if due == 0:
             return  # the timer fired a little early: nothing is owed yet
+        due = min(due, self.steps_total - self.steps)
+        # the steps whose end is within command_timeout of the latest command apply it (a
+        # prefix of the due steps: their ends only grow), the rest are a hydraulic hold
         last_cmd, timeout = self.watchdog.last_ns, self.watchdog.timeout_ns
-        taus = []
-        held = False
-        for _ in range(due):
-            t = plant.t_ns
-            if last_cmd is not None and clock.step_end_ns(t) - last_cmd <= timeout:
-                if self.latest_stamp != t:
-                    diag.count('cycles_late_command')
-                if plant.held:
-                    diag.set(OK, 'commands resumed')
-                    self.get_logger().info('fresh commands again: leaving hydraulic hold')
-                tau = self.latest_tau
-                plant.step(tau)
+        t0 = plant.t_ns
+        if last_cmd is None:
+            fresh = 0
+        else:
+            fresh = min(due, max(0, (last_cmd + timeout - clock.step_end_ns(t0))
+                                 // plant.dt_ns + 1))
+        if fresh:
+            diag.count('cycles_late_command', fresh - (self.latest_stamp == t0))
+            if plant.held:
+                diag.set(OK, 'commands resumed')
+                self.get_logger().info('fresh commands again: leaving hydraulic hold')
+            if fresh == 1 or not hasattr(plant, 'step_n'):  # (the MuJoCo plant has none)
+                for _ in range(fresh):
+                    plant.step(self.latest_tau)
             else:
-                if not plant.held:
-                    diag.set(WARN, 'hydraulic hold: no fresh effort_command')
-                    self.get_logger().warning('no fresh effort_command: hydraulic hold')
-                    self.hold_tau = holding_torque(plant)  # the joints stay where they are
-                tau = self.hold_tau
+                plant.step_n(self.latest_tau, fresh)  # a late tick's catch-up in one call
+        held = due - fresh
+        if held:
+            if not plant.held:
+                diag.set(WARN, 'hydraulic hold: no fresh effort_command')
+                self.get_logger().warning('no fresh effort_command: hydraulic hold')
+                self.hold_tau = holding_torque(plant)  # the joints stay where they are
+            for _ in range(held):
                 plant.hold()
-                held = True
-                diag.count('cycles_held')
-            taus.append(tau)
-            self.steps += 1
-            if self.steps >= self.steps_total:
-                self.finish()
-                return
+            diag.count('cycles_held', held)
+        self.steps += due
+        if self.steps >= self.steps_total:
+            self.finish()
+            return
         # the torque applied since the last published state: usually one step's, exactly
-        first = taus[0]
-        self.applied = first if all(t is first for t in taus) else np.mean(taus, axis=0)
-        self.hold_mark = held
+        if not held:
+            self.applied = self.latest_tau
+        elif not fresh:
+            self.applied = self.hold_tau
+        else:
+            self.applied = (fresh * self.latest_tau + held * self.hold_tau) / due
+        self.hold_mark = held > 0
         if due > 1:
             diag.counts['steps_caught_up'] = clock.caught_up
             diag.counts['ticks_late'] = clock.late_ticks
