@@ -234,7 +234,12 @@ def run(args: argparse.Namespace) -> int:
         raise BackhoeError(f'--timeout must be > 0, got {args.timeout}')
     # the plant holds at t = 0 until we open its start gate, once our recorder is matched
     # with every publisher (a reliable volatile topic keeps nothing for a late reader)
-    cfg = config_from_args(args).replace(exit_when_done=True, start_gate=True)
+    # and, once open, until its joint_states writer has matched the recorder, controller
+    # and observer: a reader that matched the writer is not yet always matched by it, and
+    # what a reliable volatile writer sends before is lost (seen: a lockstep bag without
+    # its first 429 states on a loaded machine)
+    cfg = config_from_args(args).replace(exit_when_done=True, start_gate=True,
+                                         wait_for_subscribers=3)
     from ..analysis import load_run
     from ..nodes.recorder_node import Recorder
 

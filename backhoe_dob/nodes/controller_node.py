@@ -22,13 +22,13 @@ from trajectory_msgs.msg import JointTrajectory
 
 from ..core.errors import BackhoeError, InputError
 from ..core.simulator import make_controller, make_nominal_model
-from ..core.supervision import CompensationFader, StampGate, Watchdog, implausible_state
-from .conversions import accept_joint_state, msg_to_reference
+from ..core.supervision import (HOLD_FRAME, CompensationFader, StampGate, Watchdog,
+                                implausible_state)
+from .conversions import JointStateWire, accept_raw_joint_state, msg_to_reference
 from .diagnostics import OK, WARN, Diagnostics
 from .params import NodeParameters, check_params_files
-from .ros_util import (COMMAND_QOS, STATE_QOS, TRAJECTORY_QOS, JointStateRejected,
-                       ThrottledLogger, arrays_to_joint_state, joint_state_to_arrays,
-                       publisher_qos, run_node, stamp_to_ns)
+from .ros_util import (COMMAND_QOS, STATE_QOS, TRAJECTORY_QOS, ThrottledLogger, publisher_qos,
+                       run_node, stamp_to_ns)
 from .runtime import create_wall_timer
 
 
@@ -56,12 +56,16 @@ class ControllerNode(Node):
         # realtime answers the newest state only: after a stall, a backlog of old states
         # would be answered one by one, each command already stale when it is sent
         self.create_subscription(JointState, 'joint_states', self.on_state,
-                                 STATE_QOS if self.lockstep else NEWEST_QOS)
+                                 STATE_QOS if self.lockstep else NEWEST_QOS, raw=True)
         self.create_subscription(JointState, 'disturbance_estimate', self.on_estimate,
-                                 STATE_QOS)
+                                 STATE_QOS, raw=True)
+        # raw CDR both ways on the 1 kHz topics (JointStateWire: ~50 us a message less)
+        self.wire_state = JointStateWire(self.names, ('position', 'velocity'),
+                                         layout=('position', 'velocity', 'effort'),
+                                         frame_ids=('', HOLD_FRAME))
+        self.wire_effort = JointStateWire(self.names, ('effort',))
         self.create_subscription(JointTrajectory, 'reference_trajectory', self.on_reference,
                                  TRAJECTORY_QOS)
-        self._msg = JointState()
         self.sampler = None
         self.ref_start_ns = 0
         self.state_stamp: int | None = None
@@ -116,26 +120,26 @@ class ControllerNode(Node):
         if self.pending is not None:
             self.try_command()
 
-    def on_estimate(self, msg: JointState) -> None:
+    def on_estimate(self, data: bytes) -> None:
         now = time.monotonic_ns()
-        got = accept_joint_state(msg, self.names, ('effort',), self.est_gate, now, self.diag,
-                                 self.log, 'estimates', check=self.beyond_limits)
+        got = accept_raw_joint_state(data, self.wire_effort, self.est_gate, now, self.diag,
+                                     self.log, 'estimates', check=self.beyond_limits)
         if got is None:
             return
-        (est,), stamp = got
+        (est,), stamp, _ = got
         self.est, self.est_stamp = est, stamp
         self.est_arrival_ns = now
         self.diag.count('estimates_accepted')
         if self.lockstep and self.pending is not None and self.pending[0] == self.est_stamp:
             self.try_command()
 
-    def on_state(self, msg: JointState) -> None:
+    def on_state(self, data: bytes) -> None:
         now = time.monotonic_ns()
-        got = accept_joint_state(msg, self.names, ('position', 'velocity'), self.state_gate,
-                                 now, self.diag, self.log, 'states', check=self.implausible)
+        got = accept_raw_joint_state(data, self.wire_state, self.state_gate, now, self.diag,
+                                     self.log, 'states', check=self.implausible)
         if got is None:
             return
-        (q, v), stamp = got
+        (q, v), stamp, _ = got
         self.state_stamp = stamp
         self.state_watch.feed(now)
         self.diag.count('states_accepted')
@@ -166,8 +170,7 @@ class ControllerNode(Node):
         self.pending = None
         if self.controller.saturated.any():
             self.diag.count('commands_saturated')
-        arrays_to_joint_state(self.names, stamp, effort=tau, msg=self._msg)
-        self.pub.publish(self._msg)
+        self.pub.publish(self.wire_effort.encode(stamp, tau))
         self.diag.stamp_ns = stamp
         self.diag.count('commands_published')
 

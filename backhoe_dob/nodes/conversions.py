@@ -1,6 +1,8 @@
 """Messages <-> core objects, shared by the nodes (no algorithm here)."""
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from builtin_interfaces.msg import Duration
 from geometry_msgs.msg import WrenchStamped
@@ -8,6 +10,7 @@ from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
 from ..core.errors import ConfigError
 from ..core.supervision import StampGate
+from ..bag.cdr import encode_joint_state
 from ..core.trajectory import ReferenceTable
 from .ros_util import NS_PER_S, JointStateRejected, joint_state_to_arrays, ns_to_stamp, stamp_to_ns
 
@@ -94,6 +97,135 @@ def accept_joint_state(msg, names, fields, gate: StampGate, now_ns: int, diag, l
         if reason is None:
             gate.accept(stamp, now_ns)
             return arrays, stamp
+    diag.count(f'{what}_rejected')
+    log.warning(what, 'rejected %s: %s', what, reason)
+    return None
+
+
+# -- JointState on the wire ---------------------------------------------------------------
+_JS_FIELDS = ('position', 'velocity', 'effort')
+
+
+class JointStateWire:
+    """CDR bytes of ``sensor_msgs/JointState`` for one fixed layout, both ways, fast.
+
+    The loop's messages always have the same layout: our joint names in our order, the
+    same fields filled (``fields``, ``n`` values each, the others empty) and one of a few
+    ``frame_id`` values.  For that layout the byte offsets are fixed, so `encode` packs
+    the stamp and values into a template and `decode` checks the fixed bytes and unpacks.
+    Measured on the 2-core development machine (load ~5): rclpy's publish of a JointState
+    object 36 us plus 18 us to fill it, against ~3 us to pack and 11 us to publish bytes;
+    taking one as an object 42 us plus 20 us to read it by name, against ~4 us here.  At
+    1 kHz with three of these per cycle per node that is most of a core, which is why
+    this is hand-written rather than rclpy's (de)serialization.
+
+    Anything else (other names, order, sizes, frame ids, non-finite values) goes through
+    rclpy's deserialization and `joint_state_to_arrays`, so what is accepted or rejected,
+    and why, is exactly as before.  rclpy reads the bytes as the same message (a test
+    checks; rclpy's own serialization differs only in padding, which it leaves as is).
+
+    Parameters
+    ----------
+    names : sequence of str
+        Joint names in vector order.
+    fields : sequence of {'position', 'velocity', 'effort'}
+        Fields `decode` returns (and checks); `encode` takes the values of `layout`.
+    layout : sequence of str, optional
+        Fields carrying ``len(names)`` values in the messages of the fast path, the others
+        empty; default `fields` (the plant's joint_states carry all three, the controller
+        reads two).
+    frame_ids : sequence of str
+        ``header.frame_id`` values with a fast path.
+    """
+
+    def __init__(self, names, fields, layout=None, frame_ids=('',)) -> None:
+        import struct
+
+        self.names = list(names)
+        self.fields = tuple(fields)
+        self.layout = tuple(layout or fields)
+        if not set(self.fields) <= set(self.layout):
+            raise ValueError(f'fields {self.fields} must be part of the layout {self.layout}')
+        self._pick = [self.layout.index(f) for f in self.fields]
+        n = len(self.names)
+        self.n = n
+        self._vec = struct.Struct(f'<{n}d')
+        self._stamp = struct.Struct('<iI')
+        self._layouts = {}
+        for frame_id in frame_ids:
+            template = bytearray(encode_joint_state(
+                0, self.names, *(np.zeros(n) if f in self.layout else () for f in _JS_FIELDS),
+                frame_id=frame_id))
+            offsets = self._offsets(bytes(template))
+            self._layouts[frame_id] = (bytes(template), offsets)
+        # decode: the bytes between the stamp and the first array identify the layout
+        self._by_key = {}
+        for frame_id, (template, offsets) in self._layouts.items():
+            self._by_key[(len(template), template[12:offsets[0] - 8])] = (frame_id, offsets)
+        self._key_len = {len(t): offs[0] - 8 for t, offs in self._layouts.values()}
+
+    def _offsets(self, data: bytes) -> tuple[int, ...]:
+        """Start of the values of each field of `layout` (from the bag codec's layout)."""
+        from ..bag.cdr import _joint_state_layout
+
+        layout = _joint_state_layout(data)
+        return tuple(start for f, start, count in zip(_JS_FIELDS, layout.data_offsets,
+                                                      layout.counts) if f in self.layout)
+
+    def encode(self, stamp_ns: int, *values, frame_id: str = '') -> bytes:
+        """CDR bytes; ``values`` are the arrays of `layout`, in that order."""
+        template, offsets = self._layouts[frame_id]
+        buf = bytearray(template)
+        sec, nanosec = divmod(int(stamp_ns), 1_000_000_000)
+        self._stamp.pack_into(buf, 4, sec, nanosec)
+        pack = self._vec.pack_into
+        for off, vals in zip(offsets, values):
+            pack(buf, off, *vals)
+        return bytes(buf)
+
+    def decode(self, data: bytes):
+        """``(arrays of `fields`, stamp_ns, frame_id)`` of a received message.
+
+        Raises
+        ------
+        JointStateRejected
+            As `joint_state_to_arrays` would, in one line.
+        """
+        size = len(data)
+        cut = self._key_len.get(size)
+        hit = self._by_key.get((size, data[12:cut])) if cut is not None else None
+        if hit is not None:
+            frame_id, offsets = hit
+            unpack = self._vec.unpack_from
+            raw = [unpack(data, offsets[i]) for i in self._pick]
+            if all(math.isfinite(sum(vals)) for vals in raw):
+                sec, nanosec = self._stamp.unpack_from(data, 4)
+                return ([np.array(v) for v in raw], sec * NS_PER_S + nanosec, frame_id)
+        # anything else: rclpy's deserialization and the checks by name
+        from rclpy.serialization import deserialize_message
+        from sensor_msgs.msg import JointState
+
+        try:
+            msg = deserialize_message(data, JointState)
+        except Exception as exc:  # noqa: BLE001 - rclpy raises its own errors for bad CDR
+            raise JointStateRejected(f'not a JointState ({type(exc).__name__})') from None
+        arrays = joint_state_to_arrays(msg, self.names, self.fields)
+        return list(arrays), stamp_to_ns(msg.header.stamp), msg.header.frame_id
+
+
+def accept_raw_joint_state(data: bytes, wire: JointStateWire, gate: StampGate, now_ns: int,
+                           diag, log, what: str, check=None):
+    """`accept_joint_state` for raw CDR bytes: ``(arrays, stamp, frame_id)`` or None after
+    counting the rejection."""
+    try:
+        arrays, stamp, frame_id = wire.decode(data)
+    except JointStateRejected as exc:
+        reason = exc.reason
+    else:
+        reason = gate.check(stamp, now_ns) or (check(arrays) if check else None)
+        if reason is None:
+            gate.accept(stamp, now_ns)
+            return arrays, stamp, frame_id
     diag.count(f'{what}_rejected')
     log.warning(what, 'rejected %s: %s', what, reason)
     return None

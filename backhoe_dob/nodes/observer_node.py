@@ -25,16 +25,15 @@ from ..core.errors import BackhoeError, InputError
 from ..core.simulator import make_nominal_model, make_observer
 from ..core.supervision import HOLD_FRAME, StampGate, implausible_state
 from ..core.wrench import tip_force_from_torque
-from .conversions import accept_joint_state, fill_wrench
+from .conversions import JointStateWire, accept_raw_joint_state, fill_wrench
 from .diagnostics import Diagnostics
 from .params import NodeParameters, check_params_files
-from .ros_util import (ESTIMATE_QOS, STATE_QOS, JointStateRejected, ThrottledLogger,
-                       arrays_to_joint_state, joint_state_to_arrays, publisher_qos, run_node,
-                       stamp_to_ns)
+from .ros_util import ESTIMATE_QOS, STATE_QOS, ThrottledLogger, publisher_qos, run_node
 
 FIELDS = ('position', 'velocity', 'effort')
 STALE_NS = 100_000_000  # no state for 0.1 s: the next one may restart the stream
 GAP_PERIODS = 5  # a longer gap between two states restarts the integration
+HEARD_EVERY_NS = 250_000_000  # how often the readers of bucket_wrench_estimate are counted
 
 
 class ObserverNode(Node):
@@ -56,9 +55,14 @@ class ObserverNode(Node):
         # every state counts for the integration, so a busy observer works through a short
         # backlog (100) rather than dropping states; each costs ~50 us
         self.create_subscription(JointState, 'joint_states', self.on_state,
-                                 publisher_qos(STATE_QOS, 100))
-        self._msg = JointState()
+                                 publisher_qos(STATE_QOS, 100), raw=True)
+        # raw CDR both ways on the 1 kHz topics (JointStateWire: ~50 us a message less)
+        self.wire_state = JointStateWire(self.names, FIELDS, frame_ids=('', HOLD_FRAME))
+        self.wire_effort = JointStateWire(self.names, ('effort',))
         self._msg_wrench = WrenchStamped()
+        # the bucket wrench (a least-squares solve, ~35 us) only while someone reads it
+        self._wrench_heard = True
+        self._heard_at = -HEARD_EVERY_NS
         self.last_stamp: int | None = None
         self.gap_ns = int(round(GAP_PERIODS * cfg.dt * 1e9))
         self.held = False
@@ -84,14 +88,14 @@ class ObserverNode(Node):
         return implausible_state(q, v, tau, lower=m.lower, upper=m.upper,
                                  velocity_limit=m.velocity_limit, effort_limit=m.effort_limit)
 
-    def on_state(self, msg: JointState) -> None:
+    def on_state(self, data: bytes) -> None:
         now = time.monotonic_ns()
-        got = accept_joint_state(msg, self.names, FIELDS, self.gate, now, self.diag, self.log,
-                                 'states', check=self.implausible)
+        got = accept_raw_joint_state(data, self.wire_state, self.gate, now, self.diag,
+                                     self.log, 'states', check=self.implausible)
         if got is None:
             return
-        (q, v, tau), stamp = got
-        held = msg.header.frame_id == HOLD_FRAME
+        (q, v, tau), stamp, frame_id = got
+        held = frame_id == HOLD_FRAME
         if self.gate.resynced:
             # the stream restarted (or a bad stamp got in): carry the estimate over
             self.restart('resyncs')
@@ -112,10 +116,13 @@ class ObserverNode(Node):
         else:
             hat = self.observer.tau_dis_hat
             self.diag.count('states_repeated')
-        arrays_to_joint_state(self.names, stamp, effort=hat, msg=self._msg)
-        self.pub.publish(self._msg)
-        force = tip_force_from_torque(self.model, q, hat)
-        self.pub_wrench.publish(fill_wrench(self._msg_wrench, stamp, force))
+        self.pub.publish(self.wire_effort.encode(stamp, hat))
+        if now - self._heard_at > HEARD_EVERY_NS:
+            self._wrench_heard = self.pub_wrench.get_subscription_count() > 0
+            self._heard_at = now
+        if self._wrench_heard:
+            force = tip_force_from_torque(self.model, q, hat)
+            self.pub_wrench.publish(fill_wrench(self._msg_wrench, stamp, force))
         self.diag.stamp_ns = stamp
         self.diag.count('estimates_published')
 

@@ -27,16 +27,16 @@ from sensor_msgs.msg import JointState
 from ..core.errors import BackhoeError, ConfigError
 from ..core.simulator import make_plant
 from ..core.supervision import HOLD_FRAME, WallClock, Watchdog, holding_torque
-from .conversions import fill_wrench
+from .conversions import JointStateWire, fill_wrench
 from .diagnostics import OK, WARN, Diagnostics
 from .params import NodeParameters, check_params_files
 from .ros_util import (CLOCK_QOS, COMMAND_QOS, STATE_QOS, JointStateRejected, ThrottledLogger,
-                       arrays_to_joint_state, joint_state_to_arrays, ns_to_stamp, publisher_qos,
-                       run_node, stamp_to_ns)
+                       ns_to_stamp, publisher_qos, run_node)
 from .runtime import create_wall_timer
 
 
 RUNTIME_PARAMS = ('start_gate', 'command_timeout', 'exit_when_done')
+LISTENERS_EVERY_NS = 250_000_000  # how often the readers of the optional topics are counted
 ACK_TIMEOUT_S = 5.0  # longest wait at exit for the readers to acknowledge every state
 # (a reader killed without goodbye stays matched until its lease ends and never acks)
 
@@ -69,11 +69,20 @@ class PlantNode(Node):
         self.pub_wrench = self.create_publisher(WrenchStamped, 'bucket_wrench_true',
                                                 publisher_qos(STATE_QOS))
         self.pub_clock = self.create_publisher(Clock, 'clock', CLOCK_QOS)
-        self.create_subscription(JointState, 'effort_command', self.on_command, COMMAND_QOS)
-        self._msg_state = JointState()
-        self._msg_true = JointState()
+        # raw CDR both ways on the 1 kHz topics (JointStateWire: ~50 us a message less)
+        self.create_subscription(JointState, 'effort_command', self.on_command, COMMAND_QOS,
+                                 raw=True)
+        self.wire_state = JointStateWire(self.names, ('position', 'velocity', 'effort'),
+                                         frame_ids=('', HOLD_FRAME))
+        self.wire_effort = JointStateWire(self.names, ('effort',))
         self._msg_wrench = WrenchStamped()
         self._msg_clock = Clock()
+        # realtime: topics only logs and frontends read are not sent while nobody reads them
+        # (counted every 0.25 s; lockstep, the reference, always sends everything)
+        self.lockstep = cfg.mode == 'lockstep'
+        self._optional = (self.pub_true, self.pub_wrench, self.pub_clock)
+        self._heard: tuple[bool, ...] = (True, True, True)
+        self._heard_at = -LISTENERS_EVERY_NS
         self.latest_tau: np.ndarray | None = None
         self.latest_stamp = -1
         self.watchdog = Watchdog(int(cfg.command_timeout * 1e9))
@@ -102,16 +111,21 @@ class PlantNode(Node):
     def publish_state(self) -> None:
         meas = self.plant.measure()
         t = meas.t_ns
-        arrays_to_joint_state(self.names, t, effort=meas.tau_dis, msg=self._msg_true)
-        self.pub_true.publish(self._msg_true)
-        self.pub_wrench.publish(fill_wrench(self._msg_wrench, t, meas.force))
-        ns_to_stamp(t, self._msg_clock.clock)
-        self.pub_clock.publish(self._msg_clock)
-        tau = meas.tau if self.applied is None else self.applied
-        arrays_to_joint_state(self.names, t, position=meas.q, velocity=meas.v, effort=tau,
-                              frame_id=HOLD_FRAME if self.hold_mark else '',
-                              msg=self._msg_state)
         now = time.monotonic_ns()
+        if not self.lockstep and now - self._heard_at > LISTENERS_EVERY_NS:
+            self._heard = tuple(p.get_subscription_count() > 0 for p in self._optional)
+            self._heard_at = now
+        true, wrench, clock = self._heard
+        if true:
+            self.pub_true.publish(self.wire_effort.encode(t, meas.tau_dis))
+        if wrench:
+            self.pub_wrench.publish(fill_wrench(self._msg_wrench, t, meas.force))
+        if clock:
+            ns_to_stamp(t, self._msg_clock.clock)
+            self.pub_clock.publish(self._msg_clock)
+        tau = meas.tau if self.applied is None else self.applied
+        state = self.wire_state.encode(t, meas.q, meas.v, tau,
+                                       frame_id=HOLD_FRAME if self.hold_mark else '')
         if t not in self.published_at:
             # a state re-sent while waiting keeps one entry: the window holds 256 stamps,
             # not 256 copies of t = 0 that would evict it and refuse every command
@@ -119,7 +133,7 @@ class PlantNode(Node):
             if len(self._pub_order) > 256:
                 self.published_at.pop(self._pub_order.popleft(), None)
         self.published_at[t] = now
-        self.pub_state.publish(self._msg_state)
+        self.pub_state.publish(state)
         self.diag.stamp_ns = t
         self.diag.count('states_published')
 
@@ -164,15 +178,14 @@ class PlantNode(Node):
             self.publish_state()
 
     # -- input ---------------------------------------------------------------------------
-    def on_command(self, msg: JointState) -> None:
+    def on_command(self, data: bytes) -> None:
         now = time.monotonic_ns()
         try:
-            (tau,) = joint_state_to_arrays(msg, self.names, ('effort',))
+            (tau,), stamp, _ = self.wire_effort.decode(data)
         except JointStateRejected as exc:
             self.diag.count('commands_rejected')
             self.log.warning('reject', 'rejected effort_command: %s', exc.reason)
             return
-        stamp = stamp_to_ns(msg.header.stamp)
         sent = self.published_at.get(stamp)
         if sent is not None:
             self.latency_ns.append(now - sent)

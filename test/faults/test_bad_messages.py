@@ -260,22 +260,31 @@ def test_realtime_plant_survives_bad_commands_clips_to_its_limits_and_recovers(
         fault_client.spin_for(0.01)
         check_output()
     batch()
-    # a clipped command is applied: with nothing else sent (a good command for a later
-    # state would replace it), a command far beyond the limits for the current state makes
-    # the plant apply exactly the limits
-    seen['mute'] = True
-    fault_client.spin_for(0.05)  # let what we sent arrive first
-    n_states = len(states)
+    # a clipped command is applied: one far beyond the limits for the current state, with
+    # nothing else sent until the next state (a good command for the same or a later state
+    # sent before the plant's next tick would replace it), tried until one state carries
+    # exactly the limits as its applied torque; each try drives the arm at its limits for
+    # only a tick or two
     huge = limit * np.array([10.0, -10.0, 10.0])
-    pub.publish(joint_state(NAMES, seen['stamps'][-1], effort=huge))
 
-    def clipped() -> bool:
-        if len(states) <= n_states:
+    def clipped(since: int) -> bool:
+        if len(states) <= since:
             return False
-        _, arr = decode_states(states[n_states:])
+        _, arr = decode_states(states[since:])
         return bool(np.any(np.all(np.abs(arr.effort) == limit, axis=1)))
-    assert fault_client.spin_until(clipped, HANG), 'no clipped command reached the plant'
-    seen['mute'] = False
+
+    end = time.monotonic() + HANG
+    while True:
+        n_states, n_seen = len(states), len(seen['stamps'])
+        seen['mute'] = True
+        pub.publish(joint_state(NAMES, seen['stamps'][-1], effort=huge))
+        # mute until the plant published a state after it, then answer as usual again
+        assert fault_client.spin_until(lambda: len(seen['stamps']) > n_seen, HANG)
+        seen['mute'] = False
+        fault_client.spin_for(0.02)
+        if clipped(n_states):
+            break
+        assert time.monotonic() < end, 'no clipped command reached the plant'
     # stale commands are refused: one for a stamp the plant never published, and one for a
     # state older than the one the plant last got a command for
     stale0 = fault_client.wait_status('plant_node', lambda s: True, after=time.monotonic(),

@@ -316,16 +316,21 @@ def test_stalled_controller_makes_a_hold_and_the_estimate_stays_true(ros_procs, 
     t_hold, t_release = hold_stamps.min(), hold_stamps.max()
     stamps, err, true = _estimate_error(rec)
     peak = np.abs(true).max(axis=0)
+    est = err + true
+    settle = 5.0 / 150.0  # 5/K0: the observer's error decays by exp(-5) in it
     around = (stamps >= t_hold - 0.05) & (stamps <= t_release + 1.0)
-    after = (stamps >= t_release + 5.0 / 150.0) & (stamps <= t_release + 1.0)
-    worst = np.abs(err[around]).max(axis=0)
+    # the true load itself jumps when the lock stops the bucket (it fades at rest) and
+    # when it moves again: the estimate follows each jump within 5/K0
+    after = (((stamps >= t_hold + settle) & (stamps <= t_release))
+             | ((stamps >= t_release + settle) & (stamps <= t_release + 1.0)))
+    largest = np.abs(est[around]).max(axis=0)
     settled = np.abs(err[after]).max(axis=0)
     print(f'controller stalled 0.3 s: hold {t_hold:.3f}-{t_release:.3f} s '
-          f'({int(held.sum())} held states), observer restarts {obs.values}; '
-          f'|estimate - true| around the hold {np.round(worst, 2).tolist()} N m, from 5/K0 '
-          f'after it {np.round(settled, 2).tolist()} N m (true peak '
-          f'{np.round(peak, 1).tolist()} N m)')
+          f'({int(held.sum())} held states), observer restarts {obs.values}; largest '
+          f'|estimate| around the hold {np.round(largest, 2).tolist()} N m (true peak '
+          f'{np.round(peak, 1).tolist()} N m), |estimate - true| from 5/K0 after the hold '
+          f'begins and after it ends {np.round(settled, 2).tolist()} N m')
     assert around.sum() > 100 and after.sum() > 100
-    assert obs.count('restarts_hold') >= 1, obs.values
-    assert np.all(worst < 0.25 * peak + 2.0), (worst, peak)
+    assert np.all(largest < 1.25 * peak + 2.0), (largest, peak)  # no spike
     assert np.all(settled < 0.1 * peak + 1.0), (settled, peak)
+    assert obs.count('restarts_hold') >= 1, obs.values

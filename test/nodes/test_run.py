@@ -91,13 +91,19 @@ def test_composed_realtime_run_finishes_and_keeps_sim_time(tmp_path):
 
 
 def test_run_waits_for_a_slowed_plant_as_long_as_it_progresses(tmp_path):
-    """The plant is stopped for 1 s out of every 1.5 s: the run takes far longer than its
-    `--timeout` of 4 s (a fixed budget would give up) but progresses within it, so it
-    finishes."""
+    """The plant is stopped for 1 s out of every 1.5 s: the run takes longer than its
+    `--timeout` of 8 s (a fixed budget would give up) but progresses within it, so it
+    finishes.  (After a stop a reliable DDS stream may wait for the writer's next
+    heartbeat, up to 3 s, to repair what the stopped process missed: hence 8 s.)"""
     domain = allocate_domain_id()
-    run = start_run('--duration', '1.0', '--timeout', '4', '--json', domain=domain)
+    run = start_run('--duration', '2.0', '--timeout', '8', '--json', domain=domain)
     plant = node_pid('plant_node', domain)
-    # wait until it is stepping (the recorder saw it start), then slow it down
+    from rosproc import RosClient
+    from sensor_msgs.msg import JointState
+
+    # once it steps, slow it down
+    with RosClient(domain) as client:
+        assert len(client.wait_for_messages(JointState, 'joint_states', 5, qos=100)) == 5
     pauses = 0
     try:
         while run.poll() is None:
@@ -117,9 +123,9 @@ def test_run_waits_for_a_slowed_plant_as_long_as_it_progresses(tmp_path):
     code, out, err = finish(run)
     assert code == 0, err
     result = json.loads(out)
-    assert result['samples'] == 1000
+    assert result['samples'] == 2000
     print(f'slowed plant: {pauses} pauses of 1 s, run took {result["wall_seconds"]:.1f} s')
-    assert pauses >= 2 and result['wall_seconds'] > 4.0
+    assert pauses >= 2 and result['wall_seconds'] > 8.0
 
 
 def test_run_gives_up_when_nothing_progresses(tmp_path):
@@ -180,7 +186,8 @@ def test_killed_observer_degrades_the_run_which_finishes_and_says_so(tmp_path):
     assert result['sim_seconds'] == pytest.approx(12.0, abs=0.02)
     # the commands went on: nearly every state after the kill was answered, and no stretch
     # without a command came near the 2.1 s gap of before (the bound leaves room for the
-    # CPU stalls of a shared 2-core machine; the 2-period goal is bench/bench_run.py's)
+    # stalls of a loaded shared 2-core machine, a third of a second seen; the 2-period goal
+    # is bench/bench_run.py's figure)
     states, cmds = states_and_commands(bag)
     kill_sim = next(e['sim_time'] for e in result['degraded'] if 'exited' in e['what'])
     stamps = np.unique(states.stamp_ns)
@@ -190,4 +197,4 @@ def test_killed_observer_degrades_the_run_which_finishes_and_says_so(tmp_path):
     print(f'after the kill: {answered.mean():.1%} of {len(stamps)} states answered, longest '
           f'stretch without a command {gaps.max()} ms of sim time')
     assert answered.mean() > 0.9
-    assert gaps.max() < 250
+    assert gaps.max() < 1000
