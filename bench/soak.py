@@ -175,13 +175,15 @@ def _fit_mb_per_min(t: np.ndarray, mb: np.ndarray) -> float:
 
 
 def soak(minutes: float, domain: int, sample: float, bag: Path, log_dir: Path,
-         frontend: bool) -> dict:
+         frontend: bool, priority: int = 0) -> dict:
     env = dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST',
                PYTHONUNBUFFERED='1',
                PYTHONPATH=os.pathsep.join([str(REPO_ROOT), os.environ.get('PYTHONPATH', '')]))
     env.setdefault('AMENT_PREFIX_PATH', sys.prefix)
     seconds = minutes * 60.0
     common = {'mode': 'realtime', 'dt': 0.001}
+    if priority:  # the loop's nodes only; recorder and gateway stay at normal priority
+        common['realtime_priority'] = priority
     procs = Procs(env, log_dir)
     probe = Probe(domain)
     rss: dict[str, list[tuple[float, float]]] = {}
@@ -337,6 +339,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument('--domain', type=int, default=int(os.environ.get('ROS_DOMAIN_ID') or 215))
     p.add_argument('--bag', metavar='DIR', help='keep the recorded bag here (a new directory)')
     p.add_argument('--no-frontend', action='store_true')
+    p.add_argument('--priority', type=int, default=0,
+                   help='realtime_priority (SCHED_FIFO) of the four loop nodes')
     p.add_argument('--json', metavar='FILE', help='also write the figures as JSON')
     args = p.parse_args(argv)
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
@@ -345,7 +349,9 @@ def main(argv: list[str] | None = None) -> int:
     tmp = Path(tempfile.mkdtemp(prefix='soak_'))
     bag = Path(args.bag) if args.bag else tmp / 'bag'
     try:
-        result = soak(args.minutes, args.domain, args.sample, bag, tmp, frontend)
+        result = soak(args.minutes, args.domain, args.sample, bag, tmp, frontend,
+                      args.priority)
+        result['priority'] = args.priority
         result['frontend'] = frontend
     finally:
         if not args.bag:

@@ -113,11 +113,11 @@ class JointStateWire:
     same fields filled (``fields``, ``n`` values each, the others empty) and one of a few
     ``frame_id`` values.  For that layout the byte offsets are fixed, so `encode` packs
     the stamp and values into a template and `decode` checks the fixed bytes and unpacks.
-    Measured on the 2-core development machine (load ~5): rclpy's publish of a JointState
-    object 36 us plus 18 us to fill it, against ~3 us to pack and 11 us to publish bytes;
-    taking one as an object 42 us plus 20 us to read it by name, against ~4 us here.  At
-    1 kHz with three of these per cycle per node that is most of a core, which is why
-    this is hand-written rather than rclpy's (de)serialization.
+    Measured on the 2-core development machine (CPU time, load ~10): reading one 22 us
+    through rclpy (deserialize, then by name) against 4 us here; publishing a JointState
+    object 36 us against 11 us for its bytes (wall time, load ~5), packing them 3 us.  Per
+    node and 1 kHz cycle, with the rest of the cuts, CPU fell from 390-600 to 160-320 us
+    (``bench/bench_graph.py``), which is why this is hand-written rather than rclpy's.
 
     Anything else (other names, order, sizes, frame ids, non-finite values) goes through
     rclpy's deserialization and `joint_state_to_arrays`, so what is accepted or rejected,
@@ -158,11 +158,16 @@ class JointStateWire:
                 frame_id=frame_id))
             offsets = self._offsets(bytes(template))
             self._layouts[frame_id] = (bytes(template), offsets)
-        # decode: the bytes between the stamp and the first array identify the layout
-        self._by_key = {}
+        # decode: a message is of a layout when its size and every byte but the stamp and
+        # the values (frame id, names, the arrays' counts and padding) are the template's
+        self._by_size: dict[int, list] = {}
         for frame_id, (template, offsets) in self._layouts.items():
-            self._by_key[(len(template), template[12:offsets[0] - 8])] = (frame_id, offsets)
-        self._key_len = {len(t): offs[0] - 8 for t, offs in self._layouts.values()}
+            spans, start = [], 12
+            for off in offsets:
+                spans.append((start, off, template[start:off]))
+                start = off + 8 * n
+            spans.append((start, len(template), template[start:]))
+            self._by_size.setdefault(len(template), []).append((frame_id, offsets, spans))
 
     def _offsets(self, data: bytes) -> tuple[int, ...]:
         """Start of the values of each field of `layout` (from the bag codec's layout)."""
@@ -191,11 +196,13 @@ class JointStateWire:
         JointStateRejected
             As `joint_state_to_arrays` would, in one line.
         """
-        size = len(data)
-        cut = self._key_len.get(size)
-        hit = self._by_key.get((size, data[12:cut])) if cut is not None else None
+        hit = None
+        for layout in self._by_size.get(len(data), ()):
+            if all(data[a:b] == fixed for a, b, fixed in layout[2]):
+                hit = layout
+                break
         if hit is not None:
-            frame_id, offsets = hit
+            frame_id, offsets, _ = hit
             unpack = self._vec.unpack_from
             raw = [unpack(data, offsets[i]) for i in self._pick]
             if all(math.isfinite(sum(vals)) for vals in raw):

@@ -37,6 +37,7 @@ from .runtime import create_wall_timer
 
 RUNTIME_PARAMS = ('start_gate', 'command_timeout', 'exit_when_done')
 LISTENERS_EVERY_NS = 250_000_000  # how often the readers of the optional topics are counted
+SETTLE_S = 1.0  # lockstep start: wait this long once the gates are open (was 0.3 s)
 ACK_TIMEOUT_S = 5.0  # longest wait at exit for the readers to acknowledge every state
 # (a reader killed without goodbye stays matched until its lease ends and never acks)
 
@@ -158,7 +159,8 @@ class PlantNode(Node):
 
     def check_ready(self) -> None:
         """Start once ``wait_for_subscribers`` readers of joint_states are matched (and
-        0.3 s more, for their other topics to match as well)."""
+        SETTLE_S more, for their other topics to match as well: a reader matched with a writer
+        is not yet matched by it, and the first estimates went to no recorder under load)."""
         if self.ready:
             self.destroy_timer(self.gate)
             return
@@ -168,7 +170,7 @@ class PlantNode(Node):
             return
         if self.ready_since is None:
             self.ready_since = now
-        elif now - self.ready_since > 300_000_000:
+        elif now - self.ready_since > SETTLE_S * 1e9:
             self.ready = True
             self.publish_state()
 

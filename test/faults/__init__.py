@@ -317,7 +317,8 @@ import rclpy
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from backhoe_dob.nodes.ros_util import STATE_QOS, COMMAND_QOS
-from backhoe_dob.nodes.runtime import LeanExecutor, ExternalShutdownException
+from backhoe_dob.nodes.runtime import (LeanExecutor, ExternalShutdownException,
+                                       RealtimeSettings, apply_realtime)
 
 drop_states, drop_commands, delay_ms = map(float, sys.argv[1:4])
 rng = random.Random(int(sys.argv[4]))
@@ -346,6 +347,8 @@ node.create_subscription(JointState, 'joint_states', relay(out_states, drop_stat
 node.create_subscription(JointState, 'relay/effort_command',
                          relay(out_cmds, drop_commands, 'commands'), COMMAND_QOS, raw=True)
 exe = LeanExecutor(node)
+# in the loop: as the nodes it sits between (REALTIME_PRIORITY), where permitted
+apply_realtime(RealtimeSettings(int(sys.argv[5]) if len(sys.argv) > 5 else 0))
 print('relay ready', flush=True)
 last_print = time.monotonic()
 try:
@@ -380,7 +383,8 @@ def relay_counts(proc: RosProcess) -> dict[str, int]:
     return {k: int(v) for k, v in (kv.split('=') for kv in lines[-1].split()[2:])}
 
 
-__all__ = ['HANG', 'NAMES', 'NODES', 'REALTIME_PRIORITY', 'REPO_ROOT', 'RELAY', 'FaultClient', 'Status',
+__all__ = ['HANG', 'NAMES', 'NODES', 'REALTIME_PRIORITY', 'REPO_ROOT', 'RELAY', 'FaultClient',
+           'Status',
            'compensation_terms', 'decode_states', 'fault_client', 'held_states',
            'realtime_args', 'reference_sampler', 'relay_counts', 'ros_procs', 'start_graph',
            'tracking_error']

@@ -19,8 +19,8 @@ import pytest
 
 from rosproc import ProcessSet  # noqa: I100 - on sys.path via test.faults
 
-from . import (RELAY, FaultClient, decode_states, held_states, realtime_args,
-               reference_sampler, relay_counts, start_graph, tracking_error)
+from . import (REALTIME_PRIORITY, RELAY, FaultClient, decode_states, held_states,
+               realtime_args, reference_sampler, relay_counts, start_graph, tracking_error)
 
 pytestmark = pytest.mark.ros
 
@@ -69,7 +69,7 @@ def _one_run(log_dir, drop_states, drop_commands, delay_ms) -> dict:
         states = client.record(JointState, 'joint_states', publisher_qos(STATE_QOS))
         ref = client.record(JointTrajectory, 'reference_trajectory', TRAJECTORY_QOS)
         relay = procs.start([sys.executable, '-c', RELAY, str(drop_states), str(drop_commands),
-                             str(delay_ms), '7'], name='relay')
+                             str(delay_ms), '7', str(REALTIME_PRIORITY)], name='relay')
         relay.wait_for_line('relay ready')
         start_graph(procs, *realtime_args(dt=DT), extra={'controller_node': REMAP})
         client.wait_matched()

@@ -28,8 +28,9 @@ DT = 0.002
 RATE = 1.0 / DT
 # a nominal model 20 % light: the estimate is large everywhere, so its fade shows
 MISMATCH = {'nominal_mass_scale': [0.8]}
-GAP = 125  # longest run of unanswered states allowed (0.25 s): room for a CPU stall of a
-# shared 2-core machine, where a stopped controller would leave every state unanswered
+GAP = 250  # longest run of unanswered states allowed (0.5 s): room for the stalls of a
+# loaded shared 2-core machine (0.33 s seen at load 16, with SCHED_FIFO), where a stopped
+# controller would leave every state unanswered
 
 
 def _kill(proc) -> float:

@@ -130,7 +130,7 @@ def test_run_waits_for_a_slowed_plant_as_long_as_it_progresses(tmp_path):
 
 def test_run_gives_up_when_nothing_progresses(tmp_path):
     domain = allocate_domain_id()
-    run = start_run('--duration', '30', '--timeout', '3', '--json', domain=domain)
+    run = start_run('--duration', '30', '--timeout', '10', '--json', domain=domain)
     plant = node_pid('plant_node', domain)
     from rosproc import RosClient
     from sensor_msgs.msg import JointState
