@@ -14,6 +14,8 @@ does not wait forever.  A node other than the plant that dies degrades the run r
 than ending it (the observer: CTC alone, the compensation faded out; the controller: the
 plant holds): it is started again, and what degraded when is listed in the result
 (``degraded`` in ``--json``), with the compensation fades and holds the nodes reported.
+With ``--haptic`` it also starts ``haptic_bridge_node`` and records its outputs: the
+operator's whole chain.
 """
 from __future__ import annotations
 
@@ -38,6 +40,9 @@ GRAPH = ('plant_node', 'trajectory_node', 'controller_node', 'observer_node')
 COMPOSED = 'composed_node'  # the four in one process: executable of backhoe_dob.nodes.composed
 MODULES = {COMPOSED: 'composed'}
 RESTARTS = 3  # a node that dies more often than this ends the run
+#: ``--haptic``: the bridge, and what it publishes (recorded, so the bag shows the feedback).
+HAPTIC = ('haptic_bridge_node',)
+HAPTIC_TOPICS = ['haptic/force_feedback', 'haptic/joint_feedback']
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -53,6 +58,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument('--log-dir', metavar='DIR', help='keep each node\'s output in DIR')
     p.add_argument('--composed', action='store_true',
                    help='run the four nodes in one process (one executor) instead of four')
+    p.add_argument('--haptic', action='store_true',
+                   help='also start haptic_bridge_node and record haptic/force_feedback and '
+                        'haptic/joint_feedback (the operator\'s whole chain)')
 
 
 def params_yaml(cfg: SuiteConfig) -> dict:
@@ -267,7 +275,8 @@ def run(args: argparse.Namespace) -> int:
     recorder = Recorder(node, bag_dir, [t for t in ('joint_states', 'effort_command',
                         'reference_trajectory', 'disturbance_estimate', 'disturbance_true',
                         'bucket_wrench_estimate', 'bucket_wrench_true', 'clock',
-                        'diagnostics')], custom_data=run_labels(cfg, 'backhoe-dob run'),
+                        'diagnostics')] + HAPTIC_TOPICS * args.haptic,
+                        custom_data=run_labels(cfg, 'backhoe-dob run'),
                         compression=args.compression)
     degradation = Degradation(node)
     executor = LeanExecutor(node)
@@ -276,7 +285,7 @@ def run(args: argparse.Namespace) -> int:
     graph = None
     start = time.monotonic()
     error = None
-    names = (COMPOSED,) if args.composed else GRAPH
+    names = ((COMPOSED,) if args.composed else GRAPH) + HAPTIC * args.haptic
     essential = (COMPOSED if args.composed else 'plant_node',)
     try:
         graph = Graph(params_file, env, log_dir)
@@ -287,7 +296,8 @@ def run(args: argparse.Namespace) -> int:
             graph.start(name)
         plant = graph.procs[essential[0]]
         needed = {'joint_states', 'effort_command', 'reference_trajectory',
-                  'disturbance_estimate', 'disturbance_true', 'bucket_wrench_true'}
+                  'disturbance_estimate', 'disturbance_true', 'bucket_wrench_true',
+                  *HAPTIC_TOPICS * args.haptic}
         # progress watchdog: give up only after `patience` seconds in which nothing moved
         # (a topic matched, a state recorded), never on a fixed budget
         mark, last_progress = None, time.monotonic()
