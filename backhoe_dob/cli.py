@@ -17,6 +17,8 @@ COMMANDS = {
     'analyze': 'Table 3 errors, plots and CSV from a recorded bag',
     'replay': 'Republish a recorded bag with its timing',
     'frontend': 'WebSocket gateway and live web page for operators',
+    'sweep': 'Many dig cycles over a grid or sampled design, local or on Dask',
+    'tune': 'Search the gains for an objective over a robustness set (Optuna)',
 }
 
 

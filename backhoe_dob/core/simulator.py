@@ -379,10 +379,20 @@ class BatchResult:
     saturated_fraction: Array
     sim_seconds: float
     result: SimulationResult | None = None
+    #: this run's share of its group's loop time [s]
+    wall_seconds: float = 0.0
+    #: the series asked for with ``keep`` (name -> (steps, ...) array), else None
+    series: dict[str, Array] | None = None
+    #: ``errors='keep'``: why the loop stopped this run early ('' = it ran to the end); the
+    #: sums then cover the ``steps_done`` steps before the refusal
+    error: str = ''
+    steps_done: int = 0
 
 
 def simulate_batch(cfgs: list[SuiteConfig], *, record: bool = False,
-                   progress: Callable[[float], None] | None = None) -> list[BatchResult]:
+                   progress: Callable[[float], None] | None = None,
+                   keep: tuple[str, ...] = (), errors: str = 'raise',
+                   cache: dict | None = None) -> list[BatchResult]:
     """Run many closed loops, stepped together in one C loop (compiled kernels only).
 
     Every configuration gets its own objects (true and nominal models, plant, observer,
@@ -390,8 +400,27 @@ def simulate_batch(cfgs: list[SuiteConfig], *, record: bool = False,
     give the metrics without keeping time series; ``record=True`` also keeps each run's
     :class:`SimulationResult` (``BatchResult.result``; memory: 9 series per step).  Each run
     equals :func:`simulate` of its configuration bit for bit.
+
+    Parameters
+    ----------
+    keep : tuple of str
+        Names of :data:`SERIES` to keep without the others (``BatchResult.series``), e.g.
+        ``('tau_dis', 'tau_dis_hat')`` for an estimate-lag measure: the loop writes only
+        those records.
+    errors : 'raise' or 'keep'
+        What a run the loop stopped (a refused state or estimate) does: raise its
+        :class:`InputError` (default, as :func:`simulate`), or give its ``BatchResult`` the
+        message in ``error`` while the other runs of the batch carry on.
+    cache : dict, optional
+        Shares models and reference tables with later calls given the same dict (a sweep
+        worker keeps one; the caller bounds its size).  Default: shared within this call.
     """
-    cache: dict = {}
+    unknown = sorted(set(keep) - set(SERIES))
+    if unknown:
+        raise ConfigError(f'keep: unknown series {unknown[0]!r}; known: {", ".join(SERIES)}')
+    if errors not in ('raise', 'keep'):
+        raise ConfigError(f"errors must be 'raise' or 'keep', got {errors!r}")
+    cache = {} if cache is None else cache
     runs = [_Run.build(cfg, cache) for cfg in cfgs]
     for cfg, run in zip(cfgs, runs):
         if not run.fusable:
@@ -409,37 +438,57 @@ def simulate_batch(cfgs: list[SuiteConfig], *, record: bool = False,
         for i in idx:
             n = runs[i].plant.model.nv
             rec = _records(steps, n) if record else None
+            if keep and not record:
+                rec = {k: v for k, v in _records(steps, n).items() if k in keep}
             s = _kern.block('Sums')
             dicts.append(runs[i].loop_dict(rec, s))
             recs.append(rec)
             sums.append(s)
         every = max(1, steps // 100) if progress else max(1, steps)
         done = 0
-        while done < steps:
+        # a run the loop stopped is left out of the later chunks (the C loop would start
+        # it again from the state it refused); its steps count is kept here
+        active = list(range(len(idx)))
+        ran = [0] * len(idx)
+        while done < steps and active:
             chunk = min(every, steps - done)
-            _kern.run(dicts, chunk, done)
+            _kern.run([dicts[j] for j in active], chunk, done)
+            for j in active:
+                ran[j] += int(dicts[j]['done'])
+            active = [j for j in active if not dicts[j]['error']]
             done += chunk
             if progress is not None:
                 progress((done_total + done * len(idx)) / total)
         wall = time.perf_counter() - start
         for j, i in enumerate(idx):
-            runs[i].sync(dicts[j])
-            out[i] = _batch_result(runs[i], sums[j], recs[j], wall / len(idx))
+            dicts[j]['done'] = ran[j]
+            error = ''
+            try:
+                runs[i].sync(dicts[j])
+            except InputError as exc:
+                if errors == 'raise':
+                    raise
+                error = str(exc)
+            out[i] = _batch_result(runs[i], sums[j], recs[j], wall / len(idx), record,
+                                   error, ran[j])
         done_total += steps * len(idx)
     return out  # type: ignore[return-value]
 
 
-def _batch_result(run: _Run, s: Array, rec: dict | None, wall: float) -> BatchResult:
+def _batch_result(run: _Run, s: Array, rec: dict | None, wall: float, record: bool,
+                  error: str, done: int) -> BatchResult:
     n = run.plant.model.nv
     f = lambda key: _kern.field(s, 'Sums', key)[:n].copy()  # noqa: E731
     steps = max(1.0, float(_kern.field(s, 'Sums', 'steps')[0]))
     result = None
-    if rec is not None:
+    if rec is not None and record:
         result = SimulationResult(joint_names=tuple(run.cfg.joint_names),
                                   use_dob=run.cfg.use_dob, wall_seconds=wall,
                                   meta={'loop': 'batch', 'kernels': 'compiled'},
                                   **{k: rec[k] for k in SERIES})
-    return BatchResult(
+    series = None if rec is None or record else {k: v[:done] for k, v in rec.items()}
+    return BatchResult(wall_seconds=wall, series=series,
+                       error=error, steps_done=done,
         joint_names=tuple(run.cfg.joint_names), steps=run.steps,
         position_rms_rad=np.sqrt(f('sq_pos') / steps),
         position_rms_true_rad=np.sqrt(f('sq_pos_true') / steps),

@@ -1,0 +1,165 @@
+"""What a sweep worker does with a chunk of runs: one batch call, one row of measures each.
+
+:func:`run_chunk` is the only function the engines send (a process pool pickles it by
+name, as does Dask), so a worker needs nothing but this package installed.  A chunk is a
+list of ``(index, values)`` pairs, ``values`` the run's full flat parameter mapping (no
+resolved paths: a worker on another machine validates it against its own package files).
+
+Measures per joint, over every sample of the run (the paper's eqs. 15-16 and more):
+
+==================  ===========================================================
+``pos_rms_J``       eq. (15), RMS of q_d - q, measured q (with sensor noise) [rad]
+``pos_rms_true_J``  the same against the true joint angle [rad]
+``dis_rms_J``       eq. (16), RMS of tau_dis - tau_dis_hat [N m]
+``dis_peak_J``      max |tau_dis| [N m]
+``tau_rms_J``       RMS of the command [N m];  ``tau_peak_J``: max |tau| [N m]
+``sat_J``           share of the steps whose command was clipped at the torque limit
+``lag_J``           estimate lag [s]: the delay d that best aligns the estimate with the
+                    loading torque, tau_dis_hat(t) ~ tau_dis(t - d) in least squares
+                    (for the momentum observer about 1/K_0); NaN without soil contact
+==================  ===========================================================
+
+and over joints: ``pos_rms_max`` (worst joint), ``pos_rms_mean``, ``pos_rms_true_max``,
+``dis_rms_max``, ``dis_rel_max`` (eq. 16 over the peak load, worst joint),
+``tau_rms_max``, ``tau_peak_max``, ``sat_max``, ``lag_max``.
+"""
+from __future__ import annotations
+
+import math
+import os
+import socket
+import time
+from typing import Any
+
+import numpy as np
+
+PER_JOINT = ('pos_rms', 'pos_rms_true', 'dis_rms', 'dis_peak', 'tau_rms', 'tau_peak', 'sat',
+             'lag')
+SUMMARY = ('pos_rms_max', 'pos_rms_mean', 'pos_rms_true_max', 'dis_rms_max', 'dis_rel_max',
+           'tau_rms_max', 'tau_peak_max', 'sat_max', 'lag_max')
+#: longest estimate lag looked for [s]
+MAX_LAG_S = 2.0
+#: models and reference tables a worker keeps between chunks (a sweep over gains builds
+#: each once); cleared past this many entries
+CACHE_ENTRIES = 64
+_cache: dict = {}
+
+
+def metric_names(joint_names: tuple[str, ...] | list[str]) -> list[str]:
+    """Every measure column of a row, per joint then summaries."""
+    return [f'{m}_{j}' for m in PER_JOINT for j in joint_names] + list(SUMMARY)
+
+
+def estimate_lag(tau_dis: np.ndarray, tau_hat: np.ndarray, dt: float,
+                 max_lag_s: float = MAX_LAG_S) -> np.ndarray:
+    """Per joint, the delay ``d`` in [0, max_lag_s] minimising
+    ``sum_k (tau_hat[k] - tau_dis[k - d])**2`` (tau_dis taken as 0 before the run), refined
+    between steps by a parabola through the three best; NaN where tau_dis is all zero.
+
+    The residual for every integer delay comes from one FFT cross-correlation and a
+    cumulative sum, O(N log N): ~1 ms for a dig cycle's three joints (~4 % of its run).
+    """
+    from scipy import fft
+    x = np.asarray(tau_dis, dtype=float)
+    y = np.asarray(tau_hat, dtype=float)
+    steps, n = x.shape
+    out = np.full(n, math.nan)
+    if steps < 3:
+        return out
+    D = int(min(steps - 1, round(max_lag_s / dt)))
+    L = fft.next_fast_len(steps + D + 1, real=True)
+    # c[d] = sum_k y[k] x[k - d]
+    c = fft.irfft(fft.rfft(y, L, axis=0) * np.conj(fft.rfft(x, L, axis=0)), L, axis=0)[:D + 1]
+    x2 = np.vstack([np.zeros((1, n)), np.cumsum(x * x, axis=0)])
+    # sum_{k >= d} x[k - d]^2 = the sum of x^2 over the first steps - d samples
+    e = np.sum(y * y, axis=0) - 2.0 * c + x2[steps - np.arange(D + 1)]
+    for j in range(n):
+        if not np.any(x[:, j]):
+            continue
+        i = int(np.argmin(e[:, j]))
+        frac = 0.0
+        if 0 < i < D:
+            a, b, cc = e[i - 1, j], e[i, j], e[i + 1, j]
+            den = a - 2.0 * b + cc
+            if den > 0:
+                frac = 0.5 * (a - cc) / den
+        out[j] = (i + frac) * dt
+    return out
+
+
+def measures(br: Any, joint_names: tuple[str, ...], dt: float) -> dict[str, float]:
+    """The measure columns of one :class:`~backhoe_dob.core.simulator.BatchResult`."""
+    lag = estimate_lag(br.series['tau_dis'], br.series['tau_dis_hat'], dt)
+    per = {'pos_rms': br.position_rms_rad, 'pos_rms_true': br.position_rms_true_rad,
+           'dis_rms': br.disturbance_rms_nm, 'dis_peak': br.peak_disturbance_nm,
+           'tau_rms': br.torque_rms_nm, 'tau_peak': br.torque_peak_nm,
+           'sat': br.saturated_fraction, 'lag': lag}
+    row = {f'{m}_{j}': float(per[m][i]) for m in PER_JOINT for i, j in enumerate(joint_names)}
+    peak = np.maximum(br.peak_disturbance_nm, 1e-12)
+    with np.errstate(invalid='ignore'):
+        row.update(pos_rms_max=float(np.max(br.position_rms_rad)),
+                   pos_rms_mean=float(np.mean(br.position_rms_rad)),
+                   pos_rms_true_max=float(np.max(br.position_rms_true_rad)),
+                   dis_rms_max=float(np.max(br.disturbance_rms_nm)),
+                   dis_rel_max=float(np.max(br.disturbance_rms_nm / peak)),
+                   tau_rms_max=float(np.max(br.torque_rms_nm)),
+                   tau_peak_max=float(np.max(br.torque_peak_nm)),
+                   sat_max=float(np.max(br.saturated_fraction)),
+                   lag_max=float(np.nanmax(lag)) if np.any(np.isfinite(lag)) else math.nan)
+    return row
+
+
+def _failed(joint_names: tuple[str, ...], message: str) -> dict[str, Any]:
+    row: dict[str, Any] = {name: math.nan for name in metric_names(joint_names)}
+    row['error'] = message
+    return row
+
+
+def _simulate(cfgs: list) -> list:
+    from ..core.simulator import simulate_batch
+    if len(_cache) > CACHE_ENTRIES:
+        _cache.clear()
+    return simulate_batch(cfgs, keep=('tau_dis', 'tau_dis_hat'), errors='keep', cache=_cache)
+
+
+def run_chunk(chunk: list[tuple[int, dict[str, Any]]]) -> dict[str, Any]:
+    """Run a chunk of a sweep in one :func:`simulate_batch` call.
+
+    Returns ``{'rows': {index: measures}, 'cpu_s', 'wall_s', 'worker'}``; a run the loop
+    refused, or whose configuration this worker cannot build, gets NaN measures and its
+    message in ``error`` (the others are unaffected).
+    """
+    from ..core.config import SuiteConfig
+    from ..core.errors import BackhoeError
+    cpu0, wall0 = time.process_time(), time.perf_counter()
+    rows: dict[int, dict[str, Any]] = {}
+    cfgs, idx = [], []
+    for index, values in chunk:
+        try:
+            cfgs.append(SuiteConfig.from_values(values))
+            idx.append(index)
+        except BackhoeError as exc:
+            rows[index] = _failed(tuple(values.get('joint_names') or ()), str(exc))
+    try:
+        results = list(zip(idx, cfgs, _simulate(cfgs)))
+    except BackhoeError:
+        # one configuration the batch cannot build (e.g. a model the kernels refuse):
+        # run them one by one so only that one fails
+        results = []
+        for index, cfg in zip(idx, cfgs):
+            try:
+                results.append((index, cfg, _simulate([cfg])[0]))
+            except BackhoeError as exc:
+                rows[index] = _failed(cfg.joint_names, str(exc))
+    for index, cfg, br in results:
+        if br.error:
+            rows[index] = _failed(cfg.joint_names, br.error)
+            rows[index]['steps_done'] = br.steps_done
+            continue
+        row = measures(br, cfg.joint_names, cfg.dt)
+        row.update(error='', steps_done=br.steps_done, sim_s=br.sim_seconds,
+                   loop_s=br.wall_seconds)
+        rows[index] = row
+    return {'rows': rows, 'cpu_s': time.process_time() - cpu0,
+            'wall_s': time.perf_counter() - wall0,
+            'worker': f'{socket.gethostname()}:{os.getpid()}'}
