@@ -490,12 +490,13 @@ def parse_spec(raw: Any, *, path: Path, text: str = '', tune: bool = False) -> S
         raise _fail('base', str(exc)) from None
     joints = base_cfg.joint_names
 
-    def check_value(where: str, t: Target, value: Any) -> None:
+    def check_value(where: str, t: Target | None, value: Any) -> None:
+        """One value on the base (or, with t None, a case's items together)."""
         try:
-            _, _, values = resolver.resolve([(t, value)], None)
+            _, _, values = resolver.resolve([(t, value)] if t else value, None)
             SuiteConfig.from_values(values)
         except ConfigError as exc:
-            raise _fail(where, f'{t.text} = {value!r}: {exc}') from None
+            raise _fail(where, f'{t.text} = {value!r}: {exc}' if t else str(exc)) from None
 
     cases = []
     raw_cases = raw.get('cases') or []
@@ -510,9 +511,8 @@ def parse_spec(raw: Any, *, path: Path, text: str = '', tune: bool = False) -> S
         for key, value in case.items():
             if key == 'label':
                 continue
-            t = parse_target(f'{where}.{key}', key, joints)
-            check_value(f'{where}.{key}', t, value)
-            items.append((t, value))
+            items.append((parse_target(f'{where}.{key}', key, joints), value))
+        check_value(where, None, items)  # a case is one set of values: checked together
         if label is None:
             label = ','.join(f'{t.text}={v}' for t, v in items)
         if not isinstance(label, str) or not label:

@@ -14,9 +14,9 @@ Measures per joint, over every sample of the run (the paper's eqs. 15-16 and mor
 ``dis_peak_J``      max |tau_dis| [N m]
 ``tau_rms_J``       RMS of the command [N m];  ``tau_peak_J``: max |tau| [N m]
 ``sat_J``           share of the steps whose command was clipped at the torque limit
-``lag_J``           estimate lag [s]: the delay d that best aligns the estimate with the
-                    loading torque, tau_dis_hat(t) ~ tau_dis(t - d) in least squares
-                    (for the momentum observer about 1/K_0); NaN without soil contact
+``lag_J``           estimate lag [s]: the delay d at which the estimate correlates best
+                    with the loading torque, tau_dis_hat(t) ~ tau_dis(t - d) (for the
+                    momentum observer about 1/K_0); NaN without soil contact
 ==================  ===========================================================
 
 and over joints: ``pos_rms_max`` (worst joint), ``pos_rms_mean``, ``pos_rms_true_max``,
@@ -52,37 +52,54 @@ def metric_names(joint_names: tuple[str, ...] | list[str]) -> list[str]:
 
 def estimate_lag(tau_dis: np.ndarray, tau_hat: np.ndarray, dt: float,
                  max_lag_s: float = MAX_LAG_S) -> np.ndarray:
-    """Per joint, the delay ``d`` in [0, max_lag_s] minimising
-    ``sum_k (tau_hat[k] - tau_dis[k - d])**2`` (tau_dis taken as 0 before the run), refined
-    between steps by a parabola through the three best; NaN where tau_dis is all zero.
+    """Per joint, the delay ``d`` in [0, max_lag_s] at which the estimate correlates best
+    with the delayed loading torque, ``corr(tau_hat[k], tau_dis[k - d])``, means removed,
+    over the soil contact (from the first loaded sample to the last plus ``max_lag_s``);
+    refined between steps by a parabola through the three best; NaN without contact.
 
-    The residual for every integer delay comes from one FFT cross-correlation and a
-    cumulative sum, O(N log N): ~1 ms for a dig cycle's three joints (~4 % of its run).
+    Correlation rather than a least-squares fit, because with a wrong model the estimate
+    is the *lumped* disturbance (soil load plus model error): the model error adds an
+    offset and a scale to the estimate, which correlation ignores and a fit does not.
+    Every lag at once from one FFT cross-correlation and cumulative sums, O(N log N):
+    about 1 ms for a dig cycle's three joints (~4 % of its run).
     """
     from scipy import fft
     x = np.asarray(tau_dis, dtype=float)
     y = np.asarray(tau_hat, dtype=float)
     steps, n = x.shape
     out = np.full(n, math.nan)
-    if steps < 3:
-        return out
-    D = int(min(steps - 1, round(max_lag_s / dt)))
-    L = fft.next_fast_len(steps + D + 1, real=True)
-    # c[d] = sum_k y[k] x[k - d]
-    c = fft.irfft(fft.rfft(y, L, axis=0) * np.conj(fft.rfft(x, L, axis=0)), L, axis=0)[:D + 1]
-    x2 = np.vstack([np.zeros((1, n)), np.cumsum(x * x, axis=0)])
-    # sum_{k >= d} x[k - d]^2 = the sum of x^2 over the first steps - d samples
-    e = np.sum(y * y, axis=0) - 2.0 * c + x2[steps - np.arange(D + 1)]
+    D = int(round(max_lag_s / dt))
     for j in range(n):
-        if not np.any(x[:, j]):
+        loaded = np.flatnonzero(x[:, j])
+        if loaded.size < 3:
             continue
-        i = int(np.argmin(e[:, j]))
+        lo, hi = loaded[0], min(steps, loaded[-1] + D + 1)
+        a, b = x[lo:hi, j], y[lo:hi, j]
+        m = hi - lo
+        dmax = min(D, m // 2)
+        if dmax < 2:
+            continue
+        L = fft.next_fast_len(2 * m, real=True)
+        # sab[d] = sum_k a[k] b[k + d], k < m - d
+        sab = fft.irfft(np.conj(fft.rfft(a, L)) * fft.rfft(b, L), L)[:dmax + 1]
+        d = np.arange(dmax + 1)
+        cnt = m - d
+        ca, caa = np.cumsum(a), np.cumsum(a * a)
+        cb, cbb = np.cumsum(b[::-1])[::-1], np.cumsum((b * b)[::-1])[::-1]
+        sa, saa = ca[m - 1 - d], caa[m - 1 - d]      # a[0 .. m-d-1]
+        sb, sbb = cb[d], cbb[d]                      # b[d .. m-1]
+        cov = sab - sa * sb / cnt
+        var = (saa - sa * sa / cnt) * (sbb - sb * sb / cnt)
+        with np.errstate(invalid='ignore', divide='ignore'):
+            r = np.where(var > 0, cov / np.sqrt(np.maximum(var, 0.0)), -np.inf)
+        i = int(np.argmax(r))
+        if not np.isfinite(r[i]):
+            continue
         frac = 0.0
-        if 0 < i < D:
-            a, b, cc = e[i - 1, j], e[i, j], e[i + 1, j]
-            den = a - 2.0 * b + cc
-            if den > 0:
-                frac = 0.5 * (a - cc) / den
+        if 0 < i < dmax and np.isfinite(r[i - 1]) and np.isfinite(r[i + 1]):
+            den = r[i - 1] - 2.0 * r[i] + r[i + 1]
+            if den < 0:
+                frac = 0.5 * (r[i - 1] - r[i + 1]) / den
         out[j] = (i + frac) * dt
     return out
 
