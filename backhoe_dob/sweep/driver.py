@@ -93,12 +93,14 @@ class Outcome:
 
 def run_sweep(spec: SweepSpec, runs: list[Run], out: Path, *, scheduler: str | None = None,
               workers: int | None = None, resume: bool = False, chunk: int | None = None,
-              progress: str = 'auto', plots: bool = True) -> Outcome:
+              progress: str = 'auto', plots: bool = True, engine=None) -> Outcome:
     """Run what is not in ``out`` yet, stream rows to its journal, write tables and report.
 
-    Raises SpecError (nothing run) when ``out`` holds another sweep, or results and not
-    ``resume``.
+    ``engine``: an engine already started (a benchmark's; left open), else one is made
+    from ``scheduler`` and ``workers`` and closed at the end.  Raises SpecError (nothing
+    run) when ``out`` holds another sweep, or results and not ``resume``.
     """
+    own = engine is None
     meta = {'name': spec.name, 'spec_path': str(spec.path), 'spec': spec.text,
             'inputs': spec.inputs, 'joint_names': list(spec.joint_names),
             'total': len(runs), 'keys': [r.key for r in runs]}
@@ -113,7 +115,7 @@ def run_sweep(spec: SweepSpec, runs: list[Run], out: Path, *, scheduler: str | N
             print(f'resuming {spec.name}: {len(done)} of {len(runs)} runs already done, '
                   f'{len(pending)} to run', file=sys.stderr)
         t0 = time.perf_counter()
-        engine = make_engine(scheduler, workers)
+        engine = engine or make_engine(scheduler, workers)
         outcome.engine = engine.describe()
         outcome.startup_s = time.perf_counter() - t0
         size = chunk or spec.chunk or chunk_size(len(pending), engine.slots // 2)
@@ -151,7 +153,8 @@ def run_sweep(spec: SweepSpec, runs: list[Run], out: Path, *, scheduler: str | N
             outcome.wall_s = time.perf_counter() - t1
             bar.close()
             journal.close()
-            engine.close(abort=abort)
+            if own or abort:
+                engine.close(abort=abort)
     rows = journal.read()
     df = store.frame([r for r in rows if r.get('key') in keys], spec.inputs)
     outcome.frame = df

@@ -151,3 +151,16 @@ def test_cli_refuses_a_missing_or_unparsable_spec(tmp_path, capsys):
     assert main(['sweep', str(bad)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 2 and 'spec file not found' in err[0] and 'cannot parse' in err[1]
+
+
+@pytest.mark.parametrize('name', ['study', 'tune', 'sensitivity'])
+def test_the_documented_specs_are_valid(name):
+    from ..conftest import REPO_ROOT
+    path = REPO_ROOT / 'docs' / 'sweeps' / f'{name}.yaml'
+    spec = load_spec(path, tune=name == 'tune')
+    if name == 'tune':
+        from backhoe_dob.sweep.tuning import parse_tune
+        ts = parse_tune(spec)
+        assert len(ts.robust.runs()) == 9
+    else:
+        assert len(spec.runs()) == {'study': 4 * 9 * 3, 'sensitivity': 64 * 7}[name]

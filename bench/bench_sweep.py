@@ -1,0 +1,142 @@
+"""Sweep throughput: 1,000 dig cycles on the local pool and on a Dask LocalCluster.
+
+    PYTHONPATH=. .venv/bin/python bench/bench_sweep.py [--runs 1000] [--workers 2]
+        [--repeat 1] [--engines local,dask] [--json]
+
+Each dig cycle is the full 8.5 s run (8 s cycle + 0.5 s settle, 1 kHz, RK4) of a random
+design over K_p, K_0, the nominal mass scale and the soil factor (every run different, as
+in a real sweep), with every row streamed to the journal, the tables written, no plots.
+Reported per engine, from one process so the two compare under the same load:
+
+- wall time of the sweep (engine start-up excluded, reported apart) and the aggregate
+  speed, simulated seconds / wall seconds (goal: 1,000 cycles in <= 60 s, i.e. >= 142x;
+  aim >= 500x on 2 cores);
+- CPU time of every process involved (this one, which also hosts the Dask scheduler and
+  nannies, plus the workers, read from /proc) and the speed per CPU second, which a
+  shared machine's load does not inflate;
+- Dask over local, by wall and by CPU time;
+- the load average before and after.
+
+Timing goals live here, never in tests.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+SPEC = '''
+name: bench
+base: {{preset: tuned}}
+sample:
+  method: random
+  n: {n}
+  seed: 2026
+  params:
+    kp: {{low: 100, high: 2500, log: true}}
+    k0: {{low: 5, high: 500, log: true}}
+    nominal_mass_scale: {{low: 0.85, high: 1.15}}
+    soil.k_p: {{low: 0.5, high: 2.0}}
+'''
+
+
+def loadavg() -> str:
+    return ' '.join(Path('/proc/loadavg').read_text().split()[:3])
+
+
+def proc_cpu(pid: int) -> float:
+    """utime + stime of a process [s] (0 once it is gone)."""
+    try:
+        fields = Path(f'/proc/{pid}/stat').read_text().rsplit(')', 1)[1].split()
+    except OSError:
+        return 0.0
+    return (int(fields[11]) + int(fields[12])) / os.sysconf('SC_CLK_TCK')
+
+
+def worker_pids(engine) -> list[int]:
+    if engine.kind == 'local':
+        return list(engine.pool._processes)
+    return list(engine.client.run(os.getpid).values())
+
+
+def measure(kind: str, spec, runs, workers: int, tmp: Path) -> dict:
+    from backhoe_dob.sweep.driver import run_sweep
+    from backhoe_dob.sweep.engine import make_engine
+    t0 = time.perf_counter()
+    engine = make_engine('local' if kind == 'dask' else None, workers)
+    startup = time.perf_counter() - t0
+    try:
+        pids = worker_pids(engine)
+        cpu0 = time.process_time() + sum(proc_cpu(p) for p in pids)
+        before = loadavg()
+        out = tmp / kind
+        o = run_sweep(spec, runs, out, engine=engine, progress='none', plots=False)
+        cpu = time.process_time() + sum(proc_cpu(p) for p in pids) - cpu0
+        after = loadavg()
+    finally:
+        engine.close()
+    failed = int((o.frame['error'].fillna('') != '').sum())
+    return {'engine': o.engine, 'runs': o.ran, 'failed': failed, 'sim_s': o.sim_s,
+            'wall_s': o.wall_s, 'startup_s': startup, 'cpu_s': cpu,
+            'worker_compute_cpu_s': o.cpu_s, 'aggregate_x': o.sim_s / o.wall_s,
+            'per_cpu_x': o.sim_s / cpu, 'load_before': before, 'load_after': after}
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument('--runs', type=int, default=1000)
+    ap.add_argument('--workers', type=int, default=2)
+    ap.add_argument('--repeat', type=int, default=1)
+    ap.add_argument('--engines', default='local,dask')
+    ap.add_argument('--json', action='store_true')
+    args = ap.parse_args()
+    from backhoe_dob.sweep.spec import parse_spec
+    import yaml
+    text = SPEC.format(n=args.runs)
+    spec = parse_spec(yaml.safe_load(text), path=ROOT / 'bench' / 'bench.yaml', text=text)
+    t = time.perf_counter()
+    runs = spec.runs()
+    expand = time.perf_counter() - t
+    results = []
+    with tempfile.TemporaryDirectory() as d:
+        for r in range(args.repeat):
+            for kind in args.engines.split(','):
+                res = measure(kind, spec, runs, args.workers, Path(d) / f'{r}')
+                res['kind'] = kind
+                results.append(res)
+                if not args.json:
+                    print(f'{kind:5s} {res["runs"]} runs ({res["failed"]} failed) on '
+                          f'{res["engine"]}: wall {res["wall_s"]:.1f} s '
+                          f'(+{res["startup_s"]:.1f} s start-up), {res["aggregate_x"]:.0f}x '
+                          f'real time aggregate; CPU {res["cpu_s"]:.1f} s (workers\' '
+                          f'compute {res["worker_compute_cpu_s"]:.1f} s), '
+                          f'{res["per_cpu_x"]:.0f}x per CPU second; load '
+                          f'{res["load_before"]} -> {res["load_after"]}', flush=True)
+    summary = {'runs': args.runs, 'workers': args.workers, 'expand_validate_s': expand,
+               'results': results}
+    kinds = {r['kind'] for r in results}
+    if {'local', 'dask'} <= kinds:
+        def best(kind, key):
+            return min(r[key] for r in results if r['kind'] == kind)
+        summary['dask_over_local_wall'] = best('dask', 'wall_s') / best('local', 'wall_s')
+        summary['dask_over_local_cpu'] = best('dask', 'cpu_s') / best('local', 'cpu_s')
+    if args.json:
+        print(json.dumps(summary))
+    else:
+        print(f'spec expansion and validation of {args.runs} runs: {expand:.2f} s')
+        if 'dask_over_local_wall' in summary:
+            print(f'Dask / local: {summary["dask_over_local_wall"]:.2f} by wall time, '
+                  f'{summary["dask_over_local_cpu"]:.2f} by CPU time (best of '
+                  f'{args.repeat})')
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
