@@ -64,6 +64,8 @@ VELOCITY_FRACTION = 0.8
 #: Fraction of the task deceleration limit the workspace braking plans with (the rest is
 #: margin for the rate-limited follower).
 BRAKE_FRACTION = 0.8
+#: Names of the task coordinates in :attr:`TeleopIntegrator.limits`.
+TASK_AXES = ('tip x', 'tip z', 'bucket angle')
 #: Longest integration substep [s].
 MAX_SUBSTEP = 0.01
 #: Spacing of the knots of a published segment [s].  The controller builds a quintic
@@ -234,19 +236,24 @@ def parse_twist_json(data: bytes | str, *, max_bytes: int, max_tip_speed: float,
                      max_curl_rate: float) -> BucketTwist:
     """A teleop command from JSON: a ``geometry_msgs/TwistStamped`` or ``Twist`` as JSON.
 
-    Accepted shapes (other top-level fields are ignored, e.g. ``header``)::
+    Accepted shapes, and nothing else::
 
-        {"twist": {"linear": {"x": 0.1, "z": 0.0}, "angular": {"y": 0.2}}}
+        {"header": {"stamp": {"sec": 1, "nanosec": 0}, "frame_id": "base_link"},
+         "twist": {"linear": {"x": 0.1, "z": 0.0}, "angular": {"y": 0.2}}}
         {"linear": {"x": 0.1, "y": 0, "z": 0.0}, "angular": {"x": 0, "y": 0.2, "z": 0}}
 
-    Only linear.x, linear.z and angular.y are used (the dig plane); the others must be numbers
-    but are ignored.  Missing components are zero.  The result is clamped (:func:`clamp_twist`).
+    ``header`` is optional (so are ``stamp``, which may say ``nsec`` for ``nanosec``, and
+    ``frame_id``); the frame must be one of :data:`TWIST_FRAMES`.  Only linear.x, linear.z
+    and angular.y are used (the dig plane); the others must be numbers but are ignored.
+    Missing components are zero.  A field of any other name, at any level, is rejected.  The
+    result is clamped (:func:`clamp_twist`).
 
     Raises
     ------
     InputError
-        Larger than ``max_bytes``, not UTF-8 JSON, not of those shapes, or a value that is not
-        a finite number (JSON ``NaN``/``Infinity`` included).
+        Larger than ``max_bytes``, not UTF-8 JSON, not of those shapes (an unknown field
+        included), a frame other than ``base_link``, or a value that is not a finite number
+        (JSON ``NaN``/``Infinity`` included).
     """
     if len(data) > max_bytes:
         raise InputError(f'message of {len(data)} bytes exceeds {max_bytes}')
@@ -257,13 +264,45 @@ def parse_twist_json(data: bytes | str, *, max_bytes: int, max_tip_speed: float,
         raise InputError(f'not JSON: {str(exc).splitlines()[0][:80]}') from None
     if not isinstance(obj, dict):
         raise InputError('a twist must be a JSON object')
-    body = obj['twist'] if 'twist' in obj else obj
-    if not isinstance(body, dict) or not ({'linear', 'angular'} & set(body)):
+    if 'twist' in obj:  # TwistStamped
+        _only(obj, ('header', 'twist'), 'a TwistStamped')
+        _check_header(obj.get('header'))
+        body = obj['twist']
+        if not isinstance(body, dict):
+            raise InputError('"twist" must be an object with linear and/or angular')
+    else:
+        body = obj
+    _only(body, ('linear', 'angular'), 'a Twist')
+    if not ({'linear', 'angular'} & set(body)):
         raise InputError('a twist needs "linear" and/or "angular" (or "twist": {...})')
     lin = _vector(body.get('linear'), 'linear')
     ang = _vector(body.get('angular'), 'angular')
     return clamp_twist(lin[0], lin[2], ang[1], max_tip_speed=max_tip_speed,
                        max_curl_rate=max_curl_rate)
+
+
+def _only(obj: dict, allowed: tuple[str, ...], what: str) -> None:
+    extra = sorted(str(k) for k in set(obj) - set(allowed))
+    if extra:
+        raise InputError(f'{what} has no field {extra[0][:40]!r} (fields: '
+                         f'{", ".join(allowed)})')
+
+
+def _check_header(header: Any) -> None:
+    if header is None:
+        return
+    if not isinstance(header, dict):
+        raise InputError('header must be an object with stamp and frame_id')
+    _only(header, ('stamp', 'frame_id'), 'header')
+    stamp = header.get('stamp')
+    if stamp is not None:
+        if not isinstance(stamp, dict):
+            raise InputError('header.stamp must be an object with sec and nanosec')
+        _only(stamp, ('sec', 'nanosec', 'nsec'), 'header.stamp')
+        for k, v in stamp.items():
+            if isinstance(v, bool) or not isinstance(v, int) or v < 0:
+                raise InputError(f'header.stamp.{k} must be a non-negative integer')
+    check_twist_frame(header.get('frame_id', ''))
 
 
 def _reject_constant(name: str) -> float:
@@ -443,7 +482,12 @@ class TeleopIntegrator:
         self.deadline_ns: int | None = None   # when it lapses (sim time)
         self._pending: BucketTwist | None = None
         self._pending_deadline: int | None = None
-        self.blocked = 0  # substeps not taken because they would leave the limits
+        self.blocked = 0
+        #: Bounds that held back the command in the last substep: 'tip x max', 'tip z min',
+        #: 'bucket angle min', ... of the workspace, '<joint> lower'/'upper' of the joints
+        #: (JOINT_MARGIN inside the URDF limit); empty while nothing does.
+        self.limits: tuple[str, ...] = ()
+        self.joint_names = [model.joint_names[i] for i in self.arm.idx]  # substeps not taken because they would leave the limits
 
     # -- state --------------------------------------------------------------------------
     def configure(self, cfg: TeleopConfig) -> None:
@@ -547,10 +591,14 @@ class TeleopIntegrator:
             u = [0.0, 0.0, 0.0]
         else:
             u = [self.cmd.vx, self.cmd.vz, self.cmd.wy]
+        limits = []  # the bounds that hold back the operator's command, this substep
         for i, (lo, hi, acc) in enumerate(bounds):
             a = BRAKE_FRACTION * acc
-            u[i] = min(max(u[i], -math.sqrt(2.0 * a * max(0.0, s[i] - lo))),
+            want = u[i]
+            u[i] = min(max(want, -math.sqrt(2.0 * a * max(0.0, s[i] - lo))),
                        math.sqrt(2.0 * a * max(0.0, hi - s[i])))
+            if u[i] != want:
+                limits.append(f'{TASK_AXES[i]} {"max" if want > 0 else "min"}')
         # rate follows within the acceleration limits
         d0, d1, d2 = u[0] - sd0[0], u[1] - sd0[1], u[2] - sd0[2]
         dtip = math.hypot(d0, d1)
@@ -582,6 +630,11 @@ class TeleopIntegrator:
             # it and lets the operator's other axes go on, never steering elsewhere
             best_k, best = _joint_scale(R, sd, ups, downs), sd
             if best_k < 1.0:
+                for j in range(3):
+                    rate = _dot(R[j], sd)
+                    if rate > ups[j] or rate < -downs[j]:
+                        limits.append(f'{self.joint_names[j]} '
+                                      f'{"upper" if rate > 0 else "lower"}')
                 norm = (cfg.max_tip_speed, cfg.max_tip_speed, cfg.max_curl_rate)
                 progress = best_k * sum(abs(x) / n for x, n in zip(sd, norm))
                 for i in range(3):
@@ -601,6 +654,7 @@ class TeleopIntegrator:
             self.sdd = [(sd[i] - sd0[i]) / h for i in range(3)]
             self.s, self.sd = s_new, sd
         self.t_ns += h_ns
+        self.limits = tuple(limits)
 
     # -- prediction ---------------------------------------------------------------------
     def rollout(self, horizon: float | None = None, period: float | None = None
