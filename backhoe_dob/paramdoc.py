@@ -22,7 +22,7 @@ NODE_ORDER = (SHARED, 'plant_node', 'trajectory_node', 'controller_node', 'obser
               'recorder_node', 'replay_node', 'haptic_bridge_node', 'frontend_node')
 
 _KIND = {'bool': 'bool', 'integer': 'integer', 'double': 'double', 'string': 'string',
-         'double_array': 'double[]', 'string_array': 'string[]'}
+         'integer_array': 'integer[]', 'double_array': 'double[]', 'string_array': 'string[]'}
 
 INTRO = '''\
 # Parameters

@@ -8,7 +8,9 @@ Arguments (``ros2 launch backhoe_dob backhoe_dob.launch.py --show-args``): ``par
 tuned, tuned-mismatch; empty = none), ``mode`` (lockstep | realtime), ``use_dob`` (true |
 false), ``record`` (true | false: also start recorder_node), ``bag_path`` (the recorder's
 bag directory; empty = bags/backhoe_<time>), ``namespace``, ``exit_when_done`` (auto | true
-| false: end the launch when the plant has run the dig cycle; auto = true in lockstep).
+| false: end the launch when the plant has run the dig cycle; auto = true in lockstep),
+``composed`` (true | false: the four suite nodes in one process, one executor, the
+recommended 1 kHz deployment; see docs/realtime.md).
 
 Every argument is checked before any node starts, so a bad one leaves nothing running. A
 node that exits with an error ends the launch (exit code 1, naming it); so does the plant
@@ -44,7 +46,7 @@ def _graph(context, share):
         paramfile.load(params_file)
     except ConfigError as exc:
         raise RuntimeError(str(exc)) from None
-    mode, record = arg['mode'], arg['record'] == 'true'
+    mode, record, composed = arg['mode'], arg['record'] == 'true', arg['composed'] == 'true'
     exit_when_done = {'auto': mode == 'lockstep', 'true': True, 'false': False}[
         arg['exit_when_done']]
     shared = {'mode': mode, 'preset': arg['preset']}
@@ -57,6 +59,16 @@ def _graph(context, share):
                            namespace=arg['namespace'],
                            parameters=[params_file, dict(shared, **extra.get(name, {}))],
                            output='screen', emulate_tty=True)
+    if composed:
+        # one process for the four (no name: it would rename every node in it); each node
+        # declares its own parameters from the same file; it ends when its plant is done
+        for name in GRAPH:
+            del nodes[name]
+        nodes['plant_node'] = Node(
+            package='backhoe_dob', executable='composed_node', namespace=arg['namespace'],
+            parameters=[params_file, dict(shared, **extra['plant_node'],
+                                          **extra['controller_node'])],
+            output='screen', emulate_tty=True)
 
     names = {id(node): name for name, node in nodes.items()}
 
@@ -64,6 +76,7 @@ def _graph(context, share):
         if event.returncode != 0:
             # raised in launch: one error line, the others stopped, exit code 1
             name = names.get(id(event.action), event.action.name)
+            name = 'composed_node' if composed and name == 'plant_node' else name
             raise RuntimeError(f'{name} exited with code {event.returncode}')
         if exit_when_done and event.action is nodes['plant_node']:
             return [EmitEvent(event=Shutdown(reason='the dig cycle is done'))]
@@ -97,5 +110,8 @@ def generate_launch_description():
                               choices=['auto', 'true', 'false'],
                               description='end the launch when the plant has run the cycle '
                                           '(auto: in lockstep)'),
+        DeclareLaunchArgument('composed', default_value='false', choices=list(BOOLS),
+                              description='plant, trajectory, controller and observer in one '
+                                          'process (composed_node)'),
         OpaqueFunction(function=_graph, args=[share]),
     ])

@@ -43,6 +43,7 @@ ROS_TYPE = {
     'integer': Parameter.Type.INTEGER,
     'double': Parameter.Type.DOUBLE,
     'string': Parameter.Type.STRING,
+    'integer_array': Parameter.Type.INTEGER_ARRAY,
     'double_array': Parameter.Type.DOUBLE_ARRAY,
     'string_array': Parameter.Type.STRING_ARRAY,
 }
@@ -51,6 +52,7 @@ _WHAT = {
     'integer': 'an integer',
     'double': 'a number',
     'string': 'a string',
+    'integer_array': 'a list of integers',
     'double_array': 'a list of numbers',
     'string_array': 'a list of strings',
 }
@@ -90,7 +92,7 @@ def descriptor(spec: ParamSpec) -> ParameterDescriptor:
                             dynamic_typing=False,
                             additional_constraints=constraints_text(spec))
     if spec.min_value is not None or spec.max_value is not None:
-        if spec.kind == 'integer':
+        if spec.kind in ('integer', 'integer_array'):
             lo = -_INT_MAX - 1 if spec.min_value is None else int(spec.min_value)
             hi = _INT_MAX if spec.max_value is None else int(spec.max_value)
             d.integer_range = [IntegerRange(from_value=lo, to_value=hi, step=0)]
@@ -127,6 +129,9 @@ def coerce(spec: ParamSpec, value: Any) -> Any:
             isinstance(x, (int, float)) and not isinstance(x, bool) for x in value)
         if ok:
             value = [float(x) for x in value]
+    elif kind == 'integer_array':
+        ok = isinstance(value, list) and all(
+            isinstance(x, int) and not isinstance(x, bool) for x in value)
     elif kind == 'string_array':
         ok = isinstance(value, list) and all(isinstance(x, str) for x in value)
     if not ok:

@@ -22,7 +22,7 @@ pytestmark = [pytest.mark.ros_cli, pytest.mark.ros]
 
 EXECUTABLES = ('plant_node', 'trajectory_node', 'controller_node', 'observer_node',
                'recorder_node', 'replay_node', 'haptic_bridge_node', 'frontend_node',
-               'backhoe-dob')
+               'composed_node', 'backhoe-dob')
 GRAPH = ('plant_node', 'trajectory_node', 'controller_node', 'observer_node')
 BAD = ('Traceback', 'KeyboardInterrupt', 'Failed to publish log message', 'exit code -')
 CFG = 'src/backhoe_dob/config/backhoe_dob.yaml'
@@ -101,7 +101,7 @@ def check_show_args(ros2):
     r = ros2.run(f'{LAUNCH} --show-args')
     assert r.returncode == 0, r.stderr
     for arg in ('params_file', 'preset', 'mode', 'use_dob', 'record', 'bag_path', 'namespace',
-                'exit_when_done'):
+                'exit_when_done', 'composed'):
         assert f"'{arg}'" in r.stdout, arg
     assert "['lockstep', 'realtime']" in r.stdout
 
@@ -203,6 +203,18 @@ def check_ros2_control(ros2, command):
     _stop(ros2, p)
 
 
+def check_composed_realtime(ros2, command):
+    # docs/realtime.md: "with realtime_priority etc. set"
+    (ros2.cwd / 'my_params.yaml').write_text(
+        '/**:\n  ros__parameters:\n    realtime_priority: 10\n    lock_memory: true\n')
+    p = ros2.start(command, 'launch_composed')
+    for node in ('/plant_node', '/controller_node', '/observer_node', '/trajectory_node'):
+        _node_up(ros2, node)
+    assert ros2.wait_for_log(p, 'controller ready: realtime', 60), ros2.log(p)[-3000:]
+    log = _stop(ros2, p)
+    assert re.search(r'\[composed_node-\d+\]: process has finished cleanly', log), log[-3000:]
+
+
 EXAMPLES = {
     'colcon build --packages-select backhoe_dob && source install/setup.bash': check_build,
     'ros2 pkg executables backhoe_dob': check_executables,
@@ -227,6 +239,8 @@ EXAMPLES = {
     f'ros2 run backhoe_dob controller_node --ros-args --params-file {CFG} -p mode:=realtime '
     '-p command_interface:=forward_command -p command_controller:=effort_controller '
     '-p "command_joints:=[bucket, stick, boom]"': check_ros2_control,
+    f'{LAUNCH} mode:=realtime composed:=true params_file:=my_params.yaml':
+        check_composed_realtime,
 }
 DOC_EXAMPLES = sorted({c for _, c in examples() if kind(c) == 'ros2'})
 
@@ -259,7 +273,7 @@ def test_ros2_run_starts_every_executable_and_ctrl_c_ends_it(exe, ros2, tmp_path
             'recorder_node': f'-p bag_path:={tmp_path / "bag"}',
             'frontend_node': '-p frontend.port:=0 -p frontend.http_port:=0'}.get(exe, '')
     p = ros2.start(f'ros2 run backhoe_dob {exe} --ros-args {args}'.strip(), exe)
-    _node_up(ros2, f'/{exe}')
+    _node_up(ros2, '/plant_node' if exe == 'composed_node' else f'/{exe}')
     _stop(ros2, p)
 
 
