@@ -47,8 +47,9 @@ setup(
     license='Apache-2.0',
     tests_require=['pytest'],
     entry_points={
-        'console_scripts': [f'{n} = {package_name}.nodes.{n}:main' for n in NODES]
-        + [f'composed_node = {package_name}.nodes.composed:main',
-           'backhoe-dob = backhoe_dob.cli:main'],
+        # backhoe_dob.nodes.entry takes SIGINT/SIGTERM before the node's heavy imports
+        'console_scripts': [f'{n} = {package_name}.nodes.entry:{n}'
+                            for n in NODES + ['composed_node']]
+        + ['backhoe-dob = backhoe_dob.cli:main'],
     },
 )

@@ -44,7 +44,6 @@ from .common import Progress, add_config_arguments, config_from_args, print_json
 
 GRAPH = ('plant_node', 'trajectory_node', 'controller_node', 'observer_node')
 COMPOSED = 'composed_node'  # the four in one process: executable of backhoe_dob.nodes.composed
-MODULES = {COMPOSED: 'composed'}
 RESTARTS = 3  # a node that dies more often than this ends the run
 #: ``--haptic``: the bridge, and what it publishes (recorded, so the bag shows the feedback).
 HAPTIC = ('haptic_bridge_node',)
@@ -93,7 +92,8 @@ def node_command(name: str) -> list[str]:
         exe = Path(prefix) / 'lib' / 'backhoe_dob' / name
         if prefix and exe.is_file() and os.access(exe, os.X_OK):
             return [str(exe)]
-    return [sys.executable, '-m', f'backhoe_dob.nodes.{MODULES.get(name, name)}']
+    # through entry: a signal while the node imports ends it quietly
+    return [sys.executable, '-m', 'backhoe_dob.nodes.entry', name]
 
 
 def run_labels(cfg: SuiteConfig, source: str) -> dict[str, str]:

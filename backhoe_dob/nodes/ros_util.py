@@ -387,9 +387,15 @@ class ShutdownSignals:
         return bool(self.received)
 
     def install(self) -> ShutdownSignals:
-        """Take over SIGINT and SIGTERM (main thread only; before ``rclpy.init``)."""
+        """Take over SIGINT and SIGTERM (main thread only; before ``rclpy.init``), and the
+        signals `backhoe_dob.nodes.entry` noted while the node's module was imported."""
+        from . import entry
+
         for sig in (signal.SIGINT, signal.SIGTERM):
             self._previous[sig] = signal.signal(sig, self._handle)
+        early, entry.RECEIVED[:] = list(entry.RECEIVED), []
+        for sig in early:
+            self._handle(sig, None)
         return self
 
     def restore(self) -> None:

@@ -112,3 +112,20 @@ def test_a_signal_while_the_node_starts_ends_it_quietly(ros_procs):
     p.send_signal(signal.SIGINT)
     assert p.wait(30) == 0, p.output()
     assert not [b for b in BAD if b in p.stderr()], p.output()
+
+
+@pytest.mark.parametrize('sig', [signal.SIGINT, signal.SIGTERM])
+def test_a_signal_while_the_executable_imports_ends_it_quietly(ros_procs, sig):
+    # the executables start in backhoe_dob.nodes.entry (setup.py), which takes the signals
+    # before the node's module imports rclpy, numpy and Pinocchio (seconds on a busy machine)
+    p = ros_procs.start([sys.executable, '-X', 'importtime', '-m', 'backhoe_dob.nodes.entry',
+                         'controller_node'], name='importing')
+    end = time.monotonic() + 60
+    while 'numpy' not in p.stderr():  # -X importtime: one line per module imported
+        assert time.monotonic() < end and p.returncode is None, p.output()
+        time.sleep(0.005)
+    p.send_signal(sig)
+    assert p.wait(60) == 0, p.output()
+    tail = [ln for ln in p.stderr().splitlines() if not ln.startswith('import time:')]
+    assert not [b for b in BAD if b in '\n'.join(tail)], p.output()
+    assert 'controller ready' not in p.stderr()  # it ended instead of starting

@@ -1,0 +1,75 @@
+"""Entry points of the node executables: SIGINT and SIGTERM are taken before any import.
+
+A node's module imports rclpy, numpy and Pinocchio at the top, which takes seconds on a
+loaded machine; a Ctrl-C (or launch's or ``backhoe-dob run``'s SIGINT) in that time raised
+KeyboardInterrupt in the middle of an import: a traceback. The executables start here
+instead (``setup.py``; ``python -m backhoe_dob.nodes.entry <node> [args]`` without an
+install): this module imports nothing heavy, notes any signal while the node's module is
+imported, and `backhoe_dob.nodes.ros_util.ShutdownSignals` takes them over, so the node
+then ends at once and quietly, as for a signal at any later moment.
+"""
+from __future__ import annotations
+
+import importlib
+import signal
+import sys
+
+#: The executables and the module whose ``main`` each runs.
+MODULES = {
+    'plant_node': 'plant_node',
+    'trajectory_node': 'trajectory_node',
+    'controller_node': 'controller_node',
+    'observer_node': 'observer_node',
+    'recorder_node': 'recorder_node',
+    'replay_node': 'replay_node',
+    'haptic_bridge_node': 'haptic_bridge_node',
+    'frontend_node': 'frontend_node',
+    'composed_node': 'composed',
+}
+
+#: Signals that arrived before `ShutdownSignals` was installed.
+RECEIVED: list[int] = []
+
+
+def _note(signum, frame) -> None:
+    RECEIVED.append(signum)
+
+
+def run(executable: str, args: list[str] | None = None):
+    """Take the signals, import the node's module and run its ``main``."""
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, _note)
+    module = importlib.import_module(f'backhoe_dob.nodes.{MODULES[executable]}')
+    return module.main(args)
+
+
+def _entry(executable: str):
+    def main(args: list[str] | None = None):
+        return run(executable, args)
+    main.__name__ = main.__qualname__ = executable
+    main.__doc__ = f'The {executable} executable.'
+    return main
+
+
+plant_node = _entry('plant_node')
+trajectory_node = _entry('trajectory_node')
+controller_node = _entry('controller_node')
+observer_node = _entry('observer_node')
+recorder_node = _entry('recorder_node')
+replay_node = _entry('replay_node')
+haptic_bridge_node = _entry('haptic_bridge_node')
+frontend_node = _entry('frontend_node')
+composed_node = _entry('composed_node')
+
+
+if __name__ == '__main__':
+    if len(sys.argv) < 2 or sys.argv[1] not in MODULES:
+        print(f'usage: python -m backhoe_dob.nodes.entry {{{",".join(MODULES)}}} [args]',
+              file=sys.stderr)
+        raise SystemExit(2)
+    name = sys.argv.pop(1)
+    sys.argv[0] = name
+    # run as __main__, this file is not the module ros_util reads RECEIVED from
+    from backhoe_dob.nodes import entry as _entry_module
+
+    _entry_module.run(name)
