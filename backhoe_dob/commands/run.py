@@ -93,7 +93,8 @@ def node_command(name: str) -> list[str]:
         if prefix and exe.is_file() and os.access(exe, os.X_OK):
             return [str(exe)]
     # through entry: a signal while the node imports ends it quietly
-    return [sys.executable, '-m', 'backhoe_dob.nodes.entry', name]
+    module = 'composed' if name == COMPOSED else name
+    return [sys.executable, '-m', 'backhoe_dob.nodes.entry', f'backhoe_dob.nodes.{module}']
 
 
 def run_labels(cfg: SuiteConfig, source: str) -> dict[str, str]:

@@ -3,8 +3,8 @@
 A node's module imports rclpy, numpy and Pinocchio at the top, which takes seconds on a
 loaded machine; a Ctrl-C (or launch's or ``backhoe-dob run``'s SIGINT) in that time raised
 KeyboardInterrupt in the middle of an import: a traceback. The executables start here
-instead (``setup.py``; ``python -m backhoe_dob.nodes.entry <node> [args]`` without an
-install): this module imports nothing heavy, notes any signal while the node's module is
+instead (``setup.py``; ``python -m backhoe_dob.nodes.entry backhoe_dob.nodes.<module>
+[args]`` without an install, which ``backhoe-dob run`` uses): this module imports nothing heavy, notes any signal while the node's module is
 imported, and `backhoe_dob.nodes.ros_util.ShutdownSignals` takes them over, so the node
 then ends at once and quietly, as for a signal at any later moment.
 """
@@ -62,12 +62,22 @@ frontend_node = _entry('frontend_node')
 composed_node = _entry('composed_node')
 
 
+def executable_of(name: str) -> str | None:
+    """The executable a command-line name means: ``controller_node`` or the module
+    ``backhoe_dob.nodes.controller_node`` (``backhoe_dob.nodes.composed``: composed_node)."""
+    if name in MODULES:
+        return name
+    module = name.removeprefix('backhoe_dob.nodes.')
+    return next((exe for exe, mod in MODULES.items() if mod == module), None)
+
+
 if __name__ == '__main__':
-    if len(sys.argv) < 2 or sys.argv[1] not in MODULES:
+    name = executable_of(sys.argv[1]) if len(sys.argv) > 1 else None
+    if name is None:
         print(f'usage: python -m backhoe_dob.nodes.entry {{{",".join(MODULES)}}} [args]',
               file=sys.stderr)
         raise SystemExit(2)
-    name = sys.argv.pop(1)
+    sys.argv.pop(1)
     sys.argv[0] = name
     # run as __main__, this file is not the module ros_util reads RECEIVED from
     from backhoe_dob.nodes import entry as _entry_module

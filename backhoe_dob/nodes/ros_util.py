@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import array
 import ctypes
+import faulthandler
 import math
 import os
 import signal
@@ -364,7 +365,8 @@ class ShutdownSignals:
     this handler is the one rclpy's own handler chains to: rclpy shuts the context down
     (which ends the spin), and this one only notes the signal, never raises. If the
     shutdown has not finished `timeout` seconds after the first signal, the process exits
-    at once with status 1 and one line on stderr.
+    at once with status 1 and one line on stderr (2 s later, if even that cannot run, with
+    every thread's stack from `faulthandler`).
 
     Parameters
     ----------
@@ -411,6 +413,10 @@ class ShutdownSignals:
         self._timer = threading.Timer(self.timeout, self._expire)
         self._timer.daemon = True
         self._timer.start()
+        # backstop for a main thread stuck in C code with the GIL held, where no Python
+        # thread runs: faulthandler's own C thread dumps every thread's stack (to find the
+        # hang) and exits with status 1
+        faulthandler.dump_traceback_later(self.timeout + 2.0, exit=True)
 
     def _expire(self) -> None:
         print(f'{self.name}: clean shutdown took longer than {self.timeout:g} s; exiting',
@@ -425,6 +431,7 @@ class ShutdownSignals:
         """
         if self._timer is not None:
             self._timer.cancel()
+            faulthandler.cancel_dump_traceback_later()
         for sig in (signal.SIGINT, signal.SIGTERM):
             signal.signal(sig, signal.SIG_IGN)
 
@@ -537,7 +544,13 @@ def run_node(
                 raise
             # interrupted while starting: the shut-down context refused an entity
         else:
-            spin(node, executor=kind, timer_slack_ns=timer_slack_ns)
+            try:
+                spin(node, executor=kind, timer_slack_ns=timer_slack_ns)
+            except Exception:
+                if node.context.ok():
+                    raise
+                # a signal between the constructor and the spin: rcl refused to make the
+                # executor's entities on the shut-down context; that is the shutdown
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:

@@ -28,18 +28,24 @@ def _burst(procs, count: int = 5, gap: float = 0.03) -> None:
         time.sleep(gap)
 
 
-def test_a_burst_of_sigints_ends_every_node_cleanly_and_keeps_the_bag(ros_procs, tmp_path):
+def test_a_burst_of_sigints_ends_every_node_cleanly_and_keeps_the_bag(ros_procs, ros_client,
+                                                                       tmp_path):
+    from sensor_msgs.msg import JointState
+
     bag = tmp_path / 'bag'
-    nodes = {n: ros_procs.start_module(f'backhoe_dob.nodes.{n}', name=n) for n in GRAPH}
+    # as the executables start (backhoe_dob.nodes.entry, setup.py)
+    nodes = {n: ros_procs.start_module('backhoe_dob.nodes.entry', n, name=n) for n in GRAPH}
     nodes['recorder_node'] = ros_procs.start_module(
-        'backhoe_dob.nodes.recorder_node', '--ros-args', '-p', f'bag_path:={bag}',
+        'backhoe_dob.nodes.entry', 'recorder_node', '--ros-args', '-p', f'bag_path:={bag}',
         name='recorder_node')
-    # the lockstep loop is running and being recorded: chunks reach the disk every 0.1 s
-    end = time.monotonic() + 90
-    while sum(f.stat().st_size for f in bag.glob('*.mcap')) < 300_000:
-        assert time.monotonic() < end, ros_procs.output()
-        assert all(p.returncode is None for p in nodes.values()), ros_procs.output()
-        time.sleep(0.1)
+    nodes['recorder_node'].wait_for_line('recording', timeout=90, stream='any')
+    # the lockstep loop has run half a second of sim time, and is being recorded
+    sim = {'t': 0}
+    ros_client.node.create_subscription(
+        JointState, 'joint_states',
+        lambda m: sim.update(t=max(sim['t'], m.header.stamp.sec * 10**9 + m.header.stamp.nanosec)),
+        10)
+    assert ros_client.spin_until(lambda: sim['t'] > 500_000_000, 90), ros_procs.output()
     _burst(nodes.values())
     for name, p in nodes.items():
         assert p.wait(30) == 0, p.output()
