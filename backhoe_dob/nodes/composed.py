@@ -48,6 +48,11 @@ def main(args: list[str] | None = None) -> None:
             executor.spin()
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except Exception:
+        if not nodes or nodes[0].context.ok():
+            raise
+        # a callback that ran as a signal shut the context down (a publish refused): the
+        # shutdown, not an error
     finally:
         if executor is not None:
             executor.shutdown()
