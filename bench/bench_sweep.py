@@ -5,7 +5,7 @@
 
 Each dig cycle is the full 8.5 s run (8 s cycle + 0.5 s settle, 1 kHz, RK4) of a random
 design over K_p, K_0, the nominal mass scale and the soil factor (every run different, as
-in a real sweep), with every row streamed to the journal, the tables written, no plots.
+in a real sweep), with every row streamed to the journal and the tables written (no report).
 Reported per engine, from one process so the two compare under the same load:
 
 - wall time of the sweep (engine start-up excluded, reported apart) and the aggregate
@@ -77,7 +77,7 @@ def measure(kind: str, spec, runs, workers: int, tmp: Path) -> dict:
         cpu0 = time.process_time() + sum(proc_cpu(p) for p in pids)
         before = loadavg()
         out = tmp / kind
-        o = run_sweep(spec, runs, out, engine=engine, progress='none', plots=False)
+        o = run_sweep(spec, runs, out, engine=engine, progress='none', report=False)
         cpu = time.process_time() + sum(proc_cpu(p) for p in pids) - cpu0
         after = loadavg()
     finally:

@@ -93,11 +93,13 @@ class Outcome:
 
 def run_sweep(spec: SweepSpec, runs: list[Run], out: Path, *, scheduler: str | None = None,
               workers: int | None = None, resume: bool = False, chunk: int | None = None,
-              progress: str = 'auto', plots: bool = True, engine=None) -> Outcome:
+              progress: str = 'auto', plots: bool = True, report: bool = True,
+              engine=None) -> Outcome:
     """Run what is not in ``out`` yet, stream rows to its journal, write tables and report.
 
-    ``engine``: an engine already started (a benchmark's; left open), else one is made
-    from ``scheduler`` and ``workers`` and closed at the end.  Raises SpecError (nothing
+    ``report=False`` writes the tables only.  ``engine``: an engine already started (a
+    benchmark's; left open), else one is made from ``scheduler`` and ``workers`` and
+    closed at the end.  Raises SpecError (nothing
     run) when ``out`` holds another sweep, or results and not ``resume``.
     """
     own = engine is None
@@ -160,6 +162,7 @@ def run_sweep(spec: SweepSpec, runs: list[Run], out: Path, *, scheduler: str | N
     outcome.frame = df
     if not df.empty:
         outcome.tables = store.write_tables(df, out)
+    if not df.empty and report:
         from .report import write_report  # pandas, matplotlib, SALib: only when needed
         outcome.report = write_report(df, spec, out, plots=plots)
     return outcome

@@ -112,6 +112,10 @@ class DaskEngine:
         self.cluster = None
         try:
             if address == 'local':
+                import dask
+                # the workers' statistical profiler samples every thread every 10 ms:
+                # measurable CPU next to the simulation (bench/bench_sweep.py), not needed
+                dask.config.set({'distributed.worker.profile.enabled': False})
                 self.cluster = LocalCluster(n_workers=workers or default_workers(),
                                             threads_per_worker=1, processes=True,
                                             host='127.0.0.1', dashboard_address=None,

@@ -18,6 +18,7 @@ combination of the other inputs (cases, grid axes).
 from __future__ import annotations
 
 import math
+import warnings
 from pathlib import Path
 from typing import Any
 
@@ -127,7 +128,12 @@ def sensitivity(df, spec: SweepSpec):
                 si = morris.analyze(problem, X, y, num_levels=samp.levels, seed=seed)
                 kinds = (('mu_star', 'mu_star_conf'), ('sigma', None))
             else:
-                si = delta.analyze(problem, X, y, seed=seed)
+                # the classic (Plischke) estimator; SALib 1.6 also gives 'balanced' and
+                # 'step' variants, the latter for inputs split at zero
+                with warnings.catch_warnings():  # notices about the variants not used
+                    warnings.simplefilter('ignore')
+                    si = delta.analyze(problem, X, y, seed=seed)
+                si['delta'], si['delta_conf'] = si['delta_raw'], si['delta_raw_conf']
                 kinds = (('delta', 'delta_conf'), ('S1', 'S1_conf'))
             for k, dim in enumerate(samp.dims):
                 for name, conf in kinds:

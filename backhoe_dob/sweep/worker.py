@@ -148,7 +148,8 @@ def run_chunk(chunk: list[tuple[int, dict[str, Any]]]) -> dict[str, Any]:
     """
     from ..core.config import SuiteConfig
     from ..core.errors import BackhoeError
-    cpu0, wall0 = time.process_time(), time.perf_counter()
+    # this thread only: a Dask worker process also runs its event loop and profiler
+    cpu0, wall0 = time.thread_time(), time.perf_counter()
     rows: dict[int, dict[str, Any]] = {}
     cfgs, idx = [], []
     for index, values in chunk:
@@ -177,6 +178,6 @@ def run_chunk(chunk: list[tuple[int, dict[str, Any]]]) -> dict[str, Any]:
         row.update(error='', steps_done=br.steps_done, sim_s=br.sim_seconds,
                    loop_s=br.wall_seconds)
         rows[index] = row
-    return {'rows': rows, 'cpu_s': time.process_time() - cpu0,
+    return {'rows': rows, 'cpu_s': time.thread_time() - cpu0,
             'wall_s': time.perf_counter() - wall0,
             'worker': f'{socket.gethostname()}:{os.getpid()}'}

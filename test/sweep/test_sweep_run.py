@@ -247,3 +247,28 @@ report:
     assert (tmp_path / 'out' / 'sensitivity.csv').is_file()
     assert (tmp_path / 'out' / 'plots' / 'sensitivity_00.png').stat().st_size > 10_000
     assert 'sensitivity ST of log10 lag_max: k0' in o.report['summary']
+
+
+def test_a_latin_hypercube_gives_delta_indices(tmp_path):
+    from backhoe_dob.sweep.driver import run_sweep
+    spec_path = tmp_path / 'lhs.yaml'
+    spec_path.write_text('''
+name: lhs
+base: {preset: tuned, set: {duration: 2.5}}
+sample:
+  method: lhs
+  n: 40
+  seed: 2
+  params:
+    k0: {low: 2, high: 300, log: true}
+    soil.beta: {low: 0.1, high: 0.45}
+report:
+  sensitivity: {metrics: [lag_max]}
+''')
+    spec = load_spec(spec_path)
+    o = run_sweep(spec, spec.runs(), tmp_path / 'out', workers=2, progress='none',
+                  plots=False)
+    sens = o.report['sensitivity'].set_index(['index', 'param'])['value']
+    assert set(sens.index.get_level_values(0)) == {'delta', 'S1'}
+    assert sens[('delta', 'k0')] > 2 * sens[('delta', 'soil.beta')]
+    assert sens[('S1', 'k0')] > 0.8
