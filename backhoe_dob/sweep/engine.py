@@ -237,8 +237,8 @@ class Progress:
     every ``every`` seconds (and at the end)."""
 
     def __init__(self, total: int, initial: int, label: str, *, mode: str = 'auto',
-                 every: float = 10.0) -> None:
-        self.total, self.done, self.label = total, initial, label
+                 every: float = 10.0, unit: str = 'run') -> None:
+        self.total, self.done, self.label, self.unit = total, initial, label, unit
         self.sim = 0.0
         self.start = time.perf_counter()
         self.started_at = initial
@@ -248,7 +248,7 @@ class Progress:
         self.bar = None
         if self.mode == 'bar':
             from tqdm import tqdm
-            self.bar = tqdm(total=total, initial=initial, unit='run', desc=label,
+            self.bar = tqdm(total=total, initial=initial, unit=unit, desc=label,
                             file=sys.stderr, dynamic_ncols=True, smoothing=0.05)
 
     def rate(self) -> float:
@@ -272,8 +272,8 @@ class Progress:
         left = self.total - self.done
         eta = left / per_s if per_s > 0 else math.inf
         eta_text = f'{eta:.0f} s' if math.isfinite(eta) else '?'
-        print(f'{self.label}: {self.done}/{self.total} runs '
-              f'({100 * self.done / max(1, self.total):.0f} %), {per_s:.1f} runs/s, '
+        print(f'{self.label}: {self.done}/{self.total} {self.unit}s '
+              f'({100 * self.done / max(1, self.total):.0f} %), {per_s:.1f} {self.unit}s/s, '
               f'{self.rate():.0f}x real time, ETA {eta_text}', file=sys.stderr, flush=True)
 
     def close(self) -> None:

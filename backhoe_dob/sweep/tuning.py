@@ -271,7 +271,8 @@ def run_tune(ts: TuneSpec, out: Path, *, scheduler: str | None = None,
         engine = make_engine(scheduler, workers)
         outcome.engine = engine.describe()
         slots = max(1, engine.slots // 2)
-        bar = Progress(target, complete(), f'tune {ts.spec.name}', mode=progress)
+        bar = Progress(target, complete(), f'tune {ts.spec.name}', mode=progress,
+                       unit='trial')
         inflight: dict[Any, tuple[Any, list]] = {}
         abort = False
         t1 = time.perf_counter()

@@ -13,6 +13,8 @@ Measures per joint, over every sample of the run (the paper's eqs. 15-16 and mor
 ``dis_rms_J``       eq. (16), RMS of tau_dis - tau_dis_hat [N m]
 ``dis_peak_J``      max |tau_dis| [N m]
 ``tau_rms_J``       RMS of the command [N m];  ``tau_peak_J``: max |tau| [N m]
+``tau_rate_rms_J``  RMS of the command's rate, (tau_k - tau_k-1) / dt [N m/s]: the chatter
+                    that gains and sensor noise put on the actuators
 ``sat_J``           share of the steps whose command was clipped at the torque limit
 ``lag_J``           estimate lag [s]: the delay d at which the estimate correlates best
                     with the loading torque, tau_dis_hat(t) ~ tau_dis(t - d) (for the
@@ -21,7 +23,7 @@ Measures per joint, over every sample of the run (the paper's eqs. 15-16 and mor
 
 and over joints: ``pos_rms_max`` (worst joint), ``pos_rms_mean``, ``pos_rms_true_max``,
 ``dis_rms_max``, ``dis_rel_max`` (eq. 16 over the peak load, worst joint),
-``tau_rms_max``, ``tau_peak_max``, ``sat_max``, ``lag_max``.
+``tau_rms_max``, ``tau_peak_max``, ``tau_rate_rms_max``, ``sat_max``, ``lag_max``.
 """
 from __future__ import annotations
 
@@ -33,10 +35,12 @@ from typing import Any
 
 import numpy as np
 
-PER_JOINT = ('pos_rms', 'pos_rms_true', 'dis_rms', 'dis_peak', 'tau_rms', 'tau_peak', 'sat',
-             'lag')
+PER_JOINT = ('pos_rms', 'pos_rms_true', 'dis_rms', 'dis_peak', 'tau_rms', 'tau_peak',
+             'tau_rate_rms', 'sat', 'lag')
 SUMMARY = ('pos_rms_max', 'pos_rms_mean', 'pos_rms_true_max', 'dis_rms_max', 'dis_rel_max',
-           'tau_rms_max', 'tau_peak_max', 'sat_max', 'lag_max')
+           'tau_rms_max', 'tau_peak_max', 'tau_rate_rms_max', 'sat_max', 'lag_max')
+#: the series a worker keeps of each run (for the lag and the torque rate)
+KEEP = ('tau_dis', 'tau_dis_hat', 'tau')
 #: longest estimate lag looked for [s]
 MAX_LAG_S = 2.0
 #: models and reference tables a worker keeps between chunks (a sweep over gains builds
@@ -107,10 +111,13 @@ def estimate_lag(tau_dis: np.ndarray, tau_hat: np.ndarray, dt: float,
 def measures(br: Any, joint_names: tuple[str, ...], dt: float) -> dict[str, float]:
     """The measure columns of one :class:`~backhoe_dob.core.simulator.BatchResult`."""
     lag = estimate_lag(br.series['tau_dis'], br.series['tau_dis_hat'], dt)
+    tau = br.series['tau']
+    rate = (np.sqrt(np.mean(np.square(np.diff(tau, axis=0) / dt), axis=0)) if len(tau) > 1
+            else np.full(tau.shape[1], math.nan))
     per = {'pos_rms': br.position_rms_rad, 'pos_rms_true': br.position_rms_true_rad,
            'dis_rms': br.disturbance_rms_nm, 'dis_peak': br.peak_disturbance_nm,
            'tau_rms': br.torque_rms_nm, 'tau_peak': br.torque_peak_nm,
-           'sat': br.saturated_fraction, 'lag': lag}
+           'tau_rate_rms': rate, 'sat': br.saturated_fraction, 'lag': lag}
     row = {f'{m}_{j}': float(per[m][i]) for m in PER_JOINT for i, j in enumerate(joint_names)}
     peak = np.maximum(br.peak_disturbance_nm, 1e-12)
     with np.errstate(invalid='ignore'):
@@ -121,6 +128,7 @@ def measures(br: Any, joint_names: tuple[str, ...], dt: float) -> dict[str, floa
                    dis_rel_max=float(np.max(br.disturbance_rms_nm / peak)),
                    tau_rms_max=float(np.max(br.torque_rms_nm)),
                    tau_peak_max=float(np.max(br.torque_peak_nm)),
+                   tau_rate_rms_max=float(np.max(rate)),
                    sat_max=float(np.max(br.saturated_fraction)),
                    lag_max=float(np.nanmax(lag)) if np.any(np.isfinite(lag)) else math.nan)
     return row
@@ -136,7 +144,7 @@ def _simulate(cfgs: list) -> list:
     from ..core.simulator import simulate_batch
     if len(_cache) > CACHE_ENTRIES:
         _cache.clear()
-    return simulate_batch(cfgs, keep=('tau_dis', 'tau_dis_hat'), errors='keep', cache=_cache)
+    return simulate_batch(cfgs, keep=KEEP, errors='keep', cache=_cache)
 
 
 def run_chunk(chunk: list[tuple[int, dict[str, Any]]]) -> dict[str, Any]:

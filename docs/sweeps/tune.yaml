@@ -1,4 +1,5 @@
-# Gains for the worst case of the study's grid (docs/sweeps.md):
+# Gains for the worst case of the study's grid (docs/sweeps.md), with no more actuator
+# chatter than the tuned preset's (its torque rate is ~42 kN m/s RMS on the boom):
 #   backhoe-dob tune docs/sweeps/tune.yaml --out out/tune/robust
 name: robust
 base:
@@ -15,6 +16,7 @@ tune:
   reduce: max                      # the worst of the nine cases
   constraints:
     sat_max: {max: 0.0}            # never clip at the actuators' torque limits
+    tau_rate_rms_max: {max: 45000} # command chatter [N m/s], worst joint and case
   robustness:
     vary:
       nominal_mass_scale: [0.8, 1.0, 1.2]

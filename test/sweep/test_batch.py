@@ -88,5 +88,10 @@ def test_worker_rows_have_every_measure_and_failed_runs_say_why(cfgs):
     assert set(metric_names(cfgs[0].joint_names)) <= set(rows[7])
     assert rows[7]['error'] == '' and rows[7]['sim_s'] == 2.5
     assert rows[7]['pos_rms_max'] == max(rows[7][f'pos_rms_{j}'] for j in cfgs[0].joint_names)
+    # the command's rate, from the kept torque series
+    tau = simulate_batch(cfgs[:1], record=True)[0].result.tau
+    rate = np.sqrt(np.mean((np.diff(tau, axis=0) / cfgs[0].dt) ** 2, axis=0))
+    assert [rows[7][f'tau_rate_rms_{j}'] for j in cfgs[0].joint_names] == pytest.approx(
+        rate, rel=1e-12)
     assert re.search(r'\(step \d+\)$', rows[9]['error']) and np.isnan(rows[9]['pos_rms_max'])
     assert 'dt must be >= ' in rows[11]['error']

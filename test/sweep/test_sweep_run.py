@@ -205,17 +205,18 @@ def test_ctrl_c_stops_cleanly_and_keeps_what_finished(tmp_path):
 
 
 def test_an_out_folder_is_never_overwritten_or_mixed_with_another_sweep(local_sweep,
-                                                                        tmp_path):
+                                                                        tmp_path, capsys):
+    from backhoe_dob.cli import main
     spec, out, _ = local_sweep
-    again = cli('sweep', str(spec), '--out', str(out), '--no-plots')
-    assert again.returncode == 2 and 'pass --resume' in again.stderr
-    assert len(again.stderr.strip().splitlines()) == 1
+    assert main(['sweep', str(spec), '--out', str(out), '--no-plots']) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and 'pass --resume' in err[0]
     other = tmp_path / 'other.yaml'
     other.write_text(SMALL.replace('repeats: 2', 'repeats: 3'))
-    mixed = cli('sweep', str(other), '--out', str(out), '--resume', '--no-plots')
-    assert mixed.returncode == 2 and 'holds a different sweep' in mixed.stderr
-    resumed = cli('sweep', str(spec), '--out', str(out), '--resume', '--no-plots')
-    assert resumed.returncode == 0 and 'every row was already there' in resumed.stdout
+    assert main(['sweep', str(other), '--out', str(out), '--resume', '--no-plots']) == 2
+    assert 'holds a different sweep' in capsys.readouterr().err
+    assert main(['sweep', str(spec), '--out', str(out), '--resume', '--no-plots']) == 0
+    assert 'every row was already there' in capsys.readouterr().out
     assert len(read_parquet(out)) == 16
 
 
