@@ -130,8 +130,9 @@ def sensitivity(df, spec: SweepSpec):
             else:
                 # the classic (Plischke) estimator; SALib 1.6 also gives 'balanced' and
                 # 'step' variants, the latter for inputs split at zero
-                with warnings.catch_warnings():  # notices about the variants not used
-                    warnings.simplefilter('ignore')
+                # SALib resets the warning filters and warns about the variants not used:
+                # recorded and dropped
+                with warnings.catch_warnings(record=True):
                     si = delta.analyze(problem, X, y, seed=seed)
                 si['delta'], si['delta_conf'] = si['delta_raw'], si['delta_raw_conf']
                 kinds = (('delta', 'delta_conf'), ('S1', 'S1_conf'))
@@ -156,11 +157,14 @@ def _safe(name: str) -> str:
     return ''.join(c if c.isalnum() or c in '-_.' else '_' for c in name)
 
 
-def _levels(values) -> list:
+def _levels(values, *, sort: bool = True) -> list:
+    """Distinct values, sorted (or in order of appearance)."""
     uniq = []
     for v in values:
         if not any(v == u for u in uniq):
             uniq.append(v)
+    if not sort:
+        return uniq
     try:
         return sorted(uniq)
     except TypeError:
@@ -190,7 +194,8 @@ def heatmaps(pts, spec: SweepSpec, out: Path) -> list[Path]:
             continue
         facets = [c for c in grid_inputs if c not in (x, y) and c in pts]
         keys = pts[facets].astype(str).agg(', '.join, axis=1) if facets else None
-        groups = _levels(list(keys)) if keys is not None else ['']
+        # panels in the spec's order (cases as listed, grid values as given)
+        groups = _levels(list(keys), sort=False) if keys is not None else ['']
         groups = groups[:_MAX_FACETS]
         xs, ys = _levels(pts[x].tolist()), _levels(pts[y].tolist())
         if len(xs) > _MAX_LEVELS or len(ys) > _MAX_LEVELS:
@@ -228,8 +233,9 @@ def heatmaps(pts, spec: SweepSpec, out: Path) -> list[Path]:
                 for i in range(len(ys)):
                     for j in range(len(xs)):
                         if np.isfinite(Z[i, j]):
+                            bright = norm(Z[i, j]) > 0.6  # viridis is light at the top
                             ax.text(j, i, f'{Z[i, j]:.2g}', ha='center', va='center',
-                                    fontsize=7, color='w')
+                                    fontsize=7, color='k' if bright else 'w')
         for k in range(len(groups), nrow * ncol):
             axs[k // ncol][k % ncol].set_visible(False)
         fig.colorbar(im, ax=axs, label=metric, shrink=0.9)
@@ -256,19 +262,20 @@ def pareto_plot(pts, spec: SweepSpec, out: Path):
     color_by = 'case' if spec.cases else next(
         (c for c in spec.inputs if c in pts and len(_levels(pts[c].tolist())) <= 8), None)
     if color_by:
-        for lv in _levels(pts[color_by].tolist()):
+        for lv in _levels(pts[color_by].tolist(), sort=color_by != 'case'):
             m = (pts[color_by] == lv).to_numpy()
             ax.scatter(x[m], y[m], s=14, alpha=0.7, label=f'{color_by}={_fmt(lv)}')
     else:
         ax.scatter(x, y, s=14, alpha=0.6, color='0.5', label='design points')
     if front.size:
-        ax.plot(x[front], y[front], 'k.-', lw=1, ms=8, label=f'Pareto front ({front.size})')
+        ax.plot(x[front], y[front], 'ko-', lw=1, ms=7, mfc='none',
+                label=f'Pareto front ({front.size})')
     pos = np.isfinite(x) & np.isfinite(y)
     for v, setter in ((x[pos], ax.set_xscale), (y[pos], ax.set_yscale)):
         if v.size and np.all(v > 0) and v.max() > 10 * v.min():
             setter('log')
-    ax.set_xlabel(f'{xm} (tracking error)')
-    ax.set_ylabel(f'{ym} (effort)')
+    ax.set_xlabel(xm)
+    ax.set_ylabel(ym)
     ax.set_title(f'{spec.name}: {len(pts)} design points', fontsize=10)
     ax.legend(fontsize=7)
     ax.grid(True, which='both', alpha=0.3)

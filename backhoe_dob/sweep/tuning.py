@@ -228,7 +228,8 @@ def _prepare(out: Path, ts: TuneSpec, resume: bool) -> None:
         except (OSError, ValueError):
             raise SpecError(f'{out}/tune.json is missing or unreadable; cannot resume') \
                 from None
-        if old.get('spec') != meta['spec']:
+        # the same study: the same spec, comments and layout aside
+        if yaml.safe_load(old.get('spec') or '') != yaml.safe_load(meta['spec']):
             raise SpecError(f'{out} holds a study of another spec ({old.get("spec_path")}); '
                             'choose another --out')
         return

@@ -163,4 +163,4 @@ def test_the_documented_specs_are_valid(name):
         ts = parse_tune(spec)
         assert len(ts.robust.runs()) == 9
     else:
-        assert len(spec.runs()) == {'study': 4 * 9 * 3, 'sensitivity': 64 * 7}[name]
+        assert len(spec.runs()) == {'study': 5 * 9 * 3, 'sensitivity': 64 * 7}[name]
