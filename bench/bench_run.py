@@ -11,8 +11,9 @@ Rows, each one ``backhoe-dob run --preset tuned --json --bag`` of the whole dig 
 - ``--composed`` adds the same realtime rows with the four nodes in one process.
 
 Reported per row: disturbance RMS per joint and its ratio to lockstep's (goal <= 2 on
-every joint), sim time over wall time from the bag (the plant's last stamp against the
-recorder's receive times of the first and last state), the longest stretch of sim time
+every joint), sim time over the recorder's receive times of the first and last moving
+state (the recorder's own lag on a loaded machine shows in it: the plant's steps follow its
+clock, every stamp is on the dt grid), the longest stretch of sim time
 without an ``effort_command`` (from the bag's stamps; goal: no more than 2 periods beyond
 the fault itself), what ``run`` reported as degraded, and the load average at the start.
 
@@ -176,7 +177,7 @@ def main(argv: list[str] | None = None) -> int:
             rows.append(one_run(name + ('' if fault is None else f'+{fault}'), extra,
                                 args.domain, fault, composed, dt))
     base = np.array(rows[0].get('disturbance_rms_nm', [np.nan] * 3))
-    print(f'\n{"run":18} {"disturbance RMS [N m]":>26} {"x lockstep":>18} {"sim/wall":>9} '
+    print(f'\n{"run":18} {"disturbance RMS [N m]":>26} {"x lockstep":>18} {"rec s/w":>9} '
           f'{"states":>6} {"no cmd":>8} {"load":>5}  degraded')
     for r in rows:
         if 'error' in r:
@@ -190,7 +191,7 @@ def main(argv: list[str] | None = None) -> int:
               f'{(str(gap) + " dt") if gap is not None else "-":>8} {r["load"]:>5.2f}  '
               f'{"; ".join(e["what"] + " @" + str(e["sim_time"]) for e in r["degraded"])}'
               f'{"  [" + "; ".join(r["fault"]) + "]" if r.get("fault") else ""}')
-    print('\n(sim/wall: the plant\'s stamps over the recorder\'s receive times; "no cmd": the '
+    print('\n(rec s/w: the plant\'s stamps over the recorder\'s receive times; "no cmd": the '
           'longest stretch of sim time without an effort_command, in periods)')
     print('rerun: PYTHONPATH=. AMENT_PREFIX_PATH=$PWD/.venv ROS_AUTOMATIC_DISCOVERY_RANGE='
           'LOCALHOST .venv/bin/python bench/bench_run.py ' + ' '.join(
