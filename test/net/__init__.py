@@ -30,17 +30,33 @@ from rosproc import REPO_ROOT, ProcessSet, RosProcess  # noqa: E402
 from . import netlab  # noqa: E402
 
 HOSTREC = Path(__file__).with_name('hostrec.py')
+#: The Fast DDS profile docs/deployment.md recommends across hosts (20 ms heartbeats).
+PROFILE = REPO_ROOT / 'config' / 'fastdds_across_hosts.xml'
 NAMES = ['boom', 'stick', 'bucket']
+DT = 0.001
+STATION = ('trajectory_node', 'controller_node', 'observer_node')
+RECORDED = ('joint_states', 'effort_command', 'reference_trajectory', 'disturbance_estimate',
+            'disturbance_true', 'bucket_wrench_estimate', 'bucket_wrench_true', 'clock',
+            'diagnostics')
+#: What the recorder must be matched with before the plant may start (as backhoe-dob run).
+NEEDED = ('joint_states', 'effort_command', 'reference_trajectory', 'disturbance_estimate',
+          'disturbance_true', 'bucket_wrench_true')
+LOOP_TOPICS = ('joint_states', 'effort_command', 'disturbance_estimate', 'disturbance_true')
 
 
-def discovery_env(lab: netlab.Lab, host: str, mode: str) -> dict[str, str]:
+def discovery_env(lab: netlab.Lab, host: str, mode: str, profile: bool = True
+                  ) -> dict[str, str]:
     """Environment of a process on `host` for discovery `mode`:
 
     ``subnet``: ``ROS_AUTOMATIC_DISCOVERY_RANGE=SUBNET`` (multicast on the link);
     ``static``: ``LOCALHOST`` plus ``ROS_STATIC_PEERS`` = every other host's address (unicast
     only, no multicast leaves the host).
+
+    With `profile`, Fast DDS loads `PROFILE` (short heartbeats, see its comments).
     """
     env = {'FASTDDS_BUILTIN_TRANSPORTS': 'UDPv4'}
+    if profile:
+        env['FASTRTPS_DEFAULT_PROFILES_FILE'] = str(PROFILE)
     if mode == 'subnet':
         env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'SUBNET'
     elif mode == 'static':
@@ -102,15 +118,19 @@ class NetGraph:
     procs : rosproc.ProcessSet
         Starts and ends the processes (its domain id is the test's).
     discovery : {'subnet', 'static'}
+    profile : bool
+        Load the Fast DDS profile of `PROFILE` on every host.
+    env : dict, optional
+        More environment per host name.
     """
 
     def __init__(self, lab: netlab.Lab, procs: ProcessSet, discovery: str = 'subnet',
-                 env: dict[str, dict[str, str]] | None = None) -> None:
-        self.lab, self.procs, self.discovery = lab, procs, discovery
+                 profile: bool = True, env: dict[str, dict[str, str]] | None = None) -> None:
+        self.lab, self.procs, self.discovery, self.profile = lab, procs, discovery, profile
         self.extra_env = env or {}
 
     def env(self, host: str) -> dict[str, str]:
-        return {**discovery_env(self.lab, host, self.discovery),
+        return {**discovery_env(self.lab, host, self.discovery, self.profile),
                 **self.extra_env.get(host, {})}
 
     def start(self, host: str, argv: Sequence[str], name: str,
@@ -142,4 +162,66 @@ class NetGraph:
         return Recording(proc, bag)
 
 
-__all__ = ['NAMES', 'NetGraph', 'REPO_ROOT', 'Recording', 'discovery_env', 'netlab']
+def params_file(tmp_path: Path, duration: float, **overrides) -> Path:
+    """One parameter file for every node, as ``backhoe-dob run`` writes it, with the plant
+    held at t = 0 until the recorder opens its start gate.  The plant stays up after its
+    last step (the test ends it once the recorder has everything): a process that exits
+    takes its writers' unacknowledged messages with it, and a recorder across a link lags."""
+    import yaml
+
+    from backhoe_dob.commands.run import params_yaml
+    from backhoe_dob.core.config import load_config
+
+    cfg = load_config(overrides={'duration': duration, **overrides}).replace(
+        exit_when_done=False, start_gate=True)
+    path = tmp_path / 'params.yaml'
+    path.write_text(yaml.safe_dump(params_yaml(cfg), sort_keys=False))
+    return path
+
+
+def run_lockstep(net: NetGraph, tmp_path: Path, duration: float, *, during=None,
+                 station_prefix: Sequence[str] = (), **overrides) -> tuple[Path, dict, dict]:
+    """The split lockstep graph once: plant on ``machine``, `STATION` nodes on ``station``,
+    the recorder on ``logger``.  ``during(recording)`` runs once the plant has started.
+
+    Returns the bag and each host's packet counters before and after.
+    """
+    lab = net.lab
+    params = params_file(tmp_path, duration, **overrides)
+    before = {h: lab[h].counters() for h in lab.hosts}
+    for node in STATION:
+        net.start_node('station', node, params_file=params, prefix=station_prefix)
+    plant = net.start_node('machine', 'plant_node', params_file=params)
+    rec = net.start_recorder('logger', tmp_path / 'bag', RECORDED, need=NEEDED, gate=True)
+    if during is not None:
+        during(rec)
+    steps = round(duration / DT)
+    rec.wait_stamps(LOOP_TOPICS, (steps - 1) * round(DT * 1e9), timeout=120 + 30 * duration)
+    assert plant.returncode is None, net.procs.output()
+    rec.close()
+    after = {h: lab[h].counters() for h in lab.hosts}
+    return tmp_path / 'bag', before, after
+
+
+def assert_equals_offline(bag: Path, duration: float, **overrides) -> None:
+    """The recorded run equals ``simulate`` of the same configuration, bit for bit."""
+    import numpy as np
+
+    from backhoe_dob.analysis import load_run
+    from backhoe_dob.core.config import load_config
+    from backhoe_dob.core.simulator import simulate
+
+    ros = load_run(bag)
+    off = simulate(load_config(overrides={'duration': duration, **overrides}))
+    assert len(ros.t) == len(off.t) == round(duration / DT), (len(ros.t), len(off.t))
+    np.testing.assert_array_equal(ros.t, off.t)
+    for name in ('q', 'v', 'tau_dis', 'tau_dis_hat'):
+        np.testing.assert_array_equal(getattr(ros, name), getattr(off, name), err_msg=name)
+    # q_d of a bag is the recorded plan re-sampled by the analysis (vectorized numpy), not
+    # the controller's own evaluation: equal to rounding
+    np.testing.assert_allclose(ros.q_d, off.q_d, rtol=1e-14, atol=1e-15)
+
+
+__all__ = ['DT', 'LOOP_TOPICS', 'NEEDED', 'PROFILE', 'RECORDED', 'STATION',
+           'assert_equals_offline', 'params_file', 'run_lockstep',
+           'NAMES', 'NetGraph', 'REPO_ROOT', 'Recording', 'discovery_env', 'netlab']

@@ -33,6 +33,7 @@ from typing import Sequence
 PREFIX = 'bdn'
 NETWORK = '192.0.2'  # TEST-NET-1: documentation addresses, never routed
 _counter = itertools.count()
+WIRE = Path(__file__).with_name('wire.py')
 _NAME = re.compile(rf'^{PREFIX}-(\d+)-\d+-')
 
 
@@ -144,6 +145,61 @@ class Host:
         return f'Host({self.name!r}, {self.addr}, ns={self.ns})'
 
 
+class WireLink:
+    """A host's link through ``wire.py``: two taps and the process between them.
+
+    `set` changes delay, jitter, loss and reordering at run time, `cut`/`restore` drop
+    everything but ARP, `counts` reads its frame counters.  `close` ends the process (by
+    pid), which removes both taps.
+    """
+
+    def __init__(self, host_ns: str, host_if: str, switch_ns: str, switch_if: str,
+                 seed: int = 1) -> None:
+        self.proc = subprocess.Popen(
+            [sys.executable, str(WIRE), host_ns, host_if, switch_ns, switch_if,
+             '--seed', str(seed)], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT, text=True, bufsize=1)
+        line = self.proc.stdout.readline()
+        if line.strip() != 'wire ready':
+            rest = self.proc.communicate(timeout=10)[0] if self.proc.poll() is not None else ''
+            self.close()
+            raise RuntimeError(f'wire.py did not start: {line}{rest}')
+
+    def _say(self, line: str, expect: str) -> str:
+        self.proc.stdin.write(line + '\n')
+        self.proc.stdin.flush()
+        while True:
+            out = self.proc.stdout.readline()
+            if not out:
+                raise RuntimeError(f'wire.py exited (rc {self.proc.poll()})')
+            if out.startswith(expect):
+                return out.strip()
+
+    def set(self, **settings: float) -> None:
+        """``delay_ms``, ``jitter_ms``, ``loss``, ``reorder``, ``reorder_ms``."""
+        self._say('set ' + ' '.join(f'{k}={v}' for k, v in settings.items()), 'ok set')
+
+    def cut(self) -> None:
+        self._say('cut', 'ok cut')
+
+    def restore(self) -> None:
+        self._say('restore', 'ok restore')
+
+    def counts(self) -> dict[str, int]:
+        line = self._say('counts', 'counts ')
+        return {k: int(v) for k, v in (kv.split('=') for kv in line.split()[1:])}
+
+    def close(self) -> None:
+        if self.proc.poll() is None:
+            try:
+                self.proc.stdin.close()  # EOF: it exits
+                self.proc.wait(5)
+            except (OSError, subprocess.TimeoutExpired):
+                self.proc.kill()
+        self.proc.wait()
+        self.proc.stdout.close()
+
+
 class Lab:
     """Hosts in network namespaces on one switch; `close` (or the context manager) removes
     everything.
@@ -153,12 +209,17 @@ class Lab:
     hosts : sequence of str
         Host names (short: ``p-<name>`` must fit 15 characters); addresses 192.0.2.1, .2, ...
         in this order.
+    wired : sequence of str
+        Hosts whose link is a `WireLink` (tap devices and ``wire.py`` in between, for delay,
+        loss and reordering) instead of a veth pair.
     """
 
-    def __init__(self, hosts: Sequence[str]) -> None:
+    def __init__(self, hosts: Sequence[str], wired: Sequence[str] = ()) -> None:
         self.tag = f'{PREFIX}-{os.getpid()}-{next(_counter)}'
         self.switch = f'{self.tag}-sw'
         self.hosts: dict[str, Host] = {}
+        self.wires: dict[str, WireLink] = {}
+        self._wired = set(wired)
         self._created: list[str] = []
         try:
             self._add_ns(self.switch)
@@ -185,8 +246,12 @@ class Lab:
     def _add_host(self, name: str, index: int) -> None:
         host = Host(self, name, index)
         self._add_ns(host.ns)
-        ip('link', 'add', 'eth0', 'netns', host.ns, 'type', 'veth', 'peer', 'name', host.port,
-           'netns', self.switch)
+        if name in self._wired:
+            self.wires[name] = WireLink(host.ns, 'eth0', self.switch, host.port,
+                                        seed=index)
+        else:
+            ip('link', 'add', 'eth0', 'netns', host.ns, 'type', 'veth', 'peer', 'name',
+               host.port, 'netns', self.switch)
         ip('link', 'set', host.port, 'master', 'br0', netns=self.switch)
         ip('link', 'set', host.port, 'up', netns=self.switch)
         ip('addr', 'add', f'{host.addr}/24', 'dev', 'eth0', netns=host.ns)
@@ -231,6 +296,9 @@ class Lab:
     # -- teardown ----------------------------------------------------------------------
     def close(self) -> None:
         """End what still runs in the lab's namespaces (by pid), then delete them all."""
+        for wire in self.wires.values():
+            wire.close()
+        self.wires.clear()
         for ns in reversed(self._created):
             _kill_inside(ns)
             r = ip('netns', 'del', ns, check=False)
