@@ -13,8 +13,9 @@ namespace (which removes their links).
 
 Faults the kernel here offers (it has no ``netem``, no tc actions, no nftables/iptables;
 found by trying, see ``docs/deployment.md``): a link taken down at the switch port, as if its
-cable were pulled (`Lab.cut` / `Lab.restore`), and a token-bucket rate limit (``tbf``) on a
-port, a slow link whose queue delays and, when full, drops.  Delay, loss and reordering of
+cable were pulled, or blacked out by a zero-length ``pfifo`` queue on both ends (`Lab.cut` /
+`Lab.restore`), and a token-bucket rate limit (``tbf``) on a port, a slow link whose queue
+delays and, when full, drops.  Delay, loss and reordering of
 single packets come from the `wire` module, a user-space link between tap devices.
 """
 from __future__ import annotations
@@ -44,6 +45,12 @@ def ip(*args: str, check: bool = True, netns: str | None = None) -> subprocess.C
     if check and r.returncode != 0:
         raise RuntimeError(f'{" ".join(cmd)}: {r.stderr.strip() or r.returncode}')
     return r
+
+
+def _tc(netns: str, *args: str) -> None:
+    r = subprocess.run(['tc', '-n', netns, *args], capture_output=True, text=True, timeout=30)
+    if r.returncode != 0:
+        raise RuntimeError(f'tc -n {netns} {" ".join(args)}: {r.stderr.strip()}')
 
 
 def unavailable() -> str | None:
@@ -220,6 +227,7 @@ class Lab:
         self.hosts: dict[str, Host] = {}
         self.wires: dict[str, WireLink] = {}
         self._wired = set(wired)
+        self._cuts: dict[str, str] = {}
         self._created: list[str] = []
         try:
             self._add_ns(self.switch)
@@ -269,22 +277,40 @@ class Lab:
         return ';'.join(self.hosts[n].addr for n in names)
 
     # -- faults ------------------------------------------------------------------------
-    def cut(self, name: str) -> None:
-        """Take the host's switch port down: its link loses carrier, as if unplugged."""
-        ip('link', 'set', self.hosts[name].port, 'down', netns=self.switch)
+    def cut(self, name: str, kind: str = 'carrier') -> None:
+        """Cut the host's link.
+
+        ``carrier``: take its switch port down, so the host's eth0 loses carrier as if its
+        cable were pulled; after `restore` this kernel passes the first frame about 0.5 s
+        later (measured with plain UDP: carrier and link-state handling, not DDS).
+        ``blackout``: the link stays up but drops every frame both ways (a ``pfifo`` queue of
+        length 0 on both ends); `restore` passes frames again at once.
+        """
+        host = self.hosts[name]
+        if kind == 'carrier':
+            ip('link', 'set', host.port, 'down', netns=self.switch)
+        elif kind == 'blackout':
+            _tc(self.switch, 'qdisc', 'replace', 'dev', host.port, 'root', 'pfifo', 'limit', '0')
+            _tc(host.ns, 'qdisc', 'replace', 'dev', 'eth0', 'root', 'pfifo', 'limit', '0')
+        else:
+            raise ValueError(f'cut kind {kind!r}')
+        self._cuts[name] = kind
 
     def restore(self, name: str) -> None:
-        """Bring the host's switch port back up."""
-        ip('link', 'set', self.hosts[name].port, 'up', netns=self.switch)
+        """Undo `cut`."""
+        host = self.hosts[name]
+        kind = self._cuts.pop(name, 'carrier')
+        if kind == 'carrier':
+            ip('link', 'set', host.port, 'up', netns=self.switch)
+        else:
+            _tc(self.switch, 'qdisc', 'del', 'dev', host.port, 'root')
+            _tc(host.ns, 'qdisc', 'del', 'dev', 'eth0', 'root')
 
     def throttle(self, name: str, rate: str, burst: str = '4kb', latency: str = '20ms'
                  ) -> None:
         """Rate-limit what the switch sends to the host (``tc qdisc ... tbf``)."""
-        r = subprocess.run(['tc', '-n', self.switch, 'qdisc', 'replace', 'dev',
-                            self.hosts[name].port, 'root', 'tbf', 'rate', rate, 'burst', burst,
-                            'latency', latency], capture_output=True, text=True, timeout=30)
-        if r.returncode:
-            raise RuntimeError(f'tc tbf: {r.stderr.strip()}')
+        _tc(self.switch, 'qdisc', 'replace', 'dev', self.hosts[name].port, 'root', 'tbf',
+            'rate', rate, 'burst', burst, 'latency', latency)
 
     def port_drops(self, name: str) -> int:
         """Packets the switch port's queue dropped (tbf overflow)."""

@@ -37,13 +37,18 @@ def test_hosts_have_only_their_link_and_reach_each_other(lab):
             p.wait()
 
 
-def test_a_cut_port_stops_traffic_and_restore_brings_it_back(lab):
+def test_cuts_take_the_carrier_or_every_frame_and_restore_undoes_them(lab):
     machine = lab['machine']
     assert 'LOWER_UP' in machine.run('ip', 'link', 'show', 'eth0').stdout
     lab.cut('machine')
     assert 'NO-CARRIER' in machine.run('ip', 'link', 'show', 'eth0').stdout
     lab.restore('machine')
     assert 'NO-CARRIER' not in machine.run('ip', 'link', 'show', 'eth0').stdout
+    lab.cut('machine', 'blackout')
+    assert 'pfifo' in machine.run('tc', 'qdisc', 'show', 'dev', 'eth0').stdout
+    assert 'LOWER_UP' in machine.run('ip', 'link', 'show', 'eth0').stdout
+    lab.restore('machine')
+    assert 'pfifo' not in machine.run('tc', 'qdisc', 'show', 'dev', 'eth0').stdout
 
 
 def test_close_ends_what_runs_inside_and_removes_every_namespace(netns_allowed):
