@@ -47,14 +47,18 @@ def _quiet(stamps: np.ndarray, held: np.ndarray, settle_s: float) -> np.ndarray:
     return quiet
 
 
-def fault_metrics(bag: Path, cut_ns: int, restore_ns: int, dt: float,
-                  settle_s: float = 0.5) -> dict:
-    """Holds, gaps, errors and recovery around one cut [cut_ns, restore_ns] (wall ns).
+def fault_metrics(bag: Path, cut_ns: int, restore_ns: int, restored_ns: int | None = None,
+                  settle_s: float = 0.5, after_s: float = 1.5) -> dict:
+    """Holds, gaps, errors and recovery around one cut (wall ns, machine clock): the link
+    was surely down from `cut_ns` (the cut command had returned) to `restore_ns` (the
+    restore command began), and up again from `restored_ns` (it had returned).
 
     Errors are compared on *quiet* states (not held, and `settle_s` of sim time past any
-    hold): before the cut against the same after the loop is back, so a hold from a CPU
-    stall on a loaded machine elsewhere in the run does not count as the cut's.
+    hold): before the cut, against those from `after_s` of sim time after the loop is back
+    (the arm was locked while the reference moved on, and catches up first), so a hold from
+    a CPU stall on a loaded machine elsewhere in the run does not count as the cut's.
     """
+    restored_ns = restore_ns if restored_ns is None else restored_ns
     s_recv, states = decode_states(bag_rows(bag, 'joint_states'))
     _, cmds = decode_states(bag_rows(bag, 'effort_command'))
     c_recv = np.array([r[0] for r in bag_rows(bag, 'effort_command')], dtype=np.int64)
@@ -67,7 +71,7 @@ def fault_metrics(bag: Path, cut_ns: int, restore_ns: int, dt: float,
     held = held_states(states)[first]
     quiet = _quiet(stamps, held, settle_s)
     during = (recv >= cut_ns + 0.1e9) & (recv <= restore_ns)
-    after = recv > restore_ns
+    after = recv > restored_ns
     out: dict = {'states': int(len(stamps)), 'commands': int(len(cmds)),
                  'cut_s': round((restore_ns - cut_ns) * 1e-9, 3)}
     out['held_during_cut'] = float(held[during].mean()) if during.any() else float('nan')
@@ -75,7 +79,7 @@ def fault_metrics(bag: Path, cut_ns: int, restore_ns: int, dt: float,
     out['hold_after_cut_s'] = (float(recv[hold_start[0]] - cut_ns) * 1e-9 if len(hold_start)
                                else float('nan'))
     back = np.flatnonzero(after & ~held)
-    out['loop_back_s'] = float(recv[back[0]] - restore_ns) * 1e-9 if len(back) else np.nan
+    out['loop_back_s'] = float(recv[back[0]] - restored_ns) * 1e-9 if len(back) else np.nan
     back_stamp = stamps[back[0]] if len(back) else np.iinfo(np.int64).max
     out['held_states_later'] = int((held & (stamps > back_stamp)).sum())
     # commands: finite, within limits, and the longest silence at the machine
@@ -88,7 +92,7 @@ def fault_metrics(bag: Path, cut_ns: int, restore_ns: int, dt: float,
     cut_stamp = stamps[recv < cut_ns].max()
     err = np.abs(tracking_error(states, sampler, start, 0.0, stamps[-1] * 1e-9))
     pre = quiet & (stamps > 0.3e9) & (stamps < cut_stamp)
-    post = quiet & (stamps > back_stamp + settle_s * 1e9)
+    post = quiet & (stamps > back_stamp + after_s * 1e9)
     envelope = 2 * err[pre].max(axis=0) + 1e-4
     out['err_p99_before_mrad'] = (np.percentile(err[pre], 99, axis=0) * 1e3).round(4).tolist()
     out['err_p99_after_mrad'] = (np.percentile(err[post], 99, axis=0) * 1e3).round(4).tolist() \
@@ -96,7 +100,7 @@ def fault_metrics(bag: Path, cut_ns: int, restore_ns: int, dt: float,
     out['err_peak_mrad'] = (err[stamps >= cut_stamp].max(axis=0) * 1e3).round(2).tolist()
     bad = np.flatnonzero(np.any(err > envelope, axis=1) & (stamps >= cut_stamp)
                          & (stamps <= back_stamp + 2e9))
-    out['error_back_s'] = (float(recv[bad[-1] + 1] - restore_ns) * 1e-9
+    out['error_back_s'] = (float(recv[bad[-1] + 1] - restored_ns) * 1e-9
                            if len(bad) and bad[-1] + 1 < len(recv) else
                            (0.0 if not len(bad) else np.nan))
     # disturbance estimate against the truth, by stamp, on the same quiet windows
@@ -104,7 +108,7 @@ def fault_metrics(bag: Path, cut_ns: int, restore_ns: int, dt: float,
     e_err = np.abs(est.effort[ie] - true.effort[it])
     q_common = quiet[np.searchsorted(stamps, common).clip(0, len(stamps) - 1)]
     e_pre = q_common & (common > 0.3e9) & (common < cut_stamp)
-    e_post = q_common & (common > back_stamp + settle_s * 1e9)
+    e_post = q_common & (common > back_stamp + after_s * 1e9)
     out['est_err_p99_before_nm'] = np.percentile(e_err[e_pre], 99, axis=0).round(3).tolist()
     out['est_err_p99_after_nm'] = (np.percentile(e_err[e_post], 99, axis=0).round(3).tolist()
                                    if e_post.any() else [np.nan] * e_err.shape[1])

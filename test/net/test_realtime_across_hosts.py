@@ -10,9 +10,9 @@ is back before it passes a frame).  What must hold:
 - the plant goes into hydraulic hold (no command for ``command_timeout``) and stays there
   while the link is down: every state then is a held one;
 - no command is ever non-finite, and none exceeds the actuator limits;
-- the loop comes back without anyone restarted: no held state from some point after the
-  link returns, the tracking error back within the envelope of before the cut, and the
-  disturbance estimate as good as before.
+- the loop comes back without anyone restarted: commands reach the plant again, and once
+  the arm has caught up with the reference that moved on while it was locked (1.5 s of
+  sim time after the loop is back), it tracks and estimates as well as before the cut.
 
 How fast it comes back is measured (printed here, the goal "within 1 s" is a benchmark row
 of ``bench/bench_net.py``), not asserted: timing goals are not test assertions.  The run is
@@ -34,7 +34,7 @@ pytestmark = pytest.mark.ros
 DT = 0.004
 CUT_AT = 1.6   # s of sim time: in the soil
 CUT_S = 0.5
-AFTER_S = 2.0  # s of sim time recorded after the link is back
+AFTER_S = 3.0  # s of sim time recorded after the link is back
 TOPICS = ('joint_states', 'effort_command', 'disturbance_estimate', 'disturbance_true',
           'reference_trajectory', 'diagnostics')
 LIMITS = np.array([3000.0, 1500.0, 800.0])  # N m, the URDF effort limits
@@ -51,16 +51,17 @@ def run_cut(net: NetGraph, tmp_path, dt: float = DT, cut_s: float = CUT_S,
     rec = net.start_recorder('machine', tmp_path / 'bag', TOPICS,
                              need=[t for t in TOPICS if t != 'diagnostics'], gate=True)
     rec.wait_stamps(['joint_states', 'effort_command'], int(CUT_AT * 1e9), timeout=120)
-    cut_ns = time.time_ns()
     lab.cut('machine', kind)
+    cut_ns = time.time_ns()
     time.sleep(cut_s)
-    lab.restore('machine')
     restore_ns = time.time_ns()
+    lab.restore('machine')
+    restored_ns = time.time_ns()
     stamp = rec.stamps()['joint_states']
     rec.wait_stamps(['joint_states', 'effort_command', 'disturbance_estimate'],
                     stamp + int(AFTER_S * 1e9), timeout=120)
     rec.close()
-    return fault_metrics(tmp_path / 'bag', cut_ns, restore_ns, dt)
+    return fault_metrics(tmp_path / 'bag', cut_ns, restore_ns, restored_ns)
 
 
 @pytest.mark.parametrize('kind', ['blackout', 'carrier'])
@@ -75,7 +76,7 @@ def test_a_half_second_link_cut_holds_the_plant_and_the_loop_comes_back(net, tmp
     assert np.all(np.array(m['max_abs_command']) <= LIMITS), m
     # back by itself: commands reach the plant again, and once settled it tracks and
     # estimates as well as before the cut
-    assert np.isfinite(m['loop_back_s']) and m['sim_after_back_s'] > 1.0, m
+    assert np.isfinite(m['loop_back_s']) and m['sim_after_back_s'] > 2.0, m
     assert m['quiet_after'] > 0.25 / DT, m
     assert np.all(np.array(m['err_p99_after_mrad'])
                   <= 3 * np.array(m['err_p99_before_mrad']) + 0.5), m
