@@ -73,18 +73,6 @@ def closed_loop():
     return run
 
 
-def pytest_collection_modifyitems(config, items):
-    """Real processes over DDS on a shared 2-core machine: a test that fails on timing
-    (late discovery, a scheduler stall) gets up to two more tries; a deterministic failure
-    still fails all three.  Offline tests get none."""
-    import pytest
-
-    for item in items:
-        parts = item.path.parts
-        if any(p in ('nodes', 'faults', 'web') for p in parts):
-            item.add_marker(pytest.mark.flaky(reruns=2, reruns_delay=2))
-
-
 @pytest.fixture(params=['compiled', 'pinocchio'])
 def both_kernels(request, monkeypatch):
     """Run a test once on the compiled kernels and once on the Pinocchio path (the core
