@@ -221,6 +221,9 @@ def extras_params(args) -> dict[str, dict]:
                                                 / 'bag')}
     if args.gateway:
         out['frontend_node'] = {'frontend.port': 0, 'frontend.http_port': -1}
+    if args.extras_priority:
+        for params in out.values():
+            params['realtime_priority'] = args.extras_priority
     return out
 
 
@@ -436,6 +439,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument('--gateway', action='store_true', help='also run frontend_node')
     p.add_argument('--priority', type=int, default=0, metavar='P',
                    help='realtime_priority of the suite nodes (SCHED_FIFO; 0 = off)')
+    p.add_argument('--extras-priority', type=int, default=0, metavar='P',
+                   help='realtime_priority of the recorder and gateway (default 0)')
     p.add_argument('--hogs', type=int, default=0, metavar='N',
                    help='busy processes running during the realtime rows')
     p.add_argument('--domain', type=int, default=int(os.environ.get('ROS_DOMAIN_ID') or 210))

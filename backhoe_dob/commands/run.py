@@ -272,6 +272,13 @@ def run(args: argparse.Namespace) -> int:
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     rclpy.init(args=[])
     node = Node('backhoe_dob_run')
+    prio = int(cfg.values['realtime_priority'])
+    if prio:
+        # our recorder is a reliable reader of the loop's topics: at normal priority, a
+        # busy machine starves it while the loop's writers wait on it (measured with
+        # bench_graph --recorder: 13.8 % overruns at normal priority, 1.3-3.7 % at FIFO)
+        from ..nodes.runtime import RealtimeSettings, apply_node_realtime
+        apply_node_realtime(node, RealtimeSettings(max(1, prio - 10)))
     recorder = Recorder(node, bag_dir, [t for t in ('joint_states', 'effort_command',
                         'reference_trajectory', 'disturbance_estimate', 'disturbance_true',
                         'bucket_wrench_estimate', 'bucket_wrench_true', 'clock',
