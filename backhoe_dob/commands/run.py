@@ -9,10 +9,11 @@ stops every process it started (SIGINT, then SIGTERM/SIGKILL) and prints the sam
 ``simulate`` from the bag.
 
 It gives up only when nothing progresses for ``--timeout`` wall seconds (a progress
-watchdog: no new state, no node appearing), so a slow machine finishes, a hung graph
-does not wait forever.  A node other than the plant that dies degrades the run rather
-than ending it (the observer: CTC alone, the compensation faded out; the controller: the
-plant holds): it is started again, and what degraded when is listed in the result
+watchdog: no new state; while starting, no topic matched and no CPU used by the nodes), so
+a slow machine finishes, a hung graph does not wait forever.  A node other than the plant
+that dies degrades the run rather than ending it (the observer: CTC alone, the
+compensation faded out; the controller: the plant holds): it is started again, and what
+degraded when is listed in the result
 (``degraded`` in ``--json``), with the compensation fades and holds the nodes reported.
 With ``--haptic`` it also starts ``haptic_bridge_node`` and records its outputs: the
 operator's whole chain.
@@ -123,6 +124,18 @@ class Graph:
                 node_command(name) + ['--ros-args', '--params-file', str(self.params_file)],
                 stdout=out, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
                 env=self.env, start_new_session=True)
+
+    def cpu_seconds(self) -> float:
+        """CPU time the node processes used so far (user + system, /proc) [s]."""
+        total = 0
+        for p in self.procs.values():
+            try:
+                with open(f'/proc/{p.pid}/stat') as f:
+                    fields = f.read().rsplit(')', 1)[1].split()
+                total += int(fields[11]) + int(fields[12])
+            except (OSError, IndexError, ValueError):
+                pass
+        return total / os.sysconf('SC_CLK_TCK')
 
     def last_line(self, name: str) -> str:
         lines = self.logs[name].read_text(errors='replace').strip().splitlines()
@@ -316,8 +329,11 @@ def run(args: argparse.Namespace) -> int:
             problem, _ = graph.exited(essential + names)
             if problem:
                 raise BackhoeError(problem)
-            if len(missing) != mark:
-                mark, last_progress = len(missing), time.monotonic()
+            # starting up is progress too: a node that imports on a busy machine uses CPU
+            # for many seconds before its first topic appears
+            busy = graph.cpu_seconds()
+            if (len(missing), busy) != mark:
+                mark, last_progress = (len(missing), busy), time.monotonic()
             elif time.monotonic() - last_progress > patience:
                 raise BackhoeError(f'the nodes did not appear: no progress in {patience:.0f} s '
                                    f'(still unmatched: {", ".join(sorted(missing))}; logs in '
