@@ -48,7 +48,8 @@ def _quiet(stamps: np.ndarray, held: np.ndarray, settle_s: float) -> np.ndarray:
 
 
 def fault_metrics(bag: Path, cut_ns: int, restore_ns: int, restored_ns: int | None = None,
-                  settle_s: float = 0.5, after_s: float = 1.5) -> dict:
+                  settle_s: float = 0.5, after_s: float = 1.5, hold_margin_s: float = 0.25
+                  ) -> dict:
     """Holds, gaps, errors and recovery around one cut (wall ns, machine clock): the link
     was surely down from `cut_ns` (the cut command had returned) to `restore_ns` (the
     restore command began), and up again from `restored_ns` (it had returned).
@@ -57,6 +58,8 @@ def fault_metrics(bag: Path, cut_ns: int, restore_ns: int, restored_ns: int | No
     hold): before the cut, against those from `after_s` of sim time after the loop is back
     (the arm was locked while the reference moved on, and catches up first), so a hold from
     a CPU stall on a loaded machine elsewhere in the run does not count as the cut's.
+    ``held_during_cut`` is the fraction of states held from `hold_margin_s` after the cut
+    (command_timeout, 50 ms, plus room for a late tick on a loaded machine) to its end.
     """
     restored_ns = restore_ns if restored_ns is None else restored_ns
     s_recv, states = decode_states(bag_rows(bag, 'joint_states'))
@@ -70,7 +73,7 @@ def fault_metrics(bag: Path, cut_ns: int, restore_ns: int, restored_ns: int | No
     recv = s_recv[first]
     held = held_states(states)[first]
     quiet = _quiet(stamps, held, settle_s)
-    during = (recv >= cut_ns + 0.1e9) & (recv <= restore_ns)
+    during = (recv >= cut_ns + hold_margin_s * 1e9) & (recv <= restore_ns)
     after = recv > restored_ns
     out: dict = {'states': int(len(stamps)), 'commands': int(len(cmds)),
                  'cut_s': round((restore_ns - cut_ns) * 1e-9, 3)}
@@ -113,6 +116,8 @@ def fault_metrics(bag: Path, cut_ns: int, restore_ns: int, restored_ns: int | No
     out['est_err_p99_after_nm'] = (np.percentile(e_err[e_post], 99, axis=0).round(3).tolist()
                                    if e_post.any() else [np.nan] * e_err.shape[1])
     out['est_err_peak_nm'] = e_err[common >= cut_stamp].max(axis=0).round(2).tolist()
+    out['tau_dis_peak_after_nm'] = (np.abs(true.effort[it][e_post]).max(axis=0).round(2)
+                                    .tolist() if e_post.any() else [np.nan] * e_err.shape[1])
     out['sim_after_back_s'] = float(stamps[-1] - back_stamp) * 1e-9 if len(back) else 0.0
     out['quiet_after'] = int(post.sum())
     return out

@@ -61,9 +61,10 @@ def test_lockstep_through_delay_loss_reordering_and_a_cut_still_equals_offline(
             while rec.stamps().get('joint_states', 0) < 0.5 * FAULT_DURATION * 1e9:
                 assert time.monotonic() < end, rec.stamps()
                 time.sleep(0.01)
-            cut_stamp = rec.stamps()['joint_states']
             wire.cut()
-            time.sleep(CUT_S)
+            time.sleep(0.3)  # the recorder prints every 0.2 s; nothing moves meanwhile
+            cut_stamp = rec.stamps()['joint_states']
+            time.sleep(CUT_S - 0.3)
             wire.restore()
             restored = time.monotonic()
             while rec.stamps().get('joint_states', 0) <= cut_stamp:

@@ -11,8 +11,9 @@ is back before it passes a frame).  What must hold:
   while the link is down: every state then is a held one;
 - no command is ever non-finite, and none exceeds the actuator limits;
 - the loop comes back without anyone restarted: commands reach the plant again, and once
-  the arm has caught up with the reference that moved on while it was locked (1.5 s of
-  sim time after the loop is back), it tracks and estimates as well as before the cut.
+  the arm has caught up with the reference that moved on while it was locked (2.5 s of
+  sim time after the loop is back, generous: a carrier cut locks it for ~1 s, and the
+  catch-up runs into the torque limits), it tracks and estimates as well as before.
 
 How fast it comes back is measured (printed here, the goal "within 1 s" is a benchmark row
 of ``bench/bench_net.py``), not asserted: timing goals are not test assertions.  The run is
@@ -34,9 +35,11 @@ pytestmark = pytest.mark.ros
 DT = 0.004
 CUT_AT = 1.6   # s of sim time: in the soil
 CUT_S = 0.5
-AFTER_S = 3.0  # s of sim time recorded after the link is back
+AFTER_S = 4.0  # s of sim time recorded after the link is back
+CAUGHT_UP_S = 2.5  # s of sim time after the loop is back: errors compared from here
 TOPICS = ('joint_states', 'effort_command', 'disturbance_estimate', 'disturbance_true',
           'reference_trajectory', 'diagnostics')
+ERR_P99_MRAD = 3.0  # tracking error p99 once caught up (the undisturbed loop: ~0.1-1)
 LIMITS = np.array([3000.0, 1500.0, 800.0])  # N m, the URDF effort limits
 
 
@@ -61,7 +64,8 @@ def run_cut(net: NetGraph, tmp_path, dt: float = DT, cut_s: float = CUT_S,
     rec.wait_stamps(['joint_states', 'effort_command', 'disturbance_estimate'],
                     stamp + int(AFTER_S * 1e9), timeout=120)
     rec.close()
-    return fault_metrics(tmp_path / 'bag', cut_ns, restore_ns, restored_ns)
+    return fault_metrics(tmp_path / 'bag', cut_ns, restore_ns, restored_ns,
+                         after_s=CAUGHT_UP_S)
 
 
 @pytest.mark.parametrize('kind', ['blackout', 'carrier'])
@@ -76,11 +80,13 @@ def test_a_half_second_link_cut_holds_the_plant_and_the_loop_comes_back(net, tmp
     assert np.all(np.array(m['max_abs_command']) <= LIMITS), m
     # back by itself: commands reach the plant again, and once settled it tracks and
     # estimates as well as before the cut
-    assert np.isfinite(m['loop_back_s']) and m['sim_after_back_s'] > 2.0, m
+    assert np.isfinite(m['loop_back_s']) and m['sim_after_back_s'] > CAUGHT_UP_S + 0.5, m
     assert m['quiet_after'] > 0.25 / DT, m
-    assert np.all(np.array(m['err_p99_after_mrad'])
-                  <= 3 * np.array(m['err_p99_before_mrad']) + 0.5), m
+    # (absolute bounds: before the cut the bucket is barely in the soil, and a loaded
+    # machine's CPU-stall holds make that window a poor baseline; a loop that had not
+    # recovered would be off by hundreds of mrad and tens of N m)
+    assert np.all(np.array(m['err_p99_after_mrad']) <= ERR_P99_MRAD), m
     assert np.all(np.array(m['est_err_p99_after_nm'])
-                  <= 3 * np.array(m['est_err_p99_before_nm']) + 1.0), m
+                  <= 0.1 * np.maximum(m['tau_dis_peak_after_nm'], 1.0)), m
     # the link carried nothing meanwhile: the longest silence is the cut
     assert m['command_gap_s'] >= 0.9 * CUT_S, m
