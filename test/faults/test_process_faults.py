@@ -20,7 +20,7 @@ import numpy as np
 import pytest
 
 from . import (HANG, answered, compensation_terms, decode_states, fault_client,  # noqa: F401
-               held_states, realtime_args, reference_sampler, ros_procs, start_graph)
+               realtime_args, reference_sampler, ros_procs, start_graph)
 
 pytestmark = pytest.mark.ros
 
@@ -310,10 +310,14 @@ def test_stalled_controller_makes_a_hold_and_the_estimate_stays_true(ros_procs, 
     assert fault_client.spin_until(lambda: _stamp_of_last(rec['est']) > t_cont + 1.0, HANG)
     obs = fault_client.wait_status('observer_node', lambda s: True, after=time.monotonic(),
                                    timeout=HANG)
-    _, states = decode_states(rec['states'])
-    held = held_states(states)
-    hold_stamps = states.stamp_ns[held] * 1e-9
-    assert len(hold_stamps) > 0
+    # held states by the plant's mark (a late tick that ends a hold publishes one state
+    # for its held and its commanded steps: marked, but no longer at rest)
+    from backhoe_dob.bag.cdr import decode_joint_state
+
+    marked = [decode_joint_state(data) for _, data in rec['states']]
+    hold_stamps = np.array([m.stamp_ns for m in marked if m.frame_id == 'hydraulic_hold'],
+                           dtype=np.int64) * 1e-9
+    assert len(hold_stamps) > 0, obs.values
     t_hold, t_release = hold_stamps.min(), hold_stamps.max()
     stamps, err, true = _estimate_error(rec)
     peak = np.abs(true).max(axis=0)
@@ -327,7 +331,7 @@ def test_stalled_controller_makes_a_hold_and_the_estimate_stays_true(ros_procs, 
     largest = np.abs(est[around]).max(axis=0)
     settled = np.abs(err[after]).max(axis=0)
     print(f'controller stalled 0.3 s: hold {t_hold:.3f}-{t_release:.3f} s '
-          f'({int(held.sum())} held states), observer restarts {obs.values}; largest '
+          f'({len(hold_stamps)} held states), observer restarts {obs.values}; largest '
           f'|estimate| around the hold {np.round(largest, 2).tolist()} N m (true peak '
           f'{np.round(peak, 1).tolist()} N m), |estimate - true| from 5/K0 after the hold '
           f'begins and after it ends {np.round(settled, 2).tolist()} N m')

@@ -79,8 +79,9 @@ def test_composed_realtime_run_finishes_and_keeps_sim_time(tmp_path):
     assert code == 0, err
     result = json.loads(out)
     assert result['composed'] and result['mode'] == 'realtime'
-    # (the last state published may be a few periods before the end: a late last tick)
-    assert result['sim_seconds'] == pytest.approx(1.5, abs=0.02)
+    # (the last state published may be some periods before the end: a late last tick
+    # integrates the rest of the run and publishes nothing, as the plant's last step does)
+    assert result['sim_seconds'] == pytest.approx(1.5, abs=0.1)
     states, cmds = states_and_commands(bag)
     stamps = np.unique(states.stamp_ns)
     # every state is stamped on the dt grid (late ticks integrate whole periods), and the
@@ -183,7 +184,7 @@ def test_killed_observer_degrades_the_run_which_finishes_and_says_so(tmp_path):
     assert any('observer_node exited with code -9' in w for w in what), what
     fade = what.index('controller_node: disturbance_estimate stale')
     assert 'controller_node: ok again' in what[fade:], what
-    assert result['sim_seconds'] == pytest.approx(12.0, abs=0.02)
+    assert result['sim_seconds'] == pytest.approx(12.0, abs=0.1)
     # the commands went on: nearly every state after the kill was answered, and no stretch
     # without a command came near the 2.1 s gap of before (the bound leaves room for the
     # stalls of a loaded shared 2-core machine, a third of a second seen; the 2-period goal
