@@ -121,7 +121,9 @@ def realtime_row(domain: int, tmp: Path, rate: int, seconds: float, *, split: bo
     try:
         rec = run.start(WARM + seconds, mode='realtime', dt=dt)
         c0, w0 = run.lab['machine'].counters(), time.monotonic()
-        last = round((WARM + seconds) / dt - 1) * round(dt * 1e9)
+        # the last step's stamp, less a margin: a late tick catches up several steps and
+        # publishes only the last state, so not every stamp is sent
+        last = round((WARM + seconds - 0.1) / dt) * round(dt * 1e9)
         rec.wait_stamps(['joint_states'], last, timeout=60 + 3 * seconds)
         c1, w1 = run.lab['machine'].counters(), time.monotonic()
         time.sleep(0.5)  # the plant's final diagnostics
@@ -180,7 +182,7 @@ def wire_row(domain: int, tmp: Path, rate: int, settings: dict, seconds: float) 
         if settings:
             run.lab.wires['machine'].set(**settings)
         rec = run.start(WARM + seconds, mode='realtime', dt=dt)
-        last = round((WARM + seconds) / dt - 1) * round(dt * 1e9)
+        last = round((WARM + seconds - 0.1) / dt) * round(dt * 1e9)
         rec.wait_stamps(['joint_states'], last, timeout=60 + 3 * seconds)
         time.sleep(0.5)
         rec.close()
