@@ -5,8 +5,9 @@
 Arguments: ``params_file`` (default: the package's config/backhoe_dob.yaml), ``preset``
 (paper-sim, paper-cosim, tuned, tuned-mismatch; empty = none), ``mode`` (lockstep |
 realtime), ``use_dob`` (true | false), ``record`` (true | false: also start recorder_node),
-``namespace``, ``composed`` (true | false: the four suite nodes in one process, one executor,
-the recommended 1 kHz deployment; see docs/realtime.md).
+``namespace``, ``composed`` (true | false: the four suite nodes in one process, one executor:
+the faster lockstep; in realtime on 2 cores the four processes at real-time priority keep
+1 kHz better, see docs/realtime.md).
 """
 import os
 
