@@ -2,9 +2,15 @@
 
 Lockstep: the plant publishes the state at t_k and steps once the command stamped t_k
 arrives (re-publishing the state every 0.2 s until then, so a late-starting graph still
-starts).  Realtime: it steps on a 1/dt wall timer with the latest command; with no fresh
-command for ``command_timeout`` it goes into hydraulic hold (joints locked) and says so on
-``diagnostics``.  It never steps before the first valid command.
+starts).  Realtime: it steps on a 1/dt wall timer with the latest command, and sim time
+tracks wall time: a tick that comes late integrates every period that really elapsed in
+fixed-dt steps (`WallClock`), publishes the state with its true stamp and the torque
+applied on average since the state before, and counts the extra steps.  A step with no
+fresh command (none for ``command_timeout``) is a hydraulic hold: the joints locked where
+they are, the lock's holding torque reported as the applied effort, and the state marked
+``header.frame_id = 'hydraulic_hold'`` (so an observer restarts from rest instead of
+reading the lock's impact as soil); it says so on ``diagnostics``.  It never steps before
+the first valid command.
 """
 from __future__ import annotations
 
@@ -13,23 +19,27 @@ from collections import deque
 
 import numpy as np
 from geometry_msgs.msg import WrenchStamped
+from rclpy.duration import Duration
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 
 from ..core.errors import BackhoeError, ConfigError
 from ..core.simulator import make_plant
-from ..core.supervision import Watchdog
-from .conversions import fill_wrench
+from ..core.supervision import HOLD_FRAME, WallClock, Watchdog, holding_torque
+from .conversions import JointStateWire, fill_wrench
 from .diagnostics import OK, WARN, Diagnostics
 from .params import NodeParameters, check_params_files
 from .ros_util import (CLOCK_QOS, COMMAND_QOS, STATE_QOS, JointStateRejected, ThrottledLogger,
-                       arrays_to_joint_state, joint_state_to_arrays, ns_to_stamp, publisher_qos,
-                       run_node, stamp_to_ns)
+                       ns_to_stamp, publisher_qos, run_node)
 from .runtime import create_wall_timer
 
 
 RUNTIME_PARAMS = ('start_gate', 'command_timeout', 'exit_when_done')
+LISTENERS_EVERY_NS = 250_000_000  # how often the readers of the optional topics are counted
+SETTLE_S = 1.0  # lockstep start: wait this long once the gates are open (was 0.3 s)
+ACK_TIMEOUT_S = 5.0  # longest wait at exit for the readers to acknowledge every state
+# (a reader killed without goodbye stays matched until its lease ends and never acks)
 
 
 def _differs(a, b) -> bool:
@@ -60,11 +70,20 @@ class PlantNode(Node):
         self.pub_wrench = self.create_publisher(WrenchStamped, 'bucket_wrench_true',
                                                 publisher_qos(STATE_QOS))
         self.pub_clock = self.create_publisher(Clock, 'clock', CLOCK_QOS)
-        self.create_subscription(JointState, 'effort_command', self.on_command, COMMAND_QOS)
-        self._msg_state = JointState()
-        self._msg_true = JointState()
+        # raw CDR both ways on the 1 kHz topics (JointStateWire: ~50 us a message less)
+        self.create_subscription(JointState, 'effort_command', self.on_command, COMMAND_QOS,
+                                 raw=True)
+        self.wire_state = JointStateWire(self.names, ('position', 'velocity', 'effort'),
+                                         frame_ids=('', HOLD_FRAME))
+        self.wire_effort = JointStateWire(self.names, ('effort',))
         self._msg_wrench = WrenchStamped()
         self._msg_clock = Clock()
+        # realtime: topics only logs and frontends read are not sent while nobody reads them
+        # (counted every 0.25 s; lockstep, the reference, always sends everything)
+        self.lockstep = cfg.mode == 'lockstep'
+        self._optional = (self.pub_true, self.pub_wrench, self.pub_clock)
+        self._heard: tuple[bool, ...] = (True, True, True)
+        self._heard_at = -LISTENERS_EVERY_NS
         self.latest_tau: np.ndarray | None = None
         self.latest_stamp = -1
         self.watchdog = Watchdog(int(cfg.command_timeout * 1e9))
@@ -72,6 +91,10 @@ class PlantNode(Node):
         self._pub_order: deque[int] = deque()
         self.latency_ns: deque[int] = deque(maxlen=5000)
         self.started = False
+        self.clock = WallClock(self.plant.dt_ns)
+        self.applied: np.ndarray | None = None  # realtime: mean torque since the last state
+        self.hold_mark = False  # realtime: a hold since the last state
+        self.hold_tau: np.ndarray | None = None
         self.ready = cfg.wait_for_subscribers == 0 and not cfg.start_gate
         self.ready_since: int | None = None
         if cfg.mode == 'lockstep':
@@ -89,14 +112,21 @@ class PlantNode(Node):
     def publish_state(self) -> None:
         meas = self.plant.measure()
         t = meas.t_ns
-        arrays_to_joint_state(self.names, t, effort=meas.tau_dis, msg=self._msg_true)
-        self.pub_true.publish(self._msg_true)
-        self.pub_wrench.publish(fill_wrench(self._msg_wrench, t, meas.force))
-        ns_to_stamp(t, self._msg_clock.clock)
-        self.pub_clock.publish(self._msg_clock)
-        arrays_to_joint_state(self.names, t, position=meas.q, velocity=meas.v, effort=meas.tau,
-                              msg=self._msg_state)
         now = time.monotonic_ns()
+        if not self.lockstep and now - self._heard_at > LISTENERS_EVERY_NS:
+            self._heard = tuple(p.get_subscription_count() > 0 for p in self._optional)
+            self._heard_at = now
+        true, wrench, clock = self._heard
+        if true:
+            self.pub_true.publish(self.wire_effort.encode(t, meas.tau_dis))
+        if wrench:
+            self.pub_wrench.publish(fill_wrench(self._msg_wrench, t, meas.force))
+        if clock:
+            ns_to_stamp(t, self._msg_clock.clock)
+            self.pub_clock.publish(self._msg_clock)
+        tau = meas.tau if self.applied is None else self.applied
+        state = self.wire_state.encode(t, meas.q, meas.v, tau,
+                                       frame_id=HOLD_FRAME if self.hold_mark else '')
         if t not in self.published_at:
             # a state re-sent while waiting keeps one entry: the window holds 256 stamps,
             # not 256 copies of t = 0 that would evict it and refuse every command
@@ -104,7 +134,7 @@ class PlantNode(Node):
             if len(self._pub_order) > 256:
                 self.published_at.pop(self._pub_order.popleft(), None)
         self.published_at[t] = now
-        self.pub_state.publish(self._msg_state)
+        self.pub_state.publish(state)
         self.diag.stamp_ns = t
         self.diag.count('states_published')
 
@@ -129,7 +159,8 @@ class PlantNode(Node):
 
     def check_ready(self) -> None:
         """Start once ``wait_for_subscribers`` readers of joint_states are matched (and
-        0.3 s more, for their other topics to match as well)."""
+        SETTLE_S more, for their other topics to match as well: a reader matched with a writer
+        is not yet matched by it, and the first estimates went to no recorder under load)."""
         if self.ready:
             self.destroy_timer(self.gate)
             return
@@ -139,7 +170,7 @@ class PlantNode(Node):
             return
         if self.ready_since is None:
             self.ready_since = now
-        elif now - self.ready_since > 300_000_000:
+        elif now - self.ready_since > SETTLE_S * 1e9:
             self.ready = True
             self.publish_state()
 
@@ -149,15 +180,14 @@ class PlantNode(Node):
             self.publish_state()
 
     # -- input ---------------------------------------------------------------------------
-    def on_command(self, msg: JointState) -> None:
+    def on_command(self, data: bytes) -> None:
         now = time.monotonic_ns()
         try:
-            (tau,) = joint_state_to_arrays(msg, self.names, ('effort',))
+            (tau,), stamp, _ = self.wire_effort.decode(data)
         except JointStateRejected as exc:
             self.diag.count('commands_rejected')
             self.log.warning('reject', 'rejected effort_command: %s', exc.reason)
             return
-        stamp = stamp_to_ns(msg.header.stamp)
         sent = self.published_at.get(stamp)
         if sent is not None:
             self.latency_ns.append(now - sent)
@@ -190,7 +220,8 @@ class PlantNode(Node):
             self.publish_state()
 
     def tick(self) -> None:
-        """Realtime step: the latest command, or hydraulic hold when it is stale."""
+        """Realtime: run every step due by now (`WallClock`), each with the latest command
+        if it was fresh at that step's end, else in hydraulic hold; publish the last state."""
         if self.done:
             return
         if not self.started:
@@ -199,24 +230,59 @@ class PlantNode(Node):
                 self.publish_state()  # wait at t = 0 for the first command
             return
         now = time.monotonic_ns()
-        if self.watchdog.fresh(now):
-            if self.latest_stamp != self.plant.t_ns:
-                self.diag.count('cycles_late_command')
-            if self.plant.held:
-                self.diag.set(OK, 'commands resumed')
-                self.get_logger().info('fresh commands again: leaving hydraulic hold')
-            self.plant.step(self.latest_tau)
+        plant, clock, diag = self.plant, self.clock, self.diag
+        if not clock.started:
+            clock.start(now, plant.t_ns)
+        due = clock.due(now, plant.t_ns)
+        if due == 0:
+            return  # the timer fired a little early: nothing is owed yet
+        due = min(due, self.steps_total - self.steps)
+        # the steps whose end is within command_timeout of the latest command apply it (a
+        # prefix of the due steps: their ends only grow), the rest are a hydraulic hold
+        last_cmd, timeout = self.watchdog.last_ns, self.watchdog.timeout_ns
+        t0 = plant.t_ns
+        if last_cmd is None:
+            fresh = 0
         else:
-            if not self.plant.held:
-                self.diag.set(WARN, 'hydraulic hold: no fresh effort_command')
+            fresh = min(due, max(0, (last_cmd + timeout - clock.step_end_ns(t0))
+                                 // plant.dt_ns + 1))
+        if fresh:
+            diag.count('cycles_late_command', fresh - (self.latest_stamp == t0))
+            if plant.held:
+                diag.set(OK, 'commands resumed')
+                self.get_logger().info('fresh commands again: leaving hydraulic hold')
+            if fresh == 1 or not hasattr(plant, 'step_n'):  # (the MuJoCo plant has none)
+                for _ in range(fresh):
+                    plant.step(self.latest_tau)
+            else:
+                plant.step_n(self.latest_tau, fresh)  # a late tick's catch-up in one call
+        held = due - fresh
+        if held:
+            if not plant.held:
+                diag.set(WARN, 'hydraulic hold: no fresh effort_command')
                 self.get_logger().warning('no fresh effort_command: hydraulic hold')
-            self.diag.count('cycles_held')
-            self.plant.hold()
-        self.steps += 1
+                self.hold_tau = holding_torque(plant)  # the joints stay where they are
+            for _ in range(held):
+                plant.hold()
+            diag.count('cycles_held', held)
+        self.steps += due
         if self.steps >= self.steps_total:
             self.finish()
+            return
+        # the torque applied since the last published state: usually one step's, exactly
+        if not held:
+            self.applied = self.latest_tau
+        elif not fresh:
+            self.applied = self.hold_tau
         else:
-            self.publish_state()
+            self.applied = (fresh * self.latest_tau + held * self.hold_tau) / due
+        self.hold_mark = held > 0
+        if due > 1:
+            diag.counts['steps_caught_up'] = clock.caught_up
+            diag.counts['ticks_late'] = clock.late_ticks
+            if clock.skipped_ns:
+                diag.counts['time_skipped_ms'] = clock.skipped_ns // 1_000_000
+        self.publish_state()
 
     def finish(self) -> None:
         """Stop after the last step; the final state is not published, so a run has one
@@ -230,6 +296,17 @@ class PlantNode(Node):
         self.diag.publish()
         self.get_logger().info(f'done: {self.steps} steps, t = {self.plant.t_ns * 1e-9:.3f} s')
         if self.cfg.exit_when_done:
+            # A reliable writer's unacknowledged messages die with the process: a recorder
+            # that lags by a few hundred states (a loaded machine) lost them all when the
+            # plant exited at once (seen: 263 of 2500 states missing from a lockstep bag).
+            end = time.monotonic() + ACK_TIMEOUT_S
+            unacked = [p.topic_name for p in (self.pub_state, self.pub_true, self.pub_wrench)
+                       if not p.wait_for_all_acked(Duration(
+                           nanoseconds=int(max(0.0, end - time.monotonic()) * 1e9)))]
+            if unacked:
+                self.get_logger().warning(
+                    f'exiting with messages not acknowledged after {ACK_TIMEOUT_S:g} s on '
+                    f'{", ".join(unacked)}: a reader of them is gone or stalled')
             self.context.try_shutdown()
 
 
