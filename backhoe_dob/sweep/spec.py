@@ -71,7 +71,8 @@ _NOT_SWEPT = {
 }
 _OFFLINE_NODES = ('/**', 'plant_node', 'trajectory_node', 'controller_node', 'observer_node')
 _REALTIME_ONLY = ('exit_when_done', 'wait_for_subscribers', 'start_gate', 'command_timeout',
-                  'estimate_timeout', 'estimate_fade_time', 'state_timeout', 'trajectory_mode')
+                  'estimate_timeout', 'estimate_fade_time', 'state_timeout', 'trajectory_mode',
+                  'realtime_priority', 'cpu_affinity', 'lock_memory')
 TOP_KEYS = ('name', 'base', 'cases', 'vary', 'sample', 'repeats', 'seed', 'chunk', 'report',
             'tune')
 _TARGET = re.compile(r'^([A-Za-z_][\w.]*)(?:\[([^\]]+)\])?$')

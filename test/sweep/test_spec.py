@@ -94,6 +94,7 @@ BAD = [
     ('vary:\n  soil.k_s[0]: [1, 2]', 'soil.k_s is not a per-joint vector'),
     ('vary: {seed: [1, 2]}', 'vary.seed: seed cannot be varied'),
     ('vary: {frontend.port: [1, 2]}', 'does not change an offline run'),
+    ('vary: {realtime_priority: [0, 10]}', 'realtime_priority does not change an offline'),
     ('vary: {integrator: [rk4, euler]}', "vary.integrator: integrator = 'euler'"),
     ('vary: {dt: []}', 'vary.dt: has no values'),
     ('cases: [{label: a, preset: nope}]', "cases[0]: unknown preset 'nope'"),
