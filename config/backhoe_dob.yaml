@@ -79,6 +79,8 @@ recorder_node:
     record_topics: []                    # [] = every topic of the suite
     compression: none                    # none | lz4 | zstd (MCAP chunks)
     flush_period: 0.1                    # [s] lost at most on a hard kill
+    max_bag_size: 0                      # [bytes] split into a new file; 0 = never
+    max_bag_duration: 0.0                # [s] split into a new file; 0 = never
 replay_node:
   ros__parameters:
     bag: ''                              # bag directory or .mcap to replay

@@ -1,7 +1,8 @@
 """Write rosbag2-compatible MCAP bags without ROS.
 
-A bag is a directory ``<path>/`` holding ``metadata.yaml`` and one MCAP file
-``<path>/<basename>_0.mcap``, laid out as rosbag2 (Jazzy, storage plugin ``mcap``) lays it out:
+A bag is a directory ``<path>/`` holding ``metadata.yaml`` and the MCAP files
+``<path>/<basename>_0.mcap``, ``_1.mcap``, ... (one unless the bag is split), laid out as
+rosbag2 (Jazzy, storage plugin ``mcap``) lays it out:
 
 - MCAP profile ``ros2``; one Schema record per message type (name ``pkg/msg/Type``, encoding
   ``ros2msg``, the concatenated definition of :mod:`~backhoe_dob.bag.schemas`); one Channel
@@ -9,12 +10,16 @@ A bag is a directory ``<path>/`` holding ``metadata.yaml`` and one MCAP file
   ``topic_type_hash``); messages in chunks, each chunk followed by its Message Index records;
   a ``rosbag2`` Metadata record holding the bag metadata as YAML (``serialized_metadata``);
   a summary (schemas, channels, statistics, chunk and metadata indexes, summary offsets).
+  Every file of a split bag repeats the schemas and channels, so each one opens alone.
 - ``metadata.yaml``: ``rosbag2_bagfile_information`` version 9 with ``storage_identifier``,
   ``duration``, ``starting_time``, ``message_count``, ``topics_with_message_count`` (each
   topic's name, type, ``serialization_format: cdr``, ``offered_qos_profiles`` as a YAML list,
   ``type_description_hash``), empty ``compression_format``/``compression_mode`` (chunk
   compression belongs to the MCAP file, as with rosbag2's storage presets),
-  ``relative_file_paths``, ``files``, ``custom_data`` and ``ros_distro``.
+  ``relative_file_paths``, ``files``, ``custom_data`` and ``ros_distro``.  As rosbag2 does,
+  it is written when the bag is closed, never before: a bag whose writer was killed has no
+  ``metadata.yaml`` (nothing that contradicts its files) until ``backhoe-dob reindex``
+  writes one from what the files hold.
 
 References
 ----------
@@ -25,11 +30,8 @@ from __future__ import annotations
 
 import math
 import os
-import struct
-import sys
 import threading
 import time
-import zlib
 from array import array
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -38,21 +40,17 @@ from typing import Any
 
 import yaml
 
+from . import records as rec
 from .cdr import Codec
 from .schemas import BagError, message_definition, normalize_msgtype, type_description_hash
 
-MCAP_MAGIC = b'\x89MCAP0\r\n'
+MCAP_MAGIC = rec.MAGIC
 METADATA_VERSION = 9
 LIBRARY = 'backhoe_dob.bag (python, rosbag2-compatible)'
 #: rmw's ``RMW_DURATION_INFINITE`` as rosbag2 writes it.
 INFINITE_DURATION = {'sec': 9223372036, 'nsec': 854775807}
 
-_OP_HEADER, _OP_FOOTER, _OP_SCHEMA, _OP_CHANNEL = 0x01, 0x02, 0x03, 0x04
-_OP_CHUNK, _OP_MESSAGE_INDEX, _OP_CHUNK_INDEX, _OP_STATISTICS = 0x06, 0x07, 0x08, 0x0B
-_OP_METADATA, _OP_METADATA_INDEX, _OP_SUMMARY_OFFSET, _OP_DATA_END = 0x0C, 0x0D, 0x0E, 0x0F
-_MESSAGE_HEAD = struct.Struct('<BQHIQQ')    # opcode, length, channel, sequence, log, publish
-_RECORD_HEAD = struct.Struct('<BQ')
-_U32 = struct.Struct('<I')
+_MESSAGE_HEAD = rec.MESSAGE_HEAD
 _MAX_CHUNK_BYTES = 8 * 1024 * 1024
 
 _HISTORY = {0: 'system_default', 1: 'keep_last', 2: 'keep_all', 3: 'unknown'}
@@ -62,20 +60,6 @@ _DURABILITY = {0: 'system_default', 1: 'transient_local', 2: 'volatile', 3: 'unk
                4: 'best_available'}
 _LIVELINESS = {0: 'system_default', 1: 'automatic', 2: 'manual_by_node', 3: 'manual_by_topic',
                4: 'unknown', 5: 'best_available'}
-
-
-def _string(value: str) -> bytes:
-    raw = value.encode('utf-8')
-    return _U32.pack(len(raw)) + raw
-
-
-def _string_map(values: Mapping[str, str]) -> bytes:
-    body = b''.join(_string(k) + _string(v) for k, v in values.items())
-    return _U32.pack(len(body)) + body
-
-
-def _record(opcode: int, body: bytes) -> bytes:
-    return _RECORD_HEAD.pack(opcode, len(body)) + body
 
 
 def default_qos() -> dict[str, Any]:
@@ -166,19 +150,19 @@ class _Topic:
         self.qos, self.type_hash = qos, type_hash
         self.count = 0
         self.sequence = 0
-        metadata = {'offered_qos_profiles': _qos_yaml(qos), 'topic_type_hash': type_hash}
-        self.record = _record(_OP_CHANNEL, struct.pack('<HH', channel_id, schema_id)
-                              + _string(name) + _string('cdr') + _string_map(metadata))
+        metadata = {'offered_qos_profiles': qos_yaml(qos), 'topic_type_hash': type_hash}
+        self.record = rec.channel(channel_id, schema_id, name, 'cdr', metadata)
 
 
-def _qos_yaml(profiles: list[dict[str, Any]]) -> str:
+def qos_yaml(profiles: list[dict[str, Any]]) -> str:
+    """Offered QoS profiles as the YAML string of a rosbag2 MCAP channel's metadata."""
     if not profiles:
         return ''
     return yaml.safe_dump(profiles, sort_keys=False, default_flow_style=False).rstrip('\n')
 
 
 class BagWriter:
-    """Write a rosbag2-compatible MCAP bag directory, crash-safely.
+    """Write a rosbag2-compatible MCAP bag directory, crash-safely, optionally split.
 
     Parameters
     ----------
@@ -194,6 +178,13 @@ class BagWriter:
         Strings stored under ``custom_data`` in the metadata.
     ros_distro
         Recorded as ``ros_distro``; default ``$ROS_DISTRO``, else ``'jazzy'``.
+    max_bag_size
+        Split: start the next file ``<name>_<k>.mcap`` before a message once the current
+        file holds this many bytes (0 = never), as ``ros2 bag record --max-bag-size``.
+        Chunks are handed over whole, so a file may exceed it by one chunk.
+    max_bag_duration
+        Split: start the next file before a message whose log time is more than this many
+        seconds after the current file's first (0 = never), as ``--max-bag-duration``.
 
     Raises
     ------
@@ -211,9 +202,9 @@ class BagWriter:
     ``flush_period_s`` of wall time.  Log time bounds the loss when the simulator writes
     faster than real time; wall time bounds it when log time stands still (a paused
     ``/clock``).  No ``fsync`` is made: the page cache survives the death of the process,
-    only a kernel crash or power loss would need one.  A preliminary ``metadata.yaml`` is
-    written at open and whenever a topic is added, so a killed bag is still a bag directory;
-    :func:`~backhoe_dob.bag.reader.open_bag` recovers its complete chunks.
+    only a kernel crash or power loss would need one.  A killed bag has its files but no
+    summary and no ``metadata.yaml``; :func:`~backhoe_dob.bag.reader.open_bag` recovers its
+    complete chunks and ``backhoe-dob reindex`` makes it whole again for every reader.
 
     Messages are written in call order; the MCAP indexes let readers return them in log-time
     order.  The writer is safe to call from several threads.
@@ -227,13 +218,21 @@ class BagWriter:
 
     def __init__(self, path: str | os.PathLike[str], *, flush_period_s: float = 0.1,
                  compression: str = 'none', custom_data: Mapping[str, str] | None = None,
-                 ros_distro: str | None = None) -> None:
+                 ros_distro: str | None = None, max_bag_size: int = 0,
+                 max_bag_duration: float = 0.0) -> None:
         if not (isinstance(flush_period_s, (int, float)) and math.isfinite(flush_period_s)
                 and flush_period_s > 0):
             raise BagError(f'flush_period_s must be a positive number of seconds, '
                            f'got {flush_period_s!r}')
         if compression not in ('none', 'lz4', 'zstd'):
             raise BagError(f"compression must be 'none', 'lz4' or 'zstd', got {compression!r}")
+        if not (isinstance(max_bag_size, int) and max_bag_size >= 0):
+            raise BagError(f'max_bag_size must be a non-negative number of bytes, got '
+                           f'{max_bag_size!r}')
+        if not (isinstance(max_bag_duration, (int, float)) and math.isfinite(max_bag_duration)
+                and max_bag_duration >= 0):
+            raise BagError(f'max_bag_duration must be a non-negative number of seconds, got '
+                           f'{max_bag_duration!r}')
         self._compress = _compressor(compression)
         self._compression = '' if compression == 'none' else compression
         self.custom_data = {str(k): str(v) for k, v in (custom_data or {}).items()}
@@ -250,31 +249,21 @@ class BagWriter:
                            '(choose a new directory)') from None
         except OSError as exc:
             raise BagError(f'cannot create bag directory {self.path}: {exc.strerror}') from None
-        self.mcap_path = self.path / f'{self.path.resolve().name}_0.mcap'
-        try:
-            self._fd = os.open(self.mcap_path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644)
-        except OSError as exc:
-            raise BagError(f'cannot create {self.mcap_path}: {exc.strerror}') from None
+        self._basename = self.path.resolve().name
         self._period_ns = int(round(flush_period_s * 1e9))
         self._period_s = float(flush_period_s)
+        self._max_size = max_bag_size
+        self._max_duration_ns = int(round(max_bag_duration * 1e9))
+        self._splits = bool(max_bag_size or self._max_duration_ns)
         self._lock = threading.Lock()
         self._closed = False
-        self._offset = 0
+        self._fd = -1
         self._topics: dict[str, _Topic] = {}
         self._schemas: dict[str, tuple[int, bytes]] = {}
         self._codecs: dict[str, Codec] = {}
-        self._chunk_indexes: list[bytes] = []
-        self._metadata_indexes: list[bytes] = []
-        self._metadata_count = 0
+        self._files: list[dict[str, Any]] = []   # closed files, as metadata lists them
         self._message_count = 0
-        self._start_ns = 0
-        self._end_ns = 0
-        self._reset_chunk()
-        self._last_flush = time.monotonic()
-        header = _record(_OP_HEADER, _string('ros2') + _string(LIBRARY))
-        self._write_out([MCAP_MAGIC, header])
-        self._write_metadata_record()
-        self._write_yaml()
+        self._open_file()
 
     # -- public API -------------------------------------------------------------------------
 
@@ -282,6 +271,17 @@ class BagWriter:
     def message_count(self) -> int:
         """Messages written so far (including those still in the open chunk)."""
         return self._message_count
+
+    @property
+    def mcap_path(self) -> Path:
+        """The MCAP file being written (the last one once closed)."""
+        return self.path / self._file_name
+
+    @property
+    def files(self) -> list[Path]:
+        """Every MCAP file of the bag so far, in order."""
+        return [self.path / f['path'] for f in self._files] + (
+            [] if self._closed else [self.mcap_path])
 
     def add_topic(self, name: str, msgtype: str, *, qos: Any = None,
                   type_hash: str | None = None) -> None:
@@ -295,8 +295,9 @@ class BagWriter:
             ``pkg/msg/Type``; its definition must be installed (see
             :func:`~backhoe_dob.bag.schemas.message_definition`).
         qos
-            Offered QoS: one profile or a list of them (one per publisher), each as accepted
-            by :func:`qos_profile_dict`; ``None`` records rclpy's default profile.
+            Offered QoS: one profile or a list of them (one per publisher, ``[]`` for none),
+            each as accepted by :func:`qos_profile_dict`; ``None`` records rclpy's default
+            profile.
         type_hash
             ``RIHS01_...`` type description hash; default: the installed one.
 
@@ -319,20 +320,19 @@ class BagWriter:
             offered = [qos_profile_dict(p) for p in profiles]
             records = []
             if full not in self._schemas:
-                text = message_definition(full)
+                text = message_definition(full).encode('utf-8')
                 schema_id = len(self._schemas) + 1
-                record = _record(_OP_SCHEMA, struct.pack('<H', schema_id) + _string(full)
-                                 + _string('ros2msg') + _U32.pack(len(text.encode('utf-8')))
-                                 + text.encode('utf-8'))
+                record = rec.schema(schema_id, full, 'ros2msg', text)
                 self._schemas[full] = (schema_id, record)
                 records.append(record)
+                self._file_schemas.append(record)
             channel_id = len(self._topics) + 1
             topic = _Topic(name, full, channel_id, self._schemas[full][0], offered,
                            type_description_hash(full) if type_hash is None else str(type_hash))
             self._topics[name] = topic
             records.append(topic.record)
+            self._file_channels.append(topic.record)
             self._write_out(records)
-            self._write_yaml()
 
     def write(self, topic: str, data: bytes | bytearray | memoryview, log_time_ns: int,
               publish_time_ns: int | None = None) -> None:
@@ -364,11 +364,17 @@ class BagWriter:
         log_time = log_time_ns if (type(log_time_ns) is int
                                    and 0 <= log_time_ns < 2**64) else _timestamp(
             log_time_ns, 'log_time_ns')
-        pub_time = log_time if publish_time_ns is None else _timestamp(publish_time_ns,
-                                                                        'publish_time_ns')
+        pub_time = log_time if publish_time_ns is None else (
+            publish_time_ns if (type(publish_time_ns) is int and 0 <= publish_time_ns < 2**64)
+            else _timestamp(publish_time_ns, 'publish_time_ns'))
         with self._lock:
             if self._closed:
                 self._check_open()
+            if self._splits and self._file_messages and (
+                    (self._max_size and self._offset >= self._max_size)
+                    or (self._max_duration_ns
+                        and log_time - self._file_start > self._max_duration_ns)):
+                self._split()
             chunk = self._chunk
             offset = len(chunk)
             chunk += _MESSAGE_HEAD.pack(0x05, 22 + len(data), entry.channel_id, entry.sequence,
@@ -376,12 +382,21 @@ class BagWriter:
             chunk += data
             entry.sequence = (entry.sequence + 1) & 0xFFFFFFFF
             entry.count += 1
-            index = self._chunk_index.get(entry.channel_id)
+            cid = entry.channel_id
+            index = self._chunk_index.get(cid)
             if index is None:
-                index = self._chunk_index[entry.channel_id] = array('Q')
+                index = self._chunk_index[cid] = array('Q')
             index.append(log_time)
             index.append(offset)
+            self._file_counts[cid] = self._file_counts.get(cid, 0) + 1
             self._message_count += 1
+            if self._file_messages == 0:
+                self._file_start = self._file_end = log_time
+            elif log_time > self._file_end:
+                self._file_end = log_time
+            elif log_time < self._file_start:
+                self._file_start = log_time
+            self._file_messages += 1
             if offset == 0:
                 self._chunk_start = self._chunk_end = log_time
             elif log_time > self._chunk_end:
@@ -437,11 +452,7 @@ class BagWriter:
             if self._closed:
                 return
             try:
-                if self._chunk:
-                    self._flush_chunk()
-                self._write_metadata_record()
-                self._write_out([_record(_OP_DATA_END, _U32.pack(0))])
-                self._write_summary()
+                self._close_file()
             finally:
                 self._release()
             self._write_yaml()
@@ -458,6 +469,53 @@ class BagWriter:
     def _check_open(self) -> None:
         if self._closed:
             raise BagError(f'the bag writer of {self.path} is closed')
+
+    def _open_file(self) -> None:
+        """Start file ``<name>_<k>.mcap``: header, metadata, every schema and channel so far."""
+        self._file_name = f'{self._basename}_{len(self._files)}.mcap'
+        path = self.path / self._file_name
+        try:
+            self._fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644)
+        except OSError as exc:
+            raise BagError(f'cannot create {path}: {exc.strerror}') from None
+        self._offset = 0
+        self._chunk_indexes: list[bytes] = []
+        self._metadata_indexes: list[bytes] = []
+        self._file_counts: dict[int, int] = {}
+        self._file_messages = 0
+        self._file_start = self._file_end = 0
+        self._file_schemas = [record for _, record in self._schemas.values()]
+        self._file_channels = [topic.record for topic in self._topics.values()]
+        self._reset_chunk()
+        self._last_flush = time.monotonic()
+        self._write_out([MCAP_MAGIC, rec.header('ros2', LIBRARY)])
+        self._write_metadata_record()
+        self._write_out(self._file_schemas + self._file_channels)
+
+    def _close_file(self) -> None:
+        """Last chunk, final metadata record, data end, summary and footer of this file."""
+        if self._chunk:
+            self._flush_chunk()
+        self._files.append(self._file_info())
+        self._write_metadata_record()
+        self._write_out([rec.data_end()])
+        self._write_summary()
+
+    def _split(self) -> None:
+        try:
+            self._close_file()
+        finally:
+            if self._fd >= 0:
+                os.close(self._fd)
+                self._fd = -1
+        self._open_file()
+
+    def _file_info(self) -> dict[str, Any]:
+        count = self._file_messages
+        start = self._file_start if count else 0
+        return {'path': self._file_name, 'starting_time': {'nanoseconds_since_epoch': start},
+                'duration': {'nanoseconds': self._file_end - start if count else 0},
+                'message_count': count}
 
     def _reset_chunk(self) -> None:
         self._chunk = bytearray()
@@ -487,122 +545,103 @@ class BagWriter:
 
     def _flush_chunk(self) -> None:
         records = self._chunk
-        if self._chunk_indexes:
-            self._start_ns = min(self._start_ns, self._chunk_start)
-            self._end_ns = max(self._end_ns, self._chunk_end)
-        else:
-            self._start_ns, self._end_ns = self._chunk_start, self._chunk_end
         compressed = self._compress(records) if self._compress else records
-        body_head = (struct.pack('<QQQI', self._chunk_start, self._chunk_end, len(records),
-                                 zlib.crc32(records))
-                     + _string(self._compression) + struct.pack('<Q', len(compressed)))
-        chunk_head = _RECORD_HEAD.pack(_OP_CHUNK, len(body_head) + len(compressed)) + body_head
+        head = rec.chunk_head(self._chunk_start, self._chunk_end, records, self._compression,
+                              len(compressed))
         chunk_offset = self._offset
-        chunk_length = len(chunk_head) + len(compressed)
+        chunk_length = len(head) + len(compressed)
         position = chunk_offset + chunk_length
-        parts: list[bytes | bytearray] = [chunk_head, compressed]
-        offsets = []
+        parts: list[bytes | bytearray] = [head, compressed]
+        offsets = {}
         for channel_id, entries in self._chunk_index.items():
-            if sys.byteorder != 'little':
-                entries.byteswap()
-            raw = entries.tobytes()
-            record = (_RECORD_HEAD.pack(_OP_MESSAGE_INDEX, 6 + len(raw))
-                      + struct.pack('<HI', channel_id, len(raw)) + raw)
-            offsets.append(struct.pack('<HQ', channel_id, position))
-            position += len(record)
-            parts.append(record)
-        index_length = position - chunk_offset - chunk_length
+            index = rec.message_index(channel_id, entries)
+            offsets[channel_id] = position
+            position += len(index)
+            parts.append(index)
         self._write_out(parts)
-        offsets_map = b''.join(offsets)
-        self._chunk_indexes.append(_record(_OP_CHUNK_INDEX, struct.pack(
-            '<QQQQ', self._chunk_start, self._chunk_end, chunk_offset, chunk_length)
-            + _U32.pack(len(offsets_map)) + offsets_map + struct.pack('<Q', index_length)
-            + _string(self._compression) + struct.pack('<QQ', len(compressed), len(records))))
+        self._chunk_indexes.append(rec.chunk_index(
+            self._chunk_start, self._chunk_end, chunk_offset, chunk_length, offsets,
+            position - chunk_offset - chunk_length, self._compression, len(compressed),
+            len(records)))
         self._reset_chunk()
         self._last_flush = time.monotonic()
 
     def _write_metadata_record(self) -> None:
         text = yaml.safe_dump(self._metadata(), sort_keys=False, default_flow_style=False)
-        record = _record(_OP_METADATA, _string('rosbag2')
-                         + _string_map({'serialized_metadata': text}))
+        record = rec.metadata('rosbag2', {'serialized_metadata': text})
         offset = self._offset
         self._write_out([record])
-        self._metadata_count += 1
-        self._metadata_indexes.append(_record(_OP_METADATA_INDEX, struct.pack(
-            '<QQ', offset, len(record)) + _string('rosbag2')))
+        self._metadata_indexes.append(rec.metadata_index(offset, len(record), 'rosbag2'))
 
     def _write_summary(self) -> None:
-        summary_start = self._offset
-        groups: list[tuple[int, list[bytes]]] = [
-            (_OP_SCHEMA, [record for _, record in self._schemas.values()]),
-            (_OP_CHANNEL, [topic.record for topic in self._topics.values()]),
-            (_OP_STATISTICS, [self._statistics()]),
-            (_OP_CHUNK_INDEX, self._chunk_indexes),
-            (_OP_METADATA_INDEX, self._metadata_indexes),
-        ]
-        parts: list[bytes] = []
-        offsets: list[bytes] = []
-        position = summary_start
-        for opcode, records in groups:
-            if not records:
-                continue
-            length = sum(len(r) for r in records)
-            offsets.append(_record(_OP_SUMMARY_OFFSET, struct.pack('<BQQ', opcode, position,
-                                                                   length)))
-            parts.extend(records)
-            position += length
-        summary_offset_start = position
-        parts.extend(offsets)
-        footer_head = struct.pack('<BQQQ', _OP_FOOTER, 20, summary_start, summary_offset_start)
-        crc = zlib.crc32(footer_head, zlib.crc32(b''.join(parts)))
-        self._write_out(parts + [footer_head, _U32.pack(crc), MCAP_MAGIC])
-
-    def _statistics(self) -> bytes:
-        counts = b''.join(struct.pack('<HQ', t.channel_id, t.count)
-                          for t in self._topics.values() if t.count)
-        return _record(_OP_STATISTICS, struct.pack(
-            '<QHIIIIQQ', self._message_count, len(self._schemas), len(self._topics), 0,
-            self._metadata_count, len(self._chunk_indexes), self._start_ns, self._end_ns)
-            + _U32.pack(len(counts)) + counts)
+        statistics = rec.statistics(
+            self._file_messages, len(self._file_schemas), len(self._file_channels),
+            len(self._metadata_indexes), len(self._chunk_indexes),
+            self._file_start if self._file_messages else 0,
+            self._file_end if self._file_messages else 0, self._file_counts)
+        self._write_out([rec.summary(self._offset, [
+            (rec.OP_SCHEMA, self._file_schemas), (rec.OP_CHANNEL, self._file_channels),
+            (rec.OP_STATISTICS, [statistics]), (rec.OP_CHUNK_INDEX, self._chunk_indexes),
+            (rec.OP_METADATA_INDEX, self._metadata_indexes)])])
 
     def _metadata(self) -> dict[str, Any]:
+        files = list(self._files)
+        if not self._closed and (not files or files[-1]['path'] != self._file_name):
+            files.append(self._file_info())
         count = self._message_count
-        start = self._start_ns if count else 0
-        duration = self._end_ns - self._start_ns if count else 0
-        name = self.mcap_path.name
-        return {
-            'version': METADATA_VERSION,
-            'storage_identifier': 'mcap',
-            'duration': {'nanoseconds': duration},
-            'starting_time': {'nanoseconds_since_epoch': start},
-            'message_count': count,
-            'topics_with_message_count': [{
-                'topic_metadata': {
-                    'name': t.name, 'type': t.msgtype, 'serialization_format': 'cdr',
-                    'offered_qos_profiles': t.qos, 'type_description_hash': t.type_hash,
-                },
-                'message_count': t.count,
-            } for t in self._topics.values()],
-            'compression_format': '',
-            'compression_mode': '',
-            'relative_file_paths': [name],
-            'files': [{'path': name, 'starting_time': {'nanoseconds_since_epoch': start},
-                       'duration': {'nanoseconds': duration}, 'message_count': count}],
-            'custom_data': dict(self.custom_data),
-            'ros_distro': self.ros_distro,
-        }
+        start = min((f['starting_time']['nanoseconds_since_epoch'] for f in files
+                     if f['message_count']), default=0)
+        end = max((f['starting_time']['nanoseconds_since_epoch'] + f['duration']['nanoseconds']
+                   for f in files if f['message_count']), default=0)
+        return bag_metadata(
+            [(t.name, t.msgtype, t.qos, t.type_hash, t.count) for t in self._topics.values()],
+            files, count, start, end, self.custom_data, self.ros_distro)
 
     def _write_yaml(self) -> None:
-        """Replace metadata.yaml atomically (a reader never sees half a file)."""
-        text = yaml.safe_dump({'rosbag2_bagfile_information': self._metadata()},
-                              sort_keys=False, default_flow_style=False)
-        target = self.path / 'metadata.yaml'
-        tmp = self.path / '.metadata.yaml.tmp'
-        try:
-            tmp.write_text(text, encoding='utf-8')
-            os.replace(tmp, target)
-        except OSError as exc:
-            raise BagError(f'cannot write {target}: {exc.strerror}') from None
+        write_metadata_yaml(self.path, self._metadata())
+
+
+def bag_metadata(topics: Sequence[tuple[str, str, list[dict[str, Any]], str, int]],
+                 files: Sequence[Mapping[str, Any]], count: int, start: int, end: int,
+                 custom_data: Mapping[str, str], ros_distro: str) -> dict[str, Any]:
+    """``rosbag2_bagfile_information`` (version 9) of a bag.
+
+    ``topics``: (name, type, offered QoS profiles, type hash, message count) each;
+    ``files``: each file's ``path``, ``starting_time``, ``duration``, ``message_count``.
+    """
+    return {
+        'version': METADATA_VERSION,
+        'storage_identifier': 'mcap',
+        'duration': {'nanoseconds': end - start if count else 0},
+        'starting_time': {'nanoseconds_since_epoch': start if count else 0},
+        'message_count': count,
+        'topics_with_message_count': [{
+            'topic_metadata': {
+                'name': name, 'type': msgtype, 'serialization_format': 'cdr',
+                'offered_qos_profiles': list(qos), 'type_description_hash': type_hash,
+            },
+            'message_count': n,
+        } for name, msgtype, qos, type_hash, n in topics],
+        'compression_format': '',
+        'compression_mode': '',
+        'relative_file_paths': [f['path'] for f in files],
+        'files': [dict(f) for f in files],
+        'custom_data': dict(custom_data),
+        'ros_distro': ros_distro,
+    }
+
+
+def write_metadata_yaml(directory: Path, info: Mapping[str, Any]) -> None:
+    """Replace ``directory/metadata.yaml`` atomically (a reader never sees half a file)."""
+    text = yaml.safe_dump({'rosbag2_bagfile_information': dict(info)}, sort_keys=False,
+                          default_flow_style=False)
+    target = directory / 'metadata.yaml'
+    tmp = directory / '.metadata.yaml.tmp'
+    try:
+        tmp.write_text(text, encoding='utf-8')
+        os.replace(tmp, target)
+    except OSError as exc:
+        raise BagError(f'cannot write {target}: {exc.strerror}') from None
 
 
 def _timestamp(value: Any, name: str) -> int:

@@ -154,6 +154,12 @@ PARAMS: tuple[ParamSpec, ...] = (
     _p('flush_period', 'recorder_node', 0.1,
        'Chunk period [s]: at most this much is lost on a hard kill', read_only=True,
        min_value=0.001, max_value=0.25),
+    _p('max_bag_size', 'recorder_node', 0,
+       'Split the bag into a new file once one holds this many bytes; 0 = never (as ros2 bag '
+       'record --max-bag-size)', read_only=True, min_value=0),
+    _p('max_bag_duration', 'recorder_node', 0.0,
+       'Split the bag into a new file once one spans this much log time [s]; 0 = never (as '
+       '--max-bag-duration)', read_only=True, min_value=0.0),
     # replay
     _p('bag', 'replay_node', '', 'Bag to replay: directory or .mcap', read_only=True),
     _p('rate', 'replay_node', 1.0, 'Replay speed factor', read_only=True, min_value=1e-3,
@@ -397,6 +403,8 @@ class SuiteConfig:
             raise ConfigError(f'record_topics must be a list of topic names, got {rt!r}')
         _num('flush_period', v['flush_period'], lo=0.001, hi=0.25)
         _choice('compression', v['compression'], ('none', 'lz4', 'zstd'))
+        _count('max_bag_size', v['max_bag_size'])
+        _num('max_bag_duration', v['max_bag_duration'], lo=0.0)
         if not isinstance(v['bag'], str):
             raise ConfigError(f'bag must be a path, got {v["bag"]!r}')
         _num('rate', v['rate'], lo=1e-3, hi=1e3)

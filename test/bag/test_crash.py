@@ -80,7 +80,8 @@ def run_and_kill(tmp_path: Path, paced: bool, at_least: int) -> tuple[Path, int]
 @pytest.mark.parametrize('paced', [True, False], ids=['real-time', 'free-running'])
 def test_sigkilled_writer_loses_at_most_a_quarter_second_of_messages(tmp_path, paced):
     bag_path, last = run_and_kill(tmp_path, paced, at_least=1500 if paced else 20000)
-    assert (bag_path / 'metadata.yaml').is_file()  # still recognisable as a bag
+    # as with rosbag2, metadata.yaml is written at close: none that would contradict the file
+    assert not (bag_path / 'metadata.yaml').exists()
     with open_bag(bag_path) as bag:
         report = bag.report
         arrays = bag.joint_states('joint_states')

@@ -189,16 +189,20 @@ def test_mcap_holds_the_same_metadata_as_a_rosbag2_record(sample):
     assert final == on_disk['rosbag2_bagfile_information']
 
 
-def test_a_preliminary_metadata_yaml_exists_from_open_and_lists_added_topics(tmp_path):
-    bag = BagWriter(tmp_path / 'open')
-    info = yaml.safe_load((tmp_path / 'open' / 'metadata.yaml').read_text())
-    assert info['rosbag2_bagfile_information']['relative_file_paths'] == ['open_0.mcap']
+def test_metadata_yaml_is_written_at_close_only_so_it_never_contradicts_the_file(tmp_path):
+    # rosbag2 writes metadata.yaml when the bag closes; one written earlier would say 0
+    # messages for a file that holds many once the writer is killed
+    bag = BagWriter(tmp_path / 'open', flush_period_s=0.001)
     bag.add_topic('/joint_states', 'sensor_msgs/msg/JointState')
-    info = yaml.safe_load((tmp_path / 'open' / 'metadata.yaml').read_text())
-    names = [t['topic_metadata']['name']
-             for t in info['rosbag2_bagfile_information']['topics_with_message_count']]
-    assert names == ['/joint_states']
+    for i in range(50):
+        bag.write('/joint_states', encode_joint_state(i, NAMES), T0 + i * 1_000_000)
+    assert not (tmp_path / 'open' / 'metadata.yaml').exists()
+    with open_bag(tmp_path / 'open') as reader:
+        assert reader.report.truncated and reader.message_count > 0
     bag.close()
+    info = yaml.safe_load((tmp_path / 'open' / 'metadata.yaml').read_text())
+    info = info['rosbag2_bagfile_information']
+    assert info['message_count'] == 50 and info['relative_file_paths'] == ['open_0.mcap']
 
 
 def test_an_existing_path_is_refused_with_one_bag_error_and_left_untouched(tmp_path):
