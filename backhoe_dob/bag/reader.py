@@ -14,6 +14,7 @@ from __future__ import annotations
 import heapq
 import mmap
 import os
+import re
 import struct
 import zlib
 from collections.abc import Iterable, Iterator
@@ -162,8 +163,9 @@ class _Cursor:
 class _Chunk:
     """Where one chunk's records are, and how its messages are indexed."""
 
-    __slots__ = ('offset', 'records_start', 'compressed_size', 'uncompressed_size',
-                 'compression', 'crc', 'start_time', 'end_time', 'index', 'counts', 'verified')
+    __slots__ = ('offset', 'end', 'records_start', 'compressed_size', 'uncompressed_size',
+                 'compression', 'crc', 'start_time', 'end_time', 'index', 'index_end',
+                 'index_checked', 'counts', 'verified')
 
     def __init__(self, offset: int, cursor: _Cursor) -> None:
         self.offset = offset
@@ -173,6 +175,7 @@ class _Chunk:
         self.compression = cursor.raw(name_length).decode('ascii', 'replace')
         self.compressed_size = cursor.u64()
         self.records_start = cursor._take(self.compressed_size)
+        self.end = cursor.end  # end of the chunk record
         if self.compression not in ('', 'lz4', 'zstd'):
             raise _DamageError(offset, f'chunk compression {self.compression!r} is not supported')
         if self.compression == '' and self.uncompressed_size != self.compressed_size:
@@ -181,6 +184,8 @@ class _Chunk:
             raise _DamageError(offset, 'a chunk claims more than 4 GiB of records')
         # channel id -> file offset of its Message Index record (None: not usable)
         self.index: dict[int, int] | None = {}
+        self.index_end = self.end  # end of the Message Index records that follow it
+        self.index_checked = False  # the index was checked against the records and holds
         self.counts: dict[int, int] = {}
         self.verified = False
 
@@ -239,6 +244,13 @@ class Bag:
         self._channels: dict[int, tuple[str, str, int, dict[str, str]]] = {}
         self._chunks: list[_Chunk] = []
         self._loose: list[tuple[int, int, int, int]] = []  # channel, log time, offset, stop
+        # what a scan found (for reindex): metadata records (offset, length, name, map), the
+        # offset where the readable data section ends, and a last chunk whose index group
+        # may be cut
+        self._metadata_records: list[tuple[int, int, str, dict[str, str]]] = []
+        self._scan_end: int | None = None
+        self._data_end_seen = False
+        self._open_chunk: _Chunk | None = None
         self._counts: dict[int, int] = {}
         self._codecs: dict[str, Codec] = {}
         self._start_time = 0
@@ -452,6 +464,8 @@ class Bag:
                 chunk_count += 1
             elif opcode == 0x0B:
                 statistics = self._statistics(cursor)
+            elif opcode == 0x0D:
+                self._add_metadata_index(cursor)
             pos = stop
         for chunk in self._chunks:
             for cid in (chunk.index or {}):
@@ -512,6 +526,7 @@ class Bag:
                             raise _DamageError(pos, 'a message index record is malformed')
                         last.index[cid] = pos
                         last.counts[cid] = last.counts.get(cid, 0) + nbytes // 16
+                        last.index_end = stop
                     pos = stop
                     continue
                 if last is not None:
@@ -533,8 +548,12 @@ class Bag:
                     self._check_chunk(chunk)
                     self._chunks.append(chunk)
                     last = chunk
+                elif opcode == 0x0C:
+                    name = cursor.string()
+                    self._metadata_records.append((pos, stop - pos, name, cursor.string_map()))
                 elif opcode in (0x0F, 0x02):
                     ended = True
+                    self._scan_end = pos
                     pos = stop
                     break
                 elif opcode in (0x00, 0x01):
@@ -545,14 +564,20 @@ class Bag:
             reason = damage.reason
         if last is not None:
             last.index = None  # its index group may be cut: count by scanning
+            self._open_chunk = last
             try:
                 self._settle_chunk(last)
             except _DamageError as damage:
                 pos, reason = damage.offset, damage.reason
                 ended = False
+                self._open_chunk = None
+        if not ended:
+            self._scan_end = pos
+        self._data_end_seen = ended
         # a chunk that failed to settle (and anything after the damage) is dropped
         self._chunks = [c for c in self._chunks if c.offset < pos]
         self._loose = [m for m in self._loose if m[2] < pos]
+        self._metadata_records = [m for m in self._metadata_records if m[0] < pos]
         for channel, _, _, _ in self._loose:
             self._counts[channel] = self._counts.get(channel, 0) + 1
         self._chunks.sort(key=lambda c: (c.start_time, c.offset))
@@ -622,6 +647,17 @@ class Bag:
             if not 0 < where < self._size - 15:
                 raise _DamageError(offset, 'a message index offset points outside the file')
         self._chunks.append(chunk)
+
+    def _add_metadata_index(self, cursor: _Cursor) -> None:
+        offset, length = cursor.u64(), cursor.u64()
+        if offset + length > self._size:
+            raise _DamageError(cursor.pos, 'a metadata index points outside the file')
+        opcode, body, stop = _record_at(self._mm, offset, offset + length)
+        if opcode != 0x0C:
+            raise _DamageError(offset, 'a metadata index does not point at a metadata record')
+        record = _Cursor(self._mm, body, stop)
+        name = record.string()
+        self._metadata_records.append((offset, length, name, record.string_map()))
 
     def _statistics(self, cursor: _Cursor) -> tuple[int, dict[int, int], int, int]:
         total = cursor.u64()
@@ -795,6 +831,8 @@ class Bag:
                         raise _DamageError(where, 'index does not match the records')
                     tables[cid] = (buf, rec, stops, times)
                     chunk.counts[cid] = rec.shape[0]
+                if wanted is None:
+                    chunk.index_checked = True
                 return tables
             except _DamageError:
                 tables = {}
@@ -1063,30 +1101,156 @@ def _read_metadata(directory: Path, notes: list[str]) -> dict[str, Any] | None:
     except (OSError, UnicodeDecodeError, yaml.YAMLError, KeyError, TypeError) as exc:
         notes.append(f'metadata.yaml is unreadable and was ignored: {type(exc).__name__}')
         return None
-    storage = info.get('storage_identifier')
-    if storage not in (None, 'mcap'):
-        raise BagError(f'{directory} is a {storage!r} bag; only mcap storage can be read')
     return info
 
 
-def open_bag(path: str | os.PathLike[str]) -> Bag:
+_FILE_INDEX = re.compile(r'_(\d+)\.mcap$')
+
+
+def bag_files(directory: Path) -> list[Path]:
+    """The MCAP files of a bag directory in rosbag2's order (``<name>_<k>.mcap`` by ``k``)."""
+    found = [p for p in directory.glob('*.mcap') if p.is_file()]
+
+    def key(p: Path) -> tuple[int, str]:
+        match = _FILE_INDEX.search(p.name)
+        return (int(match.group(1)) if match else -1, p.name)
+    return sorted(found, key=key)
+
+
+class SplitBag:
+    """A bag of several MCAP files (split by size or duration), read as one.
+
+    Same interface as :class:`Bag`; each file is a :class:`Bag` (so a cut last file is
+    recovered like a single one).  Topics are matched by name across files.
+    """
+
+    def __init__(self, path: Path, files: list[Bag], metadata: dict[str, Any] | None,
+                 notes: list[str]) -> None:
+        self.path = path
+        self.files = files
+        self.metadata = metadata
+        self.mcap_path = files[0].mcap_path
+        truncated = [b for b in files if b.report.truncated]
+        count = sum(b.report.recovered_messages for b in files)
+        note = ''.join(f' ({n})' for n in notes)
+        if truncated:
+            detail = '; '.join(b.report.message.rstrip('.') for b in truncated)
+            message = (f'{len(files)} files, {count} messages recovered: {detail}{note}.')
+        else:
+            message = (f'{len(files)} files ({files[0].mcap_path.name} ... '
+                       f'{files[-1].mcap_path.name}) were closed cleanly: {count} messages on '
+                       f'{len(self.topics())} topics{note}.')
+        self.report = RecoveryReport(count, bool(truncated), message,
+                                     truncated[0].report.damage_offset if truncated else None)
+
+    @property
+    def message_count(self) -> int:
+        return sum(b.message_count for b in self.files)
+
+    @property
+    def start_time_ns(self) -> int:
+        return min((b.start_time_ns for b in self.files if b.message_count), default=0)
+
+    @property
+    def end_time_ns(self) -> int:
+        return max((b.end_time_ns for b in self.files if b.message_count), default=0)
+
+    def topics(self) -> dict[str, TopicInfo]:
+        result: dict[str, TopicInfo] = {}
+        for b in self.files:
+            for name, info in b.topics().items():
+                if name in result:
+                    result[name] = replace(result[name], message_count=result[name]
+                                           .message_count + info.message_count)
+                else:
+                    result[name] = info
+        return result
+
+    def _names(self, topics: str | Iterable[str] | None) -> list[str] | None:
+        if topics is None:
+            return None
+        names = [topics] if isinstance(topics, str) else list(topics)
+        available = sorted(self.topics())
+        return [self.files[0]._resolve(n, available) for n in names]
+
+    def messages(self, topics: str | Iterable[str] | None = None
+                 ) -> Iterator[tuple[str, str, int, bytes]]:
+        names = self._names(topics)
+        parts = []
+        for b in self.files:
+            mine = None if names is None else [n for n in names if n in b.topics()]
+            if mine is None or mine:
+                parts.append(b.messages(mine))
+        return heapq.merge(*parts, key=lambda m: m[2])
+
+    def decode(self, msgtype: str, data: bytes | memoryview) -> dict[str, Any]:
+        for b in self.files:
+            if any(s[0] == msgtype for s in b._schemas.values()):
+                return b.decode(msgtype, data)
+        return self.files[0].decode(msgtype, data)
+
+    def joint_states(self, topic: str = 'joint_states') -> JointStateArrays:
+        (name,) = self._names(topic)
+        parts = [b.joint_states(name) for b in self.files if name in b.topics()]
+        names = parts[0].names
+        for p in parts[1:]:
+            if p.names != names and len(p):
+                raise BagError(f'{name} names joints {list(p.names)} in one file and '
+                               f'{list(names)} in another')
+        log = np.concatenate([p.log_time_ns for p in parts])
+        order = np.argsort(log, kind='stable')
+        return JointStateArrays(names, np.concatenate([p.stamp_ns for p in parts])[order],
+                                np.concatenate([p.position for p in parts])[order],
+                                np.concatenate([p.velocity for p in parts])[order],
+                                np.concatenate([p.effort for p in parts])[order], log[order])
+
+    def close(self) -> None:
+        for b in self.files:
+            b.close()
+
+    def __enter__(self) -> SplitBag:
+        return self
+
+    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
+                 tb: TracebackType | None) -> None:
+        self.close()
+
+    def __repr__(self) -> str:
+        return (f'<SplitBag {str(self.path)!r}: {len(self.files)} files, {self.message_count} '
+                f'messages{", truncated" if self.report.truncated else ""}>')
+
+
+def _contradictions(metadata: dict[str, Any] | None, files: list[Path],
+                    notes: list[str]) -> None:
+    """Notes where metadata.yaml lists other files than the directory holds."""
+    listed = metadata.get('relative_file_paths') if metadata else None
+    if not isinstance(listed, list):
+        return
+    extra = [p.name for p in files if p.name not in {str(f) for f in listed}]
+    if extra:
+        notes.append(f'metadata.yaml does not list {", ".join(extra)}, read as part of the bag; '
+                     'backhoe-dob reindex rewrites it')
+
+
+def open_bag(path: str | os.PathLike[str]) -> Bag | SplitBag:
     """Open a bag directory or a ``.mcap`` file for reading.
 
     Parameters
     ----------
     path
-        A rosbag2 directory (``metadata.yaml`` optional: a killed recorder may have left only
-        the MCAP file) or an MCAP file.
+        A rosbag2 directory (``metadata.yaml`` optional: a killed recorder leaves only the
+        MCAP files) or an MCAP file.  A directory with several files (a split bag) is read
+        as one, its files in rosbag2's order.
 
     Returns
     -------
-    Bag
-        Use as a context manager, or call :meth:`Bag.close`.
+    Bag or SplitBag
+        Use as a context manager, or call ``close()``.
 
     Raises
     ------
     BagError
-        If the path is missing, is a directory that holds no bag, the file is empty or is not
+        If the path is missing, is a directory that holds no bag, a file is empty or is not
         MCAP, or its topics are not ROS 2 (``cdr``/``ros2msg``).  A truncated file is *not* an
         error: see :attr:`Bag.report`.
     """
@@ -1096,28 +1260,45 @@ def open_bag(path: str | os.PathLike[str]) -> Bag:
         raise BagError(f'{target} does not exist')
     if target.name == 'metadata.yaml' and target.is_file():
         target = target.parent
-    metadata = None
-    if target.is_dir():
-        metadata = _read_metadata(target, notes)
-        files = metadata.get('relative_file_paths') if metadata else None
-        if isinstance(files, list) and files:
-            if len(files) > 1:
-                raise BagError(f'{target} is split into {len(files)} files; only one-file bags '
-                               'are supported')
-            mcap_path = target / str(files[0])
-            if not mcap_path.is_file():
-                raise BagError(f'{target}/metadata.yaml lists {files[0]!r}, which is missing')
-        else:
-            found = sorted(p for p in target.glob('*.mcap') if p.is_file())
-            if not found:
-                raise BagError(f'{target} is not a bag: it holds no metadata.yaml and no '
-                               '.mcap file')
-            if len(found) > 1:
-                raise BagError(f'{target} holds {len(found)} .mcap files and no usable '
-                               'metadata.yaml; open one file directly')
-            mcap_path = found[0]
-    elif target.is_file():
-        mcap_path = target
-    else:
+    if target.is_file():
+        return Bag(target, target, None, notes)
+    if not target.is_dir():
         raise BagError(f'{target} is neither a file nor a directory')
-    return Bag(target, mcap_path, metadata, notes)
+    metadata = _read_metadata(target, notes)
+    storage = metadata.get('storage_identifier') if metadata else None
+    if storage not in (None, 'mcap'):
+        raise BagError(f'{target} is a {storage!r} bag; only mcap storage can be read')
+    listed = metadata.get('relative_file_paths') if metadata else None
+    if isinstance(listed, list):
+        for name in listed:
+            if not (target / str(name)).is_file():
+                raise BagError(f'{target}/metadata.yaml lists {name!r}, which is missing')
+    files = bag_files(target)
+    if not files:
+        raise BagError(f'{target} is not a bag: it holds no metadata.yaml and no .mcap file')
+    _contradictions(metadata, files, notes)
+    if len(files) == 1:
+        bag = Bag(target, files[0], metadata, notes)
+    else:
+        opened: list[Bag] = []
+        try:
+            for file in files:
+                opened.append(Bag(file, file, None, []))
+        except BagError:
+            for b in opened:
+                b.close()
+            raise
+        bag = SplitBag(target, opened, metadata, notes)
+    _check_counts(bag, metadata)
+    return bag
+
+
+def _check_counts(bag: Bag | SplitBag, metadata: dict[str, Any] | None) -> None:
+    """Say so in the report when metadata.yaml counts other messages than the files hold."""
+    said = metadata.get('message_count') if metadata else None
+    if not isinstance(said, int) or said == bag.message_count:
+        return
+    report = bag.report
+    bag.report = replace(report, message=report.message.rstrip('.') + (
+        f' (metadata.yaml says {said} messages, the files hold {bag.message_count}: '
+        'backhoe-dob reindex rewrites it).'))
