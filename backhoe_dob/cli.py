@@ -16,6 +16,7 @@ COMMANDS = {
     'run': 'Start the four nodes as processes over DDS and print the same table',
     'analyze': 'Table 3 errors, plots and CSV from a recorded bag',
     'replay': 'Republish a recorded bag with its timing',
+    'reindex': 'Repair a bag whose recorder died: summary, index and metadata.yaml',
     'frontend': 'WebSocket gateway and live web page for operators',
 }
 
