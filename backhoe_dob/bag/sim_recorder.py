@@ -26,8 +26,11 @@ def _stamp(ns: int) -> dict:
 
 
 def _qos(name: str) -> dict:
-    reliability, durability, depth = TOPIC_BY_NAME[name].qos
-    return {'history': 'keep_last', 'depth': depth, 'reliability': reliability,
+    """What a recording of the node suite shows for the topic's publisher: reliability and
+    durability as the nodes offer them, history and depth as discovery reports them
+    (unknown, 0: DDS does not announce a writer's history)."""
+    reliability, durability, _depth = TOPIC_BY_NAME[name].qos
+    return {'history': 'unknown', 'depth': 0, 'reliability': reliability,
             'durability': durability}
 
 

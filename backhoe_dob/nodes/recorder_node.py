@@ -1,19 +1,24 @@
 """recorder_node: records the suite's topics into a rosbag2-style MCAP bag.
 
-Messages are taken as serialized CDR bytes (``raw=True`` subscriptions), as rosbag2 does,
-and written with their receive time as log time.  The bag closes chunks every
-``flush_period`` (and a timer flushes on quiet topics), so a SIGKILL loses at most that much;
-SIGINT/SIGTERM finalize the file with its summary and index.
+As rosbag2 records: messages are taken as serialized CDR bytes (``raw=True``
+subscriptions); log time is the receive timestamp and publish time the source timestamp of
+the message info (the middleware's, not when the Python callback ran); each topic's channel
+is created when its first message arrives, with the QoS profiles its publishers offer then
+(``get_publishers_info_by_topic``: the middleware reports history ``unknown`` and depth 0, as
+in rosbag2's bags).  The bag closes chunks every ``flush_period`` (and a timer flushes on
+quiet topics), so a SIGKILL loses at most that much; SIGINT/SIGTERM finalize the files with
+their summary and index and write ``metadata.yaml``.  ``max_bag_size``/``max_bag_duration``
+split the bag into several files like ``ros2 bag record``.
 """
 from __future__ import annotations
 
+import importlib
 import time
 from datetime import datetime
 from pathlib import Path
 
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-import importlib
 
 from ..bag.writer import BagWriter
 from ..core.errors import BackhoeError, ConfigError
@@ -43,12 +48,6 @@ def subscription_qos(topic) -> QoSProfile:
                     else DurabilityPolicy.VOLATILE))
 
 
-def offered_qos(topic) -> dict:
-    reliability, durability, depth = topic.qos
-    return {'history': 'keep_last', 'depth': depth, 'reliability': reliability,
-            'durability': durability}
-
-
 def default_bag_path() -> Path:
     return Path('bags') / datetime.now().strftime('backhoe_%Y%m%d_%H%M%S')
 
@@ -68,24 +67,31 @@ class Recorder:
     custom_data : dict, optional
         Strings stored in the bag's metadata (``backhoe-dob run`` stores the preset, mode
         and use_dob, so ``analyze`` can label the run).
+    compression : str
+        ``none``, ``lz4`` or ``zstd`` chunks.
+    max_bag_size, max_bag_duration
+        Split the bag (bytes, seconds; 0 = never).
     """
 
     def __init__(self, node: Node, path: str | Path, topics, flush_period: float = 0.1,
-                 custom_data: dict[str, str] | None = None, compression: str = 'none'
-                 ) -> None:
+                 custom_data: dict[str, str] | None = None, compression: str = 'none',
+                 max_bag_size: int = 0, max_bag_duration: float = 0.0) -> None:
         unknown = [t for t in topics if t not in TOPIC_BY_NAME]
         if unknown:
             raise ConfigError(f'recorder: unknown topic {unknown[0]!r}; known: '
                               f'{", ".join(TOPIC_BY_NAME)}')
         self.node = node
         self.bag = BagWriter(path, flush_period_s=flush_period, custom_data=custom_data,
-                             compression=compression)
+                             compression=compression, max_bag_size=max_bag_size,
+                             max_bag_duration=max_bag_duration)
         self.counts: dict[str, int] = {}
+        self.types: dict[str, str] = {}
+        self._declared: set[str] = set()
         self._subs = []
         for name in topics:
             topic = TOPIC_BY_NAME[name]
             resolved = node.resolve_topic_name(name)
-            self.bag.add_topic(resolved, topic.msgtype, qos=offered_qos(topic))
+            self.types[resolved] = topic.msgtype
             self.counts[resolved] = 0
             self._subs.append(node.create_subscription(
                 get_message(topic.msgtype), name, self._callback(resolved),
@@ -96,17 +102,41 @@ class Recorder:
         """Recorded topics that have no matched publisher yet."""
         return [sub.topic_name for sub in self._subs if sub.get_publisher_count() == 0]
 
+    def offered_qos(self, resolved: str) -> list:
+        """The QoS profiles the topic's publishers offer now (rclpy ``QoSProfile`` each)."""
+        return [info.qos_profile for info in self.node.get_publishers_info_by_topic(resolved)]
+
+    def _declare(self, resolved: str) -> None:
+        """Create the topic's channel with what its publishers offer, as rosbag2 does when
+        it subscribes to a discovered topic."""
+        self.bag.add_topic(resolved, self.types[resolved], qos=self.offered_qos(resolved))
+        self._declared.add(resolved)
+
     def _callback(self, resolved: str):
         write = self.bag.write
         counts = self.counts
+        declared = self._declared
+        now = time.time_ns
 
-        def on_message(data: bytes) -> None:
-            write(resolved, data, time.time_ns())
+        def on_message(data: bytes, info: dict) -> None:
+            # the middleware's receive and source timestamps (rmw_message_info_t), as
+            # rosbag2 records them; the wall clock only if the rmw gives none
+            log = info['received_timestamp'] or now()
+            if resolved not in declared:
+                self._declare(resolved)
+            write(resolved, data, log, info['source_timestamp'] or log)
             counts[resolved] += 1
         return on_message
 
     def close(self) -> None:
-        self.bag.close()
+        """Declare the topics that never received a message (with whatever publishers are
+        known now), then close the bag (summary, index, metadata.yaml)."""
+        try:
+            for resolved in self.types:
+                if resolved not in self._declared:
+                    self._declare(resolved)
+        finally:
+            self.bag.close()
 
 
 class RecorderNode(Node):
@@ -119,13 +149,17 @@ class RecorderNode(Node):
         path = Path(cfg['bag_path']) if cfg['bag_path'] else default_bag_path()
         topics = list(cfg['record_topics']) or [t.name for t in TOPICS]
         self.recorder = Recorder(self, path, topics, float(cfg['flush_period']),
-                                 compression=cfg['compression'])
+                                 compression=cfg['compression'],
+                                 max_bag_size=int(cfg['max_bag_size']),
+                                 max_bag_duration=float(cfg['max_bag_duration']))
         self.get_logger().info(f'recording {len(topics)} topics into {path}')
 
     def destroy_node(self) -> None:
         self.recorder.close()
+        files = self.recorder.bag.files
         self.get_logger().info(
-            f'bag closed: {self.recorder.bag.message_count} messages')
+            f'bag closed: {self.recorder.bag.message_count} messages in {len(files)} '
+            f'file{"s" if len(files) != 1 else ""}')
         super().destroy_node()
 
 

@@ -1,6 +1,11 @@
-"""Recorder and replay over real DDS: what is published is what the bag holds, and back."""
+"""Recorder and replay over real DDS: what is published is what the bag holds, and back.
+
+Also what a hard kill leaves: ``run`` or ``recorder_node`` SIGKILLed mid-run, then
+``backhoe-dob reindex``, then every recovered message read by rosbags and mcap.
+"""
 from __future__ import annotations
 
+import os
 import signal
 import subprocess
 import sys
@@ -12,6 +17,7 @@ import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from bag.independent import check_whole, ours, with_mcap  # noqa: E402
 from rosproc import REPO_ROOT, allocate_domain_id, ros_env  # noqa: E402
 
 pytestmark = pytest.mark.ros
@@ -89,9 +95,72 @@ def test_replaying_joint_states_into_a_live_observer_reproduces_its_estimate(rec
     np.testing.assert_allclose(replayed, series.tau_dis_hat, rtol=1e-12, atol=1e-9)
 
 
+def children(pid: int) -> list[int]:
+    """Pids of the direct children of ``pid`` (from /proc)."""
+    found = []
+    for entry in Path('/proc').iterdir():
+        if not entry.name.isdigit():
+            continue
+        try:
+            stat = (entry / 'stat').read_text()
+        except OSError:
+            continue
+        if int(stat.rsplit(')', 1)[1].split()[1]) == pid:
+            found.append(int(entry.name))
+    return found
+
+
+def recorded_count(bag: Path, topic: str) -> int:
+    """Messages of ``topic`` readable so far in a bag that is being written."""
+    from backhoe_dob.bag.reader import open_bag
+    from backhoe_dob.bag.schemas import BagError
+
+    try:
+        with open_bag(bag) as b:
+            info = b.topics().get(topic)
+            return info.message_count if info else 0
+    except BagError:
+        return 0  # nothing written yet
+
+
+def decode_stamps(rows) -> list[int]:
+    from backhoe_dob.bag.cdr import decode_joint_state
+    return [decode_joint_state(data).stamp_ns for data in rows]
+
+
+def test_a_sigkilled_run_leaves_a_bag_that_reindex_makes_whole(ros_procs, tmp_path):
+    from backhoe_dob.analysis import load_run
+    from backhoe_dob.bag.reindex import reindex
+
+    bag = tmp_path / 'killed_run'
+    run = ros_procs.start_module('backhoe_dob.cli', 'run', '--duration', '60', '--bag',
+                                 str(bag), name='run')
+    deadline = time.monotonic() + 120  # bounds a hang only
+    while recorded_count(bag, '/joint_states') < 2000:
+        assert run.returncode is None, run.output()
+        assert time.monotonic() < deadline, run.output()
+        time.sleep(0.2)
+    nodes = children(run.pid)
+    assert len(nodes) == 4, nodes  # plant, trajectory, controller, observer
+    run.send_signal(signal.SIGKILL)
+    run.wait(10)
+    for pid in nodes:  # run could not end them: they are ours to end
+        try:
+            os.kill(pid, signal.SIGKILL)
+        except ProcessLookupError:
+            pass
+    assert not (bag / 'metadata.yaml').exists()
+    recovered = ours(bag)
+    result = reindex(bag)
+    assert result.files[0].action == 'repaired'
+    check_whole(bag, recovered)
+    series = load_run(bag)  # the analysis reads the repaired run
+    assert len(series.t) >= 1900 and not series.meta['truncated']
+
+
 def test_sigkilled_recorder_keeps_all_but_the_last_quarter_second(ros_procs, ros_client,
                                                                   tmp_path):
-    from backhoe_dob.bag.reader import open_bag
+    from backhoe_dob.bag.reindex import reindex
 
     args = ('--ros-args', '-p', 'mode:=realtime', '-p', 'duration:=60.0')
     for node in GRAPH:
@@ -102,15 +171,70 @@ def test_sigkilled_recorder_keeps_all_but_the_last_quarter_second(ros_procs, ros
                                  name='recorder')
     from sensor_msgs.msg import JointState
     last = []
-    ros_client.node.create_subscription(JointState, 'joint_states',
-                                        lambda m: last.append(time.time_ns()), 100)
+    sent = {}  # header stamp -> the source timestamp the middleware gave this reader
+
+    def on_state(msg, info):
+        last.append(time.time_ns())
+        sent[msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec] = info['source_timestamp']
+    ros_client.node.create_subscription(JointState, 'joint_states', on_state, 100)
     assert ros_client.spin_until(lambda: len(last) > 2000, 40)
     rec.send_signal(signal.SIGKILL)
     kill_ns = time.time_ns()
     rec.wait(10)
-    b = open_bag(bag)
-    assert b.report.truncated
-    times = [log for _t, _ty, log, _d in b.messages()]
-    b.close()
+    recovered = ours(bag)
+    times = [log for _t, log, _d in recovered]
     assert len(times) > 1000
     assert (kill_ns - max(times)) * 1e-9 <= 0.25, (kill_ns - max(times)) * 1e-9
+    reindex(bag)
+    check_whole(bag, recovered)
+    # both times come from the message info, as rosbag2 records them: the publish time is
+    # the source timestamp the writer put on the sample (what our own reader was given for
+    # the same stamp), the log time the receive timestamp, never earlier
+    rows = with_mcap(sorted(bag.glob('*.mcap')))
+    stamps = decode_stamps([d for _t, _l, _p, _s, d in rows])
+    common = [(s, p) for s, (_t, _l, p, _s, _d) in zip(stamps, rows, strict=True) if s in sent]
+    assert len(common) > 1000
+    assert all(p == sent[s] for s, p in common)
+    assert all(log >= publish for _t, log, publish, _s, _d in rows)
+
+
+def test_recorder_takes_both_times_from_the_message_info_and_qos_from_the_publishers(
+        tmp_path):
+    import rclpy
+    from rclpy.context import Context
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+    from sensor_msgs.msg import JointState
+
+    from backhoe_dob.bag.cdr import encode_joint_state
+    from backhoe_dob.bag.reader import open_bag
+    from backhoe_dob.nodes.recorder_node import Recorder
+
+    context = Context()
+    rclpy.init(context=context, domain_id=allocate_domain_id())
+    try:
+        node = rclpy.create_node('recorder_unit', context=context)
+        offered = QoSProfile(depth=7, reliability=ReliabilityPolicy.BEST_EFFORT,
+                             durability=DurabilityPolicy.VOLATILE)
+        node.create_publisher(JointState, 'joint_states', offered)
+        recorder = Recorder(node, tmp_path / 'unit', ['joint_states', 'effort_command'])
+        on_state = recorder._subs[0].callback
+        data = encode_joint_state(0, ['boom'])
+        on_state(data, {'received_timestamp': 2_000, 'source_timestamp': 1_500})
+        before = time.time_ns()
+        on_state(data, {'received_timestamp': 0, 'source_timestamp': 0})  # rmw gave none
+        recorder.close()
+        node.destroy_node()
+    finally:
+        rclpy.try_shutdown(context=context)
+    from mcap.reader import make_reader
+    with open(tmp_path / 'unit' / 'unit_0.mcap', 'rb') as f:
+        msgs = [m for _, _, m in make_reader(f).iter_messages(log_time_order=False)]
+    assert (msgs[0].log_time, msgs[0].publish_time) == (2_000, 1_500)
+    assert msgs[1].log_time >= before and msgs[1].publish_time == msgs[1].log_time
+    with open_bag(tmp_path / 'unit') as bag:
+        topics = bag.topics()
+    (profile,) = topics['/joint_states'].offered_qos_profiles  # the one publisher's offer
+    assert profile['reliability'] == 'best_effort' and profile['durability'] == 'volatile'
+    # never received: declared at close with the publishers known then (none)
+    assert topics['/effort_command'].offered_qos_profiles == []
+    assert topics['/effort_command'].message_count == 0
