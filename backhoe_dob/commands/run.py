@@ -218,10 +218,9 @@ def run(args: argparse.Namespace) -> int:
                 break
         if error is None and plant.returncode != 0:
             error = graph.failed() or f'the plant exited with code {plant.returncode}'
-        # drain what is still in flight
-        end = time.monotonic() + 0.5
-        while time.monotonic() < end:
-            executor.spin_once(0.02)
+        # drain what is still in flight: until the plant's topics are quiet for 0.5 s (on a
+        # loaded machine the recorder can be seconds behind the plant), 30 s at most
+        recorder.drain(executor, quiet=0.5, limit=30.0, ignore=('diagnostics',))
     except (KeyboardInterrupt, ExternalShutdownException):
         error = 'interrupted'
     finally:

@@ -22,7 +22,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 
 from ..bag.writer import BagWriter
 from ..core.errors import BackhoeError, ConfigError
-from ..topics import TOPIC_BY_NAME, TOPICS
+from ..topics import TOPIC_BY_NAME, TOPICS, bare
 from .params import NodeParameters, check_params_files
 from .ros_util import run_node
 from .runtime import create_wall_timer
@@ -127,6 +127,21 @@ class Recorder:
             write(resolved, data, log, info['source_timestamp'] or log)
             counts[resolved] += 1
         return on_message
+
+    def drain(self, executor, *, quiet: float, limit: float, ignore=()) -> None:
+        """Spin ``executor`` until no message arrived for ``quiet`` seconds on the recorded
+        topics (but those named in ``ignore``), or for ``limit`` seconds at most."""
+        watched = [t for t in self.counts if bare(t) not in ignore]
+        start = last_change = time.monotonic()
+        seen = sum(self.counts[t] for t in watched)
+        while True:
+            now = time.monotonic()
+            if now - last_change >= quiet or now - start >= limit:
+                return
+            executor.spin_once(0.02)
+            total = sum(self.counts[t] for t in watched)
+            if total != seen:
+                seen, last_change = total, time.monotonic()
 
     def close(self) -> None:
         """Declare the topics that never received a message (with whatever publishers are
