@@ -733,19 +733,32 @@ def decode_joint_states(buffer: Any, offsets: NDArray[np.integer] | Sequence[int
             and all(count in (0, joints) for count in first.counts))
     if same:
         width = first.end
-        fits = (lens >= width) & (offs + width <= buf.shape[0])
-        structure = np.concatenate([np.arange(a, b) for a, b in first.spans])
-        start = int(offs[0])
-        reference = buf[start + structure]
-        windows = np.lib.stride_tricks.sliding_window_view(buf, width)
+        # Rows of ``wide`` bytes (a multiple of 8) from each message start; the bytes that
+        # fix the layout (header, frame id, names, array counts; not the padding, which
+        # Fast DDS leaves uninitialised) are compared 8 at a time under a mask: about 10x
+        # faster than gathering them column by column.
+        wide = -(-width // 8) * 8
+        fits = (lens >= width) & (offs + wide <= buf.shape[0])
+        mask = np.zeros(wide, np.uint8)
+        for a, b in first.spans:
+            mask[a:b] = 0xFF
+        reference = np.zeros(wide, np.uint8)
+        reference[:width] = buf[int(offs[0]):int(offs[0]) + width]
+        mask64 = mask.view('<u8')
+        reference64 = (reference & mask).view('<u8')
+        windows = np.lib.stride_tricks.sliding_window_view(buf, wide)
         candidates = np.flatnonzero(fits)
         for lo in range(0, candidates.shape[0], block):
             idx = candidates[lo:lo + block]
             rows = windows[offs[idx]]
-            good = (rows[:, structure] == reference).all(axis=1)
-            idx, rows = idx[good], rows[good]
-            words = np.ascontiguousarray(rows[:, 4:12]).view('<u4')
-            stamp[idx] = words[:, 0].view('<i4').astype(np.int64) * 1_000_000_000 + words[:, 1]
+            good = ~((rows.view('<u8') & mask64) != reference64).any(axis=1)
+            if good.all():
+                if idx[-1] - idx[0] + 1 == idx.shape[0]:
+                    idx = slice(int(idx[0]), int(idx[-1]) + 1)  # the common case: no scatter
+            else:
+                idx, rows = idx[good], rows[good]
+            words = rows.view('<u4')
+            stamp[idx] = words[:, 1].view('<i4').astype(np.int64) * 1_000_000_000 + words[:, 2]
             for k in range(3):
                 if first.counts[k]:
                     a = first.data_offsets[k]
