@@ -17,7 +17,7 @@ import os
 import re
 import struct
 import zlib
-from collections.abc import Iterable, Iterator
+from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from types import TracebackType
@@ -256,6 +256,7 @@ class Bag:
         self._start_time = 0
         self._end_time = 0
         self._mm: mmap.mmap | None = None
+        self._threads: Any = None
         self._buf: NDArray[np.uint8] | None = None
         try:
             size = mcap_path.stat().st_size
@@ -272,6 +273,8 @@ class Bag:
         self._buf = np.frombuffer(self._mm, dtype=np.uint8)
         try:
             self.report = self._index(notes)
+            if hasattr(mmap, 'MADV_DONTNEED'):  # the index touched every chunk's page(s)
+                self._mm.madvise(mmap.MADV_DONTNEED)
         except BagError:
             self.close()
             raise
@@ -356,32 +359,61 @@ class Bag:
         BagError
             If the topic is missing, is not a standard JointState, or names other joints.
         """
-        channels = self._select(topic)
-        for cid in channels:
-            self._check_joint_state(cid)
-        parts: list[JointStateArrays] = []
-        logs: list[NDArray[np.int64]] = []
-        names: tuple[str, ...] | None = None
-        for buf, offsets, lengths, times in self._batches(channels):
-            part = decode_joint_states(buf, offsets, lengths, names=names)
-            names = part.names if names is None else names
-            parts.append(part)
-            logs.append(times)
-        if not parts:
-            empty = decode_joint_states(b'', [], [])
-            return replace(empty, log_time_ns=np.empty(0, np.int64))
-        log_time = np.concatenate(logs)
-        order = np.argsort(log_time, kind='stable')
-        return JointStateArrays(
-            parts[0].names,
-            np.concatenate([p.stamp_ns for p in parts])[order],
-            np.concatenate([p.position for p in parts])[order],
-            np.concatenate([p.velocity for p in parts])[order],
-            np.concatenate([p.effort for p in parts])[order],
-            log_time[order])
+        name = self._resolve(topic, self._topic_names())
+        return _concat_sorted([batch[name] for batch in self.joint_state_batches([name])])
+
+    def joint_state_batches(self, topics: Sequence[str], max_bytes: int = _BATCH_BYTES
+                            ) -> Iterator[dict[str, JointStateArrays]]:
+        """The JointState messages of several topics, read together batch by batch.
+
+        Parameters
+        ----------
+        topics
+            Topic names (relative names resolve as in :meth:`messages`).
+        max_bytes
+            About this much of records per batch (bounds the memory).
+
+        Yields
+        ------
+        dict
+            Resolved topic name -> :class:`~backhoe_dob.bag.cdr.JointStateArrays` of the
+            batch (with ``log_time_ns``), each in log-time order; every topic in every batch
+            (possibly empty).  Columns keep the order of the topic's first message.
+
+        Raises
+        ------
+        BagError
+            If a topic is missing, is not a standard JointState, or names other joints.
+        """
+        available = self._topic_names()
+        names = [self._resolve(t, available) for t in topics]
+        by_channel: dict[int, str] = {}
+        for name in names:
+            for cid in self._select(name):
+                self._check_joint_state(cid)
+                by_channel[cid] = name
+        columns: dict[str, tuple[str, ...] | None] = {name: None for name in names}
+        for buf, offsets, lengths, times, cids in self._batches(set(by_channel), max_bytes):
+            out = {}
+            for name in names:
+                mine = [cid for cid, owner in by_channel.items() if owner == name]
+                order = np.flatnonzero(np.isin(cids, mine))
+                order = order[np.argsort(times[order], kind='stable')]
+                part = decode_joint_states(buf, offsets[order], lengths[order],
+                                           names=columns[name])
+                if columns[name] is None and len(part):
+                    columns[name] = part.names
+                out[name] = replace(part, log_time_ns=times[order])
+            yield out
+
+    def _topic_names(self) -> list[str]:
+        return sorted({t for t, _, _, _ in self._channels.values()})
 
     def close(self) -> None:
         """Release the file; idempotent."""
+        if self._threads is not None:
+            self._threads.shutdown()
+            self._threads = None
         self._buf = None
         if self._mm is not None:
             try:
@@ -462,6 +494,9 @@ class Bag:
             elif opcode == 0x08:
                 self._add_chunk_index(cursor)
                 chunk_count += 1
+                if chunk_count % 4096 == 0 and hasattr(mmap, 'MADV_DONTNEED'):
+                    # each chunk header read maps the pages around it: let them go
+                    self._mm.madvise(mmap.MADV_DONTNEED)
             elif opcode == 0x0B:
                 statistics = self._statistics(cursor)
             elif opcode == 0x0D:
@@ -751,7 +786,8 @@ class Bag:
         if chunk.compression == '':
             self._verify(chunk, None)
             return mm, start
-        raw = mm[start:start + size]
+        view = memoryview(mm)
+        raw = view[start:start + size]
         try:
             if chunk.compression == 'lz4':
                 import lz4.frame
@@ -765,6 +801,9 @@ class Bag:
         except Exception as exc:  # noqa: BLE001 - lz4 and zstandard raise their own types
             raise BagError(f'the {chunk.compression} chunk at byte {chunk.offset} does not '
                            f'decompress: {exc}') from None
+        finally:
+            raw.release()
+            view.release()
         if len(data) != chunk.uncompressed_size:
             raise BagError(f'the chunk at byte {chunk.offset} decompresses to {len(data)} '
                            f'bytes, not {chunk.uncompressed_size}')
@@ -923,68 +962,144 @@ class Bag:
         rows.sort(key=lambda r: (r[0], r[1], r[2]))
         return rows
 
-    def _batches(self, channels: set[int]) -> Iterator[tuple[Any, NDArray[np.int64],
-                                                              NDArray[np.int64],
-                                                              NDArray[np.int64]]]:
-        """(buffer, data offsets, data lengths, log times) of the channels' messages, in
-        batches that share one buffer (the mapped file, or joined decompressed chunks).
+    def _batches(self, channels: set[int], max_bytes: int = _BATCH_BYTES
+                 ) -> Iterator[tuple[NDArray[np.uint8], NDArray[np.int64], NDArray[np.int64],
+                                     NDArray[np.int64], NDArray[np.int64]]]:
+        """(buffer, data offsets, data lengths, log times, channel ids) of the channels'
+        messages, group of chunks by group of chunks (in file order, about ``max_bytes`` of
+        records each), so a long bag streams through bounded memory.
 
-        Uncompressed chunks with message indexes are handled with a few NumPy operations for
-        the whole file; other chunks one at a time.
+        Within a group, chunks with message indexes are read with a few NumPy operations
+        for all of them at once (uncompressed chunks straight from the mapped file,
+        compressed ones decompressed into one buffer); chunks without a usable index are
+        scanned.  Rows are in index order within a chunk, not sorted by log time.
         """
-        mm = self._open_mm()
-        file_parts: list[tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.int64]]] = []
-        indexed: list[tuple[_Chunk, int, NDArray[np.uint64]]] = []
-        slow: list[_Chunk] = []
-        for chunk in self._chunks:
-            if chunk.index is None:
-                slow.append(chunk)
+        self._open_mm()
+        group: list[_Chunk] = []
+        size = 0
+        for chunk in sorted(self._chunks, key=lambda c: c.offset):
+            if chunk.index is not None and not any(cid in channels for cid in chunk.index):
                 continue
-            if chunk.compression:
-                if any(cid in channels for cid in chunk.index):
-                    slow.append(chunk)
-                continue
-            if any(cid in channels for cid in chunk.index):
+            group.append(chunk)
+            size += chunk.uncompressed_size
+            if size >= max_bytes:
+                yield from self._group_batches(group, channels)
+                group, size = [], 0
+        if group:
+            yield from self._group_batches(group, channels)
+        loose = [m for m in self._loose if m[0] in channels]
+        if loose:
+            rec = np.array([m[2] for m in loose], np.int64)
+            stops = np.array([m[3] for m in loose], np.int64)
+            yield (self._buf, rec + 31, stops - rec - 31,
+                   np.array([m[1] for m in loose], np.int64),
+                   np.array([m[0] for m in loose], np.int64))
+
+    def _group_batches(self, group: list[_Chunk], channels: set[int]
+                       ) -> Iterator[tuple[NDArray[np.uint8], NDArray[np.int64],
+                                           NDArray[np.int64], NDArray[np.int64],
+                                           NDArray[np.int64]]]:
+        plain = [c for c in group if not c.compression]
+        packed = [c for c in group if c.compression]
+        if plain:
+            for chunk in plain:
                 self._verify(chunk, None)
+            yield self._rows(self._buf, plain, [c.records_start for c in plain], channels)
+            self._release_pages(plain)
+        if packed:
+            sizes = [c.uncompressed_size for c in packed]
+            bases = np.cumsum([0] + sizes[:-1]).tolist()
+            joined = np.empty(sum(sizes), np.uint8)
+
+            def unpack(part: range) -> None:
+                for k in part:  # zstandard, lz4 and zlib.crc32 release the GIL
+                    joined[bases[k]:bases[k] + sizes[k]] = np.frombuffer(
+                        self._records(packed[k])[0], np.uint8)
+            half = len(packed) // 2
+            if half >= 4:  # two threads: the machine has two cores
+                pool = self._pool()
+                futures = [pool.submit(unpack, range(0, half)),
+                           pool.submit(unpack, range(half, len(packed)))]
+                for future in futures:
+                    future.result()
+            else:
+                unpack(range(len(packed)))
+            yield self._rows(joined, packed, bases, channels)
+            self._release_pages(packed)
+
+    def _pool(self) -> Any:
+        if self._threads is None:
+            from concurrent.futures import ThreadPoolExecutor
+            self._threads = ThreadPoolExecutor(2, thread_name_prefix='bag-decompress')
+        return self._threads
+
+    def _release_pages(self, chunks: list[_Chunk]) -> None:
+        """Drop the chunks' pages from this process's mapping once read (they stay in the
+        page cache): a long bag then streams through a bounded resident set."""
+        if self._mm is None or not hasattr(mmap, 'MADV_DONTNEED'):
+            return
+        lo = min(c.offset for c in chunks) // mmap.PAGESIZE * mmap.PAGESIZE
+        hi = max(c.index_end for c in chunks)
+        try:
+            self._mm.madvise(mmap.MADV_DONTNEED, lo, hi - lo)
+        except (OSError, ValueError):
+            pass
+
+    def _rows(self, buf: NDArray[np.uint8], chunks: list[_Chunk], bases: list[int],
+              channels: set[int]) -> tuple[NDArray[np.uint8], NDArray[np.int64],
+                                           NDArray[np.int64], NDArray[np.int64],
+                                           NDArray[np.int64]]:
+        """The channels' messages of ``chunks``, whose records start at ``bases`` in
+        ``buf``: from their message indexes, checked against the records all at once, or by
+        scanning the chunks whose index is missing or does not check out."""
+        items: list[tuple[int, int, int, NDArray[np.uint64]]] = []
+        owners: list[int] = []
+        scan: set[int] = set()
+        for k, chunk in enumerate(chunks):
+            if chunk.index is None:
+                scan.add(k)
+                continue
+            mine: list[tuple[int, int, int, NDArray[np.uint64]]] | None = []
             for cid in channels:
                 where = chunk.index.get(cid)
                 if where is None:
                     continue
                 entries = self._index_entries(where, cid)
                 if entries is None:
-                    slow.append(chunk)
+                    mine = None
                     break
-                indexed.append((chunk, cid, entries))
-        if indexed:
-            good, bad = self._check_indexed(indexed)
-            file_parts.append(good)
-            slow.extend(bad)
-        joined: list[bytes] = []
-        joined_parts: list[tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.int64]]] = []
-        joined_size = 0
-        for chunk in sorted(set(slow), key=lambda c: c.offset):
-            tables = self._chunk_tables(chunk, channels)
-            buf = None
-            for buf, rec, stops, times in tables.values():
-                if buf is mm:
-                    file_parts.append((rec, stops, times))
-                else:
-                    joined_parts.append((rec + joined_size, stops + joined_size, times))
-            if tables and buf is not mm:
-                joined.append(buf)
-                joined_size += len(buf)
-            if joined_size >= _BATCH_BYTES:
-                yield self._batch(b''.join(joined), joined_parts)
-                joined, joined_parts, joined_size = [], [], 0
-        loose = [m for m in self._loose if m[0] in channels]
-        if loose:
-            file_parts.append((np.array([m[2] for m in loose], np.int64),
-                               np.array([m[3] for m in loose], np.int64),
-                               np.array([m[1] for m in loose], np.int64)))
-        if joined_parts:
-            yield self._batch(b''.join(joined), joined_parts)
-        if file_parts:
-            yield self._batch(self._buf, file_parts)
+                mine.append((bases[k], bases[k] + chunk.uncompressed_size, cid, entries))
+            if mine is None:
+                scan.add(k)
+            else:
+                items.extend(mine)
+                owners.extend([k] * len(mine))
+        parts = []
+        if items:
+            rec, stops, times, cids, bad = _check_entries(buf, items)
+            parts.append((rec, stops, times, cids))
+            scan.update(owners[i] for i in bad)
+        wanted = np.array(sorted(channels), np.int64)
+        for k in sorted(scan):
+            chunk = chunks[k]
+            try:
+                ch, times_l, offsets, stops_l = _scan_messages(
+                    buf, bases[k], bases[k] + chunk.uncompressed_size)
+            except _DamageError as damage:
+                raise BagError(f'the chunk at byte {chunk.offset} is corrupt ({damage.reason})'
+                               ) from None
+            ch_a = np.asarray(ch, np.int64)
+            keep = np.isin(ch_a, wanted)
+            parts.append((np.asarray(offsets, np.int64)[keep],
+                          np.asarray(stops_l, np.int64)[keep],
+                          np.asarray(times_l, np.uint64).astype(np.int64)[keep], ch_a[keep]))
+        if not parts:
+            empty = np.empty(0, np.int64)
+            return buf, empty, empty, empty, empty
+        rec = np.concatenate([p[0] for p in parts])
+        stops = np.concatenate([p[1] for p in parts])
+        return (buf, rec + 31, stops - rec - 31, np.concatenate([p[2] for p in parts]),
+                np.concatenate([p[3] for p in parts]))
 
     def _index_entries(self, where: int, cid: int) -> NDArray[np.uint64] | None:
         """The (log time, offset) pairs of a Message Index record, or None if it is not one."""
@@ -995,56 +1110,6 @@ class Bag:
                 or where + 15 + nbytes > self._size):
             return None
         return np.frombuffer(self._mm, '<u8', nbytes // 8, where + 15)
-
-    def _check_indexed(self, indexed: list[tuple[_Chunk, int, NDArray[np.uint64]]]
-                       ) -> tuple[tuple[NDArray[np.int64], NDArray[np.int64],
-                                        NDArray[np.int64]], list[_Chunk]]:
-        """Check index entries of uncompressed chunks against the records, all at once.
-
-        Returns the (record offsets, record ends, log times) that check out, and the chunks
-        with an entry that does not (to be scanned instead).
-        """
-        counts = np.array([e.shape[0] // 2 for _, _, e in indexed], np.int64)
-        entries = np.concatenate([e for _, _, e in indexed]).reshape(-1, 2)
-        base = np.repeat(np.array([c.records_start for c, _, _ in indexed], np.int64), counts)
-        end = base + np.repeat(np.array([c.uncompressed_size for c, _, _ in indexed],
-                                        np.int64), counts)
-        cids = np.repeat(np.array([cid for _, cid, _ in indexed], np.int64), counts)
-        owner = np.repeat(np.arange(len(indexed)), counts)
-        offset = entries[:, 1]
-        ok = offset <= np.uint64(_MAX_UNCOMPRESSED)
-        rec = np.where(ok, offset.astype(np.int64), 0) + base
-        ok &= rec + 31 <= end
-        rec = np.where(ok, rec, base)
-        stops = np.zeros_like(rec)
-        if self._size >= 31:
-            windows = np.lib.stride_tricks.sliding_window_view(self._buf, 11)
-            for lo in range(0, rec.shape[0], 1 << 20):
-                part = slice(lo, lo + (1 << 20))
-                head = windows[np.minimum(rec[part], self._size - 11)]
-                length = np.ascontiguousarray(head[:, 1:9]).view('<u8')[:, 0]
-                channel = np.ascontiguousarray(head[:, 9:11]).view('<u2')[:, 0]
-                length = np.minimum(length, np.uint64(_MAX_UNCOMPRESSED)).astype(np.int64)
-                stops[part] = rec[part] + 9 + length
-                ok[part] &= ((head[:, 0] == 0x05) & (channel == cids[part]) & (length >= 22)
-                             & (stops[part] <= end[part]))
-        else:
-            ok[:] = False
-        bad_owners = np.unique(owner[~ok])
-        bad_chunks = [indexed[i][0] for i in bad_owners.tolist()]
-        if bad_chunks:
-            ok &= ~np.isin(owner, bad_owners)
-        times = entries[:, 0].astype(np.int64)
-        return (rec[ok], stops[ok], times[ok]), bad_chunks
-
-    @staticmethod
-    def _batch(buf: Any, parts: list[tuple[NDArray[np.int64], NDArray[np.int64],
-                                           NDArray[np.int64]]]
-               ) -> tuple[Any, NDArray[np.int64], NDArray[np.int64], NDArray[np.int64]]:
-        rec = np.concatenate([p[0] for p in parts])
-        stops = np.concatenate([p[1] for p in parts])
-        times = np.concatenate([p[2] for p in parts])
-        return buf, rec + 31, stops - rec - 31, times
 
     def _codec(self, msgtype: str) -> Codec:
         codec = self._codecs.get(msgtype)
@@ -1077,6 +1142,70 @@ class Bag:
             if fields.get(key) != expected:
                 raise BagError(f'the schema of {topic!r} is not the standard {JOINT_STATE} '
                                f'(its {key} differs)')
+
+
+def _check_entries(buf: NDArray[np.uint8],
+                   items: list[tuple[int, int, int, NDArray[np.uint64]]]
+                   ) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.int64],
+                              NDArray[np.int64], list[int]]:
+    """Check message index entries against the records they point at, all at once.
+
+    ``items``: (records start in ``buf``, records end, channel id, (log time, offset) pairs)
+    per message index.  Returns record offsets, record ends, log times and channel ids of
+    the entries that check out (a Message record of that channel, inside its chunk), and the
+    items with an entry that does not (their chunks are to be scanned instead).
+    """
+    counts = np.array([e.shape[0] // 2 for _, _, _, e in items], np.int64)
+    entries = np.concatenate([e for _, _, _, e in items]).reshape(-1, 2)
+    base = np.repeat(np.array([b for b, _, _, _ in items], np.int64), counts)
+    end = np.repeat(np.array([e for _, e, _, _ in items], np.int64), counts)
+    cids = np.repeat(np.array([c for _, _, c, _ in items], np.int64), counts)
+    owner = np.repeat(np.arange(len(items)), counts)
+    offset = entries[:, 1]
+    ok = offset <= np.uint64(_MAX_UNCOMPRESSED)
+    rec = np.where(ok, offset.astype(np.int64), 0) + base
+    ok &= rec + 31 <= end
+    rec = np.where(ok, rec, base)
+    stops = np.zeros_like(rec)
+    size = buf.shape[0]
+    if size >= 31:
+        windows = np.lib.stride_tricks.sliding_window_view(buf, 11)
+        for lo in range(0, rec.shape[0], 1 << 20):
+            part = slice(lo, lo + (1 << 20))
+            head = windows[np.minimum(rec[part], size - 11)]
+            length = np.ascontiguousarray(head[:, 1:9]).view('<u8')[:, 0]
+            channel = np.ascontiguousarray(head[:, 9:11]).view('<u2')[:, 0]
+            length = np.minimum(length, np.uint64(_MAX_UNCOMPRESSED)).astype(np.int64)
+            stops[part] = rec[part] + 9 + length
+            ok[part] &= ((head[:, 0] == 0x05) & (channel == cids[part]) & (length >= 22)
+                         & (stops[part] <= end[part]))
+    else:
+        ok[:] = False
+    bad = np.unique(owner[~ok]).tolist()
+    if bad:
+        ok &= ~np.isin(owner, bad)
+    return rec[ok], stops[ok], entries[ok, 0].astype(np.int64), cids[ok], bad
+
+
+def _concat_sorted(parts: list[JointStateArrays]) -> JointStateArrays:
+    """Batches of one topic as one JointStateArrays in log-time order."""
+    parts = [p for p in parts if len(p)] or parts[:1]
+    if not parts:
+        empty = decode_joint_states(b'', [], [])
+        return replace(empty, log_time_ns=np.empty(0, np.int64))
+    names = parts[0].names
+    for p in parts[1:]:
+        if p.names != names:
+            raise BagError(f'JointState messages name joints {list(p.names)} in one part of '
+                           f'the bag and {list(names)} in another')
+    if len(parts) == 1:
+        return parts[0]
+    log = np.concatenate([p.log_time_ns for p in parts])
+    order = np.argsort(log, kind='stable')
+    return JointStateArrays(names, np.concatenate([p.stamp_ns for p in parts])[order],
+                            np.concatenate([p.position for p in parts])[order],
+                            np.concatenate([p.velocity for p in parts])[order],
+                            np.concatenate([p.effort for p in parts])[order], log[order])
 
 
 def _parse_qos(text: str) -> list[dict[str, Any]]:
@@ -1203,6 +1332,17 @@ class SplitBag:
                                 np.concatenate([p.position for p in parts])[order],
                                 np.concatenate([p.velocity for p in parts])[order],
                                 np.concatenate([p.effort for p in parts])[order], log[order])
+
+    def joint_state_batches(self, topics: Sequence[str], max_bytes: int = _BATCH_BYTES
+                            ) -> Iterator[dict[str, JointStateArrays]]:
+        """As :meth:`Bag.joint_state_batches`, file after file (a file without one of the
+        topics contributes empty arrays for it)."""
+        names = self._names(list(topics))
+        empty = replace(decode_joint_states(b'', [], []), log_time_ns=np.empty(0, np.int64))
+        for b in self.files:
+            mine = [n for n in names if n in b.topics()]
+            for batch in b.joint_state_batches(mine, max_bytes):
+                yield {n: batch.get(n, empty) for n in names}
 
     def close(self) -> None:
         for b in self.files:
