@@ -7,7 +7,7 @@ import sys
 import time
 from pathlib import Path
 
-from ..core.metrics import format_table, metrics_json, run_metrics
+from ..core.metrics import format_table, metrics_json
 from .common import print_json
 
 
@@ -37,16 +37,19 @@ def write_csv(series, outdir: Path) -> Path:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..analysis import load_run
+    from ..analysis import analyze_bag
 
     start = time.perf_counter()
-    series = load_run(args.bag)
-    m = run_metrics(series.joint_names, series.q, series.q_d, series.tau_dis,
-                    series.tau_dis_hat)
+    # the series (memory for the whole run) only when plots or CSV need it
+    result = analyze_bag(args.bag, keep_series=bool(args.plots or args.csv))
+    m = result.metrics
     wall = time.perf_counter() - start
     notes = []
-    if series.meta.get('truncated'):
-        print(f'backhoe-dob analyze: note: {series.report}', file=sys.stderr)
+    if result.meta.get('truncated'):
+        print(f'backhoe-dob analyze: note: {result.report}', file=sys.stderr)
+    for note in result.notes:
+        print(f'backhoe-dob analyze: note: {note}', file=sys.stderr)
+    series = result.series
     if args.plots:
         from ..plots import plot_runs
         paths = plot_runs({'recorded': series.as_series()}, series.joint_names, args.plots,
@@ -55,16 +58,17 @@ def run(args: argparse.Namespace) -> int:
     if args.csv:
         notes.append(f'csv: {write_csv(series, Path(args.csv))}')
     if args.json:
-        custom = series.meta.get('custom', {})
+        custom = result.meta.get('custom', {})
         dob = {'true': True, 'false': False}.get(custom.get('use_dob', ''))
         print_json(metrics_json(m, preset=custom.get('preset') or None, dob=dob,
-                                sim_seconds=series.sim_seconds,
-                                wall_seconds=wall, samples=len(series.t),
-                                truncated=bool(series.meta.get('truncated')),
-                                recovery=series.report))
+                                sim_seconds=result.sim_seconds,
+                                wall_seconds=wall, samples=result.samples,
+                                truncated=bool(result.meta.get('truncated')),
+                                recovery=result.report, plans=result.meta['plans'],
+                                uncovered=result.meta['uncovered']))
         return 0
-    print(f'bag: {args.bag}   samples: {len(series.t)}   sim: {series.sim_seconds:.2f} s   '
-          f'({series.report})')
+    print(f'bag: {args.bag}   samples: {result.samples}   sim: {result.sim_seconds:.2f} s   '
+          f'({result.report})')
     print(format_table([('recorded', m)]))
     for line in notes:
         print(line)
