@@ -746,8 +746,10 @@ def decode_joint_states(buffer: Any, offsets: NDArray[np.integer] | Sequence[int
         reference[:width] = buf[int(offs[0]):int(offs[0]) + width]
         mask64 = mask.view('<u8')
         reference64 = (reference & mask).view('<u8')
-        windows = np.lib.stride_tricks.sliding_window_view(buf, wide)
         candidates = np.flatnonzero(fits)
+        # (messages too close to the buffer's end for a row of ``wide`` bytes go one by one)
+        windows = (np.lib.stride_tricks.sliding_window_view(buf, wide) if candidates.size
+                   else None)
         for lo in range(0, candidates.shape[0], block):
             idx = candidates[lo:lo + block]
             rows = windows[offs[idx]]

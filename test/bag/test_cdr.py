@@ -304,3 +304,14 @@ def test_bulk_decode_checks_offsets_against_the_buffer():
 def test_bulk_decode_of_nothing_is_empty_arrays_with_the_given_names():
     empty = decode_joint_states(b'', [], [], names=NAMES)
     assert empty.names == tuple(NAMES) and empty.position.shape == (0, 4)
+
+
+@pytest.mark.parametrize('frame', ['', 'base_link'])
+def test_bulk_decode_of_messages_filling_their_buffer_to_the_last_byte(frame):
+    # one message alone, or the last one of a buffer: no room for the fast path's padded row
+    one = encode_joint_state(7, NAMES, [1.0, 2.0, 3.0, 4.0], frame_id=frame)
+    got = decode_joint_states(one, [0], [len(one)])
+    assert got.stamp_ns.tolist() == [7] and got.position.tolist() == [[1.0, 2.0, 3.0, 4.0]]
+    two = one + encode_joint_state(8, NAMES, [5.0, 6.0, 7.0, 8.0], frame_id=frame)
+    got = decode_joint_states(two, [0, len(one)], [len(one), len(two) - len(one)])
+    assert got.stamp_ns.tolist() == [7, 8] and got.position[1].tolist() == [5.0, 6.0, 7.0, 8.0]
