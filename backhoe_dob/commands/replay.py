@@ -17,6 +17,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from ..bag.schemas import BagError
     from ..nodes import replay_node
 
     params = {'bag': str(args.bag), 'rate': float(args.rate), 'loop': bool(args.loop),
@@ -25,5 +26,7 @@ def run(args: argparse.Namespace) -> int:
     ros_args = ['backhoe-dob-replay', '--ros-args']
     for name, value in params.items():
         ros_args += ['-p', f'{name}:={json.dumps(value)}']
-    replay_node.main(ros_args)
+    failure = replay_node.replay(ros_args)
+    if failure:
+        raise BagError(failure)
     return 0

@@ -229,3 +229,27 @@ def test_the_commands_as_processes_end_with_exit_0_or_2_and_no_traceback(
     print(command, outcomes)
     assert outcomes[cut] == 'recovered' and outcomes['cut0'] == 'error'
     assert outcomes['missing'] == 'error' and outcomes['uninstalled_type'] == 'error'
+
+
+def test_a_chunk_corrupt_deep_in_a_clean_bag_stops_replay_with_one_line_and_exit_2(
+        source, tmp_path):
+    # replay streams the bag, so such damage shows only when it gets there: it still ends
+    # with one line and status 2 (after saying how much it published), never a traceback
+    from backhoe_dob.bag.reader import open_bag
+
+    bag, data = source
+    with open_bag(bag) as b:
+        last = max(b._chunks, key=lambda c: c.offset)
+        at = last.records_start + last.compressed_size // 2
+    damaged = bytearray(data)
+    damaged[at] ^= 0x55
+    path = _as_bag(tmp_path, 'deep', source, bytes(damaged))
+    env = ros_env(allocate_domain_id())
+    rc, out, err = _finish(_run([sys.executable, '-m', 'backhoe_dob.cli', 'replay', str(path),
+                                 '--rate', '20'], env, REPO_ROOT), 'deep')
+    assert rc == 2 and 'Traceback' not in err + out, err
+    errors = [ln for ln in err.splitlines() if 'error' in ln]
+    assert len(errors) == 1 and 'fails its CRC' in errors[0] and 'after' in errors[0], err
+    assert 'replay failed: published' in err
+    rc, out, err = analyze_in_process(path)
+    assert rc == 2 and 'fails its CRC' in err and len(err.strip().splitlines()) == 1

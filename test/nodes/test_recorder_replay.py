@@ -87,12 +87,57 @@ def test_replaying_joint_states_into_a_live_observer_reproduces_its_estimate(rec
     # the first estimates must reach us: wait until we are matched with the observer
     assert ros_client.spin_until(lambda: sub.get_publisher_count() > 0, 30)
     ros_client.spin_for(0.5)
+    # a quarter of real time: the observer's shallow reader (depth 10) must keep up even on
+    # a machine loaded far beyond its two cores, or it drops states (see the test below)
     ros_procs.start_module('backhoe_dob.cli', 'replay', str(recorded), '--topics',
-                           'joint_states', '--rate', '0.5', name='replay')
+                           'joint_states', '--rate', '0.25', name='replay')
     assert ros_client.spin_until(lambda: len(got) >= 2000, 60), len(got)
     stamps = np.round(series.t * 1e9).astype(np.int64)
     replayed = np.array([got[int(s)] for s in stamps])
     np.testing.assert_allclose(replayed, series.tau_dis_hat, rtol=1e-12, atol=1e-9)
+
+
+def test_replay_says_what_it_published_and_a_reader_that_keeps_up_receives_it_all(
+        recorded, ros_procs, ros_client):
+    # The issue saw a Python subscriber get 6,441 of 8,591 joint_states at rate 1. Replay
+    # publishes everything (its summary counts it, and every reliable reader acknowledges);
+    # a reader whose history is shallower than its callback's backlog drops the rest.
+    import re
+
+    from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+    from sensor_msgs.msg import JointState
+
+    from backhoe_dob.bag.reader import open_bag
+
+    with open_bag(recorded) as bag:
+        planned = bag.topics()['/joint_states'].message_count
+    deep, shallow = [], []
+    keep_all = QoSProfile(history=HistoryPolicy.KEEP_ALL,
+                          reliability=ReliabilityPolicy.RELIABLE)
+    shallow_qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
+                             reliability=ReliabilityPolicy.RELIABLE)
+
+    def slow(msg):  # a receiver that needs 3 ms per state falls behind a 1 kHz replay
+        shallow.append(msg.header.stamp.nanosec)
+        time.sleep(0.003)
+    subs = [ros_client.node.create_subscription(JointState, 'joint_states',
+                                                lambda m: deep.append(m), keep_all),
+            ros_client.node.create_subscription(JointState, 'joint_states', slow,
+                                                shallow_qos)]
+    replay = ros_procs.start_module('backhoe_dob.cli', 'replay', str(recorded), '--topics',
+                                    'joint_states', name='replay')
+    assert ros_client.spin_until(lambda: all(s.get_publisher_count() for s in subs), 30)
+    assert ros_client.spin_until(lambda: replay.returncode is not None, 120), replay.output()
+    assert replay.returncode == 0, replay.output()
+    line = replay.wait_for_line(r'replay done: published (\d+) of (\d+) planned', stream='any')
+    published, planned_said = int(line.group(1)), int(line.group(2))
+    assert published == planned_said == planned
+    assert 'every reliable reader acknowledged all' in replay.output()
+    assert ros_client.spin_until(lambda: len(deep) >= planned, 60), (len(deep), planned)
+    ros_client.spin_for(0.5)
+    assert len(deep) == planned  # delivery is complete to a reader that keeps it all
+    assert 0 < len(shallow) < planned  # the receiver, not replay, dropped the rest
+    assert re.search(r'late p50 [0-9.e+-]+ ms, p99 [0-9.e+-]+ ms', replay.output())
 
 
 def children(pid: int) -> list[int]:
@@ -171,11 +216,12 @@ def test_sigkilled_recorder_keeps_all_but_the_last_quarter_second(ros_procs, ros
                                  name='recorder')
     from sensor_msgs.msg import JointState
     last = []
-    sent = {}  # header stamp -> the source timestamp the middleware gave this reader
+    sent = {}  # header stamp -> the source timestamps the middleware gave this reader
 
     def on_state(msg, info):
         last.append(time.time_ns())
-        sent[msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec] = info['source_timestamp']
+        stamp = msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec
+        sent.setdefault(stamp, set()).add(info['source_timestamp'])  # (a held state repeats)
     ros_client.node.create_subscription(JointState, 'joint_states', on_state, 100)
     assert ros_client.spin_until(lambda: len(last) > 2000, 40)
     rec.send_signal(signal.SIGKILL)
@@ -194,7 +240,7 @@ def test_sigkilled_recorder_keeps_all_but_the_last_quarter_second(ros_procs, ros
     stamps = decode_stamps([d for _t, _l, _p, _s, d in rows])
     common = [(s, p) for s, (_t, _l, p, _s, _d) in zip(stamps, rows, strict=True) if s in sent]
     assert len(common) > 1000
-    assert all(p == sent[s] for s, p in common)
+    assert all(p in sent[s] for s, p in common)
     assert all(log >= publish for _t, log, publish, _s, _d in rows)
 
 
