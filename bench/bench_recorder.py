@@ -1,9 +1,11 @@
 """Recorder throughput over real DDS, and its CPU share at the suite's load.
 
 A publisher process sends JointState messages (3 joints, as the suite's) at a set rate on
-N topics; ``recorder_node``'s ``Recorder`` (raw subscriptions -> BagWriter) records them in
-this process.  For each rate: messages sent, recorded, dropped, and the recorder's CPU
-share.  The sustained rate is the highest one with no drop.
+N topics; raw subscriptions feed a BagWriter in this process, with the timestamps of the
+message info as ``recorder_node``'s ``Recorder`` takes them.  For each rate: messages
+sent, recorded, dropped, the recorder's CPU share, and how far the Python callback runs
+behind the receive stamp (what log time was off by when it was the callback's clock).
+The sustained rate is the highest one with no drop.
 
     PYTHONPATH=. AMENT_PREFIX_PATH=.venv .venv/bin/python bench/bench_recorder.py \
         [--rates 8000 20000 50000] [--seconds 5]
@@ -18,7 +20,10 @@ import sys
 import tempfile
 import textwrap
 import time
+from array import array
 from pathlib import Path
+
+import numpy as np
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -72,6 +77,7 @@ def run_rate(rate: float, seconds: float, topics: int, domain: int) -> dict:
     work = Path(tempfile.mkdtemp(prefix='bench_rec_'))
     bag = BagWriter(work / 'bag')
     counts = [0] * topics
+    lag, transit = array('q'), array('q')
     qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
                      reliability=ReliabilityPolicy.RELIABLE,
                      durability=DurabilityPolicy.VOLATILE)
@@ -79,9 +85,16 @@ def run_rate(rate: float, seconds: float, topics: int, domain: int) -> dict:
         name = f'/joint_states_{i}'
         bag.add_topic(name, 'sensor_msgs/msg/JointState')
 
-        def cb(data, name=name, i=i):
-            bag.write(name, data, time.time_ns())
+        def cb(data, info, name=name, i=i):
+            # as recorder_node: log time = the middleware's receive stamp, publish time =
+            # the source stamp; ``lag`` is how far behind the callback runs (what the old
+            # log time, time.time_ns() here, was off by), ``transit`` source -> receive
+            now = time.time_ns()
+            log = info['received_timestamp'] or now
+            bag.write(name, data, log, info['source_timestamp'] or log)
             counts[i] += 1
+            lag.append(now - log)
+            transit.append(log - (info['source_timestamp'] or log))
         node.create_subscription(JointState, name, cb, qos, raw=True)
     node.create_timer(0.1, bag.flush)
     env = dict(os.environ, PYTHONPATH=str(REPO), ROS_DOMAIN_ID=str(domain),
@@ -112,8 +125,13 @@ def run_rate(rate: float, seconds: float, topics: int, domain: int) -> dict:
     got = sum(counts)
     t_s, c_s = started if started else (wall0, cpu0)
     cpu = (cpu1.ru_utime + cpu1.ru_stime) - (c_s.ru_utime + c_s.ru_stime)
+    pct = {}
+    for key, values in (('lag', lag), ('transit', transit)):
+        v = np.frombuffer(values, np.int64) * 1e-6 if len(values) else np.zeros(1)
+        pct[key] = [float(np.percentile(v, 50)), float(np.percentile(v, 99)), float(v.max())]
     return {'rate': rate, 'sent': sent, 'recorded': got, 'dropped': sent - got,
-            'cpu_share': cpu / max(1e-9, wall1 - t_s), 'cpu_us_per_msg': 1e6 * cpu / max(1, got)}
+            'cpu_share': cpu / max(1e-9, wall1 - t_s), 'cpu_us_per_msg': 1e6 * cpu / max(1, got),
+            **pct}
 
 
 def main() -> None:
@@ -121,7 +139,8 @@ def main() -> None:
     ap.add_argument('--rates', type=float, nargs='+', default=[8000, 20000, 50000])
     ap.add_argument('--seconds', type=float, default=5.0)
     ap.add_argument('--topics', type=int, default=8)
-    ap.add_argument('--domain', type=int, default=231)
+    ap.add_argument('--domain', type=int,
+                    default=int(os.environ.get('ROS_DOMAIN_ID', '57')))
     args = ap.parse_args()
     rows = []
     for rate in args.rates:
@@ -138,6 +157,12 @@ def main() -> None:
     for r in rows:
         print(f'{r["rate"]:>14.0f} {r["sent"]:>9d} {r["recorded"]:>9d} {r["dropped"]:>8d} '
               f'{100 * r["cpu_share"]:>5.0f}% {r["cpu_us_per_msg"]:>11.1f}')
+    print('log time (receive stamp) vs the callback, and vs the source stamp, ms p50/p99/max:')
+    for r in rows:
+        lag, tr = r['lag'], r['transit']
+        print(f'{r["rate"]:>14.0f}  callback - receive {lag[0]:.3g}/{lag[1]:.3g}/{lag[2]:.3g}  '
+              f'receive - source {tr[0]:.3g}/{tr[1]:.3g}/{tr[2]:.3g}')
+    print(f'load after: {open("/proc/loadavg").read().split()[:3]}')
     best = min(r['cpu_us_per_msg'] for r in rows)
     print(f'one core at that cost records at most ~{1e6 / best:,.0f} msg/s')
     ok = [r['rate'] for r in rows if r['dropped'] == 0]
