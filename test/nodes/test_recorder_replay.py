@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import os
 import signal
+from collections import Counter
 import subprocess
 import sys
 import time
@@ -95,7 +96,7 @@ def test_replaying_joint_states_into_a_live_observer_reproduces_its_estimate(rec
     # first states go nowhere), and to stay up until we have everything
     ros_procs.start_module('backhoe_dob.nodes.replay_node', '--ros-args', '-p',
                            f'bag:={recorded}', '-p', 'replay_topics:=["joint_states"]', '-p',
-                           'rate:=0.5', '-p', 'start_delay:=60.0', '-p',
+                           'rate:=0.25', '-p', 'start_delay:=60.0', '-p',
                            'realtime_priority:=10', name='replay')
     assert ros_client.spin_until(lambda: len(got) >= 2000, 120), len(got)
     stamps = np.round(series.t * 1e9).astype(np.int64)
@@ -247,9 +248,13 @@ def test_sigkilled_recorder_keeps_all_but_the_last_quarter_second(ros_procs, ros
     # the same stamp), the log time the receive timestamp, never earlier
     rows = with_mcap(sorted(bag.glob('*.mcap')))
     stamps = decode_stamps([d for _t, _l, _p, _s, d in rows])
-    common = [(s, p) for s, (_t, _l, p, _s, _d) in zip(stamps, rows, strict=True) if s in sent]
+    # a held state repeats its stamp, and either reader may miss a repeat: compare the
+    # stamps both readers got exactly once
+    seen = Counter(stamps)
+    common = [(s, p) for s, (_t, _l, p, _s, _d) in zip(stamps, rows, strict=True)
+              if seen[s] == 1 and len(sent.get(s, ())) == 1]
     assert len(common) > 1000
-    assert all(p in sent[s] for s, p in common)
+    assert all(sent[s] == {p} for s, p in common)
     assert all(log >= publish for _t, log, publish, _s, _d in rows)
 
 
