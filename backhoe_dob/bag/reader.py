@@ -14,9 +14,10 @@ from __future__ import annotations
 import heapq
 import mmap
 import os
+import re
 import struct
 import zlib
-from collections.abc import Iterable, Iterator
+from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from types import TracebackType
@@ -162,8 +163,9 @@ class _Cursor:
 class _Chunk:
     """Where one chunk's records are, and how its messages are indexed."""
 
-    __slots__ = ('offset', 'records_start', 'compressed_size', 'uncompressed_size',
-                 'compression', 'crc', 'start_time', 'end_time', 'index', 'counts', 'verified')
+    __slots__ = ('offset', 'end', 'records_start', 'compressed_size', 'uncompressed_size',
+                 'compression', 'crc', 'start_time', 'end_time', 'index', 'index_end',
+                 'index_checked', 'counts', 'verified')
 
     def __init__(self, offset: int, cursor: _Cursor) -> None:
         self.offset = offset
@@ -173,6 +175,7 @@ class _Chunk:
         self.compression = cursor.raw(name_length).decode('ascii', 'replace')
         self.compressed_size = cursor.u64()
         self.records_start = cursor._take(self.compressed_size)
+        self.end = cursor.end  # end of the chunk record
         if self.compression not in ('', 'lz4', 'zstd'):
             raise _DamageError(offset, f'chunk compression {self.compression!r} is not supported')
         if self.compression == '' and self.uncompressed_size != self.compressed_size:
@@ -181,6 +184,8 @@ class _Chunk:
             raise _DamageError(offset, 'a chunk claims more than 4 GiB of records')
         # channel id -> file offset of its Message Index record (None: not usable)
         self.index: dict[int, int] | None = {}
+        self.index_end = self.end  # end of the Message Index records that follow it
+        self.index_checked = False  # the index was checked against the records and holds
         self.counts: dict[int, int] = {}
         self.verified = False
 
@@ -239,11 +244,19 @@ class Bag:
         self._channels: dict[int, tuple[str, str, int, dict[str, str]]] = {}
         self._chunks: list[_Chunk] = []
         self._loose: list[tuple[int, int, int, int]] = []  # channel, log time, offset, stop
+        # what a scan found (for reindex): metadata records (offset, length, name, map), the
+        # offset where the readable data section ends, and a last chunk whose index group
+        # may be cut
+        self._metadata_records: list[tuple[int, int, str, dict[str, str]]] = []
+        self._scan_end: int | None = None
+        self._data_end_seen = False
+        self._open_chunk: _Chunk | None = None
         self._counts: dict[int, int] = {}
         self._codecs: dict[str, Codec] = {}
         self._start_time = 0
         self._end_time = 0
         self._mm: mmap.mmap | None = None
+        self._threads: Any = None
         self._buf: NDArray[np.uint8] | None = None
         try:
             size = mcap_path.stat().st_size
@@ -260,6 +273,8 @@ class Bag:
         self._buf = np.frombuffer(self._mm, dtype=np.uint8)
         try:
             self.report = self._index(notes)
+            if hasattr(mmap, 'MADV_DONTNEED'):  # the index touched every chunk's page(s)
+                self._mm.madvise(mmap.MADV_DONTNEED)
         except BagError:
             self.close()
             raise
@@ -344,32 +359,61 @@ class Bag:
         BagError
             If the topic is missing, is not a standard JointState, or names other joints.
         """
-        channels = self._select(topic)
-        for cid in channels:
-            self._check_joint_state(cid)
-        parts: list[JointStateArrays] = []
-        logs: list[NDArray[np.int64]] = []
-        names: tuple[str, ...] | None = None
-        for buf, offsets, lengths, times in self._batches(channels):
-            part = decode_joint_states(buf, offsets, lengths, names=names)
-            names = part.names if names is None else names
-            parts.append(part)
-            logs.append(times)
-        if not parts:
-            empty = decode_joint_states(b'', [], [])
-            return replace(empty, log_time_ns=np.empty(0, np.int64))
-        log_time = np.concatenate(logs)
-        order = np.argsort(log_time, kind='stable')
-        return JointStateArrays(
-            parts[0].names,
-            np.concatenate([p.stamp_ns for p in parts])[order],
-            np.concatenate([p.position for p in parts])[order],
-            np.concatenate([p.velocity for p in parts])[order],
-            np.concatenate([p.effort for p in parts])[order],
-            log_time[order])
+        name = self._resolve(topic, self._topic_names())
+        return _concat_sorted([batch[name] for batch in self.joint_state_batches([name])])
+
+    def joint_state_batches(self, topics: Sequence[str], max_bytes: int = _BATCH_BYTES
+                            ) -> Iterator[dict[str, JointStateArrays]]:
+        """The JointState messages of several topics, read together batch by batch.
+
+        Parameters
+        ----------
+        topics
+            Topic names (relative names resolve as in :meth:`messages`).
+        max_bytes
+            About this much of records per batch (bounds the memory).
+
+        Yields
+        ------
+        dict
+            Resolved topic name -> :class:`~backhoe_dob.bag.cdr.JointStateArrays` of the
+            batch (with ``log_time_ns``), each in log-time order; every topic in every batch
+            (possibly empty).  Columns keep the order of the topic's first message.
+
+        Raises
+        ------
+        BagError
+            If a topic is missing, is not a standard JointState, or names other joints.
+        """
+        available = self._topic_names()
+        names = [self._resolve(t, available) for t in topics]
+        by_channel: dict[int, str] = {}
+        for name in names:
+            for cid in self._select(name):
+                self._check_joint_state(cid)
+                by_channel[cid] = name
+        columns: dict[str, tuple[str, ...] | None] = {name: None for name in names}
+        for buf, offsets, lengths, times, cids in self._batches(set(by_channel), max_bytes):
+            out = {}
+            for name in names:
+                mine = [cid for cid, owner in by_channel.items() if owner == name]
+                order = np.flatnonzero(np.isin(cids, mine))
+                order = order[np.argsort(times[order], kind='stable')]
+                part = decode_joint_states(buf, offsets[order], lengths[order],
+                                           names=columns[name])
+                if columns[name] is None and len(part):
+                    columns[name] = part.names
+                out[name] = replace(part, log_time_ns=times[order])
+            yield out
+
+    def _topic_names(self) -> list[str]:
+        return sorted({t for t, _, _, _ in self._channels.values()})
 
     def close(self) -> None:
         """Release the file; idempotent."""
+        if self._threads is not None:
+            self._threads.shutdown()
+            self._threads = None
         self._buf = None
         if self._mm is not None:
             try:
@@ -450,8 +494,13 @@ class Bag:
             elif opcode == 0x08:
                 self._add_chunk_index(cursor)
                 chunk_count += 1
+                if chunk_count % 4096 == 0 and hasattr(mmap, 'MADV_DONTNEED'):
+                    # each chunk header read maps the pages around it: let them go
+                    self._mm.madvise(mmap.MADV_DONTNEED)
             elif opcode == 0x0B:
                 statistics = self._statistics(cursor)
+            elif opcode == 0x0D:
+                self._add_metadata_index(cursor)
             pos = stop
         for chunk in self._chunks:
             for cid in (chunk.index or {}):
@@ -512,6 +561,7 @@ class Bag:
                             raise _DamageError(pos, 'a message index record is malformed')
                         last.index[cid] = pos
                         last.counts[cid] = last.counts.get(cid, 0) + nbytes // 16
+                        last.index_end = stop
                     pos = stop
                     continue
                 if last is not None:
@@ -533,8 +583,12 @@ class Bag:
                     self._check_chunk(chunk)
                     self._chunks.append(chunk)
                     last = chunk
+                elif opcode == 0x0C:
+                    name = cursor.string()
+                    self._metadata_records.append((pos, stop - pos, name, cursor.string_map()))
                 elif opcode in (0x0F, 0x02):
                     ended = True
+                    self._scan_end = pos
                     pos = stop
                     break
                 elif opcode in (0x00, 0x01):
@@ -545,14 +599,20 @@ class Bag:
             reason = damage.reason
         if last is not None:
             last.index = None  # its index group may be cut: count by scanning
+            self._open_chunk = last
             try:
                 self._settle_chunk(last)
             except _DamageError as damage:
                 pos, reason = damage.offset, damage.reason
                 ended = False
+                self._open_chunk = None
+        if not ended:
+            self._scan_end = pos
+        self._data_end_seen = ended
         # a chunk that failed to settle (and anything after the damage) is dropped
         self._chunks = [c for c in self._chunks if c.offset < pos]
         self._loose = [m for m in self._loose if m[2] < pos]
+        self._metadata_records = [m for m in self._metadata_records if m[0] < pos]
         for channel, _, _, _ in self._loose:
             self._counts[channel] = self._counts.get(channel, 0) + 1
         self._chunks.sort(key=lambda c: (c.start_time, c.offset))
@@ -622,6 +682,17 @@ class Bag:
             if not 0 < where < self._size - 15:
                 raise _DamageError(offset, 'a message index offset points outside the file')
         self._chunks.append(chunk)
+
+    def _add_metadata_index(self, cursor: _Cursor) -> None:
+        offset, length = cursor.u64(), cursor.u64()
+        if offset + length > self._size:
+            raise _DamageError(cursor.pos, 'a metadata index points outside the file')
+        opcode, body, stop = _record_at(self._mm, offset, offset + length)
+        if opcode != 0x0C:
+            raise _DamageError(offset, 'a metadata index does not point at a metadata record')
+        record = _Cursor(self._mm, body, stop)
+        name = record.string()
+        self._metadata_records.append((offset, length, name, record.string_map()))
 
     def _statistics(self, cursor: _Cursor) -> tuple[int, dict[int, int], int, int]:
         total = cursor.u64()
@@ -715,7 +786,8 @@ class Bag:
         if chunk.compression == '':
             self._verify(chunk, None)
             return mm, start
-        raw = mm[start:start + size]
+        view = memoryview(mm)
+        raw = view[start:start + size]
         try:
             if chunk.compression == 'lz4':
                 import lz4.frame
@@ -729,6 +801,9 @@ class Bag:
         except Exception as exc:  # noqa: BLE001 - lz4 and zstandard raise their own types
             raise BagError(f'the {chunk.compression} chunk at byte {chunk.offset} does not '
                            f'decompress: {exc}') from None
+        finally:
+            raw.release()
+            view.release()
         if len(data) != chunk.uncompressed_size:
             raise BagError(f'the chunk at byte {chunk.offset} decompresses to {len(data)} '
                            f'bytes, not {chunk.uncompressed_size}')
@@ -795,6 +870,8 @@ class Bag:
                         raise _DamageError(where, 'index does not match the records')
                     tables[cid] = (buf, rec, stops, times)
                     chunk.counts[cid] = rec.shape[0]
+                if wanted is None:
+                    chunk.index_checked = True
                 return tables
             except _DamageError:
                 tables = {}
@@ -885,68 +962,144 @@ class Bag:
         rows.sort(key=lambda r: (r[0], r[1], r[2]))
         return rows
 
-    def _batches(self, channels: set[int]) -> Iterator[tuple[Any, NDArray[np.int64],
-                                                              NDArray[np.int64],
-                                                              NDArray[np.int64]]]:
-        """(buffer, data offsets, data lengths, log times) of the channels' messages, in
-        batches that share one buffer (the mapped file, or joined decompressed chunks).
+    def _batches(self, channels: set[int], max_bytes: int = _BATCH_BYTES
+                 ) -> Iterator[tuple[NDArray[np.uint8], NDArray[np.int64], NDArray[np.int64],
+                                     NDArray[np.int64], NDArray[np.int64]]]:
+        """(buffer, data offsets, data lengths, log times, channel ids) of the channels'
+        messages, group of chunks by group of chunks (in file order, about ``max_bytes`` of
+        records each), so a long bag streams through bounded memory.
 
-        Uncompressed chunks with message indexes are handled with a few NumPy operations for
-        the whole file; other chunks one at a time.
+        Within a group, chunks with message indexes are read with a few NumPy operations
+        for all of them at once (uncompressed chunks straight from the mapped file,
+        compressed ones decompressed into one buffer); chunks without a usable index are
+        scanned.  Rows are in index order within a chunk, not sorted by log time.
         """
-        mm = self._open_mm()
-        file_parts: list[tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.int64]]] = []
-        indexed: list[tuple[_Chunk, int, NDArray[np.uint64]]] = []
-        slow: list[_Chunk] = []
-        for chunk in self._chunks:
-            if chunk.index is None:
-                slow.append(chunk)
+        self._open_mm()
+        group: list[_Chunk] = []
+        size = 0
+        for chunk in sorted(self._chunks, key=lambda c: c.offset):
+            if chunk.index is not None and not any(cid in channels for cid in chunk.index):
                 continue
-            if chunk.compression:
-                if any(cid in channels for cid in chunk.index):
-                    slow.append(chunk)
-                continue
-            if any(cid in channels for cid in chunk.index):
+            group.append(chunk)
+            size += chunk.uncompressed_size
+            if size >= max_bytes:
+                yield from self._group_batches(group, channels)
+                group, size = [], 0
+        if group:
+            yield from self._group_batches(group, channels)
+        loose = [m for m in self._loose if m[0] in channels]
+        if loose:
+            rec = np.array([m[2] for m in loose], np.int64)
+            stops = np.array([m[3] for m in loose], np.int64)
+            yield (self._buf, rec + 31, stops - rec - 31,
+                   np.array([m[1] for m in loose], np.int64),
+                   np.array([m[0] for m in loose], np.int64))
+
+    def _group_batches(self, group: list[_Chunk], channels: set[int]
+                       ) -> Iterator[tuple[NDArray[np.uint8], NDArray[np.int64],
+                                           NDArray[np.int64], NDArray[np.int64],
+                                           NDArray[np.int64]]]:
+        plain = [c for c in group if not c.compression]
+        packed = [c for c in group if c.compression]
+        if plain:
+            for chunk in plain:
                 self._verify(chunk, None)
+            yield self._rows(self._buf, plain, [c.records_start for c in plain], channels)
+            self._release_pages(plain)
+        if packed:
+            sizes = [c.uncompressed_size for c in packed]
+            bases = np.cumsum([0] + sizes[:-1]).tolist()
+            joined = np.empty(sum(sizes), np.uint8)
+
+            def unpack(part: range) -> None:
+                for k in part:  # zstandard, lz4 and zlib.crc32 release the GIL
+                    joined[bases[k]:bases[k] + sizes[k]] = np.frombuffer(
+                        self._records(packed[k])[0], np.uint8)
+            half = len(packed) // 2
+            if half >= 4:  # two threads: the machine has two cores
+                pool = self._pool()
+                futures = [pool.submit(unpack, range(0, half)),
+                           pool.submit(unpack, range(half, len(packed)))]
+                for future in futures:
+                    future.result()
+            else:
+                unpack(range(len(packed)))
+            yield self._rows(joined, packed, bases, channels)
+            self._release_pages(packed)
+
+    def _pool(self) -> Any:
+        if self._threads is None:
+            from concurrent.futures import ThreadPoolExecutor
+            self._threads = ThreadPoolExecutor(2, thread_name_prefix='bag-decompress')
+        return self._threads
+
+    def _release_pages(self, chunks: list[_Chunk]) -> None:
+        """Drop the chunks' pages from this process's mapping once read (they stay in the
+        page cache): a long bag then streams through a bounded resident set."""
+        if self._mm is None or not hasattr(mmap, 'MADV_DONTNEED'):
+            return
+        lo = min(c.offset for c in chunks) // mmap.PAGESIZE * mmap.PAGESIZE
+        hi = max(c.index_end for c in chunks)
+        try:
+            self._mm.madvise(mmap.MADV_DONTNEED, lo, hi - lo)
+        except (OSError, ValueError):
+            pass
+
+    def _rows(self, buf: NDArray[np.uint8], chunks: list[_Chunk], bases: list[int],
+              channels: set[int]) -> tuple[NDArray[np.uint8], NDArray[np.int64],
+                                           NDArray[np.int64], NDArray[np.int64],
+                                           NDArray[np.int64]]:
+        """The channels' messages of ``chunks``, whose records start at ``bases`` in
+        ``buf``: from their message indexes, checked against the records all at once, or by
+        scanning the chunks whose index is missing or does not check out."""
+        items: list[tuple[int, int, int, NDArray[np.uint64]]] = []
+        owners: list[int] = []
+        scan: set[int] = set()
+        for k, chunk in enumerate(chunks):
+            if chunk.index is None:
+                scan.add(k)
+                continue
+            mine: list[tuple[int, int, int, NDArray[np.uint64]]] | None = []
             for cid in channels:
                 where = chunk.index.get(cid)
                 if where is None:
                     continue
                 entries = self._index_entries(where, cid)
                 if entries is None:
-                    slow.append(chunk)
+                    mine = None
                     break
-                indexed.append((chunk, cid, entries))
-        if indexed:
-            good, bad = self._check_indexed(indexed)
-            file_parts.append(good)
-            slow.extend(bad)
-        joined: list[bytes] = []
-        joined_parts: list[tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.int64]]] = []
-        joined_size = 0
-        for chunk in sorted(set(slow), key=lambda c: c.offset):
-            tables = self._chunk_tables(chunk, channels)
-            buf = None
-            for buf, rec, stops, times in tables.values():
-                if buf is mm:
-                    file_parts.append((rec, stops, times))
-                else:
-                    joined_parts.append((rec + joined_size, stops + joined_size, times))
-            if tables and buf is not mm:
-                joined.append(buf)
-                joined_size += len(buf)
-            if joined_size >= _BATCH_BYTES:
-                yield self._batch(b''.join(joined), joined_parts)
-                joined, joined_parts, joined_size = [], [], 0
-        loose = [m for m in self._loose if m[0] in channels]
-        if loose:
-            file_parts.append((np.array([m[2] for m in loose], np.int64),
-                               np.array([m[3] for m in loose], np.int64),
-                               np.array([m[1] for m in loose], np.int64)))
-        if joined_parts:
-            yield self._batch(b''.join(joined), joined_parts)
-        if file_parts:
-            yield self._batch(self._buf, file_parts)
+                mine.append((bases[k], bases[k] + chunk.uncompressed_size, cid, entries))
+            if mine is None:
+                scan.add(k)
+            else:
+                items.extend(mine)
+                owners.extend([k] * len(mine))
+        parts = []
+        if items:
+            rec, stops, times, cids, bad = _check_entries(buf, items)
+            parts.append((rec, stops, times, cids))
+            scan.update(owners[i] for i in bad)
+        wanted = np.array(sorted(channels), np.int64)
+        for k in sorted(scan):
+            chunk = chunks[k]
+            try:
+                ch, times_l, offsets, stops_l = _scan_messages(
+                    buf, bases[k], bases[k] + chunk.uncompressed_size)
+            except _DamageError as damage:
+                raise BagError(f'the chunk at byte {chunk.offset} is corrupt ({damage.reason})'
+                               ) from None
+            ch_a = np.asarray(ch, np.int64)
+            keep = np.isin(ch_a, wanted)
+            parts.append((np.asarray(offsets, np.int64)[keep],
+                          np.asarray(stops_l, np.int64)[keep],
+                          np.asarray(times_l, np.uint64).astype(np.int64)[keep], ch_a[keep]))
+        if not parts:
+            empty = np.empty(0, np.int64)
+            return buf, empty, empty, empty, empty
+        rec = np.concatenate([p[0] for p in parts])
+        stops = np.concatenate([p[1] for p in parts])
+        return (buf, rec + 31, stops - rec - 31, np.concatenate([p[2] for p in parts]),
+                np.concatenate([p[3] for p in parts]))
 
     def _index_entries(self, where: int, cid: int) -> NDArray[np.uint64] | None:
         """The (log time, offset) pairs of a Message Index record, or None if it is not one."""
@@ -957,56 +1110,6 @@ class Bag:
                 or where + 15 + nbytes > self._size):
             return None
         return np.frombuffer(self._mm, '<u8', nbytes // 8, where + 15)
-
-    def _check_indexed(self, indexed: list[tuple[_Chunk, int, NDArray[np.uint64]]]
-                       ) -> tuple[tuple[NDArray[np.int64], NDArray[np.int64],
-                                        NDArray[np.int64]], list[_Chunk]]:
-        """Check index entries of uncompressed chunks against the records, all at once.
-
-        Returns the (record offsets, record ends, log times) that check out, and the chunks
-        with an entry that does not (to be scanned instead).
-        """
-        counts = np.array([e.shape[0] // 2 for _, _, e in indexed], np.int64)
-        entries = np.concatenate([e for _, _, e in indexed]).reshape(-1, 2)
-        base = np.repeat(np.array([c.records_start for c, _, _ in indexed], np.int64), counts)
-        end = base + np.repeat(np.array([c.uncompressed_size for c, _, _ in indexed],
-                                        np.int64), counts)
-        cids = np.repeat(np.array([cid for _, cid, _ in indexed], np.int64), counts)
-        owner = np.repeat(np.arange(len(indexed)), counts)
-        offset = entries[:, 1]
-        ok = offset <= np.uint64(_MAX_UNCOMPRESSED)
-        rec = np.where(ok, offset.astype(np.int64), 0) + base
-        ok &= rec + 31 <= end
-        rec = np.where(ok, rec, base)
-        stops = np.zeros_like(rec)
-        if self._size >= 31:
-            windows = np.lib.stride_tricks.sliding_window_view(self._buf, 11)
-            for lo in range(0, rec.shape[0], 1 << 20):
-                part = slice(lo, lo + (1 << 20))
-                head = windows[np.minimum(rec[part], self._size - 11)]
-                length = np.ascontiguousarray(head[:, 1:9]).view('<u8')[:, 0]
-                channel = np.ascontiguousarray(head[:, 9:11]).view('<u2')[:, 0]
-                length = np.minimum(length, np.uint64(_MAX_UNCOMPRESSED)).astype(np.int64)
-                stops[part] = rec[part] + 9 + length
-                ok[part] &= ((head[:, 0] == 0x05) & (channel == cids[part]) & (length >= 22)
-                             & (stops[part] <= end[part]))
-        else:
-            ok[:] = False
-        bad_owners = np.unique(owner[~ok])
-        bad_chunks = [indexed[i][0] for i in bad_owners.tolist()]
-        if bad_chunks:
-            ok &= ~np.isin(owner, bad_owners)
-        times = entries[:, 0].astype(np.int64)
-        return (rec[ok], stops[ok], times[ok]), bad_chunks
-
-    @staticmethod
-    def _batch(buf: Any, parts: list[tuple[NDArray[np.int64], NDArray[np.int64],
-                                           NDArray[np.int64]]]
-               ) -> tuple[Any, NDArray[np.int64], NDArray[np.int64], NDArray[np.int64]]:
-        rec = np.concatenate([p[0] for p in parts])
-        stops = np.concatenate([p[1] for p in parts])
-        times = np.concatenate([p[2] for p in parts])
-        return buf, rec + 31, stops - rec - 31, times
 
     def _codec(self, msgtype: str) -> Codec:
         codec = self._codecs.get(msgtype)
@@ -1041,6 +1144,70 @@ class Bag:
                                f'(its {key} differs)')
 
 
+def _check_entries(buf: NDArray[np.uint8],
+                   items: list[tuple[int, int, int, NDArray[np.uint64]]]
+                   ) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.int64],
+                              NDArray[np.int64], list[int]]:
+    """Check message index entries against the records they point at, all at once.
+
+    ``items``: (records start in ``buf``, records end, channel id, (log time, offset) pairs)
+    per message index.  Returns record offsets, record ends, log times and channel ids of
+    the entries that check out (a Message record of that channel, inside its chunk), and the
+    items with an entry that does not (their chunks are to be scanned instead).
+    """
+    counts = np.array([e.shape[0] // 2 for _, _, _, e in items], np.int64)
+    entries = np.concatenate([e for _, _, _, e in items]).reshape(-1, 2)
+    base = np.repeat(np.array([b for b, _, _, _ in items], np.int64), counts)
+    end = np.repeat(np.array([e for _, e, _, _ in items], np.int64), counts)
+    cids = np.repeat(np.array([c for _, _, c, _ in items], np.int64), counts)
+    owner = np.repeat(np.arange(len(items)), counts)
+    offset = entries[:, 1]
+    ok = offset <= np.uint64(_MAX_UNCOMPRESSED)
+    rec = np.where(ok, offset.astype(np.int64), 0) + base
+    ok &= rec + 31 <= end
+    rec = np.where(ok, rec, base)
+    stops = np.zeros_like(rec)
+    size = buf.shape[0]
+    if size >= 31:
+        windows = np.lib.stride_tricks.sliding_window_view(buf, 11)
+        for lo in range(0, rec.shape[0], 1 << 20):
+            part = slice(lo, lo + (1 << 20))
+            head = windows[np.minimum(rec[part], size - 11)]
+            length = np.ascontiguousarray(head[:, 1:9]).view('<u8')[:, 0]
+            channel = np.ascontiguousarray(head[:, 9:11]).view('<u2')[:, 0]
+            length = np.minimum(length, np.uint64(_MAX_UNCOMPRESSED)).astype(np.int64)
+            stops[part] = rec[part] + 9 + length
+            ok[part] &= ((head[:, 0] == 0x05) & (channel == cids[part]) & (length >= 22)
+                         & (stops[part] <= end[part]))
+    else:
+        ok[:] = False
+    bad = np.unique(owner[~ok]).tolist()
+    if bad:
+        ok &= ~np.isin(owner, bad)
+    return rec[ok], stops[ok], entries[ok, 0].astype(np.int64), cids[ok], bad
+
+
+def _concat_sorted(parts: list[JointStateArrays]) -> JointStateArrays:
+    """Batches of one topic as one JointStateArrays in log-time order."""
+    parts = [p for p in parts if len(p)] or parts[:1]
+    if not parts:
+        empty = decode_joint_states(b'', [], [])
+        return replace(empty, log_time_ns=np.empty(0, np.int64))
+    names = parts[0].names
+    for p in parts[1:]:
+        if p.names != names:
+            raise BagError(f'JointState messages name joints {list(p.names)} in one part of '
+                           f'the bag and {list(names)} in another')
+    if len(parts) == 1:
+        return parts[0]
+    log = np.concatenate([p.log_time_ns for p in parts])
+    order = np.argsort(log, kind='stable')
+    return JointStateArrays(names, np.concatenate([p.stamp_ns for p in parts])[order],
+                            np.concatenate([p.position for p in parts])[order],
+                            np.concatenate([p.velocity for p in parts])[order],
+                            np.concatenate([p.effort for p in parts])[order], log[order])
+
+
 def _parse_qos(text: str) -> list[dict[str, Any]]:
     if not text:
         return []
@@ -1063,30 +1230,167 @@ def _read_metadata(directory: Path, notes: list[str]) -> dict[str, Any] | None:
     except (OSError, UnicodeDecodeError, yaml.YAMLError, KeyError, TypeError) as exc:
         notes.append(f'metadata.yaml is unreadable and was ignored: {type(exc).__name__}')
         return None
-    storage = info.get('storage_identifier')
-    if storage not in (None, 'mcap'):
-        raise BagError(f'{directory} is a {storage!r} bag; only mcap storage can be read')
     return info
 
 
-def open_bag(path: str | os.PathLike[str]) -> Bag:
+_FILE_INDEX = re.compile(r'_(\d+)\.mcap$')
+
+
+def bag_files(directory: Path) -> list[Path]:
+    """The MCAP files of a bag directory in rosbag2's order (``<name>_<k>.mcap`` by ``k``)."""
+    found = [p for p in directory.glob('*.mcap') if p.is_file()]
+
+    def key(p: Path) -> tuple[int, str]:
+        match = _FILE_INDEX.search(p.name)
+        return (int(match.group(1)) if match else -1, p.name)
+    return sorted(found, key=key)
+
+
+class SplitBag:
+    """A bag of several MCAP files (split by size or duration), read as one.
+
+    Same interface as :class:`Bag`; each file is a :class:`Bag` (so a cut last file is
+    recovered like a single one).  Topics are matched by name across files.
+    """
+
+    def __init__(self, path: Path, files: list[Bag], metadata: dict[str, Any] | None,
+                 notes: list[str]) -> None:
+        self.path = path
+        self.files = files
+        self.metadata = metadata
+        self.mcap_path = files[0].mcap_path
+        truncated = [b for b in files if b.report.truncated]
+        count = sum(b.report.recovered_messages for b in files)
+        note = ''.join(f' ({n})' for n in notes)
+        if truncated:
+            detail = '; '.join(b.report.message.rstrip('.') for b in truncated)
+            message = (f'{len(files)} files, {count} messages recovered: {detail}{note}.')
+        else:
+            message = (f'{len(files)} files ({files[0].mcap_path.name} ... '
+                       f'{files[-1].mcap_path.name}) were closed cleanly: {count} messages on '
+                       f'{len(self.topics())} topics{note}.')
+        self.report = RecoveryReport(count, bool(truncated), message,
+                                     truncated[0].report.damage_offset if truncated else None)
+
+    @property
+    def message_count(self) -> int:
+        return sum(b.message_count for b in self.files)
+
+    @property
+    def start_time_ns(self) -> int:
+        return min((b.start_time_ns for b in self.files if b.message_count), default=0)
+
+    @property
+    def end_time_ns(self) -> int:
+        return max((b.end_time_ns for b in self.files if b.message_count), default=0)
+
+    def topics(self) -> dict[str, TopicInfo]:
+        result: dict[str, TopicInfo] = {}
+        for b in self.files:
+            for name, info in b.topics().items():
+                if name in result:
+                    result[name] = replace(result[name], message_count=result[name]
+                                           .message_count + info.message_count)
+                else:
+                    result[name] = info
+        return result
+
+    def _names(self, topics: str | Iterable[str] | None) -> list[str] | None:
+        if topics is None:
+            return None
+        names = [topics] if isinstance(topics, str) else list(topics)
+        available = sorted(self.topics())
+        return [self.files[0]._resolve(n, available) for n in names]
+
+    def messages(self, topics: str | Iterable[str] | None = None
+                 ) -> Iterator[tuple[str, str, int, bytes]]:
+        names = self._names(topics)
+        parts = []
+        for b in self.files:
+            mine = None if names is None else [n for n in names if n in b.topics()]
+            if mine is None or mine:
+                parts.append(b.messages(mine))
+        return heapq.merge(*parts, key=lambda m: m[2])
+
+    def decode(self, msgtype: str, data: bytes | memoryview) -> dict[str, Any]:
+        for b in self.files:
+            if any(s[0] == msgtype for s in b._schemas.values()):
+                return b.decode(msgtype, data)
+        return self.files[0].decode(msgtype, data)
+
+    def joint_states(self, topic: str = 'joint_states') -> JointStateArrays:
+        (name,) = self._names(topic)
+        parts = [b.joint_states(name) for b in self.files if name in b.topics()]
+        names = parts[0].names
+        for p in parts[1:]:
+            if p.names != names and len(p):
+                raise BagError(f'{name} names joints {list(p.names)} in one file and '
+                               f'{list(names)} in another')
+        log = np.concatenate([p.log_time_ns for p in parts])
+        order = np.argsort(log, kind='stable')
+        return JointStateArrays(names, np.concatenate([p.stamp_ns for p in parts])[order],
+                                np.concatenate([p.position for p in parts])[order],
+                                np.concatenate([p.velocity for p in parts])[order],
+                                np.concatenate([p.effort for p in parts])[order], log[order])
+
+    def joint_state_batches(self, topics: Sequence[str], max_bytes: int = _BATCH_BYTES
+                            ) -> Iterator[dict[str, JointStateArrays]]:
+        """As :meth:`Bag.joint_state_batches`, file after file (a file without one of the
+        topics contributes empty arrays for it)."""
+        names = self._names(list(topics))
+        empty = replace(decode_joint_states(b'', [], []), log_time_ns=np.empty(0, np.int64))
+        for b in self.files:
+            mine = [n for n in names if n in b.topics()]
+            for batch in b.joint_state_batches(mine, max_bytes):
+                yield {n: batch.get(n, empty) for n in names}
+
+    def close(self) -> None:
+        for b in self.files:
+            b.close()
+
+    def __enter__(self) -> SplitBag:
+        return self
+
+    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
+                 tb: TracebackType | None) -> None:
+        self.close()
+
+    def __repr__(self) -> str:
+        return (f'<SplitBag {str(self.path)!r}: {len(self.files)} files, {self.message_count} '
+                f'messages{", truncated" if self.report.truncated else ""}>')
+
+
+def _contradictions(metadata: dict[str, Any] | None, files: list[Path],
+                    notes: list[str]) -> None:
+    """Notes where metadata.yaml lists other files than the directory holds."""
+    listed = metadata.get('relative_file_paths') if metadata else None
+    if not isinstance(listed, list):
+        return
+    extra = [p.name for p in files if p.name not in {str(f) for f in listed}]
+    if extra:
+        notes.append(f'metadata.yaml does not list {", ".join(extra)}, read as part of the bag; '
+                     'backhoe-dob reindex rewrites it')
+
+
+def open_bag(path: str | os.PathLike[str]) -> Bag | SplitBag:
     """Open a bag directory or a ``.mcap`` file for reading.
 
     Parameters
     ----------
     path
-        A rosbag2 directory (``metadata.yaml`` optional: a killed recorder may have left only
-        the MCAP file) or an MCAP file.
+        A rosbag2 directory (``metadata.yaml`` optional: a killed recorder leaves only the
+        MCAP files) or an MCAP file.  A directory with several files (a split bag) is read
+        as one, its files in rosbag2's order.
 
     Returns
     -------
-    Bag
-        Use as a context manager, or call :meth:`Bag.close`.
+    Bag or SplitBag
+        Use as a context manager, or call ``close()``.
 
     Raises
     ------
     BagError
-        If the path is missing, is a directory that holds no bag, the file is empty or is not
+        If the path is missing, is a directory that holds no bag, a file is empty or is not
         MCAP, or its topics are not ROS 2 (``cdr``/``ros2msg``).  A truncated file is *not* an
         error: see :attr:`Bag.report`.
     """
@@ -1096,28 +1400,45 @@ def open_bag(path: str | os.PathLike[str]) -> Bag:
         raise BagError(f'{target} does not exist')
     if target.name == 'metadata.yaml' and target.is_file():
         target = target.parent
-    metadata = None
-    if target.is_dir():
-        metadata = _read_metadata(target, notes)
-        files = metadata.get('relative_file_paths') if metadata else None
-        if isinstance(files, list) and files:
-            if len(files) > 1:
-                raise BagError(f'{target} is split into {len(files)} files; only one-file bags '
-                               'are supported')
-            mcap_path = target / str(files[0])
-            if not mcap_path.is_file():
-                raise BagError(f'{target}/metadata.yaml lists {files[0]!r}, which is missing')
-        else:
-            found = sorted(p for p in target.glob('*.mcap') if p.is_file())
-            if not found:
-                raise BagError(f'{target} is not a bag: it holds no metadata.yaml and no '
-                               '.mcap file')
-            if len(found) > 1:
-                raise BagError(f'{target} holds {len(found)} .mcap files and no usable '
-                               'metadata.yaml; open one file directly')
-            mcap_path = found[0]
-    elif target.is_file():
-        mcap_path = target
-    else:
+    if target.is_file():
+        return Bag(target, target, None, notes)
+    if not target.is_dir():
         raise BagError(f'{target} is neither a file nor a directory')
-    return Bag(target, mcap_path, metadata, notes)
+    metadata = _read_metadata(target, notes)
+    storage = metadata.get('storage_identifier') if metadata else None
+    if storage not in (None, 'mcap'):
+        raise BagError(f'{target} is a {storage!r} bag; only mcap storage can be read')
+    listed = metadata.get('relative_file_paths') if metadata else None
+    if isinstance(listed, list):
+        for name in listed:
+            if not (target / str(name)).is_file():
+                raise BagError(f'{target}/metadata.yaml lists {name!r}, which is missing')
+    files = bag_files(target)
+    if not files:
+        raise BagError(f'{target} is not a bag: it holds no metadata.yaml and no .mcap file')
+    _contradictions(metadata, files, notes)
+    if len(files) == 1:
+        bag = Bag(target, files[0], metadata, notes)
+    else:
+        opened: list[Bag] = []
+        try:
+            for file in files:
+                opened.append(Bag(file, file, None, []))
+        except BagError:
+            for b in opened:
+                b.close()
+            raise
+        bag = SplitBag(target, opened, metadata, notes)
+    _check_counts(bag, metadata)
+    return bag
+
+
+def _check_counts(bag: Bag | SplitBag, metadata: dict[str, Any] | None) -> None:
+    """Say so in the report when metadata.yaml counts other messages than the files hold."""
+    said = metadata.get('message_count') if metadata else None
+    if not isinstance(said, int) or said == bag.message_count:
+        return
+    report = bag.report
+    bag.report = replace(report, message=report.message.rstrip('.') + (
+        f' (metadata.yaml says {said} messages, the files hold {bag.message_count}: '
+        'backhoe-dob reindex rewrites it).'))
