@@ -6,6 +6,7 @@ import csv
 import json
 import math
 import os
+import re
 import shlex
 import signal
 import statistics
@@ -79,6 +80,9 @@ def test_local_sweep_writes_every_row_as_parquet_and_csv(local_sweep):
     assert worst_tuned < best_paper / 100
     assert '16 of 16 runs finished' in proc.stdout and 'best 5 of 8 design points' in \
         proc.stdout and 'Pareto front' in proc.stdout
+    # not a terminal: progress as lines, with rate, speed and ETA
+    assert re.search(r'small: 16/16 runs \(100 %\), [\d.]+ runs/s, \d+x real time, ETA 0 s',
+                     proc.stderr), proc.stderr
     plots = sorted(p.name for p in (out / 'plots').iterdir())
     assert 'pareto_pos_rms_max_tau_rms_max.png' in plots
     assert 'heatmap_pos_rms_max_nominal_mass_scale_soil.k_p.png' in plots
@@ -192,12 +196,15 @@ def test_ctrl_c_stops_cleanly_and_keeps_what_finished(tmp_path):
     spec = tmp_path / 'long.yaml'
     spec.write_text(LONG.format(n=400))
     out = tmp_path / 'out'
-    proc = start(spec, out)
+    proc = start(spec, out, '--progress', 'bar')
     wait_rows(out / 'runs.jsonl', 3, proc)
     os.killpg(proc.pid, signal.SIGINT)  # what a terminal's Ctrl-C does
     stdout, stderr = proc.communicate(timeout=120)
     assert proc.returncode == 130, stderr
     assert 'Traceback' not in stderr and 'stopping: finishing the running chunks' in stderr
+    # the bar: runs done of 400, rate and time left
+    assert re.search(r'long: +\d+%.*\| *\d+/400 \[[\d:]+<[\d:]+, *[\d.]+ *run/s', stderr), \
+        stderr[-500:]
     journal = [json.loads(x) for x in (out / 'runs.jsonl').read_text().splitlines()]
     rows = read_parquet(out)
     assert 3 <= len(rows) == len(journal) < 400
