@@ -137,7 +137,7 @@ def run_sweep(spec: SweepSpec, runs: list[Run], out: Path, *, scheduler: str | N
                            worker=res['worker'])
                 rows.append(row)
             journal.append(rows)
-            sim = sum(r.get('sim_s') or 0.0 for r in rows if r.get('sim_s') == r.get('sim_s'))
+            sim = sum(r['sim_s'] for r in rows if store.finite(r.get('sim_s')))
             outcome.ran += len(rows)
             outcome.sim_s += sim
             outcome.cpu_s += res['cpu_s']
