@@ -228,7 +228,8 @@ def _prepare(out: Path, ts: TuneSpec, resume: bool) -> None:
         except (OSError, ValueError):
             raise SpecError(f'{out}/tune.json is missing or unreadable; cannot resume') \
                 from None
-        if old.get('spec') != meta['spec']:
+        # the same study: the same spec, comments and layout aside
+        if yaml.safe_load(old.get('spec') or '') != yaml.safe_load(meta['spec']):
             raise SpecError(f'{out} holds a study of another spec ({old.get("spec_path")}); '
                             'choose another --out')
         return
@@ -271,7 +272,8 @@ def run_tune(ts: TuneSpec, out: Path, *, scheduler: str | None = None,
         engine = make_engine(scheduler, workers)
         outcome.engine = engine.describe()
         slots = max(1, engine.slots // 2)
-        bar = Progress(target, complete(), f'tune {ts.spec.name}', mode=progress)
+        bar = Progress(target, complete(), f'tune {ts.spec.name}', mode=progress,
+                       unit='trial')
         inflight: dict[Any, tuple[Any, list]] = {}
         abort = False
         t1 = time.perf_counter()

@@ -94,6 +94,7 @@ BAD = [
     ('vary:\n  soil.k_s[0]: [1, 2]', 'soil.k_s is not a per-joint vector'),
     ('vary: {seed: [1, 2]}', 'vary.seed: seed cannot be varied'),
     ('vary: {frontend.port: [1, 2]}', 'does not change an offline run'),
+    ('vary: {realtime_priority: [0, 10]}', 'realtime_priority does not change an offline'),
     ('vary: {integrator: [rk4, euler]}', "vary.integrator: integrator = 'euler'"),
     ('vary: {dt: []}', 'vary.dt: has no values'),
     ('cases: [{label: a, preset: nope}]', "cases[0]: unknown preset 'nope'"),
@@ -163,4 +164,4 @@ def test_the_documented_specs_are_valid(name):
         ts = parse_tune(spec)
         assert len(ts.robust.runs()) == 9
     else:
-        assert len(spec.runs()) == {'study': 4 * 9 * 3, 'sensitivity': 64 * 7}[name]
+        assert len(spec.runs()) == {'study': 5 * 9 * 3, 'sensitivity': 64 * 7}[name]

@@ -205,17 +205,18 @@ def test_ctrl_c_stops_cleanly_and_keeps_what_finished(tmp_path):
 
 
 def test_an_out_folder_is_never_overwritten_or_mixed_with_another_sweep(local_sweep,
-                                                                        tmp_path):
+                                                                        tmp_path, capsys):
+    from backhoe_dob.cli import main
     spec, out, _ = local_sweep
-    again = cli('sweep', str(spec), '--out', str(out), '--no-plots')
-    assert again.returncode == 2 and 'pass --resume' in again.stderr
-    assert len(again.stderr.strip().splitlines()) == 1
+    assert main(['sweep', str(spec), '--out', str(out), '--no-plots']) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and 'pass --resume' in err[0]
     other = tmp_path / 'other.yaml'
     other.write_text(SMALL.replace('repeats: 2', 'repeats: 3'))
-    mixed = cli('sweep', str(other), '--out', str(out), '--resume', '--no-plots')
-    assert mixed.returncode == 2 and 'holds a different sweep' in mixed.stderr
-    resumed = cli('sweep', str(spec), '--out', str(out), '--resume', '--no-plots')
-    assert resumed.returncode == 0 and 'every row was already there' in resumed.stdout
+    assert main(['sweep', str(other), '--out', str(out), '--resume', '--no-plots']) == 2
+    assert 'holds a different sweep' in capsys.readouterr().err
+    assert main(['sweep', str(spec), '--out', str(out), '--resume', '--no-plots']) == 0
+    assert 'every row was already there' in capsys.readouterr().out
     assert len(read_parquet(out)) == 16
 
 
@@ -247,3 +248,28 @@ report:
     assert (tmp_path / 'out' / 'sensitivity.csv').is_file()
     assert (tmp_path / 'out' / 'plots' / 'sensitivity_00.png').stat().st_size > 10_000
     assert 'sensitivity ST of log10 lag_max: k0' in o.report['summary']
+
+
+def test_a_latin_hypercube_gives_delta_indices(tmp_path):
+    from backhoe_dob.sweep.driver import run_sweep
+    spec_path = tmp_path / 'lhs.yaml'
+    spec_path.write_text('''
+name: lhs
+base: {preset: tuned, set: {duration: 2.5}}
+sample:
+  method: lhs
+  n: 40
+  seed: 2
+  params:
+    k0: {low: 2, high: 300, log: true}
+    soil.beta: {low: 0.1, high: 0.45}
+report:
+  sensitivity: {metrics: [lag_max]}
+''')
+    spec = load_spec(spec_path)
+    o = run_sweep(spec, spec.runs(), tmp_path / 'out', workers=2, progress='none',
+                  plots=False)
+    sens = o.report['sensitivity'].set_index(['index', 'param'])['value']
+    assert set(sens.index.get_level_values(0)) == {'delta', 'S1'}
+    assert sens[('delta', 'k0')] > 2 * sens[('delta', 'soil.beta')]
+    assert sens[('S1', 'k0')] > 0.8
