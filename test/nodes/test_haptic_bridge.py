@@ -146,9 +146,7 @@ def test_force_feedback_resists_the_commanded_motion(bridge):
     _stream(client, pub_w, both, 0.6)
     f = np.array(got['force'][-1][1:])
     np.testing.assert_allclose(f, _steady_force(pushing, motion=(0.2, 0.0, 0.0)), atol=0.02)
-    # (along the motion at most by rounding: 1.6e-8 N m/s was seen, from a component of
-    # 8e-8 N left by the low-pass filter of the rendered force)
-    assert np.linalg.norm(f) > 0.2 and f @ v_hand <= 1e-6
+    assert np.linalg.norm(f) > 0.2 and f @ v_hand <= 1e-9
     got['force'].clear()
     # a twist in another frame is not taken as the motion: counted, and the guard lapses
     _stream(client, pub_w, lambda k: (pub_t.publish(_twist(0.2, 0.0, frame='map'))
