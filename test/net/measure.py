@@ -120,4 +120,8 @@ def fault_metrics(bag: Path, cut_ns: int, restore_ns: int, restored_ns: int | No
                                     .tolist() if e_post.any() else [np.nan] * e_err.shape[1])
     out['sim_after_back_s'] = float(stamps[-1] - back_stamp) * 1e-9 if len(back) else 0.0
     out['quiet_after'] = int(post.sum())
+    # sim time those quiet states cover: a late realtime tick publishes one state for
+    # several periods, so a count of states undercounts a loaded machine's good run
+    out['quiet_after_s'] = round(float(np.diff(stamps)[post[1:] & post[:-1]].sum()) * 1e-9,
+                                 4)
     return out

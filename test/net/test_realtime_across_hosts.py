@@ -81,7 +81,7 @@ def test_a_half_second_link_cut_holds_the_plant_and_the_loop_comes_back(net, tmp
     # back by itself: commands reach the plant again, and once settled it tracks and
     # estimates as well as before the cut
     assert np.isfinite(m['loop_back_s']) and m['sim_after_back_s'] > CAUGHT_UP_S + 0.5, m
-    assert m['quiet_after'] > 0.25 / DT, m
+    assert m['quiet_after_s'] > 0.25, m  # sim time, not a count of states
     # (absolute bounds: before the cut the bucket is barely in the soil, and a loaded
     # machine's CPU-stall holds make that window a poor baseline; a loop that had not
     # recovered would be off by hundreds of mrad and tens of N m)

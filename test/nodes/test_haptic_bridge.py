@@ -82,6 +82,20 @@ def _stream(client, pub, make, seconds, period=0.002):
         client.spin_for(period)
 
 
+def _stream_until(client, pub, make, done, timeout=20.0, period=0.002) -> bool:
+    """Publish ``make(k)`` every ``period`` until ``done()`` holds (the deadline only bounds
+    a hang: a loaded machine delivers late, and the condition is what matters)."""
+    end = time.monotonic() + timeout
+    k = 0
+    while time.monotonic() < end:
+        pub.publish(make(k))
+        k += 1
+        client.spin_for(period)
+        if done():
+            return True
+    return False
+
+
 def test_force_feedback_follows_the_estimate_then_ramps_to_zero_when_it_goes_stale(bridge):
     client, pub_w, _, got, proc = bridge
     _stream(client, pub_w, lambda k: _wrench(F_BUCKET, k * 2_000_000), 0.6)
@@ -138,22 +152,27 @@ def test_force_feedback_resists_the_commanded_motion(bridge):
     v_hand = np.reshape(TOUCH_AXIS_MAP, (3, 3)) @ [0.2, 0.0, 0.0]  # hand away: bucket forward
     pushing = (-60.0, 0.0, -30.0)  # x opposes the command
 
-    def both(k):
-        if k % 10 == 0:
-            pub_t.publish(_twist(0.2, 0.0))
+    def both(k, frame='base_link'):
+        pub_t.publish(_twist(0.2, 0.0, frame=frame))  # the operator keeps commanding
         return _wrench(pushing, k * 2_000_000)
 
-    _stream(client, pub_w, both, 0.6)
+    def settled_at(expected):
+        def check():
+            return bool(got['force']) and np.allclose(got['force'][-1][1:], expected,
+                                                      atol=0.02)
+        return check
+
+    guarded = _steady_force(pushing, motion=(0.2, 0.0, 0.0))
+    assert np.linalg.norm(guarded) > 0.2 and guarded @ v_hand <= 1e-9
+    assert _stream_until(client, pub_w, both, settled_at(guarded)), got['force'][-3:]
     f = np.array(got['force'][-1][1:])
-    np.testing.assert_allclose(f, _steady_force(pushing, motion=(0.2, 0.0, 0.0)), atol=0.02)
     assert np.linalg.norm(f) > 0.2 and f @ v_hand <= 1e-9
     got['force'].clear()
     # a twist in another frame is not taken as the motion: counted, and the guard lapses
-    _stream(client, pub_w, lambda k: (pub_t.publish(_twist(0.2, 0.0, frame='map'))
-                                      if k % 10 == 0 else None) or _wrench(pushing, k), 0.6)
-    f = np.array(got['force'][-1][1:])
-    np.testing.assert_allclose(f, _steady_force(pushing), atol=0.02)
-    assert f @ v_hand > 0  # unguarded, this estimate would push the hand
+    unguarded = _steady_force(pushing)
+    assert unguarded @ v_hand > 0  # unguarded, this estimate would push the hand
+    assert _stream_until(client, pub_w, lambda k: both(k, frame='map'),
+                         settled_at(unguarded)), got['force'][-3:]
     assert client.spin_until(lambda: int(got['diag'].get('twists_rejected', 0)) >= 1,
                              timeout=5), got['diag']
     assert proc.returncode is None
