@@ -31,6 +31,9 @@ MISMATCH = {'nominal_mass_scale': [0.8]}
 GAP = 250  # longest run of unanswered states allowed (0.5 s): room for the stalls of a
 # loaded shared 2-core machine (0.33 s seen at load 16, with SCHED_FIFO), where a stopped
 # controller would leave every state unanswered
+ANSWERED = 0.8  # least share of states answered: in realtime the controller answers the
+# newest state (keep last 1), so a CPU-starved one skips some by design (89-95 % measured
+# at load 9-17, ~100 % on a quiet machine); a stopped one answers none
 
 
 def _kill(proc) -> float:
@@ -96,7 +99,7 @@ def test_killed_trajectory_node_leaves_the_controller_commanding_and_a_restart_r
     assert np.all(np.isfinite(cmds.effort)) and np.all(np.diff(cmds.stamp_ns) > 0)
     fraction, gap, n = answered(rec['states'], rec['cmds'], t_kill)
     print(f'trajectory_node dead: {fraction:.1%} of {n} states answered, longest gap {gap}')
-    assert fraction > 0.95 and gap < GAP, (fraction, gap, n)
+    assert fraction > ANSWERED and gap < GAP, (fraction, gap, n)
     ctl = fault_client.wait_status('controller_node', lambda s: True, after=t_kill + 0.2,
                                    timeout=HANG)
     assert ctl.count('references_accepted') == 1
@@ -127,7 +130,7 @@ def test_killed_trajectory_node_leaves_the_controller_commanding_and_a_restart_r
     held = _held(fault_client) - held_before
     print(f'trajectory_node killed and restarted: {fraction:.1%} of {n} states answered, '
           f'longest gap {gap}, plant held {held} cycles, references_accepted 1 -> 2')
-    assert fraction > 0.95 and gap < GAP, (fraction, gap, n)
+    assert fraction > ANSWERED and gap < GAP, (fraction, gap, n)
     # the plant was commanded throughout: a hold means > 50 ms without a command, which the
     # kill does not cause (what little there is comes from CPU stalls of a busy machine)
     assert held < 0.1 * (time.monotonic() - t_kill) * RATE
@@ -225,7 +228,7 @@ def test_killed_observer_fades_the_compensation_out_and_a_restart_fades_it_back(
     moving = cmds.stamp_ns[cmds.stamp_ns > 0]  # (t = 0 is answered again while it waits)
     assert np.all(np.isfinite(cmds.effort)) and np.all(np.diff(moving) > 0)
     fraction, gap, n = answered(rec['states'], rec['cmds'], t_kill - 0.5)
-    assert fraction > 0.95 and gap < GAP, (fraction, gap, n)  # CTC alone goes on
+    assert fraction > ANSWERED and gap < GAP, (fraction, gap, n)  # CTC alone goes on
     sampler, start = reference_sampler(rec['ref'])
     win = recv >= (t_kill - 0.3) * 1e9
     recv, cmds = recv[win], dataclasses.replace(cmds, stamp_ns=cmds.stamp_ns[win],

@@ -138,10 +138,17 @@ def test_gamepad_stick_sends_teleop_commands(ros_procs, ros_client, browser_page
     assert page.errors == []
 
 
+DEADMAN_S = 0.5
+
+
 def test_a_key_press_moves_the_simulated_bucket(ros_procs, ros_client, browser_page):
     mode = ('-p', 'mode:=lockstep')
+    # the deadman counts wall time: 0.5 s, so a stall of this loaded machine between two of
+    # the page's twists is not taken for a released key (the 0.15 s default is tested in
+    # test/nodes/test_teleop.py)
     ros_procs.start_module('backhoe_dob.nodes.trajectory_node', '--ros-args', *mode,
-                           '-p', 'trajectory_mode:=teleop', name='trajectory')
+                           '-p', 'trajectory_mode:=teleop', '-p',
+                           f'teleop.deadman_timeout:={DEADMAN_S}', name='trajectory')
     ctrl = ros_procs.start_module('backhoe_dob.nodes.controller_node', '--ros-args', *mode,
                                   name='controller')
     ros_procs.start_module('backhoe_dob.nodes.observer_node', '--ros-args', *mode,
@@ -165,7 +172,8 @@ def test_a_key_press_moves_the_simulated_bucket(ros_procs, ros_client, browser_p
     # 0.3 m/s after a 0.2 s ramp, less the reference-to-tip lag
     assert x1 - x0 > 0.5 * 0.3 * (t1 - t0 - 0.2), (t0, x0, t1, x1)
     assert abs(z1 - z0) < 0.02 and abs(phi1 - phi0) < 0.03
-    _wait(page, f'window.backhoe.t > {t1} + 0.6', timeout=30)  # released: deadman, braking
+    page.wait_for_timeout(1000 * DEADMAN_S + 100)  # released: the deadman's wall time, ...
+    _wait(page, f'window.backhoe.t > {t1} + 0.6', timeout=30)  # ... then braking (sim)
     x2, t2 = page.evaluate('[window.backhoe.tip[0], window.backhoe.t]')
     _wait(page, f'window.backhoe.t > {t2} + 0.3', timeout=30)
     assert abs(page.evaluate('window.backhoe.tip[0]') - x2) < 0.004
