@@ -9,8 +9,9 @@ tuned, tuned-mismatch; empty = none), ``mode`` (lockstep | realtime), ``use_dob`
 false), ``record`` (true | false: also start recorder_node), ``bag_path`` (the recorder's
 bag directory; empty = bags/backhoe_<time>), ``namespace``, ``exit_when_done`` (auto | true
 | false: end the launch when the plant has run the dig cycle; auto = true in lockstep),
-``composed`` (true | false: the four suite nodes in one process, one executor, the
-recommended 1 kHz deployment; see docs/realtime.md).
+``composed`` (true | false: the four suite nodes in one process, one executor: the faster
+lockstep; in realtime on 2 cores the four processes at real-time priority keep 1 kHz
+better, see docs/realtime.md).
 
 Every argument is checked before any node starts, so a bad one leaves nothing running. A
 node that exits with an error ends the launch (exit code 1, naming it); so does the plant

@@ -14,6 +14,14 @@ from rosproc import REPO_ROOT
 
 DOCS = [REPO_ROOT / 'README.md', *sorted((REPO_ROOT / 'docs').glob('*.md'))]
 
+#: The pages whose examples these tests run: the README and what it was split into, plus
+#: the pages whose examples are single-machine commands. Not run here: bags.md and
+#: sweeps.md (synopses with placeholders, sweeps of minutes; their owners' tests run the
+#: commands) and deployment.md (two hosts, SROS2: test/net runs it in network namespaces).
+RUN = [REPO_ROOT / 'README.md', *(REPO_ROOT / 'docs' / f'{name}.md' for name in (
+    'method', 'results', 'parameters', 'cli', 'ros2', 'logs', 'frontends', 'faults', 'speed',
+    'limits', 'layout', 'kernels', 'realtime'))]
+
 #: The set-up commands: `make test` is this suite (and builds the kernels, `make kernels`),
 #: `make demo` is `run` plus `analyze`.
 SETUP = ('make demo', 'make test', 'make kernels')
@@ -33,7 +41,7 @@ def _strip_comment(line: str) -> str:
     return ''.join(out).strip()
 
 
-def examples(paths=DOCS) -> list[tuple[str, str]]:
+def examples(paths=RUN) -> list[tuple[str, str]]:
     """``(file name, command)`` for every example line, in document order."""
     out = []
     for path in paths:
