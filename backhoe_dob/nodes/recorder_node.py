@@ -103,8 +103,16 @@ class Recorder:
         return [sub.topic_name for sub in self._subs if sub.get_publisher_count() == 0]
 
     def offered_qos(self, resolved: str) -> list:
-        """The QoS profiles the topic's publishers offer now (rclpy ``QoSProfile`` each)."""
-        return [info.qos_profile for info in self.node.get_publishers_info_by_topic(resolved)]
+        """The QoS profiles the topic's publishers offer now (rclpy ``QoSProfile`` each);
+        none once a signal has shut the context down (the graph cannot be asked then, and
+        the bag must still close)."""
+        try:
+            infos = self.node.get_publishers_info_by_topic(resolved)
+        except Exception:  # noqa: BLE001 - rclpy's RCLError on a shut-down context
+            if self.node.context.ok():
+                raise
+            return []
+        return [info.qos_profile for info in infos]
 
     def _declare(self, resolved: str) -> None:
         """Create the topic's channel with what its publishers offer, as rosbag2 does when

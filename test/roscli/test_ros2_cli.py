@@ -203,16 +203,30 @@ def check_ros2_control(ros2, command):
     _stop(ros2, p)
 
 
-def check_composed_realtime(ros2, command):
+def check_realtime_priority(ros2, command):
     # docs/realtime.md: "with realtime_priority etc. set"
     (ros2.cwd / 'my_params.yaml').write_text(
         '/**:\n  ros__parameters:\n    realtime_priority: 10\n    lock_memory: true\n')
-    p = ros2.start(command, 'launch_composed')
+    p = ros2.start(command, 'launch_rt_priority')
     for node in ('/plant_node', '/controller_node', '/observer_node', '/trajectory_node'):
         _node_up(ros2, node)
     assert ros2.wait_for_log(p, 'controller ready: realtime', 60), ros2.log(p)[-3000:]
+    assert _param(ros2, '/plant_node', 'realtime_priority') == 'Integer value is: 10'
     log = _stop(ros2, p)
+    for node in GRAPH:
+        assert re.search(rf'\[{node}-\d+\]: process has finished cleanly', log), node
+
+
+def check_composed(ros2):
+    # the launch's composed argument (docs/ros2.md's table): one process, ends by itself
+    p = ros2.start(f'{LAUNCH} composed:=true record:=true bag_path:=bags/composed',
+                   'launch_composed')
+    p.wait(300)
+    log = _clean_exit(ros2, p)
     assert re.search(r'\[composed_node-\d+\]: process has finished cleanly', log), log[-3000:]
+    from backhoe_dob.analysis import load_run
+
+    assert len(load_run(ros2.cwd / 'bags' / 'composed').t) == 8500
 
 
 EXAMPLES = {
@@ -239,8 +253,7 @@ EXAMPLES = {
     f'ros2 run backhoe_dob controller_node --ros-args --params-file {CFG} -p mode:=realtime '
     '-p command_interface:=forward_command -p command_controller:=effort_controller '
     '-p "command_joints:=[bucket, stick, boom]"': check_ros2_control,
-    f'{LAUNCH} mode:=realtime composed:=true params_file:=my_params.yaml':
-        check_composed_realtime,
+    f'{LAUNCH} mode:=realtime params_file:=my_params.yaml': check_realtime_priority,
 }
 DOC_EXAMPLES = sorted({c for _, c in examples() if kind(c) == 'ros2'})
 
@@ -294,6 +307,10 @@ def test_a_node_that_refuses_its_parameters_ends_the_launch(ros2):
     assert r.returncode == 1, out
     assert 'kp must be >= 0' in out and 'controller_node exited with code 2' in out, out
     assert ros2.leftovers() == []
+
+
+def test_the_composed_launch_runs_the_cycle_in_one_process_and_ends(ros2):
+    check_composed(ros2)
 
 
 def test_exit_when_done_false_keeps_a_lockstep_launch_running(ros2):
