@@ -15,6 +15,20 @@
     nominal_mass_scale: [1.0]            # controller/observer model: estimated/true mass
     nominal_inertia_scale: [1.0]         # ... and inertia (1 value or one per joint)
     kernels: compiled                    # compiled (C, from the Pinocchio model) | pinocchio
+    cycle: dig                           # dig (the paper's) | dig-swing-dump (docs/payload.md)
+    swing_dump:                          # cycle dig-swing-dump only
+      swing_angle: 1.5708                # swing to the dump point [rad]
+      swing_time: 3.5                    # each swing [s]
+      dump_pose: [1.8, 0.9, -1.0]        # tip x, z [m], bucket angle [rad] of the dump
+      dump_time: 2.5                     # carry pose -> dump pose, and back [s]
+      dump_hold: 0.5                     # [s] at the dump pose
+      transit_time: 2.5                  # carry pose -> first dig waypoint [s]
+      cycles: 2                          # cycles per run
+      tare: true                         # start with an empty-bucket swing (tare)
+    payload:                             # the retained soil, a box in the bucket
+      com: [0.275, 0.0, 0.12]            # its centre, bucket frame [m]
+      size: [0.45, 0.6, 0.3]             # its extents, bucket frame [m]
+      publish_period: 0.01               # [s] sim time between payload samples
 plant_node:
   ros__parameters:
     integrator: rk4                      # rk4 | semi_implicit
@@ -41,6 +55,10 @@ plant_node:
       ground_z: [0.0, 0.0]
       fade_depth: 0.02                   # load fades in over this cut depth [m]
       v_eps: 0.01                        # load fades out below this tip speed [m/s]
+      density: 1300.0                    # retained soil [kg/m^3] (Table 2's "1.3", in t/m^3)
+    payload:                             # dig-swing-dump: when the soil falls out
+      hold_elevation: 0.35               # all held while the opening faces >= this up [rad]
+      empty_elevation: -0.17             # none held at or below this [rad]
 trajectory_node:
   ros__parameters:
     cycle_times: [0.0, 1.5, 2.3, 3.3, 5.0, 6.5, 8.0]
@@ -93,6 +111,8 @@ observer_node:
   ros__parameters:
     k0: [150.0, 150.0, 150.0]            # K_0 [1/s]
     observer_form: momentum              # momentum | paper
+    payload:
+      swing_threshold: 0.05              # weigh while the swing rate exceeds this [rad/s]
 haptic_bridge_node:
   ros__parameters:
     haptic:                              # bucket_wrench_estimate -> haptic/force_feedback

@@ -61,12 +61,23 @@ typedef struct {
     double gx[MAXG], gz[MAXG], slope[MAXG];
 } Soil;
 
+/* the retained soil as a body on the bucket (backhoe_dob/core/soil.py, PayloadParams) */
+typedef struct {
+    double density;           /* kg per m^3 of v_d; 0: no payload (the paper's planar dig) */
+    double link;              /* joint (0-based) whose link carries it: the bucket's */
+    double lever[3];          /* its centre in that joint's frame [m] */
+    double Iunit[9];          /* rotational inertia per kg about the centre, joint frame */
+    double phi_w[MAXN];       /* bucket angle phi = sum phi_w[i] q[i] */
+    double s_hold, s_empty;   /* sin of the opening elevations holding all / none of v_b */
+} Payload;
+
 typedef struct {
     Chain chain;
     Soil soil;
     double dt;
     double rk4;               /* 1: classic RK4, 0: semi-implicit Euler */
     double swing;             /* index of the swing joint, -1: none */
+    Payload payload;
 } PlantP;
 
 typedef struct {
@@ -74,6 +85,9 @@ typedef struct {
     double held;
     double load_valid;        /* the load below is the one at the current state */
     double tau_dis[MAXN], F[3], fill;
+    double tau_pay[MAXN];     /* torque the payload takes at the current state (valid with
+                                 load_valid): the true disturbance is tau_dis + tau_pay */
+    double dug, dumped;       /* soil volume swept in and fallen out so far [m^3] */
 } PlantS;
 
 typedef struct {
@@ -533,14 +547,133 @@ static int tip_load(const PlantP *P, const Kin *k, const double *q, const double
 }
 
 /* ---------------------------------------------------------------------------------- */
+/* payload: the retained soil, a rigid body on the bucket link (docs/payload.md)         */
+/* ---------------------------------------------------------------------------------- */
+static double payload_mass(const PlantP *P, double vd)
+{
+    return (P->payload.density > 0.0 && vd > 0.0) ? P->payload.density * vd : 0.0;
+}
+
+/* the payload of mass m as a body at the world origin: h = m c, I_O (as fk's bodies) */
+static void payload_body(const PlantP *P, const Kin *k, double m, double *h, double *I)
+{
+    const Payload *pl = &P->payload;
+    int t = (int)pl->link;
+    const double *R = k->R[t], *p = k->p[t];
+    double d[3], c[3], Im[9], RI[9];
+    mat3_vec(R, pl->lever, d);
+    c[0] = p[0] + d[0]; c[1] = p[1] + d[1]; c[2] = p[2] + d[2];
+    h[0] = m * c[0]; h[1] = m * c[1]; h[2] = m * c[2];
+    for (int r = 0; r < 9; r++)
+        Im[r] = m * pl->Iunit[r];
+    mat3_mul(R, Im, RI);
+    double cc = dot3(c, c);
+    for (int r = 0; r < 3; r++)
+        for (int s = 0; s < 3; s++) {
+            double v = RI[3 * r] * R[3 * s] + RI[3 * r + 1] * R[3 * s + 1]
+                       + RI[3 * r + 2] * R[3 * s + 2];
+            I[3 * r + s] = v + m * ((r == s ? cc : 0.0) - c[r] * c[s]);
+        }
+}
+
+/* the payload rides on its link: add its inertia to the link's body after fk */
+static void add_payload(const PlantP *P, Kin *k, double m)
+{
+    if (!(m > 0.0))
+        return;
+    int t = (int)P->payload.link;
+    double h[3], I[9];
+    payload_body(P, k, m, h, I);
+    k->m[t] += m;
+    for (int r = 0; r < 3; r++) k->h[t][r] += h[r];
+    for (int r = 0; r < 9; r++) k->I[t][r] += I[r];
+}
+
+/* torque the joints supply for the payload alone at (q, v, a): its RNEA contribution */
+static void payload_torque(const PlantP *P, const Kin *k, double m, const double *v,
+                           const double *a, double *tau)
+{
+    int n = k->n, t = (int)P->payload.link;
+    double h[3], I[9], vel[6] = {0}, acc[6] = {0}, f1[6], f2[6], hv[6];
+    const double *g = P->chain.g;
+    acc[0] = -g[0]; acc[1] = -g[1]; acc[2] = -g[2];
+    for (int i = 0; i <= t; i++) {
+        const double *S = k->S[i];
+        double vJ[6], c[6];
+        for (int r = 0; r < 6; r++) {
+            vJ[r] = S[r] * v[i];
+            vel[r] += vJ[r];
+        }
+        crm(vel, vJ, c);
+        for (int r = 0; r < 6; r++)
+            acc[r] += S[r] * a[i] + c[r];
+    }
+    payload_body(P, k, m, h, I);
+    inertia_apply(m, h, I, acc, f1);
+    inertia_apply(m, h, I, vel, hv);
+    crf(vel, hv, f2);
+    for (int r = 0; r < 6; r++)
+        f1[r] += f2[r];
+    for (int j = 0; j < n; j++)
+        tau[j] = j <= t ? dot6(k->S[j], f1) : 0.0;
+}
+
+/* depth of the bucket tip below the ground (<= 0: out of the ground) */
+static double tip_depth(const PlantP *P, const Kin *k, const double *q)
+{
+    int sw = (int)P->swing;
+    double pos[3], ex = 1.0, ey = 0.0;
+    if (sw >= 0) {
+        ex = cos(q[sw]);
+        ey = sin(q[sw]);
+    }
+    tip_kin(&P->chain, k, pos, NULL, NULL);
+    return ground_height(&P->soil, pos[0] * ex + pos[1] * ey) - pos[2];
+}
+
+/* soil the bucket holds out of the ground at bucket angle phi [m^3] */
+static double payload_capacity(const PlantP *P, double phi)
+{
+    const Payload *pl = &P->payload;
+    double s = -cos(phi);
+    double x = (s - pl->s_empty) / (pl->s_hold - pl->s_empty);
+    double frac = x >= 1.0 ? 1.0 : (x <= 0.0 ? 0.0 : x * x * (3.0 - 2.0 * x));
+    return P->soil.bucket_volume * frac;
+}
+
+/* out of the ground, what exceeds the capacity at the current tilt falls out */
+static void payload_release(const PlantP *P, PlantS *S)
+{
+    if (!(P->payload.density > 0.0) || !(S->v_d > 0.0))
+        return;
+    int n = (int)P->chain.n;
+    Kin k;
+    fk(&P->chain, S->q, &k);
+    if (tip_depth(P, &k, S->q) > 0.0)
+        return;  /* in the cut the soil around keeps it in */
+    double phi = 0.0;
+    for (int i = 0; i < n; i++)
+        if (P->payload.phi_w[i] != 0.0)
+            phi += P->payload.phi_w[i] * S->q[i];
+    double cap = payload_capacity(P, phi);
+    if (S->v_d > cap) {
+        S->dumped += S->v_d - cap;
+        S->v_d = cap;
+    }
+}
+
+/* ---------------------------------------------------------------------------------- */
 /* plant                                                                                */
 /* ---------------------------------------------------------------------------------- */
 static void plant_current_load(const PlantP *P, PlantS *S, Kin *k)
 {
     int n = (int)P->chain.n;
+    double m = payload_mass(P, S->v_d);
     if (S->load_valid != 0.0) {
-        if (k)
+        if (k) {
             fk(&P->chain, S->q, k);
+            add_payload(P, k, m);
+        }
         return;
     }
     Kin local;
@@ -550,6 +683,20 @@ static void plant_current_load(const PlantP *P, PlantS *S, Kin *k)
         for (int j = 0; j < n; j++) S->tau_dis[j] = 0.0;
         S->F[0] = S->F[1] = S->F[2] = 0.0;
         S->fill = 0.0;
+    }
+    if (m > 0.0) {
+        /* the payload's torque at the acceleration the applied torque gives now (the
+           lock's: none, in hydraulic hold) */
+        double a[MAXN] = {0}, net[MAXN] = {0};
+        add_payload(P, kk, m);
+        if (S->held == 0.0) {
+            for (int j = 0; j < n; j++) net[j] = S->tau[j] - S->tau_dis[j];
+            if (fd_kin(&P->chain, kk, S->v, net, a))
+                for (int j = 0; j < n; j++) a[j] = 0.0;
+        }
+        payload_torque(P, kk, m, S->v, a, S->tau_pay);
+    } else {
+        for (int j = 0; j < n; j++) S->tau_pay[j] = 0.0;
     }
     S->load_valid = 1.0;
 }
@@ -568,6 +715,7 @@ static int plant_accel(const PlantP *P, const double *q, const double *v, double
         for (int j = 0; j < n; j++) net[j] = tau[j];
         *fill = 0.0;
     }
+    add_payload(P, &k, payload_mass(P, vd));
     return fd_kin(&P->chain, &k, v, net, a);
 }
 
@@ -610,9 +758,12 @@ static int plant_step_c(const PlantP *P, PlantS *S, const double *tau)
         S->v[j] = vn[j];
         S->tau[j] = tau[j];
     }
-    S->v_d = vdn < P->soil.bucket_volume ? vdn : P->soil.bucket_volume;
+    double vdnew = vdn < P->soil.bucket_volume ? vdn : P->soil.bucket_volume;
+    S->dug += vdnew - vd;
+    S->v_d = vdnew;
     S->held = 0.0;
     S->load_valid = 0.0;
+    payload_release(P, S);
     return 0;
 }
 
@@ -987,23 +1138,32 @@ static PyObject *py_plant_update_load(PyObject *self, PyObject *const *args, Py_
     return ret;
 }
 
+/* the arguments (P, q, v, v_d) at args[0..3] of the plant's state functions, or -1 */
+static int plant_state_args(PyObject *const *args, Buf *b, PlantP **P, int *n,
+                            const double **q, const double **v, double *vd)
+{
+    *P = (PlantP *)buf_get(args[0], NBLOCK(PlantP), 1, 0, &b[0], "plant parameters");
+    if (!*P || (*n = chain_n(&(*P)->chain)) < 0) return -1;
+    *q = buf_get(args[1], *n, 1, 0, &b[1], "q");
+    *v = *q ? buf_get(args[2], *n, 1, 0, &b[2], "v") : NULL;
+    if (!*v) return -1;
+    *vd = PyFloat_AsDouble(args[3]);
+    return (*vd == -1.0 && PyErr_Occurred()) ? -1 : 0;
+}
+
 /* plant_load(P, q, v, v_d, out_tau_dis, out_F) -> fill rate, or None out of the ground */
 static PyObject *py_plant_load(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
 {
     Buf b[5];
     memset(b, 0, sizeof b);
     PyObject *ret = NULL;
+    PlantP *P;
+    int n;
+    const double *q, *v;
+    double vd;
     (void)self;
     if (check_nargs(nargs, 6, "plant_load") < 0) return NULL;
-    PlantP *P = (PlantP *)buf_get(args[0], NBLOCK(PlantP), 1, 0, &b[0], "plant parameters");
-    if (!P) goto done;
-    int n = chain_n(&P->chain);
-    if (n < 0) goto done;
-    const double *q = buf_get(args[1], n, 1, 0, &b[1], "q");
-    const double *v = q ? buf_get(args[2], n, 1, 0, &b[2], "v") : NULL;
-    if (!v) goto done;
-    double vd = PyFloat_AsDouble(args[3]);
-    if (vd == -1.0 && PyErr_Occurred()) goto done;
+    if (plant_state_args(args, b, &P, &n, &q, &v, &vd) < 0) goto done;
     double *dis = buf_get(args[4], n, 1, 1, &b[3], "out");
     double *F = dis ? buf_get(args[5], 3, 1, 1, &b[4], "out") : NULL;
     if (!F) goto done;
@@ -1016,6 +1176,59 @@ static PyObject *py_plant_load(PyObject *self, PyObject *const *args, Py_ssize_t
         ret = Py_None;
         Py_INCREF(ret);
     }
+done:
+    buf_release(b, 5);
+    return ret;
+}
+
+/* plant_accel(P, q, v, v_d, tau, out_a) -> fill rate: q-double-dot at a stage state, the
+   payload of mass density * v_d included */
+static PyObject *py_plant_accel(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    Buf b[5];
+    memset(b, 0, sizeof b);
+    PyObject *ret = NULL;
+    PlantP *P;
+    int n;
+    const double *q, *v;
+    double vd, fill;
+    (void)self;
+    if (check_nargs(nargs, 6, "plant_accel") < 0) return NULL;
+    if (plant_state_args(args, b, &P, &n, &q, &v, &vd) < 0) goto done;
+    const double *tau = buf_get(args[4], n, 1, 0, &b[3], "tau");
+    double *a = tau ? buf_get(args[5], n, 1, 1, &b[4], "out") : NULL;
+    if (!a) goto done;
+    if (plant_accel(P, q, v, vd, tau, a, &fill)) {
+        PyErr_SetString(KernelInputError, "mass matrix is not positive definite");
+        goto done;
+    }
+    ret = PyFloat_FromDouble(fill);
+done:
+    buf_release(b, 5);
+    return ret;
+}
+
+/* payload_torque(P, q, v, v_d, a, out): the payload's torque at (q, v, a) */
+static PyObject *py_payload_torque(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    Buf b[5];
+    memset(b, 0, sizeof b);
+    PyObject *ret = NULL;
+    PlantP *P;
+    int n;
+    const double *q, *v;
+    double vd;
+    (void)self;
+    if (check_nargs(nargs, 6, "payload_torque") < 0) return NULL;
+    if (plant_state_args(args, b, &P, &n, &q, &v, &vd) < 0) goto done;
+    const double *a = buf_get(args[4], n, 1, 0, &b[3], "a");
+    double *out = a ? buf_get(args[5], n, 1, 1, &b[4], "out") : NULL;
+    if (!out) goto done;
+    Kin k;
+    fk(&P->chain, q, &k);
+    payload_torque(P, &k, payload_mass(P, vd), v, a, out);
+    ret = Py_None;
+    Py_INCREF(ret);
 done:
     buf_release(b, 5);
     return ret;
@@ -1139,7 +1352,7 @@ typedef struct {
     int64_t obs_t_ns; int obs_has_t;
     int64_t ref_start_ns;
     /* records, steps x ..., each may be NULL */
-    double *rt, *rq, *rv, *rqd, *rvd, *rad, *rtau, *rdis, *rhat, *rF, *rqt;
+    double *rt, *rq, *rv, *rqd, *rvd, *rad, *rtau, *rdis, *rhat, *rF, *rqt, *rpay;
     Sums *sums;
     int n;
     Py_ssize_t k;                      /* steps done */
@@ -1152,9 +1365,12 @@ static int loop_step(Loop *L)
     PlantS *ps = L->ps;
     int n = L->n;
     Py_ssize_t k = L->k;
-    double q[MAXN], v[MAXN], hat[MAXN], ref[3 * MAXN], tau[MAXN], sat[MAXN];
+    double q[MAXN], v[MAXN], hat[MAXN], ref[3 * MAXN], tau[MAXN], sat[MAXN], dis[MAXN];
     /* 1. plant measure() */
     plant_current_load(pp, ps, NULL);
+    int payload = pp->payload.density > 0.0;
+    for (int j = 0; j < n; j++)
+        dis[j] = payload ? ps->tau_dis[j] + ps->tau_pay[j] : ps->tau_dis[j];
     for (int j = 0; j < n; j++) {
         q[j] = L->qnoise ? ps->q[j] + L->qnoise[k * n + j] : ps->q[j];
         v[j] = L->vnoise ? ps->v[j] + L->vnoise[k * n + j] : ps->v[j];
@@ -1183,17 +1399,18 @@ static int loop_step(Loop *L)
         if (L->rvd) L->rvd[o] = ref[n + j];
         if (L->rad) L->rad[o] = ref[2 * n + j];
         if (L->rtau) L->rtau[o] = tau[j];
-        if (L->rdis) L->rdis[o] = ps->tau_dis[j];
+        if (L->rdis) L->rdis[o] = dis[j];
         if (L->rhat) L->rhat[o] = hat[j];
         if (L->rqt) L->rqt[o] = ps->q[j];
     }
     if (L->rF) for (int r = 0; r < 3; r++) L->rF[k * 3 + r] = ps->F[r];
+    if (L->rpay) L->rpay[k] = payload_mass(pp, ps->v_d);
     if (L->sums) {
         Sums *s = L->sums;
         s->steps += 1.0;
         for (int j = 0; j < n; j++) {
             double e = ref[j] - q[j], et = ref[j] - ps->q[j];
-            double d = ps->tau_dis[j] - hat[j], ad = fabs(ps->tau_dis[j]), at = fabs(tau[j]);
+            double d = dis[j] - hat[j], ad = fabs(dis[j]), at = fabs(tau[j]);
             s->sq_pos[j] += e * e;
             s->sq_pos_true[j] += et * et;
             s->sq_dis[j] += d * d;
@@ -1210,16 +1427,18 @@ static int loop_step(Loop *L)
     return 0;
 }
 
+#define NLOOPBUF 24  /* buffers of one simulation's dict */
+
 /* one simulation's arguments as a dict (see kernels.py, FusedLoop) */
 static int loop_from_dict(PyObject *d, Loop *L, Buf *b, Py_ssize_t steps)
 {
     static const char *keys[] = {"plant_p", "plant_s", "obs_p", "obs_s", "ctrl_p", "knots",
                                  "K", "p_first", "p_last", "qnoise", "vnoise", "t", "q", "v",
                                  "q_d", "v_d", "a_d", "tau", "tau_dis", "tau_dis_hat", "force",
-                                 "q_true", "sums"};
-    PyObject *o[23];
+                                 "q_true", "sums", "payload"};
+    PyObject *o[24];
     memset(L, 0, sizeof *L);
-    for (int i = 0; i < 23; i++) {
+    for (int i = 0; i < 24; i++) {
         o[i] = PyDict_GetItemString(d, keys[i]);  /* borrowed */
         if (!o[i]) o[i] = Py_None;
     }
@@ -1267,6 +1486,7 @@ static int loop_from_dict(PyObject *d, Loop *L, Buf *b, Py_ssize_t steps)
     L->rF = GET(20, double, steps * 3, 0, 1, "force");
     L->rqt = GET(21, double, sn, 0, 1, "q_true");
     L->sums = (Sums *)GET(22, Sums, NBLOCK(Sums), 1, 1, "sums");
+    L->rpay = GET(23, double, steps, 0, 1, "payload");
 #undef GET
     if (PyErr_Occurred()) return -1;
     PyObject *x;
@@ -1324,7 +1544,7 @@ static PyObject *py_run(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
     }
     Py_ssize_t ns = PyList_GET_SIZE(sims);
     Loop *loops = PyMem_Calloc(ns ? ns : 1, sizeof(Loop));
-    Buf *bufs = PyMem_Calloc(ns ? ns * 23 : 1, sizeof(Buf));
+    Buf *bufs = PyMem_Calloc(ns ? ns * NLOOPBUF : 1, sizeof(Buf));
     PyObject *ret = NULL;
     Py_ssize_t ready = 0;
     if (!loops || !bufs) {
@@ -1338,7 +1558,7 @@ static PyObject *py_run(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
             goto done;
         }
         ready = s + 1;
-        if (loop_from_dict(d, &loops[s], bufs + s * 23, offset + steps) < 0)
+        if (loop_from_dict(d, &loops[s], bufs + s * NLOOPBUF, offset + steps) < 0)
             goto done;
         loops[s].k = offset;
     }
@@ -1358,7 +1578,7 @@ static PyObject *py_run(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
 done:
     if (bufs)
         for (Py_ssize_t s = 0; s < ready; s++)
-            buf_release(bufs + s * 23, 23);
+            buf_release(bufs + s * NLOOPBUF, NLOOPBUF);
     PyMem_Free(loops);
     PyMem_Free(bufs);
     return ret;
@@ -1390,6 +1610,10 @@ static PyMethodDef methods[] = {
      "plant_update_load(P, S)"},
     {"plant_load", (PyCFunction)(void (*)(void))py_plant_load, METH_FASTCALL,
      "plant_load(P, q, v, v_d, out_tau_dis, out_F) -> fill or None"},
+    {"plant_accel", (PyCFunction)(void (*)(void))py_plant_accel, METH_FASTCALL,
+     "plant_accel(P, q, v, v_d, tau, out_a) -> fill"},
+    {"payload_torque", (PyCFunction)(void (*)(void))py_payload_torque, METH_FASTCALL,
+     "payload_torque(P, q, v, v_d, a, out)"},
     {"obs_update", (PyCFunction)(void (*)(void))py_obs_update, METH_FASTCALL,
      "obs_update(P, S, dt_ns, q, v, tau, out)"},
     {"ctrl_update", (PyCFunction)(void (*)(void))py_ctrl_update, METH_FASTCALL,
@@ -1438,12 +1662,19 @@ static PyObject *layout(void)
                     || FIELD(d, Soil, bucket_volume) || FIELD(d, Soil, ng)
                     || FIELD(d, Soil, gx) || FIELD(d, Soil, gz) || FIELD(d, Soil, slope))
               goto fail;)
+    BLOCK(Payload, if (FIELD(d, Payload, density) || FIELD(d, Payload, link)
+                       || FIELD(d, Payload, lever) || FIELD(d, Payload, Iunit)
+                       || FIELD(d, Payload, phi_w) || FIELD(d, Payload, s_hold)
+                       || FIELD(d, Payload, s_empty)) goto fail;)
     BLOCK(PlantP, if (FIELD(d, PlantP, chain) || FIELD(d, PlantP, soil) || FIELD(d, PlantP, dt)
-                      || FIELD(d, PlantP, rk4) || FIELD(d, PlantP, swing)) goto fail;)
+                      || FIELD(d, PlantP, rk4) || FIELD(d, PlantP, swing)
+                      || FIELD(d, PlantP, payload)) goto fail;)
     BLOCK(PlantS, if (FIELD(d, PlantS, q) || FIELD(d, PlantS, v) || FIELD(d, PlantS, v_d)
                       || FIELD(d, PlantS, tau) || FIELD(d, PlantS, held)
                       || FIELD(d, PlantS, load_valid) || FIELD(d, PlantS, tau_dis)
-                      || FIELD(d, PlantS, F) || FIELD(d, PlantS, fill)) goto fail;)
+                      || FIELD(d, PlantS, F) || FIELD(d, PlantS, fill)
+                      || FIELD(d, PlantS, tau_pay) || FIELD(d, PlantS, dug)
+                      || FIELD(d, PlantS, dumped)) goto fail;)
     BLOCK(ObsP, if (FIELD(d, ObsP, chain) || FIELD(d, ObsP, k0) || FIELD(d, ObsP, paper))
               goto fail;)
     BLOCK(ObsS, if (FIELD(d, ObsS, started) || FIELD(d, ObsS, dt_ns) || FIELD(d, ObsS, kappa)

@@ -17,7 +17,7 @@ import numpy as np
 import yaml
 
 from .errors import ConfigError
-from .soil import SoilParams
+from .soil import PayloadParams, SoilParams
 
 PACKAGE_DIR = Path(__file__).resolve().parents[1]
 
@@ -96,6 +96,41 @@ PARAMS: tuple[ParamSpec, ...] = (
        'compiled: dynamics, plant step, observer, controller and reference in the C kernels '
        'derived from the Pinocchio model; pinocchio: the same on Pinocchio from Python '
        '(slower, for re-deriving a result)', read_only=True),
+    # the whole cycle with the retained soil as a payload (issue 15, docs/payload.md)
+    _p('cycle', SHARED, 'dig',
+       'dig: the paper\'s planar dig cycle (swing locked, the soil\'s weight not modelled); '
+       'dig-swing-dump: tare swing, then dig, swing loaded, dump, swing back (4-DOF chain, '
+       'the retained soil a payload on the bucket, weighed by the observer)',
+       read_only=True),
+    _p('swing_dump.swing_angle', SHARED, 1.5708,
+       'Swing to the dump point and back [rad]', read_only=True),
+    _p('swing_dump.swing_time', SHARED, 3.5, 'Duration of each swing [s]', read_only=True,
+       min_value=0.1),
+    _p('swing_dump.dump_pose', SHARED, [1.8, 0.9, -1.0],
+       'Bucket tip x [m], z [m] and bucket angle [rad] of the dump (bucket opened)',
+       read_only=True),
+    _p('swing_dump.dump_time', SHARED, 2.5,
+       'Move from the carry pose to the dump pose, and back [s]', read_only=True,
+       min_value=0.1),
+    _p('swing_dump.dump_hold', SHARED, 0.5, 'Time held at the dump pose [s]',
+       read_only=True, min_value=0.0),
+    _p('swing_dump.transit_time', SHARED, 2.5,
+       'Move from the carry pose to the first dig waypoint [s]', read_only=True,
+       min_value=0.1),
+    _p('swing_dump.cycles', SHARED, 2, 'Dig-swing-dump cycles in a run', read_only=True,
+       min_value=1, max_value=1000),
+    _p('swing_dump.tare', SHARED, True,
+       'Start with an empty-bucket swing that learns the bias model error puts into the '
+       'payload estimate', read_only=True),
+    _p('payload.com', SHARED, [0.275, 0.0, 0.12],
+       'Centre of the retained soil in the bucket frame [m] (x along the bucket, z away '
+       'from its opening)', read_only=True),
+    _p('payload.size', SHARED, [0.45, 0.6, 0.3],
+       'Box the retained soil fills, extents along the bucket frame axes [m]: its inertia '
+       'per kg', read_only=True),
+    _p('payload.publish_period', SHARED, 0.01,
+       'Sim time between two published payload samples [s]', read_only=True,
+       min_value=1e-4, max_value=1.0),
     # plant
     _p('integrator', 'plant_node', 'rk4', 'rk4 or semi_implicit', read_only=True),
     _p('engine', 'plant_node', 'pinocchio', 'Physics engine of the plant', read_only=True),
@@ -118,6 +153,11 @@ PARAMS: tuple[ParamSpec, ...] = (
     _p('command_timeout', 'plant_node', 0.05,
        'Realtime mode: hydraulic hold when no fresh command for this long [s]',
        min_value=1e-4),
+    _p('payload.hold_elevation', 'plant_node', 0.35,
+       'Out of the ground the bucket holds all its soil while its opening faces at least '
+       'this far above the horizontal [rad]', read_only=True),
+    _p('payload.empty_elevation', 'plant_node', -0.17,
+       '... and none once it faces this far (below hold_elevation) [rad]', read_only=True),
     *(_p(f'soil.{f.name}', 'plant_node',
          list(getattr(_SOIL, f.name)) if isinstance(getattr(_SOIL, f.name), tuple)
          else getattr(_SOIL, f.name),
@@ -176,6 +216,9 @@ PARAMS: tuple[ParamSpec, ...] = (
        min_value=0.0),
     _p('observer_form', 'observer_node', 'momentum',
        'momentum: exact (Ṁ v included); paper: Ṁ v omitted as in the paper'),
+    _p('payload.swing_threshold', 'observer_node', 0.05,
+       'A swing is weighed while the swing rate exceeds this [rad/s]', read_only=True,
+       min_value=0.0),
     # haptic bridge, teleop and frontend gateway (issue 5) go below this line
     # -- haptic_bridge_node
     _p('haptic.axis_map', 'haptic_bridge_node',
@@ -347,6 +390,39 @@ def _bool(name: str, value: Any) -> bool:
     return value
 
 
+CYCLES = ('dig', 'dig-swing-dump')
+
+
+@dataclass(frozen=True)
+class SwingDump:
+    """Timing and poses of the ``dig-swing-dump`` cycle (``swing_dump.*``, validated).
+
+    A run starts at rest in the carry pose (the dig's last waypoint) with the swing at 0:
+    with ``tare``, an empty swing out and back first; then ``cycles`` times: transit to the
+    first dig waypoint, the dig of ``cycle_times``/``cycle_waypoints``, the loaded swing
+    out, the dump (move to ``dump_pose``, hold, move back) and the swing back.
+    """
+
+    swing_angle: float
+    swing_time: float
+    dump_pose: tuple[float, float, float]
+    dump_time: float
+    dump_hold: float
+    transit_time: float
+    cycles: int
+    tare: bool
+
+    def cycle_duration(self, dig_duration: float) -> float:
+        """One cycle, transit to swing back [s]."""
+        return (self.transit_time + dig_duration + 2.0 * self.swing_time
+                + 2.0 * self.dump_time + self.dump_hold)
+
+    def duration(self, dig_duration: float) -> float:
+        """The whole run's reference: tare swings and every cycle [s]."""
+        tare = 2.0 * self.swing_time if self.tare else 0.0
+        return tare + self.cycles * self.cycle_duration(dig_duration)
+
+
 @dataclass(frozen=True)
 class SuiteConfig:
     """The whole suite's configuration, validated.
@@ -389,6 +465,9 @@ class SuiteConfig:
     k0: np.ndarray
     observer_form: str
     kernels: str
+    cycle: str
+    swing_dump: SwingDump
+    payload: PayloadParams
 
     @classmethod
     def from_values(cls, values: Mapping[str, Any]) -> SuiteConfig:
@@ -467,6 +546,16 @@ class SuiteConfig:
         seed = v['seed']
         if not isinstance(seed, int) or isinstance(seed, bool) or seed < 0:
             raise ConfigError(f'seed must be a non-negative integer, got {seed!r}')
+        cycle = _choice('cycle', v['cycle'], CYCLES)
+        swing_dump, payload = _swing_dump(v), _payload(v)
+        if cycle == 'dig-swing-dump':
+            if 'swing' not in names:
+                raise ConfigError('cycle dig-swing-dump swings the arm: it needs the 4-DOF '
+                                  'chain (locked_joints: [], joint_names: [swing, boom, '
+                                  'stick, bucket]), e.g. --preset dig-swing-dump')
+            if v['engine'] != 'pinocchio':
+                raise ConfigError('cycle dig-swing-dump needs engine: pinocchio (the MuJoCo '
+                                  'plant carries no payload)')
         return cls(
             values=dict(v),
             preset=preset,
@@ -506,6 +595,9 @@ class SuiteConfig:
             k0=_vec('k0', v['k0'], n),
             observer_form=_choice('observer_form', v['observer_form'], ('momentum', 'paper')),
             kernels=_choice('kernels', v['kernels'], ('compiled', 'pinocchio')),
+            cycle=cycle,
+            swing_dump=swing_dump,
+            payload=payload,
         )
 
     def replace(self, **changes: Any) -> SuiteConfig:
@@ -515,9 +607,58 @@ class SuiteConfig:
         return SuiteConfig.from_values(values)
 
     @property
+    def cycle_duration(self) -> float:
+        """End of the planned reference [s]: the dig, or every phase of dig-swing-dump."""
+        if self.cycle == 'dig-swing-dump':
+            return self.swing_dump.duration(self.cycle_times[-1])
+        return self.cycle_times[-1]
+
+    @property
     def run_duration(self) -> float:
-        """Sim time of a run [s]: ``duration`` or the dig cycle plus ``settle_time``."""
-        return self.duration if self.duration > 0 else self.cycle_times[-1] + self.settle_time
+        """Sim time of a run [s]: ``duration`` or the cycle plus ``settle_time``."""
+        return self.duration if self.duration > 0 else self.cycle_duration + self.settle_time
+
+
+def _swing_dump(v: Mapping[str, Any]) -> SwingDump:
+    """``swing_dump.*`` validated."""
+    angle = _num('swing_dump.swing_angle', v['swing_dump.swing_angle'])
+    if angle == 0.0 or abs(angle) > math.pi:
+        raise ConfigError(f'swing_dump.swing_angle must be non-zero and within ±π rad, '
+                          f'got {angle}')
+    cycles = v['swing_dump.cycles']
+    if not isinstance(cycles, int) or isinstance(cycles, bool) or not 1 <= cycles <= 1000:
+        raise ConfigError(f'swing_dump.cycles must be an integer in 1..1000, got {cycles!r}')
+    return SwingDump(
+        swing_angle=angle,
+        swing_time=_num('swing_dump.swing_time', v['swing_dump.swing_time'], lo=0.1),
+        dump_pose=tuple(fixed_vector('swing_dump.dump_pose', v['swing_dump.dump_pose'],
+                                     3).tolist()),
+        dump_time=_num('swing_dump.dump_time', v['swing_dump.dump_time'], lo=0.1),
+        dump_hold=_num('swing_dump.dump_hold', v['swing_dump.dump_hold'], lo=0.0),
+        transit_time=_num('swing_dump.transit_time', v['swing_dump.transit_time'], lo=0.1),
+        cycles=cycles,
+        tare=_bool('swing_dump.tare', v['swing_dump.tare']))
+
+
+def _payload(v: Mapping[str, Any]) -> PayloadParams:
+    """``payload.*`` validated."""
+    size = fixed_vector('payload.size', v['payload.size'], 3)
+    if np.any(size <= 0):
+        raise ConfigError(f'payload.size must be > 0, got {size.tolist()}')
+    hold = _num('payload.hold_elevation', v['payload.hold_elevation'], lo=-math.pi / 2,
+                hi=math.pi / 2)
+    empty = _num('payload.empty_elevation', v['payload.empty_elevation'], lo=-math.pi / 2,
+                 hi=math.pi / 2)
+    if not empty < hold:
+        raise ConfigError(f'payload.empty_elevation ({empty}) must be below '
+                          f'payload.hold_elevation ({hold})')
+    return PayloadParams(
+        com=tuple(fixed_vector('payload.com', v['payload.com'], 3).tolist()),
+        size=tuple(size.tolist()), hold_elevation=hold, empty_elevation=empty,
+        swing_threshold=_num('payload.swing_threshold', v['payload.swing_threshold'],
+                             lo=0.0),
+        publish_period=_num('payload.publish_period', v['payload.publish_period'], lo=1e-4,
+                            hi=1.0))
 
 
 # -- files --------------------------------------------------------------------------------

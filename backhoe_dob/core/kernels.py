@@ -296,8 +296,13 @@ def check_chain(kern: ChainKernels, ref: Any, *, samples: int = 4, seed: int = 2
     return worst
 
 
-def plant_block(chain: Array, soil: Any, *, dt: float, rk4: bool, swing: int) -> Array:
-    """Parameter block (C struct PlantP) of a plant on ``chain`` with ``soil`` (SoilModel)."""
+def plant_block(chain: Array, soil: Any, *, dt: float, rk4: bool, swing: int,
+                payload: dict | None = None) -> Array:
+    """Parameter block (C struct PlantP) of a plant on ``chain`` with ``soil`` (SoilModel).
+
+    ``payload`` (C struct Payload: ``density``, ``link``, ``lever``, ``Iunit``, ``phi_w``,
+    ``s_hold``, ``s_empty``) puts the retained soil on the bucket; None: no payload.
+    """
     k = _require()
     P = block('PlantP')
     field(P, 'PlantP', 'chain')[:] = chain
@@ -319,6 +324,12 @@ def plant_block(chain: Array, soil: Any, *, dt: float, rk4: bool, swing: int) ->
     field(P, 'PlantP', 'dt')[0] = dt
     field(P, 'PlantP', 'rk4')[0] = 1.0 if rk4 else 0.0
     field(P, 'PlantP', 'swing')[0] = swing
+    if payload is not None:
+        base = offset('PlantP', 'payload')
+        for key, value in payload.items():
+            dst = field(P, 'Payload', key, base)
+            vals = np.ravel(np.asarray(value, dtype=float))
+            dst[:len(vals)] = vals
     return P
 
 

@@ -12,6 +12,16 @@ costs more than the whole Python loop); only ABA sees arrays.
 Sensor noise (Gaussian, seeded) is added to what :meth:`Plant.measure` returns, never to
 the state.  In hydraulic hold the joints are locked where they are.
 
+With a ``payload`` (the dig-swing-dump cycle, docs/payload.md) the soil swept in stays in
+the bucket as a rigid body of mass ``density * v_d`` (:class:`.soil.PayloadParams`: a box
+of fixed shape in the bucket frame), part of the arm's dynamics at every RK4 stage: the
+compiled path adds its inertia to the bucket link's after forward kinematics, the Pinocchio
+path sets the bucket inertia of its own copy of the model before each ABA.  Out of the
+ground, what exceeds the bucket's capacity at its current tilt falls out at the end of the
+step (the dump); ``dug`` and ``dumped`` count the volumes.  The true disturbance then
+reported is the soil load plus the payload's torque at the acceleration of the applied
+torque (what a model without the payload, as the observer's, attributes to a disturbance).
+
 ``kernels='compiled'`` (the default) runs the same step in C (:mod:`.kernels`): the state
 then lives in a float64 block the kernels update in place, read and written through the
 same attributes (``q``, ``v``, ``v_d``, ``tau``, ``held``; reading gives a copy).
@@ -24,10 +34,12 @@ from typing import NamedTuple
 import numpy as np
 from numpy.typing import NDArray
 
+import pinocchio as pin
+
 from . import kernels as _kern
 from .errors import ConfigError, InputError
-from .model import BackhoeModel
-from .soil import SoilModel
+from .model import TIP_FRAME, BackhoeModel
+from .soil import PayloadParams, SoilModel
 
 Array = NDArray[np.float64]
 
@@ -77,12 +89,15 @@ class Plant:
         Seed of the noise generator.
     kernels : {'compiled', 'pinocchio'}, optional
         Run the step in the compiled kernels or on Pinocchio from Python.
+    payload : PayloadParams, optional
+        Carry the retained soil (``soil.params.density`` per m³ of ``v_d``) as a body on
+        the bucket; None (default): the soil's weight is not modelled, as in the paper.
     """
 
     def __init__(self, model: BackhoeModel, soil: SoilModel, *, dt: float,
                  integrator: str = 'rk4', position_noise: float = 0.0,
                  velocity_noise: float = 0.0, seed: int = 0,
-                 kernels: str | None = None) -> None:
+                 kernels: str | None = None, payload: PayloadParams | None = None) -> None:
         if integrator not in INTEGRATORS:
             raise ConfigError(f'integrator must be one of {INTEGRATORS}, not {integrator!r}')
         self.model = model
@@ -100,22 +115,146 @@ class Plant:
         self._planar = model.planar_exact
         self.kernels = _kern.resolve(kernels)
         self._compiled = self.kernels == 'compiled'
+        self.payload = payload if payload is not None and soil.params.density > 0 else None
+        self.density = soil.params.density if self.payload is not None else 0.0
+        if self.payload is not None:
+            self._setup_payload(self.payload)
         if self._compiled:
             n = model.nv
             self._P = _kern.plant_block(model.kernels.chain, soil, dt=dt,
                                         rk4=integrator == 'rk4',
-                                        swing=-1 if self._swing is None else self._swing)
+                                        swing=-1 if self._swing is None else self._swing,
+                                        payload=self._payload_block())
             self._S = _kern.block('PlantS')
             view = lambda key: _kern.field(self._S, 'PlantS', key)  # noqa: E731
             self._xq, self._xv, self._xtau = view('q')[:n], view('v')[:n], view('tau')[:n]
             self._xdis, self._xF = view('tau_dis')[:n], view('F')
             self._xvd, self._xheld, self._xvalid = view('v_d'), view('held'), view('load_valid')
+            self._xdug, self._xdumped = view('dug'), view('dumped')
             self._slices = tuple(slice(_kern.offset('PlantS', key),
                                        _kern.offset('PlantS', key) + m)
                                  for key, m in (('q', n), ('v', n), ('tau', n),
-                                                ('tau_dis', n), ('F', 3)))
+                                                ('tau_dis', n), ('F', 3), ('tau_pay', n)))
             self._bad_input = _kern.kernel_input_error()
         self.reset(np.zeros(model.nv))
+
+    # -- payload -------------------------------------------------------------------------
+    def _setup_payload(self, payload: PayloadParams) -> None:
+        """The Pinocchio side of the payload: the bucket link, the phi joints, and two
+        copies of the model (with the payload on the bucket; with only the payload)."""
+        model = self.model
+        frame = model.model.frames[model.tip_frame_id]
+        self._pay_jid = frame.parentJoint if hasattr(frame, 'parentJoint') else frame.parent
+        self._phi_idx = list(model.planar_indices)
+        self._pay_com = np.array(payload.com, dtype=float)
+        self._pay_unit = payload.unit_inertia()
+        self._s_hold = math.sin(payload.hold_elevation)
+        self._s_empty = math.sin(payload.empty_elevation)
+        if self.kernels == 'pinocchio':
+            self._pin = model.model.copy()
+            self._pin_data = self._pin.createData()
+            self._bucket_inertia = model.model.inertias[self._pay_jid].copy()
+            self._pin_pay = model.model.copy()
+            for j in range(1, self._pin_pay.njoints):
+                self._pin_pay.inertias[j] = pin.Inertia.Zero()
+            self._pin_pay.armature[:] = 0.0
+            self._pin_pay_data = self._pin_pay.createData()
+
+    def _payload_block(self) -> dict | None:
+        """C struct Payload of the compiled plant (None: no payload)."""
+        if self.payload is None:
+            return None
+        phi_w = np.zeros(self.model.nv)
+        phi_w[self._phi_idx] = 1.0
+        return {'density': self.density, 'link': self._pay_jid - 1, 'lever': self._pay_com,
+                'Iunit': self._pay_unit, 'phi_w': phi_w, 's_hold': self._s_hold,
+                's_empty': self._s_empty}
+
+    def payload_inertia(self, mass: float) -> pin.Inertia:
+        """The payload of ``mass`` kg as a Pinocchio inertia in the bucket joint's frame."""
+        return pin.Inertia(float(mass), self._pay_com, float(mass) * self._pay_unit)
+
+    def _mass_of(self, v_d: float) -> float:
+        return self.density * v_d if self.density > 0.0 and v_d > 0.0 else 0.0
+
+    def _fd(self, q: Array, v: Array, tau: Array, v_d: float) -> Array:
+        """ABA with the payload of ``v_d`` on the bucket (Pinocchio path)."""
+        m = self._mass_of(v_d) if self.payload is not None else 0.0
+        if m == 0.0:
+            return self.model.forward_dynamics(q, v, tau)
+        self._pin.inertias[self._pay_jid] = self._bucket_inertia + self.payload_inertia(m)
+        return pin.aba(self._pin, self._pin_data, q, v, tau)
+
+    def payload_torque(self, q: Array, v: Array, a: Array, v_d: float) -> Array:
+        """Torque the joints supply for the payload of ``v_d`` alone at (q, v, a) [N m]."""
+        q, v, a = (np.ascontiguousarray(x, dtype=float) for x in (q, v, a))
+        if self._compiled:
+            out = np.empty(self.model.nv)
+            _kern._k.payload_torque(self._P, q, v, float(v_d), a, out)
+            return out
+        m = self._mass_of(v_d) if self.payload is not None else 0.0
+        if m == 0.0:
+            return np.zeros(self.model.nv)
+        self._pin_pay.inertias[self._pay_jid] = self.payload_inertia(m)
+        return pin.rnea(self._pin_pay, self._pin_pay_data, q, v, a).copy()
+
+    def acceleration(self, q: Array, v: Array, v_d: float, tau: Array) -> Array:
+        """q̈ at a state with ``v_d`` of soil, under ``tau``: the soil load and the payload
+        included, as every integration stage computes it [rad/s²]."""
+        q, v, tau = (np.ascontiguousarray(x, dtype=float) for x in (q, v, tau))
+        if self._compiled:
+            out = np.empty(self.model.nv)
+            _kern._k.plant_accel(self._P, q, v, float(v_d), tau, out)
+            return out
+        return np.array(self._accel(q.tolist(), v.tolist(), float(v_d), tau,
+                                    tau.tolist())[0])
+
+    def capacity(self, q: Array) -> float:
+        """Soil the bucket holds out of the ground at joint angles ``q`` [m³]."""
+        phi = 0.0
+        for i in self._phi_idx:
+            phi += float(q[i])
+        x = (-math.cos(phi) - self._s_empty) / (self._s_hold - self._s_empty)
+        frac = 1.0 if x >= 1.0 else (0.0 if x <= 0.0 else x * x * (3.0 - 2.0 * x))
+        return self.soil.params.bucket_volume * frac
+
+    def _tip_depth(self, q: list[float]) -> float:
+        """Depth of the tip below the ground (<= 0: out of it) [m]."""
+        if self._planar:
+            x, z = self.model.planar_tip_state(q, [0.0] * len(q))[:2]
+        else:
+            ex, ey = ((1.0, 0.0) if self._swing is None
+                      else (math.cos(q[self._swing]), math.sin(q[self._swing])))
+            px, py, z = self.model.tip_position(np.array(q)).tolist()
+            x = px * ex + py * ey
+        return self.soil.ground_height(x) - z
+
+    def _release(self) -> None:
+        """Out of the ground, what exceeds the capacity at the current tilt falls out."""
+        if self.payload is None or not self._v_d > 0.0:
+            return
+        q = self._q.tolist()
+        if self._tip_depth(q) > 0.0:
+            return
+        cap = self.capacity(q)
+        if self._v_d > cap:
+            self._dumped += self._v_d - cap
+            self._v_d = cap
+
+    @property
+    def payload_mass(self) -> float:
+        """Mass of the soil in the bucket [kg] (0 without a payload)."""
+        return self._mass_of(self.v_d)
+
+    @property
+    def dug(self) -> float:
+        """Soil volume swept into the bucket so far [m³]."""
+        return float(self._xdug[0]) if self._compiled else self._dug
+
+    @property
+    def dumped(self) -> float:
+        """Soil volume fallen out of the bucket so far [m³]."""
+        return float(self._xdumped[0]) if self._compiled else self._dumped
 
     # -- state ---------------------------------------------------------------------------
     # One set of attributes for both paths; the compiled one keeps them in its state block.
@@ -132,6 +271,7 @@ class Plant:
         else:
             self._q = np.array(value, dtype=float)
             self._load = None
+            self._tau_pay = None
 
     @property
     def v(self) -> Array:
@@ -146,6 +286,7 @@ class Plant:
         else:
             self._v = np.array(value, dtype=float)
             self._load = None
+            self._tau_pay = None
 
     @property
     def v_d(self) -> float:
@@ -160,6 +301,7 @@ class Plant:
         else:
             self._v_d = float(value)
             self._load = None
+            self._tau_pay = None
 
     @property
     def tau(self) -> Array:
@@ -190,6 +332,8 @@ class Plant:
         self._q, self._v, self._v_d = q, v, 0.0
         self._tau = np.zeros(n)
         self._held = False
+        self._dug = self._dumped = 0.0
+        self._tau_pay: Array | None = None
 
     # -- load ----------------------------------------------------------------------------
     def _tip_load(self, q: list[float], v: list[float], v_d: float
@@ -242,6 +386,19 @@ class Plant:
         tau_dis, F, fill = out
         return np.array(tau_dis), np.array(F), fill
 
+    def _current_payload_torque(self, tau_dis: Array) -> Array:
+        """The payload's torque at the current state and the acceleration the applied
+        torque gives it (none in hydraulic hold), computed once per step."""
+        if self._tau_pay is None:
+            a = np.zeros(self.model.nv)
+            if self._mass_of(self._v_d) > 0.0 and not self._held:
+                try:
+                    a = self._fd(self._q, self._v, self._tau - tau_dis, self._v_d)
+                except (RuntimeError, ValueError):
+                    a = np.zeros(self.model.nv)
+            self._tau_pay = self.payload_torque(self._q, self._v, a, self._v_d)
+        return self._tau_pay
+
     def _current_load(self) -> tuple[Array, Array, float]:
         """Load at the current state, computed once per step (measure and RK4 share it)."""
         if self._load is None:
@@ -257,8 +414,7 @@ class Plant:
         else:
             tau_net = np.array([t - d for t, d in zip(tau_list, out[0])])
             fill = out[2]
-        return (self.model.forward_dynamics(np.array(q), np.array(v), tau_net).tolist(),
-                fill)
+        return self._fd(np.array(q), np.array(v), tau_net, v_d).tolist(), fill
 
     # -- stepping ------------------------------------------------------------------------
     def step(self, tau: Array) -> None:
@@ -277,7 +433,7 @@ class Plant:
         tau = np.array(tau, dtype=float)
         h, vd = self.dt, self._v_d
         tau_dis, _, f1 = self._current_load()
-        a1 = self.model.forward_dynamics(self._q, self._v, tau - tau_dis).tolist()
+        a1 = self._fd(self._q, self._v, tau - tau_dis, vd).tolist()
         q, v = self._q.tolist(), self._v.tolist()
         if self.integrator == 'semi_implicit':
             v_new = [b + h * a for b, a in zip(v, a1)]
@@ -302,10 +458,14 @@ class Plant:
                      for b, c1, c2, c3, c4 in zip(v, a1, a2, a3, a4)]
             vd_new = vd + h6 * (f1 + f4 + 2.0 * (f2 + f3))
         self._q, self._v = np.array(q_new), np.array(v_new)
-        self._v_d = min(vd_new, self.soil.params.bucket_volume)
+        vd_new = min(vd_new, self.soil.params.bucket_volume)
+        self._dug += vd_new - vd
+        self._v_d = vd_new
         self._tau = tau
         self._held = False
         self._load = None
+        self._tau_pay = None
+        self._release()
         self.t_ns += self.dt_ns
 
     def step_n(self, tau: Array, n: int) -> None:
@@ -331,6 +491,7 @@ class Plant:
             self._v = np.zeros_like(self._v)
             self._tau = np.zeros_like(self._tau)
             self._load = None
+            self._tau_pay = None
             self._held = True
         self.t_ns += self.dt_ns
 
@@ -339,14 +500,17 @@ class Plant:
         if self._compiled:
             _kern._k.plant_update_load(self._P, self._S)
             x = self._S.copy()  # one copy; the reading's arrays are views of it
-            sq, sv, stau, sdis, sF = self._slices
+            sq, sv, stau, sdis, sF, spay = self._slices
             q, v = x[sq], x[sv]
+            dis = x[sdis] + x[spay] if self.payload is not None else x[sdis]
             if self.position_noise > 0.0:
                 q = q + self.rng.normal(0.0, self.position_noise, q.shape)
             if self.velocity_noise > 0.0:
                 v = v + self.rng.normal(0.0, self.velocity_noise, v.shape)
-            return Measurement(self.t_ns, q, v, x[stau], x[sdis], x[sF])
+            return Measurement(self.t_ns, q, v, x[stau], dis, x[sF])
         tau_dis, F, _ = self._current_load()
+        if self.payload is not None:
+            tau_dis = tau_dis + self._current_payload_torque(tau_dis)
         q = (self._q + self.rng.normal(0.0, self.position_noise, self._q.shape)
              if self.position_noise > 0.0 else self._q.copy())
         v = (self._v + self.rng.normal(0.0, self.velocity_noise, self._v.shape)

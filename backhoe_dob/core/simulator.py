@@ -32,7 +32,7 @@ from .model import BackhoeModel
 from .observer import DisturbanceObserver
 from .plant import Measurement, Plant
 from .soil import SoilModel
-from .trajectory import DigCycle, ReferenceTable
+from .trajectory import DigCycle, ReferenceTable, SwingDumpCycle
 
 Array = NDArray[np.float64]
 
@@ -69,15 +69,18 @@ def make_plant(cfg: SuiteConfig, model: BackhoeModel | None = None) -> Plant:
     else:
         plant = Plant(model, SoilModel(cfg.soil), dt=cfg.dt, integrator=cfg.integrator,
                       position_noise=cfg.position_noise, velocity_noise=cfg.velocity_noise,
-                      seed=cfg.seed, kernels=cfg.kernels)
+                      seed=cfg.seed, kernels=cfg.kernels,
+                      payload=cfg.payload if cfg.cycle == 'dig-swing-dump' else None)
     plant.reset(initial_position(cfg, model))
     return plant
 
 
 def initial_position(cfg: SuiteConfig, model: BackhoeModel) -> Array:
-    """Joint angles at the first waypoint (the arm starts at rest there)."""
+    """Joint angles where the cycle starts, at rest: the dig's first waypoint, or for
+    dig-swing-dump the carry pose (the dig's last waypoint) with the swing at 0."""
     q = np.zeros(model.nv)
-    q[list(model.planar_indices)] = model.planar_inverse(*cfg.cycle_waypoints[0])
+    start = cfg.cycle_waypoints[-1 if cfg.cycle == 'dig-swing-dump' else 0]
+    q[list(model.planar_indices)] = model.planar_inverse(*start)
     return q
 
 
@@ -86,9 +89,18 @@ def make_dig_cycle(cfg: SuiteConfig, model: BackhoeModel | None = None) -> DigCy
     return DigCycle(model or make_nominal_model(cfg), cfg.cycle_times, cfg.cycle_waypoints)
 
 
+def make_cycle(cfg: SuiteConfig, model: BackhoeModel | None = None
+               ) -> DigCycle | SwingDumpCycle:
+    """The planned cycle of the configuration: ``dig`` or ``dig-swing-dump``."""
+    if cfg.cycle == 'dig-swing-dump':
+        return SwingDumpCycle(model or make_nominal_model(cfg), cfg.cycle_times,
+                              cfg.cycle_waypoints, cfg.swing_dump)
+    return make_dig_cycle(cfg, model)
+
+
 def make_reference(cfg: SuiteConfig, model: BackhoeModel | None = None) -> ReferenceTable:
     """The sampled reference the trajectory node publishes."""
-    return make_dig_cycle(cfg, model).table(cfg.sample_period)
+    return make_cycle(cfg, model).table(cfg.sample_period)
 
 
 def make_sampler(cfg: SuiteConfig, table: ReferenceTable):
@@ -118,8 +130,10 @@ class SimulationResult:
     Attributes
     ----------
     t : (N,) sample times [s]; q, v : measured state; q_d, v_d : reference;
-    tau : command of each step [N m]; tau_dis : true loading torque; tau_dis_hat : estimate;
-    force : (N, 3) true bucket load F_L [N]; wall_seconds : time the loop took.
+    tau : command of each step [N m]; tau_dis : true loading torque (the soil load, plus
+    the payload's torque on the dig-swing-dump cycle); tau_dis_hat : estimate;
+    force : (N, 3) true bucket load F_L [N]; payload : (N,) mass of the soil in the bucket
+    [kg] (0 unless the cycle carries it); wall_seconds : time the loop took.
     """
 
     joint_names: tuple[str, ...]
@@ -132,6 +146,7 @@ class SimulationResult:
     tau_dis: Array
     tau_dis_hat: Array
     force: Array
+    payload: Array
     use_dob: bool
     wall_seconds: float = 0.0
     meta: dict = field(default_factory=dict)
@@ -174,7 +189,8 @@ class _Run:
         plant = make_plant(cfg, true_model)
         # the plan depends on the geometry only (IK), never on the inertia scales
         table = cached(('reference', *where, cfg.cycle_times, cfg.cycle_waypoints,
-                        cfg.sample_period), lambda: make_reference(cfg, nominal))
+                        cfg.sample_period, cfg.cycle, cfg.swing_dump),
+                       lambda: make_reference(cfg, nominal))
         sampler = cached(('sampler', id(table), cfg.kernels), lambda: make_sampler(cfg, table))
         return cls(cfg, plant, sampler, make_observer(cfg, nominal),
                    make_controller(cfg, nominal), int(round(cfg.run_duration / cfg.dt)))
@@ -232,7 +248,9 @@ class _Run:
                              + f' (step {d["done"]})')
 
 
-SERIES = ('t', 'q', 'v', 'q_d', 'v_d', 'tau', 'tau_dis', 'tau_dis_hat', 'force')
+SERIES = ('t', 'q', 'v', 'q_d', 'v_d', 'tau', 'tau_dis', 'tau_dis_hat', 'force', 'payload')
+#: Series with one value per step (the others have one per joint).
+_SCALAR = ('t', 'payload')
 
 
 def simulate(cfg: SuiteConfig, *, progress: Callable[[float], None] | None = None,
@@ -269,8 +287,9 @@ def _simulate_objects(run: _Run, progress, on_step) -> SimulationResult:
     # row of a preallocated array costs ~0.6 µs.  Every array appended is a fresh one (or a
     # constant zero array) that nothing writes to later.
     rec: dict[str, list] = {k: [] for k in SERIES}
-    t_l, q_l, v_l, qd_l, vd_l, tau_l, dis_l, hat_l, f_l = rec.values()
+    t_l, q_l, v_l, qd_l, vd_l, tau_l, dis_l, hat_l, f_l, pay_l = rec.values()
     measure, observe, evaluate = plant.measure, observer.update, sampler.evaluate
+    payload = getattr(plant, 'payload', None) is not None
     command, step = controller.update, plant.step
     every = max(1, steps // 100)
     start = time.perf_counter()
@@ -280,6 +299,7 @@ def _simulate_objects(run: _Run, progress, on_step) -> SimulationResult:
         ts = meas.t_ns * 1e-9
         ref = evaluate(ts)
         tau = command(meas.q, meas.v, ref[0], ref[1], ref[2], tau_hat)
+        pay_l.append(plant.payload_mass if payload else 0.0)
         step(tau)
         t_l.append(ts)
         q_l.append(meas.q)
@@ -295,8 +315,9 @@ def _simulate_objects(run: _Run, progress, on_step) -> SimulationResult:
         if progress is not None and k % every == 0:
             progress(k / steps)
     out = {k: np.array(v, dtype=float).reshape(steps, n) for k, v in rec.items()
-           if k not in ('t', 'force')}
+           if k not in (*_SCALAR, 'force')}
     out['t'] = np.array(t_l, dtype=float).reshape(steps)
+    out['payload'] = np.array(pay_l, dtype=float).reshape(steps)
     out['force'] = np.array(f_l, dtype=float).reshape(steps, 3)
     wall = time.perf_counter() - start  # the stacking is part of the loop's cost
     if progress is not None:
@@ -307,8 +328,9 @@ def _simulate_objects(run: _Run, progress, on_step) -> SimulationResult:
 
 
 def _records(steps: int, n: int, *, a_d: bool = False) -> dict[str, Array]:
-    rec = {k: np.empty((steps, n)) for k in SERIES if k not in ('t', 'force')}
+    rec = {k: np.empty((steps, n)) for k in SERIES if k not in (*_SCALAR, 'force')}
     rec['t'] = np.empty(steps)
+    rec['payload'] = np.empty(steps)
     rec['force'] = np.empty((steps, 3))
     if a_d:
         rec['a_d'] = np.empty((steps, n))

@@ -66,6 +66,12 @@ class SoilParams:
         Cut depth over which the load fades in [m].
     v_eps : float
         Speed below which the load fades out [m/s].
+    density : float
+        Bulk density of the soil that enters the bucket [kg/m³]: the retained soil's mass
+        is ``density * v_d``.  Table 2 prints 1.3 kg/m³, which is 1000 times lighter than
+        air-dry soil; we read it as 1.3 t/m³ (loose earth, 1.2-1.5 t/m³).  Only the
+        ``dig-swing-dump`` cycle carries the soil as a payload (docs/payload.md); the
+        paper's planar dig leaves its weight out, as the paper does.
     """
 
     k_p: float = 1.0
@@ -81,6 +87,60 @@ class SoilParams:
     ground_z: tuple[float, ...] = (0.0, 0.0)
     fade_depth: float = 0.02
     v_eps: float = 0.01
+    density: float = 1300.0
+
+
+@dataclass(frozen=True)
+class PayloadParams:
+    """The retained soil as a body on the bucket, and how it is weighed (docs/payload.md).
+
+    Attributes
+    ----------
+    com : (3,) tuple
+        Centre of the soil in the bucket link frame [m] (x along the bucket from its pivot
+        to the tip, z away from the opening: the soil sits in the cup behind the rim).
+    size : (3,) tuple
+        Extents of the box the soil fills, along the bucket frame axes [m].  The body keeps
+        this shape at any fill (its density scales with ``v_d``), so its inertia is
+        ``mass`` times :meth:`unit_inertia` and its centre does not move.
+    hold_elevation, empty_elevation : float
+        Out of the ground the bucket holds all of ``v_b`` while its opening faces at least
+        ``hold_elevation`` above the horizontal, nothing at ``empty_elevation`` or below,
+        and a smoothstep in between [rad]: what exceeds that capacity falls out (the dump).
+        In the cut the surrounding soil keeps it in.
+    swing_threshold : float
+        A swing is weighed while the swing joint's rate exceeds this [rad/s].
+    publish_period : float
+        Sim time between two published payload samples [s].
+    """
+
+    com: tuple[float, float, float] = (0.275, 0.0, 0.12)
+    size: tuple[float, float, float] = (0.45, 0.6, 0.3)
+    hold_elevation: float = 0.35
+    empty_elevation: float = -0.17
+    swing_threshold: float = 0.05
+    publish_period: float = 0.01
+
+    def unit_inertia(self) -> Array:
+        """Rotational inertia of 1 kg of the box about its centre, bucket frame (3, 3)."""
+        lx, ly, lz = self.size
+        return np.diag([(ly * ly + lz * lz) / 12.0, (lx * lx + lz * lz) / 12.0,
+                        (lx * lx + ly * ly) / 12.0])
+
+    def capacity_fraction(self, phi: float) -> float:
+        """Share of the bucket volume it holds out of the ground at bucket angle ``phi``.
+
+        The opening faces ``-z`` of the bucket frame, so its elevation ``e`` above the
+        horizontal has ``sin e = -cos(phi)``; the compiled plant uses the same formula.
+        """
+        s = -math.cos(phi)
+        lo, hi = math.sin(self.empty_elevation), math.sin(self.hold_elevation)
+        x = (s - lo) / (hi - lo)
+        if x >= 1.0:
+            return 1.0
+        if x <= 0.0:
+            return 0.0
+        return x * x * (3.0 - 2.0 * x)
 
 
 class SoilModel:

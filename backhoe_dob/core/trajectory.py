@@ -208,6 +208,69 @@ class ReferenceTable:
                                 kernels=kernels)
 
 
+def sample_times(duration: float, period: float) -> NDArray[np.int64]:
+    """Sample times [ns] every ``period`` from 0, the last one at ``duration``."""
+    if not period > 0:
+        raise ConfigError('reference sample period must be > 0')
+    end_ns = int(round(duration * 1e9))
+    step_ns = int(round(period * 1e9))
+    return np.append(np.arange(0, end_ns, step_ns, dtype=np.int64), end_ns)
+
+
+def planar_joint_reference(model: BackhoeModel, t_ns: NDArray[np.int64], s: Array, sd: Array,
+                           sdd: Array) -> tuple[Array, Array, Array]:
+    """Boom, stick and bucket q_d, v_d, a_d (m, 3) of task samples (x, z, phi) (m, >= 3).
+
+    The analytic inverse kinematics of :meth:`BackhoeModel.planar_inverse`, ``v = J⁻¹ ṡ`` and
+    ``a = J⁻¹ (s̈ - J̇ v)``, for all samples at once.  ``t_ns`` only names a bad sample.
+
+    Raises
+    ------
+    KinematicsError
+        A sample out of reach or outside the joint limits.
+    """
+    m = model
+    g = m.geometry
+    if g is None:
+        raise ConfigError('the dig cycle needs a boom-stick-bucket chain')
+    a2, a3, a4 = (float(x) for x in g.lengths)
+    wx = s[:, 0] - a4 * np.cos(s[:, 2]) - g.pivot[0]
+    wz = s[:, 1] - a4 * np.sin(s[:, 2]) - g.pivot[1]
+    c3 = (wx * wx + wz * wz - a2 * a2 - a3 * a3) / (2.0 * a2 * a3)
+    bad = np.nonzero(~((c3 >= -1.0) & (c3 <= 1.0)))[0]
+    if len(bad):
+        k = bad[0]
+        raise KinematicsError(f'bucket tip ({s[k, 0]:.3f}, {s[k, 1]:.3f}) m is out of '
+                              f'reach at t = {t_ns[k] * 1e-9:.3f} s')
+    q3 = -np.arccos(c3)
+    q2 = np.arctan2(wz, wx) - np.arctan2(a3 * np.sin(q3), a2 + a3 * np.cos(q3))
+    qp = np.stack([q2, q3, s[:, 2] - q2 - q3], axis=1)
+    idx = list(m.planar_indices)
+    lo, hi = m.lower[idx], m.upper[idx]
+    out = np.nonzero(np.any((qp < lo) | (qp > hi), axis=1))[0]
+    if len(out):
+        k = out[0]
+        raise KinematicsError(
+            f'bucket pose ({s[k, 0]:.3f}, {s[k, 1]:.3f}, {s[k, 2]:.3f}) at t = '
+            f'{t_ns[k] * 1e-9:.3f} s needs joints outside their limits '
+            f'(q = {np.round(qp[k], 3).tolist()})')
+    # d(x, z, phi)/dq: column j collects the links k >= j (as planar_jacobian)
+    phi = np.cumsum(qp, axis=1)
+    lengths = np.array([a2, a3, a4])
+    dx, dz = -lengths * np.sin(phi), lengths * np.cos(phi)
+    J = np.empty((len(t_ns), 3, 3))
+    J[:, 0] = np.cumsum(dx[:, ::-1], axis=1)[:, ::-1]
+    J[:, 1] = np.cumsum(dz[:, ::-1], axis=1)[:, ::-1]
+    J[:, 2] = 1.0
+    vp = np.linalg.solve(J, sd[:, :3, None])[:, :, 0]
+    w = np.cumsum(vp, axis=1)
+    bias = np.stack([-np.sum(lengths * w * w * np.cos(phi), axis=1),
+                     -np.sum(lengths * w * w * np.sin(phi), axis=1),
+                     np.zeros(len(t_ns))], axis=1)
+    ap = np.linalg.solve(J, (sdd[:, :3] - bias)[:, :, None])[:, :, 0]
+    return qp, vp, ap
+
+
 class DigCycle:
     """The planned dig cycle from task-space waypoints.
 
@@ -268,55 +331,134 @@ class DigCycle:
         The samples are :meth:`joint_reference` at every time, computed for all times at
         once (the same formulas, vectorized: 851 samples took 64 ms one by one).
         """
-        if not period > 0:
-            raise ConfigError('reference sample period must be > 0')
-        end_ns = int(round(self.duration * 1e9))
-        step_ns = int(round(period * 1e9))
-        t_ns = np.arange(0, end_ns, step_ns, dtype=np.int64)
-        t_ns = np.append(t_ns, end_ns)
-        m = self.model
-        g = m.geometry
-        if g is None:
-            raise ConfigError('the dig cycle needs a boom-stick-bucket chain')
+        t_ns = sample_times(self.duration, period)
         s, sd, sdd = self.task.evaluate_many(t_ns * 1e-9)
-        a2, a3, a4 = (float(x) for x in g.lengths)
-        wx = s[:, 0] - a4 * np.cos(s[:, 2]) - g.pivot[0]
-        wz = s[:, 1] - a4 * np.sin(s[:, 2]) - g.pivot[1]
-        c3 = (wx * wx + wz * wz - a2 * a2 - a3 * a3) / (2.0 * a2 * a3)
-        bad = np.nonzero(~((c3 >= -1.0) & (c3 <= 1.0)))[0]
-        if len(bad):
-            k = bad[0]
-            raise KinematicsError(f'bucket tip ({s[k, 0]:.3f}, {s[k, 1]:.3f}) m is out of '
-                                  f'reach at t = {t_ns[k] * 1e-9:.3f} s')
-        q3 = -np.arccos(c3)
-        q2 = np.arctan2(wz, wx) - np.arctan2(a3 * np.sin(q3), a2 + a3 * np.cos(q3))
-        qp = np.stack([q2, q3, s[:, 2] - q2 - q3], axis=1)
+        qp, vp, ap = planar_joint_reference(self.model, t_ns, s, sd, sdd)
+        m = self.model
         idx = list(m.planar_indices)
-        lo, hi = m.lower[idx], m.upper[idx]
-        out = np.nonzero(np.any((qp < lo) | (qp > hi), axis=1))[0]
-        if len(out):
-            k = out[0]
-            raise KinematicsError(
-                f'bucket pose ({s[k, 0]:.3f}, {s[k, 1]:.3f}, {s[k, 2]:.3f}) at t = '
-                f'{t_ns[k] * 1e-9:.3f} s needs joints outside their limits '
-                f'(q = {np.round(qp[k], 3).tolist()})')
-        # d(x, z, phi)/dq: column j collects the links k >= j (as planar_jacobian)
-        phi = np.cumsum(qp, axis=1)
-        lengths = np.array([a2, a3, a4])
-        dx, dz = -lengths * np.sin(phi), lengths * np.cos(phi)
-        J = np.empty((len(t_ns), 3, 3))
-        J[:, 0] = np.cumsum(dx[:, ::-1], axis=1)[:, ::-1]
-        J[:, 1] = np.cumsum(dz[:, ::-1], axis=1)[:, ::-1]
-        J[:, 2] = 1.0
-        vp = np.linalg.solve(J, sd[:, :, None])[:, :, 0]
-        w = np.cumsum(vp, axis=1)
-        bias = np.stack([-np.sum(lengths * w * w * np.cos(phi), axis=1),
-                         -np.sum(lengths * w * w * np.sin(phi), axis=1),
-                         np.zeros(len(t_ns))], axis=1)
-        ap = np.linalg.solve(J, (sdd - bias)[:, :, None])[:, :, 0]
         # Joints outside the dig plane (the swing of a 4-DOF model) are held at zero.
         q = np.zeros((len(t_ns), m.nv))
         v = np.zeros_like(q)
         a = np.zeros_like(q)
         q[:, idx], v[:, idx], a[:, idx] = qp, vp, ap
+        return ReferenceTable(t_ns=t_ns, q=q, v=v, a=a, joint_names=m.joint_names)
+
+
+@dataclass(frozen=True)
+class Phase:
+    """One phase of the dig-swing-dump cycle: ``name`` from ``start`` to ``end`` [s].
+
+    Names: ``tare-out``, ``tare-back`` (cycle 0, empty bucket), then per cycle 1, 2, ...:
+    ``transit``, ``dig``, ``swing-out`` (loaded), ``dump``, ``dump-hold``, ``return``,
+    ``swing-back``.
+    """
+
+    name: str
+    cycle: int
+    start: float
+    end: float
+
+
+class SwingDumpCycle:
+    """The whole cycle: dig, swing with the loaded bucket, dump, swing back (4-DOF arm).
+
+    The reference is a C² path of the task coordinates ``s = (x, z, phi, psi)``: the
+    bucket tip and bucket angle in the arm's plane and the swing angle ``psi``.  Every
+    phase starts and ends at rest and is a quintic (rest to rest) or, for the dig, the
+    clamped spline of :class:`DigCycle` through its waypoints; joined at rest the whole path
+    is one :class:`PiecewiseQuintic` (C²).  The arm's joints follow by the planar inverse
+    kinematics of :func:`planar_joint_reference` and ``q_swing = psi`` (the planar chain
+    sits in the swing plane).
+
+    Parameters
+    ----------
+    model : BackhoeModel
+        A model with a ``swing`` joint in front of the boom-stick-bucket chain.
+    times, waypoints
+        The dig, as for :class:`DigCycle`; its last waypoint is the carry pose (lifted,
+        bucket curled) in which the run starts, swings and carries the soil.
+    params : SwingDump
+        Swing angle and phase times (``swing_dump.*`` of the configuration).
+    """
+
+    def __init__(self, model: BackhoeModel, times, waypoints, params) -> None:
+        if 'swing' not in model.joint_names:
+            raise ConfigError('the dig-swing-dump cycle needs a model with the swing joint '
+                              '(locked_joints: [])')
+        self.model = model
+        self.params = params
+        self.dig = dig = DigCycle(model, times, waypoints)
+        w = np.asarray(waypoints, dtype=float)
+        approach, carry = w[0], w[-1]
+        dump = np.asarray(params.dump_pose, dtype=float)
+        try:
+            model.planar_inverse(*dump)
+        except KinematicsError as exc:
+            raise ConfigError(f'swing_dump.dump_pose: {exc}') from None
+        swing = model.joint_names.index('swing')
+        lo, hi = model.lower[swing], model.upper[swing]
+        if not lo <= params.swing_angle <= hi:
+            raise ConfigError(f'swing_dump.swing_angle {params.swing_angle} rad is outside '
+                              f'the swing limits [{lo}, {hi}]')
+        psi = params.swing_angle
+        zero = np.zeros(4)
+        knots_t, knots_p, knots_v, knots_a = [0.0], [np.append(carry, 0.0)], [zero], [zero]
+        self.phases: list[Phase] = []
+
+        def rest_to(duration: float, pose, swing_angle: float, name: str, cycle: int):
+            if duration <= 0.0:
+                return
+            start = knots_t[-1]
+            knots_t.append(start + duration)
+            knots_p.append(np.append(np.asarray(pose, dtype=float), swing_angle))
+            knots_v.append(zero)
+            knots_a.append(zero)
+            self.phases.append(Phase(name, cycle, start, knots_t[-1]))
+
+        if params.tare:
+            rest_to(params.swing_time, carry, psi, 'tare-out', 0)
+            rest_to(params.swing_time, carry, 0.0, 'tare-back', 0)
+        dig_t = dig.task.t
+        for c in range(1, params.cycles + 1):
+            rest_to(params.transit_time, approach, 0.0, 'transit', c)
+            start = knots_t[-1]
+            for k in range(1, len(dig_t)):  # the dig's own knots, rates and accelerations
+                knots_t.append(start + float(dig_t[k]))
+                knots_p.append(np.append(dig.task.p[k], 0.0))
+                knots_v.append(np.append(dig.task.v[k], 0.0))
+                knots_a.append(np.append(dig.task.a[k], 0.0))
+            self.phases.append(Phase('dig', c, start, knots_t[-1]))
+            rest_to(params.swing_time, carry, psi, 'swing-out', c)
+            rest_to(params.dump_time, dump, psi, 'dump', c)
+            rest_to(params.dump_hold, dump, psi, 'dump-hold', c)
+            rest_to(params.dump_time, carry, psi, 'return', c)
+            rest_to(params.swing_time, carry, 0.0, 'swing-back', c)
+        self.task = PiecewiseQuintic(np.array(knots_t), np.array(knots_p), np.array(knots_v),
+                                     np.array(knots_a))
+
+    @property
+    def duration(self) -> float:
+        """End of the whole reference [s]."""
+        return self.task.end
+
+    def phase_at(self, t: float) -> Phase | None:
+        """The phase running at time ``t`` [s] (None before 0 and after the end)."""
+        for ph in self.phases:
+            if ph.start <= t < ph.end:
+                return ph
+        return None
+
+    def table(self, period: float) -> ReferenceTable:
+        """Sample the reference every ``period`` seconds (the last sample at its end)."""
+        t_ns = sample_times(self.duration, period)
+        s, sd, sdd = self.task.evaluate_many(t_ns * 1e-9)
+        qp, vp, ap = planar_joint_reference(self.model, t_ns, s, sd, sdd)
+        m = self.model
+        idx = list(m.planar_indices)
+        sw = m.joint_names.index('swing')
+        q = np.zeros((len(t_ns), m.nv))
+        v = np.zeros_like(q)
+        a = np.zeros_like(q)
+        q[:, idx], v[:, idx], a[:, idx] = qp, vp, ap
+        q[:, sw], v[:, sw], a[:, sw] = s[:, 3], sd[:, 3], sdd[:, 3]
         return ReferenceTable(t_ns=t_ns, q=q, v=v, a=a, joint_names=m.joint_names)

@@ -1,0 +1,404 @@
+"""Weighing the retained soil with the disturbance observer (docs/payload.md).
+
+On the dig-swing-dump cycle the soil in the bucket is a payload the controller's and
+observer's model does not contain, so out of the ground the observer's estimate is the
+payload's torque (plus what model error adds, the *bias*)::
+
+    tau_hat = m * r + b,        r = what 1 kg of payload does to the estimate
+
+The payload is a body of known shape on the bucket (:class:`.soil.PayloadParams`: a box of
+fixed extents and centre in the bucket frame, inertia proportional to its mass), so its
+torque is ``m`` times that of a 1 kg body, and ``r`` is exactly the estimate a
+:class:`~.observer.DisturbanceObserver` of the *1 kg body alone* (the arm's kinematics, no
+other mass; :class:`PayloadBodyModel`) makes with zero applied torque, negated: the two
+observers run the same linear filter on the same samples, so ``tau_hat - m r`` carries no
+lag, no acceleration and no discretization of its own, during the swing as at rest.
+
+:class:`PayloadEstimator` runs that second observer on every sample, finds each swing by
+the swing joint's rate (``|v_swing| > swing_threshold``: a weighing window) and fits ``m``
+over the window, ``m = Σ zᵀ y / Σ zᵀ r`` with ``y = tau_hat - b`` and the instrument ``z``
+the regressor of a few milliseconds earlier (:class:`_Fit` says why not ``z = r``): the
+running value is published during the window, the value when it closes is the weighing of
+that bucket.  **Tare**: with ``tare`` the first outward swing of a run is made with the
+bucket empty; its estimates, kept against the time since its window opened, are the bias
+``b`` that the later loaded swings (the same motion) subtract sample by sample.  Swings back
+(towards the dig) are empty and not weighed.
+
+The uncertainty is the least-squares standard error, with the residuals' lag-1
+autocorrelation ``rho`` reducing the number of independent samples to
+``N (1 - rho) / (1 + rho)``; it covers noise, not a wrong assumed shape or centre.
+"""
+from __future__ import annotations
+
+import bisect
+import math
+from collections import deque
+from dataclasses import dataclass
+
+import numpy as np
+import pinocchio as pin
+from numpy.typing import NDArray
+
+from . import kernels as _kern
+from .errors import ConfigError
+from .model import TIP_FRAME, BackhoeModel
+from .observer import DisturbanceObserver
+from .soil import PayloadParams
+
+Array = NDArray[np.float64]
+
+#: A swing window shorter than this is a twitch, not a swing, and is not weighed [ns].
+MIN_WINDOW_NS = 250_000_000
+#: Age of the instrument: the regressor of a sample at least this much older [ns].
+LAG_NS = 5_000_000
+
+
+class PayloadBodyModel:
+    """The arm's kinematics carrying only a 1 kg payload on the bucket link.
+
+    Duck-types what :class:`~.observer.DisturbanceObserver` needs of a
+    :class:`~.model.BackhoeModel` (``nv``, ``mass_matrix``, ``gravity``,
+    ``coriolis_matrix``, ``nonlinear_effects`` and the compiled ``kernels.chain``).  Its
+    mass matrix is singular (only one body has mass), which the observer never inverts.
+
+    Parameters
+    ----------
+    model : BackhoeModel
+        The model whose kinematics (joint placements, axes, tip frame) the body rides on.
+    params : PayloadParams
+        Centre and shape of the payload.
+    """
+
+    def __init__(self, model: BackhoeModel, params: PayloadParams) -> None:
+        pm = model.model.copy()
+        for j in range(1, pm.njoints):
+            pm.inertias[j] = pin.Inertia.Zero()
+        pm.armature[:] = 0.0
+        frame = pm.frames[pm.getFrameId(TIP_FRAME)]
+        self.link = frame.parentJoint if hasattr(frame, 'parentJoint') else frame.parent
+        pm.inertias[self.link] = pin.Inertia(1.0, np.array(params.com, dtype=float),
+                                             params.unit_inertia())
+        self.model = pm
+        self.data = pm.createData()
+        self.nv = pm.nv
+        self.joint_names = model.joint_names
+        self._kernels = None
+
+    @property
+    def kernels(self):
+        """The compiled kernels of the 1 kg body (the observer's terms are checked against
+        Pinocchio by the tests; the model's own start-up check needs an invertible M)."""
+        if self._kernels is None:
+            self._kernels = _kern.ChainKernels(self.model, TIP_FRAME)
+        return self._kernels
+
+    def mass_matrix(self, q: Array) -> Array:
+        return pin.crba(self.model, self.data, q)
+
+    def gravity(self, q: Array) -> Array:
+        return pin.computeGeneralizedGravity(self.model, self.data, q)
+
+    def coriolis_matrix(self, q: Array, v: Array) -> Array:
+        return pin.computeCoriolisMatrix(self.model, self.data, q, v)
+
+    def nonlinear_effects(self, q: Array, v: Array) -> Array:
+        return pin.nonLinearEffects(self.model, self.data, q, v)
+
+
+@dataclass(frozen=True)
+class Weighing:
+    """One weighing window.
+
+    Attributes
+    ----------
+    kind : {'tare', 'loaded'}
+        The empty tare swing, or a loaded swing (a bucket weighed).
+    cycle : int
+        0 for the tare, 1, 2, ... for the loaded swings in order.
+    start_ns, end_ns : int
+        Stamps of the window's first sample and of the sample that closed it.
+    mass, std : float
+        The fitted mass [kg] and its standard error; for the tare, the mass the bias alone
+        reads as (what an untared weighing would be off by).
+    samples : int
+    """
+
+    kind: str
+    cycle: int
+    start_ns: int
+    end_ns: int
+    mass: float
+    std: float
+    samples: int
+
+
+@dataclass(frozen=True)
+class PayloadReading:
+    """What the estimator has to publish at ``t_ns``: the running (or, with ``final``, the
+    closing) estimate of a loaded swing, mass and standard error [kg]."""
+
+    t_ns: int
+    mass: float
+    std: float
+    cycle: int
+    final: bool
+
+
+class _Fit:
+    """Running sums of the fit ``y = m r`` over one window, by instrumental variables.
+
+    The instrument ``z`` is the regressor of a sample at least :data:`LAG_NS` earlier.
+    Velocity noise enters the estimate and the regressor of the same sample through the
+    same momentum term (``-K0 M v``), which biases ordinary least squares low (-0.3 % with
+    the tuned-mismatch noise, measured); a sample a few milliseconds earlier carries the
+    same signal but almost none of that noise.  Without noise ``z = r`` would give the
+    least-squares fit; on smooth swings the two agree to rounding.
+    """
+
+    __slots__ = ('n', 'zy', 'zr', 'zz', 'ry', 'rr', 'yy', 'yy1', 'ry1', 'rr1', 'prev')
+
+    def __init__(self) -> None:
+        self.n = 0
+        self.zy = self.zr = self.zz = self.ry = self.rr = self.yy = 0.0
+        self.yy1 = self.ry1 = self.rr1 = 0.0  # lag-1 products, for the autocorrelation
+        self.prev: tuple[list[float], list[float]] | None = None
+
+    def add(self, z: list[float], r: list[float], y: list[float]) -> None:
+        self.n += 1
+        self.zy += sum(a * b for a, b in zip(z, y))
+        self.zr += sum(a * b for a, b in zip(z, r))
+        self.zz += sum(a * a for a in z)
+        self.ry += sum(a * b for a, b in zip(r, y))
+        self.rr += sum(a * a for a in r)
+        self.yy += sum(b * b for b in y)
+        if self.prev is not None:
+            pr, py = self.prev
+            self.yy1 += sum(a * b for a, b in zip(y, py))
+            self.ry1 += sum(a * b + c * d for a, b, c, d in zip(y, pr, r, py))
+            self.rr1 += sum(a * b for a, b in zip(r, pr))
+        self.prev = (r, y)
+
+    def mass(self) -> float:
+        return self.zy / self.zr if self.zr > 0.0 else 0.0
+
+    def std(self, joints: int) -> float:
+        """Standard error of :meth:`mass`, with the residuals' lag-1 autocorrelation."""
+        if self.n < 3 or not self.zr > 0.0:
+            return math.inf
+        m = self.mass()
+        rss = max(0.0, self.yy - 2.0 * m * self.ry + m * m * self.rr)
+        lag = self.yy1 - m * self.ry1 + m * m * self.rr1
+        rho = min(0.99, max(0.0, lag / rss)) if rss > 0.0 else 0.0
+        n_eff = max(1.0, self.n * (1.0 - rho) / (1.0 + rho))
+        var = rss / max(1, joints * self.n - 1) * self.zz / (self.zr * self.zr)
+        return math.sqrt(var * self.n / n_eff)
+
+
+class PayloadEstimator:
+    """Weigh each loaded swing from the observer's estimate (see the module docstring).
+
+    Parameters
+    ----------
+    model : BackhoeModel
+        The observer's (nominal) model, with a ``swing`` joint.
+    params : PayloadParams
+        Assumed payload shape, the swing threshold and the publishing period.
+    k0 : (n,) array
+        The observer's gains (the 1 kg body's observer runs with the same ones).
+    form : {'momentum', 'paper'}
+        The observer's form.
+    swing_angle : float
+        Signed swing of the cycle [rad]: its sign tells outward swings from swings back.
+    tare : bool
+        The first outward swing is the empty tare swing.
+    kernels : {'compiled', 'pinocchio'}, optional
+    """
+
+    def __init__(self, model: BackhoeModel, params: PayloadParams, *, k0: Array,
+                 form: str = 'momentum', swing_angle: float = 1.0, tare: bool = True,
+                 kernels: str | None = None) -> None:
+        if 'swing' not in model.joint_names:
+            raise ConfigError('payload estimation needs the swing joint (the 4-DOF chain)')
+        self.params = params
+        self.body = PayloadBodyModel(model, params)
+        self._kernels = kernels
+        self._unit = DisturbanceObserver(self.body, k0=k0, form=form, kernels=kernels)
+        self._zero = np.zeros(model.nv)
+        self._swing = model.joint_names.index('swing')
+        self._direction = 1.0 if swing_angle > 0 else -1.0
+        self._threshold = params.swing_threshold
+        self._period_ns = max(1, int(round(params.publish_period * 1e9)))
+        self.tare_enabled = tare
+        self.weighings: list[Weighing] = []
+        self._tare_t: list[int] = []            # tare samples: time since its window opened
+        self._tare_y: list[list[float]] = []    # ... and the estimate then
+        self._window: str | None = None         # 'tare' | 'loaded' | 'back' | None
+        self._start_ns = 0
+        self._fit = _Fit()
+        self._loaded = 0
+        self._past: deque[tuple[int, list[float]]] = deque()
+        self.regressor = self._zero
+
+    @property
+    def tared(self) -> bool:
+        """The tare swing is done (or not asked for)."""
+        return not self.tare_enabled or any(w.kind == 'tare' for w in self.weighings)
+
+    @property
+    def state(self) -> str:
+        """``idle``, or the window in progress: ``tare``, ``loaded`` or ``back``."""
+        return self._window or 'idle'
+
+    def reconfigure(self, k0: Array, form: str) -> None:
+        """New observer gains: the 1 kg body's observer follows, as the node's observer
+        does (new gains, the estimate carried over)."""
+        hat = self._unit.tau_dis_hat
+        self._unit = DisturbanceObserver(self.body, k0=k0, form=form, kernels=self._kernels)
+        self._unit.reset(hat)
+
+    def restart(self) -> None:
+        """The sample stream restarted: continue from the current estimate, as the
+        observer's :meth:`~.observer.DisturbanceObserver.reset` to its estimate does."""
+        self._unit.reset(self._unit.tau_dis_hat)
+
+    def _bias(self, dt_ns: int) -> list[float]:
+        """The tare's estimate at the same time into its window (linear between samples,
+        held beyond its ends); zero without a tare."""
+        ts, ys = self._tare_t, self._tare_y
+        if not ts:
+            return [0.0] * len(self._zero)
+        i = bisect.bisect_right(ts, dt_ns)
+        if i <= 0:
+            return ys[0]
+        if i >= len(ts):
+            return ys[-1]
+        t0, t1 = ts[i - 1], ts[i]
+        w = (dt_ns - t0) / (t1 - t0)
+        return [a + w * (b - a) for a, b in zip(ys[i - 1], ys[i])]
+
+    def _open(self, t_ns: int, rate: float) -> None:
+        outward = rate * self._direction > 0.0
+        if not outward:
+            self._window = 'back'
+        elif self.tare_enabled and not self.tared:
+            self._window = 'tare'
+            self._tare_t, self._tare_y = [], []
+        else:
+            self._window = 'loaded'
+            self._loaded += 1
+        self._start_ns = t_ns
+        self._fit = _Fit()
+
+    def _close(self, t_ns: int) -> PayloadReading | None:
+        kind, fit = self._window, self._fit
+        self._window = None
+        if kind == 'back' or fit.n == 0:
+            return None
+        if t_ns - self._start_ns < MIN_WINDOW_NS:
+            # a twitch of the swing, not a swing: forget it
+            if kind == 'loaded':
+                self._loaded -= 1
+            return None
+        n = len(self._zero)
+        w = Weighing(kind=kind, cycle=0 if kind == 'tare' else self._loaded,
+                     start_ns=self._start_ns, end_ns=t_ns, mass=fit.mass(),
+                     std=fit.std(n), samples=fit.n)
+        self.weighings.append(w)
+        if kind == 'tare':
+            return None
+        return PayloadReading(t_ns, w.mass, w.std, w.cycle, True)
+
+    def update(self, t_ns: int, q: Array, v: Array, tau_hat: Array) -> PayloadReading | None:
+        """Take one sample (the observer's input and its estimate there).
+
+        Returns
+        -------
+        PayloadReading or None
+            A reading to publish: during a loaded swing at every ``publish_period`` of
+            sim time, and when its window closes (``final``).
+
+        Raises
+        ------
+        InputError
+            As :meth:`DisturbanceObserver.update` for a sample it refuses.
+        """
+        r = [-x for x in self._unit.update(t_ns, q, v, self._zero).tolist()]
+        self.regressor = r
+        past = self._past
+        past.append((t_ns, r))
+        while len(past) > 1 and past[1][0] <= t_ns - LAG_NS:
+            past.popleft()
+        z = past[0][1]  # the newest regressor at least LAG_NS old (or the oldest kept)
+        rate = float(v[self._swing])
+        if self._window is None:
+            if not abs(rate) > self._threshold:
+                return None
+            self._open(t_ns, rate)
+        elif not abs(rate) > 0.5 * self._threshold:  # hysteresis: noise does not chatter
+            return self._close(t_ns)
+        kind = self._window
+        y = np.asarray(tau_hat, dtype=float).tolist()
+        dt_ns = t_ns - self._start_ns
+        if kind == 'tare':
+            self._tare_t.append(dt_ns)
+            self._tare_y.append(y)
+            self._fit.add(z, r, y)
+            return None
+        if kind == 'back':
+            return None
+        b = self._bias(dt_ns)
+        self._fit.add(z, r, [a - c for a, c in zip(y, b)])
+        if t_ns % self._period_ns == 0 and self._fit.n >= 3:
+            fit = self._fit
+            return PayloadReading(t_ns, fit.mass(), fit.std(len(y)), self._loaded, False)
+        return None
+
+    def run(self, t_ns, q: Array, v: Array, tau_hat: Array) -> list[PayloadReading]:
+        """:meth:`update` over aligned samples (rows); the readings in order."""
+        out = []
+        for k in range(len(t_ns)):
+            got = self.update(int(t_ns[k]), q[k], v[k], tau_hat[k])
+            if got is not None:
+                out.append(got)
+        return out
+
+
+def make_payload_estimator(cfg, model: BackhoeModel) -> PayloadEstimator | None:
+    """The estimator of a configuration (None unless the cycle carries a payload)."""
+    if cfg.cycle != 'dig-swing-dump':
+        return None
+    return PayloadEstimator(model, cfg.payload, k0=cfg.k0, form=cfg.observer_form,
+                            swing_angle=cfg.swing_dump.swing_angle,
+                            tare=cfg.swing_dump.tare, kernels=cfg.kernels)
+
+
+def weigh_run(cfg, model: BackhoeModel, t, q: Array, v: Array, tau_hat: Array
+              ) -> tuple[PayloadEstimator, list[PayloadReading]]:
+    """Weigh a recorded or simulated run as the observer node does, sample by sample.
+
+    ``t`` are the sample times [s] (rounded to ns, as the stamps are) or ints [ns].
+    """
+    est = make_payload_estimator(cfg, model)
+    if est is None:
+        raise ConfigError('only the dig-swing-dump cycle carries a payload to weigh')
+    t = np.asarray(t)
+    t_ns = t if t.dtype.kind in 'iu' else np.round(t * 1e9).astype(np.int64)
+    return est, est.run(t_ns, q, v, tau_hat)
+
+
+def weighing_table(weighings: list[Weighing], true_mass) -> list[dict]:
+    """Per loaded swing: estimated vs true payload at the window's end.
+
+    ``true_mass(t_ns)`` gives the true payload [kg] at a stamp.
+    """
+    tare = next((w for w in weighings if w.kind == 'tare'), None)
+    rows = []
+    for w in weighings:
+        if w.kind != 'loaded':
+            continue
+        true = float(true_mass(w.end_ns))
+        rows.append({'cycle': w.cycle, 'end_s': w.end_ns * 1e-9, 'estimated_kg': w.mass,
+                     'std_kg': w.std, 'true_kg': true,
+                     'error_pct': 100.0 * (w.mass - true) / true if true > 0 else None,
+                     'tare_kg': tare.mass if tare else None})
+    return rows
