@@ -3,7 +3,8 @@
 From ``joint_states`` (measured q), ``reference_trajectory`` (sampled at each state's stamp
 with the same interpolation the controller uses, so q_d is exactly what was commanded
 against), ``disturbance_estimate`` and ``disturbance_true``, aligned by header stamp.
-States repeated by the lockstep keep-alive are counted once.
+States repeated by the lockstep keep-alive are counted once.  A dig-swing-dump bag also
+gives the payload readings and truth (``payload_estimate``, ``_std``, ``payload_true``).
 """
 from __future__ import annotations
 
@@ -16,7 +17,7 @@ from numpy.typing import NDArray
 from .bag.reader import open_bag
 from .bag.schemas import BagError
 from .core.trajectory import ReferenceTable
-from .topics import ANALYSIS_TOPICS, bare
+from .topics import ANALYSIS_TOPICS, PAYLOAD_TOPICS, bare
 
 Array = NDArray[np.float64]
 
@@ -35,6 +36,8 @@ class RunSeries:
     tau_dis_hat: Array
     report: str = ''
     meta: dict = field(default_factory=dict)
+    #: ``{topic: (stamps [ns], masses [kg])}`` of the payload topics, when recorded
+    payload: dict = field(default_factory=dict)
 
     @property
     def sim_seconds(self) -> float:
@@ -79,6 +82,21 @@ def _reference(bag) -> tuple[ReferenceTable, int]:
     return table, start
 
 
+def _masses(bag, topic: str) -> tuple[NDArray[np.int64], Array]:
+    """Stamps (unique, sorted) and ``inertia.m`` of an InertiaStamped topic."""
+    out: dict[int, float] = {}
+    for _topic, msgtype, _log, data in bag.messages(topic):
+        d = bag.decode(msgtype, data)
+        try:
+            stamp = d['header']['stamp']
+            out.setdefault(stamp['sec'] * 1_000_000_000 + stamp['nanosec'],
+                           float(d['inertia']['m']))
+        except (KeyError, TypeError):
+            raise BagError(f'{topic} is not a geometry_msgs/InertiaStamped') from None
+    t = np.array(sorted(out), dtype=np.int64)
+    return t, np.array([out[k] for k in t.tolist()], dtype=float)
+
+
 def load_run(path: str | Path) -> RunSeries:
     """Read a bag (directory or bare .mcap, complete or truncated) into aligned arrays.
 
@@ -109,6 +127,7 @@ def load_run(path: str | Path) -> RunSeries:
                 perm = slice(None)
             stamps, first = _by_stamp(arrays)
             series[topic] = (stamps, first, arrays, perm)
+        payload = {t: _masses(bag, t) for t in PAYLOAD_TOPICS if present.get(t)}
         report = bag.report
         info = (bag.metadata or {}).get('rosbag2_bagfile_information', bag.metadata or {})
         custom = dict(info.get('custom_data') or {}) if isinstance(info, dict) else {}
@@ -134,6 +153,21 @@ def load_run(path: str | Path) -> RunSeries:
     stamps = common
     t = np.array(stamps, dtype=float) * 1e-9
     return RunSeries(joint_names=names, t=t, q=q, v=v, q_d=q_d, tau=tau, tau_dis=dis,
-                     tau_dis_hat=hat, report=report.message if report else '',
+                     tau_dis_hat=hat, payload=payload, report=report.message if report else '',
                      meta={'states': len(series['joint_states'][0]), 'aligned': len(common),
                            'truncated': bool(report and report.truncated), 'custom': custom})
+
+
+def payload_cycles(series: RunSeries) -> list[dict]:
+    """Per loaded swing of a dig-swing-dump bag: estimated vs true payload (see
+    :func:`backhoe_dob.core.payload.cycles_from_readings`); [] without payload topics."""
+    from .core.payload import cycles_from_readings
+
+    p = series.payload
+    if 'payload_estimate' not in p or 'payload_true' not in p:
+        return []
+    t, mass = p['payload_estimate']
+    ts, std = p.get('payload_estimate_std', (t, np.full(len(t), np.nan)))
+    std = std[np.searchsorted(ts, t)] if len(ts) == len(t) and np.array_equal(ts, t) else \
+        np.interp(t, ts, std) if len(ts) else np.full(len(t), np.nan)
+    return cycles_from_readings(t, mass, std, *p['payload_true'])

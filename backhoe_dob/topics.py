@@ -34,7 +34,15 @@ TOPICS: tuple[Topic, ...] = (
           (BEST_EFFORT, VOLATILE, 1)),
     Topic('haptic/joint_feedback', 'sensor_msgs/msg/JointState', (BEST_EFFORT, VOLATILE, 1)),
     Topic('teleop/bucket_twist', 'geometry_msgs/msg/TwistStamped', (RELIABLE, VOLATILE, 10)),
+    # the dig-swing-dump cycle's payload (docs/payload.md)
+    Topic('payload_estimate', 'geometry_msgs/msg/InertiaStamped', (RELIABLE, VOLATILE, 10)),
+    Topic('payload_estimate_std', 'geometry_msgs/msg/InertiaStamped',
+          (RELIABLE, VOLATILE, 10)),
+    Topic('payload_true', 'geometry_msgs/msg/InertiaStamped', (RELIABLE, VOLATILE, 10)),
 )
+
+#: The payload topics (recorded on the dig-swing-dump cycle).
+PAYLOAD_TOPICS = ('payload_estimate', 'payload_estimate_std', 'payload_true')
 
 TOPIC_BY_NAME = {t.name: t for t in TOPICS}
 

@@ -85,8 +85,8 @@ trajectory_node:
       publish_period: 0.02               # [s] wall time between reference segments
 controller_node:
   ros__parameters:
-    kp: [900.0, 900.0, 900.0]            # K_p [1/s^2] (preset tuned)
-    kd: [60.0, 60.0, 60.0]               # K_d [1/s]
+    kp: [900.0]                          # K_p [1/s^2] (preset tuned); 1 value or one per joint
+    kd: [60.0]                           # K_d [1/s]
     torque_limit: []                     # [N m]; empty = URDF effort limits
     use_dob: true
     estimate_timeout: 0.05               # [s]
@@ -109,7 +109,7 @@ replay_node:
     start_delay: 2.0                     # [s] at most, waiting for every topic's reader
 observer_node:
   ros__parameters:
-    k0: [150.0, 150.0, 150.0]            # K_0 [1/s]
+    k0: [150.0]                          # K_0 [1/s]
     observer_form: momentum              # momentum | paper
     payload:
       swing_threshold: 0.05              # weigh while the swing rate exceeds this [rad/s]

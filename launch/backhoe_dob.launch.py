@@ -4,8 +4,9 @@
 
 Arguments: ``params_file`` (default: the package's config/backhoe_dob.yaml), ``preset``
 (paper-sim, paper-cosim, tuned, tuned-mismatch; empty = none), ``mode`` (lockstep |
-realtime), ``use_dob`` (true | false), ``record`` (true | false: also start recorder_node),
-``namespace``.
+realtime), ``cycle`` (dig | dig-swing-dump: the whole cycle with the payload weighed,
+docs/payload.md), ``use_dob`` (true | false), ``record`` (true | false: also start
+recorder_node), ``namespace``.
 """
 import os
 
@@ -25,6 +26,7 @@ def generate_launch_description():
     overrides = {
         'mode': LaunchConfiguration('mode'),
         'preset': LaunchConfiguration('preset'),
+        'cycle': LaunchConfiguration('cycle'),
     }
     args = [
         DeclareLaunchArgument('params_file', default_value=default_params,
@@ -33,6 +35,9 @@ def generate_launch_description():
                               description='gains preset applied on top of params_file'),
         DeclareLaunchArgument('mode', default_value='lockstep',
                               description='lockstep or realtime'),
+        DeclareLaunchArgument('cycle', default_value='dig',
+                              description='dig (the paper\'s) or dig-swing-dump (4-DOF, payload '
+                                          'weighed)'),
         DeclareLaunchArgument('use_dob', default_value='true',
                               description='controller adds the disturbance estimate'),
         DeclareLaunchArgument('record', default_value='false',

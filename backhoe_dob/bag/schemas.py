@@ -46,6 +46,7 @@ SUITE_MSGTYPES: tuple[str, ...] = (
     'trajectory_msgs/msg/JointTrajectory',
     'geometry_msgs/msg/WrenchStamped',
     'geometry_msgs/msg/TwistStamped',
+    'geometry_msgs/msg/InertiaStamped',
     'rosgraph_msgs/msg/Clock',
     'diagnostic_msgs/msg/DiagnosticArray',
     'std_msgs/msg/String',

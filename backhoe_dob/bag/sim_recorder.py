@@ -10,9 +10,10 @@ import time
 from pathlib import Path
 
 from ..core.config import SuiteConfig
+from ..core.payload import make_payload_estimator, payload_frame
 from ..core.simulator import SimulationResult, make_nominal_model, make_reference, simulate
 from ..core.wrench import tip_force_from_torque
-from ..topics import TOPIC_BY_NAME
+from ..topics import PAYLOAD_TOPICS, TOPIC_BY_NAME
 from .cdr import encode_joint_state
 from .writer import BagWriter
 
@@ -49,9 +50,17 @@ def simulate_to_bag(cfg: SuiteConfig, path: str | Path, *, progress=None) -> Sim
     model = make_nominal_model(cfg)
     base = time.time_ns()
     labels = {'source': 'backhoe-dob simulate', 'preset': cfg.preset, 'mode': 'offline',
-              'engine': cfg.engine, 'use_dob': 'true' if cfg.use_dob else 'false'}
+              'engine': cfg.engine, 'use_dob': 'true' if cfg.use_dob else 'false',
+              'cycle': cfg.cycle}
+    # the dig-swing-dump cycle's payload, weighed as the observer node weighs it
+    estimator = make_payload_estimator(cfg, model)
+    topics = OFFLINE_TOPICS + (PAYLOAD_TOPICS if estimator is not None else ())
+    if estimator is not None:
+        frame, com = payload_frame(model), cfg.payload.com
+        unit = cfg.payload.unit_inertia()
+        period = max(1, int(round(cfg.payload.publish_period * 1e9)))
     with BagWriter(path, custom_data=labels) as bag:
-        for name in OFFLINE_TOPICS:
+        for name in topics:
             bag.add_topic('/' + name, TOPIC_BY_NAME[name].msgtype, qos=_qos(name))
         bag.write_message('/reference_trajectory', reference_message(cfg), base)
 
@@ -60,10 +69,27 @@ def simulate_to_bag(cfg: SuiteConfig, path: str | Path, *, progress=None) -> Sim
                     'wrench': {'force': {'x': float(force[0]), 'y': float(force[1]),
                                          'z': float(force[2])}}}
 
+        def inertia(t: int, m: float) -> dict:
+            return {'header': {'stamp': _stamp(t), 'frame_id': frame},
+                    'inertia': {'m': m, 'com': dict(zip('xyz', com)),
+                                'ixx': m * unit[0, 0], 'iyy': m * unit[1, 1],
+                                'izz': m * unit[2, 2]}}
+
+        def on_payload(meas, tau_hat, log: int) -> None:
+            t = meas.t_ns
+            if t % period == 0:
+                bag.write_message('/payload_true', inertia(t, meas.payload), log)
+            got = estimator.update(t, meas.q, meas.v, tau_hat)
+            if got is not None:
+                bag.write_message('/payload_estimate', inertia(t, got.mass), log)
+                bag.write_message('/payload_estimate_std', inertia(t, got.std), log)
+
         def on_step(meas, tau_hat, ref, tau) -> None:
             t = meas.t_ns
             log = base + t
             w = bag.write
+            if estimator is not None:
+                on_payload(meas, tau_hat, log)
             w('/disturbance_true', encode_joint_state(t, names, effort=meas.tau_dis), log)
             bag.write_message('/bucket_wrench_true', wrench(t, meas.force), log)
             bag.write_message('/clock', {'clock': _stamp(t)}, log)

@@ -37,10 +37,12 @@ def write_csv(series, outdir: Path) -> Path:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..analysis import load_run
+    from ..analysis import load_run, payload_cycles
+    from ..core.payload import format_cycles
 
     start = time.perf_counter()
     series = load_run(args.bag)
+    payload = payload_cycles(series)
     m = run_metrics(series.joint_names, series.q, series.q_d, series.tau_dis,
                     series.tau_dis_hat)
     wall = time.perf_counter() - start
@@ -61,11 +63,14 @@ def run(args: argparse.Namespace) -> int:
                                 sim_seconds=series.sim_seconds,
                                 wall_seconds=wall, samples=len(series.t),
                                 truncated=bool(series.meta.get('truncated')),
-                                recovery=series.report))
+                                recovery=series.report,
+                                **({'payload_cycles': payload} if payload else {})))
         return 0
     print(f'bag: {args.bag}   samples: {len(series.t)}   sim: {series.sim_seconds:.2f} s   '
           f'({series.report})')
     print(format_table([('recorded', m)]))
+    if payload:
+        print(format_cycles(payload))
     for line in notes:
         print(line)
     return 0

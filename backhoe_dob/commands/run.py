@@ -24,6 +24,7 @@ import yaml
 from ..core.config import NODES, PARAMS, SHARED, SuiteConfig
 from ..core.errors import BackhoeError
 from ..core.metrics import format_table, metrics_json, run_metrics
+from ..topics import PAYLOAD_TOPICS
 from .common import Progress, add_config_arguments, config_from_args, print_json
 
 GRAPH = ('plant_node', 'trajectory_node', 'controller_node', 'observer_node')
@@ -74,7 +75,7 @@ def node_command(name: str) -> list[str]:
 def run_labels(cfg: SuiteConfig, source: str) -> dict[str, str]:
     """What a bag records about the run that made it (bag custom_data)."""
     return {'source': source, 'preset': cfg.preset, 'mode': cfg.mode, 'engine': cfg.engine,
-            'use_dob': 'true' if cfg.use_dob else 'false'}
+            'use_dob': 'true' if cfg.use_dob else 'false', 'cycle': cfg.cycle}
 
 
 def pick_domain_id() -> int:
@@ -153,7 +154,7 @@ def run(args: argparse.Namespace) -> int:
     # the plant holds at t = 0 until we open its start gate, once our recorder is matched
     # with every publisher (a reliable volatile topic keeps nothing for a late reader)
     cfg = config_from_args(args).replace(exit_when_done=True, start_gate=True)
-    from ..analysis import load_run
+    from ..analysis import load_run, payload_cycles
     from ..nodes.recorder_node import Recorder
 
     import rclpy
@@ -177,10 +178,12 @@ def run(args: argparse.Namespace) -> int:
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     rclpy.init(args=[])
     node = Node('backhoe_dob_run')
+    payload = PAYLOAD_TOPICS if cfg.cycle == 'dig-swing-dump' else ()
     recorder = Recorder(node, bag_dir, [t for t in ('joint_states', 'effort_command',
                         'reference_trajectory', 'disturbance_estimate', 'disturbance_true',
                         'bucket_wrench_estimate', 'bucket_wrench_true', 'clock',
-                        'diagnostics')], custom_data=run_labels(cfg, 'backhoe-dob run'),
+                        'diagnostics', *payload)],
+                        custom_data=run_labels(cfg, 'backhoe-dob run'),
                         compression=args.compression)
     executor = LeanExecutor(node)
     progress = Progress('run', cfg.run_duration, enabled=False if args.json else None)
@@ -197,7 +200,7 @@ def run(args: argparse.Namespace) -> int:
             graph.start(name)
         plant = graph.procs['composed' if args.composed else 'plant_node']
         needed = {'joint_states', 'effort_command', 'reference_trajectory',
-                  'disturbance_estimate', 'disturbance_true', 'bucket_wrench_true'}
+                  'disturbance_estimate', 'disturbance_true', 'bucket_wrench_true', *payload}
         while needed & {t.lstrip('/') for t in recorder.unmatched()}:
             executor.spin_once(0.05)
             problem = graph.failed()
@@ -238,19 +241,24 @@ def run(args: argparse.Namespace) -> int:
     series = load_run(bag_dir)
     m = run_metrics(series.joint_names, series.q, series.q_d, series.tau_dis,
                     series.tau_dis_hat)
+    payload = payload_cycles(series)
     if not args.bag:
         shutil.rmtree(work, ignore_errors=True)
     if args.json:
         print_json(metrics_json(m, preset=args.preset, dob=cfg.use_dob,
                                 sim_seconds=series.sim_seconds, wall_seconds=wall,
                                 mode=cfg.mode, engine=cfg.engine, domain_id=domain,
-                                samples=len(series.t), bag=str(bag_dir) if args.bag else None))
+                                samples=len(series.t), bag=str(bag_dir) if args.bag else None,
+                                **({'payload_cycles': payload} if payload else {})))
         return 0
     label = 'CTC + DOB' if cfg.use_dob else 'CTC alone'
     print(f'preset: {args.preset or "(parameter file)"}   mode: {cfg.mode}   engine: '
           f'{cfg.engine}   ROS_DOMAIN_ID: {domain}   samples: {len(series.t)}   wall: '
           f'{wall:.2f} s')
     print(format_table([(label, m)]))
+    if payload:
+        from ..core.payload import format_cycles
+        print(format_cycles(payload))
     if args.bag:
         print(f'bag: {bag_dir}')
     return 0

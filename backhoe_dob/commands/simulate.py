@@ -6,7 +6,8 @@ import sys
 from pathlib import Path
 
 from ..core.metrics import format_table, metrics_json, run_metrics
-from ..core.simulator import SimulationResult, simulate
+from ..core.payload import format_cycles, weigh_run, weighing_table
+from ..core.simulator import SimulationResult, make_nominal_model, simulate
 from .common import Progress, add_config_arguments, config_from_args, print_json
 
 
@@ -28,6 +29,17 @@ def label(dob: bool) -> str:
     return 'CTC + DOB' if dob else 'CTC alone'
 
 
+def _payload_cycles(cfg, result: SimulationResult) -> list[dict]:
+    """Per loaded swing, estimated vs true payload (dig-swing-dump only), as the observer
+    node would weigh the run."""
+    if cfg.cycle != 'dig-swing-dump':
+        return []
+    est, _ = weigh_run(cfg, make_nominal_model(cfg), result.t, result.q, result.v,
+                       result.tau_dis_hat)
+    return weighing_table(est.weighings,
+                          lambda t_ns: result.payload[int(round(t_ns / (cfg.dt * 1e9)))])
+
+
 def run(args: argparse.Namespace) -> int:
     cfg = config_from_args(args)
     if args.bag:
@@ -44,6 +56,7 @@ def run(args: argparse.Namespace) -> int:
     metrics = {dob: run_metrics(r.joint_names, r.q, r.q_d, r.tau_dis, r.tau_dis_hat)
                for dob, r in results.items()}
     main = metrics[cfg.use_dob]
+    payload = _payload_cycles(cfg, result)
     if args.plots:
         from ..plots import plot_runs
         paths = plot_runs({label(d): series(results[d]) for d in (True, False)},
@@ -59,7 +72,8 @@ def run(args: argparse.Namespace) -> int:
         print_json(metrics_json(main, preset=args.preset, dob=cfg.use_dob,
                                 sim_seconds=result.sim_seconds,
                                 wall_seconds=result.wall_seconds,
-                                engine=cfg.engine, **extra))
+                                engine=cfg.engine, **extra,
+                                **({'payload_cycles': payload} if payload else {})))
         return 0
     order = sorted(results, reverse=True)
     print(f'preset: {args.preset or "(parameter file)"}   engine: {cfg.engine}   '
@@ -67,6 +81,8 @@ def run(args: argparse.Namespace) -> int:
           f'{result.wall_seconds:.2f} s ({result.sim_seconds / result.wall_seconds:.1f}x '
           'real time)')
     print(format_table([(label(d), metrics[d]) for d in order]))
+    if payload:
+        print(format_cycles(payload))
     if args.plots:
         print('plots: ' + ', '.join(str(p) for p in paths))
     if args.bag:

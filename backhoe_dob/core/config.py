@@ -76,7 +76,9 @@ PARAMS: tuple[ParamSpec, ...] = (
     _p('urdf_path', SHARED, '', 'URDF of the backhoe; empty = the package\'s backhoe.urdf',
        read_only=True),
     _p('locked_joints', SHARED, ['swing'],
-       'Joints locked at zero (Pinocchio reduced model); [swing] = planar dig model',
+       'Joints locked at zero (Pinocchio reduced model); [swing] = planar dig model. A '
+       'joint named in joint_names is never locked (so [swing, boom, stick, bucket] frees '
+       'the swing even where an empty list cannot be passed, as in a ROS parameter file)',
        read_only=True),
     _p('dt', SHARED, 0.001, 'Plant step and control period [s]', read_only=True,
        min_value=1e-5, max_value=0.1),
@@ -99,8 +101,9 @@ PARAMS: tuple[ParamSpec, ...] = (
     # the whole cycle with the retained soil as a payload (issue 15, docs/payload.md)
     _p('cycle', SHARED, 'dig',
        'dig: the paper\'s planar dig cycle (swing locked, the soil\'s weight not modelled); '
-       'dig-swing-dump: tare swing, then dig, swing loaded, dump, swing back (4-DOF chain, '
-       'the retained soil a payload on the bucket, weighed by the observer)',
+       'dig-swing-dump: tare swing, then dig, swing loaded, dump, swing back (4-DOF chain: '
+       'the default joint_names gain the swing in front; the retained soil a payload on the '
+       'bucket, weighed by the observer)',
        read_only=True),
     _p('swing_dump.swing_angle', SHARED, 1.5708,
        'Swing to the dump point and back [rad]', read_only=True),
@@ -174,9 +177,9 @@ PARAMS: tuple[ParamSpec, ...] = (
     _p('sample_period', 'trajectory_node', 0.01,
        'Spacing of the published reference samples [s]', min_value=1e-4, max_value=1.0),
     # controller
-    _p('kp', 'controller_node', [900.0, 900.0, 900.0], 'Proportional gains K_p [1/s²]',
+    _p('kp', 'controller_node', [900.0], 'Proportional gains K_p [1/s²] (1 or one per joint)',
        min_value=0.0),
-    _p('kd', 'controller_node', [60.0, 60.0, 60.0], 'Derivative gains K_d [1/s]',
+    _p('kd', 'controller_node', [60.0], 'Derivative gains K_d [1/s] (1 or one per joint)',
        min_value=0.0),
     _p('torque_limit', 'controller_node', [],
        'Actuator limits [N m]; empty = the URDF effort limits'),
@@ -212,7 +215,7 @@ PARAMS: tuple[ParamSpec, ...] = (
        'Start when every topic has a reader, or after this long at the latest [s]',
        read_only=True, min_value=0.0, max_value=60.0),
     # observer
-    _p('k0', 'observer_node', [150.0, 150.0, 150.0], 'Observer gains K_0 [1/s]',
+    _p('k0', 'observer_node', [150.0], 'Observer gains K_0 [1/s] (1 or one per joint)',
        min_value=0.0),
     _p('observer_form', 'observer_node', 'momentum',
        'momentum: exact (Ṁ v included); paper: Ṁ v omitted as in the paper'),
@@ -391,6 +394,8 @@ def _bool(name: str, value: Any) -> bool:
 
 
 CYCLES = ('dig', 'dig-swing-dump')
+#: The planar chain's joints (the default joint_names).
+PLANAR_NAMES = ('boom', 'stick', 'bucket')
 
 
 @dataclass(frozen=True)
@@ -504,6 +509,10 @@ class SuiteConfig:
                 or not all(isinstance(x, str) and x for x in names)
                 or len(set(names)) != len(names)):
             raise ConfigError(f'joint_names must be distinct non-empty names, got {names!r}')
+        cycle = _choice('cycle', v['cycle'], CYCLES)
+        if cycle == 'dig-swing-dump' and tuple(names) == PLANAR_NAMES:
+            # the whole cycle swings: the planar default chain gains the swing in front
+            names = ['swing', *names]
         n = len(names)
         urdf = v['urdf_path']
         if not isinstance(urdf, str):
@@ -546,13 +555,11 @@ class SuiteConfig:
         seed = v['seed']
         if not isinstance(seed, int) or isinstance(seed, bool) or seed < 0:
             raise ConfigError(f'seed must be a non-negative integer, got {seed!r}')
-        cycle = _choice('cycle', v['cycle'], CYCLES)
         swing_dump, payload = _swing_dump(v), _payload(v)
         if cycle == 'dig-swing-dump':
             if 'swing' not in names:
-                raise ConfigError('cycle dig-swing-dump swings the arm: it needs the 4-DOF '
-                                  'chain (locked_joints: [], joint_names: [swing, boom, '
-                                  'stick, bucket]), e.g. --preset dig-swing-dump')
+                raise ConfigError(f'cycle dig-swing-dump swings the arm: joint_names must '
+                                  f'name the swing too, got {list(names)}')
             if v['engine'] != 'pinocchio':
                 raise ConfigError('cycle dig-swing-dump needs engine: pinocchio (the MuJoCo '
                                   'plant carries no payload)')
@@ -561,7 +568,9 @@ class SuiteConfig:
             preset=preset,
             joint_names=tuple(names),
             urdf_path=urdf_path,
-            locked_joints=tuple(locked),
+            # rcl passes an empty list in a parameter file on as "not set", so a node could
+            # not be told locked_joints: []; naming a joint in joint_names frees it instead
+            locked_joints=tuple(j for j in locked if j not in names),
             dt=_num('dt', v['dt'], lo=1e-5, hi=0.1),
             mode=_choice('mode', v['mode'], ('lockstep', 'realtime')),
             nominal_mass_scale=_vec('nominal_mass_scale', v['nominal_mass_scale'], n,

@@ -363,6 +363,18 @@ class PayloadEstimator:
         return out
 
 
+def payload_frame(model) -> str:
+    """Name of the link that carries the payload (the bucket's), for message frames."""
+    pm = model.model
+    frame = pm.frames[pm.getFrameId(TIP_FRAME)]
+    joint = frame.parentJoint if hasattr(frame, 'parentJoint') else frame.parent
+    for f in pm.frames:
+        parent = f.parentJoint if hasattr(f, 'parentJoint') else f.parent
+        if parent == joint and f.type == pin.FrameType.BODY:
+            return f.name
+    return pm.names[joint]
+
+
 def make_payload_estimator(cfg, model: BackhoeModel) -> PayloadEstimator | None:
     """The estimator of a configuration (None unless the cycle carries a payload)."""
     if cfg.cycle != 'dig-swing-dump':
@@ -402,3 +414,45 @@ def weighing_table(weighings: list[Weighing], true_mass) -> list[dict]:
                      'error_pct': 100.0 * (w.mass - true) / true if true > 0 else None,
                      'tare_kg': tare.mass if tare else None})
     return rows
+
+
+#: Two payload readings further apart than this belong to different swings [ns].
+WINDOW_GAP_NS = 500_000_000
+
+
+def cycles_from_readings(t_ns, mass, std, true_t_ns, true_mass) -> list[dict]:
+    """Per loaded swing, from published readings (a bag): the last reading of each swing
+    (readings come only during loaded swings, so a gap > WINDOW_GAP_NS starts the next)
+    against the true payload at or before it.
+
+    Returns rows as :func:`weighing_table` (without ``tare_kg``: the tare is not published).
+    """
+    t_ns = np.asarray(t_ns, dtype=np.int64)
+    true_t_ns = np.asarray(true_t_ns, dtype=np.int64)
+    if len(t_ns) == 0:
+        return []
+    ends = np.append(np.nonzero(np.diff(t_ns) > WINDOW_GAP_NS)[0], len(t_ns) - 1)
+    rows = []
+    for c, k in enumerate(ends, start=1):
+        i = int(np.searchsorted(true_t_ns, t_ns[k], side='right')) - 1
+        true = float(true_mass[i]) if i >= 0 else float('nan')
+        rows.append({'cycle': c, 'end_s': float(t_ns[k]) * 1e-9,
+                     'estimated_kg': float(mass[k]), 'std_kg': float(std[k]),
+                     'true_kg': true,
+                     'error_pct': 100.0 * (float(mass[k]) - true) / true if true > 0 else None})
+    return rows
+
+
+def format_cycles(rows: list[dict]) -> str:
+    """The per-cycle payload table of simulate and analyze."""
+    lines = ['Payload per loaded swing (end of the swing)',
+             f'{"cycle":>5} {"end (s)":>9} {"estimated (kg)":>15} {"± 1σ":>8} '
+             f'{"true (kg)":>10} {"error %":>9}']
+    for r in rows:
+        err = '–' if r['error_pct'] is None else f'{r["error_pct"]:+.4f}'
+        lines.append(f'{r["cycle"]:>5} {r["end_s"]:>9.3f} {r["estimated_kg"]:>15.3f} '
+                     f'{r["std_kg"]:>8.3f} {r["true_kg"]:>10.3f} {err:>9}')
+    tare = next((r.get('tare_kg') for r in rows if r.get('tare_kg') is not None), None)
+    if tare is not None:
+        lines.append(f'tare: the empty swing read {tare:+.3f} kg (subtracted)')
+    return '\n'.join(lines)

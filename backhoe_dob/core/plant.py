@@ -61,6 +61,8 @@ class Measurement(NamedTuple):
         True loading torque at ``t_ns`` [N m] (ground truth, for logs and metrics).
     force : (3,) array
         True load F_L at the bucket tip, base frame [N].
+    payload : float
+        True mass of the soil in the bucket [kg] (0 unless the plant carries a payload).
     """
 
     t_ns: int
@@ -69,6 +71,7 @@ class Measurement(NamedTuple):
     tau: Array
     tau_dis: Array
     force: Array
+    payload: float = 0.0
 
 
 class Plant:
@@ -131,6 +134,7 @@ class Plant:
             self._xdis, self._xF = view('tau_dis')[:n], view('F')
             self._xvd, self._xheld, self._xvalid = view('v_d'), view('held'), view('load_valid')
             self._xdug, self._xdumped = view('dug'), view('dumped')
+            self._ivd = _kern.offset('PlantS', 'v_d')
             self._slices = tuple(slice(_kern.offset('PlantS', key),
                                        _kern.offset('PlantS', key) + m)
                                  for key, m in (('q', n), ('v', n), ('tau', n),
@@ -501,13 +505,15 @@ class Plant:
             _kern._k.plant_update_load(self._P, self._S)
             x = self._S.copy()  # one copy; the reading's arrays are views of it
             sq, sv, stau, sdis, sF, spay = self._slices
+            ivd = self._ivd
             q, v = x[sq], x[sv]
             dis = x[sdis] + x[spay] if self.payload is not None else x[sdis]
             if self.position_noise > 0.0:
                 q = q + self.rng.normal(0.0, self.position_noise, q.shape)
             if self.velocity_noise > 0.0:
                 v = v + self.rng.normal(0.0, self.velocity_noise, v.shape)
-            return Measurement(self.t_ns, q, v, x[stau], dis, x[sF])
+            return Measurement(self.t_ns, q, v, x[stau], dis, x[sF],
+                               self._mass_of(float(x[ivd])))
         tau_dis, F, _ = self._current_load()
         if self.payload is not None:
             tau_dis = tau_dis + self._current_payload_torque(tau_dis)
@@ -515,4 +521,5 @@ class Plant:
              if self.position_noise > 0.0 else self._q.copy())
         v = (self._v + self.rng.normal(0.0, self.velocity_noise, self._v.shape)
              if self.velocity_noise > 0.0 else self._v.copy())
-        return Measurement(self.t_ns, q, v, self._tau.copy(), tau_dis, F)
+        return Measurement(self.t_ns, q, v, self._tau.copy(), tau_dis, F,
+                           self._mass_of(self._v_d))

@@ -289,7 +289,6 @@ def _simulate_objects(run: _Run, progress, on_step) -> SimulationResult:
     rec: dict[str, list] = {k: [] for k in SERIES}
     t_l, q_l, v_l, qd_l, vd_l, tau_l, dis_l, hat_l, f_l, pay_l = rec.values()
     measure, observe, evaluate = plant.measure, observer.update, sampler.evaluate
-    payload = getattr(plant, 'payload', None) is not None
     command, step = controller.update, plant.step
     every = max(1, steps // 100)
     start = time.perf_counter()
@@ -299,7 +298,7 @@ def _simulate_objects(run: _Run, progress, on_step) -> SimulationResult:
         ts = meas.t_ns * 1e-9
         ref = evaluate(ts)
         tau = command(meas.q, meas.v, ref[0], ref[1], ref[2], tau_hat)
-        pay_l.append(plant.payload_mass if payload else 0.0)
+        pay_l.append(meas.payload)
         step(tau)
         t_l.append(ts)
         q_l.append(meas.q)
@@ -375,7 +374,7 @@ def _replay_hook(on_step: StepHook, rec: dict[str, Array], lo: int, hi: int, t0_
     for k in range(lo, hi):
         meas = Measurement(t0_ns + k * dt_ns, rec['q'][k], rec['v'][k],
                            rec['tau'][k - 1] if k > 0 else tau0, rec['tau_dis'][k],
-                           rec['force'][k])
+                           rec['force'][k], float(rec['payload'][k]))
         on_step(meas, rec['tau_dis_hat'][k], (rec['q_d'][k], rec['v_d'][k], rec['a_d'][k]),
                 rec['tau'][k])
 

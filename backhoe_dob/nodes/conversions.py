@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import numpy as np
 from builtin_interfaces.msg import Duration
-from geometry_msgs.msg import WrenchStamped
+from geometry_msgs.msg import InertiaStamped, WrenchStamped
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
 from ..core.errors import ConfigError
@@ -73,6 +73,22 @@ def fill_wrench(msg: WrenchStamped, stamp_ns: int, force) -> WrenchStamped:
     msg.header.frame_id = BASE_FRAME
     fx, fy, fz = (float(x) for x in force)
     msg.wrench.force.x, msg.wrench.force.y, msg.wrench.force.z = fx, fy, fz
+    return msg
+
+
+def fill_payload(msg: InertiaStamped, stamp_ns: int, mass: float, frame: str, com,
+                 unit_inertia) -> InertiaStamped:
+    """A payload of ``mass`` [kg] centred at ``com`` of ``frame``, inertia ``mass`` times
+    ``unit_inertia`` (3, 3) about its centre (payload_estimate, _std, payload_true)."""
+    ns_to_stamp(stamp_ns, msg.header.stamp)
+    msg.header.frame_id = frame
+    m = float(mass)
+    i = msg.inertia
+    i.m = m
+    i.com.x, i.com.y, i.com.z = (float(x) for x in com)
+    u = unit_inertia
+    i.ixx, i.ixy, i.ixz = m * u[0][0], m * u[0][1], m * u[0][2]
+    i.iyy, i.iyz, i.izz = m * u[1][1], m * u[1][2], m * u[2][2]
     return msg
 
 

@@ -1,7 +1,9 @@
 """frontend_node: WebSocket gateway (Foxglove protocol) and live web page for operators.
 
 Streams ``joint_states``, ``disturbance_estimate``, ``disturbance_true``,
-``bucket_wrench_estimate``, ``bucket_wrench_true`` and ``haptic/force_feedback`` to WebSocket
+``bucket_wrench_estimate``, ``bucket_wrench_true``, ``haptic/force_feedback`` and, on the
+dig-swing-dump cycle, ``payload_estimate``, ``payload_estimate_std``, ``payload_true``
+(InertiaStamped as JSON; docs/payload.md) to WebSocket
 clients at up to ``frontend.rate`` messages per second per topic, and republishes teleop
 commands that clients publish as ``teleop/bucket_twist`` (TwistStamped).
 
@@ -39,7 +41,7 @@ import time
 from http.server import SimpleHTTPRequestHandler, ThreadingHTTPServer
 from pathlib import Path
 
-from geometry_msgs.msg import TwistStamped, WrenchStamped
+from geometry_msgs.msg import InertiaStamped, TwistStamped, WrenchStamped
 import rclpy
 from rclpy.node import Node
 from rclpy.serialization import deserialize_message
@@ -79,6 +81,12 @@ WRENCH_SCHEMA = {
     'title': 'geometry_msgs/msg/WrenchStamped', 'type': 'object',
     'properties': {'header': _HEADER, 'wrench': {
         'type': 'object', 'properties': {'force': _VEC3, 'torque': _VEC3}}}}
+INERTIA_SCHEMA = {
+    'title': 'geometry_msgs/msg/InertiaStamped', 'type': 'object',
+    'properties': {'header': _HEADER, 'inertia': {
+        'type': 'object', 'properties': {'m': {'type': 'number'}, 'com': _VEC3,
+                                         **{k: {'type': 'number'} for k in (
+                                             'ixx', 'ixy', 'ixz', 'iyy', 'iyz', 'izz')}}}}}
 STATUS_SCHEMA = {
     'title': 'backhoe_dob/FrontendStatus', 'type': 'object',
     'properties': {'stamp': _TIME, 'clients': {'type': 'integer'},
@@ -95,6 +103,9 @@ STREAMED = {
     'bucket_wrench_true': (WrenchStamped, WRENCH_SCHEMA),
     'haptic/force_feedback': (WrenchStamped, WRENCH_SCHEMA),
 }
+#: Streamed too on the dig-swing-dump cycle: the weighed payload and the true one.
+PAYLOAD_STREAMED = {t: (InertiaStamped, INERTIA_SCHEMA)
+                    for t in ('payload_estimate', 'payload_estimate_std', 'payload_true')}
 
 
 def _stamp(stamp) -> dict:
@@ -120,6 +131,19 @@ def wrench_json(msg: WrenchStamped) -> bytes:
         separators=(',', ':'), allow_nan=False).encode()
 
 
+def inertia_json(msg: InertiaStamped) -> bytes:
+    """An InertiaStamped as the gateway's JSON."""
+    i, c = msg.inertia, msg.inertia.com
+    return json.dumps({
+        'header': {'stamp': _stamp(msg.header.stamp), 'frame_id': msg.header.frame_id},
+        'inertia': {'m': i.m, 'com': {'x': c.x, 'y': c.y, 'z': c.z}, 'ixx': i.ixx,
+                    'ixy': i.ixy, 'ixz': i.ixz, 'iyy': i.iyy, 'iyz': i.iyz, 'izz': i.izz}},
+        separators=(',', ':'), allow_nan=False).encode()
+
+
+_ENCODE = {JointState: joint_state_json, WrenchStamped: wrench_json,
+           InertiaStamped: inertia_json}
+
 #: The topic whose arrival makes a frame.
 TRIGGER = 'disturbance_estimate'
 
@@ -134,7 +158,7 @@ class _Stream:
         self.topic = topic
         self.msgtype = msgtype
         self.channel = channel
-        self.encode = joint_state_json if msgtype is JointState else wrench_json
+        self.encode = _ENCODE[msgtype]
         self.sub = None
         self.sent = 0
         self.clients = 0  # subscriptions of WebSocket clients
@@ -224,7 +248,10 @@ class FrontendNode(Node):
                                          namespace=self.get_namespace(), context=self.context,
                                          start_parameter_services=False,
                                          enable_rosout=False)
-        for topic, (msgtype, schema) in STREAMED.items():
+        streamed = dict(STREAMED)
+        if cfg.cycle == 'dig-swing-dump':
+            streamed.update(PAYLOAD_STREAMED)
+        for topic, (msgtype, schema) in streamed.items():
             channel = foxglove.Channel(
                 topic, message_encoding='json', context=self.fox_context,
                 schema=foxglove.Schema(name=schema['title'], encoding='jsonschema',
@@ -275,7 +302,7 @@ class FrontendNode(Node):
             'ground_x': list(cfg.soil.ground_x), 'ground_z': list(cfg.soil.ground_z),
             'max_tip_speed': min(self.fc.max_tip_speed, tc.max_tip_speed),
             'max_curl_rate': min(self.fc.max_curl_rate, tc.max_curl_rate),
-            'teleop_topic': TELEOP_TOPIC,
+            'teleop_topic': TELEOP_TOPIC, 'cycle': cfg.cycle,
         }
         handler = type('PageHandler', (_PageHandler,),
                        {'config_json': json.dumps(page_config).encode()})

@@ -4,20 +4,29 @@ For every new state it publishes ``disturbance_estimate`` (JointState, effort = 
 stamp = the state's) and ``bucket_wrench_estimate`` ((Jᵀ)⁺ tau_dis_hat).  A state with the
 stamp of the previous one (a lockstep keep-alive) gets the same estimate again; an older,
 non-finite, wrongly sized or wrongly named one is rejected and counted on ``diagnostics``.
+
+On the dig-swing-dump cycle it also weighs the payload (core PayloadEstimator,
+docs/payload.md): during each loaded swing ``payload_estimate`` (geometry_msgs/
+InertiaStamped in the bucket frame: mass [kg], assumed centre and inertia) and
+``payload_estimate_std`` (the same with its 1-σ uncertainty as the mass), every
+``payload.publish_period`` of sim time and when the swing ends; the last weighing is on
+``diagnostics``.
 """
 from __future__ import annotations
 
+import math
 import time
 
-from geometry_msgs.msg import WrenchStamped
+from geometry_msgs.msg import InertiaStamped, WrenchStamped
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
 from ..core.errors import BackhoeError, InputError
+from ..core.payload import make_payload_estimator, payload_frame
 from ..core.simulator import make_nominal_model, make_observer
 from ..core.supervision import StampGate, implausible_state
 from ..core.wrench import tip_force_from_torque
-from .conversions import accept_joint_state, fill_wrench
+from .conversions import accept_joint_state, fill_payload, fill_wrench
 from .diagnostics import Diagnostics
 from .params import NodeParameters, check_params_files
 from .ros_util import (ESTIMATE_QOS, STATE_QOS, JointStateRejected, ThrottledLogger,
@@ -52,12 +61,23 @@ class ObserverNode(Node):
         self._msg_wrench = WrenchStamped()
         self.last_stamp: int | None = None
         self.gate = StampGate(1_000_000_000, STALE_NS)
+        self.payload = make_payload_estimator(cfg, self.model)
+        if self.payload is not None:
+            qos = publisher_qos(STATE_QOS)
+            self.pub_payload = self.create_publisher(InertiaStamped, 'payload_estimate', qos)
+            self.pub_payload_std = self.create_publisher(InertiaStamped,
+                                                         'payload_estimate_std', qos)
+            self._payload_args = (payload_frame(self.model), cfg.payload.com,
+                                  cfg.payload.unit_inertia().tolist())
+            self._msg_payload, self._msg_payload_std = InertiaStamped(), InertiaStamped()
 
     def reconfigure(self, cfg) -> None:
         """A new K0 (or form) takes effect at once; the estimate carries on from its value."""
         hat = self.observer.tau_dis_hat
         self.observer = make_observer(cfg, self.model)
         self.observer.reset(hat)
+        if self.payload is not None:
+            self.payload.reconfigure(cfg.k0, cfg.observer_form)
         self.last_stamp = None
         self.get_logger().info(f'observer gains now {cfg.k0.tolist()} ({cfg.observer_form})')
 
@@ -77,6 +97,8 @@ class ObserverNode(Node):
         if self.gate.resynced:
             # the stream restarted (or a bad stamp got in): carry the estimate over
             self.observer.reset(self.observer.tau_dis_hat)
+            if self.payload is not None:
+                self.payload.restart()
             self.last_stamp = None
             self.diag.count('resyncs')
         if stamp != self.last_stamp:
@@ -87,6 +109,8 @@ class ObserverNode(Node):
                 self.log.warning('reject', 'rejected joint_states: %s', exc)
                 return
             self.last_stamp = stamp
+            if self.payload is not None:
+                self.weigh(stamp, q, v, hat)
         else:
             hat = self.observer.tau_dis_hat
             self.diag.count('states_repeated')
@@ -96,6 +120,26 @@ class ObserverNode(Node):
         self.pub_wrench.publish(fill_wrench(self._msg_wrench, stamp, force))
         self.diag.stamp_ns = stamp
         self.diag.count('estimates_published')
+
+
+    def weigh(self, stamp: int, q, v, hat) -> None:
+        """Feed the payload estimator; publish what it has (docs/payload.md)."""
+        try:
+            got = self.payload.update(stamp, q, v, hat)
+        except InputError as exc:  # as the observer's: the sample is dropped
+            self.log.warning('payload', 'payload estimator dropped a sample: %s', exc)
+            return
+        if got is None or not (math.isfinite(got.mass) and math.isfinite(got.std)):
+            return
+        frame, com, unit = self._payload_args
+        self.pub_payload.publish(fill_payload(self._msg_payload, stamp, got.mass, frame, com,
+                                              unit))
+        self.pub_payload_std.publish(fill_payload(self._msg_payload_std, stamp, got.std,
+                                                  frame, com, unit))
+        if got.final:
+            self.diag.count('payloads_weighed')
+            self.diag.values['payload_kg'] = f'{got.mass:.3f} ± {got.std:.3f} (cycle {got.cycle})'
+            self.get_logger().info(f'bucket {got.cycle}: {got.mass:.2f} ± {got.std:.2f} kg')
 
 
 def main(args: list[str] | None = None) -> None:

@@ -4,7 +4,9 @@ Lockstep: the plant publishes the state at t_k and steps once the command stampe
 arrives (re-publishing the state every 0.2 s until then, so a late-starting graph still
 starts).  Realtime: it steps on a 1/dt wall timer with the latest command; with no fresh
 command for ``command_timeout`` it goes into hydraulic hold (joints locked) and says so on
-``diagnostics``.  It never steps before the first valid command.
+``diagnostics``.  It never steps before the first valid command.  On the dig-swing-dump
+cycle it also publishes the true payload, ``payload_true`` (geometry_msgs/InertiaStamped,
+the soil in the bucket), every ``payload.publish_period`` of sim time.
 """
 from __future__ import annotations
 
@@ -12,15 +14,16 @@ import time
 from collections import deque
 
 import numpy as np
-from geometry_msgs.msg import WrenchStamped
+from geometry_msgs.msg import InertiaStamped, WrenchStamped
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 
 from ..core.errors import BackhoeError, ConfigError
+from ..core.payload import payload_frame
 from ..core.simulator import make_plant
 from ..core.supervision import Watchdog
-from .conversions import fill_wrench
+from .conversions import fill_payload, fill_wrench
 from .diagnostics import OK, WARN, Diagnostics
 from .params import NodeParameters, check_params_files
 from .ros_util import (CLOCK_QOS, COMMAND_QOS, STATE_QOS, JointStateRejected, ThrottledLogger,
@@ -65,6 +68,14 @@ class PlantNode(Node):
         self._msg_true = JointState()
         self._msg_wrench = WrenchStamped()
         self._msg_clock = Clock()
+        self.pub_payload = None
+        if cfg.cycle == 'dig-swing-dump':
+            self.pub_payload = self.create_publisher(InertiaStamped, 'payload_true',
+                                                     publisher_qos(STATE_QOS))
+            self._msg_payload = InertiaStamped()
+            self._payload_args = (payload_frame(self.plant.model), cfg.payload.com,
+                                  cfg.payload.unit_inertia().tolist())
+            self._payload_period = max(1, int(round(cfg.payload.publish_period * 1e9)))
         self.latest_tau: np.ndarray | None = None
         self.latest_stamp = -1
         self.watchdog = Watchdog(int(cfg.command_timeout * 1e9))
@@ -94,6 +105,9 @@ class PlantNode(Node):
         self.pub_wrench.publish(fill_wrench(self._msg_wrench, t, meas.force))
         ns_to_stamp(t, self._msg_clock.clock)
         self.pub_clock.publish(self._msg_clock)
+        if self.pub_payload is not None and t % self._payload_period == 0:
+            self.pub_payload.publish(fill_payload(self._msg_payload, t, meas.payload,
+                                                  *self._payload_args))
         arrays_to_joint_state(self.names, t, position=meas.q, velocity=meas.v, effort=meas.tau,
                               msg=self._msg_state)
         now = time.monotonic_ns()

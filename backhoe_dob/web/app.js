@@ -9,7 +9,8 @@
 'use strict';
 
 const TOPICS = ['joint_states', 'disturbance_estimate', 'disturbance_true',
-                'bucket_wrench_estimate', 'bucket_wrench_true', 'haptic/force_feedback'];
+                'bucket_wrench_estimate', 'bucket_wrench_true', 'haptic/force_feedback',
+                'payload_estimate', 'payload_estimate_std', 'payload_true'];
 const COMMAND_PERIOD_MS = 33;     // teleop commands while any input is held (deadman 150 ms)
 const PLOT_SECONDS = 10;
 const FORCE_FULL_SCALE = 150;     // N: full rumble, arrow of ARROW_M metres
@@ -21,6 +22,8 @@ const state = window.backhoe = {
   tauHat: null, tauTrue: null, fHat: null, fTrue: null, fHaptic: null,
   tip: null, msgCount: 0, counts: {}, cmd: [0, 0, 0], commandsSent: 0, input: 'keyboard',
   rumble: 0, rumbleCalls: 0, history: [], peak: 50,
+  // dig-swing-dump: the weighed payload (kg) and its 1-sigma, the true one, the swing angle
+  payload: {est: null, std: null, true: null}, swing: null,
 };
 
 const DEFAULT_CONFIG = {
@@ -135,6 +138,8 @@ function onMessage(topic, msg) {
     state.t = stampSec(msg.header);
     const {pts, phi} = chain(q);
     state.tip = [pts[3][0], pts[3][1], phi];
+    const s = msg.name.indexOf('swing');
+    state.swing = s >= 0 ? msg.position[s] : null;
   } else if (topic === 'disturbance_estimate' || topic === 'disturbance_true') {
     const tau = efforts(msg);
     if (!tau) return;
@@ -145,6 +150,9 @@ function onMessage(topic, msg) {
       while (state.history.length && (state.history[0][0] < t0
              || state.history.length > 4000)) state.history.shift();
     }
+  } else if (topic.startsWith('payload_')) {
+    const key = {payload_estimate: 'est', payload_estimate_std: 'std', payload_true: 'true'};
+    state.payload[key[topic]] = msg.inertia.m;
   } else {
     const f = msg.wrench.force;
     const v = [f.x, f.y, f.z];
@@ -457,6 +465,14 @@ function drawNumbers() {
   setText('cmd-curl', state.cmd[2].toFixed(2));
   setText('input', state.input);
   setText('rumble', `${(100 * state.rumble).toFixed(0)} %`);
+  const p = state.payload;
+  if (p.est !== null) setText('payload-est', p.est.toFixed(2));
+  if (p.std !== null) setText('payload-std', p.std.toFixed(2));
+  if (p.true !== null) setText('payload-true', p.true.toFixed(2));
+  if (p.est !== null && p.true > 0) {
+    setText('payload-err', (100 * (p.est - p.true) / p.true).toFixed(3));
+  }
+  if (state.swing !== null) setText('swing', state.swing.toFixed(3));
 }
 
 function frame() {
@@ -474,6 +490,7 @@ setInterval(() => { if (document.hidden) { teleopTick(); rumbleTick(); } }, COMM
 
 fetch('config.json').then((r) => (r.ok ? r.json() : {})).catch(() => ({})).then((cfg) => {
   state.config = Object.assign({}, DEFAULT_CONFIG, cfg);
+  document.getElementById('payload-box').hidden = state.config.cycle !== 'dig-swing-dump';
   connect();
   requestAnimationFrame(frame);
 });

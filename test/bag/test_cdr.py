@@ -23,7 +23,7 @@ TEXT = st.characters(blacklist_characters='\x00',  # C strings end at NUL
 def rclpy_messages() -> dict[str, object]:
     """One filled-in rclpy message of every suite type."""
     from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-    from geometry_msgs.msg import TwistStamped, WrenchStamped
+    from geometry_msgs.msg import InertiaStamped, TwistStamped, WrenchStamped
     from rosgraph_msgs.msg import Clock
     from sensor_msgs.msg import JointState
     from std_msgs.msg import String
@@ -47,11 +47,14 @@ def rclpy_messages() -> dict[str, object]:
     status = DiagnosticStatus(level=b'\x02', name='observer', message='ok', hardware_id='x1')
     status.values = [KeyValue(key='k', value='v'), KeyValue(key='', value='é')]
     da = DiagnosticArray(status=[status, DiagnosticStatus()])
+    ia = InertiaStamped()
+    ia.header.frame_id, ia.inertia.m, ia.inertia.com.z, ia.inertia.iyy = 'bucket_link', 130.0, \
+        0.12, 2.2
     return {
         'sensor_msgs/msg/JointState': js, 'trajectory_msgs/msg/JointTrajectory': jt,
         'geometry_msgs/msg/WrenchStamped': ws, 'geometry_msgs/msg/TwistStamped': ts,
         'rosgraph_msgs/msg/Clock': ck, 'diagnostic_msgs/msg/DiagnosticArray': da,
-        'std_msgs/msg/String': String(data='hé'),
+        'std_msgs/msg/String': String(data='hé'), 'geometry_msgs/msg/InertiaStamped': ia,
     }
 
 

@@ -143,7 +143,8 @@ def test_without_the_tare_the_run_starts_with_the_transit():
 
 
 @pytest.mark.parametrize('overrides, expect', [
-    ({'cycle': 'dig-swing-dump'}, 'needs the 4-DOF chain'),
+    ({'cycle': 'dig-swing-dump', 'joint_names': ['boom', 'bucket', 'stick']},
+     'joint_names must name the swing'),
     ({'cycle': 'swing'}, 'cycle must be one of dig, dig-swing-dump'),
     ({'swing_dump.swing_angle': 0.0}, 'swing_angle must be non-zero'),
     ({'swing_dump.cycles': 0}, 'cycles must be an integer'),
@@ -154,6 +155,16 @@ def test_without_the_tare_the_run_starts_with_the_transit():
 def test_bad_cycle_parameters_are_named(overrides, expect):
     with pytest.raises(ConfigError, match=expect):
         load_config(overrides=overrides)
+
+
+def test_the_cycle_alone_selects_the_4dof_chain():
+    """cycle: dig-swing-dump with the default chain frees the swing (what a launch argument
+    or --set can say; rcl cannot pass locked_joints: [] from a parameter file)."""
+    cfg = load_config(overrides={'cycle': 'dig-swing-dump', 'kp': [900.0]})
+    assert cfg.joint_names == ('swing', 'boom', 'stick', 'bucket')
+    assert cfg.locked_joints == ()
+    assert make_reference(cfg).joint_names == cfg.joint_names
+    assert load_config().joint_names == ('boom', 'stick', 'bucket')
 
 
 def test_the_whole_cycle_refuses_the_mujoco_plant_and_an_unreachable_dump():
