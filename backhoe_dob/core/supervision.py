@@ -190,8 +190,12 @@ def holding_torque(plant):
     import numpy as np
 
     q = np.asarray(plant.q, dtype=float)
-    tau_dis = plant.load(q, np.zeros_like(q), plant.v_d)[0]
-    return plant.model.gravity(q) + tau_dis
+    zero = np.zeros_like(q)
+    tau_dis = plant.load(q, zero, plant.v_d)[0]
+    tau = plant.model.gravity(q) + tau_dis
+    if getattr(plant, 'payload', None) is not None:  # the soil in the bucket weighs on it too
+        tau = tau + plant.payload_torque(q, zero, zero, plant.v_d)
+    return tau
 
 
 HOLD_FRAME = 'hydraulic_hold'
