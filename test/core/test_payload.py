@@ -257,3 +257,20 @@ def test_the_tare_is_the_first_outward_swing_and_only_that(full_model):
     _swing_samples(est, 1_000_000_000, [-0.5] * 600 + [0.0] * 10)
     _swing_samples(est, 2_000_000_000, [-0.5] * 600 + [0.0] * 10)
     assert [w.kind for w in est.weighings] == ['tare', 'loaded'] and est.tared
+
+
+@pytest.mark.parametrize('kernels_', ['compiled', 'pinocchio'])
+def test_the_hydraulic_lock_holds_the_loaded_arm_still(full_model, kernels_):
+    """What a held plant reports applying carries the payload's weight too: under it the
+    loaded arm at rest does not accelerate."""
+    from backhoe_dob.core.supervision import holding_torque
+
+    plant = Plant(full_model, SoilModel(CFG.soil), dt=CFG.dt, kernels=kernels_,
+                  payload=CFG.payload)
+    q = np.array([0.4, -0.17, -1.97, -2.05])  # carry pose, swung
+    plant.reset(q)
+    plant.v_d = 0.1
+    tau = holding_torque(plant)
+    assert_allclose(plant.acceleration(q, np.zeros(4), 0.1, tau), 0.0, atol=1e-9)
+    empty = np.asarray(full_model.gravity(q))
+    assert np.abs(tau - empty).max() > 500.0  # 130 kg of soil is not nothing
