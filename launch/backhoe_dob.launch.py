@@ -7,7 +7,8 @@ Arguments: ``params_file`` (default: the package's config/backhoe_dob.yaml), ``p
 realtime), ``cycle`` (dig | dig-swing-dump: the whole cycle with the payload weighed,
 docs/payload.md), ``use_dob`` (true | false), ``record`` (true | false: also start
 recorder_node), ``namespace``, ``composed`` (true | false: the four suite nodes in one
-process, one executor, the recommended 1 kHz deployment; see docs/realtime.md).
+process, one executor: the faster lockstep; in realtime on 2 cores the four processes at
+real-time priority keep 1 kHz better, see docs/realtime.md).
 """
 import os
 

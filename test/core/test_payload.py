@@ -274,3 +274,28 @@ def test_the_hydraulic_lock_holds_the_loaded_arm_still(full_model, kernels_):
     assert_allclose(plant.acceleration(q, np.zeros(4), 0.1, tau), 0.0, atol=1e-9)
     empty = np.asarray(full_model.gravity(q))
     assert np.abs(tau - empty).max() > 500.0  # 130 kg of soil is not nothing
+
+
+def test_an_offline_bag_gives_analyze_the_same_weighing(tmp_path):
+    """simulate --bag records the payload topics as the nodes publish them; analyze's
+    per-cycle table equals simulate's, and an independent reader (rosbags) decodes them."""
+    from backhoe_dob.analysis import analyze_bag, payload_cycles
+    from backhoe_dob.bag.sim_recorder import simulate_to_bag
+
+    cfg = load_config(preset='dig-swing-dump-mismatch',
+                      overrides={**COMPACT, 'swing_dump.cycles': 1})
+    r = simulate_to_bag(cfg, tmp_path / 'bag')
+    est, _ = weigh_run(cfg, make_nominal_model(cfg), r.t, r.q, r.v, r.tau_dis_hat)
+    (want,) = weighing_table(est.weighings, _truth(r))
+    (got,) = payload_cycles(analyze_bag(tmp_path / 'bag'))
+    for key in ('cycle', 'estimated_kg', 'std_kg', 'true_kg', 'error_pct'):
+        assert got[key] == want[key], key
+    assert got['end_s'] == pytest.approx(want['end_s'], abs=1e-12)
+    from rosbags.highlevel import AnyReader
+    from rosbags.typesys import Stores, get_typestore
+
+    with AnyReader([tmp_path / 'bag'], default_typestore=get_typestore(Stores.ROS2_JAZZY)) as rd:
+        conns = [c for c in rd.connections if c.topic == '/payload_estimate']
+        masses = [rd.deserialize(raw, c.msgtype).inertia.m
+                  for c, _, raw in rd.messages(connections=conns)]
+    assert masses[-1] == want['estimated_kg'] and len(masses) > 50
