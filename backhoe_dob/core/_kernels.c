@@ -34,6 +34,10 @@
 #include <stdint.h>
 #include <string.h>
 
+#ifndef KERNELS_SOURCE_HASH  /* setup.py defines it: sha256 of this file, 16 hex digits */
+#define KERNELS_SOURCE_HASH ""
+#endif
+
 #define MAXN 8   /* joints */
 #define MAXG 64  /* ground profile points */
 
@@ -1705,7 +1709,8 @@ PyMODINIT_FUNC PyInit__kernels(void)
         || PyModule_AddObject(m, "LAYOUT", lay) < 0
         || PyModule_AddIntConstant(m, "MAXN", MAXN) < 0
         || PyModule_AddIntConstant(m, "MAXG", MAXG) < 0
-        || PyModule_AddIntConstant(m, "ABI", 1) < 0) {
+        || PyModule_AddIntConstant(m, "ABI", 1) < 0
+        || PyModule_AddStringConstant(m, "SOURCE_HASH", KERNELS_SOURCE_HASH) < 0) {
         Py_XDECREF(lay);
         Py_DECREF(m);
         return NULL;

@@ -40,6 +40,16 @@ from .errors import ConfigError
 
 Array = NDArray[np.float64]
 
+def _source_hash() -> str | None:
+    """sha256 (16 hex digits) of ``_kernels.c`` next to this file (a source tree), or None
+    (an install, which ships the built module only)."""
+    import hashlib
+    from pathlib import Path
+
+    src = Path(__file__).with_name('_kernels.c')
+    return hashlib.sha256(src.read_bytes()).hexdigest()[:16] if src.is_file() else None
+
+
 try:
     from . import _kernels as _k
 except ImportError as exc:  # not built: the Pinocchio path still works
@@ -48,6 +58,12 @@ except ImportError as exc:  # not built: the Pinocchio path still works
                    '`pip install .` in the source tree')
 else:
     UNAVAILABLE = ''
+    _src = _source_hash()
+    if _src is not None and _src != getattr(_k, 'SOURCE_HASH', ''):
+        # built from another version of _kernels.c: its layout may not be this code's
+        _k = None
+        UNAVAILABLE = ('the compiled kernels are out of date (built from another '
+                       '_kernels.c); run `make` or `make kernels` in the source tree')
 
 KERNELS = ('compiled', 'pinocchio')
 #: What the core objects run when they are not told (the tests switch it to run a module's

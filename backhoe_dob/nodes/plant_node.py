@@ -106,6 +106,7 @@ class PlantNode(Node):
         self.applied: np.ndarray | None = None  # realtime: mean torque since the last state
         self.hold_mark = False  # realtime: a hold since the last state
         self.hold_tau: np.ndarray | None = None
+        self._last_meas = None
         self.ready = cfg.wait_for_subscribers == 0 and not cfg.start_gate
         self.ready_since: int | None = None
         if cfg.mode == 'lockstep':
@@ -121,7 +122,12 @@ class PlantNode(Node):
 
     # -- output --------------------------------------------------------------------------
     def publish_state(self) -> None:
-        meas = self.plant.measure()
+        # A state re-sent while the plant waits (lockstep keep-alive) is the same reading:
+        # measuring again would draw new sensor noise, and the run would no longer equal
+        # the offline one (which measures each step once).
+        meas = self._last_meas
+        if meas is None or meas.t_ns != self.plant.t_ns:
+            meas = self._last_meas = self.plant.measure()
         t = meas.t_ns
         now = time.monotonic_ns()
         if not self.lockstep and now - self._heard_at > LISTENERS_EVERY_NS:

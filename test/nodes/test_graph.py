@@ -65,6 +65,24 @@ def test_lockstep_run_equals_the_offline_simulation(lockstep_bag):
     assert summary['joints'] == ['boom', 'stick', 'bucket']
 
 
+def test_lockstep_run_with_sensor_noise_equals_the_offline_simulation(tmp_path):
+    """Noise is drawn once per step: a state the plant re-sends while it waits for its
+    command is the same reading (it used to draw new noise, so a noisy run drifted)."""
+    from backhoe_dob.analysis import load_run
+    from backhoe_dob.core.config import load_config
+    from backhoe_dob.core.simulator import simulate
+
+    bag = tmp_path / 'noisy'
+    r = cli('run', '--preset', 'tuned-mismatch', '--duration', '1.0', '--bag', str(bag),
+            '--json')
+    assert r.returncode == 0, r.stderr
+    ros = load_run(bag)
+    off = simulate(load_config(preset='tuned-mismatch', overrides={'duration': 1.0}))
+    assert len(ros.t) == len(off.t) == 1000
+    for name in ('q', 'v', 'tau_dis', 'tau_dis_hat'):
+        np.testing.assert_array_equal(getattr(ros, name), getattr(off, name), err_msg=name)
+
+
 def test_lockstep_run_tracks_and_the_estimate_converges(lockstep_bag):
     _, summary, _ = lockstep_bag
     assert max(summary['position_rms_rad']) < 1e-3
