@@ -4,6 +4,8 @@ From ``joint_states`` (measured q), ``reference_trajectory`` (every plan of the 
 state is compared with the plan in force at its stamp, sampled with the controller's
 interpolation), ``disturbance_estimate`` and ``disturbance_true``, aligned by header stamp.
 States repeated by the lockstep keep-alive are counted once (the first message of a stamp).
+A dig-swing-dump bag also gives the payload readings and truth (``payload_estimate``,
+``payload_estimate_std``, ``payload_true``: :func:`payload_cycles`).
 
 The bag is read batch by batch (a few tens of MB of chunks at a time): the metrics of
 eqs. (15)-(16) accumulate as the batches pass, so :func:`analyze_bag` needs memory for one
@@ -36,7 +38,7 @@ from .bag.schemas import BagError
 from .core.errors import BackhoeError
 from .core.metrics import RunMetrics
 from .core.trajectory import ReferenceTable, quintic_coefficients
-from .topics import ANALYSIS_TOPICS, bare
+from .topics import ANALYSIS_TOPICS, PAYLOAD_TOPICS, bare
 
 Array = NDArray[np.float64]
 STATE_TOPICS = ('joint_states', 'disturbance_estimate', 'disturbance_true')
@@ -56,6 +58,8 @@ class RunSeries:
     tau_dis_hat: Array
     report: str = ''
     meta: dict = field(default_factory=dict)
+    #: ``{topic: (stamps [ns], masses [kg])}`` of the payload topics, when recorded
+    payload: dict = field(default_factory=dict)
 
     @property
     def sim_seconds(self) -> float:
@@ -80,6 +84,8 @@ class RunAnalysis:
     report: str
     meta: dict
     series: RunSeries | None = None
+    #: as :attr:`RunSeries.payload`
+    payload: dict = field(default_factory=dict)
 
     @property
     def notes(self) -> list[str]:
@@ -383,6 +389,7 @@ def analyze_bag(path: str | Path, *, keep_series: bool = False,
                        rows[('disturbance_estimate', 'effort')])
             if keep_series:
                 blocks.append(rows)
+        payload = {t: _masses(bag, t) for t in PAYLOAD_TOPICS if present.get(t)}
         report = bag.report
         info = bag.metadata or {}
         custom = dict(info.get('custom_data') or {}) if isinstance(info, dict) else {}
@@ -404,8 +411,10 @@ def analyze_bag(path: str | Path, *, keep_series: bool = False,
             'plans_rejected': rejected, 'uncovered': uncovered, 'unmatched': unmatched,
             'truncated': bool(report and report.truncated), 'custom': custom, 'notes': notes}
     series = _series(blocks, names, report.message, meta) if keep_series else None
+    if series is not None:
+        series.payload = payload
     return RunAnalysis(totals.metrics(names), totals.n, totals.sim_seconds(),
-                       report.message if report else '', meta, series)
+                       report.message if report else '', meta, series, payload)
 
 
 def _series(blocks: list[dict[str, NDArray[Any]]], names: tuple[str, ...], report: str,
@@ -423,6 +432,36 @@ def _series(blocks: list[dict[str, NDArray[Any]]], names: tuple[str, ...], repor
                      tau_dis=take(('disturbance_true', 'effort')),
                      tau_dis_hat=take(('disturbance_estimate', 'effort')), report=report,
                      meta=meta)
+
+
+def _masses(bag, topic: str) -> tuple[NDArray[np.int64], Array]:
+    """Stamps (unique, sorted) and ``inertia.m`` of an InertiaStamped topic."""
+    out: dict[int, float] = {}
+    for _topic, msgtype, _log, data in bag.messages(topic):
+        d = bag.decode(msgtype, data)
+        try:
+            stamp = d['header']['stamp']
+            out.setdefault(stamp['sec'] * 1_000_000_000 + stamp['nanosec'],
+                           float(d['inertia']['m']))
+        except (KeyError, TypeError):
+            raise BagError(f'{topic} is not a geometry_msgs/InertiaStamped') from None
+    t = np.array(sorted(out), dtype=np.int64)
+    return t, np.array([out[k] for k in t.tolist()], dtype=float)
+
+
+def payload_cycles(run: RunSeries | RunAnalysis) -> list[dict]:
+    """Per loaded swing of a dig-swing-dump bag: estimated vs true payload (see
+    :func:`backhoe_dob.core.payload.cycles_from_readings`); [] without payload topics."""
+    from .core.payload import cycles_from_readings
+
+    p = run.payload
+    if 'payload_estimate' not in p or 'payload_true' not in p:
+        return []
+    t, mass = p['payload_estimate']
+    ts, std = p.get('payload_estimate_std', (t, np.full(len(t), np.nan)))
+    std = std if np.array_equal(ts, t) else np.interp(t, ts, std) if len(ts) else \
+        np.full(len(t), np.nan)
+    return cycles_from_readings(t, mass, std, *p['payload_true'])
 
 
 def load_run(path: str | Path) -> RunSeries:

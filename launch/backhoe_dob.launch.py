@@ -5,7 +5,9 @@
 
 Arguments (``ros2 launch backhoe_dob backhoe_dob.launch.py --show-args``): ``params_file``
 (default: the package's config/backhoe_dob.yaml), ``preset`` (paper-sim, paper-cosim,
-tuned, tuned-mismatch; empty = none), ``mode`` (lockstep | realtime), ``use_dob`` (true |
+tuned, tuned-mismatch, dig-swing-dump, dig-swing-dump-mismatch; empty = none), ``mode``
+(lockstep | realtime), ``cycle`` (dig | dig-swing-dump: the whole cycle with the payload
+weighed, docs/payload.md), ``use_dob`` (true |
 false), ``record`` (true | false: also start recorder_node), ``bag_path`` (the recorder's
 bag directory; empty = bags/backhoe_<time>), ``namespace``, ``exit_when_done`` (auto | true
 | false: end the launch when the plant has run the dig cycle; auto = true in lockstep),
@@ -50,7 +52,7 @@ def _graph(context, share):
     mode, record, composed = arg['mode'], arg['record'] == 'true', arg['composed'] == 'true'
     exit_when_done = {'auto': mode == 'lockstep', 'true': True, 'false': False}[
         arg['exit_when_done']]
-    shared = {'mode': mode, 'preset': arg['preset']}
+    shared = {'mode': mode, 'preset': arg['preset'], 'cycle': arg['cycle']}
     extra = {'plant_node': {'exit_when_done': exit_when_done},
              'controller_node': {'use_dob': arg['use_dob'] == 'true'},
              'recorder_node': {'bag_path': arg['bag_path']} if arg['bag_path'] else {}}
@@ -98,6 +100,9 @@ def generate_launch_description():
                               description='gains preset applied on top of params_file'),
         DeclareLaunchArgument('mode', default_value='lockstep',
                               choices=['lockstep', 'realtime'], description='timing mode'),
+        DeclareLaunchArgument('cycle', default_value='dig', choices=['dig', 'dig-swing-dump'],
+                              description="dig (the paper's) or dig-swing-dump (4-DOF, payload "
+                                          'weighed)'),
         DeclareLaunchArgument('use_dob', default_value='true', choices=list(BOOLS),
                               description='controller adds the disturbance estimate'),
         DeclareLaunchArgument('record', default_value='false', choices=list(BOOLS),
