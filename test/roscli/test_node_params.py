@@ -35,7 +35,7 @@ def test_overrides_after_the_shipped_file_win(ros_procs, ros_client):
     _controller(ros_procs, ros_client, '--params-file', SHIPPED, '-p', 'use_dob:=false',
                 '-p', 'kp:=[400.0,400.0,400.0]')
     use_dob, kp, kd = ros_client.get_parameters('/controller_node', ['use_dob', 'kp', 'kd'])
-    assert use_dob is False and list(kp) == [400.0] * 3 and list(kd) == [60.0] * 3
+    assert use_dob is False and list(kp) == [400.0] * 3 and list(kd) == [60.0]  # the file's
 
 
 def test_replay_node_takes_its_bag_from_an_override(ros_procs):
