@@ -159,31 +159,31 @@ class Plans:
         return out, covered
 
 
-def _plan_table(msg: dict[str, Any], names: tuple[str, ...] | None) -> tuple[int, ReferenceTable]:
+def _plan_table(msg: Any, names: tuple[str, ...] | None) -> tuple[int, ReferenceTable]:
     """A decoded JointTrajectory as (stamp, table in ``names`` order); ConfigError or
     BagError if the controller would refuse it."""
     try:
-        joints = tuple(str(j) for j in msg['joint_names'])
+        joints = tuple(str(j) for j in msg.joint_names)
         order = joints if names is None else names
         if sorted(joints) != sorted(order) or len(set(joints)) != len(joints):
             raise BagError(f'plan joints {list(joints)} are not {list(order)}')
         perm = [joints.index(j) for j in order]
-        pts = msg['points']
-        t = np.array([p['time_from_start']['sec'] * 1_000_000_000
-                      + p['time_from_start']['nanosec'] for p in pts], np.int64)
+        pts = msg.points
+        t = np.array([p.time_from_start.sec * 1_000_000_000 + p.time_from_start.nanosec
+                      for p in pts], np.int64)
         arrays = []
         for key in ('positions', 'velocities', 'accelerations'):
-            rows = [np.asarray(p[key], float) for p in pts]
+            rows = [np.asarray(getattr(p, key), float) for p in pts]
             if any(r.shape != (len(joints),) for r in rows):
                 raise BagError(f'a plan point lacks {len(joints)} {key}')
             arrays.append(np.array(rows).reshape(len(pts), len(joints))[:, perm])
-        stamp = msg['header']['stamp']
-        start = int(stamp['sec']) * 1_000_000_000 + int(stamp['nanosec'])
+        stamp = msg.header.stamp
+        start = int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
         return start, ReferenceTable(t_ns=t, q=arrays[0], v=arrays[1], a=arrays[2],
                                      joint_names=tuple(order))
     except BackhoeError:
         raise
-    except (KeyError, TypeError, ValueError) as exc:
+    except (AttributeError, TypeError, ValueError) as exc:
         raise BagError(f'unusable plan: {type(exc).__name__}: {exc}') from None
 
 

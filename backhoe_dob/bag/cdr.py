@@ -1,4 +1,4 @@
-"""CDR encoding and decoding of ROS 2 messages without rclpy, and a bulk JointState decoder.
+"""CDR of the few message types the bag layer handles in bulk, without rclpy.
 
 ROS 2 (rmw_fastrtps, Jazzy) serializes messages as plain CDR (XCDR1): a 4-byte encapsulation
 header ``00 01 00 00`` (little endian, options ignored), then the fields in definition order.
@@ -8,50 +8,48 @@ terminating NUL, the bytes and the NUL; a sequence is a ``uint32`` count then it
 an empty sequence adds no padding.  Fast DDS leaves padding bytes uninitialised and may append
 a few spare bytes after the last field, so decoders here ignore both.
 
-:class:`Codec` compiles one message type's definition (see
-:func:`~backhoe_dob.bag.schemas.parse_message_definition`) into straight-line Python, the way
-rosbags' serde does: runs of fixed-size fields become one :class:`struct.Struct` call with the
-padding worked out at compile time wherever the offset's alignment is known.
+What is here, and why it is not a library call (``mcap_ros2`` encodes and decodes any message
+from its definition, and the bag layer uses it for everything else, see
+:meth:`~backhoe_dob.bag.writer.BagWriter.write_message` and
+:meth:`~backhoe_dob.bag.reader.Bag.decode`):
 
-For ``sensor_msgs/msg/JointState``, :func:`decode_joint_state` decodes one message straight to
-NumPy arrays and :func:`decode_joint_states` decodes many at once: messages whose layout
-(frame id, joint names, array lengths) equals the first one's are copied out as fixed-size
-rows of the buffer with one NumPy gather per block, and only the others are decoded one by one.
+- :func:`decode_joint_states` decodes many ``sensor_msgs/msg/JointState`` at once: messages
+  whose layout (frame id, joint names, array lengths) equals the first one's are copied out
+  as fixed-size rows of the buffer with a few NumPy operations per block, the others one by
+  one.  About 0.4 us a message (``/tmp`` measurement on 500k, see the commit history); a
+  library decodes one message in 10-20 us, so an hour at 1 kHz (10.8 M JointStates) would take
+  minutes instead of seconds.
+- :func:`encode_joint_state`, :func:`encode_wrench_stamped` and :func:`encode_clock` write the
+  types ``simulate --bag`` writes every step: with ``mcap_ros2``'s encoder for the per-step
+  wrenches and clock, ``simulate --bag`` of the dig cycle took 0.87-0.94 s of CPU against
+  0.51-0.57 s (load 7-9).
 """
 from __future__ import annotations
 
 import struct
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any, NamedTuple
 
 import numpy as np
 from numpy.typing import NDArray
 
-from .schemas import BagError, Field, message_definition, parse_message_definition, short_msgtype
+from .schemas import BagError
 
-#: Encapsulation header written by :meth:`Codec.encode` (CDR, little endian, no options).
+#: Encapsulation header of plain CDR, little endian, no options (what Fast DDS writes).
 CDR_LE_HEADER = b'\x00\x01\x00\x00'
 
-_PRIMITIVES: dict[str, tuple[str, int, str]] = {
-    # .msg type: (struct code, size, numpy dtype)
-    'bool': ('?', 1, '?'), 'byte': ('B', 1, 'u1'), 'char': ('B', 1, 'u1'),
-    'int8': ('b', 1, 'i1'), 'uint8': ('B', 1, 'u1'), 'int16': ('h', 2, '<i2'),
-    'uint16': ('H', 2, '<u2'), 'int32': ('i', 4, '<i4'), 'uint32': ('I', 4, '<u4'),
-    'int64': ('q', 8, '<i8'), 'uint64': ('Q', 8, '<u8'), 'float32': ('f', 4, '<f4'),
-    'float64': ('d', 8, '<f8'),
-}
 _PAD = tuple(bytes(k) for k in range(8))
-_MISSING = object()
 _U32 = struct.Struct('<I')
 _STAMP = struct.Struct('<iI')
 _STAMP_LEN = struct.Struct('<iII')
+_SIX_DOUBLES = struct.Struct('<6d')
 _NO_VALUES = np.empty(0)
 _NO_VALUES.flags.writeable = False
 
 
 class _TruncatedError(Exception):
-    """Raised inside generated decoders when a length points past the end of the data."""
+    """Raised inside the decoders when a length points past the end of the data."""
 
 
 def check_header(data: bytes | memoryview) -> None:
@@ -64,444 +62,39 @@ def check_header(data: bytes | memoryview) -> None:
                        'little endian, as ROS 2 Fast DDS writes it)')
 
 
-# --- helpers the generated code calls -------------------------------------------------------
-
-def _get(obj: Any, name: str) -> Any:
-    if type(obj) is dict:
-        return obj.get(name)
-    value = getattr(obj, name, _MISSING)
-    if value is _MISSING:
-        return obj.get(name) if isinstance(obj, Mapping) else None
-    return value
-
-
-def _get_byte(obj: Any, name: str) -> Any:
-    value = _get(obj, name)
-    if isinstance(value, (bytes, bytearray, str)) and len(value) == 1:
-        return ord(value)
-    return 0 if value is None else value
-
-
-def _get_num(obj: Any, name: str) -> Any:
-    value = _get(obj, name)
-    return 0 if value is None else value
-
-
-def _get_struct(obj: Any, name: str) -> Any:
-    value = _get(obj, name)
-    return {} if value is None else value
-
-
-def _get_seq(obj: Any, name: str) -> Any:
-    value = _get(obj, name)
-    return () if value is None else value
-
-
-def _str_bytes(value: Any) -> bytes:
-    if value is None:
-        return b'\x00'
-    if isinstance(value, (bytes, bytearray)):
-        return bytes(value) + b'\x00'
+def _write_string(out: bytearray, value: str) -> None:
     try:
-        return str(value).encode('utf-8') + b'\x00'
+        raw = value.encode('utf-8') + b'\x00'
     except UnicodeEncodeError:
         raise BagError(f'string {value!r} cannot be encoded as UTF-8') from None
-
-
-def _write_string(out: bytearray, value: Any) -> None:
-    raw = _str_bytes(value)
     out += _PAD[(4 - len(out)) % 4]
     out += _U32.pack(len(raw))
     out += raw
 
 
-def _seq_bytes(value: Any, code: str, dtype: str) -> bytes:
-    if isinstance(value, np.ndarray):
-        return np.ascontiguousarray(value, dtype=dtype).tobytes()
-    if code in 'Bb' and isinstance(value, (bytes, bytearray)):
-        return bytes(value)
-    return struct.pack(f'<{len(value)}{code}', *value)
+def _header(stamp_ns: int, frame_id: str) -> bytearray:
+    stamp = int(stamp_ns)
+    out = bytearray(CDR_LE_HEADER)
+    out += _STAMP.pack(stamp // 1_000_000_000, stamp % 1_000_000_000)
+    _write_string(out, frame_id)
+    return out
 
 
-def _check_len(value: Any, size: int, name: str, exact: bool) -> Any:
-    if (len(value) != size) if exact else (len(value) > size):
-        relation = 'exactly' if exact else 'at most'
-        raise BagError(f'field {name!r} needs {relation} {size} elements, got {len(value)}')
-    return value
+def encode_wrench_stamped(stamp_ns: int, force: Any, torque: Any = (0.0, 0.0, 0.0), *,
+                          frame_id: str = '') -> bytes:
+    """CDR of a ``geometry_msgs/msg/WrenchStamped`` (byte-identical to rclpy's)."""
+    out = _header(stamp_ns, frame_id)
+    out += _PAD[(4 - len(out)) % 8]
+    fx, fy, fz = (float(x) for x in force)
+    tx, ty, tz = (float(x) for x in torque)
+    out += _SIX_DOUBLES.pack(fx, fy, fz, tx, ty, tz)
+    return bytes(out)
 
 
-def _fixed(obj: Any, name: str, size: int, default: Any) -> Any:
-    value = _get(obj, name)
-    if value is None:
-        return (default,) * size
-    return _check_len(value, size, name, True)
-
-
-def _read_string(data: Any, offset: int) -> tuple[str, int]:
-    (size,) = _U32.unpack_from(data, offset)
-    offset += 4
-    if size == 0:
-        return '', offset
-    end = offset + size
-    if end > len(data):
-        raise _TruncatedError(f'a string of {size} bytes at byte {offset - 4} runs past the end')
-    return str(data[offset:end - 1], 'utf-8'), end
-
-
-def _read_strings(data: Any, offset: int, count: int) -> tuple[list[str], int]:
-    if count > len(data) - offset:
-        raise _TruncatedError(f'{count} strings cannot fit in {len(data) - offset} bytes')
-    values = []
-    for _ in range(count):
-        offset += (4 - offset) % 4
-        value, offset = _read_string(data, offset)
-        values.append(value)
-    return values, offset
-
-
-def _read_array(data: Any, offset: int, count: int, size: int,
-                dtype: str) -> tuple[NDArray[Any], int]:
-    if count == 0:  # an empty sequence is not aligned
-        return np.empty(0, dtype=dtype), offset
-    if size > 1:
-        offset += (4 - offset) % size
-    end = offset + count * size
-    if end > len(data):
-        raise _TruncatedError(f'an array of {count} x {size} bytes at byte {offset} runs past '
-                              'the end')
-    return np.frombuffer(data, dtype=dtype, count=count, offset=offset).copy(), end
-
-
-def _check_count(data: Any, offset: int, count: int) -> None:
-    if count > len(data) - offset:
-        raise _TruncatedError(f'{count} elements cannot fit in {len(data) - offset} bytes')
-
-
-# --- code generation --------------------------------------------------------------------------
-
-class _Namespace:
-    """Constants, helpers and generated functions shared by one codec's generated code."""
-
-    def __init__(self) -> None:
-        self.values: dict[str, Any] = {
-            'BagError': BagError, '_PAD': _PAD, '_U32': _U32, '_get': _get, '_fixed': _fixed,
-            '_get_num': _get_num, '_get_byte': _get_byte, '_get_struct': _get_struct,
-            '_get_seq': _get_seq,
-            '_str_bytes': _str_bytes, '_write_string': _write_string, '_seq_bytes': _seq_bytes,
-            '_check_len': _check_len, '_read_string': _read_string, '_read_strings': _read_strings,
-            '_read_array': _read_array, '_check_count': _check_count,
-        }
-        self.sources: list[str] = []
-        self.counter = 0
-
-    def const(self, value: Any) -> str:
-        self.counter += 1
-        name = f'_c{self.counter}'
-        self.values[name] = value
-        return name
-
-    def tmp(self) -> str:
-        self.counter += 1
-        return f'_v{self.counter}'
-
-
-class _Block:
-    """Lines of one generated function plus what is known of the offset's alignment.
-
-    The offset (counted from the end of the CDR header) is known to be ``res`` modulo ``mod``
-    (``mod`` in 1, 2, 4, 8); padding is static while ``mod`` covers the alignment needed.
-    """
-
-    def __init__(self, ns: _Namespace, indent: int, mod: int) -> None:
-        self.ns = ns
-        self.lines: list[str] = []
-        self.indent = '    ' * indent
-        self.mod, self.res = mod, 0
-        self.fmt: list[str] = []
-        self.items: list[str] = []
-
-    def line(self, text: str) -> None:
-        self.lines.append(self.indent + text)
-
-    def unknown(self, mod: int = 1) -> None:
-        self.mod, self.res = mod, 0
-
-
-class _Encoder(_Block):
-    def align(self, size: int) -> None:
-        if size == 1:
-            return
-        if self.mod >= size:
-            pad = (-self.res) % size
-            if pad:
-                self.fmt.append(f'{pad}x')
-                self.res = (self.res + pad) % self.mod
-        else:
-            self.flush()
-            self.line(f'out += _PAD[(4 - len(out)) % {size}]')
-            self.mod, self.res = size, 0
-
-    def prim(self, code: str, size: int, expr: str, count: int = 1) -> None:
-        self.align(size)
-        self.fmt.append(code if count == 1 else f'{count}{code}')
-        self.items.append(expr if count == 1 else f'*{expr}')
-        self.res = (self.res + size * count) % self.mod
-
-    def flush(self) -> None:
-        if self.items:
-            packer = self.ns.const(struct.Struct('<' + ''.join(self.fmt)))
-            self.line(f'out += {packer}.pack({", ".join(self.items)})')
-        elif self.fmt:
-            self.line(f'out += bytes({struct.calcsize("<" + "".join(self.fmt))})')
-        self.fmt, self.items = [], []
-
-
-class _Decoder(_Block):
-    def align(self, size: int) -> None:
-        if size == 1:
-            return
-        if self.mod >= size:
-            pad = (-self.res) % size
-            if pad:
-                self.fmt.append(f'{pad}x')
-                self.res = (self.res + pad) % self.mod
-        else:
-            self.flush()
-            self.line(f'o += (4 - o) % {size}')
-            self.mod, self.res = size, 0
-
-    def prim(self, code: str, size: int, target: str) -> None:
-        self.align(size)
-        self.fmt.append(code)
-        self.items.append(target)
-        self.res = (self.res + size) % self.mod
-
-    def flush(self) -> None:
-        if self.fmt:
-            unpacker = struct.Struct('<' + ''.join(self.fmt))
-            if self.items:
-                targets = ', '.join(self.items) + (',' if len(self.items) == 1 else '')
-                self.line(f'{targets} = {self.ns.const(unpacker)}.unpack_from(b, o)')
-            elif unpacker.size:
-                self.line(f'if o + {unpacker.size} > len(b): raise _Trunc("padding")')
-            self.line(f'o += {unpacker.size}')
-        self.fmt, self.items = [], []
-
-
-class Codec:
-    """Encoder and decoder of one ROS 2 message type, compiled from its definition.
-
-    Parameters
-    ----------
-    msgtype
-        ``pkg/msg/Type``.
-    definition
-        Concatenated ``ros2msg`` text (an MCAP Schema's data); default: the installed one,
-        from :func:`~backhoe_dob.bag.schemas.message_definition`.
-
-    Raises
-    ------
-    BagError
-        If the definition cannot be parsed or uses ``wstring``.
-
-    Notes
-    -----
-    :meth:`encode` takes nested dicts or objects with the fields as attributes (an rclpy
-    message, a dataclass); a missing field encodes as zero, ``''``, empty or default-nested.
-    NumPy arrays are accepted for arrays.  :meth:`decode` returns nested dicts; numeric arrays
-    come back as NumPy arrays, string arrays and arrays of messages as lists.
-    """
-
-    def __init__(self, msgtype: str, definition: str | None = None) -> None:
-        self.msgtype = msgtype
-        text = message_definition(msgtype) if definition is None else definition
-        self.fields = parse_message_definition(msgtype, text)
-        self._root = short_msgtype(msgtype)
-        self._ns = _Namespace()
-        self._ns.values['_Trunc'] = _TruncatedError
-        self._enc_names: dict[str, str] = {}
-        self._dec_names: dict[str, str] = {}
-        enc = _Encoder(self._ns, 1, 8)
-        self._encode_fields(enc, self._root, 'm')
-        enc.flush()
-        dec = _Decoder(self._ns, 1, 8)
-        value = self._decode_fields(dec, self._root)
-        dec.flush()
-        self._ns.sources.append('def _encode_root(m, out):\n'
-                                + '\n'.join(enc.lines + ['    pass']))
-        self._ns.sources.append('def _decode_root(b, o):\n'
-                                + '\n'.join(dec.lines + [f'    return {value}, o']))
-        self.source = '\n\n'.join(self._ns.sources)
-        exec(compile(self.source, f'<cdr codec {msgtype}>', 'exec'), self._ns.values)  # noqa: S102
-        self._encode_root: Callable[[Any, bytearray], None] = self._ns.values['_encode_root']
-        self._decode_root: Callable[[Any, int], tuple[dict[str, Any], int]] = (
-            self._ns.values['_decode_root'])
-
-    # -- public -------------------------------------------------------------------------------
-
-    def encode(self, message: Any) -> bytes:
-        """Serialize ``message`` to CDR bytes (header included, padding zeroed).
-
-        Raises
-        ------
-        BagError
-            If a value does not fit its field (wrong type, out of range, wrong array length).
-        """
-        out = bytearray(CDR_LE_HEADER)
-        try:
-            self._encode_root(message, out)
-        except BagError as exc:
-            raise BagError(f'cannot encode {self.msgtype}: {exc}') from None
-        except (struct.error, TypeError, ValueError, AttributeError, OverflowError) as exc:
-            raise BagError(f'cannot encode {self.msgtype}: {exc}') from None
-        return bytes(out)
-
-    def decode(self, data: bytes | memoryview) -> dict[str, Any]:
-        """Deserialize CDR bytes to nested dicts.
-
-        Raises
-        ------
-        BagError
-            If the data is not little-endian CDR or ends before the message does.
-        """
-        check_header(data)
-        try:
-            value, _ = self._decode_root(data, 4)
-        except (struct.error, _TruncatedError, ValueError, UnicodeDecodeError) as exc:
-            raise BagError(f'cannot decode {self.msgtype} from {len(data)} bytes: {exc}') from None
-        return value
-
-    # -- generation ---------------------------------------------------------------------------
-
-    def _struct_fields(self, typename: str) -> tuple[Field, ...]:
-        try:
-            return self.fields[typename]
-        except KeyError:
-            raise BagError(f'the definition of {self.msgtype} lacks {typename}') from None
-
-    def _enc_function(self, typename: str) -> str:
-        """Name of a generated ``(obj, out)`` encoder of ``typename`` (no alignment known)."""
-        if typename not in self._enc_names:
-            name = '_enc_' + typename.replace('/', '__')
-            self._enc_names[typename] = name
-            block = _Encoder(self._ns, 1, 1)
-            self._encode_fields(block, typename, 'm')
-            block.flush()
-            self._ns.sources.append(f'def {name}(m, out):\n'
-                                    + '\n'.join(block.lines + ['    pass']))
-        return self._enc_names[typename]
-
-    def _dec_function(self, typename: str) -> str:
-        """Name of a generated ``(b, o) -> (dict, o)`` decoder of ``typename``."""
-        if typename not in self._dec_names:
-            name = '_dec_' + typename.replace('/', '__')
-            self._dec_names[typename] = name
-            block = _Decoder(self._ns, 1, 1)
-            value = self._decode_fields(block, typename)
-            block.flush()
-            self._ns.sources.append(f'def {name}(b, o):\n'
-                                    + '\n'.join(block.lines + [f'    return {value}, o']))
-        return self._dec_names[typename]
-
-    def _encode_fields(self, blk: _Encoder, typename: str, obj: str) -> None:
-        fields = self._struct_fields(typename)
-        if not fields:
-            blk.prim('B', 1, '0')  # rosidl adds 'uint8 structure_needs_at_least_one_member'
-        for field in fields:
-            name = repr(field.name)
-            if field.type == 'wstring':
-                raise BagError(f'{typename}.{field.name}: wstring fields are not supported')
-            if not field.array:
-                if field.type == 'string':
-                    tmp = self._ns.tmp()
-                    blk.line(f'{tmp} = _str_bytes(_get({obj}, {name}))')
-                    blk.prim('I', 4, f'len({tmp})')
-                    blk.flush()
-                    blk.line(f'out += {tmp}')
-                    blk.unknown()
-                elif field.is_primitive:
-                    code, size, _ = _PRIMITIVES[field.type]
-                    getter = '_get_byte' if field.type in ('byte', 'char') else '_get_num'
-                    blk.prim(code, size, f'{getter}({obj}, {name})')
-                else:
-                    tmp = self._ns.tmp()
-                    blk.line(f'{tmp} = _get_struct({obj}, {name})')
-                    self._encode_fields(blk, field.type, tmp)
-                continue
-            tmp = self._ns.tmp()
-            if field.array == 'fixed':
-                default = {'string': "''"}.get(field.type, '0' if field.is_primitive else '{}')
-                blk.line(f'{tmp} = _fixed({obj}, {name}, {field.size}, {default})')
-            else:
-                blk.line(f'{tmp} = _get_seq({obj}, {name})')
-                if field.array == 'bounded':
-                    blk.line(f'_check_len({tmp}, {field.size}, {name}, False)')
-                blk.prim('I', 4, f'len({tmp})')
-            if field.type in _PRIMITIVES and field.array == 'fixed':
-                code, size, _ = _PRIMITIVES[field.type]
-                blk.prim(code, size, tmp, count=field.size or 0)
-            elif field.type in _PRIMITIVES:
-                code, size, dtype = _PRIMITIVES[field.type]
-                blk.flush()
-                if size > 1:
-                    blk.line(f'if len({tmp}): out += _PAD[(4 - len(out)) % {size}]')
-                blk.line(f'out += _seq_bytes({tmp}, {code!r}, {dtype!r})')
-                blk.unknown(min(size, 4))
-            else:
-                blk.flush()
-                item = self._ns.tmp()
-                if field.type == 'string':
-                    blk.line(f'for {item} in {tmp}: _write_string(out, {item})')
-                else:
-                    func = self._enc_function(field.type)
-                    blk.line(f'for {item} in {tmp}: {func}({item}, out)')
-                blk.unknown()
-
-    def _decode_fields(self, blk: _Decoder, typename: str) -> str:
-        fields = self._struct_fields(typename)
-        if not fields:
-            blk.prim('B', 1, '_')
-        parts: list[str] = []
-        for field in fields:
-            if field.type == 'wstring':
-                raise BagError(f'{typename}.{field.name}: wstring fields are not supported')
-            tmp = self._ns.tmp()
-            if not field.array:
-                if field.type == 'string':
-                    blk.align(4)
-                    blk.flush()
-                    blk.line(f'{tmp}, o = _read_string(b, o)')
-                    blk.unknown()
-                elif field.is_primitive:
-                    code, size, _ = _PRIMITIVES[field.type]
-                    blk.prim(code, size, tmp)
-                else:
-                    tmp = self._decode_fields(blk, field.type)
-                parts.append(f'{field.name!r}: {tmp}')
-                continue
-            count = str(field.size)
-            if field.array != 'fixed':
-                count = self._ns.tmp()
-                blk.prim('I', 4, count)
-            blk.flush()
-            if field.type in _PRIMITIVES:
-                _, size, dtype = _PRIMITIVES[field.type]
-                blk.line(f'{tmp}, o = _read_array(b, o, {count}, {size}, {dtype!r})')
-                blk.unknown(min(size, 4) if field.array != 'fixed' else 1)
-            elif field.type == 'string':
-                blk.line(f'{tmp}, o = _read_strings(b, o, {count})')
-                blk.unknown()
-            else:
-                func = self._dec_function(field.type)
-                item = self._ns.tmp()
-                blk.line(f'_check_count(b, o, {count})')
-                blk.line(f'{tmp} = []')
-                blk.line(f'for _ in range({count}):')
-                blk.line(f'    {item}, o = {func}(b, o)')
-                blk.line(f'    {tmp}.append({item})')
-                blk.unknown()
-            parts.append(f'{field.name!r}: {tmp}')
-        return '{' + ', '.join(parts) + '}'
+def encode_clock(stamp_ns: int) -> bytes:
+    """CDR of a ``rosgraph_msgs/msg/Clock`` (byte-identical to rclpy's)."""
+    stamp = int(stamp_ns)
+    return CDR_LE_HEADER + _STAMP.pack(stamp // 1_000_000_000, stamp % 1_000_000_000)
 
 
 # --- sensor_msgs/msg/JointState ---------------------------------------------------------------
@@ -650,7 +243,8 @@ def _joint_state_prefix(frame_id: str, names: tuple[str, ...]) -> bytes:
 def encode_joint_state(stamp_ns: int, names: Sequence[str], position: Any = (),
                        velocity: Any = (), effort: Any = (), *, frame_id: str = '') -> bytes:
     """Encode a ``sensor_msgs/msg/JointState`` to CDR bytes (the inverse of
-    :func:`decode_joint_state`; byte-identical to :meth:`Codec.encode`).
+    :func:`decode_joint_state`; rclpy reads it back equal; padding is zeroed, where Fast DDS
+    leaves it uninitialised).
 
     Parameters
     ----------

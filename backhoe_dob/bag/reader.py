@@ -27,8 +27,8 @@ import numpy as np
 import yaml
 from numpy.typing import NDArray
 
-from .cdr import Codec, JointStateArrays, decode_joint_states
-from .schemas import BagError, Field, parse_message_definition
+from .cdr import JointStateArrays, decode_joint_states
+from .schemas import BagError, message_definition
 
 MCAP_MAGIC = b'\x89MCAP0\r\n'
 JOINT_STATE = 'sensor_msgs/msg/JointState'
@@ -43,16 +43,6 @@ _U16, _U32, _U64 = struct.Struct('<H'), struct.Struct('<I'), struct.Struct('<Q')
 _CHANNEL_OFFSET = struct.Struct('<HQ')
 _MAX_UNCOMPRESSED = 1 << 32
 _BATCH_BYTES = 64 << 20
-
-_JOINT_STATE_FIELDS = {
-    'sensor_msgs/JointState': (
-        Field('header', 'std_msgs/Header'), Field('name', 'string', 'sequence'),
-        Field('position', 'float64', 'sequence'), Field('velocity', 'float64', 'sequence'),
-        Field('effort', 'float64', 'sequence')),
-    'std_msgs/Header': (Field('stamp', 'builtin_interfaces/Time'), Field('frame_id', 'string')),
-    'builtin_interfaces/Time': (Field('sec', 'int32'), Field('nanosec', 'uint32')),
-}
-
 
 @dataclass(frozen=True)
 class TopicInfo:
@@ -252,7 +242,7 @@ class Bag:
         self._data_end_seen = False
         self._open_chunk: _Chunk | None = None
         self._counts: dict[int, int] = {}
-        self._codecs: dict[str, Codec] = {}
+        self._decoders: dict[str, Any] = {}
         self._start_time = 0
         self._end_time = 0
         self._mm: mmap.mmap | None = None
@@ -333,20 +323,24 @@ class Bag:
                  for cid in wanted}
         return self._merge(wanted, names)
 
-    def decode(self, msgtype: str, data: bytes | memoryview) -> dict[str, Any]:
+    def decode(self, msgtype: str, data: bytes | memoryview) -> Any:
         """Decode CDR ``data`` of type ``msgtype`` with the bag's own schema.
 
         Returns
         -------
-        dict
-            Nested dicts; numeric arrays as NumPy arrays (see :class:`~backhoe_dob.bag.cdr.Codec`).
+        object
+            The message, fields as attributes (``mcap_ros2``'s decoded message: nested
+            messages as objects, arrays as lists).
 
         Raises
         ------
         BagError
             If the bag has no schema for ``msgtype`` or the data does not match it.
         """
-        return self._codec(msgtype).decode(data)
+        decoder = self._decoders.get(msgtype)
+        if decoder is None:
+            decoder = self._decoders[msgtype] = decoder_for(msgtype, self._schema_text(msgtype))
+        return decoder(data)
 
     def joint_states(self, topic: str = 'joint_states') -> JointStateArrays:
         """All ``sensor_msgs/msg/JointState`` messages of ``topic`` as arrays, in log-time order.
@@ -1111,21 +1105,17 @@ class Bag:
             return None
         return np.frombuffer(self._mm, '<u8', nbytes // 8, where + 15)
 
-    def _codec(self, msgtype: str) -> Codec:
-        codec = self._codecs.get(msgtype)
-        if codec is None:
-            schema = next((s for s in self._schemas.values() if s[0] == msgtype), None)
-            if schema is None:
-                raise BagError(f'{self.path} has no schema for {msgtype!r}')
-            if schema[1] != 'ros2msg':
-                raise BagError(f'the schema of {msgtype} is {schema[1]!r}; only ros2msg can be '
-                               'decoded')
-            try:
-                text = schema[2].decode('utf-8')
-            except UnicodeDecodeError:
-                raise BagError(f'the schema of {msgtype} is not UTF-8 text') from None
-            codec = self._codecs[msgtype] = Codec(msgtype, text)
-        return codec
+    def _schema_text(self, msgtype: str) -> str:
+        schema = next((s for s in self._schemas.values() if s[0] == msgtype), None)
+        if schema is None:
+            raise BagError(f'{self.path} has no schema for {msgtype!r}')
+        if schema[1] != 'ros2msg':
+            raise BagError(f'the schema of {msgtype} is {schema[1]!r}; only ros2msg can be '
+                           'decoded')
+        try:
+            return schema[2].decode('utf-8')
+        except UnicodeDecodeError:
+            raise BagError(f'the schema of {msgtype} is not UTF-8 text') from None
 
     def _check_joint_state(self, cid: int) -> None:
         topic, _, sid, _ = self._channels[cid]
@@ -1134,14 +1124,61 @@ class Bag:
             raise BagError(f'topic {topic!r} has type {msgtype or "unknown"}, not {JOINT_STATE}')
         name, encoding, data = self._schemas[sid]
         try:
-            fields = parse_message_definition(name, data.decode('utf-8'))
-        except (BagError, UnicodeDecodeError) as exc:
-            raise BagError(f'the schema of {topic!r} is not a readable JointState: {exc}'
-                           ) from None
-        for key, expected in _JOINT_STATE_FIELDS.items():
-            if fields.get(key) != expected:
-                raise BagError(f'the schema of {topic!r} is not the standard {JOINT_STATE} '
-                               f'(its {key} differs)')
+            text = data.decode('utf-8')
+        except UnicodeDecodeError:
+            raise BagError(f'the schema of {topic!r} is not UTF-8 text') from None
+        check_joint_state_schema(topic, text)
+
+
+def _fields(text: str, msgtype: str) -> dict[str, Any]:
+    """Field lists of a concatenated ros2msg definition (the independent ``rosbags`` parser)."""
+    from rosbags.typesys import get_types_from_msg
+
+    try:
+        return {name: fields for name, (_consts, fields) in
+                get_types_from_msg(text, msgtype).items()}
+    except Exception as exc:  # noqa: BLE001 - rosbags raises its own parse errors
+        raise BagError(f'cannot parse the definition of {msgtype}: '
+                       f'{" ".join(str(exc).split())}') from None
+
+
+def check_joint_state_schema(topic: str, text: str) -> None:
+    """Raise :class:`BagError` unless ``text`` defines the standard JointState (its Header and
+    Time too) as the installed definition does, so the bulk decoder's layout holds."""
+    try:
+        fields = _fields(text, JOINT_STATE)
+    except BagError as exc:
+        raise BagError(f'the schema of {topic!r} is not a readable JointState: {exc}') from None
+    expected = _fields(message_definition(JOINT_STATE), JOINT_STATE)
+    for key in (JOINT_STATE, 'std_msgs/msg/Header', 'builtin_interfaces/msg/Time'):
+        if fields.get(key) != expected[key]:
+            raise BagError(f'the schema of {topic!r} is not the standard {JOINT_STATE} '
+                           f'(its {key} differs)')
+
+
+def decoder_for(msgtype: str, text: str) -> Any:
+    """A function CDR bytes -> message (attributes as the fields; ``mcap_ros2``'s decoder
+    for the definition ``text``) that raises :class:`BagError` on bad data."""
+    from mcap.records import Schema
+    from mcap_ros2.decoder import DecoderFactory
+
+    try:
+        decode = DecoderFactory().decoder_for(
+            'cdr', Schema(id=1, name=msgtype, encoding='ros2msg', data=text.encode('utf-8')))
+    except Exception as exc:  # noqa: BLE001 - mcap_ros2 raises its own parse errors
+        raise BagError(f'cannot use the definition of {msgtype}: '
+                       f'{" ".join(str(exc).split())}') from None
+
+    def decoder(data: bytes | memoryview) -> Any:
+        from .cdr import check_header
+
+        check_header(data)
+        try:
+            return decode(bytes(data))
+        except Exception as exc:  # noqa: BLE001 - truncated or wrong data, whatever it says
+            raise BagError(f'cannot decode {msgtype} from {len(data)} bytes: '
+                           f'{type(exc).__name__}: {exc}') from None
+    return decoder
 
 
 def _check_entries(buf: NDArray[np.uint8],
@@ -1312,7 +1349,7 @@ class SplitBag:
                 parts.append(b.messages(mine))
         return heapq.merge(*parts, key=lambda m: m[2])
 
-    def decode(self, msgtype: str, data: bytes | memoryview) -> dict[str, Any]:
+    def decode(self, msgtype: str, data: bytes | memoryview) -> Any:
         for b in self.files:
             if any(s[0] == msgtype for s in b._schemas.values()):
                 return b.decode(msgtype, data)
@@ -1320,18 +1357,7 @@ class SplitBag:
 
     def joint_states(self, topic: str = 'joint_states') -> JointStateArrays:
         (name,) = self._names(topic)
-        parts = [b.joint_states(name) for b in self.files if name in b.topics()]
-        names = parts[0].names
-        for p in parts[1:]:
-            if p.names != names and len(p):
-                raise BagError(f'{name} names joints {list(p.names)} in one file and '
-                               f'{list(names)} in another')
-        log = np.concatenate([p.log_time_ns for p in parts])
-        order = np.argsort(log, kind='stable')
-        return JointStateArrays(names, np.concatenate([p.stamp_ns for p in parts])[order],
-                                np.concatenate([p.position for p in parts])[order],
-                                np.concatenate([p.velocity for p in parts])[order],
-                                np.concatenate([p.effort for p in parts])[order], log[order])
+        return _concat_sorted([b.joint_states(name) for b in self.files if name in b.topics()])
 
     def joint_state_batches(self, topics: Sequence[str], max_bytes: int = _BATCH_BYTES
                             ) -> Iterator[dict[str, JointStateArrays]]:
@@ -1401,18 +1427,27 @@ def open_bag(path: str | os.PathLike[str]) -> Bag | SplitBag:
     if target.name == 'metadata.yaml' and target.is_file():
         target = target.parent
     if target.is_file():
+        if target.suffix == '.db3':
+            if not (target.parent / 'metadata.yaml').is_file():
+                raise BagError(f'{target} is a sqlite3 bag file without its metadata.yaml '
+                               '(ros2 bag reindex writes one); open its directory')
+            return open_bag(target.parent)
         return Bag(target, target, None, notes)
     if not target.is_dir():
         raise BagError(f'{target} is neither a file nor a directory')
     metadata = _read_metadata(target, notes)
     storage = metadata.get('storage_identifier') if metadata else None
-    if storage not in (None, 'mcap'):
-        raise BagError(f'{target} is a {storage!r} bag; only mcap storage can be read')
     listed = metadata.get('relative_file_paths') if metadata else None
     if isinstance(listed, list):
         for name in listed:
             if not (target / str(name)).is_file():
                 raise BagError(f'{target}/metadata.yaml lists {name!r}, which is missing')
+    if storage == 'sqlite3':
+        from .db3 import Db3Bag  # read with rosbags: we do not write .db3
+        return Db3Bag(target, metadata)
+    if storage not in (None, 'mcap'):
+        raise BagError(f'{target} is a {storage!r} bag; only mcap and sqlite3 storage can be '
+                       'read')
     files = bag_files(target)
     if not files:
         raise BagError(f'{target} is not a bag: it holds no metadata.yaml and no .mcap file')

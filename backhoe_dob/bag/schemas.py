@@ -17,8 +17,7 @@ Dependencies are the field types found by rosbag2's regular expression on the ra
 sorted order; the ``MSG:`` line names them as they are written in the referring file
 (``std_msgs/Header``, without ``/msg/``).  :func:`message_definition` rebuilds that text from
 ``<prefix>/share/<pkg>/msg/<Type>.msg`` for every prefix in ``AMENT_PREFIX_PATH`` and then
-``sys.prefix``, without ROS.  :func:`parse_message_definition` turns such a text back into field
-lists for the CDR codec.
+``sys.prefix``, without ROS.  (Parsing such a text is left to ``mcap_ros2`` and ``rosbags``.)
 
 This module also defines :class:`BagError`, the one exception the bag layer raises.
 
@@ -35,7 +34,6 @@ import json
 import os
 import re
 import sys
-from dataclasses import dataclass
 from pathlib import Path
 
 from ..core.errors import BackhoeError
@@ -191,125 +189,3 @@ def type_description_hash(msgtype: str) -> str:
     except (OSError, ValueError, AttributeError):
         return ''
     return ''
-
-
-@dataclass(frozen=True)
-class Field:
-    """One field of a message definition.
-
-    Attributes
-    ----------
-    name
-        Field name.
-    type
-        A primitive (``float64``, ``string``, ...) or a message type ``pkg/Type``.
-    array
-        ``''`` (scalar), ``'fixed'`` (``T[N]``), ``'bounded'`` (``T[<=N]``) or ``'sequence'``
-        (``T[]``).
-    size
-        ``N`` of a fixed or bounded array, else ``None``.
-    """
-
-    name: str
-    type: str
-    array: str = ''
-    size: int | None = None
-
-    @property
-    def is_primitive(self) -> bool:
-        """Whether the element type is a primitive (not a nested message)."""
-        return self.type in PRIMITIVE_TYPES or self.type == 'wstring'
-
-
-_CONSTANT = re.compile(r'^\s*\S+\s+[A-Za-z][A-Za-z0-9_]*\s*=')
-_TYPE_TOKEN = re.compile(r'([A-Za-z][A-Za-z0-9_/]*)(?:<=\d+)?(?:\[(<=)?(\d*)\])?')
-_TIME_FIELDS = (Field('sec', 'int32'), Field('nanosec', 'uint32'))
-
-
-def _parse_fields(text: str, package: str, typename: str) -> tuple[Field, ...]:
-    fields: list[Field] = []
-    for raw in text.splitlines():
-        if _CONSTANT.match(raw):
-            continue  # constants are not serialized
-        line = raw.split('#', 1)[0].strip()
-        if not line:
-            continue
-        parts = line.split()
-        if len(parts) < 2:
-            raise BagError(f'cannot parse line {raw.strip()!r} of the definition of {typename}')
-        match = _TYPE_TOKEN.fullmatch(parts[0])
-        if match is None:
-            raise BagError(f'cannot parse type {parts[0]!r} in the definition of {typename}')
-        base, bounded, size = match.group(1), match.group(2), match.group(3)
-        if base in PRIMITIVE_TYPES or base == 'wstring':
-            kind = base
-        elif '/' in base:
-            kind = short_msgtype(base)
-        elif base == 'Header':
-            kind = 'std_msgs/Header'
-        else:
-            kind = f'{package}/{base}'
-        if size is None:
-            fields.append(Field(parts[1], kind))
-        elif size == '':
-            if bounded:
-                raise BagError(f'bad array bound in {parts[0]!r} of {typename}')
-            fields.append(Field(parts[1], kind, 'sequence'))
-        else:
-            fields.append(Field(parts[1], kind, 'bounded' if bounded else 'fixed', int(size)))
-    return tuple(fields)
-
-
-def parse_message_definition(msgtype: str, text: str) -> dict[str, tuple[Field, ...]]:
-    """Parse a concatenated ``ros2msg`` definition into field lists.
-
-    Parameters
-    ----------
-    msgtype
-        The root type the text defines (``pkg/msg/Type``).
-    text
-        Concatenated definition as in an MCAP Schema record (see :func:`message_definition`).
-
-    Returns
-    -------
-    dict
-        ``pkg/Type`` → fields, for the root type and every section; ``builtin_interfaces``
-        ``Time`` and ``Duration`` are supplied if the text omits them.
-
-    Raises
-    ------
-    BagError
-        If the text is not a ``ros2msg`` definition (e.g. an IDL one), cannot be parsed, or
-        a nested type is used but not defined.
-    """
-    root = short_msgtype(msgtype)
-    sections: list[tuple[str, list[str]]] = [(root, [])]
-    lines = text.splitlines()
-    i = 0
-    while i < len(lines):
-        line = lines[i]
-        if re.fullmatch(r'={3,}\s*', line):
-            i += 1
-            while i < len(lines) and not lines[i].strip():
-                i += 1
-            header = lines[i].strip() if i < len(lines) else ''
-            if header.startswith('IDL:'):
-                raise BagError(f'the schema of {msgtype} is IDL; only ros2msg is supported')
-            if not header.startswith('MSG:'):
-                raise BagError(f'the schema of {msgtype} has a section without a MSG: line')
-            sections.append((short_msgtype(header[4:].strip()), []))
-        else:
-            sections[-1][1].append(line)
-        i += 1
-    defs: dict[str, tuple[Field, ...]] = {}
-    for name, body in sections:
-        if name not in defs:
-            defs[name] = _parse_fields('\n'.join(body), name.split('/')[0], name)
-    defs.setdefault('builtin_interfaces/Time', _TIME_FIELDS)
-    defs.setdefault('builtin_interfaces/Duration', _TIME_FIELDS)
-    for name, fields in defs.items():
-        for field in fields:
-            if not field.is_primitive and field.type not in defs:
-                raise BagError(f'the schema of {msgtype} uses {field.type} (field '
-                               f'{name}.{field.name}) but does not define it')
-    return defs

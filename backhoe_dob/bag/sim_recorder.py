@@ -13,9 +13,10 @@ from ..core.config import SuiteConfig
 from ..core.simulator import SimulationResult, make_nominal_model, make_reference, simulate
 from ..core.wrench import tip_force_from_torque
 from ..topics import TOPIC_BY_NAME
-from .cdr import encode_joint_state
+from .cdr import encode_clock, encode_joint_state, encode_wrench_stamped
 from .writer import BagWriter
 
+FRAME = 'base_link'
 OFFLINE_TOPICS = ('joint_states', 'effort_command', 'reference_trajectory',
                   'disturbance_estimate', 'disturbance_true', 'bucket_wrench_estimate',
                   'bucket_wrench_true', 'clock')
@@ -58,22 +59,17 @@ def simulate_to_bag(cfg: SuiteConfig, path: str | Path, *, progress=None) -> Sim
             bag.add_topic('/' + name, TOPIC_BY_NAME[name].msgtype, qos=_qos(name))
         bag.write_message('/reference_trajectory', reference_message(cfg), base)
 
-        def wrench(t: int, force) -> dict:
-            return {'header': {'stamp': _stamp(t), 'frame_id': 'base_link'},
-                    'wrench': {'force': {'x': float(force[0]), 'y': float(force[1]),
-                                         'z': float(force[2])}}}
-
         def on_step(meas, tau_hat, ref, tau) -> None:
             t = meas.t_ns
             log = base + t
             w = bag.write
             w('/disturbance_true', encode_joint_state(t, names, effort=meas.tau_dis), log)
-            bag.write_message('/bucket_wrench_true', wrench(t, meas.force), log)
-            bag.write_message('/clock', {'clock': _stamp(t)}, log)
+            w('/bucket_wrench_true', encode_wrench_stamped(t, meas.force, frame_id=FRAME), log)
+            w('/clock', encode_clock(t), log)
             w('/joint_states', encode_joint_state(t, names, meas.q, meas.v, meas.tau), log)
             w('/disturbance_estimate', encode_joint_state(t, names, effort=tau_hat), log)
-            bag.write_message('/bucket_wrench_estimate',
-                              wrench(t, tip_force_from_torque(model, meas.q, tau_hat)), log)
+            w('/bucket_wrench_estimate', encode_wrench_stamped(
+                t, tip_force_from_torque(model, meas.q, tau_hat), frame_id=FRAME), log)
             w('/effort_command', encode_joint_state(t, names, effort=tau), log)
 
         return simulate(cfg, progress=progress, on_step=on_step)

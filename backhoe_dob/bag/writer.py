@@ -41,7 +41,6 @@ from typing import Any
 import yaml
 
 from . import records as rec
-from .cdr import Codec
 from .schemas import BagError, message_definition, normalize_msgtype, type_description_hash
 
 MCAP_MAGIC = rec.MAGIC
@@ -260,7 +259,7 @@ class BagWriter:
         self._fd = -1
         self._topics: dict[str, _Topic] = {}
         self._schemas: dict[str, tuple[int, bytes]] = {}
-        self._codecs: dict[str, Codec] = {}
+        self._encoders: dict[str, Any] = {}
         self._files: list[dict[str, Any]] = []   # closed files, as metadata lists them
         self._message_count = 0
         self._open_file()
@@ -412,6 +411,10 @@ class BagWriter:
                       publish_time_ns: int | None = None) -> None:
         """Encode ``message`` to CDR (no rclpy needed) and append it.
 
+        The encoder is ``mcap_ros2``'s, built from the definition recorded in the bag's
+        schema; for many messages of a fixed type, :mod:`~backhoe_dob.bag.cdr`'s encoders
+        and :meth:`write` are an order of magnitude faster.
+
         Parameters
         ----------
         topic
@@ -435,10 +438,16 @@ class BagWriter:
         if isinstance(message, (bytes, bytearray, memoryview)):
             raise BagError('write_message() takes a message, not bytes (use write() for '
                            'serialized data)')
-        codec = self._codecs.get(entry.msgtype)
-        if codec is None:
-            codec = self._codecs[entry.msgtype] = Codec(entry.msgtype)
-        self.write(topic, codec.encode(message), log_time_ns, publish_time_ns)
+        encode = self._encoders.get(entry.msgtype)
+        if encode is None:
+            encode = self._encoders[entry.msgtype] = _encoder(entry.msgtype)
+        try:
+            data = encode(_plain(message))
+        except BagError:
+            raise
+        except Exception as exc:  # noqa: BLE001 - mcap_ros2 raises ValueError, TypeError, ...
+            raise BagError(f'cannot encode {entry.msgtype}: {exc}') from None
+        self.write(topic, data, log_time_ns, publish_time_ns)
 
     def flush(self) -> None:
         """Hand the open chunk to the OS now (e.g. from a timer while messages are sparse)."""
@@ -642,6 +651,35 @@ def write_metadata_yaml(directory: Path, info: Mapping[str, Any]) -> None:
         os.replace(tmp, target)
     except OSError as exc:
         raise BagError(f'cannot write {target}: {exc.strerror}') from None
+
+
+def _encoder(msgtype: str) -> Any:
+    """``mcap_ros2``'s CDR encoder of ``msgtype`` from its installed definition (the one the
+    bag's schema records).  ``serialize_dynamic`` is what ``mcap_ros2.writer.Writer`` encodes
+    with; the version is pinned in requirements.txt."""
+    from mcap_ros2._dynamic import serialize_dynamic
+
+    try:
+        return serialize_dynamic(msgtype, message_definition(msgtype))[msgtype]
+    except BagError:
+        raise
+    except Exception as exc:  # noqa: BLE001 - a definition mcap_ros2 cannot parse
+        raise BagError(f'cannot build an encoder for {msgtype}: {exc}') from None
+
+
+def _plain(value: Any) -> Any:
+    """``value`` with NumPy arrays (and array.array) as lists, which mcap_ros2 encodes."""
+    if isinstance(value, dict):
+        return {k: _plain(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_plain(v) for v in value]
+    if isinstance(value, bytes):  # rclpy's byte fields: b'\x02' for one, bytes for arrays
+        return value[0] if len(value) == 1 else list(value)
+    if hasattr(value, 'tolist') and not isinstance(value, str):
+        return value.tolist()
+    if hasattr(value, 'get_fields_and_field_types'):  # an rclpy message
+        return {k: _plain(getattr(value, k)) for k in value.get_fields_and_field_types()}
+    return value
 
 
 def _timestamp(value: Any, name: str) -> int:

@@ -1,4 +1,5 @@
-"""Read a bag with the independent readers (rosbags, mcap) and check it against ours.
+"""Read a bag with the independent readers (rosbags, mcap) and check it against ours; copy
+one into a .db3 bag (rosbags' writer) or a split one.
 
 Shared by the bag tests and the node tests (which import it as ``bag.independent``).
 """
@@ -9,6 +10,7 @@ from pathlib import Path
 import yaml
 
 from backhoe_dob.bag.reader import bag_files, open_bag
+from backhoe_dob.bag.writer import BagWriter
 
 
 def ours(path) -> list[tuple[str, int, bytes]]:
@@ -76,3 +78,28 @@ def check_whole(path: Path, expected: list[tuple[str, int, bytes]]) -> None:
         assert info['duration']['nanoseconds'] == expected[-1][1] - expected[0][1]
     with open_bag(path) as bag:
         assert not bag.report.truncated
+
+
+def to_db3(src: Path, dst: Path) -> Path:
+    """Copy a bag into a rosbag2 sqlite3 bag with rosbags' writer."""
+    from rosbags.rosbag2 import StoragePlugin, Writer
+    from rosbags.typesys import Stores, get_typestore
+
+    store = get_typestore(Stores.ROS2_JAZZY)
+    with open_bag(src) as bag, Writer(dst, version=9,
+                                      storage_plugin=StoragePlugin.SQLITE3) as writer:
+        connections = {name: writer.add_connection(name, info.msgtype, typestore=store)
+                       for name, info in bag.topics().items()}
+        for topic, _type, log, data in bag.messages():
+            writer.write(connections[topic], log, data)
+    return dst
+
+
+def to_split(src: Path, dst: Path, seconds: float) -> Path:
+    """Copy a bag into a bag split every ``seconds`` of log time, with our writer."""
+    with open_bag(src) as bag, BagWriter(dst, max_bag_duration=seconds) as writer:
+        for name, info in bag.topics().items():
+            writer.add_topic(name, info.msgtype, qos=info.offered_qos_profiles)
+        for topic, _type, log, data in bag.messages():
+            writer.write(topic, data, log)
+    return dst

@@ -1,4 +1,5 @@
-"""CDR codec and JointState decoders, checked against rclpy and mcap_ros2."""
+"""The hand-written CDR paths (bulk JointState decode, per-step encoders) and the library
+path (mcap_ros2 through the bag's schema), checked against rclpy."""
 from __future__ import annotations
 
 import numpy as np
@@ -7,12 +8,15 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from backhoe_dob.bag.cdr import (
-    Codec,
     decode_joint_state,
     decode_joint_states,
+    encode_clock,
     encode_joint_state,
+    encode_wrench_stamped,
 )
-from backhoe_dob.bag.schemas import SUITE_MSGTYPES, BagError, message_definition
+from backhoe_dob.bag.reader import open_bag
+from backhoe_dob.bag.schemas import SUITE_MSGTYPES, BagError
+from backhoe_dob.bag.writer import BagWriter
 
 rclpy_serialization = pytest.importorskip('rclpy.serialization')
 NAMES = ['swing', 'boom', 'arm', 'bucket']
@@ -55,120 +59,115 @@ def rclpy_messages() -> dict[str, object]:
     }
 
 
-def plain(value):
-    """Decoded dicts with arrays as lists, for comparing with mcap_ros2 objects."""
-    if isinstance(value, dict):
-        return {k: plain(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [plain(v) for v in value]
-    if isinstance(value, np.ndarray):
-        return value.tolist()
-    return value
+@pytest.mark.parametrize('msgtype', SUITE_MSGTYPES)
+def test_write_message_and_decode_agree_with_rclpy_both_ways(msgtype, tmp_path):
+    # the library path (mcap_ros2's encoder and decoder from the recorded schema) for every
+    # suite type: rclpy reads what write_message encodes from an rclpy message, and what
+    # rclpy serializes decodes back to it
+    msg = rclpy_messages()[msgtype]
+    raw = rclpy_serialization.serialize_message(msg)
+    with BagWriter(tmp_path / 'b') as bag:
+        bag.add_topic('/t', msgtype)
+        bag.write_message('/t', msg, 1)
+        bag.write('/t', raw, 2)
+    with open_bag(tmp_path / 'b') as bag:
+        (_, _, _, mine), (_, _, _, theirs) = bag.messages()
+        assert rclpy_serialization.deserialize_message(mine, type(msg)) == msg
+        decoded = bag.decode(msgtype, theirs)
+    assert from_decoded(decoded) == from_rclpy(msg)
 
 
-def from_mcap_ros2(obj):
+def from_decoded(obj):
+    """An mcap_ros2 message as nested dicts and lists."""
     if hasattr(obj, '__slots__'):
-        return {k: from_mcap_ros2(getattr(obj, k)) for k in obj.__slots__}
-    if isinstance(obj, (list, tuple)):
-        return [from_mcap_ros2(v) for v in obj]
+        return {k: from_decoded(getattr(obj, k)) for k in obj.__slots__}
+    if isinstance(obj, (list, tuple)) or type(obj).__name__ == 'array':
+        return [from_decoded(v) for v in obj]
     return obj
 
 
-@pytest.mark.parametrize('msgtype', SUITE_MSGTYPES)
-def test_codec_decodes_rclpy_bytes_and_rclpy_reads_its_encoding_back_equal(msgtype):
-    msg = rclpy_messages()[msgtype]
-    codec = Codec(msgtype)
-    decoded = codec.decode(rclpy_serialization.serialize_message(msg))
-    back = rclpy_serialization.deserialize_message(codec.encode(decoded), type(msg))
-    assert back == msg
+def from_rclpy(msg):
+    if hasattr(msg, 'get_fields_and_field_types'):
+        return {k: from_rclpy(getattr(msg, k)) for k in msg.get_fields_and_field_types()}
+    if isinstance(msg, (list, tuple)) or type(msg).__name__ in ('array', 'ndarray'):
+        return [from_rclpy(v) for v in msg]
+    if isinstance(msg, bytes) and len(msg) == 1:
+        return msg[0]  # a byte field: rclpy gives b'\x02', the decoder 2
+    return msg
 
 
-@pytest.mark.parametrize('msgtype', SUITE_MSGTYPES)
-def test_codec_encodes_rclpy_message_objects_directly(msgtype):
-    msg = rclpy_messages()[msgtype]
-    data = Codec(msgtype).encode(msg)
-    assert rclpy_serialization.deserialize_message(data, type(msg)) == msg
-
-
-@pytest.mark.parametrize('msgtype', SUITE_MSGTYPES)
-def test_codec_agrees_with_mcap_ros2_both_ways(msgtype):
-    from mcap_ros2._dynamic import generate_dynamic, serialize_dynamic
-
-    codec = Codec(msgtype)
-    value = codec.decode(rclpy_serialization.serialize_message(rclpy_messages()[msgtype]))
-    text = message_definition(msgtype)
-    theirs = serialize_dynamic(msgtype, text)[msgtype](plain(value))
-    assert codec.encode(value) == theirs  # both zero the padding
-    if msgtype != 'geometry_msgs/msg/TwistStamped':  # mcap_ros2 reads Time.sec as uint32
-        decoded = generate_dynamic(msgtype, text)[msgtype](codec.encode(value))
-        assert from_mcap_ros2(decoded) == plain(value)
-
-
-def test_codec_fills_missing_fields_with_zeros_and_accepts_numpy_arrays():
-    codec = Codec('sensor_msgs/msg/JointState')
-    value = codec.decode(codec.encode({'name': ['a'], 'effort': np.array([2.5])}))
-    assert value['header'] == {'stamp': {'sec': 0, 'nanosec': 0}, 'frame_id': ''}
-    assert value['position'].shape == (0,) and value['effort'].tolist() == [2.5]
-
-
-CUSTOM = ('float64[3] v\nint32[<=2] b\nstring<=5 s\nuint8[] raw\nbool flag\nint16[2] pair\n'
-          'Inner[] inner\nInner[2] two\n'
-          f'\n{"=" * 80}\nMSG: pkg/Inner\nuint8 u\nfloat64 d\n')
-
-
-def test_codec_handles_fixed_bounded_and_nested_arrays_like_mcap_ros2():
-    from mcap_ros2._dynamic import generate_dynamic, serialize_dynamic
-
-    value = {'v': [1.0, 2.0, 3.0], 'b': [7], 's': 'abc', 'raw': [1, 2, 3], 'flag': True,
-             'pair': [-1, 1], 'inner': [{'u': 1, 'd': 0.5}], 'two': [{'u': 2, 'd': 1.5},
-                                                                     {'u': 3, 'd': 2.5}]}
-    codec = Codec('pkg/msg/Custom', CUSTOM)
-    data = codec.encode(value)
-    assert data == serialize_dynamic('pkg/msg/Custom', CUSTOM)['pkg/msg/Custom'](value)
-    assert plain(codec.decode(data)) == value
-    theirs = generate_dynamic('pkg/msg/Custom', CUSTOM)['pkg/msg/Custom'](data)
-    assert theirs.s == 'abc' and list(theirs.v) == [1.0, 2.0, 3.0] and theirs.two[1].d == 2.5
-
-
-@pytest.mark.parametrize('value, match', [
-    ({'v': [1.0, 2.0]}, 'exactly 3'),
-    ({'b': [1, 2, 3]}, 'at most 2'),
-    ({'pair': [1.5, 2]}, 'cannot encode'),
-    ({'flag': True, 'raw': ['x']}, 'cannot encode'),
+@pytest.mark.parametrize('encode, msgtype, fill', [
+    (lambda: encode_wrench_stamped(3_000_000_007, (1.5, -2.0, 3.25), (0.5, 0.0, -1.0),
+                                   frame_id='base_link'),
+     'geometry_msgs/msg/WrenchStamped',
+     lambda m: (setattr(m.header.stamp, 'sec', 3), setattr(m.header.stamp, 'nanosec', 7),
+                setattr(m.header, 'frame_id', 'base_link'),
+                setattr(m.wrench.force, 'x', 1.5), setattr(m.wrench.force, 'y', -2.0),
+                setattr(m.wrench.force, 'z', 3.25), setattr(m.wrench.torque, 'x', 0.5),
+                setattr(m.wrench.torque, 'z', -1.0))),
+    (lambda: encode_wrench_stamped(12, (1.0, 2.0, 3.0)), 'geometry_msgs/msg/WrenchStamped',
+     lambda m: (setattr(m.header.stamp, 'nanosec', 12), setattr(m.wrench.force, 'x', 1.0),
+                setattr(m.wrench.force, 'y', 2.0), setattr(m.wrench.force, 'z', 3.0))),
+    (lambda: encode_clock(12_999_999_999), 'rosgraph_msgs/msg/Clock',
+     lambda m: (setattr(m.clock, 'sec', 12), setattr(m.clock, 'nanosec', 999_999_999))),
 ])
-def test_codec_rejects_values_that_do_not_fit_with_bag_error(value, match):
-    with pytest.raises(BagError, match=match):
-        Codec('pkg/msg/Custom', CUSTOM).encode(value)
+def test_the_per_step_encoders_read_back_equal_in_rclpy(encode, msgtype, fill):
+    # (not byte for byte: rmw_fastrtps leaves padding uninitialised, ours is zero)
+    cls = type(rclpy_messages()[msgtype])
+    msg = cls()
+    fill(msg)
+    assert rclpy_serialization.deserialize_message(encode(), cls) == msg
+
+
+def test_write_message_fills_missing_fields_and_takes_numpy_arrays(tmp_path):
+    from sensor_msgs.msg import JointState
+
+    with BagWriter(tmp_path / 'b') as bag:
+        bag.add_topic('/j', 'sensor_msgs/msg/JointState')
+        bag.write_message('/j', {'name': ['a'], 'effort': np.array([2.5])}, 1)
+    with open_bag(tmp_path / 'b') as bag:
+        (_, _, _, data), = bag.messages()
+    msg = rclpy_serialization.deserialize_message(data, JointState)
+    assert msg.header.frame_id == '' and list(msg.position) == [] and list(msg.effort) == [2.5]
 
 
 @pytest.mark.parametrize('msgtype', SUITE_MSGTYPES)
-def test_truncated_cdr_raises_bag_error_at_every_length(msgtype):
-    codec = Codec(msgtype)
-    data = codec.encode(codec.decode(rclpy_serialization.serialize_message(
-        rclpy_messages()[msgtype])))
-    for cut in range(len(data)):
-        try:
-            codec.decode(data[:cut])
-        except BagError:
-            continue
-        # a prefix may hold a whole message only if the rest was trailing fields' padding
-        assert cut >= len(data) - 7
+def test_decoding_cut_cdr_raises_bag_error_below_the_message_length(msgtype, tmp_path):
+    # Fast DDS may append spare bytes after the last field: a prefix that still holds the
+    # whole message decodes the same; every shorter one is a BagError, nothing else
+    data = rclpy_serialization.serialize_message(rclpy_messages()[msgtype])
+    with BagWriter(tmp_path / 'b') as bag:
+        bag.add_topic('/t', msgtype)
+    with open_bag(tmp_path / 'b') as bag:
+        full = from_decoded(bag.decode(msgtype, data))
+        outcomes = []
+        for cut in range(len(data)):
+            try:
+                outcomes.append(from_decoded(bag.decode(msgtype, data[:cut])) == full)
+            except BagError:
+                outcomes.append(False)
+    first = outcomes.index(True) if True in outcomes else len(data)
+    assert all(outcomes[first:]) and not any(outcomes[:first])
+    assert first >= len(data) - 32  # what rmw_fastrtps appends is a few words at most
 
 
-def test_strings_that_are_not_unicode_raise_bag_error():
+def test_strings_that_are_not_unicode_raise_bag_error(tmp_path):
     with pytest.raises(BagError, match='cannot be encoded as UTF-8'):
         encode_joint_state(0, ['\ud800'])
-    with pytest.raises(BagError, match='cannot be encoded as UTF-8'):
-        Codec('std_msgs/msg/String').encode({'data': '\udcff'})
+    with BagWriter(tmp_path / 'b') as bag, pytest.raises(BagError, match='cannot encode'):
+        bag.add_topic('/s', 'std_msgs/msg/String')
+        bag.write_message('/s', {'data': '\udcff'}, 0)
 
 
-def test_non_little_endian_cdr_is_rejected():
+def test_non_little_endian_cdr_is_rejected(tmp_path):
     data = bytearray(encode_joint_state(0, ['a'], [1.0]))
     data[1] = 0x00  # CDR big endian
     with pytest.raises(BagError, match='encapsulation 0x0000'):
         decode_joint_state(bytes(data))
-    with pytest.raises(BagError, match='encapsulation'):
-        Codec('sensor_msgs/msg/JointState').decode(bytes(data))
+    with BagWriter(tmp_path / 'b') as bag:
+        bag.add_topic('/j', 'sensor_msgs/msg/JointState')
+    with open_bag(tmp_path / 'b') as bag, pytest.raises(BagError, match='encapsulation'):
+        bag.decode('sensor_msgs/msg/JointState', bytes(data))
 
 
 def test_joint_state_decoder_matches_rclpy_on_rclpy_bytes():
@@ -181,17 +180,26 @@ def test_joint_state_decoder_matches_rclpy_on_rclpy_bytes():
     assert got.effort.shape == (0,)
 
 
-def test_encode_joint_state_is_byte_identical_to_the_codec():
-    codec = Codec('sensor_msgs/msg/JointState')
+def test_encode_joint_state_reads_back_equal_in_rclpy_and_its_bytes_decode_alike():
+    from sensor_msgs.msg import JointState
+
     for frame in ('', 'b', 'base_link', 'wxyz'):
         for names in ([], ['a'], ['ab', 'c', 'défg']):
             q = np.arange(len(names), dtype=float) + 0.5
             for effort in (q, ()):
                 data = encode_joint_state(1_234_000_000_987, names, q, q * 2, effort,
                                           frame_id=frame)
-                assert data == codec.encode({
-                    'header': {'stamp': {'sec': 1234, 'nanosec': 987}, 'frame_id': frame},
-                    'name': names, 'position': q, 'velocity': q * 2, 'effort': effort})
+                msg = JointState(name=names, position=q.tolist(), velocity=(q * 2).tolist(),
+                                 effort=list(effort))
+                msg.header.stamp.sec, msg.header.stamp.nanosec = 1234, 987
+                msg.header.frame_id = frame
+                assert rclpy_serialization.deserialize_message(data, JointState) == msg
+                theirs = decode_joint_state(rclpy_serialization.serialize_message(msg))
+                mine = decode_joint_state(data)
+                assert (theirs.stamp_ns, theirs.frame_id, theirs.names) == (
+                    mine.stamp_ns, mine.frame_id, mine.names)
+                for a, b in zip(theirs[3:], mine[3:], strict=True):
+                    np.testing.assert_array_equal(a, b)
 
 
 @settings(max_examples=60, deadline=None, derandomize=True, database=None)

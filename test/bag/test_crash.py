@@ -85,7 +85,7 @@ def test_sigkilled_writer_loses_at_most_a_quarter_second_of_messages(tmp_path, p
     with open_bag(bag_path) as bag:
         report = bag.report
         arrays = bag.joint_states('joint_states')
-        chatter = [bag.decode(ty, d)['data'] for _, ty, _, d in bag.messages('/chatter')]
+        chatter = [bag.decode(ty, d).data for _, ty, _, d in bag.messages('/chatter')]
     assert report.truncated and 'truncated' in report.message
     n = len(arrays)
     # what was recovered is exactly the first n messages, intact

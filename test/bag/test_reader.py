@@ -36,8 +36,8 @@ def make_bag(path: Path, n: int = 300, *, flush_period_s: float = 0.02,
 
 
 def bag_string(text: str) -> bytes:
-    from backhoe_dob.bag.cdr import Codec
-    return Codec('std_msgs/msg/String').encode({'data': text})
+    from backhoe_dob.bag.writer import _encoder  # what write_message encodes with
+    return _encoder('std_msgs/msg/String')({'data': text})
 
 
 @pytest.fixture(scope='module')
@@ -102,7 +102,7 @@ def test_decode_uses_the_schema_stored_in_the_bag(bag_dir):
     path, _ = bag_dir
     with open_bag(path) as bag:
         _, msgtype, _, data = next(iter(bag.messages('/chatter')))
-        assert bag.decode(msgtype, data) == {'data': '#0'}
+        assert bag.decode(msgtype, data).data == '#0'
         with pytest.raises(BagError, match='no schema'):
             bag.decode('geometry_msgs/msg/Twist', data)
         with pytest.raises(BagError, match='cannot decode'):
@@ -209,12 +209,12 @@ def test_files_from_the_mcap_ros2_writer_are_read_streamed_or_indexed(tmp_path):
         writer.finish()
     data = path.read_bytes()
     with open_bag(path) as bag:
-        texts = [bag.decode(ty, d)['data'] for _, ty, _, d in bag.messages()]
+        texts = [bag.decode(ty, d).data for _, ty, _, d in bag.messages()]
         assert not bag.report.truncated
     assert texts == [f'm{i}' for i in range(100)]
     (tmp_path / 'foreign_cut.mcap').write_bytes(data[:len(data) * 2 // 3])
     with open_bag(tmp_path / 'foreign_cut.mcap') as bag:
-        texts = [bag.decode(ty, d)['data'] for _, ty, _, d in bag.messages()]
+        texts = [bag.decode(ty, d).data for _, ty, _, d in bag.messages()]
         assert bag.report.truncated and 0 < len(texts) < 100
     assert texts == [f'm{i}' for i in range(len(texts))]
 
@@ -283,7 +283,7 @@ def test_joint_states_refuses_payloads_that_do_not_decode(tmp_path):
     # several files are read as one split bag
     (lambda p: write(p / 'a.mcap', b'x', p / 'b.mcap', b'y') and p, 'a.mcap is not an MCAP'),
     (lambda p: meta(p, {'storage_identifier': 'sqlite3',
-                        'relative_file_paths': ['x.db3']}), "'sqlite3' bag"),
+                        'relative_file_paths': ['x.db3']}), "lists 'x.db3'"),
     (lambda p: meta(p, {'storage_identifier': 'mcap',
                         'relative_file_paths': ['a.mcap', 'b.mcap']}), "lists 'a.mcap'"),
     (lambda p: meta(p, {'storage_identifier': 'mcap',

@@ -13,11 +13,9 @@ import pytest
 from backhoe_dob.bag.schemas import (
     SUITE_MSGTYPES,
     BagError,
-    Field,
     interface_prefixes,
     message_definition,
     normalize_msgtype,
-    parse_message_definition,
     type_description_hash,
 )
 
@@ -119,27 +117,20 @@ def test_normalize_rejects_names_that_are_not_message_types(name):
         normalize_msgtype(name)
 
 
-def test_parse_reads_arrays_bounds_and_skips_constants_comments_and_defaults():
-    text = ('# comment\nint8 A=1\nstring NAME = "x#y"\nfloat64[3] v  # trailing\n'
-            'int32[<=4] b\nstring<=5 s\nstring<=5[] ss\nNested n\nuint8 u 7\n'
-            f'\n{SEPARATOR}\nMSG: pkg/Nested\nbool flag\n')
-    defs = parse_message_definition('pkg/msg/Top', text)
-    assert defs['pkg/Top'] == (
-        Field('v', 'float64', 'fixed', 3), Field('b', 'int32', 'bounded', 4),
-        Field('s', 'string'), Field('ss', 'string', 'sequence'), Field('n', 'pkg/Nested'),
-        Field('u', 'uint8'))
-    assert defs['pkg/Nested'] == (Field('flag', 'bool'),)
+def test_joint_state_schema_check_takes_rosbag2s_and_rosbags_text_and_refuses_others():
+    from rosbags.typesys import Stores, get_typestore
 
+    from backhoe_dob.bag.reader import check_joint_state_schema
 
-@pytest.mark.parametrize('text, match', [
-    ('foo/Bar x\n', 'uses foo/Bar .* does not define it'),
-    (f'int32 x\n{SEPARATOR}\nIDL: pkg/Top\nmodule x {{}};\n', 'IDL'),
-    ('int32\n', 'cannot parse'),
-    ('int32[<=] x\n', 'cannot parse|bad array'),
-])
-def test_parse_raises_bag_error_on_definitions_it_cannot_use(text, match):
-    with pytest.raises(BagError, match=match):
-        parse_message_definition('pkg/msg/Top', text)
+    js = 'sensor_msgs/msg/JointState'
+    check_joint_state_schema('/j', message_definition(js))  # ours, as rosbag2 writes it
+    generated, _ = get_typestore(Stores.ROS2_JAZZY).generate_msgdef(js, ros_version=2)
+    check_joint_state_schema('/j', generated)  # what rosbags writes into a .db3 bag
+    other = message_definition(js).replace('float64[] position', 'float32[] position')
+    with pytest.raises(BagError, match="not the standard sensor_msgs/msg/JointState"):
+        check_joint_state_schema('/j', other)
+    with pytest.raises(BagError, match='JointState'):
+        check_joint_state_schema('/j', 'int32 x\n')
 
 
 def test_the_bag_layer_never_imports_rclpy():

@@ -18,7 +18,7 @@ import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from bag.independent import check_whole, ours, with_mcap  # noqa: E402
+from bag.independent import check_whole, ours, to_db3, to_split, with_mcap  # noqa: E402
 from rosproc import REPO_ROOT, allocate_domain_id, ros_env  # noqa: E402
 
 pytestmark = pytest.mark.ros
@@ -145,6 +145,38 @@ def test_replay_says_what_it_published_and_a_reader_that_keeps_up_receives_it_al
     assert len(deep) == planned  # delivery is complete to a reader that keeps it all
     assert 0 < len(shallow) < planned  # the receiver, not replay, dropped the rest
     assert re.search(r'late p50 [0-9.e+-]+ ms, p99 [0-9.e+-]+ ms', replay.output())
+
+
+@pytest.mark.parametrize('kind', ['db3', 'split'])
+def test_db3_and_split_bags_replay_every_message(recorded, ros_procs, ros_client, tmp_path,
+                                                 kind):
+    from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+    from sensor_msgs.msg import JointState
+
+    from backhoe_dob.bag.reader import open_bag
+
+    bag = (to_db3(recorded, tmp_path / 'db3') if kind == 'db3'
+           else to_split(recorded, tmp_path / 'split', 0.5))
+    with open_bag(bag) as b:
+        planned = b.topics()['/joint_states'].message_count
+        stamps = sorted(s for s in b.joint_states('joint_states').stamp_ns.tolist())
+    got = []
+    keep_all = QoSProfile(history=HistoryPolicy.KEEP_ALL,
+                          reliability=ReliabilityPolicy.RELIABLE)
+    sub = ros_client.node.create_subscription(
+        JointState, 'joint_states',
+        lambda m: got.append(m.header.stamp.sec * 10**9 + m.header.stamp.nanosec), keep_all)
+    replay = ros_procs.start_module('backhoe_dob.nodes.replay_node', '--ros-args', '-p',
+                                    f'bag:={bag}', '-p', 'replay_topics:=["joint_states"]',
+                                    '-p', 'rate:=2.0', '-p', 'start_delay:=60.0', '-p',
+                                    'exit_when_done:=true', name='replay')
+    assert ros_client.spin_until(lambda: sub.get_publisher_count() > 0, 60)
+    assert ros_client.spin_until(lambda: replay.returncode is not None, 120), replay.output()
+    assert replay.returncode == 0, replay.output()
+    line = replay.wait_for_line(r'replay done: published (\d+) of (\d+) planned', stream='any')
+    assert int(line.group(1)) == int(line.group(2)) == planned
+    assert ros_client.spin_until(lambda: len(got) >= planned, 60), (len(got), planned)
+    assert sorted(got) == stamps
 
 
 def children(pid: int) -> list[int]:
