@@ -6,6 +6,7 @@ import csv
 import json
 import math
 import os
+import re
 import shlex
 import signal
 import statistics
@@ -79,6 +80,9 @@ def test_local_sweep_writes_every_row_as_parquet_and_csv(local_sweep):
     assert worst_tuned < best_paper / 100
     assert '16 of 16 runs finished' in proc.stdout and 'best 5 of 8 design points' in \
         proc.stdout and 'Pareto front' in proc.stdout
+    # not a terminal: progress as lines, with rate, speed and ETA
+    assert re.search(r'small: 16/16 runs \(100 %\), [\d.]+ runs/s, \d+x real time, ETA 0 s',
+                     proc.stderr), proc.stderr
     plots = sorted(p.name for p in (out / 'plots').iterdir())
     assert 'pareto_pos_rms_max_tau_rms_max.png' in plots
     assert 'heatmap_pos_rms_max_nominal_mass_scale_soil.k_p.png' in plots
@@ -192,12 +196,15 @@ def test_ctrl_c_stops_cleanly_and_keeps_what_finished(tmp_path):
     spec = tmp_path / 'long.yaml'
     spec.write_text(LONG.format(n=400))
     out = tmp_path / 'out'
-    proc = start(spec, out)
+    proc = start(spec, out, '--progress', 'bar')
     wait_rows(out / 'runs.jsonl', 3, proc)
     os.killpg(proc.pid, signal.SIGINT)  # what a terminal's Ctrl-C does
     stdout, stderr = proc.communicate(timeout=120)
     assert proc.returncode == 130, stderr
     assert 'Traceback' not in stderr and 'stopping: finishing the running chunks' in stderr
+    # the bar: runs done of 400, rate and time left
+    assert re.search(r'long: +\d+%.*\| *\d+/400 \[[\d:]+<[\d:]+, *[\d.]+ *run/s', stderr), \
+        stderr[-500:]
     journal = [json.loads(x) for x in (out / 'runs.jsonl').read_text().splitlines()]
     rows = read_parquet(out)
     assert 3 <= len(rows) == len(journal) < 400
@@ -205,17 +212,18 @@ def test_ctrl_c_stops_cleanly_and_keeps_what_finished(tmp_path):
 
 
 def test_an_out_folder_is_never_overwritten_or_mixed_with_another_sweep(local_sweep,
-                                                                        tmp_path):
+                                                                        tmp_path, capsys):
+    from backhoe_dob.cli import main
     spec, out, _ = local_sweep
-    again = cli('sweep', str(spec), '--out', str(out), '--no-plots')
-    assert again.returncode == 2 and 'pass --resume' in again.stderr
-    assert len(again.stderr.strip().splitlines()) == 1
+    assert main(['sweep', str(spec), '--out', str(out), '--no-plots']) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and 'pass --resume' in err[0]
     other = tmp_path / 'other.yaml'
     other.write_text(SMALL.replace('repeats: 2', 'repeats: 3'))
-    mixed = cli('sweep', str(other), '--out', str(out), '--resume', '--no-plots')
-    assert mixed.returncode == 2 and 'holds a different sweep' in mixed.stderr
-    resumed = cli('sweep', str(spec), '--out', str(out), '--resume', '--no-plots')
-    assert resumed.returncode == 0 and 'every row was already there' in resumed.stdout
+    assert main(['sweep', str(other), '--out', str(out), '--resume', '--no-plots']) == 2
+    assert 'holds a different sweep' in capsys.readouterr().err
+    assert main(['sweep', str(spec), '--out', str(out), '--resume', '--no-plots']) == 0
+    assert 'every row was already there' in capsys.readouterr().out
     assert len(read_parquet(out)) == 16
 
 
@@ -247,3 +255,28 @@ report:
     assert (tmp_path / 'out' / 'sensitivity.csv').is_file()
     assert (tmp_path / 'out' / 'plots' / 'sensitivity_00.png').stat().st_size > 10_000
     assert 'sensitivity ST of log10 lag_max: k0' in o.report['summary']
+
+
+def test_a_latin_hypercube_gives_delta_indices(tmp_path):
+    from backhoe_dob.sweep.driver import run_sweep
+    spec_path = tmp_path / 'lhs.yaml'
+    spec_path.write_text('''
+name: lhs
+base: {preset: tuned, set: {duration: 2.5}}
+sample:
+  method: lhs
+  n: 40
+  seed: 2
+  params:
+    k0: {low: 2, high: 300, log: true}
+    soil.beta: {low: 0.1, high: 0.45}
+report:
+  sensitivity: {metrics: [lag_max]}
+''')
+    spec = load_spec(spec_path)
+    o = run_sweep(spec, spec.runs(), tmp_path / 'out', workers=2, progress='none',
+                  plots=False)
+    sens = o.report['sensitivity'].set_index(['index', 'param'])['value']
+    assert set(sens.index.get_level_values(0)) == {'delta', 'S1'}
+    assert sens[('delta', 'k0')] > 2 * sens[('delta', 'soil.beta')]
+    assert sens[('S1', 'k0')] > 0.8
