@@ -74,9 +74,9 @@ def _plant_diag(bag: Path) -> dict:
     last = {}
     with open_bag(bag) as b:
         for _, msgtype, _, data in b.messages('diagnostics'):
-            for st in b.decode(msgtype, data)['status']:
-                if st['name'].rsplit('/', 1)[-1] == 'plant_node':
-                    last = {kv['key']: kv['value'] for kv in st['values']}
+            for st in b.decode(msgtype, data).status:
+                if st.name.rsplit('/', 1)[-1] == 'plant_node':
+                    last = {kv.key: kv.value for kv in st.values}
     return last
 
 
