@@ -94,6 +94,7 @@ replay_node:
     remap: []                            # ['joint_states:=/other/joint_states', ...]
     publish_clock: false                 # also replay the recorded clock
     start_delay: 2.0                     # [s] at most, waiting for every topic's reader
+    wait_for_readers: 1                  # readers each topic needs before the start
 observer_node:
   ros__parameters:
     k0: [150.0, 150.0, 150.0]            # K_0 [1/s]

@@ -12,7 +12,6 @@ from __future__ import annotations
 from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import replace
 from pathlib import Path
-from types import TracebackType
 from typing import Any
 
 import numpy as np
@@ -20,7 +19,7 @@ import numpy as np
 from .cdr import JointStateArrays, decode_joint_states
 from .reader import (JOINT_STATE, RecoveryReport, TopicInfo, _BATCH_BYTES, _concat_sorted,
                      check_joint_state_schema, decoder_for)
-from .schemas import BagError, message_definition
+from .schemas import BagError, Closing, message_definition
 
 _QOS_NAMES = ('history', 'reliability', 'durability', 'liveliness')
 _QOS_TIMES = ('deadline', 'lifespan', 'liveliness_lease_duration')
@@ -42,7 +41,7 @@ def _qos_dict(qos: Any) -> dict[str, Any]:
     return out
 
 
-class Db3Bag:
+class Db3Bag(Closing):
     """An opened sqlite3 bag directory; create it with :func:`~backhoe_dob.bag.reader.open_bag`.
 
     Raises
@@ -196,13 +195,6 @@ class Db3Bag:
             except Exception:  # noqa: BLE001 - closing twice, or a half-opened reader
                 pass
             self._reader = None
-
-    def __enter__(self) -> Db3Bag:
-        return self
-
-    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
-                 tb: TracebackType | None) -> None:
-        self.close()
 
     def __repr__(self) -> str:
         return f'<Db3Bag {str(self.path)!r}: {self.message_count} messages>'

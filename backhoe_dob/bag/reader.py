@@ -20,7 +20,6 @@ import zlib
 from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from types import TracebackType
 from typing import Any
 
 import numpy as np
@@ -28,7 +27,7 @@ import yaml
 from numpy.typing import NDArray
 
 from .cdr import JointStateArrays, decode_joint_states
-from .schemas import BagError, message_definition
+from .schemas import BagError, Closing, message_definition
 
 MCAP_MAGIC = b'\x89MCAP0\r\n'
 JOINT_STATE = 'sensor_msgs/msg/JointState'
@@ -210,7 +209,7 @@ def _scan_messages(data: Any, start: int, end: int,
     return channels, times, offsets, stops
 
 
-class Bag:
+class Bag(Closing):
     """An opened bag; create it with :func:`open_bag`.
 
     Attributes
@@ -415,13 +414,6 @@ class Bag:
             except BufferError:  # a NumPy view is still alive; the GC will release it
                 pass
             self._mm = None
-
-    def __enter__(self) -> Bag:
-        return self
-
-    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
-                 tb: TracebackType | None) -> None:
-        self.close()
 
     def __repr__(self) -> str:
         return (f'<Bag {str(self.path)!r}: {self.message_count} messages on '
@@ -1283,7 +1275,7 @@ def bag_files(directory: Path) -> list[Path]:
     return sorted(found, key=key)
 
 
-class SplitBag:
+class SplitBag(Closing):
     """A bag of several MCAP files (split by size or duration), read as one.
 
     Same interface as :class:`Bag`; each file is a :class:`Bag` (so a cut last file is
@@ -1373,13 +1365,6 @@ class SplitBag:
     def close(self) -> None:
         for b in self.files:
             b.close()
-
-    def __enter__(self) -> SplitBag:
-        return self
-
-    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
-                 tb: TracebackType | None) -> None:
-        self.close()
 
     def __repr__(self) -> str:
         return (f'<SplitBag {str(self.path)!r}: {len(self.files)} files, {self.message_count} '

@@ -35,6 +35,8 @@ import os
 import re
 import sys
 from pathlib import Path
+from types import TracebackType
+from typing import Self
 
 from ..core.errors import BackhoeError
 
@@ -63,6 +65,20 @@ _FIELD_TYPE = re.compile(r'(?:^|\n)\s*([a-zA-Z0-9_/]+)(?:\[[^\]]*\])?\s+')
 
 class BagError(BackhoeError):
     """A bag cannot be written, opened, read or decoded; the message says why, in one line."""
+
+
+class Closing:
+    """``with`` for the bag layer's readers and writers: ``close()`` when the block ends."""
+
+    def close(self) -> None:  # pragma: no cover - every subclass has its own
+        raise NotImplementedError
+
+    def __enter__(self) -> Self:
+        return self
+
+    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
+                 tb: TracebackType | None) -> None:
+        self.close()
 
 
 def normalize_msgtype(msgtype: str) -> str:

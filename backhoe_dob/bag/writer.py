@@ -35,13 +35,13 @@ import time
 from array import array
 from collections.abc import Mapping, Sequence
 from pathlib import Path
-from types import TracebackType
 from typing import Any
 
 import yaml
 
 from . import records as rec
-from .schemas import BagError, message_definition, normalize_msgtype, type_description_hash
+from .schemas import (BagError, Closing, message_definition, normalize_msgtype,
+                      type_description_hash)
 
 MCAP_MAGIC = rec.MAGIC
 METADATA_VERSION = 9
@@ -160,7 +160,7 @@ def qos_yaml(profiles: list[dict[str, Any]]) -> str:
     return yaml.safe_dump(profiles, sort_keys=False, default_flow_style=False).rstrip('\n')
 
 
-class BagWriter:
+class BagWriter(Closing):
     """Write a rosbag2-compatible MCAP bag directory, crash-safely, optionally split.
 
     Parameters
@@ -465,13 +465,6 @@ class BagWriter:
             finally:
                 self._release()
             self._write_yaml()
-
-    def __enter__(self) -> BagWriter:
-        return self
-
-    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
-                 tb: TracebackType | None) -> None:
-        self.close()
 
     # -- internals ----------------------------------------------------------------------------
 

@@ -177,6 +177,9 @@ PARAMS: tuple[ParamSpec, ...] = (
     _p('start_delay', 'replay_node', 2.0,
        'Start when every topic has a reader, or after this long at the latest [s]',
        read_only=True, min_value=0.0, max_value=60.0),
+    _p('wait_for_readers', 'replay_node', 1,
+       'Readers every replayed topic needs before the replay starts (within start_delay)',
+       read_only=True, min_value=1, max_value=100),
     # observer
     _p('k0', 'observer_node', [150.0, 150.0, 150.0], 'Observer gains K_0 [1/s]',
        min_value=0.0),
@@ -444,6 +447,8 @@ class SuiteConfig:
             raise ConfigError(f'bag must be a path, got {v["bag"]!r}')
         _num('rate', v['rate'], lo=1e-3, hi=1e3)
         _num('start_delay', v['start_delay'], lo=0.0, hi=60.0)
+        if _count('wait_for_readers', v['wait_for_readers']) < 1:
+            raise ConfigError(f'wait_for_readers must be >= 1, got {v["wait_for_readers"]}')
         for key in ('replay_topics', 'remap'):
             val = v[key]
             if not isinstance(val, (list, tuple)) or not all(isinstance(x, str) for x in val):

@@ -159,9 +159,10 @@ class ReplayNode(Node):
     def tick(self) -> None:
         now = time.monotonic_ns()
         if self.t0 is None:
-            # start once every topic has a reader (0.2 s more for the rest of the graph to
-            # match), or after start_delay at the latest
-            matched = all(p.get_subscription_count() > 0 for p in self.pubs.values())
+            # start once every topic has its readers (0.2 s more for the rest of the graph
+            # to match), or after start_delay at the latest
+            need = self.params.config.values['wait_for_readers']
+            matched = all(p.get_subscription_count() >= need for p in self.pubs.values())
             waited = now - self.created
             if not ((matched and waited > 200_000_000) or waited >= self.start_delay_ns):
                 return

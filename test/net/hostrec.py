@@ -52,8 +52,8 @@ def main() -> int:
             record = super()._callback(resolved)
             stamps[resolved] = 0
 
-            def on_message(data: bytes) -> None:
-                record(data)
+            def on_message(data: bytes, info: dict) -> None:
+                record(data, info)  # the message info: the recorder's log and publish times
                 sec, nsec = _STAMP.unpack_from(data, 4)
                 stamp = sec * 1_000_000_000 + nsec
                 if stamp > stamps[resolved]:

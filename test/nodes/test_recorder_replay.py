@@ -104,6 +104,26 @@ def test_replaying_joint_states_into_a_live_observer_reproduces_its_estimate(rec
     np.testing.assert_allclose(replayed, series.tau_dis_hat, rtol=1e-12, atol=1e-9)
 
 
+SLOW_READER = r"""
+import time
+import rclpy
+from rclpy.node import Node
+from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import JointState
+rclpy.init()
+node = Node('slow_reader')
+got = [0]
+def slow(msg):  # a receiver that needs 3 ms per state falls behind a 1 kHz replay
+    got[0] += 1
+    time.sleep(0.003)
+node.create_subscription(JointState, 'joint_states', slow, QoSProfile(
+    history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE))
+node.create_timer(0.1, lambda: print(f'received {got[0]}', flush=True))
+print('ready', flush=True)
+rclpy.spin(node)
+"""
+
+
 def test_replay_says_what_it_published_and_a_reader_that_keeps_up_receives_it_all(
         recorded, ros_procs, ros_client):
     # The issue saw a Python subscriber get 6,441 of 8,591 joint_states at rate 1. Replay
@@ -118,22 +138,21 @@ def test_replay_says_what_it_published_and_a_reader_that_keeps_up_receives_it_al
 
     with open_bag(recorded) as bag:
         planned = bag.topics()['/joint_states'].message_count
-    deep, shallow = [], []
-    keep_all = QoSProfile(history=HistoryPolicy.KEEP_ALL,
+    deep = []
+    # a history that holds the whole replay: the reader never refuses a sample, so the
+    # replay's writer never has to drop one it has not delivered
+    deep_qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10 * planned,
                           reliability=ReliabilityPolicy.RELIABLE)
-    shallow_qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
-                             reliability=ReliabilityPolicy.RELIABLE)
-
-    def slow(msg):  # a receiver that needs 3 ms per state falls behind a 1 kHz replay
-        shallow.append(msg.header.stamp.nanosec)
-        time.sleep(0.003)
-    subs = [ros_client.node.create_subscription(JointState, 'joint_states',
-                                                lambda m: deep.append(m), keep_all),
-            ros_client.node.create_subscription(JointState, 'joint_states', slow,
-                                                shallow_qos)]
-    replay = ros_procs.start_module('backhoe_dob.cli', 'replay', str(recorded), '--topics',
-                                    'joint_states', name='replay')
-    assert ros_client.spin_until(lambda: all(s.get_publisher_count() for s in subs), 30)
+    sub = ros_client.node.create_subscription(JointState, 'joint_states',
+                                              lambda m: deep.append(m), deep_qos)
+    slow = ros_procs.start([sys.executable, '-c', SLOW_READER], name='slow_reader')
+    slow.wait_for_line('ready', timeout=60)
+    replay = ros_procs.start_module('backhoe_dob.nodes.replay_node', '--ros-args', '-p',
+                                    f'bag:={recorded}', '-p', 'replay_topics:=["joint_states"]',
+                                    '-p', 'start_delay:=60.0', '-p', 'wait_for_readers:=2',
+                                    '-p', 'exit_when_done:=true', name='replay')
+    # replay starts once both readers are matched (start_delay bounds only a hang)
+    assert ros_client.spin_until(lambda: sub.get_publisher_count() > 0, 60)
     assert ros_client.spin_until(lambda: replay.returncode is not None, 120), replay.output()
     assert replay.returncode == 0, replay.output()
     line = replay.wait_for_line(r'replay done: published (\d+) of (\d+) planned', stream='any')
@@ -143,7 +162,16 @@ def test_replay_says_what_it_published_and_a_reader_that_keeps_up_receives_it_al
     assert ros_client.spin_until(lambda: len(deep) >= planned, 60), (len(deep), planned)
     ros_client.spin_for(0.5)
     assert len(deep) == planned  # delivery is complete to a reader that keeps it all
-    assert 0 < len(shallow) < planned  # the receiver, not replay, dropped the rest
+    # what the slow reader took, once its last few queued states are through (it prints
+    # its count every 0.1 s: the same five times in a row)
+    counts = []
+    deadline = time.monotonic() + 60  # bounds a hang only
+    while len(counts) < 5 or len(set(counts[-5:])) != 1:
+        assert time.monotonic() < deadline, counts[-10:]
+        time.sleep(0.2)
+        lines = re.findall(r'received (\d+)', slow.stdout())
+        counts.append(int(lines[-1]) if lines else -1)
+    assert 0 < counts[-1] < planned  # the receiver, not replay, dropped the rest
     assert re.search(r'late p50 [0-9.e+-]+ ms, p99 [0-9.e+-]+ ms', replay.output())
 
 
@@ -253,9 +281,11 @@ def test_sigkilled_recorder_keeps_all_but_the_last_quarter_second(ros_procs, ros
     for node in GRAPH:
         ros_procs.start_module(f'backhoe_dob.nodes.{node}', *args, name=node)
     bag = tmp_path / 'killed'
+    # split every 0.5 s of log time, as ros2 bag record --max-bag-duration: the kill leaves
+    # closed files and a cut last one
     rec = ros_procs.start_module('backhoe_dob.nodes.recorder_node', *args[:1], '-p',
                                  f'bag_path:={bag}', '-p', 'record_topics:=["joint_states"]',
-                                 *args[-2:], name='recorder')
+                                 '-p', 'max_bag_duration:=0.5', *args[-2:], name='recorder')
     from sensor_msgs.msg import JointState
     last = []
     sent = {}  # header stamp -> the source timestamps the middleware gave this reader
@@ -273,7 +303,9 @@ def test_sigkilled_recorder_keeps_all_but_the_last_quarter_second(ros_procs, ros
     times = [log for _t, log, _d in recovered]
     assert len(times) > 1000
     assert (kill_ns - max(times)) * 1e-9 <= 0.25, (kill_ns - max(times)) * 1e-9
-    reindex(bag)
+    result = reindex(bag)
+    assert len(result.files) >= 3 and result.files[-1].action == 'repaired'
+    assert {f.action for f in result.files[:-1]} == {'intact'}
     check_whole(bag, recovered)
     # both times come from the message info, as rosbag2 records them: the publish time is
     # the source timestamp the writer put on the sample (what our own reader was given for
