@@ -18,6 +18,20 @@
     realtime_priority: 0                 # SCHED_FIFO 1-99, 0 = off (docs/realtime.md)
     cpu_affinity: []                     # CPUs of the node's threads; [] = all
     lock_memory: false                   # mlockall: no page faults in a cycle
+    cycle: dig                           # dig (the paper's) | dig-swing-dump (docs/payload.md)
+    swing_dump:                          # cycle dig-swing-dump only
+      swing_angle: 1.5708                # swing to the dump point [rad]
+      swing_time: 3.5                    # each swing [s]
+      dump_pose: [1.8, 0.9, -1.0]        # tip x, z [m], bucket angle [rad] of the dump
+      dump_time: 2.5                     # carry pose -> dump pose, and back [s]
+      dump_hold: 0.5                     # [s] at the dump pose
+      transit_time: 2.5                  # carry pose -> first dig waypoint [s]
+      cycles: 2                          # cycles per run
+      tare: true                         # start with an empty-bucket swing (tare)
+    payload:                             # the retained soil, a box in the bucket
+      com: [0.275, 0.0, 0.12]            # its centre, bucket frame [m]
+      size: [0.45, 0.6, 0.3]             # its extents, bucket frame [m]
+      publish_period: 0.01               # [s] sim time between payload samples
 plant_node:
   ros__parameters:
     integrator: rk4                      # rk4 | semi_implicit
@@ -44,6 +58,10 @@ plant_node:
       ground_z: [0.0, 0.0]
       fade_depth: 0.02                   # load fades in over this cut depth [m]
       v_eps: 0.01                        # load fades out below this tip speed [m/s]
+      density: 1300.0                    # retained soil [kg/m^3] (Table 2's "1.3", in t/m^3)
+    payload:                             # dig-swing-dump: when the soil falls out
+      hold_elevation: 0.35               # all held while the opening faces >= this up [rad]
+      empty_elevation: -0.17             # none held at or below this [rad]
 trajectory_node:
   ros__parameters:
     cycle_times: [0.0, 1.5, 2.3, 3.3, 5.0, 6.5, 8.0]
@@ -70,8 +88,8 @@ trajectory_node:
       publish_period: 0.02               # [s] wall time between reference segments
 controller_node:
   ros__parameters:
-    kp: [900.0, 900.0, 900.0]            # K_p [1/s^2] (preset tuned)
-    kd: [60.0, 60.0, 60.0]               # K_d [1/s]
+    kp: [900.0]                          # K_p [1/s^2] (preset tuned); 1 value or one per joint
+    kd: [60.0]                           # K_d [1/s]
     torque_limit: []                     # [N m]; empty = URDF effort limits
     use_dob: true
     estimate_timeout: 0.05               # [s]
@@ -97,8 +115,10 @@ replay_node:
     wait_for_readers: 1                  # readers each topic needs before the start
 observer_node:
   ros__parameters:
-    k0: [150.0, 150.0, 150.0]            # K_0 [1/s]
+    k0: [150.0]                          # K_0 [1/s]
     observer_form: momentum              # momentum | paper
+    payload:
+      swing_threshold: 0.05              # weigh while the swing rate exceeds this [rad/s]
 haptic_bridge_node:
   ros__parameters:
     haptic:                              # bucket_wrench_estimate -> haptic/force_feedback

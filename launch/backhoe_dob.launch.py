@@ -4,10 +4,11 @@
 
 Arguments: ``params_file`` (default: the package's config/backhoe_dob.yaml), ``preset``
 (paper-sim, paper-cosim, tuned, tuned-mismatch; empty = none), ``mode`` (lockstep |
-realtime), ``use_dob`` (true | false), ``record`` (true | false: also start recorder_node),
-``namespace``, ``composed`` (true | false: the four suite nodes in one process, one executor:
-the faster lockstep; in realtime on 2 cores the four processes at real-time priority keep
-1 kHz better, see docs/realtime.md).
+realtime), ``cycle`` (dig | dig-swing-dump: the whole cycle with the payload weighed,
+docs/payload.md), ``use_dob`` (true | false), ``record`` (true | false: also start
+recorder_node), ``namespace``, ``composed`` (true | false: the four suite nodes in one
+process, one executor: the faster lockstep; in realtime on 2 cores the four processes at
+real-time priority keep 1 kHz better, see docs/realtime.md).
 """
 import os
 
@@ -27,6 +28,7 @@ def generate_launch_description():
     overrides = {
         'mode': LaunchConfiguration('mode'),
         'preset': LaunchConfiguration('preset'),
+        'cycle': LaunchConfiguration('cycle'),
     }
     args = [
         DeclareLaunchArgument('params_file', default_value=default_params,
@@ -35,6 +37,9 @@ def generate_launch_description():
                               description='gains preset applied on top of params_file'),
         DeclareLaunchArgument('mode', default_value='lockstep',
                               description='lockstep or realtime'),
+        DeclareLaunchArgument('cycle', default_value='dig',
+                              description='dig (the paper\'s) or dig-swing-dump (4-DOF, payload '
+                                          'weighed)'),
         DeclareLaunchArgument('use_dob', default_value='true',
                               description='controller adds the disturbance estimate'),
         DeclareLaunchArgument('record', default_value='false',

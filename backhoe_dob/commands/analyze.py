@@ -37,12 +37,14 @@ def write_csv(series, outdir: Path) -> Path:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..analysis import analyze_bag
+    from ..analysis import analyze_bag, payload_cycles
+    from ..core.payload import format_cycles
 
     start = time.perf_counter()
     # the series (memory for the whole run) only when plots or CSV need it
     result = analyze_bag(args.bag, keep_series=bool(args.plots or args.csv))
     m = result.metrics
+    payload = payload_cycles(result)
     wall = time.perf_counter() - start
     notes = []
     if result.meta.get('truncated'):
@@ -65,11 +67,14 @@ def run(args: argparse.Namespace) -> int:
                                 wall_seconds=wall, samples=result.samples,
                                 truncated=bool(result.meta.get('truncated')),
                                 recovery=result.report, plans=result.meta['plans'],
-                                uncovered=result.meta['uncovered']))
+                                uncovered=result.meta['uncovered'],
+                                **({'payload_cycles': payload} if payload else {})))
         return 0
     print(f'bag: {args.bag}   samples: {result.samples}   sim: {result.sim_seconds:.2f} s   '
           f'({result.report})')
     print(format_table([('recorded', m)]))
+    if payload:
+        print(format_cycles(payload))
     for line in notes:
         print(line)
     return 0

@@ -35,6 +35,7 @@ import yaml
 from ..core.config import NODES, PARAMS, SHARED, SuiteConfig
 from ..core.errors import BackhoeError
 from ..core.metrics import format_table, metrics_json, run_metrics
+from ..topics import PAYLOAD_TOPICS
 from .common import Progress, add_config_arguments, config_from_args, print_json
 
 GRAPH = ('plant_node', 'trajectory_node', 'controller_node', 'observer_node')
@@ -94,7 +95,7 @@ def node_command(name: str) -> list[str]:
 def run_labels(cfg: SuiteConfig, source: str) -> dict[str, str]:
     """What a bag records about the run that made it (bag custom_data)."""
     return {'source': source, 'preset': cfg.preset, 'mode': cfg.mode, 'engine': cfg.engine,
-            'use_dob': 'true' if cfg.use_dob else 'false'}
+            'use_dob': 'true' if cfg.use_dob else 'false', 'cycle': cfg.cycle}
 
 
 def pick_domain_id() -> int:
@@ -261,7 +262,7 @@ def run(args: argparse.Namespace) -> int:
     # its first 429 states on a loaded machine)
     cfg = config_from_args(args).replace(exit_when_done=True, start_gate=True,
                                          wait_for_subscribers=3)
-    from ..analysis import load_run
+    from ..analysis import load_run, payload_cycles
     from ..nodes.recorder_node import Recorder
 
     import rclpy
@@ -292,10 +293,11 @@ def run(args: argparse.Namespace) -> int:
         # bench_graph --recorder: 13.8 % overruns at normal priority, 1.3-3.7 % at FIFO)
         from ..nodes.runtime import RealtimeSettings, apply_node_realtime
         apply_node_realtime(node, RealtimeSettings(max(1, prio - 10)))
+    payload = PAYLOAD_TOPICS if cfg.cycle == 'dig-swing-dump' else ()
     recorder = Recorder(node, bag_dir, [t for t in ('joint_states', 'effort_command',
                         'reference_trajectory', 'disturbance_estimate', 'disturbance_true',
                         'bucket_wrench_estimate', 'bucket_wrench_true', 'clock',
-                        'diagnostics')] + HAPTIC_TOPICS * args.haptic,
+                        'diagnostics', *payload)] + HAPTIC_TOPICS * args.haptic,
                         custom_data=run_labels(cfg, 'backhoe-dob run'),
                         compression=args.compression)
     degradation = Degradation(node)
@@ -317,7 +319,7 @@ def run(args: argparse.Namespace) -> int:
         plant = graph.procs[essential[0]]
         needed = {'joint_states', 'effort_command', 'reference_trajectory',
                   'disturbance_estimate', 'disturbance_true', 'bucket_wrench_true',
-                  *HAPTIC_TOPICS * args.haptic}
+                  *HAPTIC_TOPICS * args.haptic, *payload}
         # progress watchdog: give up only after `patience` seconds in which nothing moved
         # (a topic matched, a state recorded), never on a fixed budget
         mark, last_progress = None, time.monotonic()
@@ -383,6 +385,7 @@ def run(args: argparse.Namespace) -> int:
     series = load_run(bag_dir)
     m = run_metrics(series.joint_names, series.q, series.q_d, series.tau_dis,
                     series.tau_dis_hat)
+    payload = payload_cycles(series)
     degraded = degradation.events()
     if not args.bag:
         shutil.rmtree(work, ignore_errors=True)
@@ -391,13 +394,17 @@ def run(args: argparse.Namespace) -> int:
                                 sim_seconds=series.sim_seconds, wall_seconds=wall,
                                 mode=cfg.mode, engine=cfg.engine, domain_id=domain,
                                 samples=len(series.t), composed=bool(args.composed),
-                                degraded=degraded, bag=str(bag_dir) if args.bag else None))
+                                degraded=degraded, bag=str(bag_dir) if args.bag else None,
+                                **({'payload_cycles': payload} if payload else {})))
         return 0
     label = 'CTC + DOB' if cfg.use_dob else 'CTC alone'
     print(f'preset: {args.preset or "(parameter file)"}   mode: {cfg.mode}   engine: '
           f'{cfg.engine}   ROS_DOMAIN_ID: {domain}   samples: {len(series.t)}   wall: '
           f'{wall:.2f} s')
     print(format_table([(label, m)]))
+    if payload:
+        from ..core.payload import format_cycles
+        print(format_cycles(payload))
     for event in degraded:
         print(f'degraded: {event["what"]} (sim t = {event["sim_time"]} s)')
     if args.bag:

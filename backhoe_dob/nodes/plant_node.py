@@ -10,7 +10,9 @@ fresh command (none for ``command_timeout``) is a hydraulic hold: the joints loc
 they are, the lock's holding torque reported as the applied effort, and the state marked
 ``header.frame_id = 'hydraulic_hold'`` (so an observer restarts from rest instead of
 reading the lock's impact as soil); it says so on ``diagnostics``.  It never steps before
-the first valid command.
+the first valid command.  On the dig-swing-dump cycle it also
+publishes the true payload, ``payload_true`` (geometry_msgs/InertiaStamped, the soil in the
+bucket), every ``payload.publish_period`` of sim time.
 """
 from __future__ import annotations
 
@@ -18,16 +20,17 @@ import time
 from collections import deque
 
 import numpy as np
-from geometry_msgs.msg import WrenchStamped
+from geometry_msgs.msg import InertiaStamped, WrenchStamped
 from rclpy.duration import Duration
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 
 from ..core.errors import BackhoeError, ConfigError
+from ..core.payload import payload_frame
 from ..core.simulator import make_plant
 from ..core.supervision import HOLD_FRAME, WallClock, Watchdog, holding_torque
-from .conversions import JointStateWire, fill_wrench
+from .conversions import JointStateWire, fill_payload, fill_wrench
 from .diagnostics import OK, WARN, Diagnostics
 from .params import NodeParameters, check_params_files
 from .ros_util import (CLOCK_QOS, COMMAND_QOS, STATE_QOS, JointStateRejected, ThrottledLogger,
@@ -84,6 +87,14 @@ class PlantNode(Node):
         self._optional = (self.pub_true, self.pub_wrench, self.pub_clock)
         self._heard: tuple[bool, ...] = (True, True, True)
         self._heard_at = -LISTENERS_EVERY_NS
+        self.pub_payload = None
+        if cfg.cycle == 'dig-swing-dump':
+            self.pub_payload = self.create_publisher(InertiaStamped, 'payload_true',
+                                                     publisher_qos(STATE_QOS))
+            self._msg_payload = InertiaStamped()
+            self._payload_args = (payload_frame(self.plant.model), cfg.payload.com,
+                                  cfg.payload.unit_inertia().tolist())
+            self._payload_period = max(1, int(round(cfg.payload.publish_period * 1e9)))
         self.latest_tau: np.ndarray | None = None
         self.latest_stamp = -1
         self.watchdog = Watchdog(int(cfg.command_timeout * 1e9))
@@ -95,6 +106,7 @@ class PlantNode(Node):
         self.applied: np.ndarray | None = None  # realtime: mean torque since the last state
         self.hold_mark = False  # realtime: a hold since the last state
         self.hold_tau: np.ndarray | None = None
+        self._last_meas = None
         self.ready = cfg.wait_for_subscribers == 0 and not cfg.start_gate
         self.ready_since: int | None = None
         if cfg.mode == 'lockstep':
@@ -110,7 +122,12 @@ class PlantNode(Node):
 
     # -- output --------------------------------------------------------------------------
     def publish_state(self) -> None:
-        meas = self.plant.measure()
+        # A state re-sent while the plant waits (lockstep keep-alive) is the same reading:
+        # measuring again would draw new sensor noise, and the run would no longer equal
+        # the offline one (which measures each step once).
+        meas = self._last_meas
+        if meas is None or meas.t_ns != self.plant.t_ns:
+            meas = self._last_meas = self.plant.measure()
         t = meas.t_ns
         now = time.monotonic_ns()
         if not self.lockstep and now - self._heard_at > LISTENERS_EVERY_NS:
@@ -124,6 +141,9 @@ class PlantNode(Node):
         if clock:
             ns_to_stamp(t, self._msg_clock.clock)
             self.pub_clock.publish(self._msg_clock)
+        if self.pub_payload is not None and t % self._payload_period == 0:
+            self.pub_payload.publish(fill_payload(self._msg_payload, t, meas.payload,
+                                                  *self._payload_args))
         tau = meas.tau if self.applied is None else self.applied
         state = self.wire_state.encode(t, meas.q, meas.v, tau,
                                        frame_id=HOLD_FRAME if self.hold_mark else '')
