@@ -115,6 +115,7 @@
     remap: []                            # ['joint_states:=/other/joint_states', ...]
     publish_clock: false                 # also replay the recorded clock
     start_delay: 2.0                     # [s] at most, waiting for every topic's reader
+    wait_for_readers: 1                  # readers each topic needs before the start
     # -- observer_node
     k0: [150.0]                          # K_0 [1/s]
     observer_form: momentum              # momentum | paper
