@@ -440,10 +440,10 @@ def _masses(bag, topic: str) -> tuple[NDArray[np.int64], Array]:
     for _topic, msgtype, _log, data in bag.messages(topic):
         d = bag.decode(msgtype, data)
         try:
-            stamp = d['header']['stamp']
-            out.setdefault(stamp['sec'] * 1_000_000_000 + stamp['nanosec'],
-                           float(d['inertia']['m']))
-        except (KeyError, TypeError):
+            stamp = d.header.stamp
+            out.setdefault(int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec),
+                           float(d.inertia.m))
+        except (AttributeError, TypeError, ValueError):
             raise BagError(f'{topic} is not a geometry_msgs/InertiaStamped') from None
     t = np.array(sorted(out), dtype=np.int64)
     return t, np.array([out[k] for k in t.tolist()], dtype=float)

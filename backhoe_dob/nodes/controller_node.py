@@ -34,8 +34,8 @@ from ..core.supervision import (HOLD_FRAME, CompensationFader, StampGate, Watchd
 from .conversions import JointStateWire, accept_raw_joint_state, msg_to_reference
 from .diagnostics import OK, WARN, Diagnostics
 from .params import NodeParameters, check_params_files
-from .ros_util import (COMMAND_QOS, STATE_QOS, TRAJECTORY_QOS, ThrottledLogger, publisher_qos,
-                       run_node, stamp_to_ns)
+from .ros_util import (COMMAND_QOS, STATE_QOS, TRAJECTORY_QOS, ThrottledLogger, log_depth,
+                       publisher_qos, run_node, stamp_to_ns)
 from .runtime import create_wall_timer
 
 
@@ -100,7 +100,7 @@ class ControllerNode(Node):
         else:
             self.command_topic = 'effort_command'
             self.pub = self.create_publisher(JointState, 'effort_command',
-                                             publisher_qos(COMMAND_QOS))
+                                             publisher_qos(COMMAND_QOS, log_depth(cfg.mode)))
         # realtime answers the newest state only: after a stall, a backlog of old states
         # would be answered one by one, each command already stale when it is sent
         self.create_subscription(JointState, 'joint_states', self.on_state,

@@ -38,7 +38,8 @@ from .conversions import (JointStateWire, accept_raw_joint_state, fill_payload,
                           fill_wrench)
 from .diagnostics import Diagnostics
 from .params import NodeParameters, check_params_files
-from .ros_util import ESTIMATE_QOS, STATE_QOS, ThrottledLogger, publisher_qos, run_node
+from .ros_util import (ESTIMATE_QOS, STATE_QOS, ThrottledLogger, log_depth, publisher_qos,
+                       run_node)
 
 FIELDS = ('position', 'velocity', 'effort')
 STALE_NS = 100_000_000  # no state for 0.1 s: the next one may restart the stream
@@ -59,7 +60,7 @@ class ObserverNode(Node):
         self.log = ThrottledLogger(self.get_logger())
         self.diag = Diagnostics(self)
         self.pub = self.create_publisher(JointState, 'disturbance_estimate',
-                                         publisher_qos(STATE_QOS))
+                                         publisher_qos(STATE_QOS, log_depth(cfg.mode)))
         self.pub_wrench = self.create_publisher(WrenchStamped, 'bucket_wrench_estimate',
                                                 ESTIMATE_QOS)
         # every state counts for the integration, so a busy observer works through a short
@@ -79,7 +80,7 @@ class ObserverNode(Node):
         self.gate = StampGate(1_000_000_000, STALE_NS)
         self.payload = make_payload_estimator(cfg, self.model)
         if self.payload is not None:
-            qos = publisher_qos(STATE_QOS)
+            qos = publisher_qos(STATE_QOS, log_depth(cfg.mode))
             self.pub_payload = self.create_publisher(InertiaStamped, 'payload_estimate', qos)
             self.pub_payload_std = self.create_publisher(InertiaStamped,
                                                          'payload_estimate_std', qos)

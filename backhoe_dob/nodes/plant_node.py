@@ -34,7 +34,7 @@ from .conversions import JointStateWire, fill_payload, fill_wrench
 from .diagnostics import OK, WARN, Diagnostics
 from .params import NodeParameters, check_params_files
 from .ros_util import (CLOCK_QOS, COMMAND_QOS, STATE_QOS, JointStateRejected, ThrottledLogger,
-                       ns_to_stamp, publisher_qos, run_node)
+                       log_depth, ns_to_stamp, publisher_qos, run_node)
 from .runtime import create_wall_timer
 
 
@@ -67,11 +67,10 @@ class PlantNode(Node):
         self.diag = Diagnostics(self)
         self.diag.values['mode'] = cfg.mode
         self.diag.values['engine'] = cfg.engine
-        self.pub_state = self.create_publisher(JointState, 'joint_states', publisher_qos(STATE_QOS))
-        self.pub_true = self.create_publisher(JointState, 'disturbance_true',
-                                              publisher_qos(STATE_QOS))
-        self.pub_wrench = self.create_publisher(WrenchStamped, 'bucket_wrench_true',
-                                                publisher_qos(STATE_QOS))
+        logged = publisher_qos(STATE_QOS, log_depth(cfg.mode))
+        self.pub_state = self.create_publisher(JointState, 'joint_states', logged)
+        self.pub_true = self.create_publisher(JointState, 'disturbance_true', logged)
+        self.pub_wrench = self.create_publisher(WrenchStamped, 'bucket_wrench_true', logged)
         self.pub_clock = self.create_publisher(Clock, 'clock', CLOCK_QOS)
         # raw CDR both ways on the 1 kHz topics (JointStateWire: ~50 us a message less)
         self.create_subscription(JointState, 'effort_command', self.on_command, COMMAND_QOS,
@@ -89,8 +88,7 @@ class PlantNode(Node):
         self._heard_at = -LISTENERS_EVERY_NS
         self.pub_payload = None
         if cfg.cycle == 'dig-swing-dump':
-            self.pub_payload = self.create_publisher(InertiaStamped, 'payload_true',
-                                                     publisher_qos(STATE_QOS))
+            self.pub_payload = self.create_publisher(InertiaStamped, 'payload_true', logged)
             self._msg_payload = InertiaStamped()
             self._payload_args = (payload_frame(self.plant.model), cfg.payload.com,
                                   cfg.payload.unit_inertia().tolist())

@@ -37,8 +37,19 @@ def get_message(msgtype: str):
 
 
 def subscription_qos(topic) -> QoSProfile:
-    """A subscription that matches the topic's publishers and absorbs bursts."""
+    """A subscription that matches the topic's publishers and absorbs bursts.
+
+    Reliable volatile topics are read KEEP_ALL: a recorder that stalled (4 s, SIGSTOP) then
+    took the writers' backlog slower than DDS delivered it, and a KEEP_LAST 1,000 reader
+    overwrote 2,690 of 8,000 states of a lockstep bag; KEEP_ALL keeps every sample it got
+    until it is written (the writers' own depth bounds what a stall can cost, see
+    ``backhoe_dob.nodes.ros_util.log_depth``).
+    """
     reliability, durability, depth = topic.qos
+    if reliability == 'reliable' and durability == 'volatile':
+        return QoSProfile(history=HistoryPolicy.KEEP_ALL, depth=RECORD_DEPTH,
+                          reliability=ReliabilityPolicy.RELIABLE,
+                          durability=DurabilityPolicy.VOLATILE)
     return QoSProfile(
         history=HistoryPolicy.KEEP_LAST,
         depth=max(depth, RECORD_DEPTH) if durability == 'volatile' else depth,

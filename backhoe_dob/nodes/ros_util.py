@@ -565,6 +565,15 @@ def run_node(
 
 
 PUBLISH_DEPTH = 1000
+#: Lockstep runs as fast as the loop can (~700-1,500 steps/s here), so the same 1,000
+#: messages covered only ~1 s of a stalled recorder: one stopped for 4 s lost 1,225 of
+#: 8,000 states of a ``backhoe-dob run`` bag.  10,000 cover ~10 s (~1.5 MB per writer).
+LOCKSTEP_PUBLISH_DEPTH = 10000
+
+
+def log_depth(mode: str) -> int:
+    """History depth of the publishers of logged topics in ``mode`` (lockstep/realtime)."""
+    return LOCKSTEP_PUBLISH_DEPTH if mode == 'lockstep' else PUBLISH_DEPTH
 
 
 def publisher_qos(profile: QoSProfile, depth: int = PUBLISH_DEPTH) -> QoSProfile:

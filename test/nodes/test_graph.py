@@ -83,6 +83,38 @@ def test_lockstep_run_with_sensor_noise_equals_the_offline_simulation(tmp_path):
         np.testing.assert_array_equal(getattr(ros, name), getattr(off, name), err_msg=name)
 
 
+def test_a_stalled_recorder_loses_nothing_of_a_lockstep_run(tmp_path):
+    """Lockstep runs as fast as the loop can; the recorder (in `run`) stopped for 4 s must
+    still get every state once it goes on (the writers keep 10,000, the recorder reads
+    KEEP_ALL): stopped for 4 s, it used to lose 1,200-2,700 of 8,000 states."""
+    import signal
+    from backhoe_dob.analysis import load_run
+
+    bag = tmp_path / 'stalled'
+    env = ros_env(allocate_domain_id())
+    proc = subprocess.Popen([sys.executable, '-m', 'backhoe_dob.cli', 'run', '--duration',
+                             '8.0', '--bag', str(bag), '--json'], env=env, cwd=REPO_ROOT,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        end = time.monotonic() + 120
+        while not list(bag.glob('*.mcap')) or list(bag.glob('*.mcap'))[0].stat().st_size < 1e5:
+            assert proc.poll() is None and time.monotonic() < end, proc.communicate()
+            time.sleep(0.05)
+        proc.send_signal(signal.SIGSTOP)
+        time.sleep(4.0)
+        proc.send_signal(signal.SIGCONT)
+        out, err = proc.communicate(timeout=300)
+    finally:
+        if proc.poll() is None:
+            proc.send_signal(signal.SIGCONT)
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 0, err
+    ros = load_run(bag)
+    assert len(ros.t) == 8000 and len(np.unique(ros.t)) == 8000
+    assert json.loads(out)['samples'] == 8000
+
+
 def test_lockstep_run_tracks_and_the_estimate_converges(lockstep_bag):
     _, summary, _ = lockstep_bag
     assert max(summary['position_rms_rad']) < 1e-3
