@@ -118,7 +118,9 @@ def test_killed_trajectory_node_leaves_the_controller_commanding_and_a_restart_r
     # commands on the new reference (the cycle again)
     assert fault_client.spin_until(
         lambda: _count_since(rec['cmds'], ctl.wall) >= 0.25 * RATE, HANG)
-    # the same cycle again: the reference the controller follows did not move
+    # the same cycle again: the reference the controller follows did not move (the test's
+    # reader discovers the new publisher on its own schedule: transient local, it gets it)
+    assert fault_client.spin_until(lambda: len(rec['ref']) >= 2, HANG), len(rec['ref'])
     (first, _), (second, _) = (reference_sampler(rec['ref'][:1]),
                                reference_sampler(rec['ref'][-1:]))
     assert len(rec['ref']) == 2

@@ -156,15 +156,22 @@ def test_force_feedback_resists_the_commanded_motion(bridge):
         pub_t.publish(_twist(0.2, 0.0, frame=frame))  # the operator keeps commanding
         return _wrench(pushing, k * 2_000_000)
 
-    def settled_at(expected):
+    def settled_at(expected, guard=None):
         def check():
-            return bool(got['force']) and np.allclose(got['force'][-1][1:], expected,
-                                                      atol=0.02)
+            if not got['force']:
+                return False
+            f = np.array(got['force'][-1][1:])
+            return np.allclose(f, expected, atol=0.02) and (guard is None or f @ guard <= 1e-9)
         return check
 
     guarded = _steady_force(pushing, motion=(0.2, 0.0, 0.0))
     assert np.linalg.norm(guarded) > 0.2 and guarded @ v_hand <= 1e-9
-    assert _stream_until(client, pub_w, both, settled_at(guarded)), got['force'][-3:]
+    # the filter starts from whatever came first: on a loaded machine a wrench can arrive
+    # before the first twist (or a stalled tick find the twist stale), and that unguarded
+    # moment decays; what must hold is that the guarded output converges to exactly no
+    # component along the motion (without the guard it converges to unguarded, > 0)
+    assert _stream_until(client, pub_w, both, settled_at(guarded, guard=v_hand)), \
+        got['force'][-3:]
     f = np.array(got['force'][-1][1:])
     assert np.linalg.norm(f) > 0.2 and f @ v_hand <= 1e-9
     got['force'].clear()
