@@ -164,13 +164,18 @@ def test_a_key_press_moves_the_simulated_bucket(ros_procs, ros_client, browser_p
     x0, z0, phi0 = page.evaluate('window.backhoe.tip')
     t0 = page.evaluate('window.backhoe.t')
     page.keyboard.down('ArrowRight')
-    _wait(page, f'window.backhoe.t > {t0} + 0.6', timeout=30)  # sim time: lockstep pace
+    # the bucket starts to move: how soon, in sim time, is the page-to-plan latency (wall
+    # time) times the lockstep pace, which a quiet machine makes more than 1: not asserted
+    _wait(page, f'window.backhoe.tip[0] > {x0} + 0.03', timeout=30)
+    xa, ta = page.evaluate('[window.backhoe.tip[0], window.backhoe.t]')
+    _wait(page, f'window.backhoe.t > {ta} + 0.4', timeout=30)  # sim time: lockstep pace
     x1, z1, phi1 = page.evaluate('window.backhoe.tip')
     t1 = page.evaluate('window.backhoe.t')
     page.keyboard.up('ArrowRight')
     assert page.evaluate('window.backhoe.commandsSent') > 5
-    # 0.3 m/s after a 0.2 s ramp, less the reference-to-tip lag
-    assert x1 - x0 > 0.5 * 0.3 * (t1 - t0 - 0.2), (t0, x0, t1, x1)
+    # then at the commanded 0.3 m/s (clamped: no faster), straight: no lift, no curl
+    speed = (x1 - xa) / (t1 - ta)
+    assert 0.5 * 0.3 < speed < 1.1 * 0.3, (t0, x0, ta, xa, t1, x1)
     assert abs(z1 - z0) < 0.02 and abs(phi1 - phi0) < 0.03
     page.wait_for_timeout(1000 * DEADMAN_S + 100)  # released: the deadman's wall time, ...
     _wait(page, f'window.backhoe.t > {t1} + 0.6', timeout=30)  # ... then braking (sim)
