@@ -71,7 +71,11 @@ def _one_run(log_dir, drop_states, drop_commands, delay_ms) -> dict:
         relay = procs.start([sys.executable, '-c', RELAY, str(drop_states), str(drop_commands),
                              str(delay_ms), '7', str(REALTIME_PRIORITY)], name='relay')
         relay.wait_for_line('relay ready')
-        start_graph(procs, *realtime_args(dt=DT), extra={'controller_node': REMAP})
+        # the plant starts once its writer matched the relay, the observer and this client
+        # (a reader that sees the writer is not yet seen by it: 80 % of a run's states were
+        # lost to the comparison once, on a quiet machine)
+        start_graph(procs, *realtime_args(dt=DT), extra={
+            'controller_node': REMAP, 'plant_node': ['-p', 'wait_for_subscribers:=3']})
         client.wait_matched()
 
         def sim_time() -> float:
