@@ -224,10 +224,15 @@ class ReplayNode(Node):
         return text
 
     def destroy_node(self) -> None:
-        if not self.done:  # interrupted: say how far it got
-            self.get_logger().info(self.summary().replace('replay done', 'replay stopped'))
+        text = None if self.done else self.summary().replace('replay done', 'replay stopped')
+        logger = self.get_logger()
         self.bag.close()
         super().destroy_node()
+        # interrupted: say how far it got, after the node is gone (as the recorder does:
+        # with the context shut down by SIGINT, a line logged before fails to reach rosout
+        # and says so on stderr)
+        if text is not None:
+            logger.info(text)
 
 
 _FAILURES: list[str] = []

@@ -287,7 +287,9 @@ def test_ros2_run_starts_every_executable_and_ctrl_c_ends_it(exe, ros2, tmp_path
             'frontend_node': '-p frontend.port:=0 -p frontend.http_port:=0'}.get(exe, '')
     p = ros2.start(f'ros2 run backhoe_dob {exe} --ros-args {args}'.strip(), exe)
     _node_up(ros2, '/plant_node' if exe == 'composed_node' else f'/{exe}')
-    _stop(ros2, p)
+    log = _stop(ros2, p)
+    if exe == 'replay_node':  # interrupted, it says how far it got (and nothing fails)
+        assert 'replay stopped: published' in log, log[-4000:]
 
 
 def test_a_bad_launch_argument_leaves_nothing_running(ros2):
