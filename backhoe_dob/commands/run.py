@@ -302,7 +302,7 @@ def _run(args: argparse.Namespace, cfg: SuiteConfig, work: Path) -> int:
     from rclpy.executors import ExternalShutdownException
     from rclpy.node import Node
 
-    from ..nodes.ros_util import ShutdownSignals
+    from ..nodes.ros_util import ShutdownSignals, use_suite_dds_profile
     from ..nodes.runtime import LeanExecutor
 
     log_dir = Path(args.log_dir) if args.log_dir else work
@@ -314,6 +314,7 @@ def _run(args: argparse.Namespace, cfg: SuiteConfig, work: Path) -> int:
     params_file = work / 'params.yaml'
     params_file.write_text(yaml.safe_dump(params_yaml(cfg), sort_keys=False))
     domain = pick_domain_id()
+    use_suite_dds_profile()  # this process and, through the environment, the nodes
     env = dict(os.environ, ROS_DOMAIN_ID=str(domain))
     env.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     os.environ['ROS_DOMAIN_ID'] = str(domain)

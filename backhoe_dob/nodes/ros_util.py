@@ -465,9 +465,37 @@ def die_with_parent(env: dict[str, str] | None = None) -> bool:
     return True
 
 
+#: Environment variables Fast DDS reads its XML profiles from (either name).
+PROFILE_VARS = ('FASTRTPS_DEFAULT_PROFILES_FILE', 'FASTDDS_DEFAULT_PROFILES_FILE')
+
+
+def use_suite_dds_profile(env: dict | None = None) -> str | None:
+    """Point Fast DDS at the suite's profile (``config/fastdds_local.xml``: 0.25 s
+    participant announcements, 100 ms writer heartbeats) unless the user chose a profile or
+    another RMW. Call before ``rclpy.init``; ``env`` defaults to ``os.environ``.
+
+    Returns the profile now in force (``None``: not Fast DDS).
+    """
+    from backhoe_dob.core.config import config_dir
+
+    env = os.environ if env is None else env
+    rmw = env.get('RMW_IMPLEMENTATION', '')
+    if rmw and rmw != 'rmw_fastrtps_cpp':
+        return None
+    for var in PROFILE_VARS:
+        if env.get(var):
+            return env[var]
+    profile = config_dir() / 'fastdds_local.xml'
+    if not profile.is_file():
+        return None
+    env['FASTRTPS_DEFAULT_PROFILES_FILE'] = str(profile)
+    return str(profile)
+
+
 def prepare_process(name: str, timeout: float = SHUTDOWN_TIMEOUT_S) -> ShutdownSignals:
-    """What every node process does before ``rclpy.init``: `ShutdownSignals` and
-    `die_with_parent`. Returns the installed `ShutdownSignals`."""
+    """What every node process does before ``rclpy.init``: `ShutdownSignals`,
+    `die_with_parent` and `use_suite_dds_profile`. Returns the installed `ShutdownSignals`."""
+    use_suite_dds_profile()
     signals = ShutdownSignals(timeout, name=name).install()
     die_with_parent()
     return signals

@@ -260,3 +260,28 @@ def test_throttled_logger_drives_a_real_rclpy_logger_at_every_level():
     for emit in (throttled.debug, throttled.info, throttled.warning, throttled.error,
                  throttled.info):
         assert emit('k', 'level check %d', 1)
+
+
+def test_the_suite_dds_profile_is_used_unless_the_user_chose_one(tmp_path):
+    """Every process of the suite points Fast DDS at config/fastdds_local.xml, a valid
+    profile file, but never over a profile the user set or for another RMW."""
+    import xml.etree.ElementTree as ET
+
+    from backhoe_dob.nodes.ros_util import use_suite_dds_profile
+
+    env = {}
+    profile = use_suite_dds_profile(env)
+    assert profile and env == {'FASTRTPS_DEFAULT_PROFILES_FILE': profile}
+    root = ET.parse(profile).getroot()
+    ns = {'f': 'http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles'}
+    lease = root.find('.//f:participant//f:leaseAnnouncement/f:nanosec', ns)
+    beat = root.find('.//f:data_writer//f:heartbeatPeriod/f:nanosec', ns)
+    assert int(lease.text) == 250_000_000 and int(beat.text) == 100_000_000
+    for var in ('FASTRTPS_DEFAULT_PROFILES_FILE', 'FASTDDS_DEFAULT_PROFILES_FILE'):
+        mine = {var: str(tmp_path / 'mine.xml')}
+        assert use_suite_dds_profile(mine) == str(tmp_path / 'mine.xml')
+        assert mine == {var: str(tmp_path / 'mine.xml')}
+    other = {'RMW_IMPLEMENTATION': 'rmw_cyclonedds_cpp'}
+    assert use_suite_dds_profile(other) is None and 'FASTRTPS_DEFAULT_PROFILES_FILE' not in other
+    fast = {'RMW_IMPLEMENTATION': 'rmw_fastrtps_cpp'}
+    assert use_suite_dds_profile(fast) == profile
