@@ -405,9 +405,12 @@ def _run(args: argparse.Namespace, cfg: SuiteConfig, work: Path) -> int:
         degradation.end()
         if error is None and plant.returncode != 0:
             error = graph.exited(essential)[0] or f'the plant exited with code {plant.returncode}'
-        # drain what is still in flight: until the plant's topics are quiet for 0.5 s (on a
-        # loaded machine the recorder can be seconds behind the plant), 30 s at most
-        recorder.drain(executor, quiet=0.5, limit=30.0, ignore=('diagnostics',))
+        # drain what is still in flight: until the graph's topics are quiet for 0.5 s (on a
+        # loaded machine the recorder can be seconds behind the plant), 30 s at most; the
+        # haptic bridge's outputs are a keep-alive stream that never goes quiet (it made
+        # every `run --haptic` wait the whole 30 s)
+        recorder.drain(executor, quiet=0.5, limit=30.0,
+                       ignore=('diagnostics', *(t.rsplit('/', 1)[-1] for t in HAPTIC_TOPICS)))
     except (KeyboardInterrupt, ExternalShutdownException):
         error = KeyboardInterrupt  # the CLI says 'interrupted' and exits 130
     finally:

@@ -95,9 +95,11 @@ def test_run_waits_for_a_slowed_plant_as_long_as_it_progresses(tmp_path):
     """The plant is stopped for 1 s out of every 1.5 s: the run takes longer than its
     `--timeout` of 8 s (a fixed budget would give up) but progresses within it, so it
     finishes.  (After a stop a reliable DDS stream may wait for the writer's next
-    heartbeat, up to 3 s, to repair what the stopped process missed: hence 8 s.)"""
+    heartbeat to repair what the stopped process missed: 0.1 s with the suite's profile, up
+    to 3 s without it: hence 8 s.)  4 s of sim at a third of the pace outlast 8 s of wall
+    time whatever the start-up costs."""
     domain = allocate_domain_id()
-    run = start_run('--duration', '2.0', '--timeout', '8', '--json', domain=domain)
+    run = start_run('--duration', '4.0', '--timeout', '8', '--json', domain=domain)
     plant = node_pid('plant_node', domain)
     from rosproc import RosClient
     from sensor_msgs.msg import JointState
@@ -124,7 +126,7 @@ def test_run_waits_for_a_slowed_plant_as_long_as_it_progresses(tmp_path):
     code, out, err = finish(run)
     assert code == 0, err
     result = json.loads(out)
-    assert result['samples'] == 2000
+    assert result['samples'] == 4000
     print(f'slowed plant: {pauses} pauses of 1 s, run took {result["wall_seconds"]:.1f} s')
     assert pauses >= 2 and result['wall_seconds'] > 8.0
 
