@@ -38,26 +38,13 @@ import time
 REPO_ROOT = Path(__file__).resolve().parents[1]
 if str(REPO_ROOT) not in sys.path:
     sys.path.insert(0, str(REPO_ROOT))
+sys.path.insert(0, str(REPO_ROOT / 'test'))
 
 import numpy as np  # noqa: E402
 
+from rosproc import node_pids  # noqa: E402
+
 FAULT_AT = 3.0  # s of sim time: the bucket is in the soil
-
-
-def node_pids(name: str, domain: int) -> list[int]:
-    want = f'ROS_DOMAIN_ID={domain}'.encode()
-    out = []
-    for pid in os.listdir('/proc'):
-        if not pid.isdigit():
-            continue
-        try:
-            cmd = Path(f'/proc/{pid}/cmdline').read_bytes()
-            env = Path(f'/proc/{pid}/environ').read_bytes().split(b'\0')
-        except OSError:
-            continue
-        if f'backhoe_dob.nodes.{name}'.encode() in cmd and want in env:
-            out.append(int(pid))
-    return out
 
 
 def sim_now(domain: int, stop: threading.Event, seen: dict) -> None:

@@ -54,6 +54,24 @@ def allocate_domain_id() -> int:
     return domain
 
 
+def node_pids(name: str, domain: int) -> list[int]:
+    """Pids of the ``backhoe_dob.nodes.<name>`` processes on ROS domain ``domain`` (from
+    /proc: their command line and environment)."""
+    want = f'ROS_DOMAIN_ID={domain}'.encode()
+    out = []
+    for pid in os.listdir('/proc'):
+        if not pid.isdigit():
+            continue
+        try:
+            cmd = Path(f'/proc/{pid}/cmdline').read_bytes()
+            env = Path(f'/proc/{pid}/environ').read_bytes().split(b'\0')
+        except OSError:
+            continue
+        if f'backhoe_dob.nodes.{name}'.encode() in cmd and want in env:
+            out.append(int(pid))
+    return out
+
+
 def ros_env(domain_id: int, extra: dict[str, str] | None = None) -> dict[str, str]:
     """Environment for a child process on `domain_id`, with the repository importable."""
     env = dict(os.environ)

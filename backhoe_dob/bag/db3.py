@@ -18,7 +18,7 @@ import numpy as np
 
 from .cdr import JointStateArrays, decode_joint_states
 from .reader import (JOINT_STATE, RecoveryReport, TopicInfo, _BATCH_BYTES, _concat_sorted,
-                     check_joint_state_schema, decoder_for)
+                     check_joint_state_schema, decoder_for, resolve_topic)
 from .schemas import BagError, Closing, message_definition
 
 _QOS_NAMES = ('history', 'reliability', 'durability', 'liveliness')
@@ -100,17 +100,7 @@ class Db3Bag(Closing):
         return result
 
     def _resolve(self, name: str) -> str:
-        available = sorted({c.topic for c in self._connections})
-        if name in available:
-            return name
-        if not name.startswith('/'):
-            if '/' + name in available:
-                return '/' + name
-            tails = [t for t in available if t.endswith('/' + name)]
-            if len(tails) == 1:
-                return tails[0]
-        raise BagError(f'topic {name!r} is not in {self.path} (topics: '
-                       f'{", ".join(available) or "none"})')
+        return resolve_topic(name, sorted({c.topic for c in self._connections}), self.path)
 
     def _select(self, topics: str | Iterable[str] | None) -> list[Any]:
         if topics is None:

@@ -891,16 +891,7 @@ class Bag(Closing):
         return wanted
 
     def _resolve(self, name: str, available: list[str]) -> str:
-        if name in available:
-            return name
-        if not name.startswith('/'):
-            if '/' + name in available:
-                return '/' + name
-            tails = [t for t in available if t.endswith('/' + name)]
-            if len(tails) == 1:
-                return tails[0]
-        shown = ', '.join(available) if available else 'none'
-        raise BagError(f'topic {name!r} is not in {self.path} (topics: {shown})')
+        return resolve_topic(name, available, self.path)
 
     def _merge(self, wanted: set[int], names: dict[int, tuple[str, str]]
                ) -> Iterator[tuple[str, str, int, bytes]]:
@@ -1146,6 +1137,22 @@ def check_joint_state_schema(topic: str, text: str) -> None:
         if fields.get(key) != expected[key]:
             raise BagError(f'the schema of {topic!r} is not the standard {JOINT_STATE} '
                            f'(its {key} differs)')
+
+
+def resolve_topic(name: str, available: Sequence[str], where: Any) -> str:
+    """The topic of ``available`` that ``name`` means: itself, else (a relative name) with a
+    leading slash, else the one topic ending in ``/name``; BagError naming ``where`` if none
+    or several."""
+    if name in available:
+        return name
+    if not name.startswith('/'):
+        if '/' + name in available:
+            return '/' + name
+        tails = [t for t in available if t.endswith('/' + name)]
+        if len(tails) == 1:
+            return tails[0]
+    shown = ', '.join(available) if available else 'none'
+    raise BagError(f'topic {name!r} is not in {where} (topics: {shown})')
 
 
 def decoder_for(msgtype: str, text: str) -> Any:

@@ -20,7 +20,7 @@ import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from rosproc import HANG, REPO_ROOT, allocate_domain_id, ros_env  # noqa: E402
+from rosproc import HANG, REPO_ROOT, allocate_domain_id, node_pids, ros_env  # noqa: E402
 
 pytestmark = pytest.mark.ros
 
@@ -45,19 +45,11 @@ def finish(proc: subprocess.Popen, timeout: float = 600.0) -> tuple[int, str, st
 
 def node_pid(name: str, domain: int, timeout: float = HANG) -> int:
     """Pid of the ``backhoe_dob.nodes.<name>`` process on ROS domain ``domain``."""
-    want = f'ROS_DOMAIN_ID={domain}'.encode()
     end = time.monotonic() + timeout
     while time.monotonic() < end:
-        for pid in os.listdir('/proc'):
-            if not pid.isdigit():
-                continue
-            try:
-                cmd = Path(f'/proc/{pid}/cmdline').read_bytes()
-                env = Path(f'/proc/{pid}/environ').read_bytes().split(b'\0')
-            except OSError:
-                continue
-            if f'backhoe_dob.nodes.{name}'.encode() in cmd and want in env:
-                return int(pid)
+        pids = node_pids(name, domain)
+        if pids:
+            return pids[0]
         time.sleep(0.05)
     raise AssertionError(f'no {name} on domain {domain} in {timeout} s')
 
