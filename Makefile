@@ -12,7 +12,7 @@ DEMO_BAG := bags/demo-$(shell date +%Y%m%d-%H%M%S)
 # The compiled kernels, built in place (a second or two) whenever their source changes.
 KERNELS := build/.kernels-built
 
-.PHONY: demo test test-all bench lint clean kernels
+.PHONY: demo test test-all bench clean kernels
 
 $(STAMP): requirements.txt requirements-dev.txt
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -20,7 +20,7 @@ $(STAMP): requirements.txt requirements-dev.txt
 	$(PY) -m pip install --quiet -r requirements-dev.txt
 	touch $(STAMP)
 
-$(KERNELS): backhoe_dob/core/_kernels.c setup.py $(STAMP)
+$(KERNELS): backhoe_dob/core/model/_kernels.c setup.py $(STAMP)
 	$(PY) setup.py -q build_ext --inplace
 	mkdir -p build && touch $(KERNELS)
 
@@ -43,4 +43,4 @@ bench: $(STAMP) $(KERNELS)
 	for b in bench/bench_*.py; do $(PY) $$b || exit 1; done
 
 clean:
-	rm -rf out build install log .pytest_cache backhoe_dob/core/_kernels*.so
+	rm -rf out build install log .pytest_cache backhoe_dob/core/model/_kernels*.so

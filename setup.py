@@ -18,15 +18,15 @@ NODES = [
     'frontend_node',
 ]
 
-# The compiled dynamics kernels (backhoe_dob/core/_kernels.c): plain C against the Python
+# The compiled dynamics kernels (backhoe_dob/core/model/_kernels.c): plain C against the Python
 # headers, no other build dependency.  -ffp-contract=off keeps the fused offline loop and
 # the objects the nodes call bit-for-bit equal (no FMA contraction in one copy only).
 # The source's hash goes into the build, so a source tree whose C changed (a merge, a pull)
 # but was not rebuilt is told so instead of running an old layout.
-KERNELS_C = Path(__file__).resolve().parent / 'backhoe_dob' / 'core' / '_kernels.c'
+KERNELS_C = Path(__file__).resolve().parent / 'backhoe_dob' / 'core' / 'model' / '_kernels.c'
 KERNELS = Extension(
-    f'{package_name}.core._kernels',
-    sources=['backhoe_dob/core/_kernels.c'],
+    f'{package_name}.core.model._kernels',
+    sources=['backhoe_dob/core/model/_kernels.c'],
     define_macros=[('KERNELS_SOURCE_HASH',
                     '"%s"' % hashlib.sha256(KERNELS_C.read_bytes()).hexdigest()[:16])],
     extra_compile_args=['-O2', '-ffp-contract=off', '-fno-fast-math'],

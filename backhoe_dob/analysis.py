@@ -37,7 +37,7 @@ from .bag.reader import open_bag
 from .bag.schemas import BagError
 from .core.errors import BackhoeError
 from .core.metrics import RunMetrics
-from .core.trajectory import ReferenceTable, quintic_coefficients
+from .core.control.trajectory import ReferenceTable, quintic_coefficients
 from .topics import ANALYSIS_TOPICS, PAYLOAD_TOPICS, bare
 
 Array = NDArray[np.float64]
@@ -451,8 +451,8 @@ def _masses(bag, topic: str) -> tuple[NDArray[np.int64], Array]:
 
 def payload_cycles(run: RunSeries | RunAnalysis) -> list[dict]:
     """Per loaded swing of a dig-swing-dump bag: estimated vs true payload (see
-    :func:`backhoe_dob.core.payload.cycles_from_readings`); [] without payload topics."""
-    from .core.payload import cycles_from_readings
+    :func:`backhoe_dob.core.control.payload.cycles_from_readings`); [] without payload topics."""
+    from .core.control.payload import cycles_from_readings
 
     p = run.payload
     if 'payload_estimate' not in p or 'payload_true' not in p:

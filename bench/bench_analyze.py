@@ -52,7 +52,7 @@ def template_rows(n: int, names: list[str], t0_ns: int, seed: int) -> list[bytes
 
 
 def write_bag(path: Path, minutes: float, compression: str, plans_every: float) -> int:
-    from backhoe_dob.bag.sim_recorder import reference_message
+    from backhoe_dob.sim_bag import reference_message
     from backhoe_dob.bag.writer import BagWriter
     from backhoe_dob.core.config import load_config
 

@@ -266,7 +266,7 @@ PASSIVITY_CASES = (
 
 def part_passivity(seconds: float) -> dict:
     from backhoe_dob.core.config import load_config
-    from backhoe_dob.core.haptic import TOUCH_AXIS_MAP, teleop_dig
+    from backhoe_dob.core.operator.haptic import TOUCH_AXIS_MAP, teleop_dig
     A = np.reshape(TOUCH_AXIS_MAP, (3, 3))
     out = {}
     for label, preset, soil, twist in PASSIVITY_CASES:

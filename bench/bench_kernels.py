@@ -43,9 +43,9 @@ sys.path.insert(0, str(ROOT))
 
 import numpy as np  # noqa: E402
 
-from backhoe_dob.core import kernels  # noqa: E402
+from backhoe_dob.core.model import kernels  # noqa: E402
 from backhoe_dob.core.config import load_config  # noqa: E402
-from backhoe_dob.core.simulator import (  # noqa: E402
+from backhoe_dob.core.sim.simulator import (  # noqa: E402
     make_controller, make_nominal_model, make_observer, make_plant, make_reference,
     make_sampler, simulate_batch)
 
@@ -163,7 +163,7 @@ STARTUP = '''
 import time
 t0 = time.perf_counter()
 from backhoe_dob.core.config import load_config
-from backhoe_dob.core.simulator import (make_controller, make_nominal_model, make_observer,
+from backhoe_dob.core.sim.simulator import (make_controller, make_nominal_model, make_observer,
                                         make_plant, make_reference, make_sampler)
 cfg = load_config(overrides={"kernels": "%s"})
 nominal = make_nominal_model(cfg)
@@ -205,10 +205,10 @@ def startup(starts: int, cold: bool = False) -> dict[str, float]:
     for _ in range(starts):
         prepare()
         w0 = time.perf_counter()
-        subprocess.run([sys.executable, '-c', 'import backhoe_dob.core._kernels'], env=env,
+        subprocess.run([sys.executable, '-c', 'import backhoe_dob.core.model._kernels'], env=env,
                        check=True)
         times.append(time.perf_counter() - w0)
-    out[f'python -c "import backhoe_dob.core._kernels" (process wall s{tag})'] = \
+    out[f'python -c "import backhoe_dob.core.model._kernels" (process wall s{tag})'] = \
         statistics.median(times)
     return out
 

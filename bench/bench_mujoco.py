@@ -1,7 +1,7 @@
 """Speed of the offline closed loop on the MuJoCo plant against the Pinocchio plant.
 
 For each engine and integrator, the dig cycle runs through
-:func:`backhoe_dob.core.simulator.simulate` (the loop ``backhoe-dob simulate`` runs) and the
+:func:`backhoe_dob.core.sim.simulator.simulate` (the loop ``backhoe-dob simulate`` runs) and the
 best of ``--repeat`` runs is kept.  Reported per engine:
 
 * **real-time factor** (sim seconds per wall second) and **µs per 1 kHz step** of the whole
@@ -30,7 +30,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import numpy as np  # noqa: E402
 
-from backhoe_dob.core import simulator  # noqa: E402
+from backhoe_dob.core.sim import simulator  # noqa: E402
 from backhoe_dob.core.config import load_config  # noqa: E402
 from backhoe_dob.core.metrics import rms  # noqa: E402
 

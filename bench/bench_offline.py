@@ -1,4 +1,4 @@
-"""Speed of the offline closed loop (``backhoe_dob.core.simulator.simulate``) at 1 kHz.
+"""Speed of the offline closed loop (``backhoe_dob.core.sim.simulator.simulate``) at 1 kHz.
 
 Three measurements, each the best of ``--repeat`` runs on one core, for every kernels path
 (``--kernels compiled pinocchio``, measured in the same run so their ratio is meaningful):
@@ -38,9 +38,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import numpy as np  # noqa: E402
 
-from backhoe_dob.core import model as model_module  # noqa: E402
+from backhoe_dob.core.model import backhoe as model_module  # noqa: E402
 from backhoe_dob.core.config import load_config  # noqa: E402
-from backhoe_dob.core.simulator import (  # noqa: E402
+from backhoe_dob.core.sim.simulator import (  # noqa: E402
     make_controller, make_nominal_model, make_observer, make_plant, make_reference,
     make_sampler, make_true_model, simulate)
 
@@ -147,7 +147,7 @@ def breakdown(cfg, repeat: int) -> dict:
 
 
 class _PinProxy:
-    """Stands in for the ``pinocchio`` module inside ``backhoe_dob.core.model``.
+    """Stands in for the ``pinocchio`` module inside ``backhoe_dob.core.model.backhoe``.
 
     Functions are wrapped to count calls and accumulate their wall time; everything else
     (classes, constants) passes through untouched.

@@ -20,7 +20,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from backhoe_dob.core import simulator  # noqa: E402
+from backhoe_dob.core.sim import simulator  # noqa: E402
 from backhoe_dob.core.config import load_config  # noqa: E402
 
 

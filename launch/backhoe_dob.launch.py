@@ -43,7 +43,7 @@ def _graph(context, share):
     params_file = arg['params_file']
     if not os.path.isfile(params_file):
         raise RuntimeError(f'params_file not found: {params_file}')
-    from backhoe_dob.core import paramfile
+    from backhoe_dob.core.config import paramfile
     from backhoe_dob.core.errors import ConfigError
     try:
         paramfile.load(params_file)

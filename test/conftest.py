@@ -13,8 +13,8 @@ import numpy as np
 import pytest
 
 from backhoe_dob.core.config import load_config
-from backhoe_dob.core.model import BackhoeModel
-from backhoe_dob.core.simulator import SimulationResult, simulate
+from backhoe_dob.core.model.backhoe import BackhoeModel
+from backhoe_dob.core.sim.simulator import SimulationResult, simulate
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 # test/ is not a package for every subfolder; its helper modules (rosproc) import from here
@@ -108,7 +108,7 @@ def ros_client(ros_procs):
 def both_kernels(request, monkeypatch):
     """Run a test once on the compiled kernels and once on the Pinocchio path (the core
     objects' default kernels switched for the test)."""
-    from backhoe_dob.core import kernels
+    from backhoe_dob.core.model import kernels
 
     monkeypatch.setattr(kernels, 'DEFAULT', request.param)
     return request.param

@@ -38,7 +38,7 @@ def write_csv(series, outdir: Path) -> Path:
 
 def run(args: argparse.Namespace) -> int:
     from ..analysis import analyze_bag, payload_cycles
-    from ..core.payload import format_cycles
+    from ..core.control.payload import format_cycles
 
     start = time.perf_counter()
     # the series (memory for the whole run) only when plots or CSV need it

@@ -448,7 +448,7 @@ def _run(args: argparse.Namespace, cfg: SuiteConfig, work: Path) -> int:
           f'{wall:.2f} s')
     print(format_table([(label, m)]))
     if payload:
-        from ..core.payload import format_cycles
+        from ..core.control.payload import format_cycles
         print(format_cycles(payload))
     for event in degraded:
         print(f'degraded: {event["what"]} (sim t = {event["sim_time"]} s)')

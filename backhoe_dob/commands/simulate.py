@@ -6,8 +6,8 @@ import sys
 from pathlib import Path
 
 from ..core.metrics import format_table, metrics_json, run_metrics
-from ..core.payload import format_cycles, weigh_run, weighing_table
-from ..core.simulator import SimulationResult, make_nominal_model, simulate
+from ..core.control.payload import format_cycles, weigh_run, weighing_table
+from ..core.sim.simulator import SimulationResult, make_nominal_model, simulate
 from .common import Progress, add_config_arguments, config_from_args, print_json
 
 
@@ -43,7 +43,7 @@ def _payload_cycles(cfg, result: SimulationResult) -> list[dict]:
 def run(args: argparse.Namespace) -> int:
     cfg = config_from_args(args)
     if args.bag:
-        from ..bag.sim_recorder import simulate_to_bag
+        from ..sim_bag import simulate_to_bag
         result = simulate_to_bag(cfg, args.bag, progress=Progress(
             'simulate', cfg.run_duration, enabled=None if not args.json else False))
     else:

@@ -9,9 +9,9 @@ from geometry_msgs.msg import InertiaStamped, WrenchStamped
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
 from ..core.errors import ConfigError
-from ..core.supervision import StampGate
+from ..core.control.supervision import StampGate
 from ..bag.cdr import encode_joint_state
-from ..core.trajectory import ReferenceTable
+from ..core.control.trajectory import ReferenceTable
 from .ros_util import NS_PER_S, JointStateRejected, joint_state_to_arrays, ns_to_stamp, stamp_to_ns
 
 BASE_FRAME = 'base_link'

@@ -6,9 +6,9 @@ soil), ``disturbance_estimate`` (JointState effort = tau_dis_hat) and ``teleop/b
 ``haptic.frame_id``: the force the device applies to the hand [N], torque zero) and
 ``haptic/joint_feedback`` (JointState effort in [-1, 1] per joint, for one lever per joint).
 Both carry the soil's *reaction*, so they resist the motion that digs (sign convention and
-passivity: :mod:`backhoe_dob.core.haptic`); while a teleop command is fresh (within
+passivity: :mod:`backhoe_dob.core.operator.haptic`); while a teleop command is fresh (within
 ``haptic.stale_timeout``) the force is guarded by it, so it never points along the commanded
-motion.  Both are shaped by :mod:`backhoe_dob.core.haptic` (axis map, scale, deadband,
+motion.  Both are shaped by :mod:`backhoe_dob.core.operator.haptic` (axis map, scale, deadband,
 low-pass, saturation, rate limit; ramp to zero once the estimate is stale) on the steady
 clock, published at once for every accepted estimate and at least ``haptic.output_rate``
 times a second otherwise, so a ramp reaches the device even when estimates stop.  An input
@@ -27,8 +27,8 @@ from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
 from ..core.errors import BackhoeError, InputError
-from ..core.haptic import ForceShaper, HapticConfig, JointFeedbackShaper
-from ..core.teleop import check_twist_frame
+from ..core.operator.haptic import ForceShaper, HapticConfig, JointFeedbackShaper
+from ..core.operator.teleop import check_twist_frame
 from .conversions import BASE_FRAME
 from .diagnostics import OK, WARN, Diagnostics
 from .params import NodeParameters, check_params_files

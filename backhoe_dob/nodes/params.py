@@ -29,7 +29,7 @@ from rclpy.exceptions import ParameterException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
-from ..core import paramfile
+from ..core.config import paramfile
 from ..core.config import (PARAM_BY_NAME, ConfigError, ParamSpec, SuiteConfig, node_params,
                            preset_path, read_params_file)
 from ..core.errors import BackhoeError
@@ -170,7 +170,7 @@ def ros_sources(argv: list[str]) -> list[tuple[str, dict[str, dict[str, Any]]]]:
     """The ``--params-file`` files and ``-p`` values of ``--ros-args`` sections, in order.
 
     Each as ``(label, {node name: {parameter: value}})`` (see
-    :func:`backhoe_dob.core.paramfile.merge`). Raises ConfigError for a missing or unreadable
+    :func:`backhoe_dob.core.config.paramfile.merge`). Raises ConfigError for a missing or unreadable
     file or a malformed ``-p``.
     """
     sources = []

@@ -27,9 +27,9 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 
 from ..core.errors import BackhoeError, ConfigError
-from ..core.payload import payload_frame
-from ..core.simulator import make_plant
-from ..core.supervision import HOLD_FRAME, WallClock, Watchdog, holding_torque
+from ..core.control.payload import payload_frame
+from ..core.sim.simulator import make_plant
+from ..core.control.supervision import HOLD_FRAME, WallClock, Watchdog, holding_torque
 from .conversions import JointStateWire, fill_payload, fill_wrench
 from .diagnostics import OK, WARN, Diagnostics
 from .params import NodeParameters, check_params_files

@@ -9,7 +9,7 @@ after a run-time change of the cycle parameters.
 ``trajectory_mode: teleop`` (settable at run time, e.g. ``ros2 param set /trajectory_node
 trajectory_mode teleop``): ``teleop/bucket_twist`` (TwistStamped: linear.x, linear.z = tip
 velocity in the dig plane [m/s], angular.y = bucket curl rate [rad/s]) is integrated by
-:class:`backhoe_dob.core.teleop.TeleopIntegrator` into a reference that stays inside
+:class:`backhoe_dob.core.operator.teleop.TeleopIntegrator` into a reference that stays inside
 ``teleop.workspace``, ``teleop.phi_range``, the reach and the joint limits, with the speed
 and acceleration limits ``teleop.*``.  Sim time comes from ``clock``.  Every
 ``teleop.publish_period`` of wall time the integrator advances to the latest sim time and,
@@ -49,10 +49,10 @@ from rosgraph_msgs.msg import Clock
 from trajectory_msgs.msg import JointTrajectory
 
 from ..core.errors import BackhoeError, InputError
-from ..core.simulator import make_nominal_model, make_reference
-from ..core.teleop import (ZERO_TWIST, BucketTwist, TeleopConfig, TeleopIntegrator,
+from ..core.sim.simulator import make_nominal_model, make_reference
+from ..core.operator.teleop import (ZERO_TWIST, BucketTwist, TeleopConfig, TeleopIntegrator,
                            check_twist_frame, clamp_twist, task_state_of)
-from ..core.trajectory import DigCycle, ReferenceTable
+from ..core.control.trajectory import DigCycle, ReferenceTable
 from .conversions import reference_to_msg
 from .diagnostics import OK, WARN, Diagnostics
 from .params import NodeParameters, check_params_files

@@ -62,7 +62,7 @@ class LocalEngine:
         import multiprocessing as mp
         self.workers = workers or default_workers()
         ctx = mp.get_context('forkserver')
-        ctx.set_forkserver_preload(['backhoe_dob.sweep.worker', 'backhoe_dob.core.simulator',
+        ctx.set_forkserver_preload(['backhoe_dob.sweep.worker', 'backhoe_dob.core.sim.simulator',
                                     'scipy.fft'])
         self.pool = cf.ProcessPoolExecutor(self.workers, mp_context=ctx,
                                            initializer=_ignore_sigint)

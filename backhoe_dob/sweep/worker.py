@@ -109,7 +109,7 @@ def estimate_lag(tau_dis: np.ndarray, tau_hat: np.ndarray, dt: float,
 
 
 def measures(br: Any, joint_names: tuple[str, ...], dt: float) -> dict[str, float]:
-    """The measure columns of one :class:`~backhoe_dob.core.simulator.BatchResult`."""
+    """The measure columns of one :class:`~backhoe_dob.core.sim.simulator.BatchResult`."""
     lag = estimate_lag(br.series['tau_dis'], br.series['tau_dis_hat'], dt)
     tau = br.series['tau']
     rate = (np.sqrt(np.mean(np.square(np.diff(tau, axis=0) / dt), axis=0)) if len(tau) > 1
@@ -141,7 +141,7 @@ def _failed(joint_names: tuple[str, ...], message: str) -> dict[str, Any]:
 
 
 def _simulate(cfgs: list) -> list:
-    from ..core.simulator import simulate_batch
+    from ..core.sim.simulator import simulate_batch
     if len(_cache) > CACHE_ENTRIES:
         _cache.clear()
     return simulate_batch(cfgs, keep=KEEP, errors='keep', cache=_cache)

@@ -16,7 +16,7 @@ from backhoe_dob.bag.cdr import encode_joint_state
 from backhoe_dob.bag.schemas import BagError
 from backhoe_dob.bag.writer import BagWriter
 from backhoe_dob.core.metrics import run_metrics
-from backhoe_dob.core.trajectory import ReferenceTable
+from backhoe_dob.core.control.trajectory import ReferenceTable
 
 NAMES = ('boom', 'stick', 'bucket')
 T0 = 1_700_000_000_000_000_000

@@ -26,7 +26,7 @@ REPO = Path(__file__).resolve().parents[2]
 @pytest.fixture(scope='module')
 def source(tmp_path_factory):
     """A 1.5 s run recorded with every topic of a ROS run, as one MCAP file."""
-    from backhoe_dob.bag.sim_recorder import simulate_to_bag
+    from backhoe_dob.sim_bag import simulate_to_bag
     from backhoe_dob.core.config import load_config
 
     bag = tmp_path_factory.mktemp('src') / 'run'

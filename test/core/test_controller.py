@@ -9,7 +9,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from numpy.testing import assert_allclose
 
-from backhoe_dob.core.controller import ComputedTorqueController
+from backhoe_dob.core.control.controller import ComputedTorqueController
 from backhoe_dob.core.errors import InputError
 
 from ..conftest import NO_SOIL, random_states

@@ -13,7 +13,7 @@ import pytest
 from ..conftest import REPO_ROOT
 
 CORE = REPO_ROOT / 'backhoe_dob' / 'core'
-SOURCES = sorted(CORE.glob('*.py'))
+SOURCES = sorted(CORE.rglob('*.py'))
 
 
 def is_ros(module: str) -> bool:
@@ -43,14 +43,15 @@ def test_is_ros_recognises_what_it_must():
                                                    'plant_node.py'))
 
 
-@pytest.mark.parametrize('path', SOURCES, ids=lambda p: p.name)
+@pytest.mark.parametrize('path', SOURCES, ids=lambda p: str(p.relative_to(CORE)))
 def test_core_module_source_imports_no_ros_package(path):
     ros = sorted(m for m in imported_modules(path) if is_ros(m))
     assert ros == [], f'{path.name} imports {ros}'
 
 
 def test_importing_the_whole_core_loads_no_ros_package():
-    modules = [f'backhoe_dob.core.{p.stem}' for p in SOURCES if p.stem != '__init__']
+    modules = ['.'.join(('backhoe_dob', 'core', *p.relative_to(CORE).with_suffix('').parts))
+               for p in SOURCES if p.stem != '__init__']
     code = (
         'import importlib, json, sys\n'
         f'for name in {modules!r}:\n'
@@ -67,5 +68,5 @@ def test_importing_the_whole_core_loads_no_ros_package():
                          text=True, timeout=120, env=env)
     assert out.returncode == 0, out.stderr
     loaded = json.loads(out.stdout.splitlines()[-1])
-    assert 'backhoe_dob.core.simulator' in loaded
+    assert 'backhoe_dob.core.sim.simulator' in loaded
     assert sorted(m for m in loaded if is_ros(m)) == []

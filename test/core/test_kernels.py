@@ -4,12 +4,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from backhoe_dob.core import kernels
+from backhoe_dob.core.model import kernels
 from backhoe_dob.core.config import load_config, preset_names
 from backhoe_dob.core.errors import ConfigError, InputError
 from backhoe_dob.core.metrics import run_metrics
-from backhoe_dob.core.model import TIP_FRAME, BackhoeModel
-from backhoe_dob.core.simulator import SERIES, simulate, simulate_batch
+from backhoe_dob.core.model.backhoe import TIP_FRAME, BackhoeModel
+from backhoe_dob.core.sim.simulator import SERIES, simulate, simulate_batch
 
 from ..conftest import FULL_CHAIN, URDF
 
@@ -164,7 +164,7 @@ def test_on_step_hook_sees_the_same_steps_on_the_fused_loop():
 def test_bad_input_is_refused_by_the_compiled_objects_as_by_pinocchio(bad, both_kernels):
     """Wrong sizes and non-finite values: the same InputError on both paths."""
     cfg = load_config(preset='tuned')
-    from backhoe_dob.core.simulator import (make_controller, make_nominal_model,
+    from backhoe_dob.core.sim.simulator import (make_controller, make_nominal_model,
                                             make_observer)
     model = make_nominal_model(cfg)
     ctrl, obs = make_controller(cfg, model), make_observer(cfg, model)

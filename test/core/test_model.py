@@ -9,7 +9,7 @@ import pytest
 from numpy.testing import assert_allclose
 
 from backhoe_dob.core.errors import ConfigError, KinematicsError
-from backhoe_dob.core.model import PLANAR_JOINTS, BackhoeModel
+from backhoe_dob.core.model.backhoe import PLANAR_JOINTS, BackhoeModel
 
 from ..conftest import URDF, random_states
 

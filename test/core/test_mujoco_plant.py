@@ -15,12 +15,12 @@ mujoco = pytest.importorskip('mujoco')
 from backhoe_dob.core.config import SuiteConfig, load_config  # noqa: E402
 from backhoe_dob.core.errors import ConfigError, InputError, KinematicsError  # noqa: E402
 from backhoe_dob.core.metrics import run_metrics  # noqa: E402
-from backhoe_dob.core.model import BackhoeModel  # noqa: E402
-from backhoe_dob.core.mujoco_plant import MujocoPlant  # noqa: E402
-from backhoe_dob.core.plant import Measurement, Plant  # noqa: E402
-from backhoe_dob.core.simulator import (  # noqa: E402
+from backhoe_dob.core.model.backhoe import BackhoeModel  # noqa: E402
+from backhoe_dob.core.sim.mujoco_plant import MujocoPlant  # noqa: E402
+from backhoe_dob.core.sim.plant import Measurement, Plant  # noqa: E402
+from backhoe_dob.core.sim.simulator import (  # noqa: E402
     initial_position, make_nominal_model, make_plant, make_true_model, simulate)
-from backhoe_dob.core.soil import SoilModel  # noqa: E402
+from backhoe_dob.core.model.soil import SoilModel  # noqa: E402
 
 CHAINS = {
     'planar': {},  # the defaults: swing locked, boom/stick/bucket

@@ -7,12 +7,12 @@ import pytest
 from numpy.testing import assert_allclose
 
 from backhoe_dob.core.config import load_config
-from backhoe_dob.core.controller import ComputedTorqueController
+from backhoe_dob.core.control.controller import ComputedTorqueController
 from backhoe_dob.core.errors import InputError
-from backhoe_dob.core.observer import DisturbanceObserver
-from backhoe_dob.core.plant import Plant
-from backhoe_dob.core.simulator import initial_position, make_reference
-from backhoe_dob.core.soil import SoilModel, SoilParams
+from backhoe_dob.core.control.observer import DisturbanceObserver
+from backhoe_dob.core.sim.plant import Plant
+from backhoe_dob.core.sim.simulator import initial_position, make_reference
+from backhoe_dob.core.model.soil import SoilModel, SoilParams
 
 #: Every test here runs on the compiled kernels and on the Pinocchio path.
 pytestmark = pytest.mark.usefixtures('both_kernels')

@@ -6,13 +6,13 @@ import pinocchio as pin
 import pytest
 from numpy.testing import assert_allclose
 
-from backhoe_dob.core import kernels
+from backhoe_dob.core.model import kernels
 from backhoe_dob.core.config import load_config
-from backhoe_dob.core.payload import (PayloadBodyModel, PayloadEstimator, weigh_run,
+from backhoe_dob.core.control.payload import (PayloadBodyModel, PayloadEstimator, weigh_run,
                                       weighing_table)
-from backhoe_dob.core.plant import Plant
-from backhoe_dob.core.simulator import _Run, make_cycle, make_nominal_model, simulate
-from backhoe_dob.core.soil import PayloadParams, SoilModel
+from backhoe_dob.core.sim.plant import Plant
+from backhoe_dob.core.sim.simulator import _Run, make_cycle, make_nominal_model, simulate
+from backhoe_dob.core.model.soil import PayloadParams, SoilModel
 
 from ..conftest import URDF
 
@@ -263,7 +263,7 @@ def test_the_tare_is_the_first_outward_swing_and_only_that(full_model):
 def test_the_hydraulic_lock_holds_the_loaded_arm_still(full_model, kernels_):
     """What a held plant reports applying carries the payload's weight too: under it the
     loaded arm at rest does not accelerate."""
-    from backhoe_dob.core.supervision import holding_torque
+    from backhoe_dob.core.control.supervision import holding_torque
 
     plant = Plant(full_model, SoilModel(CFG.soil), dt=CFG.dt, kernels=kernels_,
                   payload=CFG.payload)
@@ -280,7 +280,7 @@ def test_an_offline_bag_gives_analyze_the_same_weighing(tmp_path):
     """simulate --bag records the payload topics as the nodes publish them; analyze's
     per-cycle table equals simulate's, and an independent reader (rosbags) decodes them."""
     from backhoe_dob.analysis import analyze_bag, payload_cycles
-    from backhoe_dob.bag.sim_recorder import simulate_to_bag
+    from backhoe_dob.sim_bag import simulate_to_bag
 
     cfg = load_config(preset='dig-swing-dump-mismatch',
                       overrides={**COMPACT, 'swing_dump.cycles': 1})

@@ -8,9 +8,9 @@ import pytest
 from numpy.testing import assert_allclose
 
 from backhoe_dob.core.errors import ConfigError
-from backhoe_dob.core.model import BackhoeModel
-from backhoe_dob.core.plant import INTEGRATORS, Plant
-from backhoe_dob.core.soil import SoilModel, SoilParams
+from backhoe_dob.core.model.backhoe import BackhoeModel
+from backhoe_dob.core.sim.plant import INTEGRATORS, Plant
+from backhoe_dob.core.model.soil import SoilModel, SoilParams
 
 from ..conftest import URDF, random_states
 

@@ -7,7 +7,7 @@ from numpy.testing import assert_allclose
 
 from backhoe_dob.core.config import load_config
 from backhoe_dob.core.metrics import rms, run_metrics
-from backhoe_dob.core.simulator import simulate
+from backhoe_dob.core.sim.simulator import simulate
 
 SERIES = ('t', 'q', 'v', 'q_d', 'v_d', 'tau', 'tau_dis', 'tau_dis_hat', 'force')
 

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
-from backhoe_dob.core.plant import Plant
-from backhoe_dob.core.soil import SoilModel, SoilParams
+from backhoe_dob.core.sim.plant import Plant
+from backhoe_dob.core.model.soil import SoilModel, SoilParams
 
 from ..conftest import random_states
 

@@ -9,8 +9,8 @@ import pytest
 
 from backhoe_dob.core.config import PARAMS, load_config
 from backhoe_dob.core.errors import ConfigError, InputError, KinematicsError
-from backhoe_dob.core.simulator import make_nominal_model
-from backhoe_dob.core.teleop import (JOINT_MARGIN, BucketTwist, FrontendConfig, TeleopConfig,
+from backhoe_dob.core.sim.simulator import make_nominal_model
+from backhoe_dob.core.operator.teleop import (JOINT_MARGIN, BucketTwist, FrontendConfig, TeleopConfig,
                                      TeleopIntegrator, check_twist_frame, clamp_twist,
                                      joint_state_of, parse_twist_json, task_state_of,
                                      validate_params)

@@ -9,7 +9,7 @@ from numpy.testing import assert_allclose
 
 from backhoe_dob.core.config import load_config
 from backhoe_dob.core.errors import ConfigError
-from backhoe_dob.core.trajectory import DigCycle, PiecewiseQuintic, ReferenceTable
+from backhoe_dob.core.control.trajectory import DigCycle, PiecewiseQuintic, ReferenceTable
 
 #: Every test here runs on the compiled kernels and on the Pinocchio path.
 pytestmark = pytest.mark.usefixtures('both_kernels')
@@ -183,7 +183,7 @@ def test_knot_times_must_increase():
 
 def test_vectorized_sampling_equals_pointwise_sampling_in_any_order():
     from backhoe_dob.core.config import load_config
-    from backhoe_dob.core.simulator import make_reference
+    from backhoe_dob.core.sim.simulator import make_reference
 
     sampler = make_reference(load_config()).sampler()
     rng = np.random.default_rng(3)

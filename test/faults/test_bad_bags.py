@@ -34,7 +34,7 @@ N_CUTS, N_FLIPS = 24, 24
 @pytest.fixture(scope='module')
 def source(tmp_path_factory):
     """A real 0.3 s run recorded with every topic of a ROS run: (bag dir, mcap bytes)."""
-    from backhoe_dob.bag.sim_recorder import simulate_to_bag
+    from backhoe_dob.sim_bag import simulate_to_bag
     from backhoe_dob.core.config import load_config
 
     bag = tmp_path_factory.mktemp('src') / 'run'

@@ -209,7 +209,7 @@ def assert_equals_offline(bag: Path, duration: float, **overrides) -> None:
 
     from backhoe_dob.analysis import load_run
     from backhoe_dob.core.config import load_config
-    from backhoe_dob.core.simulator import simulate
+    from backhoe_dob.core.sim.simulator import simulate
 
     ros = load_run(bag)
     off = simulate(load_config(overrides={'duration': duration, **overrides}))

@@ -47,7 +47,7 @@ def test_lockstep_run_equals_the_offline_simulation(lockstep_bag):
     (compiled) or the same objects (pinocchio)."""
     from backhoe_dob.analysis import load_run
     from backhoe_dob.core.config import load_config
-    from backhoe_dob.core.simulator import simulate
+    from backhoe_dob.core.sim.simulator import simulate
 
     bag, summary, kernels = lockstep_bag
     ros = load_run(bag)
@@ -70,7 +70,7 @@ def test_lockstep_run_with_sensor_noise_equals_the_offline_simulation(tmp_path):
     command is the same reading (it used to draw new noise, so a noisy run drifted)."""
     from backhoe_dob.analysis import load_run
     from backhoe_dob.core.config import load_config
-    from backhoe_dob.core.simulator import simulate
+    from backhoe_dob.core.sim.simulator import simulate
 
     bag = tmp_path / 'noisy'
     r = cli('run', '--preset', 'tuned-mismatch', '--duration', '1.0', '--bag', str(bag),
@@ -203,7 +203,7 @@ def test_colcon_build_installs_every_executable_where_ros2_run_looks(tmp_path):
     # the compiled kernels are built into the install and used from there
     assert list((site / 'backhoe_dob' / 'core').glob('_kernels*.so'))
     probe = subprocess.run(
-        [sys.executable, '-c', 'import backhoe_dob.core.kernels as k; print(k.available(), '
+        [sys.executable, '-c', 'import backhoe_dob.core.model.kernels as k; print(k.available(), '
          'k.__file__)'], env=env, capture_output=True, text=True, timeout=60, cwd=tmp_path)
     assert probe.stdout.split() == ['True', str(site / 'backhoe_dob' / 'core' / 'kernels.py')]
     share = tmp_path / 'install' / 'backhoe_dob' / 'share' / 'backhoe_dob'

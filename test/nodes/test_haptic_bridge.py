@@ -13,7 +13,7 @@ from geometry_msgs.msg import TwistStamped, WrenchStamped
 from sensor_msgs.msg import JointState
 
 from backhoe_dob.core.config import PARAMS
-from backhoe_dob.core.haptic import TOUCH_AXIS_MAP, ForceShaper, HapticConfig
+from backhoe_dob.core.operator.haptic import TOUCH_AXIS_MAP, ForceShaper, HapticConfig
 from backhoe_dob.nodes.ros_util import COMMAND_QOS, ESTIMATE_QOS, STATE_QOS, ns_to_stamp
 
 pytestmark = pytest.mark.ros

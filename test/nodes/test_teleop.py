@@ -14,7 +14,7 @@ from sensor_msgs.msg import JointState
 
 from backhoe_dob.commands.frontend import FoxgloveClient
 from backhoe_dob.core.config import load_config
-from backhoe_dob.core.simulator import make_nominal_model
+from backhoe_dob.core.sim.simulator import make_nominal_model
 from backhoe_dob.nodes.ros_util import ESTIMATE_QOS, joint_state_to_arrays, stamp_to_ns
 
 pytestmark = pytest.mark.ros
@@ -153,7 +153,7 @@ def test_trajectory_mode_switches_at_run_time_between_cycle_and_teleop(ros_procs
     from rosgraph_msgs.msg import Clock
     from trajectory_msgs.msg import JointTrajectory
 
-    from backhoe_dob.core.teleop import task_state_of
+    from backhoe_dob.core.operator.teleop import task_state_of
     from backhoe_dob.nodes.conversions import msg_to_reference
     from backhoe_dob.nodes.ros_util import CLOCK_QOS, TRAJECTORY_QOS, ns_to_stamp
     # deadman 0.5 s of wall time: this test's loop stands in for the operator and may stall
@@ -217,7 +217,7 @@ def test_trajectory_mode_switches_at_run_time_between_cycle_and_teleop(ros_procs
 
 def _tip_speed(model, segments, t_ns):
     """Reference tip speed at sim time ``t_ns``: the newest segment that has started."""
-    from backhoe_dob.core.teleop import task_state_of
+    from backhoe_dob.core.operator.teleop import task_state_of
     from backhoe_dob.nodes.conversions import msg_to_reference
     seg = [m for m in segments if stamp_to_ns(m.header.stamp) <= t_ns][-1]
     ref = msg_to_reference(seg, JOINTS)

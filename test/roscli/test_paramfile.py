@@ -1,4 +1,4 @@
-"""core/paramfile.py reads parameter files and -p values as rcl does, and predicts what
+"""core/config/paramfile.py reads parameter files and -p values as rcl does, and predicts what
 rclpy makes of several of them, including the values rcl keeps but rclpy never uses.
 
 Each case is checked against the real rcl/rclpy: a node in a private context, started
@@ -11,7 +11,7 @@ import math
 
 import pytest
 
-from backhoe_dob.core import paramfile
+from backhoe_dob.core.config import paramfile
 from backhoe_dob.core.errors import ConfigError
 from rosproc import allocate_domain_id
 

@@ -9,7 +9,7 @@ import pytest
 
 from backhoe_dob.core.config import load_config
 from backhoe_dob.core.errors import ConfigError, InputError
-from backhoe_dob.core.simulator import simulate_batch
+from backhoe_dob.core.sim.simulator import simulate_batch
 from backhoe_dob.sweep.worker import estimate_lag, metric_names, run_chunk
 
 #: gains that blow the loop up within a few steps (the loop refuses the state)

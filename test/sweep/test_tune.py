@@ -8,7 +8,7 @@ import json
 import pytest
 
 from backhoe_dob.core.config import load_config, read_params_file
-from backhoe_dob.core.simulator import simulate
+from backhoe_dob.core.sim.simulator import simulate
 from backhoe_dob.core.metrics import run_metrics
 from backhoe_dob.sweep.spec import load_spec
 from backhoe_dob.sweep.tuning import parse_tune, run_tune

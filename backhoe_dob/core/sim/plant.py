@@ -36,10 +36,10 @@ from numpy.typing import NDArray
 
 import pinocchio as pin
 
-from . import kernels as _kern
-from .errors import ConfigError, InputError
-from .model import TIP_FRAME, BackhoeModel
-from .soil import PayloadParams, SoilModel
+from ..model import kernels as _kern
+from ..errors import ConfigError, InputError
+from ..model.backhoe import TIP_FRAME, BackhoeModel
+from ..model.soil import PayloadParams, SoilModel
 
 Array = NDArray[np.float64]
 

@@ -39,11 +39,11 @@ import numpy as np
 import pinocchio as pin
 from numpy.typing import NDArray
 
-from . import kernels as _kern
-from .errors import ConfigError
-from .model import TIP_FRAME, BackhoeModel
+from ..model import kernels as _kern
+from ..errors import ConfigError
+from ..model.backhoe import TIP_FRAME, BackhoeModel
 from .observer import DisturbanceObserver
-from .soil import PayloadParams
+from ..model.soil import PayloadParams
 
 Array = NDArray[np.float64]
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from .model import BackhoeModel
+from .backhoe import BackhoeModel
 
 Array = NDArray[np.float64]
 

@@ -73,8 +73,8 @@ from typing import Any, Iterator, Mapping, NamedTuple
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from .validate import fixed_vector
-from .errors import ConfigError, InputError
+from ..config.validate import fixed_vector
+from ..errors import ConfigError, InputError
 
 Array = NDArray[np.float64]
 
@@ -449,10 +449,10 @@ def teleop_dig(cfg, twist, start, seconds: float, *, guard: bool = True
         Sim time to run [s].
     guard : bool
     """
-    from .simulator import (make_controller, make_nominal_model, make_observer, make_plant,
+    from ..sim.simulator import (make_controller, make_nominal_model, make_observer, make_plant,
                             make_true_model)
     from .teleop import BucketTwist, TeleopConfig, TeleopIntegrator, joint_state_of
-    from .wrench import tip_force_from_torque
+    from ..model.wrench import tip_force_from_torque
     true, nominal = make_true_model(cfg), make_nominal_model(cfg)
     plant = make_plant(cfg, true)
     q0 = np.zeros(true.nv)

@@ -47,9 +47,9 @@ from typing import Any, Mapping, NamedTuple
 import numpy as np
 from numpy.typing import NDArray
 
-from .validate import fixed_vector
-from .errors import ConfigError, InputError, KinematicsError
-from .model import BackhoeModel
+from ..config.validate import fixed_vector
+from ..errors import ConfigError, InputError, KinematicsError
+from ..model.backhoe import BackhoeModel
 
 Array = NDArray[np.float64]
 

@@ -16,9 +16,9 @@ import math
 import numpy as np
 from numpy.typing import NDArray
 
-from . import kernels as _kern
-from .errors import InputError
-from .model import BackhoeModel
+from ..model import kernels as _kern
+from ..errors import InputError
+from ..model.backhoe import BackhoeModel
 
 Array = NDArray[np.float64]
 

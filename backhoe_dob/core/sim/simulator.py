@@ -24,15 +24,15 @@ from typing import Callable
 import numpy as np
 from numpy.typing import NDArray
 
-from . import kernels as _kern
-from .config import SuiteConfig
-from .controller import ComputedTorqueController
-from .errors import ConfigError, InputError
-from .model import BackhoeModel
-from .observer import DisturbanceObserver
+from ..model import kernels as _kern
+from ..config import SuiteConfig
+from ..control.controller import ComputedTorqueController
+from ..errors import ConfigError, InputError
+from ..model.backhoe import BackhoeModel
+from ..control.observer import DisturbanceObserver
 from .plant import Measurement, Plant
-from .soil import SoilModel
-from .trajectory import DigCycle, ReferenceTable, SwingDumpCycle
+from ..model.soil import SoilModel
+from ..control.trajectory import DigCycle, ReferenceTable, SwingDumpCycle
 
 Array = NDArray[np.float64]
 

@@ -21,9 +21,9 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from . import kernels as _kern
-from .errors import ConfigError, KinematicsError
-from .model import BackhoeModel
+from ..model import kernels as _kern
+from ..errors import ConfigError, KinematicsError
+from ..model.backhoe import BackhoeModel
 
 Array = NDArray[np.float64]
 

@@ -9,13 +9,13 @@ from __future__ import annotations
 import time
 from pathlib import Path
 
-from ..core.config import SuiteConfig
-from ..core.payload import make_payload_estimator, payload_frame
-from ..core.simulator import SimulationResult, make_nominal_model, make_reference, simulate
-from ..core.wrench import tip_force_from_torque
-from ..topics import PAYLOAD_TOPICS, TOPIC_BY_NAME
-from .cdr import encode_clock, encode_joint_state, encode_wrench_stamped
-from .writer import BagWriter
+from .core.config import SuiteConfig
+from .core.control.payload import make_payload_estimator, payload_frame
+from .core.sim.simulator import SimulationResult, make_nominal_model, make_reference, simulate
+from .core.model.wrench import tip_force_from_torque
+from .topics import PAYLOAD_TOPICS, TOPIC_BY_NAME
+from .bag.cdr import encode_clock, encode_joint_state, encode_wrench_stamped
+from .bag.writer import BagWriter
 
 FRAME = 'base_link'
 OFFLINE_TOPICS = ('joint_states', 'effort_command', 'reference_trajectory',

@@ -1,6 +1,6 @@
 """The simulated backhoe on MuJoCo: a second, independent physics engine for the plant.
 
-A drop-in for :class:`backhoe_dob.core.plant.Plant` (``engine: mujoco``), standing in for the
+A drop-in for :class:`backhoe_dob.core.sim.plant.Plant` (``engine: mujoco``), standing in for the
 paper's Adams co-simulation of section 4.2: the controller and observer keep computing on
 Pinocchio, while the arm they drive is integrated by another engine from the same URDF.
 
@@ -28,7 +28,7 @@ MuJoCo's ``mj_step`` integrates::
     M(q) q̈ + N(q, v) = tau + J(q)ᵀ (-F_L)      (qfrc_applied = tau; -F_L by mj_applyFT)
     v̇_d = b h |ṗ_tip|                            (until the bucket is full)
 
-``F_L`` is the force of the bucket on the soil (:mod:`backhoe_dob.core.soil`), so the force
+``F_L`` is the force of the bucket on the soil (:mod:`backhoe_dob.core.model.soil`), so the force
 on the bucket is ``-F_L``, applied at the tip point of the ``bucket_tip`` body with
 ``mj_applyFT``; the tip position and velocity are MuJoCo's (``xpos`` and ``mj_jac``), and
 the reported ``tau_dis = Jᵀ F_L`` uses MuJoCo's Jacobian.
@@ -66,11 +66,11 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
-from .config import SuiteConfig
-from .errors import BackhoeError, ConfigError, InputError
-from .model import TIP_FRAME, BackhoeModel
+from ..config import SuiteConfig
+from ..errors import BackhoeError, ConfigError, InputError
+from ..model.backhoe import TIP_FRAME, BackhoeModel
 from .plant import Measurement
-from .soil import SoilModel
+from ..model.soil import SoilModel
 
 try:
     import mujoco

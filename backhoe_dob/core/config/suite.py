@@ -17,10 +17,10 @@ import numpy as np
 import yaml
 
 from . import paramfile
-from .errors import ConfigError
-from .haptic import validate_params as validate_haptic
-from .soil import PayloadParams, SoilParams
-from .teleop import validate_params as validate_teleop
+from ..errors import ConfigError
+from ..operator.haptic import validate_params as validate_haptic
+from ..model.soil import PayloadParams, SoilParams
+from ..operator.teleop import validate_params as validate_teleop
 from .validate import boolean as _bool
 from .validate import choice as _choice
 from .validate import count as _count
@@ -28,7 +28,7 @@ from .validate import joint_vector as _vec
 from .validate import number as _num
 from .validate import fixed_vector
 
-PACKAGE_DIR = Path(__file__).resolve().parents[1]
+PACKAGE_DIR = Path(__file__).resolve().parents[2]
 
 
 def share_dir() -> Path:
@@ -751,7 +751,7 @@ def _payload(v: Mapping[str, Any]) -> PayloadParams:
 def read_params_file(path: str | Path) -> dict[str, Any]:
     """Flat ``{name: value}`` from a ROS parameter file (``node: ros__parameters: ...``).
 
-    Values are typed as rcl types them (:mod:`backhoe_dob.core.paramfile`), so ``1e-3`` is
+    Values are typed as rcl types them (:mod:`backhoe_dob.core.config.paramfile`), so ``1e-3`` is
     a number here as it is in a node. Blocks are merged in file order; a name given in the
     block of a node it does not belong to is an error, so a typo cannot silently configure
     nothing. ``/**`` (or any wildcard) blocks may hold every node's parameters.

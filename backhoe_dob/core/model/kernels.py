@@ -1,8 +1,8 @@
 """Compiled dynamics kernels, derived from the Pinocchio model and checked against it.
 
-The core objects (:class:`~backhoe_dob.core.plant.Plant`,
-:class:`~backhoe_dob.core.observer.DisturbanceObserver`,
-:class:`~backhoe_dob.core.controller.ComputedTorqueController` and the reference sampler)
+The core objects (:class:`~backhoe_dob.core.sim.plant.Plant`,
+:class:`~backhoe_dob.core.control.observer.DisturbanceObserver`,
+:class:`~backhoe_dob.core.control.controller.ComputedTorqueController` and the reference sampler)
 run either on Pinocchio from Python (``kernels: pinocchio``, the slow, obvious way) or on
 the C kernels of ``_kernels.c`` (``kernels: compiled``, the default): RNEA, CRBA, forward
 dynamics by the CRBA's Cholesky factor, the Christoffel-consistent Coriolis matrix,
@@ -13,7 +13,7 @@ closed loop the offline simulator runs (the same functions, in the node graph's 
 Source of truth
 ---------------
 Every number a kernel uses is read from the ``pinocchio.Model`` that
-:class:`~backhoe_dob.core.model.BackhoeModel` builds from the URDF (joint placements, axes,
+:class:`~backhoe_dob.core.model.backhoe.BackhoeModel` builds from the URDF (joint placements, axes,
 link inertias after the nominal scales, armature, the tip frame, gravity; locked joints are
 already folded in by Pinocchio's reduced model), and each model compares its kernels with
 Pinocchio at a few seeded random states when it first uses them (:func:`check_chain`); the
@@ -36,7 +36,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from .errors import ConfigError
+from ..errors import ConfigError
 
 Array = NDArray[np.float64]
 
@@ -178,7 +178,7 @@ def pack_chain(model: Any, tip_frame: str) -> Array:
 
 
 class ChainKernels:
-    """The compiled counterparts of :class:`~backhoe_dob.core.model.BackhoeModel`'s methods.
+    """The compiled counterparts of :class:`~backhoe_dob.core.model.backhoe.BackhoeModel`'s methods.
 
     Parameters
     ----------
@@ -359,5 +359,5 @@ class _NeverRaised(Exception):
 
 
 def run(sims: list[dict], steps: int, offset: int = 0) -> None:
-    """Step each simulation dict (see :mod:`backhoe_dob.core.simulator`) ``steps`` times."""
+    """Step each simulation dict (see :mod:`backhoe_dob.core.sim.simulator`) ``steps`` times."""
     _require().run(sims, int(steps), int(offset))

@@ -184,7 +184,7 @@ def holding_torque(plant):
     stops the joints when the lock engages is not in it: the plant marks held states
     instead (``HOLD_FRAME``) and the observer restarts from the momentum at rest.
 
-    ``plant`` is a :class:`~backhoe_dob.core.plant.Plant` or a MuJoCo plant (its ``q``,
+    ``plant`` is a :class:`~backhoe_dob.core.sim.plant.Plant` or a MuJoCo plant (its ``q``,
     ``v_d``, ``model.gravity`` and ``load``).
     """
     import numpy as np

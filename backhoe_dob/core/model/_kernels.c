@@ -9,7 +9,7 @@
  * compile it cold, ~200 MB installed, and an import error where no cache can be written).
  * It builds with the C compiler any Python or colcon build has, at install time.
  *
- * Every model parameter comes from Pinocchio (backhoe_dob/core/kernels.py packs a chain
+ * Every model parameter comes from Pinocchio (backhoe_dob/core/model/kernels.py packs a chain
  * from a pinocchio.Model: joint placements, axes, inertias, armature, tip frame, gravity,
  * locked joints already folded in by Pinocchio's reduced model), and every model checks
  * these kernels against Pinocchio when it is built.  Pinocchio stays the source of truth.
@@ -65,7 +65,7 @@ typedef struct {
     double gx[MAXG], gz[MAXG], slope[MAXG];
 } Soil;
 
-/* the retained soil as a body on the bucket (backhoe_dob/core/soil.py, PayloadParams) */
+/* the retained soil as a body on the bucket (backhoe_dob/core/model/soil.py, PayloadParams) */
 typedef struct {
     double density;           /* kg per m^3 of v_d; 0: no payload (the paper's planar dig) */
     double link;              /* joint (0-based) whose link carries it: the bucket's */
@@ -487,7 +487,7 @@ static void tip_kin(const Chain *ch, const Kin *k, double *pos, double *J, doubl
 }
 
 /* ---------------------------------------------------------------------------------- */
-/* soil load, eqs. (2)-(5) (backhoe_dob/core/soil.py has the derivation)                */
+/* soil load, eqs. (2)-(5) (backhoe_dob/core/model/soil.py has the derivation)                */
 /* ---------------------------------------------------------------------------------- */
 static double ground_height(const Soil *s, double x)
 {
@@ -783,7 +783,7 @@ static void plant_hold_c(const PlantP *P, PlantS *S)
 }
 
 /* ---------------------------------------------------------------------------------- */
-/* observer (backhoe_dob/core/observer.py has the derivation and discretization)        */
+/* observer (backhoe_dob/core/control/observer.py has the derivation and discretization)        */
 /* ---------------------------------------------------------------------------------- */
 static int all_finite(int n, const double *x)
 {
@@ -871,7 +871,7 @@ static int ctrl_update_c(const CtrlP *P, const double *q, const double *v, const
 }
 
 /* ---------------------------------------------------------------------------------- */
-/* reference sampling: piecewise quintic (backhoe_dob/core/trajectory.py)              */
+/* reference sampling: piecewise quintic (backhoe_dob/core/control/trajectory.py)              */
 /* ---------------------------------------------------------------------------------- */
 /* knots (m), K ((m-1) x 6 x 3d row-major), first/last values: out = (p, v, a) (3d) */
 static void quintic_eval(const double *knots, Py_ssize_t m, const double *K, int d,
@@ -1630,7 +1630,7 @@ static PyMethodDef methods[] = {
 
 static struct PyModuleDef module = {
     PyModuleDef_HEAD_INIT, "_kernels",
-    "Compiled dynamics kernels (see backhoe_dob/core/kernels.py)", -1, methods,
+    "Compiled dynamics kernels (see backhoe_dob/core/model/kernels.py)", -1, methods,
     NULL, NULL, NULL, NULL,
 };
 
@@ -1701,7 +1701,7 @@ PyMODINIT_FUNC PyInit__kernels(void)
 {
     PyObject *m = PyModule_Create(&module);
     if (!m) return NULL;
-    KernelInputError = PyErr_NewException("backhoe_dob.core._kernels.KernelInputError",
+    KernelInputError = PyErr_NewException("backhoe_dob.core.model._kernels.KernelInputError",
                                           PyExc_ValueError, NULL);
     PyObject *lay = layout();
     if (!KernelInputError || !lay

@@ -29,7 +29,7 @@ from typing import Any, Iterable
 
 import yaml
 
-from .errors import ConfigError
+from ..errors import ConfigError
 
 __all__ = ['RCL_TYPES', 'load', 'merge', 'node_matches', 'param_argument', 'rcl_scalar',
            'rcl_type']

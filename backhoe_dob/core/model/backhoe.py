@@ -26,7 +26,7 @@ import numpy as np
 import pinocchio as pin
 from numpy.typing import NDArray
 
-from .errors import ConfigError, KinematicsError
+from ..errors import ConfigError, KinematicsError
 
 Array = NDArray[np.float64]
 
