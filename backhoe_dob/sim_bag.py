@@ -11,7 +11,8 @@ from pathlib import Path
 
 from .core.config import SuiteConfig
 from .core.control.payload import make_payload_estimator, payload_frame
-from .core.sim.simulator import SimulationResult, make_nominal_model, make_reference, simulate
+from .core.sim.simulator import SimulationResult, simulate
+from .core.build import make_nominal_model, make_reference
 from .core.model.wrench import tip_force_from_torque
 from .topics import PAYLOAD_TOPICS, TOPIC_BY_NAME
 from .bag.cdr import encode_clock, encode_joint_state, encode_wrench_stamped

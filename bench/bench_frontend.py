@@ -15,7 +15,7 @@ gateway slows the control loop.
     ``haptic/force_feedback`` and ``haptic/joint_feedback``, counted by the bridge (its
     ``diagnostics`` counters, over their receipt times) and by a reader here.  ``--fifo``
     runs the bridge under ``chrt -f 10`` (root) to tell the code's rate from the scheduler's.
-(e) passivity (offline, no DDS): the closed teleop loop of ``core.haptic.teleop_dig`` for a
+(e) passivity (offline, no DDS): the closed teleop loop of ``core.sim.teleop_dig`` for a
     few drags, with and without the passivity guard: the largest share of the rendered force
     along the hand's motion (f · v̂_hand / |f|) and the largest power into the hand.
 (c) loop: the four nodes run the dig cycle (i) in realtime mode, where the plant measures the
@@ -266,7 +266,8 @@ PASSIVITY_CASES = (
 
 def part_passivity(seconds: float) -> dict:
     from backhoe_dob.core.config import load_config
-    from backhoe_dob.core.operator.haptic import TOUCH_AXIS_MAP, teleop_dig
+    from backhoe_dob.core.operator.haptic import TOUCH_AXIS_MAP
+    from backhoe_dob.core.sim.teleop_dig import teleop_dig
     A = np.reshape(TOUCH_AXIS_MAP, (3, 3))
     out = {}
     for label, preset, soil, twist in PASSIVITY_CASES:

@@ -45,9 +45,9 @@ import numpy as np  # noqa: E402
 
 from backhoe_dob.core.model import kernels  # noqa: E402
 from backhoe_dob.core.config import load_config  # noqa: E402
-from backhoe_dob.core.sim.simulator import (  # noqa: E402
-    make_controller, make_nominal_model, make_observer, make_plant, make_reference,
-    make_sampler, simulate_batch)
+from backhoe_dob.core.sim.simulator import simulate_batch
+from backhoe_dob.core.build import (make_controller, make_nominal_model, make_observer, make_plant,
+                                    make_reference, make_sampler)
 
 clock = time.process_time_ns
 

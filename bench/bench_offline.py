@@ -40,9 +40,9 @@ import numpy as np  # noqa: E402
 
 from backhoe_dob.core.model import backhoe as model_module  # noqa: E402
 from backhoe_dob.core.config import load_config  # noqa: E402
-from backhoe_dob.core.sim.simulator import (  # noqa: E402
-    make_controller, make_nominal_model, make_observer, make_plant, make_reference,
-    make_sampler, make_true_model, simulate)
+from backhoe_dob.core.sim.simulator import simulate
+from backhoe_dob.core.build import (make_controller, make_nominal_model, make_observer, make_plant,
+                                    make_reference, make_sampler, make_true_model)
 
 COMPONENTS = ('measure', 'observer', 'reference', 'controller', 'plant step', 'bookkeeping')
 

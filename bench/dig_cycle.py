@@ -16,7 +16,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from backhoe_dob.core.config import load_config  # noqa: E402
-from backhoe_dob.core.sim.simulator import make_nominal_model  # noqa: E402
+from backhoe_dob.core.build import make_nominal_model  # noqa: E402
 from backhoe_dob.core.control.trajectory import DigCycle  # noqa: E402
 
 

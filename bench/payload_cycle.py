@@ -23,7 +23,8 @@ import numpy as np
 from backhoe_dob.core.config import load_config
 from backhoe_dob.core.metrics import format_table, run_metrics
 from backhoe_dob.core.control.payload import format_cycles, weigh_run, weighing_table
-from backhoe_dob.core.sim.simulator import make_cycle, make_nominal_model, simulate
+from backhoe_dob.core.sim.simulator import simulate
+from backhoe_dob.core.build import make_cycle, make_nominal_model
 
 
 def weigh(cfg, r, *, tare=True):

@@ -7,7 +7,8 @@ from pathlib import Path
 
 from ..core.metrics import format_table, metrics_json, run_metrics
 from ..core.control.payload import format_cycles, weigh_run, weighing_table
-from ..core.sim.simulator import SimulationResult, make_nominal_model, simulate
+from ..core.sim.simulator import SimulationResult, simulate
+from ..core.build import make_nominal_model
 from .common import Progress, add_config_arguments, config_from_args, print_json
 
 

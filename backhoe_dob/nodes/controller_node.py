@@ -28,7 +28,7 @@ from std_msgs.msg import Float64MultiArray
 from trajectory_msgs.msg import JointTrajectory
 
 from ..core.errors import BackhoeError, InputError
-from ..core.sim.simulator import make_controller, make_nominal_model
+from ..core.build import make_controller, make_nominal_model
 from ..core.control.supervision import (HOLD_FRAME, CompensationFader, StampGate, Watchdog,
                                 implausible_state)
 from .conversions import JointStateWire, accept_raw_joint_state, msg_to_reference

@@ -14,8 +14,8 @@ Protocol: the Foxglove WebSocket protocol (``foxglove.sdk.v1``, served by the
 mirror the ROS ones (``header.stamp`` as ``{sec, nsec}``, sim time).  Clients may advertise a
 channel on ``teleop/bucket_twist`` (or ``/teleop/bucket_twist``) with encoding ``json`` and
 publish ``geometry_msgs/TwistStamped`` (or ``Twist``) as JSON; each message is size-checked,
-parsed and clamped by :func:`backhoe_dob.core.operator.teleop.parse_twist_json` (which refuses unknown
-fields at any level and a ``header.frame_id`` other than ``base_link`` or empty, so the
+parsed and clamped by :func:`backhoe_dob.core.operator.teleop.parse_twist_json` (which refuses
+unknown fields at any level and a ``header.frame_id`` other than ``base_link`` or empty, so the
 republished ``base_link`` frame is true) and anything else is rejected, logged (throttled)
 and counted on ``diagnostics`` and the ``frontend/status`` channel.  When a client that published teleop commands goes away, a zero twist is published
 at once.  See README "Frontend protocol" for the schemas.
@@ -58,8 +58,9 @@ except ImportError:  # reported as a configuration error when the node starts
     ServerListener = object
 
 from ..core.errors import BackhoeError, ConfigError, InputError
-from ..core.sim.simulator import make_nominal_model
-from ..core.operator.teleop import FrontendConfig, TeleopConfig, parse_twist_json
+from ..core.build import make_nominal_model
+from ..core.operator.teleop import TeleopConfig
+from ..core.operator.commands import FrontendConfig, parse_twist_json
 from .conversions import BASE_FRAME
 from .diagnostics import Diagnostics
 from .params import NodeParameters, check_params_files

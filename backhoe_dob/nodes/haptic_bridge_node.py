@@ -28,7 +28,7 @@ from sensor_msgs.msg import JointState
 
 from ..core.errors import BackhoeError, InputError
 from ..core.operator.haptic import ForceShaper, HapticConfig, JointFeedbackShaper
-from ..core.operator.teleop import check_twist_frame
+from ..core.operator.commands import check_twist_frame
 from .conversions import BASE_FRAME
 from .diagnostics import OK, WARN, Diagnostics
 from .params import NodeParameters, check_params_files

@@ -31,7 +31,7 @@ from sensor_msgs.msg import JointState
 
 from ..core.errors import BackhoeError, InputError
 from ..core.control.payload import make_payload_estimator, payload_frame
-from ..core.sim.simulator import make_nominal_model, make_observer
+from ..core.build import make_nominal_model, make_observer
 from ..core.control.supervision import HOLD_FRAME, StampGate, implausible_state
 from ..core.model.wrench import tip_force_from_torque
 from .conversions import (JointStateWire, accept_raw_joint_state, fill_payload,

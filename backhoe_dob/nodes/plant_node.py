@@ -28,7 +28,7 @@ from sensor_msgs.msg import JointState
 
 from ..core.errors import BackhoeError, ConfigError
 from ..core.control.payload import payload_frame
-from ..core.sim.simulator import make_plant
+from ..core.build import make_plant
 from ..core.control.supervision import HOLD_FRAME, WallClock, Watchdog, holding_torque
 from .conversions import JointStateWire, fill_payload, fill_wrench
 from .diagnostics import OK, WARN, Diagnostics

@@ -49,9 +49,9 @@ from rosgraph_msgs.msg import Clock
 from trajectory_msgs.msg import JointTrajectory
 
 from ..core.errors import BackhoeError, InputError
-from ..core.sim.simulator import make_nominal_model, make_reference
-from ..core.operator.teleop import (ZERO_TWIST, BucketTwist, TeleopConfig, TeleopIntegrator,
-                           check_twist_frame, clamp_twist, task_state_of)
+from ..core.build import make_nominal_model, make_reference
+from ..core.operator.teleop import TeleopConfig, TeleopIntegrator, task_state_of
+from ..core.operator.commands import ZERO_TWIST, BucketTwist, check_twist_frame, clamp_twist
 from ..core.control.trajectory import DigCycle, ReferenceTable
 from .conversions import reference_to_msg
 from .diagnostics import OK, WARN, Diagnostics

@@ -8,7 +8,7 @@ from numpy.testing import assert_allclose
 
 from backhoe_dob.core.config import load_config
 from backhoe_dob.core.errors import ConfigError
-from backhoe_dob.core.sim.simulator import initial_position, make_cycle, make_reference
+from backhoe_dob.core.build import initial_position, make_cycle, make_reference
 from backhoe_dob.core.control.trajectory import SwingDumpCycle
 
 #: Every test here runs on the compiled kernels and on the Pinocchio path.

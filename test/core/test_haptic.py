@@ -10,9 +10,8 @@ import pytest
 
 from backhoe_dob.core.config import PARAMS, load_config
 from backhoe_dob.core.errors import ConfigError, InputError
-from backhoe_dob.core.operator.haptic import (SHIPPED_AXIS_MAPS, TOUCH_AXIS_MAP, ForceShaper,
-                                     HapticConfig, JointFeedbackShaper,
-                                     bucket_velocity_from_hand, teleop_dig, validate_params)
+from backhoe_dob.core.operator.haptic import (SHIPPED_AXIS_MAPS, TOUCH_AXIS_MAP, ForceShaper, HapticConfig, JointFeedbackShaper, bucket_velocity_from_hand, validate_params)
+from backhoe_dob.core.sim.teleop_dig import teleop_dig
 from backhoe_dob.core.model.soil import SoilModel
 
 MS = 1_000_000

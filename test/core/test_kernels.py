@@ -164,8 +164,7 @@ def test_on_step_hook_sees_the_same_steps_on_the_fused_loop():
 def test_bad_input_is_refused_by_the_compiled_objects_as_by_pinocchio(bad, both_kernels):
     """Wrong sizes and non-finite values: the same InputError on both paths."""
     cfg = load_config(preset='tuned')
-    from backhoe_dob.core.sim.simulator import (make_controller, make_nominal_model,
-                                            make_observer)
+    from backhoe_dob.core.build import make_controller, make_nominal_model, make_observer
     model = make_nominal_model(cfg)
     ctrl, obs = make_controller(cfg, model), make_observer(cfg, model)
     q, z = np.array([0.3, -1.2, -1.0]), np.zeros(3)

@@ -18,8 +18,9 @@ from backhoe_dob.core.metrics import run_metrics  # noqa: E402
 from backhoe_dob.core.model.backhoe import BackhoeModel  # noqa: E402
 from backhoe_dob.core.sim.mujoco_plant import MujocoPlant  # noqa: E402
 from backhoe_dob.core.sim.plant import Measurement, Plant  # noqa: E402
-from backhoe_dob.core.sim.simulator import (  # noqa: E402
-    initial_position, make_nominal_model, make_plant, make_true_model, simulate)
+from backhoe_dob.core.sim.simulator import simulate
+from backhoe_dob.core.build import (initial_position, make_nominal_model, make_plant,
+                                    make_true_model)
 from backhoe_dob.core.model.soil import SoilModel  # noqa: E402
 
 CHAINS = {

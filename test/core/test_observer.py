@@ -11,7 +11,7 @@ from backhoe_dob.core.control.controller import ComputedTorqueController
 from backhoe_dob.core.errors import InputError
 from backhoe_dob.core.control.observer import DisturbanceObserver
 from backhoe_dob.core.sim.plant import Plant
-from backhoe_dob.core.sim.simulator import initial_position, make_reference
+from backhoe_dob.core.build import initial_position, make_reference
 from backhoe_dob.core.model.soil import SoilModel, SoilParams
 
 #: Every test here runs on the compiled kernels and on the Pinocchio path.

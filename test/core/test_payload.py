@@ -11,7 +11,8 @@ from backhoe_dob.core.config import load_config
 from backhoe_dob.core.control.payload import (PayloadBodyModel, PayloadEstimator, weigh_run,
                                       weighing_table)
 from backhoe_dob.core.sim.plant import Plant
-from backhoe_dob.core.sim.simulator import _Run, make_cycle, make_nominal_model, simulate
+from backhoe_dob.core.sim.simulator import _Run, simulate
+from backhoe_dob.core.build import make_cycle, make_nominal_model
 from backhoe_dob.core.model.soil import PayloadParams, SoilModel
 
 from ..conftest import URDF

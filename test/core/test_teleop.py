@@ -9,11 +9,9 @@ import pytest
 
 from backhoe_dob.core.config import PARAMS, load_config
 from backhoe_dob.core.errors import ConfigError, InputError, KinematicsError
-from backhoe_dob.core.sim.simulator import make_nominal_model
-from backhoe_dob.core.operator.teleop import (JOINT_MARGIN, BucketTwist, FrontendConfig, TeleopConfig,
-                                     TeleopIntegrator, check_twist_frame, clamp_twist,
-                                     joint_state_of, parse_twist_json, task_state_of,
-                                     validate_params)
+from backhoe_dob.core.build import make_nominal_model
+from backhoe_dob.core.operator.teleop import (JOINT_MARGIN, TeleopConfig, TeleopIntegrator, joint_state_of, task_state_of, validate_params)
+from backhoe_dob.core.operator.commands import (BucketTwist, FrontendConfig, check_twist_frame, clamp_twist, parse_twist_json)
 
 MS = 1_000_000
 START = (1.9, 0.45, -1.5708)  # the dig cycle's approach pose

@@ -183,7 +183,7 @@ def test_knot_times_must_increase():
 
 def test_vectorized_sampling_equals_pointwise_sampling_in_any_order():
     from backhoe_dob.core.config import load_config
-    from backhoe_dob.core.sim.simulator import make_reference
+    from backhoe_dob.core.build import make_reference
 
     sampler = make_reference(load_config()).sampler()
     rng = np.random.default_rng(3)

@@ -401,7 +401,7 @@ def compensation_terms(states, cmds, sampler, start_ns: int, **params):
     stamps (N,), compensation (N, n), saturated (N,) bool
     """
     from backhoe_dob.core.config import load_config
-    from backhoe_dob.core.sim.simulator import make_controller
+    from backhoe_dob.core.build import make_controller
 
     cfg = load_config(overrides=params or None)
     ctl = make_controller(cfg)

@@ -84,7 +84,7 @@ def test_observer_survives_bad_states_publishes_only_finite_estimates_and_recove
     from sensor_msgs.msg import JointState
 
     from backhoe_dob.core.config import load_config
-    from backhoe_dob.core.sim.simulator import make_nominal_model
+    from backhoe_dob.core.build import make_nominal_model
     from backhoe_dob.nodes.ros_util import STATE_QOS, publisher_qos
 
     gravity = make_nominal_model(load_config()).gravity(Q0)
@@ -185,7 +185,7 @@ def test_realtime_plant_survives_bad_commands_clips_to_its_limits_and_recovers(
     from sensor_msgs.msg import JointState
 
     from backhoe_dob.core.config import load_config
-    from backhoe_dob.core.sim.simulator import make_controller, make_true_model
+    from backhoe_dob.core.build import make_controller, make_true_model
     from backhoe_dob.nodes.ros_util import (COMMAND_QOS, STATE_QOS, joint_state_to_arrays,
                                             stamp_to_ns)
 

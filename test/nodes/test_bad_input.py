@@ -63,7 +63,7 @@ def test_conversion_either_rejects_or_returns_finite_arrays_by_name(msg):
 def test_core_controller_never_returns_a_non_finite_or_out_of_limit_torque(q, v, hat):
     from backhoe_dob.core.config import load_config
     from backhoe_dob.core.errors import InputError
-    from backhoe_dob.core.sim.simulator import make_controller
+    from backhoe_dob.core.build import make_controller
 
     ctl = _controller_cache.get('c') or _controller_cache.setdefault(
         'c', make_controller(load_config()))

@@ -45,7 +45,8 @@ def test_lockstep_whole_cycle_equals_the_offline_simulation(cycle_bag):
     from backhoe_dob.analysis import load_run
     from backhoe_dob.core.config import load_config
     from backhoe_dob.core.control.payload import weigh_run
-    from backhoe_dob.core.sim.simulator import make_nominal_model, simulate
+    from backhoe_dob.core.sim.simulator import simulate
+    from backhoe_dob.core.build import make_nominal_model
 
     bag, summary, kernels = cycle_bag
     cfg = load_config(preset='dig-swing-dump',

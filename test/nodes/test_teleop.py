@@ -14,7 +14,7 @@ from sensor_msgs.msg import JointState
 
 from backhoe_dob.commands.frontend import FoxgloveClient
 from backhoe_dob.core.config import load_config
-from backhoe_dob.core.sim.simulator import make_nominal_model
+from backhoe_dob.core.build import make_nominal_model
 from backhoe_dob.nodes.ros_util import ESTIMATE_QOS, joint_state_to_arrays, stamp_to_ns
 
 pytestmark = pytest.mark.ros

@@ -21,7 +21,7 @@ ROBOT = ['swing', 'stick', 'boom', 'bucket']  # what joint_state_broadcaster pub
 
 def _expected():
     from backhoe_dob.core.config import load_config
-    from backhoe_dob.core.sim.simulator import make_controller, make_nominal_model, make_reference
+    from backhoe_dob.core.build import make_controller, make_nominal_model, make_reference
 
     cfg = load_config(overrides={'mode': 'realtime', 'use_dob': False})
     model = make_nominal_model(cfg)

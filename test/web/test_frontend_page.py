@@ -10,7 +10,8 @@ from geometry_msgs.msg import WrenchStamped
 from sensor_msgs.msg import JointState
 
 from backhoe_dob.core.config import load_config
-from backhoe_dob.core.sim.simulator import make_nominal_model, simulate
+from backhoe_dob.core.sim.simulator import simulate
+from backhoe_dob.core.build import make_nominal_model
 from backhoe_dob.nodes.conversions import fill_wrench
 from backhoe_dob.nodes.ros_util import STATE_QOS, arrays_to_joint_state
 

@@ -9,7 +9,8 @@ from sensor_msgs.msg import JointState
 
 from backhoe_dob.core.config import load_config
 from backhoe_dob.core.control.payload import payload_frame, weigh_run
-from backhoe_dob.core.sim.simulator import make_nominal_model, simulate
+from backhoe_dob.core.sim.simulator import simulate
+from backhoe_dob.core.build import make_nominal_model
 from backhoe_dob.nodes.conversions import fill_payload
 from backhoe_dob.nodes.ros_util import STATE_QOS, arrays_to_joint_state
 

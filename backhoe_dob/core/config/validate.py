@@ -1,7 +1,8 @@
 """Checks of single parameter values, shared by the configuration and its users.
 
 :mod:`backhoe_dob.core.config` validates the suite's values with these, and so do the
-settings of the frontends (:mod:`backhoe_dob.core.operator.haptic`, :mod:`backhoe_dob.core.operator.teleop`),
+settings of the frontends (:mod:`backhoe_dob.core.operator.haptic`,
+:mod:`backhoe_dob.core.operator.teleop`),
 which ``config`` in turn calls: keeping the checks here lets both sides import them without
 importing each other.  Every check raises one :class:`ConfigError` naming the parameter.
 """
