@@ -4,8 +4,11 @@ Every parameter of :data:`backhoe_dob.core.config.PARAMS` that belongs to the no
 all nodes) is declared with a ``ParameterDescriptor`` built from its spec (`descriptor`):
 description, statically typed, range (shown for arrays too), choices and other constraints
 in ``additional_constraints``, read-only where a running node could not apply a change.
-Values are validated by building a :class:`SuiteConfig` from them, at start-up and for
-every run-time change, so a node and an offline run accept exactly the same values.
+Values are checked by the spec's own rules and then by building a :class:`SuiteConfig` from
+them, at start-up and for every run-time change, so a node and an offline run accept
+exactly the same values.  A name the node is given but does not know (``-p kpp:=3``, a typo
+in a parameter file) is warned about once, with the nearest known name; so is a known
+parameter in a block of a node that does not read it.
 
 Types: a parameter keeps the type of its spec. Integers are accepted where a double is
 meant (``kp: [900, 900, 900]`` in YAML, ``ros2 param set /controller_node kp "[5, 5, 5]"``)
@@ -29,9 +32,10 @@ from rclpy.exceptions import ParameterException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
-from ..core.config import paramfile
 from ..core.config import (PARAM_BY_NAME, ConfigError, ParamSpec, SuiteConfig, node_params,
-                           preset_path, read_params_file)
+                           paramfile, preset_path, read_params_file)
+from ..core.config.spec import check as check_value
+from ..core.config.spec import nearest, typed
 from ..core.errors import BackhoeError
 
 __all__ = ['NodeParameters', 'check_params_files', 'coerce', 'descriptor', 'ros_sources',
@@ -47,16 +51,9 @@ ROS_TYPE = {
     'double_array': Parameter.Type.DOUBLE_ARRAY,
     'string_array': Parameter.Type.STRING_ARRAY,
 }
-_WHAT = {
-    'bool': 'true or false',
-    'integer': 'an integer',
-    'double': 'a number',
-    'string': 'a string',
-    'integer_array': 'a list of integers',
-    'double_array': 'a list of numbers',
-    'string_array': 'a list of strings',
-}
 _INT_MAX = 2**63 - 1
+#: Parameters rclpy itself declares on every node (not ours, never warned about).
+ROS_OWN = ('use_sim_time', 'start_type_description_service')
 
 _command_line: list[str] | None = None
 
@@ -71,34 +68,25 @@ def _argv() -> list[str]:
     return list(sys.argv if _command_line is None else _command_line)
 
 
-def constraints_text(spec: ParamSpec) -> str:
-    """What ``additional_constraints`` says: choices, and what else is checked."""
-    parts = []
-    if spec.choices:
-        parts.append('one of ' + ', '.join(repr(c) if c == '' else c for c in spec.choices))
-    if spec.constraints:
-        parts.append(spec.constraints)
-    return '; '.join(parts)
-
-
 def descriptor(spec: ParamSpec) -> ParameterDescriptor:
     """The ``ParameterDescriptor`` of a spec: statically typed, range for numbers and arrays.
 
-    rclpy enforces ranges on scalars only; :class:`SuiteConfig` checks the arrays' (a test
-    keeps every range of the table enforced).
+    rclpy enforces ranges on scalars only (and closed ones); the spec's own check, run on
+    every start-up value and every change, enforces the rest (a test keeps every rule of
+    the table enforced).
     """
     d = ParameterDescriptor(name=spec.name, type=ROS_TYPE[spec.kind].value,
                             description=spec.description, read_only=spec.read_only,
                             dynamic_typing=False,
-                            additional_constraints=constraints_text(spec))
-    if spec.min_value is not None or spec.max_value is not None:
+                            additional_constraints=spec.constraints_text())
+    if spec.lo is not None or spec.hi is not None:
         if spec.kind in ('integer', 'integer_array'):
-            lo = -_INT_MAX - 1 if spec.min_value is None else int(spec.min_value)
-            hi = _INT_MAX if spec.max_value is None else int(spec.max_value)
+            lo = -_INT_MAX - 1 if spec.lo is None else int(spec.lo)
+            hi = _INT_MAX if spec.hi is None else int(spec.hi)
             d.integer_range = [IntegerRange(from_value=lo, to_value=hi, step=0)]
         elif spec.kind in ('double', 'double_array'):
-            lo = -math.inf if spec.min_value is None else float(spec.min_value)
-            hi = math.inf if spec.max_value is None else float(spec.max_value)
+            lo = -math.inf if spec.lo is None else float(spec.lo)
+            hi = math.inf if spec.hi is None else float(spec.hi)
             d.floating_point_range = [FloatingPointRange(from_value=lo, to_value=hi,
                                                          step=0.0)]
     return d
@@ -106,57 +94,31 @@ def descriptor(spec: ParamSpec) -> ParameterDescriptor:
 
 def coerce(spec: ParamSpec, value: Any) -> Any:
     """`value` as the spec's type, integers widened to doubles; ConfigError otherwise."""
-    if hasattr(value, 'tolist'):  # array.array from a message, numpy
-        value = value.tolist()
-    if isinstance(value, tuple):
-        value = list(value)
-    kind = spec.kind
-    if value is None and spec.is_array:
-        return []  # rcl reads an empty YAML list as "not set"
-    ok = False
-    if kind == 'bool':
-        ok = isinstance(value, bool)
-    elif kind == 'integer':
-        ok = isinstance(value, int) and not isinstance(value, bool)
-    elif kind == 'double':
-        if isinstance(value, int) and not isinstance(value, bool):
-            value = float(value)
-        ok = isinstance(value, float)
-    elif kind == 'string':
-        ok = isinstance(value, str)
-    elif kind == 'double_array':
-        ok = isinstance(value, list) and all(
-            isinstance(x, (int, float)) and not isinstance(x, bool) for x in value)
-        if ok:
-            value = [float(x) for x in value]
-    elif kind == 'integer_array':
-        ok = isinstance(value, list) and all(
-            isinstance(x, int) and not isinstance(x, bool) for x in value)
-    elif kind == 'string_array':
-        ok = isinstance(value, list) and all(isinstance(x, str) for x in value)
-    if not ok:
-        raise ConfigError(f'{spec.name} must be {_WHAT[kind]}, got {value!r}')
+    return typed(spec, value)
+
+
+def _override(node: Node, spec: ParamSpec) -> Any:
+    """The value the parameter files and ``-p`` options give `spec` for this node, or None.
+
+    rclpy 7.1 has no public accessor of a node's parameter overrides; declaring the name
+    dynamically typed (any type, no descriptor checks) and reading what rclpy set is the
+    public way to see it: the probe is undeclared at once, before the real declaration.
+    """
+    probe = node.declare_parameter(spec.name, None, ParameterDescriptor(dynamic_typing=True))
+    value = None if probe.type_ == Parameter.Type.NOT_SET else probe.value
+    node.undeclare_parameter(spec.name)
     return value
 
 
-def _in_range(spec: ParamSpec, value: Any) -> None:
-    """The range of a number, in our words (rclpy would refuse it at length)."""
-    if spec.kind not in ('integer', 'double'):
-        return
-    lo, hi = spec.min_value, spec.max_value
-    if (lo is not None and not value >= lo) or (hi is not None and not value <= hi):
-        lo_text = '-inf' if lo is None else f'{lo:g}'
-        hi_text = 'inf' if hi is None else f'{hi:g}'
-        raise ConfigError(f'{spec.name} must be within [{lo_text}, {hi_text}], got {value!r}')
-
-
 def _declare(node: Node, spec: ParamSpec, value: Any) -> None:
-    _in_range(spec, value)
     d = descriptor(spec)
     if spec.is_array and not value:
         # rclpy 7.1 infers BYTE_ARRAY from an empty list and has no public way to declare
-        # a typed empty array; without it `ros2 param dump` wrote `torque_limit: null`,
-        # which the node then refused to load
+        # a statically typed parameter with an empty array value (a type alone leaves it
+        # NOT_SET, a ParameterValue is refused); without it `ros2 param dump` wrote
+        # `torque_limit: null`, which the node then refused to load.  The private call is
+        # what declare_parameter itself ends in (test/nodes/test_ros_util.py checks it is
+        # there in the pinned rclpy).
         node._declare_parameter_common([Parameter(spec.name, ROS_TYPE[spec.kind], [])],
                                        {spec.name: d})
         return
@@ -224,6 +186,32 @@ def check_params_files(argv: list[str] | None) -> None:
         raise SystemExit(2) from None
 
 
+def ignored_names(argv: list[str], fqn: str, node_name: str) -> list[str]:
+    """One line for each parameter the command line gives the node `fqn` that it will not
+    read: a name no node knows (with the nearest known one), or one of another node's given
+    in a block for this node by name (a ``/**`` block may hold every node's)."""
+    lines, seen = [], set()
+    try:
+        blocks, _ = paramfile.merge(ros_sources(argv))
+    except ConfigError:
+        return lines  # reported before rclpy.init (check_params_files)
+    for pattern, params in blocks.items():
+        if not paramfile.node_matches(pattern, fqn):
+            continue
+        for name in params:
+            if name in seen or name in ROS_OWN or name.startswith('qos_overrides.'):
+                continue
+            seen.add(name)
+            spec = PARAM_BY_NAME.get(name)
+            if spec is None:
+                lines.append(f'unknown parameter {name!r} ignored'
+                             + nearest(name, list(PARAM_BY_NAME)))
+            elif '*' not in pattern and spec.node not in ('/**', node_name):
+                lines.append(f'parameter {name!r} is read by {spec.node}, not {node_name}: '
+                             'ignored here')
+    return lines
+
+
 class NodeParameters:
     """Declare, validate and watch one node's parameters.
 
@@ -249,26 +237,26 @@ class NodeParameters:
                  check: Callable[[SuiteConfig], None] | None = None) -> None:
         self.node = node
         self.specs = node_params(node_name)
-        # what rclpy merged from the files and -p options for this node (no public API in
-        # rclpy 7.1; read here so values can be typed before they are declared)
-        overrides = {name: p.value for name, p in node._parameter_overrides.items()}
+        given = {spec.name: _override(node, spec) for spec in self.specs}
 
-        def given(spec: ParamSpec) -> Any:
-            return coerce(spec, overrides[spec.name] if spec.name in overrides
-                          else spec.default)
+        def value_of(spec: ParamSpec, overlay: dict) -> Any:
+            if spec.name in overlay and spec.name not in explicit:
+                return check_value(spec, overlay[spec.name])
+            return check_value(spec, spec.default if given[spec.name] is None
+                               else given[spec.name])
 
-        preset = given(PARAM_BY_NAME['preset'])
+        explicit: set[str] = set()
+        preset = value_of(PARAM_BY_NAME['preset'], {})
         overlay = read_params_file(preset_path(preset)) if preset else {}
-        explicit = explicit_names(_argv(), node.get_fully_qualified_name()) if overlay \
-            else set()
+        argv, fqn = _argv(), node.get_fully_qualified_name()
+        if overlay:
+            explicit = explicit_names(argv, fqn)
         values: dict[str, Any] = {}
         for spec in self.specs:
-            if spec.name in overlay and spec.name not in explicit:
-                value = coerce(spec, overlay[spec.name])
-            else:
-                value = given(spec)
-            _declare(node, spec, value)
-            values[spec.name] = value
+            values[spec.name] = value_of(spec, overlay)
+            _declare(node, spec, values[spec.name])
+        for line in ignored_names(argv, fqn, node_name):
+            node.get_logger().warning(line)
         self.config = SuiteConfig.from_values(values)
         self._check = check
         if check is not None:

@@ -26,7 +26,7 @@ from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 
-from ..core.errors import BackhoeError, ConfigError
+from ..core.errors import BackhoeError
 from ..core.control.payload import payload_frame
 from ..core.build import make_plant
 from ..core.control.supervision import HOLD_FRAME, WallClock, Watchdog, holding_torque
@@ -38,15 +38,10 @@ from .ros_util import (CLOCK_QOS, COMMAND_QOS, STATE_QOS, JointStateRejected, Th
 from .runtime import create_wall_timer
 
 
-RUNTIME_PARAMS = ('start_gate', 'command_timeout', 'exit_when_done')
 LISTENERS_EVERY_NS = 250_000_000  # how often the readers of the optional topics are counted
 SETTLE_S = 1.0  # lockstep start: wait this long once the gates are open (was 0.3 s)
 ACK_TIMEOUT_S = 5.0  # longest wait at exit for the readers to acknowledge every state
 # (a reader killed without goodbye stays matched until its lease ends and never acks)
-
-
-def _differs(a, b) -> bool:
-    return np.asarray(a).tolist() != np.asarray(b).tolist() if not isinstance(a, str) else a != b
 
 
 class PlantNode(Node):
@@ -54,8 +49,7 @@ class PlantNode(Node):
 
     def __init__(self) -> None:
         super().__init__('plant_node')
-        self.params = NodeParameters(self, 'plant_node', on_change=self.reconfigure,
-                                     check=self.check_change)
+        self.params = NodeParameters(self, 'plant_node', on_change=self.reconfigure)
         cfg = self.cfg = self.params.config
         self.plant = make_plant(cfg)
         self.names = list(cfg.joint_names)
@@ -155,16 +149,6 @@ class PlantNode(Node):
         self.pub_state.publish(state)
         self.diag.stamp_ns = t
         self.diag.count('states_published')
-
-    def check_change(self, cfg) -> None:
-        """Refuse run-time changes the running plant would not apply (soil, noise...)."""
-        current = getattr(self, 'cfg', None)
-        if current is None:
-            return
-        for name, value in cfg.values.items():
-            if name not in RUNTIME_PARAMS and _differs(value, current.values[name]):
-                raise ConfigError(f'{name} cannot change while the plant runs (only '
-                                  f'{", ".join(RUNTIME_PARAMS)} can); restart the node')
 
     def reconfigure(self, cfg) -> None:
         """Run-time changes: only the start gate and the command timeout act while running."""

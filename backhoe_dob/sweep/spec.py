@@ -48,8 +48,9 @@ from typing import Any, Mapping
 import numpy as np
 import yaml
 
-from ..core.config import (DEFAULT_PARAMS_FILE, PARAM_BY_NAME, SuiteConfig, config_dir,
+from ..core.config import (DEFAULT_PARAMS_FILE, PARAM_BY_NAME, PARAMS, SuiteConfig, config_dir,
                            preset_names, preset_path, read_params_file)
+from ..core.config.spec import JOINT, JOINT_OR_EMPTY
 from ..core.errors import ConfigError
 from . import sampling
 from .worker import SUMMARY, metric_names
@@ -59,20 +60,9 @@ class SpecError(ConfigError):
     """A sweep or tune spec is invalid; the message names the field."""
 
 
-#: per-joint vectors a spec may address one element of
-JOINT_VECTORS = ('kp', 'kd', 'k0', 'nominal_mass_scale', 'nominal_inertia_scale',
-                 'torque_limit')
-#: parameters an offline run never reads (ROS timing, I/O, frontends) or a sweep manages
-_NOT_SWEPT = {
-    'seed': 'the noise seed is set by repeats and seed',
-    'kernels': 'sweeps run the compiled batch loop (kernels: compiled)',
-    'engine': 'sweeps run the compiled batch loop (engine: pinocchio)',
-    'mode': 'does not change an offline run',
-}
-_OFFLINE_NODES = ('/**', 'plant_node', 'trajectory_node', 'controller_node', 'observer_node')
-_REALTIME_ONLY = ('exit_when_done', 'wait_for_subscribers', 'start_gate', 'command_timeout',
-                  'estimate_timeout', 'estimate_fade_time', 'state_timeout', 'trajectory_mode',
-                  'realtime_priority', 'cpu_affinity', 'lock_memory')
+#: per-joint vectors a spec may address one element of (those an offline run reads)
+JOINT_VECTORS = tuple(p.name for p in PARAMS if p.length in (JOINT, JOINT_OR_EMPTY)
+                      and p.reader == 'offline')
 TOP_KEYS = ('name', 'base', 'cases', 'vary', 'sample', 'repeats', 'seed', 'chunk', 'report',
             'tune')
 _TARGET = re.compile(r'^([A-Za-z_][\w.]*)(?:\[([^\]]+)\])?$')
@@ -106,10 +96,9 @@ def parse_target(where: str, text: Any, joint_names: tuple[str, ...]) -> Target:
     spec = PARAM_BY_NAME.get(param)
     if spec is None:
         raise _fail(where, f'unknown parameter {param!r}')
-    if param in _NOT_SWEPT:
-        raise _fail(where, f'{param} cannot be varied: {_NOT_SWEPT[param]}')
-    if spec.node not in _OFFLINE_NODES or param in _REALTIME_ONLY \
-            or param.startswith(('teleop.', 'haptic.', 'frontend.')):
+    if spec.no_sweep:
+        raise _fail(where, f'{param} cannot be varied: {spec.no_sweep}')
+    if spec.reader != 'offline':
         raise _fail(where, f'{param} does not change an offline run (it is read by '
                     f'{spec.node} at run time only)')
     if sub is None:

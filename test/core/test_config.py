@@ -150,7 +150,7 @@ def test_block_without_ros_parameters_is_a_config_error(tmp_path, text):
 
 def test_parameter_file_values_are_used(tmp_path):
     path = write(tmp_path, '/**:\n  ros__parameters:\n    dt: 0.002\n'
-                           'observer_node:\n  ros__parameters:\n    k0: 30.0\n'
+                           'observer_node:\n  ros__parameters:\n    k0: [30.0]\n'
                            'plant_node:\n  ros__parameters:\n    soil:\n      beta: 0.3\n')
     cfg = load_config(path)
     assert cfg.dt == 0.002 and cfg.k0.tolist() == [30.0] * 3 and cfg.soil.beta == 0.3

@@ -147,8 +147,8 @@ def test_without_the_tare_the_run_starts_with_the_transit():
      'joint_names must name the swing'),
     ({'cycle': 'swing'}, 'cycle must be one of dig, dig-swing-dump'),
     ({'swing_dump.swing_angle': 0.0}, 'swing_angle must be non-zero'),
-    ({'swing_dump.cycles': 0}, 'cycles must be an integer'),
-    ({'swing_dump.dump_pose': [1.0, 2.0]}, 'dump_pose needs 3 numbers'),
+    ({'swing_dump.cycles': 0}, r'cycles must be within \[1, 1000\]'),
+    ({'swing_dump.dump_pose': [1.0, 2.0]}, 'dump_pose needs 3 values'),
     ({'payload.size': [0.4, 0.0, 0.3]}, 'payload.size must be > 0'),
     ({'payload.empty_elevation': 0.5}, 'must be below payload.hold_elevation'),
 ])

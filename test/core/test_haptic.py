@@ -8,9 +8,11 @@ from hypothesis import HealthCheck, given, settings, strategies as st
 import numpy as np
 import pytest
 
-from backhoe_dob.core.config import PARAMS, load_config
+from backhoe_dob.core.config import PARAMS, SuiteConfig, load_config
 from backhoe_dob.core.errors import ConfigError, InputError
-from backhoe_dob.core.operator.haptic import (SHIPPED_AXIS_MAPS, TOUCH_AXIS_MAP, ForceShaper, HapticConfig, JointFeedbackShaper, bucket_velocity_from_hand, validate_params)
+from backhoe_dob.core.operator.haptic import (SHIPPED_AXIS_MAPS, TOUCH_AXIS_MAP, ForceShaper,
+                                              HapticConfig, JointFeedbackShaper,
+                                              bucket_velocity_from_hand)
 from backhoe_dob.core.sim.teleop_dig import teleop_dig
 from backhoe_dob.core.model.soil import SoilModel
 
@@ -163,7 +165,9 @@ def test_invalid_haptic_parameters_raise_config_error(name, value):
     values = {p.name: p.default for p in PARAMS}
     values[f'haptic.{name}'] = value
     with pytest.raises(ConfigError, match='haptic'):
-        validate_params(values)
+        HapticConfig.from_values(values, n_joints=3)
+    with pytest.raises(ConfigError, match='haptic'):  # the table's own rules, everywhere
+        SuiteConfig.from_values({f'haptic.{name}': value})
 
 
 # -- passivity: the rendered force resists the hand that drives the dig ---------------------

@@ -7,11 +7,13 @@ import math
 import numpy as np
 import pytest
 
-from backhoe_dob.core.config import PARAMS, load_config
-from backhoe_dob.core.errors import ConfigError, InputError, KinematicsError
 from backhoe_dob.core.build import make_nominal_model
-from backhoe_dob.core.operator.teleop import (JOINT_MARGIN, TeleopConfig, TeleopIntegrator, joint_state_of, task_state_of, validate_params)
-from backhoe_dob.core.operator.commands import (BucketTwist, FrontendConfig, check_twist_frame, clamp_twist, parse_twist_json)
+from backhoe_dob.core.config import PARAMS, SuiteConfig, load_config
+from backhoe_dob.core.errors import ConfigError, InputError, KinematicsError
+from backhoe_dob.core.operator.commands import (BucketTwist, FrontendConfig, check_twist_frame,
+                                                clamp_twist, parse_twist_json)
+from backhoe_dob.core.operator.teleop import (JOINT_MARGIN, TeleopConfig, TeleopIntegrator,
+                                              joint_state_of, task_state_of)
 
 MS = 1_000_000
 START = (1.9, 0.45, -1.5708)  # the dig cycle's approach pose
@@ -275,7 +277,7 @@ def test_invalid_teleop_or_frontend_parameters_raise_config_error(name, value):
     values = {p.name: p.default for p in PARAMS}
     values[name] = value
     with pytest.raises(ConfigError, match=name.split('.')[0]):
-        validate_params(values)
+        SuiteConfig.from_values(values)
 
 
 def test_frontend_defaults_listen_on_localhost_at_100_hz_or_more():

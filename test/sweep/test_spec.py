@@ -129,7 +129,7 @@ def test_a_combination_the_validator_refuses_is_refused_before_running(write_spe
         vary:
           torque_limit: [[3000.0, 3000.0, 3000.0]]
         '''))
-    with pytest.raises(SpecError, match=r'run \(case full, torque_limit=.*needs 1 or 4'):
+    with pytest.raises(SpecError, match=r'run \(case full, torque_limit=.*needs empty, 1 or 4'):
         spec.runs()
 
 

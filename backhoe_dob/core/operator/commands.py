@@ -14,7 +14,8 @@ import math
 from dataclasses import dataclass
 from typing import Any, Mapping, NamedTuple
 
-from ..errors import ConfigError, InputError
+from ..config.table import checked, section
+from ..errors import InputError
 
 
 #: Frames a ``teleop/bucket_twist`` may be expressed in: the dig frame ``base_link`` (x
@@ -184,26 +185,5 @@ class FrontendConfig:
     @classmethod
     def from_values(cls, values: Mapping[str, Any]) -> FrontendConfig:
         """Validated settings from the flat parameter mapping; raises ConfigError."""
-        host = values['frontend.host']
-        if not isinstance(host, str) or not host or any(c.isspace() for c in host):
-            raise ConfigError(f'frontend.host must be a host name or address, got {host!r}')
-        ports = {}
-        for name, lo in (('port', 0), ('http_port', -1)):
-            p = values[f'frontend.{name}']
-            if isinstance(p, bool) or not isinstance(p, int) or not lo <= p <= 65535:
-                raise ConfigError(f'frontend.{name} must be a port {lo}..65535, got {p!r}')
-            ports[name] = p
-        if ports['http_port'] > 0 and ports['http_port'] == ports['port']:
-            raise ConfigError('frontend.http_port must differ from frontend.port')
-        mb = values['frontend.max_message_bytes']
-        if isinstance(mb, bool) or not isinstance(mb, int) or not 64 <= mb <= 1_048_576:
-            raise ConfigError(f'frontend.max_message_bytes must be 64..1048576, got {mb!r}')
-        nums = {}
-        for name, hi in (('rate', 1000.0), ('max_tip_speed', 5.0), ('max_curl_rate', 10.0)):
-            x = values[f'frontend.{name}']
-            if isinstance(x, bool) or not isinstance(x, (int, float)) or not (
-                    math.isfinite(x) and 0 < x <= hi):
-                raise ConfigError(f'frontend.{name} must be in (0, {hi:g}], got {x!r}')
-            nums[name] = float(x)
-        return cls(host=host, port=ports['port'], http_port=ports['http_port'],
-                   max_message_bytes=mb, **nums)
+        v = {k[9:]: x for k, x in checked(values, section('frontend.')).items()}
+        return cls(**v)

@@ -73,8 +73,8 @@ from typing import Any, Mapping
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from ..config.validate import fixed_vector
-from ..errors import ConfigError, InputError
+from ..config.table import checked, section
+from ..errors import InputError
 
 Array = NDArray[np.float64]
 
@@ -176,46 +176,15 @@ class HapticConfig:
         ConfigError
             Naming the offending parameter.
         """
-        def num(name, lo=None, strict=False):
-            x = values[f'haptic.{name}']
-            if isinstance(x, bool) or not isinstance(x, (int, float)) or not math.isfinite(x):
-                raise ConfigError(f'haptic.{name} must be a finite number, got {x!r}')
-            if lo is not None and (x <= lo if strict else x < lo):
-                raise ConfigError(f'haptic.{name} must be {">" if strict else ">="} {lo}, '
-                                  f'got {x}')
-            return float(x)
-
-        A = _floats('haptic.axis_map', values['haptic.axis_map'], 9)
-        js = values['haptic.joint_scale']
-        scale = _floats('haptic.joint_scale', js, len(js) if isinstance(js, (list, tuple))
-                        else 1)
-        if n_joints is not None and scale.size not in (1, n_joints):
-            raise ConfigError(f'haptic.joint_scale needs 1 or {n_joints} values, '
-                              f'got {scale.size}')
-        if np.any(scale <= 0):
-            raise ConfigError(f'haptic.joint_scale must be > 0, got {scale.tolist()}')
+        v = {k[7:]: x for k, x in checked(values, section('haptic.'), n_joints).items()}
+        scale = np.array(v['joint_scale'], dtype=float)
         if n_joints is not None and scale.size == 1:
             scale = np.full(n_joints, scale[0])
-        if not np.any(A):
-            raise ConfigError('haptic.axis_map must not be all zeros')
-        cfg = cls(axis_map=A.reshape(3, 3), scale=num('scale', 0.0, True),
-                  deadband=num('deadband', 0.0), cutoff_hz=num('cutoff_hz', 0.0),
-                  rate_limit=num('rate_limit', 0.0), max_force=num('max_force', 0.0, True),
-                  max_input_force=num('max_input_force', 0.0, True),
-                  stale_timeout=num('stale_timeout', 0.0, True),
-                  stale_ramp_time=num('stale_ramp_time', 0.0), joint_scale=scale)
-        if cfg.max_input_force <= cfg.deadband:
-            raise ConfigError('haptic.max_input_force must exceed haptic.deadband')
-        return cfg
-
-
-_floats = fixed_vector  # one checker for every fixed-length parameter vector
-
-
-def validate_params(values: Mapping[str, Any]) -> None:
-    """Check the ``haptic.*`` values of a flat parameter mapping (an ``EXTRA_VALIDATORS``
-    entry of :mod:`backhoe_dob.core.config`); raises ConfigError."""
-    HapticConfig.from_values(values)
+        return cls(axis_map=np.array(v['axis_map'], dtype=float).reshape(3, 3),
+                   scale=v['scale'], deadband=v['deadband'], cutoff_hz=v['cutoff_hz'],
+                   rate_limit=v['rate_limit'], max_force=v['max_force'],
+                   max_input_force=v['max_input_force'], stale_timeout=v['stale_timeout'],
+                   stale_ramp_time=v['stale_ramp_time'], joint_scale=scale)
 
 
 class _RampedShaper:

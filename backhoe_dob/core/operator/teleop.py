@@ -45,14 +45,13 @@ from typing import Any, Mapping
 import numpy as np
 from numpy.typing import NDArray
 
-from ..config.validate import fixed_vector
-from ..errors import ConfigError, InputError, KinematicsError
+from ..config.table import checked, section
+from ..errors import InputError, KinematicsError
 from ..model.backhoe import BackhoeModel
-from .commands import ZERO_TWIST, BucketTwist, FrontendConfig, clamp_twist
+from .commands import ZERO_TWIST, BucketTwist, clamp_twist
 
 Array = NDArray[np.float64]
 
-TRAJECTORY_MODES = ('cycle', 'teleop')
 
 #: Joints stop this far inside their URDF limits [rad].
 JOINT_MARGIN = 0.03
@@ -119,33 +118,16 @@ class TeleopConfig:
     @classmethod
     def from_values(cls, values: Mapping[str, Any]) -> TeleopConfig:
         """Validated config from the flat parameter mapping; raises ConfigError."""
-        def num(name, lo=0.0, hi=None):
-            x = values[name]
-            if isinstance(x, bool) or not isinstance(x, (int, float)) or not math.isfinite(x):
-                raise ConfigError(f'{name} must be a finite number, got {x!r}')
-            if x <= lo or (hi is not None and x > hi):
-                raise ConfigError(f'{name} must be in ({lo}, {hi if hi else "inf"}], got {x}')
-            return float(x)
-
-        mode = values['trajectory_mode']
-        if mode not in TRAJECTORY_MODES:
-            raise ConfigError(f'trajectory_mode must be one of {", ".join(TRAJECTORY_MODES)}; '
-                              f'got {mode!r}')
-        ws = _numbers('teleop.workspace', values['teleop.workspace'], 4)
-        if not (ws[0] < ws[1] and ws[2] < ws[3]):
-            raise ConfigError('teleop.workspace must be [x_min, x_max, z_min, z_max] with '
-                              f'min < max, got {ws.tolist()}')
-        pr = _numbers('teleop.phi_range', values['teleop.phi_range'], 2)
-        if not pr[0] < pr[1]:
-            raise ConfigError(f'teleop.phi_range must be [min, max], got {pr.tolist()}')
-        return cls(max_tip_speed=num('teleop.max_tip_speed', hi=5.0),
-                   max_curl_rate=num('teleop.max_curl_rate', hi=10.0),
-                   max_tip_accel=num('teleop.max_tip_accel', hi=100.0),
-                   max_curl_accel=num('teleop.max_curl_accel', hi=1000.0),
-                   deadman_timeout=num('teleop.deadman_timeout', hi=10.0),
-                   workspace=ws, phi_range=pr,
-                   publish_period=num('teleop.publish_period', lo=1e-3 - 1e-12, hi=1.0),
-                   sample_period=num('sample_period', hi=1.0))
+        v = checked(values, ('trajectory_mode', 'sample_period', *section('teleop.')))
+        return cls(max_tip_speed=v['teleop.max_tip_speed'],
+                   max_curl_rate=v['teleop.max_curl_rate'],
+                   max_tip_accel=v['teleop.max_tip_accel'],
+                   max_curl_accel=v['teleop.max_curl_accel'],
+                   deadman_timeout=v['teleop.deadman_timeout'],
+                   workspace=np.array(v['teleop.workspace']),
+                   phi_range=np.array(v['teleop.phi_range']),
+                   publish_period=v['teleop.publish_period'],
+                   sample_period=v['sample_period'])
 
     @property
     def horizon(self) -> float:
@@ -153,9 +135,6 @@ class TeleopConfig:
         stop = max(self.max_tip_speed / self.max_tip_accel,
                    self.max_curl_rate / self.max_curl_accel)
         return self.deadman_timeout + stop / BRAKE_FRACTION + 2 * self.sample_period
-
-
-_numbers = fixed_vector  # one checker for every fixed-length parameter vector
 
 
 # -- kinematics helpers ---------------------------------------------------------------------
@@ -568,13 +547,3 @@ class TeleopIntegrator:
         for i, p in enumerate(samples):
             q[i], v[i], a[i] = joint_state_of(self.model, p.s, p.sd, p.sdd, self.arm)
         return t, q, v, a
-
-
-# -- the gateway's parameters -----------------------------------------------------------------
-def validate_params(values: Mapping[str, Any]) -> None:
-    """Check the teleop (trajectory_node) and ``frontend.*`` values of a flat parameter
-    mapping (an ``EXTRA_VALIDATORS`` entry); raises ConfigError."""
-    TeleopConfig.from_values(values)
-    FrontendConfig.from_values(values)
-
-
