@@ -52,7 +52,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         return int(args._run(args) or 0)
     except BackhoeError as exc:
-        print(f'backhoe-dob {args.command}: error: {exc}', file=sys.stderr)
+        for line in exc.lines():
+            print(f'backhoe-dob {args.command}: error: {line}', file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print(f'backhoe-dob {args.command}: interrupted', file=sys.stderr)

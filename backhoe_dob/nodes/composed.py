@@ -37,7 +37,8 @@ def main(args: list[str] | None = None) -> None:
             for cls in NODE_CLASSES:
                 nodes.append(cls())
         except BackhoeError as exc:
-            error = f'{cls.__name__}: configuration error: {" ".join(str(exc).split())}'
+            error = '\n'.join(f'{cls.__name__}: configuration error: {line}'
+                              for line in exc.lines())
         else:
             # one process: the strongest scheduling any of its nodes asks for
             apply_node_realtime(nodes[-1], RealtimeSettings.strongest(

@@ -36,7 +36,7 @@ from ..core.config import (PARAM_BY_NAME, ConfigError, ParamSpec, SuiteConfig, n
                            paramfile, preset_path, read_params_file)
 from ..core.config.spec import check as check_value
 from ..core.config.spec import nearest, typed
-from ..core.errors import BackhoeError
+from ..core.errors import BackhoeError, raise_all
 
 __all__ = ['NodeParameters', 'check_params_files', 'coerce', 'descriptor', 'ros_sources',
            'use_command_line']
@@ -182,7 +182,8 @@ def check_params_files(argv: list[str] | None) -> None:
         if ignored:
             raise ConfigError(ignored[0])
     except ConfigError as exc:
-        print(f'configuration error: {exc}', file=sys.stderr, flush=True)
+        for line in exc.lines():
+            print(f'configuration error: {line}', file=sys.stderr, flush=True)
         raise SystemExit(2) from None
 
 
@@ -252,9 +253,14 @@ class NodeParameters:
         if overlay:
             explicit = explicit_names(argv, fqn)
         values: dict[str, Any] = {}
+        errors = []
         for spec in self.specs:
-            values[spec.name] = value_of(spec, overlay)
-            _declare(node, spec, values[spec.name])
+            try:
+                values[spec.name] = value_of(spec, overlay)
+                _declare(node, spec, values[spec.name])
+            except ConfigError as exc:
+                errors.append(exc)
+        raise_all(errors)  # a line for each bad value
         for line in ignored_names(argv, fqn, node_name):
             node.get_logger().warning(line)
         self.config = SuiteConfig.from_values(values)

@@ -587,8 +587,10 @@ def run_node(
         rclpy.try_shutdown()
         signals.done()
     if error is not None:
-        text = ' '.join(str(error).split()) or type(error).__name__
-        print(f'{name}: configuration error: {text}', file=sys.stderr, flush=True)
+        lines = error.lines() if hasattr(error, 'lines') else \
+            [' '.join(str(error).split()) or type(error).__name__]
+        for line in lines:
+            print(f'{name}: configuration error: {line}', file=sys.stderr, flush=True)
         raise SystemExit(2)
 
 

@@ -144,19 +144,24 @@ def test_bad_parameter_file_stops_the_node_with_one_clear_line(node, tmp_path):
     wrong.write_text('/**:\n  ros__parameters:\n    kp: [-5.0, 1.0, 1.0]\n    k0: [1.0, 2.0]\n'
                      '    urdf_path: /no/such.urdf\n')
     env = ros_env(allocate_domain_id())
-    for path, expect in ((bad, 'cannot parse'), (missing, 'not found'), (wrong, 'urdf_path')):
+    # one line per bad value the node reads: kp is the controller's, k0 the observer's (and
+    # [1.0, 2.0] is good for it alone: its length is checked once the others are good)
+    own = {'controller_node': ['urdf_path', 'kp']}.get(node, ['urdf_path'])
+    for path, expect in ((bad, ['cannot parse']), (missing, ['not found']), (wrong, own)):
         r = subprocess.run([sys.executable, '-m', f'backhoe_dob.nodes.{node}', '--ros-args',
                             '--params-file', str(path)], env=env, capture_output=True,
                            text=True, timeout=60, cwd=REPO_ROOT)
         assert r.returncode == 2, (path.name, r.stderr)
         lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
-        assert len(lines) == 1 and expect in lines[0], r.stderr
+        assert len(lines) == len(expect), r.stderr
+        for line, name in zip(lines, expect):
+            assert 'configuration error' in line and name in line, r.stderr
         assert 'Traceback' not in r.stderr
 
 
 def test_unknown_preset_and_invalid_gain_stop_the_controller(tmp_path):
     env = ros_env(allocate_domain_id())
-    for arg, expect in (('preset:=nope', 'unknown preset'), ('kd:=[1.0, 2.0]', 'kd needs'),
+    for arg, expect in (('preset:=nope', 'preset must be one of'), ('kd:=[1.0, 2.0]', 'kd needs'),
                         ('dt:=-1.0', 'dt')):
         r = subprocess.run([sys.executable, '-m', 'backhoe_dob.nodes.controller_node',
                             '--ros-args', '-p', arg], env=env, capture_output=True, text=True,
@@ -217,7 +222,7 @@ def test_colcon_build_installs_every_executable_where_ros2_run_looks(tmp_path):
         r = subprocess.run([str(path), '--ros-args', '-p', 'preset:=no-such-preset'],
                            env=env, capture_output=True, text=True, timeout=60,
                            cwd=tmp_path)
-        assert r.returncode == 2 and 'unknown preset' in r.stderr, (exe, r.stderr)
+        assert r.returncode == 2 and 'preset must be one of' in r.stderr, (exe, r.stderr)
 
 
 def _diag_values(msg, node):

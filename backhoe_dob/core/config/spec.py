@@ -12,6 +12,7 @@ from __future__ import annotations
 import difflib
 import math
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any, Callable, Mapping, Sequence
 
 from ..errors import ConfigError
@@ -284,6 +285,7 @@ NAMES = Rule('non-empty names without spaces',
 NAME = Rule('a non-empty name without spaces',
             lambda s: bool(s) and not any(c.isspace() for c in s))
 NONZERO = Rule('non-zero', lambda x: x != 0)
+FILE = Rule('empty or an existing file', lambda s: not s or Path(s).is_file())
 NOT_ALL_ZERO = Rule('not all zeros', lambda x: any(v != 0 for v in x))
 MIN_BELOW_MAX = Rule('pairs of min < max',
                      lambda x: all(x[i] < x[i + 1] for i in range(0, len(x) - 1, 2)))

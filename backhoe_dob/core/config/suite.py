@@ -8,7 +8,7 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from ..errors import ConfigError
+from ..errors import ConfigError, raise_all
 from ..model.soil import PayloadParams, SoilParams
 from .paths import config_dir
 from .spec import JOINT, JOINT_OR_EMPTY, RELATIONS, check, nearest, per_joint
@@ -22,23 +22,32 @@ def checked_values(values: Mapping[str, Any]) -> tuple[dict[str, Any], tuple[str
     """Every parameter's value (the default where `values` has none) checked by its spec and
     the relations between them, and the joint names the run uses.
 
-    Raises one ConfigError, for the first bad value: an unknown name (with the nearest known
-    one), a value against its own rules, or two values against a relation.
+    Raises one ConfigError with a line for each bad value: an unknown name (with the nearest
+    known one), a value against its own rules; then, if each value is good alone, for the
+    first two values against a relation.
     """
-    unknown = sorted(set(values) - set(PARAM_BY_NAME))
-    if unknown:
-        raise ConfigError(f'unknown parameter {unknown[0]!r}'
-                          + nearest(unknown[0], list(PARAM_BY_NAME)))
+    errors = [ConfigError(f'unknown parameter {name!r}' + nearest(name, list(PARAM_BY_NAME)))
+              for name in sorted(set(values) - set(PARAM_BY_NAME))]
     raw = {p.name: p.default for p in PARAMS}
-    raw.update(values)
-    v = {p.name: check(p, raw[p.name]) for p in PARAMS}
+    raw.update((k, x) for k, x in values.items() if k in PARAM_BY_NAME)
+    v: dict[str, Any] = {}
+    for p in PARAMS:
+        try:
+            v[p.name] = check(p, raw[p.name])
+        except ConfigError as exc:
+            errors.append(exc)
+    raise_all(errors)
     names = tuple(v['joint_names'])
     if v['cycle'] == 'dig-swing-dump' and names == PLANAR_NAMES:
         names = ('swing', *names)  # the whole cycle swings: the planar chain gains the swing
     for p in PARAMS:
         # the loop's per-joint vectors; another node checks its own with its joints
         if p.length in (JOINT, JOINT_OR_EMPTY) and p.reader in ('offline', 'nodes', 'realtime'):
-            check(p, v[p.name], len(names))
+            try:
+                check(p, v[p.name], len(names))
+            except ConfigError as exc:
+                errors.append(exc)
+    raise_all(errors)
     for relation in RELATIONS:
         relation.check(v)
     if v['cycle'] == 'dig-swing-dump':
@@ -134,8 +143,6 @@ class SuiteConfig:
         v, names = checked_values(values)
         n = len(names)
         urdf_path = Path(v['urdf_path']) if v['urdf_path'] else config_dir() / 'backhoe.urdf'
-        if not urdf_path.is_file():
-            raise ConfigError(f'urdf_path: file not found: {urdf_path}')
 
         def joints(name: str) -> np.ndarray:
             return np.array(per_joint(v[name], n), dtype=float)

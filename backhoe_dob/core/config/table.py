@@ -12,7 +12,7 @@ from typing import Any, Iterable, Mapping
 
 from ..model.soil import SoilParams
 from .paths import preset_names
-from .spec import (DISTINCT, INCREASING, JOINT, JOINT_OR_EMPTY, MIN_BELOW_MAX, NAME, NAMES,
+from .spec import (DISTINCT, FILE, INCREASING, JOINT, JOINT_OR_EMPTY, MIN_BELOW_MAX, NAME, NAMES,
                    NONZERO, NOT_ALL_ZERO, RELATIONS, REMAPS, SHARED, ParamSpec, check)
 
 CYCLES = ('dig', 'dig-swing-dump')
@@ -46,7 +46,8 @@ PARAMS: tuple[ParamSpec, ...] = (
     _p('joint_names', SHARED, ['boom', 'stick', 'bucket'],
        'Joints of the dig model, in vector order; messages are mapped by these names',
        min_length=1, rules=(NAMES, DISTINCT)),
-    _p('urdf_path', SHARED, '', 'URDF of the backhoe; empty = the package\'s backhoe.urdf'),
+    _p('urdf_path', SHARED, '', 'URDF of the backhoe; empty = the package\'s backhoe.urdf',
+       rules=(FILE,)),
     _p('locked_joints', SHARED, ['swing'],
        'Joints locked at zero (Pinocchio reduced model); [swing] = planar dig model. A '
        'joint named in joint_names is never locked (so [swing, boom, stick, bucket] frees '
