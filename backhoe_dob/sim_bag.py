@@ -14,8 +14,10 @@ from .core.control.payload import make_payload_estimator, payload_frame
 from .core.sim.simulator import SimulationResult, simulate
 from .core.build import make_nominal_model, make_reference
 from .core.model.wrench import tip_force_from_torque
-from .topics import PAYLOAD_TOPICS, TOPIC_BY_NAME
+from .core.errors import ConfigError
+from .topics import PAYLOAD_TOPICS, TOPIC_BY_NAME, bare
 from .bag.cdr import encode_clock, encode_joint_state, encode_wrench_stamped
+from .bag.options import bag_options
 from .bag.writer import BagWriter
 
 FRAME = 'base_link'
@@ -50,7 +52,9 @@ def reference_message(cfg: SuiteConfig) -> dict:
 
 
 def simulate_to_bag(cfg: SuiteConfig, path: str | Path, *, progress=None) -> SimulationResult:
-    """Run :func:`simulate` and record it as a bag in ``path`` (a new directory)."""
+    """Run :func:`simulate` and record it as a bag in ``path`` (a new directory), with the
+    recorder's settings of ``cfg`` (:func:`~.bag.options.bag_options`; ``record_topics``,
+    if not empty, chooses among the topics an offline run has)."""
     names = list(cfg.joint_names)
     model = make_nominal_model(cfg)
     base = time.time_ns()
@@ -60,14 +64,31 @@ def simulate_to_bag(cfg: SuiteConfig, path: str | Path, *, progress=None) -> Sim
     # the dig-swing-dump cycle's payload, weighed as the observer node weighs it
     estimator = make_payload_estimator(cfg, model)
     topics = OFFLINE_TOPICS + (PAYLOAD_TOPICS if estimator is not None else ())
+    wanted = [bare(name) for name in cfg.values['record_topics']]
+    if wanted:
+        missing = sorted(set(wanted) - set(topics))
+        if missing:
+            raise ConfigError(f'record_topics: an offline run has no topic {missing[0]!r} '
+                              f'(it has {", ".join(topics)})')
+        topics = tuple(name for name in topics if name in wanted)
     if estimator is not None:
         frame, com = payload_frame(model), cfg.payload.com
         unit = cfg.payload.unit_inertia()
         period = max(1, int(round(cfg.payload.publish_period * 1e9)))
-    with BagWriter(path, custom_data=labels) as bag:
+    with BagWriter(path, custom_data=labels, **bag_options(cfg.values)) as bag:
         for name in topics:
             bag.add_topic('/' + name, TOPIC_BY_NAME[name].msgtype, qos=_qos(name))
-        bag.write_message('/reference_trajectory', reference_message(cfg), base)
+        keep = {'/' + name for name in topics}
+
+        def w(topic: str, data, log: int) -> None:
+            if topic in keep:
+                bag.write(topic, data, log)
+
+        def message(topic: str, msg: dict, log: int) -> None:
+            if topic in keep:
+                bag.write_message(topic, msg, log)
+
+        message('/reference_trajectory', reference_message(cfg), base)
 
         def inertia(t: int, m: float) -> dict:
             return {'header': {'stamp': _stamp(t), 'frame_id': frame},
@@ -78,16 +99,15 @@ def simulate_to_bag(cfg: SuiteConfig, path: str | Path, *, progress=None) -> Sim
         def on_payload(meas, tau_hat, log: int) -> None:
             t = meas.t_ns
             if t % period == 0:
-                bag.write_message('/payload_true', inertia(t, meas.payload), log)
+                message('/payload_true', inertia(t, meas.payload), log)
             got = estimator.update(t, meas.q, meas.v, tau_hat)
             if got is not None:
-                bag.write_message('/payload_estimate', inertia(t, got.mass), log)
-                bag.write_message('/payload_estimate_std', inertia(t, got.std), log)
+                message('/payload_estimate', inertia(t, got.mass), log)
+                message('/payload_estimate_std', inertia(t, got.std), log)
 
         def on_step(meas, tau_hat, ref, tau) -> None:
             t = meas.t_ns
             log = base + t
-            w = bag.write
             if estimator is not None:
                 on_payload(meas, tau_hat, log)
             w('/disturbance_true', encode_joint_state(t, names, effort=meas.tau_dis), log)

@@ -8,8 +8,9 @@ from typing import Any
 
 import yaml
 
-from ..core.config import PARAM_BY_NAME, SuiteConfig, load_config
-from ..core.errors import ConfigError
+from ..core.config import PARAM_BY_NAME, SuiteConfig, load_config, not_read
+from ..core.config.spec import nearest
+from ..core.errors import ConfigError, raise_all
 
 
 def add_config_arguments(p: argparse.ArgumentParser) -> None:
@@ -29,16 +30,20 @@ def add_config_arguments(p: argparse.ArgumentParser) -> None:
 def parse_overrides(items: list[str]) -> dict[str, Any]:
     """``NAME=VALUE`` strings to a dict, values read as YAML."""
     out: dict[str, Any] = {}
+    errors = []
     for item in items:
         name, sep, text = item.partition('=')
         if not sep or not name:
-            raise ConfigError(f'--set needs NAME=VALUE, got {item!r}')
-        if name not in PARAM_BY_NAME:
-            raise ConfigError(f'--set: unknown parameter {name!r}')
-        try:
-            out[name] = yaml.safe_load(text)
-        except yaml.YAMLError:
-            raise ConfigError(f'--set {name}: cannot read value {text!r}') from None
+            errors.append(ConfigError(f'--set needs NAME=VALUE, got {item!r}'))
+        elif name not in PARAM_BY_NAME:
+            errors.append(ConfigError(f'--set: unknown parameter {name!r}'
+                                      + nearest(name, list(PARAM_BY_NAME))))
+        else:
+            try:
+                out[name] = yaml.safe_load(text)
+            except yaml.YAMLError:
+                errors.append(ConfigError(f'--set {name}: cannot read value {text!r}'))
+    raise_all(errors)
     return out
 
 
@@ -54,6 +59,22 @@ def config_from_args(args: argparse.Namespace) -> SuiteConfig:
     if getattr(args, 'engine', None):
         overrides['engine'] = args.engine
     return load_config(args.params, args.preset, overrides)
+
+
+def refuse_unread(args: argparse.Namespace, cfg: SuiteConfig, readers: set[str],
+                  command: str, refused: dict[str, str] | None = None) -> None:
+    """Refuse every ``--set`` that would not take effect in this command's run: a value the
+    run does not read (``readers``, :data:`~backhoe_dob.core.config.READERS`), or one read
+    only under another setting (``swing_dump.*`` with ``cycle: dig``), one line each;
+    ``refused`` names values the command takes another way (``bag_path``: ``--bag``)."""
+    errors = []
+    for item in args.set:
+        name = item.partition('=')[0]
+        reason = (refused or {}).get(name) or not_read(PARAM_BY_NAME[name], readers,
+                                                        cfg.values)
+        if reason:
+            errors.append(ConfigError(f'--set {name}: {reason}; {command} would ignore it'))
+    raise_all(errors)
 
 
 def print_json(obj: dict[str, Any]) -> None:

@@ -41,8 +41,10 @@ import yaml
 from ..core.config import NODES, PARAMS, SHARED, SuiteConfig
 from ..core.errors import BackhoeError
 from ..core.metrics import format_table, metrics_json, run_metrics
-from ..topics import PAYLOAD_TOPICS
-from .common import Progress, add_config_arguments, config_from_args, print_json
+from ..bag.options import bag_options
+from ..topics import ANALYSIS_TOPICS, PAYLOAD_TOPICS, bare
+from .common import (Progress, add_config_arguments, config_from_args, print_json,
+                     refuse_unread)
 
 GRAPH = ('plant_node', 'trajectory_node', 'controller_node', 'observer_node')
 COMPOSED = 'composed_node'  # the four in one process: executable of backhoe_dob.nodes.composed
@@ -50,6 +52,10 @@ RESTARTS = 3  # a node that dies more often than this ends the run
 #: ``--haptic``: the bridge, and what it publishes (recorded, so the bag shows the feedback).
 HAPTIC = ('haptic_bridge_node',)
 HAPTIC_TOPICS = ['haptic/force_feedback', 'haptic/joint_feedback']
+#: What run records unless ``record_topics`` says otherwise (it must keep ANALYSIS_TOPICS).
+RUN_TOPICS = ('joint_states', 'effort_command', 'reference_trajectory', 'disturbance_estimate',
+              'disturbance_true', 'bucket_wrench_estimate', 'bucket_wrench_true', 'clock',
+              'diagnostics')
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -57,8 +63,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument('--mode', choices=('lockstep', 'realtime'), help='timing mode '
                    '(default: the parameter file\'s, lockstep)')
     p.add_argument('--bag', metavar='DIR', help='keep the recorded bag in DIR')
-    p.add_argument('--compression', choices=('none', 'lz4', 'zstd'), default='none',
-                   help='MCAP chunk compression of the bag (default none, as rosbag2)')
+    p.add_argument('--compression', choices=('none', 'lz4', 'zstd'),
+                   help='MCAP chunk compression of the bag (default: the compression '
+                        'parameter\'s, none, as rosbag2)')
     p.add_argument('--json', action='store_true', help='print one JSON object')
     p.add_argument('--timeout', type=float, default=60.0, metavar='S',
                    help='give up when nothing progresses for S wall seconds (default 60)')
@@ -272,19 +279,54 @@ class Degradation:
         return [{'what': what, 'sim_time': sim} for sim, what in self.seen]
 
 
-def run(args: argparse.Namespace) -> int:
+def run_config(args: argparse.Namespace) -> SuiteConfig:
+    """The configuration run hands its nodes and its recorder: the options resolved, every
+    ``--set`` that would not take effect refused (one line each), run's own settings on top.
+    """
     if args.mode:
         args.set = list(args.set) + [f'mode={args.mode}']
-    if not args.timeout > 0:
-        raise BackhoeError(f'--timeout must be > 0, got {args.timeout}')
+    cfg = config_from_args(args)
+    # what run's graph reads: the loop's values (the realtime ones in realtime mode), its
+    # recorder's, and the bridge's with --haptic; replay and gateway values it refuses
+    readers = {'offline', 'nodes', 'recorder'} | ({'realtime'} if cfg.mode == 'realtime'
+                                                  else set()) | ({'haptic'} if args.haptic
+                                                                 else set())
+    refuse_unread(args, cfg, readers, 'run', {
+        'bag_path': 'give the bag directory as --bag',
+        'exit_when_done': 'run ends the plant when its run is done',
+        'start_gate': 'run opens the start gate once its recorder is matched',
+        'wait_for_subscribers': 'run has the plant wait for its three readers'})
+    given = cfg.values['compression']
+    if args.compression is not None:
+        if any(item.startswith('compression=') for item in args.set) \
+                and args.compression != given:
+            raise BackhoeError(f'--compression {args.compression} and --set compression='
+                               f'{given} disagree: give it once')
+        cfg = cfg.replace(compression=args.compression)
+    missing = sorted(set(ANALYSIS_TOPICS) - set(map(bare, cfg.values['record_topics'])))
+    if cfg.values['record_topics'] and missing:
+        raise BackhoeError(f'--set record_topics: run analyzes the bag it records, which '
+                           f'needs {", ".join(missing)} too')
     # the plant holds at t = 0 until we open its start gate, once our recorder is matched
     # with every publisher (a reliable volatile topic keeps nothing for a late reader)
     # and, once open, until its joint_states writer has matched the recorder, controller
     # and observer: a reader that matched the writer is not yet always matched by it, and
     # what a reliable volatile writer sends before is lost (seen: a lockstep bag without
     # its first 429 states on a loaded machine)
-    cfg = config_from_args(args).replace(exit_when_done=True, start_gate=True,
-                                         wait_for_subscribers=3)
+    return cfg.replace(exit_when_done=True, start_gate=True, wait_for_subscribers=3)
+
+
+def recorded_topics(args: argparse.Namespace, cfg: SuiteConfig) -> list[str]:
+    """What run's recorder records: ``record_topics``, or what the run needs and shows."""
+    payload = PAYLOAD_TOPICS if cfg.cycle == 'dig-swing-dump' else ()
+    return [bare(t) for t in cfg.values['record_topics']] or \
+        [*RUN_TOPICS, *payload, *HAPTIC_TOPICS * args.haptic]
+
+
+def run(args: argparse.Namespace) -> int:
+    if not args.timeout > 0:
+        raise BackhoeError(f'--timeout must be > 0, got {args.timeout}')
+    cfg = run_config(args)
     if args.bag and Path(args.bag).exists():
         raise BackhoeError(f'--bag {args.bag} already exists; choose a new directory')
     work = Path(tempfile.mkdtemp(prefix='backhoe_run_'))
@@ -333,12 +375,9 @@ def _run(args: argparse.Namespace, cfg: SuiteConfig, work: Path) -> int:
         from ..nodes.runtime import RealtimeSettings, apply_node_realtime
         apply_node_realtime(node, RealtimeSettings(max(1, prio - 10)))
     payload = PAYLOAD_TOPICS if cfg.cycle == 'dig-swing-dump' else ()
-    recorder = Recorder(node, bag_dir, [t for t in ('joint_states', 'effort_command',
-                        'reference_trajectory', 'disturbance_estimate', 'disturbance_true',
-                        'bucket_wrench_estimate', 'bucket_wrench_true', 'clock',
-                        'diagnostics', *payload)] + HAPTIC_TOPICS * args.haptic,
-                        custom_data=run_labels(cfg, 'backhoe-dob run'),
-                        compression=args.compression)
+    topics = recorded_topics(args, cfg)
+    recorder = Recorder(node, bag_dir, topics, custom_data=run_labels(cfg, 'backhoe-dob run'),
+                        **bag_options(cfg.values))
     degradation = Degradation(node)
     executor = LeanExecutor(node)
     progress = Progress('run', cfg.run_duration, enabled=False if args.json else None)
@@ -360,7 +399,7 @@ def _run(args: argparse.Namespace, cfg: SuiteConfig, work: Path) -> int:
         plant = graph.procs[essential[0]]
         needed = {'joint_states', 'effort_command', 'reference_trajectory',
                   'disturbance_estimate', 'disturbance_true', 'bucket_wrench_true',
-                  *HAPTIC_TOPICS * args.haptic, *payload}
+                  *HAPTIC_TOPICS * args.haptic, *payload} & set(topics)
         # progress watchdog: give up only after `patience` seconds in which nothing moved
         # (a topic matched, a state recorded), never on a fixed budget
         mark, last_progress = None, time.monotonic()

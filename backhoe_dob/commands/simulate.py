@@ -5,11 +5,13 @@ import argparse
 import sys
 from pathlib import Path
 
+from ..core.config import PARAMS
 from ..core.metrics import format_table, metrics_json, run_metrics
 from ..core.control.payload import format_cycles, weigh_run, weighing_table
 from ..core.sim.simulator import SimulationResult, simulate
 from ..core.build import make_nominal_model
-from .common import Progress, add_config_arguments, config_from_args, print_json
+from .common import (Progress, add_config_arguments, config_from_args, print_json,
+                     refuse_unread)
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -41,8 +43,21 @@ def _payload_cycles(cfg, result: SimulationResult) -> list[dict]:
                           lambda t_ns: result.payload[int(round(t_ns / (cfg.dt * 1e9)))])
 
 
-def run(args: argparse.Namespace) -> int:
+def simulate_config(args: argparse.Namespace):
+    """The configuration simulate runs, every ``--set`` that would not take effect refused:
+    the offline run reads the loop's values; with ``--bag``, the recorder's settings too."""
     cfg = config_from_args(args)
+    refused = {'bag_path': 'give the bag directory as --bag'}
+    if not args.bag:
+        refused.update((p.name, 'a setting of the bag: with --bag only')
+                       for p in PARAMS if p.reader == 'recorder')
+    refuse_unread(args, cfg, {'offline', 'recorder'} if args.bag else {'offline'},
+                  'simulate' + (' --bag' if args.bag else ''), refused)
+    return cfg
+
+
+def run(args: argparse.Namespace) -> int:
+    cfg = simulate_config(args)
     if args.bag:
         from ..sim_bag import simulate_to_bag
         result = simulate_to_bag(cfg, args.bag, progress=Progress(

@@ -20,6 +20,7 @@ from pathlib import Path
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
+from ..bag.options import bag_options
 from ..bag.writer import BagWriter
 from ..core.errors import BackhoeError, ConfigError
 from ..topics import TOPIC_BY_NAME, TOPICS, bare
@@ -84,17 +85,15 @@ class Recorder:
         Split the bag (bytes, seconds; 0 = never).
     """
 
-    def __init__(self, node: Node, path: str | Path, topics, flush_period: float = 0.1,
-                 custom_data: dict[str, str] | None = None, compression: str = 'none',
-                 max_bag_size: int = 0, max_bag_duration: float = 0.0) -> None:
+    def __init__(self, node: Node, path: str | Path, topics, *,
+                 custom_data: dict[str, str] | None = None, **bag_options) -> None:
         unknown = [t for t in topics if t not in TOPIC_BY_NAME]
         if unknown:
             raise ConfigError(f'recorder: unknown topic {unknown[0]!r}; known: '
                               f'{", ".join(TOPIC_BY_NAME)}')
         self.node = node
-        self.bag = BagWriter(path, flush_period_s=flush_period, custom_data=custom_data,
-                             compression=compression, max_bag_size=max_bag_size,
-                             max_bag_duration=max_bag_duration)
+        # bag_options: BagWriter's, from the parameters (backhoe_dob.bag.options)
+        self.bag = BagWriter(path, custom_data=custom_data, **bag_options)
         self.counts: dict[str, int] = {}
         self.types: dict[str, str] = {}
         self._declared: set[str] = set()
@@ -107,7 +106,8 @@ class Recorder:
             self._subs.append(node.create_subscription(
                 get_message(topic.msgtype), name, self._callback(resolved),
                 subscription_qos(topic), raw=True))
-        self.timer = create_wall_timer(node, flush_period, self.bag.flush)
+        period = bag_options.get('flush_period_s', 0.1)
+        self.timer = create_wall_timer(node, period, self.bag.flush)
 
     def unmatched(self) -> list[str]:
         """Recorded topics that have no matched publisher yet."""
@@ -182,10 +182,7 @@ class RecorderNode(Node):
         cfg = self.params.config.values
         path = Path(cfg['bag_path']) if cfg['bag_path'] else default_bag_path()
         topics = list(cfg['record_topics']) or [t.name for t in TOPICS]
-        self.recorder = Recorder(self, path, topics, float(cfg['flush_period']),
-                                 compression=cfg['compression'],
-                                 max_bag_size=int(cfg['max_bag_size']),
-                                 max_bag_duration=float(cfg['max_bag_duration']))
+        self.recorder = Recorder(self, path, topics, **bag_options(cfg))
         self.get_logger().info(f'recording {len(topics)} topics into {path}')
 
     def destroy_node(self) -> None:

@@ -50,7 +50,7 @@ import yaml
 
 from ..core.config import (DEFAULT_PARAMS_FILE, PARAM_BY_NAME, PARAMS, SuiteConfig, config_dir,
                            preset_names, preset_path, read_params_file)
-from ..core.config.spec import JOINT, JOINT_OR_EMPTY
+from ..core.config.spec import JOINT, JOINT_OR_EMPTY, not_read
 from ..core.errors import ConfigError
 from . import sampling
 from .worker import SUMMARY, metric_names
@@ -99,8 +99,8 @@ def parse_target(where: str, text: Any, joint_names: tuple[str, ...]) -> Target:
     if spec.no_sweep:
         raise _fail(where, f'{param} cannot be varied: {spec.no_sweep}')
     if spec.reader != 'offline':
-        raise _fail(where, f'{param} does not change an offline run (it is read by '
-                    f'{spec.node} at run time only)')
+        raise _fail(where, f'{param} does not change an offline run: '
+                    f'{not_read(spec, {"offline"}, {})}')
     if sub is None:
         return Target(text, param)
     if param not in JOINT_VECTORS:
@@ -424,6 +424,11 @@ class SweepSpec:
                         preset, overrides, values = resolver.resolve(items, self.seed)
                         if validate:
                             SuiteConfig.from_values(values)
+                        for t, _ in items:  # a value read only under another setting
+                            unread = t.param != 'preset' and not_read(
+                                PARAM_BY_NAME[t.param], {'offline'}, values)
+                            if unread:
+                                raise ConfigError(f'{t.param} is {unread}')
                     except ConfigError as exc:
                         raise _fail(_where(label, combo, sampled, self.cases),
                                     str(exc)) from None

@@ -22,6 +22,8 @@ empty list cannot clear an earlier one. :func:`merge` reports each such case.
 """
 from __future__ import annotations
 
+import copy
+import functools
 import math
 import re
 from pathlib import Path
@@ -141,7 +143,8 @@ def _params(node: yaml.Node, prefix: str, where: str, out: dict[str, Any]) -> No
         if isinstance(value, yaml.MappingNode):
             _params(value, name + '.', where, out)
         else:
-            out[name] = _node_value(value, f'{where}: {name}')
+            out[name] = _node_value(value, f'{where}: {name} (line '
+                                           f'{value.start_mark.line + 1})')
 
 
 def _blocks(node: yaml.Node, path: str, where: str, out: dict[str, dict[str, Any]]) -> None:
@@ -166,14 +169,29 @@ def load(path: str | Path) -> dict[str, dict[str, Any]]:
 
     Node names get a leading ``/`` (``/**``, ``/controller_node``, ``/rig2/plant_node``);
     nested parameter mappings become dotted names. Raises `ConfigError` with one line for
-    a missing or unreadable file, bad YAML, or a layout rcl would refuse.
+    a missing or unreadable file, bad YAML (with its line and column), or a layout rcl would
+    refuse (with the line).  A file read before and unchanged since is not parsed again.
     """
     path = Path(path)
-    if not path.is_file():
-        raise ConfigError(f'parameter file not found: {path}')
     try:
-        root = yaml.compose(path.read_text())
-    except (yaml.YAMLError, UnicodeDecodeError) as exc:
+        stat = path.stat()
+    except OSError:
+        stat = None
+    if stat is None or not path.is_file():
+        raise ConfigError(f'parameter file not found: {path}')
+    return copy.deepcopy(_load(str(path.resolve()), stat.st_mtime_ns, stat.st_size))
+
+
+@functools.lru_cache(maxsize=64)
+def _load(path: str, _mtime_ns: int, _size: int) -> dict[str, dict[str, Any]]:
+    try:
+        root = yaml.compose(Path(path).read_text())
+    except yaml.MarkedYAMLError as exc:
+        mark = exc.problem_mark or exc.context_mark
+        where = f' (line {mark.line + 1}, column {mark.column + 1})' if mark else ''
+        what = exc.problem or exc.context or 'not YAML'
+        raise ConfigError(f'cannot parse parameter file {path}{where}: {what}') from None
+    except (yaml.YAMLError, UnicodeDecodeError, OSError) as exc:
         first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
         raise ConfigError(f'cannot parse parameter file {path}: {first}') from None
     out: dict[str, dict[str, Any]] = {}

@@ -338,21 +338,21 @@ RELATIONS: tuple[Relation, ...] = (
 def not_read(spec: ParamSpec, readers: set[str] | frozenset[str],
              values: Mapping[str, Any]) -> str:
     """Why a value given for `spec` would not take effect for a command whose run reads what
-    `readers` (:data:`READERS`) names, with the configuration `values`; '' when it would."""
+    `readers` (:data:`READERS`) names, with the configuration `values` ('' when it would),
+    in words that follow the parameter's name: ``read by the ROS nodes only, ...``."""
     reader = spec.reader
     if reader not in readers:
         if reader == 'realtime' and 'nodes' in readers:
-            return f'{spec.name} acts in realtime mode only (mode is {values["mode"]})'
+            return f'acts in realtime mode only (mode is {values["mode"]})'
         if reader in ('nodes', 'realtime'):
-            return (f'{spec.name} is read by the ROS nodes only'
+            return ('read by the ROS nodes only'
                     + (' in realtime mode' if reader == 'realtime' else '')
                     + ', not by an offline run')
-        return f'{spec.name} is read by {spec.node}, which this command does not start'
+        return f'read by {spec.node}, which this command does not start'
     if spec.when is not None:
         key, want = spec.when
         if values.get(key) != want:
-            return (f'{spec.name} is read only with {key} {want!r} '
-                    f'({key} is {values.get(key)!r})')
+            return f'read only with {key} {want!r} ({key} is {values.get(key)!r})'
     return ''
 
 
