@@ -47,6 +47,14 @@ values equal to the defaults below) and what `ros2 param describe` shows all com
   element of an array.
 - **Read-only** marks what a running node could not apply (the model, the timing mode, the
   plant's physics, the recorder's bag); change those by restarting the node.
+- **Who reads it.** *ROS nodes only* marks values an offline run (`simulate`, `sweep`) does
+  not read, *realtime mode only* those the nodes read only in realtime, *Read with ...*
+  those read only under another setting. A value given where it would not take effect is
+  refused with one line saying why: `simulate --set mode=realtime`, `run --set
+  command_timeout=0.1` in lockstep, `run --set frontend.port=1` (run starts no gateway),
+  `simulate --set swing_dump.cycles=3` with `cycle: dig`. A node warns once about a name it
+  does not know (`-p kpp:=3`: *unknown parameter 'kpp' ignored (did you mean 'kp'?)*) and
+  about another node's parameter given in its own block.
 - **How values combine**, lowest first: the default below, then the parameter files and
   `-p` options in command-line order, then the `preset` file, then `-p` options once more
   (a `-p kp:=...` beats the preset, a parameter file does not). The shipped file and the
