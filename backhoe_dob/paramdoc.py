@@ -1,6 +1,7 @@
 """docs/parameters.md, generated from the parameter table the nodes declare their parameters
-from (:data:`backhoe_dob.core.config.PARAMS`) and from the preset files, so the page
-cannot drift from the code (``test/roscli/test_docs.py`` fails when it is stale).
+from (:data:`backhoe_dob.core.config.PARAMS`) and from the preset files, and the topic table
+of docs/ros2.md, generated from :data:`backhoe_dob.topics.TOPICS`, so neither can drift from
+the code (``test/roscli/test_docs.py`` fails when one is stale).
 
     .venv/bin/python -m backhoe_dob.paramdoc --write    # regenerate docs/parameters.md
     .venv/bin/python -m backhoe_dob.paramdoc --check    # exit 1 if it is out of date
@@ -12,10 +13,22 @@ import json
 import sys
 from pathlib import Path
 
+from .topics import readme_table
 from .core.config import (DEFAULT_PARAMS_FILE, PARAMS, SHARED, ParamSpec, preset_names,
                           preset_path, read_params_file)
 
 DOC = Path(__file__).resolve().parents[1] / 'docs' / 'parameters.md'
+TOPIC_DOC = DOC.parent / 'ros2.md'  # its topic table
+TOPICS_BEGIN = ('<!-- topics: generated from backhoe_dob/topics.py by '
+                '`python -m backhoe_dob.paramdoc --write` -->\n')
+TOPICS_END = '\n<!-- /topics -->'
+
+
+def topic_doc_text() -> str:
+    """docs/ros2.md with its topic table made anew from the topic table."""
+    text = TOPIC_DOC.read_text()
+    a, b = text.index(TOPICS_BEGIN) + len(TOPICS_BEGIN), text.index(TOPICS_END)
+    return text[:a] + readme_table().rstrip('\n') + text[b:]
 
 #: Order of the sections: shared values, then the nodes in graph order.
 NODE_ORDER = (SHARED, 'plant_node', 'trajectory_node', 'controller_node', 'observer_node',
@@ -184,13 +197,15 @@ def main(argv: list[str] | None = None) -> int:
     text = render()
     if args.write:
         DOC.write_text(text)
+        TOPIC_DOC.write_text(topic_doc_text())
         return 0
     if args.check:
-        if not DOC.is_file() or DOC.read_text() != text:
-            print(f'{DOC} is out of date: run python -m backhoe_dob.paramdoc --write',
+        stale = [str(path) for path, want in ((DOC, text), (TOPIC_DOC, topic_doc_text()))
+                 if not path.is_file() or path.read_text() != want]
+        for path in stale:
+            print(f'{path} is out of date: run python -m backhoe_dob.paramdoc --write',
                   file=sys.stderr)
-            return 1
-        return 0
+        return 1 if stale else 0
     sys.stdout.write(text)
     return 0
 

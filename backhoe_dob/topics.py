@@ -1,50 +1,119 @@
-"""The suite's topics: names (relative), message types and the QoS they are offered with.
+"""The suite's topics: names (relative), message types, the QoS they are offered and read
+with, and why — the one place each is written.
 
-ROS-free, so the offline simulator, the recorder and the analysis agree on one table.
-``qos`` is ``(reliability, durability, depth)``; see README "Topics and QoS" for why.
+ROS-free, so the offline simulator, the recorder and the analysis agree on one table; the
+nodes build their QoS profiles from it (``nodes/ros_util.topic_qos``) and the README's topic
+table is generated from it (``python -m backhoe_dob.paramdoc --write``).
 """
 from __future__ import annotations
 
-from typing import NamedTuple
-
-
-class Topic(NamedTuple):
-    name: str
-    msgtype: str
-    qos: tuple[str, str, int]
-
+from dataclasses import dataclass, field
+from typing import Mapping
 
 RELIABLE, BEST_EFFORT = 'reliable', 'best_effort'
 VOLATILE, TRANSIENT_LOCAL = 'volatile', 'transient_local'
 
+#: History of the publishers of logged topics, by mode: a reliable KEEP_LAST writer
+#: overwrites what a slow reader has not acknowledged yet, so with depth 10 a recorder that
+#: stalls for 10 ms at 1 kHz loses messages (seen: 89 states lost during a 90 ms stall on a
+#: loaded machine).  Lockstep runs as fast as the loop can (~700-1,500 steps/s here), so
+#: 1,000 covered only ~1 s of a stalled recorder (one stopped for 4 s lost 1,225 of 8,000
+#: states of a ``backhoe-dob run`` bag); 10,000 cover ~10 s (~1.5 MB per writer).
+LOG_DEPTH = {'lockstep': 10000, 'realtime': 1000}
+#: How the frontends read an estimate: best effort, the newest only (a best-effort reader
+#: matches a reliable writer; a haptic device wants the newest value, never a backlog).
+FRONTEND_READ = (BEST_EFFORT, 1)
+
+
+@dataclass(frozen=True)
+class Topic:
+    """One topic and its QoS.
+
+    ``reliability``/``durability`` are what its writers offer and its readers in the loop
+    ask for; ``depth`` is the readers' history (and the writers' unless ``logged``: then
+    they keep :data:`LOG_DEPTH`, so a stalled recorder loses nothing); ``readers`` gives a
+    reader its own depth (``'controller_node/realtime'``: only in that mode).  ``route``
+    and ``why`` are the README's columns.
+    """
+
+    name: str
+    msgtype: str
+    reliability: str
+    durability: str
+    depth: int
+    route: str
+    why: str
+    logged: bool = False
+    readers: Mapping[str, int | tuple[str, int]] = field(default_factory=dict)
+
+    @property
+    def qos(self) -> tuple[str, str, int]:
+        """``(reliability, durability, depth)`` as offered (the readers' depth)."""
+        return self.reliability, self.durability, self.depth
+
+    def writer_depth(self, mode: str) -> int:
+        return LOG_DEPTH[mode] if self.logged else self.depth
+
+    def reader(self, node: str, mode: str) -> tuple[str, int]:
+        """``(reliability, depth)`` a reader in `node` asks for in `mode`."""
+        got = self.readers.get(f'{node}/{mode}', self.readers.get(node, self.depth))
+        return got if isinstance(got, tuple) else (self.reliability, got)
+
+
 TOPICS: tuple[Topic, ...] = (
-    Topic('joint_states', 'sensor_msgs/msg/JointState', (RELIABLE, VOLATILE, 100)),
-    Topic('effort_command', 'sensor_msgs/msg/JointState', (RELIABLE, VOLATILE, 100)),
-    Topic('reference_trajectory', 'trajectory_msgs/msg/JointTrajectory',
-          (RELIABLE, TRANSIENT_LOCAL, 1)),
-    Topic('disturbance_estimate', 'sensor_msgs/msg/JointState', (RELIABLE, VOLATILE, 100)),
-    Topic('disturbance_true', 'sensor_msgs/msg/JointState', (RELIABLE, VOLATILE, 100)),
-    Topic('bucket_wrench_estimate', 'geometry_msgs/msg/WrenchStamped',
-          (BEST_EFFORT, VOLATILE, 1)),
-    Topic('bucket_wrench_true', 'geometry_msgs/msg/WrenchStamped', (RELIABLE, VOLATILE, 100)),
-    Topic('clock', 'rosgraph_msgs/msg/Clock', (BEST_EFFORT, VOLATILE, 1)),
-    Topic('diagnostics', 'diagnostic_msgs/msg/DiagnosticArray', (RELIABLE, VOLATILE, 10)),
-    # haptic and teleop frontends (issue 5)
-    Topic('haptic/force_feedback', 'geometry_msgs/msg/WrenchStamped',
-          (BEST_EFFORT, VOLATILE, 1)),
-    Topic('haptic/joint_feedback', 'sensor_msgs/msg/JointState', (BEST_EFFORT, VOLATILE, 1)),
-    Topic('teleop/bucket_twist', 'geometry_msgs/msg/TwistStamped', (RELIABLE, VOLATILE, 10)),
+    Topic('joint_states', 'sensor_msgs/msg/JointState', RELIABLE, VOLATILE, 10,
+          'plant → all', 'lockstep must not lose a state; the observer keeps 100 (it '
+          'integrates every state), the controller in realtime only the newest',
+          logged=True, readers={'observer_node': 100, 'controller_node/realtime': 1}),
+    Topic('reference_trajectory', 'trajectory_msgs/msg/JointTrajectory', RELIABLE,
+          TRANSIENT_LOCAL, 1, 'trajectory → controller',
+          'a controller that starts late still gets the plan'),
+    Topic('effort_command', 'sensor_msgs/msg/JointState', RELIABLE, VOLATILE, 10,
+          'controller → plant', '`header.stamp` = the stamp of the state it answers',
+          logged=True),
+    Topic('disturbance_estimate', 'sensor_msgs/msg/JointState', RELIABLE, VOLATILE, 10,
+          'observer → controller, frontends', 'it is in the loop; frontends read it best '
+          'effort, which matches', logged=True),
+    Topic('disturbance_true', 'sensor_msgs/msg/JointState', RELIABLE, VOLATILE, 10,
+          'plant → logs', 'ground truth for the metrics', logged=True),
+    Topic('bucket_wrench_estimate', 'geometry_msgs/msg/WrenchStamped', BEST_EFFORT, VOLATILE,
+          1, 'observer → frontends', 'a haptic device wants the newest value, never a '
+          'backlog'),
+    Topic('bucket_wrench_true', 'geometry_msgs/msg/WrenchStamped', RELIABLE, VOLATILE, 10,
+          'plant → logs', 'ground truth', logged=True),
+    Topic('clock', 'rosgraph_msgs/msg/Clock', BEST_EFFORT, VOLATILE, 1, 'plant → all',
+          "as rclcpp's clock QoS and the time source rclpy subscribes with"),
+    Topic('diagnostics', 'diagnostic_msgs/msg/DiagnosticArray', RELIABLE, VOLATILE, 10,
+          'all', 'counters of accepted/rejected messages, holds, timeouts, 1 Hz; run reads '
+          '50 deep (it lists what degraded when)', readers={'backhoe_dob_run': 50}),
+    # haptic and teleop frontends
+    Topic('haptic/force_feedback', 'geometry_msgs/msg/WrenchStamped', BEST_EFFORT, VOLATILE,
+          1, 'haptic bridge → device', 'the newest force only'),
+    Topic('haptic/joint_feedback', 'sensor_msgs/msg/JointState', BEST_EFFORT, VOLATILE, 1,
+          'haptic bridge → levers', 'the newest reaction only'),
+    Topic('teleop/bucket_twist', 'geometry_msgs/msg/TwistStamped', RELIABLE, VOLATILE, 10,
+          'operator → trajectory, haptic bridge', 'sent reliably; the trajectory node and '
+          'the bridge read it best effort, the newest command only',
+          readers={'trajectory_node': FRONTEND_READ}),
     # the dig-swing-dump cycle's payload (docs/payload.md)
-    Topic('payload_estimate', 'geometry_msgs/msg/InertiaStamped', (RELIABLE, VOLATILE, 10)),
-    Topic('payload_estimate_std', 'geometry_msgs/msg/InertiaStamped',
-          (RELIABLE, VOLATILE, 10)),
-    Topic('payload_true', 'geometry_msgs/msg/InertiaStamped', (RELIABLE, VOLATILE, 10)),
+    Topic('payload_estimate', 'geometry_msgs/msg/InertiaStamped', RELIABLE, VOLATILE, 10,
+          'observer → cab display, logs', 'every weighing kept', logged=True),
+    Topic('payload_estimate_std', 'geometry_msgs/msg/InertiaStamped', RELIABLE, VOLATILE,
+          10, 'observer → logs', 'its uncertainty', logged=True),
+    Topic('payload_true', 'geometry_msgs/msg/InertiaStamped', RELIABLE, VOLATILE, 10,
+          'plant → logs', 'ground truth', logged=True),
 )
+
+#: ros2_control's forward_command_controller input (``command_interface: forward_command``;
+#: its name is ``<command_controller>/commands``, so it is not a suite topic of its own).
+FORWARD_COMMANDS = Topic('<command_controller>/commands', 'std_msgs/msg/Float64MultiArray',
+                         RELIABLE, VOLATILE, 10, 'controller → ros2_control',
+                         "the forward_command_controller's own (rclcpp's default QoS)")
 
 #: The payload topics (recorded on the dig-swing-dump cycle).
 PAYLOAD_TOPICS = ('payload_estimate', 'payload_estimate_std', 'payload_true')
 
-TOPIC_BY_NAME = {t.name: t for t in TOPICS}
+TOPIC_BY_NAME = {t.name: t for t in (*TOPICS, FORWARD_COMMANDS)}
 
 #: Topics the analysis needs in a bag.
 ANALYSIS_TOPICS = ('joint_states', 'reference_trajectory', 'disturbance_estimate',
@@ -54,3 +123,23 @@ ANALYSIS_TOPICS = ('joint_states', 'reference_trajectory', 'disturbance_estimate
 def bare(name: str) -> str:
     """Topic name without namespace or leading slash: ``/ns/joint_states`` -> ``joint_states``."""
     return name.rstrip('/').rsplit('/', 1)[-1]
+
+
+def qos_text(topic: Topic) -> str:
+    """The README's QoS cell: policies, depths, why."""
+    rel = topic.reliability.replace('_', ' ')
+    dur = '**transient local**' if topic.durability == TRANSIENT_LOCAL else 'volatile'
+    depth = f'depth {topic.depth}' + (', logged¹' if topic.logged else '')
+    return f'{rel}, {dur}, {depth}: {topic.why}'
+
+
+def readme_table() -> str:
+    """The README's topic table."""
+    rows = ['| topic | type | from → to | QoS and why |', '|---|---|---|---|']
+    for t in (*TOPICS, FORWARD_COMMANDS):
+        pkg, _, name = t.msgtype.split('/')
+        rows.append(f'| `{t.name}` | {pkg}/{name} | {t.route} | {qos_text(t)} |')
+    rows.append(f'\n¹ Logged topics\' writers keep {LOG_DEPTH["lockstep"]:,} messages in '
+                f'lockstep, {LOG_DEPTH["realtime"]:,} in realtime, so a stalled recorder loses '
+                'nothing; the readers in the loop keep the depth given.')
+    return '\n'.join(rows) + '\n'

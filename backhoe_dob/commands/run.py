@@ -241,14 +241,15 @@ class Degradation:
         from diagnostic_msgs.msg import DiagnosticArray
         from rosgraph_msgs.msg import Clock
 
-        from ..nodes.ros_util import CLOCK_QOS
+        from ..nodes.ros_util import topic_qos
 
         self.seen: list[tuple[float, str]] = []  # (sim time s, what)
         self.ended = False
         self.sim_ns = 0
         self._warned: dict[str, str] = {}
-        node.create_subscription(DiagnosticArray, 'diagnostics', self._on_diag, 50)
-        node.create_subscription(Clock, 'clock', self._on_clock, CLOCK_QOS)
+        node.create_subscription(DiagnosticArray, 'diagnostics', self._on_diag,
+                                 topic_qos('diagnostics', node='backhoe_dob_run'))
+        node.create_subscription(Clock, 'clock', self._on_clock, topic_qos('clock'))
 
     def _on_clock(self, msg) -> None:
         self.sim_ns = max(self.sim_ns, msg.clock.sec * 1_000_000_000 + msg.clock.nanosec)

@@ -22,7 +22,6 @@ import time
 
 import numpy as np
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 from trajectory_msgs.msg import JointTrajectory
@@ -34,15 +33,12 @@ from ..core.control.supervision import (HOLD_FRAME, CompensationFader, StampGate
 from .conversions import JointStateWire, accept_raw_joint_state, msg_to_reference
 from .diagnostics import OK, WARN, Diagnostics
 from .params import NodeParameters, check_params_files
-from .ros_util import (COMMAND_QOS, STATE_QOS, TRAJECTORY_QOS, ThrottledLogger, log_depth,
-                       publisher_qos, run_node, stamp_to_ns)
+from ..topics import FORWARD_COMMANDS
+from .ros_util import (ThrottledLogger, run_node, stamp_to_ns, topic_qos)
 from .runtime import create_wall_timer
 
 
 MAX_STAMP_JUMP_NS = 1_000_000_000
-NEWEST_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
-                        reliability=ReliabilityPolicy.RELIABLE,
-                        durability=DurabilityPolicy.VOLATILE)
 BACK_AFTER_NS = 500_000_000  # fresh estimates for this long before the log says 'back'
 
 
@@ -95,18 +91,19 @@ class ControllerNode(Node):
             self.command_order = np.array([self.names.index(n) for n in order])
             self.command_topic = f'{cfg.values["command_controller"]}/commands'
             self._cmd = Float64MultiArray()
-            self.pub = self.create_publisher(Float64MultiArray, self.command_topic,
-                                             COMMAND_QOS)
+            self.pub = self.create_publisher(Float64MultiArray, self.command_topic, topic_qos(
+                FORWARD_COMMANDS.name, writer=True, mode=cfg.mode))
         else:
             self.command_topic = 'effort_command'
-            self.pub = self.create_publisher(JointState, 'effort_command',
-                                             publisher_qos(COMMAND_QOS, log_depth(cfg.mode)))
+            self.pub = self.create_publisher(JointState, 'effort_command', topic_qos(
+                'effort_command', writer=True, mode=cfg.mode))
         # realtime answers the newest state only: after a stall, a backlog of old states
         # would be answered one by one, each command already stale when it is sent
+        me = dict(node='controller_node', mode=cfg.mode)
         self.create_subscription(JointState, 'joint_states', self.on_state,
-                                 STATE_QOS if self.lockstep else NEWEST_QOS, raw=True)
+                                 topic_qos('joint_states', **me), raw=True)
         self.create_subscription(JointState, 'disturbance_estimate', self.on_estimate,
-                                 STATE_QOS, raw=True)
+                                 topic_qos('disturbance_estimate', **me), raw=True)
         # raw CDR both ways on the 1 kHz topics (JointStateWire: ~50 us a message less)
         self.wire_state = JointStateWire(self.names, ('position', 'velocity'),
                                          layout=('position', 'velocity', 'effort'),
@@ -114,7 +111,7 @@ class ControllerNode(Node):
                                          allow_extra=self.forward)
         self.wire_effort = JointStateWire(self.names, ('effort',))
         self.create_subscription(JointTrajectory, 'reference_trajectory', self.on_reference,
-                                 TRAJECTORY_QOS)
+                                 topic_qos('reference_trajectory', **me))
         self.sampler = None
         self.ref_start_ns = 0
         self.state_stamp: int | None = None

@@ -6,7 +6,7 @@ from collections import Counter
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rclpy.node import Node
 
-from .ros_util import ns_to_stamp
+from .ros_util import (ns_to_stamp, topic_qos)
 
 OK, WARN, ERROR = DiagnosticStatus.OK, DiagnosticStatus.WARN, DiagnosticStatus.ERROR
 
@@ -29,7 +29,8 @@ class Diagnostics:
         self.values: dict[str, str] = {}
         self.level = OK
         self.message = 'ok'
-        self.pub = node.create_publisher(DiagnosticArray, 'diagnostics', 10)
+        self.pub = node.create_publisher(DiagnosticArray, 'diagnostics',
+                                         topic_qos('diagnostics', writer=True))
         self.timer = create_wall_timer(node, period, self.publish)
         self.stamp_ns = 0
 

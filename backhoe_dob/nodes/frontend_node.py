@@ -64,7 +64,7 @@ from ..core.operator.commands import FrontendConfig, parse_twist_json
 from .conversions import BASE_FRAME
 from .diagnostics import Diagnostics
 from .params import NodeParameters, check_params_files
-from .ros_util import (COMMAND_QOS, ESTIMATE_QOS, ThrottledLogger, run_node, stamp_to_ns)
+from .ros_util import (ESTIMATE_QOS, ThrottledLogger, run_node, stamp_to_ns, topic_qos)
 from .runtime import create_wall_timer
 
 WEB_DIR = Path(__file__).resolve().parents[1] / 'web'
@@ -247,7 +247,8 @@ class FrontendNode(Node):
         self.last_command_ns: dict[int, int] = {}
         self.held_commands: dict[int, bytes] = {}
         self.last_rejection = ''
-        self.pub_twist = self.create_publisher(TwistStamped, TELEOP_TOPIC, COMMAND_QOS)
+        self.pub_twist = self.create_publisher(TwistStamped, TELEOP_TOPIC,
+                                               topic_qos(TELEOP_TOPIC, writer=True))
         self._twist = TwistStamped()
         if foxglove is None:
             raise ConfigError('frontend_node needs the foxglove-sdk package '
@@ -376,13 +377,14 @@ class FrontendNode(Node):
                 continue
             if s.clients > 0 and s.sub is None:
                 s.sub = self.sampler.create_subscription(s.msgtype, s.topic, lambda _m: None,
-                                                         ESTIMATE_QOS, raw=True)
+                                                         ESTIMATE_QOS, raw=True)  # the newest
             elif s.clients == 0 and s.sub is not None:
                 self.sampler.destroy_subscription(s.sub)
                 s.sub = None
         if self.teleop_clients > 0 and self.diag_sub is None:
             self.diag_sub = self.create_subscription(DiagnosticArray, 'diagnostics',
-                                                     self.on_diagnostics, 10)
+                                                     self.on_diagnostics,
+                                                     topic_qos('diagnostics'))
         elif self.teleop_clients == 0 and self.diag_sub is not None:
             self.destroy_subscription(self.diag_sub)
             self.diag_sub = None

@@ -32,9 +32,8 @@ from ..core.operator.commands import check_twist_frame
 from .conversions import BASE_FRAME
 from .diagnostics import OK, WARN, Diagnostics
 from .params import NodeParameters, check_params_files
-from .ros_util import (ESTIMATE_QOS, JointStateRejected, ThrottledLogger,
-                       arrays_to_joint_state, joint_state_to_arrays, ns_to_stamp, run_node,
-                       stamp_to_ns)
+from .ros_util import (JointStateRejected, ThrottledLogger, arrays_to_joint_state,
+                       joint_state_to_arrays, ns_to_stamp, run_node, stamp_to_ns, topic_qos)
 from .runtime import create_wall_timer
 
 
@@ -69,9 +68,9 @@ class HapticBridgeNode(Node):
         self.log = ThrottledLogger(self.get_logger())
         self.diag = Diagnostics(self)
         self.pub_force = self.create_publisher(WrenchStamped, 'haptic/force_feedback',
-                                               ESTIMATE_QOS)
+                                               topic_qos('haptic/force_feedback', writer=True))
         self.pub_joints = self.create_publisher(JointState, 'haptic/joint_feedback',
-                                                ESTIMATE_QOS)
+                                                topic_qos('haptic/joint_feedback', writer=True))
         self.sub_wrench = None
         self.sub_estimate = None
         self.sub_twist = None
@@ -190,10 +189,12 @@ class HapticBridgeNode(Node):
         if self.pub_force.get_subscription_count() > 0:
             if self.sub_wrench is None:
                 self.sub_wrench = self.create_subscription(
-                    WrenchStamped, 'bucket_wrench_estimate', self.on_wrench, ESTIMATE_QOS)
+                    WrenchStamped, 'bucket_wrench_estimate', self.on_wrench,
+                    topic_qos('bucket_wrench_estimate', frontend=True))
             if self.sub_twist is None:
                 self.sub_twist = self.create_subscription(
-                    TwistStamped, 'teleop/bucket_twist', self.on_twist, ESTIMATE_QOS)
+                    TwistStamped, 'teleop/bucket_twist', self.on_twist,
+                    topic_qos('teleop/bucket_twist', frontend=True))
         elif self.sub_wrench is not None:
             self.destroy_subscription(self.sub_wrench)
             self.destroy_subscription(self.sub_twist)
@@ -201,7 +202,8 @@ class HapticBridgeNode(Node):
         if self.pub_joints.get_subscription_count() > 0:
             if self.sub_estimate is None:
                 self.sub_estimate = self.create_subscription(
-                    JointState, 'disturbance_estimate', self.on_estimate, ESTIMATE_QOS)
+                    JointState, 'disturbance_estimate', self.on_estimate,
+                    topic_qos('disturbance_estimate', frontend=True))
         elif self.sub_estimate is not None:
             self.destroy_subscription(self.sub_estimate)
             self.sub_estimate = None

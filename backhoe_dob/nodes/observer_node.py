@@ -38,8 +38,7 @@ from .conversions import (JointStateWire, accept_raw_joint_state, fill_payload,
                           fill_wrench)
 from .diagnostics import Diagnostics
 from .params import NodeParameters, check_params_files
-from .ros_util import (ESTIMATE_QOS, STATE_QOS, ThrottledLogger, log_depth, publisher_qos,
-                       run_node)
+from .ros_util import (ThrottledLogger, run_node, topic_qos)
 
 FIELDS = ('position', 'velocity', 'effort')
 STALE_NS = 100_000_000  # no state for 0.1 s: the next one may restart the stream
@@ -59,14 +58,15 @@ class ObserverNode(Node):
         self.observer = make_observer(cfg, self.model)
         self.log = ThrottledLogger(self.get_logger())
         self.diag = Diagnostics(self)
+        out = dict(writer=True, mode=cfg.mode)
         self.pub = self.create_publisher(JointState, 'disturbance_estimate',
-                                         publisher_qos(STATE_QOS, log_depth(cfg.mode)))
+                                         topic_qos('disturbance_estimate', **out))
         self.pub_wrench = self.create_publisher(WrenchStamped, 'bucket_wrench_estimate',
-                                                ESTIMATE_QOS)
+                                                topic_qos('bucket_wrench_estimate', **out))
         # every state counts for the integration, so a busy observer works through a short
         # backlog (100) rather than dropping states; each costs ~50 us
-        self.create_subscription(JointState, 'joint_states', self.on_state,
-                                 publisher_qos(STATE_QOS, 100), raw=True)
+        self.create_subscription(JointState, 'joint_states', self.on_state, topic_qos(
+            'joint_states', node='observer_node', mode=cfg.mode), raw=True)
         # raw CDR both ways on the 1 kHz topics (JointStateWire: ~50 us a message less)
         self.wire_state = JointStateWire(self.names, FIELDS, frame_ids=('', HOLD_FRAME))
         self.wire_effort = JointStateWire(self.names, ('effort',))
@@ -80,10 +80,10 @@ class ObserverNode(Node):
         self.gate = StampGate(1_000_000_000, STALE_NS)
         self.payload = make_payload_estimator(cfg, self.model)
         if self.payload is not None:
-            qos = publisher_qos(STATE_QOS, log_depth(cfg.mode))
-            self.pub_payload = self.create_publisher(InertiaStamped, 'payload_estimate', qos)
-            self.pub_payload_std = self.create_publisher(InertiaStamped,
-                                                         'payload_estimate_std', qos)
+            self.pub_payload = self.create_publisher(
+                InertiaStamped, 'payload_estimate', topic_qos('payload_estimate', **out))
+            self.pub_payload_std = self.create_publisher(
+                InertiaStamped, 'payload_estimate_std', topic_qos('payload_estimate_std', **out))
             self._payload_args = (payload_frame(self.model), cfg.payload.com,
                                   cfg.payload.unit_inertia().tolist())
             self._msg_payload, self._msg_payload_std = InertiaStamped(), InertiaStamped()

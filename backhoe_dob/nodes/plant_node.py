@@ -33,8 +33,7 @@ from ..core.control.supervision import HOLD_FRAME, WallClock, Watchdog, holding_
 from .conversions import JointStateWire, fill_payload, fill_wrench
 from .diagnostics import OK, WARN, Diagnostics
 from .params import NodeParameters, check_params_files
-from .ros_util import (CLOCK_QOS, COMMAND_QOS, STATE_QOS, JointStateRejected, ThrottledLogger,
-                       log_depth, ns_to_stamp, publisher_qos, run_node)
+from .ros_util import (JointStateRejected, ThrottledLogger, ns_to_stamp, run_node, topic_qos)
 from .runtime import create_wall_timer
 
 
@@ -61,14 +60,17 @@ class PlantNode(Node):
         self.diag = Diagnostics(self)
         self.diag.values['mode'] = cfg.mode
         self.diag.values['engine'] = cfg.engine
-        logged = publisher_qos(STATE_QOS, log_depth(cfg.mode))
-        self.pub_state = self.create_publisher(JointState, 'joint_states', logged)
-        self.pub_true = self.create_publisher(JointState, 'disturbance_true', logged)
-        self.pub_wrench = self.create_publisher(WrenchStamped, 'bucket_wrench_true', logged)
-        self.pub_clock = self.create_publisher(Clock, 'clock', CLOCK_QOS)
+        out = dict(writer=True, mode=cfg.mode)
+        self.pub_state = self.create_publisher(JointState, 'joint_states',
+                                               topic_qos('joint_states', **out))
+        self.pub_true = self.create_publisher(JointState, 'disturbance_true',
+                                              topic_qos('disturbance_true', **out))
+        self.pub_wrench = self.create_publisher(WrenchStamped, 'bucket_wrench_true',
+                                                topic_qos('bucket_wrench_true', **out))
+        self.pub_clock = self.create_publisher(Clock, 'clock', topic_qos('clock', **out))
         # raw CDR both ways on the 1 kHz topics (JointStateWire: ~50 us a message less)
-        self.create_subscription(JointState, 'effort_command', self.on_command, COMMAND_QOS,
-                                 raw=True)
+        self.create_subscription(JointState, 'effort_command', self.on_command, topic_qos(
+            'effort_command', node='plant_node', mode=cfg.mode), raw=True)
         self.wire_state = JointStateWire(self.names, ('position', 'velocity', 'effort'),
                                          frame_ids=('', HOLD_FRAME))
         self.wire_effort = JointStateWire(self.names, ('effort',))
@@ -82,7 +84,8 @@ class PlantNode(Node):
         self._heard_at = -LISTENERS_EVERY_NS
         self.pub_payload = None
         if cfg.cycle == 'dig-swing-dump':
-            self.pub_payload = self.create_publisher(InertiaStamped, 'payload_true', logged)
+            self.pub_payload = self.create_publisher(InertiaStamped, 'payload_true',
+                                                     topic_qos('payload_true', **out))
             self._msg_payload = InertiaStamped()
             self._payload_args = (payload_frame(self.plant.model), cfg.payload.com,
                                   cfg.payload.unit_inertia().tolist())

@@ -27,6 +27,8 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from sensor_msgs.msg import JointState
 
 from backhoe_dob.nodes.params import use_command_line
+from backhoe_dob.topics import (FRONTEND_READ, LOG_DEPTH, RELIABLE, TOPIC_BY_NAME,
+                                TRANSIENT_LOCAL)
 from backhoe_dob.nodes.runtime import DEFAULT_TIMER_SLACK_NS, ExecutorKind, spin
 
 __all__ = [
@@ -55,36 +57,34 @@ NS_PER_S = 1_000_000_000
 
 JOINT_STATE_FIELDS = ('position', 'velocity', 'effort')
 
-STATE_QOS = QoSProfile(
-    history=HistoryPolicy.KEEP_LAST, depth=10,
-    reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
-"""``joint_states``: reliable, keep last 10, volatile (lockstep must not lose a state)."""
+def topic_qos(name: str, *, writer: bool = False, node: str = '', mode: str = 'lockstep',
+              frontend: bool = False) -> QoSProfile:
+    """The QoS profile of topic `name` (:data:`backhoe_dob.topics.TOPICS`, the one place
+    it is written): for a writer (logged topics keep :data:`~backhoe_dob.topics.LOG_DEPTH`
+    of `mode`), for a reader in `node` (its own depth where the table gives one), or for a
+    frontend's reader (best effort, the newest only)."""
+    topic = TOPIC_BY_NAME[name]
+    if writer:
+        reliability, depth = topic.reliability, topic.writer_depth(mode)
+    elif frontend:
+        reliability, depth = FRONTEND_READ
+    else:
+        reliability, depth = topic.reader(node, mode)
+    return QoSProfile(
+        history=HistoryPolicy.KEEP_LAST, depth=depth,
+        reliability=(ReliabilityPolicy.RELIABLE if reliability == RELIABLE
+                     else ReliabilityPolicy.BEST_EFFORT),
+        durability=(DurabilityPolicy.TRANSIENT_LOCAL if topic.durability == TRANSIENT_LOCAL
+                    else DurabilityPolicy.VOLATILE))
 
-COMMAND_QOS = QoSProfile(
-    history=HistoryPolicy.KEEP_LAST, depth=10,
-    reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
-"""``effort_command``: reliable, keep last 10, volatile (the plant waits for each one)."""
 
-TRAJECTORY_QOS = QoSProfile(
-    history=HistoryPolicy.KEEP_LAST, depth=1,
-    reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
-"""Reference trajectory: reliable, transient local, depth 1, so a late joiner gets the last."""
-
-ESTIMATE_QOS = QoSProfile(
-    history=HistoryPolicy.KEEP_LAST, depth=1,
-    reliability=ReliabilityPolicy.BEST_EFFORT, durability=DurabilityPolicy.VOLATILE)
-"""Estimates for haptic/teleop frontends: best effort, keep last 1, volatile.
-
-A best-effort subscription matches reliable and best-effort publishers; a *reliable*
-subscription does not match a best-effort publisher, so in-loop consumers should subscribe to
-a reliably published topic instead.
-"""
-
-CLOCK_QOS = QoSProfile(
-    history=HistoryPolicy.KEEP_LAST, depth=1,
-    reliability=ReliabilityPolicy.BEST_EFFORT, durability=DurabilityPolicy.VOLATILE)
-"""``/clock``: best effort, keep last 1, volatile, as rclcpp's ``ClockQoS`` and the time
-source rclpy subscribes with."""
+#: Readers' profiles of the loop's topics, from the table (for tests and tools).
+STATE_QOS = topic_qos('joint_states')
+COMMAND_QOS = topic_qos('effort_command')
+TRAJECTORY_QOS = topic_qos('reference_trajectory')
+CLOCK_QOS = topic_qos('clock')
+#: How frontends read an estimate: best effort, the newest only.
+ESTIMATE_QOS = topic_qos('bucket_wrench_estimate', frontend=True)
 
 
 def stamp_to_ns(stamp: Time) -> int:
@@ -594,25 +594,14 @@ def run_node(
         raise SystemExit(2)
 
 
-PUBLISH_DEPTH = 1000
-#: Lockstep runs as fast as the loop can (~700-1,500 steps/s here), so the same 1,000
-#: messages covered only ~1 s of a stalled recorder: one stopped for 4 s lost 1,225 of
-#: 8,000 states of a ``backhoe-dob run`` bag.  10,000 cover ~10 s (~1.5 MB per writer).
-LOCKSTEP_PUBLISH_DEPTH = 10000
-
-
 def log_depth(mode: str) -> int:
     """History depth of the publishers of logged topics in ``mode`` (lockstep/realtime)."""
-    return LOCKSTEP_PUBLISH_DEPTH if mode == 'lockstep' else PUBLISH_DEPTH
+    return LOG_DEPTH[mode]
 
 
-def publisher_qos(profile: QoSProfile, depth: int = PUBLISH_DEPTH) -> QoSProfile:
-    """`profile` with a deep history, for the publishers of logged topics.
-
-    A reliable KEEP_LAST writer overwrites what a slow reader has not acknowledged yet, so
-    with depth 10 a recorder that stalls for 10 ms at 1 kHz loses messages (seen: 89 states
-    lost during a 90 ms stall on a loaded machine).  Readers in the loop keep their shallow
-    depth, so a late controller never works through a backlog of stale states.
-    """
+def publisher_qos(profile: QoSProfile, depth: int = LOG_DEPTH['realtime']) -> QoSProfile:
+    """`profile` with a deep history, as the publishers of logged topics have it
+    (:data:`backhoe_dob.topics.LOG_DEPTH` says why); for tests and tools that stand in for
+    a node's writer."""
     return QoSProfile(history=profile.history, depth=depth, reliability=profile.reliability,
                       durability=profile.durability)

@@ -56,8 +56,7 @@ from ..core.control.trajectory import DigCycle, ReferenceTable
 from .conversions import reference_to_msg
 from .diagnostics import OK, WARN, Diagnostics
 from .params import NodeParameters, check_params_files
-from .ros_util import (CLOCK_QOS, ESTIMATE_QOS, TRAJECTORY_QOS, ThrottledLogger, run_node,
-                       stamp_to_ns)
+from .ros_util import (ThrottledLogger, run_node, stamp_to_ns, topic_qos)
 from .runtime import create_wall_timer
 
 CYCLE_PARAMS = ('cycle_times', 'cycle_waypoints', 'sample_period')
@@ -78,9 +77,9 @@ class TrajectoryNode(Node):
         self.diag = Diagnostics(self)
         self.log = ThrottledLogger(self.get_logger())
         self.pub = self.create_publisher(JointTrajectory, 'reference_trajectory',
-                                         TRAJECTORY_QOS)
+                                         topic_qos('reference_trajectory', writer=True))
         self.create_subscription(TwistStamped, 'teleop/bucket_twist', self.on_twist,
-                                 ESTIMATE_QOS)
+                                 topic_qos('teleop/bucket_twist', node='trajectory_node'))
         self.mode = cfg.values['trajectory_mode']
         self.teleop_cfg = TeleopConfig.from_values(cfg.values)
         self.integrator = TeleopIntegrator(self.model, self.teleop_cfg)
@@ -174,7 +173,8 @@ class TrajectoryNode(Node):
         self.teleop_ready = False
         self.published_cmd, self.published_rest = None, False
         if self.clock_sub is None:
-            self.clock_sub = self.create_subscription(Clock, 'clock', self.on_clock, CLOCK_QOS)
+            self.clock_sub = self.create_subscription(Clock, 'clock', self.on_clock,
+                                                      topic_qos('clock'))
         if self.teleop_timer is None:
             self.teleop_timer = create_wall_timer(self, self.teleop_cfg.publish_period,
                                                   self.teleop_tick)

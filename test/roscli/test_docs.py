@@ -27,6 +27,14 @@ def test_parameter_doc_is_generated_from_the_current_table():
         'docs/parameters.md is stale: run .venv/bin/python -m backhoe_dob.paramdoc --write'
 
 
+def test_topic_table_is_generated_from_the_topics_module():
+    from backhoe_dob.topics import TOPICS
+    assert paramdoc.TOPIC_DOC.read_text() == paramdoc.topic_doc_text(), \
+        'docs/ros2.md\'s topic table is stale: run .venv/bin/python -m backhoe_dob.paramdoc --write'
+    for topic in TOPICS:
+        assert f'| `{topic.name}` |' in paramdoc.TOPIC_DOC.read_text()
+
+
 def test_parameter_doc_lists_every_parameter_with_its_type_and_every_preset():
     text = paramdoc.DOC.read_text()
     for spec in PARAMS:
