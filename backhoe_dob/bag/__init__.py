@@ -19,9 +19,10 @@ from .cdr import (
     encode_joint_state,
     encode_wrench_stamped,
 )
+from .qos import qos_profile_dict
 from .reader import Bag, RecoveryReport, SplitBag, TopicInfo, open_bag
 from .schemas import SUITE_MSGTYPES, BagError, message_definition, type_description_hash
-from .writer import BagWriter, qos_profile_dict
+from .writer import BagWriter
 
 __all__ = [
     'Bag',

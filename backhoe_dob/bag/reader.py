@@ -27,6 +27,7 @@ import yaml
 from numpy.typing import NDArray
 
 from .cdr import JointStateArrays, decode_joint_states
+from .qos import parse_qos
 from .schemas import BagError, Closing, message_definition
 
 MCAP_MAGIC = b'\x89MCAP0\r\n'
@@ -298,7 +299,7 @@ class Bag(Closing):
                                         message_count=result[topic].message_count + count)
                 continue
             result[topic] = TopicInfo(topic, self._msgtype(schema_id), count, encoding,
-                                      _parse_qos(meta.get('offered_qos_profiles', '')),
+                                      parse_qos(meta.get('offered_qos_profiles', '')),
                                       meta.get('topic_type_hash', ''))
         return result
 
@@ -1242,16 +1243,6 @@ def _concat_sorted(parts: list[JointStateArrays]) -> JointStateArrays:
                             np.concatenate([p.position for p in parts])[order],
                             np.concatenate([p.velocity for p in parts])[order],
                             np.concatenate([p.effort for p in parts])[order], log[order])
-
-
-def _parse_qos(text: str) -> list[dict[str, Any]]:
-    if not text:
-        return []
-    try:
-        value = yaml.safe_load(text)
-    except yaml.YAMLError:
-        return []
-    return value if isinstance(value, list) else []
 
 
 def _read_metadata(directory: Path, notes: list[str]) -> dict[str, Any] | None:

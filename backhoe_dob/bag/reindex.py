@@ -41,7 +41,8 @@ import numpy as np
 import yaml
 
 from . import records as rec
-from .reader import Bag, _parse_qos, bag_files
+from .qos import parse_qos
+from .reader import Bag, bag_files
 from .schemas import BagError
 from .writer import bag_metadata, write_metadata_yaml
 
@@ -323,8 +324,7 @@ def reindex(path: str | os.PathLike[str]) -> ReindexResult:
             infos.append(_file_info(b.mcap_path.name, n, start, end))
             for cid, (topic, _enc, sid, meta) in sorted(b._channels.items()):
                 entry = topics.setdefault(topic, [topic, b._msgtype(sid),
-                                                  _parse_qos(meta.get('offered_qos_profiles',
-                                                                      '')),
+                                                  parse_qos(meta.get('offered_qos_profiles', '')),
                                                   meta.get('topic_type_hash', ''), 0])
                 entry[4] += counts.get(cid, 0)
             recorded = _rosbag2_record(b) or recorded

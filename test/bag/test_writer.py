@@ -11,7 +11,8 @@ from backhoe_dob.bag import writer as writer_module
 from backhoe_dob.bag.cdr import decode_joint_state, encode_joint_state
 from backhoe_dob.bag.reader import open_bag
 from backhoe_dob.bag.schemas import BagError, message_definition, type_description_hash
-from backhoe_dob.bag.writer import BagWriter, qos_profile_dict
+from backhoe_dob.bag.qos import qos_profile_dict
+from backhoe_dob.bag.writer import BagWriter
 
 NAMES = ['swing', 'boom', 'arm', 'bucket']
 T0 = 1_700_000_000_000_000_000
