@@ -17,8 +17,9 @@ from typing import Any
 import numpy as np
 
 from .cdr import JointStateArrays, decode_joint_states
-from .reader import (JOINT_STATE, RecoveryReport, TopicInfo, _BATCH_BYTES, _concat_sorted,
-                     check_joint_state_schema, decoder_for, resolve_topic)
+from .metadata import TopicInfo, resolve_topic
+from .reader import (JOINT_STATE, RecoveryReport, _BATCH_BYTES, _concat_sorted,
+                     check_joint_state_schema, decoder_for)
 from .schemas import BagError, Closing, message_definition
 
 _QOS_NAMES = ('history', 'reliability', 'durability', 'liveliness')

@@ -18,15 +18,16 @@ import re
 import struct
 import zlib
 from collections.abc import Iterable, Iterator, Sequence
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-import yaml
 from numpy.typing import NDArray
 
 from .cdr import JointStateArrays, decode_joint_states
+from .metadata import (TopicInfo, check_listed_files, count_note, read_metadata,
+                       resolve_topic, unlisted_note)
 from .qos import parse_qos
 from .schemas import BagError, Closing, message_definition
 
@@ -43,34 +44,6 @@ _U16, _U32, _U64 = struct.Struct('<H'), struct.Struct('<I'), struct.Struct('<Q')
 _CHANNEL_OFFSET = struct.Struct('<HQ')
 _MAX_UNCOMPRESSED = 1 << 32
 _BATCH_BYTES = 64 << 20
-
-@dataclass(frozen=True)
-class TopicInfo:
-    """A topic of a bag.
-
-    Attributes
-    ----------
-    name
-        Topic name as recorded.
-    msgtype
-        ``pkg/msg/Type`` (the MCAP schema name).
-    message_count
-        Messages readable on the topic.
-    serialization_format
-        ``cdr``.
-    offered_qos_profiles
-        QoS profiles in rosbag2's form (list of dicts), from the channel metadata.
-    type_description_hash
-        ``RIHS01_...`` or ``''``.
-    """
-
-    name: str
-    msgtype: str
-    message_count: int
-    serialization_format: str = 'cdr'
-    offered_qos_profiles: list[dict[str, Any]] = field(default_factory=list)
-    type_description_hash: str = ''
-
 
 @dataclass(frozen=True)
 class RecoveryReport:
@@ -1140,22 +1113,6 @@ def check_joint_state_schema(topic: str, text: str) -> None:
                            f'(its {key} differs)')
 
 
-def resolve_topic(name: str, available: Sequence[str], where: Any) -> str:
-    """The topic of ``available`` that ``name`` means: itself, else (a relative name) with a
-    leading slash, else the one topic ending in ``/name``; BagError naming ``where`` if none
-    or several."""
-    if name in available:
-        return name
-    if not name.startswith('/'):
-        if '/' + name in available:
-            return '/' + name
-        tails = [t for t in available if t.endswith('/' + name)]
-        if len(tails) == 1:
-            return tails[0]
-    shown = ', '.join(available) if available else 'none'
-    raise BagError(f'topic {name!r} is not in {where} (topics: {shown})')
-
-
 def decoder_for(msgtype: str, text: str) -> Any:
     """A function CDR bytes -> message (attributes as the fields; ``mcap_ros2``'s decoder
     for the definition ``text``) that raises :class:`BagError` on bad data."""
@@ -1243,21 +1200,6 @@ def _concat_sorted(parts: list[JointStateArrays]) -> JointStateArrays:
                             np.concatenate([p.position for p in parts])[order],
                             np.concatenate([p.velocity for p in parts])[order],
                             np.concatenate([p.effort for p in parts])[order], log[order])
-
-
-def _read_metadata(directory: Path, notes: list[str]) -> dict[str, Any] | None:
-    path = directory / 'metadata.yaml'
-    if not path.is_file():
-        return None
-    try:
-        data = yaml.safe_load(path.read_text(encoding='utf-8'))
-        info = data['rosbag2_bagfile_information']
-        if not isinstance(info, dict):
-            raise TypeError('not a mapping')
-    except (OSError, UnicodeDecodeError, yaml.YAMLError, KeyError, TypeError) as exc:
-        notes.append(f'metadata.yaml is unreadable and was ignored: {type(exc).__name__}')
-        return None
-    return info
 
 
 _FILE_INDEX = re.compile(r'_(\d+)\.mcap$')
@@ -1369,18 +1311,6 @@ class SplitBag(Closing):
                 f'messages{", truncated" if self.report.truncated else ""}>')
 
 
-def _contradictions(metadata: dict[str, Any] | None, files: list[Path],
-                    notes: list[str]) -> None:
-    """Notes where metadata.yaml lists other files than the directory holds."""
-    listed = metadata.get('relative_file_paths') if metadata else None
-    if not isinstance(listed, list):
-        return
-    extra = [p.name for p in files if p.name not in {str(f) for f in listed}]
-    if extra:
-        notes.append(f'metadata.yaml does not list {", ".join(extra)}, read as part of the bag; '
-                     'backhoe-dob reindex rewrites it')
-
-
 def open_bag(path: str | os.PathLike[str]) -> Bag | SplitBag:
     """Open a bag directory or a ``.mcap`` file for reading.
 
@@ -1418,13 +1348,9 @@ def open_bag(path: str | os.PathLike[str]) -> Bag | SplitBag:
         return Bag(target, target, None, notes)
     if not target.is_dir():
         raise BagError(f'{target} is neither a file nor a directory')
-    metadata = _read_metadata(target, notes)
+    metadata = read_metadata(target, notes)
     storage = metadata.get('storage_identifier') if metadata else None
-    listed = metadata.get('relative_file_paths') if metadata else None
-    if isinstance(listed, list):
-        for name in listed:
-            if not (target / str(name)).is_file():
-                raise BagError(f'{target}/metadata.yaml lists {name!r}, which is missing')
+    check_listed_files(target, metadata)
     if storage == 'sqlite3':
         from .db3 import Db3Bag  # read with rosbags: we do not write .db3
         return Db3Bag(target, metadata)
@@ -1434,7 +1360,8 @@ def open_bag(path: str | os.PathLike[str]) -> Bag | SplitBag:
     files = bag_files(target)
     if not files:
         raise BagError(f'{target} is not a bag: it holds no metadata.yaml and no .mcap file')
-    _contradictions(metadata, files, notes)
+    if note := unlisted_note(metadata, files):
+        notes.append(note)
     if len(files) == 1:
         bag = Bag(target, files[0], metadata, notes)
     else:
@@ -1447,16 +1374,7 @@ def open_bag(path: str | os.PathLike[str]) -> Bag | SplitBag:
                 b.close()
             raise
         bag = SplitBag(target, opened, metadata, notes)
-    _check_counts(bag, metadata)
+    if note := count_note(metadata, bag.message_count):
+        bag.report = replace(bag.report, message=bag.report.message.rstrip('.') + f' ({note}).')
     return bag
 
-
-def _check_counts(bag: Bag | SplitBag, metadata: dict[str, Any] | None) -> None:
-    """Say so in the report when metadata.yaml counts other messages than the files hold."""
-    said = metadata.get('message_count') if metadata else None
-    if not isinstance(said, int) or said == bag.message_count:
-        return
-    report = bag.report
-    bag.report = replace(report, message=report.message.rstrip('.') + (
-        f' (metadata.yaml says {said} messages, the files hold {bag.message_count}: '
-        'backhoe-dob reindex rewrites it).'))

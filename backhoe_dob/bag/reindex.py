@@ -38,13 +38,13 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import yaml
 
 from . import records as rec
+from .metadata import (bag_metadata, file_info, read_metadata, recorded_metadata,
+                       serialized_metadata, write_metadata_yaml)
 from .qos import parse_qos
 from .reader import Bag, bag_files
 from .schemas import BagError
-from .writer import bag_metadata, write_metadata_yaml
 
 @dataclass
 class FileResult:
@@ -106,29 +106,6 @@ class _Plan:
     end: int
     backup: bool
     note: str = ''
-
-
-def _old_metadata(directory: Path) -> dict[str, Any]:
-    try:
-        data = yaml.safe_load((directory / 'metadata.yaml').read_text(encoding='utf-8'))
-        info = data['rosbag2_bagfile_information']
-        return info if isinstance(info, dict) else {}
-    except (OSError, UnicodeDecodeError, yaml.YAMLError, KeyError, TypeError):
-        return {}
-
-
-def _rosbag2_record(bag: Bag) -> dict[str, Any]:
-    """The bag metadata of the file's last ``rosbag2`` Metadata record, or ``{}``."""
-    for _, _, name, values in reversed(bag._metadata_records):
-        if name != 'rosbag2':
-            continue
-        try:
-            info = yaml.safe_load(values.get('serialized_metadata', ''))
-        except yaml.YAMLError:
-            continue
-        if isinstance(info, dict):
-            return info
-    return {}
 
 
 def _record_fits(bag: Bag, offset: int) -> bool:
@@ -212,11 +189,6 @@ def _message_indexes(chunk: Any, tables: dict[int, Any]) -> tuple[dict[int, int]
         position += len(record)
         parts.append(record)
     return offsets, b''.join(parts)
-
-
-def _file_info(name: str, count: int, start: int, end: int) -> dict[str, Any]:
-    return {'path': name, 'starting_time': {'nanoseconds_since_epoch': start if count else 0},
-            'duration': {'nanoseconds': end - start if count else 0}, 'message_count': count}
 
 
 def _complete(plan: _Plan, metadata_text: str) -> None:
@@ -305,7 +277,7 @@ def reindex(path: str | os.PathLike[str]) -> ReindexResult:
         directory, files = target.parent, [target]
     else:
         raise BagError(f'{target} is neither a file nor a directory')
-    old = _old_metadata(directory) if target.is_dir() else {}
+    old = (read_metadata(directory, []) or {}) if target.is_dir() else {}
     bags: list[Bag] = []
     try:
         for file in files:
@@ -321,29 +293,24 @@ def reindex(path: str | os.PathLike[str]) -> ReindexResult:
             start, end = ((plan.start, plan.end) if plan is not None
                           else (b.start_time_ns, b.end_time_ns))
             n = sum(counts.values())
-            infos.append(_file_info(b.mcap_path.name, n, start, end))
+            infos.append(file_info(b.mcap_path.name, n, start, end))
             for cid, (topic, _enc, sid, meta) in sorted(b._channels.items()):
                 entry = topics.setdefault(topic, [topic, b._msgtype(sid),
                                                   parse_qos(meta.get('offered_qos_profiles', '')),
                                                   meta.get('topic_type_hash', ''), 0])
                 entry[4] += counts.get(cid, 0)
-            recorded = _rosbag2_record(b) or recorded
+            recorded = recorded_metadata(b._metadata_records) or recorded
         source = recorded or old
         custom = source.get('custom_data') if isinstance(source.get('custom_data'), dict) else {}
         distro = str(source.get('ros_distro') or os.environ.get('ROS_DISTRO') or 'jazzy')
-        present = [f for f in infos if f['message_count']]
-        start = min((f['starting_time']['nanoseconds_since_epoch'] for f in present), default=0)
-        end = max((f['starting_time']['nanoseconds_since_epoch'] + f['duration']['nanoseconds']
-                   for f in present), default=0)
         info = bag_metadata([tuple(t) for t in topics.values()], infos,
-                            sum(f['message_count'] for f in infos), start, end,
+                            sum(f['message_count'] for f in infos),
                             {str(k): str(v) for k, v in custom.items()}, distro)
-        text = yaml.safe_dump(info, sort_keys=False, default_flow_style=False)
+        text = serialized_metadata(info)
         result = ReindexResult(target, metadata=info)
-        for b, plan, file_info in zip(bags, plans, infos, strict=True):
+        for b, plan, file_entry in zip(bags, plans, infos, strict=True):
             if plan is None:
-                result.files.append(FileResult(b.mcap_path, file_info['message_count'],
-                                               'intact'))
+                result.files.append(FileResult(b.mcap_path, file_entry['message_count'], 'intact'))
                 continue
             backup = None
             if plan.backup:
@@ -355,7 +322,7 @@ def reindex(path: str | os.PathLike[str]) -> ReindexResult:
                                    ) from None
             dropped = b._size - plan.cut
             _complete(plan, text)
-            result.files.append(FileResult(b.mcap_path, file_info['message_count'], 'repaired',
+            result.files.append(FileResult(b.mcap_path, file_entry['message_count'], 'repaired',
                                            dropped, backup, plan.note))
     finally:
         for b in bags:

@@ -37,15 +37,13 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-import yaml
-
 from . import records as rec
+from .metadata import bag_metadata, file_info, serialized_metadata, write_metadata_yaml
 from .qos import qos_profile_dict, qos_yaml
 from .schemas import (BagError, Closing, message_definition, normalize_msgtype,
                       type_description_hash)
 
 MCAP_MAGIC = rec.MAGIC
-METADATA_VERSION = 9
 LIBRARY = 'backhoe_dob.bag (python, rosbag2-compatible)'
 
 _MESSAGE_HEAD = rec.MESSAGE_HEAD
@@ -420,11 +418,8 @@ class BagWriter(Closing):
         self._open_file()
 
     def _file_info(self) -> dict[str, Any]:
-        count = self._file_messages
-        start = self._file_start if count else 0
-        return {'path': self._file_name, 'starting_time': {'nanoseconds_since_epoch': start},
-                'duration': {'nanoseconds': self._file_end - start if count else 0},
-                'message_count': count}
+        return file_info(self._file_name, self._file_messages, self._file_start,
+                         self._file_end)
 
     def _reset_chunk(self) -> None:
         self._chunk = bytearray()
@@ -476,8 +471,8 @@ class BagWriter(Closing):
         self._last_flush = time.monotonic()
 
     def _write_metadata_record(self) -> None:
-        text = yaml.safe_dump(self._metadata(), sort_keys=False, default_flow_style=False)
-        record = rec.metadata('rosbag2', {'serialized_metadata': text})
+        record = rec.metadata('rosbag2', {'serialized_metadata': serialized_metadata(
+            self._metadata())})
         offset = self._offset
         self._write_out([record])
         self._metadata_indexes.append(rec.metadata_index(offset, len(record), 'rosbag2'))
@@ -497,60 +492,12 @@ class BagWriter(Closing):
         files = list(self._files)
         if not self._closed and (not files or files[-1]['path'] != self._file_name):
             files.append(self._file_info())
-        count = self._message_count
-        start = min((f['starting_time']['nanoseconds_since_epoch'] for f in files
-                     if f['message_count']), default=0)
-        end = max((f['starting_time']['nanoseconds_since_epoch'] + f['duration']['nanoseconds']
-                   for f in files if f['message_count']), default=0)
         return bag_metadata(
             [(t.name, t.msgtype, t.qos, t.type_hash, t.count) for t in self._topics.values()],
-            files, count, start, end, self.custom_data, self.ros_distro)
+            files, self._message_count, self.custom_data, self.ros_distro)
 
     def _write_yaml(self) -> None:
         write_metadata_yaml(self.path, self._metadata())
-
-
-def bag_metadata(topics: Sequence[tuple[str, str, list[dict[str, Any]], str, int]],
-                 files: Sequence[Mapping[str, Any]], count: int, start: int, end: int,
-                 custom_data: Mapping[str, str], ros_distro: str) -> dict[str, Any]:
-    """``rosbag2_bagfile_information`` (version 9) of a bag.
-
-    ``topics``: (name, type, offered QoS profiles, type hash, message count) each;
-    ``files``: each file's ``path``, ``starting_time``, ``duration``, ``message_count``.
-    """
-    return {
-        'version': METADATA_VERSION,
-        'storage_identifier': 'mcap',
-        'duration': {'nanoseconds': end - start if count else 0},
-        'starting_time': {'nanoseconds_since_epoch': start if count else 0},
-        'message_count': count,
-        'topics_with_message_count': [{
-            'topic_metadata': {
-                'name': name, 'type': msgtype, 'serialization_format': 'cdr',
-                'offered_qos_profiles': list(qos), 'type_description_hash': type_hash,
-            },
-            'message_count': n,
-        } for name, msgtype, qos, type_hash, n in topics],
-        'compression_format': '',
-        'compression_mode': '',
-        'relative_file_paths': [f['path'] for f in files],
-        'files': [dict(f) for f in files],
-        'custom_data': dict(custom_data),
-        'ros_distro': ros_distro,
-    }
-
-
-def write_metadata_yaml(directory: Path, info: Mapping[str, Any]) -> None:
-    """Replace ``directory/metadata.yaml`` atomically (a reader never sees half a file)."""
-    text = yaml.safe_dump({'rosbag2_bagfile_information': dict(info)}, sort_keys=False,
-                          default_flow_style=False)
-    target = directory / 'metadata.yaml'
-    tmp = directory / '.metadata.yaml.tmp'
-    try:
-        tmp.write_text(text, encoding='utf-8')
-        os.replace(tmp, target)
-    except OSError as exc:
-        raise BagError(f'cannot write {target}: {exc.strerror}') from None
 
 
 def _encoder(msgtype: str) -> Any:
