@@ -17,9 +17,10 @@ from typing import Any
 import numpy as np
 
 from .cdr import JointStateArrays, decode_joint_states
+from .codec import decoder_for
 from .metadata import TopicInfo, resolve_topic
 from .reader import (JOINT_STATE, RecoveryReport, _BATCH_BYTES, _concat_sorted,
-                     check_joint_state_schema, decoder_for)
+                     check_joint_state_schema)
 from .schemas import BagError, Closing, message_definition
 
 _QOS_NAMES = ('history', 'reliability', 'durability', 'liveliness')

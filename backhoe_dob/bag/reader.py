@@ -26,6 +26,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from .cdr import JointStateArrays, decode_joint_states
+from .codec import decoder_for
 from .metadata import (TopicInfo, check_listed_files, count_note, read_metadata,
                        resolve_topic, unlisted_note)
 from .qos import parse_qos
@@ -1111,31 +1112,6 @@ def check_joint_state_schema(topic: str, text: str) -> None:
         if fields.get(key) != expected[key]:
             raise BagError(f'the schema of {topic!r} is not the standard {JOINT_STATE} '
                            f'(its {key} differs)')
-
-
-def decoder_for(msgtype: str, text: str) -> Any:
-    """A function CDR bytes -> message (attributes as the fields; ``mcap_ros2``'s decoder
-    for the definition ``text``) that raises :class:`BagError` on bad data."""
-    from mcap.records import Schema
-    from mcap_ros2.decoder import DecoderFactory
-
-    try:
-        decode = DecoderFactory().decoder_for(
-            'cdr', Schema(id=1, name=msgtype, encoding='ros2msg', data=text.encode('utf-8')))
-    except Exception as exc:  # noqa: BLE001 - mcap_ros2 raises its own parse errors
-        raise BagError(f'cannot use the definition of {msgtype}: '
-                       f'{" ".join(str(exc).split())}') from None
-
-    def decoder(data: bytes | memoryview) -> Any:
-        from .cdr import check_header
-
-        check_header(data)
-        try:
-            return decode(bytes(data))
-        except Exception as exc:  # noqa: BLE001 - truncated or wrong data, whatever it says
-            raise BagError(f'cannot decode {msgtype} from {len(data)} bytes: '
-                           f'{type(exc).__name__}: {exc}') from None
-    return decoder
 
 
 def _check_entries(buf: NDArray[np.uint8],

@@ -38,6 +38,7 @@ from pathlib import Path
 from typing import Any
 
 from . import records as rec
+from .codec import encoder_for, plain
 from .metadata import bag_metadata, file_info, serialized_metadata, write_metadata_yaml
 from .qos import qos_profile_dict, qos_yaml
 from .schemas import (BagError, Closing, message_definition, normalize_msgtype,
@@ -345,9 +346,9 @@ class BagWriter(Closing):
                            'serialized data)')
         encode = self._encoders.get(entry.msgtype)
         if encode is None:
-            encode = self._encoders[entry.msgtype] = _encoder(entry.msgtype)
+            encode = self._encoders[entry.msgtype] = encoder_for(entry.msgtype)
         try:
-            data = encode(_plain(message))
+            data = encode(plain(message))
         except BagError:
             raise
         except Exception as exc:  # noqa: BLE001 - mcap_ros2 raises ValueError, TypeError, ...
@@ -498,35 +499,6 @@ class BagWriter(Closing):
 
     def _write_yaml(self) -> None:
         write_metadata_yaml(self.path, self._metadata())
-
-
-def _encoder(msgtype: str) -> Any:
-    """``mcap_ros2``'s CDR encoder of ``msgtype`` from its installed definition (the one the
-    bag's schema records).  ``serialize_dynamic`` is what ``mcap_ros2.writer.Writer`` encodes
-    with; the version is pinned in requirements.txt."""
-    from mcap_ros2._dynamic import serialize_dynamic
-
-    try:
-        return serialize_dynamic(msgtype, message_definition(msgtype))[msgtype]
-    except BagError:
-        raise
-    except Exception as exc:  # noqa: BLE001 - a definition mcap_ros2 cannot parse
-        raise BagError(f'cannot build an encoder for {msgtype}: {exc}') from None
-
-
-def _plain(value: Any) -> Any:
-    """``value`` with NumPy arrays (and array.array) as lists, which mcap_ros2 encodes."""
-    if isinstance(value, dict):
-        return {k: _plain(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_plain(v) for v in value]
-    if isinstance(value, bytes):  # rclpy's byte fields: b'\x02' for one, bytes for arrays
-        return value[0] if len(value) == 1 else list(value)
-    if hasattr(value, 'tolist') and not isinstance(value, str):
-        return value.tolist()
-    if hasattr(value, 'get_fields_and_field_types'):  # an rclpy message
-        return {k: _plain(getattr(value, k)) for k in value.get_fields_and_field_types()}
-    return value
 
 
 def _timestamp(value: Any, name: str) -> int:

@@ -36,8 +36,8 @@ def make_bag(path: Path, n: int = 300, *, flush_period_s: float = 0.02,
 
 
 def bag_string(text: str) -> bytes:
-    from backhoe_dob.bag.writer import _encoder  # what write_message encodes with
-    return _encoder('std_msgs/msg/String')({'data': text})
+    from backhoe_dob.bag.codec import encoder_for  # what write_message encodes with
+    return encoder_for('std_msgs/msg/String')({'data': text})
 
 
 @pytest.fixture(scope='module')
