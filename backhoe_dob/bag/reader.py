@@ -15,7 +15,6 @@ import heapq
 import mmap
 import os
 import re
-import struct
 import zlib
 from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass, replace
@@ -30,20 +29,12 @@ from .codec import decoder_for
 from .metadata import (TopicInfo, check_listed_files, count_note, read_metadata,
                        resolve_topic, unlisted_note)
 from .qos import parse_qos
+from .records import (CHANNEL_OFFSET, CHUNK_INDEX_HEAD, FOOTER, INDEX_HEAD, MAGIC,
+                      MAX_UNCOMPRESSED, MESSAGE_FIELDS, Chunk, Cursor, DamageError, record_at,
+                      scan_messages)
 from .schemas import BagError, Closing, message_definition
 
-MCAP_MAGIC = b'\x89MCAP0\r\n'
 JOINT_STATE = 'sensor_msgs/msg/JointState'
-
-_RECORD_HEAD = struct.Struct('<BQ')
-_MESSAGE_FIELDS = struct.Struct('<HIQQ')
-_CHUNK_HEAD = struct.Struct('<QQQII')
-_CHUNK_INDEX_HEAD = struct.Struct('<QQQQI')
-_INDEX_HEAD = struct.Struct('<BQHI')
-_FOOTER = struct.Struct('<BQQQI')
-_U16, _U32, _U64 = struct.Struct('<H'), struct.Struct('<I'), struct.Struct('<Q')
-_CHANNEL_OFFSET = struct.Struct('<HQ')
-_MAX_UNCOMPRESSED = 1 << 32
 _BATCH_BYTES = 64 << 20
 
 @dataclass(frozen=True)
@@ -69,121 +60,6 @@ class RecoveryReport:
     damage_offset: int | None = None
 
 
-class _DamageError(Exception):
-    def __init__(self, offset: int, reason: str) -> None:
-        super().__init__(reason)
-        self.offset = offset
-        self.reason = reason
-
-
-class _Cursor:
-    """Bounds-checked little-endian field reader over ``data[pos:end]``."""
-
-    __slots__ = ('data', 'pos', 'end')
-
-    def __init__(self, data: Any, pos: int, end: int) -> None:
-        self.data, self.pos, self.end = data, pos, end
-
-    def _take(self, n: int) -> int:
-        start = self.pos
-        if n < 0 or start + n > self.end:
-            raise _DamageError(start, 'a field runs past the end of its record')
-        self.pos = start + n
-        return start
-
-    def u8(self) -> int:
-        return int(self.data[self._take(1)])
-
-    def u16(self) -> int:
-        return int(_U16.unpack_from(self.data, self._take(2))[0])
-
-    def u32(self) -> int:
-        return int(_U32.unpack_from(self.data, self._take(4))[0])
-
-    def u64(self) -> int:
-        return int(_U64.unpack_from(self.data, self._take(8))[0])
-
-    def raw(self, n: int) -> bytes:
-        start = self._take(n)
-        return bytes(self.data[start:start + n])
-
-    def string(self) -> str:
-        try:
-            return self.raw(self.u32()).decode('utf-8')
-        except UnicodeDecodeError:
-            raise _DamageError(self.pos, 'a string is not UTF-8') from None
-
-    def string_map(self) -> dict[str, str]:
-        stop = self.pos + self.u32()
-        if stop > self.end:
-            raise _DamageError(self.pos, 'a map runs past the end of its record')
-        result = {}
-        while self.pos < stop:
-            key = self.string()
-            result[key] = self.string()
-        return result
-
-
-class _Chunk:
-    """Where one chunk's records are, and how its messages are indexed."""
-
-    __slots__ = ('offset', 'end', 'records_start', 'compressed_size', 'uncompressed_size',
-                 'compression', 'crc', 'start_time', 'end_time', 'index', 'index_end',
-                 'index_checked', 'counts', 'verified')
-
-    def __init__(self, offset: int, cursor: _Cursor) -> None:
-        self.offset = offset
-        body = cursor._take(32)
-        self.start_time, self.end_time, self.uncompressed_size, self.crc, name_length = (
-            _CHUNK_HEAD.unpack_from(cursor.data, body))
-        self.compression = cursor.raw(name_length).decode('ascii', 'replace')
-        self.compressed_size = cursor.u64()
-        self.records_start = cursor._take(self.compressed_size)
-        self.end = cursor.end  # end of the chunk record
-        if self.compression not in ('', 'lz4', 'zstd'):
-            raise _DamageError(offset, f'chunk compression {self.compression!r} is not supported')
-        if self.compression == '' and self.uncompressed_size != self.compressed_size:
-            raise _DamageError(offset, 'an uncompressed chunk has two sizes')
-        if self.uncompressed_size > _MAX_UNCOMPRESSED:
-            raise _DamageError(offset, 'a chunk claims more than 4 GiB of records')
-        # channel id -> file offset of its Message Index record (None: not usable)
-        self.index: dict[int, int] | None = {}
-        self.index_end = self.end  # end of the Message Index records that follow it
-        self.index_checked = False  # the index was checked against the records and holds
-        self.counts: dict[int, int] = {}
-        self.verified = False
-
-
-def _record_at(data: Any, pos: int, end: int) -> tuple[int, int, int]:
-    if pos + 9 > end:
-        raise _DamageError(pos, 'the file ends inside a record header')
-    opcode, length = _RECORD_HEAD.unpack_from(data, pos)
-    if length > end - pos - 9:
-        raise _DamageError(pos, 'the file ends inside a record')
-    return opcode, pos + 9, pos + 9 + length
-
-
-def _scan_messages(data: Any, start: int, end: int,
-                   on_other: Any = None) -> tuple[list[int], list[int], list[int], list[int]]:
-    """Channel ids, log times, record offsets and record ends of the messages in a region."""
-    channels, times, offsets, stops = [], [], [], []
-    pos = start
-    while pos < end:
-        opcode, body, stop = _record_at(data, pos, end)
-        if opcode == 0x05:
-            if stop - body < 22:
-                raise _DamageError(pos, 'a message record is too short')
-            channel, _, log_time, _ = _MESSAGE_FIELDS.unpack_from(data, body)
-            channels.append(channel)
-            times.append(log_time)
-            offsets.append(pos)
-            stops.append(stop)
-        elif on_other is not None:
-            on_other(opcode, body, stop)
-        pos = stop
-    return channels, times, offsets, stops
-
-
 class Bag(Closing):
     """An opened bag; create it with :func:`open_bag`.
 
@@ -206,7 +82,7 @@ class Bag(Closing):
         self.metadata = metadata
         self._schemas: dict[int, tuple[str, str, bytes]] = {}
         self._channels: dict[int, tuple[str, str, int, dict[str, str]]] = {}
-        self._chunks: list[_Chunk] = []
+        self._chunks: list[Chunk] = []
         self._loose: list[tuple[int, int, int, int]] = []  # channel, log time, offset, stop
         # what a scan found (for reindex): metadata records (offset, length, name, map), the
         # offset where the readable data section ends, and a last chunk whose index group
@@ -214,7 +90,7 @@ class Bag(Closing):
         self._metadata_records: list[tuple[int, int, str, dict[str, str]]] = []
         self._scan_end: int | None = None
         self._data_end_seen = False
-        self._open_chunk: _Chunk | None = None
+        self._open_chunk: Chunk | None = None
         self._counts: dict[int, int] = {}
         self._decoders: dict[str, Any] = {}
         self._start_time = 0
@@ -399,7 +275,7 @@ class Bag(Closing):
     def _index(self, notes: list[str]) -> RecoveryReport:
         mm, size = self._mm, self._size
         head = bytes(mm[:8])
-        if head != MCAP_MAGIC[:len(head)]:
+        if head != MAGIC[:len(head)]:
             raise BagError(f'{self.mcap_path} is not an MCAP file (it does not start with the '
                            'MCAP magic bytes)')
         if size < 8:
@@ -409,7 +285,7 @@ class Bag(Closing):
             if self._read_summary():
                 return self._finish_summary(notes)
             summary_problem = 'no summary section'
-        except _DamageError as damage:
+        except DamageError as damage:
             summary_problem = damage.reason
         self._schemas.clear()
         self._channels.clear()
@@ -419,10 +295,10 @@ class Bag(Closing):
 
     def _footer(self) -> tuple[int, int, int, int] | None:
         size = self._size
-        if size < 8 + 9 + 29 or bytes(self._mm[size - 8:]) != MCAP_MAGIC:
+        if size < 8 + 9 + 29 or bytes(self._mm[size - 8:]) != MAGIC:
             return None
         footer_pos = size - 8 - 29
-        opcode, length, summary_start, offsets_start, crc = _FOOTER.unpack_from(
+        opcode, length, summary_start, offsets_start, crc = FOOTER.unpack_from(
             self._mm, footer_pos)
         if opcode != 0x02 or length != 20:
             return None
@@ -431,23 +307,23 @@ class Bag(Closing):
     def _read_summary(self) -> bool:
         footer = self._footer()
         if footer is None:
-            raise _DamageError(self._size, 'the file does not end with an MCAP footer')
+            raise DamageError(self._size, 'the file does not end with an MCAP footer')
         footer_pos, summary_start, offsets_start, crc = footer
         if summary_start == 0:
             return False
         if not 8 < summary_start <= footer_pos:
-            raise _DamageError(footer_pos, 'the footer points outside the file')
+            raise DamageError(footer_pos, 'the footer points outside the file')
         summary_end = offsets_start if offsets_start else footer_pos
         if not summary_start <= summary_end <= footer_pos:
-            raise _DamageError(footer_pos, 'the footer points outside the file')
+            raise DamageError(footer_pos, 'the footer points outside the file')
         if crc and zlib.crc32(self._mm[summary_start:footer_pos + 25]) != crc:
-            raise _DamageError(summary_start, 'the summary fails its CRC')
+            raise DamageError(summary_start, 'the summary fails its CRC')
         statistics = None
         pos = summary_start
         chunk_count = 0
         while pos < summary_end:
-            opcode, body, stop = _record_at(self._mm, pos, summary_end)
-            cursor = _Cursor(self._mm, body, stop)
+            opcode, body, stop = record_at(self._mm, pos, summary_end)
+            cursor = Cursor(self._mm, body, stop)
             if opcode == 0x03:
                 self._add_schema(cursor)
             elif opcode == 0x04:
@@ -466,7 +342,7 @@ class Bag(Closing):
         for chunk in self._chunks:
             for cid in (chunk.index or {}):
                 if cid not in self._channels:
-                    raise _DamageError(chunk.offset, f'a chunk index names unknown channel {cid}')
+                    raise DamageError(chunk.offset, f'a chunk index names unknown channel {cid}')
         if statistics is None:
             if chunk_count == 0:
                 return False
@@ -499,19 +375,19 @@ class Bag(Closing):
         mm, size = self._mm, self._size
         pos = 8
         try:
-            opcode, _, stop = _record_at(mm, pos, size)
+            opcode, _, stop = record_at(mm, pos, size)
             if opcode != 0x01:
                 raise BagError(f'{self.mcap_path} is not an MCAP file (no header record)')
             pos = stop
-        except _DamageError:
+        except DamageError:
             return self._finish_stream(notes, pos, 'the file ends inside the MCAP header')
-        last: _Chunk | None = None
+        last: Chunk | None = None
         ended = False
         reason = ''
         try:
             while pos < size:
-                opcode, body, stop = _record_at(mm, pos, size)
-                cursor = _Cursor(mm, body, stop)
+                opcode, body, stop = record_at(mm, pos, size)
+                cursor = Cursor(mm, body, stop)
                 if opcode == 0x07:
                     if last is None or last.index is None:
                         pass  # an index of a chunk we could not use
@@ -519,7 +395,7 @@ class Bag(Closing):
                         cid = cursor.u16()
                         nbytes = cursor.u32()
                         if nbytes % 16 or body + 6 + nbytes > stop:
-                            raise _DamageError(pos, 'a message index record is malformed')
+                            raise DamageError(pos, 'a message index record is malformed')
                         last.index[cid] = pos
                         last.counts[cid] = last.counts.get(cid, 0) + nbytes // 16
                         last.index_end = stop
@@ -534,13 +410,13 @@ class Bag(Closing):
                     self._add_channel(cursor)
                 elif opcode == 0x05:
                     if stop - body < 22:
-                        raise _DamageError(pos, 'a message record is too short')
-                    channel, _, log_time, _ = _MESSAGE_FIELDS.unpack_from(mm, body)
+                        raise DamageError(pos, 'a message record is too short')
+                    channel, _, log_time, _ = MESSAGE_FIELDS.unpack_from(mm, body)
                     if channel not in self._channels:
-                        raise _DamageError(pos, f'a message refers to unknown channel {channel}')
+                        raise DamageError(pos, f'a message refers to unknown channel {channel}')
                     self._loose.append((channel, log_time, pos, stop))
                 elif opcode == 0x06:
-                    chunk = _Chunk(pos, cursor)
+                    chunk = Chunk(pos, cursor)
                     self._check_chunk(chunk)
                     self._chunks.append(chunk)
                     last = chunk
@@ -553,9 +429,9 @@ class Bag(Closing):
                     pos = stop
                     break
                 elif opcode in (0x00, 0x01):
-                    raise _DamageError(pos, f'a record has the invalid opcode 0x{opcode:02x}')
+                    raise DamageError(pos, f'a record has the invalid opcode 0x{opcode:02x}')
                 pos = stop
-        except _DamageError as damage:
+        except DamageError as damage:
             pos = damage.offset
             reason = damage.reason
         if last is not None:
@@ -563,7 +439,7 @@ class Bag(Closing):
             self._open_chunk = last
             try:
                 self._settle_chunk(last)
-            except _DamageError as damage:
+            except DamageError as damage:
                 pos, reason = damage.offset, damage.reason
                 ended = False
                 self._open_chunk = None
@@ -607,7 +483,7 @@ class Bag(Closing):
             f'{damage} of {self._size}; recovered {count} messages from the complete chunks '
             f'before it{last}{note}.', damage)
 
-    def _add_schema(self, cursor: _Cursor) -> None:
+    def _add_schema(self, cursor: Cursor) -> None:
         sid = cursor.u16()
         name = cursor.string()
         encoding = cursor.string()
@@ -615,47 +491,47 @@ class Bag(Closing):
         if sid:
             self._schemas[sid] = (name, encoding, data)
 
-    def _add_channel(self, cursor: _Cursor) -> None:
+    def _add_channel(self, cursor: Cursor) -> None:
         cid = cursor.u16()
         sid = cursor.u16()
         topic = cursor.string()
         encoding = cursor.string()
         meta = cursor.string_map()
         if sid and sid not in self._schemas:
-            raise _DamageError(cursor.pos, f'channel {topic!r} refers to unknown schema {sid}')
+            raise DamageError(cursor.pos, f'channel {topic!r} refers to unknown schema {sid}')
         self._channels[cid] = (topic, encoding, sid, meta)
 
-    def _add_chunk_index(self, cursor: _Cursor) -> None:
-        _, _, offset, length, nbytes = _CHUNK_INDEX_HEAD.unpack_from(cursor.data,
-                                                                     cursor._take(36))
-        start = cursor._take(nbytes)
+    def _add_chunk_index(self, cursor: Cursor) -> None:
+        _, _, offset, length, nbytes = CHUNK_INDEX_HEAD.unpack_from(cursor.data,
+                                                                     cursor.take(36))
+        start = cursor.take(nbytes)
         if nbytes % 10:
-            raise _DamageError(start, 'a chunk index has a malformed offset map')
-        offsets = dict(_CHANNEL_OFFSET.iter_unpack(cursor.data[start:start + nbytes]))
+            raise DamageError(start, 'a chunk index has a malformed offset map')
+        offsets = dict(CHANNEL_OFFSET.iter_unpack(cursor.data[start:start + nbytes]))
         if offset + length > self._size:
-            raise _DamageError(offset, 'a chunk index points outside the file')
-        opcode, body, end = _record_at(self._mm, offset, offset + length)
+            raise DamageError(offset, 'a chunk index points outside the file')
+        opcode, body, end = record_at(self._mm, offset, offset + length)
         if opcode != 0x06:
-            raise _DamageError(offset, 'a chunk index does not point at a chunk')
-        chunk = _Chunk(offset, _Cursor(self._mm, body, end))
+            raise DamageError(offset, 'a chunk index does not point at a chunk')
+        chunk = Chunk(offset, Cursor(self._mm, body, end))
         chunk.index = offsets if offsets else None
         for where in offsets.values():
             if not 0 < where < self._size - 15:
-                raise _DamageError(offset, 'a message index offset points outside the file')
+                raise DamageError(offset, 'a message index offset points outside the file')
         self._chunks.append(chunk)
 
-    def _add_metadata_index(self, cursor: _Cursor) -> None:
+    def _add_metadata_index(self, cursor: Cursor) -> None:
         offset, length = cursor.u64(), cursor.u64()
         if offset + length > self._size:
-            raise _DamageError(cursor.pos, 'a metadata index points outside the file')
-        opcode, body, stop = _record_at(self._mm, offset, offset + length)
+            raise DamageError(cursor.pos, 'a metadata index points outside the file')
+        opcode, body, stop = record_at(self._mm, offset, offset + length)
         if opcode != 0x0C:
-            raise _DamageError(offset, 'a metadata index does not point at a metadata record')
-        record = _Cursor(self._mm, body, stop)
+            raise DamageError(offset, 'a metadata index does not point at a metadata record')
+        record = Cursor(self._mm, body, stop)
         name = record.string()
         self._metadata_records.append((offset, length, name, record.string_map()))
 
-    def _statistics(self, cursor: _Cursor) -> tuple[int, dict[int, int], int, int]:
+    def _statistics(self, cursor: Cursor) -> tuple[int, dict[int, int], int, int]:
         total = cursor.u64()
         cursor.u16()
         cursor.u32()
@@ -670,15 +546,15 @@ class Bag(Closing):
             counts[cid] = cursor.u64()
         return total, counts, start, end
 
-    def _check_chunk(self, chunk: _Chunk) -> None:
+    def _check_chunk(self, chunk: Chunk) -> None:
         """Decompress and CRC-check a chunk found by streaming (damage stops the scan)."""
         try:
             records = self._records(chunk)
         except BagError as exc:
-            raise _DamageError(chunk.offset, str(exc)) from None
+            raise DamageError(chunk.offset, str(exc)) from None
         del records
 
-    def _settle_chunk(self, chunk: _Chunk) -> None:
+    def _settle_chunk(self, chunk: Chunk) -> None:
         """Fix a streamed chunk's per-channel counts, scanning it when its index is unusable
         or names channels not yet seen (defined inside the chunk).
         """
@@ -691,25 +567,25 @@ class Bag(Closing):
         try:
             buf, base = self._records(chunk)
         except BagError as exc:
-            raise _DamageError(chunk.offset, str(exc)) from None
+            raise DamageError(chunk.offset, str(exc)) from None
 
         def other(opcode: int, body: int, stop: int) -> None:
             if opcode == 0x03:
-                self._add_schema(_Cursor(buf, body, stop))
+                self._add_schema(Cursor(buf, body, stop))
             elif opcode == 0x04:
-                self._add_channel(_Cursor(buf, body, stop))
+                self._add_channel(Cursor(buf, body, stop))
 
         try:
-            channels, _, _, _ = _scan_messages(buf, base, base + chunk.uncompressed_size, other)
-        except _DamageError as damage:
-            raise _DamageError(chunk.offset,
+            channels, _, _, _ = scan_messages(buf, base, base + chunk.uncompressed_size, other)
+        except DamageError as damage:
+            raise DamageError(chunk.offset,
                                f'chunk records are malformed ({damage.reason})') from None
         counts: dict[int, int] = {}
         for cid in channels:
             counts[cid] = counts.get(cid, 0) + 1
         for cid in counts:
             if cid not in self._channels:
-                raise _DamageError(chunk.offset, f'a message refers to unknown channel {cid}')
+                raise DamageError(chunk.offset, f'a message refers to unknown channel {cid}')
         chunk.counts = counts
         for cid, n in counts.items():
             self._counts[cid] = self._counts.get(cid, 0) + n
@@ -740,7 +616,7 @@ class Bag(Closing):
     def _msgtype(self, schema_id: int) -> str:
         return self._schemas[schema_id][0] if schema_id in self._schemas else ''
 
-    def _records(self, chunk: _Chunk) -> tuple[Any, int]:
+    def _records(self, chunk: Chunk) -> tuple[Any, int]:
         """The chunk's uncompressed records as (buffer, start offset in it)."""
         mm = self._open_mm()
         start, size = chunk.records_start, chunk.compressed_size
@@ -771,7 +647,7 @@ class Bag(Closing):
         self._verify(chunk, data)
         return data, 0
 
-    def _verify(self, chunk: _Chunk, data: bytes | None) -> None:
+    def _verify(self, chunk: Chunk, data: bytes | None) -> None:
         """Check the chunk's CRC (of ``data``, or of its bytes in the file) once."""
         if chunk.verified or not chunk.crc:
             return
@@ -786,7 +662,7 @@ class Bag(Closing):
                            'corrupt)')
         chunk.verified = True
 
-    def _chunk_tables(self, chunk: _Chunk, wanted: set[int] | None
+    def _chunk_tables(self, chunk: Chunk, wanted: set[int] | None
                       ) -> dict[int, tuple[Any, NDArray[np.int64], NDArray[np.int64],
                                            NDArray[np.int64]]]:
         """Per channel: (buffer, record offsets, record ends, log times) of a chunk's messages,
@@ -801,21 +677,21 @@ class Bag(Closing):
                 for cid, where in chunk.index.items():
                     if wanted is not None and cid not in wanted:
                         continue
-                    cursor = _Cursor(mm, where, self._size)
+                    cursor = Cursor(mm, where, self._size)
                     if cursor.u8() != 0x07:
-                        raise _DamageError(where, 'no message index')
+                        raise DamageError(where, 'no message index')
                     cursor.u64()
                     if cursor.u16() != cid:
-                        raise _DamageError(where, 'wrong channel')
+                        raise DamageError(where, 'wrong channel')
                     nbytes = cursor.u32()
-                    start = cursor._take(nbytes)
+                    start = cursor.take(nbytes)
                     if nbytes % 16:
-                        raise _DamageError(where, 'bad length')
+                        raise DamageError(where, 'bad length')
                     entries = np.frombuffer(mm, '<u8', nbytes // 8, start).reshape(-1, 2)
                     rec = entries[:, 1].astype(np.int64) + base
                     times = entries[:, 0].astype(np.int64)
                     if rec.size and (rec.min() < base or rec.max() > end - 31):
-                        raise _DamageError(where, 'offsets outside the chunk')
+                        raise DamageError(where, 'offsets outside the chunk')
                     if rec.size:
                         array = self._buf if buf is mm else np.frombuffer(buf, np.uint8)
                         head = np.lib.stride_tricks.sliding_window_view(array, 31)[rec]
@@ -823,22 +699,22 @@ class Bag(Closing):
                         head = np.zeros((0, 31), np.uint8)
                     lengths = np.ascontiguousarray(head[:, 1:9]).view('<u8')[:, 0]
                     channel = np.ascontiguousarray(head[:, 9:11]).view('<u2')[:, 0]
-                    if (lengths > _MAX_UNCOMPRESSED).any():
-                        raise _DamageError(where, 'index does not match the records')
+                    if (lengths > MAX_UNCOMPRESSED).any():
+                        raise DamageError(where, 'index does not match the records')
                     stops = rec + 9 + lengths.astype(np.int64)
                     if ((head[:, 0] != 0x05).any() or (channel != cid).any()
                             or (lengths < 22).any() or (stops > end).any()):
-                        raise _DamageError(where, 'index does not match the records')
+                        raise DamageError(where, 'index does not match the records')
                     tables[cid] = (buf, rec, stops, times)
                     chunk.counts[cid] = rec.shape[0]
                 if wanted is None:
                     chunk.index_checked = True
                 return tables
-            except _DamageError:
+            except DamageError:
                 tables = {}
         try:
-            channels, times_l, offsets, stops_l = _scan_messages(buf, base, end)
-        except _DamageError as damage:
+            channels, times_l, offsets, stops_l = scan_messages(buf, base, end)
+        except DamageError as damage:
             raise BagError(f'the chunk at byte {chunk.offset} is corrupt ({damage.reason})'
                            ) from None
         ch = np.asarray(channels, np.int64)
@@ -898,7 +774,7 @@ class Bag(Closing):
             t, _, _, cid, data = heapq.heappop(pending)
             yield names[cid][0], names[cid][1], t, data
 
-    def _source_rows(self, chunk: _Chunk | None, loose: list[tuple[int, int, int, int]],
+    def _source_rows(self, chunk: Chunk | None, loose: list[tuple[int, int, int, int]],
                      wanted: set[int]) -> list[tuple[int, int, int, int, bytes]]:
         """Sorted (log time, chunk offset, record offset, channel, data) of one source."""
         mm = self._open_mm()
@@ -927,7 +803,7 @@ class Bag(Closing):
         scanned.  Rows are in index order within a chunk, not sorted by log time.
         """
         self._open_mm()
-        group: list[_Chunk] = []
+        group: list[Chunk] = []
         size = 0
         for chunk in sorted(self._chunks, key=lambda c: c.offset):
             if chunk.index is not None and not any(cid in channels for cid in chunk.index):
@@ -947,7 +823,7 @@ class Bag(Closing):
                    np.array([m[1] for m in loose], np.int64),
                    np.array([m[0] for m in loose], np.int64))
 
-    def _group_batches(self, group: list[_Chunk], channels: set[int]
+    def _group_batches(self, group: list[Chunk], channels: set[int]
                        ) -> Iterator[tuple[NDArray[np.uint8], NDArray[np.int64],
                                            NDArray[np.int64], NDArray[np.int64],
                                            NDArray[np.int64]]]:
@@ -985,7 +861,7 @@ class Bag(Closing):
             self._threads = ThreadPoolExecutor(2, thread_name_prefix='bag-decompress')
         return self._threads
 
-    def _release_pages(self, chunks: list[_Chunk]) -> None:
+    def _release_pages(self, chunks: list[Chunk]) -> None:
         """Drop the chunks' pages from this process's mapping once read (they stay in the
         page cache): a long bag then streams through a bounded resident set."""
         if self._mm is None or not hasattr(mmap, 'MADV_DONTNEED'):
@@ -997,7 +873,7 @@ class Bag(Closing):
         except (OSError, ValueError):
             pass
 
-    def _rows(self, buf: NDArray[np.uint8], chunks: list[_Chunk], bases: list[int],
+    def _rows(self, buf: NDArray[np.uint8], chunks: list[Chunk], bases: list[int],
               channels: set[int]) -> tuple[NDArray[np.uint8], NDArray[np.int64],
                                            NDArray[np.int64], NDArray[np.int64],
                                            NDArray[np.int64]]:
@@ -1035,9 +911,9 @@ class Bag(Closing):
         for k in sorted(scan):
             chunk = chunks[k]
             try:
-                ch, times_l, offsets, stops_l = _scan_messages(
+                ch, times_l, offsets, stops_l = scan_messages(
                     buf, bases[k], bases[k] + chunk.uncompressed_size)
-            except _DamageError as damage:
+            except DamageError as damage:
                 raise BagError(f'the chunk at byte {chunk.offset} is corrupt ({damage.reason})'
                                ) from None
             ch_a = np.asarray(ch, np.int64)
@@ -1057,7 +933,7 @@ class Bag(Closing):
         """The (log time, offset) pairs of a Message Index record, or None if it is not one."""
         if where + 15 > self._size:
             return None
-        opcode, length, channel, nbytes = _INDEX_HEAD.unpack_from(self._mm, where)
+        opcode, length, channel, nbytes = INDEX_HEAD.unpack_from(self._mm, where)
         if (opcode != 0x07 or channel != cid or nbytes % 16 or length < 6 + nbytes
                 or where + 15 + nbytes > self._size):
             return None
@@ -1132,7 +1008,7 @@ def _check_entries(buf: NDArray[np.uint8],
     cids = np.repeat(np.array([c for _, _, c, _ in items], np.int64), counts)
     owner = np.repeat(np.arange(len(items)), counts)
     offset = entries[:, 1]
-    ok = offset <= np.uint64(_MAX_UNCOMPRESSED)
+    ok = offset <= np.uint64(MAX_UNCOMPRESSED)
     rec = np.where(ok, offset.astype(np.int64), 0) + base
     ok &= rec + 31 <= end
     rec = np.where(ok, rec, base)
@@ -1145,7 +1021,7 @@ def _check_entries(buf: NDArray[np.uint8],
             head = windows[np.minimum(rec[part], size - 11)]
             length = np.ascontiguousarray(head[:, 1:9]).view('<u8')[:, 0]
             channel = np.ascontiguousarray(head[:, 9:11]).view('<u2')[:, 0]
-            length = np.minimum(length, np.uint64(_MAX_UNCOMPRESSED)).astype(np.int64)
+            length = np.minimum(length, np.uint64(MAX_UNCOMPRESSED)).astype(np.int64)
             stops[part] = rec[part] + 9 + length
             ok[part] &= ((head[:, 0] == 0x05) & (channel == cids[part]) & (length >= 22)
                          & (stops[part] <= end[part]))

@@ -1,9 +1,15 @@
-"""MCAP records as bytes: what :mod:`.writer` writes and :mod:`.reindex` appends.
+"""MCAP records as bytes, both ways: what :mod:`.writer` writes and :mod:`.reindex` appends,
+and the bounds-checked field reading the readers parse them with.
 
 Only the records a rosbag2 bag uses (MCAP specification, https://mcap.dev/spec): header,
 schema, channel, chunk, message index, metadata, data end, and the summary section (schemas,
 channels, statistics, chunk and metadata indexes, summary offsets) with its footer.  All
 little endian; strings and maps length-prefixed.
+
+Reading: :class:`Cursor` reads a record's fields and raises :class:`DamageError` (offset and
+reason) at the first one that runs past its record; :func:`record_at` finds one record,
+:class:`Chunk` parses a chunk record's header, and :func:`scan_messages` walks the records of
+a region (a chunk's, or a file's data section).
 
 Hand-written rather than ``mcap.writer.Writer``: the bag writer builds chunks from bytes
 rclpy hands over, and this path measured about 1.5x faster than mcap's Writer
@@ -17,6 +23,7 @@ import sys
 import zlib
 from array import array
 from collections.abc import Iterable, Mapping, Sequence
+from typing import Any
 
 MAGIC = b'\x89MCAP0\r\n'
 
@@ -25,8 +32,16 @@ OP_CHUNK, OP_MESSAGE_INDEX, OP_CHUNK_INDEX, OP_STATISTICS = 0x06, 0x07, 0x08, 0x
 OP_METADATA, OP_METADATA_INDEX, OP_SUMMARY_OFFSET, OP_DATA_END = 0x0C, 0x0D, 0x0E, 0x0F
 
 MESSAGE_HEAD = struct.Struct('<BQHIQQ')    # opcode, length, channel, sequence, log, publish
-RECORD_HEAD = struct.Struct('<BQ')
-U32 = struct.Struct('<I')
+RECORD_HEAD = struct.Struct('<BQ')          # opcode, length
+MESSAGE_FIELDS = struct.Struct('<HIQQ')     # a message's channel, sequence, log, publish
+CHUNK_HEAD = struct.Struct('<QQQII')        # start, end, records size, CRC, compression length
+CHUNK_INDEX_HEAD = struct.Struct('<QQQQI')  # start, end, offset, length, offset map length
+INDEX_HEAD = struct.Struct('<BQHI')         # a message index: opcode, length, channel, size
+FOOTER = struct.Struct('<BQQQI')            # opcode, length, summary, summary offsets, CRC
+U16, U32, U64 = struct.Struct('<H'), struct.Struct('<I'), struct.Struct('<Q')
+CHANNEL_OFFSET = struct.Struct('<HQ')       # an entry of a chunk index's offset map
+#: Largest records size of a chunk a reader accepts (a larger one is damage).
+MAX_UNCOMPRESSED = 1 << 32
 
 
 def string(value: str) -> bytes:
@@ -127,3 +142,124 @@ def summary(start: int, groups: Iterable[tuple[int, Sequence[bytes]]]) -> bytes:
     body = b''.join(parts)
     crc = zlib.crc32(footer_head, zlib.crc32(body))
     return body + footer_head + U32.pack(crc) + MAGIC
+
+
+# -- reading --------------------------------------------------------------------------------------
+
+class DamageError(Exception):
+    """A record that cannot be read: where it starts (``offset``) and why (``reason``)."""
+
+    def __init__(self, offset: int, reason: str) -> None:
+        super().__init__(reason)
+        self.offset = offset
+        self.reason = reason
+
+
+class Cursor:
+    """Bounds-checked little-endian field reader over ``data[pos:end]``."""
+
+    __slots__ = ('data', 'pos', 'end')
+
+    def __init__(self, data: Any, pos: int, end: int) -> None:
+        self.data, self.pos, self.end = data, pos, end
+
+    def take(self, n: int) -> int:
+        start = self.pos
+        if n < 0 or start + n > self.end:
+            raise DamageError(start, 'a field runs past the end of its record')
+        self.pos = start + n
+        return start
+
+    def u8(self) -> int:
+        return int(self.data[self.take(1)])
+
+    def u16(self) -> int:
+        return int(U16.unpack_from(self.data, self.take(2))[0])
+
+    def u32(self) -> int:
+        return int(U32.unpack_from(self.data, self.take(4))[0])
+
+    def u64(self) -> int:
+        return int(U64.unpack_from(self.data, self.take(8))[0])
+
+    def raw(self, n: int) -> bytes:
+        start = self.take(n)
+        return bytes(self.data[start:start + n])
+
+    def string(self) -> str:
+        try:
+            return self.raw(self.u32()).decode('utf-8')
+        except UnicodeDecodeError:
+            raise DamageError(self.pos, 'a string is not UTF-8') from None
+
+    def string_map(self) -> dict[str, str]:
+        stop = self.pos + self.u32()
+        if stop > self.end:
+            raise DamageError(self.pos, 'a map runs past the end of its record')
+        result = {}
+        while self.pos < stop:
+            key = self.string()
+            result[key] = self.string()
+        return result
+
+
+class Chunk:
+    """Where one chunk's records are, and how its messages are indexed."""
+
+    __slots__ = ('offset', 'end', 'records_start', 'compressed_size', 'uncompressed_size',
+                 'compression', 'crc', 'start_time', 'end_time', 'index', 'index_end',
+                 'index_checked', 'counts', 'verified')
+
+    def __init__(self, offset: int, cursor: Cursor) -> None:
+        self.offset = offset
+        body = cursor.take(32)
+        self.start_time, self.end_time, self.uncompressed_size, self.crc, name_length = (
+            CHUNK_HEAD.unpack_from(cursor.data, body))
+        self.compression = cursor.raw(name_length).decode('ascii', 'replace')
+        self.compressed_size = cursor.u64()
+        self.records_start = cursor.take(self.compressed_size)
+        self.end = cursor.end  # end of the chunk record
+        if self.compression not in ('', 'lz4', 'zstd'):
+            raise DamageError(offset, f'chunk compression {self.compression!r} is not supported')
+        if self.compression == '' and self.uncompressed_size != self.compressed_size:
+            raise DamageError(offset, 'an uncompressed chunk has two sizes')
+        if self.uncompressed_size > MAX_UNCOMPRESSED:
+            raise DamageError(offset, 'a chunk claims more than 4 GiB of records')
+        # channel id -> file offset of its Message Index record (None: not usable)
+        self.index: dict[int, int] | None = {}
+        self.index_end = self.end  # end of the Message Index records that follow it
+        self.index_checked = False  # the index was checked against the records and holds
+        self.counts: dict[int, int] = {}
+        self.verified = False
+
+
+def record_at(data: Any, pos: int, end: int) -> tuple[int, int, int]:
+    """(opcode, start of the body, end) of the record at ``pos``, which must end by ``end``."""
+    if pos + 9 > end:
+        raise DamageError(pos, 'the file ends inside a record header')
+    opcode, length = RECORD_HEAD.unpack_from(data, pos)
+    if length > end - pos - 9:
+        raise DamageError(pos, 'the file ends inside a record')
+    return opcode, pos + 9, pos + 9 + length
+
+
+def scan_messages(data: Any, start: int, end: int,
+                  on_other: Any = None) -> tuple[list[int], list[int], list[int], list[int]]:
+    """Channel ids, log times, record offsets and record ends of the messages in a region;
+    ``on_other(opcode, body, stop)`` is called for every other record."""
+    channels, times, offsets, stops = [], [], [], []
+    pos = start
+    while pos < end:
+        opcode, body, stop = record_at(data, pos, end)
+        if opcode == 0x05:
+            if stop - body < 22:
+                raise DamageError(pos, 'a message record is too short')
+            channel, _, log_time, _ = MESSAGE_FIELDS.unpack_from(data, body)
+            channels.append(channel)
+            times.append(log_time)
+            offsets.append(pos)
+            stops.append(stop)
+        elif on_other is not None:
+            on_other(opcode, body, stop)
+        pos = stop
+    return channels, times, offsets, stops
