@@ -19,9 +19,12 @@ from .cdr import (
     encode_joint_state,
     encode_wrench_stamped,
 )
+from .metadata import TopicInfo
 from .qos import qos_profile_dict
-from .reader import Bag, RecoveryReport, SplitBag, TopicInfo, open_bag
+from .reader import Bag, open_bag
+from .recovery import RecoveryReport
 from .schemas import SUITE_MSGTYPES, BagError, message_definition, type_description_hash
+from .split import SplitBag
 from .writer import BagWriter
 
 __all__ = [

@@ -16,11 +16,11 @@ from typing import Any
 
 import numpy as np
 
+from .batches import BATCH_BYTES, JOINT_STATE, check_joint_state_schema, concat_sorted
 from .cdr import JointStateArrays, decode_joint_states
 from .codec import decoder_for
 from .metadata import TopicInfo, resolve_topic
-from .reader import (JOINT_STATE, RecoveryReport, _BATCH_BYTES, _concat_sorted,
-                     check_joint_state_schema)
+from .recovery import RecoveryReport
 from .schemas import BagError, Closing, message_definition
 
 _QOS_NAMES = ('history', 'reliability', 'durability', 'liveliness')
@@ -132,7 +132,7 @@ class Db3Bag(Closing):
             decoder = self._decoders[msgtype] = decoder_for(msgtype, self._definition(msgtype))
         return decoder(data)
 
-    def joint_state_batches(self, topics: Sequence[str], max_bytes: int = _BATCH_BYTES
+    def joint_state_batches(self, topics: Sequence[str], max_bytes: int = BATCH_BYTES
                             ) -> Iterator[dict[str, JointStateArrays]]:
         """As :meth:`Bag.joint_state_batches`: the messages of about ``max_bytes`` at a time
         joined into one buffer and decoded together."""
@@ -177,7 +177,7 @@ class Db3Bag(Closing):
 
     def joint_states(self, topic: str = 'joint_states') -> JointStateArrays:
         name = self._resolve(topic)
-        return _concat_sorted([b[name] for b in self.joint_state_batches([name])])
+        return concat_sorted([b[name] for b in self.joint_state_batches([name])])
 
     def close(self) -> None:
         reader = getattr(self, '_reader', None)

@@ -144,7 +144,7 @@ def summary(start: int, groups: Iterable[tuple[int, Sequence[bytes]]]) -> bytes:
     return body + footer_head + U32.pack(crc) + MAGIC
 
 
-# -- reading --------------------------------------------------------------------------------------
+# -- reading -----------------------------------------------------------------------------------
 
 class DamageError(Exception):
     """A record that cannot be read: where it starts (``offset``) and why (``reason``)."""

@@ -6,7 +6,7 @@ half a chunk, and no ``metadata.yaml``.  Our reader recovers such files, but ``r
 stops at "File end magic is invalid", ``mcap``'s indexed reader at a record length it cannot
 trust, and ``ros2 bag info`` needs ``metadata.yaml``.  :func:`reindex` makes the bag whole:
 
-1. Every MCAP file of the bag is scanned (see :mod:`.reader`); a file that was closed cleanly
+1. Every MCAP file of the bag is scanned (see :mod:`.recovery`); a file that was closed cleanly
    is left as it is.
 2. A file without a valid summary is cut after its last readable record (half a chunk, or a
    summary that fails its CRC, is dropped) and completed *in place*: Message Index records
@@ -43,8 +43,9 @@ from . import records as rec
 from .metadata import (bag_metadata, file_info, read_metadata, recorded_metadata,
                        serialized_metadata, write_metadata_yaml)
 from .qos import parse_qos
-from .reader import Bag, bag_files
+from .reader import Bag
 from .schemas import BagError
+from .split import bag_files
 
 @dataclass
 class FileResult:
@@ -110,7 +111,7 @@ class _Plan:
 
 def _record_fits(bag: Bag, offset: int) -> bool:
     """Whether a complete record (by its length field) starts at ``offset``."""
-    mm, size = bag._mm, bag._size
+    mm, size = bag.index.mm, bag.index.size
     if offset + 9 > size:
         return False
     length = int.from_bytes(mm[offset + 1:offset + 9], 'little')
@@ -118,15 +119,15 @@ def _record_fits(bag: Bag, offset: int) -> bool:
 
 
 def _plan(bag: Bag) -> _Plan:
-    size = bag._size
-    if bag._loose:
+    size = bag.index.size
+    if bag.index.loose:
         raise BagError(f'{bag.mcap_path} holds messages outside chunks; reindex completes '
                        'chunked files in place and cannot index those (mcap recover can '
                        'rewrite the file)')
-    scan_end = bag._scan_end if bag._scan_end is not None else size
-    backup = not bag._data_end_seen and scan_end < size and _record_fits(bag, scan_end)
-    chunks = sorted(bag._chunks, key=lambda c: c.offset)
-    open_chunk = bag._open_chunk if bag._open_chunk in chunks else None
+    scan_end = bag.index.scan_end if bag.index.scan_end is not None else size
+    backup = not bag.index.data_end_seen and scan_end < size and _record_fits(bag, scan_end)
+    chunks = sorted(bag.index.chunks, key=lambda c: c.offset)
+    open_chunk = bag.index.open_chunk if bag.index.open_chunk in chunks else None
     cut = open_chunk.end if open_chunk is not None else scan_end
     tail = b''
     indexes = []
@@ -134,7 +135,7 @@ def _plan(bag: Bag) -> _Plan:
     unindexed = repatched = 0
     patches: list[tuple[int, bytes]] = []
     for chunk in chunks:
-        tables = bag._chunk_tables(chunk, None)
+        tables = bag.index.chunk_tables(chunk, None)
         for cid, n in chunk.counts.items():
             counts[cid] = counts.get(cid, 0) + n
         if chunk is open_chunk:
@@ -196,10 +197,10 @@ def _complete(plan: _Plan, metadata_text: str) -> None:
     bag = plan.bag
     path = bag.mcap_path
     schemas = [rec.schema(sid, name, encoding, data)
-               for sid, (name, encoding, data) in sorted(bag._schemas.items())]
+               for sid, (name, encoding, data) in sorted(bag.index.schemas.items())]
     channels = [rec.channel(cid, sid, topic, encoding, meta)
-                for cid, (topic, encoding, sid, meta) in sorted(bag._channels.items())]
-    metadata_records = [m for m in bag._metadata_records if m[0] < plan.cut]
+                for cid, (topic, encoding, sid, meta) in sorted(bag.index.channels.items())]
+    metadata_records = [m for m in bag.index.metadata_records if m[0] < plan.cut]
     bag.close()
     meta_offset = plan.cut + len(plan.tail)
     meta_record = rec.metadata('rosbag2', {'serialized_metadata': metadata_text})
@@ -282,24 +283,24 @@ def reindex(path: str | os.PathLike[str]) -> ReindexResult:
     try:
         for file in files:
             bags.append(Bag(file, file, None, []))
-        plans: list[_Plan | None] = [None if not b.report.truncated and b._scan_end is None
+        plans: list[_Plan | None] = [None if not b.report.truncated and b.index.scan_end is None
                                      else _plan(b) for b in bags]
         # the bag's metadata from what the files hold
         topics: dict[str, list[Any]] = {}
         infos = []
         recorded: dict[str, Any] = {}
         for b, plan in zip(bags, plans, strict=True):
-            counts = plan.counts if plan is not None else dict(b._counts)
+            counts = plan.counts if plan is not None else dict(b.index.counts)
             start, end = ((plan.start, plan.end) if plan is not None
                           else (b.start_time_ns, b.end_time_ns))
             n = sum(counts.values())
             infos.append(file_info(b.mcap_path.name, n, start, end))
-            for cid, (topic, _enc, sid, meta) in sorted(b._channels.items()):
-                entry = topics.setdefault(topic, [topic, b._msgtype(sid),
+            for cid, (topic, _enc, sid, meta) in sorted(b.index.channels.items()):
+                entry = topics.setdefault(topic, [topic, b.index.msgtype(sid),
                                                   parse_qos(meta.get('offered_qos_profiles', '')),
                                                   meta.get('topic_type_hash', ''), 0])
                 entry[4] += counts.get(cid, 0)
-            recorded = recorded_metadata(b._metadata_records) or recorded
+            recorded = recorded_metadata(b.index.metadata_records) or recorded
         source = recorded or old
         custom = source.get('custom_data') if isinstance(source.get('custom_data'), dict) else {}
         distro = str(source.get('ros_distro') or os.environ.get('ROS_DISTRO') or 'jazzy')
@@ -320,7 +321,7 @@ def reindex(path: str | os.PathLike[str]) -> ReindexResult:
                 except OSError as exc:
                     raise BagError(f'cannot keep the original as {backup}: {exc.strerror}'
                                    ) from None
-            dropped = b._size - plan.cut
+            dropped = b.index.size - plan.cut
             _complete(plan, text)
             result.files.append(FileResult(b.mcap_path, file_entry['message_count'], 'repaired',
                                            dropped, backup, plan.note))

@@ -9,7 +9,8 @@ from pathlib import Path
 
 import yaml
 
-from backhoe_dob.bag.reader import bag_files, open_bag
+from backhoe_dob.bag.reader import open_bag
+from backhoe_dob.bag.split import bag_files
 from backhoe_dob.bag.writer import BagWriter
 
 

@@ -15,8 +15,9 @@ import numpy as np
 import pytest
 
 from backhoe_dob.analysis import analyze_bag, load_run
-from backhoe_dob.bag.reader import SplitBag, open_bag
+from backhoe_dob.bag.reader import open_bag
 from backhoe_dob.bag.schemas import BagError
+from backhoe_dob.bag.split import SplitBag
 
 from .independent import to_db3, to_split
 

@@ -18,8 +18,9 @@ import yaml
 
 from backhoe_dob.bag.cdr import encode_joint_state
 from backhoe_dob.bag.reader import open_bag
-from backhoe_dob.bag.reindex import bag_files, reindex
+from backhoe_dob.bag.reindex import reindex
 from backhoe_dob.bag.schemas import BagError
+from backhoe_dob.bag.split import bag_files
 from backhoe_dob.bag.writer import BagWriter
 
 from .independent import check_whole, metadata, ours, with_mcap
@@ -137,7 +138,7 @@ def test_damage_inside_the_file_keeps_the_original_beside_the_repaired_one(tmp_p
     src = bag_files(tmp_path / 'src')[0]
     data = bytearray(src.read_bytes())
     with open_bag(tmp_path / 'src') as b:
-        middle = sorted(b._chunks, key=lambda c: c.offset)[len(b._chunks) // 2]
+        middle = sorted(b.index.chunks, key=lambda c: c.offset)[len(b.index.chunks) // 2]
         at = middle.records_start + 40
     data[at] ^= 0xFF  # the chunk's CRC fails: the scan stops there, more data follows
     target = tmp_path / 'flip'
@@ -157,7 +158,7 @@ def test_a_message_index_that_lies_is_rewritten_from_its_chunk(tmp_path):
     src = bag_files(tmp_path / 'src')[0]
     data = bytearray(src.read_bytes())
     with open_bag(tmp_path / 'src') as b:
-        chunk = sorted(b._chunks, key=lambda c: c.offset)[2]
+        chunk = sorted(b.index.chunks, key=lambda c: c.offset)[2]
         where = next(iter(chunk.index.values()))
     data[where + 15 + 8] ^= 0x40  # the first entry's offset now points elsewhere
     src.write_bytes(bytes(data))

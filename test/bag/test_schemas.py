@@ -120,7 +120,7 @@ def test_normalize_rejects_names_that_are_not_message_types(name):
 def test_joint_state_schema_check_takes_rosbag2s_and_rosbags_text_and_refuses_others():
     from rosbags.typesys import Stores, get_typestore
 
-    from backhoe_dob.bag.reader import check_joint_state_schema
+    from backhoe_dob.bag.batches import check_joint_state_schema
 
     js = 'sensor_msgs/msg/JointState'
     check_joint_state_schema('/j', message_definition(js))  # ours, as rosbag2 writes it

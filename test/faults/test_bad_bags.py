@@ -239,7 +239,7 @@ def test_a_chunk_corrupt_deep_in_a_clean_bag_stops_replay_with_one_line_and_exit
 
     bag, data = source
     with open_bag(bag) as b:
-        last = max(b._chunks, key=lambda c: c.offset)
+        last = max(b.index.chunks, key=lambda c: c.offset)
         at = last.records_start + last.compressed_size // 2
     damaged = bytearray(data)
     damaged[at] ^= 0x55
