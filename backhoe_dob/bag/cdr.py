@@ -149,7 +149,9 @@ class JointStateArrays:
         return int(self.stamp_ns.shape[0])
 
 
-class _Layout(NamedTuple):
+class JointStateLayout(NamedTuple):
+    """One decoded JointState and where its parts are in the CDR bytes."""
+
     message: JointStateMessage
     counts: tuple[int, ...]          # lengths of position, velocity, effort
     data_offsets: tuple[int, ...]    # where their data start
@@ -157,7 +159,15 @@ class _Layout(NamedTuple):
     end: int                         # end of the last field
 
 
-def _joint_state_layout(data: bytes | memoryview) -> _Layout:
+def joint_state_layout(data: bytes | memoryview) -> JointStateLayout:
+    """Decode one JointState and say where its fields are (what the bulk decoder, and the
+    nodes' fixed-layout codec, compare messages by).
+
+    Raises
+    ------
+    BagError
+        If the data is not little-endian CDR or ends early.
+    """
     check_header(data)
     size = len(data)
     spans = [(0, 2)]
@@ -205,7 +215,7 @@ def _joint_state_layout(data: bytes | memoryview) -> _Layout:
     except UnicodeDecodeError as exc:
         raise BagError(f'JointState CDR holds a name that is not UTF-8: {exc}') from None
     message = JointStateMessage(sec * 1_000_000_000 + nanosec, frame_id, tuple(names), *arrays)
-    return _Layout(message, tuple(counts), tuple(starts), tuple(spans), offset)
+    return JointStateLayout(message, tuple(counts), tuple(starts), tuple(spans), offset)
 
 
 def decode_joint_state(data: bytes | memoryview) -> JointStateMessage:
@@ -216,7 +226,7 @@ def decode_joint_state(data: bytes | memoryview) -> JointStateMessage:
     BagError
         If the data is not little-endian CDR or ends early.
     """
-    return _joint_state_layout(data).message
+    return joint_state_layout(data).message
 
 
 _PREFIXES: dict[tuple[str, tuple[str, ...]], bytes] = {}
@@ -315,7 +325,7 @@ def decode_joint_states(buffer: Any, offsets: NDArray[np.integer] | Sequence[int
         raise BagError('a message offset or length lies outside the buffer')
     if n == 0:
         return _empty_arrays(tuple(names or ()))
-    first = _joint_state_layout(memoryview(buf[offs[0]:offs[0] + lens[0]]))
+    first = joint_state_layout(memoryview(buf[offs[0]:offs[0] + lens[0]]))
     columns = tuple(names) if names is not None else first.message.names
     if not columns and any(first.counts):
         raise BagError('JointState messages without joint names cannot be mapped by name')
@@ -363,7 +373,7 @@ def decode_joint_states(buffer: Any, offsets: NDArray[np.integer] | Sequence[int
     index = {name: j for j, name in enumerate(columns)}
     for i in np.flatnonzero(todo):
         try:
-            msg = _joint_state_layout(memoryview(buf[offs[i]:offs[i] + lens[i]])).message
+            msg = joint_state_layout(memoryview(buf[offs[i]:offs[i] + lens[i]])).message
         except BagError as exc:
             raise BagError(f'JointState message {i}: {exc}') from None
         if set(msg.names) != set(columns) or len(msg.names) != joints:

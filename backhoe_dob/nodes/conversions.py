@@ -192,9 +192,9 @@ class JointStateWire:
 
     def _offsets(self, data: bytes) -> tuple[int, ...]:
         """Start of the values of each field of `layout` (from the bag codec's layout)."""
-        from ..bag.cdr import _joint_state_layout
+        from ..bag.cdr import joint_state_layout
 
-        layout = _joint_state_layout(data)
+        layout = joint_state_layout(data)
         return tuple(start for f, start, count in zip(_JS_FIELDS, layout.data_offsets,
                                                       layout.counts) if f in self.layout)
 
