@@ -24,8 +24,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from .cdr import JointStateArrays, decode_joint_states
-from .mcap_index import McapIndex
-from .records import MAX_UNCOMPRESSED, Chunk, DamageError, scan_messages
+from .mcap_index import McapIndex, scan_chunk
+from .records import MAX_UNCOMPRESSED, Chunk
 from .schemas import BagError, message_definition
 
 JOINT_STATE = 'sensor_msgs/msg/JointState'
@@ -202,12 +202,7 @@ class ChunkBatches:
         wanted = np.array(sorted(channels), np.int64)
         for k in sorted(scan):
             chunk = chunks[k]
-            try:
-                ch, times_l, offsets, stops_l = scan_messages(
-                    buf, bases[k], bases[k] + chunk.uncompressed_size)
-            except DamageError as damage:
-                raise BagError(f'the chunk at byte {chunk.offset} is corrupt ({damage.reason})'
-                               ) from None
+            ch, times_l, offsets, stops_l = scan_chunk(chunk, buf, bases[k])
             ch_a = np.asarray(ch, np.int64)
             keep = np.isin(ch_a, wanted)
             parts.append((np.asarray(offsets, np.int64)[keep],

@@ -25,6 +25,23 @@ from .records import (CHANNEL_OFFSET, CHUNK_INDEX_HEAD, FOOTER, INDEX_HEAD, MAGI
 from .schemas import BagError
 
 
+def scan_chunk(chunk: Chunk, buf: Any, start: int
+               ) -> tuple[list[int], list[int], list[int], list[int]]:
+    """:func:`~backhoe_dob.bag.records.scan_messages` over a chunk's records, which start at
+    ``start`` in ``buf``.
+
+    Raises
+    ------
+    BagError
+        If the records are malformed (the chunk is corrupt).
+    """
+    try:
+        return scan_messages(buf, start, start + chunk.uncompressed_size)
+    except DamageError as damage:
+        raise BagError(f'the chunk at byte {chunk.offset} is corrupt ({damage.reason})'
+                       ) from None
+
+
 class McapIndex:
     """One MCAP file, memory-mapped, and what is known of its contents.
 
@@ -355,11 +372,7 @@ class McapIndex:
                 return tables
             except DamageError:
                 tables = {}
-        try:
-            channels, times_l, offsets, stops_l = scan_messages(buf, base, end)
-        except DamageError as damage:
-            raise BagError(f'the chunk at byte {chunk.offset} is corrupt ({damage.reason})'
-                           ) from None
+        channels, times_l, offsets, stops_l = scan_chunk(chunk, buf, base)
         ch = np.asarray(channels, np.int64)
         all_times = np.asarray(times_l, np.uint64).astype(np.int64)
         all_offsets = np.asarray(offsets, np.int64)

@@ -103,6 +103,21 @@ def message_index(channel_id: int, entries: array) -> bytes:
             + struct.pack('<HI', channel_id, len(raw)) + raw)
 
 
+def message_indexes(position: int, entries: Mapping[int, array]
+                    ) -> tuple[dict[int, int], list[bytes]]:
+    """The Message Index records of a chunk, one per channel of ``entries`` (channel ->
+    ``array('Q')`` as for :func:`message_index`), written from file offset ``position`` on
+    (right after the chunk): (channel -> offset of its record, the records)."""
+    offsets = {}
+    records = []
+    for channel_id, channel_entries in entries.items():
+        index = message_index(channel_id, channel_entries)
+        offsets[channel_id] = position
+        position += len(index)
+        records.append(index)
+    return offsets, records
+
+
 def chunk_index(start: int, end: int, offset: int, length: int,
                 index_offsets: Mapping[int, int], index_length: int, compression: str,
                 compressed_size: int, uncompressed_size: int) -> bytes:

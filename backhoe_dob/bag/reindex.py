@@ -172,24 +172,20 @@ def _plan(bag: Bag) -> _Plan:
     return _Plan(bag, cut, tail, patches, indexes, counts, start, end, backup, '; '.join(notes))
 
 
-def _message_indexes(chunk: Any, tables: dict[int, Any]) -> tuple[dict[int, int], bytes]:
+def _message_indexes(chunk: rec.Chunk, tables: dict[int, Any]) -> tuple[dict[int, int], bytes]:
     """Message Index records of a chunk, from its scanned records, as they would follow it:
     (channel -> file offset, the records)."""
     base = chunk.records_start if not chunk.compression else 0
-    position = chunk.end
-    offsets = {}
-    parts = []
+    entries = {}
     for cid in sorted(tables):
         _, rec_offsets, _, times = tables[cid]
         order = np.argsort(rec_offsets, kind='stable')
-        entries = np.empty((len(order), 2), np.uint64)
-        entries[:, 0] = times[order].astype(np.uint64)
-        entries[:, 1] = (rec_offsets[order] - base).astype(np.uint64)
-        record = rec.message_index(cid, array('Q', entries.ravel().tobytes()))
-        offsets[cid] = position
-        position += len(record)
-        parts.append(record)
-    return offsets, b''.join(parts)
+        pairs = np.empty((len(order), 2), np.uint64)
+        pairs[:, 0] = times[order].astype(np.uint64)
+        pairs[:, 1] = (rec_offsets[order] - base).astype(np.uint64)
+        entries[cid] = array('Q', pairs.ravel().tobytes())
+    offsets, records = rec.message_indexes(chunk.end, entries)
+    return offsets, b''.join(records)
 
 
 def _complete(plan: _Plan, metadata_text: str) -> None:

@@ -455,18 +455,11 @@ class BagWriter(Closing):
                               len(compressed))
         chunk_offset = self._offset
         chunk_length = len(head) + len(compressed)
-        position = chunk_offset + chunk_length
-        parts: list[bytes | bytearray] = [head, compressed]
-        offsets = {}
-        for channel_id, entries in self._chunk_index.items():
-            index = rec.message_index(channel_id, entries)
-            offsets[channel_id] = position
-            position += len(index)
-            parts.append(index)
-        self._write_out(parts)
+        offsets, indexes = rec.message_indexes(chunk_offset + chunk_length, self._chunk_index)
+        self._write_out([head, compressed, *indexes])
         self._chunk_indexes.append(rec.chunk_index(
             self._chunk_start, self._chunk_end, chunk_offset, chunk_length, offsets,
-            position - chunk_offset - chunk_length, self._compression, len(compressed),
+            sum(len(index) for index in indexes), self._compression, len(compressed),
             len(records)))
         self._reset_chunk()
         self._last_flush = time.monotonic()
