@@ -122,17 +122,22 @@ class McapIndex:
         return sum(self.counts.values())
 
     def topic_names(self) -> list[str]:
+        """The topics of the channels, sorted."""
         return sorted({t for t, _, _, _ in self.channels.values()})
 
     def msgtype(self, schema_id: int) -> str:
+        """The type a schema names (``''`` for none or an unknown one)."""
         return self.schemas[schema_id][0] if schema_id in self.schemas else ''
 
     def open_mm(self) -> mmap.mmap:
+        """The mapping; BagError once closed."""
         if self.mm is None:
             raise BagError(f'the bag {self.path} is closed')
         return self.mm
 
     def footer(self) -> tuple[int, int, int, int] | None:
+        """(footer offset, summary start, summary offsets start, CRC), or ``None`` if the
+        file does not end in a footer and the closing magic."""
         size = self.size
         if size < 8 + 9 + 29 or bytes(self.mm[size - 8:]) != MAGIC:
             return None
@@ -144,6 +149,14 @@ class McapIndex:
         return footer_pos, summary_start, offsets_start, crc
 
     def read_summary(self) -> bool:
+        """Index the file from its summary section; ``False`` if it has none that indexes
+        every message (then only a scan finds them).
+
+        Raises
+        ------
+        DamageError
+            If the footer or the summary is damaged or points outside the file.
+        """
         footer = self.footer()
         if footer is None:
             raise DamageError(self.size, 'the file does not end with an MCAP footer')
@@ -198,6 +211,7 @@ class McapIndex:
         return True
 
     def add_schema(self, cursor: Cursor) -> None:
+        """Keep the Schema record at ``cursor``."""
         sid = cursor.u16()
         name = cursor.string()
         encoding = cursor.string()
@@ -206,6 +220,7 @@ class McapIndex:
             self.schemas[sid] = (name, encoding, data)
 
     def add_channel(self, cursor: Cursor) -> None:
+        """Keep the Channel record at ``cursor`` (its schema must be known)."""
         cid = cursor.u16()
         sid = cursor.u16()
         topic = cursor.string()
@@ -216,6 +231,7 @@ class McapIndex:
         self.channels[cid] = (topic, encoding, sid, meta)
 
     def add_chunk_index(self, cursor: Cursor) -> None:
+        """Keep the chunk a Chunk Index record at ``cursor`` points at, with its offsets."""
         _, _, offset, length, nbytes = CHUNK_INDEX_HEAD.unpack_from(cursor.data,
                                                                     cursor.take(36))
         start = cursor.take(nbytes)
@@ -235,6 +251,7 @@ class McapIndex:
         self.chunks.append(chunk)
 
     def add_metadata_index(self, cursor: Cursor) -> None:
+        """Keep the Metadata record a Metadata Index record at ``cursor`` points at."""
         offset, length = cursor.u64(), cursor.u64()
         if offset + length > self.size:
             raise DamageError(cursor.pos, 'a metadata index points outside the file')
@@ -261,6 +278,7 @@ class McapIndex:
         return total, counts, start, end
 
     def count_from_chunks(self) -> None:
+        """Count every channel's messages chunk by chunk (a summary without statistics)."""
         self.counts = {}
         for chunk in self.chunks:
             self.chunk_tables(chunk, None)  # fills chunk.counts
@@ -268,6 +286,7 @@ class McapIndex:
                 self.counts[cid] = self.counts.get(cid, 0) + n
 
     def check_encodings(self) -> None:
+        """Raise :class:`BagError` unless every channel is ``cdr`` with a ROS 2 schema."""
         for topic, encoding, sid, _ in self.channels.values():
             if encoding != 'cdr':
                 raise BagError(f'{self.mcap_path} is not a ROS 2 bag: topic {topic!r} has '

@@ -6,15 +6,15 @@ schema, channel, chunk, message index, metadata, data end, and the summary secti
 channels, statistics, chunk and metadata indexes, summary offsets) with its footer.  All
 little endian; strings and maps length-prefixed.
 
-Reading: :class:`Cursor` reads a record's fields and raises :class:`DamageError` (offset and
-reason) at the first one that runs past its record; :func:`record_at` finds one record,
-:class:`Chunk` parses a chunk record's header, and :func:`scan_messages` walks the records of
-a region (a chunk's, or a file's data section).
-
 Hand-written rather than ``mcap.writer.Writer``: the bag writer builds chunks from bytes
 rclpy hands over, and this path measured about 1.5x faster than mcap's Writer
 (``bench/bench_bag.py``); reindex reuses the same functions to append a summary to a
 recovered file without rewriting its chunks.
+
+Reading: :class:`Cursor` reads a record's fields and raises :class:`DamageError` (offset and
+reason) at the first one that runs past its record; :func:`record_at` finds one record,
+:class:`Chunk` parses a chunk record's header, and :func:`scan_messages` walks the records of
+a region (a chunk's, or a file's data section).
 """
 from __future__ import annotations
 
