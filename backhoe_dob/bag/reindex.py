@@ -6,7 +6,7 @@ half a chunk, and no ``metadata.yaml``.  Our reader recovers such files, but ``r
 stops at "File end magic is invalid", ``mcap``'s indexed reader at a record length it cannot
 trust, and ``ros2 bag info`` needs ``metadata.yaml``.  :func:`reindex` makes the bag whole:
 
-1. Every MCAP file of the bag is scanned (see :mod:`.reader`); a file that was closed cleanly
+1. Every MCAP file of the bag is scanned (see :mod:`.recovery`); a file that was closed cleanly
    is left as it is.
 2. A file without a valid summary is cut after its last readable record (half a chunk, or a
    summary that fails its CRC, is dropped) and completed *in place*: Message Index records
@@ -38,12 +38,14 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import yaml
 
 from . import records as rec
-from .reader import Bag, _parse_qos, bag_files
+from .metadata import (bag_metadata, file_info, read_metadata, recorded_metadata,
+                       serialized_metadata, write_metadata_yaml)
+from .qos import parse_qos
+from .reader import Bag
 from .schemas import BagError
-from .writer import bag_metadata, write_metadata_yaml
+from .split import bag_files
 
 @dataclass
 class FileResult:
@@ -107,32 +109,9 @@ class _Plan:
     note: str = ''
 
 
-def _old_metadata(directory: Path) -> dict[str, Any]:
-    try:
-        data = yaml.safe_load((directory / 'metadata.yaml').read_text(encoding='utf-8'))
-        info = data['rosbag2_bagfile_information']
-        return info if isinstance(info, dict) else {}
-    except (OSError, UnicodeDecodeError, yaml.YAMLError, KeyError, TypeError):
-        return {}
-
-
-def _rosbag2_record(bag: Bag) -> dict[str, Any]:
-    """The bag metadata of the file's last ``rosbag2`` Metadata record, or ``{}``."""
-    for _, _, name, values in reversed(bag._metadata_records):
-        if name != 'rosbag2':
-            continue
-        try:
-            info = yaml.safe_load(values.get('serialized_metadata', ''))
-        except yaml.YAMLError:
-            continue
-        if isinstance(info, dict):
-            return info
-    return {}
-
-
 def _record_fits(bag: Bag, offset: int) -> bool:
     """Whether a complete record (by its length field) starts at ``offset``."""
-    mm, size = bag._mm, bag._size
+    mm, size = bag.index.mm, bag.index.size
     if offset + 9 > size:
         return False
     length = int.from_bytes(mm[offset + 1:offset + 9], 'little')
@@ -140,15 +119,15 @@ def _record_fits(bag: Bag, offset: int) -> bool:
 
 
 def _plan(bag: Bag) -> _Plan:
-    size = bag._size
-    if bag._loose:
+    size = bag.index.size
+    if bag.index.loose:
         raise BagError(f'{bag.mcap_path} holds messages outside chunks; reindex completes '
                        'chunked files in place and cannot index those (mcap recover can '
                        'rewrite the file)')
-    scan_end = bag._scan_end if bag._scan_end is not None else size
-    backup = not bag._data_end_seen and scan_end < size and _record_fits(bag, scan_end)
-    chunks = sorted(bag._chunks, key=lambda c: c.offset)
-    open_chunk = bag._open_chunk if bag._open_chunk in chunks else None
+    scan_end = bag.index.scan_end if bag.index.scan_end is not None else size
+    backup = not bag.index.data_end_seen and scan_end < size and _record_fits(bag, scan_end)
+    chunks = sorted(bag.index.chunks, key=lambda c: c.offset)
+    open_chunk = bag.index.open_chunk if bag.index.open_chunk in chunks else None
     cut = open_chunk.end if open_chunk is not None else scan_end
     tail = b''
     indexes = []
@@ -156,7 +135,7 @@ def _plan(bag: Bag) -> _Plan:
     unindexed = repatched = 0
     patches: list[tuple[int, bytes]] = []
     for chunk in chunks:
-        tables = bag._chunk_tables(chunk, None)
+        tables = bag.index.chunk_tables(chunk, None)
         for cid, n in chunk.counts.items():
             counts[cid] = counts.get(cid, 0) + n
         if chunk is open_chunk:
@@ -193,29 +172,20 @@ def _plan(bag: Bag) -> _Plan:
     return _Plan(bag, cut, tail, patches, indexes, counts, start, end, backup, '; '.join(notes))
 
 
-def _message_indexes(chunk: Any, tables: dict[int, Any]) -> tuple[dict[int, int], bytes]:
+def _message_indexes(chunk: rec.Chunk, tables: dict[int, Any]) -> tuple[dict[int, int], bytes]:
     """Message Index records of a chunk, from its scanned records, as they would follow it:
     (channel -> file offset, the records)."""
     base = chunk.records_start if not chunk.compression else 0
-    position = chunk.end
-    offsets = {}
-    parts = []
+    entries = {}
     for cid in sorted(tables):
         _, rec_offsets, _, times = tables[cid]
         order = np.argsort(rec_offsets, kind='stable')
-        entries = np.empty((len(order), 2), np.uint64)
-        entries[:, 0] = times[order].astype(np.uint64)
-        entries[:, 1] = (rec_offsets[order] - base).astype(np.uint64)
-        record = rec.message_index(cid, array('Q', entries.ravel().tobytes()))
-        offsets[cid] = position
-        position += len(record)
-        parts.append(record)
-    return offsets, b''.join(parts)
-
-
-def _file_info(name: str, count: int, start: int, end: int) -> dict[str, Any]:
-    return {'path': name, 'starting_time': {'nanoseconds_since_epoch': start if count else 0},
-            'duration': {'nanoseconds': end - start if count else 0}, 'message_count': count}
+        pairs = np.empty((len(order), 2), np.uint64)
+        pairs[:, 0] = times[order].astype(np.uint64)
+        pairs[:, 1] = (rec_offsets[order] - base).astype(np.uint64)
+        entries[cid] = array('Q', pairs.ravel().tobytes())
+    offsets, records = rec.message_indexes(chunk.end, entries)
+    return offsets, b''.join(records)
 
 
 def _complete(plan: _Plan, metadata_text: str) -> None:
@@ -223,10 +193,10 @@ def _complete(plan: _Plan, metadata_text: str) -> None:
     bag = plan.bag
     path = bag.mcap_path
     schemas = [rec.schema(sid, name, encoding, data)
-               for sid, (name, encoding, data) in sorted(bag._schemas.items())]
+               for sid, (name, encoding, data) in sorted(bag.index.schemas.items())]
     channels = [rec.channel(cid, sid, topic, encoding, meta)
-                for cid, (topic, encoding, sid, meta) in sorted(bag._channels.items())]
-    metadata_records = [m for m in bag._metadata_records if m[0] < plan.cut]
+                for cid, (topic, encoding, sid, meta) in sorted(bag.index.channels.items())]
+    metadata_records = [m for m in bag.index.metadata_records if m[0] < plan.cut]
     bag.close()
     meta_offset = plan.cut + len(plan.tail)
     meta_record = rec.metadata('rosbag2', {'serialized_metadata': metadata_text})
@@ -304,46 +274,40 @@ def reindex(path: str | os.PathLike[str]) -> ReindexResult:
         directory, files = target.parent, [target]
     else:
         raise BagError(f'{target} is neither a file nor a directory')
-    old = _old_metadata(directory) if target.is_dir() else {}
+    old = (read_metadata(directory, []) or {}) if target.is_dir() else {}
     bags: list[Bag] = []
     try:
         for file in files:
             bags.append(Bag(file, file, None, []))
-        plans: list[_Plan | None] = [None if not b.report.truncated and b._scan_end is None
+        plans: list[_Plan | None] = [None if not b.report.truncated and b.index.scan_end is None
                                      else _plan(b) for b in bags]
         # the bag's metadata from what the files hold
         topics: dict[str, list[Any]] = {}
         infos = []
         recorded: dict[str, Any] = {}
         for b, plan in zip(bags, plans, strict=True):
-            counts = plan.counts if plan is not None else dict(b._counts)
+            counts = plan.counts if plan is not None else dict(b.index.counts)
             start, end = ((plan.start, plan.end) if plan is not None
                           else (b.start_time_ns, b.end_time_ns))
             n = sum(counts.values())
-            infos.append(_file_info(b.mcap_path.name, n, start, end))
-            for cid, (topic, _enc, sid, meta) in sorted(b._channels.items()):
-                entry = topics.setdefault(topic, [topic, b._msgtype(sid),
-                                                  _parse_qos(meta.get('offered_qos_profiles',
-                                                                      '')),
+            infos.append(file_info(b.mcap_path.name, n, start, end))
+            for cid, (topic, _enc, sid, meta) in sorted(b.index.channels.items()):
+                entry = topics.setdefault(topic, [topic, b.index.msgtype(sid),
+                                                  parse_qos(meta.get('offered_qos_profiles', '')),
                                                   meta.get('topic_type_hash', ''), 0])
                 entry[4] += counts.get(cid, 0)
-            recorded = _rosbag2_record(b) or recorded
+            recorded = recorded_metadata(b.index.metadata_records) or recorded
         source = recorded or old
         custom = source.get('custom_data') if isinstance(source.get('custom_data'), dict) else {}
         distro = str(source.get('ros_distro') or os.environ.get('ROS_DISTRO') or 'jazzy')
-        present = [f for f in infos if f['message_count']]
-        start = min((f['starting_time']['nanoseconds_since_epoch'] for f in present), default=0)
-        end = max((f['starting_time']['nanoseconds_since_epoch'] + f['duration']['nanoseconds']
-                   for f in present), default=0)
         info = bag_metadata([tuple(t) for t in topics.values()], infos,
-                            sum(f['message_count'] for f in infos), start, end,
+                            sum(f['message_count'] for f in infos),
                             {str(k): str(v) for k, v in custom.items()}, distro)
-        text = yaml.safe_dump(info, sort_keys=False, default_flow_style=False)
+        text = serialized_metadata(info)
         result = ReindexResult(target, metadata=info)
-        for b, plan, file_info in zip(bags, plans, infos, strict=True):
+        for b, plan, file_entry in zip(bags, plans, infos, strict=True):
             if plan is None:
-                result.files.append(FileResult(b.mcap_path, file_info['message_count'],
-                                               'intact'))
+                result.files.append(FileResult(b.mcap_path, file_entry['message_count'], 'intact'))
                 continue
             backup = None
             if plan.backup:
@@ -353,9 +317,9 @@ def reindex(path: str | os.PathLike[str]) -> ReindexResult:
                 except OSError as exc:
                     raise BagError(f'cannot keep the original as {backup}: {exc.strerror}'
                                    ) from None
-            dropped = b._size - plan.cut
+            dropped = b.index.size - plan.cut
             _complete(plan, text)
-            result.files.append(FileResult(b.mcap_path, file_info['message_count'], 'repaired',
+            result.files.append(FileResult(b.mcap_path, file_entry['message_count'], 'repaired',
                                            dropped, backup, plan.note))
     finally:
         for b in bags:

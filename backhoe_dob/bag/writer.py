@@ -37,105 +37,18 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-import yaml
-
 from . import records as rec
+from .codec import encoder_for, plain
+from .metadata import bag_metadata, file_info, serialized_metadata, write_metadata_yaml
+from .qos import qos_profile_dict, qos_yaml
 from .schemas import (BagError, Closing, message_definition, normalize_msgtype,
                       type_description_hash)
 
 MCAP_MAGIC = rec.MAGIC
-METADATA_VERSION = 9
 LIBRARY = 'backhoe_dob.bag (python, rosbag2-compatible)'
-#: rmw's ``RMW_DURATION_INFINITE`` as rosbag2 writes it.
-INFINITE_DURATION = {'sec': 9223372036, 'nsec': 854775807}
 
 _MESSAGE_HEAD = rec.MESSAGE_HEAD
 _MAX_CHUNK_BYTES = 8 * 1024 * 1024
-
-_HISTORY = {0: 'system_default', 1: 'keep_last', 2: 'keep_all', 3: 'unknown'}
-_RELIABILITY = {0: 'system_default', 1: 'reliable', 2: 'best_effort', 3: 'unknown',
-                4: 'best_available'}
-_DURABILITY = {0: 'system_default', 1: 'transient_local', 2: 'volatile', 3: 'unknown',
-               4: 'best_available'}
-_LIVELINESS = {0: 'system_default', 1: 'automatic', 2: 'manual_by_node', 3: 'manual_by_topic',
-               4: 'unknown', 5: 'best_available'}
-
-
-def default_qos() -> dict[str, Any]:
-    """The default publisher profile of rclpy (keep last 10, reliable, volatile), rosbag2 form."""
-    return {
-        'history': 'keep_last', 'depth': 10, 'reliability': 'reliable',
-        'durability': 'volatile', 'deadline': dict(INFINITE_DURATION),
-        'lifespan': dict(INFINITE_DURATION), 'liveliness': 'automatic',
-        'liveliness_lease_duration': dict(INFINITE_DURATION),
-        'avoid_ros_namespace_conventions': False,
-    }
-
-
-def _policy(value: Any, table: dict[int, str], key: str) -> str:
-    if isinstance(value, str):
-        name = value.lower()
-    elif hasattr(value, 'name') and isinstance(value.name, str):  # an rclpy policy enum
-        name = value.name.lower()
-    elif isinstance(value, int):
-        name = table.get(int(value), '')
-    else:
-        name = ''
-    if name not in table.values():
-        raise BagError(f'QoS {key} {value!r} is not one of {sorted(table.values())}')
-    return name
-
-
-def _duration(value: Any, key: str) -> dict[str, int]:
-    if isinstance(value, Mapping):
-        try:
-            return {'sec': int(value['sec']), 'nsec': int(value['nsec'])}
-        except (KeyError, TypeError, ValueError):
-            raise BagError(f'QoS {key} {value!r} needs integer sec and nsec') from None
-    ns = getattr(value, 'nanoseconds', value)  # an rclpy Duration, or nanoseconds
-    if not isinstance(ns, int) or ns < 0:
-        raise BagError(f'QoS {key} {value!r} is not a duration')
-    return {'sec': ns // 1_000_000_000, 'nsec': ns % 1_000_000_000}
-
-
-def qos_profile_dict(profile: Any = None) -> dict[str, Any]:
-    """One offered QoS profile in rosbag2's metadata (version 9) form.
-
-    Parameters
-    ----------
-    profile
-        ``None`` (:func:`default_qos`), a dict in that form (missing keys from the default),
-        or an object with the attributes of ``rclpy.qos.QoSProfile`` (policies as rclpy enums,
-        names or rmw integers; durations as ``rclpy.duration.Duration`` or nanoseconds).
-
-    Raises
-    ------
-    BagError
-        If a policy or duration is not understood.
-    """
-    result = default_qos()
-    if profile is None:
-        return result
-
-    def get(key: str) -> Any:
-        if isinstance(profile, Mapping):
-            return profile.get(key)
-        return getattr(profile, key, None)
-
-    for key, table in (('history', _HISTORY), ('reliability', _RELIABILITY),
-                       ('durability', _DURABILITY), ('liveliness', _LIVELINESS)):
-        if (value := get(key)) is not None:
-            result[key] = _policy(value, table, key)
-    if (depth := get('depth')) is not None:
-        if not isinstance(depth, int) or depth < 0:
-            raise BagError(f'QoS depth {depth!r} is not a non-negative integer')
-        result['depth'] = int(depth)
-    for key in ('deadline', 'lifespan', 'liveliness_lease_duration'):
-        if (value := get(key)) is not None:
-            result[key] = _duration(value, key)
-    if (avoid := get('avoid_ros_namespace_conventions')) is not None:
-        result['avoid_ros_namespace_conventions'] = bool(avoid)
-    return result
 
 
 class _Topic:
@@ -151,13 +64,6 @@ class _Topic:
         self.sequence = 0
         metadata = {'offered_qos_profiles': qos_yaml(qos), 'topic_type_hash': type_hash}
         self.record = rec.channel(channel_id, schema_id, name, 'cdr', metadata)
-
-
-def qos_yaml(profiles: list[dict[str, Any]]) -> str:
-    """Offered QoS profiles as the YAML string of a rosbag2 MCAP channel's metadata."""
-    if not profiles:
-        return ''
-    return yaml.safe_dump(profiles, sort_keys=False, default_flow_style=False).rstrip('\n')
 
 
 class BagWriter(Closing):
@@ -295,8 +201,8 @@ class BagWriter(Closing):
             :func:`~backhoe_dob.bag.schemas.message_definition`).
         qos
             Offered QoS: one profile or a list of them (one per publisher, ``[]`` for none),
-            each as accepted by :func:`qos_profile_dict`; ``None`` records rclpy's default
-            profile.
+            each as accepted by :func:`~backhoe_dob.bag.qos.qos_profile_dict`; ``None``
+            records rclpy's default profile.
         type_hash
             ``RIHS01_...`` type description hash; default: the installed one.
 
@@ -440,9 +346,9 @@ class BagWriter(Closing):
                            'serialized data)')
         encode = self._encoders.get(entry.msgtype)
         if encode is None:
-            encode = self._encoders[entry.msgtype] = _encoder(entry.msgtype)
+            encode = self._encoders[entry.msgtype] = encoder_for(entry.msgtype)
         try:
-            data = encode(_plain(message))
+            data = encode(plain(message))
         except BagError:
             raise
         except Exception as exc:  # noqa: BLE001 - mcap_ros2 raises ValueError, TypeError, ...
@@ -513,11 +419,8 @@ class BagWriter(Closing):
         self._open_file()
 
     def _file_info(self) -> dict[str, Any]:
-        count = self._file_messages
-        start = self._file_start if count else 0
-        return {'path': self._file_name, 'starting_time': {'nanoseconds_since_epoch': start},
-                'duration': {'nanoseconds': self._file_end - start if count else 0},
-                'message_count': count}
+        return file_info(self._file_name, self._file_messages, self._file_start,
+                         self._file_end)
 
     def _reset_chunk(self) -> None:
         self._chunk = bytearray()
@@ -552,25 +455,18 @@ class BagWriter(Closing):
                               len(compressed))
         chunk_offset = self._offset
         chunk_length = len(head) + len(compressed)
-        position = chunk_offset + chunk_length
-        parts: list[bytes | bytearray] = [head, compressed]
-        offsets = {}
-        for channel_id, entries in self._chunk_index.items():
-            index = rec.message_index(channel_id, entries)
-            offsets[channel_id] = position
-            position += len(index)
-            parts.append(index)
-        self._write_out(parts)
+        offsets, indexes = rec.message_indexes(chunk_offset + chunk_length, self._chunk_index)
+        self._write_out([head, compressed, *indexes])
         self._chunk_indexes.append(rec.chunk_index(
             self._chunk_start, self._chunk_end, chunk_offset, chunk_length, offsets,
-            position - chunk_offset - chunk_length, self._compression, len(compressed),
+            sum(len(index) for index in indexes), self._compression, len(compressed),
             len(records)))
         self._reset_chunk()
         self._last_flush = time.monotonic()
 
     def _write_metadata_record(self) -> None:
-        text = yaml.safe_dump(self._metadata(), sort_keys=False, default_flow_style=False)
-        record = rec.metadata('rosbag2', {'serialized_metadata': text})
+        record = rec.metadata('rosbag2', {'serialized_metadata': serialized_metadata(
+            self._metadata())})
         offset = self._offset
         self._write_out([record])
         self._metadata_indexes.append(rec.metadata_index(offset, len(record), 'rosbag2'))
@@ -590,89 +486,12 @@ class BagWriter(Closing):
         files = list(self._files)
         if not self._closed and (not files or files[-1]['path'] != self._file_name):
             files.append(self._file_info())
-        count = self._message_count
-        start = min((f['starting_time']['nanoseconds_since_epoch'] for f in files
-                     if f['message_count']), default=0)
-        end = max((f['starting_time']['nanoseconds_since_epoch'] + f['duration']['nanoseconds']
-                   for f in files if f['message_count']), default=0)
         return bag_metadata(
             [(t.name, t.msgtype, t.qos, t.type_hash, t.count) for t in self._topics.values()],
-            files, count, start, end, self.custom_data, self.ros_distro)
+            files, self._message_count, self.custom_data, self.ros_distro)
 
     def _write_yaml(self) -> None:
         write_metadata_yaml(self.path, self._metadata())
-
-
-def bag_metadata(topics: Sequence[tuple[str, str, list[dict[str, Any]], str, int]],
-                 files: Sequence[Mapping[str, Any]], count: int, start: int, end: int,
-                 custom_data: Mapping[str, str], ros_distro: str) -> dict[str, Any]:
-    """``rosbag2_bagfile_information`` (version 9) of a bag.
-
-    ``topics``: (name, type, offered QoS profiles, type hash, message count) each;
-    ``files``: each file's ``path``, ``starting_time``, ``duration``, ``message_count``.
-    """
-    return {
-        'version': METADATA_VERSION,
-        'storage_identifier': 'mcap',
-        'duration': {'nanoseconds': end - start if count else 0},
-        'starting_time': {'nanoseconds_since_epoch': start if count else 0},
-        'message_count': count,
-        'topics_with_message_count': [{
-            'topic_metadata': {
-                'name': name, 'type': msgtype, 'serialization_format': 'cdr',
-                'offered_qos_profiles': list(qos), 'type_description_hash': type_hash,
-            },
-            'message_count': n,
-        } for name, msgtype, qos, type_hash, n in topics],
-        'compression_format': '',
-        'compression_mode': '',
-        'relative_file_paths': [f['path'] for f in files],
-        'files': [dict(f) for f in files],
-        'custom_data': dict(custom_data),
-        'ros_distro': ros_distro,
-    }
-
-
-def write_metadata_yaml(directory: Path, info: Mapping[str, Any]) -> None:
-    """Replace ``directory/metadata.yaml`` atomically (a reader never sees half a file)."""
-    text = yaml.safe_dump({'rosbag2_bagfile_information': dict(info)}, sort_keys=False,
-                          default_flow_style=False)
-    target = directory / 'metadata.yaml'
-    tmp = directory / '.metadata.yaml.tmp'
-    try:
-        tmp.write_text(text, encoding='utf-8')
-        os.replace(tmp, target)
-    except OSError as exc:
-        raise BagError(f'cannot write {target}: {exc.strerror}') from None
-
-
-def _encoder(msgtype: str) -> Any:
-    """``mcap_ros2``'s CDR encoder of ``msgtype`` from its installed definition (the one the
-    bag's schema records).  ``serialize_dynamic`` is what ``mcap_ros2.writer.Writer`` encodes
-    with; the version is pinned in requirements.txt."""
-    from mcap_ros2._dynamic import serialize_dynamic
-
-    try:
-        return serialize_dynamic(msgtype, message_definition(msgtype))[msgtype]
-    except BagError:
-        raise
-    except Exception as exc:  # noqa: BLE001 - a definition mcap_ros2 cannot parse
-        raise BagError(f'cannot build an encoder for {msgtype}: {exc}') from None
-
-
-def _plain(value: Any) -> Any:
-    """``value`` with NumPy arrays (and array.array) as lists, which mcap_ros2 encodes."""
-    if isinstance(value, dict):
-        return {k: _plain(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_plain(v) for v in value]
-    if isinstance(value, bytes):  # rclpy's byte fields: b'\x02' for one, bytes for arrays
-        return value[0] if len(value) == 1 else list(value)
-    if hasattr(value, 'tolist') and not isinstance(value, str):
-        return value.tolist()
-    if hasattr(value, 'get_fields_and_field_types'):  # an rclpy message
-        return {k: _plain(getattr(value, k)) for k in value.get_fields_and_field_types()}
-    return value
 
 
 def _timestamp(value: Any, name: str) -> int:
