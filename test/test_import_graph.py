@@ -119,15 +119,11 @@ def group(name: str) -> str:
     return 'top-level'
 
 
-GROUPS = ['bag', 'sweep', 'commands', 'nodes',
-          pytest.param('core', marks=pytest.mark.xfail(
-              strict=True, reason='core/config -> core/haptic -> core/simulator circle: being '
-                                  'removed in the core restructure')),
-          'top-level']
+GROUPS = ['bag', 'sweep', 'commands', 'nodes', 'core', 'top-level']
 
 
 def test_the_groups_cover_every_module():
-    named = {g if isinstance(g, str) else g.values[0] for g in GROUPS}
+    named = set(GROUPS)
     assert {group(name) for name in modules()} <= named
 
 
