@@ -13,6 +13,7 @@ circle runs through any of its modules, and names the circle.
 from __future__ import annotations
 
 import ast
+import functools
 from pathlib import Path
 
 import pytest
@@ -52,6 +53,7 @@ def imported(name: str, path: Path, known: set[str]) -> set[str]:
     return found
 
 
+@functools.lru_cache(maxsize=1)
 def import_graph() -> dict[str, set[str]]:
     found = modules()
     return {name: imported(name, path, set(found)) for name, path in found.items()}

@@ -57,6 +57,34 @@ def test_readme_is_a_newcomers_page_that_links_every_doc():
         assert f'(docs/{doc.name})' in text, f'README does not link docs/{doc.name}'
 
 
+def test_layout_lists_every_package_folder_and_module():
+    """docs/layout.md cannot go stale silently: every folder of the package (and of the
+    tests) and every top-level module is on it."""
+    text = (REPO_ROOT / 'docs' / 'layout.md').read_text()
+    src = REPO_ROOT / 'backhoe_dob'
+    folders = sorted(p for p in src.rglob('*') if p.is_dir() and p.name != '__pycache__'
+                     and (any(p.glob('*.py')) or p.name == 'web'))
+    for folder in folders:
+        assert f'{folder.relative_to(REPO_ROOT)}/' in text, f'layout.md lacks {folder}'
+    for module in sorted(src.glob('*.py')):
+        if module.name != '__init__.py':
+            assert module.name in text, f'layout.md lacks {module.name}'
+    for sub in sorted(p for p in (REPO_ROOT / 'test').iterdir()
+                      if p.is_dir() and p.name != '__pycache__' and any(p.glob('*.py'))):
+        assert f'{sub.name}/' in text, f'layout.md lacks test/{sub.name}/'
+    for core in sorted((src / 'core').rglob('*.py')):
+        if core.name != '__init__.py':
+            assert core.stem in text, f'layout.md lacks core/{core.relative_to(src / "core")}'
+
+
+def test_cli_doc_lists_every_subcommand_and_how_run_starts_nodes():
+    from backhoe_dob.cli import COMMANDS
+    text = (REPO_ROOT / 'docs' / 'cli.md').read_text()
+    for name in COMMANDS:
+        assert re.search(rf'^\| `{name}\b', text, flags=re.M), f'cli.md lacks {name}'
+    assert 'backhoe_dob.nodes.entry' in text  # what run starts without an install
+
+
 def _anchors(path: Path) -> set[str]:
     """GitHub's heading anchors of a markdown file, and explicit ``<a id>`` ones."""
     text = path.read_text()
