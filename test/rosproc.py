@@ -1,11 +1,14 @@
 """Start ROS processes for integration tests and always end them.
 
 Each test gets its own ROS domain id so concurrent tests (and concurrent pytest-xdist
-workers) never see each other's topics:
+workers, and other pytest sessions on the same machine) never see each other's topics:
 
-    domain = BACKHOE_TEST_DOMAIN_BASE (default 40)
-             + worker index * BACKHOE_TEST_DOMAIN_SPAN (default 10)
-             + (per-process counter mod span)
+    domain = block + (per-process counter mod BACKHOE_TEST_DOMAIN_SPAN (default 10))
+
+where the block is BACKHOE_TEST_DOMAIN_BASE + worker index * span when that variable is
+set, else the first block of `span` ids from 40 up that no other test process holds (a
+lock file per block in the temporary directory, held while the process lives: two
+sessions that took the same ten ids crossed each other's graphs).
 
 Processes run with ``ROS_DOMAIN_ID`` set to it, ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``,
 unbuffered Python output, and stdout/stderr captured to files. `ProcessSet` ends every process
@@ -35,6 +38,32 @@ lines, never for a wall-clock budget, so a deadline only bounds a hang and may b
 (a shared 2-core machine under load is slow, not wrong)."""
 
 _counter = itertools.count()
+_block: tuple[int, object] | None = None  # (first id, the open lock file that holds it)
+
+
+def _domain_block(span: int) -> int:
+    """First id of this process's block of `span` domain ids (see the module docstring)."""
+    global _block
+    if 'BACKHOE_TEST_DOMAIN_BASE' in os.environ:
+        return int(os.environ['BACKHOE_TEST_DOMAIN_BASE']) + worker_index() * span
+    if _block is None:
+        import fcntl
+        import tempfile
+        folder = Path(tempfile.gettempdir()) / 'backhoe-test-domains'
+        folder.mkdir(exist_ok=True)
+        for first in range(DEFAULT_DOMAIN_BASE, MAX_DOMAIN_ID - span + 2, span):
+            lock = open(folder / f'{first}.lock', 'w')  # noqa: SIM115 - held until exit
+            try:
+                fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except OSError:
+                lock.close()
+                continue
+            _block = (first, lock)
+            break
+        else:
+            raise RuntimeError('every block of ROS domain ids is held by another test '
+                               'process; set BACKHOE_TEST_DOMAIN_BASE')
+    return _block[0]
 
 
 def worker_index() -> int:
@@ -45,9 +74,8 @@ def worker_index() -> int:
 
 def allocate_domain_id() -> int:
     """Next ROS domain id of this worker's block (see the module docstring)."""
-    base = int(os.environ.get('BACKHOE_TEST_DOMAIN_BASE', DEFAULT_DOMAIN_BASE))
     span = int(os.environ.get('BACKHOE_TEST_DOMAIN_SPAN', DEFAULT_DOMAIN_SPAN))
-    domain = base + worker_index() * span + next(_counter) % span
+    domain = _domain_block(span) + next(_counter) % span
     if not 0 <= domain <= MAX_DOMAIN_ID:
         raise RuntimeError(f'ROS domain id {domain} out of range 0..{MAX_DOMAIN_ID}; '
                            'lower BACKHOE_TEST_DOMAIN_BASE or BACKHOE_TEST_DOMAIN_SPAN')
