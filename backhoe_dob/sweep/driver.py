@@ -118,6 +118,8 @@ def run_sweep(spec: SweepSpec, runs: list[Run], out: Path, *, scheduler: str | N
                   f'{len(pending)} to run', file=sys.stderr)
         t0 = time.perf_counter()
         engine = engine or make_engine(scheduler, workers)
+        # the workers build what the runs share (models, the plan) before the clock starts
+        engine.warm(pending[0].values)
         outcome.engine = engine.describe()
         outcome.startup_s = time.perf_counter() - t0
         size = chunk or spec.chunk or chunk_size(len(pending), engine.slots // 2)

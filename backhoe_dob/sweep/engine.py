@@ -28,7 +28,7 @@ from concurrent import futures as cf
 from typing import Any, Callable
 
 from ..core.errors import BackhoeError
-from .worker import run_chunk
+from .worker import run_chunk, warm
 
 
 class SweepError(BackhoeError):
@@ -40,9 +40,10 @@ def _ignore_sigint() -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
-def _warm() -> int:
+def _warm(values=None) -> int:
+    pid = warm(values)
     time.sleep(0.05)  # hold this process so the next warm-up task starts another
-    return os.getpid()
+    return pid
 
 
 def default_workers() -> int:
@@ -67,8 +68,12 @@ class LocalEngine:
         self.pool = cf.ProcessPoolExecutor(self.workers, mp_context=ctx,
                                            initializer=_ignore_sigint)
         self.slots = 2 * self.workers
-        # start every process now, so start-up is not counted as sweep time
-        cf.wait([self.pool.submit(_warm) for _ in range(self.workers)])
+        self.warm()  # start every process now, so start-up is not counted as sweep time
+
+    def warm(self, values=None) -> None:
+        """Every worker ready to run (:func:`.worker.warm`, with a run's values: its models
+        and reference table built)."""
+        cf.wait([self.pool.submit(_warm, values) for _ in range(self.workers)])
 
     def describe(self) -> str:
         return f'{self.workers} local worker process{"es" if self.workers > 1 else ""}'
@@ -136,6 +141,10 @@ class DaskEngine:
             self.threads = sum(w.get('nthreads', 1) for w in info['workers'].values())
         self.address = self.client.scheduler.address
         self.slots = 2 * max(1, self.threads)
+
+    def warm(self, values=None) -> None:
+        """Every worker ready to run (:func:`.worker.warm` on each)."""
+        self.client.run(warm, values)
 
     def describe(self) -> str:
         where = 'LocalCluster' if self.cluster is not None else 'cluster'

@@ -140,6 +140,21 @@ def _failed(joint_names: tuple[str, ...], message: str) -> dict[str, Any]:
     return row
 
 
+def warm(values: dict[str, Any] | None = None) -> int:
+    """Make this worker ready: the simulator and the measures imported, and with ``values``
+    (a run's flat parameters) the models and the reference table runs like it share built
+    into the worker's cache, so its first chunk costs what the others do.  Returns the pid."""
+    from scipy import fft  # noqa: F401 - the measures' first call imports it
+    if values is not None:
+        from ..core.config import SuiteConfig
+        from ..core.sim.simulator import prepare
+        try:
+            prepare(SuiteConfig.from_values(values), _cache)
+        except Exception:  # noqa: BLE001 - the run itself will report what is wrong
+            pass
+    return os.getpid()
+
+
 def _simulate(cfgs: list) -> list:
     from ..core.sim.simulator import simulate_batch
     if len(_cache) > CACHE_ENTRIES:

@@ -17,6 +17,7 @@ the sum of the joint angles up to it, counted from +x towards +z.
 """
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -50,6 +51,31 @@ class PlanarGeometry:
     lengths: Array
 
 
+@functools.lru_cache(maxsize=16)
+def _reduced_model(path: str, _mtime_ns: int, locked_joints: tuple[str, ...]) -> pin.Model:
+    """The Pinocchio model of a URDF with joints locked at zero (never modified: callers
+    copy it)."""
+    try:
+        full = pin.buildModelFromUrdf(path)
+    except Exception as exc:  # Pinocchio raises bare RuntimeError/ValueError
+        raise ConfigError(f'cannot parse URDF {path}: {exc}') from None
+    lock_ids = []
+    for name in locked_joints:
+        if not full.existJointName(name):
+            raise ConfigError(f'locked joint {name!r} is not in {Path(path).name}')
+        lock_ids.append(full.getJointId(name))
+    model = pin.buildReducedModel(full, lock_ids, pin.neutral(full)) if lock_ids else full
+    if not model.existFrame(TIP_FRAME):
+        raise ConfigError(f'URDF {Path(path).name} has no frame {TIP_FRAME!r}')
+    return model
+
+
+#: (URDF, mtime, locks) whose planar kinematics were checked, and the outcome
+_PLANAR_EXACT: dict[tuple, bool] = {}
+#: (URDF, mtime, locks) whose compiled kernels agreed with Pinocchio
+_KERNELS_CHECKED: set[tuple] = set()
+
+
 class BackhoeModel:
     """Pinocchio model of the backhoe, full (4 joints) or reduced to the dig plane (3 joints).
 
@@ -77,20 +103,10 @@ class BackhoeModel:
         path = Path(urdf)
         if not path.is_file():
             raise ConfigError(f'URDF file not found: {path}')
-        try:
-            full = pin.buildModelFromUrdf(str(path))
-        except Exception as exc:  # Pinocchio raises bare RuntimeError/ValueError
-            raise ConfigError(f'cannot parse URDF {path}: {exc}') from None
-        lock_ids = []
-        for name in locked_joints:
-            if not full.existJointName(name):
-                raise ConfigError(f'locked joint {name!r} is not in {path.name}')
-            lock_ids.append(full.getJointId(name))
-        self.model = (
-            pin.buildReducedModel(full, lock_ids, pin.neutral(full)) if lock_ids else full
-        )
-        if not self.model.existFrame(TIP_FRAME):
-            raise ConfigError(f'URDF {path.name} has no frame {TIP_FRAME!r}')
+        self._key = (str(path.resolve()), path.stat().st_mtime_ns, tuple(locked_joints))
+        # a copy of the model this URDF and these locks give (parsed once: a sweep over the
+        # nominal scales builds hundreds of models of one URDF)
+        self.model = pin.Model(_reduced_model(*self._key))
         self.urdf = path
         self.nv = self.model.nv
         self.joint_names: tuple[str, ...] = tuple(self.model.names[1:])
@@ -112,7 +128,10 @@ class BackhoeModel:
         #: True when :meth:`planar_tip_state` reproduces Pinocchio's tip kinematics (checked
         #: at construction): a boom-stick-bucket chain in one plane, at most a swing about
         #: the vertical through the base origin in front of it, nothing else.
-        self.planar_exact = self._check_planar_exact()
+        # (kinematics only: one check per URDF and locks, whatever the inertia scales)
+        if self._key not in _PLANAR_EXACT:
+            _PLANAR_EXACT[self._key] = self._check_planar_exact()
+        self.planar_exact = _PLANAR_EXACT[self._key]
         self._kernels = None
 
     @property
@@ -125,7 +144,12 @@ class BackhoeModel:
         if self._kernels is None:
             from .kernels import ChainKernels, check_chain
             kern = ChainKernels(self.model, TIP_FRAME)
-            check_chain(kern, self)
+            # the packing is one code path for every model of a URDF and its locks (the
+            # scales change the numbers it reads from Pinocchio, not how): checked against
+            # Pinocchio for the first model of each, then trusted for its rescaled copies
+            if self._key not in _KERNELS_CHECKED:
+                check_chain(kern, self)
+                _KERNELS_CHECKED.add(self._key)
             self._kernels = kern
         return self._kernels
 

@@ -323,6 +323,13 @@ class BatchResult:
     steps_done: int = 0
 
 
+def prepare(cfg: SuiteConfig, cache: dict) -> None:
+    """Build into ``cache`` what runs like ``cfg`` share (models, reference table and its
+    sampler), as :func:`simulate_batch` would with that cache: a sweep worker does it while
+    starting, so its first runs do not pay for it."""
+    _Run.build(cfg, cache)
+
+
 def simulate_batch(cfgs: list[SuiteConfig], *, record: bool = False,
                    progress: Callable[[float], None] | None = None,
                    keep: tuple[str, ...] = (), errors: str = 'raise',
