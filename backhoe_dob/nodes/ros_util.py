@@ -529,9 +529,9 @@ def run_node(
         Errors that mean "bad configuration" (e.g. ``(ConfigError,)``). One raised by the
         constructor is printed as one line on stderr, without traceback, and the process
         exits with status 2.
-    executor : {'lean', 'single'}
-        Executor kind; the environment variable ``BACKHOE_EXECUTOR`` (``lean`` or
-        ``single``) overrides it, so a benchmark can compare the two on unchanged nodes.
+    executor : {'lean', 'single', 'events'}
+        Executor kind; the environment variable ``BACKHOE_EXECUTOR`` (``lean``, ``single``
+        or ``events``) overrides it, so a benchmark can compare them on unchanged nodes.
     timer_slack_ns : int or None
         Timer slack for the spinning thread.
     node_kwargs : dict, optional
@@ -550,9 +550,9 @@ def run_node(
     ...     run_node(ControllerNode, args, config_errors=(ConfigError,))
     """
     kind = os.environ.get('BACKHOE_EXECUTOR', '').strip() or executor
-    if kind not in ('lean', 'single'):
-        print(f'BACKHOE_EXECUTOR must be lean or single, got {kind!r}', file=sys.stderr,
-              flush=True)
+    if kind not in ('lean', 'single', 'events'):
+        print(f'BACKHOE_EXECUTOR must be lean, single or events, got {kind!r}',
+              file=sys.stderr, flush=True)
         raise SystemExit(2)
     name = getattr(node_cls, '__name__', 'node')
     signals = prepare_process(name, shutdown_timeout)

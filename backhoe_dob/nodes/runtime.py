@@ -56,12 +56,14 @@ from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rclpy.subscription import Subscription
+from rclpy.task import Future
 from rclpy.timer import Timer
 from rclpy.utilities import get_default_context
 
 __all__ = [
     'DEFAULT_TIMER_SLACK_NS',
     'DeadlineTimer',
+    'EVENTS_SPIN_SLICE_S',
     'ExecutorKind',
     'ExternalShutdownException',
     'LeanExecutor',
@@ -73,7 +75,7 @@ __all__ = [
     'spin',
 ]
 
-ExecutorKind = Literal['lean', 'single']
+ExecutorKind = Literal['lean', 'single', 'events']
 
 DEFAULT_TIMER_SLACK_NS = 1_000
 """Timer slack the executors ask for (ns): 1 us instead of Linux's default 50 us."""
@@ -780,33 +782,55 @@ def _check_plain(callback, what: str) -> None:
                         "callback (use executor='single')")
 
 
+EVENTS_SPIN_SLICE_S = 1.0
+"""`spin` drives an ``EventsExecutor`` in waits of at most this long (s), never ``spin()``.
+
+The pinned rclpy wheel (manylinux_2_28, glibc 2.28: no ``pthread_cond_clockwait``) builds
+its ``EventsQueue::Run()`` wait, ``condition_variable::wait_until(steady_clock::time_point
+::max())``, as libstdc++'s fallback that converts the steady deadline to ``system_clock``:
+the sum overflows to a negative ``timespec``, ``pthread_cond_timedwait`` returns ``EINVAL``
+at once (before it unlocks the mutex), libstdc++ sees ``steady_clock::now() < max`` and
+waits again. So ``spin()`` without a timeout spins at 100 % CPU in user space and never lets
+go of the events queue's mutex: Fast DDS's listener threads block on it when they queue a
+new message (and with them that port's receive thread, discovery included), and so does the
+SIGINT handler's ``Stop``. A finite deadline converts without overflow and sleeps."""
+
+
 def make_executor(node: Node, executor: ExecutorKind = 'lean', *,
-                  timer_slack_ns: int | None = DEFAULT_TIMER_SLACK_NS
-                  ) -> LeanExecutor | SingleThreadedExecutor:
+                  timer_slack_ns: int | None = DEFAULT_TIMER_SLACK_NS):
     """Make an executor serving `node`.
 
     Parameters
     ----------
     node : rclpy.node.Node
         Node to serve.
-    executor : {'lean', 'single'}
-        `LeanExecutor`, or rclpy's ``SingleThreadedExecutor`` for comparison.
+    executor : {'lean', 'single', 'events'}
+        `LeanExecutor`, or for comparison rclpy's ``SingleThreadedExecutor`` or its
+        ``rclpy.experimental.EventsExecutor`` (C++, callbacks from rmw's listener callbacks).
     timer_slack_ns : int or None
-        Timer slack for the spinning thread, applied to both kinds (`set_timer_slack_ns`).
+        Timer slack for the spinning thread, applied to every kind (`set_timer_slack_ns`;
+        threads the executor starts later inherit it).
 
     Returns
     -------
-    LeanExecutor or rclpy.executors.SingleThreadedExecutor
-        Both offer ``spin()``, ``spin_once(timeout_sec)`` and ``shutdown()``.
+    LeanExecutor, rclpy.executors.SingleThreadedExecutor or EventsExecutor
+        All offer ``spin()``, ``spin_once(timeout_sec)`` and ``shutdown()``. Drive an
+        ``EventsExecutor`` with `spin`, ``spin_once(timeout_sec)`` or
+        ``spin_until_future_complete(future, timeout_sec)``: its own ``spin()`` busy-waits
+        on the pinned rclpy (`EVENTS_SPIN_SLICE_S`).
     """
     if executor == 'lean':
         return LeanExecutor(node, timer_slack_ns=timer_slack_ns)
+    if executor not in ('single', 'events'):
+        raise ValueError(f"executor must be 'lean', 'single' or 'events', got {executor!r}")
+    set_timer_slack_ns(timer_slack_ns)
     if executor == 'single':
-        set_timer_slack_ns(timer_slack_ns)
-        single = SingleThreadedExecutor(context=node.context)
-        single.add_node(node)
-        return single
-    raise ValueError(f"executor must be 'lean' or 'single', got {executor!r}")
+        exe = SingleThreadedExecutor(context=node.context)
+    else:
+        from rclpy.experimental import EventsExecutor
+        exe = EventsExecutor(context=node.context)
+    exe.add_node(node)
+    return exe
 
 
 def spin(node: Node, *, executor: ExecutorKind = 'lean',
@@ -814,12 +838,21 @@ def spin(node: Node, *, executor: ExecutorKind = 'lean',
     """Spin `node` until its context shuts down (SIGINT, SIGTERM, ``rclpy.shutdown``).
 
     Applies the node's real-time parameters first (`apply_node_realtime`). Returns normally
-    on shutdown, for either executor kind (see `make_executor`).
+    on shutdown, for every executor kind (see `make_executor`); an ``EventsExecutor`` is
+    spun in slices of `EVENTS_SPIN_SLICE_S`, never without a timeout.
     """
     apply_node_realtime(node)
     exe = make_executor(node, executor, timer_slack_ns=timer_slack_ns)
     try:
-        exe.spin()
+        if executor == 'events':
+            # the pinned binding's spin() takes no timeout; spin_until_future_complete of a
+            # future that never completes is its spin(timeout) (not stopped by callbacks) and
+            # raises ExternalShutdownException once the context is down
+            never = Future()
+            while node.context.ok():
+                exe.spin_until_future_complete(never, timeout_sec=EVENTS_SPIN_SLICE_S)
+        else:
+            exe.spin()
     except ExternalShutdownException:
         pass
     except _rclpy.RCLError:

@@ -82,7 +82,7 @@ class PongNode(Node):
 def _peer_main(argv: list[str]) -> None:
     parser = argparse.ArgumentParser()
     parser.add_argument('role', choices=['pong'])
-    parser.add_argument('--executor', choices=['lean', 'single'], default='lean')
+    parser.add_argument('--executor', choices=['lean', 'single', 'events'], default='lean')
     opts, ros_args = parser.parse_known_args(argv)
     run_node(PongNode, ros_args, executor=opts.executor)
 
@@ -149,7 +149,7 @@ def _ping_pong(node: Node, exe, steps: int, *, timeout: float = 60.0) -> tuple[l
 
 # -- tests -------------------------------------------------------------------------------
 
-@pytest.mark.parametrize('peer_executor', ['lean', 'single'])
+@pytest.mark.parametrize('peer_executor', ['lean', 'single', 'events'])
 def test_lean_executor_ping_pongs_with_another_process(ros_procs, ros_client, peer_executor):
     _start_pong(ros_procs, peer_executor)
     node = Node('ping', context=ros_client.context)
@@ -344,7 +344,7 @@ def test_lean_executor_rejects_async_callbacks(node):
     exe.shutdown()
 
 
-def test_make_executor_offers_lean_and_single_threaded(node):
+def test_make_executor_offers_lean_single_threaded_and_events(node):
     from rclpy.executors import SingleThreadedExecutor
 
     lean = make_executor(node, 'lean')
@@ -353,8 +353,38 @@ def test_make_executor_offers_lean_and_single_threaded(node):
     single = make_executor(node, 'single')
     assert isinstance(single, SingleThreadedExecutor)
     single.shutdown()
-    with pytest.raises(ValueError, match='lean'):
-        make_executor(node, 'events')
+    events = make_executor(node, 'events')
+    assert type(events).__name__ == 'EventsExecutor' and node in events.get_nodes()
+    events.shutdown()
+    with pytest.raises(ValueError, match='events'):
+        make_executor(node, 'multi')
+
+
+def test_spin_under_the_events_executor_sleeps_and_stops_at_shutdown(context, node):
+    """The pinned rclpy's ``EventsExecutor.spin()`` (no timeout) busy-waits for ever and
+    ignores shutdown (runtime.EVENTS_SPIN_SLICE_S says why); `spin` drives it in finite
+    waits: an idle node costs no CPU, a timer fires, and rclpy.shutdown ends it."""
+    from backhoe_dob.nodes.runtime import spin
+
+    ticks = []
+    create_wall_timer(node, 0.01, lambda: ticks.append(1))
+    thread = threading.Thread(target=spin, args=(node,), kwargs={'executor': 'events'},
+                              daemon=True)  # a regression must fail, not hang pytest
+    thread.start()
+    try:
+        time.sleep(0.3)  # started, entities registered
+        clock = time.pthread_getcpuclockid(thread.ident)
+        cpu0, ticks0, wall0 = time.clock_gettime(clock), len(ticks), time.monotonic()
+        time.sleep(1.0)
+        cpu = time.clock_gettime(clock) - cpu0
+        rate = (len(ticks) - ticks0) / (time.monotonic() - wall0)
+    finally:
+        rclpy.shutdown(context=context)
+        thread.join(10.0)
+    assert not thread.is_alive(), 'spin did not return at shutdown'
+    # a 100 Hz timer costs a few ms a second; the busy wait took the whole core it got
+    assert cpu < 0.1, f'{cpu:.3f} s CPU in 1 s'
+    assert rate > 50, f'{rate:.0f} timer calls/s'
 
 
 def test_shutdown_of_context_stops_spin_in_another_thread(context, node):
@@ -369,7 +399,7 @@ def test_shutdown_of_context_stops_spin_in_another_thread(context, node):
         exe.spin_once(timeout_sec=0.0)
 
 
-@pytest.mark.parametrize('executor', ['lean', 'single'])
+@pytest.mark.parametrize('executor', ['lean', 'single', 'events'])
 @pytest.mark.parametrize('sig', [signal.SIGTERM, signal.SIGINT], ids=['SIGTERM', 'SIGINT'])
 def test_signal_stops_a_spinning_node_with_exit_0(ros_procs, executor, sig):
     pong = _start_pong(ros_procs, executor)
