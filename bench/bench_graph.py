@@ -15,8 +15,14 @@ Lockstep rows: the same four processes in ``mode: lockstep`` (every step waits f
 command, which waits for the estimate): steps per second of wall time and the real-time
 factor, from the plant's diagnostics over ``--lockstep-seconds``.
 
-Executors: each row runs once per ``--executors`` kind, selected in every node by the
-environment variable ``BACKHOE_EXECUTOR`` (read in ``backhoe_dob.nodes.ros_util.run_node``).
+Executors: each row runs once per ``--executors`` kind (``lean``, ``single``, ``events``:
+`LeanExecutor`, rclpy's ``SingleThreadedExecutor`` and ``rclpy.experimental.EventsExecutor``),
+selected in every node by the environment variable ``BACKHOE_EXECUTOR`` (read in
+``backhoe_dob.nodes.ros_util.run_node``); the probe always uses the lean one, the composed
+process too.  ``--rounds N`` runs the whole set N times, the executors alternating, and
+``--priority P [P ...]`` gives one realtime row per priority, so a comparison on a shared
+machine sees the same load on every kind; the summary gives the medians over the rounds.
+A row that fails (a graph that hangs) is listed as failed and the run goes on.
 
 Deployments (issue 11): ``--composed`` runs the four suite nodes as one process
 (``composed_node``, one lean executor) instead of four; ``--recorder`` adds
@@ -33,6 +39,8 @@ Usage (from the repository root)::
     PYTHONPATH=. AMENT_PREFIX_PATH=$PWD/.venv ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST \\
         .venv/bin/python bench/bench_graph.py                  # 500 Hz + 1 kHz, lean + single
     ... bench/bench_graph.py --rates 1000 --executors lean --seconds 10 --domain 212 --json
+    ... bench/bench_graph.py --rates 1000 --executors lean events single --priority 0 50 \
+            --rounds 3                                   # issue 21's comparison
     ... bench/bench_graph.py --rates 1000 --executors lean --composed --recorder --gateway \
             --priority 50 --hogs 2 --seconds 60 --lockstep-seconds 0
 """
@@ -397,6 +405,46 @@ def _cpu(r: dict) -> str:
                     sorted((r.get('cpu_us_per_cycle') or {}).items()))
 
 
+def _row_or_failure(row_fn, *args, failed: dict, **kwargs) -> dict:
+    """One row; a row that fails (a hung graph) is kept as a failure, the run goes on."""
+    try:
+        return row_fn(*args, **kwargs)
+    except RuntimeError as exc:
+        print(f'  failed: {exc}', file=sys.stderr, flush=True)
+        return dict(failed, failed=str(exc), load_avg=[round(x, 2) for x in os.getloadavg()])
+
+
+def print_summary(rows: list[dict]) -> None:
+    """Medians over the rounds of each executor (and priority): the comparison in one line
+    each, with the range of the load over those rows."""
+    def med(values):
+        values = [v for v in values if isinstance(v, (int, float)) and np.isfinite(v)]
+        return float(np.median(values)) if values else float('nan')
+
+    def load(group):
+        loads = [r['load_avg'][0] for r in group]
+        return f'{min(loads):.1f}-{max(loads):.1f}'
+
+    print('\nsummary (median over rounds; failed rows counted apart)')
+    keys = sorted({(r['mode'], r['rate_hz'], r.get('priority', 0), r['executor'])
+                   for r in rows}, key=lambda k: (k[0] != 'realtime', k[1], k[2]))
+    for mode, rate, priority, executor in keys:
+        group = [r for r in rows if (r['mode'], r['rate_hz'], r.get('priority', 0),
+                                     r['executor']) == (mode, rate, priority, executor)]
+        ok = [r for r in group if 'failed' not in r]
+        failed = len(group) - len(ok)
+        head = (f'{mode:8} {rate:>4}Hz {"fifo" + str(priority) if priority else "normal":7} '
+                f'{executor:6} rows {len(ok)}' + (f' (+{failed} failed)' if failed else ''))
+        if mode == 'realtime':
+            print(f'{head}  overrun {med([r["overrun_fraction"] for r in ok]):.2%}  '
+                  f'p99 {_fmt(med([r.get("lat_p99_ms") for r in ok]))} ms  '
+                  f'median {_fmt(med([r.get("lat_median_ms") for r in ok]))} ms  '
+                  f'load {load(group)}')
+        else:
+            print(f'{head}  {med([r["realtime_factor"] for r in ok]):.2f}x real time  '
+                  f'{med([r["steps_per_s"] for r in ok]):.0f} steps/s  load {load(group)}')
+
+
 def print_table(rows: list[dict]) -> None:
     print('\nrealtime (Fast DDS, latency = state published -> its command received; overrun = '
           'plant steps without the command for their state, late or held)')
@@ -406,12 +454,20 @@ def print_table(rows: list[dict]) -> None:
     for r in rows:
         if r['mode'] != 'realtime':
             continue
+        if 'failed' in r:
+            print(f'{r["executor"]:6} {_deployment(r):24} {r["rate_hz"]:>4}Hz  failed: '
+                  f'{r["failed"]}  (load {r["load_avg"][0]:.2f})')
+            continue
         print(f'{r["executor"]:6} {_deployment(r):24} {r["rate_hz"]:>4}Hz {r["cycles"]:>7} '
               f'{_fmt(r.get("lat_median_ms")):>10} {_fmt(r.get("lat_p99_ms")):>8} '
               f'{_fmt(r.get("lat_max_ms"), ".2f"):>8} '
               f'{r["late"]:>6} {r["held"]:>5} {r["overrun_fraction"]:>8.2%} '
               f'{_fmt(r.get("sim_over_wall"), ".4f"):>9} {r["load_avg"][0]:>5.2f}  {_cpu(r)}')
-    lock = [r for r in rows if r['mode'] == 'lockstep']
+    for r in rows:
+        if r['mode'] == 'lockstep' and 'failed' in r:
+            print(f'lockstep {r["executor"]}: failed: {r["failed"]}  '
+                  f'(load {r["load_avg"][0]:.2f})')
+    lock = [r for r in rows if r['mode'] == 'lockstep' and 'failed' not in r]
     if lock:
         print('\nlockstep (plant -> observer -> controller -> plant per step)')
         print(f'{"exec":6} {"deployment":10} {"dt":>6} {"steps/s":>9} {"x real time":>12} '
@@ -426,7 +482,10 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument('--rates', type=int, nargs='+', default=[500, 1000], metavar='HZ')
     p.add_argument('--executors', nargs='+', default=['lean', 'single'],
-                   choices=['lean', 'single'])
+                   choices=['lean', 'single', 'events'])
+    p.add_argument('--rounds', type=int, default=1, metavar='N',
+                   help='run every row N times, the executors alternating, so the load of '
+                        'other work falls on all of them alike')
     p.add_argument('--seconds', type=float, default=20.0, help='realtime run per row [s]')
     p.add_argument('--lockstep-seconds', type=float, default=10.0,
                    help='lockstep measurement per row [s]; 0 = none')
@@ -437,8 +496,9 @@ def main(argv: list[str] | None = None) -> int:
                    help='the four suite nodes in one process (composed_node)')
     p.add_argument('--recorder', action='store_true', help='also run recorder_node')
     p.add_argument('--gateway', action='store_true', help='also run frontend_node')
-    p.add_argument('--priority', type=int, default=0, metavar='P',
-                   help='realtime_priority of the suite nodes (SCHED_FIFO; 0 = off)')
+    p.add_argument('--priority', type=int, nargs='+', default=[0], metavar='P',
+                   help='realtime_priority of the suite nodes (SCHED_FIFO; 0 = off); several: '
+                        'one realtime row each')
     p.add_argument('--extras-priority', type=int, default=0, metavar='P',
                    help='realtime_priority of the recorder and gateway (default 0)')
     p.add_argument('--hogs', type=int, default=0, metavar='N',
@@ -449,24 +509,34 @@ def main(argv: list[str] | None = None) -> int:
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     rows = []
     with tempfile.TemporaryDirectory(prefix='bench_graph_') as tmp:
-        for executor in args.executors:
-            for rate in args.rates:
-                log_dir = Path(tmp) / f'rt_{executor}_{rate}'
-                log_dir.mkdir()
-                print(f'realtime {rate} Hz, {executor} ...', file=sys.stderr, flush=True)
-                rows.append(realtime_row(args.domain, executor, rate, args.seconds, log_dir,
-                                         probe_states=not args.no_probe,
-                                         composed=args.composed, priority=args.priority,
-                                         extras=extras_params(args), hogs=args.hogs))
-            if args.lockstep_seconds > 0:
-                log_dir = Path(tmp) / f'ls_{executor}'
-                log_dir.mkdir()
-                print(f'lockstep {args.lockstep_rate} Hz, {executor} ...', file=sys.stderr,
-                      flush=True)
-                rows.append(lockstep_row(args.domain, executor, args.lockstep_rate,
-                                         args.lockstep_seconds, log_dir,
-                                         composed=args.composed))
+        for rnd in range(1, args.rounds + 1):
+            for executor in args.executors:
+                for priority in args.priority:
+                    for rate in args.rates:
+                        tag = f'{executor}_{rate}_p{priority}_r{rnd}'
+                        log_dir = Path(tmp) / f'rt_{tag}'
+                        log_dir.mkdir()
+                        print(f'round {rnd}: realtime {rate} Hz, {executor}, priority '
+                              f'{priority} ...', file=sys.stderr, flush=True)
+                        rows.append(_row_or_failure(
+                            realtime_row, args.domain, executor, rate, args.seconds, log_dir,
+                            probe_states=not args.no_probe, composed=args.composed,
+                            priority=priority, extras=extras_params(args), hogs=args.hogs,
+                            failed={'mode': 'realtime', 'executor': executor,
+                                    'rate_hz': rate, 'priority': priority}))
+                if args.lockstep_seconds > 0:
+                    log_dir = Path(tmp) / f'ls_{executor}_r{rnd}'
+                    log_dir.mkdir()
+                    print(f'round {rnd}: lockstep {args.lockstep_rate} Hz, {executor} ...',
+                          file=sys.stderr, flush=True)
+                    rows.append(_row_or_failure(
+                        lockstep_row, args.domain, executor, args.lockstep_rate,
+                        args.lockstep_seconds, log_dir, composed=args.composed,
+                        failed={'mode': 'lockstep', 'executor': executor,
+                                'rate_hz': args.lockstep_rate}))
     print_table(rows)
+    if args.rounds > 1 or len(args.executors) > 1:
+        print_summary(rows)
     print(f'\n{os.cpu_count()} CPUs; load average (1 min) at the start of each row.'
           '\nrerun: PYTHONPATH=. AMENT_PREFIX_PATH=$PWD/.venv '
           'ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST .venv/bin/python bench/bench_graph.py '
