@@ -26,8 +26,8 @@ REALTIME = ('--ros-args', '-p', 'mode:=realtime', '-p', 'duration:=60.0',
             '-p', 'realtime_priority:=10')
 
 
-def cli(*args, timeout=300, domain=None):
-    env = ros_env(domain if domain is not None else allocate_domain_id())
+def cli(*args, timeout=300, domain=None, env=None):
+    env = ros_env(domain if domain is not None else allocate_domain_id(), env)
     return subprocess.run([sys.executable, '-m', 'backhoe_dob.cli', *args], env=env,
                           cwd=REPO_ROOT, capture_output=True, text=True, timeout=timeout)
 
@@ -63,6 +63,25 @@ def test_lockstep_run_equals_the_offline_simulation(lockstep_bag):
     # the soil was reached, so the comparison covers the loaded part of the cycle
     assert np.max(np.abs(off.tau_dis)) > 10.0
     assert summary['joints'] == ['boom', 'stick', 'bucket']
+
+
+def test_lockstep_run_under_rclpy_events_executor_equals_the_offline_simulation(tmp_path):
+    """Every node under ``rclpy.experimental.EventsExecutor`` (issue 21; it hung before
+    runtime.spin stopped calling its busy-waiting ``spin()``): the same numbers, bit for bit."""
+    from backhoe_dob.analysis import load_run
+    from backhoe_dob.core.config import load_config
+    from backhoe_dob.core.simulator import simulate
+
+    bag = tmp_path / 'events'
+    r = cli('run', '--duration', str(DURATION), '--bag', str(bag), '--json',
+            env={'BACKHOE_EXECUTOR': 'events'})
+    assert r.returncode == 0, r.stderr
+    ros = load_run(bag)
+    off = simulate(load_config(overrides={'duration': DURATION}))
+    assert len(ros.t) == len(off.t) == int(DURATION / 0.001)
+    for name in ('q', 'v', 'tau_dis', 'tau_dis_hat'):
+        np.testing.assert_array_equal(getattr(ros, name), getattr(off, name), err_msg=name)
+    assert np.max(np.abs(off.tau_dis)) > 10.0
 
 
 def test_lockstep_run_with_sensor_noise_equals_the_offline_simulation(tmp_path):
