@@ -67,6 +67,7 @@ __all__ = [
     'ExecutorKind',
     'ExternalShutdownException',
     'LeanExecutor',
+    'PRIVATE_RCLPY_API',
     'create_wall_timer',
     'RealtimeSettings',
     'apply_realtime',
@@ -299,6 +300,30 @@ class DeadlineTimer:
         """Restart the grid one period from now."""
         self.next_ns = time.monotonic_ns() + self.period_ns
         self.canceled = False
+
+
+PRIVATE_RCLPY_API: dict[str, tuple[str, ...]] = {
+    '_rclpy': ('WaitSet', 'GuardCondition', 'register_sigint_guard_condition',
+               'unregister_sigint_guard_condition', 'RCLError'),
+    '_rclpy.WaitSet': ('clear_entities', 'add_subscription', 'add_timer', 'add_guard_condition',
+                       'add_client', 'add_service', 'add_event', 'wait', 'get_ready_entities',
+                       'destroy_when_not_in_use'),
+    '_rclpy.GuardCondition': ('trigger_guard_condition', 'pointer'),
+    '_rclpy.Subscription': ('take_message', 'pointer'),
+    '_rclpy.Timer': ('is_timer_ready', 'call_timer', 'pointer'),
+    '_rclpy.Client': ('take_response', 'pointer'),
+    '_rclpy.Service': ('service_take_request', 'pointer'),
+    '_rclpy.Context': ('ok',),
+    'rclpy.subscription.Subscription': ('_callback_type',),
+    'rclpy.event_handler.EventHandler': ('_EventHandler__event', '_event_index'),
+}
+"""Everything `LeanExecutor` uses of rclpy beyond its public Python API, by owner: the
+``_rclpy`` extension module (``rclpy.impl.implementation_singleton``), methods of the
+extension's entity handles (``node.subscriptions[i].handle`` ...), and private attributes of
+rclpy's Python objects (``_event_index``: it adds a QoS event's handle to the wait set itself
+and tells the ``EventHandler`` its index, so ``EventHandler.is_ready`` reads the right slot).
+``test/nodes/test_runtime.py`` checks that this module uses no more than this and that the
+installed (pinned) rclpy has all of it."""
 
 
 class LeanExecutor:

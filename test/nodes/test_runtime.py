@@ -387,6 +387,95 @@ def test_spin_under_the_events_executor_sleeps_and_stops_at_shutdown(context, no
     assert rate > 50, f'{rate:.0f} timer calls/s'
 
 
+def test_lean_executor_uses_no_private_rclpy_api_beyond_its_list():
+    """runtime.PRIVATE_RCLPY_API is the whole private surface of the lean executor's module: a
+    new use must be listed (and so checked by the next test), a listed one no longer used must
+    go."""
+    import inspect
+    import re
+
+    from backhoe_dob.nodes.runtime import PRIVATE_RCLPY_API as api
+
+    src = inspect.getsource(inspect.getmodule(LeanExecutor))
+    # the code, without the list and its docstring
+    src = re.sub(r'PRIVATE_RCLPY_API: .*?\n}\n""".*?"""\n', '', src, count=1, flags=re.S)
+    assert 'PRIVATE_RCLPY_API: ' not in src
+    assert set(re.findall(r'\b_rclpy\.(\w+)', src)) == set(api['_rclpy'])
+    private = {a for _, a in re.findall(r'\b(?!self\b)([a-z_]\w*)\.(_[a-z]\w*)', src)}
+    private |= set(re.findall(r"'(_[A-Z]\w*__\w+)'", src))  # getattr of a mangled name
+    assert private == {name for owner, names in api.items() if owner.startswith('rclpy.')
+                       for name in names}
+    for owner, names in api.items():
+        for name in names:
+            assert re.search(rf'\b{name}\b', src), f'{owner}.{name} is listed but not used'
+
+
+def test_the_private_rclpy_api_lean_executor_uses_exists_on_the_installed_rclpy(node):
+    """Each piece of runtime.PRIVATE_RCLPY_API on the pinned rclpy, called as LeanExecutor
+    calls it (an rclpy upgrade that drops or changes one fails here by name)."""
+    from importlib.metadata import version
+    from rcl_interfaces.srv import GetParameters
+    from rclpy.event_handler import EventHandler, SubscriptionEventCallbacks
+    from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+    from rclpy.subscription import Subscription
+
+    from backhoe_dob.nodes.runtime import PRIVATE_RCLPY_API as api
+
+    pinned = f'rclpy {version("ros-rclpy")}'
+    for owner, names in api.items():
+        if owner == '_rclpy':
+            holder = _rclpy
+        elif owner.startswith('_rclpy.'):
+            holder = getattr(_rclpy, owner.split('.', 1)[1])
+        else:
+            continue  # attributes of instances: below
+        for name in names:
+            assert hasattr(holder, name), f'{owner}.{name} is gone in {pinned}'
+    ctx = node.context.handle
+    plain = node.create_subscription(
+        String, 'surface', lambda m: None, 10,
+        event_callbacks=SubscriptionEventCallbacks(incompatible_qos=lambda e: None))
+    with_info = node.create_subscription(String, 'surface', lambda m, info: None, 10)
+    timer = node.create_timer(3600.0, lambda: None)
+    client = node.create_client(GetParameters, 'surface/get_parameters')
+    service = node.create_service(GetParameters, 'surface/get_parameters', lambda q, r: r)
+    assert plain._callback_type is Subscription.CallbackType.MessageOnly
+    assert with_info._callback_type is Subscription.CallbackType.WithMessageInfo
+    # nothing is pending: each take returns what LeanExecutor tests for "nothing"
+    assert plain.handle.take_message(String, False) is None
+    assert with_info.handle.take_message(String, True) is None
+    assert timer.handle.is_timer_ready() is False
+    assert client.handle.take_response(GetParameters.Response)[0] is None
+    assert service.handle.service_take_request(GetParameters.Request)[1] is None
+    assert ctx.ok() is True
+    handlers = [w for w in node.waitables if isinstance(w, EventHandler)]
+    assert handlers, 'no QoS event handler on the subscription'
+    wake = _rclpy.GuardCondition(ctx)
+    _rclpy.register_sigint_guard_condition(wake)
+    _rclpy.unregister_sigint_guard_condition(wake)
+    ws = _rclpy.WaitSet(2, 1, 1, 1, 1, len(handlers), ctx)
+    ws.clear_entities()
+    ws.add_subscription(plain.handle)
+    ws.add_subscription(with_info.handle)
+    ws.add_timer(timer.handle)
+    ws.add_guard_condition(wake)
+    ws.add_client(client.handle)
+    ws.add_service(service.handle)
+    for index, handler in enumerate(handlers):
+        # rcl numbers events in add order: the index LeanExecutor gives the handler
+        assert ws.add_event(handler._EventHandler__event) == index
+        handler._event_index = index
+    wake.trigger_guard_condition()
+    ws.wait(1_000_000_000)
+    assert ws.get_ready_entities('guard_condition') == [wake.pointer]
+    for kind in ('subscription', 'timer', 'client', 'service'):
+        assert ws.get_ready_entities(kind) == [], kind
+    assert not any(handler.is_ready(ws) for handler in handlers)
+    assert isinstance(plain.handle.pointer, int) and isinstance(timer.handle.pointer, int)
+    ws.destroy_when_not_in_use()
+    wake.destroy_when_not_in_use()
+
+
 def test_shutdown_of_context_stops_spin_in_another_thread(context, node):
     exe = LeanExecutor(node)
     thread = threading.Thread(target=exe.spin)
