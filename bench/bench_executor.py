@@ -1,4 +1,5 @@
-"""Executor benchmark: LeanExecutor vs rclpy's SingleThreadedExecutor, two processes, Fast DDS.
+"""Executor benchmark: LeanExecutor vs rclpy's SingleThreadedExecutor (and EventsExecutor,
+``--executors lean single events``), two processes, Fast DDS.
 
 (a) lockstep: a "plant" process publishes ``state`` k (JointState, 3 joints) and publishes k+1
     only when the ``command`` answering k arrives from a "controller" process; steps/s and
@@ -52,9 +53,26 @@ def _node(name: str):
     return Node(name)
 
 
+class _TimedSpinOnce:
+    """An EventsExecutor whose ``spin_once()`` always has a timeout: without one it deadlocks
+    on the pinned rclpy (runtime.EVENTS_SPIN_SLICE_S); with one it is a plain deadline, no
+    extra entity (unlike rclpy's Python executors, whose rcl timer per call would cost)."""
+
+    def __init__(self, exe) -> None:
+        self._exe = exe
+
+    def spin_once(self, timeout_sec: float | None = None) -> None:
+        from backhoe_dob.nodes.runtime import EVENTS_SPIN_SLICE_S
+        self._exe.spin_once(EVENTS_SPIN_SLICE_S if timeout_sec is None else timeout_sec)
+
+    def __getattr__(self, name: str):
+        return getattr(self._exe, name)
+
+
 def _make_executor(node, kind: str):
     from backhoe_dob.nodes.runtime import make_executor
-    return make_executor(node, kind)
+    exe = make_executor(node, kind)
+    return _TimedSpinOnce(exe) if kind == 'events' else exe
 
 
 def _wait_matched(exe, pub, sub, timeout: float = 20.0) -> None:
@@ -370,7 +388,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument('--domain', type=int, default=int(os.environ.get('ROS_DOMAIN_ID', 0)),
                         help='ROS domain id of the runs')
     parser.add_argument('--executors', nargs='+', default=['lean', 'single'],
-                        choices=['lean', 'single'])
+                        choices=['lean', 'single', 'events'])
     parser.add_argument('--no-deadline', action='store_true',
                         help='skip the lean + DeadlineTimer realtime row')
     parser.add_argument('--json', type=Path, help='also write the summary here')

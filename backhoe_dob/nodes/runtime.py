@@ -7,7 +7,9 @@ re-adds the handles before each wait (rcl clears the ones that were not ready) a
 callbacks directly: about 20 us of overhead per wait for a node with one subscription, its
 parameter services and QoS event handlers. ``bench/bench_executor.py`` compares the two; on
 the 2-CPU development machine, lockstep ping-pong between two processes ran 2,300 steps/s
-lean vs 1,200 single-threaded, at about half the CPU.
+lean vs 1,200 single-threaded, at about half the CPU. rclpy's C++
+``rclpy.experimental.EventsExecutor`` is the third kind `make_executor` offers (`spin` must
+drive it, see `EVENTS_SPIN_SLICE_S`); the three on the four-node graph: docs/realtime.md.
 
 What it dispatches, in this order after each wait: deadline timers (`DeadlineTimer`, a
 Python-side deadline on ``CLOCK_MONOTONIC``), rcl timers (``node.create_timer``, any clock;
@@ -808,17 +810,19 @@ def _check_plain(callback, what: str) -> None:
 
 
 EVENTS_SPIN_SLICE_S = 1.0
-"""`spin` drives an ``EventsExecutor`` in waits of at most this long (s), never ``spin()``.
+"""`spin` drives an ``EventsExecutor`` in waits of at most this long (s): never its ``spin()``
+or ``spin_once()`` without a timeout.
 
 The pinned rclpy wheel (manylinux_2_28, glibc 2.28: no ``pthread_cond_clockwait``) builds
 its ``EventsQueue::Run()`` wait, ``condition_variable::wait_until(steady_clock::time_point
 ::max())``, as libstdc++'s fallback that converts the steady deadline to ``system_clock``:
 the sum overflows to a negative ``timespec``, ``pthread_cond_timedwait`` returns ``EINVAL``
 at once (before it unlocks the mutex), libstdc++ sees ``steady_clock::now() < max`` and
-waits again. So ``spin()`` without a timeout spins at 100 % CPU in user space and never lets
-go of the events queue's mutex: Fast DDS's listener threads block on it when they queue a
-new message (and with them that port's receive thread, discovery included), and so does the
-SIGINT handler's ``Stop``. A finite deadline converts without overflow and sleeps."""
+waits again. So ``spin()``, and ``spin_once()`` without a timeout, spin at 100 % CPU in
+user space and never let go of the events queue's mutex: Fast DDS's listener threads block
+on it when they queue a new message (and with them that port's receive thread, discovery
+included), timers cannot queue their calls, and the SIGINT handler's ``Stop`` blocks too: a
+deadlock, not just a busy wait. A finite deadline converts without overflow and sleeps."""
 
 
 def make_executor(node: Node, executor: ExecutorKind = 'lean', *,
@@ -841,8 +845,8 @@ def make_executor(node: Node, executor: ExecutorKind = 'lean', *,
     LeanExecutor, rclpy.executors.SingleThreadedExecutor or EventsExecutor
         All offer ``spin()``, ``spin_once(timeout_sec)`` and ``shutdown()``. Drive an
         ``EventsExecutor`` with `spin`, ``spin_once(timeout_sec)`` or
-        ``spin_until_future_complete(future, timeout_sec)``: its own ``spin()`` busy-waits
-        on the pinned rclpy (`EVENTS_SPIN_SLICE_S`).
+        ``spin_until_future_complete(future, timeout_sec)``: its own ``spin()`` and
+        ``spin_once()`` without a timeout deadlock on the pinned rclpy (`EVENTS_SPIN_SLICE_S`).
     """
     if executor == 'lean':
         return LeanExecutor(node, timer_slack_ns=timer_slack_ns)
