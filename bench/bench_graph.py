@@ -343,6 +343,8 @@ def _latency(state_rows, cmd_rows, warm: float, dt: float) -> dict:
     answered = c_stamp[idx] == s_stamp
     lat = (c_recv[idx[answered]] - s_recv[answered]) * 1e-6
     lat = lat[lat >= 0]
+    if not len(lat):  # not one state answered (single-threaded at FIFO 50, load 25)
+        lat = np.array([np.nan])
     return {'probe_cycles': int(len(s_stamp)), 'unanswered': int((~answered).sum()),
             'lat_median_ms': float(np.median(lat)), 'lat_p99_ms': float(np.percentile(lat, 99)),
             'lat_max_ms': float(lat.max()),
@@ -412,6 +414,12 @@ def _row_or_failure(row_fn, *args, failed: dict, **kwargs) -> dict:
     except RuntimeError as exc:
         print(f'  failed: {exc}', file=sys.stderr, flush=True)
         return dict(failed, failed=str(exc), load_avg=[round(x, 2) for x in os.getloadavg()])
+
+
+def _save(path: str | None, rows: list[dict]) -> None:
+    """Write the rows so far (a long comparison keeps what it measured if it is cut short)."""
+    if path:
+        Path(path).write_text(json.dumps(rows, indent=1))
 
 
 def print_summary(rows: list[dict]) -> None:
@@ -524,6 +532,7 @@ def main(argv: list[str] | None = None) -> int:
                             priority=priority, extras=extras_params(args), hogs=args.hogs,
                             failed={'mode': 'realtime', 'executor': executor,
                                     'rate_hz': rate, 'priority': priority}))
+                _save(args.json, rows)
                 if args.lockstep_seconds > 0:
                     log_dir = Path(tmp) / f'ls_{executor}_r{rnd}'
                     log_dir.mkdir()
@@ -534,6 +543,7 @@ def main(argv: list[str] | None = None) -> int:
                         args.lockstep_seconds, log_dir, composed=args.composed,
                         failed={'mode': 'lockstep', 'executor': executor,
                                 'rate_hz': args.lockstep_rate}))
+                    _save(args.json, rows)
     print_table(rows)
     if args.rounds > 1 or len(args.executors) > 1:
         print_summary(rows)
@@ -541,8 +551,7 @@ def main(argv: list[str] | None = None) -> int:
           '\nrerun: PYTHONPATH=. AMENT_PREFIX_PATH=$PWD/.venv '
           'ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST .venv/bin/python bench/bench_graph.py '
           + ' '.join(sys.argv[1:] if argv is None else argv))
-    if args.json:
-        Path(args.json).write_text(json.dumps(rows, indent=1))
+    _save(args.json, rows)
     return 0
 
 
