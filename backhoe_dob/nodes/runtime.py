@@ -7,7 +7,9 @@ re-adds the handles before each wait (rcl clears the ones that were not ready) a
 callbacks directly: about 20 us of overhead per wait for a node with one subscription, its
 parameter services and QoS event handlers. ``bench/bench_executor.py`` compares the two; on
 the 2-CPU development machine, lockstep ping-pong between two processes ran 2,300 steps/s
-lean vs 1,200 single-threaded, at about half the CPU.
+lean vs 1,200 single-threaded, at about half the CPU. rclpy's C++
+``rclpy.experimental.EventsExecutor`` is the third kind `make_executor` offers (`spin` must
+drive it, see `EVENTS_SPIN_SLICE_S`); the three on the four-node graph: docs/realtime.md.
 
 What it dispatches, in this order after each wait: deadline timers (`DeadlineTimer`, a
 Python-side deadline on ``CLOCK_MONOTONIC``), rcl timers (``node.create_timer``, any clock;
@@ -56,15 +58,18 @@ from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rclpy.subscription import Subscription
+from rclpy.task import Future
 from rclpy.timer import Timer
 from rclpy.utilities import get_default_context
 
 __all__ = [
     'DEFAULT_TIMER_SLACK_NS',
     'DeadlineTimer',
+    'EVENTS_SPIN_SLICE_S',
     'ExecutorKind',
     'ExternalShutdownException',
     'LeanExecutor',
+    'PRIVATE_RCLPY_API',
     'create_wall_timer',
     'RealtimeSettings',
     'apply_realtime',
@@ -73,7 +78,7 @@ __all__ = [
     'spin',
 ]
 
-ExecutorKind = Literal['lean', 'single']
+ExecutorKind = Literal['lean', 'single', 'events']
 
 DEFAULT_TIMER_SLACK_NS = 1_000
 """Timer slack the executors ask for (ns): 1 us instead of Linux's default 50 us."""
@@ -297,6 +302,30 @@ class DeadlineTimer:
         """Restart the grid one period from now."""
         self.next_ns = time.monotonic_ns() + self.period_ns
         self.canceled = False
+
+
+PRIVATE_RCLPY_API: dict[str, tuple[str, ...]] = {
+    '_rclpy': ('WaitSet', 'GuardCondition', 'register_sigint_guard_condition',
+               'unregister_sigint_guard_condition', 'RCLError'),
+    '_rclpy.WaitSet': ('clear_entities', 'add_subscription', 'add_timer', 'add_guard_condition',
+                       'add_client', 'add_service', 'add_event', 'wait', 'get_ready_entities',
+                       'destroy_when_not_in_use'),
+    '_rclpy.GuardCondition': ('trigger_guard_condition', 'pointer'),
+    '_rclpy.Subscription': ('take_message', 'pointer'),
+    '_rclpy.Timer': ('is_timer_ready', 'call_timer', 'pointer'),
+    '_rclpy.Client': ('take_response', 'pointer'),
+    '_rclpy.Service': ('service_take_request', 'pointer'),
+    '_rclpy.Context': ('ok',),
+    'rclpy.subscription.Subscription': ('_callback_type',),
+    'rclpy.event_handler.EventHandler': ('_EventHandler__event', '_event_index'),
+}
+"""Everything `LeanExecutor` uses of rclpy beyond its public Python API, by owner: the
+``_rclpy`` extension module (``rclpy.impl.implementation_singleton``), methods of the
+extension's entity handles (``node.subscriptions[i].handle`` ...), and private attributes of
+rclpy's Python objects (``_event_index``: it adds a QoS event's handle to the wait set itself
+and tells the ``EventHandler`` its index, so ``EventHandler.is_ready`` reads the right slot).
+``test/nodes/test_runtime.py`` checks that this module uses no more than this and that the
+installed (pinned) rclpy has all of it."""
 
 
 class LeanExecutor:
@@ -780,33 +809,57 @@ def _check_plain(callback, what: str) -> None:
                         "callback (use executor='single')")
 
 
+EVENTS_SPIN_SLICE_S = 1.0
+"""`spin` drives an ``EventsExecutor`` in waits of at most this long (s): never its ``spin()``
+or ``spin_once()`` without a timeout.
+
+The pinned rclpy wheel (manylinux_2_28, glibc 2.28: no ``pthread_cond_clockwait``) builds
+its ``EventsQueue::Run()`` wait, ``condition_variable::wait_until(steady_clock::time_point
+::max())``, as libstdc++'s fallback that converts the steady deadline to ``system_clock``:
+the sum overflows to a negative ``timespec``, ``pthread_cond_timedwait`` returns ``EINVAL``
+at once (before it unlocks the mutex), libstdc++ sees ``steady_clock::now() < max`` and
+waits again. So ``spin()``, and ``spin_once()`` without a timeout, spin at 100 % CPU in
+user space and never let go of the events queue's mutex: Fast DDS's listener threads block
+on it when they queue a new message (and with them that port's receive thread, discovery
+included), timers cannot queue their calls, and the SIGINT handler's ``Stop`` blocks too: a
+deadlock, not just a busy wait. A finite deadline converts without overflow and sleeps."""
+
+
 def make_executor(node: Node, executor: ExecutorKind = 'lean', *,
-                  timer_slack_ns: int | None = DEFAULT_TIMER_SLACK_NS
-                  ) -> LeanExecutor | SingleThreadedExecutor:
+                  timer_slack_ns: int | None = DEFAULT_TIMER_SLACK_NS):
     """Make an executor serving `node`.
 
     Parameters
     ----------
     node : rclpy.node.Node
         Node to serve.
-    executor : {'lean', 'single'}
-        `LeanExecutor`, or rclpy's ``SingleThreadedExecutor`` for comparison.
+    executor : {'lean', 'single', 'events'}
+        `LeanExecutor`, or for comparison rclpy's ``SingleThreadedExecutor`` or its
+        ``rclpy.experimental.EventsExecutor`` (C++, callbacks from rmw's listener callbacks).
     timer_slack_ns : int or None
-        Timer slack for the spinning thread, applied to both kinds (`set_timer_slack_ns`).
+        Timer slack for the spinning thread, applied to every kind (`set_timer_slack_ns`;
+        threads the executor starts later inherit it).
 
     Returns
     -------
-    LeanExecutor or rclpy.executors.SingleThreadedExecutor
-        Both offer ``spin()``, ``spin_once(timeout_sec)`` and ``shutdown()``.
+    LeanExecutor, rclpy.executors.SingleThreadedExecutor or EventsExecutor
+        All offer ``spin()``, ``spin_once(timeout_sec)`` and ``shutdown()``. Drive an
+        ``EventsExecutor`` with `spin`, ``spin_once(timeout_sec)`` or
+        ``spin_until_future_complete(future, timeout_sec)``: its own ``spin()`` and
+        ``spin_once()`` without a timeout deadlock on the pinned rclpy (`EVENTS_SPIN_SLICE_S`).
     """
     if executor == 'lean':
         return LeanExecutor(node, timer_slack_ns=timer_slack_ns)
+    if executor not in ('single', 'events'):
+        raise ValueError(f"executor must be 'lean', 'single' or 'events', got {executor!r}")
+    set_timer_slack_ns(timer_slack_ns)
     if executor == 'single':
-        set_timer_slack_ns(timer_slack_ns)
-        single = SingleThreadedExecutor(context=node.context)
-        single.add_node(node)
-        return single
-    raise ValueError(f"executor must be 'lean' or 'single', got {executor!r}")
+        exe = SingleThreadedExecutor(context=node.context)
+    else:
+        from rclpy.experimental import EventsExecutor
+        exe = EventsExecutor(context=node.context)
+    exe.add_node(node)
+    return exe
 
 
 def spin(node: Node, *, executor: ExecutorKind = 'lean',
@@ -814,12 +867,21 @@ def spin(node: Node, *, executor: ExecutorKind = 'lean',
     """Spin `node` until its context shuts down (SIGINT, SIGTERM, ``rclpy.shutdown``).
 
     Applies the node's real-time parameters first (`apply_node_realtime`). Returns normally
-    on shutdown, for either executor kind (see `make_executor`).
+    on shutdown, for every executor kind (see `make_executor`); an ``EventsExecutor`` is
+    spun in slices of `EVENTS_SPIN_SLICE_S`, never without a timeout.
     """
     apply_node_realtime(node)
     exe = make_executor(node, executor, timer_slack_ns=timer_slack_ns)
     try:
-        exe.spin()
+        if executor == 'events':
+            # the pinned binding's spin() takes no timeout; spin_until_future_complete of a
+            # future that never completes is its spin(timeout) (not stopped by callbacks) and
+            # raises ExternalShutdownException once the context is down
+            never = Future()
+            while node.context.ok():
+                exe.spin_until_future_complete(never, timeout_sec=EVENTS_SPIN_SLICE_S)
+        else:
+            exe.spin()
     except ExternalShutdownException:
         pass
     except _rclpy.RCLError:

@@ -82,7 +82,7 @@ class PongNode(Node):
 def _peer_main(argv: list[str]) -> None:
     parser = argparse.ArgumentParser()
     parser.add_argument('role', choices=['pong'])
-    parser.add_argument('--executor', choices=['lean', 'single'], default='lean')
+    parser.add_argument('--executor', choices=['lean', 'single', 'events'], default='lean')
     opts, ros_args = parser.parse_known_args(argv)
     run_node(PongNode, ros_args, executor=opts.executor)
 
@@ -149,7 +149,7 @@ def _ping_pong(node: Node, exe, steps: int, *, timeout: float = 60.0) -> tuple[l
 
 # -- tests -------------------------------------------------------------------------------
 
-@pytest.mark.parametrize('peer_executor', ['lean', 'single'])
+@pytest.mark.parametrize('peer_executor', ['lean', 'single', 'events'])
 def test_lean_executor_ping_pongs_with_another_process(ros_procs, ros_client, peer_executor):
     _start_pong(ros_procs, peer_executor)
     node = Node('ping', context=ros_client.context)
@@ -344,7 +344,7 @@ def test_lean_executor_rejects_async_callbacks(node):
     exe.shutdown()
 
 
-def test_make_executor_offers_lean_and_single_threaded(node):
+def test_make_executor_offers_lean_single_threaded_and_events(node):
     from rclpy.executors import SingleThreadedExecutor
 
     lean = make_executor(node, 'lean')
@@ -353,8 +353,127 @@ def test_make_executor_offers_lean_and_single_threaded(node):
     single = make_executor(node, 'single')
     assert isinstance(single, SingleThreadedExecutor)
     single.shutdown()
-    with pytest.raises(ValueError, match='lean'):
-        make_executor(node, 'events')
+    events = make_executor(node, 'events')
+    assert type(events).__name__ == 'EventsExecutor' and node in events.get_nodes()
+    events.shutdown()
+    with pytest.raises(ValueError, match='events'):
+        make_executor(node, 'multi')
+
+
+def test_spin_under_the_events_executor_sleeps_and_stops_at_shutdown(context, node):
+    """The pinned rclpy's ``EventsExecutor.spin()`` (no timeout) busy-waits for ever and
+    ignores shutdown (runtime.EVENTS_SPIN_SLICE_S says why); `spin` drives it in finite
+    waits: an idle node costs no CPU, a timer fires, and rclpy.shutdown ends it."""
+    from backhoe_dob.nodes.runtime import spin
+
+    ticks = []
+    create_wall_timer(node, 0.01, lambda: ticks.append(1))
+    thread = threading.Thread(target=spin, args=(node,), kwargs={'executor': 'events'},
+                              daemon=True)  # a regression must fail, not hang pytest
+    thread.start()
+    try:
+        time.sleep(0.3)  # started, entities registered
+        clock = time.pthread_getcpuclockid(thread.ident)
+        cpu0, ticks0, wall0 = time.clock_gettime(clock), len(ticks), time.monotonic()
+        time.sleep(1.0)
+        cpu = time.clock_gettime(clock) - cpu0
+        rate = (len(ticks) - ticks0) / (time.monotonic() - wall0)
+    finally:
+        rclpy.shutdown(context=context)
+        thread.join(10.0)
+    assert not thread.is_alive(), 'spin did not return at shutdown'
+    # a 100 Hz timer costs a few ms a second; the busy wait took the whole core it got
+    assert cpu < 0.1, f'{cpu:.3f} s CPU in 1 s'
+    assert rate > 50, f'{rate:.0f} timer calls/s'
+
+
+def test_lean_executor_uses_no_private_rclpy_api_beyond_its_list():
+    """runtime.PRIVATE_RCLPY_API is the whole private surface of the lean executor's module: a
+    new use must be listed (and so checked by the next test), a listed one no longer used must
+    go."""
+    import inspect
+    import re
+
+    from backhoe_dob.nodes.runtime import PRIVATE_RCLPY_API as api
+
+    src = inspect.getsource(inspect.getmodule(LeanExecutor))
+    # the code, without the list and its docstring
+    src = re.sub(r'PRIVATE_RCLPY_API: .*?\n}\n""".*?"""\n', '', src, count=1, flags=re.S)
+    assert 'PRIVATE_RCLPY_API: ' not in src
+    assert set(re.findall(r'\b_rclpy\.(\w+)', src)) == set(api['_rclpy'])
+    private = {a for _, a in re.findall(r'\b(?!self\b)([a-z_]\w*)\.(_[a-z]\w*)', src)}
+    private |= set(re.findall(r"'(_[A-Z]\w*__\w+)'", src))  # getattr of a mangled name
+    assert private == {name for owner, names in api.items() if owner.startswith('rclpy.')
+                       for name in names}
+    for owner, names in api.items():
+        for name in names:
+            assert re.search(rf'\b{name}\b', src), f'{owner}.{name} is listed but not used'
+
+
+def test_the_private_rclpy_api_lean_executor_uses_exists_on_the_installed_rclpy(node):
+    """Each piece of runtime.PRIVATE_RCLPY_API on the pinned rclpy, called as LeanExecutor
+    calls it (an rclpy upgrade that drops or changes one fails here by name)."""
+    from importlib.metadata import version
+    from rcl_interfaces.srv import GetParameters
+    from rclpy.event_handler import EventHandler, SubscriptionEventCallbacks
+    from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+    from rclpy.subscription import Subscription
+
+    from backhoe_dob.nodes.runtime import PRIVATE_RCLPY_API as api
+
+    pinned = f'rclpy {version("ros-rclpy")}'
+    for owner, names in api.items():
+        if owner == '_rclpy':
+            holder = _rclpy
+        elif owner.startswith('_rclpy.'):
+            holder = getattr(_rclpy, owner.split('.', 1)[1])
+        else:
+            continue  # attributes of instances: below
+        for name in names:
+            assert hasattr(holder, name), f'{owner}.{name} is gone in {pinned}'
+    ctx = node.context.handle
+    plain = node.create_subscription(
+        String, 'surface', lambda m: None, 10,
+        event_callbacks=SubscriptionEventCallbacks(incompatible_qos=lambda e: None))
+    with_info = node.create_subscription(String, 'surface', lambda m, info: None, 10)
+    timer = node.create_timer(3600.0, lambda: None)
+    client = node.create_client(GetParameters, 'surface/get_parameters')
+    service = node.create_service(GetParameters, 'surface/get_parameters', lambda q, r: r)
+    assert plain._callback_type is Subscription.CallbackType.MessageOnly
+    assert with_info._callback_type is Subscription.CallbackType.WithMessageInfo
+    # nothing is pending: each take returns what LeanExecutor tests for "nothing"
+    assert plain.handle.take_message(String, False) is None
+    assert with_info.handle.take_message(String, True) is None
+    assert timer.handle.is_timer_ready() is False
+    assert client.handle.take_response(GetParameters.Response)[0] is None
+    assert service.handle.service_take_request(GetParameters.Request)[1] is None
+    assert ctx.ok() is True
+    handlers = [w for w in node.waitables if isinstance(w, EventHandler)]
+    assert handlers, 'no QoS event handler on the subscription'
+    wake = _rclpy.GuardCondition(ctx)
+    _rclpy.register_sigint_guard_condition(wake)
+    _rclpy.unregister_sigint_guard_condition(wake)
+    ws = _rclpy.WaitSet(2, 1, 1, 1, 1, len(handlers), ctx)
+    ws.clear_entities()
+    ws.add_subscription(plain.handle)
+    ws.add_subscription(with_info.handle)
+    ws.add_timer(timer.handle)
+    ws.add_guard_condition(wake)
+    ws.add_client(client.handle)
+    ws.add_service(service.handle)
+    for index, handler in enumerate(handlers):
+        # rcl numbers events in add order: the index LeanExecutor gives the handler
+        assert ws.add_event(handler._EventHandler__event) == index
+        handler._event_index = index
+    wake.trigger_guard_condition()
+    ws.wait(1_000_000_000)
+    assert ws.get_ready_entities('guard_condition') == [wake.pointer]
+    for kind in ('subscription', 'timer', 'client', 'service'):
+        assert ws.get_ready_entities(kind) == [], kind
+    assert not any(handler.is_ready(ws) for handler in handlers)
+    assert isinstance(plain.handle.pointer, int) and isinstance(timer.handle.pointer, int)
+    ws.destroy_when_not_in_use()
+    wake.destroy_when_not_in_use()
 
 
 def test_shutdown_of_context_stops_spin_in_another_thread(context, node):
@@ -369,7 +488,7 @@ def test_shutdown_of_context_stops_spin_in_another_thread(context, node):
         exe.spin_once(timeout_sec=0.0)
 
 
-@pytest.mark.parametrize('executor', ['lean', 'single'])
+@pytest.mark.parametrize('executor', ['lean', 'single', 'events'])
 @pytest.mark.parametrize('sig', [signal.SIGTERM, signal.SIGINT], ids=['SIGTERM', 'SIGINT'])
 def test_signal_stops_a_spinning_node_with_exit_0(ros_procs, executor, sig):
     pong = _start_pong(ros_procs, executor)
