@@ -269,7 +269,8 @@ def role_timer(seconds: float, timer: str, slack_ns: int, busy_us: float) -> dic
     """(c) One process, LeanExecutor, nothing but a 1 kHz timer: how late does it fire?"""
     import rclpy
 
-    from backhoe_dob.nodes.runtime import create_wall_timer, LeanExecutor
+    from backhoe_dob.nodes.runtime import create_wall_timer
+    from backhoe_dob.nodes.lean_executor import LeanExecutor
 
     rclpy.init()
     node = _node('bench_timer')

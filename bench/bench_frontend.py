@@ -70,7 +70,7 @@ class Source:
         from sensor_msgs.msg import JointState
 
         from backhoe_dob.nodes.ros_util import ESTIMATE_QOS, STATE_QOS
-        from backhoe_dob.nodes.runtime import LeanExecutor
+        from backhoe_dob.nodes.lean_executor import LeanExecutor
         os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
         self.context = Context()
         rclpy.init(context=self.context, domain_id=domain)
@@ -311,7 +311,7 @@ def _run_graph(domain: int, mode: str, seconds: float, with_gateway: bool, log_d
     from rosgraph_msgs.msg import Clock
 
     from backhoe_dob.nodes.ros_util import CLOCK_QOS
-    from backhoe_dob.nodes.runtime import LeanExecutor
+    from backhoe_dob.nodes.lean_executor import LeanExecutor
     tag = f'{mode}_{"gw" if with_gateway else "plain"}'
     with ProcessSet(log_dir / tag, domain_id=domain) as procs:
         args = ('--ros-args', '-p', f'mode:={mode}')

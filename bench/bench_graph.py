@@ -159,7 +159,7 @@ class Probe:
         from sensor_msgs.msg import JointState
 
         from backhoe_dob.nodes.ros_util import COMMAND_QOS, STATE_QOS
-        from backhoe_dob.nodes.runtime import LeanExecutor
+        from backhoe_dob.nodes.lean_executor import LeanExecutor
 
         self.context = Context()
         rclpy.init(context=self.context, domain_id=domain)

@@ -69,7 +69,7 @@ def run_rate(rate: float, seconds: float, topics: int, domain: int) -> dict:
     from sensor_msgs.msg import JointState
 
     from backhoe_dob.bag.writer import BagWriter
-    from backhoe_dob.nodes.runtime import LeanExecutor
+    from backhoe_dob.nodes.lean_executor import LeanExecutor
 
     os.environ['ROS_DOMAIN_ID'] = str(domain)
     rclpy.init()

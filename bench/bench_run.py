@@ -54,7 +54,7 @@ def sim_now(domain: int, stop: threading.Event, seen: dict) -> None:
     from rosgraph_msgs.msg import Clock
 
     from backhoe_dob.nodes.ros_util import CLOCK_QOS
-    from backhoe_dob.nodes.runtime import LeanExecutor
+    from backhoe_dob.nodes.lean_executor import LeanExecutor
 
     ctx = Context()
     rclpy.init(context=ctx, domain_id=domain)

@@ -346,7 +346,7 @@ def _run(args: argparse.Namespace, cfg: SuiteConfig, work: Path) -> int:
     from rclpy.node import Node
 
     from ..nodes.ros_util import ShutdownSignals, use_suite_dds_profile
-    from ..nodes.runtime import LeanExecutor
+    from ..nodes.lean_executor import LeanExecutor
 
     log_dir = Path(args.log_dir) if args.log_dir else work
     log_dir.mkdir(parents=True, exist_ok=True)
@@ -373,7 +373,7 @@ def _run(args: argparse.Namespace, cfg: SuiteConfig, work: Path) -> int:
         # our recorder is a reliable reader of the loop's topics: at normal priority, a
         # busy machine starves it while the loop's writers wait on it (measured with
         # bench_graph --recorder: 13.8 % overruns at normal priority, 1.3-3.7 % at FIFO)
-        from ..nodes.runtime import RealtimeSettings, apply_node_realtime
+        from ..nodes.realtime import RealtimeSettings, apply_node_realtime
         apply_node_realtime(node, RealtimeSettings(max(1, prio - 10)))
     payload = PAYLOAD_TOPICS if cfg.cycle == 'dig-swing-dump' else ()
     topics = recorded_topics(args, cfg)

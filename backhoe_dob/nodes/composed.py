@@ -19,7 +19,8 @@ from .observer_node import ObserverNode
 from .params import check_params_files
 from .plant_node import PlantNode
 from .ros_util import prepare_process
-from .runtime import LeanExecutor, RealtimeSettings, apply_node_realtime
+from .realtime import RealtimeSettings, apply_node_realtime
+from .lean_executor import LeanExecutor
 from .trajectory_node import TrajectoryNode
 
 NODE_CLASSES = (TrajectoryNode, ControllerNode, ObserverNode, PlantNode)

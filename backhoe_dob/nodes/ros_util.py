@@ -29,7 +29,8 @@ from sensor_msgs.msg import JointState
 from backhoe_dob.nodes.params import use_command_line
 from backhoe_dob.topics import (FRONTEND_READ, LOG_DEPTH, RELIABLE, TOPIC_BY_NAME,
                                 TRANSIENT_LOCAL)
-from backhoe_dob.nodes.runtime import DEFAULT_TIMER_SLACK_NS, ExecutorKind, spin
+from backhoe_dob.nodes.runtime import ExecutorKind, spin
+from backhoe_dob.nodes.realtime import DEFAULT_TIMER_SLACK_NS
 
 __all__ = [
     'CLOCK_QOS',

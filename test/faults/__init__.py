@@ -113,7 +113,7 @@ class FaultClient:
         import rclpy
         from rclpy.context import Context
 
-        from backhoe_dob.nodes.runtime import LeanExecutor
+        from backhoe_dob.nodes.lean_executor import LeanExecutor
 
         os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
         self.context = Context()

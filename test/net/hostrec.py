@@ -40,7 +40,7 @@ def main() -> int:
 
     from backhoe_dob.commands.run import open_start_gate
     from backhoe_dob.nodes.recorder_node import Recorder
-    from backhoe_dob.nodes.runtime import LeanExecutor
+    from backhoe_dob.nodes.lean_executor import LeanExecutor
 
     rclpy.init(args=[])
     node = Node('net_recorder')

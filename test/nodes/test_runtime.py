@@ -28,8 +28,8 @@ from std_msgs.msg import String  # noqa: E402
 
 from backhoe_dob.nodes.ros_util import (  # noqa: E402
     arrays_to_joint_state, COMMAND_QOS, joint_state_to_arrays, run_node, STATE_QOS, stamp_to_ns)
-from backhoe_dob.nodes.runtime import (  # noqa: E402
-    create_wall_timer, ExternalShutdownException, LeanExecutor, make_executor)
+from backhoe_dob.nodes.runtime import (create_wall_timer, ExternalShutdownException, make_executor)
+from backhoe_dob.nodes.lean_executor import LeanExecutor
 
 JOINTS = ['swing', 'boom', 'arm']
 PEER = Path(__file__).resolve()
@@ -388,13 +388,13 @@ def test_spin_under_the_events_executor_sleeps_and_stops_at_shutdown(context, no
 
 
 def test_lean_executor_uses_no_private_rclpy_api_beyond_its_list():
-    """runtime.PRIVATE_RCLPY_API is the whole private surface of the lean executor's module: a
+    """lean_executor.PRIVATE_RCLPY_API is the whole private surface of the lean executor's module: a
     new use must be listed (and so checked by the next test), a listed one no longer used must
     go."""
     import inspect
     import re
 
-    from backhoe_dob.nodes.runtime import PRIVATE_RCLPY_API as api
+    from backhoe_dob.nodes.lean_executor import PRIVATE_RCLPY_API as api
 
     src = inspect.getsource(inspect.getmodule(LeanExecutor))
     # the code, without the list and its docstring
@@ -411,7 +411,7 @@ def test_lean_executor_uses_no_private_rclpy_api_beyond_its_list():
 
 
 def test_the_private_rclpy_api_lean_executor_uses_exists_on_the_installed_rclpy(node):
-    """Each piece of runtime.PRIVATE_RCLPY_API on the pinned rclpy, called as LeanExecutor
+    """Each piece of lean_executor.PRIVATE_RCLPY_API on the pinned rclpy, called as LeanExecutor
     calls it (an rclpy upgrade that drops or changes one fails here by name)."""
     from importlib.metadata import version
     from rcl_interfaces.srv import GetParameters
@@ -419,7 +419,7 @@ def test_the_private_rclpy_api_lean_executor_uses_exists_on_the_installed_rclpy(
     from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
     from rclpy.subscription import Subscription
 
-    from backhoe_dob.nodes.runtime import PRIVATE_RCLPY_API as api
+    from backhoe_dob.nodes.lean_executor import PRIVATE_RCLPY_API as api
 
     pinned = f'rclpy {version("ros-rclpy")}'
     for owner, names in api.items():
