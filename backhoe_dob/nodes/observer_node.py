@@ -133,7 +133,8 @@ class ObserverNode(Node):
             elif stamp - self.last_stamp > self.gap_ns:
                 self.restart('restarts_gap')  # the torque over the gap is unknown
         self.held = held
-        if stamp != self.last_stamp:
+        fresh = stamp != self.last_stamp
+        if fresh:
             try:
                 hat = self.observer.update(stamp, q, v, tau)
             except InputError as exc:
@@ -141,12 +142,13 @@ class ObserverNode(Node):
                 self.log.warning('reject', 'rejected joint_states: %s', exc)
                 return
             self.last_stamp = stamp
-            if self.payload is not None:
-                self.weigh(stamp, q, v, hat)
         else:
             hat = self.observer.tau_dis_hat
             self.diag.count('states_repeated')
+        # the estimate first: the controller waits for it; the rest follows
         self.pub.publish(self.wire_effort.encode(stamp, hat))
+        if fresh and self.payload is not None:
+            self.weigh(stamp, q, v, hat)
         if now - self._heard_at > HEARD_EVERY_NS:
             self._wrench_heard = self.pub_wrench.get_subscription_count() > 0
             self._heard_at = now

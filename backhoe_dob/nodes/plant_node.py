@@ -128,6 +128,19 @@ class PlantNode(Node):
         if not self.lockstep and now - self._heard_at > LISTENERS_EVERY_NS:
             self._heard = tuple(p.get_subscription_count() > 0 for p in self._optional)
             self._heard_at = now
+        tau = meas.tau if self.applied is None else self.applied
+        state = self.wire_state.encode(t, meas.q, meas.v, tau,
+                                       frame_id=HOLD_FRAME if self.hold_mark else '')
+        if t not in self.published_at:
+            # a state re-sent while waiting keeps one entry: the window holds 256 stamps,
+            # not 256 copies of t = 0 that would evict it and refuse every command
+            self._pub_order.append(t)
+            if len(self._pub_order) > 256:
+                self.published_at.pop(self._pub_order.popleft(), None)
+        self.published_at[t] = now
+        # the state first: it is what the loop waits for; the logs' topics follow while
+        # the observer and the controller work on it
+        self.pub_state.publish(state)
         true, wrench, clock = self._heard
         if true:
             self.pub_true.publish(self.wire_effort.encode(t, meas.tau_dis))
@@ -139,17 +152,6 @@ class PlantNode(Node):
         if self.pub_payload is not None and t % self._payload_period == 0:
             self.pub_payload.publish(fill_payload(self._msg_payload, t, meas.payload,
                                                   *self._payload_args))
-        tau = meas.tau if self.applied is None else self.applied
-        state = self.wire_state.encode(t, meas.q, meas.v, tau,
-                                       frame_id=HOLD_FRAME if self.hold_mark else '')
-        if t not in self.published_at:
-            # a state re-sent while waiting keeps one entry: the window holds 256 stamps,
-            # not 256 copies of t = 0 that would evict it and refuse every command
-            self._pub_order.append(t)
-            if len(self._pub_order) > 256:
-                self.published_at.pop(self._pub_order.popleft(), None)
-        self.published_at[t] = now
-        self.pub_state.publish(state)
         self.diag.stamp_ns = t
         self.diag.count('states_published')
 
