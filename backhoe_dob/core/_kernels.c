@@ -31,6 +31,7 @@
 #include <Python.h>
 #include <math.h>
 #include <stddef.h>
+#include <limits.h>
 #include <stdint.h>
 #include <string.h>
 
@@ -124,6 +125,20 @@ typedef struct {
     double sq_pos_true[MAXN]; /* sum (q_d - q_true)^2 */
 } Sums;
 
+/*
+ * Checked copies of the parameter blocks.  The kernels never read a caller's parameter
+ * block: each call copies it into one of these (a few kB), checks every index and count in
+ * it as a double (an integer in range, so NaN, inf and 1e300 are refused before any cast)
+ * and passes the checked ints down.  A block changed after the check (by user code that a
+ * conversion of another argument runs, or by another thread while run has released the
+ * GIL) cannot matter: the kernels only see the copy.  State blocks hold no index and are
+ * used in place (Python reads them through views).
+ */
+typedef struct { Chain c; int n, tip; } ChainK;
+typedef struct { PlantP p; int n, tip, swing, link, ng; } PlantK;
+typedef struct { ObsP p; int n; } ObsK;
+typedef struct { CtrlP p; int n; } CtrlK;
+
 /* ---------------------------------------------------------------------------------- */
 /* small linear algebra (3-vectors, row-major 3x3, spatial 6-vectors)                  */
 /* ---------------------------------------------------------------------------------- */
@@ -210,9 +225,9 @@ typedef struct {
     double m[MAXN], h[MAXN][3], I[MAXN][9];  /* body inertia at the world origin */
 } Kin;
 
-static void fk(const Chain *ch, const double *q, Kin *k)
+/* n: the chain's checked joint count */
+static void fk(const Chain *ch, int n, const double *q, Kin *k)
 {
-    int n = (int)ch->n;
     double Rprev[9] = {1, 0, 0, 0, 1, 0, 0, 0, 1}, pprev[3] = {0, 0, 0};
     k->n = n;
     for (int i = 0; i < n; i++) {
@@ -465,10 +480,11 @@ static void coriolis_kin(const Kin *k, const double *v, double *C)
             C[i * n + j] = 0.5 * (Md[i * n + j] + P[i * n + j] - P[j * n + i]);
 }
 
-/* tip position (3) and linear Jacobian (3 x n, row-major, base-aligned axes) */
-static void tip_kin(const Chain *ch, const Kin *k, double *pos, double *J, double *R)
+/* tip position (3) and linear Jacobian (3 x n, row-major, base-aligned axes); t: the
+   checked tip joint */
+static void tip_kin(const Chain *ch, int t, const Kin *k, double *pos, double *J, double *R)
 {
-    int n = k->n, t = (int)ch->tip_parent;
+    int n = k->n;
     double d[3];
     mat3_vec(k->R[t], ch->tipp, d);
     pos[0] = k->p[t][0] + d[0]; pos[1] = k->p[t][1] + d[1]; pos[2] = k->p[t][2] + d[2];
@@ -489,9 +505,9 @@ static void tip_kin(const Chain *ch, const Kin *k, double *pos, double *J, doubl
 /* ---------------------------------------------------------------------------------- */
 /* soil load, eqs. (2)-(5) (backhoe_dob/core/soil.py has the derivation)                */
 /* ---------------------------------------------------------------------------------- */
-static double ground_height(const Soil *s, double x)
+/* ng: the checked number of ground points (1..MAXG) */
+static double ground_height(const Soil *s, int ng, double x)
 {
-    int ng = (int)s->ng;
     if (x <= s->gx[0])
         return s->gz[0];
     if (x >= s->gx[ng - 1])
@@ -501,7 +517,7 @@ static double ground_height(const Soil *s, double x)
         int mid = (lo + hi) / 2;
         if (x < s->gx[mid]) hi = mid; else lo = mid + 1;
     }
-    int i = lo - 1;
+    int i = lo > 0 ? lo - 1 : 0;  /* lo >= 1 here; kept in the table whatever gx holds */
     return s->gz[i] + s->slope[i] * (x - s->gx[i]);
 }
 
@@ -522,18 +538,18 @@ static void load_at_depth(const Soil *s, double h, double xd, double zd, double 
 }
 
 /* load at a state from its kinematics: tau_dis = J^T F_L; returns 0 out of the ground */
-static int tip_load(const PlantP *P, const Kin *k, const double *q, const double *v,
+static int tip_load(const PlantK *P, const Kin *k, const double *q, const double *v,
                     double vd, double *tau_dis, double *F, double *fill)
 {
-    int n = k->n, sw = (int)P->swing;
+    int n = k->n, sw = P->swing;
     double pos[3], J[3 * MAXN], ex = 1.0, ey = 0.0;
     if (sw >= 0) {
         ex = cos(q[sw]);
         ey = sin(q[sw]);
     }
-    tip_kin(&P->chain, k, pos, J, NULL);
+    tip_kin(&P->p.chain, P->tip, k, pos, J, NULL);
     double x = pos[0] * ex + pos[1] * ey, z = pos[2];
-    double h = ground_height(&P->soil, x) - z;
+    double h = ground_height(&P->p.soil, P->ng, x) - z;
     if (!(h > 0.0))
         return 0;
     double vx = 0, vy = 0, zd = 0;
@@ -543,7 +559,7 @@ static int tip_load(const PlantP *P, const Kin *k, const double *q, const double
         zd += J[2 * n + j] * v[j];
     }
     double xd = vx * ex + vy * ey, Fx, Fz;
-    load_at_depth(&P->soil, h, xd, zd, vd, &Fx, &Fz, fill);
+    load_at_depth(&P->p.soil, h, xd, zd, vd, &Fx, &Fz, fill);
     for (int j = 0; j < n; j++)
         tau_dis[j] = Fx * (J[j] * ex + J[n + j] * ey) + Fz * J[2 * n + j];
     F[0] = Fx * ex; F[1] = Fx * ey; F[2] = Fz;
@@ -553,16 +569,16 @@ static int tip_load(const PlantP *P, const Kin *k, const double *q, const double
 /* ---------------------------------------------------------------------------------- */
 /* payload: the retained soil, a rigid body on the bucket link (docs/payload.md)         */
 /* ---------------------------------------------------------------------------------- */
-static double payload_mass(const PlantP *P, double vd)
+static double payload_mass(const PlantK *P, double vd)
 {
-    return (P->payload.density > 0.0 && vd > 0.0) ? P->payload.density * vd : 0.0;
+    return (P->p.payload.density > 0.0 && vd > 0.0) ? P->p.payload.density * vd : 0.0;
 }
 
 /* the payload of mass m as a body at the world origin: h = m c, I_O (as fk's bodies) */
-static void payload_body(const PlantP *P, const Kin *k, double m, double *h, double *I)
+static void payload_body(const PlantK *P, const Kin *k, double m, double *h, double *I)
 {
-    const Payload *pl = &P->payload;
-    int t = (int)pl->link;
+    const Payload *pl = &P->p.payload;
+    int t = P->link;
     const double *R = k->R[t], *p = k->p[t];
     double d[3], c[3], Im[9], RI[9];
     mat3_vec(R, pl->lever, d);
@@ -581,11 +597,11 @@ static void payload_body(const PlantP *P, const Kin *k, double m, double *h, dou
 }
 
 /* the payload rides on its link: add its inertia to the link's body after fk */
-static void add_payload(const PlantP *P, Kin *k, double m)
+static void add_payload(const PlantK *P, Kin *k, double m)
 {
     if (!(m > 0.0))
         return;
-    int t = (int)P->payload.link;
+    int t = P->link;
     double h[3], I[9];
     payload_body(P, k, m, h, I);
     k->m[t] += m;
@@ -594,12 +610,12 @@ static void add_payload(const PlantP *P, Kin *k, double m)
 }
 
 /* torque the joints supply for the payload alone at (q, v, a): its RNEA contribution */
-static void payload_torque(const PlantP *P, const Kin *k, double m, const double *v,
+static void payload_torque(const PlantK *P, const Kin *k, double m, const double *v,
                            const double *a, double *tau)
 {
-    int n = k->n, t = (int)P->payload.link;
+    int n = k->n, t = P->link;
     double h[3], I[9], vel[6] = {0}, acc[6] = {0}, f1[6], f2[6], hv[6];
-    const double *g = P->chain.g;
+    const double *g = P->p.chain.g;
     acc[0] = -g[0]; acc[1] = -g[1]; acc[2] = -g[2];
     for (int i = 0; i <= t; i++) {
         const double *S = k->S[i];
@@ -623,42 +639,42 @@ static void payload_torque(const PlantP *P, const Kin *k, double m, const double
 }
 
 /* depth of the bucket tip below the ground (<= 0: out of the ground) */
-static double tip_depth(const PlantP *P, const Kin *k, const double *q)
+static double tip_depth(const PlantK *P, const Kin *k, const double *q)
 {
-    int sw = (int)P->swing;
+    int sw = P->swing;
     double pos[3], ex = 1.0, ey = 0.0;
     if (sw >= 0) {
         ex = cos(q[sw]);
         ey = sin(q[sw]);
     }
-    tip_kin(&P->chain, k, pos, NULL, NULL);
-    return ground_height(&P->soil, pos[0] * ex + pos[1] * ey) - pos[2];
+    tip_kin(&P->p.chain, P->tip, k, pos, NULL, NULL);
+    return ground_height(&P->p.soil, P->ng, pos[0] * ex + pos[1] * ey) - pos[2];
 }
 
 /* soil the bucket holds out of the ground at bucket angle phi [m^3] */
-static double payload_capacity(const PlantP *P, double phi)
+static double payload_capacity(const PlantK *P, double phi)
 {
-    const Payload *pl = &P->payload;
+    const Payload *pl = &P->p.payload;
     double s = -cos(phi);
     double x = (s - pl->s_empty) / (pl->s_hold - pl->s_empty);
     double frac = x >= 1.0 ? 1.0 : (x <= 0.0 ? 0.0 : x * x * (3.0 - 2.0 * x));
-    return P->soil.bucket_volume * frac;
+    return P->p.soil.bucket_volume * frac;
 }
 
 /* out of the ground, what exceeds the capacity at the current tilt falls out */
-static void payload_release(const PlantP *P, PlantS *S)
+static void payload_release(const PlantK *P, PlantS *S)
 {
-    if (!(P->payload.density > 0.0) || !(S->v_d > 0.0))
+    if (!(P->p.payload.density > 0.0) || !(S->v_d > 0.0))
         return;
-    int n = (int)P->chain.n;
+    int n = P->n;
     Kin k;
-    fk(&P->chain, S->q, &k);
+    fk(&P->p.chain, n, S->q, &k);
     if (tip_depth(P, &k, S->q) > 0.0)
         return;  /* in the cut the soil around keeps it in */
     double phi = 0.0;
     for (int i = 0; i < n; i++)
-        if (P->payload.phi_w[i] != 0.0)
-            phi += P->payload.phi_w[i] * S->q[i];
+        if (P->p.payload.phi_w[i] != 0.0)
+            phi += P->p.payload.phi_w[i] * S->q[i];
     double cap = payload_capacity(P, phi);
     if (S->v_d > cap) {
         S->dumped += S->v_d - cap;
@@ -669,20 +685,20 @@ static void payload_release(const PlantP *P, PlantS *S)
 /* ---------------------------------------------------------------------------------- */
 /* plant                                                                                */
 /* ---------------------------------------------------------------------------------- */
-static void plant_current_load(const PlantP *P, PlantS *S, Kin *k)
+static void plant_current_load(const PlantK *P, PlantS *S, Kin *k)
 {
-    int n = (int)P->chain.n;
+    int n = P->n;
     double m = payload_mass(P, S->v_d);
     if (S->load_valid != 0.0) {
         if (k) {
-            fk(&P->chain, S->q, k);
+            fk(&P->p.chain, n, S->q, k);
             add_payload(P, k, m);
         }
         return;
     }
     Kin local;
     Kin *kk = k ? k : &local;
-    fk(&P->chain, S->q, kk);
+    fk(&P->p.chain, n, S->q, kk);
     if (!tip_load(P, kk, S->q, S->v, S->v_d, S->tau_dis, S->F, &S->fill)) {
         for (int j = 0; j < n; j++) S->tau_dis[j] = 0.0;
         S->F[0] = S->F[1] = S->F[2] = 0.0;
@@ -695,7 +711,7 @@ static void plant_current_load(const PlantP *P, PlantS *S, Kin *k)
         add_payload(P, kk, m);
         if (S->held == 0.0) {
             for (int j = 0; j < n; j++) net[j] = S->tau[j] - S->tau_dis[j];
-            if (fd_kin(&P->chain, kk, S->v, net, a))
+            if (fd_kin(&P->p.chain, kk, S->v, net, a))
                 for (int j = 0; j < n; j++) a[j] = 0.0;
         }
         payload_torque(P, kk, m, S->v, a, S->tau_pay);
@@ -706,13 +722,13 @@ static void plant_current_load(const PlantP *P, PlantS *S, Kin *k)
 }
 
 /* q-double-dot and filling rate at a stage state */
-static int plant_accel(const PlantP *P, const double *q, const double *v, double vd,
+static int plant_accel(const PlantK *P, const double *q, const double *v, double vd,
                        const double *tau, double *a, double *fill)
 {
-    int n = (int)P->chain.n;
+    int n = P->n;
     Kin k;
     double dis[MAXN], F[3], net[MAXN];
-    fk(&P->chain, q, &k);
+    fk(&P->p.chain, n, q, &k);
     if (tip_load(P, &k, q, v, vd, dis, F, fill)) {
         for (int j = 0; j < n; j++) net[j] = tau[j] - dis[j];
     } else {
@@ -720,20 +736,20 @@ static int plant_accel(const PlantP *P, const double *q, const double *v, double
         *fill = 0.0;
     }
     add_payload(P, &k, payload_mass(P, vd));
-    return fd_kin(&P->chain, &k, v, net, a);
+    return fd_kin(&P->p.chain, &k, v, net, a);
 }
 
-static int plant_step_c(const PlantP *P, PlantS *S, const double *tau)
+static int plant_step_c(const PlantK *P, PlantS *S, const double *tau)
 {
-    int n = (int)P->chain.n;
-    double h = P->dt, vd = S->v_d, a1[MAXN], net[MAXN], f1, qn[MAXN], vn[MAXN], vdn;
+    int n = P->n;
+    double h = P->p.dt, vd = S->v_d, a1[MAXN], net[MAXN], f1, qn[MAXN], vn[MAXN], vdn;
     Kin k;
     plant_current_load(P, S, &k);
     for (int j = 0; j < n; j++) net[j] = tau[j] - S->tau_dis[j];
     f1 = S->fill;
-    if (fd_kin(&P->chain, &k, S->v, net, a1))
+    if (fd_kin(&P->p.chain, &k, S->v, net, a1))
         return -1;
-    if (P->rk4 == 0.0) {
+    if (P->p.rk4 == 0.0) {
         for (int j = 0; j < n; j++) {
             vn[j] = S->v[j] + h * a1[j];
             qn[j] = S->q[j] + h * vn[j];
@@ -762,7 +778,7 @@ static int plant_step_c(const PlantP *P, PlantS *S, const double *tau)
         S->v[j] = vn[j];
         S->tau[j] = tau[j];
     }
-    double vdnew = vdn < P->soil.bucket_volume ? vdn : P->soil.bucket_volume;
+    double vdnew = vdn < P->p.soil.bucket_volume ? vdn : P->p.soil.bucket_volume;
     S->dug += vdnew - vd;
     S->v_d = vdnew;
     S->held = 0.0;
@@ -771,9 +787,9 @@ static int plant_step_c(const PlantP *P, PlantS *S, const double *tau)
     return 0;
 }
 
-static void plant_hold_c(const PlantP *P, PlantS *S)
+static void plant_hold_c(const PlantK *P, PlantS *S)
 {
-    int n = (int)P->chain.n;
+    int n = P->n;
     for (int j = 0; j < n; j++) {
         S->v[j] = 0.0;
         S->tau[j] = 0.0;
@@ -793,22 +809,25 @@ static int all_finite(int n, const double *x)
     return 1;
 }
 
-/* returns 0, or 1: terms non-finite at the first sample, 2: estimate non-finite */
-static int obs_update_c(const ObsP *P, ObsS *S, int64_t dt_ns, const double *q,
+/* returns 0, or 1: terms non-finite at the first sample, 2: estimate non-finite, 3: a step
+   dt_ns <= 0 after the first sample (or < 0 at it, where it is not used) */
+static int obs_update_c(const ObsK *P, ObsS *S, int64_t dt_ns, const double *q,
                         const double *v, const double *tau, double *out)
 {
-    int n = (int)P->chain.n;
+    int n = P->n;
     double p[MAXN], beta[MAXN];
     Kin k;
-    fk(&P->chain, q, &k);
-    obs_terms(&P->chain, &k, P->paper != 0.0, v, p, beta);
+    if (S->started != 0.0 ? dt_ns <= 0 : dt_ns < 0)
+        return 3;
+    fk(&P->p.chain, n, q, &k);
+    obs_terms(&P->p.chain, &k, P->p.paper != 0.0, v, p, beta);
     if (S->started == 0.0) {
         if (!all_finite(n, p) || !all_finite(n, beta))
             return 1;
         S->started = 1.0;
         memcpy(S->p, p, n * sizeof(double));
         memcpy(S->beta, beta, n * sizeof(double));
-        memcpy(out, S->hat, n * sizeof(double));
+        memmove(out, S->hat, n * sizeof(double));  /* out may be a view of S */
         return 0;
     }
     double kappa[MAXN], dtk[MAXN], z[MAXN], hat[MAXN];
@@ -819,7 +838,7 @@ static int obs_update_c(const ObsP *P, ObsS *S, int64_t dt_ns, const double *q,
         /* new step size: new discrete gain, the estimate kept continuous */
         double dt = (double)dt_ns * 1e-9;
         for (int i = 0; i < n; i++) {
-            kappa[i] = (1.0 - exp(-P->k0[i] * dt)) / dt;
+            kappa[i] = (1.0 - exp(-P->p.k0[i] * dt)) / dt;
             dtk[i] = dt * kappa[i];
             z[i] = S->hat[i] + kappa[i] * S->p[i];
         }
@@ -845,24 +864,24 @@ static int obs_update_c(const ObsP *P, ObsS *S, int64_t dt_ns, const double *q,
 /* computed-torque controller, eq. (6) with its sign fixed                              */
 /* ---------------------------------------------------------------------------------- */
 /* returns 0, or -1 for a non-finite command; sat[i] = 1 where the limit clipped */
-static int ctrl_update_c(const CtrlP *P, const double *q, const double *v, const double *qd,
+static int ctrl_update_c(const CtrlK *P, const double *q, const double *v, const double *qd,
                          const double *vd, const double *ad, const double *hat, double *tau,
                          double *sat)
 {
-    int n = (int)P->chain.n;
+    int n = P->n;
     double aref[MAXN] = {0};
     Kin k;
     for (int i = 0; i < n; i++)
-        aref[i] = ad[i] + P->kp[i] * (qd[i] - q[i]) + P->kd[i] * (vd[i] - v[i]);
-    fk(&P->chain, q, &k);
-    rnea_kin(&P->chain, &k, v, aref, 1, tau);
-    if (P->use_dob != 0.0 && hat)
+        aref[i] = ad[i] + P->p.kp[i] * (qd[i] - q[i]) + P->p.kd[i] * (vd[i] - v[i]);
+    fk(&P->p.chain, n, q, &k);
+    rnea_kin(&P->p.chain, &k, v, aref, 1, tau);
+    if (P->p.use_dob != 0.0 && hat)
         for (int i = 0; i < n; i++)
             tau[i] = tau[i] + hat[i];
     if (!all_finite(n, tau))
         return -1;
     for (int i = 0; i < n; i++) {
-        double lim = P->lim[i], t = tau[i];
+        double lim = P->p.lim[i], t = tau[i];
         double o = t > lim ? lim : (t < -lim ? -lim : t);
         sat[i] = o != t ? 1.0 : 0.0;
         tau[i] = o;
@@ -873,10 +892,19 @@ static int ctrl_update_c(const CtrlP *P, const double *q, const double *v, const
 /* ---------------------------------------------------------------------------------- */
 /* reference sampling: piecewise quintic (backhoe_dob/core/trajectory.py)              */
 /* ---------------------------------------------------------------------------------- */
-/* knots (m), K ((m-1) x 6 x 3d row-major), first/last values: out = (p, v, a) (3d) */
-static void quintic_eval(const double *knots, Py_ssize_t m, const double *K, int d,
-                         const double *p_first, const double *p_last, double t, double *out)
+/*
+ * knots (m >= 2), K ((m-1) x 6 x 3d row-major), first/last values: out = (p, v, a) (3d).
+ * Returns 0, or -1 (out untouched) for a non-finite t, a non-finite first or last knot, or a
+ * segment found for t that does not bracket it (knots[i] <= t < knots[i+1], both finite):
+ * whatever the knots hold, only segment 0..m-2 of K is read.  O(1) beyond the bisection;
+ * the whole table is checked where it is built (PiecewiseQuintic) and once per run call
+ * (knots_ok).
+ */
+static int quintic_eval(const double *knots, Py_ssize_t m, const double *K, int d,
+                        const double *p_first, const double *p_last, double t, double *out)
 {
+    if (!isfinite(t) || !isfinite(knots[0]) || !isfinite(knots[m - 1]))
+        return -1;
     if (t <= knots[0] || t >= knots[m - 1]) {
         const double *p = t <= knots[0] ? p_first : p_last;
         for (int j = 0; j < d; j++) {
@@ -884,14 +912,17 @@ static void quintic_eval(const double *knots, Py_ssize_t m, const double *K, int
             out[d + j] = 0.0;
             out[2 * d + j] = 0.0;
         }
-        return;
+        return 0;
     }
     Py_ssize_t lo = 0, hi = m;  /* bisect_right(knots, t) - 1 */
     while (lo < hi) {
-        Py_ssize_t mid = (lo + hi) / 2;
+        Py_ssize_t mid = lo + (hi - lo) / 2;
         if (t < knots[mid]) hi = mid; else lo = mid + 1;
     }
     Py_ssize_t i = lo - 1;
+    if (i < 0 || i > m - 2 || !(knots[i] <= t && t < knots[i + 1]) || !isfinite(knots[i])
+        || !isfinite(knots[i + 1]))
+        return -1;
     double s = t - knots[i], s2 = s * s;
     double b[6] = {1.0, s, s2, s2 * s, s2 * s2, s2 * s2 * s};
     const double *Ki = K + i * 6 * 3 * d;
@@ -901,6 +932,16 @@ static void quintic_eval(const double *knots, Py_ssize_t m, const double *K, int
             acc += b[r] * Ki[r * 3 * d + c];
         out[c] = acc;
     }
+    return 0;
+}
+
+/* the whole knot table finite and strictly increasing (m >= 2) */
+static int knots_ok(const double *knots, Py_ssize_t m)
+{
+    int ok = isfinite(knots[0]) && isfinite(knots[m - 1]);
+    for (Py_ssize_t i = 0; i + 1 < m; i++)
+        ok &= knots[i] < knots[i + 1];  /* false for a NaN; finite ends bound the rest */
+    return ok;
 }
 
 /* ---------------------------------------------------------------------------------- */
@@ -913,7 +954,8 @@ typedef struct {
     int held;
 } Buf;
 
-/* a float64 buffer of at least `need` items (exactly, if exact) */
+/* a float64 buffer of at least `need` items (exactly, if exact): C-contiguous, native
+   float64 ('d', '<d', '=d' or '@d'), aligned, writable if asked */
 static double *buf_get(PyObject *o, Py_ssize_t need, int exact, int writable, Buf *b,
                        const char *what)
 {
@@ -921,14 +963,19 @@ static double *buf_get(PyObject *o, Py_ssize_t need, int exact, int writable, Bu
     b->held = 0;
     if (PyObject_GetBuffer(o, &b->view, flags) < 0) {
         PyErr_Clear();
-        PyErr_Format(KernelInputError, "%s must be a contiguous float64 array", what);
+        PyErr_Format(KernelInputError, "%s must be a contiguous%s float64 array", what,
+                     writable ? " writable" : "");
         return NULL;
     }
     b->held = 1;
     const char *f = b->view.format;
-    if (b->view.itemsize != 8 || !f || !(f[0] == 'd' || ((f[0] == '<' || f[0] == '=' ||
-                                                          f[0] == '@') && f[1] == 'd'))) {
+    if (b->view.itemsize != 8 || !f || !(strcmp(f, "d") == 0 || strcmp(f, "<d") == 0
+                                         || strcmp(f, "=d") == 0 || strcmp(f, "@d") == 0)) {
         PyErr_Format(KernelInputError, "%s must be float64", what);
+        return NULL;
+    }
+    if ((uintptr_t)b->view.buf % sizeof(double) != 0) {
+        PyErr_Format(KernelInputError, "%s must be an aligned float64 array", what);
         return NULL;
     }
     Py_ssize_t len = b->view.len / 8;
@@ -950,6 +997,12 @@ static void buf_release(Buf *b, int count)
 
 #define NBLOCK(T) ((Py_ssize_t)(sizeof(T) / sizeof(double)))
 
+/* times and steps in ns are kept within +-(2^62 - 1) ns (146 years): a run's clock and every
+   difference of two such times then fit int64, so nothing wraps */
+#define TIME_LIMIT_NS INT64_C(4611686018427387903)
+/* rows (offset + steps) of a run: rows * MAXN items still fit Py_ssize_t */
+#define ROWS_LIMIT (PY_SSIZE_T_MAX / MAXN)
+
 static int check_nargs(Py_ssize_t nargs, Py_ssize_t want, const char *name)
 {
     if (nargs != want) {
@@ -959,14 +1012,96 @@ static int check_nargs(Py_ssize_t nargs, Py_ssize_t want, const char *name)
     return 0;
 }
 
-static int chain_n(const Chain *ch)
+/* x as an int if it is an integer in lo..hi, checked as a double (NaN, inf, 1e300 and
+   fractions refused before any cast); else -1 with KernelInputError set */
+static int get_index(double x, int lo, int hi, const char *block, const char *what, int *out)
 {
-    int n = (int)ch->n;
-    if (n < 1 || n > MAXN) {
-        PyErr_Format(PyExc_ValueError, "chain has %d joints (1..%d supported)", n, MAXN);
+    if (x >= (double)lo && x <= (double)hi && x == floor(x)) {
+        *out = (int)x;
+        return 0;
+    }
+    PyObject *v = PyFloat_FromDouble(x);
+    if (v) {
+        PyErr_Format(KernelInputError, "%s: %s must be an integer in %d..%d, got %R", block,
+                     what, lo, hi, v);
+        Py_DECREF(v);
+    }
+    return -1;
+}
+
+/* a Python int in lo..hi (out of range: KernelInputError; not an int: TypeError) */
+static int get_int64(PyObject *x, int64_t lo, int64_t hi, const char *what, int64_t *out)
+{
+    int overflow = 0;
+    long long v = PyLong_AsLongLongAndOverflow(x, &overflow);
+    if (v == -1 && !overflow && PyErr_Occurred())
+        return -1;
+    if (overflow || v < lo || v > hi) {
+        if (overflow)
+            PyErr_Format(KernelInputError, "%s must be in %lld..%lld, got an int beyond 64 bits",
+                         what, (long long)lo, (long long)hi);
+        else
+            PyErr_Format(KernelInputError, "%s must be in %lld..%lld, got %lld", what,
+                         (long long)lo, (long long)hi, v);
         return -1;
     }
-    return n;
+    *out = v;
+    return 0;
+}
+
+static int chain_check(const Chain *c, const char *block, int *n, int *tip)
+{
+    if (get_index(c->n, 1, MAXN, block, "joint count n", n) < 0)
+        return -1;
+    return get_index(c->tip_parent, 0, *n - 1, block, "tip_parent", tip);
+}
+
+/* a parameter block: exactly `items` float64 copied into dst (the caller's is not kept) */
+static int block_copy(PyObject *o, void *dst, Py_ssize_t items, const char *what)
+{
+    Buf b;
+    const double *src = buf_get(o, items, 1, 0, &b, what);
+    if (src)
+        memcpy(dst, src, (size_t)items * sizeof(double));
+    buf_release(&b, 1);
+    return src ? 0 : -1;
+}
+
+static int chain_get(PyObject *o, ChainK *K)
+{
+    if (block_copy(o, &K->c, NBLOCK(Chain), "chain") < 0)
+        return -1;
+    return chain_check(&K->c, "chain", &K->n, &K->tip);
+}
+
+static int plant_get(PyObject *o, PlantK *K)
+{
+    static const char what[] = "plant parameters";
+    if (block_copy(o, &K->p, NBLOCK(PlantP), what) < 0
+        || chain_check(&K->p.chain, what, &K->n, &K->tip) < 0
+        || get_index(K->p.swing, -1, K->n - 1, what, "swing", &K->swing) < 0
+        || get_index(K->p.payload.link, 0, K->n - 1, what, "payload link", &K->link) < 0
+        || get_index(K->p.soil.ng, 1, MAXG, what, "ground points ng", &K->ng) < 0)
+        return -1;
+    return 0;
+}
+
+static int obs_get(PyObject *o, ObsK *K)
+{
+    static const char what[] = "observer parameters";
+    int tip;
+    if (block_copy(o, &K->p, NBLOCK(ObsP), what) < 0)
+        return -1;
+    return chain_check(&K->p.chain, what, &K->n, &tip);
+}
+
+static int ctrl_get(PyObject *o, CtrlK *K)
+{
+    static const char what[] = "controller parameters";
+    int tip;
+    if (block_copy(o, &K->p, NBLOCK(CtrlP), what) < 0)
+        return -1;
+    return chain_check(&K->p.chain, what, &K->n, &tip);
 }
 
 /* --- chain functions: f(chain, q[, v[, x]], out...) --- */
@@ -981,12 +1116,12 @@ static PyObject *chain_call(PyObject *const *args, Py_ssize_t nargs, int which)
     Buf b[8];
     memset(b, 0, sizeof b);
     PyObject *ret = NULL;
-    if (check_nargs(nargs, 1 + nin[which] + nout[which], names[which]) < 0)
+    ChainK K;
+    if (check_nargs(nargs, 1 + nin[which] + nout[which], names[which]) < 0
+        || chain_get(args[0], &K) < 0)
         return NULL;
-    Chain *ch = (Chain *)buf_get(args[0], NBLOCK(Chain), 1, 0, &b[0], "chain");
-    if (!ch) goto done;
-    int n = chain_n(ch);
-    if (n < 0) goto done;
+    const Chain *ch = &K.c;
+    int n = K.n;
     const double *x[3] = {NULL, NULL, NULL};
     static const char *innames[] = {"q", "v", "a/tau"};
     for (int i = 0; i < nin[which]; i++) {
@@ -1002,7 +1137,7 @@ static PyObject *chain_call(PyObject *const *args, Py_ssize_t nargs, int which)
         if (!o[i]) goto done;
     }
     Kin k;
-    fk(ch, x[0], &k);
+    fk(ch, n, x[0], &k);
     switch (which) {
     case K_CRBA: crba_kin(ch, &k, o[0]); break;
     case K_RNEA: rnea_kin(ch, &k, x[1], x[2], 1, o[0]); break;
@@ -1015,7 +1150,7 @@ static PyObject *chain_call(PyObject *const *args, Py_ssize_t nargs, int which)
         }
         break;
     case K_CORIOLIS: coriolis_kin(&k, x[1], o[0]); break;
-    case K_TIP: tip_kin(ch, &k, o[0], o[1], o[2]); break;
+    case K_TIP: tip_kin(ch, K.tip, &k, o[0], o[1], o[2]); break;
     case K_MOMENTUM: {
         /* o[0] = p = M v, o[1] = C^T v, o[2] = G */
         double beta[MAXN];
@@ -1051,17 +1186,14 @@ static PyObject *py_plant_step(PyObject *self, PyObject *const *args, Py_ssize_t
     Buf b[3];
     memset(b, 0, sizeof b);
     PyObject *ret = NULL;
+    PlantK P;
     (void)self;
-    if (check_nargs(nargs, 3, "plant_step") < 0) return NULL;
-    PlantP *P = (PlantP *)buf_get(args[0], NBLOCK(PlantP), 1, 0, &b[0], "plant parameters");
-    PlantS *S = P ? (PlantS *)buf_get(args[1], NBLOCK(PlantS), 1, 1, &b[1], "plant state")
-                  : NULL;
+    if (check_nargs(nargs, 3, "plant_step") < 0 || plant_get(args[0], &P) < 0) return NULL;
+    PlantS *S = (PlantS *)buf_get(args[1], NBLOCK(PlantS), 1, 1, &b[1], "plant state");
     if (!S) goto done;
-    int n = chain_n(&P->chain);
-    if (n < 0) goto done;
-    const double *tau = buf_get(args[2], n, 1, 0, &b[2], "tau");
+    const double *tau = buf_get(args[2], P.n, 1, 0, &b[2], "tau");
     if (!tau) goto done;
-    if (plant_step_c(P, S, tau)) {
+    if (plant_step_c(&P, S, tau)) {
         PyErr_SetString(KernelInputError, "mass matrix is not positive definite");
         goto done;
     }
@@ -1072,26 +1204,25 @@ done:
     return ret;
 }
 
-/* plant_step_n(P, S, tau, n): n steps with tau held, as n plant_step calls */
+/* plant_step_n(P, S, tau, n): n >= 0 steps with tau held, as n plant_step calls */
 static PyObject *py_plant_step_n(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
 {
     Buf b[3];
     memset(b, 0, sizeof b);
     PyObject *ret = NULL;
+    PlantK P;
+    int64_t count;
     (void)self;
-    if (check_nargs(nargs, 4, "plant_step_n") < 0) return NULL;
-    Py_ssize_t count = PyLong_AsSsize_t(args[3]);
-    if (count == -1 && PyErr_Occurred()) return NULL;
-    PlantP *P = (PlantP *)buf_get(args[0], NBLOCK(PlantP), 1, 0, &b[0], "plant parameters");
-    PlantS *S = P ? (PlantS *)buf_get(args[1], NBLOCK(PlantS), 1, 1, &b[1], "plant state")
-                  : NULL;
+    if (check_nargs(nargs, 4, "plant_step_n") < 0
+        || get_int64(args[3], 0, PY_SSIZE_T_MAX, "step count", &count) < 0
+        || plant_get(args[0], &P) < 0)
+        return NULL;
+    PlantS *S = (PlantS *)buf_get(args[1], NBLOCK(PlantS), 1, 1, &b[1], "plant state");
     if (!S) goto done;
-    int n = chain_n(&P->chain);
-    if (n < 0) goto done;
-    const double *tau = buf_get(args[2], n, 1, 0, &b[2], "tau");
+    const double *tau = buf_get(args[2], P.n, 1, 0, &b[2], "tau");
     if (!tau) goto done;
-    for (Py_ssize_t i = 0; i < count; i++)
-        if (plant_step_c(P, S, tau)) {
+    for (int64_t i = 0; i < count; i++)
+        if (plant_step_c(&P, S, tau)) {
             PyErr_SetString(KernelInputError, "mass matrix is not positive definite");
             goto done;
         }
@@ -1108,13 +1239,12 @@ static PyObject *py_plant_hold(PyObject *self, PyObject *const *args, Py_ssize_t
     Buf b[2];
     memset(b, 0, sizeof b);
     PyObject *ret = NULL;
+    PlantK P;
     (void)self;
-    if (check_nargs(nargs, 2, "plant_hold") < 0) return NULL;
-    PlantP *P = (PlantP *)buf_get(args[0], NBLOCK(PlantP), 1, 0, &b[0], "plant parameters");
-    PlantS *S = P ? (PlantS *)buf_get(args[1], NBLOCK(PlantS), 1, 1, &b[1], "plant state")
-                  : NULL;
-    if (S && chain_n(&P->chain) > 0) {
-        plant_hold_c(P, S);
+    if (check_nargs(nargs, 2, "plant_hold") < 0 || plant_get(args[0], &P) < 0) return NULL;
+    PlantS *S = (PlantS *)buf_get(args[1], NBLOCK(PlantS), 1, 1, &b[1], "plant state");
+    if (S) {
+        plant_hold_c(&P, S);
         ret = Py_None;
         Py_INCREF(ret);
     }
@@ -1128,13 +1258,13 @@ static PyObject *py_plant_update_load(PyObject *self, PyObject *const *args, Py_
     Buf b[2];
     memset(b, 0, sizeof b);
     PyObject *ret = NULL;
+    PlantK P;
     (void)self;
-    if (check_nargs(nargs, 2, "plant_update_load") < 0) return NULL;
-    PlantP *P = (PlantP *)buf_get(args[0], NBLOCK(PlantP), 1, 0, &b[0], "plant parameters");
-    PlantS *S = P ? (PlantS *)buf_get(args[1], NBLOCK(PlantS), 1, 1, &b[1], "plant state")
-                  : NULL;
-    if (S && chain_n(&P->chain) > 0) {
-        plant_current_load(P, S, NULL);
+    if (check_nargs(nargs, 2, "plant_update_load") < 0 || plant_get(args[0], &P) < 0)
+        return NULL;
+    PlantS *S = (PlantS *)buf_get(args[1], NBLOCK(PlantS), 1, 1, &b[1], "plant state");
+    if (S) {
+        plant_current_load(&P, S, NULL);
         ret = Py_None;
         Py_INCREF(ret);
     }
@@ -1143,16 +1273,14 @@ static PyObject *py_plant_update_load(PyObject *self, PyObject *const *args, Py_
 }
 
 /* the arguments (P, q, v, v_d) at args[0..3] of the plant's state functions, or -1 */
-static int plant_state_args(PyObject *const *args, Buf *b, PlantP **P, int *n,
-                            const double **q, const double **v, double *vd)
+static int plant_state_args(PyObject *const *args, Buf *b, PlantK *P, const double **q,
+                            const double **v, double *vd)
 {
-    *P = (PlantP *)buf_get(args[0], NBLOCK(PlantP), 1, 0, &b[0], "plant parameters");
-    if (!*P || (*n = chain_n(&(*P)->chain)) < 0) return -1;
-    *q = buf_get(args[1], *n, 1, 0, &b[1], "q");
-    *v = *q ? buf_get(args[2], *n, 1, 0, &b[2], "v") : NULL;
-    if (!*v) return -1;
     *vd = PyFloat_AsDouble(args[3]);
-    return (*vd == -1.0 && PyErr_Occurred()) ? -1 : 0;
+    if ((*vd == -1.0 && PyErr_Occurred()) || plant_get(args[0], P) < 0) return -1;
+    *q = buf_get(args[1], P->n, 1, 0, &b[1], "q");
+    *v = *q ? buf_get(args[2], P->n, 1, 0, &b[2], "v") : NULL;
+    return *v ? 0 : -1;
 }
 
 /* plant_load(P, q, v, v_d, out_tau_dis, out_F) -> fill rate, or None out of the ground */
@@ -1161,20 +1289,19 @@ static PyObject *py_plant_load(PyObject *self, PyObject *const *args, Py_ssize_t
     Buf b[5];
     memset(b, 0, sizeof b);
     PyObject *ret = NULL;
-    PlantP *P;
-    int n;
+    PlantK P;
     const double *q, *v;
     double vd;
     (void)self;
     if (check_nargs(nargs, 6, "plant_load") < 0) return NULL;
-    if (plant_state_args(args, b, &P, &n, &q, &v, &vd) < 0) goto done;
-    double *dis = buf_get(args[4], n, 1, 1, &b[3], "out");
+    if (plant_state_args(args, b, &P, &q, &v, &vd) < 0) goto done;
+    double *dis = buf_get(args[4], P.n, 1, 1, &b[3], "out");
     double *F = dis ? buf_get(args[5], 3, 1, 1, &b[4], "out") : NULL;
     if (!F) goto done;
     Kin k;
     double fill;
-    fk(&P->chain, q, &k);
-    if (tip_load(P, &k, q, v, vd, dis, F, &fill)) {
+    fk(&P.p.chain, P.n, q, &k);
+    if (tip_load(&P, &k, q, v, vd, dis, F, &fill)) {
         ret = PyFloat_FromDouble(fill);
     } else {
         ret = Py_None;
@@ -1192,17 +1319,16 @@ static PyObject *py_plant_accel(PyObject *self, PyObject *const *args, Py_ssize_
     Buf b[5];
     memset(b, 0, sizeof b);
     PyObject *ret = NULL;
-    PlantP *P;
-    int n;
+    PlantK P;
     const double *q, *v;
     double vd, fill;
     (void)self;
     if (check_nargs(nargs, 6, "plant_accel") < 0) return NULL;
-    if (plant_state_args(args, b, &P, &n, &q, &v, &vd) < 0) goto done;
-    const double *tau = buf_get(args[4], n, 1, 0, &b[3], "tau");
-    double *a = tau ? buf_get(args[5], n, 1, 1, &b[4], "out") : NULL;
+    if (plant_state_args(args, b, &P, &q, &v, &vd) < 0) goto done;
+    const double *tau = buf_get(args[4], P.n, 1, 0, &b[3], "tau");
+    double *a = tau ? buf_get(args[5], P.n, 1, 1, &b[4], "out") : NULL;
     if (!a) goto done;
-    if (plant_accel(P, q, v, vd, tau, a, &fill)) {
+    if (plant_accel(&P, q, v, vd, tau, a, &fill)) {
         PyErr_SetString(KernelInputError, "mass matrix is not positive definite");
         goto done;
     }
@@ -1218,19 +1344,18 @@ static PyObject *py_payload_torque(PyObject *self, PyObject *const *args, Py_ssi
     Buf b[5];
     memset(b, 0, sizeof b);
     PyObject *ret = NULL;
-    PlantP *P;
-    int n;
+    PlantK P;
     const double *q, *v;
     double vd;
     (void)self;
     if (check_nargs(nargs, 6, "payload_torque") < 0) return NULL;
-    if (plant_state_args(args, b, &P, &n, &q, &v, &vd) < 0) goto done;
-    const double *a = buf_get(args[4], n, 1, 0, &b[3], "a");
-    double *out = a ? buf_get(args[5], n, 1, 1, &b[4], "out") : NULL;
+    if (plant_state_args(args, b, &P, &q, &v, &vd) < 0) goto done;
+    const double *a = buf_get(args[4], P.n, 1, 0, &b[3], "a");
+    double *out = a ? buf_get(args[5], P.n, 1, 1, &b[4], "out") : NULL;
     if (!out) goto done;
     Kin k;
-    fk(&P->chain, q, &k);
-    payload_torque(P, &k, payload_mass(P, vd), v, a, out);
+    fk(&P.p.chain, P.n, q, &k);
+    payload_torque(&P, &k, payload_mass(&P, vd), v, a, out);
     ret = Py_None;
     Py_INCREF(ret);
 done:
@@ -1238,34 +1363,37 @@ done:
     return ret;
 }
 
-/* obs_update(P, S, dt_ns, q, v, tau, out) */
+/* obs_update(P, S, dt_ns, q, v, tau, out): dt_ns > 0 (ignored, >= 0, at the first sample) */
 static PyObject *py_obs_update(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
 {
     Buf b[6];
     memset(b, 0, sizeof b);
     PyObject *ret = NULL;
+    ObsK P;
+    int64_t dt_ns;
     (void)self;
-    if (check_nargs(nargs, 7, "obs_update") < 0) return NULL;
-    ObsP *P = (ObsP *)buf_get(args[0], NBLOCK(ObsP), 1, 0, &b[0], "observer parameters");
-    ObsS *S = P ? (ObsS *)buf_get(args[1], NBLOCK(ObsS), 1, 1, &b[1], "observer state")
-                : NULL;
+    if (check_nargs(nargs, 7, "obs_update") < 0
+        || get_int64(args[2], -TIME_LIMIT_NS, TIME_LIMIT_NS, "observer step dt_ns", &dt_ns) < 0
+        || obs_get(args[0], &P) < 0)
+        return NULL;
+    int n = P.n;
+    ObsS *S = (ObsS *)buf_get(args[1], NBLOCK(ObsS), 1, 1, &b[1], "observer state");
     if (!S) goto done;
-    int n = chain_n(&P->chain);
-    if (n < 0) goto done;
-    long long dt_ns = PyLong_AsLongLong(args[2]);
-    if (dt_ns == -1 && PyErr_Occurred()) goto done;
     const double *q = buf_get(args[3], n, 1, 0, &b[2], "q");
     const double *v = q ? buf_get(args[4], n, 1, 0, &b[3], "v") : NULL;
     const double *tau = v ? buf_get(args[5], n, 1, 0, &b[4], "tau") : NULL;
     double *out = tau ? buf_get(args[6], n, 1, 1, &b[5], "out") : NULL;
     if (!out) goto done;
-    int rc = obs_update_c(P, S, (int64_t)dt_ns, q, v, tau, out);
+    int rc = obs_update_c(&P, S, dt_ns, q, v, tau, out);
     if (rc == 1)
         PyErr_SetString(KernelInputError,
                         "observer input is too large to start from; sample dropped");
     else if (rc == 2)
         PyErr_SetString(KernelInputError,
                         "observer input made the estimate non-finite; sample dropped");
+    else if (rc == 3)
+        PyErr_Format(KernelInputError, "observer step dt_ns must be > 0 after the first "
+                     "sample (>= 0 at it), got %lld; sample dropped", (long long)dt_ns);
     else {
         ret = Py_None;
         Py_INCREF(ret);
@@ -1281,12 +1409,10 @@ static PyObject *py_ctrl_update(PyObject *self, PyObject *const *args, Py_ssize_
     Buf b[9];
     memset(b, 0, sizeof b);
     PyObject *ret = NULL;
+    CtrlK P;
     (void)self;
-    if (check_nargs(nargs, 9, "ctrl_update") < 0) return NULL;
-    CtrlP *P = (CtrlP *)buf_get(args[0], NBLOCK(CtrlP), 1, 0, &b[0], "controller parameters");
-    if (!P) goto done;
-    int n = chain_n(&P->chain);
-    if (n < 0) goto done;
+    if (check_nargs(nargs, 9, "ctrl_update") < 0 || ctrl_get(args[0], &P) < 0) return NULL;
+    int n = P.n;
     static const char *nm[] = {"q", "v", "q_d", "v_d", "a_d"};
     const double *x[5];
     for (int i = 0; i < 5; i++) {
@@ -1301,7 +1427,7 @@ static PyObject *py_ctrl_update(PyObject *self, PyObject *const *args, Py_ssize_
     double *tau = buf_get(args[7], n, 1, 1, &b[7], "out");
     double *sat = tau ? buf_get(args[8], n, 1, 1, &b[8], "out") : NULL;
     if (!sat) goto done;
-    if (ctrl_update_c(P, x[0], x[1], x[2], x[3], x[4], hat, tau, sat)) {
+    if (ctrl_update_c(&P, x[0], x[1], x[2], x[3], x[4], hat, tau, sat)) {
         PyErr_SetString(KernelInputError,
                         "non-finite state, reference or estimate: no command computed");
         goto done;
@@ -1314,6 +1440,28 @@ done:
     return ret;
 }
 
+static void time_error(double t)
+{
+    PyObject *v = PyFloat_FromDouble(t);
+    if (v) {
+        PyErr_Format(KernelInputError, "reference time must be finite, got %R", v);
+        Py_DECREF(v);
+    }
+}
+
+static const char knots_error[] = "reference knots must be finite and strictly increasing";
+
+/* K of (m - 1) segments of d values: its (m - 1) * 18 * d items, or -1 (error set) */
+static Py_ssize_t table_size(Py_ssize_t m, Py_ssize_t d)
+{
+    if (m < 2 || d < 1 || d > INT_MAX / 18 || m - 1 > PY_SSIZE_T_MAX / (18 * d)) {
+        PyErr_Format(KernelInputError, "reference table of %zd knots of %zd values is too large",
+                     m, d);
+        return -1;
+    }
+    return (m - 1) * 18 * d;
+}
+
 /* quintic(knots, K, p_first, p_last, t, out) */
 static PyObject *py_quintic(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
 {
@@ -1322,20 +1470,28 @@ static PyObject *py_quintic(PyObject *self, PyObject *const *args, Py_ssize_t na
     PyObject *ret = NULL;
     (void)self;
     if (check_nargs(nargs, 6, "quintic") < 0) return NULL;
+    double t = PyFloat_AsDouble(args[4]);
+    if (t == -1.0 && PyErr_Occurred()) return NULL;
+    if (!isfinite(t)) {
+        time_error(t);
+        return NULL;
+    }
     const double *knots = buf_get(args[0], 2, 0, 0, &b[0], "knots");
     if (!knots) goto done;
     Py_ssize_t m = b[0].view.len / 8;
     const double *pf = buf_get(args[2], 1, 0, 0, &b[2], "p_first");
     if (!pf) goto done;
-    int d = (int)(b[2].view.len / 8);
-    const double *K = buf_get(args[1], (m - 1) * 18 * d, 1, 0, &b[1], "K");
+    Py_ssize_t d = b[2].view.len / 8, size = table_size(m, d);
+    if (size < 0) goto done;
+    const double *K = buf_get(args[1], size, 1, 0, &b[1], "K");
     const double *pl = K ? buf_get(args[3], d, 1, 0, &b[3], "p_last") : NULL;
     if (!pl) goto done;
-    double t = PyFloat_AsDouble(args[4]);
-    if (t == -1.0 && PyErr_Occurred()) goto done;
     double *out = buf_get(args[5], 3 * d, 1, 1, &b[4], "out");
     if (!out) goto done;
-    quintic_eval(knots, m, K, d, pf, pl, t, out);
+    if (quintic_eval(knots, m, K, (int)d, pf, pl, t, out) < 0) {
+        PyErr_SetString(KernelInputError, knots_error);
+        goto done;
+    }
     ret = Py_None;
     Py_INCREF(ret);
 done:
@@ -1347,9 +1503,9 @@ done:
 /* the fused closed loop: the node graph's step, in its order, from the same functions  */
 /* ---------------------------------------------------------------------------------- */
 typedef struct {
-    const PlantP *pp; PlantS *ps;
-    const ObsP *op; ObsS *os;
-    const CtrlP *cp;
+    PlantK pp; PlantS *ps;             /* parameters: checked copies (see PlantK) */
+    ObsK op; ObsS *os;
+    CtrlK cp;
     const double *knots; Py_ssize_t m; const double *K; const double *pf, *pl;
     const double *qnoise, *vnoise;     /* steps x n, or NULL */
     int64_t t_ns, dt_ns;               /* plant clock; observer's last sample time */
@@ -1360,19 +1516,20 @@ typedef struct {
     Sums *sums;
     int n;
     Py_ssize_t k;                      /* steps done */
-    int error;                         /* 0 ok; 1/2 observer, 3 controller, 4 plant */
+    int error;                         /* 0 ok; 1/2 observer, 3 controller, 4 plant, 5 an
+                                          observer sample not after the last, 6 knots */
 } Loop;
 
 static int loop_step(Loop *L)
 {
-    const PlantP *pp = L->pp;
+    const PlantK *pp = &L->pp;
     PlantS *ps = L->ps;
     int n = L->n;
     Py_ssize_t k = L->k;
     double q[MAXN], v[MAXN], hat[MAXN], ref[3 * MAXN], tau[MAXN], sat[MAXN], dis[MAXN];
     /* 1. plant measure() */
     plant_current_load(pp, ps, NULL);
-    int payload = pp->payload.density > 0.0;
+    int payload = pp->p.payload.density > 0.0;
     for (int j = 0; j < n; j++)
         dis[j] = payload ? ps->tau_dis[j] + ps->tau_pay[j] : ps->tau_dis[j];
     for (int j = 0; j < n; j++) {
@@ -1382,14 +1539,17 @@ static int loop_step(Loop *L)
     /* 2. observer update(t_k, q, v, tau_{k-1}) */
     int64_t dt_obs = L->obs_has_t ? L->t_ns - L->obs_t_ns : 0;
     if (L->obs_has_t && dt_obs <= 0) { L->error = 5; return -1; }
-    int rc = obs_update_c(L->op, L->os, dt_obs, q, v, ps->tau, hat);
-    if (rc) { L->error = rc; return -1; }
+    int rc = obs_update_c(&L->op, L->os, dt_obs, q, v, ps->tau, hat);
+    if (rc) { L->error = rc == 3 ? 5 : rc; return -1; }
     L->obs_t_ns = L->t_ns;
     L->obs_has_t = 1;
     /* 3. reference at t_k and controller */
     double ts = (double)(L->t_ns - L->ref_start_ns) * 1e-9;
-    quintic_eval(L->knots, L->m, L->K, n, L->pf, L->pl, ts, ref);
-    if (ctrl_update_c(L->cp, q, v, ref, ref + n, ref + 2 * n, hat, tau, sat)) {
+    if (quintic_eval(L->knots, L->m, L->K, n, L->pf, L->pl, ts, ref)) {
+        L->error = 6;  /* the knots were changed while the loop ran */
+        return -1;
+    }
+    if (ctrl_update_c(&L->cp, q, v, ref, ref + n, ref + 2 * n, hat, tau, sat)) {
         L->error = 3;
         return -1;
     }
@@ -1433,82 +1593,120 @@ static int loop_step(Loop *L)
 
 #define NLOOPBUF 24  /* buffers of one simulation's dict */
 
-/* one simulation's arguments as a dict (see kernels.py, FusedLoop) */
-static int loop_from_dict(PyObject *d, Loop *L, Buf *b, Py_ssize_t steps)
+/* the int d[key] in lo..hi; absent or None: an error, or *present = 0 where optional */
+static int dict_int64(PyObject *d, const char *key, int64_t lo, int64_t hi, int64_t *out,
+                      int *present)
+{
+    PyObject *x = PyDict_GetItemString(d, key);
+    if (!x || x == Py_None) {
+        if (present) {
+            *present = 0;
+            return 0;
+        }
+        PyErr_Format(KernelInputError, "loop needs %s", key);
+        return -1;
+    }
+    Py_INCREF(x);  /* its __index__ may change the dict */
+    int rc = get_int64(x, lo, hi, key, out);
+    Py_DECREF(x);
+    if (present && rc == 0)
+        *present = 1;
+    return rc;
+}
+
+/* one simulation's arguments as a dict (see kernels.py, FusedLoop), for `steps` steps
+   writing rows up to `rows` (<= ROWS_LIMIT) */
+static int loop_from_dict(PyObject *d, Loop *L, Buf *b, Py_ssize_t steps, Py_ssize_t rows)
 {
     static const char *keys[] = {"plant_p", "plant_s", "obs_p", "obs_s", "ctrl_p", "knots",
                                  "K", "p_first", "p_last", "qnoise", "vnoise", "t", "q", "v",
                                  "q_d", "v_d", "a_d", "tau", "tau_dis", "tau_dis_hat", "force",
                                  "q_true", "sums", "payload"};
-    PyObject *o[24];
+    PyObject *o[NLOOPBUF];
+    int rc = -1;
     memset(L, 0, sizeof *L);
-    for (int i = 0; i < 24; i++) {
-        o[i] = PyDict_GetItemString(d, keys[i]);  /* borrowed */
+    /* the integers first: converting them may run user code (__index__), which then sees
+       nothing of ours half-done */
+    int64_t span, end;
+    if (dict_int64(d, "t_ns", -TIME_LIMIT_NS, TIME_LIMIT_NS, &L->t_ns, NULL) < 0
+        || dict_int64(d, "dt_ns", 1, TIME_LIMIT_NS, &L->dt_ns, NULL) < 0
+        || dict_int64(d, "ref_start_ns", -TIME_LIMIT_NS, TIME_LIMIT_NS, &L->ref_start_ns,
+                      NULL) < 0
+        || dict_int64(d, "obs_t_ns", -TIME_LIMIT_NS, TIME_LIMIT_NS, &L->obs_t_ns,
+                      &L->obs_has_t) < 0)
+        return -1;
+    if (__builtin_mul_overflow((int64_t)steps, L->dt_ns, &span)
+        || __builtin_add_overflow(L->t_ns, span, &end) || end > TIME_LIMIT_NS) {
+        PyErr_Format(KernelInputError, "t_ns + steps * dt_ns must be at most %lld",
+                     (long long)TIME_LIMIT_NS);
+        return -1;
+    }
+    for (int i = 0; i < NLOOPBUF; i++) {
+        o[i] = PyDict_GetItemString(d, keys[i]);
         if (!o[i]) o[i] = Py_None;
+        Py_INCREF(o[i]);  /* ours while their buffers are taken */
     }
-#define GET(idx, T, need, exact, wr, name) \
-    ((o[idx] == Py_None) ? NULL : buf_get(o[idx], need, exact, wr, &b[idx], name))
-    L->pp = (const PlantP *)GET(0, PlantP, NBLOCK(PlantP), 1, 0, "plant_p");
-    L->ps = (PlantS *)GET(1, PlantS, NBLOCK(PlantS), 1, 1, "plant_s");
-    L->op = (const ObsP *)GET(2, ObsP, NBLOCK(ObsP), 1, 0, "obs_p");
-    L->os = (ObsS *)GET(3, ObsS, NBLOCK(ObsS), 1, 1, "obs_s");
-    L->cp = (const CtrlP *)GET(4, CtrlP, NBLOCK(CtrlP), 1, 0, "ctrl_p");
-    if (!L->pp || !L->ps || !L->op || !L->os || !L->cp) {
-        if (!PyErr_Occurred())
-            PyErr_SetString(PyExc_ValueError, "loop needs plant, observer and controller");
-        return -1;
+    if (o[0] == Py_None || o[1] == Py_None || o[2] == Py_None || o[3] == Py_None
+        || o[4] == Py_None) {
+        PyErr_SetString(KernelInputError, "loop needs plant, observer and controller");
+        goto out;
     }
-    int n = chain_n(&L->pp->chain);
-    if (n < 0) return -1;
-    if ((int)L->op->chain.n != n || (int)L->cp->chain.n != n) {
-        PyErr_SetString(PyExc_ValueError, "plant, observer and controller differ in joints");
-        return -1;
+    if (plant_get(o[0], &L->pp) < 0 || obs_get(o[2], &L->op) < 0 || ctrl_get(o[4], &L->cp) < 0)
+        goto out;
+    int n = L->pp.n;
+    if (L->op.n != n || L->cp.n != n) {
+        PyErr_Format(KernelInputError, "plant, observer and controller differ in joints "
+                     "(%d, %d, %d)", n, L->op.n, L->cp.n);
+        goto out;
     }
     L->n = n;
-    L->knots = GET(5, double, 2, 0, 0, "knots");
-    if (!L->knots) { if (!PyErr_Occurred()) PyErr_SetString(PyExc_ValueError, "no knots"); return -1; }
+#define GET(idx, need, exact, wr, name) \
+    ((o[idx] == Py_None) ? NULL : buf_get(o[idx], need, exact, wr, &b[idx], name))
+    L->ps = (PlantS *)GET(1, NBLOCK(PlantS), 1, 1, "plant_s");
+    L->os = L->ps ? (ObsS *)GET(3, NBLOCK(ObsS), 1, 1, "obs_s") : NULL;
+    if (!L->os) goto out;
+    L->knots = GET(5, 2, 0, 0, "knots");
+    if (!L->knots) {
+        if (!PyErr_Occurred()) PyErr_SetString(KernelInputError, "loop needs knots");
+        goto out;
+    }
     L->m = b[5].view.len / 8;
-    L->K = GET(6, double, (L->m - 1) * 18 * n, 1, 0, "K");
-    L->pf = GET(7, double, n, 1, 0, "p_first");
-    L->pl = GET(8, double, n, 1, 0, "p_last");
+    if (!knots_ok(L->knots, L->m)) {
+        PyErr_SetString(KernelInputError, knots_error);
+        goto out;
+    }
+    Py_ssize_t size = table_size(L->m, n);
+    if (size < 0) goto out;
+    L->K = GET(6, size, 1, 0, "K");
+    L->pf = L->K ? GET(7, n, 1, 0, "p_first") : NULL;
+    L->pl = L->pf ? GET(8, n, 1, 0, "p_last") : NULL;
     if (!L->K || !L->pf || !L->pl) {
-        if (!PyErr_Occurred()) PyErr_SetString(PyExc_ValueError, "incomplete reference");
-        return -1;
+        if (!PyErr_Occurred()) PyErr_SetString(KernelInputError, "incomplete reference");
+        goto out;
     }
-    Py_ssize_t sn = steps * n;
-    L->qnoise = GET(9, double, sn, 0, 0, "qnoise");
-    L->vnoise = GET(10, double, sn, 0, 0, "vnoise");
-    L->rt = GET(11, double, steps, 0, 1, "t");
-    L->rq = GET(12, double, sn, 0, 1, "q");
-    L->rv = GET(13, double, sn, 0, 1, "v");
-    L->rqd = GET(14, double, sn, 0, 1, "q_d");
-    L->rvd = GET(15, double, sn, 0, 1, "v_d");
-    L->rad = GET(16, double, sn, 0, 1, "a_d");
-    L->rtau = GET(17, double, sn, 0, 1, "tau");
-    L->rdis = GET(18, double, sn, 0, 1, "tau_dis");
-    L->rhat = GET(19, double, sn, 0, 1, "tau_dis_hat");
-    L->rF = GET(20, double, steps * 3, 0, 1, "force");
-    L->rqt = GET(21, double, sn, 0, 1, "q_true");
-    L->sums = (Sums *)GET(22, Sums, NBLOCK(Sums), 1, 1, "sums");
-    L->rpay = GET(23, double, steps, 0, 1, "payload");
+    Py_ssize_t sn = rows * n;  /* rows <= ROWS_LIMIT: no overflow */
+    L->qnoise = GET(9, sn, 0, 0, "qnoise");
+    L->vnoise = GET(10, sn, 0, 0, "vnoise");
+    L->rt = GET(11, rows, 0, 1, "t");
+    L->rq = GET(12, sn, 0, 1, "q");
+    L->rv = GET(13, sn, 0, 1, "v");
+    L->rqd = GET(14, sn, 0, 1, "q_d");
+    L->rvd = GET(15, sn, 0, 1, "v_d");
+    L->rad = GET(16, sn, 0, 1, "a_d");
+    L->rtau = GET(17, sn, 0, 1, "tau");
+    L->rdis = GET(18, sn, 0, 1, "tau_dis");
+    L->rhat = GET(19, sn, 0, 1, "tau_dis_hat");
+    L->rF = GET(20, rows * 3, 0, 1, "force");
+    L->rqt = GET(21, sn, 0, 1, "q_true");
+    L->sums = (Sums *)GET(22, NBLOCK(Sums), 1, 1, "sums");
+    L->rpay = GET(23, rows, 0, 1, "payload");
 #undef GET
-    if (PyErr_Occurred()) return -1;
-    PyObject *x;
-#define GETI(name, dst) \
-    x = PyDict_GetItemString(d, name); \
-    if (!x) { PyErr_Format(PyExc_ValueError, "loop needs %s", name); return -1; } \
-    dst = PyLong_AsLongLong(x); if (PyErr_Occurred()) return -1;
-    GETI("t_ns", L->t_ns)
-    GETI("dt_ns", L->dt_ns)
-    GETI("ref_start_ns", L->ref_start_ns)
-    x = PyDict_GetItemString(d, "obs_t_ns");
-    if (x && x != Py_None) {
-        L->obs_t_ns = PyLong_AsLongLong(x);
-        if (PyErr_Occurred()) return -1;
-        L->obs_has_t = 1;
-    }
-#undef GETI
-    return 0;
+    if (!PyErr_Occurred())
+        rc = 0;
+out:
+    for (int i = 0; i < NLOOPBUF; i++)
+        Py_DECREF(o[i]);
+    return rc;
 }
 
 static int loop_to_dict(PyObject *d, const Loop *L)
@@ -1529,26 +1727,31 @@ static int loop_to_dict(PyObject *d, const Loop *L)
  * run(sims, steps, offset): step every simulation of the list `sims` (dicts) `steps` times,
  * all together (step k of every simulation, then step k+1); records are written at rows
  * offset..offset+steps-1.  Each dict gets back t_ns, obs_t_ns, done and error (0 = ok).
- * The GIL is released while the loop runs.
+ * The GIL is released while the loop runs.  The list is copied first and every dict and
+ * buffer is held by reference until the end, so a caller's list or dict changed meanwhile
+ * (by user code or another thread) changes nothing here; parameter blocks are copies.
  */
 static PyObject *py_run(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
 {
     (void)self;
+    int64_t steps, offset;
     if (check_nargs(nargs, 3, "run") < 0) return NULL;
-    PyObject *sims = args[0];
-    if (!PyList_Check(sims)) {
+    if (!PyList_Check(args[0])) {
         PyErr_SetString(PyExc_TypeError, "run needs a list of simulations");
         return NULL;
     }
-    Py_ssize_t steps = PyLong_AsSsize_t(args[1]), offset = PyLong_AsSsize_t(args[2]);
-    if (PyErr_Occurred()) return NULL;
-    if (steps < 0 || offset < 0) {
-        PyErr_SetString(PyExc_ValueError, "steps and offset must be >= 0");
+    if (get_int64(args[1], 0, ROWS_LIMIT, "steps", &steps) < 0
+        || get_int64(args[2], 0, ROWS_LIMIT, "offset", &offset) < 0)
+        return NULL;
+    if (steps > ROWS_LIMIT - offset) {
+        PyErr_Format(KernelInputError, "steps + offset must be at most %zd", ROWS_LIMIT);
         return NULL;
     }
-    Py_ssize_t ns = PyList_GET_SIZE(sims);
+    PyObject *sims = PyList_GetSlice(args[0], 0, PY_SSIZE_T_MAX);  /* our references */
+    if (!sims) return NULL;
+    Py_ssize_t ns = PyList_GET_SIZE(sims), rows = (Py_ssize_t)(offset + steps);
     Loop *loops = PyMem_Calloc(ns ? ns : 1, sizeof(Loop));
-    Buf *bufs = PyMem_Calloc(ns ? ns * NLOOPBUF : 1, sizeof(Buf));
+    Buf *bufs = PyMem_Calloc(ns ? ns : 1, NLOOPBUF * sizeof(Buf));
     PyObject *ret = NULL;
     Py_ssize_t ready = 0;
     if (!loops || !bufs) {
@@ -1562,18 +1765,20 @@ static PyObject *py_run(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
             goto done;
         }
         ready = s + 1;
-        if (loop_from_dict(d, &loops[s], bufs + s * NLOOPBUF, offset + steps) < 0)
+        if (loop_from_dict(d, &loops[s], bufs + s * NLOOPBUF, (Py_ssize_t)steps, rows) < 0)
             goto done;
-        loops[s].k = offset;
+        loops[s].k = (Py_ssize_t)offset;
     }
-    Py_BEGIN_ALLOW_THREADS
-    for (Py_ssize_t k = 0; k < steps; k++)
-        for (Py_ssize_t s = 0; s < ns; s++)
-            if (!loops[s].error)
-                loop_step(&loops[s]);
-    Py_END_ALLOW_THREADS
+    if (ns > 0) {
+        Py_BEGIN_ALLOW_THREADS
+        for (int64_t k = 0; k < steps; k++)
+            for (Py_ssize_t s = 0; s < ns; s++)
+                if (!loops[s].error)
+                    loop_step(&loops[s]);
+        Py_END_ALLOW_THREADS
+    }
     for (Py_ssize_t s = 0; s < ns; s++) {
-        loops[s].k -= offset;
+        loops[s].k -= (Py_ssize_t)offset;
         if (loop_to_dict(PyList_GET_ITEM(sims, s), &loops[s]) < 0)
             goto done;
     }
@@ -1585,6 +1790,7 @@ done:
             buf_release(bufs + s * NLOOPBUF, NLOOPBUF);
     PyMem_Free(loops);
     PyMem_Free(bufs);
+    Py_DECREF(sims);
     return ret;
 }
 
