@@ -26,17 +26,22 @@ Building
 There is no cache and nothing is compiled at run time, so a read-only install starts as
 fast as any other.  Where the extension is missing (a source tree nobody built), asking
 for ``compiled`` warns once and runs the Pinocchio path instead.
+
+``BACKHOE_DOB_KERNELS``, when set, names a built extension file to load instead of the one
+next to this module: the sanitize tier (``make sanitize``) points it at its ASan/UBSan build
+in ``build/sanitize/`` and leaves the in-place build alone.
 """
 from __future__ import annotations
 
 import logging
 import math
+import os
 from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
-from .errors import ConfigError
+from .errors import ConfigError, InputError
 
 Array = NDArray[np.float64]
 
@@ -50,8 +55,34 @@ def _source_hash() -> str | None:
     return hashlib.sha256(src.read_bytes()).hexdigest()[:16] if src.is_file() else None
 
 
+#: Environment variable naming an extension file to load instead of ``_kernels`` here.
+ENV = 'BACKHOE_DOB_KERNELS'
+
+
+def _load() -> Any:
+    """The extension: the file ``$BACKHOE_DOB_KERNELS`` names, else ``_kernels`` here."""
+    path = os.environ.get(ENV)
+    if not path:
+        from . import _kernels
+        return _kernels
+    import importlib.machinery
+    import importlib.util
+    import sys
+
+    name = __name__.rpartition('.')[0] + '._kernels'
+    if not os.path.isfile(path):
+        raise ImportError(f'{ENV}={path!r} is not a file')
+    loader = importlib.machinery.ExtensionFileLoader(name, path)
+    spec = importlib.util.spec_from_file_location(name, path, loader=loader)
+    assert spec is not None
+    module = importlib.util.module_from_spec(spec)
+    loader.exec_module(module)
+    sys.modules[name] = module
+    return module
+
+
 try:
-    from . import _kernels as _k
+    _k = _load()
 except ImportError as exc:  # not built: the Pinocchio path still works
     _k = None
     UNAVAILABLE = (f'the compiled kernels are not built ({exc}); run `make` or '
@@ -320,6 +351,11 @@ def plant_block(chain: Array, soil: Any, *, dt: float, rk4: bool, swing: int,
     ``s_hold``, ``s_empty``) puts the retained soil on the bucket; None: no payload.
     """
     k = _require()
+    n = _joints(chain)
+    if isinstance(swing, bool) or not isinstance(swing, (int, np.integer)) \
+            or not -1 <= swing < n:
+        raise ConfigError(f'swing must be a joint index in -1..{n - 1} (-1: none), got '
+                          f'{swing!r}')
     P = block('PlantP')
     field(P, 'PlantP', 'chain')[:] = chain
     base = offset('PlantP', 'soil')
@@ -329,6 +365,9 @@ def plant_block(chain: Array, soil: Any, *, dt: float, rk4: bool, swing: int,
     if len(gx) > k.MAXG:
         raise ConfigError(f'compiled kernels take at most {k.MAXG} ground points, got '
                           f'{len(gx)}; use kernels: pinocchio')
+    if len(gx) < 1 or len(gz) != len(gx):
+        raise ConfigError(f'ground profile needs as many heights as points (at least one), '
+                          f'got {len(gx)} points and {len(gz)} heights')
     put['c0'][0], put['c_cut'][0], put['c_fill'][0] = soil._c0, soil._c_cut, soil._c_fill
     put['cb'][0], put['sb'][0] = soil._cb, soil._sb
     put['fade_depth'][0], put['v_eps'][0] = p.fade_depth, p.v_eps
@@ -343,10 +382,32 @@ def plant_block(chain: Array, soil: Any, *, dt: float, rk4: bool, swing: int,
     if payload is not None:
         base = offset('PlantP', 'payload')
         for key, value in payload.items():
+            if key not in k.LAYOUT['Payload'] or key == '_size':
+                raise ConfigError(f'payload has no field {key!r}')
             dst = field(P, 'Payload', key, base)
             vals = np.ravel(np.asarray(value, dtype=float))
+            if len(vals) > len(dst):
+                raise ConfigError(f'payload {key} takes at most {len(dst)} values, got '
+                                  f'{len(vals)}')
             dst[:len(vals)] = vals
+        link = field(P, 'Payload', 'link', base)[0]
+        if not (0 <= link < n and link == int(link)):
+            raise ConfigError(f'payload link must be a joint index in 0..{n - 1}, got '
+                              f'{link!r}')
     return P
+
+
+def _joints(chain: Array) -> int:
+    """The joint count of a chain block (ConfigError unless a whole number in 1..MAXN)."""
+    k = _require()
+    arr = np.asarray(chain, dtype=float)
+    if arr.shape != (k.LAYOUT['Chain']['_size'][1],):
+        raise ConfigError(f'a chain block has {k.LAYOUT["Chain"]["_size"][1]} values, got '
+                          f'shape {arr.shape}')
+    n = float(arr[offset('Chain', 'n')])
+    if not (1 <= n <= k.MAXN and n == int(n)):
+        raise ConfigError(f'a chain has 1..{k.MAXN} joints, this one {n!r}')
+    return int(n)
 
 
 def kernel_input_error() -> type[Exception]:
@@ -359,5 +420,13 @@ class _NeverRaised(Exception):
 
 
 def run(sims: list[dict], steps: int, offset: int = 0) -> None:
-    """Step each simulation dict (see :mod:`backhoe_dob.core.simulator`) ``steps`` times."""
-    _require().run(sims, int(steps), int(offset))
+    """Step each simulation dict (see :mod:`backhoe_dob.core.simulator`) ``steps`` times.
+
+    Raises :class:`InputError` for what the loop refuses before it starts (a bad block,
+    size or time); a step it refuses stops that simulation with ``error`` set instead.
+    """
+    k = _require()
+    try:
+        k.run(sims, int(steps), int(offset))
+    except k.KernelInputError as exc:
+        raise InputError(f'closed loop not started: {exc}') from None

@@ -243,7 +243,9 @@ class _Run:
                                  'dropped',
                               3: 'non-finite state, reference or estimate: no command '
                                  'computed',
-                              4: 'mass matrix is not positive definite'}.get(
+                              4: 'mass matrix is not positive definite',
+                              5: 'observer sample is not after the last one',
+                              6: 'reference knots must be finite and strictly increasing'}.get(
                                   error, f'closed loop stopped (error {error})')
                              + f' (step {d["done"]})')
 

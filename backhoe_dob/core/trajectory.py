@@ -16,13 +16,14 @@ interpolation, so an offline run and a ROS run see the very same reference.
 from __future__ import annotations
 
 import bisect
+import math
 from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
 
 from . import kernels as _kern
-from .errors import ConfigError, KinematicsError
+from .errors import ConfigError, InputError, KinematicsError
 from .model import BackhoeModel
 
 Array = NDArray[np.float64]
@@ -44,7 +45,7 @@ class PiecewiseQuintic:
     Parameters
     ----------
     t : (m,) array
-        Strictly increasing knot times [s].
+        Finite, strictly increasing knot times [s].
     p, v, a : (m, d) arrays
         Values, first and second derivatives at the knots.
 
@@ -52,13 +53,17 @@ class PiecewiseQuintic:
         Evaluate in the compiled kernels or with numpy (same formula).
 
     Outside ``[t[0], t[-1]]`` the first/last value is held with zero rate and acceleration.
+    A non-finite time is refused (:class:`InputError`) on both kernels, with one message.
     """
 
     def __init__(self, t: Array, p: Array, v: Array, a: Array, *,
                  kernels: str | None = None) -> None:
         t = np.asarray(t, dtype=float)
-        if t.ndim != 1 or len(t) < 2 or np.any(np.diff(t) <= 0):
-            raise ConfigError('knot times must be strictly increasing (at least two)')
+        # NaN compares False, so `diff <= 0` alone let [0, 1, nan] through
+        if (t.ndim != 1 or len(t) < 2 or not np.all(np.isfinite(t))
+                or not np.all(np.diff(t) > 0)):
+            raise ConfigError('knot times must be finite and strictly increasing (at least '
+                              'two)')
         self.t = t
         self.p = np.asarray(p, dtype=float)
         self.v = np.asarray(v, dtype=float)
@@ -85,11 +90,15 @@ class PiecewiseQuintic:
         if self.kernels == 'compiled':
             self._first = np.ascontiguousarray(self.p[0])
             self._last = np.ascontiguousarray(self.p[-1])
+            self._bad_input = _kern.kernel_input_error()
             self.evaluate = self._evaluate_compiled  # type: ignore[method-assign]
 
     def _evaluate_compiled(self, t: float) -> tuple[Array, Array, Array]:
         out = np.empty(3 * self._d)
-        _kern._k.quintic(self.t, self._Kflat, self._first, self._last, float(t), out)
+        try:
+            _kern._k.quintic(self.t, self._Kflat, self._first, self._last, float(t), out)
+        except self._bad_input as exc:  # a non-finite time (the knots were checked)
+            raise InputError(str(exc)) from None
         d = self._d
         return out[:d], out[d:2 * d], out[2 * d:]
 
@@ -103,6 +112,8 @@ class PiecewiseQuintic:
 
     def evaluate(self, t: float) -> tuple[Array, Array, Array]:
         """Value, rate and acceleration at time t [s]."""
+        if not math.isfinite(t):  # the compiled kernel's message, word for word
+            raise InputError(f'reference time must be finite, got {float(t)!r}')
         tl = self._t_list
         if t <= tl[0]:
             return self.p[0].copy(), self._zero.copy(), self._zero.copy()
