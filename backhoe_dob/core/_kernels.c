@@ -1770,11 +1770,12 @@ static PyObject *py_run(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
         loops[s].k = (Py_ssize_t)offset;
     }
     if (ns > 0) {
+        Py_ssize_t active = ns;  /* stop early once every simulation has stopped */
         Py_BEGIN_ALLOW_THREADS
-        for (int64_t k = 0; k < steps; k++)
+        for (int64_t k = 0; k < steps && active > 0; k++)
             for (Py_ssize_t s = 0; s < ns; s++)
-                if (!loops[s].error)
-                    loop_step(&loops[s]);
+                if (!loops[s].error && loop_step(&loops[s]) < 0)
+                    active--;
         Py_END_ALLOW_THREADS
     }
     for (Py_ssize_t s = 0; s < ns; s++) {
