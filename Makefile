@@ -12,7 +12,7 @@ DEMO_BAG := bags/demo-$(shell date +%Y%m%d-%H%M%S)
 # The compiled kernels, built in place (a second or two) whenever their source changes.
 KERNELS := build/.kernels-built
 
-.PHONY: demo test test-all bench lint clean kernels
+.PHONY: demo test test-all bench lint clean kernels sanitize
 
 $(STAMP): requirements.txt requirements-dev.txt
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -38,6 +38,31 @@ test: $(STAMP) $(KERNELS)
 # Also the long soaks (marked slow).
 test-all: $(STAMP) $(KERNELS)
 	$(PY) -m pytest -q -m 'slow or not slow'
+
+# The sanitize tier (docs/kernels.md, "Memory safety"): the kernels built with AddressSanitizer
+# and UBSan into build/sanitize/ (the in-place build is left alone), then test/core and a
+# fuzz of every entry point (test/sanitize, one process per case) against that build:
+# BACKHOE_DOB_KERNELS points the loader at it, libasan is preloaded into the interpreter
+# (libstdc++ with it, so ASan can wrap C++ exceptions), leaks are not reported (CPython
+# keeps its objects at exit), and any finding aborts (-fno-sanitize-recover).
+SAN_FLAGS := -fsanitize=address,undefined,float-cast-overflow -fno-sanitize-recover=all \
+	-fno-omit-frame-pointer -g
+SAN_LIB := build/sanitize/lib
+SAN_STAMP := build/sanitize/.built
+
+$(SAN_STAMP): backhoe_dob/core/_kernels.c setup.py Makefile $(STAMP)
+	@test -f "$$(gcc -print-file-name=libasan.so)" || { echo "make sanitize: gcc has no \
+	libasan (Debian: apt-get install libgcc-$$(gcc -dumpversion | cut -d. -f1)-dev)"; exit 1; }
+	CFLAGS="$(SAN_FLAGS)" LDFLAGS="$(SAN_FLAGS)" $(PY) setup.py -q build_ext --force \
+		--build-lib $(SAN_LIB) --build-temp build/sanitize/tmp
+	touch $@
+
+sanitize: $(SAN_STAMP)
+	LD_PRELOAD="$$(gcc -print-file-name=libasan.so) $$(gcc -print-file-name=libstdc++.so)" \
+	ASAN_OPTIONS=detect_leaks=0 UBSAN_OPTIONS=print_stacktrace=1 \
+	BACKHOE_DOB_KERNELS="$(CURDIR)/$(SAN_LIB)/backhoe_dob/core/_kernels$$($(PY) -c \
+		'import sysconfig; print(sysconfig.get_config_var("EXT_SUFFIX"))')" \
+	$(PY) -m pytest -q -m 'not slow' --durations=3 test/core test/sanitize
 
 bench: $(STAMP) $(KERNELS)
 	for b in bench/bench_*.py; do $(PY) $$b || exit 1; done

@@ -54,10 +54,11 @@ def at(block: np.ndarray, value: float, *path: tuple[str, str]) -> np.ndarray:
 
 
 def test_forkcase_sees_a_crash_and_a_clean_exception():
-    """The harness itself: a segfault is a signal, not a pass."""
+    """The harness itself: a segfault is a signal (or, under ASan, its report and exit
+    status 1), not a pass."""
     import ctypes
     crash = run_forked(lambda: ctypes.string_at(1))
-    assert crash.status == 'signal' and not crash.clean
+    assert crash.status in ('signal', 'exit') and not crash.clean, crash.describe()
     fine = run_forked(lambda: int('x'))
     assert fine.clean and fine.status == 'raised' and fine.exc_type == 'ValueError'
 
