@@ -969,8 +969,9 @@ static double *buf_get(PyObject *o, Py_ssize_t need, int exact, int writable, Bu
     }
     b->held = 1;
     const char *f = b->view.format;
-    if (b->view.itemsize != 8 || !f || !(strcmp(f, "d") == 0 || strcmp(f, "<d") == 0
-                                         || strcmp(f, "=d") == 0 || strcmp(f, "@d") == 0)) {
+    if (f && (f[0] == '<' || f[0] == '=' || f[0] == '@'))
+        f++;
+    if (b->view.itemsize != 8 || !f || f[0] != 'd' || f[1] != '\0') {
         PyErr_Format(KernelInputError, "%s must be float64", what);
         return NULL;
     }
