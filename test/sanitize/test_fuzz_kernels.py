@@ -28,7 +28,8 @@ from backhoe_dob.core import kernels
 from ..conftest import FULL_CHAIN
 from . import fuzz_kernels
 
-pytestmark = pytest.mark.sanitize
+#: the fuzz is one fixture; on a loaded machine it outlasts pytest.ini's 300 s per test
+pytestmark = [pytest.mark.sanitize, pytest.mark.timeout(3600)]
 
 CASES = int(os.environ.get('BACKHOE_FUZZ_CASES', '4600'))
 SEED = int(os.environ.get('BACKHOE_FUZZ_SEED', '20'))
@@ -81,13 +82,20 @@ def fuzz(tmp_path_factory, pytestconfig) -> dict:
                               stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
                               env=env) for i in range(JOBS)]
     heads, results, tails = [], [], []
-    for p, path in zip(procs, outs):
-        _, err = p.communicate(timeout=3600)
-        assert p.returncode == 0, f'fuzz process failed ({p.returncode}): {err[-3000:]}'
-        lines = [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
-        heads.append(lines[0])
-        tails.append(lines[-1])
-        results += lines[1:-1]
+    try:
+        for p, path in zip(procs, outs):
+            _, err = p.communicate(timeout=3600)
+            assert p.returncode == 0, f'fuzz process failed ({p.returncode}): {err[-3000:]}'
+            lines = [json.loads(line) for line in path.read_text().splitlines()
+                     if line.strip()]
+            heads.append(lines[0])
+            tails.append(lines[-1])
+            results += lines[1:-1]
+    finally:
+        for p in procs:  # a timeout or a failure must not leave them running
+            if p.poll() is None:
+                p.kill()
+                p.wait()
     seconds = time.perf_counter() - start
     summary = {'cases': len(results), 'seconds': round(seconds, 1), 'jobs': JOBS,
                'seed': SEED, 'load': os.getloadavg(), 'module': heads[0]['module'],
