@@ -23,8 +23,9 @@ RUN = [REPO_ROOT / 'README.md', *(REPO_ROOT / 'docs' / f'{name}.md' for name in 
     'limits', 'layout', 'kernels', 'realtime'))]
 
 #: The set-up commands: `make test` is this suite (and builds the kernels, `make kernels`),
-#: `make demo` is `run` plus `analyze`.
-SETUP = ('make demo', 'make test', 'make kernels')
+#: `make demo` is `run` plus `analyze`, `make sanitize` is test/core and test/sanitize
+#: against the sanitizer build of the kernels.
+SETUP = ('make demo', 'make test', 'make kernels', 'make sanitize')
 
 
 def _strip_comment(line: str) -> str:
