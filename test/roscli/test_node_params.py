@@ -80,8 +80,13 @@ def test_integer_literals_are_doubles_and_other_types_are_refused(ros_procs, ros
     assert list(kp) == [900.0] * 3 and all(isinstance(x, float) for x in kp)
     assert timeout == 1.0 and isinstance(timeout, float)
     assert list(limit) == []  # a typed empty array, not "not set"
-    (scalar,) = ros_client.set_parameters('/controller_node', {'kp': 5.0})
-    assert not scalar.successful and 'wrong parameter type' in scalar.reason.lower()
+    (text,) = ros_client.set_parameters('/controller_node', {'kp': 'fast'})
+    assert not text.successful and 'wrong parameter type' in text.reason.lower()
+    # one number where one per joint is meant is that number for every joint
+    (scalar,) = ros_client.set_parameters('/controller_node', {'kp': 7.0})
+    assert scalar.successful, scalar.reason
+    (kp,) = ros_client.get_parameters('/controller_node', ['kp'])
+    assert list(kp) == [7.0]
     (ints_set,) = ros_client.set_parameters('/controller_node', {'kp': [5, 5, 5]})
     assert ints_set.successful, ints_set.reason
     (empty,) = ros_client.set_parameters('/controller_node', {'torque_limit': []})

@@ -94,4 +94,4 @@ def test_worker_rows_have_every_measure_and_failed_runs_say_why(cfgs):
     assert [rows[7][f'tau_rate_rms_{j}'] for j in cfgs[0].joint_names] == pytest.approx(
         rate, rel=1e-12)
     assert re.search(r'\(step \d+\)$', rows[9]['error']) and np.isnan(rows[9]['pos_rms_max'])
-    assert 'dt must be >= ' in rows[11]['error']
+    assert 'dt must be within' in rows[11]['error']
