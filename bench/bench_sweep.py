@@ -15,7 +15,12 @@ Reported per engine, from one process so the two compare under the same load:
   nannies, plus the workers, read from /proc) and the speed per CPU second, which a
   shared machine's load does not inflate;
 - Dask over local, by wall and by CPU time;
-- the load average before and after.
+- the load average before and after;
+- one ``simulate`` of the base cycle (the fused loop, this process) before each sweep, and
+  the sweep's aggregate over it (issue 21: a 96-run sweep >= 1.5x one simulate's rate on 2
+  cores), also counting the engine's start-up.
+
+    PYTHONPATH=. .venv/bin/python bench/bench_sweep.py --runs 96 --engines local --repeat 3
 
 Timing goals live here, never in tests.
 """
@@ -66,6 +71,19 @@ def worker_pids(engine) -> list[int]:
     return list(engine.client.run(os.getpid).values())
 
 
+def simulate_rate() -> tuple[float, float]:
+    """Real-time factor of one ``simulate`` of the bench's base cycle (tuned, fused): by
+    wall time and by this process's CPU time (which a shared machine's load does not
+    inflate)."""
+    from backhoe_dob.core.config import load_config
+    from backhoe_dob.core.sim.simulator import simulate
+    cfg = load_config(preset='tuned')
+    cpu = time.process_time()
+    r = simulate(cfg)
+    cpu = time.process_time() - cpu
+    return r.sim_seconds / r.wall_seconds, r.sim_seconds / cpu
+
+
 def measure(kind: str, spec, runs, workers: int, tmp: Path) -> dict:
     from backhoe_dob.sweep.driver import run_sweep
     from backhoe_dob.sweep.engine import make_engine
@@ -83,7 +101,12 @@ def measure(kind: str, spec, runs, workers: int, tmp: Path) -> dict:
     finally:
         engine.close()
     failed = int((o.frame['error'].fillna('') != '').sum())
+    single, single_cpu = simulate_rate()
     return {'engine': o.engine, 'runs': o.ran, 'failed': failed, 'sim_s': o.sim_s,
+            'simulate_x': single, 'over_simulate': o.sim_s / o.wall_s / single,
+            'simulate_cpu_x': single_cpu, 'per_cpu_over_simulate': o.sim_s / cpu / single_cpu,
+            'over_simulate_with_startup': o.sim_s / (o.wall_s + startup + o.startup_s)
+            / single,
             'wall_s': o.wall_s, 'startup_s': startup, 'cpu_s': cpu,
             'worker_compute_cpu_s': o.cpu_s, 'aggregate_x': o.sim_s / o.wall_s,
             'per_cpu_x': o.sim_s / cpu, 'load_before': before, 'load_after': after}
@@ -117,7 +140,10 @@ def main() -> int:
                           f'(+{res["startup_s"]:.1f} s start-up), {res["aggregate_x"]:.0f}x '
                           f'real time aggregate; CPU {res["cpu_s"]:.1f} s (workers\' '
                           f'compute {res["worker_compute_cpu_s"]:.1f} s), '
-                          f'{res["per_cpu_x"]:.0f}x per CPU second; load '
+                          f'{res["per_cpu_x"]:.0f}x per CPU second; one simulate '
+                          f'{res["simulate_x"]:.0f}x: sweep/simulate {res["over_simulate"]:.2f}'
+                          f' ({res["over_simulate_with_startup"]:.2f} with start-up); per CPU '
+                          f'second sweep/simulate {res["per_cpu_over_simulate"]:.2f}; load '
                           f'{res["load_before"]} -> {res["load_after"]}', flush=True)
     summary = {'runs': args.runs, 'workers': args.workers, 'expand_validate_s': expand,
                'results': results}
