@@ -20,6 +20,7 @@
     nominal_mass_scale: [1.0]            # controller/observer model: estimated/true mass
     nominal_inertia_scale: [1.0]         # ... and inertia (1 value or one per joint)
     kernels: compiled                    # compiled (C, from the Pinocchio model) | pinocchio
+    actuation: ideal                     # ideal | hydraulic (docs/hydraulics.md)
     realtime_priority: 0                 # SCHED_FIFO 1-99, 0 = off (docs/realtime.md)
     cpu_affinity: []                     # CPUs of the node's threads; [] = all
     lock_memory: false                   # mlockall: no page faults in a cycle
@@ -40,6 +41,51 @@
       hold_elevation: 0.35               # plant: all held while the opening faces >= this up [rad]
       empty_elevation: -0.17             # plant: none held at or below this [rad]
       swing_threshold: 0.05              # observer: weigh while the swing rate exceeds this [rad/s]
+    hydraulics:                          # actuation hydraulic only (docs/hydraulics.md)
+      bore: [0.05, 0.04, 0.04]           # cylinder bores: boom, stick, bucket [m]
+      rod: [0.028, 0.022, 0.022]         # rod diameters [m]
+      boom_pins: [0.25, 0.62, 0.45, -0.04]    # a (turret frame), b (boom_link) x, z [m]
+      stick_pins: [0.85, 0.14, -0.12, 0.08]   # a (boom_link), b (stick_link) [m]
+      bucket_pins: [0.12, 0.15, -0.08, 0.07]  # a (stick_link), b (bucket_link) [m]
+      dead_volume_fraction: 0.005        # of the swept volume, per chamber
+      hose_volume: 7.9e-05               # per chamber [m^3] (1 m of 10 mm hose)
+      bulk_modulus: 1000000000.0         # effective [Pa]
+      oil_density: 850.0                 # [kg/m^3]
+      supply: constant                   # constant | load_sensing
+      supply_pressure: 16000000.0        # [Pa]
+      load_sensing_margin: 2000000.0     # load_sensing only [Pa]
+      tank_pressure: 100000.0            # [Pa]
+      relief_pressure: 20000000.0        # port reliefs crack here [Pa]
+      relief_override: 500000.0          # ... and pass relief_flow this much above [Pa]
+      relief_flow: 0.00016667            # [m^3/s] (10 L/min)
+      discharge_coefficient: 0.62
+      valve_area: [7.41e-06, 4.74e-06, 4.74e-06]   # full opening per edge [m^2]
+      laminar_pressure: 200000.0         # [Pa]
+      valve_model: first_order           # first_order | second_order
+      valve_time_constant: 0.0045        # first_order [s]
+      valve_frequency: 80.0              # second_order [Hz]
+      valve_damping: 0.7                 # second_order
+      deadband: 0.0                      # spool overlap (0: critically centred)
+      leakage: 0.0                       # across each piston [m^3/(s Pa)]
+      coulomb_friction: [110.0, 90.0, 90.0]     # [N]
+      static_friction: [150.0, 120.0, 120.0]    # [N]
+      stribeck_velocity: 0.005           # [m/s]
+      viscous_friction: [300.0, 250.0, 250.0]   # [N s/m]
+      coulomb_smoothing: 0.0005          # [m/s]
+      swing_displacement: 2.55e-05       # [m^3/rad]
+      swing_volume: 0.00016              # per side [m^3]
+      swing_valve_area: 1.185e-06        # [m^2]
+      swing_coulomb_friction: 8.0        # [N m]
+      swing_viscous_friction: 10.0       # [N m s/rad]
+      swing_coulomb_smoothing: 0.005     # [rad/s]
+      pressure_noise: 0.0                # plant: transducer noise std [Pa]
+      pressure_offset: 0.0               # plant: transducer offsets std [Pa]
+      pressure_quantization: 0.0         # plant: resolution [Pa]
+      pressure_full_scale: 25000000.0    # plant: range [Pa]
+      substeps: 0                        # plant: per step; 0 = automatic (>= 10)
+      force_gain: 300.0                  # controller: inner force loop [1/s]
+      deadband_compensation: true        # controller
+      nominal_friction_scale: 1.0        # controller, observer: estimated/true friction
     # -- plant_node
     integrator: rk4                      # rk4 | semi_implicit
     engine: pinocchio                    # pinocchio | mujoco

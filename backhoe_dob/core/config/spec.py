@@ -90,6 +90,11 @@ class ParamSpec:
         ``'nodes'`` (only the ROS nodes) or ``'realtime'`` (only the nodes in realtime mode).
     when
         ``(parameter, value)``: only read while that parameter has that value.
+    requires
+        Further ``(parameter, value)`` conditions, for a ``when`` parameter that is itself
+        read only under another setting (``hydraulics.valve_frequency``: with
+        ``hydraulics.valve_model: second_order``, which is read with ``actuation:
+        hydraulic``).
     no_sweep
         Why a sweep may not vary it ('' = it may, if the offline run reads it).
     """
@@ -111,6 +116,7 @@ class ParamSpec:
     reads: str = 'offline'
     when: tuple[str, Any] | None = None
     no_sweep: str = ''
+    requires: tuple[tuple[str, Any], ...] = ()
 
     def __post_init__(self) -> None:
         if not self.kind:
@@ -331,7 +337,37 @@ RELATIONS: tuple[Relation, ...] = (
              'frontend.port',
              lambda v: v['frontend.http_port'] <= 0 or v['frontend.http_port']
              != v['frontend.port']),
+    # hydraulic actuation (docs/hydraulics.md)
+    Relation(('hydraulics.rod', 'hydraulics.bore'), 'hydraulics.rod must be thinner than '
+             'hydraulics.bore, cylinder by cylinder',
+             lambda v: all(r < b for r, b in zip(v['hydraulics.rod'], v['hydraulics.bore']))),
+    Relation(('hydraulics.relief_pressure', 'hydraulics.supply_pressure'),
+             'hydraulics.relief_pressure must exceed hydraulics.supply_pressure (the reliefs '
+             'would open at the supply)',
+             lambda v: v['hydraulics.relief_pressure'] > v['hydraulics.supply_pressure']),
+    Relation(('hydraulics.tank_pressure', 'hydraulics.supply_pressure'),
+             'hydraulics.tank_pressure must be below hydraulics.supply_pressure',
+             lambda v: v['hydraulics.tank_pressure'] < v['hydraulics.supply_pressure']),
+    Relation(('hydraulics.static_friction', 'hydraulics.coulomb_friction'),
+             'hydraulics.static_friction must be at least hydraulics.coulomb_friction, '
+             'cylinder by cylinder',
+             lambda v: all(s >= c for s, c in zip(v['hydraulics.static_friction'],
+                                                   v['hydraulics.coulomb_friction']))),
+    *(Relation((f'hydraulics.{j}_pins', 'urdf_path'), f'hydraulics.{j}_pins must keep the '
+               f'{j} cylinder\'s pins apart (a length of at least 1 cm) over the {j} joint '
+               'range of the URDF', lambda v, j=j: _pins_ok(v, j))
+      for j in ('boom', 'stick', 'bucket')),
 )
+
+
+def _pins_ok(values: Mapping[str, Any], joint: str) -> bool:
+    """The relation of a cylinder's pins and the URDF (checked only when it is read)."""
+    if values.get('actuation', 'hydraulic') != 'hydraulic':
+        return True
+    from ..model.hydraulics import check_pins
+    from .paths import config_dir
+    urdf = values['urdf_path'] or str(config_dir() / 'backhoe.urdf')
+    return check_pins(urdf, joint, values[f'hydraulics.{joint}_pins'])
 
 
 # -- who reads what -----------------------------------------------------------------------------
@@ -351,6 +387,9 @@ def not_read(spec: ParamSpec, readers: set[str] | frozenset[str],
         return f'read by {spec.node}, which this command does not start'
     if spec.when is not None:
         key, want = spec.when
+        if values.get(key) != want:
+            return f'read only with {key} {want!r} ({key} is {values.get(key)!r})'
+    for key, want in spec.requires:
         if values.get(key) != want:
             return f'read only with {key} {want!r} ({key} is {values.get(key)!r})'
     return ''

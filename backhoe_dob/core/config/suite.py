@@ -9,6 +9,7 @@ from typing import Any, Mapping
 import numpy as np
 
 from ..errors import ConfigError, raise_all
+from ..model.hydraulics import HydraulicParams
 from ..model.soil import PayloadParams, SoilParams
 from .paths import config_dir
 from .spec import JOINT, JOINT_OR_EMPTY, RELATIONS, check, nearest, per_joint
@@ -136,6 +137,8 @@ class SuiteConfig:
     cycle: str
     swing_dump: SwingDump
     payload: PayloadParams
+    actuation: str = 'ideal'
+    hydraulics: HydraulicParams = field(default_factory=HydraulicParams)
 
     @classmethod
     def from_values(cls, values: Mapping[str, Any]) -> SuiteConfig:
@@ -179,6 +182,10 @@ class SuiteConfig:
                                     for k, x in v.items() if k.startswith('swing_dump.')}),
             payload=PayloadParams(**{k[8:]: (tuple(x) if isinstance(x, list) else x)
                                      for k, x in v.items() if k.startswith('payload.')}),
+            actuation=v['actuation'],
+            hydraulics=HydraulicParams(**{k[11:]: (tuple(x) if isinstance(x, list) else x)
+                                          for k, x in v.items()
+                                          if k.startswith('hydraulics.')}),
         )
 
     def replace(self, **changes: Any) -> SuiteConfig:

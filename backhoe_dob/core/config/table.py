@@ -10,6 +10,7 @@ from __future__ import annotations
 import math
 from typing import Any, Iterable, Mapping
 
+from ..model.hydraulics import HydraulicParams
 from ..model.soil import SoilParams
 from .paths import preset_names
 from .spec import (DISTINCT, FILE, INCREASING, JOINT, JOINT_OR_EMPTY, MIN_BELOW_MAX, NAME, NAMES,
@@ -38,6 +39,28 @@ def _swing_dump(name, default, description, **kw) -> ParamSpec:
 
 
 _SOIL = SoilParams()
+_HYD = HydraulicParams()
+_HYDRAULIC = ('actuation', 'hydraulic')
+_NO_SWEEP_HYD = 'sweeps run the compiled batch loop, which has no hydraulics yet'
+
+
+def _hyd(name, description, node=SHARED, when=_HYDRAULIC, **kw) -> ParamSpec:
+    """A ``hydraulics.*`` parameter (docs/hydraulics.md), default from HydraulicParams;
+    read with ``actuation: hydraulic`` (and ``when``, if another)."""
+    default = getattr(_HYD, name)
+    if isinstance(default, tuple):
+        default = list(default)
+    return ParamSpec(f'hydraulics.{name}', node, default, description, when=when,
+                     requires=() if when == _HYDRAULIC else (_HYDRAULIC,),
+                     no_sweep=_NO_SWEEP_HYD, **kw)
+
+
+_CYL = ' (boom, stick, bucket)'
+_PINS = ('pins a_x, a_z (in the {0} frame) and b_x, b_z (in the {1} frame) of the {2} '
+         'cylinder, in the arm\'s plane [m]')
+_FIRST = ('hydraulics.valve_model', 'first_order')
+_SECOND = ('hydraulics.valve_model', 'second_order')
+_LS = ('hydraulics.supply', 'load_sensing')
 PARAMS: tuple[ParamSpec, ...] = (
     # shared
     _p('preset', SHARED, '',
@@ -71,6 +94,12 @@ PARAMS: tuple[ParamSpec, ...] = (
        'derived from the Pinocchio model; pinocchio: the same on Pinocchio from Python '
        '(slower, for re-deriving a result)', choices=('compiled', 'pinocchio'),
        no_sweep='sweeps run the compiled batch loop (kernels: compiled)'),
+    _p('actuation', SHARED, 'ideal',
+       'ideal: the joints get the commanded torques; hydraulic: cylinders, swing motor, '
+       'valves and supply (hydraulics.*, docs/hydraulics.md) between the controller\'s '
+       'torque and the joints, the observer\'s applied torque from the measured pressures '
+       '(offline on kernels: pinocchio for now)', choices=('ideal', 'hydraulic'),
+       no_sweep=_NO_SWEEP_HYD),
     # the whole cycle with the retained soil as a payload (docs/payload.md)
     _p('cycle', SHARED, 'dig',
        'dig: the paper\'s planar dig cycle (swing locked, the soil\'s weight not modelled); '
@@ -233,6 +262,86 @@ PARAMS: tuple[ParamSpec, ...] = (
     _p('payload.swing_threshold', 'observer_node', 0.05,
        'A swing is weighed while the swing rate exceeds this [rad/s]', lo=0.0,
        when=_WHOLE_CYCLE),
+    # -- hydraulic actuation (actuation: hydraulic; docs/hydraulics.md)
+    _hyd('bore', 'Cylinder bores' + _CYL + ' [m]', length=3, lo=0.0, lo_open=True),
+    _hyd('rod', 'Piston rod diameters' + _CYL + ' [m]', length=3, lo=0.0, lo_open=True),
+    _hyd('boom_pins', 'Boom cylinder: ' + _PINS.format('turret', 'boom_link', 'boom'),
+         length=4),
+    _hyd('stick_pins', 'Stick cylinder: ' + _PINS.format('boom_link', 'stick_link', 'stick'),
+         length=4),
+    _hyd('bucket_pins', 'Bucket cylinder: ' + _PINS.format('stick_link', 'bucket_link',
+                                                           'bucket'), length=4),
+    _hyd('dead_volume_fraction', 'Dead volume of each chamber, share of the cylinder\'s '
+         'swept volume [-]', lo=0.0, hi=1.0),
+    _hyd('hose_volume', 'Hose and port volume of each chamber [m³]', lo=0.0, lo_open=True),
+    _hyd('bulk_modulus', 'Effective bulk modulus of oil, hoses and entrained air [Pa]',
+         lo=0.0, lo_open=True),
+    _hyd('oil_density', 'Oil density [kg/m³]', lo=0.0, lo_open=True),
+    _hyd('supply', 'constant: the pump holds supply_pressure; load_sensing: the highest '
+         'fed chamber plus load_sensing_margin, at most supply_pressure',
+         choices=('constant', 'load_sensing')),
+    _hyd('supply_pressure', 'Pump pressure (constant supply), or its maximum (load '
+         'sensing) [Pa]', lo=0.0, lo_open=True),
+    _hyd('load_sensing_margin', 'Pump pressure above the highest load pressure [Pa]',
+         lo=0.0, lo_open=True, when=_LS),
+    _hyd('tank_pressure', 'Return line (tank) pressure [Pa]', lo=0.0),
+    _hyd('relief_pressure', 'Cracking pressure of the port relief valves [Pa]', lo=0.0,
+         lo_open=True),
+    _hyd('relief_override', 'Pressure above cracking at the rated relief flow [Pa]',
+         lo=0.0, lo_open=True),
+    _hyd('relief_flow', 'Rated flow of a port relief valve [m³/s]', lo=0.0, lo_open=True),
+    _hyd('discharge_coefficient', 'Orifice discharge coefficient C_d of the valves [-]',
+         lo=0.0, lo_open=True, hi=1.0),
+    _hyd('valve_area', 'Full opening area of each metering edge' + _CYL + ' [m²]',
+         length=3, lo=0.0, lo_open=True),
+    _hyd('laminar_pressure', 'Pressure drop below which an orifice turns laminar [Pa]',
+         lo=0.0, lo_open=True),
+    _hyd('valve_model', 'Spool dynamics: first_order (time constant) or second_order '
+         '(natural frequency, damping)', choices=('first_order', 'second_order')),
+    _hyd('valve_time_constant', 'Spool time constant [s]', lo=0.0, lo_open=True,
+         when=_FIRST),
+    _hyd('valve_frequency', 'Spool natural frequency [Hz]', lo=0.0, lo_open=True,
+         when=_SECOND),
+    _hyd('valve_damping', 'Spool damping ratio [-]', lo=0.0, lo_open=True, when=_SECOND),
+    _hyd('deadband', 'Spool overlap, share of the spool travel (0: critically centred) '
+         '[-]', lo=0.0, hi=0.5),
+    _hyd('leakage', 'Internal leakage across each piston [m³/(s Pa)]', lo=0.0),
+    _hyd('coulomb_friction', 'Cylinder Coulomb friction' + _CYL + ' [N]', length=3,
+         lo=0.0),
+    _hyd('static_friction', 'Cylinder breakaway friction' + _CYL + ' [N]', length=3,
+         lo=0.0),
+    _hyd('stribeck_velocity', 'Stribeck velocity of the cylinders [m/s]', lo=0.0,
+         lo_open=True),
+    _hyd('viscous_friction', 'Cylinder viscous friction' + _CYL + ' [N s/m]', length=3,
+         lo=0.0),
+    _hyd('coulomb_smoothing', 'Rod speed over which the cylinders\' Coulomb friction '
+         'turns (tanh) [m/s]', lo=0.0, lo_open=True),
+    _hyd('swing_displacement', 'Swing motor displacement, per radian of swing (gear '
+         'included) [m³/rad]', lo=0.0, lo_open=True),
+    _hyd('swing_volume', 'Swing motor volume of each side, hose included [m³]', lo=0.0,
+         lo_open=True),
+    _hyd('swing_valve_area', 'Full opening area of a swing valve edge [m²]', lo=0.0,
+         lo_open=True),
+    _hyd('swing_coulomb_friction', 'Swing motor Coulomb friction [N m]', lo=0.0),
+    _hyd('swing_viscous_friction', 'Swing motor viscous friction [N m s/rad]', lo=0.0),
+    _hyd('swing_coulomb_smoothing', 'Swing rate over which its Coulomb friction turns '
+         '[rad/s]', lo=0.0, lo_open=True),
+    _hyd('pressure_noise', 'Pressure transducer noise, standard deviation [Pa]', lo=0.0,
+         node='plant_node'),
+    _hyd('pressure_offset', 'Pressure transducer offsets, standard deviation (drawn once '
+         'per run) [Pa]', lo=0.0, node='plant_node'),
+    _hyd('pressure_quantization', 'Pressure transducer resolution; 0 = none [Pa]', lo=0.0,
+         node='plant_node'),
+    _hyd('pressure_full_scale', 'Pressure transducer range (readings clipped to 0..this) '
+         '[Pa]', lo=0.0, lo_open=True, node='plant_node'),
+    _hyd('substeps', 'Integration substeps per plant step; 0 = the least that resolves the '
+         'stiffest pressure mode (at least 10)', lo=0, hi=10000, node='plant_node'),
+    _hyd('force_gain', 'Inner loop: bandwidth of the force feedback [1/s]', lo=0.0,
+         lo_open=True, node='controller_node'),
+    _hyd('deadband_compensation', 'Inner loop: invert the spool deadband',
+         node='controller_node'),
+    _hyd('nominal_friction_scale', 'Estimated/true cylinder friction ratio of the inner '
+         'loop and the observer\'s applied torque [-]', lo=0.0),
     # real-time scheduling of a node's process, as ros2_control's controller manager does;
     # applied once at start-up, see docs/realtime.md
     _p('realtime_priority', SHARED, 0,
