@@ -21,6 +21,7 @@ from .sim.plant import Plant
 Array = NDArray[np.float64]
 
 __all__ = ['initial_position', 'make_controller', 'make_cycle', 'make_dig_cycle',
+           'make_force_loop', 'make_hydraulic_model', 'make_hydraulic_plant',
            'make_nominal_model', 'make_observer', 'make_plant', 'make_reference',
            'make_sampler', 'make_true_model']
 
@@ -50,6 +51,9 @@ def make_nominal_model(cfg: SuiteConfig) -> BackhoeModel:
 
 def make_plant(cfg: SuiteConfig, model: BackhoeModel | None = None) -> Plant:
     """Plant on the true model, reset at the start of the dig cycle."""
+    if cfg.actuation == 'hydraulic':
+        raise ConfigError('actuation hydraulic runs offline only for now (backhoe-dob '
+                          'simulate): the nodes carry no valve commands and pressures yet')
     model = model or make_true_model(cfg)
     if cfg.engine != 'pinocchio':
         from .sim.mujoco_plant import MujocoPlant  # optional engine, imported on demand
@@ -109,3 +113,42 @@ def make_observer(cfg: SuiteConfig, model: BackhoeModel | None = None) -> Distur
     """Disturbance observer on the nominal model."""
     return DisturbanceObserver(model or make_nominal_model(cfg), k0=cfg.k0,
                                form=cfg.observer_form, kernels=cfg.kernels)
+
+
+# -- hydraulic actuation (docs/hydraulics.md) -------------------------------------------
+def make_hydraulic_model(cfg: SuiteConfig, model: BackhoeModel):
+    """The actuators of ``model``'s joints from ``hydraulics.*``."""
+    from .model.hydraulics import HydraulicModel
+    return HydraulicModel(cfg.hydraulics, model)
+
+
+def make_hydraulic_plant(cfg: SuiteConfig, model: BackhoeModel | None = None):
+    """The plant on valves (``actuation: hydraulic``), reset at the start of the cycle with
+    the pressures that hold the arm there."""
+    from .sim.hydraulic_plant import HydraulicPlant
+    if cfg.kernels != 'pinocchio':
+        raise ConfigError('actuation hydraulic is not compiled yet: run it with kernels: '
+                          'pinocchio (--set kernels=pinocchio)')
+    if cfg.engine != 'pinocchio':
+        raise ConfigError('actuation hydraulic needs engine: pinocchio')
+    if cfg.integrator != 'rk4':
+        raise ConfigError('actuation hydraulic integrates by RK4 substeps: integrator '
+                          f'{cfg.integrator} is for ideal actuation')
+    model = model or make_true_model(cfg)
+    plant = HydraulicPlant(model, SoilModel(cfg.soil), make_hydraulic_model(cfg, model),
+                           dt=cfg.dt, position_noise=cfg.position_noise,
+                           velocity_noise=cfg.velocity_noise, seed=cfg.seed,
+                           payload=cfg.payload if cfg.cycle == 'dig-swing-dump' else None)
+    plant.reset(initial_position(cfg, model))
+    return plant
+
+
+def make_force_loop(cfg: SuiteConfig, model: BackhoeModel | None = None):
+    """The inner force loop on the nominal model's actuators (friction at the nominal
+    scale)."""
+    from .control.hydraulic_control import ForceLoop
+    model = model or make_nominal_model(cfg)
+    h = cfg.hydraulics
+    return ForceLoop(make_hydraulic_model(cfg, model), force_gain=h.force_gain,
+                     deadband_compensation=h.deadband_compensation,
+                     friction_scale=h.nominal_friction_scale)

@@ -63,6 +63,9 @@ class Measurement(NamedTuple):
         True load F_L at the bucket tip, base frame [N].
     payload : float
         True mass of the soil in the bucket [kg] (0 unless the plant carries a payload).
+    pressure : (2n,) array
+        Measured chamber pressures, cap then rod side per joint [Pa] (``actuation:
+        hydraulic``, :mod:`.hydraulic_plant`; empty otherwise).
     """
 
     t_ns: int
@@ -72,6 +75,7 @@ class Measurement(NamedTuple):
     tau_dis: Array
     force: Array
     payload: float = 0.0
+    pressure: Array = np.zeros(0)
 
 
 class Plant:

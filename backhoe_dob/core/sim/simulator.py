@@ -24,8 +24,9 @@ from typing import Callable
 import numpy as np
 from numpy.typing import NDArray
 
-from ..build import (make_controller, make_nominal_model, make_observer, make_plant,
-                     make_reference, make_sampler, make_true_model)
+from ..build import (make_controller, make_force_loop, make_hydraulic_plant,
+                     make_nominal_model, make_observer, make_plant, make_reference,
+                     make_sampler, make_true_model)
 from ..config import SuiteConfig
 from ..control.controller import ComputedTorqueController
 from ..control.observer import DisturbanceObserver
@@ -46,7 +47,12 @@ class SimulationResult:
     tau : command of each step [N m]; tau_dis : true loading torque (the soil load, plus
     the payload's torque on the dig-swing-dump cycle); tau_dis_hat : estimate;
     force : (N, 3) true bucket load F_L [N]; payload : (N,) mass of the soil in the bucket
-    [kg] (0 unless the cycle carries it); wall_seconds : time the loop took.
+    [kg] (0 unless the cycle carries it); wall_seconds : time the loop took;
+    hydraulic : with ``actuation: hydraulic``, the actuators' series (name -> (N, ...)):
+    ``pressure`` (measured) and ``pressure_true`` (N, 2n: cap, rod per joint) [Pa],
+    ``valve`` (commands) and ``spool`` (positions) (N, n), ``tau_applied`` (the true torque
+    over the step ending at each sample) and ``tau_measured`` (from the measured pressures,
+    what the observer got) [N m]; None otherwise.
     """
 
     joint_names: tuple[str, ...]
@@ -63,6 +69,7 @@ class SimulationResult:
     use_dob: bool
     wall_seconds: float = 0.0
     meta: dict = field(default_factory=dict)
+    hydraulic: dict | None = None
 
     @property
     def sim_seconds(self) -> float:
@@ -83,6 +90,8 @@ class _Run:
     observer: DisturbanceObserver
     controller: ComputedTorqueController
     steps: int
+    #: the inner force loop (``actuation: hydraulic``), else None
+    inner: object = None
 
     @classmethod
     def build(cls, cfg: SuiteConfig, cache: dict | None = None) -> _Run:
@@ -99,14 +108,21 @@ class _Run:
         true_model = cached(('true', *where), lambda: make_true_model(cfg))
         nominal = cached(('nominal', *where, tuple(cfg.nominal_mass_scale),
                           tuple(cfg.nominal_inertia_scale)), lambda: make_nominal_model(cfg))
-        plant = make_plant(cfg, true_model)
+        hydraulic = cfg.actuation == 'hydraulic'
+        plant = make_hydraulic_plant(cfg, true_model) if hydraulic else make_plant(
+            cfg, true_model)
         # the plan depends on the geometry only (IK), never on the inertia scales
         table = cached(('reference', *where, cfg.cycle_times, cfg.cycle_waypoints,
                         cfg.sample_period, cfg.cycle, cfg.swing_dump),
                        lambda: make_reference(cfg, nominal))
         sampler = cached(('sampler', id(table), cfg.kernels), lambda: make_sampler(cfg, table))
+        inner = None
+        if hydraulic:
+            inner = make_force_loop(cfg, nominal)
+            inner.hyd.check_travel(table.q.min(axis=0), table.q.max(axis=0))
         return cls(cfg, plant, sampler, make_observer(cfg, nominal),
-                   make_controller(cfg, nominal), int(round(cfg.run_duration / cfg.dt)))
+                   make_controller(cfg, nominal), int(round(cfg.run_duration / cfg.dt)),
+                   inner)
 
     @property
     def fusable(self) -> bool:
@@ -192,6 +208,8 @@ def simulate(cfg: SuiteConfig, *, progress: Callable[[float], None] | None = Non
 
 def _simulate_objects(run: _Run, progress, on_step) -> SimulationResult:
     """The loop of the node graph, one object call at a time (any kernels, any engine)."""
+    if run.inner is not None:
+        return _simulate_hydraulic(run, progress, on_step)
     cfg, plant, sampler, observer, controller = (run.cfg, run.plant, run.sampler,
                                                  run.observer, run.controller)
     steps = run.steps
@@ -237,6 +255,70 @@ def _simulate_objects(run: _Run, progress, on_step) -> SimulationResult:
     return SimulationResult(joint_names=tuple(cfg.joint_names), use_dob=cfg.use_dob,
                             wall_seconds=wall, meta={'loop': 'objects',
                                                      'kernels': observer.kernels}, **out)
+
+
+def _simulate_hydraulic(run: _Run, progress, on_step) -> SimulationResult:
+    """The object loop with hydraulic actuation (docs/hydraulics.md, "The loop"):
+
+    1. plant     ``measure()``      -> q_k, v_k, measured pressures p_k
+    2. observer  ``update(t_k, q_k, v_k, (τ_p(k-1) + τ_p(k)) / 2)``: the applied torque from
+       the measured pressures (:func:`~..control.hydraulic_control.applied_torque`),
+       averaged over the step as the torque acted over it
+    3. controller: the reference at t_k and ``update(...)`` -> τ_d,k (computed torque)
+    4. inner loop ``update(q_k, v_k, p_k, τ_d,k, v_d,k)`` -> valve commands u_k
+    5. plant     ``step(u_k)``      -> state k+1
+    """
+    from ..control.hydraulic_control import applied_torque
+    cfg, plant, sampler, observer, controller, inner = (
+        run.cfg, run.plant, run.sampler, run.observer, run.controller, run.inner)
+    steps = run.steps
+    n = plant.model.nv
+    hyd, scale = inner.hyd, cfg.hydraulics.nominal_friction_scale
+    rec: dict[str, list] = {k: [] for k in SERIES}
+    extra: dict[str, list] = {k: [] for k in ('pressure', 'pressure_true', 'valve', 'spool',
+                                              'tau_applied', 'tau_measured')}
+    every = max(1, steps // 100)
+    start = time.perf_counter()
+    tau_prev = None
+    for k in range(steps):
+        meas = plant.measure()
+        p_true, spool = plant.pressure, plant.spool
+        tau_p = applied_torque(hyd, meas.q, meas.v, meas.pressure, scale)
+        tau_app = tau_p if tau_prev is None else 0.5 * (tau_prev + tau_p)
+        tau_prev = tau_p
+        tau_hat = observer.update(meas.t_ns, meas.q, meas.v, tau_app)
+        ts = meas.t_ns * 1e-9
+        ref = sampler.evaluate(ts)
+        tau = controller.update(meas.q, meas.v, ref[0], ref[1], ref[2], tau_hat)
+        u = inner.update(meas.q, meas.v, meas.pressure, tau, ref[1], ref[2])
+        plant.step(u)
+        for key, x in (('t', ts), ('q', meas.q), ('v', meas.v), ('q_d', ref[0]),
+                       ('v_d', ref[1]), ('tau', tau), ('tau_dis', meas.tau_dis),
+                       ('tau_dis_hat', tau_hat), ('force', meas.force),
+                       ('payload', meas.payload)):
+            rec[key].append(x)
+        for key, x in (('pressure', meas.pressure), ('pressure_true', p_true), ('valve', u),
+                       ('spool', spool), ('tau_applied', meas.tau),
+                       ('tau_measured', tau_app)):
+            extra[key].append(x)
+        if on_step is not None:
+            on_step(meas, tau_hat, ref, tau)
+        if progress is not None and k % every == 0:
+            progress(k / steps)
+    out = {k: np.array(v, dtype=float).reshape(steps, n) for k, v in rec.items()
+           if k not in (*_SCALAR, 'force')}
+    out['t'] = np.array(rec['t'], dtype=float).reshape(steps)
+    out['payload'] = np.array(rec['payload'], dtype=float).reshape(steps)
+    out['force'] = np.array(rec['force'], dtype=float).reshape(steps, 3)
+    series = {k: np.array(v, dtype=float).reshape(steps, -1) for k, v in extra.items()}
+    wall = time.perf_counter() - start
+    if progress is not None:
+        progress(1.0)
+    return SimulationResult(joint_names=tuple(cfg.joint_names), use_dob=cfg.use_dob,
+                            wall_seconds=wall, meta={'loop': 'objects', 'kernels': 'pinocchio',
+                                                     'actuation': 'hydraulic',
+                                                     'substeps': plant.substeps},
+                            hydraulic=series, **out)
 
 
 def _records(steps: int, n: int, *, a_d: bool = False) -> dict[str, Array]:

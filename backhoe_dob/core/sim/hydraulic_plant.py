@@ -1,0 +1,184 @@
+"""The simulated backhoe on hydraulic actuators: valve commands in, pressures measured.
+
+State ``x = (q, v, v_d, p_A, p_B, x_v, ẋ_v)``: the rigid body and soil of
+:class:`~.plant.Plant`, and per actuator the two chamber pressures and the spool
+(:mod:`..model.hydraulics` gives every equation).  Over a plant step ``dt`` the valve
+command ``u`` is held (zero-order hold) and the whole state is integrated by classic RK4 in
+``N`` equal substeps (:meth:`~..model.hydraulics.HydraulicModel.substeps`, 10 kHz or finer
+at the 1 kHz loop): the rigid body exactly as the plant does (Pinocchio's forward dynamics
+with the soil load and the payload at every stage), its joint torque at each stage
+``τ = η (A_A p_A - A_B p_B - F_f)`` from the stage's pressures.  Why this scheme and not an
+implicit one: docs/hydraulics.md, "Integration".
+
+:meth:`measure` reports the joint torque averaged over the last step (RK4's quadrature of
+the stage torques: the true applied torque, for logs) and the pressure transducers'
+readings (:class:`~..model.hydraulics.PressureSensors`).  ``hold`` closes the valves.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numpy.typing import NDArray
+
+from ..errors import InputError
+from ..model.backhoe import BackhoeModel
+from ..model.hydraulics import HydraulicModel, PressureSensors
+from ..model.soil import PayloadParams, SoilModel
+from .plant import Measurement, Plant
+
+Array = NDArray[np.float64]
+
+
+class HydraulicPlant(Plant):
+    """:class:`~.plant.Plant` driven by valves (Pinocchio path).
+
+    Parameters
+    ----------
+    model, soil, dt, position_noise, velocity_noise, seed, payload
+        As :class:`~.plant.Plant`.
+    hydraulics : HydraulicModel
+        The actuators of ``model``'s joints (true parameters).
+    """
+
+    def __init__(self, model: BackhoeModel, soil: SoilModel, hydraulics: HydraulicModel, *,
+                 dt: float, position_noise: float = 0.0, velocity_noise: float = 0.0,
+                 seed: int = 0, payload: PayloadParams | None = None) -> None:
+        self.hydraulics = hydraulics
+        self.substeps = hydraulics.substeps(dt)
+        self.sensors = PressureSensors(hydraulics.params, 2 * model.nv, seed)
+        super().__init__(model, soil, dt=dt, integrator='rk4', position_noise=position_noise,
+                         velocity_noise=velocity_noise, seed=seed, kernels='pinocchio',
+                         payload=payload)
+
+    # -- state ---------------------------------------------------------------------------
+    def reset(self, q0: Array, v0: Array | None = None,
+              pressure: Array | None = None) -> None:
+        """Start at ``q0`` (at rest, or ``v0``), empty bucket, valves closed, with the chamber
+        pressures ``pressure`` (2n: cap, rod per joint) or those that hold the arm's weight
+        there (:meth:`~..model.hydraulics.HydraulicModel.holding_pressures`, the lower
+        chamber of each actuator 1 MPa above tank)."""
+        super().reset(q0, v0)
+        n = self.model.nv
+        if pressure is None:
+            pa, pb = self.hydraulics.holding_pressures(self._q, self.model.gravity(self._q))
+        else:
+            p = np.asarray(pressure, dtype=float)
+            if p.shape != (2 * n,):
+                raise InputError(f'plant needs {2 * n} chamber pressures')
+            pa, pb = p[0::2].tolist(), p[1::2].tolist()
+        self._pa, self._pb = [float(x) for x in pa], [float(x) for x in pb]
+        self._xv, self._xvd = [0.0] * n, [0.0] * n
+        self._u = np.zeros(n)
+        self.sensors.reset()
+
+    @property
+    def pressure(self) -> Array:
+        """True chamber pressures, (p_A, p_B) per joint [Pa], (2n,)."""
+        out = np.empty(2 * self.model.nv)
+        out[0::2], out[1::2] = self._pa, self._pb
+        return out
+
+    @property
+    def spool(self) -> Array:
+        """Spool positions x_v [-], (n,)."""
+        return np.array(self._xv)
+
+    @property
+    def valve_command(self) -> Array:
+        """The valve command held over the last step [-], (n,)."""
+        return self._u.copy()
+
+    # -- stepping ------------------------------------------------------------------------
+    def step(self, u: Array) -> None:
+        """Advance one step with the valve commands ``u`` (n, each within [-1, 1]: beyond it
+        the spool saturates) held.
+
+        Raises
+        ------
+        InputError
+            A command of the wrong size or not finite; the state is not changed.
+        """
+        n = self.model.nv
+        try:
+            ul = [float(x) for x in np.asarray(u, dtype=float).reshape(-1)]
+        except (TypeError, ValueError):
+            raise InputError(f'plant needs {n} valve commands, got {u!r:.60}') from None
+        if len(ul) != n:
+            raise InputError(f'plant needs {n} valve commands, got {len(ul)}')
+        if not all(map(math.isfinite, ul)):
+            raise InputError('plant refused a non-finite valve command')
+        rates, accel = self.hydraulics.rates, self._accel
+        cap = self.soil.params.bucket_volume
+        q, v, vd = self._q.tolist(), self._v.tolist(), self._v_d
+        pa, pb, xv, xvd = self._pa, self._pb, self._xv, self._xvd
+        h = self.dt / self.substeps
+        hh, h6 = 0.5 * h, h / 6.0
+        tau_int = [0.0] * n
+        vd0 = vd
+
+        def stage(q, v, vd, pa, pb, xv, xvd):
+            tau, dpa, dpb, dxv, dxvd = rates(q, v, pa, pb, xv, xvd, ul)
+            a, fill = accel(q, v, vd, np.array(tau), tau)
+            return tau, a, fill, dpa, dpb, dxv, dxvd
+
+        def ahead(y, k, c):
+            return [a + c * b for a, b in zip(y, k)]
+
+        for _ in range(self.substeps):
+            t1, a1, f1, pa1, pb1, x1, xd1 = stage(q, v, vd, pa, pb, xv, xvd)
+            t2, a2, f2, pa2, pb2, x2, xd2 = stage(
+                ahead(q, v, hh), ahead(v, a1, hh), vd + hh * f1, ahead(pa, pa1, hh),
+                ahead(pb, pb1, hh), ahead(xv, x1, hh), ahead(xvd, xd1, hh))
+            v2 = ahead(v, a1, hh)
+            t3, a3, f3, pa3, pb3, x3, xd3 = stage(
+                ahead(q, v2, hh), ahead(v, a2, hh), vd + hh * f2, ahead(pa, pa2, hh),
+                ahead(pb, pb2, hh), ahead(xv, x2, hh), ahead(xvd, xd2, hh))
+            v3 = ahead(v, a2, hh)
+            v4 = ahead(v, a3, h)
+            t4, a4, f4, pa4, pb4, x4, xd4 = stage(
+                ahead(q, v3, h), v4, vd + h * f3, ahead(pa, pa3, h), ahead(pb, pb3, h),
+                ahead(xv, x3, h), ahead(xvd, xd3, h))
+
+            def comb(y, k1, k2, k3, k4):
+                return [a + h6 * (b1 + b4 + 2.0 * (b2 + b3))
+                        for a, b1, b2, b3, b4 in zip(y, k1, k2, k3, k4)]
+
+            q = comb(q, v, v2, v3, v4)
+            v = comb(v, a1, a2, a3, a4)
+            pa = comb(pa, pa1, pa2, pa3, pa4)
+            pb = comb(pb, pb1, pb2, pb3, pb4)
+            xv = comb(xv, x1, x2, x3, x4)
+            xvd = comb(xvd, xd1, xd2, xd3, xd4)
+            vd = min(vd + h6 * (f1 + f4 + 2.0 * (f2 + f3)), cap)
+            tau_int = comb(tau_int, t1, t2, t3, t4)
+        if not all(map(math.isfinite, q + v + pa + pb)):
+            raise InputError('hydraulic plant state became non-finite (a step too long for '
+                             'the pressure dynamics: raise hydraulics.substeps)')
+        self._q, self._v = np.array(q), np.array(v)
+        self._pa, self._pb, self._xv, self._xvd = pa, pb, xv, xvd
+        self._dug += vd - vd0
+        self._v_d = vd
+        self._tau = np.array(tau_int) / self.dt
+        self._u = np.array(ul)
+        self._held = False
+        self._load = None
+        self._tau_pay = None
+        self._release()
+        self.t_ns += self.dt_ns
+
+    def step_n(self, u: Array, n: int) -> None:
+        """``n`` steps with ``u`` held."""
+        for _ in range(int(n)):
+            self.step(u)
+
+    def hold(self) -> None:
+        """Hydraulic hold for one step: the valves closed (the arm rests on its oil)."""
+        self.step(np.zeros(self.model.nv))
+        self._held = True
+
+    def measure(self) -> Measurement:
+        """Sensor reading: encoders as :class:`~.plant.Plant`, and the pressure
+        transducers; ``tau`` is the true joint torque averaged over the last step."""
+        meas = super().measure()
+        return meas._replace(pressure=self.sensors.read(self.pressure))
