@@ -72,7 +72,7 @@
       stribeck_velocity: 0.005           # [m/s]
       viscous_friction: [300.0, 250.0, 250.0]   # [N s/m]
       coulomb_smoothing: 0.0005          # [m/s]
-      swing_displacement: 2.55e-05       # [m^3/rad]
+      swing_displacement: 2.7e-05        # [m^3/rad]
       swing_volume: 0.00016              # per side [m^3]
       swing_valve_area: 1.185e-06        # [m^2]
       swing_coulomb_friction: 8.0        # [N m]

@@ -143,7 +143,7 @@ class HydraulicParams:
     stribeck_velocity: float = 0.005
     viscous_friction: tuple[float, ...] = (300.0, 250.0, 250.0)
     coulomb_smoothing: float = 5.0e-4
-    swing_displacement: float = 2.55e-5
+    swing_displacement: float = 2.7e-5
     swing_volume: float = 1.6e-4
     swing_valve_area: float = 1.185e-6
     swing_coulomb_friction: float = 8.0
