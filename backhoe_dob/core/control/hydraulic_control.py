@@ -206,3 +206,39 @@ class QuasiStaticWeigher:
     def weigh_window(self, q: Array, pressure: Array) -> float:
         """Mean weighing over samples (rows) [kg]."""
         return float(np.mean([self.weigh(qk, pk) for qk, pk in zip(q, pressure)]))
+
+
+def weigh_quasi_static(weigher: QuasiStaticWeigher, windows, t_ns, q: Array,
+                       pressure: Array) -> list[dict]:
+    """Weigh each window of a run the quasi-static way: the tare window (``kind ==
+    'tare'``, if any) sets the bias, then each loaded window's mean reading.
+
+    Parameters
+    ----------
+    windows : sequence of :class:`~.payload.Weighing`
+        The observer's weighing windows (:attr:`~.payload.PayloadEstimator.weighings`),
+        so both estimators weigh the same samples.
+    t_ns : (N,) sample stamps [ns];  q : (N, n);  pressure : (N, 2n) measured [Pa]
+
+    Returns
+    -------
+    list of dict
+        Per loaded window: ``cycle``, ``start_ns``, ``end_ns``, ``mass`` [kg], and
+        ``spread`` (the readings' standard deviation over the window [kg]: what motion
+        does to a weighing without dynamics).
+    """
+    t_ns = np.asarray(t_ns)
+    rows = []
+    for w in windows:
+        k = np.nonzero((t_ns >= w.start_ns) & (t_ns <= w.end_ns))[0]
+        if w.kind == 'tare' and len(k):
+            weigher.tare(q[k], pressure[k])
+    for w in windows:
+        if w.kind != 'loaded':
+            continue
+        k = np.nonzero((t_ns >= w.start_ns) & (t_ns <= w.end_ns))[0]
+        m = np.array([weigher.weigh(q[i], pressure[i]) for i in k])
+        rows.append({'cycle': w.cycle, 'start_ns': int(w.start_ns), 'end_ns': int(w.end_ns),
+                     'mass': float(np.mean(m)) if len(m) else float('nan'),
+                     'spread': float(np.std(m)) if len(m) else float('nan')})
+    return rows

@@ -23,7 +23,7 @@ from numpy.typing import NDArray
 
 from ..errors import InputError
 from ..model.backhoe import BackhoeModel
-from ..model.hydraulics import HydraulicModel, PressureSensors
+from ..model.hydraulics import HydraulicModel, PressureSensors, hydraulic_energy
 from ..model.soil import PayloadParams, SoilModel
 from .plant import Measurement, Plant
 
@@ -182,3 +182,37 @@ class HydraulicPlant(Plant):
         transducers; ``tau`` is the true joint torque averaged over the last step."""
         meas = super().measure()
         return meas._replace(pressure=self.sensors.read(self.pressure))
+
+
+def cycle_windows(cfg) -> list[tuple[str, float, float]]:
+    """The run's cycles as ``(label, t0, t1)`` [s]: the dig (``dig``, its cycle_times),
+    or the tare swings and each dig-swing-dump cycle (transit to swing back)."""
+    dig = float(cfg.cycle_times[-1])
+    if cfg.cycle != 'dig-swing-dump':
+        return [('dig', 0.0, dig)]
+    sd = cfg.swing_dump
+    out, t = [], 0.0
+    if sd.tare:
+        out.append(('tare', 0.0, 2.0 * sd.swing_time))
+        t = 2.0 * sd.swing_time
+    for c in range(sd.cycles):
+        out.append((f'cycle {c + 1}', t, t + sd.cycle_duration(dig)))
+        t += sd.cycle_duration(dig)
+    return out
+
+
+def energy_per_cycle(cfg, result) -> list[dict]:
+    """The energy of each cycle of a hydraulic run (:func:`cycle_windows`), from its series
+    (:func:`~..model.hydraulics.hydraulic_energy` on the true pressures and spools; a bag's
+    measured pressures and commands give the same to their errors) [J]."""
+    from ..build import make_hydraulic_model, make_true_model
+    if result.hydraulic is None:
+        raise InputError('energy per cycle needs a run with actuation: hydraulic')
+    hyd = make_hydraulic_model(cfg, make_true_model(cfg))
+    h = result.hydraulic
+    rows = []
+    for label, t0, t1 in cycle_windows(cfg):
+        e = hydraulic_energy(hyd, result.t, result.q, result.v, h['pressure_true'],
+                             h['spool'], window=(t0, t1))
+        rows.append({'cycle': label, 't0': t0, 't1': t1, **e})
+    return rows
