@@ -24,8 +24,8 @@ from ..conftest import URDF
 NO_SOIL = SoilParams(ground_x=(-1.0, 6.0), ground_z=(-100.0, -100.0))
 #: The first dig waypoint (the dig cycle's start).
 START = (1.9, 0.45, -1.5708)
-FRICTIONLESS = dict(coulomb_friction=(0.0,) * 3, static_friction=(0.0,) * 3,
-                    viscous_friction=(0.0,) * 3)
+FRICTIONLESS = {'coulomb_friction': (0.0,) * 3, 'static_friction': (0.0,) * 3,
+                'viscous_friction': (0.0,) * 3}
 
 
 def plant_on(model: BackhoeModel, params: HydraulicParams | None = None
@@ -175,7 +175,7 @@ def test_closed_valve_under_a_moving_load_reaches_the_relief_pressure_and_not_be
         model, v0, chamber, base = full_model, [1.2, 0, 0, 0], slice(0, 2), {}
     else:
         model, v0, chamber = planar_model, [-0.6, 0, 0], slice(0, 1)
-        base = dict(supply_pressure=5.0e6, relief_flow=5.0e-4)
+        base = {'supply_pressure': 5.0e6, 'relief_flow': 5.0e-4}
     peaks = {}
     for relief in ('set', 'out of reach'):
         params = HydraulicParams().replace(**base)

@@ -673,7 +673,7 @@ class HydraulicModel:
         fixed = int(self.params.substeps)
         if fixed > 0:
             return fixed
-        return max(10, int(math.ceil(dt * self.stiffest_rate() - 1e-9)))
+        return max(10, math.ceil(dt * self.stiffest_rate() - 1e-9))
 
 
 # -- pressure sensors -----------------------------------------------------------------------
@@ -779,8 +779,7 @@ def hydraulic_energy(model: HydraulicModel, t: Array, q: Array, v: Array, pressu
         work = 0.0
         fric = 0.0
         for i, a in enumerate(model.actuators):
-            l, e = a.length_lever(float(q[k, i]))
-            va, vb = a.volumes(l)
+            va, vb = a.volumes(a.length_lever(float(q[k, i]))[0])
             comp += (pa[i] * va * dp_a[k, i] + pb[i] * vb * dp_b[k, i]) / model.beta
             w = float(fl['ldot'][i])
             work += (a.area_a * pa[i] - a.area_b * pb[i]) * w
