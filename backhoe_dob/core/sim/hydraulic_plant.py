@@ -201,14 +201,16 @@ def cycle_windows(cfg) -> list[tuple[str, float, float]]:
     return out
 
 
-def energy_per_cycle(cfg, result) -> list[dict]:
+def energy_per_cycle(cfg, result, hydraulics: HydraulicModel | None = None) -> list[dict]:
     """The energy of each cycle of a hydraulic run (:func:`cycle_windows`), from its series
     (:func:`~..model.hydraulics.hydraulic_energy` on the true pressures and spools; a bag's
-    measured pressures and commands give the same to their errors) [J]."""
-    from ..build import make_hydraulic_model, make_true_model
+    measured pressures and commands give the same to their errors) [J].
+
+    ``hydraulics``: the run's actuators (default: built from ``cfg`` on its URDF)."""
     if result.hydraulic is None:
         raise InputError('energy per cycle needs a run with actuation: hydraulic')
-    hyd = make_hydraulic_model(cfg, make_true_model(cfg))
+    hyd = hydraulics or HydraulicModel(cfg.hydraulics, BackhoeModel(
+        cfg.urdf_path, locked_joints=cfg.locked_joints))
     h = result.hydraulic
     rows = []
     for label, t0, t1 in cycle_windows(cfg):
