@@ -16,16 +16,13 @@ from backhoe_dob.core.build import make_cycle, make_nominal_model
 from backhoe_dob.core.model.soil import PayloadParams, SoilModel
 
 from ..conftest import URDF
+from ..tolerance import assert_close_on_scale, error_on_scale
 
 CFG = load_config(preset='dig-swing-dump')
 #: A shorter cycle for the object-by-object runs (both kernels, both integrators).
 COMPACT = {'cycle_times': [t * 0.5 for t in CFG.cycle_times], 'swing_dump.swing_time': 1.0,
            'swing_dump.dump_time': 1.6, 'swing_dump.dump_hold': 0.1,
            'swing_dump.transit_time': 1.0, 'swing_dump.cycles': 2}
-
-
-def _rel(a, b) -> float:
-    return float(np.max(np.abs(a - b)) / max(1.0, float(np.max(np.abs(b)))))
 
 
 def _plants(full_model):
@@ -48,10 +45,11 @@ def test_payload_dynamics_compiled_equal_pinocchio_at_a_thousand_states(full_mod
         v *= 2.0
         v_d = rng.uniform(0.0, CFG.soil.bucket_volume)
         tau = rng.normal(0.0, 300.0, full_model.nv)
-        worst['qdd'] = max(worst['qdd'], _rel(fast.acceleration(q, v, v_d, tau),
-                                              slow.acceleration(q, v, v_d, tau)))
-        worst['tau_pay'] = max(worst['tau_pay'], _rel(fast.payload_torque(q, v, a, v_d),
-                                                      slow.payload_torque(q, v, a, v_d)))
+        # on each quantity's scale, floored at 1 rad/s² and 1 N m (a tip at rest)
+        worst['qdd'] = max(worst['qdd'], error_on_scale(
+            fast.acceleration(q, v, v_d, tau), slow.acceleration(q, v, v_d, tau), floor=1.0))
+        worst['tau_pay'] = max(worst['tau_pay'], error_on_scale(
+            fast.payload_torque(q, v, a, v_d), slow.payload_torque(q, v, a, v_d), floor=1.0))
         in_ground += slow.load(q, v, v_d)[2] > 0
     assert in_ground > 50  # the soil load took part
     assert max(worst.values()) <= 1e-12, worst
@@ -68,9 +66,11 @@ def test_the_payload_torque_is_what_the_heavier_bucket_needs(full_model):
         v_d = rng.uniform(0.01, 0.1)
         m = CFG.soil.density * v_d
         heavy.inertias[jid] = full_model.model.inertias[jid] + plant.payload_inertia(m)
-        want = pin.rnea(heavy, heavy.createData(), q, v, a) - full_model.inverse_dynamics(
-            q, v, a)
-        assert_allclose(plant.payload_torque(q, v, a, v_d), want, rtol=0, atol=1e-9)
+        loaded = pin.rnea(heavy, heavy.createData(), q, v, a)
+        want = loaded - full_model.inverse_dynamics(q, v, a)
+        # a difference of two RNEAs carries their rounding: judged on the loaded arm's scale
+        assert_close_on_scale(plant.payload_torque(q, v, a, v_d), want, rel=1e-12,
+                              scale=np.abs(loaded).max())
 
 
 def test_one_kg_body_kernels_equal_pinocchio(full_model):
@@ -80,9 +80,10 @@ def test_one_kg_body_kernels_equal_pinocchio(full_model):
     for _ in range(300):
         q, v, _ = kernels.random_state(full_model.lower, full_model.upper, rng)
         p, ctv, g = body.kernels.momentum_terms(q, v)
-        assert _rel(p, body.mass_matrix(q) @ v) <= 1e-12
-        assert _rel(ctv, body.coriolis_matrix(q, v).T @ v) <= 1e-12
-        assert _rel(g, body.gravity(q)) <= 1e-12
+        assert_close_on_scale(p, body.mass_matrix(q) @ v, floor=1.0, err_msg='M v')
+        assert_close_on_scale(ctv, body.coriolis_matrix(q, v).T @ v, floor=1.0,
+                              err_msg='Cᵀ v')
+        assert_close_on_scale(g, body.gravity(q), floor=1.0, err_msg='G')
     # its weight: G is the gradient of 1 kg's potential energy at the payload's centre
     q = np.array([0.3, 0.2, -1.5, -1.2])
     data = body.model.createData()
@@ -224,9 +225,15 @@ def test_compiled_and_pinocchio_weigh_alike():
                                   r.tau_dis_hat)
         out.append((r, est, readings))
     (ra, ea, xa), (rb, eb, xb) = out
-    assert_allclose(ra.payload, rb.payload, rtol=1e-12)
+    # different code on each side: equal to rounding on the payload's scale (130 kg), not
+    # entry by entry (the first grams dug are zero up to that rounding: 4.6e-5 kg differed
+    # by 9e-17 kg, 1.9e-12 of itself, on one CPU and not on another)
+    assert_close_on_scale(ra.payload, rb.payload, rel=1e-12, err_msg='true payload')
+    assert ra.payload.max() > 100.0  # the bucket was filled: the scale is the payload's
     assert [x.t_ns for x in xa] == [x.t_ns for x in xb]
-    assert_allclose([x.mass for x in xa], [x.mass for x in xb], rtol=1e-9)
+    # the estimate goes through the closed loop and the observer: 1e-9 of its scale
+    assert_close_on_scale([x.mass for x in xa], [x.mass for x in xb], rel=1e-9,
+                          err_msg='payload readings')
     assert len(ea.weighings) == len(eb.weighings) == 2
 
 
