@@ -12,6 +12,7 @@ from backhoe_dob.core.errors import ConfigError, KinematicsError
 from backhoe_dob.core.model.backhoe import PLANAR_JOINTS, BackhoeModel
 
 from ..conftest import URDF, random_states
+from ..tolerance import assert_close_on_scale
 
 G_ACC = 9.81
 
@@ -90,11 +91,13 @@ def test_rnea_equals_mass_matrix_times_acceleration_plus_nonlinear_effects(any_m
     for q, v, a in random_states(any_model, 30, seed=3):
         tau = any_model.inverse_dynamics(q, v, a)
         expected = any_model.mass_matrix(q) @ a + any_model.nonlinear_effects(q, v)
-        assert_allclose(tau, expected, rtol=1e-12, atol=1e-10)
+        # RNEA against a BLAS product: equal to rounding on the torques' scale (an entry
+        # near zero carries the rounding of the others)
+        assert_close_on_scale(tau, expected, rel=1e-12, err_msg='RNEA vs M a + N')
         # N = C v + G
-        assert_allclose(any_model.nonlinear_effects(q, v),
-                        any_model.coriolis_matrix(q, v) @ v + any_model.gravity(q),
-                        rtol=1e-12, atol=1e-10)
+        assert_close_on_scale(any_model.nonlinear_effects(q, v),
+                              any_model.coriolis_matrix(q, v) @ v + any_model.gravity(q),
+                              rel=1e-12, err_msg='N vs C v + G')
 
 
 def test_aba_inverts_rnea(any_model):
@@ -106,8 +109,8 @@ def test_aba_inverts_rnea(any_model):
 def test_gravity_torque_matches_hand_derivation_from_urdf(any_model):
     for q, _, _ in random_states(any_model, 30, seed=5):
         G = any_model.gravity(q)
-        assert_allclose(planar(any_model, G), hand_gravity(planar(any_model, q)),
-                        rtol=1e-12, atol=1e-9)
+        assert_close_on_scale(planar(any_model, G), hand_gravity(planar(any_model, q)),
+                              rel=1e-12)
         if any_model.nv == 4:  # the swing axis is vertical: gravity does no work on it
             assert abs(G[any_model.joint_names.index('swing')]) < 1e-9
 
@@ -116,9 +119,10 @@ def test_gravity_torque_matches_hand_derivation_from_urdf(any_model):
 def test_uniform_mass_and_inertia_scale_scales_mass_matrix_and_gravity(planar_model):
     scaled = BackhoeModel(URDF, mass_scale=0.9, inertia_scale=0.9)
     for q, _, _ in random_states(planar_model, 10, seed=6):
-        assert_allclose(scaled.mass_matrix(q), 0.9 * planar_model.mass_matrix(q), rtol=1e-12)
-        assert_allclose(scaled.gravity(q), 0.9 * planar_model.gravity(q), rtol=1e-12,
-                        atol=1e-12)
+        # an off-diagonal of M and the bucket's gravity torque cross zero: on scale
+        assert_close_on_scale(scaled.mass_matrix(q), 0.9 * planar_model.mass_matrix(q),
+                              rel=1e-12)
+        assert_close_on_scale(scaled.gravity(q), 0.9 * planar_model.gravity(q), rel=1e-12)
 
 
 def test_inertia_scale_adds_the_axis_inertias_of_the_links_beyond_each_joint(planar_model):
@@ -129,9 +133,11 @@ def test_inertia_scale_adds_the_axis_inertias_of_the_links_beyond_each_joint(pla
     expected = np.array([[(s - 1.0) * sum(iyy[max(i, j):]) for j in range(3)]
                          for i in range(3)])
     for q, _, _ in random_states(planar_model, 10, seed=7):
-        assert_allclose(scaled.mass_matrix(q) - planar_model.mass_matrix(q), expected,
-                        rtol=1e-10, atol=1e-10)
-        assert_allclose(scaled.gravity(q), planar_model.gravity(q), rtol=1e-12, atol=1e-12)
+        # a difference of two mass matrices carries their rounding: on M's scale
+        M = planar_model.mass_matrix(q)
+        assert_close_on_scale(scaled.mass_matrix(q) - M, expected, rel=1e-12,
+                              scale=np.abs(M).max())
+        assert_close_on_scale(scaled.gravity(q), planar_model.gravity(q), rel=1e-12)
 
 
 @pytest.mark.parametrize('joint', range(3), ids=PLANAR_JOINTS)
@@ -141,7 +147,7 @@ def test_per_joint_mass_scale_changes_only_that_links_weight(planar_model, joint
     scaled = BackhoeModel(URDF, mass_scale=scale)
     masses = [m * f for m, f in zip(urdf_chain()['mass'], scale)]
     for q, _, _ in random_states(planar_model, 10, seed=8):
-        assert_allclose(scaled.gravity(q), hand_gravity(q, masses), rtol=1e-12, atol=1e-9)
+        assert_close_on_scale(scaled.gravity(q), hand_gravity(q, masses), rel=1e-12)
 
 
 @pytest.mark.parametrize('kwargs', [
@@ -181,8 +187,8 @@ def test_urdf_without_tip_frame_raises_config_error(tmp_path):
 # -- planar kinematics --------------------------------------------------------------------
 def test_planar_geometry_is_read_off_the_urdf(planar_model):
     chain = urdf_chain()
-    assert_allclose(planar_model.geometry.pivot, chain['pivot'], rtol=1e-12)
-    assert_allclose(planar_model.geometry.lengths, chain['lengths'], rtol=1e-12)
+    assert_close_on_scale(planar_model.geometry.pivot, chain['pivot'], rel=1e-12)
+    assert_close_on_scale(planar_model.geometry.lengths, chain['lengths'], rel=1e-12)
 
 
 def test_inverse_kinematics_round_trips_forward_kinematics(any_model):
@@ -196,7 +202,7 @@ def test_planar_forward_agrees_with_pinocchio_tip_position(any_model):
     for q, _, _ in random_states(any_model, 30, seed=10):
         x, z, _ = any_model.planar_forward(q)
         p = any_model.tip_position(q)
-        assert_allclose([math.hypot(p[0], p[1]), p[2]], [x, z], rtol=0.0, atol=1e-12)
+        assert_close_on_scale([math.hypot(p[0], p[1]), p[2]], [x, z], rel=1e-12, floor=1.0)
 
 
 def test_planar_jacobian_matches_finite_differences(any_model):
@@ -230,10 +236,12 @@ def test_planar_tip_state_reproduces_pinocchio_frame_kinematics(any_model):
         p, J = any_model.tip_kinematics(q)
         s = q[any_model.joint_names.index('swing')] if any_model.nv == 4 else 0.0
         e = np.array([math.cos(s), math.sin(s)])
-        assert_allclose([x, z], [e @ p[:2], p[2]], rtol=0.0, atol=1e-12)
-        assert_allclose([xd, zd], [e @ (J[:2] @ v), J[2] @ v], rtol=0.0, atol=1e-12)
-        assert_allclose(jx, e @ J[:2], rtol=0.0, atol=1e-12)
-        assert_allclose(jz, J[2], rtol=0.0, atol=1e-12)
+        # float-only Python against Pinocchio: on each quantity's scale (at least 1 m,
+        # 1 m/s), which is the 1e-12 these held before
+        assert_close_on_scale([x, z], [e @ p[:2], p[2]], rel=1e-12, floor=1.0)
+        assert_close_on_scale([xd, zd], [e @ (J[:2] @ v), J[2] @ v], rel=1e-12, floor=1.0)
+        assert_close_on_scale(jx, e @ J[:2], rel=1e-12, floor=1.0)
+        assert_close_on_scale(jz, J[2], rel=1e-12, floor=1.0)
 
 
 def test_tip_off_the_bucket_axis_disables_the_planar_shortcut(tmp_path):
