@@ -13,6 +13,7 @@ from backhoe_dob.core.control.controller import ComputedTorqueController
 from backhoe_dob.core.errors import InputError
 
 from ..conftest import NO_SOIL, random_states
+from ..tolerance import assert_close_on_scale
 
 #: Every test here runs on the compiled kernels and on the Pinocchio path.
 pytestmark = pytest.mark.usefixtures('both_kernels')
@@ -50,7 +51,9 @@ def test_command_is_the_computed_torque_law(planar_model):
         a_ref = x['a_d'] + KP * (x['q_d'] - x['q']) + KD * (x['v_d'] - x['v'])
         expected = (planar_model.mass_matrix(x['q']) @ a_ref
                     + planar_model.nonlinear_effects(x['q'], x['v']) + x['tau_dis_hat'])
-        assert_allclose(ctl.update(**x), expected, rtol=1e-12, atol=1e-9)
+        # the controller's kernels against Pinocchio and a BLAS product: M a_ref alone
+        # reaches 1e7 N m here, so a torque near zero carries ~1e-9 of rounding
+        assert_close_on_scale(ctl.update(**x), expected, rel=1e-12)
         assert not ctl.saturated.any()
 
 
@@ -59,7 +62,9 @@ def test_estimate_is_added_with_dob_and_ignored_without(planar_model):
     hat = x.pop('tau_dis_hat')
     with_dob, without = controller(planar_model), controller(planar_model, use_dob=False)
     base = with_dob.update(**x)
-    assert_allclose(with_dob.update(**x, tau_dis_hat=hat) - base, hat, rtol=1e-12, atol=1e-9)
+    # a difference of two commands carries their rounding: on the commands' scale
+    assert_close_on_scale(with_dob.update(**x, tau_dis_hat=hat) - base, hat, rel=1e-12,
+                          scale=np.abs(base).max())
     assert_allclose(without.update(**x, tau_dis_hat=hat), base, rtol=0, atol=0)
 
 

@@ -12,6 +12,7 @@ from backhoe_dob.core.model.backhoe import TIP_FRAME, BackhoeModel
 from backhoe_dob.core.sim.simulator import SERIES, simulate, simulate_batch
 
 from ..conftest import FULL_CHAIN, URDF
+from ..tolerance import assert_close_on_scale
 
 #: True and mis-scaled (nominal) models, planar (swing locked) and full.
 MODELS = {
@@ -107,8 +108,10 @@ def test_compiled_closed_loop_equals_pinocchio_on_every_preset(preset, closed_lo
     a = run_metrics(compiled.joint_names, compiled.q, compiled.q_d, compiled.tau_dis,
                     compiled.tau_dis_hat)
     b = run_metrics(slow.joint_names, slow.q, slow.q_d, slow.tau_dis, slow.tau_dis_hat)
+    # different code on each side, through the closed loop: 1e-9 of each metric's scale
     for key in ('position_rms_rad', 'disturbance_rms_nm', 'peak_disturbance_nm'):
-        np.testing.assert_allclose(getattr(a, key), getattr(b, key), rtol=1e-9, err_msg=key)
+        assert_close_on_scale(getattr(a, key), getattr(b, key), rel=1e-9, err_msg=key,
+                              names=compiled.joint_names)
 
 
 def test_batch_runs_equal_single_runs_and_their_sums_equal_the_metrics():

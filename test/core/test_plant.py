@@ -13,6 +13,7 @@ from backhoe_dob.core.sim.plant import INTEGRATORS, Plant
 from backhoe_dob.core.model.soil import SoilModel, SoilParams
 
 from ..conftest import URDF, random_states
+from ..tolerance import assert_close_on_scale
 
 #: Every test here runs on the compiled kernels and on the Pinocchio path.
 pytestmark = pytest.mark.usefixtures('both_kernels')
@@ -83,8 +84,10 @@ def test_load_is_jacobian_transpose_of_the_soil_force(tmp_path, bent):
         pd = J @ v
         Fx, Fz, _, fill = soil.load(p[0], p[2], pd[0], pd[2], 0.02)
         tau_dis, F, rate = plant.load(q, v, 0.02)
-        assert_allclose(F, [Fx, 0.0, Fz], rtol=1e-10, atol=1e-9)
-        assert_allclose(tau_dis, J.T @ [Fx, 0.0, Fz], rtol=1e-10, atol=1e-9)
+        # the plant's kernels against Pinocchio's tip state: on the force's and the
+        # torques' scale (a torque J^T F crossing zero carries |J| |F| of rounding)
+        assert_close_on_scale(F, [Fx, 0.0, Fz], rel=1e-10, err_msg='F_L')
+        assert_close_on_scale(tau_dis, J.T @ [Fx, 0.0, Fz], rel=1e-10, err_msg='tau_dis')
         assert rate == pytest.approx(fill, rel=1e-10, abs=1e-15)
         hits += Fx != 0.0
     assert hits > 20
@@ -97,11 +100,12 @@ def test_swing_plane_load_has_no_swing_torque(full_model):
     for q, v, _ in random_states(full_model, 20, seed=41):
         tau_dis, F, _ = plant.load(q, v, 0.0)
         _, J = full_model.tip_kinematics(q)
-        assert_allclose(tau_dis, J.T @ F, rtol=1e-10, atol=1e-9)
-        assert abs(tau_dis[swing]) < 1e-9
+        assert_close_on_scale(tau_dis, J.T @ F, rel=1e-10)
+        # zero up to rounding, and rounding is on the scale of the torques and the force
+        assert abs(tau_dis[swing]) <= 1e-12 * np.abs(tau_dis).max()
         # the load lies in the arm's vertical plane
         s = q[swing]
-        assert abs(F[0] * math.sin(s) - F[1] * math.cos(s)) < 1e-9
+        assert abs(F[0] * math.sin(s) - F[1] * math.cos(s)) <= 1e-12 * np.abs(F).max()
 
 
 def test_load_is_zero_out_of_the_ground(planar_model):

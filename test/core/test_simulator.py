@@ -9,6 +9,8 @@ from backhoe_dob.core.config import load_config
 from backhoe_dob.core.metrics import rms, run_metrics
 from backhoe_dob.core.sim.simulator import simulate
 
+from ..tolerance import assert_close_on_scale
+
 SERIES = ('t', 'q', 'v', 'q_d', 'v_d', 'tau', 'tau_dis', 'tau_dis_hat', 'force')
 
 
@@ -66,7 +68,8 @@ def test_true_load_is_jacobian_transpose_of_the_recorded_force(closed_loop, plan
     r = closed_loop('tuned')
     for k in range(0, len(r.t), 250):
         J = planar_model.tip_jacobian(r.q[k])
-        assert_allclose(r.tau_dis[k], J.T @ r.force[k], rtol=1e-9, atol=1e-9)
+        # the compiled run against Pinocchio's Jacobian: on the torques' scale
+        assert_close_on_scale(r.tau_dis[k], J.T @ r.force[k], rel=1e-9)
 
 
 def test_metrics_are_eq15_and_eq16():

@@ -12,6 +12,7 @@ from backhoe_dob.core.sim.plant import Plant
 from backhoe_dob.core.model.soil import SoilModel, SoilParams
 
 from ..conftest import random_states
+from ..tolerance import assert_close_on_scale
 
 #: Every test here runs on the compiled kernels and on the Pinocchio path.
 pytestmark = pytest.mark.usefixtures('both_kernels')
@@ -72,8 +73,10 @@ def test_load_components_are_eq4_for_a_downward_cut(theta_deg, beta, direction):
     Fx, Fz, F_r, _ = soil.load(1.5, -0.1, xd, zd, 0.02)
     rho = speed / math.hypot(speed, P.v_eps)
     assert F_r == pytest.approx(resistance(P, 0.1, 0.02), rel=1e-12)
-    assert Fx == pytest.approx(direction * rho * F_r * math.cos(theta - beta), rel=1e-12)
-    assert Fz == pytest.approx(-rho * F_r * math.sin(theta - beta), rel=1e-12, abs=1e-12)
+    # the components on the resistance's scale: one of them is small where theta ~ beta
+    assert_close_on_scale([Fx, Fz], [direction * rho * F_r * math.cos(theta - beta),
+                                     -rho * F_r * math.sin(theta - beta)], rel=1e-12,
+                          scale=F_r)
     # the resultant is tilted by beta from the direction of travel, towards the upward normal
     cos_angle = (Fx * xd + Fz * zd) / (math.hypot(Fx, Fz) * speed)
     assert math.acos(min(1.0, cos_angle)) == pytest.approx(beta, abs=1e-9)
@@ -144,14 +147,19 @@ def test_eq3_keeps_only_the_own_link_term_of_the_jacobian_transpose(planar_model
         F_n = F_s @ [-math.sin(theta), math.cos(theta)]
         phi = np.cumsum(q)
         terms = a * (F_t * np.sin(phi - theta) - F_n * np.cos(phi - theta))
-        assert_allclose(terms[joint:].sum(), tau[joint], rtol=1e-10, atol=1e-9)
+        # Pinocchio's Jacobian against the hand sum: on the torques' scale, |a| |F_L|
+        scale = np.abs(a).sum() * np.abs(F_L).max()
+        assert_close_on_scale(terms[joint:].sum(), tau[joint], rel=1e-12, scale=scale)
         eq3_row = terms[joint]
         if joint == 2:
             theta_b = phi[2] + math.pi - theta
-            assert eq3_row == pytest.approx(a[2] * (-F_t * math.sin(theta_b)
-                                                    + F_n * math.cos(theta_b)), rel=1e-12)
-            assert eq3_row == pytest.approx(tau[joint], rel=1e-10, abs=1e-9)
+            assert_close_on_scale(eq3_row, a[2] * (-F_t * math.sin(theta_b)
+                                                   + F_n * math.cos(theta_b)), rel=1e-12,
+                                  scale=scale)
+            assert_close_on_scale(eq3_row, tau[joint], rel=1e-12, scale=scale)
         else:
-            assert abs(eq3_row - tau[joint]) == pytest.approx(abs(terms[joint + 1:].sum()),
-                                                              rel=1e-9)
+            # what eq. (3) leaves out is the distal links' moment: a difference of torques,
+            # equal to rounding on their scale
+            assert_close_on_scale(abs(eq3_row - tau[joint]), abs(terms[joint + 1:].sum()),
+                                  rel=1e-12, scale=scale)
             assert abs(terms[joint + 1:].sum()) > 1e-3 * abs(tau[joint])

@@ -11,6 +11,8 @@ from backhoe_dob.core.config import load_config
 from backhoe_dob.core.errors import ConfigError
 from backhoe_dob.core.control.trajectory import DigCycle, PiecewiseQuintic, ReferenceTable
 
+from ..tolerance import assert_close_on_scale
+
 #: Every test here runs on the compiled kernels and on the Pinocchio path.
 pytestmark = pytest.mark.usefixtures('both_kernels')
 
@@ -123,11 +125,13 @@ def test_path_enters_the_ground_near_30_degrees(fine_table, planar_model):
 
 def test_sampler_is_exact_at_the_samples(table):
     sampler = table.sampler()
+    # the sampler's polynomial at its knots against the stored samples: on each
+    # quantity's scale (at least 1 rad, rad/s, rad/s², the 1e-12 this held before)
     for i in range(0, len(table.t_ns), 7):
         q, v, a = sampler.evaluate(table.t_ns[i] * 1e-9)
-        assert_allclose(q, table.q[i], rtol=1e-12, atol=1e-12)
-        assert_allclose(v, table.v[i], rtol=1e-12, atol=1e-12)
-        assert_allclose(a, table.a[i], rtol=1e-12, atol=1e-12)
+        assert_close_on_scale(q, table.q[i], rel=1e-12, floor=1.0)
+        assert_close_on_scale(v, table.v[i], rel=1e-12, floor=1.0)
+        assert_close_on_scale(a, table.a[i], rel=1e-12, floor=1.0)
 
 
 def test_sampler_holds_the_end_values_outside_the_table(table):
@@ -150,9 +154,11 @@ def test_four_joint_model_gets_the_same_planar_reference_with_swing_held(full_mo
     swing = full_model.joint_names.index('swing')
     idx = list(full_model.planar_indices)
     assert not full.q[:, swing].any() and not full.v[:, swing].any()
-    assert_allclose(full.q[:, idx], table.q, rtol=0, atol=1e-12)
-    assert_allclose(full.v[:, idx], table.v, rtol=0, atol=1e-10)
-    assert_allclose(full.a[:, idx], table.a, rtol=0, atol=1e-9)
+    # the 4-DOF inverse kinematics against the planar one: the tolerances these held,
+    # as fractions of each quantity's scale (at least 1 rad, rad/s, rad/s²)
+    assert_close_on_scale(full.q[:, idx], table.q, rel=1e-12, floor=1.0)
+    assert_close_on_scale(full.v[:, idx], table.v, rel=1e-10, floor=1.0)
+    assert_close_on_scale(full.a[:, idx], table.a, rel=1e-9, floor=1.0)
 
 
 @pytest.mark.parametrize('kwargs, message', [
@@ -189,6 +195,8 @@ def test_vectorized_sampling_equals_pointwise_sampling_in_any_order():
     rng = np.random.default_rng(3)
     t = np.concatenate([rng.uniform(-1.0, 9.0, 2000), sampler.t[:5], [sampler.end, 99.0]])
     rng.shuffle(t)
-    many = np.hstack(sampler.evaluate_many(t))
-    one = np.array([np.concatenate(sampler.evaluate(x)) for x in t])
-    np.testing.assert_allclose(many, one, rtol=1e-12, atol=1e-10)
+    many = sampler.evaluate_many(t)
+    one = [np.array(x) for x in zip(*(sampler.evaluate(x) for x in t))]
+    # vectorized numpy against scalar evaluation: q, v and a each on its own scale
+    for name, m, o in zip(('q', 'v', 'a'), many, one):
+        assert_close_on_scale(m, o, rel=1e-10, floor=1.0, err_msg=name)
