@@ -23,6 +23,8 @@ from backhoe_dob.core.build import (initial_position, make_nominal_model, make_p
                                     make_true_model)
 from backhoe_dob.core.model.soil import SoilModel  # noqa: E402
 
+from ..tolerance import assert_close_on_scale  # noqa: E402
+
 CHAINS = {
     'planar': {},  # the defaults: swing locked, boom/stick/bucket
     'full': {'locked_joints': [], 'joint_names': ['swing', 'boom', 'stick', 'bucket'],
@@ -34,18 +36,11 @@ FAR_BELOW = {'soil.ground_x': [-1.0, 6.0], 'soil.ground_z': [-100.0, -100.0]}
 # -- helpers ------------------------------------------------------------------------------
 def assert_close(quantity: str, joints, actual, expected, *, rtol: float, scale: float,
                  where: str = '') -> None:
-    """Fail with the quantity and joint(s) of the worst entry beyond ``rtol * scale``."""
-    actual = np.asarray(actual, dtype=float)
-    expected = np.asarray(expected, dtype=float)
-    err = np.abs(actual - expected)
-    tol = rtol * scale
-    if not np.all(err <= tol):
-        idx = np.unravel_index(int(np.nanargmax(np.where(np.isfinite(err), err, np.inf))),
-                               err.shape)
-        at = ', '.join(joints[i] for i in idx) if idx else 'value'
-        pytest.fail(f'{quantity}[{at}]: MuJoCo {actual[idx]:.12g} vs Pinocchio '
-                    f'{expected[idx]:.12g}, |diff| {err[idx]:.3g} > {tol:.3g}'
-                    + (f' ({where})' if where else ''))
+    """MuJoCo (actual) against Pinocchio (expected) within ``rtol * scale`` (the suite's
+    rule, test/tolerance.py); the failure names the quantity and the joint."""
+    assert_close_on_scale(actual, expected, rel=rtol, scale=scale, names=joints,
+                          err_msg=f'{quantity}, MuJoCo vs Pinocchio'
+                          + (f' ({where})' if where else ''))
 
 
 def config(chain: str = 'planar', **overrides) -> SuiteConfig:
@@ -230,8 +225,9 @@ def test_measure_reports_like_plant_with_the_same_noise():
         assert isinstance(a, Measurement)
         assert a.t_ns == b.t_ns
         for field in ('q', 'v', 'tau', 'tau_dis', 'force'):
-            np.testing.assert_allclose(getattr(a, field), getattr(b, field), rtol=1e-9,
-                                       atol=1e-9, err_msg=field)
+            # the engines' readings of one state: on each quantity's scale (at least 1)
+            assert_close_on_scale(getattr(a, field), getattr(b, field), rel=1e-9,
+                                  floor=1.0, err_msg=field)
         tau = model.gravity(ref.q)
         mj.step(tau)
         ref.step(tau)

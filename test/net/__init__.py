@@ -218,8 +218,10 @@ def assert_equals_offline(bag: Path, duration: float, **overrides) -> None:
     for name in ('q', 'v', 'tau_dis', 'tau_dis_hat'):
         np.testing.assert_array_equal(getattr(ros, name), getattr(off, name), err_msg=name)
     # q_d of a bag is the recorded plan re-sampled by the analysis (vectorized numpy), not
-    # the controller's own evaluation: equal to rounding
-    np.testing.assert_allclose(ros.q_d, off.q_d, rtol=1e-14, atol=1e-15)
+    # the controller's own evaluation: equal to rounding on q_d's scale
+    from ..tolerance import assert_close_on_scale
+
+    assert_close_on_scale(ros.q_d, off.q_d, rel=1e-14, err_msg='q_d')
 
 
 __all__ = ['DT', 'LOOP_TOPICS', 'NEEDED', 'PROFILE', 'RECORDED', 'STATION',

@@ -14,6 +14,7 @@ import pytest
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from rosproc import REPO_ROOT, allocate_domain_id, ros_env  # noqa: E402
+from tolerance import assert_close_on_scale  # noqa: E402
 
 pytestmark = pytest.mark.ros
 
@@ -58,8 +59,9 @@ def test_lockstep_run_equals_the_offline_simulation(lockstep_bag):
     for name in ('q', 'v', 'tau_dis', 'tau_dis_hat'):
         np.testing.assert_array_equal(getattr(ros, name), getattr(off, name), err_msg=name)
     # q_d of a bag is the recorded plan re-sampled by the analysis (numpy, vectorized), not
-    # the controller's own evaluation: equal to rounding
-    np.testing.assert_allclose(ros.q_d, off.q_d, rtol=1e-14, atol=1e-15)
+    # the controller's own evaluation: equal to rounding on q_d's scale (a joint angle
+    # crossing zero is not held to 1e-15 rad, a few ulps of the others)
+    assert_close_on_scale(ros.q_d, off.q_d, rel=1e-14, err_msg='q_d')
     # the soil was reached, so the comparison covers the loaded part of the cycle
     assert np.max(np.abs(off.tau_dis)) > 10.0
     assert summary['joints'] == ['boom', 'stick', 'bucket']
