@@ -1,11 +1,19 @@
 """Start ROS processes for integration tests and always end them.
 
-Each test gets its own ROS domain id so concurrent tests (and concurrent pytest-xdist
-workers) never see each other's topics:
+Each test gets its own ROS domain id so concurrent tests never see each other's topics.
+A pytest process (each pytest-xdist worker, each session in another worktree or terminal)
+claims a block of BACKHOE_TEST_DOMAIN_SPAN (default 10) ids for as long as it lives (a lock
+file per id in ``/tmp/backhoe_dob_test_domains``, held with flock, released when the process
+ends however it ends), and its tests take the block's ids in turn:
 
-    domain = BACKHOE_TEST_DOMAIN_BASE (default 40)
-             + worker index * BACKHOE_TEST_DOMAIN_SPAN (default 10)
-             + (per-process counter mod span)
+    domain = first id of the claimed block + (per-process counter mod span)
+
+The first block tried is BACKHOE_TEST_DOMAIN_BASE (default 40) + worker index * span, then
+the next ones up to id 199 (200-232 are left for graphs started by hand).  A block is only
+claimed when no live process on the machine runs on one of its ids (a session of an older
+checkout, which does not lock, or a graph started by hand), and an id some other process
+took meanwhile is skipped.  Without the claim every session's worker 0 used 40-49: two
+suites run at once recorded each other's graphs (a 3 s `run --haptic` bag had 3060 states).
 
 Processes run with ``ROS_DOMAIN_ID`` set to it, ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``,
 unbuffered Python output, and stdout/stderr captured to files. `ProcessSet` ends every process
@@ -15,6 +23,7 @@ private rclpy context, to publish, wait for messages and set parameters.
 """
 from __future__ import annotations
 
+import fcntl
 import itertools
 import os
 from pathlib import Path
@@ -29,6 +38,8 @@ REPO_ROOT = Path(__file__).resolve().parents[1]
 DEFAULT_DOMAIN_BASE = 40
 DEFAULT_DOMAIN_SPAN = 10
 MAX_DOMAIN_ID = 232  # Fast DDS's port arithmetic stops here
+MAX_TEST_DOMAIN_ID = 199  # 200-232: graphs started by hand
+LOCK_DIR = Path('/tmp/backhoe_dob_test_domains')
 HANG = 60.0
 """Default deadline (s) of every wait on a condition: tests wait for counts, stamps and
 lines, never for a wall-clock budget, so a deadline only bounds a hang and may be generous
@@ -43,15 +54,91 @@ def worker_index() -> int:
     return int(match.group(1)) if match else 0
 
 
-def allocate_domain_id() -> int:
-    """Next ROS domain id of this worker's block (see the module docstring)."""
-    base = int(os.environ.get('BACKHOE_TEST_DOMAIN_BASE', DEFAULT_DOMAIN_BASE))
-    span = int(os.environ.get('BACKHOE_TEST_DOMAIN_SPAN', DEFAULT_DOMAIN_SPAN))
-    domain = base + worker_index() * span + next(_counter) % span
-    if not 0 <= domain <= MAX_DOMAIN_ID:
-        raise RuntimeError(f'ROS domain id {domain} out of range 0..{MAX_DOMAIN_ID}; '
+_block: tuple[int, int] | None = None  # (first id, span) this process claimed
+_block_locks: list = []                 # its ids' lock files, open (locked) while we live
+
+
+def domains_in_use(exclude_pids: set[int] | None = None) -> dict[int, int]:
+    """``{ROS domain id: pid}`` of live processes whose environment sets ROS_DOMAIN_ID
+    (others' graphs; in-process rclpy contexts are not seen)."""
+    skip = (exclude_pids or set()) | {os.getpid()}
+    out: dict[int, int] = {}
+    for entry in os.listdir('/proc'):
+        if not entry.isdigit() or int(entry) in skip:
+            continue
+        try:
+            env = Path(f'/proc/{entry}/environ').read_bytes()
+        except OSError:
+            continue
+        match = re.search(rb'(?:^|\0)ROS_DOMAIN_ID=(\d+)(?:\0|$)', env)
+        if match:
+            out.setdefault(int(match.group(1)), int(entry))
+    return out
+
+
+def _our_children() -> set[int]:
+    """Pids of this process's descendants (our own graphs are not someone else's)."""
+    parent: dict[int, int] = {}
+    for entry in os.listdir('/proc'):
+        if entry.isdigit():
+            try:
+                stat = Path(f'/proc/{entry}/stat').read_text()
+            except OSError:
+                continue
+            parent[int(entry)] = int(stat.rsplit(')', 1)[1].split()[1])
+    ours, grew = {os.getpid()}, True
+    while grew:
+        more = {pid for pid, ppid in parent.items() if ppid in ours} - ours
+        ours |= more
+        grew = bool(more)
+    return ours
+
+
+def _claim_block(base: int, span: int) -> tuple[int, int]:
+    """Lock every id of the first free block of ``span`` ids; keep the locks for our life."""
+    lock_dir = LOCK_DIR  # not $TMPDIR: every session on the machine must see the same one
+    lock_dir.mkdir(parents=True, exist_ok=True)
+    first = base + worker_index() * span
+    top = max(MAX_TEST_DOMAIN_ID, first + span - 1)
+    if first < 0 or top > MAX_DOMAIN_ID:
+        raise RuntimeError(f'ROS domain ids {first}..{top} out of range 0..{MAX_DOMAIN_ID}; '
                            'lower BACKHOE_TEST_DOMAIN_BASE or BACKHOE_TEST_DOMAIN_SPAN')
-    return domain
+    busy = domains_in_use()
+    for start in [first] + [b for b in range(base, top - span + 2, span) if b != first]:
+        if any(start <= d < start + span for d in busy):
+            continue
+        held = []
+        for domain in range(start, start + span):  # one lock per id: any base and span mix
+            f = open(lock_dir / f'{domain}.lock', 'a')
+            try:
+                fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except OSError:  # another test process has it
+                f.close()
+                break
+            held.append(f)
+        if len(held) == span:
+            _block_locks.extend(held)
+            return start, span
+        for f in held:
+            f.close()
+    raise RuntimeError(f'no free block of {span} ROS domain ids in {base}..{top}: each is '
+                       f'claimed by another test process or in use ({sorted(busy)})')
+
+
+def allocate_domain_id() -> int:
+    """Next ROS domain id of the block this process claimed (see the module docstring)."""
+    global _block
+    if _block is None:
+        base = int(os.environ.get('BACKHOE_TEST_DOMAIN_BASE', DEFAULT_DOMAIN_BASE))
+        span = int(os.environ.get('BACKHOE_TEST_DOMAIN_SPAN', DEFAULT_DOMAIN_SPAN))
+        _block = _claim_block(base, span)
+    start, span = _block
+    busy = domains_in_use(_our_children())
+    for _ in range(span):
+        domain = start + next(_counter) % span
+        if domain not in busy:
+            return domain
+    return domain  # every id of our block in use by others: the counter's, as before
 
 
 def node_pids(name: str, domain: int) -> list[int]:
