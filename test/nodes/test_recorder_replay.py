@@ -105,6 +105,8 @@ def test_replaying_joint_states_into_a_live_observer_reproduces_its_estimate(rec
 
 
 SLOW_READER = r"""
+import os
+import sys
 import time
 import rclpy
 from rclpy.node import Node
@@ -113,19 +115,26 @@ from sensor_msgs.msg import JointState
 rclpy.init()
 node = Node('slow_reader')
 got = [0]
-def slow(msg):  # a receiver that needs 3 ms per state falls behind a 1 kHz replay
+gate = sys.argv[1]
+def slow(msg):
+    # busy until the test opens the gate, which it does once the replay is done: this
+    # reader falls behind however fast or slow the replay runs, and its middleware keeps
+    # receiving and acknowledging into a history of DEPTH, dropping the oldest
     got[0] += 1
-    time.sleep(0.003)
+    while not os.path.exists(gate):
+        time.sleep(0.01)
 node.create_subscription(JointState, 'joint_states', slow, QoSProfile(
-    history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE))
+    history=HistoryPolicy.KEEP_LAST, depth=DEPTH, reliability=ReliabilityPolicy.RELIABLE))
 node.create_timer(0.1, lambda: print(f'received {got[0]}', flush=True))
 print('ready', flush=True)
 rclpy.spin(node)
 """
+#: The slow reader's history depth.
+SLOW_DEPTH = 10
 
 
 def test_replay_says_what_it_published_and_a_reader_that_keeps_up_receives_it_all(
-        recorded, ros_procs, ros_client):
+        recorded, ros_procs, ros_client, tmp_path):
     # The issue saw a Python subscriber get 6,441 of 8,591 joint_states at rate 1. Replay
     # publishes everything (its summary counts it, and every reliable reader acknowledges);
     # a reader whose history is shallower than its callback's backlog drops the rest.
@@ -145,7 +154,10 @@ def test_replay_says_what_it_published_and_a_reader_that_keeps_up_receives_it_al
                           reliability=ReliabilityPolicy.RELIABLE)
     sub = ros_client.node.create_subscription(JointState, 'joint_states',
                                               lambda m: deep.append(m), deep_qos)
-    slow = ros_procs.start([sys.executable, '-c', SLOW_READER], name='slow_reader')
+    gate = tmp_path / 'replay_done'
+    slow = ros_procs.start([sys.executable, '-c',
+                            SLOW_READER.replace('DEPTH', str(SLOW_DEPTH)), str(gate)],
+                           name='slow_reader')
     slow.wait_for_line('ready', timeout=60)
     replay = ros_procs.start_module('backhoe_dob.nodes.replay_node', '--ros-args', '-p',
                                     f'bag:={recorded}', '-p', 'replay_topics:=["joint_states"]',
@@ -158,12 +170,15 @@ def test_replay_says_what_it_published_and_a_reader_that_keeps_up_receives_it_al
     line = replay.wait_for_line(r'replay done: published (\d+) of (\d+) planned', stream='any')
     published, planned_said = int(line.group(1)), int(line.group(2))
     assert published == planned_said == planned
+    # the stalled reader acknowledged all too: its middleware took every state into its
+    # history (replacing the oldest), so replay had nothing left to deliver
     assert 'every reliable reader acknowledged all' in replay.output()
     assert ros_client.spin_until(lambda: len(deep) >= planned, 60), (len(deep), planned)
     ros_client.spin_for(0.5)
     assert len(deep) == planned  # delivery is complete to a reader that keeps it all
-    # what the slow reader took, once its last few queued states are through (it prints
-    # its count every 0.1 s: the same five times in a row)
+    gate.touch()
+    # what the slow reader took, once its queued states are through (it prints its count
+    # every 0.1 s: the same five times in a row)
     counts = []
     deadline = time.monotonic() + 60  # bounds a hang only
     while len(counts) < 5 or len(set(counts[-5:])) != 1:
@@ -171,7 +186,9 @@ def test_replay_says_what_it_published_and_a_reader_that_keeps_up_receives_it_al
         time.sleep(0.2)
         lines = re.findall(r'received (\d+)', slow.stdout())
         counts.append(int(lines[-1]) if lines else -1)
-    assert 0 < counts[-1] < planned  # the receiver, not replay, dropped the rest
+    # the receiver, not replay, dropped the rest: the one state it was busy with, and at
+    # most what its history holds (the newest ones)
+    assert 1 < counts[-1] <= 1 + SLOW_DEPTH < planned, (counts[-1], planned)
     assert re.search(r'late p50 [0-9.e+-]+ ms, p99 [0-9.e+-]+ ms', replay.output())
 
 
