@@ -58,13 +58,21 @@ class TipWatch:
         self.t_ns = stamp_to_ns(msg.header.stamp)
 
 
-def drive(client, pub, tip, twist, sim_seconds, period=0.03, timeout=30.0):
+def drive(client, pub, tip, twist, sim_seconds=None, *, until=None, wall_seconds=None,
+          period=0.03, timeout=60.0):
     """Send `twist` (None: nothing) every `period` wall seconds for `sim_seconds` of sim time
-    (lockstep runs at the loop's pace, not the wall clock's)."""
-    t_end = tip.t_ns + int(sim_seconds * 1e9)
+    (lockstep runs at the loop's pace, not the wall clock's), or until ``until()`` holds, or
+    for `wall_seconds` of wall time; `timeout` (wall) bounds a stalled graph only."""
+    t_end = None if sim_seconds is None else tip.t_ns + int(sim_seconds * 1e9)
+    w_end = None if wall_seconds is None else time.monotonic() + wall_seconds
     end = time.monotonic() + timeout
-    while tip.t_ns < t_end:
-        assert time.monotonic() < end, 'sim time stalled'
+
+    def done():
+        return ((t_end is not None and tip.t_ns >= t_end)
+                or (until is not None and until())
+                or (w_end is not None and time.monotonic() >= w_end))
+    while not done():
+        assert time.monotonic() < end, 'sim time stalled' if until is None else 'no motion'
         if twist is not None:
             msg = TwistStamped()
             msg.twist.linear.x, msg.twist.linear.z, msg.twist.angular.y = twist
@@ -72,27 +80,53 @@ def drive(client, pub, tip, twist, sim_seconds, period=0.03, timeout=30.0):
         client.spin_for(period)
 
 
+#: The deadman in this test [s of wall time]: its loop stands in for the operator, and a
+#: stall of this loaded machine between two of its twists must not read as a released key
+#: (stalls of 0.3-0.85 s were seen at load 28; the 0.15 s default is tested below).
+DEADMAN_S = 0.5
+SPEED = 0.2  # m/s commanded
+BRAKE_ACCEL = 1.5  # m/s², teleop.max_tip_accel
+
+
 def test_twist_moves_the_bucket_tip_and_the_deadman_stops_it(ros_procs, ros_client):
-    start_teleop_graph(ros_procs)
+    start_teleop_graph(ros_procs, deadman=DEADMAN_S)
     tip = TipWatch(ros_client)
     pub = ros_client.node.create_publisher(TwistStamped, 'teleop/bucket_twist', 10)
     assert ros_client.spin_until(lambda: tip.t_ns > 300_000_000, timeout=30), \
         ros_procs.output()
     s0 = tip.s.copy()
     np.testing.assert_allclose(s0, [1.9, 0.45, -1.5708], atol=0.01)
-    drive(ros_client, pub, tip, (0.2, 0.0, 0.0), 1.0)
-    s1 = tip.s.copy()
-    assert s1[0] - s0[0] > 0.1, (s0, s1)  # 0.2 m/s for 1 s after a 0.13 s ramp
+    # the bucket starts to move: how soon, in sim time, is the twist-to-plan latency (wall
+    # time) times the lockstep pace, which is anything on a shared machine: not asserted
+    forward = (SPEED, 0.0, 0.0)
+    drive(ros_client, pub, tip, forward, until=lambda: tip.s[0] > s0[0] + 0.03)
+    sa, ta = tip.s.copy(), tip.t_ns
+    drive(ros_client, pub, tip, forward, 0.5)
+    s1, t1 = tip.s.copy(), tip.t_ns
+    # then at the commanded speed (no faster), straight: no lift, no curl
+    speed = (s1[0] - sa[0]) / ((t1 - ta) * 1e-9)
+    assert 0.5 * SPEED < speed < 1.1 * SPEED, (s0, sa, ta, s1, t1)
     assert abs(s1[1] - s0[1]) < 0.02 and abs(s1[2] - s0[2]) < 0.03, (s0, s1)
-    drive(ros_client, pub, tip, None, 0.7)  # no more commands: deadman, then braking to rest
+    # no more commands: the deadman (wall time) drops the command, then it brakes (sim)
+    drive(ros_client, pub, tip, None, wall_seconds=DEADMAN_S + 0.2)
+    t_dead = tip.t_ns
+    drive(ros_client, pub, tip, None, 0.6)  # braking from 0.2 m/s takes 0.13 s
     s2 = tip.s.copy()
     drive(ros_client, pub, tip, None, 0.3)
     s3 = tip.s.copy()
-    assert s2[0] - s1[0] < 0.1, 'the tip coasted too far after the last command'
-    assert np.all(np.abs(s3 - s2) < 0.005), (s2, s3)
-    drive(ros_client, pub, tip, (0.0, -0.2, 0.0), 0.8)
-    s4 = tip.s.copy()
-    assert s3[1] - s4[1] > 0.07 and abs(s4[0] - s3[0]) < 0.02, (s3, s4)
+    assert np.all(np.abs(s3 - s2) < 0.005), (s2, s3)  # at rest, and it stays
+    # it coasted no further than the deadman's wall time allows (in sim time at this run's
+    # pace, twice over for a pace that changed meanwhile), plus the braking distance
+    coast = SPEED * 2 * (t_dead - t1) * 1e-9 + SPEED ** 2 / (2 * BRAKE_ACCEL) + 0.01
+    assert s2[0] - s1[0] < coast, ('the tip coasted too far after the last command', s1, s2,
+                                   (t_dead - t1) * 1e-9)
+    down = (0.0, -SPEED, 0.0)
+    drive(ros_client, pub, tip, down, until=lambda: tip.s[1] < s3[1] - 0.02)
+    sb, tb = tip.s.copy(), tip.t_ns
+    drive(ros_client, pub, tip, down, 0.4)
+    s4, t4 = tip.s.copy(), tip.t_ns
+    assert 0.5 * SPEED < (sb[1] - s4[1]) / ((t4 - tb) * 1e-9) < 1.1 * SPEED, (sb, tb, s4, t4)
+    assert abs(s4[0] - s3[0]) < 0.02, (s3, s4)
 
 
 def test_gateway_republishes_valid_commands_clamped_and_rejects_the_rest(ros_procs,
