@@ -190,3 +190,45 @@ def test_streamed_metrics_equal_those_of_the_whole_series(tmp_path, compression)
     # the first message of a repeated stamp counts (the estimate repeats differ by 1)
     np.testing.assert_allclose(whole.tau_dis_hat, expected['hat'], atol=1e-12)
     assert streamed.sim_seconds == pytest.approx(6.0)
+
+
+def test_a_state_the_lockstep_plant_sends_again_is_one_sample(tmp_path):
+    """Lockstep: a state nobody answered is sent again every 0.2 s (same stamp, same reading)
+    until its command comes, and the observer answers each copy.  A 1 s run is 1000 samples
+    however many copies the bag holds and wherever the batches cut them; the first estimate
+    of a stamp is the one kept.  (Checked when `run --haptic` reported 3060 samples for a
+    3 s run: the analysis was not it; another session's graph on the same ROS domain was.)"""
+    table = plan([0.5, -0.5, -1.0], [0.05, 0.02, -0.03], seconds=2.0, knots=21)
+    rng = np.random.default_rng(4)
+    want_hat, copies_written = [], 0
+    log = T0
+    with BagWriter(tmp_path / 'resent', flush_period_s=0.01) as bag:
+        for topic in ('joint_states', 'disturbance_estimate', 'disturbance_true'):
+            bag.add_topic('/' + topic, 'sensor_msgs/msg/JointState')
+        bag.add_topic('/reference_trajectory', 'trajectory_msgs/msg/JointTrajectory')
+        bag.write_message('/reference_trajectory', plan_message(table, 0), log)
+        for k in range(1000):
+            stamp = k * MS
+            q = in_force([(0, table)], stamp) + 0.01
+            dis = rng.normal(size=3)
+            copies = 1 + (k % 97 == 0) * 4  # a stalled loop: sent again 4 times
+            for c in range(copies):
+                log += 200 * MS if c else MS
+                bag.write('/joint_states', encode_joint_state(stamp, NAMES, q, q, q), log)
+                bag.write('/disturbance_true', encode_joint_state(stamp, NAMES, effort=dis),
+                          log + 1)
+                # the observer answers each copy (only the first answer is the run's)
+                bag.write('/disturbance_estimate',
+                          encode_joint_state(stamp, NAMES, effort=dis + 0.5 + c), log + 2)
+                copies_written += 1
+            want_hat.append(dis + 0.5)
+    assert copies_written > 1000
+    streamed = analyze_bag(tmp_path / 'resent', batch_bytes=5_000)  # copies across batches
+    whole = load_run(tmp_path / 'resent')
+    assert streamed.samples == len(whole.t) == 1000
+    assert whole.meta['states'] == 1000
+    np.testing.assert_array_equal(np.round(whole.t * 1e9).astype(np.int64),
+                                  np.arange(1000) * MS)
+    np.testing.assert_array_equal(whole.tau_dis_hat, np.array(want_hat))
+    assert streamed.sim_seconds == pytest.approx(1.0)
+    np.testing.assert_allclose(streamed.metrics.position_rms_rad, 0.01, rtol=1e-9)
