@@ -239,15 +239,17 @@ def children(pid: int) -> list[int]:
     return found
 
 
-def recorded_count(bag: Path, topic: str) -> int:
-    """Messages of ``topic`` readable so far in a bag that is being written."""
+def recorded_states(bag: Path, topic: str = 'joint_states') -> int:
+    """Distinct stamps of ``topic`` readable so far in a bag that is being written (the
+    lockstep plant re-sends a state it waits on: messages overcount the states)."""
     from backhoe_dob.bag.reader import open_bag
     from backhoe_dob.bag.schemas import BagError
 
     try:
         with open_bag(bag) as b:
-            info = b.topics().get(topic)
-            return info.message_count if info else 0
+            if not b.topics().get('/' + topic):
+                return 0
+            return len(np.unique(b.joint_states(topic).stamp_ns))
     except BagError:
         return 0  # nothing written yet
 
@@ -264,8 +266,11 @@ def test_a_sigkilled_run_leaves_a_bag_that_reindex_makes_whole(ros_procs, tmp_pa
     bag = tmp_path / 'killed_run'
     run = ros_procs.start_module('backhoe_dob.cli', 'run', '--duration', '60', '--bag',
                                  str(bag), name='run')
-    deadline = time.monotonic() + 120  # bounds a hang only
-    while recorded_count(bag, '/joint_states') < 2000:
+    # bounds a hang only (run itself gives up after 60 s without a new state)
+    deadline = time.monotonic() + 240
+    # 2000 states on disk (not messages: under load the plant re-sends many a state while
+    # it waits, and 2000 messages were once 1897 states, less than the 1900 asserted below)
+    while recorded_states(bag) < 2000:
         assert run.returncode is None, run.output()
         assert time.monotonic() < deadline, run.output()
         time.sleep(0.2)
