@@ -208,11 +208,12 @@ def test_colcon_build_installs_every_executable_where_ros2_run_looks(tmp_path):
     env['AMENT_PREFIX_PATH'] = os.pathsep.join(
         [str(tmp_path / 'install' / 'backhoe_dob'), env.get('AMENT_PREFIX_PATH', '')])
     # the compiled kernels are built into the install and used from there
-    assert list((site / 'backhoe_dob' / 'core').glob('_kernels*.so'))
+    model = site / 'backhoe_dob' / 'core' / 'model'  # where _kernels.c and kernels.py live
+    assert list(model.glob('_kernels*.so'))
     probe = subprocess.run(
         [sys.executable, '-c', 'import backhoe_dob.core.model.kernels as k; print(k.available(), '
          'k.__file__)'], env=env, capture_output=True, text=True, timeout=60, cwd=tmp_path)
-    assert probe.stdout.split() == ['True', str(site / 'backhoe_dob' / 'core' / 'kernels.py')]
+    assert probe.stdout.split() == ['True', str(model / 'kernels.py')]
     share = tmp_path / 'install' / 'backhoe_dob' / 'share' / 'backhoe_dob'
     assert (share / 'config' / 'backhoe.urdf').is_file()
     assert (share / 'config' / 'presets' / 'paper-sim.yaml').is_file()
