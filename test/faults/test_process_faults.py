@@ -301,7 +301,10 @@ def test_stalled_controller_makes_a_hold_and_the_estimate_stays_true(ros_procs, 
     rec['true'] = fault_client.record(JointState, 'disturbance_true', publisher_qos(STATE_QOS))
     # into the soil (the bucket enters it at ~1.5 s of the cycle)
     assert fault_client.spin_until(lambda: _stamp_of_last(rec['states']) > 2.0, HANG)
-    held_before = _held(fault_client)
+    # the plant's diagnostics (once a second of wall time) may not have reached us yet on a
+    # loaded machine: wait for one rather than read none
+    held_before = fault_client.wait_status('plant_node', lambda s: True,
+                                           timeout=HANG).count('cycles_held')
     ctl = procs['controller_node']
     ctl.send_signal(signal.SIGSTOP)
     try:
