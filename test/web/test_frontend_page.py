@@ -183,10 +183,15 @@ def test_a_key_press_moves_the_simulated_bucket(ros_procs, ros_client, browser_p
     x2, t2 = page.evaluate('[window.backhoe.tip[0], window.backhoe.t]')
     _wait(page, f'window.backhoe.t > {t2} + 0.3', timeout=30)
     assert abs(page.evaluate('window.backhoe.tip[0]') - x2) < 0.004
-    page.keyboard.down('KeyS')  # down
-    _wait(page, f'window.backhoe.t > {t2} + 1.0', timeout=30)
+    page.keyboard.down('KeyS')  # down: again, how soon it starts is latency x pace
+    z2 = page.evaluate('window.backhoe.tip[1]')
+    _wait(page, f'window.backhoe.tip[1] < {z2} - 0.02', timeout=30)
+    xb, zb, tb = page.evaluate('[...window.backhoe.tip.slice(0, 2), window.backhoe.t]')
+    _wait(page, f'window.backhoe.t > {tb} + 0.4', timeout=30)
+    x3, z3, t3 = page.evaluate('[...window.backhoe.tip.slice(0, 2), window.backhoe.t]')
     page.keyboard.up('KeyS')
-    assert page.evaluate('window.backhoe.tip[1]') < z1 - 0.05
+    assert 0.5 * 0.3 < (zb - z3) / (t3 - tb) < 1.1 * 0.3, (t2, z2, tb, zb, t3, z3)
+    assert abs(x3 - x2) < 0.02
     assert page.errors == []
 
 
