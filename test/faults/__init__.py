@@ -317,8 +317,8 @@ import rclpy
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from backhoe_dob.nodes.ros_util import STATE_QOS, COMMAND_QOS
-from backhoe_dob.nodes.runtime import (LeanExecutor, ExternalShutdownException,
-                                       RealtimeSettings, apply_realtime)
+from backhoe_dob.nodes.runtime import LeanExecutor, ExternalShutdownException
+from backhoe_dob.nodes.realtime import RealtimeSettings, apply_realtime
 
 drop_states, drop_commands, delay_ms = map(float, sys.argv[1:4])
 rng = random.Random(int(sys.argv[4]))

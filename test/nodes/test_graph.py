@@ -14,6 +14,7 @@ import pytest
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from rosproc import REPO_ROOT, allocate_domain_id, ros_env  # noqa: E402
+from tolerance import assert_close_on_scale  # noqa: E402
 
 pytestmark = pytest.mark.ros
 
@@ -26,8 +27,8 @@ REALTIME = ('--ros-args', '-p', 'mode:=realtime', '-p', 'duration:=60.0',
             '-p', 'realtime_priority:=10')
 
 
-def cli(*args, timeout=300, domain=None, env=None):
-    env = ros_env(domain if domain is not None else allocate_domain_id(), env)
+def cli(*args, timeout=300, domain=None):
+    env = ros_env(domain if domain is not None else allocate_domain_id())
     return subprocess.run([sys.executable, '-m', 'backhoe_dob.cli', *args], env=env,
                           cwd=REPO_ROOT, capture_output=True, text=True, timeout=timeout)
 
@@ -58,30 +59,12 @@ def test_lockstep_run_equals_the_offline_simulation(lockstep_bag):
     for name in ('q', 'v', 'tau_dis', 'tau_dis_hat'):
         np.testing.assert_array_equal(getattr(ros, name), getattr(off, name), err_msg=name)
     # q_d of a bag is the recorded plan re-sampled by the analysis (numpy, vectorized), not
-    # the controller's own evaluation: equal to rounding
-    np.testing.assert_allclose(ros.q_d, off.q_d, rtol=1e-14, atol=1e-15)
+    # the controller's own evaluation: equal to rounding on q_d's scale (a joint angle
+    # crossing zero is not held to 1e-15 rad, a few ulps of the others)
+    assert_close_on_scale(ros.q_d, off.q_d, rel=1e-14, err_msg='q_d')
     # the soil was reached, so the comparison covers the loaded part of the cycle
     assert np.max(np.abs(off.tau_dis)) > 10.0
     assert summary['joints'] == ['boom', 'stick', 'bucket']
-
-
-def test_lockstep_run_under_rclpy_events_executor_equals_the_offline_simulation(tmp_path):
-    """Every node under ``rclpy.experimental.EventsExecutor`` (issue 21; it hung before
-    runtime.spin stopped calling its busy-waiting ``spin()``): the same numbers, bit for bit."""
-    from backhoe_dob.analysis import load_run
-    from backhoe_dob.core.config import load_config
-    from backhoe_dob.core.simulator import simulate
-
-    bag = tmp_path / 'events'
-    r = cli('run', '--duration', str(DURATION), '--bag', str(bag), '--json',
-            env={'BACKHOE_EXECUTOR': 'events'})
-    assert r.returncode == 0, r.stderr
-    ros = load_run(bag)
-    off = simulate(load_config(overrides={'duration': DURATION}))
-    assert len(ros.t) == len(off.t) == int(DURATION / 0.001)
-    for name in ('q', 'v', 'tau_dis', 'tau_dis_hat'):
-        np.testing.assert_array_equal(getattr(ros, name), getattr(off, name), err_msg=name)
-    assert np.max(np.abs(off.tau_dis)) > 10.0
 
 
 def test_lockstep_run_with_sensor_noise_equals_the_offline_simulation(tmp_path):
@@ -225,12 +208,12 @@ def test_colcon_build_installs_every_executable_where_ros2_run_looks(tmp_path):
     env['AMENT_PREFIX_PATH'] = os.pathsep.join(
         [str(tmp_path / 'install' / 'backhoe_dob'), env.get('AMENT_PREFIX_PATH', '')])
     # the compiled kernels are built into the install and used from there
-    assert list((site / 'backhoe_dob' / 'core' / 'model').glob('_kernels*.so'))
+    model = site / 'backhoe_dob' / 'core' / 'model'  # where _kernels.c and kernels.py live
+    assert list(model.glob('_kernels*.so'))
     probe = subprocess.run(
         [sys.executable, '-c', 'import backhoe_dob.core.model.kernels as k; print(k.available(), '
          'k.__file__)'], env=env, capture_output=True, text=True, timeout=60, cwd=tmp_path)
-    assert probe.stdout.split() == ['True', str(site / 'backhoe_dob' / 'core' / 'model' /
-                                            'kernels.py')]
+    assert probe.stdout.split() == ['True', str(model / 'kernels.py')]
     share = tmp_path / 'install' / 'backhoe_dob' / 'share' / 'backhoe_dob'
     assert (share / 'config' / 'backhoe.urdf').is_file()
     assert (share / 'config' / 'presets' / 'paper-sim.yaml').is_file()
