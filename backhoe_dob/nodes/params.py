@@ -23,6 +23,7 @@ command-line order, as rclpy merges them), the ``preset`` file, and ``-p`` optio
 from __future__ import annotations
 
 import math
+import re
 import sys
 from typing import Any, Callable
 
@@ -38,8 +39,8 @@ from ..core.config.spec import check as check_value
 from ..core.config.spec import nearest, typed
 from ..core.errors import BackhoeError, raise_all
 
-__all__ = ['NodeParameters', 'check_params_files', 'coerce', 'descriptor', 'ros_sources',
-           'use_command_line']
+__all__ = ['NodeParameters', 'check_params_files', 'coerce', 'descriptor', 'ros_args_error',
+           'ros_sources', 'use_command_line']
 
 #: ROS parameter type of each kind of the table.
 ROS_TYPE = {
@@ -169,18 +170,67 @@ def explicit_names(argv: list[str], fqn: str) -> set[str]:
     return names
 
 
-def check_params_files(argv: list[str] | None) -> None:
-    """Fail fast, in one line (exit 2), on parameters rcl would refuse or silently ignore.
+#: rcl's words for a bad ``--ros-args`` item, and what the item needs.
+_RCL_REASONS = (
+    ("Couldn't parse remap rule", 'a remap rule is FROM:=TO'),
+    ("Couldn't parse log level", 'a log level is one of debug, info, warn, error, fatal, '
+                                 'or LOGGER:=LEVEL'),
+    ("Couldn't parse parameter override rule", 'a parameter is NAME:=VALUE, the value in '
+                                               'YAML'),
+    ("Couldn't parse params file", 'not a parameter file rcl can read'),
+)
 
-    A missing or unparsable ``--params-file`` makes ``rclpy.init`` raise with a traceback;
-    a value whose type differs from an earlier one of the same parameter (a second file's
-    ``use_dob: "yes"`` after ``use_dob: true``, ``-p dt:=0.5`` after ``dt: 1``) is kept by
-    rcl but never used by rclpy. Both are reported here, before ``rclpy.init``.
+
+def ros_args_error(argv: list[str]) -> str:
+    """What rcl would refuse in the ``--ros-args`` of `argv`, in one line ('' if nothing).
+
+    ``rclpy.init`` raises ``RCLError`` (after rcl logged "Failed to parse global
+    arguments") or ``UnknownROSArgsError``, with a traceback; rcl's own parser, run here
+    first, logs nothing.
     """
+    from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+
     try:
-        _, ignored = paramfile.merge(ros_sources(list(sys.argv if argv is None else argv)))
+        _rclpy.rclpy_remove_ros_args(list(argv))
+    except _rclpy.UnknownROSArgsError as exc:
+        unknown = re.findall(r"'([^']*)'", str(exc)) or [str(exc)]
+        return (f'unknown ROS argument{"s" if len(unknown) > 1 else ""} '
+                f'{", ".join(unknown)} (after --ros-args: -p NAME:=VALUE, --params-file '
+                'FILE, -r FROM:=TO, --log-level LEVEL, -e ENCLAVE, ...)')
+    except _rclpy.RCLError as exc:
+        text = str(exc).removeprefix('Failed to parse ROS arguments: ')
+        text = text.split(', at /')[0].split('. Error:')[0].strip()
+        if text.startswith("Couldn't parse trailing"):
+            flag = re.search(r'(--?[A-Za-z][\w-]*)', text)
+            return f'{flag.group(1) if flag else text} needs a value; none follows it'
+        for start, need in _RCL_REASONS:
+            if text.startswith(start):
+                given = text.partition(': ')[2].strip("'")
+                return f'{given}: {need}'
+        return text
+    return ''
+
+
+def check_params_files(argv: list[str] | None) -> None:
+    """Fail fast, in one line (exit 2), on a command line rcl would refuse and on
+    parameters it would refuse or silently ignore.
+
+    A missing or unparsable ``--params-file`` (with the line and column of a YAML error), a
+    malformed ``-p``, a bad ``-r``, ``--log-level`` or other ``--ros-args`` item make
+    ``rclpy.init`` raise with a traceback; a value whose type differs from an earlier one of
+    the same parameter (a second file's ``use_dob: "yes"`` after ``use_dob: true``,
+    ``-p dt:=0.5`` after ``dt: 1``) is kept by rcl but never used by rclpy. Each is
+    reported here, before ``rclpy.init``; every node's ``main`` calls this first.
+    """
+    argv = list(sys.argv if argv is None else argv)
+    try:
+        _, ignored = paramfile.merge(ros_sources(argv))
         if ignored:
             raise ConfigError(ignored[0])
+        bad = ros_args_error(argv)
+        if bad:
+            print(f'bad --ros-args: {bad}', file=sys.stderr, flush=True)
+            raise SystemExit(2)
     except ConfigError as exc:
         for line in exc.lines():
             print(f'configuration error: {line}', file=sys.stderr, flush=True)

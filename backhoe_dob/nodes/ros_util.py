@@ -26,7 +26,7 @@ from rclpy.executors import ExternalShutdownException
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 
-from backhoe_dob.nodes.params import use_command_line
+from backhoe_dob.nodes.params import ros_args_error, use_command_line
 from backhoe_dob.topics import (FRONTEND_READ, LOG_DEPTH, RELIABLE, TOPIC_BY_NAME,
                                 TRANSIENT_LOCAL)
 from backhoe_dob.nodes.runtime import DEFAULT_TIMER_SLACK_NS, ExecutorKind, spin
@@ -542,7 +542,8 @@ def run_node(
     Raises
     ------
     SystemExit
-        With status 2 on a configuration error.
+        With status 2 on a configuration error or ``--ros-args`` rcl would refuse (one
+        line, no traceback).
 
     Examples
     --------
@@ -555,6 +556,10 @@ def run_node(
               flush=True)
         raise SystemExit(2)
     name = getattr(node_cls, '__name__', 'node')
+    bad = ros_args_error(sys.argv if args is None else args)
+    if bad:  # rclpy.init would raise with a traceback (nodes' mains say it earlier)
+        print(f'{name}: bad --ros-args: {bad}', file=sys.stderr, flush=True)
+        raise SystemExit(2)
     signals = prepare_process(name, shutdown_timeout)
     use_command_line(args)
     rclpy.init(args=args)
