@@ -86,8 +86,6 @@ def context(spec) -> dict:
     if spec.when is not None:
         ctx[spec.when[0]] = spec.when[1]
         ctx.update(NEEDS.get(spec.when[0], {}))
-    if spec.name == 'joint_names':
-        ctx['locked_joints'] = ['swing_is_free']  # the four joints, nothing locked
     return ctx
 
 

@@ -51,3 +51,14 @@ def test_bad_ros_args_end_every_executable_with_one_line_and_exit_2(executable, 
     assert r.returncode == 2, r.stdout + r.stderr
     line = _one_line(r)
     assert line.startswith('bad --ros-args: ') and BAD_ROS_ARGS[args] in line, line
+
+
+@pytest.mark.parametrize('executable', EXECUTABLES)
+def test_a_wrong_joint_names_is_what_every_executable_names(executable):
+    # the controller said `mass_scale and inertia_scale need 1 or 3 values`, the haptic
+    # bridge `haptic.joint_scale needs 1 or 1 values`: neither was set
+    r = _entry(executable, '--ros-args', '-p', 'joint_names:=[a]', '-p', 'kp:=[1.0,2.0,3.0]')
+    assert r.returncode == 2, r.stdout + r.stderr
+    line = _one_line(r)
+    assert "joint_names ['a'] do not match the model's moving joints ['boom', 'stick', " \
+        "'bucket'] (locked: ['swing'])" in line, line

@@ -3,8 +3,10 @@ table's rules (:mod:`.table`, :mod:`.spec`) and nothing else."""
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+import functools
 from pathlib import Path
 from typing import Any, Mapping
+from xml.etree import ElementTree
 
 import numpy as np
 
@@ -18,13 +20,55 @@ from .table import PARAM_BY_NAME, PARAMS
 PLANAR_NAMES = ('boom', 'stick', 'bucket')
 
 
+#: URDF joint types that move (Pinocchio keeps them in the model; ``fixed`` ones it folds).
+_MOVING = ('revolute', 'continuous', 'prismatic')
+
+
+@functools.lru_cache(maxsize=16)
+def _urdf_joints(path: str, _mtime_ns: int, _size: int) -> tuple[str, ...] | None:
+    try:
+        root = ElementTree.parse(path).getroot()
+    except (ElementTree.ParseError, OSError):
+        return None  # the model's own parser says what is wrong with it
+    return tuple(j.get('name', '') for j in root.iter('joint') if j.get('type') in _MOVING)
+
+
+def urdf_joints(path: Path) -> tuple[str, ...] | None:
+    """The moving joints a URDF names, in file order (None if it cannot be read)."""
+    try:
+        stat = path.stat()
+    except OSError:
+        return None
+    return _urdf_joints(str(path), stat.st_mtime_ns, stat.st_size)
+
+
+def _check_joint_names(names: tuple[str, ...], v: Mapping[str, Any]) -> None:
+    """joint_names against the URDF's joints that are not locked, before any per-joint
+    vector's length is checked against joint_names: with a wrong joint_names every such
+    check would blame a vector that is right for the arm (``kp needs 1 or 1 values``)."""
+    urdf = Path(v['urdf_path']) if v['urdf_path'] else config_dir() / 'backhoe.urdf'
+    joints = urdf_joints(urdf)
+    if joints is None:
+        return
+    unknown = [j for j in v['locked_joints'] if j not in joints]
+    if unknown:
+        raise ConfigError(f'locked_joints names {unknown[0]!r}, which is not a moving joint '
+                          f'of {urdf.name} ({", ".join(joints)})')
+    locked = [j for j in v['locked_joints'] if j not in names]
+    moving = [j for j in joints if j not in locked]
+    if set(names) != set(moving):
+        raise ConfigError(f'joint_names {list(names)} do not match the model\'s moving joints '
+                          f'{moving} (locked: {locked})')
+
+
 def checked_values(values: Mapping[str, Any]) -> tuple[dict[str, Any], tuple[str, ...]]:
     """Every parameter's value (the default where `values` has none) checked by its spec and
     the relations between them, and the joint names the run uses.
 
     Raises one ConfigError with a line for each bad value: an unknown name (with the nearest
-    known one), a value against its own rules; then, if each value is good alone, for the
-    first two values against a relation.
+    known one), a value against its own rules; then, if each value is good alone, for
+    joint_names that are not the URDF's moving joints, or else for each per-joint vector of
+    the wrong length, or for the first two values against a relation.
     """
     errors = [ConfigError(f'unknown parameter {name!r}' + nearest(name, list(PARAM_BY_NAME)))
               for name in sorted(set(values) - set(PARAM_BY_NAME))]
@@ -40,6 +84,7 @@ def checked_values(values: Mapping[str, Any]) -> tuple[dict[str, Any], tuple[str
     names = tuple(v['joint_names'])
     if v['cycle'] == 'dig-swing-dump' and names == PLANAR_NAMES:
         names = ('swing', *names)  # the whole cycle swings: the planar chain gains the swing
+    _check_joint_names(names, v)
     for p in PARAMS:
         # the loop's per-joint vectors; another node checks its own with its joints
         if p.length in (JOINT, JOINT_OR_EMPTY) and p.reader in ('offline', 'nodes', 'realtime'):
