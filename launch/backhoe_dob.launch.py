@@ -5,21 +5,30 @@
 
 Arguments (``ros2 launch backhoe_dob backhoe_dob.launch.py --show-args``): ``params_file``
 (default: the package's config/backhoe_dob.yaml), ``preset`` (paper-sim, paper-cosim,
-tuned, tuned-mismatch, dig-swing-dump, dig-swing-dump-mismatch; empty = none), ``mode``
-(lockstep | realtime), ``cycle`` (dig | dig-swing-dump: the whole cycle with the payload
-weighed, docs/payload.md), ``use_dob`` (true |
-false), ``record`` (true | false: also start recorder_node), ``bag_path`` (the recorder's
-bag directory; empty = bags/backhoe_<time>), ``namespace``, ``exit_when_done`` (auto | true
-| false: end the launch when the plant has run the dig cycle; auto = true in lockstep),
-``composed`` (true | false: the four suite nodes in one process, one executor: the faster
-lockstep; in realtime on 2 cores the four processes at real-time priority keep 1 kHz
-better, see docs/realtime.md).
+tuned, tuned-mismatch, dig-swing-dump, dig-swing-dump-mismatch), ``mode`` (lockstep |
+realtime), ``cycle`` (dig | dig-swing-dump: the whole cycle with the payload weighed,
+docs/payload.md), ``use_dob`` (true | false), ``record`` (true | false: also start
+recorder_node), ``bag_path`` (the recorder's bag directory; empty = bags/backhoe_<time>),
+``namespace``, ``exit_when_done`` (auto | true | false: end the launch when the plant has
+run the cycle; auto = true in lockstep), ``composed`` (true | false: the four suite nodes in
+one process, one executor: the faster lockstep; in realtime on 2 cores the four processes at
+real-time priority keep 1 kHz better, see docs/realtime.md).
 
-Every argument is checked before any node starts, so a bad one leaves nothing running. A
-node that exits with an error ends the launch (exit code 1, naming it); so does the plant
-once the cycle is done, with ``exit_when_done``.
+``preset``, ``mode``, ``cycle`` and ``use_dob`` are empty by default, which means: as
+``params_file`` has it. Only an argument given on the command line reaches the nodes (in a
+block of each node's own name, so it beats every block of ``params_file``), and one that
+contradicts the preset in effect (``preset:=dig-swing-dump cycle:=dig``) is refused: the
+preset would win in the nodes. ``exit_when_done:=auto`` follows the mode in effect, the
+``mode`` argument's or else the file's: true in lockstep; in realtime as the file says.
+
+Every argument and the whole configuration they make with ``params_file`` are checked
+before any node starts, by the suite's own loader (as ``backhoe-dob simulate --params``
+reads a file): one line for each bad value, exit code 1, nothing left running. A node that
+exits with an error ends the launch (exit code 1, naming it); so does the plant once the
+cycle is done, with ``exit_when_done``.
 """
 import os
+import tempfile
 
 from ament_index_python.packages import get_package_share_directory
 from launch import LaunchDescription
@@ -27,9 +36,14 @@ from launch.actions import DeclareLaunchArgument, EmitEvent, OpaqueFunction, Reg
 from launch.event_handlers import OnProcessExit
 from launch.events import Shutdown
 from launch_ros.actions import Node
+import yaml
 
 GRAPH = ('plant_node', 'trajectory_node', 'controller_node', 'observer_node')
 BOOLS = ('true', 'false')
+#: Arguments that set a parameter of the same name, empty = as params_file has it.
+PARAMETERS = ('preset', 'mode', 'cycle', 'use_dob')
+#: Arguments of the launch itself, and the values each may take.
+CHOICES = {'record': BOOLS, 'composed': BOOLS, 'exit_when_done': ('auto', *BOOLS)}
 
 
 def _presets(share):
@@ -37,41 +51,81 @@ def _presets(share):
     return sorted(f[:-5] for f in os.listdir(folder) if f.endswith('.yaml'))
 
 
+def _fqn(namespace, name):
+    namespace = namespace.strip('/')
+    return f'/{namespace}/{name}' if namespace else f'/{name}'
+
+
+def _configuration(arg):
+    """What the nodes will run with: the parameters the arguments set (only those given),
+    the plant's exit_when_done and the launch's own switches; or a RuntimeError with one
+    line for each bad argument or value."""
+    from backhoe_dob.core.config import (ConfigError, load_config, paramfile, preset_path,
+                                         read_params_file)
+
+    lines = [f'{name} must be one of {", ".join(allowed)}, got {arg[name]!r}'
+             for name, allowed in CHOICES.items() if arg[name] not in allowed]
+    # typed as a -p value is (use_dob:=True is a bool; use_dob:=maybe is refused below)
+    given = {name: paramfile.rcl_scalar(arg[name]) for name in PARAMETERS if arg[name]}
+    cfg = None
+    try:
+        values = read_params_file(arg['params_file'])
+        preset = given.get('preset') or values.get('preset')
+        if preset:
+            of_preset = read_params_file(preset_path(preset))
+            lines += [f'{name}:={arg[name]} contradicts preset {preset}, which sets {name} '
+                      f'{of_preset[name]!r}: give one or the other'
+                      for name in given if name in of_preset and of_preset[name] != given[name]]
+        cfg = load_config(arg['params_file'], preset=given.get('preset'), overrides={
+            **given, **({'bag_path': arg['bag_path']} if arg['bag_path'] else {})})
+    except ConfigError as exc:
+        lines += exc.lines()
+    if lines:
+        raise RuntimeError('\n'.join(lines))
+    exit_when_done = {'auto': cfg.mode == 'lockstep' or cfg.exit_when_done,
+                      'true': True, 'false': False}[arg['exit_when_done']]
+    return given, exit_when_done
+
+
+def _overrides_file(blocks):
+    """A parameter file of one block per node (what launch_ros writes for a dict), for the
+    composed process, whose four nodes each read their own block."""
+    with tempfile.NamedTemporaryFile('w', prefix='backhoe_dob_launch_', suffix='.yaml',
+                                     delete=False) as f:
+        yaml.safe_dump({node: {'ros__parameters': params} for node, params in blocks.items()},
+                       f)
+        return f.name
+
+
 def _graph(context, share):
     """The nodes, once every argument is known to be good (raises before any starts)."""
     arg = context.launch_configurations
-    params_file = arg['params_file']
-    if not os.path.isfile(params_file):
-        raise RuntimeError(f'params_file not found: {params_file}')
-    from backhoe_dob.core.config import paramfile
-    from backhoe_dob.core.errors import ConfigError
-    try:
-        paramfile.load(params_file)
-    except ConfigError as exc:
-        raise RuntimeError(str(exc)) from None
-    mode, record, composed = arg['mode'], arg['record'] == 'true', arg['composed'] == 'true'
-    exit_when_done = {'auto': mode == 'lockstep', 'true': True, 'false': False}[
-        arg['exit_when_done']]
-    shared = {'mode': mode, 'preset': arg['preset'], 'cycle': arg['cycle']}
+    given, exit_when_done = _configuration(arg)
+    record, composed = arg['record'] == 'true', arg['composed'] == 'true'
+    shared = {k: v for k, v in given.items() if k != 'use_dob'}
     extra = {'plant_node': {'exit_when_done': exit_when_done},
-             'controller_node': {'use_dob': arg['use_dob'] == 'true'},
+             'controller_node': {k: v for k, v in given.items() if k == 'use_dob'},
              'recorder_node': {'bag_path': arg['bag_path']} if arg['bag_path'] else {}}
+    overrides = {name: dict(shared, **extra.get(name, {}))
+                 for name in GRAPH + ('recorder_node',)}
     nodes = {}
     for name in GRAPH + (('recorder_node',) if record else ()):
+        # launch_ros writes a dict into a block of the node's own name
         nodes[name] = Node(package='backhoe_dob', executable=name, name=name,
                            namespace=arg['namespace'],
-                           parameters=[params_file, dict(shared, **extra.get(name, {}))],
+                           parameters=[arg['params_file']]
+                           + ([overrides[name]] if overrides[name] else []),
                            output='screen', emulate_tty=True)
     if composed:
         # one process for the four (no name: it would rename every node in it); each node
-        # declares its own parameters from the same file; it ends when its plant is done
+        # declares its own parameters from the same files; it ends when its plant is done
         for name in GRAPH:
             del nodes[name]
+        own = _overrides_file({_fqn(arg['namespace'], name): overrides[name]
+                               for name in GRAPH})
         nodes['plant_node'] = Node(
             package='backhoe_dob', executable='composed_node', namespace=arg['namespace'],
-            parameters=[params_file, dict(shared, **extra['plant_node'],
-                                          **extra['controller_node'])],
-            output='screen', emulate_tty=True)
+            parameters=[arg['params_file'], own], output='screen', emulate_tty=True)
 
     names = {id(node): name for name, node in nodes.items()}
 
@@ -92,32 +146,39 @@ def _graph(context, share):
 
 def generate_launch_description():
     share = get_package_share_directory('backhoe_dob')
+    # no choices= here: launch would log a refused value twice; _configuration says it once
     return LaunchDescription([
         DeclareLaunchArgument('params_file',
                               default_value=os.path.join(share, 'config', 'backhoe_dob.yaml'),
                               description='ROS parameter file of the suite'),
-        DeclareLaunchArgument('preset', default_value='', choices=[''] + _presets(share),
-                              description='gains preset applied on top of params_file'),
-        DeclareLaunchArgument('mode', default_value='lockstep',
-                              choices=['lockstep', 'realtime'], description='timing mode'),
-        DeclareLaunchArgument('cycle', default_value='dig', choices=['dig', 'dig-swing-dump'],
+        DeclareLaunchArgument('preset', default_value='',
+                              description='gains preset applied on top of params_file: '
+                                          f'{", ".join(_presets(share))}; empty = as '
+                                          'params_file has it (none unless it names one)'),
+        DeclareLaunchArgument('mode', default_value='',
+                              description='timing mode: lockstep or realtime; empty = as '
+                                          'params_file has it (lockstep unless it says '
+                                          'realtime)'),
+        DeclareLaunchArgument('cycle', default_value='',
                               description="dig (the paper's) or dig-swing-dump (4-DOF, payload "
-                                          'weighed)'),
-        DeclareLaunchArgument('use_dob', default_value='true', choices=list(BOOLS),
-                              description='controller adds the disturbance estimate'),
-        DeclareLaunchArgument('record', default_value='false', choices=list(BOOLS),
-                              description='also record the topics with recorder_node'),
+                                          'weighed); empty = as params_file has it'),
+        DeclareLaunchArgument('use_dob', default_value='',
+                              description='true or false: the controller adds the disturbance '
+                                          'estimate; empty = as params_file has it'),
+        DeclareLaunchArgument('record', default_value='false',
+                              description='true or false: also record the topics with '
+                                          'recorder_node'),
         DeclareLaunchArgument('bag_path', default_value='',
-                              description="recorder's bag directory; empty = "
-                                          'bags/backhoe_<time>'),
+                              description="recorder's bag directory; empty = as params_file "
+                                          'has it (bags/backhoe_<time> unless it names one)'),
         DeclareLaunchArgument('namespace', default_value='',
                               description='namespace of the whole suite'),
         DeclareLaunchArgument('exit_when_done', default_value='auto',
-                              choices=['auto', 'true', 'false'],
-                              description='end the launch when the plant has run the cycle '
-                                          '(auto: in lockstep)'),
-        DeclareLaunchArgument('composed', default_value='false', choices=list(BOOLS),
-                              description='plant, trajectory, controller and observer in one '
-                                          'process (composed_node)'),
+                              description='auto, true or false: end the launch when the plant '
+                                          'has run the cycle (auto: in lockstep; in realtime '
+                                          "as params_file's exit_when_done)"),
+        DeclareLaunchArgument('composed', default_value='false',
+                              description='true or false: plant, trajectory, controller and '
+                                          'observer in one process (composed_node)'),
         OpaqueFunction(function=_graph, args=[share]),
     ])

@@ -35,6 +35,7 @@ from rclpy.parameter import Parameter
 
 from ..core.config import (PARAM_BY_NAME, ConfigError, ParamSpec, SuiteConfig, node_params,
                            paramfile, preset_path, read_params_file)
+from ..core.config.files import ros_own
 from ..core.config.spec import check as check_value
 from ..core.config.spec import nearest, typed
 from ..core.errors import BackhoeError, raise_all
@@ -53,8 +54,6 @@ ROS_TYPE = {
     'string_array': Parameter.Type.STRING_ARRAY,
 }
 _INT_MAX = 2**63 - 1
-#: Parameters rclpy itself declares on every node (not ours, never warned about).
-ROS_OWN = ('use_sim_time', 'start_type_description_service')
 
 _command_line: list[str] | None = None
 
@@ -250,7 +249,7 @@ def ignored_names(argv: list[str], fqn: str, node_name: str) -> list[str]:
         if not paramfile.node_matches(pattern, fqn):
             continue
         for name in params:
-            if name in seen or name in ROS_OWN or name.startswith('qos_overrides.'):
+            if name in seen or ros_own(name):
                 continue
             seen.add(name)
             spec = PARAM_BY_NAME.get(name)

@@ -1,22 +1,36 @@
 """Every input a ROS user gives is used or refused with one line (issue 20): ``--ros-args``,
 ``-p`` values, parameter files and the launch's arguments; no traceback for any of them.
 
-The tests without a mark start the executables as ``backhoe-dob run`` does (``python -m
-backhoe_dob.nodes.entry <executable>``); the ``ros_cli`` ones repeat what matters with the
-real ``ros2 run`` and ``ros2 launch`` from a colcon install.
+The tests without the ``ros_cli`` mark start the executables as ``backhoe-dob run`` does
+(``python -m backhoe_dob.nodes.entry <executable>``); the ``ros_cli`` ones do the same with
+the real ``ros2 run`` and ``ros2 launch`` on a colcon install (they skip without the CLI).
 """
 from __future__ import annotations
 
+from pathlib import Path
+import re
 import subprocess
 import sys
+import time
 
 import pytest
 
-from rosproc import REPO_ROOT, allocate_domain_id, ros_env
+from rosproc import REPO_ROOT, RosClient, allocate_domain_id, ros_env
 
 EXECUTABLES = ('plant_node', 'trajectory_node', 'controller_node', 'observer_node',
                'recorder_node', 'replay_node', 'haptic_bridge_node', 'frontend_node',
                'composed_node')
+LAUNCH = 'ros2 launch backhoe_dob backhoe_dob.launch.py'
+READY = {'controller_node': 'controller ready', 'observer_node': 'observer ready',
+         'haptic_bridge_node': 'haptic bridge ready', 'plant_node': 'plant ready'}
+#: A site directory whose sitecustomize hides the compiled kernels from the process.
+NO_KERNELS = '''import sys
+class _Hide:
+    def find_spec(self, name, path=None, target=None):
+        if name == 'backhoe_dob.core.model._kernels':
+            raise ImportError('hidden by the test')
+sys.meta_path.insert(0, _Hide())
+'''
 
 
 def _entry(executable: str, *args: str, timeout: float = 120.0) -> subprocess.CompletedProcess:
@@ -26,20 +40,60 @@ def _entry(executable: str, *args: str, timeout: float = 120.0) -> subprocess.Co
                           capture_output=True, timeout=timeout)
 
 
-def _one_line(r: subprocess.CompletedProcess) -> str:
-    lines = [ln for ln in (r.stdout + r.stderr).splitlines() if ln.strip()]
-    assert len(lines) == 1 and 'Traceback' not in r.stderr, r.stdout + r.stderr
+def _lines(text: str) -> list[str]:
+    """The lines a user reads, but ros2 run's own ``[ros2run]: Process exited ...``."""
+    return [ln for ln in text.splitlines() if ln.strip() and not ln.startswith('[ros2run]')]
+
+
+def _one_line(text: str) -> str:
+    lines = _lines(text)
+    assert len(lines) == 1 and 'Traceback' not in text, text
     return lines[0]
 
 
+class Rosout:
+    """What the nodes of a domain publish on ``/rosout``, read from before they start (the
+    topic is transient local, but keeps a message 10 s only)."""
+
+    def __init__(self, domain: int) -> None:
+        from rcl_interfaces.msg import Log
+        from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+
+        self.client = RosClient(domain, name='rosout_reader')
+        self.msgs: list = []
+        qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
+        self.client.node.create_subscription(Log, '/rosout', self.msgs.append, qos)
+
+    def of(self, node: str, text: str) -> list[str]:
+        return [m.msg for m in self.msgs if m.name == node and text in m.msg]
+
+    def wait_for(self, node: str, text: str, timeout: float = 60.0) -> list[str]:
+        """Every message of `node` holding `text`, once one came and 1 s more passed."""
+        self.client.spin_until(lambda: self.of(node, text), timeout)
+        self.client.spin_for(1.0)
+        return self.of(node, text)
+
+    def close(self) -> None:
+        self.client.close()
+
+
+@pytest.fixture
+def rosout(ros_procs):
+    reader = Rosout(ros_procs.domain_id)
+    try:
+        yield reader
+    finally:
+        reader.close()
+
+
+# -- --ros-args -------------------------------------------------------------------------
 BAD_ROS_ARGS = {
     '--log-level verbose': '--log-level verbose: a log level is one of debug',
     '-r foo': '-r foo: a remap rule is FROM:=TO',
     '--no-such-flag': 'unknown ROS argument --no-such-flag',
     '--log-level': '--log-level needs a value',
 }
-
-
 CASES = [(exe, '-r foo') for exe in EXECUTABLES] + [
     (exe, args) for exe in ('controller_node', 'composed_node') for args in BAD_ROS_ARGS
     if args != '-r foo']
@@ -47,18 +101,101 @@ CASES = [(exe, '-r foo') for exe in EXECUTABLES] + [
 
 @pytest.mark.parametrize('executable,args', CASES)
 def test_bad_ros_args_end_every_executable_with_one_line_and_exit_2(executable, args):
+    # rclpy.init raised RCLError (or UnknownROSArgsError): a traceback and exit 1
     r = _entry(executable, '--ros-args', *args.split())
     assert r.returncode == 2, r.stdout + r.stderr
-    line = _one_line(r)
+    line = _one_line(r.stdout + r.stderr)
     assert line.startswith('bad --ros-args: ') and BAD_ROS_ARGS[args] in line, line
 
 
+# -- values a node refuses --------------------------------------------------------------
 @pytest.mark.parametrize('executable', EXECUTABLES)
 def test_a_wrong_joint_names_is_what_every_executable_names(executable):
     # the controller said `mass_scale and inertia_scale need 1 or 3 values`, the haptic
     # bridge `haptic.joint_scale needs 1 or 1 values`: neither was set
     r = _entry(executable, '--ros-args', '-p', 'joint_names:=[a]', '-p', 'kp:=[1.0,2.0,3.0]')
     assert r.returncode == 2, r.stdout + r.stderr
-    line = _one_line(r)
+    line = _one_line(r.stdout + r.stderr)
     assert "joint_names ['a'] do not match the model's moving joints ['boom', 'stick', " \
         "'bucket'] (locked: ['swing'])" in line, line
+
+
+# -- the launch -----------------------------------------------------------------------------
+def _launch_refuses(ros2, args: str, *want: str) -> list[str]:
+    """The launch with `args` ends with exit code 1 before any node starts, one line per
+    bad value (each in `want`, in order)."""
+    r = ros2.run(f'{LAUNCH} {args}', timeout=180)
+    out = r.stdout + r.stderr
+    assert r.returncode == 1 and 'process started' not in out, out
+    said = out.split('Caught exception in launch (see debug for traceback): ', 1)[1]
+    lines = said.strip().splitlines()
+    assert len(lines) == len(want) and all(w in ln for w, ln in zip(want, lines)), out
+    assert ros2.leftovers() == []
+    return lines
+
+
+@pytest.mark.ros_cli
+@pytest.mark.ros
+def test_the_launch_checks_the_whole_configuration_before_any_node_starts(ros2):
+    # a bad dt started all four nodes, which printed 12 error lines between them
+    (ros2.cwd / 'dt.yaml').write_text('/**:\n  ros__parameters:\n    dt: 5.0\n')
+    _launch_refuses(ros2, 'params_file:=dt.yaml', 'dt must be within [1e-05, 0.1], got 5.0')
+    (ros2.cwd / 'two.yaml').write_text(
+        '/**:\n  ros__parameters:\n    dt: 5.0\n    kp: [-1.0]\n    kpp: 3.0\n')
+    _launch_refuses(ros2, 'params_file:=two.yaml', "unknown parameter 'kpp' in block '/**' "
+                    "(did you mean 'kp'?)")
+    (ros2.cwd / 'two.yaml').write_text('/**:\n  ros__parameters:\n    dt: 5.0\n    kp: [-1.0]\n')
+    _launch_refuses(ros2, 'params_file:=two.yaml use_dob:=maybe', 'dt must be within',
+                    'kp must be >= 0 (each value), got [-1.0]',
+                    "use_dob must be true or false, got 'maybe'")
+    (ros2.cwd / 'yaml.yaml').write_text('/**:\n  ros__parameters:\n    dt: [0.001,\n')
+    _launch_refuses(ros2, 'params_file:=yaml.yaml', 'yaml.yaml (line 4, column 1)')
+    _launch_refuses(ros2, 'use_dob:=maybe', "use_dob must be true or false, got 'maybe'")
+    _launch_refuses(ros2, 'preset:=dig-swing-dump cycle:=dig',
+                    "cycle:=dig contradicts preset dig-swing-dump, which sets cycle "
+                    "'dig-swing-dump'")
+
+
+def _params(ros2, node: str, *names: str) -> list[str]:
+    out = []
+    for name in names:
+        end = time.monotonic() + 60
+        while True:
+            r = ros2.run(f'ros2 param get {node} {name}', timeout=60)
+            if r.returncode == 0 or time.monotonic() > end:
+                break
+        assert r.returncode == 0, r.stdout + r.stderr
+        out.append(r.stdout.partition(':')[2].strip())
+    return out
+
+
+@pytest.mark.ros_cli
+@pytest.mark.ros
+def test_a_launch_argument_left_at_its_default_leaves_the_parameter_file_alone(ros2):
+    # the launch set mode, use_dob, preset, cycle and exit_when_done on every node: a file's
+    # `mode: realtime` ran lockstep, its `use_dob: false` with the observer
+    shipped = (ros2.share / 'config' / 'backhoe_dob.yaml').read_text()
+    (ros2.cwd / 'rt.yaml').write_text(
+        shipped.replace('    mode: lockstep ', '    mode: realtime ')
+        + '/controller_node:\n  ros__parameters:\n    use_dob: false\n')
+    p = ros2.start(f'{LAUNCH} params_file:=rt.yaml', 'launch_file')
+    assert ros2.wait_for_log(p, 'controller ready: realtime', 120), ros2.log(p)[-3000:]
+    assert _params(ros2, '/plant_node', 'mode', 'exit_when_done', 'cycle') == \
+        ['realtime', 'False', 'dig']  # auto: as the file says in realtime
+    assert _params(ros2, '/controller_node', 'use_dob', 'preset') == ['False', '']
+    ros2.signal_group(p)
+    p.wait(60)
+
+
+@pytest.mark.ros_cli
+@pytest.mark.ros
+def test_launch_arguments_given_reach_every_node_of_the_composed_process(ros2):
+    p = ros2.start(f'{LAUNCH} composed:=true mode:=realtime use_dob:=false preset:=tuned',
+                   'launch_composed')
+    assert ros2.wait_for_log(p, 'controller ready: realtime', 120), ros2.log(p)[-3000:]
+    assert _params(ros2, '/controller_node', 'use_dob', 'mode', 'preset') == \
+        ['False', 'realtime', 'tuned']
+    assert _params(ros2, '/plant_node', 'mode', 'exit_when_done') == ['realtime', 'False']
+    assert _params(ros2, '/observer_node', 'mode') == ['realtime']
+    ros2.signal_group(p)
+    p.wait(60)

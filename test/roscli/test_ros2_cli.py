@@ -100,10 +100,10 @@ def check_executables(ros2):
 def check_show_args(ros2):
     r = ros2.run(f'{LAUNCH} --show-args')
     assert r.returncode == 0, r.stderr
-    for arg in ('params_file', 'preset', 'mode', 'use_dob', 'record', 'bag_path', 'namespace',
-                'exit_when_done', 'composed'):
+    for arg in ('params_file', 'preset', 'mode', 'cycle', 'use_dob', 'record', 'bag_path',
+                'namespace', 'exit_when_done', 'composed'):
         assert f"'{arg}'" in r.stdout, arg
-    assert "['lockstep', 'realtime']" in r.stdout
+    assert 'lockstep or realtime' in r.stdout and 'dig-swing-dump-mismatch' in r.stdout
 
 
 def check_launch_to_the_end(ros2):
@@ -293,21 +293,29 @@ def test_ros2_run_starts_every_executable_and_ctrl_c_ends_it(exe, ros2, tmp_path
 
 
 def test_a_bad_launch_argument_leaves_nothing_running(ros2):
-    for arg, words in (('use_dob:=maybe', 'Argument "use_dob" provided value "maybe"'),
-                       ('preset:=nope', 'Argument "preset" provided value "nope"'),
-                       ('params_file:=/no/such.yaml', 'params_file not found')):
+    for arg, words in (('use_dob:=maybe', "use_dob must be true or false, got 'maybe'"),
+                       ('preset:=nope', "unknown preset 'nope'"),
+                       ('record:=yes', "record must be one of true, false, got 'yes'"),
+                       ('params_file:=/no/such.yaml', 'parameter file not found')):
         r = ros2.run(f'{LAUNCH} {arg}', timeout=120)
-        assert r.returncode == 1 and words in r.stdout + r.stderr, (arg, r.stdout, r.stderr)
-        assert 'process started' not in r.stdout + r.stderr, arg
+        out = r.stdout + r.stderr
+        assert r.returncode == 1 and words in out, (arg, out)
+        assert [ln for ln in out.splitlines() if '[ERROR]' in ln or words in ln] == \
+            [ln for ln in out.splitlines() if words in ln], (arg, out)  # said once
+        assert 'process started' not in out, arg
         assert ros2.leftovers() == [], arg
 
 
 def test_a_node_that_refuses_its_parameters_ends_the_launch(ros2):
-    (ros2.cwd / 'bad.yaml').write_text('/**:\n  ros__parameters:\n    kp: [-1.0]\n')
+    # a waypoint out of reach: only the trajectory node, with the arm's model, can tell
+    (ros2.cwd / 'bad.yaml').write_text(
+        '/**:\n  ros__parameters:\n    cycle_waypoints: [9.0, 0.45, -1.5708, 1.95, 0.06, '
+        '-2.0944, 1.75, -0.055, -2.3562, 1.50, -0.20, -2.618, 1.00, -0.22, -3.0543, 0.80, '
+        '-0.02, -4.0143, 0.90, 0.45, -4.1888]\n')
     r = ros2.run(f'{LAUNCH} params_file:=bad.yaml', timeout=180)
     out = r.stdout + r.stderr
     assert r.returncode == 1, out
-    assert 'kp must be >= 0' in out and 'controller_node exited with code 2' in out, out
+    assert 'is out of reach' in out and 'trajectory_node exited with code 2' in out, out
     assert ros2.leftovers() == []
 
 
