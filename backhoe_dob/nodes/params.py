@@ -286,6 +286,8 @@ class NodeParameters:
                  on_change: Callable[[SuiteConfig], None] | None = None,
                  check: Callable[[SuiteConfig], None] | None = None) -> None:
         self.node = node
+        from .ros_util import relay_core_logs  # (ros_util imports this module)
+        relay_core_logs(node)  # before the node builds its core objects, which may warn
         self.specs = node_params(node_name)
         given = {spec.name: _override(node, spec) for spec in self.specs}
 

@@ -120,6 +120,59 @@ def test_a_wrong_joint_names_is_what_every_executable_names(executable):
         "'bucket'] (locked: ['swing'])" in line, line
 
 
+# -- the core's warnings reach the node's logger -------------------------------------------
+@pytest.mark.ros
+def test_the_missing_kernels_warning_reaches_rosout_and_says_how_to_build_them(
+        ros_procs, rosout, tmp_path):
+    (tmp_path / 'sitecustomize.py').write_text(NO_KERNELS)
+    p = ros_procs.start_module('backhoe_dob.nodes.entry', 'controller_node',
+                               name='controller_node',
+                               env={'PYTHONPATH': f'{tmp_path}:{REPO_ROOT}'})
+    p.wait_for_line('controller ready', stream='any')
+    text = 'the compiled kernels are not built (hidden by the test); run `make kernels` in ' \
+        'the source tree; running the Pinocchio path (slower)'
+    assert rosout.wait_for('controller_node', 'compiled kernels') == [text]
+    assert (p.stdout() + p.stderr()).count('compiled kernels') == 1, p.output()
+
+
+def test_the_kernels_hint_fits_how_the_package_was_installed(tmp_path):
+    from backhoe_dob.core.model.kernels import rebuild_hint
+
+    source = tmp_path / 'src' / 'backhoe_dob' / 'core' / 'model'
+    source.mkdir(parents=True)
+    (source / '_kernels.c').write_text('')
+    assert rebuild_hint(str(source / 'kernels.py')) == 'run `make kernels` in the source tree'
+    prefix = tmp_path / 'ws' / 'install' / 'backhoe_dob'
+    colcon = prefix / 'lib' / 'python3.11' / 'site-packages' / 'backhoe_dob' / 'core' / 'model'
+    colcon.mkdir(parents=True)
+    (prefix / 'share' / 'colcon-core' / 'packages').mkdir(parents=True)
+    (prefix / 'share' / 'colcon-core' / 'packages' / 'backhoe_dob').write_text('rclpy')
+    hint = rebuild_hint(str(colcon / 'kernels.py'))
+    assert hint.startswith('rebuild the package in its colcon workspace: `colcon build '
+                           '--packages-select backhoe_dob`') and str(prefix) in hint, hint
+    pip = tmp_path / 'venv' / 'lib' / 'python3.11' / 'site-packages' / 'backhoe_dob' / 'core'
+    assert rebuild_hint(str(pip / 'model' / 'kernels.py')).startswith(
+        'reinstall the package with pip')
+
+
+# -- the same with the real ros2 command line -----------------------------------------------
+@pytest.mark.ros_cli
+@pytest.mark.ros
+def test_ros2_run_on_a_colcon_install_without_kernels_says_to_colcon_build(ros2, tmp_path):
+    (tmp_path / 'site').mkdir()
+    (tmp_path / 'site' / 'sitecustomize.py').write_text(NO_KERNELS)
+    reader = Rosout(ros2.domain_id)
+    try:
+        p = ros2.start(f'env PYTHONPATH={tmp_path / "site"}:$PYTHONPATH ros2 run backhoe_dob '
+                       'controller_node', 'controller_node')
+        assert ros2.wait_for_log(p, 'controller ready', 90), ros2.log(p)
+        (msg,) = reader.wait_for('controller_node', 'compiled kernels')
+        assert '`colcon build --packages-select backhoe_dob`' in msg and \
+            str(ros2.install) in msg and 'make' not in msg, msg
+    finally:
+        reader.close()
+
+
 # -- the launch -----------------------------------------------------------------------------
 def _launch_refuses(ros2, args: str, *want: str) -> list[str]:
     """The launch with `args` ends with exit code 1 before any node starts, one line per

@@ -25,7 +25,9 @@ Building
 ``setup.py build_ext --inplace``; ``pip install .`` and ``colcon build`` compile it too).
 There is no cache and nothing is compiled at run time, so a read-only install starts as
 fast as any other.  Where the extension is missing (a source tree nobody built), asking
-for ``compiled`` warns once and runs the Pinocchio path instead.
+for ``compiled`` warns once (through Python logging, ``backhoe_dob.kernels``: a node relays
+it to its ROS logger) and runs the Pinocchio path instead; the warning says how to build it
+for the way the package is installed (:func:`rebuild_hint`).
 """
 from __future__ import annotations
 
@@ -50,12 +52,29 @@ def _source_hash() -> str | None:
     return hashlib.sha256(src.read_bytes()).hexdigest()[:16] if src.is_file() else None
 
 
+def rebuild_hint(module: str | None = None) -> str:
+    """How to build the kernels, for the way this copy of the package is installed: a
+    source tree (``_kernels.c`` next to `module`, default this file), a colcon install
+    (``share/colcon-core/packages/backhoe_dob`` in its prefix) or else pip."""
+    from pathlib import Path
+
+    here = Path(module or __file__).resolve()
+    if here.with_name('_kernels.c').is_file():
+        return 'run `make kernels` in the source tree'
+    for prefix in here.parents:
+        if (prefix / 'share' / 'colcon-core' / 'packages' / 'backhoe_dob').is_file():
+            return ('rebuild the package in its colcon workspace: `colcon build '
+                    f'--packages-select backhoe_dob` (it installed into {prefix}; the build '
+                    'needs a C compiler and the Python headers)')
+    return ('reinstall the package with pip from its source (`pip install --force-reinstall '
+            '--no-deps <source>`; the build needs a C compiler and the Python headers)')
+
+
 try:
     from . import _kernels as _k
 except ImportError as exc:  # not built: the Pinocchio path still works
     _k = None
-    UNAVAILABLE = (f'the compiled kernels are not built ({exc}); run `make` or '
-                   '`pip install .` in the source tree')
+    UNAVAILABLE = f'the compiled kernels are not built ({exc}); {rebuild_hint()}'
 else:
     UNAVAILABLE = ''
     _src = _source_hash()
@@ -63,7 +82,7 @@ else:
         # built from another version of _kernels.c: its layout may not be this code's
         _k = None
         UNAVAILABLE = ('the compiled kernels are out of date (built from another '
-                       '_kernels.c); run `make` or `make kernels` in the source tree')
+                       f'_kernels.c); {rebuild_hint()}')
 
 KERNELS = ('compiled', 'pinocchio')
 #: What the core objects run when they are not told (the tests switch it to run a module's
