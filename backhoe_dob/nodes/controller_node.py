@@ -165,9 +165,15 @@ class ControllerNode(Node):
             return
         self.sampler = table.sampler(kernels=self.cfg.kernels)
         self.ref_start_ns = stamp_to_ns(msg.header.stamp)
+        first = self.diag.counts.get('references_accepted', 0) == 0
         self.diag.count('references_accepted')
-        self.get_logger().info(f'reference received: {len(table.t_ns)} samples, '
-                               f'{table.duration:.2f} s')
+        text = f'reference received: {len(table.t_ns)} samples, {table.duration:.2f} s'
+        # the first at INFO; then DEBUG: in teleop a segment arrives every 20 ms (wall), and
+        # the trajectory node says at INFO what it publishes and when its mode changes
+        if first:
+            self.get_logger().info(text)
+        else:
+            self.get_logger().debug(text)
         if self.pending is not None:
             self.try_command()
 

@@ -67,3 +67,31 @@ def test_controller_says_when_the_estimates_stop_and_return(ros_procs, ros_clien
     feed_until(True, 'disturbance_estimate back: compensating again')
     text = ctl.stderr() + ctl.stdout()
     assert text.count('disturbance_estimate stopped') == 1, text  # said once, not per state
+
+
+def test_controller_says_the_first_reference_at_info_and_the_next_at_debug(ros_procs,
+                                                                           ros_client):
+    # in teleop a segment arrives every 20 ms: an INFO line each flooded the terminal
+    from backhoe_dob.core.build import make_reference
+    from backhoe_dob.core.config import load_config
+    from backhoe_dob.nodes.conversions import reference_to_msg
+    from backhoe_dob.nodes.ros_util import topic_qos
+    from trajectory_msgs.msg import JointTrajectory
+
+    ctl = ros_procs.start_module('backhoe_dob.nodes.controller_node', '--ros-args',
+                                 '--log-level', 'controller_node:=debug', name='controller')
+    ctl.wait_for_line('controller ready', timeout=60, stream='any')
+    pub = ros_client.node.create_publisher(JointTrajectory, 'reference_trajectory',
+                                           topic_qos('reference_trajectory', writer=True))
+    msg = reference_to_msg(make_reference(load_config()))
+
+    def debug_lines() -> int:
+        return len(re.findall(r'\[DEBUG\].*reference received', ctl.stderr() + ctl.stdout()))
+    end = time.monotonic() + 60
+    while debug_lines() < 3:
+        assert time.monotonic() < end, ctl.output()
+        pub.publish(msg)
+        ros_client.spin_for(0.2)
+    text = ctl.stderr() + ctl.stdout()
+    assert len(re.findall(r'\[INFO\].*reference received: 801 samples, 8.00 s', text)) == 1, \
+        text
