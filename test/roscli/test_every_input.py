@@ -120,6 +120,51 @@ def test_a_wrong_joint_names_is_what_every_executable_names(executable):
         "'bucket'] (locked: ['swing'])" in line, line
 
 
+def test_a_negative_gain_is_refused_as_given(tmp_path):
+    # `k0 [-5.0]` was refused as `got [-5.0, -5.0, -5.0]`
+    r = _entry('observer_node', '--ros-args', '-p', 'k0:=[-5.0]')
+    assert r.returncode == 2, r.stdout + r.stderr
+    assert _one_line(r.stderr).endswith('k0 must be >= 0 (each value), got [-5.0]'), r.stderr
+
+
+def test_a_yaml_error_in_a_parameter_file_names_its_line_and_column(tmp_path):
+    bad = tmp_path / 'bad.yaml'
+    bad.write_text('/**:\n  ros__parameters:\n    kp: [900.0,\n')
+    r = _entry('controller_node', '--ros-args', '--params-file', str(bad))
+    assert r.returncode == 2, r.stdout + r.stderr
+    line = _one_line(r.stderr)
+    assert f'cannot parse parameter file {bad} (line 4, column 1)' in line, line
+
+
+# -- names a node does not read: warned once, on the terminal and /rosout ------------------
+TYPO_FILE = '/**:\n  ros__parameters:\n    kpp: 3.0\n'
+TYPOS = [
+    ('controller_node', '-p kpp:=3', "unknown parameter 'kpp' ignored (did you mean 'kp'?)"),
+    ('controller_node', '-p k_0:=[3.0]',
+     "unknown parameter 'k_0' ignored (did you mean 'k0'?)"),
+    ('haptic_bridge_node', '-p haptic.scal:=0.5',
+     "unknown parameter 'haptic.scal' ignored (did you mean 'haptic.scale'?)"),
+    ('controller_node', '--params-file typo.yaml',
+     "unknown parameter 'kpp' ignored (did you mean 'kp'?)"),
+]
+
+
+def _typo_args(args: str, folder: Path) -> list[str]:
+    (folder / 'typo.yaml').write_text(TYPO_FILE)
+    return [str(folder / a) if a == 'typo.yaml' else a for a in args.split()]
+
+
+@pytest.mark.ros
+@pytest.mark.parametrize('executable,args,warning', TYPOS, ids=[t[1] for t in TYPOS])
+def test_a_typo_is_warned_about_once_on_the_terminal_and_rosout(executable, args, warning,
+                                                                ros_procs, rosout, tmp_path):
+    p = ros_procs.start_module('backhoe_dob.nodes.entry', executable, '--ros-args',
+                               *_typo_args(args, tmp_path), name=executable)
+    p.wait_for_line(READY[executable], stream='any')
+    assert rosout.wait_for(executable, warning) == [warning]
+    assert (p.stdout() + p.stderr()).count(warning) == 1, p.output()
+
+
 # -- the core's warnings reach the node's logger -------------------------------------------
 @pytest.mark.ros
 def test_the_missing_kernels_warning_reaches_rosout_and_says_how_to_build_them(
@@ -156,6 +201,51 @@ def test_the_kernels_hint_fits_how_the_package_was_installed(tmp_path):
 
 
 # -- the same with the real ros2 command line -----------------------------------------------
+def _ros2_one_line(ros2, command: str, want: str) -> str:
+    r = ros2.run(command, timeout=180)
+    out = r.stdout + r.stderr
+    assert r.returncode == 2 and want in _one_line(out), (command, out)
+    return out
+
+
+@pytest.mark.ros_cli
+@pytest.mark.ros
+@pytest.mark.parametrize('args,want', [
+    ('--ros-args --log-level verbose', 'bad --ros-args: --log-level verbose: a log level'),
+    ('--ros-args -r foo', 'bad --ros-args: -r foo: a remap rule is FROM:=TO'),
+    ('--ros-args -p "joint_names:=[a]"', "joint_names ['a'] do not match the model's"),
+    ('--ros-args --params-file bad.yaml', '(line 4, column 1)'),
+], ids=['log-level', 'remap', 'joint_names', 'yaml'])
+@pytest.mark.parametrize('exe', ['controller_node', 'composed_node'])
+def test_ros2_run_refuses_bad_input_with_one_line_and_exit_2(exe, args, want, ros2):
+    (ros2.cwd / 'bad.yaml').write_text('/**:\n  ros__parameters:\n    kp: [900.0,\n')
+    _ros2_one_line(ros2, f'ros2 run backhoe_dob {exe} {args}', want)
+    assert ros2.leftovers() == []
+
+
+@pytest.mark.ros_cli
+@pytest.mark.ros
+def test_ros2_run_refuses_a_negative_gain_as_given(ros2):
+    _ros2_one_line(ros2, 'ros2 run backhoe_dob observer_node --ros-args -p "k0:=[-5.0]"',
+                   'k0 must be >= 0 (each value), got [-5.0]')
+
+
+@pytest.mark.ros_cli
+@pytest.mark.ros
+@pytest.mark.parametrize('executable,args,warning', TYPOS, ids=[t[1] for t in TYPOS])
+def test_ros2_run_warns_once_about_a_typo_on_the_terminal_and_rosout(executable, args,
+                                                                     warning, ros2):
+    reader = Rosout(ros2.domain_id)
+    try:
+        quoted = ' '.join(f'"{a}"' if '[' in a else a for a in _typo_args(args, ros2.cwd))
+        p = ros2.start(f'ros2 run backhoe_dob {executable} --ros-args {quoted}', executable)
+        assert ros2.wait_for_log(p, READY[executable], 90), ros2.log(p)
+        assert reader.wait_for(executable, warning) == [warning]
+        assert ros2.log(p).count(warning) == 1, ros2.log(p)
+    finally:
+        reader.close()
+
+
 @pytest.mark.ros_cli
 @pytest.mark.ros
 def test_ros2_run_on_a_colcon_install_without_kernels_says_to_colcon_build(ros2, tmp_path):
@@ -171,6 +261,39 @@ def test_ros2_run_on_a_colcon_install_without_kernels_says_to_colcon_build(ros2,
             str(ros2.install) in msg and 'make' not in msg, msg
     finally:
         reader.close()
+
+
+@pytest.mark.ros_cli
+@pytest.mark.ros
+def test_ros2_param_describe_lists_every_preset(ros2):
+    from backhoe_dob.core.config import preset_names
+
+    p = ros2.start('ros2 run backhoe_dob plant_node', 'plant')
+    assert ros2.wait_for_log(p, 'plant ready', 90), ros2.log(p)
+    r = ros2.run('ros2 param describe /plant_node preset', timeout=60)
+    assert r.returncode == 0, r.stdout + r.stderr
+    constraints = r.stdout.split('Additional constraints:')[1]
+    for preset in preset_names():
+        assert re.search(rf'\b{preset}(,|$)', constraints.strip()), (preset, r.stdout)
+    assert 'dig-swing-dump-mismatch' in constraints
+
+
+@pytest.mark.ros_cli
+@pytest.mark.ros
+def test_the_trajectory_node_reads_the_teleop_twist_best_effort_as_documented(ros2):
+    doc = (REPO_ROOT / 'docs' / 'ros2.md').read_text()
+    row = next(ln for ln in doc.splitlines() if ln.startswith('| `teleop/bucket_twist` |'))
+    assert 'reliable' in row and 'the trajectory node and the bridge read it best effort' \
+        in row, row
+    p = ros2.start('ros2 run backhoe_dob trajectory_node', 'trajectory')
+    assert ros2.wait_for_log(p, 'dig cycle published', 90), ros2.log(p)
+    info = ''
+    end = time.monotonic() + 60
+    while 'Subscription count: 1' not in info and time.monotonic() < end:
+        info = ros2.run('ros2 topic info --verbose /teleop/bucket_twist --no-daemon',
+                        timeout=60).stdout
+    sub = info.split('Subscription count: 1')[1]
+    assert 'Node name: trajectory_node' in sub and 'Reliability: BEST_EFFORT' in sub, info
 
 
 # -- the launch -----------------------------------------------------------------------------
