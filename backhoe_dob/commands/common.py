@@ -8,7 +8,8 @@ from typing import Any
 
 import yaml
 
-from ..core.config import PARAM_BY_NAME, SuiteConfig, load_config, not_read
+from ..core.config import (PARAM_BY_NAME, SuiteConfig, load_config, not_read,
+                           preset_names)
 from ..core.config.spec import nearest
 from ..core.errors import ConfigError, raise_all
 
@@ -17,7 +18,7 @@ def add_config_arguments(p: argparse.ArgumentParser) -> None:
     """--preset/--params/--set/--no-dob/--duration/--engine."""
     src = p.add_mutually_exclusive_group()
     src.add_argument('--preset', metavar='NAME',
-                     help='gains preset: paper-sim, paper-cosim, tuned, tuned-mismatch')
+                     help=f'gains preset: {", ".join(preset_names())}')
     src.add_argument('--params', metavar='FILE', help='ROS parameter file to use instead of '
                      'the package default config/backhoe_dob.yaml')
     p.add_argument('--set', metavar='NAME=VALUE', action='append', default=[],

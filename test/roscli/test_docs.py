@@ -47,6 +47,17 @@ def test_parameter_doc_lists_every_parameter_with_its_type_and_every_preset():
         assert f'| `{preset}` |' in text
 
 
+def test_the_launch_table_lists_every_argument_and_every_preset():
+    # it lacked cycle, and its preset row the two dig-swing-dump presets
+    launch = (REPO_ROOT / 'launch' / 'backhoe_dob.launch.py').read_text()
+    table = (REPO_ROOT / 'docs' / 'ros2.md').read_text().split('## Launch')[1].split('\n## ')[0]
+    for name in re.findall(r"DeclareLaunchArgument\('(\w+)'", launch):
+        assert f'| `{name}` |' in table, f'docs/ros2.md\'s launch table lacks {name}'
+    row = next(ln for ln in table.splitlines() if ln.startswith('| `preset` |'))
+    for preset in preset_names():
+        assert f'`{preset}`' in row, preset
+
+
 def test_readme_is_a_newcomers_page_that_links_every_doc():
     text = README.read_text()
     assert len(text.splitlines()) < 150
