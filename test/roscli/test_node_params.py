@@ -19,8 +19,13 @@ SHIPPED = str(REPO_ROOT / 'config' / 'backhoe_dob.yaml')
 
 
 def _up(client, name: str, timeout: float = 60.0) -> None:
-    assert client.spin_until(lambda: name in client.node.get_node_names(), timeout), \
-        f'{name} did not appear'
+    """Until one node named `name` is on the test's domain. Two answer parameter requests
+    in turn (measured: 10 get_parameters of two recorder_nodes, 3 answered by the other):
+    the recorder's dump test, whose bag_path tells its node from any other, failed so when
+    another pytest session ran the same tests on the same domain ids (rosproc's blocks now
+    keep sessions apart)."""
+    assert client.spin_until(lambda: client.node.get_node_names().count(name) == 1, timeout), \
+        f'not one {name} on the domain: {client.node.get_node_names()}'
 
 
 def _controller(ros_procs, ros_client, *args: str, name: str = 'controller_node'):
@@ -81,7 +86,10 @@ def test_integer_literals_are_doubles_and_other_types_are_refused(ros_procs, ros
     assert timeout == 1.0 and isinstance(timeout, float)
     assert list(limit) == []  # a typed empty array, not "not set"
     (scalar,) = ros_client.set_parameters('/controller_node', {'kp': 5.0})
-    assert not scalar.successful and 'wrong parameter type' in scalar.reason.lower()
+    assert scalar.successful, scalar.reason  # [5.0]: one value for every joint
+    assert list(ros_client.get_parameters('/controller_node', ['kp'])[0]) == [5.0]
+    (wrong,) = ros_client.set_parameters('/controller_node', {'use_dob': 1})
+    assert not wrong.successful and 'wrong parameter type' in wrong.reason.lower()
     (ints_set,) = ros_client.set_parameters('/controller_node', {'kp': [5, 5, 5]})
     assert ints_set.successful, ints_set.reason
     (empty,) = ros_client.set_parameters('/controller_node', {'torque_limit': []})
@@ -118,6 +126,7 @@ def test_a_dump_loads_back_with_the_same_values(node, ros_procs, ros_client, tmp
     again = ros_procs.start_module(f'backhoe_dob.nodes.{node}', '--ros-args', '--params-file',
                                    SHIPPED, '--params-file', str(dump), name=f'{node}-again')
     again.wait_for_line(READY[node], timeout=60, stream='any')
+    _up(ros_client, node)  # the stopped one gone, the new one there
     after = ros_client.get_parameters(f'/{node}', names)
     for name, a, b in zip(names, before, after):
         if name == 'bag_path':
