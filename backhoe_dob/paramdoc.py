@@ -50,9 +50,11 @@ values equal to the defaults below) and what `ros2 param describe` shows all com
 
 - **Types are enforced.** Each parameter is declared with its type (statically typed);
   integers are accepted where a double is meant (`kp: [900, 900, 900]`,
-  `ros2 param set /controller_node kp "[5, 5, 5]"`) and stored as doubles, and an empty
+  `ros2 param set /controller_node kp "[5, 5, 5]"`) and stored as doubles, one number where
+  a list of numbers is meant is that list of one, in a file, a `-p` and a set alike
+  (`ros2 param set /controller_node kp 5.0`: `[5.0]`, 5.0 for every joint), and an empty
   list is the empty array of the parameter's type. A set of another type is refused with
-  rclpy's reason (`ros2 param set /controller_node kp 5.0`: `Wrong parameter type`).
+  rclpy's reason (`ros2 param set /controller_node use_dob 1`: `Wrong parameter type`).
 - **One validation.** Start-up values and run-time changes go through the same checks as
   the offline simulator (`SuiteConfig`): an invalid value stops a node at start-up with one
   line and exit code 2, and a run-time change is refused with the reason (e.g.

@@ -12,9 +12,11 @@ parameter in a block of a node that does not read it.
 
 Types: a parameter keeps the type of its spec. Integers are accepted where a double is
 meant (``kp: [900, 900, 900]`` in YAML, ``ros2 param set /controller_node kp "[5, 5, 5]"``)
-and stored as doubles; an empty list (which rcl passes on as "not set") is the spec's empty
-array. Anything else of the wrong type stops the node at start-up with one line, or is
-refused at run time with rclpy's reason.
+and stored as doubles; one number where a list of numbers is meant is a list of one
+(``ros2 param set /controller_node kp 5.0``: ``[5.0]``, as ``kp: 5.0`` in a file); an empty
+list (which rcl passes on as "not set") is the spec's empty array. Anything else of the
+wrong type stops the node at start-up with one line, or is refused at run time with rclpy's
+reason.
 
 Precedence, lowest first: the spec's default, the parameter files and ``-p`` options (in
 command-line order, as rclpy merges them), the ``preset`` file, and ``-p`` options again: a
@@ -326,7 +328,8 @@ class NodeParameters:
             node.add_post_set_parameters_callback(self._applied)
 
     def _widen(self, params: list[Parameter]) -> list[Parameter]:
-        """Integers where a double is meant become doubles; an empty list the spec's type."""
+        """Integers where a double is meant become doubles, a number where a list of them is
+        meant a list of one, an empty list the spec's type (the spec's `typed`)."""
         out = []
         for p in params:
             spec = PARAM_BY_NAME.get(p.name)

@@ -173,7 +173,10 @@ def check_params_at_run_time(ros2):
     r = ros2.run('ros2 param set /controller_node kp "[400, 400, 400]"')
     assert 'Set parameter successful' in r.stdout, r.stdout + r.stderr
     assert _param(ros2, '/controller_node', 'kp') == 'Double values are: [400.0, 400.0, 400.0]'
-    r = ros2.run('ros2 param set /controller_node kp 5.0')
+    r = ros2.run('ros2 param set /controller_node kp 5.0')  # one value for every joint
+    assert 'Set parameter successful' in r.stdout, r.stdout + r.stderr
+    assert _param(ros2, '/controller_node', 'kp') == 'Double values are: [5.0]'
+    r = ros2.run('ros2 param set /controller_node use_dob 1')
     assert 'Setting parameter failed' in r.stdout + r.stderr and \
         'Wrong parameter type' in r.stdout + r.stderr, r.stdout + r.stderr
     r = ros2.run('ros2 param describe /plant_node soil.k_s')
@@ -189,7 +192,7 @@ def check_params_at_run_time(ros2):
     again = ros2.start('ros2 run backhoe_dob controller_node --ros-args --params-file '
                        'controller.yaml', 'controller_again')
     _node_up(ros2, '/controller_node')
-    assert _param(ros2, '/controller_node', 'kp') == 'Double values are: [400.0, 400.0, 400.0]'
+    assert _param(ros2, '/controller_node', 'kp') == 'Double values are: [5.0]'
     assert _param(ros2, '/controller_node', 'mode') == 'String value is: realtime'
     _stop(ros2, again)
 
@@ -248,6 +251,7 @@ EXAMPLES = {
     'ros2 param get /controller_node torque_limit': check_params_at_run_time,
     'ros2 param set /controller_node kp "[400, 400, 400]"': check_params_at_run_time,
     'ros2 param set /controller_node kp 5.0': check_params_at_run_time,
+    'ros2 param set /controller_node use_dob 1': check_params_at_run_time,
     'ros2 param describe /plant_node soil.k_s': check_params_at_run_time,
     'ros2 param dump /controller_node > controller.yaml': check_params_at_run_time,
     f'ros2 run backhoe_dob controller_node --ros-args --params-file {CFG} -p mode:=realtime '
