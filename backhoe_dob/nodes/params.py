@@ -41,6 +41,7 @@ from ..core.config.files import ros_own
 from ..core.config.spec import check as check_value
 from ..core.config.spec import nearest, typed
 from ..core.errors import BackhoeError, raise_all
+from .logs import relay_core_logs
 
 __all__ = ['NodeParameters', 'check_params_files', 'coerce', 'descriptor', 'ros_args_error',
            'ros_sources', 'use_command_line']
@@ -288,7 +289,6 @@ class NodeParameters:
                  on_change: Callable[[SuiteConfig], None] | None = None,
                  check: Callable[[SuiteConfig], None] | None = None) -> None:
         self.node = node
-        from .ros_util import relay_core_logs  # (ros_util imports this module)
         relay_core_logs(node)  # before the node builds its core objects, which may warn
         self.specs = node_params(node_name)
         given = {spec.name: _override(node, spec) for spec in self.specs}

@@ -10,7 +10,6 @@ from __future__ import annotations
 import array
 import ctypes
 import faulthandler
-import logging
 import math
 import os
 import signal
@@ -51,7 +50,6 @@ __all__ = [
     'joint_state_to_arrays',
     'ns_to_stamp',
     'prepare_process',
-    'relay_core_logs',
     'run_node',
     'stamp_to_ns',
 ]
@@ -348,46 +346,6 @@ class ThrottledLogger:
     def suppressed(self, key: str) -> int:
         """Messages of `key` held back since it was last emitted."""
         return self._suppressed.get(key, 0)
-
-
-class CoreLogRelay(logging.Handler):
-    """Python logging records of the core (``backhoe_dob.*``: it stays ROS-free) on a
-    node's ROS logger, so they reach ``/rosout`` and the node's terminal with its name.
-
-    One severity per source line: rclpy refuses a second severity at one call site.
-    """
-
-    def __init__(self, logger) -> None:
-        super().__init__()
-        self.logger = logger
-
-    def emit(self, record: logging.LogRecord) -> None:
-        try:
-            text = record.getMessage()
-        except Exception:  # noqa: BLE001 - a bad format string must not stop the node
-            self.handleError(record)
-            return
-        if record.levelno >= logging.ERROR:
-            self.logger.error(text)
-        elif record.levelno >= logging.WARNING:
-            self.logger.warning(text)
-        elif record.levelno >= logging.INFO:
-            self.logger.info(text)
-        else:
-            self.logger.debug(text)
-
-
-def relay_core_logs(node) -> None:
-    """Relay the core's log records to `node`'s logger from now on (once per process: the
-    first node asks, as the composed process's nodes share one core), at the node's own
-    severity (``--log-level``)."""
-    core = logging.getLogger('backhoe_dob')
-    if any(isinstance(h, CoreLogRelay) for h in core.handlers):
-        return
-    logger = node.get_logger()
-    core.addHandler(CoreLogRelay(logger))
-    # rcutils' severities are Python's numbers (10 debug ... 50 fatal)
-    core.setLevel(int(logger.get_effective_level()) or logging.INFO)
 
 
 SHUTDOWN_TIMEOUT_S = 8.0
