@@ -19,10 +19,14 @@ real-time priority keep 1 kHz better, see docs/realtime.md).
 block of each node's own name, so it beats every block of ``params_file``), and one that
 contradicts the preset in effect (``preset:=dig-swing-dump cycle:=dig``) is refused: the
 preset would win in the nodes. ``exit_when_done:=auto`` follows the mode in effect, the
-``mode`` argument's or else the file's: true in lockstep; in realtime as the file says.
+``mode`` argument's or else the file's: true in lockstep; in realtime as the file says. With
+``record:=true`` the plant waits for its three readers (controller, observer, recorder;
+``wait_for_subscribers`` at least 3), so the bag holds the first state.
 
 Every argument and the whole configuration they make with ``params_file`` are checked
-before any node starts, by the suite's own loader (as ``backhoe-dob simulate --params``
+before any node starts (an undeclared ``name:=value`` close to one of the arguments, such as
+``use_bod:=false``, is refused; any other is warned about and ignored), by the suite's own
+loader (as ``backhoe-dob simulate --params``
 reads a file): one line for each bad value, exit code 1, nothing left running. A node that
 exits with an error ends the launch (exit code 1, naming it); so does the plant once the
 cycle is done, with ``exit_when_done``.
@@ -56,15 +60,51 @@ def _fqn(namespace, name):
     return f'/{namespace}/{name}' if namespace else f'/{name}'
 
 
-def _configuration(arg):
+def _arguments_given(context, declared):
+    """One line for each ``name:=value`` of the command line this launch does not declare:
+    a near miss of one of its own (``use_bod``) is refused, any other (an including launch
+    file's own, say) only warned about, as a node warns about a parameter it does not know."""
+    import difflib
+
+    from launch.logging import get_logger
+
+    lines = []
+    for item in context.argv:
+        name = item.partition(':=')[0]
+        if name in declared or ':=' not in item:
+            continue
+        close = difflib.get_close_matches(name, declared, n=1, cutoff=0.6)
+        if close:
+            lines.append(f'unknown launch argument {name!r} (did you mean {close[0]!r}?)')
+        else:
+            get_logger('backhoe_dob.launch').warning(
+                f'launch argument {name!r} is not one of backhoe_dob.launch.py\'s '
+                f'({", ".join(declared)}): ignored')
+    return lines
+
+
+def _namespace_error(namespace):
+    from rclpy.exceptions import InvalidNamespaceException
+    from rclpy.validate_namespace import validate_namespace
+
+    try:
+        validate_namespace('/' + namespace.strip('/'))
+    except InvalidNamespaceException as exc:
+        return [f'namespace {namespace!r}: {str(exc).splitlines()[0].rstrip(":")}']
+    return []
+
+
+def _configuration(arg, lines):
     """What the nodes will run with: the parameters the arguments set (only those given),
     the plant's exit_when_done and the launch's own switches; or a RuntimeError with one
-    line for each bad argument or value."""
+    line for each bad argument or value (`lines`: those found already)."""
     from backhoe_dob.core.config import (ConfigError, load_config, paramfile, preset_path,
                                          read_params_file)
 
-    lines = [f'{name} must be one of {", ".join(allowed)}, got {arg[name]!r}'
-             for name, allowed in CHOICES.items() if arg[name] not in allowed]
+    lines = list(lines) + [f'{name} must be one of {", ".join(allowed)}, got {arg[name]!r}'
+                           for name, allowed in CHOICES.items() if arg[name] not in allowed]
+    if arg['namespace']:
+        lines += _namespace_error(arg['namespace'])
     # typed as a -p value is (use_dob:=True is a bool; use_dob:=maybe is refused below)
     given = {name: paramfile.rcl_scalar(arg[name]) for name in PARAMETERS if arg[name]}
     cfg = None
@@ -84,7 +124,7 @@ def _configuration(arg):
         raise RuntimeError('\n'.join(lines))
     exit_when_done = {'auto': cfg.mode == 'lockstep' or cfg.exit_when_done,
                       'true': True, 'false': False}[arg['exit_when_done']]
-    return given, exit_when_done
+    return given, exit_when_done, cfg
 
 
 def _overrides_file(blocks):
@@ -97,13 +137,18 @@ def _overrides_file(blocks):
         return f.name
 
 
-def _graph(context, share):
+def _graph(context, share, declared):
     """The nodes, once every argument is known to be good (raises before any starts)."""
     arg = context.launch_configurations
-    given, exit_when_done = _configuration(arg)
+    given, exit_when_done, cfg = _configuration(arg, _arguments_given(context, declared))
     record, composed = arg['record'] == 'true', arg['composed'] == 'true'
     shared = {k: v for k, v in given.items() if k != 'use_dob'}
-    extra = {'plant_node': {'exit_when_done': exit_when_done},
+    plant = {'exit_when_done': exit_when_done}
+    if record:
+        # the plant starts once the controller, the observer and the recorder read its
+        # states, or the bag would miss the first ones (as backhoe-dob run does it)
+        plant['wait_for_subscribers'] = max(cfg.wait_for_subscribers, 3)
+    extra = {'plant_node': plant,
              'controller_node': {k: v for k, v in given.items() if k == 'use_dob'},
              'recorder_node': {'bag_path': arg['bag_path']} if arg['bag_path'] else {}}
     overrides = {name: dict(shared, **extra.get(name, {}))
@@ -147,7 +192,7 @@ def _graph(context, share):
 def generate_launch_description():
     share = get_package_share_directory('backhoe_dob')
     # no choices= here: launch would log a refused value twice; _configuration says it once
-    return LaunchDescription([
+    arguments = [
         DeclareLaunchArgument('params_file',
                               default_value=os.path.join(share, 'config', 'backhoe_dob.yaml'),
                               description='ROS parameter file of the suite'),
@@ -180,5 +225,7 @@ def generate_launch_description():
         DeclareLaunchArgument('composed', default_value='false',
                               description='true or false: plant, trajectory, controller and '
                                           'observer in one process (composed_node)'),
-        OpaqueFunction(function=_graph, args=[share]),
-    ])
+    ]
+    declared = [a.name for a in arguments]
+    return LaunchDescription(arguments + [OpaqueFunction(function=_graph,
+                                                         args=[share, declared])])

@@ -327,6 +327,9 @@ def test_the_launch_checks_the_whole_configuration_before_any_node_starts(ros2):
     (ros2.cwd / 'yaml.yaml').write_text('/**:\n  ros__parameters:\n    dt: [0.001,\n')
     _launch_refuses(ros2, 'params_file:=yaml.yaml', 'yaml.yaml (line 4, column 1)')
     _launch_refuses(ros2, 'use_dob:=maybe', "use_dob must be true or false, got 'maybe'")
+    _launch_refuses(ros2, 'use_bod:=false namespace:=rig-1',  # not silently ignored
+                    "unknown launch argument 'use_bod' (did you mean 'use_dob'?)",
+                    "namespace 'rig-1': Invalid namespace")
     _launch_refuses(ros2, 'preset:=dig-swing-dump cycle:=dig',
                     "cycle:=dig contradicts preset dig-swing-dump, which sets cycle "
                     "'dig-swing-dump'")
@@ -354,8 +357,9 @@ def test_a_launch_argument_left_at_its_default_leaves_the_parameter_file_alone(r
     (ros2.cwd / 'rt.yaml').write_text(
         shipped.replace('    mode: lockstep ', '    mode: realtime ')
         + '/controller_node:\n  ros__parameters:\n    use_dob: false\n')
-    p = ros2.start(f'{LAUNCH} params_file:=rt.yaml', 'launch_file')
+    p = ros2.start(f'{LAUNCH} params_file:=rt.yaml some_other:=1', 'launch_file')
     assert ros2.wait_for_log(p, 'controller ready: realtime', 120), ros2.log(p)[-3000:]
+    assert ros2.log(p).count("launch argument 'some_other' is not one of") == 1
     assert _params(ros2, '/plant_node', 'mode', 'exit_when_done', 'cycle') == \
         ['realtime', 'False', 'dig']  # auto: as the file says in realtime
     assert _params(ros2, '/controller_node', 'use_dob', 'preset') == ['False', '']
