@@ -215,7 +215,10 @@ def check_realtime_priority(ros2, command):
         _node_up(ros2, node)
     assert ros2.wait_for_log(p, 'controller ready: realtime', 60), ros2.log(p)[-3000:]
     assert _param(ros2, '/plant_node', 'realtime_priority') == 'Integer value is: 10'
-    log = _stop(ros2, p)
+    # one Ctrl-C: at SCHED_FIFO the nodes end within the 0.2 s before a second one, so
+    # ros2 launch has put Python's SIGINT handler back when it comes and dies of it (-2, on
+    # the unchanged code too); two Ctrl-C are check_realtime_ctrl_c's
+    log = _stop(ros2, p, twice=False)
     for node in GRAPH:
         assert re.search(rf'\[{node}-\d+\]: process has finished cleanly', log), node
 
