@@ -100,10 +100,10 @@ def check_executables(ros2):
 def check_show_args(ros2):
     r = ros2.run(f'{LAUNCH} --show-args')
     assert r.returncode == 0, r.stderr
-    for arg in ('params_file', 'preset', 'mode', 'use_dob', 'record', 'bag_path', 'namespace',
-                'exit_when_done', 'composed'):
+    for arg in ('params_file', 'preset', 'mode', 'cycle', 'use_dob', 'record', 'bag_path',
+                'namespace', 'exit_when_done', 'composed'):
         assert f"'{arg}'" in r.stdout, arg
-    assert "['lockstep', 'realtime']" in r.stdout
+    assert 'lockstep or realtime' in r.stdout and 'dig-swing-dump-mismatch' in r.stdout
 
 
 def check_launch_to_the_end(ros2):
@@ -173,7 +173,10 @@ def check_params_at_run_time(ros2):
     r = ros2.run('ros2 param set /controller_node kp "[400, 400, 400]"')
     assert 'Set parameter successful' in r.stdout, r.stdout + r.stderr
     assert _param(ros2, '/controller_node', 'kp') == 'Double values are: [400.0, 400.0, 400.0]'
-    r = ros2.run('ros2 param set /controller_node kp 5.0')
+    r = ros2.run('ros2 param set /controller_node kp 5.0')  # one value for every joint
+    assert 'Set parameter successful' in r.stdout, r.stdout + r.stderr
+    assert _param(ros2, '/controller_node', 'kp') == 'Double values are: [5.0]'
+    r = ros2.run('ros2 param set /controller_node use_dob 1')
     assert 'Setting parameter failed' in r.stdout + r.stderr and \
         'Wrong parameter type' in r.stdout + r.stderr, r.stdout + r.stderr
     r = ros2.run('ros2 param describe /plant_node soil.k_s')
@@ -189,7 +192,7 @@ def check_params_at_run_time(ros2):
     again = ros2.start('ros2 run backhoe_dob controller_node --ros-args --params-file '
                        'controller.yaml', 'controller_again')
     _node_up(ros2, '/controller_node')
-    assert _param(ros2, '/controller_node', 'kp') == 'Double values are: [400.0, 400.0, 400.0]'
+    assert _param(ros2, '/controller_node', 'kp') == 'Double values are: [5.0]'
     assert _param(ros2, '/controller_node', 'mode') == 'String value is: realtime'
     _stop(ros2, again)
 
@@ -212,7 +215,10 @@ def check_realtime_priority(ros2, command):
         _node_up(ros2, node)
     assert ros2.wait_for_log(p, 'controller ready: realtime', 60), ros2.log(p)[-3000:]
     assert _param(ros2, '/plant_node', 'realtime_priority') == 'Integer value is: 10'
-    log = _stop(ros2, p)
+    # one Ctrl-C: at SCHED_FIFO the nodes end within the 0.2 s before a second one, so
+    # ros2 launch has put Python's SIGINT handler back when it comes and dies of it (-2, on
+    # the unchanged code too); two Ctrl-C are check_realtime_ctrl_c's
+    log = _stop(ros2, p, twice=False)
     for node in GRAPH:
         assert re.search(rf'\[{node}-\d+\]: process has finished cleanly', log), node
 
@@ -248,6 +254,7 @@ EXAMPLES = {
     'ros2 param get /controller_node torque_limit': check_params_at_run_time,
     'ros2 param set /controller_node kp "[400, 400, 400]"': check_params_at_run_time,
     'ros2 param set /controller_node kp 5.0': check_params_at_run_time,
+    'ros2 param set /controller_node use_dob 1': check_params_at_run_time,
     'ros2 param describe /plant_node soil.k_s': check_params_at_run_time,
     'ros2 param dump /controller_node > controller.yaml': check_params_at_run_time,
     f'ros2 run backhoe_dob controller_node --ros-args --params-file {CFG} -p mode:=realtime '
@@ -293,21 +300,29 @@ def test_ros2_run_starts_every_executable_and_ctrl_c_ends_it(exe, ros2, tmp_path
 
 
 def test_a_bad_launch_argument_leaves_nothing_running(ros2):
-    for arg, words in (('use_dob:=maybe', 'Argument "use_dob" provided value "maybe"'),
-                       ('preset:=nope', 'Argument "preset" provided value "nope"'),
-                       ('params_file:=/no/such.yaml', 'params_file not found')):
+    for arg, words in (('use_dob:=maybe', "use_dob must be true or false, got 'maybe'"),
+                       ('preset:=nope', "unknown preset 'nope'"),
+                       ('record:=yes', "record must be one of true, false, got 'yes'"),
+                       ('params_file:=/no/such.yaml', 'parameter file not found')):
         r = ros2.run(f'{LAUNCH} {arg}', timeout=120)
-        assert r.returncode == 1 and words in r.stdout + r.stderr, (arg, r.stdout, r.stderr)
-        assert 'process started' not in r.stdout + r.stderr, arg
+        out = r.stdout + r.stderr
+        assert r.returncode == 1 and words in out, (arg, out)
+        assert [ln for ln in out.splitlines() if '[ERROR]' in ln or words in ln] == \
+            [ln for ln in out.splitlines() if words in ln], (arg, out)  # said once
+        assert 'process started' not in out, arg
         assert ros2.leftovers() == [], arg
 
 
 def test_a_node_that_refuses_its_parameters_ends_the_launch(ros2):
-    (ros2.cwd / 'bad.yaml').write_text('/**:\n  ros__parameters:\n    kp: [-1.0]\n')
+    # a waypoint out of reach: only the trajectory node, with the arm's model, can tell
+    (ros2.cwd / 'bad.yaml').write_text(
+        '/**:\n  ros__parameters:\n    cycle_waypoints: [9.0, 0.45, -1.5708, 1.95, 0.06, '
+        '-2.0944, 1.75, -0.055, -2.3562, 1.50, -0.20, -2.618, 1.00, -0.22, -3.0543, 0.80, '
+        '-0.02, -4.0143, 0.90, 0.45, -4.1888]\n')
     r = ros2.run(f'{LAUNCH} params_file:=bad.yaml', timeout=180)
     out = r.stdout + r.stderr
     assert r.returncode == 1, out
-    assert 'kp must be >= 0' in out and 'controller_node exited with code 2' in out, out
+    assert 'is out of reach' in out and 'trajectory_node exited with code 2' in out, out
     assert ros2.leftovers() == []
 
 
