@@ -16,6 +16,8 @@ Python-side deadline on ``CLOCK_MONOTONIC``), rcl timers (``node.create_timer``,
 `create_wall_timer` makes a steady-clock one), subscriptions (normal and ``raw=True``, with or
 without ``MessageInfo``), guard conditions, service clients, services (so the node's
 parameter services answer ``ros2 param set``), and waitables (QoS event handlers).
+Services and QoS events are "cold": while anything else keeps the executor busy they are
+waited on at most every `COLD_POLL_S` (10 ms), which cuts a busy wait's cost by half or more.
 
 What it leaves out, on purpose: callback groups (one thread runs everything, so a
 mutually-exclusive group changes nothing), ``async def`` callbacks (rejected with a
@@ -56,10 +58,21 @@ from rclpy.utilities import get_default_context
 
 from .realtime import DEFAULT_TIMER_SLACK_NS, set_timer_slack_ns
 
-__all__ = ['DeadlineTimer', 'LeanExecutor', 'PRIVATE_RCLPY_API']
+__all__ = ['COLD_POLL_S', 'DeadlineTimer', 'LeanExecutor', 'PRIVATE_RCLPY_API']
 
 
 _WITH_INFO = Subscription.CallbackType.WithMessageInfo
+
+COLD_POLL_S = 0.01
+"""While messages or timers keep a `LeanExecutor` busy, its services and QoS events (the
+"cold" entities) are waited on at most this often (s); every other wait is on the
+subscriptions, timers, guard conditions and clients alone.  Every entity in a wait costs
+its attach and detach in ``rmw_wait``: a node's seven parameter and type-description
+services and its publishers' and subscriptions' QoS event handlers are most of them, and
+with them a wait took 35 us of CPU against 13 us without (one node; 107 against 20 us for
+the four nodes of ``composed_node``; ``spin_once(0)``, 2-core development machine, load 8).
+A request or an event waits at most this long; an idle executor, with nothing hot for a
+whole period, waits on everything at once."""
 
 
 class DeadlineTimer:
@@ -149,6 +162,9 @@ class LeanExecutor:
     timer_slack_ns : int or None
         Linux timer slack asked for in the spinning thread (`set_timer_slack_ns`); ``None``
         keeps the kernel's.
+    cold_poll_sec : float
+        Longest time services and QoS events wait while hot entities keep the executor busy
+        (`COLD_POLL_S`); 0 waits on every entity every time.
 
     Notes
     -----
@@ -158,7 +174,8 @@ class LeanExecutor:
     """
 
     def __init__(self, node: Node | None = None, *, context: Context | None = None,
-                 timer_slack_ns: int | None = DEFAULT_TIMER_SLACK_NS) -> None:
+                 timer_slack_ns: int | None = DEFAULT_TIMER_SLACK_NS,
+                 cold_poll_sec: float = COLD_POLL_S) -> None:
         if context is None:
             context = node.context if node is not None else get_default_context()
         self._context = context
@@ -169,6 +186,10 @@ class LeanExecutor:
         self._is_shutdown = False
         self._timer_slack_ns = timer_slack_ns
         self._slack_thread: int | None = None
+        if cold_poll_sec < 0:
+            raise ValueError(f'cold_poll_sec must be >= 0, got {cold_poll_sec}')
+        self._cold_period_ns = round(cold_poll_sec * 1e9)
+        self._cold_due_ns = 0  # the first wait is on everything
         with context.handle:
             self._wake_gc = _rclpy.GuardCondition(context.handle)
             self._sigint_gc = _rclpy.GuardCondition(context.handle)
@@ -318,35 +339,59 @@ class LeanExecutor:
                         if timeout_ns < 0 or left < timeout_ns:
                             timeout_ns = left
             ws = self._ws
-            ws.clear_entities()
-            for handle in self._subs:
-                ws.add_subscription(handle)
-            for handle in self._timers:
-                ws.add_timer(handle)
-            for handle in self._gcs:
-                ws.add_guard_condition(handle)
-            for handle in self._clients:
-                ws.add_client(handle)
+            if self._cold_period_ns:
+                start = time.monotonic_ns()
+                left = self._cold_due_ns - start
+                if left > 0:
+                    # the hot wait: subscriptions, timers, guard conditions, clients
+                    hot_ns = left if timeout_ns < 0 or left < timeout_ns else timeout_ns
+                    self._wait(ws, hot_ns, cold=False)
+                    if self._is_shutdown:
+                        self._release()
+                        return 0
+                    count = self._dispatch(ws, cold=False)
+                    now = time.monotonic_ns()
+                    if count or hot_ns == timeout_ns or self._dirty or now < self._cold_due_ns:
+                        return count  # work done, the caller's wait over, or woken early
+                    # nothing came before the services and events were due: wait for
+                    # everything for the rest of the caller's time
+                    if timeout_ns >= 0:
+                        timeout_ns = max(0, timeout_ns - (now - start))
+            self._wait(ws, timeout_ns, cold=True)
+            if self._is_shutdown:
+                self._release()
+                return 0
+            self._cold_due_ns = time.monotonic_ns() + self._cold_period_ns
+            return self._dispatch(ws, cold=True)
+
+    def _wait(self, ws, timeout_ns: int, cold: bool) -> None:
+        """One ``rcl_wait`` on the hot entities, and on the cold ones if `cold`."""
+        ws.clear_entities()
+        for handle in self._subs:
+            ws.add_subscription(handle)
+        for handle in self._timers:
+            ws.add_timer(handle)
+        for handle in self._gcs:
+            ws.add_guard_condition(handle)
+        for handle in self._clients:
+            ws.add_client(handle)
+        for waitable in self._waitables:
+            waitable.add_to_wait_set(ws)
+        if cold:
             for handle in self._services:
                 ws.add_service(handle)
             for handle in self._event_handles:
                 ws.add_event(handle)
-            for waitable in self._waitables:
-                waitable.add_to_wait_set(ws)
-            try:
-                ws.wait(timeout_ns)
-            except _rclpy.RCLError:
-                if not self._ok():  # shut down between the check above and the wait
-                    raise ExternalShutdownException() from None
-                raise
-            if not self._ok():
-                raise ExternalShutdownException()
-            if self._is_shutdown:
-                self._release()
-                return 0
-            return self._dispatch(ws)
+        try:
+            ws.wait(timeout_ns)
+        except _rclpy.RCLError:
+            if not self._ok():  # shut down between the check in spin_once and the wait
+                raise ExternalShutdownException() from None
+            raise
+        if not self._ok():
+            raise ExternalShutdownException()
 
-    def _dispatch(self, ws) -> int:
+    def _dispatch(self, ws, cold: bool = True) -> int:
         # A callback may shut the context down (a plant with exit_when_done ends a composed
         # run); the callbacks after it must not run, or they publish into a dead context.
         ctx_ok = self._ctx_handle.ok
@@ -424,7 +469,7 @@ class LeanExecutor:
                     continue  # cancelled
                 future.set_result(response)
                 count += 1
-        if self._services:
+        if cold and self._services:
             for ptr in ws.get_ready_entities('service'):
                 entry = self._service_by_ptr.get(ptr)
                 if entry is None or (self._dirty and not _usable(entry[0])):
@@ -436,9 +481,10 @@ class LeanExecutor:
                 response = srv.callback(request, srv.srv_type.Response())
                 srv.send_response(response, header)
                 count += 1
-        # QoS events are rare; a ready one keeps every wait returning at once, so they are
-        # looked at when a wait brought nothing else (saves ~1 us per event per cycle)
-        if self._events and count == 0:
+        # QoS events are rare: they are looked at in the waits for the cold entities (or,
+        # with every wait a cold one, when a wait brought nothing else: a ready event keeps
+        # every wait returning at once; saves ~1 us per event per cycle)
+        if cold and self._events and (count == 0 or self._cold_period_ns):
             for waitable in self._events:
                 if waitable.is_ready(ws):
                     self._run_coroutine(waitable.execute(waitable.take_data()))

@@ -314,6 +314,65 @@ def test_lean_executor_serves_clients_and_services_of_its_node(node):
     assert future.result().values[0].integer_value == 42
 
 
+def test_a_busy_lean_executor_waits_on_services_and_events_only_every_cold_period(node):
+    """While a 1 kHz timer keeps it busy, most waits leave out the node's services and QoS
+    events (each costs its attach and detach in rmw_wait); those are waited on at least every
+    COLD_POLL_S, so a parameter request is still answered, and every timer call is made."""
+    from rcl_interfaces.srv import GetParameters
+
+    from backhoe_dob.nodes.lean_executor import COLD_POLL_S
+
+    node.declare_parameter('answer', 42)
+    ticks: list[int] = []
+    create_wall_timer(node, 0.001, lambda: ticks.append(1))
+    client = node.create_client(GetParameters, 'runtime_test/get_parameters')
+    exe = LeanExecutor(node)
+    waits = {True: 0, False: 0}
+    wait = exe._wait
+
+    def counted(ws, timeout_ns, cold):
+        waits[cold] += 1
+        wait(ws, timeout_ns, cold)
+    exe._wait = counted
+    end = time.monotonic() + 60.0
+    while not client.service_is_ready() and time.monotonic() < end:
+        exe.spin_once(timeout_sec=0.05)
+    ticks.clear()
+    waits.update({True: 0, False: 0})
+    start = time.monotonic()
+    future = client.call_async(GetParameters.Request(names=['answer']))
+    while time.monotonic() - start < 0.5:
+        exe.spin_once(timeout_sec=0.05)
+    elapsed = time.monotonic() - start
+    exe.shutdown()
+    assert future.done() and future.result().values[0].integer_value == 42
+    assert len(ticks) >= 100  # the timer ran (a loaded machine skips some of its slots)
+    # one wait on everything per period at most (and the first), the rest on the hot set
+    assert 1 <= waits[True] <= elapsed / COLD_POLL_S + 2, waits
+    assert waits[False] > 2 * waits[True], waits
+
+
+def test_an_idle_lean_executor_waits_on_everything_at_once(node):
+    """Nothing hot for a whole cold period: the next wait is on every entity, so a service
+    request reaches an idle node without a poll."""
+    from backhoe_dob.nodes.lean_executor import COLD_POLL_S
+
+    exe = LeanExecutor(node)
+    waits: list[tuple[int, bool]] = []
+    wait = exe._wait
+
+    def counted(ws, timeout_ns, cold):
+        waits.append((timeout_ns, cold))
+        wait(ws, timeout_ns, cold)
+    exe._wait = counted
+    assert exe.spin_once(timeout_sec=0.0) == 0  # the first wait: everything
+    assert exe.spin_once(timeout_sec=1.0) == 0  # hot until the period ends, then everything
+    exe.shutdown()
+    assert waits[0] == (0, True)
+    assert waits[1][1] is False and waits[1][0] <= COLD_POLL_S * 1e9
+    assert waits[2][1] is True and waits[2][0] > 0.9e9 - COLD_POLL_S * 1e9
+
+
 def test_lean_executor_delivers_qos_events(node):
     from rclpy.event_handler import SubscriptionEventCallbacks
     from rclpy.qos import QoSProfile, ReliabilityPolicy
