@@ -76,8 +76,8 @@ class PlantNode(Node):
         self.wire_effort = JointStateWire(self.names, ('effort',))
         self._msg_wrench = WrenchStamped()
         self._msg_clock = Clock()
-        # realtime: topics only logs and frontends read are not sent while nobody reads them
-        # (counted every 0.25 s; lockstep, the reference, always sends everything)
+        # topics only logs and frontends read are not sent while nobody reads them (realtime:
+        # counted every 0.25 s; lockstep: at every state, so a reader misses nothing)
         self.lockstep = cfg.mode == 'lockstep'
         self._optional = (self.pub_true, self.pub_wrench, self.pub_clock)
         self._heard: tuple[bool, ...] = (True, True, True)
@@ -125,7 +125,12 @@ class PlantNode(Node):
             meas = self._last_meas = self.plant.measure()
         t = meas.t_ns
         now = time.monotonic_ns()
-        if not self.lockstep and now - self._heard_at > LISTENERS_EVERY_NS:
+        if self.lockstep:
+            # every state: a volatile topic's message reaches only the readers matched when
+            # it is written, so one that nobody reads now is skipped and nothing is lost
+            # (1 us a topic against 2-8 us to write one, and the bucket wrench's message)
+            self._heard = tuple(p.get_subscription_count() > 0 for p in self._optional)
+        elif now - self._heard_at > LISTENERS_EVERY_NS:
             self._heard = tuple(p.get_subscription_count() > 0 for p in self._optional)
             self._heard_at = now
         tau = meas.tau if self.applied is None else self.applied
