@@ -70,7 +70,7 @@ def test_lockstep_run_under_rclpy_events_executor_equals_the_offline_simulation(
     runtime.spin stopped calling its busy-waiting ``spin()``): the same numbers, bit for bit."""
     from backhoe_dob.analysis import load_run
     from backhoe_dob.core.config import load_config
-    from backhoe_dob.core.simulator import simulate
+    from backhoe_dob.core.sim.simulator import simulate
 
     bag = tmp_path / 'events'
     r = cli('run', '--duration', str(DURATION), '--bag', str(bag), '--json',
