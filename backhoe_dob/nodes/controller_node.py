@@ -115,7 +115,8 @@ class ControllerNode(Node):
         self.sampler = None
         self.ref_start_ns = 0
         self.state_stamp: int | None = None
-        self.pending: tuple[int, np.ndarray, np.ndarray] | None = None
+        # the state to answer: (stamp, q, v, its reference sample or None until sampled)
+        self.pending: tuple[int, np.ndarray, np.ndarray, tuple | None] | None = None
         self.est_stamp: int | None = None
         self.est = np.zeros(len(self.names))
         self.est_arrival_ns: int | None = None
@@ -152,7 +153,9 @@ class ControllerNode(Node):
 
     def beyond_limits(self, arrays) -> str | None:
         """An estimate the actuators could not even cancel is not a plausible one."""
-        if np.any(np.abs(arrays[0]) > self.controller.torque_limit):
+        # on float lists: numpy's abs, compare and any cost ~10 us for 3 joints, this ~1 us
+        if any(map(float.__lt__, self.controller.torque_limit.tolist(),
+                   map(abs, arrays[0].tolist()))):
             return 'estimate beyond the actuator limits'
         return None
 
@@ -169,6 +172,7 @@ class ControllerNode(Node):
         self.get_logger().info(f'reference received: {len(table.t_ns)} samples, '
                                f'{table.duration:.2f} s')
         if self.pending is not None:
+            self.pending = (*self.pending[:3], None)  # sampled from the new plan
             self.try_command()
 
     def on_estimate(self, data: bytes) -> None:
@@ -194,15 +198,19 @@ class ControllerNode(Node):
         self.state_stamp = stamp
         self.state_watch.feed(now)
         self.diag.count('states_accepted')
-        self.pending = (stamp, q, v)
+        self.pending = (stamp, q, v, None)
         self.try_command()
 
     # -- output --------------------------------------------------------------------------
     def try_command(self) -> None:
-        stamp, q, v = self.pending
+        stamp, q, v, ref = self.pending
         if self.sampler is None:
             self.log.warning('noref', 'no reference_trajectory yet: not commanding')
             return
+        if ref is None:
+            # sampled when the state comes, so in lockstep while the observer works on it
+            ref = self.sampler.evaluate((stamp - self.ref_start_ns) * 1e-9)
+            self.pending = (stamp, q, v, ref)
         use_dob = self.cfg.use_dob
         if self.lockstep:
             if use_dob and self.est_stamp != stamp:
@@ -211,7 +219,6 @@ class ControllerNode(Node):
         else:
             weight = self.fader.update(time.monotonic_ns(), self.est_arrival_ns)
             hat = self.est * weight if (use_dob and weight > 0.0) else None
-        ref = self.sampler.evaluate((stamp - self.ref_start_ns) * 1e-9)
         try:
             tau = self.controller.update(q, v, ref[0], ref[1], ref[2], hat)
         except InputError as exc:
@@ -219,7 +226,7 @@ class ControllerNode(Node):
             self.log.error('nan', 'no command: %s', exc)
             return
         self.pending = None
-        if self.controller.saturated.any():
+        if True in self.controller.saturated.tolist():  # (numpy's any(): ~3 us)
             self.diag.count('commands_saturated')
         if self.forward:
             self._cmd.data = tau[self.command_order].tolist()

@@ -171,6 +171,7 @@ class JointStateWire:
         n = len(self.names)
         self.n = n
         self._vec = struct.Struct(f'<{n}d')
+        self._size = 8 * n
         self._stamp = struct.Struct('<iI')
         self._layouts = {}
         for frame_id in frame_ids:
@@ -204,9 +205,13 @@ class JointStateWire:
         buf = bytearray(template)
         sec, nanosec = divmod(int(stamp_ns), 1_000_000_000)
         self._stamp.pack_into(buf, 4, sec, nanosec)
-        pack = self._vec.pack_into
+        size = self._size
         for off, vals in zip(offsets, values):
-            pack(buf, off, *vals)
+            # the array's own bytes (a numpy array's items one by one to struct: 1.5 us more)
+            raw = np.asarray(vals, dtype='<f8').tobytes()
+            if len(raw) != size:
+                raise ValueError(f'{len(raw) // 8} values for {self.n} joints')
+            buf[off:off + size] = raw
         return bytes(buf)
 
     def decode(self, data: bytes):
@@ -217,18 +222,21 @@ class JointStateWire:
         JointStateRejected
             As `joint_state_to_arrays` would, in one line.
         """
-        hit = None
-        for layout in self._by_size.get(len(data), ()):
-            if all(data[a:b] == fixed for a, b, fixed in layout[2]):
-                hit = layout
+        # (plain loops: the generators they replace cost ~1 us a message)
+        for frame_id, offsets, spans in self._by_size.get(len(data), ()):
+            for a, b, fixed in spans:
+                if data[a:b] != fixed:
+                    break
+            else:
+                unpack = self._vec.unpack_from
+                raw = [unpack(data, offsets[i]) for i in self._pick]
+                for vals in raw:
+                    if not math.isfinite(sum(vals)):
+                        break  # to rclpy's reading, which says which value
+                else:
+                    sec, nanosec = self._stamp.unpack_from(data, 4)
+                    return ([np.array(v) for v in raw], sec * NS_PER_S + nanosec, frame_id)
                 break
-        if hit is not None:
-            frame_id, offsets, _ = hit
-            unpack = self._vec.unpack_from
-            raw = [unpack(data, offsets[i]) for i in self._pick]
-            if all(math.isfinite(sum(vals)) for vals in raw):
-                sec, nanosec = self._stamp.unpack_from(data, 4)
-                return ([np.array(v) for v in raw], sec * NS_PER_S + nanosec, frame_id)
         # anything else: rclpy's deserialization and the checks by name
         from rclpy.serialization import deserialize_message
         from sensor_msgs.msg import JointState

@@ -53,6 +53,7 @@ class PlantNode(Node):
         self.plant = make_plant(cfg)
         self.names = list(cfg.joint_names)
         self.limit = self.plant.model.effort_limit
+        self._limit_list = self.limit.tolist()
         self.steps_total = int(round(cfg.run_duration / cfg.dt))
         self.steps = 0
         self.done = False
@@ -203,8 +204,8 @@ class PlantNode(Node):
         sent = self.published_at.get(stamp)
         if sent is not None:
             self.latency_ns.append(now - sent)
-        over = np.abs(tau) > self.limit
-        if over.any():
+        # on float lists: numpy's abs, compare and any cost ~5 us for 3 joints, this ~1 us
+        if any(map(float.__lt__, self._limit_list, map(abs, tau.tolist()))):
             self.diag.count('commands_saturated')
             tau = np.clip(tau, -self.limit, self.limit)
         if self.cfg.mode == 'lockstep':
