@@ -126,14 +126,6 @@ class PlantNode(Node):
             meas = self._last_meas = self.plant.measure()
         t = meas.t_ns
         now = time.monotonic_ns()
-        if self.lockstep:
-            # every state: a volatile topic's message reaches only the readers matched when
-            # it is written, so one that nobody reads now is skipped and nothing is lost
-            # (1 us a topic against 2-8 us to write one, and the bucket wrench's message)
-            self._heard = tuple(p.get_subscription_count() > 0 for p in self._optional)
-        elif now - self._heard_at > LISTENERS_EVERY_NS:
-            self._heard = tuple(p.get_subscription_count() > 0 for p in self._optional)
-            self._heard_at = now
         tau = meas.tau if self.applied is None else self.applied
         state = self.wire_state.encode(t, meas.q, meas.v, tau,
                                        frame_id=HOLD_FRAME if self.hold_mark else '')
@@ -147,6 +139,14 @@ class PlantNode(Node):
         # the state first: it is what the loop waits for; the logs' topics follow while
         # the observer and the controller work on it
         self.pub_state.publish(state)
+        if self.lockstep:
+            # every state: a volatile topic's message reaches only the readers matched when
+            # it is written, so one that nobody reads now is skipped and nothing is lost
+            # (1 us a topic against 2-8 us to write one, and the bucket wrench's message)
+            self._heard = tuple(p.get_subscription_count() > 0 for p in self._optional)
+        elif now - self._heard_at > LISTENERS_EVERY_NS:
+            self._heard = tuple(p.get_subscription_count() > 0 for p in self._optional)
+            self._heard_at = now
         true, wrench, clock = self._heard
         if true:
             self.pub_true.publish(self.wire_effort.encode(t, meas.tau_dis))
