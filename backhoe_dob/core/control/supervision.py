@@ -106,17 +106,20 @@ def implausible_state(q, v=None, tau=None, *, lower, upper, velocity_limit, effo
     refused.
     """
     # On float lists: for 3-4 joints numpy's comparisons and reductions cost ~30 us a call
-    # (measured), this ~3 us, and it runs for every state and estimate at 1 kHz.
+    # (measured), this ~3 us, and it runs for every state and estimate at 1 kHz; plain loops
+    # rather than any() over generators: 2.7 against 4.0 us.
     ql = q.tolist()
-    if any(x < lo - margin or x > hi + margin
-           for x, lo, hi in zip(ql, lower.tolist(), upper.tolist())):
-        return f'position {[round(x, 3) for x in ql]} rad is far outside the joint limits'
-    if v is not None and any(abs(x) > margin * lim
-                             for x, lim in zip(v.tolist(), velocity_limit.tolist())):
-        return f'velocity {v.tolist()} rad/s is beyond {margin:g}x the velocity limits'
-    if tau is not None and any(abs(x) > margin * lim
-                               for x, lim in zip(tau.tolist(), effort_limit.tolist())):
-        return f'effort {tau.tolist()} N m is beyond {margin:g}x the actuator limits'
+    for x, lo, hi in zip(ql, lower.tolist(), upper.tolist()):
+        if x < lo - margin or x > hi + margin:
+            return f'position {[round(x, 3) for x in ql]} rad is far outside the joint limits'
+    if v is not None:
+        for x, lim in zip(v.tolist(), velocity_limit.tolist()):
+            if abs(x) > margin * lim:
+                return f'velocity {v.tolist()} rad/s is beyond {margin:g}x the velocity limits'
+    if tau is not None:
+        for x, lim in zip(tau.tolist(), effort_limit.tolist()):
+            if abs(x) > margin * lim:
+                return f'effort {tau.tolist()} N m is beyond {margin:g}x the actuator limits'
     return None
 
 
