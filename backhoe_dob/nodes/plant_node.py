@@ -53,6 +53,7 @@ class PlantNode(Node):
         self.plant = make_plant(cfg)
         self.names = list(cfg.joint_names)
         self.limit = self.plant.model.effort_limit
+        self._limit_list = self.limit.tolist()
         self.steps_total = int(round(cfg.run_duration / cfg.dt))
         self.steps = 0
         self.done = False
@@ -76,8 +77,8 @@ class PlantNode(Node):
         self.wire_effort = JointStateWire(self.names, ('effort',))
         self._msg_wrench = WrenchStamped()
         self._msg_clock = Clock()
-        # realtime: topics only logs and frontends read are not sent while nobody reads them
-        # (counted every 0.25 s; lockstep, the reference, always sends everything)
+        # topics only logs and frontends read are not sent while nobody reads them (realtime:
+        # counted every 0.25 s; lockstep: at every state, so a reader misses nothing)
         self.lockstep = cfg.mode == 'lockstep'
         self._optional = (self.pub_true, self.pub_wrench, self.pub_clock)
         self._heard: tuple[bool, ...] = (True, True, True)
@@ -125,9 +126,6 @@ class PlantNode(Node):
             meas = self._last_meas = self.plant.measure()
         t = meas.t_ns
         now = time.monotonic_ns()
-        if not self.lockstep and now - self._heard_at > LISTENERS_EVERY_NS:
-            self._heard = tuple(p.get_subscription_count() > 0 for p in self._optional)
-            self._heard_at = now
         tau = meas.tau if self.applied is None else self.applied
         state = self.wire_state.encode(t, meas.q, meas.v, tau,
                                        frame_id=HOLD_FRAME if self.hold_mark else '')
@@ -141,6 +139,14 @@ class PlantNode(Node):
         # the state first: it is what the loop waits for; the logs' topics follow while
         # the observer and the controller work on it
         self.pub_state.publish(state)
+        if self.lockstep:
+            # every state: a volatile topic's message reaches only the readers matched when
+            # it is written, so one that nobody reads now is skipped and nothing is lost
+            # (1 us a topic against 2-8 us to write one, and the bucket wrench's message)
+            self._heard = tuple(p.get_subscription_count() > 0 for p in self._optional)
+        elif now - self._heard_at > LISTENERS_EVERY_NS:
+            self._heard = tuple(p.get_subscription_count() > 0 for p in self._optional)
+            self._heard_at = now
         true, wrench, clock = self._heard
         if true:
             self.pub_true.publish(self.wire_effort.encode(t, meas.tau_dis))
@@ -198,8 +204,8 @@ class PlantNode(Node):
         sent = self.published_at.get(stamp)
         if sent is not None:
             self.latency_ns.append(now - sent)
-        over = np.abs(tau) > self.limit
-        if over.any():
+        # on float lists: numpy's abs, compare and any cost ~5 us for 3 joints, this ~1 us
+        if any(map(float.__lt__, self._limit_list, map(abs, tau.tolist()))):
             self.diag.count('commands_saturated')
             tau = np.clip(tau, -self.limit, self.limit)
         if self.cfg.mode == 'lockstep':
