@@ -13,9 +13,11 @@ from numpy.testing import assert_allclose
 from backhoe_dob.core.config import SuiteConfig, load_config
 from backhoe_dob.core.errors import ConfigError, InputError
 from backhoe_dob.core.model.backhoe import BackhoeModel
-from backhoe_dob.core.model.hydraulics import (ACTUATOR_FIELDS, GLOBAL_FIELDS, PIN_LINKS,
-                                                HydraulicModel, HydraulicParams,
-                                                PressureSensors, hydraulic_energy)
+from backhoe_dob.core.model.cylinder_pins import PIN_LINKS
+from backhoe_dob.core.model.hydraulic_energy import hydraulic_energy
+from backhoe_dob.core.model.hydraulics import (ACTUATOR_FIELDS, GLOBAL_FIELDS, HydraulicModel,
+                                                HydraulicParams)
+from backhoe_dob.core.model.pressure_sensors import PressureSensors
 from backhoe_dob.core.model.soil import SoilModel, SoilParams
 from backhoe_dob.core.sim.hydraulic_plant import HydraulicPlant
 

@@ -364,7 +364,7 @@ def _pins_ok(values: Mapping[str, Any], joint: str) -> bool:
     """The relation of a cylinder's pins and the URDF (checked only when it is read)."""
     if values.get('actuation', 'hydraulic') != 'hydraulic':
         return True
-    from ..model.hydraulics import check_pins
+    from ..model.cylinder_pins import check_pins
     from .paths import config_dir
     urdf = values['urdf_path'] or str(config_dir() / 'backhoe.urdf')
     return check_pins(urdf, joint, values[f'hydraulics.{joint}_pins'])

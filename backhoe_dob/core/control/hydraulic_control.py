@@ -36,7 +36,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ..errors import InputError
-from ..model.hydraulics import HydraulicModel, orifice
+from ..model.hydraulics import HydraulicModel
+from ..model.valves import orifice
 
 Array = NDArray[np.float64]
 

@@ -10,19 +10,11 @@ pressures; ``x_v`` the spool position (-1..1, normalized to full opening), ``u``
 command (the same scale); ``p_S`` supply, ``p_T`` tank pressure; ``β`` the effective bulk
 modulus [Pa]; ``ρ`` the oil density [kg/m³].
 
-Cylinder kinematics from two pins
----------------------------------
-Pin ``a`` sits in the parent link's frame, pin ``b`` in the child link's (the joint's)
-frame; both frames and the joint placement and axis are read from the Pinocchio model.
-With ``w = R_pᵀ (t_p - a)`` (``(R_p, t_p)`` the joint placement in the parent joint's frame,
-``a`` there too) and Rodrigues' formula for the rotation by ``q`` about the axis ``u``::
-
-    l(q)² = c0 + c1 cos q + c2 sin q,       η(q) = (c2 cos q - c1 sin q) / (2 l)
-    c0 = |w|² + |b|² + 2 (w·u)(u·b),  c1 = 2 (w·b - (w·u)(u·b)),  c2 = 2 w·(u × b)
-
-(the triangle ``l² = a² + c² - 2 a c cos(q + φ)`` of a planar arm is the special case).  The
-piston position is ``x = l - l_min``, ``l_min``/``l_max`` the extremes of ``l`` over the
-URDF joint range (the cylinder's stroke ends are the joint limits), stroke ``s``.
+Cylinder kinematics
+-------------------
+``l(q)² = c0 + c1 cos q + c2 sin q``, ``η(q) = (c2 cos q - c1 sin q) / (2 l)`` from the two
+pins (:mod:`.cylinder_pins` derives ``c0, c1, c2`` from the Pinocchio model), piston
+position ``x = l - l_min``, stroke ``s`` (the joint limits are its ends).
 
 Forces, torques
 ---------------
@@ -49,28 +41,23 @@ cracking pressure ``p_R`` at rated relief flow, so a closed valve under load set
 ``p_R + Q / K_R``, never beyond ``p_R + Δp_override`` while ``Q`` stays below rated) and
 an anti-cavitation check valve ``Q_M(p) = K_R max(0, p_T - p)`` from the tank.
 
-Valve (critically centred 4/3 proportional valve)
--------------------------------------------------
-Effective opening ``x_e = sign(x_v) max(0, |x_v| - d) / (1 - d)`` (``d`` the deadband,
-spool overlap), orifice flow ``Q = k x g(Δp)`` with ``k = C_d A_v √(2/ρ)`` (``A_v`` the
-full opening) and ``g(Δp) = Δp / (Δp² + p_tr²)^(1/4)``: ``sign(Δp) √|Δp|`` above the
-laminar transition ``p_tr``, linear through zero below it::
-
-    x_e > 0:  Q_A = k x_e g(p_S - p_A),  Q_B = -k x_e g(p_B - p_T)
-    x_e < 0:  Q_A = -k |x_e| g(p_A - p_T),  Q_B = k |x_e| g(p_S - p_B)
+Valve and supply
+----------------
+A critically centred 4/3 proportional valve: the deadband (spool overlap), the orifice law
+with laminar smoothing and the load-sensing supply are in :mod:`.valves`.
 
 Spool: ``τ_v ẋ_v = sat(u) - x_v`` (first order) or
 ``ẍ_v = ω_v² (sat(u) - x_v) - 2 ζ_v ω_v ẋ_v`` (second order), ``sat`` to [-1, 1].
-Supply: ``p_S`` constant (a pressure-compensated pump), or load sensing
-``p_S = min(p_S,max, max_i p_load,i + Δp_LS)`` with ``p_load`` the pressure of the chamber
-each open valve feeds (``Δp_LS`` alone when none is open).
 
 Flat layout (for the compiled port)
 -----------------------------------
 :meth:`HydraulicModel.pack` gives the parameters as one float64 block: :data:`GLOBAL_FIELDS`
 then, per actuator, :data:`ACTUATOR_FIELDS`.  The plant's hydraulic state is the float64
 block ``[p_A (m), p_B (m), x_v (m), ẋ_v (m)]`` after the rigid body's ``[q, v, v_d]``
-(:data:`STATE_FIELDS`).  Everything else (pressure sensors, the controller) reads these.
+(:data:`STATE_FIELDS`).  Everything else (pressure sensors, the controller) reads these;
+the compiled kernels (:mod:`.kernels`, docs/kernels.md) take the block as it is.
+
+Pressure transducers: :mod:`.pressure_sensors`; the energy of a run: :mod:`.hydraulic_energy`.
 """
 from __future__ import annotations
 
@@ -82,22 +69,20 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ..errors import ConfigError
+from .cylinder_pins import RANGE_SAMPLES, length_and_lever, pin_coefficients, \
+    pins_length_range
+from .valves import deadband, load_sensing_supply, orifice
 
 Array = NDArray[np.float64]
 
-#: Joints driven by a cylinder, in the order of the per-cylinder parameters, and the links
-#: their pins sit on (parent, child).
+#: Joints driven by a cylinder, in the order of the per-cylinder parameters.
 CYLINDER_JOINTS = ('boom', 'stick', 'bucket')
-PIN_LINKS = {'boom': ('turret', 'boom_link'), 'stick': ('boom_link', 'stick_link'),
-             'bucket': ('stick_link', 'bucket_link')}
 #: Joint driven by the hydraulic motor.
 MOTOR_JOINT = 'swing'
 #: Actuator kinds in the packed block.
 CYLINDER, MOTOR = 0.0, 1.0
 #: A lever arm below this over the joints' planned travel is a dead centre [m].
 MIN_LEVER = 0.01
-#: Samples of the joint range where a pin geometry is checked.
-RANGE_SAMPLES = 721
 #: Pressure of the chamber that carries no load when a plant starts at rest, above tank
 #: [Pa] (the valves closed on a precharged circuit).
 HOLD_PRECHARGE = 1.0e6
@@ -169,98 +154,6 @@ class HydraulicParams:
         return HydraulicParams(**values)
 
 
-# -- pin geometry ---------------------------------------------------------------------------
-def _parent(frame) -> int:
-    return frame.parentJoint if hasattr(frame, 'parentJoint') else frame.parent
-
-
-def _frame_parent(frame) -> int:
-    return frame.parentFrame if hasattr(frame, 'parentFrame') else frame.previousFrame
-
-
-def _joint_axis(pm, j: int) -> Array:
-    kind = pm.joints[j].shortname()
-    axes = {'JointModelRX': (1.0, 0.0, 0.0), 'JointModelRY': (0.0, 1.0, 0.0),
-            'JointModelRZ': (0.0, 0.0, 1.0)}
-    if kind in axes:
-        return np.array(axes[kind])
-    if kind == 'JointModelRevoluteUnaligned':
-        return np.array(pm.joints[j].extract().axis, dtype=float)
-    raise ConfigError(f'hydraulic actuation needs revolute joints; {pm.names[j]!r} is {kind}')
-
-
-def pin_coefficients(pm, joint: str, pins: Sequence[float]) -> tuple[float, float, float]:
-    """``(c0, c1, c2)`` of ``l(q)² = c0 + c1 cos q + c2 sin q`` for a cylinder on ``joint``
-    of the Pinocchio model ``pm`` with ``pins = (a_x, a_z, b_x, b_z)`` (see the module
-    docstring): pin a in the joint's parent link frame, pin b in its child link frame."""
-    if not pm.existJointName(joint):
-        raise ConfigError(f'the model has no joint {joint!r} for its cylinder')
-    j = pm.getJointId(joint)
-    jframe = pm.frames[pm.getFrameId(joint)]
-    parent_link = pm.frames[_frame_parent(jframe)]
-    child = [f for f in pm.frames if _frame_parent(f) == pm.getFrameId(joint)
-             and _parent(f) == j]
-    if not child:
-        raise ConfigError(f'joint {joint!r} carries no link for its cylinder pin')
-    ax, az, bx, bz = (float(x) for x in pins)
-    a = parent_link.placement.act(np.array([ax, 0.0, az]))  # in the parent joint's frame
-    b = child[0].placement.act(np.array([bx, 0.0, bz]))     # in the joint's frame
-    placement = pm.jointPlacements[j]
-    u = _joint_axis(pm, j)
-    w = np.asarray(placement.rotation).T @ (np.asarray(placement.translation) - a)
-    wu, ub = float(w @ u), float(u @ b)
-    c0 = float(w @ w + b @ b + 2.0 * wu * ub)
-    c1 = float(2.0 * (w @ b - wu * ub))
-    c2 = float(2.0 * (w @ np.cross(u, b)))
-    return c0, c1, c2
-
-
-def length_and_lever(c: tuple[float, float, float], q: float) -> tuple[float, float]:
-    """``l(q)`` [m] and ``η(q) = ∂l/∂q`` [m/rad] from :func:`pin_coefficients`."""
-    c0, c1, c2 = c
-    cq, sq = math.cos(q), math.sin(q)
-    l = math.sqrt(max(c0 + c1 * cq + c2 * sq, 0.0))
-    return l, (c2 * cq - c1 * sq) / (2.0 * l) if l > 0.0 else 0.0
-
-
-def pins_length_range(pm, joint: str, pins: Sequence[float], lower: float, upper: float
-                      ) -> tuple[float, float]:
-    """Shortest and longest pin-to-pin length over ``[lower, upper]`` [m] (sampled, and the
-    analytic extremes of ``c1 cos q + c2 sin q`` inside the range)."""
-    c = pin_coefficients(pm, joint, pins)
-    qs = list(np.linspace(lower, upper, RANGE_SAMPLES))
-    phase = math.atan2(c[2], c[1])  # extremes of c1 cos q + c2 sin q at q = phase + kπ
-    for k in range(-4, 5):
-        q = phase + k * math.pi
-        if lower <= q <= upper:
-            qs.append(q)
-    sq = [c[0] + c[1] * math.cos(q) + c[2] * math.sin(q) for q in qs]
-    return math.sqrt(max(min(sq), 0.0)), math.sqrt(max(max(sq), 0.0))
-
-
-def full_model(urdf_path: str):
-    """The URDF's unreduced Pinocchio model (cached by path and mtime, never modified)."""
-    from pathlib import Path
-
-    from .backhoe import _reduced_model
-    path = Path(urdf_path)
-    return _reduced_model(str(path), path.stat().st_mtime_ns, ())
-
-
-def check_pins(urdf_path: str, joint: str, pins: Sequence[float]) -> bool:
-    """The pins of ``joint``'s cylinder keep a positive length (at least 1 cm: pins that
-    meet or pass through each other are not a cylinder) over the URDF joint range."""
-    try:
-        pm = full_model(urdf_path)
-    except (ConfigError, OSError):
-        return True  # the URDF's own rule refuses it
-    j = pm.getJointId(joint) if pm.existJointName(joint) else 0
-    if j == 0:
-        return True
-    lo, hi = float(pm.lowerPositionLimit[j - 1]), float(pm.upperPositionLimit[j - 1])
-    return pins_length_range(pm, joint, pins, lo, hi)[0] >= 0.01
-
-
 # -- the model --------------------------------------------------------------------------
 #: Global parameter block, in order (the C struct of a later port).
 GLOBAL_FIELDS = ('n_act', 'beta', 'p_tank', 'p_supply', 'load_sensing', 'ls_margin',
@@ -328,21 +221,6 @@ class Actuator:
         f = (self.f_coulomb + (self.f_static - self.f_coulomb) * math.exp(-e * e)) \
             * math.tanh(w / self.v_smooth) + self.viscous * w
         return scale * f
-
-
-def orifice(dp: float, p_lam2: float) -> float:
-    """``g(Δp) = Δp / (Δp² + p_tr²)^(1/4)`` [Pa^½]: turbulent above ``p_tr``, laminar
-    (linear) through zero."""
-    return dp / math.sqrt(math.sqrt(dp * dp + p_lam2))
-
-
-def deadband(x: float, d: float) -> float:
-    """Effective opening of a spool at ``x`` with overlap ``d`` (clipped to [-1, 1])."""
-    if x > d:
-        return min(1.0, (x - d) / (1.0 - d))
-    if x < -d:
-        return max(-1.0, (x + d) / (1.0 - d))
-    return 0.0
 
 
 class HydraulicModel:
@@ -513,13 +391,7 @@ class HydraulicModel:
         capped at the supply pressure)."""
         if not self.load_sensing:
             return self.p_supply
-        load = self.p_tank
-        for pa, pb, x in zip(p_a, p_b, x_e):
-            if x > 0.0 and pa > load:
-                load = pa
-            elif x < 0.0 and pb > load:
-                load = pb
-        return min(self.p_supply, load + self.ls_margin)
+        return load_sensing_supply(self.p_supply, self.p_tank, self.ls_margin, p_a, p_b, x_e)
 
     # -- rates ---------------------------------------------------------------------------
     def rates(self, q: Sequence[float], v: Sequence[float], p_a: Sequence[float],
@@ -674,117 +546,3 @@ class HydraulicModel:
         if fixed > 0:
             return fixed
         return max(10, math.ceil(dt * self.stiffest_rate() - 1e-9))
-
-
-# -- pressure sensors -----------------------------------------------------------------------
-class PressureSensors:
-    """Chamber pressure transducers: ``clip(Q(p + offset + noise), 0, full scale)``.
-
-    Offsets are drawn once per :meth:`reset` (standard deviation ``pressure_offset``), the
-    noise per reading (``pressure_noise``), ``Q`` rounds to ``pressure_quantization``.  The
-    generator is seeded from the plant's seed apart from the encoders' (so adding pressure
-    noise leaves the encoder noise of a run unchanged).
-    """
-
-    def __init__(self, params: HydraulicParams, count: int, seed: int) -> None:
-        self.noise = params.pressure_noise
-        self.offset_std = params.pressure_offset
-        self.step = params.pressure_quantization
-        self.full_scale = params.pressure_full_scale
-        self.count = count
-        self.seed = seed
-        self.reset()
-
-    def reset(self) -> None:
-        self.rng = np.random.default_rng([self.seed, 0x485944])  # 'HYD'
-        self.offset = (self.rng.normal(0.0, self.offset_std, self.count)
-                       if self.offset_std > 0.0 else np.zeros(self.count))
-
-    @property
-    def exact(self) -> bool:
-        return self.noise == 0.0 and self.offset_std == 0.0 and self.step == 0.0
-
-    def read(self, p: Array) -> Array:
-        """A reading of the true pressures ``p`` (count,) [Pa]."""
-        if self.exact:
-            return np.clip(p, 0.0, self.full_scale)
-        y = p + self.offset
-        if self.noise > 0.0:
-            y = y + self.rng.normal(0.0, self.noise, self.count)
-        if self.step > 0.0:
-            y = self.step * np.round(y / self.step)
-        return np.clip(y, 0.0, self.full_scale)
-
-
-# -- energy -------------------------------------------------------------------------------
-ENERGY_TERMS = ('pump', 'throttling', 'relief', 'leakage', 'return_line', 'compression',
-                'actuator_work', 'friction')
-
-
-def _trapezoid(y: Array, t: Array) -> float:
-    return float(np.sum(0.5 * (y[1:] + y[:-1]) * np.diff(t))) if len(t) > 1 else 0.0
-
-
-def hydraulic_energy(model: HydraulicModel, t: Array, q: Array, v: Array, pressure: Array,
-                     spool: Array, window: tuple[float, float] | None = None
-                     ) -> dict[str, float]:
-    """Energy of a run (or of ``window = (t0, t1)`` of it) from its series [J].
-
-    Parameters
-    ----------
-    t : (N,) [s];  q, v : (N, n) joint angles and rates;
-    pressure : (N, 2n) chamber pressures, (p_A, p_B) per actuator in joint order [Pa];
-    spool : (N, n) spool positions x_v (the plant's, or the commands' for a bag) [-].
-
-    Returns
-    -------
-    dict
-        ``pump`` (∫ p_S Q_P), ``throttling`` (Σ Δp Q over the metering edges),
-        ``relief`` (Σ (p - p_T) Q_R, with the make-up valves'), ``leakage``,
-        ``return_line`` (p_T times the flow to tank), ``compression`` (∫ Σ p V ṗ / β: the
-        oil's stored energy, ~0 over a cycle), ``actuator_work`` (∫ Σ (A_A p_A - A_B p_B)
-        l̇, into the arm) and ``friction`` (∫ Σ F_f l̇, part of ``actuator_work``).  The
-        balance ``pump = throttling + relief + leakage + return_line + compression +
-        actuator_work`` holds up to the sampling of the series (trapezoid rule).
-    """
-    t = np.asarray(t, dtype=float)
-    sel = slice(None)
-    if window is not None:
-        idx = np.nonzero((t >= window[0]) & (t <= window[1]))[0]
-        sel = slice(int(idx[0]), int(idx[-1]) + 1) if len(idx) else slice(0, 0)
-    t, q, v = t[sel], np.asarray(q)[sel], np.asarray(v)[sel]
-    pressure, spool = np.asarray(pressure)[sel], np.asarray(spool)[sel]
-    N = len(t)
-    terms = {k: np.zeros(N) for k in ENERGY_TERMS}
-    p_t = model.p_tank
-    pa_all, pb_all = pressure[:, 0::2], pressure[:, 1::2]
-    dp_a = np.gradient(pa_all, t, axis=0) if N > 1 else np.zeros_like(pa_all)
-    dp_b = np.gradient(pb_all, t, axis=0) if N > 1 else np.zeros_like(pb_all)
-    for k in range(N):
-        fl = model.flows(q[k], v[k], pa_all[k], pb_all[k], spool[k])
-        p_s = float(fl['p_supply'])
-        pa, pb = pa_all[k], pb_all[k]
-        terms['pump'][k] = p_s * float(np.sum(fl['supply_a'] + fl['supply_b']))
-        terms['throttling'][k] = float(np.sum(
-            (p_s - pa) * fl['supply_a'] + (p_s - pb) * fl['supply_b']
-            + (pa - p_t) * fl['tank_a'] + (pb - p_t) * fl['tank_b']))
-        terms['relief'][k] = float(np.sum(
-            (pa - p_t) * fl['relief_a'] + (pb - p_t) * fl['relief_b']
-            + (p_t - pa) * fl['makeup_a'] + (p_t - pb) * fl['makeup_b']))
-        terms['leakage'][k] = float(np.sum((pa - pb) * fl['leak']))
-        terms['return_line'][k] = p_t * float(np.sum(
-            fl['tank_a'] + fl['tank_b'] + fl['relief_a'] + fl['relief_b']
-            - fl['makeup_a'] - fl['makeup_b']))
-        comp = 0.0
-        work = 0.0
-        fric = 0.0
-        for i, a in enumerate(model.actuators):
-            va, vb = a.volumes(a.length_lever(float(q[k, i]))[0])
-            comp += (pa[i] * va * dp_a[k, i] + pb[i] * vb * dp_b[k, i]) / model.beta
-            w = float(fl['ldot'][i])
-            work += (a.area_a * pa[i] - a.area_b * pb[i]) * w
-            fric += a.friction(w) * w
-        terms['compression'][k] = comp
-        terms['actuator_work'][k] = work
-        terms['friction'][k] = fric
-    return {k: _trapezoid(y, t) for k, y in terms.items()}

@@ -12,7 +12,7 @@ implicit one: docs/hydraulics.md, "Integration".
 
 :meth:`measure` reports the joint torque averaged over the last step (RK4's quadrature of
 the stage torques: the true applied torque, for logs) and the pressure transducers'
-readings (:class:`~..model.hydraulics.PressureSensors`).  ``hold`` closes the valves.
+readings (:class:`~..model.pressure_sensors.PressureSensors`).  ``hold`` closes the valves.
 """
 from __future__ import annotations
 
@@ -23,7 +23,9 @@ from numpy.typing import NDArray
 
 from ..errors import InputError
 from ..model.backhoe import BackhoeModel
-from ..model.hydraulics import HydraulicModel, PressureSensors, hydraulic_energy
+from ..model.hydraulic_energy import hydraulic_energy
+from ..model.hydraulics import HydraulicModel
+from ..model.pressure_sensors import PressureSensors
 from ..model.soil import PayloadParams, SoilModel
 from .plant import Measurement, Plant
 
@@ -203,7 +205,7 @@ def cycle_windows(cfg) -> list[tuple[str, float, float]]:
 
 def energy_per_cycle(cfg, result, hydraulics: HydraulicModel | None = None) -> list[dict]:
     """The energy of each cycle of a hydraulic run (:func:`cycle_windows`), from its series
-    (:func:`~..model.hydraulics.hydraulic_energy` on the true pressures and spools; a bag's
+    (:func:`~..model.hydraulic_energy.hydraulic_energy` on the true pressures and spools; a bag's
     measured pressures and commands give the same to their errors) [J].
 
     ``hydraulics``: the run's actuators (default: built from ``cfg`` on its URDF)."""
