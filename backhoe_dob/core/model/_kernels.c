@@ -945,6 +945,533 @@ static int knots_ok(const double *knots, Py_ssize_t m)
 }
 
 /* ---------------------------------------------------------------------------------- */
+/* hydraulic actuation (backhoe_dob/core/model/hydraulics.py has every equation)        */
+/* ---------------------------------------------------------------------------------- */
+/*
+ * The actuators of a chain's joints (actuator i drives joint i): cylinders from their pin
+ * geometry l^2 = c0 + c1 cos q + c2 sin q, the swing motor, chamber pressures with reliefs
+ * and make-up valves, proportional valves (first- or second-order spool, deadband, orifice
+ * flow with laminar smoothing), constant or load-sensing supply, Stribeck + viscous
+ * friction; the plant step integrates the rigid body (plant_accel, the ideal plant's stage)
+ * and these together by RK4 in equal substeps; the inner force loop turns a torque command
+ * into valve commands; the observer's applied torque comes from measured pressures.
+ *
+ * Each function mirrors its Python reference operation by operation (the same products in
+ * the same order, the same libm calls), so the two agree to rounding (the tests hold them
+ * to 1e-12 on each quantity's scale; most values come out bit-identical).
+ */
+#define SUBSTEPS_MAX 10000   /* RK4 substeps of one plant step (hydraulics.SUBSTEPS_MAX) */
+#define FACTOR_MAX 100       /* hydraulics.substep_factor */
+#define DEADBAND_EPS 0.005   /* hydraulic_control.DEADBAND_EPS */
+
+/* one actuator, HydraulicModel.pack()'s ACTUATOR_FIELDS */
+typedef struct {
+    double kind;              /* 0 cylinder, 1 motor */
+    double joint;             /* the joint it drives: its own index */
+    double c0, c1, c2;        /* l^2 = c0 + c1 cos q + c2 sin q (cylinder) */
+    double l_min, stroke;     /* shortest length over the joint range, and the stroke */
+    double area_a, area_b;    /* cap and annulus areas (motor: displacement per rad) */
+    double vol_a0, vol_b0;    /* dead volumes */
+    double vgain_a, vgain_b;  /* dV/dx of each chamber (motor: 0) */
+    double k_valve;           /* C_d A_v sqrt(2/rho) */
+    double f_coulomb, f_static, v_stribeck, viscous, v_smooth;
+} HydAct;
+
+/* the circuit, HydraulicModel.pack(): GLOBAL_FIELDS then MAXN actuators (n_act used) */
+typedef struct {
+    double n_act;             /* actuators: as many as the chain's joints */
+    double beta, p_tank, p_supply;
+    double load_sensing;      /* 0 constant supply, 1 load sensing */
+    double ls_margin, p_relief, k_relief, p_laminar2, deadband;
+    double spool_order;       /* 1 first order, 2 second order */
+    double tau_v, omega_v, zeta_v, leakage;
+    HydAct act[MAXN];
+} HydP;
+
+/* the hydraulic plant's parameters besides its PlantP */
+typedef struct {
+    HydP hyd;
+    double substeps;          /* RK4 substeps per plant step; 0: chosen at each step */
+    double substep_factor;    /* every step's substeps times this (2: halved substeps) */
+    double stiffness_step;    /* adaptive: the step's stiffest rate times a substep, at most */
+    double inertia_floor[MAXN];  /* adaptive: each joint's least effective inertia */
+    double sens_exact;        /* 1: transducers read the true pressure (clipped) */
+    double sens_step;         /* quantization step [Pa], 0: none */
+    double sens_full_scale;   /* readings clipped to [0, full scale] */
+    double sens_offset[2 * MAXN];  /* offsets of this run, (A, B) per actuator */
+} HydPlantP;
+
+/* the hydraulic plant's state besides its PlantS */
+typedef struct {
+    double p_a[MAXN], p_b[MAXN];  /* chamber pressures [Pa] */
+    double x_v[MAXN], xd_v[MAXN]; /* spool position and rate */
+    double u[MAXN];               /* valve command held over the last step */
+    double substeps_done;         /* RK4 substeps taken so far */
+} HydS;
+
+/* the inner force loop (hydraulic_control.ForceLoop), on the controller's model */
+typedef struct {
+    HydP hyd;
+    double force_gain;        /* k_F [1/s] */
+    double deadband_comp;     /* 1: invert the spool overlap */
+    double friction_scale;    /* nominal friction scale (feed-forward and applied torque) */
+} ForceP;
+
+typedef struct {
+    double started;           /* tau_prev holds the last sample's torque */
+    double tau_prev[MAXN];    /* torque from the measured pressures at the last sample */
+    double saturated[MAXN];   /* 1 where the last command was clipped */
+    double force_error[MAXN]; /* F_d - F of the last update [N] */
+} ForceS;
+
+/* checked copies (see PlantK), with what the Python reference precomputes */
+typedef struct {
+    HydP p;
+    int n, second_order, load_sensing;
+    int motor[MAXN];
+    double fsc[MAXN], ivs[MAXN], ivt[MAXN];  /* f_s - f_c, 1/v_stribeck, 1/v_smooth */
+    double lag;               /* the spool's lag: tau_v, or 2 zeta / omega */
+} HydK;
+typedef struct { HydPlantP p; HydK h; int substeps, factor, exact; } HydPlantK;
+typedef struct { ForceP p; HydK h; int comp; } ForceK;
+
+static inline double sat1(double x)
+{
+    return x > 1.0 ? 1.0 : (x < -1.0 ? -1.0 : x);
+}
+
+/* valves.deadband: the effective opening of a spool at x with overlap d */
+static inline double hyd_deadband(double x, double d)
+{
+    if (x > d) {
+        double y = (x - d) / (1.0 - d);
+        return 1.0 < y ? 1.0 : y;     /* Python min(1.0, y) */
+    }
+    if (x < -d) {
+        double y = (x + d) / (1.0 - d);
+        return -1.0 > y ? -1.0 : y;   /* max(-1.0, y) */
+    }
+    return 0.0;
+}
+
+/* valves.orifice: g(dp) = dp / (dp^2 + p_tr^2)^(1/4) */
+static inline double hyd_orifice(double dp, double lam2)
+{
+    return dp / sqrt(sqrt(dp * dp + lam2));
+}
+
+/* HydraulicModel.supply_pressure: constant, or the highest fed chamber plus the margin */
+static double hyd_supply(const HydK *H, const double *pa, const double *pb, const double *x)
+{
+    if (!H->load_sensing)
+        return H->p.p_supply;
+    double load = H->p.p_tank;
+    for (int i = 0; i < H->n; i++) {
+        if (x[i] > 0.0 && pa[i] > load)
+            load = pa[i];
+        else if (x[i] < 0.0 && pb[i] > load)
+            load = pb[i];
+    }
+    double s = load + H->p.ls_margin;
+    return s < H->p.p_supply ? s : H->p.p_supply;  /* min(p_supply, s) */
+}
+
+/* Actuator.length_lever: (l, eta) at q; the motor (q, 1) */
+static inline void hyd_length_lever(const HydK *H, int i, double q, double *l, double *e)
+{
+    const HydAct *a = &H->p.act[i];
+    if (H->motor[i]) {
+        *l = q;
+        *e = 1.0;
+        return;
+    }
+    double cq = cos(q), sq = sin(q), s = a->c0 + a->c1 * cq + a->c2 * sq;
+    *l = sqrt(0.0 > s ? 0.0 : s);
+    *e = *l > 0.0 ? (a->c2 * cq - a->c1 * sq) / (2.0 * *l) : 0.0;
+}
+
+/* Actuator.friction: F_f(w) scaled */
+static inline double hyd_friction(const HydAct *a, double w, double scale)
+{
+    double e = w / a->v_stribeck;
+    double f = (a->f_coulomb + (a->f_static - a->f_coulomb) * exp(-e * e))
+               * tanh(w / a->v_smooth) + a->viscous * w;
+    return scale * f;
+}
+
+/*
+ * HydraulicModel.rates: joint torques and dp_a, dp_b, dx_v, dxd_v at one stage; flow
+ * (optional, 2n) the net port flows (Q_A, Q_B) per actuator: valve, relief and make-up.
+ */
+static void hyd_rates_c(const HydK *H, const double *q, const double *v, const double *pa,
+                        const double *pb, const double *xv, const double *xd, const double *u,
+                        double *tau, double *dpa, double *dpb, double *dx, double *dxd,
+                        double *flow)
+{
+    const HydP *p = &H->p;
+    int n = H->n;
+    double beta = p->beta, p_t = p->p_tank, lam2 = p->p_laminar2, d = p->deadband;
+    double k_r = p->k_relief, p_r = p->p_relief, c_l = p->leakage, xe[MAXN];
+    for (int i = 0; i < n; i++)
+        xe[i] = d > 0.0 ? hyd_deadband(xv[i], d) : sat1(xv[i]);
+    double p_s = H->load_sensing ? hyd_supply(H, pa, pb, xe) : p->p_supply;
+    for (int i = 0; i < n; i++) {
+        const HydAct *a = &p->act[i];
+        double e, x;
+        if (H->motor[i]) {
+            e = 1.0;
+            x = 0.0;
+        } else {
+            double cq = cos(q[i]), sq = sin(q[i]);
+            double l = sqrt(a->c0 + a->c1 * cq + a->c2 * sq);
+            e = (a->c2 * cq - a->c1 * sq) / (2.0 * l);
+            x = l - a->l_min;
+        }
+        double w = e * v[i], s = w * H->ivs[i];
+        double f_fric = (a->f_coulomb + H->fsc[i] * exp(-s * s)) * tanh(w * H->ivt[i])
+                        + a->viscous * w;
+        tau[i] = e * (a->area_a * pa[i] - a->area_b * pb[i] - f_fric);
+        double xi = xe[i], qa, qb;
+        if (xi > 0.0 || xi < 0.0) {
+            double da = xi > 0.0 ? p_s - pa[i] : pa[i] - p_t;
+            double db = xi > 0.0 ? pb[i] - p_t : p_s - pb[i];
+            qa = a->k_valve * xi * da / sqrt(sqrt(da * da + lam2));
+            qb = -a->k_valve * xi * db / sqrt(sqrt(db * db + lam2));
+        } else {
+            qa = qb = 0.0;
+        }
+        double ql = c_l * (pa[i] - pb[i]);
+        if (pa[i] > p_r)
+            qa -= k_r * (pa[i] - p_r);
+        else if (pa[i] < p_t)
+            qa += k_r * (p_t - pa[i]);
+        if (pb[i] > p_r)
+            qb -= k_r * (pb[i] - p_r);
+        else if (pb[i] < p_t)
+            qb += k_r * (p_t - pb[i]);
+        if (flow) {
+            flow[2 * i] = qa;
+            flow[2 * i + 1] = qb;
+        }
+        dpa[i] = beta / (a->vol_a0 + a->vgain_a * x) * (qa - a->area_a * w - ql);
+        dpb[i] = beta / (a->vol_b0 + a->vgain_b * (a->stroke - x)) * (qb + a->area_b * w + ql);
+    }
+    if (H->second_order) {
+        double om = p->omega_v, ze = p->zeta_v, om2 = om * om;
+        for (int i = 0; i < n; i++) {
+            dx[i] = xd[i];
+            dxd[i] = om2 * (sat1(u[i]) - xv[i]) - 2.0 * ze * om * xd[i];
+        }
+    } else {
+        double itv = 1.0 / p->tau_v;
+        for (int i = 0; i < n; i++) {
+            dx[i] = (sat1(u[i]) - xv[i]) * itv;
+            dxd[i] = 0.0;
+        }
+    }
+}
+
+/* HydraulicModel.torque: eta (A_A p_A - A_B p_B - s F_f(eta v)) from pressures (2n, A then
+   B per actuator) */
+static void hyd_torque_c(const HydK *H, const double *q, const double *v, const double *p,
+                         double scale, double *tau)
+{
+    for (int i = 0; i < H->n; i++) {
+        const HydAct *a = &H->p.act[i];
+        double l, e;
+        hyd_length_lever(H, i, q[i], &l, &e);
+        double w = e * v[i];
+        tau[i] = e * (a->area_a * p[2 * i] - a->area_b * p[2 * i + 1]
+                      - hyd_friction(a, w, scale));
+    }
+}
+
+/* one RK4 stage: the actuators' torques and rates, then the rigid body's (plant_accel) */
+static int hyd_stage(const PlantK *P, const HydK *H, const double *q, const double *v,
+                     double vd, const double *pa, const double *pb, const double *xv,
+                     const double *xd, const double *u, double *tau, double *acc, double *fill,
+                     double *dpa, double *dpb, double *dx, double *dxd)
+{
+    hyd_rates_c(H, q, v, pa, pb, xv, xd, u, tau, dpa, dpb, dx, dxd, NULL);
+    return plant_accel(P, q, v, vd, tau, acc, fill);
+}
+
+/*
+ * HydraulicModel.substeps_at: the substeps of one plant step from its start (adaptive,
+ * substeps 0), the least N with rho dt / N <= stiffness_step, rho a bound of the stiffest
+ * rate the step can reach (the Python docstring has each term); acc, dpa, dpb are RK4's
+ * first stage, which does not depend on N.  In 1..SUBSTEPS_MAX (NaN: 1).
+ */
+static int hyd_substeps_at(const PlantK *P, const HydPlantK *HP, const double *q,
+                           const double *v, const double *acc, const double *pa,
+                           const double *pb, const double *xv, const double *xd,
+                           const double *u, const double *dpa, const double *dpb)
+{
+    const HydK *H = &HP->h;
+    const HydP *hp = &H->p;
+    const double *m = HP->p.inertia_floor;
+    double dt = P->p.dt, beta = hp->beta, p_t = hp->p_tank, p_r = hp->p_relief;
+    double k_r = hp->k_relief, c_l = hp->leakage;
+    double islope = 1.0 / sqrt(sqrt(hp->p_laminar2));
+    double rate = H->second_order ? 2.0 * hp->omega_v : 1.0 / hp->tau_v;
+    for (int i = 0; i < H->n; i++) {
+        const HydAct *a = &hp->act[i];
+        double l, e;
+        hyd_length_lever(H, i, q[i], &l, &e);
+        double x = l - a->l_min;
+        double va = a->vol_a0 + a->vgain_a * x, vb = a->vol_b0 + a->vgain_b * (a->stroke - x);
+        double us = sat1(u[i]), o;
+        if (H->second_order) {
+            double big = fabs(us) > fabs(xv[i]) ? fabs(us) : fabs(xv[i]);  /* Python max */
+            o = big + fabs(xd[i]) * dt;
+            o = o > 1.0 ? 1.0 : o;
+        } else {
+            double xs = fabs(sat1(xv[i]));
+            o = fabs(us) > xs ? fabs(us) : xs;
+        }
+        double g = a->k_valve * o * islope, r;
+        double reach = fabs(dpa[i]) * dt;
+        double relief = (pa[i] + reach >= p_r || pa[i] - reach <= p_t) ? k_r : 0.0;
+        r = beta / va * (g + relief + c_l);
+        if (r > rate) rate = r;
+        reach = fabs(dpb[i]) * dt;
+        relief = (pb[i] + reach >= p_r || pb[i] - reach <= p_t) ? k_r : 0.0;
+        r = beta / vb * (g + relief + c_l);
+        if (r > rate) rate = r;
+        double w = fabs(e * v[i]) - fabs(e * acc[i]) * dt;
+        w = w < 0.0 ? 0.0 : w;
+        double t = tanh(w / a->v_smooth);
+        double slope = a->f_static / a->v_smooth * (1.0 - t * t)
+                       + (a->f_static - a->f_coulomb) / a->v_stribeck + a->viscous;
+        r = e * e * slope / m[i];
+        if (r > rate) rate = r;
+        double s2 = beta * e * e * (a->area_a * a->area_a / va + a->area_b * a->area_b / vb)
+                    / m[i];
+        r = s2 > 0.0 ? sqrt(s2) : 0.0;
+        if (r > rate) rate = r;
+    }
+    double xn = dt * rate / HP->p.stiffness_step;
+    if (!(xn >= 1.0))
+        return 1;
+    return xn >= (double)SUBSTEPS_MAX ? SUBSTEPS_MAX : (int)ceil(xn);
+}
+
+/*
+ * HydraulicPlant.step: u held over dt, the whole state by RK4 in equal substeps (fixed, or
+ * chosen from the first stage).  Returns 0, -1 (mass matrix not positive definite), -2
+ * (state non-finite: the step was too long for the pressure dynamics) or -3 (a non-finite
+ * command); the state is only written on 0.  S->tau becomes the joint torque averaged over
+ * the step (RK4's quadrature of the stages').
+ */
+static int hyd_plant_step_c(const PlantK *P, const HydPlantK *HP, PlantS *S, HydS *X,
+                            const double *u_in)
+{
+    const HydK *H = &HP->h;
+    int n = P->n;
+    double u[MAXN];  /* the command may be a view of the state */
+    memcpy(u, u_in, n * sizeof(double));
+    if (!all_finite(n, u))
+        return -3;
+    double q[MAXN], v[MAXN], pa[MAXN], pb[MAXN], xv[MAXN], xd[MAXN], ti[MAXN];
+    for (int j = 0; j < n; j++) {
+        q[j] = S->q[j]; v[j] = S->v[j];
+        pa[j] = X->p_a[j]; pb[j] = X->p_b[j]; xv[j] = X->x_v[j]; xd[j] = X->xd_v[j];
+        ti[j] = 0.0;
+    }
+    double vd = S->v_d, vd0 = vd, cap = P->p.soil.bucket_volume;
+    double t1[MAXN], a1[MAXN], pa1[MAXN], pb1[MAXN], x1[MAXN], xd1[MAXN], f1;
+    /* the first stage does not depend on the substep: the adaptive count comes from it */
+    if (hyd_stage(P, H, q, v, vd, pa, pb, xv, xd, u, t1, a1, &f1, pa1, pb1, x1, xd1))
+        return -1;
+    int N = (HP->substeps ? HP->substeps
+             : hyd_substeps_at(P, HP, q, v, a1, pa, pb, xv, xd, u, pa1, pb1)) * HP->factor;
+    N = N > SUBSTEPS_MAX ? SUBSTEPS_MAX : N;  /* HydraulicModel.step_substeps */
+    double h = P->p.dt / (double)N, hh = 0.5 * h, h6 = h / 6.0;
+    for (int s = 0; s < N; s++) {
+        double t2[MAXN], a2[MAXN], pa2[MAXN], pb2[MAXN], x2[MAXN], xd2[MAXN], f2;
+        double t3[MAXN], a3[MAXN], pa3[MAXN], pb3[MAXN], x3[MAXN], xd3[MAXN], f3;
+        double t4[MAXN], a4[MAXN], pa4[MAXN], pb4[MAXN], x4[MAXN], xd4[MAXN], f4;
+        double qs[MAXN], v2[MAXN], v3[MAXN], v4[MAXN], ps_a[MAXN], ps_b[MAXN], xs[MAXN],
+               xds[MAXN];
+        if (s > 0 && hyd_stage(P, H, q, v, vd, pa, pb, xv, xd, u, t1, a1, &f1, pa1, pb1, x1,
+                               xd1))
+            return -1;
+        for (int j = 0; j < n; j++) {
+            qs[j] = q[j] + hh * v[j]; v2[j] = v[j] + hh * a1[j];
+            ps_a[j] = pa[j] + hh * pa1[j]; ps_b[j] = pb[j] + hh * pb1[j];
+            xs[j] = xv[j] + hh * x1[j]; xds[j] = xd[j] + hh * xd1[j];
+        }
+        if (hyd_stage(P, H, qs, v2, vd + hh * f1, ps_a, ps_b, xs, xds, u, t2, a2, &f2, pa2,
+                      pb2, x2, xd2))
+            return -1;
+        for (int j = 0; j < n; j++) {
+            qs[j] = q[j] + hh * v2[j]; v3[j] = v[j] + hh * a2[j];
+            ps_a[j] = pa[j] + hh * pa2[j]; ps_b[j] = pb[j] + hh * pb2[j];
+            xs[j] = xv[j] + hh * x2[j]; xds[j] = xd[j] + hh * xd2[j];
+        }
+        if (hyd_stage(P, H, qs, v3, vd + hh * f2, ps_a, ps_b, xs, xds, u, t3, a3, &f3, pa3,
+                      pb3, x3, xd3))
+            return -1;
+        for (int j = 0; j < n; j++) {
+            qs[j] = q[j] + h * v3[j]; v4[j] = v[j] + h * a3[j];
+            ps_a[j] = pa[j] + h * pa3[j]; ps_b[j] = pb[j] + h * pb3[j];
+            xs[j] = xv[j] + h * x3[j]; xds[j] = xd[j] + h * xd3[j];
+        }
+        if (hyd_stage(P, H, qs, v4, vd + h * f3, ps_a, ps_b, xs, xds, u, t4, a4, &f4, pa4,
+                      pb4, x4, xd4))
+            return -1;
+        for (int j = 0; j < n; j++) {
+            q[j] = q[j] + h6 * (v[j] + v4[j] + 2.0 * (v2[j] + v3[j]));
+            v[j] = v[j] + h6 * (a1[j] + a4[j] + 2.0 * (a2[j] + a3[j]));
+            pa[j] = pa[j] + h6 * (pa1[j] + pa4[j] + 2.0 * (pa2[j] + pa3[j]));
+            pb[j] = pb[j] + h6 * (pb1[j] + pb4[j] + 2.0 * (pb2[j] + pb3[j]));
+            xv[j] = xv[j] + h6 * (x1[j] + x4[j] + 2.0 * (x2[j] + x3[j]));
+            xd[j] = xd[j] + h6 * (xd1[j] + xd4[j] + 2.0 * (xd2[j] + xd3[j]));
+            ti[j] = ti[j] + h6 * (t1[j] + t4[j] + 2.0 * (t2[j] + t3[j]));
+        }
+        double vdn = vd + h6 * (f1 + f4 + 2.0 * (f2 + f3));
+        vd = cap < vdn ? cap : vdn;  /* Python min(vdn, cap) */
+        if (!all_finite(n, q) || !all_finite(n, v) || !all_finite(n, pa) || !all_finite(n, pb))
+            return -2;  /* refused: no use going on */
+    }
+    for (int j = 0; j < n; j++) {
+        S->q[j] = q[j]; S->v[j] = v[j];
+        X->p_a[j] = pa[j]; X->p_b[j] = pb[j]; X->x_v[j] = xv[j]; X->xd_v[j] = xd[j];
+        S->tau[j] = ti[j] / P->p.dt;
+        X->u[j] = u[j];
+    }
+    X->substeps_done += (double)N;
+    S->dug += vd - vd0;
+    S->v_d = vd;
+    S->held = 0.0;
+    S->load_valid = 0.0;
+    payload_release(P, S);
+    return 0;
+}
+
+/* PressureSensors.read of the true pressures p (2n) with this reading's noise (2n, drawn
+   by the caller as 0 + sigma z; NULL: none) */
+static void hyd_read(const HydPlantK *HP, int n, const double *p, const double *noise,
+                     double *out)
+{
+    const HydPlantP *s = &HP->p;
+    double fs = s->sens_full_scale, step = s->sens_step;
+    for (int i = 0; i < 2 * n; i++) {
+        double y = p[i];
+        if (!HP->exact) {
+            y = y + s->sens_offset[i];
+            if (noise)
+                y = y + noise[i];
+            if (step > 0.0)
+                y = step * nearbyint(y / step);  /* np.round: half to even */
+        }
+        y = isnan(y) ? y : (y > 0.0 ? y : 0.0);  /* np.clip(y, 0, fs) */
+        out[i] = isnan(y) ? y : (y < fs ? y : fs);
+    }
+}
+
+/* HydraulicPlant.measure's part in C: the load at the current state into S (as
+   plant_update_load) and the transducers' reading (2n) */
+static void hyd_measure_c(const PlantK *P, const HydPlantK *HP, PlantS *S, const HydS *X,
+                          const double *noise, double *pressure)
+{
+    int n = P->n;
+    double p[2 * MAXN];
+    plant_current_load(P, S, NULL);
+    for (int i = 0; i < n; i++) {
+        p[2 * i] = X->p_a[i];
+        p[2 * i + 1] = X->p_b[i];
+    }
+    hyd_read(HP, n, p, noise, pressure);
+}
+
+/*
+ * ForceLoop.update: valve commands u (n, in [-1, 1]) for the torque command tau_d at the
+ * measured q, v and pressures p (2n), the reference rates v_d and accelerations a_d.
+ * Writes FS->saturated and FS->force_error; returns -1 (nothing written) for a non-finite
+ * input.
+ */
+static int force_update_c(const ForceK *F, ForceS *FS, const double *q, const double *v,
+                          const double *p, const double *tau_d, const double *v_d,
+                          const double *a_d, double *u)
+{
+    const HydK *H = &F->h;
+    const HydP *hp = &H->p;
+    int n = H->n;
+    if (!all_finite(n, q) || !all_finite(n, v) || !all_finite(n, tau_d)
+        || !all_finite(n, v_d) || !all_finite(2 * n, p) || !all_finite(n, a_d))
+        return -1;
+    double p_t = hp->p_tank, lam2 = hp->p_laminar2, beta = hp->beta, kf = F->p.force_gain;
+    double lag = H->lag, d = F->comp ? hp->deadband : 0.0, scale = F->p.friction_scale;
+    double floor_g = sqrt(sqrt(lam2));
+    double num[MAXN], va[MAXN], vb[MAXN], pa[MAXN], pb[MAXN], err[MAXN];
+    for (int i = 0; i < n; i++) {
+        const HydAct *a = &hp->act[i];
+        double l, e;
+        hyd_length_lever(H, i, q[i], &l, &e);
+        double x = l - a->l_min;
+        va[i] = a->vol_a0 + a->vgain_a * x;
+        vb[i] = a->vol_b0 + a->vgain_b * (a->stroke - x);
+        pa[i] = p[2 * i];
+        pb[i] = p[2 * i + 1];
+        double w_ref = e * v_d[i];
+        double f_d = tau_d[i] / e + hyd_friction(a, w_ref, scale);
+        double f = a->area_a * pa[i] - a->area_b * pb[i];
+        err[i] = f_d - f;
+        double c = beta * (pow(a->area_a, 2.0) / va[i] + pow(a->area_b, 2.0) / vb[i]);
+        double curv = H->motor[i] ? 0.0  /* Actuator.curvature */
+            : (-a->c1 * cos(q[i]) - a->c2 * sin(q[i]) - 2.0 * e * e) / (2.0 * l);
+        double wd_ref = e * a_d[i] + curv * v_d[i] * v_d[i];
+        num[i] = kf * (f_d - f) + c * (w_ref + lag * wd_ref);
+    }
+    double ps = hyd_supply(H, pa, pb, num);
+    for (int i = 0; i < n; i++) {
+        const HydAct *a = &hp->act[i];
+        double ga, gb;
+        if (num[i] >= 0.0) {
+            ga = hyd_orifice(ps - pa[i], lam2);
+            gb = hyd_orifice(pb[i] - p_t, lam2);
+        } else {
+            ga = hyd_orifice(pa[i] - p_t, lam2);
+            gb = hyd_orifice(ps - pb[i], lam2);
+        }
+        double b = beta * a->k_valve * (a->area_a * (floor_g > ga ? floor_g : ga) / va[i]
+                                        + a->area_b * (floor_g > gb ? floor_g : gb) / vb[i]);
+        double x = num[i] / b;
+        if (d > 0.0)
+            x = (1.0 - d) * x + d * tanh(x / DEADBAND_EPS);
+        double s = 0.0;
+        if (x > 1.0) {
+            x = 1.0;
+            s = 1.0;
+        } else if (x < -1.0) {
+            x = -1.0;
+            s = 1.0;
+        }
+        u[i] = x;
+        FS->saturated[i] = s;
+        FS->force_error[i] = err[i];
+    }
+    return 0;
+}
+
+/* ForceLoop.applied: the observer's applied torque, the torque from the measured pressures
+   averaged over the step as it acted over it ((tau_p(k-1) + tau_p(k)) / 2; the first
+   sample's own) */
+static void force_applied_c(const ForceK *F, ForceS *FS, const double *q, const double *v,
+                            const double *p, double *out)
+{
+    int n = F->h.n;
+    double tp[MAXN];
+    hyd_torque_c(&F->h, q, v, p, F->p.friction_scale, tp);
+    for (int i = 0; i < n; i++) {
+        out[i] = FS->started != 0.0 ? 0.5 * (FS->tau_prev[i] + tp[i]) : tp[i];
+        FS->tau_prev[i] = tp[i];
+    }
+    FS->started = 1.0;
+}
+
+/* ---------------------------------------------------------------------------------- */
 /* Python glue                                                                          */
 /* ---------------------------------------------------------------------------------- */
 static PyObject *KernelInputError;  /* bad input: wrong size, not finite (InputError) */
@@ -1500,9 +2027,297 @@ done:
     return ret;
 }
 
+/* --- hydraulic actuation: blocks and entry points --- */
+/* the actuators' indices and counts, checked as doubles (n_chain: the joints they must
+   drive, or 0 where no chain is given: any 1..MAXN); fills what the kernels precompute */
+static int hyd_check(HydK *K, const char *what, int n_chain)
+{
+    HydP *p = &K->p;
+    int lo = n_chain > 0 ? n_chain : 1, hi = n_chain > 0 ? n_chain : MAXN, order, joint;
+    if (get_index(p->n_act, lo, hi, what, "actuator count n_act", &K->n) < 0
+        || get_index(p->load_sensing, 0, 1, what, "load_sensing", &K->load_sensing) < 0
+        || get_index(p->spool_order, 1, 2, what, "spool_order", &order) < 0)
+        return -1;
+    K->second_order = order == 2;
+    for (int i = 0; i < K->n; i++) {
+        HydAct *a = &p->act[i];
+        char name[40];
+        snprintf(name, sizeof name, "actuator %d kind", i);
+        if (get_index(a->kind, 0, 1, what, name, &K->motor[i]) < 0)
+            return -1;
+        snprintf(name, sizeof name, "actuator %d joint", i);
+        if (get_index(a->joint, i, i, what, name, &joint) < 0)
+            return -1;
+        K->fsc[i] = a->f_static - a->f_coulomb;
+        K->ivs[i] = 1.0 / a->v_stribeck;
+        K->ivt[i] = 1.0 / a->v_smooth;
+    }
+    K->lag = K->second_order ? 2.0 * p->zeta_v / p->omega_v : p->tau_v;
+    return 0;
+}
+
+static int hyd_get(PyObject *o, HydK *K, int n_chain)
+{
+    static const char what[] = "hydraulic parameters";
+    if (block_copy(o, &K->p, NBLOCK(HydP), what) < 0)
+        return -1;
+    return hyd_check(K, what, n_chain);
+}
+
+static int hyd_plant_get(PyObject *o, HydPlantK *K, int n_chain)
+{
+    static const char what[] = "hydraulic plant parameters";
+    if (block_copy(o, &K->p, NBLOCK(HydPlantP), what) < 0)
+        return -1;
+    K->h.p = K->p.hyd;
+    if (hyd_check(&K->h, what, n_chain) < 0
+        || get_index(K->p.substeps, 0, SUBSTEPS_MAX, what, "substeps", &K->substeps) < 0
+        || get_index(K->p.substep_factor, 1, FACTOR_MAX, what, "substep_factor",
+                     &K->factor) < 0
+        || get_index(K->p.sens_exact, 0, 1, what, "sens_exact", &K->exact) < 0)
+        return -1;
+    return 0;
+}
+
+static int force_get(PyObject *o, ForceK *K, int n_chain)
+{
+    static const char what[] = "force loop parameters";
+    if (block_copy(o, &K->p, NBLOCK(ForceP), what) < 0)
+        return -1;
+    K->h.p = K->p.hyd;
+    if (hyd_check(&K->h, what, n_chain) < 0
+        || get_index(K->p.deadband_comp, 0, 1, what, "deadband_comp", &K->comp) < 0)
+        return -1;
+    return 0;
+}
+
+/* hyd_rates(H, q, v, x, u, out_tau, out_rates, out_flow): x = (p_a, p_b, x_v, xd_v), 4n;
+   out_rates their rates (4n); out_flow (Q_A, Q_B) per actuator (2n) */
+static PyObject *py_hyd_rates(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    Buf b[8];
+    memset(b, 0, sizeof b);
+    PyObject *ret = NULL;
+    HydK H;
+    (void)self;
+    if (check_nargs(nargs, 8, "hyd_rates") < 0 || hyd_get(args[0], &H, 0) < 0) return NULL;
+    int n = H.n;
+    const double *q = buf_get(args[1], n, 1, 0, &b[1], "q");
+    const double *v = q ? buf_get(args[2], n, 1, 0, &b[2], "v") : NULL;
+    const double *x = v ? buf_get(args[3], 4 * n, 1, 0, &b[3], "x") : NULL;
+    const double *u = x ? buf_get(args[4], n, 1, 0, &b[4], "u") : NULL;
+    double *tau = u ? buf_get(args[5], n, 1, 1, &b[5], "out") : NULL;
+    double *r = tau ? buf_get(args[6], 4 * n, 1, 1, &b[6], "out") : NULL;
+    double *flow = r ? buf_get(args[7], 2 * n, 1, 1, &b[7], "out") : NULL;
+    if (!flow) goto done;
+    double xl[4 * MAXN];  /* the state is read whole before any output is written */
+    memcpy(xl, x, 4 * n * sizeof(double));
+    hyd_rates_c(&H, q, v, xl, xl + n, xl + 2 * n, xl + 3 * n, u, tau, r, r + n, r + 2 * n,
+                r + 3 * n, flow);
+    ret = Py_None;
+    Py_INCREF(ret);
+done:
+    buf_release(b, 8);
+    return ret;
+}
+
+/* hyd_torque(H, q, v, p, scale, out): joint torques from pressures p (2n) */
+static PyObject *py_hyd_torque(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    Buf b[6];
+    memset(b, 0, sizeof b);
+    PyObject *ret = NULL;
+    HydK H;
+    (void)self;
+    if (check_nargs(nargs, 6, "hyd_torque") < 0) return NULL;
+    double scale = PyFloat_AsDouble(args[4]);
+    if ((scale == -1.0 && PyErr_Occurred()) || hyd_get(args[0], &H, 0) < 0) return NULL;
+    int n = H.n;
+    const double *q = buf_get(args[1], n, 1, 0, &b[1], "q");
+    const double *v = q ? buf_get(args[2], n, 1, 0, &b[2], "v") : NULL;
+    const double *p = v ? buf_get(args[3], 2 * n, 1, 0, &b[3], "pressure") : NULL;
+    double *out = p ? buf_get(args[5], n, 1, 1, &b[5], "out") : NULL;
+    if (!out) goto done;
+    hyd_torque_c(&H, q, v, p, scale, out);
+    ret = Py_None;
+    Py_INCREF(ret);
+done:
+    buf_release(b, 6);
+    return ret;
+}
+
+/* the plant's blocks (P, HP, S, X) at args[0..3], checked against each other */
+static int hyd_plant_args(PyObject *const *args, Buf *b, PlantK *P, HydPlantK *HP,
+                          PlantS **S, HydS **X)
+{
+    if (plant_get(args[0], P) < 0 || hyd_plant_get(args[1], HP, P->n) < 0)
+        return -1;
+    *S = (PlantS *)buf_get(args[2], NBLOCK(PlantS), 1, 1, &b[2], "plant state");
+    *X = *S ? (HydS *)buf_get(args[3], NBLOCK(HydS), 1, 1, &b[3], "hydraulic state") : NULL;
+    return *X ? 0 : -1;
+}
+
+/* hyd_plant_step(P, HP, S, X, u): one plant step with the valve commands u held */
+static PyObject *py_hyd_plant_step(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    Buf b[5];
+    memset(b, 0, sizeof b);
+    PyObject *ret = NULL;
+    PlantK P;
+    HydPlantK HP;
+    PlantS *S;
+    HydS *X;
+    (void)self;
+    if (check_nargs(nargs, 5, "hyd_plant_step") < 0) return NULL;
+    if (hyd_plant_args(args, b, &P, &HP, &S, &X) < 0) goto done;
+    const double *u = buf_get(args[4], P.n, 1, 0, &b[4], "u");
+    if (!u) goto done;
+    int rc = hyd_plant_step_c(&P, &HP, S, X, u);
+    if (rc == -1)
+        PyErr_SetString(KernelInputError, "mass matrix is not positive definite");
+    else if (rc == -2)
+        PyErr_SetString(KernelInputError, "hydraulic plant state became non-finite (a step "
+                        "too long for the pressure dynamics: raise hydraulics.substeps)");
+    else if (rc == -3)
+        PyErr_SetString(KernelInputError, "plant refused a non-finite valve command");
+    else {
+        ret = Py_None;
+        Py_INCREF(ret);
+    }
+done:
+    buf_release(b, 5);
+    return ret;
+}
+
+/* hyd_plant_measure(P, HP, S, X, noise_or_None, out_pressure): the load at the current
+   state into S and the transducers' reading (2n) with this reading's noise (2n) */
+static PyObject *py_hyd_plant_measure(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    Buf b[6];
+    memset(b, 0, sizeof b);
+    PyObject *ret = NULL;
+    PlantK P;
+    HydPlantK HP;
+    PlantS *S;
+    HydS *X;
+    (void)self;
+    if (check_nargs(nargs, 6, "hyd_plant_measure") < 0) return NULL;
+    if (hyd_plant_args(args, b, &P, &HP, &S, &X) < 0) goto done;
+    const double *noise = NULL;
+    if (args[4] != Py_None) {
+        noise = buf_get(args[4], 2 * P.n, 1, 0, &b[4], "noise");
+        if (!noise) goto done;
+    }
+    double *out = buf_get(args[5], 2 * P.n, 1, 1, &b[5], "out");
+    if (!out) goto done;
+    double nl[2 * MAXN];  /* the noise may be a view of the output */
+    if (noise) memcpy(nl, noise, 2 * P.n * sizeof(double));
+    hyd_measure_c(&P, &HP, S, X, noise ? nl : NULL, out);
+    ret = Py_None;
+    Py_INCREF(ret);
+done:
+    buf_release(b, 6);
+    return ret;
+}
+
+/* the force loop's (F, FS, q, v, p) at args[0..4] */
+static int force_args(PyObject *const *args, Buf *b, ForceK *F, ForceS **FS,
+                      const double **q, const double **v, const double **p)
+{
+    if (force_get(args[0], F, 0) < 0)
+        return -1;
+    int n = F->h.n;
+    *FS = (ForceS *)buf_get(args[1], NBLOCK(ForceS), 1, 1, &b[1], "force loop state");
+    *q = *FS ? buf_get(args[2], n, 1, 0, &b[2], "q") : NULL;
+    *v = *q ? buf_get(args[3], n, 1, 0, &b[3], "v") : NULL;
+    *p = *v ? buf_get(args[4], 2 * n, 1, 0, &b[4], "pressure") : NULL;
+    return *p ? 0 : -1;
+}
+
+/* force_update(F, FS, q, v, p, tau_d, v_d, a_d, out_u) -> saturated? */
+static PyObject *py_force_update(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    Buf b[9];
+    memset(b, 0, sizeof b);
+    PyObject *ret = NULL;
+    ForceK F;
+    ForceS *FS;
+    const double *q, *v, *p;
+    (void)self;
+    if (check_nargs(nargs, 9, "force_update") < 0) return NULL;
+    if (force_args(args, b, &F, &FS, &q, &v, &p) < 0) goto done;
+    int n = F.h.n;
+    const double *td = buf_get(args[5], n, 1, 0, &b[5], "tau_d");
+    const double *vd = td ? buf_get(args[6], n, 1, 0, &b[6], "v_d") : NULL;
+    const double *ad = vd ? buf_get(args[7], n, 1, 0, &b[7], "a_d") : NULL;
+    double *u = ad ? buf_get(args[8], n, 1, 1, &b[8], "out") : NULL;
+    if (!u) goto done;
+    /* inputs copied whole: the output or the state may be a view of them */
+    double in[7 * MAXN];
+    memcpy(in, q, n * sizeof(double));
+    memcpy(in + n, v, n * sizeof(double));
+    memcpy(in + 2 * n, p, 2 * n * sizeof(double));
+    memcpy(in + 4 * n, td, n * sizeof(double));
+    memcpy(in + 5 * n, vd, n * sizeof(double));
+    memcpy(in + 6 * n, ad, n * sizeof(double));
+    if (force_update_c(&F, FS, in, in + n, in + 2 * n, in + 4 * n, in + 5 * n, in + 6 * n,
+                       u) < 0) {
+        PyErr_SetString(KernelInputError,
+                        "non-finite state, pressure or torque: no valve command");
+        goto done;
+    }
+    int any = 0;
+    for (int i = 0; i < n; i++) any |= FS->saturated[i] != 0.0;
+    ret = PyBool_FromLong(any);
+done:
+    buf_release(b, 9);
+    return ret;
+}
+
+/* force_applied(F, FS, q, v, p, out): the observer's applied torque from the pressures */
+static PyObject *py_force_applied(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    Buf b[6];
+    memset(b, 0, sizeof b);
+    PyObject *ret = NULL;
+    ForceK F;
+    ForceS *FS;
+    const double *q, *v, *p;
+    (void)self;
+    if (check_nargs(nargs, 6, "force_applied") < 0) return NULL;
+    if (force_args(args, b, &F, &FS, &q, &v, &p) < 0) goto done;
+    int n = F.h.n;
+    double *out = buf_get(args[5], n, 1, 1, &b[5], "out");
+    if (!out) goto done;
+    double in[4 * MAXN];
+    memcpy(in, q, n * sizeof(double));
+    memcpy(in + n, v, n * sizeof(double));
+    memcpy(in + 2 * n, p, 2 * n * sizeof(double));
+    force_applied_c(&F, FS, in, in + n, in + 2 * n, out);
+    ret = Py_None;
+    Py_INCREF(ret);
+done:
+    buf_release(b, 6);
+    return ret;
+}
+
 /* ---------------------------------------------------------------------------------- */
 /* the fused closed loop: the node graph's step, in its order, from the same functions  */
 /* ---------------------------------------------------------------------------------- */
+#define NHYDBUF 11  /* hydraulic buffers of one simulation's dict */
+
+/* the hydraulic part of a fused loop (actuation: hydraulic, hyd_loop_step) */
+typedef struct {
+    int on;
+    HydPlantK hp; HydS *hs;            /* parameters: checked copies */
+    ForceK fp; ForceS *fs;
+    const double *pnoise;              /* steps x 2n transducer noise, or NULL */
+    /* records, steps x ..., each may be NULL: measured and true pressures (2n), valve
+       commands, spools, the true torque over the last step, the observer's applied torque */
+    double *rp, *rpt, *ru, *rx, *rta, *rtm;
+    Buf b[NHYDBUF];
+} HydLoop;
+
 typedef struct {
     PlantK pp; PlantS *ps;             /* parameters: checked copies (see PlantK) */
     ObsK op; ObsS *os;
@@ -1518,11 +2333,17 @@ typedef struct {
     int n;
     Py_ssize_t k;                      /* steps done */
     int error;                         /* 0 ok; 1/2 observer, 3 controller, 4 plant, 5 an
-                                          observer sample not after the last, 6 knots */
+                                          observer sample not after the last, 6 knots, 7
+                                          hydraulic plant state non-finite, 8 force loop */
+    HydLoop hl;                        /* actuation: hydraulic (hl.on) */
 } Loop;
+
+static int hyd_loop_step(Loop *L);
 
 static int loop_step(Loop *L)
 {
+    if (L->hl.on)
+        return hyd_loop_step(L);
     const PlantK *pp = &L->pp;
     PlantS *ps = L->ps;
     int n = L->n;
@@ -1592,6 +2413,101 @@ static int loop_step(Loop *L)
     return 0;
 }
 
+/*
+ * One step of the hydraulic closed loop, in the order of the object loop
+ * (simulator._simulate_hydraulic) and from the functions the objects call:
+ * 1. plant measure (load, encoders, transducers), 2. the applied torque from the measured
+ * pressures and the observer update with it, 3. reference and computed torque, 4. the force
+ * loop's valve commands, 5. the hydraulic plant step.
+ */
+static int hyd_loop_step(Loop *L)
+{
+    const PlantK *pp = &L->pp;
+    PlantS *ps = L->ps;
+    HydLoop *H = &L->hl;
+    HydS *hs = H->hs;
+    int n = L->n;
+    Py_ssize_t k = L->k;
+    double q[MAXN], v[MAXN], hat[MAXN], ref[3 * MAXN], tau[MAXN], sat[MAXN], dis[MAXN];
+    double pm[2 * MAXN], ta[MAXN], u[MAXN];
+    /* 1. plant measure() */
+    hyd_measure_c(pp, &H->hp, ps, hs, H->pnoise ? H->pnoise + k * 2 * n : NULL, pm);
+    int payload = pp->p.payload.density > 0.0;
+    for (int j = 0; j < n; j++)
+        dis[j] = payload ? ps->tau_dis[j] + ps->tau_pay[j] : ps->tau_dis[j];
+    for (int j = 0; j < n; j++) {
+        q[j] = L->qnoise ? ps->q[j] + L->qnoise[k * n + j] : ps->q[j];
+        v[j] = L->vnoise ? ps->v[j] + L->vnoise[k * n + j] : ps->v[j];
+    }
+    /* 2. the applied torque from the measured pressures; observer update(t_k, q, v, it) */
+    force_applied_c(&H->fp, H->fs, q, v, pm, ta);
+    int64_t dt_obs = L->obs_has_t ? L->t_ns - L->obs_t_ns : 0;
+    if (L->obs_has_t && dt_obs <= 0) { L->error = 5; return -1; }
+    int rc = obs_update_c(&L->op, L->os, dt_obs, q, v, ta, hat);
+    if (rc) { L->error = rc == 3 ? 5 : rc; return -1; }
+    L->obs_t_ns = L->t_ns;
+    L->obs_has_t = 1;
+    /* 3. reference at t_k and computed torque */
+    double ts = (double)(L->t_ns - L->ref_start_ns) * 1e-9;
+    if (quintic_eval(L->knots, L->m, L->K, n, L->pf, L->pl, ts, ref)) {
+        L->error = 6;
+        return -1;
+    }
+    if (ctrl_update_c(&L->cp, q, v, ref, ref + n, ref + 2 * n, hat, tau, sat)) {
+        L->error = 3;
+        return -1;
+    }
+    /* 4. the force loop's valve commands */
+    if (force_update_c(&H->fp, H->fs, q, v, pm, tau, ref + n, ref + 2 * n, u)) {
+        L->error = 8;
+        return -1;
+    }
+    /* records of step k (the measurement, before the plant moves) */
+    if (L->rt) L->rt[k] = (double)L->t_ns * 1e-9;
+    for (int j = 0; j < n; j++) {
+        Py_ssize_t o = k * n + j;
+        if (L->rq) L->rq[o] = q[j];
+        if (L->rv) L->rv[o] = v[j];
+        if (L->rqd) L->rqd[o] = ref[j];
+        if (L->rvd) L->rvd[o] = ref[n + j];
+        if (L->rad) L->rad[o] = ref[2 * n + j];
+        if (L->rtau) L->rtau[o] = tau[j];
+        if (L->rdis) L->rdis[o] = dis[j];
+        if (L->rhat) L->rhat[o] = hat[j];
+        if (L->rqt) L->rqt[o] = ps->q[j];
+        if (H->ru) H->ru[o] = u[j];
+        if (H->rx) H->rx[o] = hs->x_v[j];
+        if (H->rta) H->rta[o] = ps->tau[j];
+        if (H->rtm) H->rtm[o] = ta[j];
+        Py_ssize_t o2 = 2 * k * n + 2 * j;
+        if (H->rp) { H->rp[o2] = pm[2 * j]; H->rp[o2 + 1] = pm[2 * j + 1]; }
+        if (H->rpt) { H->rpt[o2] = hs->p_a[j]; H->rpt[o2 + 1] = hs->p_b[j]; }
+    }
+    if (L->rF) for (int r = 0; r < 3; r++) L->rF[k * 3 + r] = ps->F[r];
+    if (L->rpay) L->rpay[k] = payload_mass(pp, ps->v_d);
+    if (L->sums) {
+        Sums *s = L->sums;
+        s->steps += 1.0;
+        for (int j = 0; j < n; j++) {
+            double e = ref[j] - q[j], et = ref[j] - ps->q[j];
+            double d = dis[j] - hat[j], ad = fabs(dis[j]), at = fabs(tau[j]);
+            s->sq_pos[j] += e * e;
+            s->sq_pos_true[j] += et * et;
+            s->sq_dis[j] += d * d;
+            if (ad > s->max_dis[j]) s->max_dis[j] = ad;
+            s->sq_tau[j] += tau[j] * tau[j];
+            if (at > s->max_tau[j]) s->max_tau[j] = at;
+            s->saturated[j] += sat[j];
+        }
+    }
+    /* 5. hydraulic plant step(u_k) */
+    rc = hyd_plant_step_c(pp, &H->hp, ps, hs, u);
+    if (rc) { L->error = rc == -1 ? 4 : (rc == -2 ? 7 : 8); return -1; }
+    L->t_ns += L->dt_ns;
+    L->k = k + 1;
+    return 0;
+}
+
 #define NLOOPBUF 24  /* buffers of one simulation's dict */
 
 /* the int d[key] in lo..hi; absent or None: an error, or *present = 0 where optional */
@@ -1612,6 +2528,65 @@ static int dict_int64(PyObject *d, const char *key, int64_t lo, int64_t hi, int6
     Py_DECREF(x);
     if (present && rc == 0)
         *present = 1;
+    return rc;
+}
+
+/* the hydraulic keys of a simulation dict (all absent: ideal actuation); rows as
+   loop_from_dict's, n the loop's checked joints */
+static int hyd_loop_from_dict(PyObject *d, Loop *L, Py_ssize_t rows)
+{
+    static const char *keys[] = {"hyd_plant_p", "hyd_s", "force_p", "force_s", "pnoise",
+                                 "pressure", "pressure_true", "valve", "spool", "tau_applied",
+                                 "tau_measured"};
+    HydLoop *H = &L->hl;
+    PyObject *o[NHYDBUF];
+    int rc = -1, n = L->n;
+    for (int i = 0; i < NHYDBUF; i++) {
+        o[i] = PyDict_GetItemString(d, keys[i]);
+        if (!o[i]) o[i] = Py_None;
+        Py_INCREF(o[i]);  /* ours while their buffers are taken */
+    }
+    if (o[0] == Py_None) {  /* ideal actuation: no hydraulic key may be given */
+        for (int i = 1; i < NHYDBUF; i++)
+            if (o[i] != Py_None) {
+                PyErr_Format(KernelInputError, "loop has %s but no hyd_plant_p", keys[i]);
+                goto out;
+            }
+        rc = 0;
+        goto out;
+    }
+    if (o[1] == Py_None || o[2] == Py_None || o[3] == Py_None) {
+        PyErr_SetString(KernelInputError,
+                        "hydraulic loop needs hyd_plant_p, hyd_s, force_p and force_s");
+        goto out;
+    }
+    if (hyd_plant_get(o[0], &H->hp, n) < 0 || force_get(o[2], &H->fp, n) < 0)
+        goto out;
+    Py_ssize_t sn = rows * n, s2;  /* rows <= ROWS_LIMIT: rows * n cannot wrap */
+    if (__builtin_mul_overflow(sn, (Py_ssize_t)2, &s2)) {
+        PyErr_Format(KernelInputError, "%zd rows of %d pressures are too many", rows, 2 * n);
+        goto out;
+    }
+#define HGET(idx, need, exact, wr, name) ((PyErr_Occurred() || o[idx] == Py_None) ? NULL \
+    : buf_get(o[idx], need, exact, wr, &H->b[idx], name))
+    H->hs = (HydS *)HGET(1, NBLOCK(HydS), 1, 1, "hyd_s");
+    H->fs = H->hs ? (ForceS *)HGET(3, NBLOCK(ForceS), 1, 1, "force_s") : NULL;
+    if (!H->fs) goto out;
+    H->pnoise = HGET(4, s2, 0, 0, "pnoise");
+    H->rp = HGET(5, s2, 0, 1, "pressure");
+    H->rpt = HGET(6, s2, 0, 1, "pressure_true");
+    H->ru = HGET(7, sn, 0, 1, "valve");
+    H->rx = HGET(8, sn, 0, 1, "spool");
+    H->rta = HGET(9, sn, 0, 1, "tau_applied");
+    H->rtm = HGET(10, sn, 0, 1, "tau_measured");
+#undef HGET
+    if (!PyErr_Occurred()) {
+        H->on = 1;
+        rc = 0;
+    }
+out:
+    for (int i = 0; i < NHYDBUF; i++)
+        Py_DECREF(o[i]);
     return rc;
 }
 
@@ -1702,7 +2677,7 @@ static int loop_from_dict(PyObject *d, Loop *L, Buf *b, Py_ssize_t steps, Py_ssi
     L->sums = (Sums *)GET(22, NBLOCK(Sums), 1, 1, "sums");
     L->rpay = GET(23, rows, 0, 1, "payload");
 #undef GET
-    if (!PyErr_Occurred())
+    if (!PyErr_Occurred() && hyd_loop_from_dict(d, L, rows) == 0)
         rc = 0;
 out:
     for (int i = 0; i < NLOOPBUF; i++)
@@ -1788,8 +2763,10 @@ static PyObject *py_run(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
     Py_INCREF(ret);
 done:
     if (bufs)
-        for (Py_ssize_t s = 0; s < ready; s++)
+        for (Py_ssize_t s = 0; s < ready; s++) {
             buf_release(bufs + s * NLOOPBUF, NLOOPBUF);
+            buf_release(loops[s].hl.b, NHYDBUF);
+        }
     PyMem_Free(loops);
     PyMem_Free(bufs);
     Py_DECREF(sims);
@@ -1832,6 +2809,18 @@ static PyMethodDef methods[] = {
      "ctrl_update(P, q, v, q_d, v_d, a_d, hat, out_tau, out_sat) -> saturated"},
     {"quintic", (PyCFunction)(void (*)(void))py_quintic, METH_FASTCALL,
      "quintic(knots, K, p_first, p_last, t, out)"},
+    {"hyd_rates", (PyCFunction)(void (*)(void))py_hyd_rates, METH_FASTCALL,
+     "hyd_rates(H, q, v, x, u, out_tau, out_rates, out_flow)"},
+    {"hyd_torque", (PyCFunction)(void (*)(void))py_hyd_torque, METH_FASTCALL,
+     "hyd_torque(H, q, v, pressure, scale, out)"},
+    {"hyd_plant_step", (PyCFunction)(void (*)(void))py_hyd_plant_step, METH_FASTCALL,
+     "hyd_plant_step(P, HP, S, X, u)"},
+    {"hyd_plant_measure", (PyCFunction)(void (*)(void))py_hyd_plant_measure, METH_FASTCALL,
+     "hyd_plant_measure(P, HP, S, X, noise_or_None, out_pressure)"},
+    {"force_update", (PyCFunction)(void (*)(void))py_force_update, METH_FASTCALL,
+     "force_update(F, FS, q, v, pressure, tau_d, v_d, a_d, out_u) -> saturated"},
+    {"force_applied", (PyCFunction)(void (*)(void))py_force_applied, METH_FASTCALL,
+     "force_applied(F, FS, q, v, pressure, out)"},
     {"run", (PyCFunction)(void (*)(void))py_run, METH_FASTCALL, "run(sims, steps, offset)"},
     {NULL, NULL, 0, NULL},
 };
@@ -1898,6 +2887,39 @@ static PyObject *layout(void)
                     || FIELD(d, Sums, max_dis) || FIELD(d, Sums, sq_tau)
                     || FIELD(d, Sums, max_tau) || FIELD(d, Sums, saturated)
                     || FIELD(d, Sums, sq_pos_true)) goto fail;)
+    BLOCK(HydAct, if (FIELD(d, HydAct, kind) || FIELD(d, HydAct, joint) || FIELD(d, HydAct, c0)
+                      || FIELD(d, HydAct, c1) || FIELD(d, HydAct, c2) || FIELD(d, HydAct, l_min)
+                      || FIELD(d, HydAct, stroke) || FIELD(d, HydAct, area_a)
+                      || FIELD(d, HydAct, area_b) || FIELD(d, HydAct, vol_a0)
+                      || FIELD(d, HydAct, vol_b0) || FIELD(d, HydAct, vgain_a)
+                      || FIELD(d, HydAct, vgain_b) || FIELD(d, HydAct, k_valve)
+                      || FIELD(d, HydAct, f_coulomb) || FIELD(d, HydAct, f_static)
+                      || FIELD(d, HydAct, v_stribeck) || FIELD(d, HydAct, viscous)
+                      || FIELD(d, HydAct, v_smooth)) goto fail;)
+    BLOCK(HydP, if (FIELD(d, HydP, n_act) || FIELD(d, HydP, beta) || FIELD(d, HydP, p_tank)
+                    || FIELD(d, HydP, p_supply) || FIELD(d, HydP, load_sensing)
+                    || FIELD(d, HydP, ls_margin) || FIELD(d, HydP, p_relief)
+                    || FIELD(d, HydP, k_relief) || FIELD(d, HydP, p_laminar2)
+                    || FIELD(d, HydP, deadband) || FIELD(d, HydP, spool_order)
+                    || FIELD(d, HydP, tau_v) || FIELD(d, HydP, omega_v)
+                    || FIELD(d, HydP, zeta_v) || FIELD(d, HydP, leakage)
+                    || FIELD(d, HydP, act)) goto fail;)
+    BLOCK(HydPlantP, if (FIELD(d, HydPlantP, hyd) || FIELD(d, HydPlantP, substeps)
+                         || FIELD(d, HydPlantP, substep_factor)
+                         || FIELD(d, HydPlantP, stiffness_step)
+                         || FIELD(d, HydPlantP, inertia_floor)
+                         || FIELD(d, HydPlantP, sens_exact) || FIELD(d, HydPlantP, sens_step)
+                         || FIELD(d, HydPlantP, sens_full_scale)
+                         || FIELD(d, HydPlantP, sens_offset)) goto fail;)
+    BLOCK(HydS, if (FIELD(d, HydS, p_a) || FIELD(d, HydS, p_b) || FIELD(d, HydS, x_v)
+                    || FIELD(d, HydS, xd_v) || FIELD(d, HydS, u)
+                    || FIELD(d, HydS, substeps_done)) goto fail;)
+    BLOCK(ForceP, if (FIELD(d, ForceP, hyd) || FIELD(d, ForceP, force_gain)
+                      || FIELD(d, ForceP, deadband_comp) || FIELD(d, ForceP, friction_scale))
+              goto fail;)
+    BLOCK(ForceS, if (FIELD(d, ForceS, started) || FIELD(d, ForceS, tau_prev)
+                      || FIELD(d, ForceS, saturated) || FIELD(d, ForceS, force_error))
+              goto fail;)
 #undef BLOCK
     return all;
 fail:
@@ -1917,6 +2939,7 @@ PyMODINIT_FUNC PyInit__kernels(void)
         || PyModule_AddObject(m, "LAYOUT", lay) < 0
         || PyModule_AddIntConstant(m, "MAXN", MAXN) < 0
         || PyModule_AddIntConstant(m, "MAXG", MAXG) < 0
+        || PyModule_AddIntConstant(m, "SUBSTEPS_MAX", SUBSTEPS_MAX) < 0
         || PyModule_AddIntConstant(m, "ABI", 1) < 0
         || PyModule_AddStringConstant(m, "SOURCE_HASH", KERNELS_SOURCE_HASH) < 0) {
         Py_XDECREF(lay);

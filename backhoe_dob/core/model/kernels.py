@@ -291,6 +291,7 @@ def compare_with_pinocchio(kern: ChainKernels, ref: Any, q: Array, v: Array, a: 
     """Relative errors of every kernel against ``ref`` (a BackhoeModel) at one state."""
     tau = ref.inverse_dynamics(q, v, a)
     p_ref, J_ref = ref.tip_kinematics(q)
+    J_ref = np.reshape(J_ref, (3, -1))  # Pinocchio's binding gives a 1-DOF chain's as (3,)
     C_ref = ref.coriolis_matrix(q, v).copy()
     M_ref = ref.mass_matrix(q).copy()
     p, ctv, g = kern.momentum_terms(q, v)
@@ -430,3 +431,161 @@ def run(sims: list[dict], steps: int, offset: int = 0) -> None:
         k.run(sims, int(steps), int(offset))
     except k.KernelInputError as exc:
         raise InputError(f'closed loop not started: {exc}') from None
+
+
+# -- hydraulic actuation (docs/hydraulics.md) ----------------------------------------------
+def hydraulic_block(hyd: Any) -> Array:
+    """C struct HydP of a :class:`~.hydraulics.HydraulicModel`: its :meth:`pack` block as it
+    is (``GLOBAL_FIELDS``, then ``ACTUATOR_FIELDS`` per actuator), padded to MAXN actuators.
+
+    Raises
+    ------
+    ConfigError
+        More actuators than the kernels hold.
+    """
+    k = _require()
+    packed = np.asarray(hyd.pack(), dtype=float)
+    n = int(packed[0])
+    if not 1 <= n <= k.MAXN:
+        raise ConfigError(f'compiled kernels drive 1..{k.MAXN} actuators, got {n}; use '
+                          'kernels: pinocchio')
+    out = block('HydP')
+    out[:len(packed)] = packed
+    return out
+
+
+def hydraulic_plant_block(hyd: Any, substeps: int) -> Array:
+    """C struct HydPlantP: the circuit, the RK4 substeps per plant step (0: chosen at each
+    step, ``HydraulicModel.substeps_at``, on the model's ``inertia_floor``), times
+    ``hydraulics.substep_factor``, and the pressure transducers (``hyd.params``; their offsets
+    are drawn per run, see :func:`set_sensor_offsets`)."""
+    if isinstance(substeps, bool) or not isinstance(substeps, (int, np.integer)) \
+            or not 0 <= substeps <= _require().SUBSTEPS_MAX:
+        raise ConfigError(f'hydraulic substeps must be an integer in 0..'
+                          f'{_require().SUBSTEPS_MAX}, got {substeps!r}')
+    p = hyd.params
+    H = block('HydPlantP')
+    field(H, 'HydPlantP', 'hyd')[:] = hydraulic_block(hyd)
+    field(H, 'HydPlantP', 'substeps')[0] = substeps
+    from .hydraulics import STIFFNESS_STEP
+    field(H, 'HydPlantP', 'stiffness_step')[0] = STIFFNESS_STEP
+    field(H, 'HydPlantP', 'substep_factor')[0] = p.substep_factor
+    if substeps == 0:
+        field(H, 'HydPlantP', 'inertia_floor')[:hyd.n] = hyd.inertia_floor
+    exact = p.pressure_noise == 0.0 and p.pressure_offset == 0.0 \
+        and p.pressure_quantization == 0.0
+    field(H, 'HydPlantP', 'sens_exact')[0] = 1.0 if exact else 0.0
+    field(H, 'HydPlantP', 'sens_step')[0] = p.pressure_quantization
+    field(H, 'HydPlantP', 'sens_full_scale')[0] = p.pressure_full_scale
+    return H
+
+
+def set_sensor_offsets(H: Array, offsets: Array) -> None:
+    """Write a run's transducer offsets ((A, B) per actuator) into a HydPlantP block."""
+    off = np.asarray(offsets, dtype=float).reshape(-1)
+    dst = field(H, 'HydPlantP', 'sens_offset')
+    dst[:] = 0.0
+    dst[:len(off)] = off
+
+
+def force_block(hyd: Any, *, force_gain: float, deadband_compensation: bool,
+                friction_scale: float) -> Array:
+    """C struct ForceP of the inner force loop on ``hyd`` (the controller's model)."""
+    F = block('ForceP')
+    field(F, 'ForceP', 'hyd')[:] = hydraulic_block(hyd)
+    field(F, 'ForceP', 'force_gain')[0] = force_gain
+    field(F, 'ForceP', 'deadband_comp')[0] = 1.0 if deadband_compensation else 0.0
+    field(F, 'ForceP', 'friction_scale')[0] = friction_scale
+    return F
+
+
+class HydraulicKernels:
+    """The compiled counterparts of :class:`~.hydraulics.HydraulicModel`'s ``rates`` and
+    ``torque`` (what the plant's RK4 stages and the observer's applied torque use)."""
+
+    def __init__(self, hyd: Any) -> None:
+        self.block = hydraulic_block(hyd)
+        self.n = hyd.n
+
+    def rates(self, q: Array, v: Array, p_a: Array, p_b: Array, x_v: Array, xd_v: Array,
+              u: Array) -> tuple[Array, Array, Array, Array, Array, Array]:
+        """``(tau, dp_a, dp_b, dx_v, dxd_v, flow)``: as ``HydraulicModel.rates``, and the
+        net port flows ``flow`` (n, 2): (Q_A, Q_B) per actuator (valve, relief, make-up)."""
+        n = self.n
+        x = np.ascontiguousarray(np.concatenate([p_a, p_b, x_v, xd_v]), dtype=float)
+        tau, r, flow = np.empty(n), np.empty(4 * n), np.empty(2 * n)
+        _k.hyd_rates(self.block, np.ascontiguousarray(q, dtype=float),
+                     np.ascontiguousarray(v, dtype=float), x,
+                     np.ascontiguousarray(u, dtype=float), tau, r, flow)
+        return tau, r[:n], r[n:2 * n], r[2 * n:3 * n], r[3 * n:], flow.reshape(n, 2)
+
+    def torque(self, q: Array, v: Array, pressure: Array, friction_scale: float = 1.0
+               ) -> Array:
+        """Joint torques from chamber pressures ((A, B) per joint), as
+        ``HydraulicModel.torque``."""
+        out = np.empty(self.n)
+        _k.hyd_torque(self.block, np.ascontiguousarray(q, dtype=float),
+                      np.ascontiguousarray(v, dtype=float),
+                      np.ascontiguousarray(pressure, dtype=float), float(friction_scale), out)
+        return out
+
+
+def rel_own(a: Array, b: Array) -> float:
+    """max |a − b| over max |b|: the error on the quantity's own scale (absolute where b
+    is all zero)."""
+    a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
+    diff = float(np.max(np.abs(a - b))) if a.size else 0.0
+    scale = float(np.max(np.abs(b))) if b.size else 0.0
+    return diff / scale if scale > 0.0 else diff
+
+
+def random_hydraulic_state(hyd: Any, lower: Array, upper: Array, rng: np.random.Generator
+                           ) -> tuple[Array, ...]:
+    """``(q, v, p_a, p_b, x_v, xd_v, u)``: q within the limits, v ~ N(0, 1), pressures
+    uniform over -0.5..22 MPa (make-up valves and reliefs included), spools and commands
+    beyond ±1 (saturation), spool rates ~ N(0, 50)."""
+    n = hyd.n
+    q, v, _ = random_state(lower, upper, rng)
+    return (q, v, rng.uniform(-0.5e6, 22e6, n), rng.uniform(-0.5e6, 22e6, n),
+            rng.uniform(-1.2, 1.2, n), rng.normal(0.0, 50.0, n), rng.uniform(-1.5, 1.5, n))
+
+
+def compare_hydraulics(kern: HydraulicKernels, hyd: Any, state: tuple[Array, ...]
+                       ) -> dict[str, float]:
+    """Errors of the compiled actuators against ``hyd`` (the Python model) at one state,
+    each on its own scale: torques, pressure rates, spool rates, port flows, the torque
+    from pressures."""
+    q, v, pa, pb, xv, xd, u = state
+    lists = [np.asarray(x, dtype=float).tolist() for x in state]
+    tau, dpa, dpb, dx, dxd = hyd.rates(*lists)
+    c_tau, c_dpa, c_dpb, c_dx, c_dxd, c_flow = kern.rates(q, v, pa, pb, xv, xd, u)
+    fl = hyd.flows(q, v, pa, pb, xv)
+    flow = np.stack([fl['supply_a'] - fl['tank_a'] - fl['relief_a'] + fl['makeup_a'],
+                     fl['supply_b'] - fl['tank_b'] - fl['relief_b'] + fl['makeup_b']], axis=1)
+    p = np.empty(2 * hyd.n)
+    p[0::2], p[1::2] = pa, pb
+    return {'tau': rel_own(c_tau, tau), 'dp_a': rel_own(c_dpa, dpa),
+            'dp_b': rel_own(c_dpb, dpb), 'dx_v': rel_own(c_dx, dx),
+            'dxd_v': rel_own(c_dxd, dxd), 'flow': rel_own(c_flow, flow),
+            'torque': rel_own(kern.torque(q, v, p, 0.8), hyd.torque(q, v, pa, pb, 0.8))}
+
+
+def check_hydraulics(kern: HydraulicKernels, hyd: Any, lower: Array, upper: Array, *,
+                     samples: int = 4, seed: int = 20260722, tol: float = 1e-9) -> float:
+    """Compare the compiled actuators with the Python model at ``samples`` seeded random
+    states (as :func:`check_chain`; the tests hold them to 1e-12 at 1,000).
+
+    Returns the largest error; raises :class:`ConfigError` beyond ``tol``.
+    """
+    rng = np.random.default_rng(seed)
+    worst, what = 0.0, ''
+    for _ in range(samples):
+        state = random_hydraulic_state(hyd, lower, upper, rng)
+        for key, err in compare_hydraulics(kern, hyd, state).items():
+            if not err <= worst:
+                worst, what = err, key
+    if not worst <= tol:
+        raise ConfigError(f'compiled hydraulics disagree with the Python model ({what}: '
+                          f'relative error {worst:.1e}); use kernels: pinocchio and report '
+                          'this')
+    return worst
