@@ -122,33 +122,35 @@ def make_hydraulic_model(cfg: SuiteConfig, model: BackhoeModel):
     return HydraulicModel(cfg.hydraulics, model)
 
 
-def make_hydraulic_plant(cfg: SuiteConfig, model: BackhoeModel | None = None):
+def make_hydraulic_plant(cfg: SuiteConfig, model: BackhoeModel | None = None,
+                         hydraulics=None):
     """The plant on valves (``actuation: hydraulic``), reset at the start of the cycle with
-    the pressures that hold the arm there."""
+    the pressures that hold the arm there; ``hydraulics``: its actuators, if already built
+    on ``model`` (:func:`make_hydraulic_model`)."""
     from .sim.hydraulic_plant import HydraulicPlant
-    if cfg.kernels != 'pinocchio':
-        raise ConfigError('actuation hydraulic is not compiled yet: run it with kernels: '
-                          'pinocchio (--set kernels=pinocchio)')
     if cfg.engine != 'pinocchio':
         raise ConfigError('actuation hydraulic needs engine: pinocchio')
     if cfg.integrator != 'rk4':
         raise ConfigError('actuation hydraulic integrates by RK4 substeps: integrator '
                           f'{cfg.integrator} is for ideal actuation')
     model = model or make_true_model(cfg)
-    plant = HydraulicPlant(model, SoilModel(cfg.soil), make_hydraulic_model(cfg, model),
+    hyd = hydraulics if hydraulics is not None else make_hydraulic_model(cfg, model)
+    plant = HydraulicPlant(model, SoilModel(cfg.soil), hyd,
                            dt=cfg.dt, position_noise=cfg.position_noise,
                            velocity_noise=cfg.velocity_noise, seed=cfg.seed,
-                           payload=cfg.payload if cfg.cycle == 'dig-swing-dump' else None)
+                           payload=cfg.payload if cfg.cycle == 'dig-swing-dump' else None,
+                           kernels=cfg.kernels)
     plant.reset(initial_position(cfg, model))
     return plant
 
 
-def make_force_loop(cfg: SuiteConfig, model: BackhoeModel | None = None):
+def make_force_loop(cfg: SuiteConfig, model: BackhoeModel | None = None, hydraulics=None):
     """The inner force loop on the nominal model's actuators (friction at the nominal
-    scale)."""
+    scale); ``hydraulics``: those actuators, if already built on ``model``."""
     from .control.hydraulic_control import ForceLoop
     model = model or make_nominal_model(cfg)
     h = cfg.hydraulics
-    return ForceLoop(make_hydraulic_model(cfg, model), force_gain=h.force_gain,
+    hyd = hydraulics if hydraulics is not None else make_hydraulic_model(cfg, model)
+    return ForceLoop(hyd, force_gain=h.force_gain,
                      deadband_compensation=h.deadband_compensation,
-                     friction_scale=h.nominal_friction_scale)
+                     friction_scale=h.nominal_friction_scale, kernels=cfg.kernels)

@@ -41,7 +41,6 @@ def _swing_dump(name, default, description, **kw) -> ParamSpec:
 _SOIL = SoilParams()
 _HYD = HydraulicParams()
 _HYDRAULIC = ('actuation', 'hydraulic')
-_NO_SWEEP_HYD = 'sweeps run the compiled batch loop, which has no hydraulics yet'
 
 
 def _hyd(name, description, node=SHARED, when=_HYDRAULIC, **kw) -> ParamSpec:
@@ -51,8 +50,7 @@ def _hyd(name, description, node=SHARED, when=_HYDRAULIC, **kw) -> ParamSpec:
     if isinstance(default, tuple):
         default = list(default)
     return ParamSpec(f'hydraulics.{name}', node, default, description, when=when,
-                     requires=() if when == _HYDRAULIC else (_HYDRAULIC,),
-                     no_sweep=_NO_SWEEP_HYD, **kw)
+                     requires=() if when == _HYDRAULIC else (_HYDRAULIC,), **kw)
 
 
 _CYL = ' (boom, stick, bucket)'
@@ -98,8 +96,7 @@ PARAMS: tuple[ParamSpec, ...] = (
        'ideal: the joints get the commanded torques; hydraulic: cylinders, swing motor, '
        'valves and supply (hydraulics.*, docs/hydraulics.md) between the controller\'s '
        'torque and the joints, the observer\'s applied torque from the measured pressures '
-       '(offline on kernels: pinocchio for now)', choices=('ideal', 'hydraulic'),
-       no_sweep=_NO_SWEEP_HYD),
+       '(offline and in sweeps for now)', choices=('ideal', 'hydraulic')),
     # the whole cycle with the retained soil as a payload (docs/payload.md)
     _p('cycle', SHARED, 'dig',
        'dig: the paper\'s planar dig cycle (swing locked, the soil\'s weight not modelled); '
@@ -334,8 +331,13 @@ PARAMS: tuple[ParamSpec, ...] = (
          node='plant_node'),
     _hyd('pressure_full_scale', 'Pressure transducer range (readings clipped to 0..this) '
          '[Pa]', lo=0.0, lo_open=True, node='plant_node'),
-    _hyd('substeps', 'Integration substeps per plant step; 0 = the least that resolves the '
-         'stiffest pressure mode (at least 10)', lo=0, hi=10000, node='plant_node'),
+    _hyd('substeps', 'RK4 substeps per plant step; 0 = chosen at every step, the least '
+         'that keeps the stiffest rate the step can reach times a substep at most 1 '
+         '(docs/hydraulics.md, "Integration")', lo=0, hi=10000,
+         node='plant_node'),
+    _hyd('substep_factor', 'Every plant step\'s RK4 substeps (fixed or chosen) times this: 2 '
+         'halves the substep (the convergence check of docs/hydraulics.md)', lo=1, hi=100,
+         node='plant_node'),
     _hyd('force_gain', 'Inner loop: bandwidth of the force feedback [1/s]', lo=0.0,
          lo_open=True, node='controller_node'),
     _hyd('deadband_compensation', 'Inner loop: invert the spool deadband',

@@ -36,6 +36,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ..errors import InputError
+from ..model import kernels as _kern
 from ..model.hydraulics import HydraulicModel
 from ..model.valves import orifice
 
@@ -63,7 +64,8 @@ def applied_torque(hyd: HydraulicModel, q: Array, v: Array, pressure: Array,
 
 
 class ForceLoop:
-    """Joint torque command to valve commands (the module docstring's law).
+    """Joint torque command to valve commands (the module docstring's law), and the
+    observer's applied torque from the measured pressures (:meth:`applied`).
 
     Parameters
     ----------
@@ -73,17 +75,119 @@ class ForceLoop:
         ``k_F`` [1/s].
     deadband_compensation : bool
     friction_scale : float
-        Scale of the friction model in the feed-forward (nominal/true friction).
+        Scale of the friction model in the feed-forward and the applied torque
+        (nominal/true friction).
+    kernels : {'compiled', 'pinocchio'}, optional
+        The update in C (``force_update``, ``force_applied``), or in Python.
+
+    The gains may be assigned after construction.
     """
 
     def __init__(self, hyd: HydraulicModel, *, force_gain: float,
-                 deadband_compensation: bool = True, friction_scale: float = 1.0) -> None:
+                 deadband_compensation: bool = True, friction_scale: float = 1.0,
+                 kernels: str | None = None) -> None:
         self.hyd = hyd
-        self.force_gain = float(force_gain)
-        self.deadband_compensation = bool(deadband_compensation)
-        self.friction_scale = float(friction_scale)
-        self.saturated = np.zeros(hyd.n, dtype=bool)
-        self.force_error = np.zeros(hyd.n)
+        self.kernels = _kern.resolve(kernels)
+        self._compiled = self.kernels == 'compiled'
+        n = hyd.n
+        if self._compiled:
+            hyd.kernels  # noqa: B018 - built and checked against the Python model
+            self._F = _kern.force_block(hyd, force_gain=force_gain,
+                                        deadband_compensation=deadband_compensation,
+                                        friction_scale=friction_scale)
+            self._FS = _kern.block('ForceS')
+            self._xsat = _kern.field(self._FS, 'ForceS', 'saturated')[:n]
+            self._xerr = _kern.field(self._FS, 'ForceS', 'force_error')[:n]
+            self._zero = np.zeros(n)
+            self._bad_input = _kern.kernel_input_error()
+        self.force_gain = force_gain
+        self.deadband_compensation = deadband_compensation
+        self.friction_scale = friction_scale
+        self.reset()
+        if self._compiled and not getattr(hyd, '_force_loop_checked', False):
+            check_force_loop(self)
+            hyd._force_loop_checked = True
+
+    def reset(self) -> None:
+        """Forget the last sample (of :meth:`applied`) and the last command."""
+        n = self.hyd.n
+        if self._compiled:
+            self._FS[:] = 0.0
+        else:
+            self._saturated = np.zeros(n, dtype=bool)
+            self._force_error = np.zeros(n)
+            self._tau_prev: Array | None = None
+
+    def _param(self, key: str, value: float) -> None:
+        if self._compiled:
+            _kern.field(self._F, 'ForceP', key)[0] = value
+
+    @property
+    def force_gain(self) -> float:
+        return self._force_gain
+
+    @force_gain.setter
+    def force_gain(self, value: float) -> None:
+        self._force_gain = float(value)
+        self._param('force_gain', self._force_gain)
+
+    @property
+    def deadband_compensation(self) -> bool:
+        return self._deadband_compensation
+
+    @deadband_compensation.setter
+    def deadband_compensation(self, value: bool) -> None:
+        self._deadband_compensation = bool(value)
+        self._param('deadband_comp', 1.0 if self._deadband_compensation else 0.0)
+
+    @property
+    def friction_scale(self) -> float:
+        return self._friction_scale
+
+    @friction_scale.setter
+    def friction_scale(self, value: float) -> None:
+        self._friction_scale = float(value)
+        self._param('friction_scale', self._friction_scale)
+
+    @property
+    def saturated(self) -> Array:
+        """Where the last command was clipped to ±1 (n,) bool."""
+        return self._xsat != 0.0 if self._compiled else self._saturated
+
+    @property
+    def force_error(self) -> Array:
+        """``F_d - F`` of the last update [N], (n,)."""
+        return self._xerr.copy() if self._compiled else self._force_error
+
+    def applied(self, q: Array, v: Array, pressure: Array) -> Array:
+        """The observer's applied torque [N m]: the torque from the measured pressures
+        (:func:`applied_torque`, at :attr:`friction_scale`) averaged over the step as it
+        acted over it, ``(τ_p(k-1) + τ_p(k)) / 2`` (the first sample's own)."""
+        if self._compiled:
+            out = np.empty(self.hyd.n)
+            try:
+                _kern._k.force_applied(self._F, self._FS, q, v, pressure, out)
+            except self._bad_input:
+                q, v, pressure = self._inputs(q, v, pressure)
+                _kern._k.force_applied(self._F, self._FS, q, v, pressure, out)
+            return out
+        tau_p = applied_torque(self.hyd, q, v, pressure, self.friction_scale)
+        out = tau_p if self._tau_prev is None else 0.5 * (self._tau_prev + tau_p)
+        self._tau_prev = tau_p
+        return out
+
+    def _inputs(self, q: Array, v: Array, pressure: Array, *more: Array) -> list[Array]:
+        """The arguments as float64 arrays of the sizes the loop needs, or InputError."""
+        n = self.hyd.n
+        try:
+            arrays = [np.ascontiguousarray(np.asarray(x, dtype=float).reshape(-1))
+                      for x in (q, v, pressure, *more)]
+        except (TypeError, ValueError):
+            raise InputError('inner loop needs numbers') from None
+        if not all(len(x) == (2 * n if i == 2 else n) for i, x in enumerate(arrays)):
+            raise InputError(f'inner loop needs {n} values of q, v, the torque and v_d, and '
+                             f'{2 * n} pressures')
+        return arrays
 
     def update(self, q: Array, v: Array, pressure: Array, tau_d: Array, v_d: Array,
                a_d: Array | None = None) -> Array:
@@ -96,6 +200,18 @@ class ForceLoop:
         InputError
             An input of the wrong size or not finite.
         """
+        if self._compiled:
+            out = np.empty(self.hyd.n)
+            ad = self._zero if a_d is None else a_d
+            try:
+                _kern._k.force_update(self._F, self._FS, q, v, pressure, tau_d, v_d, ad, out)
+            except self._bad_input:
+                args = self._inputs(q, v, pressure, tau_d, v_d, ad)
+                try:
+                    _kern._k.force_update(self._F, self._FS, *args, out)
+                except self._bad_input as exc:
+                    raise InputError(str(exc)) from None
+            return out
         hyd = self.hyd
         n = hyd.n
         try:
@@ -125,7 +241,7 @@ class ForceLoop:
             w_ref = e * vdl[i]
             f_d = tl[i] / e + a.friction(w_ref, self.friction_scale)
             f = a.area_a * pa - a.area_b * pb
-            self.force_error[i] = f_d - f
+            self._force_error[i] = f_d - f
             c = beta * (a.area_a ** 2 / va + a.area_b ** 2 / vb)
             wd_ref = e * adl[i] + a.curvature(ql[i]) * vdl[i] * vdl[i]
             rows.append((kf * (f_d - f) + c * (w_ref + lag * wd_ref), va, vb, pa, pb))
@@ -148,8 +264,63 @@ class ForceLoop:
             elif x < -1.0:
                 x, sat[i] = -1.0, True
             out[i] = x
-        self.saturated = sat
+        self._saturated = sat
         return out
+
+
+def random_force_loop_input(hyd: HydraulicModel, lower: Array, upper: Array,
+                            rng: np.random.Generator) -> tuple[Array, ...]:
+    """``(q, v, pressure, tau_d, v_d, a_d)`` of a force loop update: q within the limits,
+    pressures over 0..22 MPa, torques ~ N(0, 300 N m), rates ~ N(0, 1), accelerations
+    ~ N(0, 4)."""
+    n = hyd.n
+    return (rng.uniform(lower, upper), rng.normal(0.0, 1.0, n), rng.uniform(0.0, 22e6, 2 * n),
+            rng.normal(0.0, 300.0, n), rng.normal(0.0, 1.0, n), rng.normal(0.0, 2.0, n))
+
+
+def compare_force_loops(compiled: ForceLoop, reference: ForceLoop, x: tuple[Array, ...]
+                        ) -> dict[str, float]:
+    """Errors of one update of ``compiled`` against ``reference`` (same model and gains),
+    each on its own scale: valve commands, force errors, saturation, applied torque (two
+    samples, so the average is compared too)."""
+    from ..model.kernels import rel_own
+    q, v, p, tau_d, v_d, a_d = x
+    u = compiled.update(q, v, p, tau_d, v_d, a_d)
+    u_ref = reference.update(q, v, p, tau_d, v_d, a_d)
+    compiled.reset()
+    reference.reset()
+    t = [compiled.applied(q, v, p), compiled.applied(q + 0.01, v, 0.9 * p)]
+    t_ref = [reference.applied(q, v, p), reference.applied(q + 0.01, v, 0.9 * p)]
+    return {'valve': rel_own(u, u_ref),
+            'force_error': rel_own(compiled.force_error, reference.force_error),
+            'saturated': float(np.any(compiled.saturated != reference.saturated)),
+            'applied': max(rel_own(a, b) for a, b in zip(t, t_ref))}
+
+
+def check_force_loop(loop: ForceLoop, *, samples: int = 4, seed: int = 20260723,
+                     tol: float = 1e-9) -> float:
+    """Compare a compiled force loop with the Python one at ``samples`` seeded random inputs
+    (a twin on the same model and gains; the tests hold them to 1e-12 at 1,000), leaving it
+    reset.  Returns
+    the largest error; raises :class:`~..errors.ConfigError` beyond ``tol``."""
+    from ..errors import ConfigError
+    hyd = loop.hyd
+    ref = ForceLoop(hyd, force_gain=loop.force_gain,
+                    deadband_compensation=loop.deadband_compensation,
+                    friction_scale=loop.friction_scale, kernels='pinocchio')
+    rng = np.random.default_rng(seed)
+    worst, what = 0.0, ''
+    for _ in range(samples):
+        x = random_force_loop_input(hyd, hyd._lower, hyd._upper, rng)
+        for key, err in compare_force_loops(loop, ref, x).items():
+            if not err <= worst:
+                worst, what = err, key
+    loop.reset()  # as it was built
+    if not worst <= tol:
+        raise ConfigError(f'compiled force loop disagrees with the Python one ({what}: '
+                          f'relative error {worst:.1e}); use kernels: pinocchio and report '
+                          'this')
+    return worst
 
 
 class QuasiStaticWeigher:

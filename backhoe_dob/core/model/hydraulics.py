@@ -86,6 +86,16 @@ MIN_LEVER = 0.01
 #: Pressure of the chamber that carries no load when a plant starts at rest, above tank
 #: [Pa] (the valves closed on a precharged circuit).
 HOLD_PRECHARGE = 1.0e6
+#: At most this many RK4 substeps per plant step (the parameter table's bound, the
+#: kernels' SUBSTEPS_MAX).
+SUBSTEPS_MAX = 10000
+#: Adaptive substeps: the stiffest rate a step can reach times its substep, at most (RK4 is
+#: stable to 2.78 on the real axis and 2.83 on the imaginary one; 1 keeps it accurate).
+STIFFNESS_STEP = 1.0
+#: Adaptive substeps: each joint's effective inertia is bounded below by this share of the
+#: least of this many seeded configurations over the joint ranges (a payload only adds
+#: inertia).
+INERTIA_SAMPLES, INERTIA_SHARE = 256, 0.5
 
 
 @dataclass(frozen=True)
@@ -139,6 +149,7 @@ class HydraulicParams:
     pressure_quantization: float = 0.0
     pressure_full_scale: float = 25.0e6
     substeps: int = 0
+    substep_factor: int = 1
     force_gain: float = 300.0
     deadband_compensation: bool = True
     nominal_friction_scale: float = 1.0
@@ -243,6 +254,10 @@ class HydraulicModel:
         self.params = params
         p = params
         pm = model.model
+        self._lower, self._upper = np.asarray(model.lower), np.asarray(model.upper)
+        self._model = model
+        self._kernels = None
+        self._inertia_floor: Array | None = None
         names = tuple(model.joint_names)
         self.joint_names = names
         self.n = len(names)
@@ -306,6 +321,18 @@ class HydraulicModel:
                             a.viscous, 1.0 / a.v_smooth) for a in self.actuators)
 
     # -- packing -----------------------------------------------------------------------
+    @property
+    def kernels(self):
+        """The compiled counterparts of :meth:`rates` and :meth:`torque`
+        (:class:`.kernels.HydraulicKernels`), built on first use and checked against them
+        at a few seeded random states (a :class:`ConfigError` beyond 1e-9)."""
+        if self._kernels is None:
+            from .kernels import HydraulicKernels, check_hydraulics
+            kern = HydraulicKernels(self)
+            check_hydraulics(kern, self, self._lower, self._upper)
+            self._kernels = kern
+        return self._kernels
+
     def pack(self) -> Array:
         """The parameters as one float64 block: :data:`GLOBAL_FIELDS`, then
         :data:`ACTUATOR_FIELDS` per actuator."""
@@ -539,10 +566,97 @@ class HydraulicModel:
         return worst
 
     def substeps(self, dt: float) -> int:
-        """Substeps of a plant step ``dt``: ``hydraulics.substeps``, or (0) the least that
-        keeps :meth:`stiffest_rate` times the substep at or below 1 (RK4 is stable to 2.78;
-        1 keeps it accurate too), at least 10 (10 kHz at the 1 kHz loop)."""
-        fixed = int(self.params.substeps)
-        if fixed > 0:
-            return fixed
-        return max(10, math.ceil(dt * self.stiffest_rate() - 1e-9))
+        """Fixed substeps of a plant step ``dt`` (``hydraulics.substeps``), or 0: chosen at
+        every step by :meth:`substeps_at` (the default)."""
+        return int(self.params.substeps)
+
+    @property
+    def inertia_floor(self) -> Array:
+        """Per joint a lower bound of its effective inertia ``m_eff = 1 / (M⁻¹)_jj`` (the
+        joint's inertia with the others free) over the joint ranges [kg m²]:
+        :data:`INERTIA_SHARE` of the least of :data:`INERTIA_SAMPLES` seeded configurations
+        of the model the actuators were built on."""
+        if self._inertia_floor is None:
+            model = self._model
+            lo = np.where(np.isfinite(self._lower), self._lower, -math.pi)
+            hi = np.where(np.isfinite(self._upper), self._upper, math.pi)
+            rng = np.random.default_rng(20260724)
+            least = np.full(self.n, np.inf)
+            for _ in range(INERTIA_SAMPLES):
+                M = np.asarray(model.mass_matrix(rng.uniform(lo, hi)))
+                M = np.triu(M) + np.triu(M, 1).T
+                least = np.minimum(least, 1.0 / np.diag(np.linalg.inv(M)))
+            self._inertia_floor = INERTIA_SHARE * least
+        return self._inertia_floor
+
+    def substeps_at(self, dt: float, q: Sequence[float], v: Sequence[float],
+                    acc: Sequence[float], p_a: Sequence[float], p_b: Sequence[float],
+                    x_v: Sequence[float], xd_v: Sequence[float], u: Sequence[float],
+                    dp_a: Sequence[float], dp_b: Sequence[float]) -> int:
+        """Substeps of one plant step ``dt`` chosen from its start (``substeps: 0``): the
+        least ``N`` with ``ρ dt / N`` at most :data:`STIFFNESS_STEP`, ``ρ`` a bound of the stiffest rate the step can reach, from the
+        state, the held command ``u`` and the start's rates (``acc`` the joint
+        accelerations, ``dp_a``, ``dp_b`` the pressure rates: RK4's first stage, which does
+        not depend on ``N``).  Per actuator, the largest of:
+
+        - each chamber's relaxation through its valve at the widest opening the step can
+          reach (``max(|x_v|, |sat u|)``, plus ``|ẋ_v| dt`` for the second-order spool), on
+          the laminar slope (the orifice's steepest), its relief or make-up valve where the
+          pressure is within ``|ṗ| dt`` of them, and leakage:
+          ``β / V (k o / √p_tr + K_R + C_L)``;
+        - friction near zero rod speed (``F_s / v_t sech²(w / v_t)`` at the least rod speed
+          the step can reach, ``|η v| - |η q̈| dt``, plus the Stribeck and viscous slopes)
+          over the joint's :attr:`inertia_floor`;
+        - the oil column ``√(β η² (A_A²/V_A + A_B²/V_B) / m)`` on the same inertia;
+        - the spool (``1/τ_v``, or ``2 ω_v``: the second-order spool is oscillatory, and its
+          RMS figures moved by 1e-3 at ``ω_v`` but ~5e-5 at ``2 ω_v`` when the substep
+          halved).
+
+        The compiled plant computes the same bound operation by operation.
+        """
+        m = self.inertia_floor.tolist()
+        beta, p_t, p_r, k_r, c_l = (self.beta, self.p_tank, self.p_relief, self.k_relief,
+                                    self.leakage)
+        islope = 1.0 / math.sqrt(math.sqrt(self.p_laminar2))
+        second = self.second_order
+        rate = 2.0 * self.omega_v if second else 1.0 / self.tau_v
+        for i, a in enumerate(self.actuators):
+            l, e = a.length_lever(float(q[i]))
+            va, vb = a.volumes(l)
+            ui = float(u[i])
+            us = 1.0 if ui > 1.0 else (-1.0 if ui < -1.0 else ui)
+            xi = float(x_v[i])
+            if second:
+                o = max(abs(xi), abs(us)) + abs(float(xd_v[i])) * dt
+                o = 1.0 if o > 1.0 else o
+            else:
+                xs = 1.0 if xi > 1.0 else (-1.0 if xi < -1.0 else xi)
+                o = max(abs(xs), abs(us))
+            g = a.k_valve * o * islope
+            for p, dp, vol in ((float(p_a[i]), float(dp_a[i]), va),
+                               (float(p_b[i]), float(dp_b[i]), vb)):
+                reach = abs(dp) * dt
+                relief = k_r if (p + reach >= p_r or p - reach <= p_t) else 0.0
+                r = beta / vol * (g + relief + c_l)
+                if r > rate:
+                    rate = r
+            w = abs(e * float(v[i])) - abs(e * float(acc[i])) * dt
+            w = 0.0 if w < 0.0 else w
+            t = math.tanh(w / a.v_smooth)
+            slope = a.f_static / a.v_smooth * (1.0 - t * t) \
+                + (a.f_static - a.f_coulomb) / a.v_stribeck + a.viscous
+            r = e * e * slope / m[i]
+            if r > rate:
+                rate = r
+            s2 = beta * e * e * (a.area_a * a.area_a / va + a.area_b * a.area_b / vb) / m[i]
+            r = math.sqrt(s2) if s2 > 0.0 else 0.0
+            if r > rate:
+                rate = r
+        x = dt * rate / STIFFNESS_STEP
+        return 1 if not x >= 1.0 else (SUBSTEPS_MAX if x >= SUBSTEPS_MAX else math.ceil(x))
+
+    def step_substeps(self, fixed_or_chosen: int) -> int:
+        """A step's substeps: its fixed or chosen count times ``hydraulics.substep_factor``,
+        at most :data:`SUBSTEPS_MAX`."""
+        n = fixed_or_chosen * int(self.params.substep_factor)
+        return SUBSTEPS_MAX if n > SUBSTEPS_MAX else n

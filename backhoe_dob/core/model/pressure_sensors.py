@@ -42,7 +42,20 @@ class PressureSensors:
             return np.clip(p, 0.0, self.full_scale)
         y = p + self.offset
         if self.noise > 0.0:
-            y = y + self.rng.normal(0.0, self.noise, self.count)
+            y = y + self.draw()
         if self.step > 0.0:
             y = self.step * np.round(y / self.step)
         return np.clip(y, 0.0, self.full_scale)
+
+    def draw(self) -> Array | None:
+        """This reading's noise (count,) [Pa], ``0 + σ z`` as :meth:`read` adds it; None
+        without noise (the compiled plant draws it here and adds it in C)."""
+        return self.rng.normal(0.0, self.noise, self.count) if self.noise > 0.0 else None
+
+    def draw_run(self, steps: int) -> Array | None:
+        """The noise of the next ``steps`` readings, (steps, count), drawn as ``steps``
+        calls of :meth:`draw` would draw it (the fused loop takes it whole); None without
+        noise."""
+        if not self.noise > 0.0:
+            return None
+        return 0.0 + self.noise * self.rng.standard_normal((steps, self.count))

@@ -4,15 +4,24 @@ State ``x = (q, v, v_d, p_A, p_B, x_v, ẋ_v)``: the rigid body and soil of
 :class:`~.plant.Plant`, and per actuator the two chamber pressures and the spool
 (:mod:`..model.hydraulics` gives every equation).  Over a plant step ``dt`` the valve
 command ``u`` is held (zero-order hold) and the whole state is integrated by classic RK4 in
-``N`` equal substeps (:meth:`~..model.hydraulics.HydraulicModel.substeps`, 10 kHz or finer
-at the 1 kHz loop): the rigid body exactly as the plant does (Pinocchio's forward dynamics
-with the soil load and the payload at every stage), its joint torque at each stage
+``N`` equal substeps: ``hydraulics.substeps``, or (0, the default) chosen at every step from
+a bound of the stiffest rate the step can reach
+(:meth:`~..model.hydraulics.HydraulicModel.substeps_at`: 1 or 2 at the 1 kHz loop on the
+dig, up to 10,000 where a valve opens wide on a small pressure drop), times
+``hydraulics.substep_factor``.  The rigid body is stepped exactly as the plant does (forward
+dynamics with the soil load and the payload at every stage), its joint torque at each stage
 ``τ = η (A_A p_A - A_B p_B - F_f)`` from the stage's pressures.  Why this scheme and not an
 implicit one: docs/hydraulics.md, "Integration".
 
 :meth:`measure` reports the joint torque averaged over the last step (RK4's quadrature of
 the stage torques: the true applied torque, for logs) and the pressure transducers'
 readings (:class:`~..model.pressure_sensors.PressureSensors`).  ``hold`` closes the valves.
+
+``kernels='compiled'`` (the default) runs the step and the reading in C
+(``hyd_plant_step``, ``hyd_plant_measure`` of :mod:`..model.kernels`): the rigid state in
+the plant's PlantS block, the hydraulic one in a HydS block, read and written through the
+same attributes; the transducers' noise is drawn here, from the same generator, either way.
+``kernels='pinocchio'`` is the Python reference (Pinocchio's ABA, the model's ``rates``).
 """
 from __future__ import annotations
 
@@ -22,6 +31,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ..errors import InputError
+from ..model import kernels as _kern
 from ..model.backhoe import BackhoeModel
 from ..model.hydraulic_energy import hydraulic_energy
 from ..model.hydraulics import HydraulicModel
@@ -33,7 +43,7 @@ Array = NDArray[np.float64]
 
 
 class HydraulicPlant(Plant):
-    """:class:`~.plant.Plant` driven by valves (Pinocchio path).
+    """:class:`~.plant.Plant` driven by valves.
 
     Parameters
     ----------
@@ -41,16 +51,28 @@ class HydraulicPlant(Plant):
         As :class:`~.plant.Plant`.
     hydraulics : HydraulicModel
         The actuators of ``model``'s joints (true parameters).
+    kernels : {'compiled', 'pinocchio'}, optional
+        The step in C, or the Python reference on Pinocchio.
     """
 
     def __init__(self, model: BackhoeModel, soil: SoilModel, hydraulics: HydraulicModel, *,
                  dt: float, position_noise: float = 0.0, velocity_noise: float = 0.0,
-                 seed: int = 0, payload: PayloadParams | None = None) -> None:
+                 seed: int = 0, payload: PayloadParams | None = None,
+                 kernels: str | None = None) -> None:
         self.hydraulics = hydraulics
         self.substeps = hydraulics.substeps(dt)
         self.sensors = PressureSensors(hydraulics.params, 2 * model.nv, seed)
+        if _kern.resolve(kernels) == 'compiled':
+            # before Plant.__init__, which resets the plant (and so these blocks)
+            hydraulics.kernels  # noqa: B018 - built and checked against the Python model
+            self._H = _kern.hydraulic_plant_block(hydraulics, self.substeps)
+            self._X = _kern.block('HydS')
+            view = lambda key: _kern.field(self._X, 'HydS', key)[:model.nv]  # noqa: E731
+            self._xpa, self._xpb, self._xxv, self._xu = (view(k) for k in ('p_a', 'p_b',
+                                                                           'x_v', 'u'))
+            self._xsub = _kern.field(self._X, 'HydS', 'substeps_done')
         super().__init__(model, soil, dt=dt, integrator='rk4', position_noise=position_noise,
-                         velocity_noise=velocity_noise, seed=seed, kernels='pinocchio',
+                         velocity_noise=velocity_noise, seed=seed, kernels=kernels,
                          payload=payload)
 
     # -- state ---------------------------------------------------------------------------
@@ -63,33 +85,48 @@ class HydraulicPlant(Plant):
         super().reset(q0, v0)
         n = self.model.nv
         if pressure is None:
-            pa, pb = self.hydraulics.holding_pressures(self._q, self.model.gravity(self._q))
+            q = self.q
+            pa, pb = self.hydraulics.holding_pressures(q, self.model.gravity(q))
         else:
             p = np.asarray(pressure, dtype=float)
             if p.shape != (2 * n,):
                 raise InputError(f'plant needs {2 * n} chamber pressures')
             pa, pb = p[0::2].tolist(), p[1::2].tolist()
+        self.sensors.reset()
+        if self._compiled:
+            self._X[:] = 0.0
+            self._xpa[:], self._xpb[:] = pa, pb
+            _kern.set_sensor_offsets(self._H, self.sensors.offset)
+            return
         self._pa, self._pb = [float(x) for x in pa], [float(x) for x in pb]
         self._xv, self._xvd = [0.0] * n, [0.0] * n
         self._u = np.zeros(n)
-        self.sensors.reset()
+        self._substeps_done = 0
 
     @property
     def pressure(self) -> Array:
         """True chamber pressures, (p_A, p_B) per joint [Pa], (2n,)."""
         out = np.empty(2 * self.model.nv)
-        out[0::2], out[1::2] = self._pa, self._pb
+        if self._compiled:
+            out[0::2], out[1::2] = self._xpa, self._xpb
+        else:
+            out[0::2], out[1::2] = self._pa, self._pb
         return out
+
+    @property
+    def substeps_done(self) -> int:
+        """RK4 substeps taken since the last reset (fixed or adaptive)."""
+        return int(self._xsub[0]) if self._compiled else self._substeps_done
 
     @property
     def spool(self) -> Array:
         """Spool positions x_v [-], (n,)."""
-        return np.array(self._xv)
+        return self._xxv.copy() if self._compiled else np.array(self._xv)
 
     @property
     def valve_command(self) -> Array:
         """The valve command held over the last step [-], (n,)."""
-        return self._u.copy()
+        return self._xu.copy() if self._compiled else self._u.copy()
 
     # -- stepping ------------------------------------------------------------------------
     def step(self, u: Array) -> None:
@@ -101,6 +138,13 @@ class HydraulicPlant(Plant):
         InputError
             A command of the wrong size or not finite; the state is not changed.
         """
+        if self._compiled:
+            try:
+                _kern._k.hyd_plant_step(self._P, self._H, self._S, self._X, u)
+            except self._bad_input:
+                self._step_checked(u)
+            self.t_ns += self.dt_ns
+            return
         n = self.model.nv
         try:
             ul = [float(x) for x in np.asarray(u, dtype=float).reshape(-1)]
@@ -114,8 +158,6 @@ class HydraulicPlant(Plant):
         cap = self.soil.params.bucket_volume
         q, v, vd = self._q.tolist(), self._v.tolist(), self._v_d
         pa, pb, xv, xvd = self._pa, self._pb, self._xv, self._xvd
-        h = self.dt / self.substeps
-        hh, h6 = 0.5 * h, h / 6.0
         tau_int = [0.0] * n
         vd0 = vd
 
@@ -127,8 +169,17 @@ class HydraulicPlant(Plant):
         def ahead(y, k, c):
             return [a + c * b for a, b in zip(y, k)]
 
-        for _ in range(self.substeps):
-            t1, a1, f1, pa1, pb1, x1, xd1 = stage(q, v, vd, pa, pb, xv, xvd)
+        # the first stage does not depend on the substep: the adaptive count is chosen
+        # from it (HydraulicModel.substeps_at)
+        first = stage(q, v, vd, pa, pb, xv, xvd)
+        hyd = self.hydraulics
+        N = hyd.step_substeps(self.substeps or hyd.substeps_at(
+            self.dt, q, v, first[1], pa, pb, xv, xvd, ul, first[3], first[4]))
+        h = self.dt / N
+        hh, h6 = 0.5 * h, h / 6.0
+        for s in range(N):
+            t1, a1, f1, pa1, pb1, x1, xd1 = first if s == 0 else stage(q, v, vd, pa, pb, xv,
+                                                                        xvd)
             t2, a2, f2, pa2, pb2, x2, xd2 = stage(
                 ahead(q, v, hh), ahead(v, a1, hh), vd + hh * f1, ahead(pa, pa1, hh),
                 ahead(pb, pb1, hh), ahead(xv, x1, hh), ahead(xvd, xd1, hh))
@@ -154,6 +205,8 @@ class HydraulicPlant(Plant):
             xvd = comb(xvd, xd1, xd2, xd3, xd4)
             vd = min(vd + h6 * (f1 + f4 + 2.0 * (f2 + f3)), cap)
             tau_int = comb(tau_int, t1, t2, t3, t4)
+            if not all(map(math.isfinite, q + v + pa + pb)):
+                break  # refused below; no use going on
         if not all(map(math.isfinite, q + v + pa + pb)):
             raise InputError('hydraulic plant state became non-finite (a step too long for '
                              'the pressure dynamics: raise hydraulics.substeps)')
@@ -163,11 +216,27 @@ class HydraulicPlant(Plant):
         self._v_d = vd
         self._tau = np.array(tau_int) / self.dt
         self._u = np.array(ul)
+        self._substeps_done += N
         self._held = False
         self._load = None
         self._tau_pay = None
         self._release()
         self.t_ns += self.dt_ns
+
+    def _step_checked(self, u: Array) -> None:
+        """The compiled step of a command the kernel refused as given: the Python path's
+        refusals (InputError, the state unchanged), else the step."""
+        n = self.model.nv
+        try:
+            ua = np.ascontiguousarray(np.asarray(u, dtype=float).reshape(-1))
+        except (TypeError, ValueError):
+            raise InputError(f'plant needs {n} valve commands, got {u!r:.60}') from None
+        if ua.shape != (n,):
+            raise InputError(f'plant needs {n} valve commands, got {len(ua)}')
+        try:
+            _kern._k.hyd_plant_step(self._P, self._H, self._S, self._X, ua)
+        except self._bad_input as exc:
+            raise InputError(str(exc)) from None
 
     def step_n(self, u: Array, n: int) -> None:
         """``n`` steps with ``u`` held."""
@@ -177,12 +246,22 @@ class HydraulicPlant(Plant):
     def hold(self) -> None:
         """Hydraulic hold for one step: the valves closed (the arm rests on its oil)."""
         self.step(np.zeros(self.model.nv))
-        self._held = True
+        if self._compiled:
+            self._xheld[0] = 1.0
+        else:
+            self._held = True
 
     def measure(self) -> Measurement:
         """Sensor reading: encoders as :class:`~.plant.Plant`, and the pressure
         transducers; ``tau`` is the true joint torque averaged over the last step."""
         meas = super().measure()
+        if self._compiled:
+            # the load is already current (super's plant_update_load): the kernel reads the
+            # transducers, as the fused loop's measure does
+            out = np.empty(2 * self.model.nv)
+            _kern._k.hyd_plant_measure(self._P, self._H, self._S, self._X,
+                                       self.sensors.draw(), out)
+            return meas._replace(pressure=out)
         return meas._replace(pressure=self.sensors.read(self.pressure))
 
 

@@ -13,7 +13,9 @@ too, so both build identical objects from one :class:`SuiteConfig`.
 With ``kernels: compiled`` the loop itself runs in C (:func:`.kernels.run`): the very same
 kernel functions the objects call, on the objects' own parameter and state blocks, in the
 order above — so it equals calling the objects one by one bit for bit (a test checks), and
-:func:`simulate_batch` steps many such loops together.
+:func:`simulate_batch` steps many such loops together.  With ``actuation: hydraulic`` the
+step has the inner force loop and the plant on valves in it (:func:`_simulate_hydraulic`
+gives the order); it is fused the same way.
 """
 from __future__ import annotations
 
@@ -24,9 +26,9 @@ from typing import Callable
 import numpy as np
 from numpy.typing import NDArray
 
-from ..build import (make_controller, make_force_loop, make_hydraulic_plant,
-                     make_nominal_model, make_observer, make_plant, make_reference,
-                     make_sampler, make_true_model)
+from ..build import (make_controller, make_force_loop, make_hydraulic_model,
+                     make_hydraulic_plant, make_nominal_model, make_observer, make_plant,
+                     make_reference, make_sampler, make_true_model)
 from ..config import SuiteConfig
 from ..control.controller import ComputedTorqueController
 from ..control.observer import DisturbanceObserver
@@ -109,7 +111,13 @@ class _Run:
         nominal = cached(('nominal', *where, tuple(cfg.nominal_mass_scale),
                           tuple(cfg.nominal_inertia_scale)), lambda: make_nominal_model(cfg))
         hydraulic = cfg.actuation == 'hydraulic'
-        plant = make_hydraulic_plant(cfg, true_model) if hydraulic else make_plant(
+        if hydraulic:  # the actuators, their compiled check and inertia bounds, built once
+            hyd_true = cached(('hydraulics', *where, cfg.hydraulics),
+                              lambda: make_hydraulic_model(cfg, true_model))
+            hyd_nominal = cached(('hydraulics-nominal', *where, tuple(cfg.nominal_mass_scale),
+                                  tuple(cfg.nominal_inertia_scale), cfg.hydraulics),
+                                 lambda: make_hydraulic_model(cfg, nominal))
+        plant = make_hydraulic_plant(cfg, true_model, hyd_true) if hydraulic else make_plant(
             cfg, true_model)
         # the plan depends on the geometry only (IK), never on the inertia scales
         table = cached(('reference', *where, cfg.cycle_times, cfg.cycle_waypoints,
@@ -118,7 +126,7 @@ class _Run:
         sampler = cached(('sampler', id(table), cfg.kernels), lambda: make_sampler(cfg, table))
         inner = None
         if hydraulic:
-            inner = make_force_loop(cfg, nominal)
+            inner = make_force_loop(cfg, nominal, hyd_nominal)
             inner.hyd.check_travel(table.q.min(axis=0), table.q.max(axis=0))
         return cls(cfg, plant, sampler, make_observer(cfg, nominal),
                    make_controller(cfg, nominal), int(round(cfg.run_duration / cfg.dt)),
@@ -126,11 +134,12 @@ class _Run:
 
     @property
     def fusable(self) -> bool:
-        """All four objects on the compiled kernels (the MuJoCo plant is not)."""
+        """All the objects on the compiled kernels (the MuJoCo plant is not)."""
         return (isinstance(self.plant, Plant) and self.plant.kernels == 'compiled'
                 and self.observer.kernels == 'compiled'
                 and self.controller.kernels == 'compiled'
-                and getattr(self.sampler, 'kernels', '') == 'compiled')
+                and getattr(self.sampler, 'kernels', '') == 'compiled'
+                and (self.inner is None or self.inner.kernels == 'compiled'))
 
     def loop_dict(self, records: dict[str, Array] | None, sums: Array | None) -> dict:
         """The arguments of :func:`.kernels.run` for this run (its objects' own blocks)."""
@@ -140,6 +149,9 @@ class _Run:
              'ctrl_p': ctrl._P, 'knots': smp.t, 'K': smp._Kflat, 'p_first': smp._first,
              'p_last': smp._last, 't_ns': plant.t_ns, 'dt_ns': plant.dt_ns,
              'obs_t_ns': obs._t_ns, 'ref_start_ns': 0, 'sums': sums}
+        if self.inner is not None:
+            d.update({'hyd_plant_p': plant._H, 'hyd_s': plant._X, 'force_p': self.inner._F,
+                      'force_s': self.inner._FS})
         d.update(self.noise(n))
         if records is not None:
             d.update(records)
@@ -147,7 +159,17 @@ class _Run:
 
     def noise(self, n: int) -> dict[str, Array]:
         """The plant's sensor noise for the whole run, drawn as :meth:`Plant.measure` draws
-        it: per step n position then n velocity normals, ``0 + sigma * z``."""
+        it: per step n position then n velocity normals, ``0 + sigma * z``; and the
+        pressure transducers' (``pnoise``, from their own generator, 2n per step)."""
+        plant, steps = self.plant, self.steps
+        out = self._encoder_noise(n)
+        sensors = getattr(plant, 'sensors', None)
+        pnoise = sensors.draw_run(steps) if sensors is not None else None
+        if pnoise is not None:
+            out['pnoise'] = pnoise
+        return out
+
+    def _encoder_noise(self, n: int) -> dict[str, Array]:
         plant, steps = self.plant, self.steps
         sp, sv = plant.position_noise, plant.velocity_noise
         if sp > 0.0 and sv > 0.0:
@@ -174,7 +196,10 @@ class _Run:
                                  'computed',
                               4: 'mass matrix is not positive definite',
                               5: 'observer sample is not after the last one',
-                              6: 'reference knots must be finite and strictly increasing'}.get(
+                              6: 'reference knots must be finite and strictly increasing',
+                              7: 'hydraulic plant state became non-finite (a step too long '
+                                 'for the pressure dynamics: raise hydraulics.substeps)',
+                              8: 'non-finite state, pressure or torque: no valve command'}.get(
                                   error, f'closed loop stopped (error {error})')
                              + f' (step {d["done"]})')
 
@@ -182,6 +207,10 @@ class _Run:
 SERIES = ('t', 'q', 'v', 'q_d', 'v_d', 'tau', 'tau_dis', 'tau_dis_hat', 'force', 'payload')
 #: Series with one value per step (the others have one per joint).
 _SCALAR = ('t', 'payload')
+#: The actuators' series of a hydraulic run (:attr:`SimulationResult.hydraulic`), and how
+#: many values per joint each has.
+HYD_SERIES = {'pressure': 2, 'pressure_true': 2, 'valve': 1, 'spool': 1, 'tau_applied': 1,
+              'tau_measured': 1}
 
 
 def simulate(cfg: SuiteConfig, *, progress: Callable[[float], None] | None = None,
@@ -265,29 +294,23 @@ def _simulate_hydraulic(run: _Run, progress, on_step) -> SimulationResult:
     1. plant     ``measure()``      -> q_k, v_k, measured pressures p_k
     2. observer  ``update(t_k, q_k, v_k, (τ_p(k-1) + τ_p(k)) / 2)``: the applied torque from
        the measured pressures (:func:`~..control.hydraulic_control.applied_torque`),
-       averaged over the step as the torque acted over it
+       averaged over the step as the torque acted over it (``ForceLoop.applied``)
     3. controller: the reference at t_k and ``update(...)`` -> τ_d,k (computed torque)
     4. inner loop ``update(q_k, v_k, p_k, τ_d,k, v_d,k)`` -> valve commands u_k
     5. plant     ``step(u_k)``      -> state k+1
     """
-    from ..control.hydraulic_control import applied_torque
     cfg, plant, sampler, observer, controller, inner = (
         run.cfg, run.plant, run.sampler, run.observer, run.controller, run.inner)
     steps = run.steps
     n = plant.model.nv
-    hyd, scale = inner.hyd, cfg.hydraulics.nominal_friction_scale
     rec: dict[str, list] = {k: [] for k in SERIES}
-    extra: dict[str, list] = {k: [] for k in ('pressure', 'pressure_true', 'valve', 'spool',
-                                              'tau_applied', 'tau_measured')}
+    extra: dict[str, list] = {k: [] for k in HYD_SERIES}
     every = max(1, steps // 100)
     start = time.perf_counter()
-    tau_prev = None
     for k in range(steps):
         meas = plant.measure()
         p_true, spool = plant.pressure, plant.spool
-        tau_p = applied_torque(hyd, meas.q, meas.v, meas.pressure, scale)
-        tau_app = tau_p if tau_prev is None else 0.5 * (tau_prev + tau_p)
-        tau_prev = tau_p
+        tau_app = inner.applied(meas.q, meas.v, meas.pressure)
         tau_hat = observer.update(meas.t_ns, meas.q, meas.v, tau_app)
         ts = meas.t_ns * 1e-9
         ref = sampler.evaluate(ts)
@@ -317,20 +340,31 @@ def _simulate_hydraulic(run: _Run, progress, on_step) -> SimulationResult:
     if progress is not None:
         progress(1.0)
     return SimulationResult(joint_names=tuple(cfg.joint_names), use_dob=cfg.use_dob,
-                            wall_seconds=wall, meta={'loop': 'objects', 'kernels': 'pinocchio',
-                                                     'actuation': 'hydraulic',
-                                                     'substeps': plant.substeps},
+                            wall_seconds=wall, meta={'loop': 'objects',
+                                                     'kernels': observer.kernels,
+                                                     **_hydraulic_meta(run, steps)},
                             hydraulic=series, **out)
 
 
-def _records(steps: int, n: int, *, a_d: bool = False) -> dict[str, Array]:
+def _records(steps: int, n: int, *, a_d: bool = False, hydraulic: bool = False
+             ) -> dict[str, Array]:
     rec = {k: np.empty((steps, n)) for k in SERIES if k not in (*_SCALAR, 'force')}
     rec['t'] = np.empty(steps)
     rec['payload'] = np.empty(steps)
     rec['force'] = np.empty((steps, 3))
     if a_d:
         rec['a_d'] = np.empty((steps, n))
+    if hydraulic:
+        rec.update({k: np.empty((steps, w * n)) for k, w in HYD_SERIES.items()})
     return rec
+
+
+def _hydraulic_meta(run: _Run, steps: int) -> dict:
+    """``actuation``, and ``substeps``: the mean RK4 substeps per step of the run."""
+    if run.inner is None:
+        return {}
+    return {'actuation': 'hydraulic',
+            'substeps': run.plant.substeps_done / steps if steps else 0.0}
 
 
 def _simulate_fused(run: _Run, progress, on_step) -> SimulationResult:
@@ -340,7 +374,8 @@ def _simulate_fused(run: _Run, progress, on_step) -> SimulationResult:
     start = time.perf_counter()
     t0_ns = plant.t_ns
     tau0 = plant.tau
-    rec = _records(steps, n, a_d=on_step is not None)
+    hydraulic = run.inner is not None
+    rec = _records(steps, n, a_d=on_step is not None, hydraulic=hydraulic)
     d = run.loop_dict(rec, None)
     sims = [d]
     every = max(1, steps // 100) if (progress or on_step) else max(1, steps)
@@ -361,17 +396,25 @@ def _simulate_fused(run: _Run, progress, on_step) -> SimulationResult:
     if progress is not None:
         progress(1.0)
     return SimulationResult(joint_names=tuple(cfg.joint_names), use_dob=cfg.use_dob,
-                            wall_seconds=wall, meta={'loop': 'fused', 'kernels': 'compiled'},
+                            wall_seconds=wall, meta={'loop': 'fused', 'kernels': 'compiled',
+                                                     **_hydraulic_meta(run, steps)},
+                            hydraulic={k: rec[k] for k in HYD_SERIES} if hydraulic else None,
                             **out)
 
 
 def _replay_hook(on_step: StepHook, rec: dict[str, Array], lo: int, hi: int, t0_ns: int,
                  dt_ns: int, tau0: Array) -> None:
     """Call ``on_step`` for steps lo..hi-1 from the records, as the object loop would."""
+    hydraulic = 'pressure' in rec
     for k in range(lo, hi):
-        meas = Measurement(t0_ns + k * dt_ns, rec['q'][k], rec['v'][k],
-                           rec['tau'][k - 1] if k > 0 else tau0, rec['tau_dis'][k],
-                           rec['force'][k], float(rec['payload'][k]))
+        if hydraulic:  # the plant's torque is the one the valves gave, not the command
+            meas = Measurement(t0_ns + k * dt_ns, rec['q'][k], rec['v'][k],
+                               rec['tau_applied'][k], rec['tau_dis'][k], rec['force'][k],
+                               float(rec['payload'][k]), rec['pressure'][k])
+        else:
+            meas = Measurement(t0_ns + k * dt_ns, rec['q'][k], rec['v'][k],
+                               rec['tau'][k - 1] if k > 0 else tau0, rec['tau_dis'][k],
+                               rec['force'][k], float(rec['payload'][k]))
         on_step(meas, rec['tau_dis_hat'][k], (rec['q_d'][k], rec['v_d'][k], rec['a_d'][k]),
                 rec['tau'][k])
 
@@ -429,9 +472,9 @@ def simulate_batch(cfgs: list[SuiteConfig], *, record: bool = False,
     Parameters
     ----------
     keep : tuple of str
-        Names of :data:`SERIES` to keep without the others (``BatchResult.series``), e.g.
-        ``('tau_dis', 'tau_dis_hat')`` for an estimate-lag measure: the loop writes only
-        those records.
+        Names of :data:`SERIES` (and, of a hydraulic run, :data:`HYD_SERIES`) to keep
+        without the others (``BatchResult.series``), e.g. ``('tau_dis', 'tau_dis_hat')``
+        for an estimate-lag measure: the loop writes only those records.
     errors : 'raise' or 'keep'
         What a run the loop stopped (a refused state or estimate) does: raise its
         :class:`InputError` (default, as :func:`simulate`), or give its ``BatchResult`` the
@@ -440,9 +483,10 @@ def simulate_batch(cfgs: list[SuiteConfig], *, record: bool = False,
         Shares models and reference tables with later calls given the same dict (a sweep
         worker keeps one; the caller bounds its size).  Default: shared within this call.
     """
-    unknown = sorted(set(keep) - set(SERIES))
+    unknown = sorted(set(keep) - set(SERIES) - set(HYD_SERIES))
     if unknown:
-        raise ConfigError(f'keep: unknown series {unknown[0]!r}; known: {", ".join(SERIES)}')
+        raise ConfigError(f'keep: unknown series {unknown[0]!r}; known: {", ".join(SERIES)} '
+                          f'(and with actuation hydraulic {", ".join(HYD_SERIES)})')
     if errors not in ('raise', 'keep'):
         raise ConfigError(f"errors must be 'raise' or 'keep', got {errors!r}")
     cache = {} if cache is None else cache
@@ -462,9 +506,11 @@ def simulate_batch(cfgs: list[SuiteConfig], *, record: bool = False,
         dicts, recs, sums = [], [], []
         for i in idx:
             n = runs[i].plant.model.nv
-            rec = _records(steps, n) if record else None
+            hydraulic = runs[i].inner is not None
+            rec = _records(steps, n, hydraulic=hydraulic) if record else None
             if keep and not record:
-                rec = {k: v for k, v in _records(steps, n).items() if k in keep}
+                rec = {k: v for k, v in _records(steps, n, hydraulic=hydraulic).items()
+                       if k in keep}
             s = _kern.block('Sums')
             dicts.append(runs[i].loop_dict(rec, s))
             recs.append(rec)
@@ -509,7 +555,10 @@ def _batch_result(run: _Run, s: Array, rec: dict | None, wall: float, record: bo
     if rec is not None and record:
         result = SimulationResult(joint_names=tuple(run.cfg.joint_names),
                                   use_dob=run.cfg.use_dob, wall_seconds=wall,
-                                  meta={'loop': 'batch', 'kernels': 'compiled'},
+                                  meta={'loop': 'batch', 'kernels': 'compiled',
+                                        **_hydraulic_meta(run, steps)},
+                                  hydraulic={k: rec[k] for k in HYD_SERIES}
+                                  if run.inner is not None else None,
                                   **{k: rec[k] for k in SERIES})
     series = None if rec is None or record else {k: v[:done] for k, v in rec.items()}
     return BatchResult(wall_seconds=wall, series=series,
