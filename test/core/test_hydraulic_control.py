@@ -16,12 +16,15 @@ from backhoe_dob.core.errors import InputError
 from backhoe_dob.core.metrics import rms
 from backhoe_dob.core.sim.hydraulic_plant import energy_per_cycle
 
-HYDRAULIC = {'actuation': 'hydraulic', 'kernels': 'pinocchio'}
+#: The closed-loop goals run on the default (compiled) kernels: test_hydraulic_kernels
+#: holds them to the Pinocchio path's within 1e-9.
+HYDRAULIC = {'actuation': 'hydraulic'}
 
 
-@pytest.fixture(scope='module')
-def dig_cfg():
-    return load_config(preset='tuned', overrides=HYDRAULIC)
+@pytest.fixture(scope='module', params=['compiled', 'pinocchio'])
+def dig_cfg(request):
+    """The hydraulic dig on each kernel path."""
+    return load_config(preset='tuned', overrides={**HYDRAULIC, 'kernels': request.param})
 
 
 def test_torque_from_exact_pressure_readings_is_the_torque_the_joints_get(dig_cfg):
@@ -53,10 +56,12 @@ def test_force_loop_opens_each_valve_towards_its_force_error(dig_cfg):
     assert loop.saturated.all()
 
 
-def test_deadband_compensation_jumps_over_the_spool_overlap():
+@pytest.mark.parametrize('kernels', ['compiled', 'pinocchio'])
+def test_deadband_compensation_jumps_over_the_spool_overlap(kernels):
     """An opening of 3 % asked for is commanded as 3 % past the 5 % overlap (the smoothed
     inverse: within 1e-6 once the demand is six smoothing widths away from zero)."""
-    cfg = load_config(preset='tuned', overrides={**HYDRAULIC, 'hydraulics.deadband': 0.05})
+    cfg = load_config(preset='tuned', overrides={**HYDRAULIC, 'hydraulics.deadband': 0.05,
+                                                 'kernels': kernels})
     loop = make_force_loop(cfg)
     plant = make_hydraulic_plant(cfg)
     q, p, zero = plant.q, plant.pressure, np.zeros(3)
@@ -145,11 +150,11 @@ def test_soil_load_from_pressures_within_10_percent_with_a_20_percent_friction_e
 
 
 @pytest.mark.slow
-def test_halving_the_substep_changes_the_dig_figures_by_less_than_1e_3(closed_loop):
-    """Measured: ~1e-8 relative (docs/hydraulics.md, "Integration")."""
-    a = closed_loop('tuned', **HYDRAULIC)
-    substeps = a.meta['substeps']
-    b = closed_loop('tuned', **HYDRAULIC, **{'hydraulics.substeps': 2 * substeps})
+def test_halving_a_fixed_substep_changes_the_dig_figures_by_less_than_1e_3(closed_loop):
+    """11 and 22 fixed substeps (phase 1's count); measured ~2e-8 relative
+    (docs/hydraulics.md, "Integration"; the chosen substeps: test_hydraulic_kernels)."""
+    a = closed_loop('tuned', **HYDRAULIC, **{'hydraulics.substeps': 11})
+    b = closed_loop('tuned', **HYDRAULIC, **{'hydraulics.substeps': 22})
     for f in (position_rms, lambda r: rms(r.tau_dis - r.tau_dis_hat)):
         assert_allclose(f(a), f(b), rtol=1e-3)
 

@@ -97,6 +97,7 @@ def test_the_parameter_block_has_the_documented_layout(full_model):
 
 
 # -- static hold -----------------------------------------------------------------------------
+@pytest.mark.usefixtures('both_kernels')
 def test_static_hold_balances_gravity_at_the_pressures_gravity_over_lever_predicts(
         planar_model):
     plant = plant_on(planar_model)
@@ -116,6 +117,7 @@ def test_static_hold_balances_gravity_at_the_pressures_gravity_over_lever_predic
     assert_allclose(plant.pressure, p0, rtol=1e-6)
 
 
+@pytest.mark.usefixtures('both_kernels')
 def test_arm_released_off_balance_settles_where_pressures_balance_gravity(planar_model):
     """Valves closed, the boom's cap 2 % short of its holding pressure: the arm sags,
     rings, and comes to rest where ``η (A_A p_A - A_B p_B) = G(q)`` again."""
@@ -139,6 +141,7 @@ def test_arm_released_off_balance_settles_where_pressures_balance_gravity(planar
 
 
 # -- hydraulic natural frequency ---------------------------------------------------------
+@pytest.mark.usefixtures('both_kernels')
 @pytest.mark.parametrize('joint, q', [('boom', 0.2), ('stick', -1.2), ('bucket', -1.2),
                                       ('swing', 0.3)])
 def test_locked_valve_oscillation_rings_at_the_hydraulic_natural_frequency(joint, q):
@@ -167,6 +170,7 @@ def test_locked_valve_oscillation_rings_at_the_hydraulic_natural_frequency(joint
 
 
 # -- relief -------------------------------------------------------------------------------
+@pytest.mark.usefixtures('both_kernels')
 @pytest.mark.parametrize('case', ['swing motor', 'boom cylinder'])
 def test_closed_valve_under_a_moving_load_reaches_the_relief_pressure_and_not_beyond(
         case, planar_model, full_model):
@@ -225,6 +229,7 @@ def test_flow_continuity_volume_in_is_piston_displacement_plus_compression(full_
                                            abs=1e-12 * scale)
 
 
+@pytest.mark.usefixtures('both_kernels')
 def test_energy_of_a_run_balances(planar_model):
     """Pump energy = throttling + relief + leakage + return line + compression + work on
     the arm, from the sampled series (to the trapezoid rule's error)."""
@@ -246,6 +251,55 @@ def test_energy_of_a_run_balances(planar_model):
     assert spent == pytest.approx(e['pump'], rel=0.02)
 
 
+# -- integration ----------------------------------------------------------------------------
+def test_chosen_substeps_follow_the_stiffest_rate_the_step_can_reach(planar_model):
+    """Without friction, one substep at rest with the valves closed; as many as the
+    laminar slope of a valve opening wide on a small pressure drop asks (β/V k/√p_tr dt);
+    the relief's where a chamber is within reach of it; the oscillatory second-order
+    spool's 2 ω_v dt; and with friction, its slope at rest on the joint's least inertia."""
+    plant = plant_on(planar_model, HydraulicParams().replace(**FRICTIONLESS))
+    hyd = plant.hydraulics
+    q0 = start_pose(planar_model)
+    plant.reset(q0)
+    p = plant.pressure
+    pa, pb, z = p[0::2].tolist(), p[1::2].tolist(), [0.0] * 3
+    args = (q0.tolist(), z, z, pa, pb, z, z)
+    assert hyd.substeps_at(1e-3, *args, z, z, z) == 1
+    rough = HydraulicModel(HydraulicParams(), planar_model)
+    a = rough.actuators[2]  # the bucket: the lightest joint
+    e = a.length_lever(q0[2])[1]
+    stick_slip = e * e * a.f_static / a.v_smooth / rough.inertia_floor[2]
+    assert rough.substeps_at(1e-3, *args, z, z, z) >= stick_slip * 1e-3 > 1.0
+    a = hyd.actuators[0]
+    va = a.volumes(a.length_lever(q0[0])[0])[0]
+    laminar = hyd.beta / va * a.k_valve / math.sqrt(math.sqrt(hyd.p_laminar2))
+    assert hyd.substeps_at(1e-3, *args, [1.0, 0.0, 0.0], z, z) >= laminar * 1e-3
+    near = [hyd.p_relief - 1e3] + pa[1:]
+    relief = hyd.beta / va * hyd.k_relief
+    assert hyd.substeps_at(1e-3, q0.tolist(), z, z, near, pb, z, z, z, z, z) \
+        >= relief * 1e-3
+    second = HydraulicModel(HydraulicParams().replace(valve_model='second_order',
+                                                      **FRICTIONLESS), planar_model)
+    assert second.substeps_at(1e-3, *args, z, z, z) == math.ceil(2 * second.omega_v * 1e-3)
+    factor = HydraulicModel(HydraulicParams().replace(substep_factor=3, **FRICTIONLESS),
+                            planar_model)
+    assert factor.step_substeps(hyd.substeps_at(1e-3, *args, z, z, z)) == 3
+
+
+@pytest.mark.usefixtures('both_kernels')
+def test_the_plant_takes_the_chosen_substeps_or_the_fixed_ones(planar_model):
+    for fixed, expect in ((0, None), (7, 7)):
+        plant = plant_on(planar_model, HydraulicParams().replace(substeps=fixed,
+                                                                 substep_factor=2))
+        plant.reset(start_pose(planar_model))
+        plant.step([0.0, 0.0, 0.0])
+        plant.step([1.0, 0.0, 0.0])
+        if expect:
+            assert plant.substeps_done == 2 * 2 * expect
+        else:
+            assert plant.substeps_done > 2 * 2  # the wide-open valve took more than one
+
+
 # -- sensors, inputs ------------------------------------------------------------------------
 def test_pressure_sensors_are_seeded_offset_noisy_and_quantized():
     params = HydraulicParams().replace(pressure_noise=5e4, pressure_offset=1e5,
@@ -260,6 +314,7 @@ def test_pressure_sensors_are_seeded_offset_noisy_and_quantized():
     assert_allclose(exact.read(p), p, rtol=0, atol=0)
 
 
+@pytest.mark.usefixtures('both_kernels')
 def test_plant_refuses_a_non_finite_or_misshapen_valve_command(planar_model):
     plant = plant_on(planar_model)
     q = plant.q
@@ -296,11 +351,10 @@ def test_pins_that_meet_are_refused_only_when_hydraulic_actuation_reads_them():
     SuiteConfig.from_values({'hydraulics.boom_pins': [0.15, 0.80, 0.0, 0.0]})
 
 
-def test_hydraulic_actuation_on_compiled_kernels_is_refused_with_one_line():
+def test_hydraulic_actuation_runs_fused_on_the_compiled_kernels():
     from backhoe_dob.core.sim.simulator import simulate
-    with pytest.raises(ConfigError) as info:
-        simulate(load_config(overrides={'actuation': 'hydraulic', 'duration': 0.01}))
-    assert len(info.value.lines()) == 1 and 'kernels' in str(info.value)
+    r = simulate(load_config(overrides={'actuation': 'hydraulic', 'duration': 0.01}))
+    assert r.meta['loop'] == 'fused' and r.meta['actuation'] == 'hydraulic'
 
 
 def test_the_nodes_refuse_hydraulic_actuation_until_they_carry_its_topics():
