@@ -121,7 +121,8 @@ def run(args: argparse.Namespace) -> int:
 
 
 class FoxgloveClient:
-    """A small synchronous client of the Foxglove WebSocket protocol (JSON channels).
+    """A small synchronous client of the Foxglove WebSocket protocol (the gateway's JSON
+    channels by the suite's topic names; CDR channels by their advertised names, raw).
 
     Parameters
     ----------
@@ -164,6 +165,9 @@ class FoxgloveClient:
                 for ch in msg['channels']:
                     self.channels[ch['topic']] = ch['id']
                     self.topics[ch['id']] = ch['topic']
+                    if ch.get('encoding') == 'json':  # '/json/joint_states' as 'joint_states'
+                        bare = ch['topic'].removeprefix('/json/').lstrip('/')
+                        self.channels.setdefault(bare, ch['id'])
             elif msg.get('op') == 'status':
                 self.status.append(msg)
             return None
@@ -173,7 +177,9 @@ class FoxgloveClient:
         return None
 
     def subscribe(self, *topics: str) -> None:
-        """Subscribe to server channels by topic."""
+        """Subscribe to server channels by topic: as advertised (``/joint_states``, CDR), or
+        by the suite's bare name for the JSON channel (``joint_states`` is
+        ``/json/joint_states``, ``frontend/status`` is ``/frontend/status``)."""
         subs = []
         for topic in topics:
             sid = self._next_sub

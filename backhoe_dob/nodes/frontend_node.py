@@ -8,17 +8,27 @@ messages per second per topic, the trajectory node's teleop state (``teleop/stat
 message, the limits holding the command back) from its ``diagnostics`` as they come, and
 republishes teleop commands that clients publish as ``teleop/bucket_twist`` (TwistStamped).
 
-Protocol: the Foxglove WebSocket protocol (``foxglove.sdk.v1``, served by the
-``foxglove-sdk`` package), so the Foxglove app connects as it is (*Open connection* →
-``ws://127.0.0.1:8765``).  Every channel is JSON-encoded with a JSON schema; the messages
-mirror the ROS ones (``header.stamp`` as ``{sec, nsec}``, sim time).  Clients may advertise a
-channel on ``teleop/bucket_twist`` (or ``/teleop/bucket_twist``) with encoding ``json`` and
-publish ``geometry_msgs/TwistStamped`` (or ``Twist``) as JSON; each message is size-checked,
-parsed and clamped by :func:`backhoe_dob.core.operator.teleop.parse_twist_json` (which refuses
-unknown fields at any level and a ``header.frame_id`` other than ``base_link`` or empty, so the
-republished ``base_link`` frame is true) and anything else is rejected, logged (throttled)
-and counted on ``diagnostics`` and the ``frontend/status`` channel.  When a client that published teleop commands goes away, a zero twist is published
-at once.  See README "Frontend protocol" for the schemas.
+Protocol: the Foxglove WebSocket protocol, served by the ``foxglove-sdk`` package behind a
+small relay of ours (:mod:`.fox_relay`: the SDK accepts only ``foxglove.sdk.v1`` and does not
+answer a close frame), so ``foxglove.sdk.v1``, ``foxglove.websocket.v1`` and a client offering
+no subprotocol all connect; docs/frontends.md.  Channels carry the fully qualified ROS names,
+as in our bags (``/joint_states``): each streamed topic is a ``cdr`` channel with the
+``ros2msg`` schema our bags hold (the DDS sample's bytes as they are), and its JSON twin is
+``/json/<topic>`` (``jsonschema``; ``header.stamp`` as ``{sec, nsec}``) for clients that cannot
+decode CDR (the page).  ``/frontend/status`` and ``/teleop/status`` are JSON.  Every
+MessageData log time is sim time (the header stamp; the status channels the plant's
+``clock``).  Capabilities: ``clientPublish`` (``/teleop/bucket_twist``: ``TwistStamped`` or
+``Twist``, as JSON or CDR; each message is size-checked, parsed and clamped by
+:func:`backhoe_dob.core.operator.teleop.parse_twist_json`, which refuses unknown fields at any
+level and a ``header.frame_id`` other than ``base_link`` or empty, so the republished
+``base_link`` frame is true), ``time`` (the plant's ``clock``), ``parameters`` and
+``parametersSubscribe`` (every node's parameters, set through its own parameter service and
+validation), ``services`` (:data:`.fox_ros.SERVICES`), ``connectionGraph`` and ``assets``
+(``package://backhoe_dob/...``: the URDF).  Whatever a client sends that is refused is
+answered with a status message to the clients, logged (throttled) and counted
+(``commands_rejected`` on ``diagnostics`` and ``/frontend/status``).  When a client that
+published teleop commands goes away, a zero twist is published at once.  See README
+"Frontend protocol" for the schemas.
 
 The web page (``backhoe_dob/web``) is served over HTTP on ``frontend.http_port`` together with
 ``/config.json`` (ports, joint names, link geometry, joint limits, ground profile, teleop
@@ -38,39 +48,53 @@ from __future__ import annotations
 
 import functools
 import json
+import struct
 import threading
 import time
 from http.server import SimpleHTTPRequestHandler, ThreadingHTTPServer
 from pathlib import Path
 
 from diagnostic_msgs.msg import DiagnosticArray
-from geometry_msgs.msg import InertiaStamped, TwistStamped, WrenchStamped
+from geometry_msgs.msg import InertiaStamped, Twist, TwistStamped, WrenchStamped
+from rcl_interfaces.msg import ParameterEvent
 import rclpy
 from rclpy.node import Node
 from rclpy.serialization import deserialize_message
+from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 
 try:
     import foxglove
+    from foxglove import ParameterType, StatusLevel
     from foxglove.websocket import Capability, ServerListener
 except ImportError:  # reported as a configuration error when the node starts
     foxglove = None
     ServerListener = object
 
+from ..bag.schemas import message_definition
 from ..core.errors import BackhoeError, ConfigError, InputError
 from ..core.build import make_nominal_model
 from ..core.operator.teleop import TeleopConfig
 from ..core.operator.commands import FrontendConfig, parse_twist_json
 from .conversions import BASE_FRAME
 from .diagnostics import Diagnostics
+from .fox_relay import Relay
+from .fox_ros import (SERVICES, ParameterBridge, connection_graph, resolve_asset,
+                      ros_to_native, run_service)
 from .params import NodeParameters, check_params_files
 from .ros_util import (ESTIMATE_QOS, ThrottledLogger, run_node, stamp_to_ns, topic_qos)
 from .runtime import create_wall_timer
+from ..topics import TOPIC_BY_NAME
 
 WEB_DIR = Path(__file__).resolve().parents[1] / 'web'
 TELEOP_TOPIC = 'teleop/bucket_twist'
 #: Teleop commands republished per client per second at most (the latest one is kept).
 MAX_COMMAND_RATE = 200.0
+#: The JSON twin of a streamed topic is advertised as ``/json/<fully qualified name>``: apps
+#: refuse two channels on one topic, so the twin needs a name of its own.
+JSON_PREFIX = '/json'
+#: Least interval between the ``time`` messages broadcast from the plant's clock [ns].
+TIME_PERIOD_NS = 20_000_000
 
 _TIME = {'type': 'object', 'properties': {'sec': {'type': 'integer'},
                                           'nsec': {'type': 'integer'}}}
@@ -160,27 +184,70 @@ TRIGGER = 'disturbance_estimate'
 
 
 class _Stream:
-    """One streamed topic: its Foxglove channel and, unless it is the trigger, its sampled
-    reader."""
+    """One streamed topic: its two Foxglove channels (CDR, JSON twin) and, unless it is the
+    trigger, its sampled reader."""
 
-    __slots__ = ('topic', 'msgtype', 'channel', 'encode', 'sub', 'sent', 'clients')
+    __slots__ = ('topic', 'name', 'msgtype', 'cdr', 'json', 'encode', 'sub', 'sent',
+                 'cdr_clients', 'json_clients')
 
-    def __init__(self, topic, msgtype, channel) -> None:
-        self.topic = topic
+    def __init__(self, topic, name, msgtype, cdr, json_channel) -> None:
+        self.topic = topic          # as the suite names it (relative)
+        self.name = name            # fully qualified, as in bags
         self.msgtype = msgtype
-        self.channel = channel
+        self.cdr = cdr
+        self.json = json_channel
         self.encode = _ENCODE[msgtype]
         self.sub = None
         self.sent = 0
-        self.clients = 0  # subscriptions of WebSocket clients
+        self.cdr_clients = 0  # subscriptions of WebSocket clients, per channel
+        self.json_clients = 0
+
+    @property
+    def clients(self) -> int:
+        return self.cdr_clients + self.json_clients
 
     def take(self) -> bytes | None:
         """The newest sample that arrived since the last take (raw), if any."""
-        if self.sub is None:
-            return None
-        with self.sub.handle:
-            taken = self.sub.handle.take_message(self.sub.msg_type, True)
-        return None if taken is None else taken[0]
+        return _take(self.sub)
+
+
+def _take(sub) -> bytes | None:
+    if sub is None:
+        return None
+    with sub.handle:
+        taken = sub.handle.take_message(sub.msg_type, True)
+    return None if taken is None else taken[0]
+
+
+def cdr_stamp_ns(raw: bytes) -> int:
+    """``header.stamp`` of a serialized message that starts with a ``std_msgs/Header`` (or the
+    ``clock`` of a ``rosgraph_msgs/Clock``), read from the CDR bytes without deserializing."""
+    order = '<' if raw[1] == 1 else '>'
+    sec, nsec = struct.unpack_from(order + 'iI', raw, 4)
+    return sec * 1_000_000_000 + nsec
+
+
+#: Client messages the gateway republishes: schema names accepted on the teleop channel.
+TWIST_TYPES = {'geometry_msgs/msg/TwistStamped': TwistStamped, 'geometry_msgs/msg/Twist': Twist,
+               'geometry_msgs/TwistStamped': TwistStamped, 'geometry_msgs/Twist': Twist}
+
+
+def _vec(v) -> dict:
+    return {'x': v.x, 'y': v.y, 'z': v.z}
+
+
+def twist_cdr_to_json(data: bytes, msgtype) -> bytes:
+    """A CDR ``TwistStamped``/``Twist`` as the JSON :func:`parse_twist_json` checks, so both
+    encodings pass the one validation."""
+    msg = deserialize_message(bytes(data), msgtype)
+    if msgtype is TwistStamped:
+        out = {'header': {'stamp': {'sec': msg.header.stamp.sec,
+                                    'nanosec': msg.header.stamp.nanosec},
+                          'frame_id': msg.header.frame_id},
+               'twist': {'linear': _vec(msg.twist.linear), 'angular': _vec(msg.twist.angular)}}
+    else:
+        out = {'linear': _vec(msg.linear), 'angular': _vec(msg.angular)}
+    return json.dumps(out, allow_nan=True).encode()
 
 
 class _Listener(ServerListener):
@@ -203,6 +270,26 @@ class _Listener(ServerListener):
 
     def on_unsubscribe(self, client, channel) -> None:
         self.node.client_seen(client.id, channel.id, -1)
+
+    def on_get_parameters(self, client, param_names, request_id=None):
+        return self.node.get_parameters_for(list(param_names))
+
+    def on_set_parameters(self, client, parameters, request_id=None):
+        return self.node.set_parameters_from(client.id, list(parameters))
+
+    def on_parameters_subscribe(self, param_names) -> None:
+        with self.node.lock:
+            self.node.param_subscriptions.update(param_names)
+
+    def on_parameters_unsubscribe(self, param_names) -> None:
+        with self.node.lock:
+            self.node.param_subscriptions.difference_update(param_names)
+
+    def on_connection_graph_subscribe(self) -> None:
+        self.node.graph_wanted = True
+
+    def on_connection_graph_unsubscribe(self) -> None:
+        self.node.graph_wanted = False
 
 
 class _PageHandler(SimpleHTTPRequestHandler):
@@ -229,6 +316,11 @@ class _PageHandler(SimpleHTTPRequestHandler):
         pass
 
 
+def _json_schema(schema: dict) -> 'foxglove.Schema':
+    return foxglove.Schema(name=schema['title'], encoding='jsonschema',
+                           data=json.dumps(schema).encode())
+
+
 class FrontendNode(Node):
     """Foxglove WebSocket gateway + HTTP page; publishes teleop/bucket_twist."""
 
@@ -241,12 +333,20 @@ class FrontendNode(Node):
         self.log = ThrottledLogger(self.get_logger())
         self.diag = Diagnostics(self)
         self.lock = threading.Lock()
-        self.client_channels: dict[tuple[int, int], str] = {}
+        self.client_channels: dict[tuple[int, int], type] = {}  # -> how to read its messages
         self.commanders: set[tuple[int, int]] = set()
         self.subscriptions_by_client: dict[int, int] = {}
         self.last_command_ns: dict[int, int] = {}
-        self.held_commands: dict[int, bytes] = {}
+        self.held_commands: dict[int, tuple[bytes, type]] = {}
         self.last_rejection = ''
+        self.connections = 0            # WebSocket clients of the relay
+        self.sim_ns: int | None = None  # the plant's clock, as last read
+        self.last_time_sent = 0
+        self.param_subscriptions: set[str] = set()
+        self.param_events_sub = None
+        self.graph_wanted = False
+        self.teleop_last = None         # the last teleop status forwarded (no repeats)
+        self.teleop_topic = self.resolve_topic_name(TELEOP_TOPIC)
         self.pub_twist = self.create_publisher(TwistStamped, TELEOP_TOPIC,
                                                topic_qos(TELEOP_TOPIC, writer=True))
         self._twist = TwistStamped()
@@ -264,34 +364,54 @@ class FrontendNode(Node):
         if cfg.cycle == 'dig-swing-dump':
             streamed.update(PAYLOAD_STREAMED)
         for topic, (msgtype, schema) in streamed.items():
-            channel = foxglove.Channel(
-                topic, message_encoding='json', context=self.fox_context,
-                schema=foxglove.Schema(name=schema['title'], encoding='jsonschema',
-                                       data=json.dumps(schema).encode()))
-            stream = self.streams[topic] = _Stream(topic, msgtype, channel)
+            name = self.resolve_topic_name(topic)
+            ros_type = TOPIC_BY_NAME[topic].msgtype
+            cdr = foxglove.Channel(
+                name, message_encoding='cdr', context=self.fox_context,
+                schema=foxglove.Schema(name=ros_type, encoding='ros2msg',
+                                       data=message_definition(ros_type).encode()))
+            twin = foxglove.Channel(JSON_PREFIX + name, message_encoding='json',
+                                    context=self.fox_context, schema=_json_schema(schema))
+            self.streams[topic] = _Stream(topic, name, msgtype, cdr, twin)
         self.last_frame = 0
         self.last_trigger = 0
         self.trigger_sub = None  # only while some client listens: idle costs nothing
-        self.streams_by_channel = {s.channel.id(): s for s in self.streams.values()}
+        self.clock_sub = None    # only while some client is connected
+        self.channels: dict[int, tuple[_Stream, str]] = {}
+        for s in self.streams.values():
+            self.channels[s.cdr.id()] = (s, 'cdr')
+            self.channels[s.json.id()] = (s, 'json')
         self.status_channel = foxglove.Channel(
-            'frontend/status', message_encoding='json', context=self.fox_context,
-            schema=foxglove.Schema(name=STATUS_SCHEMA['title'], encoding='jsonschema',
-                                   data=json.dumps(STATUS_SCHEMA).encode()))
+            self.resolve_topic_name('frontend/status'), message_encoding='json',
+            context=self.fox_context, schema=_json_schema(STATUS_SCHEMA))
         self.teleop_channel = foxglove.Channel(
-            TELEOP_STATUS_TOPIC, message_encoding='json', context=self.fox_context,
-            schema=foxglove.Schema(name=TELEOP_STATUS_SCHEMA['title'], encoding='jsonschema',
-                                   data=json.dumps(TELEOP_STATUS_SCHEMA).encode()))
-        self.teleop_clients = 0
-        self.diag_sub = None  # only while a client listens to teleop/status
+            self.resolve_topic_name(TELEOP_STATUS_TOPIC), message_encoding='json',
+            context=self.fox_context, schema=_json_schema(TELEOP_STATUS_SCHEMA))
+        # the trajectory node's status is read always (1 Hz, or on a change): a client that
+        # subscribes gets the current one, not a backlog
+        self.diag_sub = self.create_subscription(DiagnosticArray, 'diagnostics',
+                                                 self.on_diagnostics, topic_qos('diagnostics'))
+        self.param_bridge = ParameterBridge(self, exclude={self.sampler.get_fully_qualified_name()})
+        self.gateway = _GatewayFacade(self)
+        services = [self._service(spec) for spec in SERVICES]
         try:
+            # the SDK's own server listens on loopback only; clients reach it through the relay
             self.server = foxglove.start_server(
-                name='backhoe_dob', host=self.fc.host, port=self.fc.port,
-                capabilities=[Capability.ClientPublish], server_listener=_Listener(self),
-                supported_encodings=['json'], context=self.fox_context)
+                name='backhoe_dob', host='127.0.0.1', port=0,
+                capabilities=[Capability.ClientPublish, Capability.Parameters,
+                              Capability.Services, Capability.Time,
+                              Capability.ConnectionGraph],
+                server_listener=_Listener(self), supported_encodings=['json', 'cdr'],
+                services=services, asset_handler=resolve_asset, context=self.fox_context)
         except Exception as exc:  # noqa: BLE001 - the SDK raises RuntimeError/OSError
+            raise ConfigError(f'cannot start the Foxglove server: {exc}') from None
+        try:
+            self.relay = Relay(self.fc.host, self.fc.port, self.server.port, self.relay_event)
+        except OSError as exc:
+            self.server.stop()
             raise ConfigError(f'cannot listen on {self.fc.host}:{self.fc.port} '
-                              f'(frontend.host/frontend.port): {exc}') from None
-        self.ws_port = self.server.port
+                              f'(frontend.host/frontend.port): {exc.strerror or exc}') from None
+        self.ws_port = self.relay.port
         self.http = None
         self.http_port = None
         if self.fc.http_port >= 0:
@@ -299,12 +419,24 @@ class FrontendNode(Node):
         self.timer = create_wall_timer(self, min(max(self.period_ns * 0.5e-9, 0.001), 0.01),
                                        self.flush)
         self.status_timer = create_wall_timer(self, 1.0, self.publish_status)
+        self.graph_timer = create_wall_timer(self, 2.0, self.publish_graph)
         page = f', page http://{self.fc.host}:{self.http_port}/' if self.http else ''
         self.diag.values['ws_url'] = f'ws://{self.fc.host}:{self.ws_port}'
         self.get_logger().info(f'frontend ready: ws://{self.fc.host}:{self.ws_port}{page} '
                                f'({self.fc.rate:g} Hz per topic)')
 
     # -- set-up ----------------------------------------------------------------------------
+    def _service(self, spec) -> 'foxglove.Service':
+        def schema(title: str, body: dict) -> 'foxglove.MessageSchema':
+            return foxglove.MessageSchema(encoding='json', schema=foxglove.Schema(
+                name=title, encoding='jsonschema', data=json.dumps(body).encode()))
+        title = 'backhoe_dob/' + spec.name.rsplit('/', 1)[-1]
+        return foxglove.Service(
+            spec.name, schema=foxglove.ServiceSchema(
+                title, request=schema(f'{title}_Request', spec.request),
+                response=schema(f'{title}_Response', spec.response)),
+            handler=lambda req, spec=spec: self.call_service(spec, req))
+
     def start_http(self, cfg) -> None:
         model = make_nominal_model(cfg)
         tc = TeleopConfig.from_values(cfg.values)
@@ -320,7 +452,8 @@ class FrontendNode(Node):
             'ground_x': list(cfg.soil.ground_x), 'ground_z': list(cfg.soil.ground_z),
             'max_tip_speed': min(self.fc.max_tip_speed, tc.max_tip_speed),
             'max_curl_rate': min(self.fc.max_curl_rate, tc.max_curl_rate),
-            'teleop_topic': TELEOP_TOPIC, 'cycle': cfg.cycle,
+            'teleop_topic': self.teleop_topic, 'cycle': cfg.cycle,
+            'json_prefix': JSON_PREFIX,
         }
         handler = type('PageHandler', (_PageHandler,),
                        {'config_json': json.dumps(page_config).encode()})
@@ -329,6 +462,7 @@ class FrontendNode(Node):
                 (self.fc.host, self.fc.http_port),
                 functools.partial(handler, directory=str(WEB_DIR)))
         except OSError as exc:
+            self.relay.stop()
             self.server.stop()
             raise ConfigError(f'cannot serve the page on {self.fc.host}:{self.fc.http_port} '
                               f'(frontend.http_port): {exc.strerror or exc}') from None
@@ -343,15 +477,32 @@ class FrontendNode(Node):
         self.get_logger().info(f'streaming at {self.fc.rate:g} Hz per topic')
 
     def destroy_node(self) -> None:
-        try:
-            self.server.stop()
-        except Exception:  # noqa: BLE001 - already stopped
-            pass
+        for stop in (self.relay.stop, self.server.stop):
+            try:
+                stop()
+            except Exception:  # noqa: BLE001 - already stopped
+                pass
         if self.http is not None:
             self.http.shutdown()
             self.http.server_close()
         self.sampler.destroy_node()
         super().destroy_node()
+
+    # -- time --------------------------------------------------------------------------------
+    def now_ns(self) -> int:
+        """The gateway's time for log times and stamps: the plant's clock once one was read
+        (sim time, as the streams' stamps), the wall clock before."""
+        return self.sim_ns if self.sim_ns is not None else time.time_ns()
+
+    def read_clock(self) -> None:
+        raw = _take(self.clock_sub)
+        if raw is None:
+            return
+        self.sim_ns = cdr_stamp_ns(raw)
+        now = time.monotonic_ns()
+        if now - self.last_time_sent >= TIME_PERIOD_NS:
+            self.last_time_sent = now
+            self.server.broadcast_time(self.sim_ns)
 
     # -- ROS -> clients ----------------------------------------------------------------------
     def on_trigger(self, raw: bytes) -> None:
@@ -381,13 +532,18 @@ class FrontendNode(Node):
             elif s.clients == 0 and s.sub is not None:
                 self.sampler.destroy_subscription(s.sub)
                 s.sub = None
-        if self.teleop_clients > 0 and self.diag_sub is None:
-            self.diag_sub = self.create_subscription(DiagnosticArray, 'diagnostics',
-                                                     self.on_diagnostics,
-                                                     topic_qos('diagnostics'))
-        elif self.teleop_clients == 0 and self.diag_sub is not None:
-            self.destroy_subscription(self.diag_sub)
-            self.diag_sub = None
+        if self.connections > 0 and self.clock_sub is None:
+            self.clock_sub = self.sampler.create_subscription(
+                Clock, 'clock', lambda _m: None, topic_qos('clock'), raw=True)
+        elif self.connections == 0 and self.clock_sub is not None:
+            self.sampler.destroy_subscription(self.clock_sub)
+            self.clock_sub = None
+        if self.param_subscriptions and self.param_events_sub is None:
+            self.param_events_sub = self.create_subscription(
+                ParameterEvent, '/parameter_events', self.on_parameter_event, 100)
+        elif not self.param_subscriptions and self.param_events_sub is not None:
+            self.destroy_subscription(self.param_events_sub)
+            self.param_events_sub = None
         listening = any(s.clients > 0 for s in self.streams.values())
         if listening and self.trigger_sub is None:
             self.trigger_sub = self.create_subscription(
@@ -398,7 +554,8 @@ class FrontendNode(Node):
             self.trigger_sub = None
 
     def on_diagnostics(self, msg: DiagnosticArray) -> None:
-        """Forward the trajectory node's teleop state to teleop/status clients."""
+        """Forward the trajectory node's teleop state to /teleop/status clients, each state
+        once (a repeat of the last one, as the 1 Hz period sends, is not forwarded)."""
         for st in msg.status:
             if not st.name.endswith('/trajectory_node'):
                 continue
@@ -408,20 +565,31 @@ class FrontendNode(Node):
             status = {'stamp': _stamp(msg.header.stamp), 'level': level,
                       'message': st.message, 'mode': values.get('trajectory_mode', ''),
                       'limits': [] if limits == 'none' else limits.split(', ')}
-            self.teleop_channel.log(json.dumps(status).encode())
+            key = (level, st.message, status['mode'], tuple(status['limits']))
+            if key == self.teleop_last:
+                continue
+            self.teleop_last = key
+            stamp = stamp_to_ns(msg.header.stamp)
+            self.teleop_channel.log(json.dumps(status).encode(),
+                                    log_time=stamp if stamp else self.now_ns())
 
     def forward(self, stream: _Stream, raw: bytes) -> None:
-        msg = deserialize_message(raw, stream.msgtype)
-        try:
-            data = stream.encode(msg)
-        except ValueError:  # NaN/inf: JSON cannot carry them, and no client should see them
-            self.diag.count(f'{stream.topic}_non_finite')
-            return
-        stream.channel.log(data, log_time=stamp_to_ns(msg.header.stamp))
+        stamp = cdr_stamp_ns(raw)
+        if stream.cdr_clients > 0:
+            stream.cdr.log(raw, log_time=stamp)
+        if stream.json_clients > 0:
+            msg = deserialize_message(raw, stream.msgtype)
+            try:
+                data = stream.encode(msg)
+            except ValueError:  # NaN/inf: JSON cannot carry them (CDR clients get them)
+                self.diag.count(f'{stream.topic}_non_finite')
+            else:
+                stream.json.log(data, log_time=stamp)
         stream.sent += 1
 
     def flush(self) -> None:
         self.check_trigger()
+        self.read_clock()
         if self.trigger_sub is None and not self.held_commands:
             return
         now = time.monotonic_ns()
@@ -434,52 +602,140 @@ class FrontendNode(Node):
         if self.held_commands:
             with self.lock:
                 held, self.held_commands = self.held_commands, {}
-            for client_id, data in held.items():
-                self.handle_command(client_id, data, time.monotonic_ns())
+            for client_id, (data, kind) in held.items():
+                self.handle_command(client_id, data, kind, time.monotonic_ns())
 
     def publish_status(self) -> None:
         with self.lock:
-            clients = len(self.subscriptions_by_client)
-        status = {'stamp': _stamp(self.get_clock().now().to_msg()), 'clients': clients,
+            clients = self.connections
+        now = self.now_ns()
+        status = {'stamp': {'sec': now // 1_000_000_000, 'nsec': now % 1_000_000_000},
+                  'clients': clients,
                   'commands_accepted': self.diag.counts['commands_accepted'],
                   'commands_rejected': self.diag.counts['commands_rejected'],
                   'last_rejection': self.last_rejection, 'rate': self.fc.rate}
-        self.status_channel.log(json.dumps(status).encode())
+        self.status_channel.log(json.dumps(status).encode(), log_time=now)
         self.diag.values['clients'] = str(clients)
         for s in self.streams.values():
             self.diag.values[f'sent_{s.topic}'] = str(s.sent)
 
+    def publish_graph(self) -> None:
+        """The ROS graph to connection-graph subscribers (from a timer: the SDK forbids
+        publishing it from its subscribe callback)."""
+        if not self.graph_wanted:
+            return
+        pubs, subs, services = connection_graph(self)
+        graph = foxglove.ConnectionGraph()
+        for topic, ids in pubs.items():
+            graph.set_published_topic(topic, ids)
+        for topic, ids in subs.items():
+            graph.set_subscribed_topic(topic, ids)
+        for name, ids in services.items():
+            graph.set_advertised_service(name, ids)
+        for spec in SERVICES:
+            graph.set_advertised_service(spec.name, [self.get_fully_qualified_name()])
+        try:
+            self.server.publish_connection_graph(graph)
+        except Exception as exc:  # noqa: BLE001 - stopping
+            self.log.warning('graph', 'cannot publish the connection graph: %s', exc)
+
+    # -- parameters (server threads) ---------------------------------------------------------
+    def get_parameters_for(self, names: list[str]) -> list:
+        values, problems = self.param_bridge.get(names)
+        for p in problems:
+            self.server.publish_status(f'parameters: {p}', StatusLevel.Warning)
+        return [_fox_parameter(n, v, h) for n, v, h in values]
+
+    def set_parameters_from(self, client_id: int, parameters: list) -> list:
+        changes = [(p.name, p.get_value()) for p in parameters]
+        done, refusals = self.param_bridge.set(changes)
+        for reason in refusals:
+            self.reject(f'client {client_id} set parameter {reason}', count=False)
+        values, _ = self.param_bridge.get([p.name for p in parameters])
+        return [_fox_parameter(n, v, h) for n, v, h in values]
+
+    def on_parameter_event(self, event: ParameterEvent) -> None:
+        with self.lock:
+            wanted = set(self.param_subscriptions)
+        node = event.node if event.node.startswith('/') else '/' + event.node
+        out = []
+        for p in (*event.new_parameters, *event.changed_parameters):
+            full = f'{node}.{p.name}'
+            if full in wanted:
+                native, hint = ros_to_native(p.value)
+                out.append(_fox_parameter(full, native, hint))
+        if out:
+            self.server.publish_parameter_values(out)
+
+    # -- services (server threads) -----------------------------------------------------------
+    def call_service(self, spec, request) -> bytes:
+        self.diag.count('service_calls')
+        return run_service(self.gateway, spec, bytes(request.payload))
+
+    def trajectory_node(self) -> str:
+        """The trajectory node's fully qualified name (this gateway's namespace)."""
+        ns = self.get_namespace().rstrip('/')
+        return f'{ns}/trajectory_node'
+
     # -- clients -> ROS (server threads) -----------------------------------------------------
+    def relay_event(self, kind: str, detail: str) -> None:
+        """The relay's news: a client connected or left, a handshake or message refused."""
+        with self.lock:
+            if kind == 'open':
+                self.connections += 1
+                self.diag.count(f'clients_{detail.replace(".", "_")}')
+            elif kind == 'close':
+                self.connections = max(0, self.connections - 1)
+        if kind == 'refused':
+            self.diag.count('handshakes_refused')
+            self.log.warning('handshake', 'refused a WebSocket client: %s', detail)
+        elif kind == 'message':
+            self.reject(detail)
+
     def client_seen(self, client_id: int, channel_id: int, delta: int) -> None:
         with self.lock:
-            stream = self.streams_by_channel.get(channel_id)
-            if stream is not None:
-                stream.clients = max(0, stream.clients + delta)
-            elif channel_id == self.teleop_channel.id():
-                self.teleop_clients = max(0, self.teleop_clients + delta)
+            found = self.channels.get(channel_id)
+            if found is not None:
+                stream, kind = found
+                if kind == 'cdr':
+                    stream.cdr_clients = max(0, stream.cdr_clients + delta)
+                else:
+                    stream.json_clients = max(0, stream.json_clients + delta)
             n = self.subscriptions_by_client.get(client_id, 0) + delta
             if n > 0:
                 self.subscriptions_by_client[client_id] = n
             else:
                 self.subscriptions_by_client.pop(client_id, None)
 
-    def reject(self, reason: str) -> None:
-        self.diag.count('commands_rejected')
+    def reject(self, reason: str, count: bool = True) -> None:
+        """Refuse a client's message: counted, logged (throttled) and told to the clients."""
+        if count:
+            self.diag.count('commands_rejected')
         self.last_rejection = reason
         self.log.warning('reject', 'rejected client message: %s', reason)
+        try:
+            self.server.publish_status(f'refused: {reason}', StatusLevel.Warning)
+        except Exception:  # noqa: BLE001 - stopping
+            pass
 
     def client_advertised(self, client_id: int, channel) -> None:
-        topic = channel.topic.lstrip('/')
-        if topic != TELEOP_TOPIC:
-            self.reject(f'client channel on {channel.topic!r}: only {TELEOP_TOPIC} is accepted')
+        if channel.topic not in (TELEOP_TOPIC, self.teleop_topic):
+            self.reject(f'client {client_id} channel {channel.id} on {channel.topic!r}: only '
+                        f'{self.teleop_topic} is accepted')
             return
-        if channel.encoding != 'json':
-            self.reject(f'client channel on {channel.topic!r} has encoding '
-                        f'{channel.encoding!r}; only json is accepted')
+        if channel.encoding == 'json':
+            kind = None
+        elif channel.encoding == 'cdr' and channel.schema_name in TWIST_TYPES:
+            kind = TWIST_TYPES[channel.schema_name]
+        else:
+            self.reject(f'client {client_id} channel {channel.id} on {channel.topic!r}: '
+                        f'encoding {channel.encoding!r} with schema {channel.schema_name!r}; '
+                        'accepted: json, or cdr with geometry_msgs/msg/TwistStamped or Twist')
             return
         with self.lock:
-            self.client_channels[(client_id, channel.id)] = topic
-        self.get_logger().info(f'client {client_id} publishes {TELEOP_TOPIC}')
+            self.client_channels[(client_id, channel.id)] = kind
+        self.get_logger().info(f'client {client_id} publishes {self.teleop_topic} '
+                               f'({channel.encoding})')
 
     def client_unadvertised(self, client_id: int, channel_id: int) -> None:
         key = (client_id, channel_id)
@@ -497,8 +753,10 @@ class FrontendNode(Node):
             key = (client_id, channel_id)
             with self.lock:
                 known = key in self.client_channels
+                kind = self.client_channels.get(key)
             if not known:
-                self.reject(f'message on channel {channel_id} that was not accepted')
+                self.reject(f'client {client_id}: message on channel {channel_id}, which was '
+                            'not accepted')
                 return
             now = time.monotonic_ns()
             if len(data) > self.fc.max_message_bytes:
@@ -509,14 +767,19 @@ class FrontendNode(Node):
                 self.commanders.add(key)
                 last = self.last_command_ns.get(client_id, 0)
                 if now - last < 1e9 / MAX_COMMAND_RATE:
-                    self.held_commands[client_id] = bytes(data)  # the latest wins
+                    self.held_commands[client_id] = (bytes(data), kind)  # the latest wins
                     return
-            self.handle_command(client_id, data, now)
+            self.handle_command(client_id, data, kind, now)
         except Exception as exc:  # noqa: BLE001 - nothing a client sends may kill the server
             self.reject(f'internal error on a client message: {exc}')
 
-    def handle_command(self, client_id: int, data: bytes, now: int) -> None:
+    def handle_command(self, client_id: int, data: bytes, kind, now: int) -> None:
         try:
+            if kind is not None:
+                try:
+                    data = twist_cdr_to_json(data, kind)
+                except Exception as exc:  # noqa: BLE001 - any malformed CDR
+                    raise InputError(f'not a CDR {kind.__name__}: {exc}') from None
             tw = parse_twist_json(data, max_bytes=self.fc.max_message_bytes,
                                   max_tip_speed=self.fc.max_tip_speed,
                                   max_curl_rate=self.fc.max_curl_rate)
@@ -538,6 +801,22 @@ class FrontendNode(Node):
                 self.pub_twist.publish(msg)
             except Exception:  # noqa: BLE001 - shutting down
                 pass
+
+
+class _GatewayFacade:
+    """What a service handler of :data:`.fox_ros.SERVICES` may use of the gateway."""
+
+    def __init__(self, node: FrontendNode) -> None:
+        self.params = node.param_bridge
+        self.trajectory_node = node.trajectory_node
+
+
+def _fox_parameter(name: str, value, hint: str | None):
+    kind = {'float': ParameterType.Float64, 'floats': ParameterType.Float64Array,
+            'bytes': ParameterType.ByteArray}.get(hint)
+    if kind is ParameterType.Float64Array and not value:
+        kind = None  # an empty array has no element type to keep
+    return foxglove.Parameter(name, value=value, type=kind)
 
 
 def main(args: list[str] | None = None) -> None:

@@ -1,7 +1,9 @@
 // backhoe_dob live page: a Foxglove WebSocket client (JSON channels), no build step.
 //
 // Protocol (README "Frontend protocol"): subprotocol foxglove.sdk.v1; the server advertises
-// JSON channels; we subscribe by channel id and get binary frames
+// each ROS topic twice, as CDR (/joint_states) and as its JSON twin (/json/joint_states), and
+// its own status channels as JSON (/teleop/status); we subscribe to the JSON ones by channel
+// id and get binary frames
 //   [u8 0x01][u32 subscription id][u64 log time ns][JSON payload]   (little endian)
 // and publish teleop commands on a client channel we advertise:
 //   [u8 0x01][u32 client channel id][JSON payload]
@@ -109,13 +111,24 @@ function connect() {
   };
 }
 
+// The page's name of an advertised JSON channel (/json/joint_states or /teleop/status ->
+// joint_states, teleop/status), or null for a channel the page does not read.
+function pageTopic(ch) {
+  if (ch.encoding !== 'json') return null;
+  const prefix = (state.config.json_prefix || '/json') + '/';
+  const name = ch.topic.startsWith(prefix) ? ch.topic.slice(prefix.length - 1) : ch.topic;
+  const bare = name.replace(/^\//, '');
+  return TOPICS.includes(bare) ? bare : null;
+}
+
 function onControl(msg) {
   if (msg.op === 'advertise') {
     const wanted = [];
     for (const ch of msg.channels) {
-      if (TOPICS.includes(ch.topic)) {
+      const topic = pageTopic(ch);
+      if (topic) {
         const id = subs.size + 1 + wanted.length;
-        wanted.push({id, channelId: ch.id, topic: ch.topic});
+        wanted.push({id, channelId: ch.id, topic});
       }
     }
     for (const w of wanted) subs.set(w.id, w.topic);

@@ -337,10 +337,12 @@ def test_twists_in_other_frames_are_refused_and_counted(ros_procs, ros_client):
     assert _tip_speed(model, segments, sim['t']) > 0.1
 
 
-def test_gateway_speaks_foxglove_sdk_v1_and_refuses_a_websocket_v1_only_client(ros_procs):
-    """What docs/frontends.md says about Foxglove clients: the foxglove-sdk server picks
-    ``foxglove.sdk.v1``; a client that offers only ``foxglove.websocket.v1`` (Lichtblick up
-    to 1.21, clients of the old ws-protocol libraries) gets HTTP 400."""
+def test_gateway_negotiates_every_foxglove_subprotocol_and_closes_cleanly(ros_procs):
+    """What docs/frontends.md says about Foxglove clients: the newest subprotocol offered is
+    chosen (``foxglove.sdk.v1`` over ``foxglove.websocket.v1``, as foxglove_bridge does); a
+    client offering only ``foxglove.websocket.v1`` (Lichtblick up to 1.21, @foxglove/ws-protocol)
+    or none at all connects; one offering only foreign subprotocols gets HTTP 400 with the
+    reason; a close frame is answered (1000, not 1006)."""
     from websockets.exceptions import InvalidStatus
     from websockets.sync.client import connect
     gw = ros_procs.start_module('backhoe_dob.nodes.frontend_node', '--ros-args',
@@ -348,11 +350,22 @@ def test_gateway_speaks_foxglove_sdk_v1_and_refuses_a_websocket_v1_only_client(r
                                 name='frontend')
     m = gw.wait_for_line(r'frontend ready: ws://127\.0\.0\.1:(\d+)', stream='any', timeout=30)
     url = f'ws://127.0.0.1:{m.group(1)}'
-    with connect(url, subprotocols=['foxglove.websocket.v1', 'foxglove.sdk.v1'],
-                 open_timeout=10) as ws:
-        assert ws.subprotocol == 'foxglove.sdk.v1'
-        assert json.loads(ws.recv(timeout=10))['op'] == 'serverInfo'
+    for offered, chosen in ((['foxglove.websocket.v1', 'foxglove.sdk.v1'], 'foxglove.sdk.v1'),
+                            (['foxglove.websocket.v1'], 'foxglove.websocket.v1'),
+                            (None, None)):
+        ws = connect(url, subprotocols=offered, open_timeout=10)
+        try:
+            assert ws.subprotocol == chosen
+            info = json.loads(ws.recv(timeout=10))
+            assert info['op'] == 'serverInfo'
+            assert {'clientPublish', 'parameters', 'parametersSubscribe', 'services', 'time',
+                    'connectionGraph', 'assets'} <= set(info['capabilities'])
+        finally:
+            ws.close()
+        assert ws.close_code == 1000, (offered, ws.close_code)
+        assert ws.protocol.close_rcvd is not None
     with pytest.raises(InvalidStatus) as exc:
-        connect(url, subprotocols=['foxglove.websocket.v1'], open_timeout=10)
+        connect(url, subprotocols=['mqtt'], open_timeout=10)
     assert exc.value.response.status_code == 400
+    assert b'foxglove.sdk.v1' in exc.value.response.body
     assert gw.returncode is None
