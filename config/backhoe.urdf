@@ -9,10 +9,17 @@
   are Table 2's.  What Table 2 does not give, chosen here (see README, "Chosen parameters"):
   the turret (swing link) body, the boom pivot offset (0.15 m forward, 0.80 m up), the
   centres of mass at mid-link, the two small principal inertias (10 % of the given one),
-  joint limits and actuator torque limits.
+  joint limits and actuator torque limits.  The boxes of <visual> are for viewers only (the 3D
+  panels of Foxglove and Lichtblick, docs/frontends.md); the model reads no geometry.
 -->
 <robot name="backhoe">
-  <link name="base_link"/>
+  <link name="base_link">
+    <visual>
+      <origin xyz="0 0 -0.1" rpy="0 0 0"/>
+      <geometry><box size="1.2 1.0 0.2"/></geometry>
+      <material name="grey"><color rgba="0.3 0.3 0.3 1"/></material>
+    </visual>
+  </link>
 
   <joint name="swing" type="revolute">
     <parent link="base_link"/>
@@ -27,6 +34,11 @@
       <mass value="60.0"/>
       <inertia ixx="5.0" ixy="0" ixz="0" iyy="5.0" iyz="0" izz="4.0"/>
     </inertial>
+    <visual>
+      <origin xyz="0 0 0.4" rpy="0 0 0"/>
+      <geometry><box size="0.6 0.5 0.8"/></geometry>
+      <material name="yellow"><color rgba="0.95 0.7 0.1 1"/></material>
+    </visual>
   </link>
 
   <joint name="boom" type="revolute">
@@ -42,6 +54,11 @@
       <mass value="33.43"/>
       <inertia ixx="0.98" ixy="0" ixz="0" iyy="9.80" iyz="0" izz="9.80"/>
     </inertial>
+    <visual>
+      <origin xyz="0.71 0 0" rpy="0 0 0"/>
+      <geometry><box size="1.42 0.12 0.16"/></geometry>
+      <material name="yellow"><color rgba="0.95 0.7 0.1 1"/></material>
+    </visual>
   </link>
 
   <joint name="stick" type="revolute">
@@ -57,6 +74,11 @@
       <mass value="10.1"/>
       <inertia ixx="0.621" ixy="0" ixz="0" iyy="6.21" iyz="0" izz="6.21"/>
     </inertial>
+    <visual>
+      <origin xyz="0.3495 0 0" rpy="0 0 0"/>
+      <geometry><box size="0.699 0.10 0.12"/></geometry>
+      <material name="yellow"><color rgba="0.95 0.7 0.1 1"/></material>
+    </visual>
   </link>
 
   <joint name="bucket" type="revolute">
@@ -72,6 +94,11 @@
       <mass value="2.45"/>
       <inertia ixx="0.2432" ixy="0" ixz="0" iyy="2.432" iyz="0" izz="2.432"/>
     </inertial>
+    <visual>
+      <origin xyz="0.275 0 0" rpy="0 0 0"/>
+      <geometry><box size="0.55 0.30 0.15"/></geometry>
+      <material name="yellow"><color rgba="0.95 0.7 0.1 1"/></material>
+    </visual>
   </link>
 
   <joint name="bucket_tip_joint" type="fixed">

@@ -19,13 +19,21 @@ unchanged, text as text, binary as binary.  A client's close frame is answered (
 upstream connection closed; the SDK stopping closes the clients with 1001.  A client that
 offers only subprotocols we do not speak gets HTTP 400 with the reason.
 
+The SDK also drops, without a word, a client's message on a channel id the client never
+advertised (``on_message_data`` is not called); the relay keeps each client's advertised
+channel ids (from its ``advertise``/``unadvertise`` text frames, those with an encoding the
+server supports) and reports such a message (``'message'``) instead of passing it on, so
+the gateway counts it and tells the client.
+
 The relay runs its own asyncio loop on one daemon thread.  A slow client back-pressures its
 own upstream connection only (the SDK then drops that client's oldest messages).
 """
 from __future__ import annotations
 
 import asyncio
+import json
 import socket
+import struct
 import threading
 from collections.abc import Callable, Sequence
 from http import HTTPStatus
@@ -64,12 +72,14 @@ class Relay:
     """
 
     def __init__(self, host: str, port: int, upstream_port: int,
-                 on_event: Callable[[str, str], None] | None = None) -> None:
+                 on_event: Callable[[str, str], None] | None = None,
+                 encodings: Sequence[str] = ('json', 'cdr')) -> None:
         from websockets.asyncio.client import connect
         from websockets.asyncio.server import serve
         self._connect = connect
         self._serve = serve
         self.upstream = f'ws://127.0.0.1:{upstream_port}'
+        self.encodings = set(encodings)
         self.on_event = on_event or (lambda kind, detail: None)
         # bound here, so a taken port is an error of the caller's thread
         family = socket.AF_INET6 if ':' in host else socket.AF_INET
@@ -127,7 +137,7 @@ class Relay:
                                      ping_interval=None, close_timeout=0.2,
                                      open_timeout=5) as upstream:
                 down = asyncio.ensure_future(self._pump(upstream, client))
-                up = asyncio.ensure_future(self._pump(client, upstream))
+                up = asyncio.ensure_future(self._pump(client, upstream, self._checker()))
                 done, pending = await asyncio.wait({down, up},
                                                    return_when=asyncio.FIRST_COMPLETED)
                 for task in pending:
@@ -140,12 +150,44 @@ class Relay:
         finally:
             self.on_event('close', '')
 
+    def _checker(self) -> Callable[[str | bytes], bool]:
+        """A client's filter: ``False`` (and the event reported) for a message on a channel
+        it has not advertised; everything else passes."""
+        advertised: set[int] = set()
+
+        def check(message: str | bytes) -> bool:
+            if isinstance(message, str):
+                try:
+                    msg = json.loads(message)
+                except ValueError:
+                    return True  # the SDK answers that itself
+                if not isinstance(msg, dict):
+                    return True
+                if msg.get('op') == 'advertise':
+                    for ch in msg.get('channels') or ():
+                        if isinstance(ch, dict) and isinstance(ch.get('id'), int) and \
+                                ch.get('encoding') in self.encodings:
+                            advertised.add(ch['id'])
+                elif msg.get('op') == 'unadvertise':
+                    for cid in msg.get('channelIds') or ():
+                        advertised.discard(cid)
+                return True
+            if len(message) >= 5 and message[0] == 0x01:  # client MessageData
+                (cid,) = struct.unpack_from('<I', message, 1)
+                if cid not in advertised:
+                    self.on_event('message', f'message on channel {cid}, which this client '
+                                  'has not advertised')
+                    return False
+            return True
+        return check
+
     @staticmethod
-    async def _pump(source, sink) -> None:
+    async def _pump(source, sink, check: Callable[[str | bytes], bool] | None = None) -> None:
         from websockets.exceptions import ConnectionClosed
         try:
             async for message in source:
-                await sink.send(message)
+                if check is None or check(message):
+                    await sink.send(message)
         except ConnectionClosed:
             pass
 

@@ -38,16 +38,22 @@ from .runtime import create_wall_timer
 
 
 class _Channel:
-    """One shaped output: its shaper, when it last published, the stamp to extrapolate."""
+    """One shaped output: its shaper, when it last published, the stamp of its input."""
 
     def __init__(self, shaper) -> None:
         self.shaper = shaper
         self.published_ns = 0
         self.stamp_ns = 0
         self.arrival_ns = 0
+        self.last_ns = 0
 
     def stamp(self, now_ns: int) -> int:
-        return self.stamp_ns + max(0, now_ns - self.arrival_ns) if self.arrival_ns else 0
+        """The sim time of the estimate the output was rendered from, never earlier than the
+        last one published.  Not extrapolated by wall time: in lockstep sim time runs slower
+        than the wall, so an extrapolated tick overtook the next estimate's stamp and the
+        stamps went back (524 of 3,457 in a lockstep bag, up to 11.5 ms)."""
+        self.last_ns = max(self.last_ns, self.stamp_ns)
+        return self.last_ns
 
 
 class HapticBridgeNode(Node):

@@ -234,6 +234,7 @@ class TrajectoryNode(Node):
             self.get_logger().warning('sim time went back: restarting teleop at the reference')
             self.teleop_ready = False
         self.sim_ns = t
+        self.diag.stamp_ns = t  # diagnostics carry the sim time in either mode (was 0 in cycle)
 
     def on_twist(self, msg: TwistStamped) -> None:
         tc = self.teleop_cfg
@@ -324,7 +325,6 @@ class TrajectoryNode(Node):
         self.published_cmd = it.cmd
         self.published_rest = resting
         self.diag.count('segments_published')
-        self.diag.stamp_ns = it.t_ns
         self.diag.values['tip'] = ', '.join(f'{x:.3f}' for x in it.pose)
         if it.blocked:
             self.diag.values['steps_blocked'] = str(it.blocked)
