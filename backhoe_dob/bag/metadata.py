@@ -127,12 +127,26 @@ def count_note(metadata: dict[str, Any] | None, message_count: int) -> str:
 
 def recorded_metadata(records: Sequence[tuple[int, int, str, Mapping[str, str]]]
                       ) -> dict[str, Any]:
-    """The bag metadata of the last readable ``rosbag2`` Metadata record, or ``{}``.
+    """The bag metadata of the last readable ``rosbag2`` Metadata record with the bag
+    metadata (``serialized_metadata``), else ``ros_distro`` and ``custom_data`` of the one a
+    file opens with, or ``{}``.
 
     ``records``: (offset, length, name, values) of a file's Metadata records, in file order.
     """
+    opening: dict[str, Any] = {}
     for _, _, name, values in reversed(records):
         if name != 'rosbag2':
+            continue
+        if 'serialized_metadata' not in values:
+            # the record a file opens with (as rosbag2's, ROS_DISTRO; ours has custom_data
+            # beside it): all a killed file holds
+            if not opening:
+                try:
+                    custom = yaml.safe_load(values.get('custom_data', '')) or {}
+                except yaml.YAMLError:
+                    custom = {}
+                opening = {'ros_distro': values.get('ROS_DISTRO', ''),
+                           'custom_data': custom if isinstance(custom, dict) else {}}
             continue
         try:
             info = yaml.safe_load(values.get('serialized_metadata', ''))
@@ -140,7 +154,7 @@ def recorded_metadata(records: Sequence[tuple[int, int, str, Mapping[str, str]]]
             continue
         if isinstance(info, dict):
             return info
-    return {}
+    return opening
 
 
 # -- writing ---------------------------------------------------------------------------------

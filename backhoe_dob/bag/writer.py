@@ -39,6 +39,8 @@ from typing import Any
 
 from . import records as rec
 from .codec import encoder_for, plain
+import yaml
+
 from .metadata import bag_metadata, file_info, serialized_metadata, write_metadata_yaml
 from .qos import qos_profile_dict, qos_yaml
 from .schemas import (BagError, Closing, message_definition, normalize_msgtype,
@@ -238,6 +240,8 @@ class BagWriter(Closing):
             records.append(topic.record)
             self._file_channels.append(topic.record)
             self._write_out(records)
+            if self._max_size:
+                self._estimate_metadata()
 
     def write(self, topic: str, data: bytes | bytearray | memoryview, log_time_ns: int,
               publish_time_ns: int | None = None) -> None:
@@ -276,7 +280,7 @@ class BagWriter(Closing):
             if self._closed:
                 self._check_open()
             if self._splits and self._file_messages and (
-                    (self._max_size and self._offset >= self._max_size)
+                    (self._max_size and self._would_overflow(len(data)))
                     or (self._max_duration_ns
                         and log_time - self._file_start > self._max_duration_ns)):
                 self._split()
@@ -293,6 +297,7 @@ class BagWriter(Closing):
                 index = self._chunk_index[cid] = array('Q')
             index.append(log_time)
             index.append(offset)
+            self._chunk_n += 1
             self._file_counts[cid] = self._file_counts.get(cid, 0) + 1
             self._message_count += 1
             if self._file_messages == 0:
@@ -399,15 +404,59 @@ class BagWriter(Closing):
         self._write_out([MCAP_MAGIC, rec.header('ros2', LIBRARY)])
         self._write_metadata_record()
         self._write_out(self._file_schemas + self._file_channels)
+        self._estimate_metadata()
 
     def _close_file(self) -> None:
         """Last chunk, final metadata record, data end, summary and footer of this file."""
         if self._chunk:
             self._flush_chunk()
         self._files.append(self._file_info())
-        self._write_metadata_record()
+        self._write_metadata_record(final=True)
         self._write_out([rec.data_end()])
         self._write_summary()
+
+    def _closed_size(self, data_len: int) -> int:
+        """The file's size if it were closed right after a message of `data_len` bytes went
+        into the pending chunk: what is written, that chunk (uncompressed: an upper bound of
+        its compressed size) with its message indexes, and the tail (:meth:`_tail_bytes`)."""
+        per_channel = len(self._chunk_index) + 1
+        entries = self._chunk_n + 1
+        return (self._offset + _CHUNK_HEAD + len(self._chunk) + 31 + data_len
+                + 15 * per_channel + 16 * entries + self._tail)
+
+    def _would_overflow(self, data_len: int) -> bool:
+        """Whether the next message would take the file past ``max_bag_size``.  A compressed
+        pending chunk is flushed first (it shrinks), so the limit is only split at when even
+        the written chunks and this message would not fit."""
+        if self._closed_size(data_len) <= self._max_size:
+            return False
+        if self._chunk and self._compress:
+            self._flush_chunk()
+            return self._closed_size(data_len) > self._max_size
+        return True
+
+    def _estimate_metadata(self) -> None:
+        """Size the closing metadata record as it would be now (the files list and counts
+        grow a little more: 25 % and 256 bytes of room), then :meth:`_update_tail`."""
+        if not self._max_size:
+            return
+        text = serialized_metadata(self._metadata())
+        self._meta_estimate = int(len(text) * 1.25) + 256 + 40
+        self._update_tail()
+
+    def _update_tail(self) -> None:
+        """:attr:`_tail`: the bytes a close adds after the chunks: the final metadata record,
+        data end, the summary (schemas, channels, statistics, chunk and metadata indexes, one
+        more chunk index for the pending chunk), summary offsets, footer and magic."""
+        channels = len(self._file_channels) + 1
+        self._tail = (self._meta_estimate + 13
+                      + sum(len(r) for r in self._file_schemas)
+                      + sum(len(r) for r in self._file_channels)
+                      + 57 + 10 * channels
+                      + sum(len(r) for r in self._chunk_indexes)
+                      + 86 + len(self._compression) + 10 * channels
+                      + sum(len(r) for r in self._metadata_indexes) + 40
+                      + 5 * 26 + 29 + 8)
 
     def _split(self) -> None:
         try:
@@ -425,6 +474,7 @@ class BagWriter(Closing):
     def _reset_chunk(self) -> None:
         self._chunk = bytearray()
         self._chunk_index: dict[int, array[int]] = {}
+        self._chunk_n = 0
         self._chunk_start = 0
         self._chunk_end = 0
 
@@ -461,12 +511,23 @@ class BagWriter(Closing):
             self._chunk_start, self._chunk_end, chunk_offset, chunk_length, offsets,
             sum(len(index) for index in indexes), self._compression, len(compressed),
             len(records)))
+        if self._max_size:
+            self._tail += len(self._chunk_indexes[-1])
         self._reset_chunk()
         self._last_flush = time.monotonic()
 
-    def _write_metadata_record(self) -> None:
-        record = rec.metadata('rosbag2', {'serialized_metadata': serialized_metadata(
-            self._metadata())})
+    def _write_metadata_record(self, final: bool = False) -> None:
+        """A ``rosbag2`` Metadata record.  rosbag2's MCAP storage writes one when a file opens
+        and one when it closes (``update_metadata``), each ``{ROS_DISTRO: ...}``; so do we,
+        the opening one with ``custom_data`` beside it (what a recovery of a killed file needs)
+        and the closing one with the bag metadata as YAML (``serialized_metadata``): no record
+        claims counts before they are known."""
+        values = {'ROS_DISTRO': self.ros_distro}
+        if final:
+            values['serialized_metadata'] = serialized_metadata(self._metadata())
+        elif self.custom_data:
+            values['custom_data'] = yaml.safe_dump(self.custom_data, sort_keys=True)
+        record = rec.metadata('rosbag2', values)
         offset = self._offset
         self._write_out([record])
         self._metadata_indexes.append(rec.metadata_index(offset, len(record), 'rosbag2'))
@@ -492,6 +553,11 @@ class BagWriter(Closing):
 
     def _write_yaml(self) -> None:
         write_metadata_yaml(self.path, self._metadata())
+
+
+#: Bytes of a Chunk record besides its records (opcode, length, times, sizes, CRC,
+#: compression name up to 4 characters).
+_CHUNK_HEAD = 9 + 8 + 8 + 8 + 4 + 4 + 4 + 8
 
 
 def _timestamp(value: Any, name: str) -> int:

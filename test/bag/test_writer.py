@@ -426,3 +426,46 @@ def test_a_failing_disk_write_closes_the_writer_and_keeps_what_was_written(tmp_p
     monkeypatch.setattr(writer_module.os, 'write', os_write)
     with open_bag(tmp_path / 'full') as reader:
         assert reader.report.truncated and reader.message_count == 11
+
+
+@pytest.mark.parametrize('compression', ['none', 'zstd'])
+def test_a_size_split_file_stays_within_max_bag_size(tmp_path, compression):
+    """docs/bags.md: no file of a size-split bag is larger than ``max_bag_size`` (before, the
+    last chunk and the summary put files 15-20 % over), and none is far under it."""
+    limit = 60_000
+    bag = BagWriter(tmp_path / 'b', flush_period_s=0.05, max_bag_size=limit,
+                    compression=compression)
+    bag.add_topic('/joint_states', 'sensor_msgs/msg/JointState')
+    bag.add_topic('/disturbance_estimate', 'sensor_msgs/msg/JointState')
+    rng = np.random.default_rng(3)
+    for i in range(6000):
+        data = encode_joint_state(T0 + i * 1_000_000, NAMES,
+                                  position=rng.normal(size=4).tolist())
+        bag.write('/joint_states' if i % 2 else '/disturbance_estimate', data,
+                  T0 + i * 1_000_000)
+    bag.close()
+    sizes = [p.stat().st_size for p in bag.files]
+    assert len(sizes) > 3
+    assert max(sizes) <= limit, sizes
+    assert min(sizes[:-1]) > 0.9 * limit, sizes
+    with open_bag(tmp_path / 'b') as b:
+        assert b.message_count == 6000
+
+
+def test_each_file_opens_and_closes_with_a_rosbag2_record_as_rosbag2_writes(tmp_path):
+    """rosbag2's MCAP storage writes ``rosbag2`` Metadata ``{ROS_DISTRO}`` at open and at
+    close; ours likewise, the first with custom_data, the last with the bag metadata: no
+    record says ``message_count: 0`` of a file that holds messages."""
+    from mcap.reader import make_reader
+    bag = BagWriter(tmp_path / 'b', custom_data={'preset': 'tuned'}, ros_distro='jazzy')
+    bag.add_topic('/joint_states', 'sensor_msgs/msg/JointState')
+    for i in range(10):
+        bag.write('/joint_states', encode_joint_state(i, NAMES), T0 + i * 1_000_000)
+    bag.close()
+    with open(bag.files[0], 'rb') as f:
+        records = [m.metadata for m in make_reader(f).iter_metadata() if m.name == 'rosbag2']
+    assert len(records) == 2
+    assert records[0]['ROS_DISTRO'] == records[1]['ROS_DISTRO'] == 'jazzy'
+    assert 'serialized_metadata' not in records[0]
+    assert yaml.safe_load(records[0]['custom_data']) == {'preset': 'tuned'}
+    assert yaml.safe_load(records[1]['serialized_metadata'])['message_count'] == 10
