@@ -360,3 +360,67 @@ def resolve_asset(uri: str) -> bytes | None:
     if root not in path.parents or not path.is_file():
         return None
     return path.read_bytes()
+
+
+# -- the robot model's frames --------------------------------------------------------------------
+class UrdfFrames:
+    """The transforms of every URDF joint (parent link -> child link) for joint positions, as
+    robot_state_publisher computes them: the joint's origin, then its rotation about its axis
+    by the position (revolute/continuous) or its translation along it (prismatic).  The 3D
+    panels of the apps place the URDF's links by these."""
+
+    def __init__(self, urdf_text: str) -> None:
+        import xml.etree.ElementTree as ET
+        import numpy as np
+        self.np = np
+        self.joints = []
+        for j in ET.fromstring(urdf_text).iter('joint'):
+            origin = j.find('origin')
+            xyz = [float(v) for v in (origin.get('xyz', '0 0 0') if origin is not None
+                                      else '0 0 0').split()]
+            rpy = [float(v) for v in (origin.get('rpy', '0 0 0') if origin is not None
+                                      else '0 0 0').split()]
+            axis_el = j.find('axis')
+            axis = np.array([float(v) for v in (axis_el.get('xyz') if axis_el is not None
+                                                else '1 0 0').split()])
+            self.joints.append((j.get('name'), j.find('parent').get('link'),
+                                j.find('child').get('link'), j.get('type'), np.array(xyz),
+                                _quat_rpy(*rpy), axis / np.linalg.norm(axis)))
+
+    def transforms(self, positions: dict[str, float]):
+        """``(parent, child, translation xyz, rotation xyzw)`` of every joint; a movable
+        joint without a position is at 0."""
+        np = self.np
+        out = []
+        for name, parent, child, kind, xyz, q0, axis in self.joints:
+            q = positions.get(name, 0.0)
+            t, rot = xyz, q0
+            if kind in ('revolute', 'continuous'):
+                s = np.sin(q / 2)
+                rot = _quat_mul(q0, (axis[0] * s, axis[1] * s, axis[2] * s, np.cos(q / 2)))
+            elif kind == 'prismatic':
+                t = xyz + _quat_rotate(q0, axis * q)
+            out.append((parent, child, tuple(float(v) for v in t),
+                        tuple(float(v) for v in rot)))
+        return out
+
+
+def _quat_rpy(r: float, p: float, y: float) -> tuple[float, float, float, float]:
+    import math
+    cr, sr, cp, sp = math.cos(r / 2), math.sin(r / 2), math.cos(p / 2), math.sin(p / 2)
+    cy, sy = math.cos(y / 2), math.sin(y / 2)
+    return (sr * cp * cy - cr * sp * sy, cr * sp * cy + sr * cp * sy,
+            cr * cp * sy - sr * sp * cy, cr * cp * cy + sr * sp * sy)
+
+
+def _quat_mul(a, b):
+    ax, ay, az, aw = a
+    bx, by, bz, bw = b
+    return (aw * bx + ax * bw + ay * bz - az * by, aw * by - ax * bz + ay * bw + az * bx,
+            aw * bz + ax * by - ay * bx + az * bw, aw * bw - ax * bx - ay * by - az * bz)
+
+
+def _quat_rotate(q, v):
+    import numpy as np
+    x, y, z, w = _quat_mul(_quat_mul(q, (v[0], v[1], v[2], 0.0)), (-q[0], -q[1], -q[2], q[3]))
+    return np.array([x, y, z])

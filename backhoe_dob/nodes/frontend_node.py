@@ -65,7 +65,9 @@ from sensor_msgs.msg import JointState
 
 try:
     import foxglove
+    import foxglove.messages
     from foxglove import ParameterType, StatusLevel
+    from foxglove.channels import FrameTransformsChannel
     from foxglove.websocket import Capability, ServerListener
 except ImportError:  # reported as a configuration error when the node starts
     foxglove = None
@@ -74,13 +76,14 @@ except ImportError:  # reported as a configuration error when the node starts
 from ..bag.schemas import message_definition
 from ..core.errors import BackhoeError, ConfigError, InputError
 from ..core.build import make_nominal_model
+from ..core.config.paths import config_dir
 from ..core.operator.teleop import TeleopConfig
 from ..core.operator.commands import FrontendConfig, parse_twist_json
 from .conversions import BASE_FRAME
 from .diagnostics import Diagnostics
 from .fox_relay import Relay
-from .fox_ros import (SERVICES, ParameterBridge, connection_graph, resolve_asset,
-                      ros_to_native, run_service)
+from .fox_ros import (SERVICES, ParameterBridge, UrdfFrames, connection_graph,
+                      resolve_asset, ros_to_native, run_service)
 from .params import NodeParameters, check_params_files
 from .ros_util import (ESTIMATE_QOS, ThrottledLogger, run_node, stamp_to_ns, topic_qos)
 from .runtime import create_wall_timer
@@ -188,7 +191,7 @@ class _Stream:
     trigger, its sampled reader."""
 
     __slots__ = ('topic', 'name', 'msgtype', 'cdr', 'json', 'encode', 'sub', 'sent',
-                 'cdr_clients', 'json_clients')
+                 'cdr_clients', 'json_clients', 'tf_clients')
 
     def __init__(self, topic, name, msgtype, cdr, json_channel) -> None:
         self.topic = topic          # as the suite names it (relative)
@@ -201,10 +204,11 @@ class _Stream:
         self.sent = 0
         self.cdr_clients = 0  # subscriptions of WebSocket clients, per channel
         self.json_clients = 0
+        self.tf_clients = 0   # /tf (joint_states only): the model's frames from it
 
     @property
     def clients(self) -> int:
-        return self.cdr_clients + self.json_clients
+        return self.cdr_clients + self.json_clients + self.tf_clients
 
     def take(self) -> bytes | None:
         """The newest sample that arrived since the last take (raw), if any."""
@@ -381,6 +385,13 @@ class FrontendNode(Node):
         for s in self.streams.values():
             self.channels[s.cdr.id()] = (s, 'cdr')
             self.channels[s.json.id()] = (s, 'json')
+        # the URDF's frames from joint_states, as robot_state_publisher would publish them
+        # (foxglove.FrameTransforms: tf2_msgs is not among the suite's message packages)
+        self.frames = UrdfFrames(Path(cfg.values['urdf_path'] or
+                                      config_dir() / 'backhoe.urdf').read_text())
+        self.tf_channel = FrameTransformsChannel(self.resolve_topic_name('tf'),
+                                                 context=self.fox_context)
+        self.channels[self.tf_channel.id()] = (self.streams['joint_states'], 'tf')
         self.status_channel = foxglove.Channel(
             self.resolve_topic_name('frontend/status'), message_encoding='json',
             context=self.fox_context, schema=_json_schema(STATUS_SCHEMA))
@@ -577,8 +588,11 @@ class FrontendNode(Node):
         stamp = cdr_stamp_ns(raw)
         if stream.cdr_clients > 0:
             stream.cdr.log(raw, log_time=stamp)
-        if stream.json_clients > 0:
+        if stream.json_clients > 0 or stream.tf_clients > 0:
             msg = deserialize_message(raw, stream.msgtype)
+        if stream.tf_clients > 0:
+            self.log_frames(msg, stamp)
+        if stream.json_clients > 0:
             try:
                 data = stream.encode(msg)
             except ValueError:  # NaN/inf: JSON cannot carry them (CDR clients get them)
@@ -586,6 +600,18 @@ class FrontendNode(Node):
             else:
                 stream.json.log(data, log_time=stamp)
         stream.sent += 1
+
+    def log_frames(self, msg: JointState, stamp: int) -> None:
+        """The model's frames at a joint state, on /tf, stamped as the state."""
+        ts = foxglove.messages.Timestamp(sec=stamp // 1_000_000_000,
+                                         nsec=stamp % 1_000_000_000)
+        M = foxglove.messages
+        self.tf_channel.log(M.FrameTransforms(transforms=[
+            M.FrameTransform(timestamp=ts, parent_frame_id=parent, child_frame_id=child,
+                             translation=M.Vector3(x=t[0], y=t[1], z=t[2]),
+                             rotation=M.Quaternion(x=r[0], y=r[1], z=r[2], w=r[3]))
+            for parent, child, t, r in self.frames.transforms(
+                dict(zip(msg.name, msg.position)))]), log_time=stamp)
 
     def flush(self) -> None:
         self.check_trigger()
@@ -699,6 +725,8 @@ class FrontendNode(Node):
                 stream, kind = found
                 if kind == 'cdr':
                     stream.cdr_clients = max(0, stream.cdr_clients + delta)
+                elif kind == 'tf':
+                    stream.tf_clients = max(0, stream.tf_clients + delta)
                 else:
                     stream.json_clients = max(0, stream.json_clients + delta)
             n = self.subscriptions_by_client.get(client_id, 0) + delta

@@ -253,7 +253,21 @@ async function main() {
   check(reBad.success === false || reBad.failure, "reindex_bag of no bag fails with a reason",
         reBad);
 
-  // -- 5. assets and the connection graph --------------------------------------------------
+  // -- 5. the model: /tf from joint_states, the URDF asset, the connection graph -----------
+  const tf = byTopic.get("/tf");
+  check(tf?.schemaName === "foxglove.FrameTransforms", "/tf carries the model's frames",
+        tf && [tf.encoding, tf.schemaName]);
+  if (tf) {
+    const id = client.subscribe(tf.id);
+    state.subs.set(id, { topic: "/tf", decode: (b) => b.byteLength });
+    await until(() => (state.messages.get("/tf") ?? []).length >= 5, 10000, "5 /tf messages")
+      .catch(() => null);
+    const got = state.messages.get("/tf") ?? [];
+    report.tf = { count: got.length, bytes: got[0]?.msg ?? 0 };
+    check(got.length >= 5 && got[0].msg > 100, "/tf streams", report.tf);
+    client.unsubscribe(id);
+  }
+
   client.fetchAsset("package://backhoe_dob/config/backhoe.urdf", 1);
   client.fetchAsset("package://backhoe_dob/../../etc/passwd", 2);
   await until(() => state.assets.has(1) && state.assets.has(2), 10000, "assets");

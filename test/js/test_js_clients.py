@@ -45,6 +45,7 @@ def _cache_dir() -> Path:
 
 
 @pytest.fixture(scope='session')
+@pytest.mark.timeout(900)
 def js_dir() -> Path:
     """A folder with the pinned packages installed and the tier's scripts beside them."""
     if NODE is None or NPM is None:
@@ -104,6 +105,30 @@ def bags(tmp_path_factory) -> dict[str, Path]:
     return out
 
 
+def _run(path: Path, *extra: str) -> Path:
+    """``backhoe-dob run`` (the four nodes and the recorder over DDS, with the haptic
+    bridge) on a domain of this test process's block."""
+    from rosproc import allocate_domain_id, ros_env
+    subprocess.run([sys.executable, '-m', 'backhoe_dob.cli', 'run', '--duration', '3',
+                    '--haptic', '--bag', str(path), *extra], check=True, capture_output=True,
+                   timeout=900, cwd=ROOT, env=ros_env(allocate_domain_id()))
+    return path
+
+
+@pytest.fixture(scope='module')
+def run_bags(tmp_path_factory) -> dict[str, Path]:
+    """A lockstep and a realtime ``run`` bag, and a killed writer's bag after ``reindex``."""
+    sys.path.insert(0, str(ROOT / 'test' / 'bag'))
+    from test_crash import run_and_kill
+    base = tmp_path_factory.mktemp('runs')
+    killed, _ = run_and_kill(base, paced=False, at_least=3000)
+    subprocess.run([sys.executable, '-m', 'backhoe_dob.cli', 'reindex', str(killed)],
+                   check=True, capture_output=True, timeout=300, cwd=ROOT)
+    return {'lockstep': _run(base / 'lockstep'),
+            'realtime': _run(base / 'realtime', '--mode', 'realtime'),
+            'killed_reindexed': killed}
+
+
 def _check_bag_report(name: str, path: Path, files: list[dict]) -> None:
     meta = yaml.safe_load((path / 'metadata.yaml').read_text())['rosbag2_bagfile_information']
     assert [f['file'] for f in files] == meta['relative_file_paths'], name
@@ -123,9 +148,28 @@ def test_every_kind_of_simulate_bag_opens_and_decodes_with_mcap_core(js_dir, bag
     report = run_js(js_dir, 'bags.mjs', *(str(p) for p in bags.values()))
     for (name, path), entry in zip(bags.items(), report['bags']):
         _check_bag_report(name, path, entry['files'])
+    limit = 200_000
+    assert all(f['size'] <= limit for f in report['bags'][-1]['files']), \
+        [f['size'] for f in report['bags'][-1]['files']]
+
+
+@pytest.mark.timeout(1800)  # two runs over DDS on a loaded 2-core machine
+def test_run_bags_open_decode_and_every_stamp_is_monotonic(js_dir, run_bags):
+    """Goal of issue 24: stamps monotonic on every topic of every bag, over a lockstep and a
+    realtime run (with the haptic bridge), and a killed bag after reindex opens whole.
+    ``diagnostics`` is kept in order per reporting node (each message is one node's)."""
+    report = run_js(js_dir, 'bags.mjs', *(str(p) for p in run_bags.values()))
+    for (name, path), entry in zip(run_bags.items(), report['bags']):
+        _check_bag_report(name, path, entry['files'])
+        for f in entry['files']:
+            assert f['topics_back'] == {}, (name, f['file'], f['topics_back'])
+            assert f['stamps_back'] == {}, (name, f['file'], f['stamps_back'])
+            if name != 'killed_reindexed':
+                assert f['counts'].get('/haptic/force_feedback', 0) > 500, (name, f['counts'])
 
 
 # -- the gateway ---------------------------------------------------------------------------
+@pytest.mark.timeout(900)
 def test_the_gateway_with_the_apps_own_libraries(js_dir, ros_procs, tmp_path):
     """A lockstep graph (cycle mode; lockstep, so a loaded machine slows it rather than
     making the realtime plant hold) and the gateway; gateway.mjs checks it all."""
