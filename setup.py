@@ -44,6 +44,7 @@ setup(
         ('share/' + package_name + '/config', glob('config/*.yaml') + glob('config/*.urdf')
          + glob('config/*.xml')),
         ('share/' + package_name + '/config/presets', glob('config/presets/*.yaml')),
+        ('share/' + package_name + '/config/foxglove', glob('config/foxglove/*')),  # layout
     ],
     package_data={package_name: ['web/*']},
     install_requires=['setuptools'],

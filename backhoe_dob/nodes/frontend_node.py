@@ -62,6 +62,7 @@ from rclpy.node import Node
 from rclpy.serialization import deserialize_message
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
+from trajectory_msgs.msg import JointTrajectory
 
 try:
     import foxglove
@@ -98,6 +99,8 @@ MAX_COMMAND_RATE = 200.0
 JSON_PREFIX = '/json'
 #: Least interval between the ``time`` messages broadcast from the plant's clock [ns].
 TIME_PERIOD_NS = 20_000_000
+#: The latest reference is sent again this often [ns] while a client subscribes to it.
+REFERENCE_REPEAT_NS = 1_000_000_000
 
 _TIME = {'type': 'object', 'properties': {'sec': {'type': 'integer'},
                                           'nsec': {'type': 'integer'}}}
@@ -392,6 +395,17 @@ class FrontendNode(Node):
         self.tf_channel = FrameTransformsChannel(self.resolve_topic_name('tf'),
                                                  context=self.fox_context)
         self.channels[self.tf_channel.id()] = (self.streams['joint_states'], 'tf')
+        # the reference (a cycle is published once, transient local): forwarded as it comes
+        # and again every REFERENCE_REPEAT_NS, so a client that subscribes later has the plan
+        self.reference_channel = foxglove.Channel(
+            self.resolve_topic_name('reference_trajectory'), message_encoding='cdr',
+            context=self.fox_context, schema=foxglove.Schema(
+                name='trajectory_msgs/msg/JointTrajectory', encoding='ros2msg',
+                data=message_definition('trajectory_msgs/msg/JointTrajectory').encode()))
+        self.reference_clients = 0
+        self.reference_sub = None
+        self.reference_raw: bytes | None = None
+        self.reference_sent = 0
         self.status_channel = foxglove.Channel(
             self.resolve_topic_name('frontend/status'), message_encoding='json',
             context=self.fox_context, schema=_json_schema(STATUS_SCHEMA))
@@ -543,6 +557,14 @@ class FrontendNode(Node):
             elif s.clients == 0 and s.sub is not None:
                 self.sampler.destroy_subscription(s.sub)
                 s.sub = None
+        if self.reference_clients > 0 and self.reference_sub is None:
+            self.reference_sub = self.create_subscription(
+                JointTrajectory, 'reference_trajectory', self.on_reference,
+                topic_qos('reference_trajectory'), raw=True)
+        elif self.reference_clients == 0 and self.reference_sub is not None:
+            self.destroy_subscription(self.reference_sub)
+            self.reference_sub = None
+            self.reference_raw = None
         if self.connections > 0 and self.clock_sub is None:
             self.clock_sub = self.sampler.create_subscription(
                 Clock, 'clock', lambda _m: None, topic_qos('clock'), raw=True)
@@ -601,6 +623,16 @@ class FrontendNode(Node):
                 stream.json.log(data, log_time=stamp)
         stream.sent += 1
 
+    def on_reference(self, raw: bytes) -> None:
+        self.reference_raw = raw
+        now = time.monotonic_ns()
+        if now - self.reference_sent >= self.period_ns:  # teleop segments: at the frame rate
+            self.send_reference(now)
+
+    def send_reference(self, now: int) -> None:
+        self.reference_sent = now
+        self.reference_channel.log(self.reference_raw, log_time=self.now_ns())
+
     def log_frames(self, msg: JointState, stamp: int) -> None:
         """The model's frames at a joint state, on /tf, stamped as the state."""
         ts = foxglove.messages.Timestamp(sec=stamp // 1_000_000_000,
@@ -616,6 +648,9 @@ class FrontendNode(Node):
     def flush(self) -> None:
         self.check_trigger()
         self.read_clock()
+        if self.reference_raw is not None and \
+                time.monotonic_ns() - self.reference_sent >= REFERENCE_REPEAT_NS:
+            self.send_reference(time.monotonic_ns())
         if self.trigger_sub is None and not self.held_commands:
             return
         now = time.monotonic_ns()
@@ -721,6 +756,8 @@ class FrontendNode(Node):
     def client_seen(self, client_id: int, channel_id: int, delta: int) -> None:
         with self.lock:
             found = self.channels.get(channel_id)
+            if channel_id == self.reference_channel.id():
+                self.reference_clients = max(0, self.reference_clients + delta)
             if found is not None:
                 stream, kind = found
                 if kind == 'cdr':

@@ -253,6 +253,16 @@ async function main() {
   check(reBad.success === false || reBad.failure, "reindex_bag of no bag fails with a reason",
         reBad);
 
+  // the reference, sent again every second: a late subscriber still has the plan
+  if (check(byTopic.get("/reference_trajectory")?.encoding === "cdr", "/reference_trajectory")) {
+    subscribeCdr("/reference_trajectory");
+    const ref = await until(() => state.messages.get("/reference_trajectory")?.[0], 5000,
+                            "a reference").catch(() => null);
+    report.reference = { points: ref?.msg.points.length ?? 0,
+                         joints: ref?.msg.joint_names ?? [] };
+    check(ref && ref.msg.points.length > 10, "a late subscriber gets the cycle", report.reference);
+  }
+
   // -- 5. the model: /tf from joint_states, the URDF asset, the connection graph -----------
   const tf = byTopic.get("/tf");
   check(tf?.schemaName === "foxglove.FrameTransforms", "/tf carries the model's frames",

@@ -34,6 +34,10 @@ ROOT = HERE.parents[1]
 sys.path.insert(0, str(HERE.parent))
 
 NODE = shutil.which('node')
+LAYOUT = ROOT / 'config' / 'foxglove' / 'backhoe_dob.json'
+#: Topics of the layout that a bag does not hold: the user script's output, the gateway's
+#: /tf (the model's frames), the teleop command and state (a live operator's).
+LIVE_ONLY = {'/studio_script/tracking_error', '/tf', '/teleop/bucket_twist', '/teleop/status'}
 NPM = shutil.which('npm')
 
 
@@ -166,6 +170,15 @@ def test_run_bags_open_decode_and_every_stamp_is_monotonic(js_dir, run_bags):
             assert f['stamps_back'] == {}, (name, f['file'], f['stamps_back'])
             if name != 'killed_reindexed':
                 assert f['counts'].get('/haptic/force_feedback', 0) > 500, (name, f['counts'])
+    # the shipped layout on the lockstep bag: its topics are there, its script runs
+    layout = run_js(js_dir, 'layout.mjs', str(LAYOUT), str(run_bags['lockstep']))
+    recorded = set(layout['bag_topics'])
+    assert set(layout['topics']) - recorded <= LIVE_ONLY, set(layout['topics']) - recorded
+    script = layout['script']
+    assert script['diagnostics'] == [] and script['non_finite'] == 0, script
+    assert script['outputs'] == report['bags'][0]['files'][0]['counts']['/joint_states']
+    assert script['first']['name'] == ['boom', 'stick', 'bucket']
+    assert script['max_abs_error'] < 0.01, script  # lockstep CTC + DOB: ~1e-5 rad RMS
 
 
 # -- the gateway ---------------------------------------------------------------------------
@@ -197,5 +210,18 @@ def test_the_gateway_with_the_apps_own_libraries(js_dir, ros_procs, tmp_path):
           f'{sum(c["ok"] for c in report["checks"])} checks')
     assert report['failures'] == []
     assert gw.returncode is None
+    # the shipped layout: every topic it names is a channel of the gateway, every service too
+    layout = json.loads(LAYOUT.read_text())
+    named = set()
+    for cfg in layout['configById'].values():
+        named |= {p['value'].split('.')[0] for p in cfg.get('paths', [])}
+        named |= set(cfg.get('topics', {})) | {cfg[k] for k in ('topicPath', 'topic') if k in cfg}
+        if 'serviceName' in cfg:
+            assert cfg['serviceName'] in report['services'], cfg['serviceName']
+    named.discard('/studio_script/tracking_error')  # the layout's own script makes it
+    assert named - {'/teleop/bucket_twist'} <= set(report['channels']), \
+        named - set(report['channels'])
+    assert set(layout['userNodes']['backhoe-tracking-error']['sourceCode'].split('"')) >= {
+        '/reference_trajectory', '/joint_states'}
     log = gw.output()
     assert 'Broken pipe' not in log and 'Error sending message' not in log, log[-3000:]
