@@ -49,7 +49,6 @@ def _cache_dir() -> Path:
 
 
 @pytest.fixture(scope='session')
-@pytest.mark.timeout(900)
 def js_dir() -> Path:
     """A folder with the pinned packages installed and the tier's scripts beside them."""
     if NODE is None or NPM is None:
@@ -148,6 +147,7 @@ def _check_bag_report(name: str, path: Path, files: list[dict]) -> None:
     assert totals == {k: v for k, v in want.items() if v}, name
 
 
+@pytest.mark.timeout(900)  # npm ci on first use, five simulate runs
 def test_every_kind_of_simulate_bag_opens_and_decodes_with_mcap_core(js_dir, bags):
     report = run_js(js_dir, 'bags.mjs', *(str(p) for p in bags.values()))
     for (name, path), entry in zip(bags.items(), report['bags']):
