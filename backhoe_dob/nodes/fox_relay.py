@@ -163,15 +163,17 @@ class Relay:
                     return True  # the SDK answers that itself
                 if not isinstance(msg, dict):
                     return True
-                if msg.get('op') == 'advertise':
-                    for ch in msg.get('channels') or ():
+                channels, ids = msg.get('channels'), msg.get('channelIds')
+                if msg.get('op') == 'advertise' and isinstance(channels, list):
+                    for ch in channels:
                         if isinstance(ch, dict) and isinstance(ch.get('id'), int) and \
                                 ch.get('encoding') in self.encodings:
                             advertised.add(ch['id'])
-                elif msg.get('op') == 'unadvertise':
-                    for cid in msg.get('channelIds') or ():
-                        advertised.discard(cid)
-                return True
+                elif msg.get('op') == 'unadvertise' and isinstance(ids, list):
+                    for cid in ids:
+                        if isinstance(cid, int):
+                            advertised.discard(cid)
+                return True  # malformed ones: the SDK answers them itself
             if len(message) >= 5 and message[0] == 0x01:  # client MessageData
                 (cid,) = struct.unpack_from('<I', message, 1)
                 if cid not in advertised:
