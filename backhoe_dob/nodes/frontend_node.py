@@ -587,8 +587,10 @@ class FrontendNode(Node):
             self.trigger_sub = None
 
     def on_diagnostics(self, msg: DiagnosticArray) -> None:
-        """Forward the trajectory node's teleop state to /teleop/status clients, each state
-        once (a repeat of the last one, as the 1 Hz period sends, is not forwarded)."""
+        """Forward the trajectory node's teleop state to /teleop/status clients as it comes
+        (on a change, and the node's 1 Hz period, so a new subscriber has it within a
+        second), stamped with the node's sim time (the gateway's while the node has read no
+        clock); the same message twice is sent once."""
         for st in msg.status:
             if not st.name.endswith('/trajectory_node'):
                 continue
@@ -598,13 +600,12 @@ class FrontendNode(Node):
             status = {'stamp': _stamp(msg.header.stamp), 'level': level,
                       'message': st.message, 'mode': values.get('trajectory_mode', ''),
                       'limits': [] if limits == 'none' else limits.split(', ')}
-            key = (level, st.message, status['mode'], tuple(status['limits']))
+            stamp = stamp_to_ns(msg.header.stamp) or self.now_ns()
+            key = (stamp, level, st.message, status['mode'], tuple(status['limits']))
             if key == self.teleop_last:
                 continue
             self.teleop_last = key
-            stamp = stamp_to_ns(msg.header.stamp)
-            self.teleop_channel.log(json.dumps(status).encode(),
-                                    log_time=stamp if stamp else self.now_ns())
+            self.teleop_channel.log(json.dumps(status).encode(), log_time=stamp)
 
     def forward(self, stream: _Stream, raw: bytes) -> None:
         stamp = cdr_stamp_ns(raw)

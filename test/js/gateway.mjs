@@ -188,6 +188,20 @@ async function main() {
         "status channels are stamped in sim time too",
         [status.timestamp.toString(), lastTime.toString()]);
 
+  // the teleop state: current (sim time), each message once
+  subscribeJson("/teleop/status");
+  const teleop = await until(() => state.messages.get("/teleop/status")?.[0], 5000,
+                             "a /teleop/status").catch(() => null);
+  if (check(teleop, "/teleop/status arrives within a second or so of subscribing")) {
+    const ageS = Number(lastTime - teleop.timestamp) / 1e9;
+    report.teleop_status = { mode: teleop.msg.mode, age_s: ageS };
+    check(Math.abs(ageS) < 3.0, "/teleop/status is a current state, in sim time", ageS);
+    await sleep(1500);
+    const seen = state.messages.get("/teleop/status")
+      .map((m) => `${m.timestamp} ${JSON.stringify(m.msg)}`);
+    check(new Set(seen).size === seen.length, "no /teleop/status twice", seen);
+  }
+
   // -- 3. parameters -----------------------------------------------------------------------
   client.getParameters([], "all");
   const all = await until(() => state.params.find((p) => p.id === "all"), 15000, "all parameters");
