@@ -202,6 +202,33 @@ async function main() {
     check(new Set(seen).size === seen.length, "no /teleop/status twice", seen);
   }
 
+  // a client that vanishes without a close frame (a closed tab) while data flows
+  // must not disturb the gateway or its other clients
+  const rude = new WebSocket(url, ["foxglove.sdk.v1"]);
+  let rudeData = 0;
+  const subscribed = await new Promise((resolve) => {
+    const timer = setTimeout(() => resolve(false), 10000);
+    rude.on("error", () => { clearTimeout(timer); resolve(false); });
+    rude.on("message", (d, bin) => {
+      if (bin) { rudeData++; return; }
+      const msg = JSON.parse(d.toString());
+      const c = msg.op === "advertise" && msg.channels.find((ch) => ch.topic === "/joint_states");
+      if (c) {
+        rude.send(JSON.stringify({ op: "subscribe",
+                                   subscriptions: [{ id: 1, channelId: c.id }] }));
+        setTimeout(() => { clearTimeout(timer); resolve(true); }, 500);
+      }
+    });
+  });
+  check(subscribed && rudeData > 0, "a second client streams /joint_states", rudeData);
+  rude.terminate();  // the TCP connection drops: no close frame
+  const n0 = state.messages.get("/joint_states").length;
+  await until(() => state.messages.get("/joint_states").length >= n0 + 20, 10000,
+              "joint states after").catch(() => null);
+  const after = state.messages.get("/joint_states").length - n0;
+  report.rude_client = { data_before: rudeData, joint_states_after: after };
+  check(after >= 20, "after a client vanished the others still stream", after);
+
   // -- 3. parameters -----------------------------------------------------------------------
   client.getParameters([], "all");
   const all = await until(() => state.params.find((p) => p.id === "all"), 15000, "all parameters");

@@ -224,4 +224,6 @@ def test_the_gateway_with_the_apps_own_libraries(js_dir, ros_procs, tmp_path):
     assert set(layout['userNodes']['backhoe-tracking-error']['sourceCode'].split('"')) >= {
         '/reference_trajectory', '/joint_states'}
     log = gw.output()
-    assert 'Broken pipe' not in log and 'Error sending message' not in log, log[-3000:]
+    for bad in ('Traceback', 'exception was never retrieved', 'Broken pipe',
+                'Error sending message'):
+        assert bad not in log, (bad, log[-3000:])
