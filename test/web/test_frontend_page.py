@@ -183,10 +183,12 @@ def test_a_key_press_moves_the_simulated_bucket(ros_procs, ros_client, browser_p
     x2, t2 = page.evaluate('[window.backhoe.tip[0], window.backhoe.t]')
     _wait(page, f'window.backhoe.t > {t2} + 0.3', timeout=30)
     assert abs(page.evaluate('window.backhoe.tip[0]') - x2) < 0.004
-    page.keyboard.down('KeyS')  # down
-    _wait(page, f'window.backhoe.t > {t2} + 1.0', timeout=30)
+    # down: held until the tip is 5 cm lower (wall timeout), not for a window of sim time,
+    # which the page-to-plan latency times the lockstep pace can use up before the first
+    # command lands (seen at load 12: not a millimetre within t2 + 1.0)
+    page.keyboard.down('KeyS')
+    _wait(page, f'window.backhoe.tip[1] < {z1} - 0.05', timeout=30)
     page.keyboard.up('KeyS')
-    assert page.evaluate('window.backhoe.tip[1]') < z1 - 0.05
     assert page.errors == []
 
 
