@@ -250,6 +250,8 @@ class HydraulicModel:
         One per joint, in joint order (``actuators[i].joint == i``).
     """
 
+    STIFFNESS_STEP = STIFFNESS_STEP  # read by kernels.hydraulic_plant_block
+
     def __init__(self, params: HydraulicParams, model: Any) -> None:
         self.params = params
         p = params

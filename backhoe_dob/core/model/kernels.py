@@ -486,8 +486,8 @@ def hydraulic_plant_block(hyd: Any, substeps: int) -> Array:
     H = block('HydPlantP')
     field(H, 'HydPlantP', 'hyd')[:] = hydraulic_block(hyd)
     field(H, 'HydPlantP', 'substeps')[0] = substeps
-    from .hydraulics import STIFFNESS_STEP
-    field(H, 'HydPlantP', 'stiffness_step')[0] = STIFFNESS_STEP
+    # the model's class carries the rule (hydraulics imports this module: no import back)
+    field(H, 'HydPlantP', 'stiffness_step')[0] = hyd.STIFFNESS_STEP
     field(H, 'HydPlantP', 'substep_factor')[0] = p.substep_factor
     if substeps == 0:
         field(H, 'HydPlantP', 'inertia_floor')[:hyd.n] = hyd.inertia_floor
