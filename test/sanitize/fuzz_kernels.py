@@ -390,8 +390,9 @@ class Cases:
         def prepare(args, roles, rng):
             if entry == 'run':
                 _set_field(args[0][0][kind], kind, field, value)
-            else:
-                _set_field(args[0], kind, field, value)
+            else:  # the block of that kind (an entry point may take two)
+                i = next(i for i, r in enumerate(roles) if r.role == 'block' and r.kind == kind)
+                _set_field(args[i], kind, field, value)
         return prepare
 
     def buffers(self) -> None:
