@@ -2,7 +2,8 @@
 
 Valid arguments come from a *world* (an ``.npz`` of real blocks that
 ``test_fuzz_kernels.build_world`` makes through the Python layer: ``pack_chain``,
-``plant_block``, the objects' own blocks, mid-dig, on three chains); each case copies them,
+``plant_block``, the objects' own blocks, mid-dig, on three chains and on hydraulic
+actuation, with the hydraulic blocks); each case copies them,
 corrupts them one way (an index or count field set to -1, n, MAXN, NaN, inf, 1e300, ...;
 a buffer too short, of another dtype, strided, read-only, unaligned, ...; a time near
 INT64_MAX, dt_ns 0 or negative, steps 2**61; knots with NaN; a list emptied by an
@@ -44,15 +45,28 @@ MAXN, MAXG = (K.MAXN, K.MAXG) if K is not None else (8, 64)
 #: what ``run`` allows for steps + offset, and for times (see _kernels.c)
 ROWS_LIMIT = (2 ** 63 - 1) // 8
 TIME_LIMIT = 2 ** 62 - 1
-VARIANTS = ('planar', 'full', 'payload')
+#: 'hydraulic': the planar dig on hydraulic actuation, whose run dicts carry the hydraulic
+#: blocks (every variant has hydraulic blocks for the hydraulic entry points)
+VARIANTS = ('planar', 'full', 'payload', 'hydraulic')
 #: rows of the run records in the world (steps + offset of a valid run call stay below)
 ROWS = 64
 #: Every entry point, as _kernels.c's PyMethodDef lists them (a test checks the list).
 ENTRIES = ('crba', 'rnea', 'nle', 'gravity', 'aba', 'coriolis', 'tip', 'momentum',
            'plant_step', 'plant_step_n', 'plant_hold', 'plant_update_load', 'plant_load',
-           'plant_accel', 'payload_torque', 'obs_update', 'ctrl_update', 'quintic', 'run')
+           'plant_accel', 'payload_torque', 'obs_update', 'ctrl_update', 'quintic', 'run',
+           'hyd_rates', 'hyd_torque', 'hyd_plant_step', 'hyd_plant_measure', 'force_update',
+           'force_applied')
 CHAIN_FNS = ENTRIES[:8]
 PLANT_FNS = ENTRIES[8:15]
+HYD_FNS = ENTRIES[19:]
+#: the parameter block kinds of each hydraulic entry point
+HYD_KINDS = {'hyd_rates': ['hyd_p'], 'hyd_torque': ['hyd_p'],
+             'hyd_plant_step': ['plant_p', 'hyd_plant_p'],
+             'hyd_plant_measure': ['plant_p', 'hyd_plant_p'], 'force_update': ['force_p'],
+             'force_applied': ['force_p']}
+#: the hydraulic keys of a run dict (only the 'hydraulic' variant's dicts have them)
+HYD_RUN_KEYS = ('hyd_plant_p', 'hyd_s', 'force_p', 'force_s', 'pnoise', 'pressure',
+                'pressure_true', 'valve', 'spool', 'tau_applied', 'tau_measured')
 NAN, INF = math.nan, math.inf
 #: values an index or count field is set to (each checked against the field's range)
 INDEX_VALUES = (-1.0, 'n', 'n+1', 7.0, 8.0, 9.0, 64.0, 65.0, 1000.0, 2.0 ** 31, -2.0 ** 31,
@@ -87,14 +101,48 @@ def _field_offsets() -> dict[str, dict[str, int]]:
     plant.update(swing=o('PlantP', 'swing'),
                  link=o('PlantP', 'payload') + o('Payload', 'link'),
                  ng=o('PlantP', 'soil') + o('Soil', 'ng'))
+    act = o('HydP', 'act')
+    size = K.LAYOUT['HydAct']['_size'][1] if K is not None else 19
+    hyd = {'n_act': o('HydP', 'n_act'), 'load_sensing': o('HydP', 'load_sensing'),
+           'spool_order': o('HydP', 'spool_order')}
+    for i in (0, 1):
+        hyd[f'kind{i}'] = act + i * size + o('HydAct', 'kind')
+        hyd[f'joint{i}'] = act + i * size + o('HydAct', 'joint')
+    hyd_plant = {k: o('HydPlantP', 'hyd') + v for k, v in hyd.items()}
+    hyd_plant.update(substeps=o('HydPlantP', 'substeps'),
+                     substep_factor=o('HydPlantP', 'substep_factor'),
+                     sens_exact=o('HydPlantP', 'sens_exact'))
+    force = {k: o('ForceP', 'hyd') + v for k, v in hyd.items()}
+    force.update(deadband_comp=o('ForceP', 'deadband_comp'))
     return {'chain': chain, 'plant_p': plant,
             'obs_p': {k: o('ObsP', 'chain') + v for k, v in chain.items()},
-            'ctrl_p': {k: o('CtrlP', 'chain') + v for k, v in chain.items()}}
+            'ctrl_p': {k: o('CtrlP', 'chain') + v for k, v in chain.items()},
+            'hyd_p': hyd, 'hyd_plant_p': hyd_plant, 'force_p': force}
+
+
+def _index_positions(kind: str) -> set[int]:
+    """Where a block of ``kind`` holds an index or count: its fields, and the kind and joint
+    of every actuator (the fuzz sets only actuators 0 and 1's, see _field_offsets)."""
+    fields = _field_offsets()[kind]
+    idx = set(fields.values())
+    if 'kind0' in fields and K is not None:
+        size = K.LAYOUT['HydAct']['_size'][1]
+        for i in range(MAXN):
+            idx.update({fields['kind0'] + i * size, fields['joint0'] + i * size})
+    return idx
+
+
+def _count_field(kind: str) -> str:
+    """The field of a block of ``kind`` that counts its joints (or actuators)."""
+    return 'n_act' if 'n_act' in _field_offsets()[kind] else 'n'
 
 
 def _field_range(field: str, n: int) -> tuple[int, int]:
     return {'n': (1, MAXN), 'tip_parent': (0, n - 1), 'swing': (-1, n - 1),
-            'link': (0, n - 1), 'ng': (1, MAXG)}[field]
+            'link': (0, n - 1), 'ng': (1, MAXG), 'n_act': (n, n), 'load_sensing': (0, 1),
+            'spool_order': (1, 2), 'kind0': (0, 1), 'kind1': (0, 1), 'joint0': (0, 0),
+            'joint1': (1, 1), 'substeps': (0, 10000), 'substep_factor': (1, 100),
+            'sens_exact': (0, 1), 'deadband_comp': (0, 1)}[field]
 
 
 def _index_value(value: Any, n: int) -> float:
@@ -118,21 +166,42 @@ class Arg:
     at_least: bool = False  # a longer buffer is accepted (knots, p_first, records)
 
 
-def _records(n: int, rows: int = ROWS) -> dict[str, np.ndarray]:
+def _records(n: int, rows: int = ROWS, hydraulic: bool = False) -> dict[str, np.ndarray]:
     rec = {k: np.zeros((rows, n)) for k in ('q', 'v', 'q_d', 'v_d', 'a_d', 'tau', 'tau_dis',
                                             'tau_dis_hat', 'q_true')}
     rec.update(t=np.zeros(rows), force=np.zeros((rows, 3)), payload=np.zeros(rows))
+    if hydraulic:
+        rec.update({k: np.zeros((rows, 2 * n)) for k in ('pressure', 'pressure_true')})
+        rec.update({k: np.zeros((rows, n)) for k in ('valve', 'spool', 'tau_applied',
+                                                     'tau_measured')})
     return rec
 
 
+def run_blocks(d: dict) -> list[tuple[np.ndarray, str]]:
+    """The parameter blocks of a run dict, with their kinds."""
+    return [(d[k], k) for k in ('plant_p', 'obs_p', 'ctrl_p', 'hyd_plant_p', 'force_p')
+            if k in d]
+
+
+def run_states(d: dict) -> list[np.ndarray]:
+    """The state blocks of a run dict."""
+    return [d[k] for k in ('plant_s', 'obs_s', 'hyd_s', 'force_s') if k in d]
+
+
 def loop_dict(w: World, v: str, records: bool = True) -> dict:
-    """A valid simulation dict of ``run`` on variant ``v`` (records of ROWS rows)."""
+    """A valid simulation dict of ``run`` on variant ``v`` (records of ROWS rows); the
+    'hydraulic' variant's with its hydraulic blocks, transducer noise and records."""
     d = {key: w.a(v, key) for key in ('plant_p', 'plant_s', 'obs_p', 'obs_s', 'ctrl_p',
                                        'knots', 'K', 'p_first', 'p_last')}
     d.update(t_ns=w.i(v, 't_ns'), dt_ns=w.i(v, 'dt_ns'), obs_t_ns=w.i(v, 'obs_t_ns'),
              ref_start_ns=0, sums=np.zeros(K.LAYOUT['Sums']['_size'][1]) if K else None)
+    hydraulic = v == 'hydraulic'
+    if hydraulic:
+        d.update({key: w.a(v, key) for key in ('hyd_plant_p', 'hyd_s', 'force_p', 'force_s')})
     if records:
-        d.update(_records(w.n(v)))
+        if hydraulic:
+            d['pnoise'] = np.full((ROWS, 2 * w.n(v)), 1e3)
+        d.update(_records(w.n(v), hydraulic=hydraulic))
     return d
 
 
@@ -193,6 +262,26 @@ def valid_call(w: World, entry: str, v: str, rng: random.Random) -> tuple[list, 
     if entry == 'run':
         return ([[loop_dict(w, v)], 32, 16],
                 [Arg('list'), Arg('scalar', 'steps'), Arg('scalar', 'offset')])
+    if entry in HYD_FNS:
+        X = w.a(v, 'hyd_s')
+        pr = np.array([rng.uniform(0.5e6, 15e6) for _ in range(2 * n)])
+        x4 = np.concatenate([pr[0::2], pr[1::2], x(0.5), x(20.0)])
+        u = x(0.7)
+        hb, hp, fb = Arg('block', 'hyd_p'), Arg('block', 'hyd_plant_p'), Arg('block', 'force_p')
+        F, FS = w.a(v, 'force_p'), w.a(v, 'force_s')
+        return {
+            'hyd_rates': ([w.a(v, 'hyd_p'), q, vel, x4, u, e(), e(4 * n), e(2 * n)],
+                          [hb, IN, IN, IN, IN, OUT, OUT, OUT]),
+            'hyd_torque': ([w.a(v, 'hyd_p'), q, vel, pr, 0.9, e()],
+                           [hb, IN, IN, IN, Arg('scalar', 'scale'), OUT]),
+            'hyd_plant_step': ([P, w.a(v, 'hyd_plant_p'), S, X, u], [pb, hp, st, st, IN]),
+            'hyd_plant_measure': ([P, w.a(v, 'hyd_plant_p'), S, X, x(2e4)[:n].repeat(2),
+                                   e(2 * n)], [pb, hp, st, st, Arg('in', optional=True),
+                                               OUT]),
+            'force_update': ([F, FS, q, vel, pr, x(100.0), x(), x(2.0), e()],
+                             [fb, st, IN, IN, IN, IN, IN, IN, OUT]),
+            'force_applied': ([F, FS, q, vel, pr, e()], [fb, st, IN, IN, IN, OUT]),
+        }[entry]
     raise KeyError(entry)
 
 
@@ -207,6 +296,10 @@ RUN_KEYS = {'plant_p': Arg('block', 'plant_p'), 'plant_s': Arg('state'),
 RUN_KEYS.update({k: Arg('out', optional=True, at_least=True) for k in (
     't', 'q', 'v', 'q_d', 'v_d', 'a_d', 'tau', 'tau_dis', 'tau_dis_hat', 'force', 'q_true',
     'payload')})
+RUN_KEYS.update({'hyd_plant_p': Arg('block', 'hyd_plant_p'), 'hyd_s': Arg('state'),
+                 'force_p': Arg('block', 'force_p'), 'force_s': Arg('state'),
+                 'pnoise': Arg('in', optional=True, at_least=True)})
+RUN_KEYS.update({k: Arg('out', optional=True, at_least=True) for k in HYD_RUN_KEYS[5:]})
 
 
 # -- corruptions ---------------------------------------------------------------------------
@@ -369,15 +462,18 @@ class Cases:
         """Each index or count field of each parameter block set to each INDEX_VALUE."""
         k = 0
         for entry in ENTRIES:
-            kinds = (['plant_p', 'obs_p', 'ctrl_p'] if entry == 'run' else
-                     ['chain'] if entry in CHAIN_FNS else ['plant_p'] if entry in PLANT_FNS
+            kinds = (['plant_p', 'obs_p', 'ctrl_p', 'hyd_plant_p', 'force_p'] if entry == 'run'
+                     else ['chain'] if entry in CHAIN_FNS else ['plant_p'] if entry in PLANT_FNS
                      else ['obs_p'] if entry == 'obs_update'
-                     else ['ctrl_p'] if entry == 'ctrl_update' else [])
+                     else ['ctrl_p'] if entry == 'ctrl_update'
+                     else HYD_KINDS.get(entry, []))
             for kind in kinds:
                 for field in _field_offsets()[kind]:
                     for raw in INDEX_VALUES:
                         v = VARIANTS[k % len(VARIANTS)]
                         k += 1
+                        if entry == 'run' and kind in HYD_RUN_KEYS:
+                            v = 'hydraulic'  # the blocks of a hydraulic run's dict
                         n = self.w.n(v)
                         value = _index_value(raw, n)
                         lo, hi = _field_range(field, n)
@@ -421,6 +517,8 @@ class Cases:
                 for name in BUFFER:
                     v = VARIANTS[k % len(VARIANTS)]
                     k += 1
+                    if entry == 'run' and slot in HYD_RUN_KEYS:
+                        v = 'hydraulic'  # an ideal dict refuses any hydraulic key
                     # an optional run array the valid dict leaves out: ROWS x n
                     size = sizes[v].get(slot, ROWS * self.w.n(v))
                     expect = _buffer_expect(name, np.empty(size), role)
@@ -495,6 +593,12 @@ class Cases:
             for k, (value, expect) in enumerate(vd_values):
                 v = VARIANTS[k % 3]
                 self.add(entry, v, f'v_d = {value!r:.40}', expect, self._scalar(3, value))
+        for k, (value, expect) in enumerate(vd_values):  # the torque's friction scale
+            self.add('hyd_torque', VARIANTS[k % 4], f'scale = {value!r:.40}', expect,
+                     self._scalar(4, value))
+        for k, value in enumerate((None, np.zeros(1), 'x')):  # the reading's noise
+            self.add('hyd_plant_measure', VARIANTS[k % 4], f'noise = {value!r:.20}',
+                     'ok' if value is None else 'raise', self._scalar(4, value))
         dt_values = [(0, 'refuse'), (-1, 'refuse'), (1, 'any'), (2 ** 62, 'refuse'),
                      (TIME_LIMIT, 'any'), (2 ** 63 - 1, 'refuse'), (2 ** 63, 'refuse'),
                      (-2 ** 63, 'refuse'), (2 ** 64, 'refuse'), (-2 ** 64, 'refuse'),
@@ -533,14 +637,14 @@ class Cases:
                         (ROWS - 15, 'refuse'), (1.5, 'raise'), ('x', 'raise'),
                         (None, 'raise')]
         for k, (value, expect) in enumerate(steps_values):
-            self.add('run', VARIANTS[k % 3], f'steps = {value!r}', expect,
+            self.add('run', VARIANTS[k % len(VARIANTS)], f'steps = {value!r}', expect,
                      self._scalar(1, value))
         offset_values = [(-1, 'refuse'), (2 ** 61, 'refuse'), (2 ** 63, 'refuse'),
                          (ROWS - 32, 'ok'), (ROWS - 31, 'refuse'), (2 ** 40, 'refuse'),
                          (ROWS_LIMIT - 31, 'refuse'), (ROWS_LIMIT - 32, 'refuse'),
                          ('x', 'raise')]
         for k, (value, expect) in enumerate(offset_values):
-            self.add('run', VARIANTS[k % 3], f'offset = {value!r}', expect,
+            self.add('run', VARIANTS[k % len(VARIANTS)], f'offset = {value!r}', expect,
                      self._scalar(2, value))
         # without records a huge offset is harmless; steps stay small
         for v in VARIANTS:
@@ -574,6 +678,11 @@ class Cases:
                 def missing(args, roles, rng, key=key):
                     del args[0][0][key]
                 self.add('run', v, f'no {key}', 'refuse', missing)
+        for key in HYD_RUN_KEYS[:5]:
+            def no_hyd(args, roles, rng, key=key):
+                del args[0][0][key]
+            self.add('run', 'hydraulic', f'no {key}', 'ok' if key == 'pnoise' else 'refuse',
+                     no_hyd)
 
     @staticmethod
     def _scalar(i: int, value: Any):
@@ -675,8 +784,8 @@ class Cases:
                 first = args[0][0]
                 second = loop_dict(self.w, v)
                 def act():
-                    _corrupt_all(first['plant_p'], 'plant_p')
-                    _corrupt_all(first['obs_p'], 'obs_p')
+                    for block, kind in run_blocks(first):
+                        _corrupt_all(block, kind)
                     first['knots'][:] = NAN
                     first.clear()
                     args[0].clear()
@@ -722,13 +831,19 @@ class Cases:
             # threads changing everything while run has released the GIL
             for what in ('indices', 'knots', 'list', 'sizes'):
                 self.add('run', v, f'thread changes {what} during run', 'any',
-                         self._thread(what))
+                         self._thread(what, v))
 
-    def _thread(self, what: str):
+            # the hydraulic entry points: conversions run before the blocks are copied
+            def scale_corrupts(args, roles, rng):
+                H = args[0]
+                args[4] = EvilFloat(0.9, lambda: _corrupt_all(H, 'hyd_p'))
+            self.add('hyd_torque', v, 'scale.__float__ corrupts every index', 'refuse',
+                     scale_corrupts)
+
+    def _thread(self, what: str, v: str):
         w = self.w
 
         def prepare(args, roles, rng):
-            v = 'full'
             sims = [loop_dict(w, v, records=False) for _ in range(2)]
             for d in sims:
                 d['obs_t_ns'] = d['t_ns'] - d['dt_ns']
@@ -738,9 +853,8 @@ class Cases:
                 while not stop.is_set():
                     for d in list(sims):
                         if what == 'indices':
-                            for kind in ('plant_p', 'obs_p', 'ctrl_p'):
-                                if kind in d:
-                                    _corrupt_all(d[kind], kind)
+                            for block, kind in run_blocks(d):
+                                _corrupt_all(block, kind)
                         elif what == 'knots' and 'knots' in d:
                             d['knots'][1:-1] = NAN
                         elif what == 'list':
@@ -769,8 +883,7 @@ class Cases:
             for v in VARIANTS:
                 for fill in (NAN, INF, 1e300, -1.0):
                     def prepare(args, roles, rng, fill=fill, entry=entry):
-                        targets = ([args[0][0]['plant_s'], args[0][0]['obs_s']]
-                                   if entry == 'run' else
+                        targets = (run_states(args[0][0]) if entry == 'run' else
                                    [a for a, r in zip(args, roles) if r.role == 'state'])
                         for a in targets:
                             a[:] = fill
@@ -778,19 +891,16 @@ class Cases:
                             for a in targets:
                                 if a.size == K.LAYOUT['ObsS']['_size'][1]:
                                     a[kernels.offset('ObsS', 'started')] = 1.0
-                    if entry in ('run', 'obs_update') or entry in PLANT_FNS:
+                    if entry in ('run', 'obs_update') or entry in PLANT_FNS \
+                            or entry in HYD_FNS[2:]:  # those with a state block
                         self.add(entry, v, f'state full of {fill!r}', 'any', prepare)
                 for fill in (NAN, INF, 1e300):
                     def params(args, roles, rng, fill=fill, entry=entry):
-                        blocks = ([args[0][0][k] for k in ('plant_p', 'obs_p', 'ctrl_p')]
-                                  if entry == 'run' else
-                                  [a for a, r in zip(args, roles) if r.role == 'block'])
-                        for a, r in zip(blocks, ('plant_p', 'obs_p', 'ctrl_p')):
-                            idx = set()
-                            for kind, fields in _field_offsets().items():
-                                if a.size == self._block_size(kind):
-                                    idx = set(fields.values())
-                            keep = {i: a[i] for i in idx}
+                        blocks = (run_blocks(args[0][0]) if entry == 'run' else
+                                  [(a, r.kind) for a, r in zip(args, roles)
+                                   if r.role == 'block'])
+                        for a, kind in blocks:
+                            keep = {i: a[i] for i in _index_positions(kind)}
                             a[:] = fill
                             for i, x in keep.items():
                                 a[i] = x
@@ -798,7 +908,8 @@ class Cases:
 
     @staticmethod
     def _block_size(kind: str) -> int:
-        name = {'chain': 'Chain', 'plant_p': 'PlantP', 'obs_p': 'ObsP', 'ctrl_p': 'CtrlP'}
+        name = {'chain': 'Chain', 'plant_p': 'PlantP', 'obs_p': 'ObsP', 'ctrl_p': 'CtrlP',
+                'hyd_p': 'HydP', 'hyd_plant_p': 'HydPlantP', 'force_p': 'ForceP'}
         return K.LAYOUT[name[kind]]['_size'][1]
 
     def structure(self) -> None:
@@ -812,7 +923,8 @@ class Cases:
                 args[0].clear()
                 args[1] = 2 ** 59
             self.add('run', v, 'empty list, steps 2**59', 'ok', empty)
-            other = {'planar': 'full', 'full': 'payload', 'payload': 'planar'}[v]
+            other = {'planar': 'full', 'full': 'payload', 'payload': 'hydraulic',
+                     'hydraulic': 'planar'}[v]
             def mixed(args, roles, rng, other=other):
                 d = loop_dict(self.w, other)
                 args[0].append(d)
@@ -824,6 +936,18 @@ class Cases:
             self.add('run', v, f'observer of the {other} chain', expect, mismatch)
             self.add('run', v, 'too few arguments', 'raise',
                      lambda a, r, g: (lambda: K.run(a[0], 1)))
+            # the hydraulic blocks of another chain's actuators
+            expect = 'any' if self.w.n(v) == self.w.n(other) else 'refuse'
+            for entry in ('hyd_plant_step', 'hyd_plant_measure'):
+                def other_hyd(args, roles, rng, other=other):
+                    args[1] = self.w.a(other, 'hyd_plant_p')
+                self.add(entry, v, f'hydraulic plant of the {other} chain', expect, other_hyd)
+            for key in ('hyd_plant_p', 'force_p'):  # in a hydraulic run, v's blocks
+                def other_run(args, roles, rng, v=v, key=key):
+                    args[0][0][key] = self.w.a(v, key)
+                self.add('run', 'hydraulic', f'{key} of the {v} chain',
+                         'any' if self.w.n(v) == self.w.n('hydraulic') else 'refuse',
+                         other_run)
         for entry in ENTRIES:
             self.add(entry, 'planar', 'one argument too many', 'raise',
                      lambda a, r, g, e=entry: (lambda: getattr(K, e)(*a, None)))
@@ -850,13 +974,13 @@ class Cases:
             for u, value, buf, r in steps:
                 d = args[0][0] if entry == 'run' else None
                 if u < 0.4:  # an index field
-                    blocks = ([(d[k], k) for k in ('plant_p', 'obs_p', 'ctrl_p')] if d else
+                    blocks = (run_blocks(d) if d else
                               [(a, r_.kind) for a, r_ in zip(args, roles) if r_.role == 'block'])
                     if blocks:
                         a, kind = blocks[r % len(blocks)]
                         fields = list(_field_offsets()[kind])
-                        n = int(a[_field_offsets()[kind]['n']]) if \
-                            _valid_index(float(a[_field_offsets()[kind]['n']]), 1, MAXN) else 3
+                        at = _field_offsets()[kind][_count_field(kind)]
+                        n = int(a[at]) if _valid_index(float(a[at]), 1, MAXN) else 3
                         _set_field(a, kind, fields[r % len(fields)], _index_value(value, n))
                 elif u < 0.8:  # a buffer
                     if d is not None:

@@ -4,9 +4,10 @@
 ``build/sanitize/``, points ``BACKHOE_DOB_KERNELS`` at it, preloads libasan and runs
 ``test/core`` and this module.  Marked ``sanitize``: not in the default run (pytest.ini).
 
-The world (real blocks, mid-dig, of the planar, full and payload chains) is made here
-through the Python layer; the cases run in ``fuzz_kernels.py`` subprocesses that import
-only numpy and the kernels and fork once per case (see that module for what they do).
+The world (real blocks, mid-dig, of the planar, full and payload chains and the planar one
+on hydraulic actuation; each with hydraulic blocks) is made here through the Python layer;
+the cases run in ``fuzz_kernels.py`` subprocesses that import only numpy and the kernels
+and fork once per case (see that module for what they do).
 ``BACKHOE_FUZZ_CASES`` (default 4600: every systematic case, the rest random),
 ``BACKHOE_FUZZ_SEED`` (20) and ``BACKHOE_FUZZ_JOBS`` (2 processes) set the size, the seed
 and the parallelism.
@@ -36,27 +37,50 @@ SEED = int(os.environ.get('BACKHOE_FUZZ_SEED', '20'))
 JOBS = int(os.environ.get('BACKHOE_FUZZ_JOBS', '2'))
 #: (preset, overrides, steps run before the blocks are taken: mid-dig; payload in the bucket)
 VARIANTS = {'planar': ('tuned', {}, 3000), 'full': ('tuned', FULL_CHAIN, 3000),
-            'payload': ('dig-swing-dump', {}, 12000)}
+            'payload': ('dig-swing-dump', {}, 12000),
+            'hydraulic': ('tuned', {'actuation': 'hydraulic'}, 3000)}
+#: transducers with every error on: the hydraulic blocks take the reading's branches
+TRANSDUCERS = {'hydraulics.pressure_noise': 25e3, 'hydraulics.pressure_offset': 62.5e3,
+               'hydraulics.pressure_quantization': 6.1e3}
 
 
-def build_world(path: Path) -> None:
-    """The fuzz's valid blocks, made as the objects make them, after a part of the cycle."""
+def _blocks(run) -> dict[str, np.ndarray]:
+    plant, obs, ctrl, smp = run.plant, run.observer, run.controller, run.sampler
+    out = {'chain': plant.model.kernels.chain, 'plant_p': plant._P,
+           'plant_s': plant._S, 'obs_p': obs._P, 'obs_s': obs._S, 'ctrl_p': ctrl._P,
+           'knots': smp.t, 'K': smp._Kflat, 'p_first': smp._first,
+           'p_last': smp._last, 'n': plant.model.nv, 't_ns': plant.t_ns,
+           'dt_ns': plant.dt_ns, 'obs_t_ns': obs._t_ns}
+    if run.inner is not None:
+        out.update({'hyd_p': plant.hydraulics.kernels.block, 'hyd_plant_p': plant._H,
+                    'hyd_s': plant._X, 'force_p': run.inner._F, 'force_s': run.inner._FS})
+    return out
+
+
+def _run_for(preset: str, overrides: dict, steps: int):
     from backhoe_dob.core.config import load_config
     from backhoe_dob.core.sim.simulator import _Run
 
+    run = _Run.build(load_config(preset=preset, overrides=overrides))
+    d = run.loop_dict(None, kernels.block('Sums'))
+    kernels.run([d], steps, 0)
+    run.sync(d)
+    return run
+
+
+def build_world(path: Path) -> None:
+    """The fuzz's valid blocks, made as the objects make them, after a part of the cycle;
+    every variant has hydraulic blocks too (from the same cycle on hydraulic actuation),
+    for the hydraulic entry points."""
     out: dict[str, np.ndarray] = {}
     for v, (preset, overrides, steps) in VARIANTS.items():
-        run = _Run.build(load_config(preset=preset, overrides=overrides))
-        d = run.loop_dict(None, kernels.block('Sums'))
-        kernels.run([d], steps, 0)
-        run.sync(d)
-        plant, obs, ctrl, smp = run.plant, run.observer, run.controller, run.sampler
-        arrays = {'chain': plant.model.kernels.chain, 'plant_p': plant._P,
-                  'plant_s': plant._S, 'obs_p': obs._P, 'obs_s': obs._S, 'ctrl_p': ctrl._P,
-                  'knots': smp.t, 'K': smp._Kflat, 'p_first': smp._first,
-                  'p_last': smp._last, 'n': plant.model.nv, 't_ns': plant.t_ns,
-                  'dt_ns': plant.dt_ns, 'obs_t_ns': obs._t_ns}
-        out.update({f'{v}.{key}': np.asarray(a) for key, a in arrays.items()})
+        blocks = _blocks(_run_for(preset, overrides, steps))
+        if 'hyd_p' not in blocks:
+            hyd = _blocks(_run_for(preset, {**overrides, 'actuation': 'hydraulic',
+                                            **TRANSDUCERS}, steps))
+            blocks.update({k: hyd[k] for k in ('hyd_p', 'hyd_plant_p', 'hyd_s', 'force_p',
+                                                'force_s')})
+        out.update({f'{v}.{key}': np.asarray(a) for key, a in blocks.items()})
     np.savez(path, **out)
 
 
