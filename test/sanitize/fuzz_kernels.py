@@ -17,7 +17,7 @@ case must end normally, with no signal and no sanitizer report on stderr.
 Run as a script (the sanitize tier's test runs it, see test_fuzz_kernels.py) it imports
 only numpy and the kernels, so a fork is cheap, and writes one JSON line per case::
 
-    python test/sanitize/fuzz_kernels.py WORLD.npz --cases 4600 --seed 20 [--shard 0/2]
+    python test/sanitize/fuzz_kernels.py WORLD.npz --cases 8000 --seed 20 [--shard 0/2]
 """
 from __future__ import annotations
 
@@ -1043,7 +1043,7 @@ def check(outcome_status: str, exc_type: str, expect: str) -> bool:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument('world')
-    ap.add_argument('--cases', type=int, default=4600)
+    ap.add_argument('--cases', type=int, default=8000)
     ap.add_argument('--seed', type=int, default=20)
     ap.add_argument('--shard', default='0/1', help='i/k: every k-th case from the i-th')
     ap.add_argument('--timeout', type=float, default=60.0)

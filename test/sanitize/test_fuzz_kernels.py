@@ -8,7 +8,7 @@ The world (real blocks, mid-dig, of the planar, full and payload chains and the 
 on hydraulic actuation; each with hydraulic blocks) is made here through the Python layer;
 the cases run in ``fuzz_kernels.py`` subprocesses that import only numpy and the kernels
 and fork once per case (see that module for what they do).
-``BACKHOE_FUZZ_CASES`` (default 4600: every systematic case, the rest random),
+``BACKHOE_FUZZ_CASES`` (default 8000: every systematic case, ~7,500, the rest random),
 ``BACKHOE_FUZZ_SEED`` (20) and ``BACKHOE_FUZZ_JOBS`` (2 processes) set the size, the seed
 and the parallelism.
 """
@@ -32,7 +32,7 @@ from . import fuzz_kernels
 #: the fuzz is one fixture; on a loaded machine it outlasts pytest.ini's 300 s per test
 pytestmark = [pytest.mark.sanitize, pytest.mark.timeout(3600)]
 
-CASES = int(os.environ.get('BACKHOE_FUZZ_CASES', '4600'))
+CASES = int(os.environ.get('BACKHOE_FUZZ_CASES', '8000'))
 SEED = int(os.environ.get('BACKHOE_FUZZ_SEED', '20'))
 JOBS = int(os.environ.get('BACKHOE_FUZZ_JOBS', '2'))
 #: (preset, overrides, steps run before the blocks are taken: mid-dig; payload in the bucket)
