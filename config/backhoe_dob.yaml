@@ -83,6 +83,7 @@
       pressure_quantization: 0.0         # plant: resolution [Pa]
       pressure_full_scale: 25000000.0    # plant: range [Pa]
       substeps: 0                        # plant: per step; 0 = automatic (>= 10)
+      substep_factor: 1                  # plant: substeps times this (2: halved)
       force_gain: 300.0                  # controller: inner force loop [1/s]
       deadband_compensation: true        # controller
       nominal_friction_scale: 1.0        # controller, observer: estimated/true friction
