@@ -40,7 +40,8 @@ def _payload_cycles(cfg, result: SimulationResult) -> list[dict]:
     est, _ = weigh_run(cfg, make_nominal_model(cfg), result.t, result.q, result.v,
                        result.tau_dis_hat)
     return weighing_table(est.weighings,
-                          lambda t_ns: result.payload[int(round(t_ns / (cfg.dt * 1e9)))])
+                          lambda t_ns: result.payload[int(round(t_ns / (cfg.dt * 1e9)))],
+                          est.tare_model)
 
 
 def simulate_config(args: argparse.Namespace):

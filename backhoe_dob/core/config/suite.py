@@ -113,7 +113,9 @@ class SwingDump:
     A run starts at rest in the carry pose (the dig's last waypoint) with the swing at 0:
     with ``tare``, an empty swing out and back first; then ``cycles`` times: transit to the
     first dig waypoint, the dig of ``cycle_times``/``cycle_waypoints``, the loaded swing
-    out, the dump (move to ``dump_pose``, hold, move back) and the swing back.
+    out, the dump (move to ``dump_pose``, hold, move back) and the swing back.  The lists
+    ``swing_angles``, ``swing_times`` and ``carry_poses`` vary them per loaded cycle (in
+    turn, repeated); with ``carry_poses`` each cycle first lifts to its own carry pose.
     """
 
     swing_angle: float
@@ -124,16 +126,51 @@ class SwingDump:
     transit_time: float
     cycles: int
     tare: bool
+    #: per loaded cycle in turn (repeated); empty = swing_angle / swing_time / the dig's end
+    swing_angles: tuple[float, ...] = ()
+    swing_times: tuple[float, ...] = ()
+    carry_poses: tuple[float, ...] = ()  # flat (x, z, phi) triples
 
-    def cycle_duration(self, dig_duration: float) -> float:
-        """One cycle, transit to swing back [s]."""
-        return (self.transit_time + dig_duration + 2.0 * self.swing_time
+    def __post_init__(self) -> None:
+        if len(self.carry_poses) % 3:
+            raise ConfigError(f'swing_dump.carry_poses needs (x, z, bucket angle) triples, '
+                              f'got {len(self.carry_poses)} values')
+        if any(a * self.swing_angle <= 0.0 for a in self.swing_angles):
+            raise ConfigError(f'swing_dump.swing_angles {list(self.swing_angles)} must all '
+                              f'swing the way swing_angle ({self.swing_angle}) does')
+
+    @staticmethod
+    def _nth(values, c: int):
+        return values[(c - 1) % len(values)]
+
+    def angle(self, c: int) -> float:
+        """Swing angle of loaded cycle ``c`` (1, 2, ...) [rad]."""
+        return self._nth(self.swing_angles, c) if self.swing_angles else self.swing_angle
+
+    def time(self, c: int) -> float:
+        """Duration of each swing of loaded cycle ``c`` [s]."""
+        return self._nth(self.swing_times, c) if self.swing_times else self.swing_time
+
+    def carry(self, c: int) -> tuple[float, float, float] | None:
+        """Carry pose of loaded cycle ``c`` (None: the dig's last waypoint)."""
+        if not self.carry_poses:
+            return None
+        k = (c - 1) % (len(self.carry_poses) // 3)
+        return tuple(self.carry_poses[3 * k:3 * k + 3])
+
+    def cycle_duration(self, dig_duration: float, c: int = 1) -> float:
+        """Loaded cycle ``c``, transit to swing back [s]."""
+        lift = self.transit_time if self.carry_poses else 0.0
+        return (self.transit_time + dig_duration + lift + 2.0 * self.time(c)
                 + 2.0 * self.dump_time + self.dump_hold)
 
     def duration(self, dig_duration: float) -> float:
         """The whole run's reference: tare swings and every cycle [s]."""
         tare = 2.0 * self.swing_time if self.tare else 0.0
-        return tare + self.cycles * self.cycle_duration(dig_duration)
+        if not self.swing_times:  # every cycle alike (as before the per-cycle lists)
+            return tare + self.cycles * self.cycle_duration(dig_duration)
+        return tare + sum(self.cycle_duration(dig_duration, c)
+                          for c in range(1, self.cycles + 1))
 
 
 @dataclass(frozen=True)

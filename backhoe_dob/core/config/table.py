@@ -14,7 +14,7 @@ from ..model.hydraulics import HydraulicParams
 from ..model.soil import SoilParams
 from .paths import preset_names
 from .spec import (DISTINCT, FILE, INCREASING, JOINT, JOINT_OR_EMPTY, MIN_BELOW_MAX, NAME, NAMES,
-                   NONZERO, NOT_ALL_ZERO, RELATIONS, REMAPS, SHARED, ParamSpec, check)
+                   NONZERO, NOT_ALL_ZERO, RELATIONS, REMAPS, SHARED, ParamSpec, Rule, check)
 
 CYCLES = ('dig', 'dig-swing-dump')
 _WHOLE_CYCLE = ('cycle', 'dig-swing-dump')
@@ -38,6 +38,8 @@ def _swing_dump(name, default, description, **kw) -> ParamSpec:
                      **kw)
 
 
+_EACH_NONZERO = Rule('each non-zero', lambda x: all(v != 0 for v in x))
+_TRIPLES = Rule('triples (3 values each)', lambda x: len(x) % 3 == 0)
 _SOIL = SoilParams()
 _HYD = HydraulicParams()
 _HYDRAULIC = ('actuation', 'hydraulic')
@@ -118,6 +120,19 @@ PARAMS: tuple[ParamSpec, ...] = (
     _swing_dump('transit_time', 2.5, 'Move from the carry pose to the first dig waypoint [s]',
                 lo=0.1),
     _swing_dump('cycles', 2, 'Dig-swing-dump cycles in a run', lo=1, hi=1000),
+    _swing_dump('swing_angles', [],
+                'Swing of each loaded cycle in turn (repeated when shorter than cycles), each '
+                'the sign of swing_angle [rad]; empty = swing_angle every cycle (the tare '
+                'swings swing_angle)', kind='double_array', lo=-math.pi, hi=math.pi,
+                rules=(_EACH_NONZERO,)),
+    _swing_dump('swing_times', [],
+                'Duration of each loaded cycle\'s swings in turn [s]; empty = swing_time',
+                kind='double_array', lo=0.1),
+    _swing_dump('carry_poses', [],
+                'Carry pose of each loaded cycle in turn: tip x [m], z [m] and bucket angle '
+                '[rad] triples, reached from the dig\'s end in transit_time; empty = the '
+                'dig\'s last waypoint (the tare\'s pose)', kind='double_array',
+                rules=(_TRIPLES,)),
     _swing_dump('tare', True, 'Start with an empty-bucket swing that learns the bias model '
                 'error puts into the payload estimate'),
     _p('payload.com', SHARED, [0.275, 0.0, 0.12],
@@ -262,6 +277,12 @@ PARAMS: tuple[ParamSpec, ...] = (
     _p('payload.swing_threshold', 'observer_node', 0.05,
        'A swing is weighed while the swing rate exceeds this [rad/s]', lo=0.0,
        when=_WHOLE_CYCLE),
+    _p('payload.tare_model', 'observer_node', 'links',
+       'How the empty tare swing\'s bias carries over to loaded swings of any pose and '
+       'timing: links: a relative mass-and-inertia error per link, fitted on the tare; arm: '
+       'one error for the whole arm; motion: the tare\'s estimate replayed against the time '
+       'into the swing (only for loaded swings moving as the tare did)',
+       choices=('links', 'arm', 'motion'), when=_WHOLE_CYCLE),
     # -- hydraulic actuation (actuation: hydraulic; docs/hydraulics.md)
     _hyd('bore', 'Cylinder bores' + _CYL + ' [m]', length=3, lo=0.0, lo_open=True),
     _hyd('rod', 'Piston rod diameters' + _CYL + ' [m]', length=3, lo=0.0, lo_open=True),

@@ -20,9 +20,13 @@ over the window, ``m = Σ zᵀ y / Σ zᵀ r`` with ``y = tau_hat - b`` and the 
 the regressor of a few milliseconds earlier (:class:`_Fit` says why not ``z = r``): the
 running value is published during the window, the value when it closes is the weighing of
 that bucket.  **Tare**: with ``tare`` the first outward swing of a run is made with the
-bucket empty; its estimates, kept against the time since its window opened, are the bias
-``b`` that the later loaded swings (the same motion) subtract sample by sample.  Swings back
-(towards the dig) are empty and not weighed.
+bucket empty and fits a model of the bias that the later loaded swings subtract sample by
+sample, in any pose and timing (``payload.tare_model``): ``links``, ``b = Σ_j eps_j r_j``
+with ``r_j`` the estimate of an observer of link ``j`` alone fed zero torque, negated (a
+relative error of each link's mass and inertia, :class:`_BiasModel`); ``arm``, one such
+error for the whole arm; ``motion``, the tare's estimates replayed against the time since
+its window opened (only for swings that move as the tare did).  Swings back (towards the
+dig) are empty and not weighed.
 
 The uncertainty is the least-squares standard error, with the residuals' lag-1
 autocorrelation ``rho`` reducing the number of independent samples to
@@ -53,31 +57,20 @@ MIN_WINDOW_NS = 250_000_000
 LAG_NS = 5_000_000
 
 
-class PayloadBodyModel:
-    """The arm's kinematics carrying only a 1 kg payload on the bucket link.
+class _BodyModel:
+    """The arm's kinematics with only some bodies' inertias (the others massless).
 
     Duck-types what :class:`~.observer.DisturbanceObserver` needs of a
     :class:`~.model.BackhoeModel` (``nv``, ``mass_matrix``, ``gravity``,
     ``coriolis_matrix``, ``nonlinear_effects`` and the compiled ``kernels.chain``).  Its
-    mass matrix is singular (only one body has mass), which the observer never inverts.
-
-    Parameters
-    ----------
-    model : BackhoeModel
-        The model whose kinematics (joint placements, axes, tip frame) the body rides on.
-    params : PayloadParams
-        Centre and shape of the payload.
+    mass matrix is singular (only some bodies have mass), which the observer never inverts.
     """
 
-    def __init__(self, model: BackhoeModel, params: PayloadParams) -> None:
+    def __init__(self, model: BackhoeModel, inertias: dict) -> None:
         pm = model.model.copy()
         for j in range(1, pm.njoints):
-            pm.inertias[j] = pin.Inertia.Zero()
+            pm.inertias[j] = inertias.get(j, pin.Inertia.Zero())
         pm.armature[:] = 0.0
-        frame = pm.frames[pm.getFrameId(TIP_FRAME)]
-        self.link = frame.parentJoint if hasattr(frame, 'parentJoint') else frame.parent
-        pm.inertias[self.link] = pin.Inertia(1.0, np.array(params.com, dtype=float),
-                                             params.unit_inertia())
         self.model = pm
         self.data = pm.createData()
         self.nv = pm.nv
@@ -86,7 +79,7 @@ class PayloadBodyModel:
 
     @property
     def kernels(self):
-        """The compiled kernels of the 1 kg body (the observer's terms are checked against
+        """The compiled kernels of the body (the observer's terms are checked against
         Pinocchio by the tests; the model's own start-up check needs an invertible M)."""
         if self._kernels is None:
             self._kernels = _kern.ChainKernels(self.model, TIP_FRAME)
@@ -103,6 +96,38 @@ class PayloadBodyModel:
 
     def nonlinear_effects(self, q: Array, v: Array) -> Array:
         return pin.nonLinearEffects(self.model, self.data, q, v)
+
+
+def bucket_joint(model: BackhoeModel) -> int:
+    """Pinocchio joint index of the link that carries the tip (the bucket)."""
+    frame = model.model.frames[model.model.getFrameId(TIP_FRAME)]
+    return frame.parentJoint if hasattr(frame, 'parentJoint') else frame.parent
+
+
+class PayloadBodyModel(_BodyModel):
+    """The arm's kinematics carrying only a 1 kg payload on the bucket link.
+
+    Parameters
+    ----------
+    model : BackhoeModel
+        The model whose kinematics (joint placements, axes, tip frame) the body rides on.
+    params : PayloadParams
+        Centre and shape of the payload.
+    """
+
+    def __init__(self, model: BackhoeModel, params: PayloadParams) -> None:
+        self.link = bucket_joint(model)
+        super().__init__(model, {self.link: pin.Inertia(
+            1.0, np.array(params.com, dtype=float), params.unit_inertia())})
+
+
+class LinkBodyModel(_BodyModel):
+    """The arm's kinematics with only link ``joint``'s own (nominal) inertia: what a
+    relative error of that link's mass and inertia puts into the estimate, per unit."""
+
+    def __init__(self, model: BackhoeModel, joint: int) -> None:
+        self.link = joint
+        super().__init__(model, {joint: model.model.inertias[joint]})
 
 
 @dataclass(frozen=True)
@@ -194,6 +219,50 @@ class _Fit:
         return math.sqrt(var * self.n / n_eff)
 
 
+#: How the tare's bias carries over to a loaded swing (``payload.tare_model``).
+TARE_MODELS = ('links', 'arm', 'motion')
+
+
+class _BiasModel:
+    """What model error puts into the estimate, as ``b = Σ_j eps_j r_j``: ``r_j`` the
+    estimate of an observer of one body alone fed zero torque, negated (as the payload's
+    ``r``), ``eps_j`` that body's relative error, fitted on the tare swing.
+
+    ``links``: one body per moving link, its nominal inertia (exact for any relative error
+    of each link's mass and inertia together); ``arm``: the nominal arm as one body (exact
+    for one error common to all links).
+    """
+
+    def __init__(self, model: BackhoeModel, kind: str, k0: Array, form: str,
+                 kernels: str | None) -> None:
+        if kind == 'arm':
+            self.bodies = [model]
+        else:
+            pm = model.model
+            self.bodies = [LinkBodyModel(model, j) for j in range(1, pm.njoints)
+                           if pm.inertias[j].mass > 0.0]
+        self._zero = np.zeros(model.nv)
+        self.make(k0, form, kernels)
+
+    def make(self, k0: Array, form: str, kernels: str | None) -> None:
+        old = getattr(self, 'observers', None)
+        self.observers = [DisturbanceObserver(b, k0=k0, form=form, kernels=kernels)
+                          for b in self.bodies]
+        for o, prev in zip(self.observers, old or ()):
+            o.reset(prev.tau_dis_hat)
+
+    def restart(self) -> None:
+        for o in self.observers:
+            o.reset(o.tau_dis_hat)
+
+    def update(self, t_ns: int, q: Array, v: Array) -> Array:
+        """The regressors of this sample, (bodies, n)."""
+        out = np.empty((len(self.observers), len(self._zero)))
+        for i, o in enumerate(self.observers):
+            out[i] = o.update(t_ns, q, v, self._zero)
+        return np.negative(out, out=out)
+
+
 class PayloadEstimator:
     """Weigh each loaded swing from the observer's estimate (see the module docstring).
 
@@ -202,7 +271,8 @@ class PayloadEstimator:
     model : BackhoeModel
         The observer's (nominal) model, with a ``swing`` joint.
     params : PayloadParams
-        Assumed payload shape, the swing threshold and the publishing period.
+        Assumed payload shape, the swing threshold, the publishing period and the tare model
+        (``tare_model``: ``links``, ``arm`` or ``motion``, :data:`TARE_MODELS`).
     k0 : (n,) array
         The observer's gains (the 1 kg body's observer runs with the same ones).
     form : {'momentum', 'paper'}
@@ -219,6 +289,9 @@ class PayloadEstimator:
                  kernels: str | None = None) -> None:
         if 'swing' not in model.joint_names:
             raise ConfigError('payload estimation needs the swing joint (the 4-DOF chain)')
+        if params.tare_model not in TARE_MODELS:
+            raise ConfigError(f'payload.tare_model must be one of {list(TARE_MODELS)}, got '
+                              f'{params.tare_model!r}')
         self.params = params
         self.body = PayloadBodyModel(model, params)
         self._kernels = kernels
@@ -229,20 +302,32 @@ class PayloadEstimator:
         self._threshold = params.swing_threshold
         self._period_ns = max(1, int(round(params.publish_period * 1e9)))
         self.tare_enabled = tare
+        self.tare_model = params.tare_model
+        self._bias_model = (None if params.tare_model == 'motion' or not tare else
+                            _BiasModel(model, params.tare_model, k0, form, kernels))
+        #: the bias model's fitted relative errors (one per body; zero before the tare)
+        self.tare_coefficients = (np.zeros(len(self._bias_model.bodies))
+                                  if self._bias_model is not None else np.zeros(0))
+        self._ab: tuple[Array, Array] | None = None  # the tare's normal equations
         self.weighings: list[Weighing] = []
-        self._tare_t: list[int] = []            # tare samples: time since its window opened
+        self._tare_t: list[int] = []            # motion tare: time since its window opened
         self._tare_y: list[list[float]] = []    # ... and the estimate then
         self._window: str | None = None         # 'tare' | 'loaded' | 'back' | None
         self._start_ns = 0
         self._fit = _Fit()
         self._loaded = 0
-        self._past: deque[tuple[int, list[float]]] = deque()
+        self._past: deque[tuple[int, list[float], Array | None]] = deque()
         self.regressor = self._zero
 
     @property
     def tared(self) -> bool:
         """The tare swing is done (or not asked for)."""
-        return not self.tare_enabled or any(w.kind == 'tare' for w in self.weighings)
+        return not self.tare_enabled or self.tare is not None
+
+    @property
+    def tare(self) -> Weighing | None:
+        """The tare swing's weighing (what the bias alone read as), once it is done."""
+        return next((w for w in self.weighings if w.kind == 'tare'), None)
 
     @property
     def state(self) -> str:
@@ -255,15 +340,22 @@ class PayloadEstimator:
         hat = self._unit.tau_dis_hat
         self._unit = DisturbanceObserver(self.body, k0=k0, form=form, kernels=self._kernels)
         self._unit.reset(hat)
+        if self._bias_model is not None:
+            self._bias_model.make(k0, form, self._kernels)
 
     def restart(self) -> None:
         """The sample stream restarted: continue from the current estimate, as the
         observer's :meth:`~.observer.DisturbanceObserver.reset` to its estimate does."""
         self._unit.reset(self._unit.tau_dis_hat)
+        if self._bias_model is not None:
+            self._bias_model.restart()
 
-    def _bias(self, dt_ns: int) -> list[float]:
-        """The tare's estimate at the same time into its window (linear between samples,
-        held beyond its ends); zero without a tare."""
+    def _bias(self, dt_ns: int, rb: Array | None) -> list[float]:
+        """The bias of this sample: the bias model's (``rb`` its regressors), or the motion
+        tare's estimate at the same time into its window (linear between samples, held
+        beyond its ends); zero without a tare."""
+        if rb is not None:
+            return (self.tare_coefficients @ rb).tolist()
         ts, ys = self._tare_t, self._tare_y
         if not ts:
             return [0.0] * len(self._zero)
@@ -283,6 +375,8 @@ class PayloadEstimator:
         elif self.tare_enabled and not self.tared:
             self._window = 'tare'
             self._tare_t, self._tare_y = [], []
+            k = len(self.tare_coefficients)
+            self._ab = (np.zeros((k, k)), np.zeros(k))
         else:
             self._window = 'loaded'
             self._loaded += 1
@@ -305,6 +399,9 @@ class PayloadEstimator:
                      std=fit.std(n), samples=fit.n)
         self.weighings.append(w)
         if kind == 'tare':
+            if self._ab is not None and len(self.tare_coefficients):
+                a, b = self._ab
+                self.tare_coefficients = np.linalg.lstsq(a, b, rcond=None)[0]
             return None
         return PayloadReading(t_ns, w.mass, w.std, w.cycle, True)
 
@@ -323,12 +420,13 @@ class PayloadEstimator:
             As :meth:`DisturbanceObserver.update` for a sample it refuses.
         """
         r = [-x for x in self._unit.update(t_ns, q, v, self._zero).tolist()]
+        rb = self._bias_model.update(t_ns, q, v) if self._bias_model is not None else None
         self.regressor = r
         past = self._past
-        past.append((t_ns, r))
+        past.append((t_ns, r, rb))
         while len(past) > 1 and past[1][0] <= t_ns - LAG_NS:
             past.popleft()
-        z = past[0][1]  # the newest regressor at least LAG_NS old (or the oldest kept)
+        _, z, zb = past[0]  # the newest regressors at least LAG_NS old (or the oldest kept)
         rate = float(v[self._swing])
         if self._window is None:
             if not abs(rate) > self._threshold:
@@ -340,13 +438,18 @@ class PayloadEstimator:
         y = np.asarray(tau_hat, dtype=float).tolist()
         dt_ns = t_ns - self._start_ns
         if kind == 'tare':
-            self._tare_t.append(dt_ns)
-            self._tare_y.append(y)
+            if rb is not None:
+                a, b = self._ab
+                a += zb @ rb.T
+                b += zb @ np.asarray(y)
+            else:
+                self._tare_t.append(dt_ns)
+                self._tare_y.append(y)
             self._fit.add(z, r, y)
             return None
         if kind == 'back':
             return None
-        b = self._bias(dt_ns)
+        b = self._bias(dt_ns, rb)
         self._fit.add(z, r, [a - c for a, c in zip(y, b)])
         if t_ns % self._period_ns == 0 and self._fit.n >= 3:
             fit = self._fit
@@ -366,8 +469,7 @@ class PayloadEstimator:
 def payload_frame(model) -> str:
     """Name of the link that carries the payload (the bucket's), for message frames."""
     pm = model.model
-    frame = pm.frames[pm.getFrameId(TIP_FRAME)]
-    joint = frame.parentJoint if hasattr(frame, 'parentJoint') else frame.parent
+    joint = bucket_joint(model)
     for f in pm.frames:
         parent = f.parentJoint if hasattr(f, 'parentJoint') else f.parent
         if parent == joint and f.type == pin.FrameType.BODY:
@@ -398,7 +500,8 @@ def weigh_run(cfg, model: BackhoeModel, t, q: Array, v: Array, tau_hat: Array
     return est, est.run(t_ns, q, v, tau_hat)
 
 
-def weighing_table(weighings: list[Weighing], true_mass) -> list[dict]:
+def weighing_table(weighings: list[Weighing], true_mass, tare_model: str | None = None
+                   ) -> list[dict]:
     """Per loaded swing: estimated vs true payload at the window's end.
 
     ``true_mass(t_ns)`` gives the true payload [kg] at a stamp.
@@ -412,7 +515,8 @@ def weighing_table(weighings: list[Weighing], true_mass) -> list[dict]:
         rows.append({'cycle': w.cycle, 'end_s': w.end_ns * 1e-9, 'estimated_kg': w.mass,
                      'std_kg': w.std, 'true_kg': true,
                      'error_pct': 100.0 * (w.mass - true) / true if true > 0 else None,
-                     'tare_kg': tare.mass if tare else None})
+                     'tare_kg': tare.mass if tare else None, 'samples': w.samples,
+                     **({'tare_model': tare_model} if tare and tare_model else {})})
     return rows
 
 
@@ -453,6 +557,8 @@ def format_cycles(rows: list[dict]) -> str:
         lines.append(f'{r["cycle"]:>5} {r["end_s"]:>9.3f} {r["estimated_kg"]:>15.3f} '
                      f'{r["std_kg"]:>8.3f} {r["true_kg"]:>10.3f} {err:>9}')
     tare = next((r.get('tare_kg') for r in rows if r.get('tare_kg') is not None), None)
+    model = next((r.get('tare_model') for r in rows if r.get('tare_model')), None)
     if tare is not None:
-        lines.append(f'tare: the empty swing read {tare:+.3f} kg (subtracted)')
+        lines.append(f'tare: the empty swing read {tare:+.3f} kg (subtracted'
+                     + (f', tare model {model})' if model else ')'))
     return '\n'.join(lines)

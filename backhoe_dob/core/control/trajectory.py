@@ -389,7 +389,10 @@ class SwingDumpCycle:
         The dig, as for :class:`DigCycle`; its last waypoint is the carry pose (lifted,
         bucket curled) in which the run starts, swings and carries the soil.
     params : SwingDump
-        Swing angle and phase times (``swing_dump.*`` of the configuration).
+        Swing angle and phase times (``swing_dump.*`` of the configuration); with
+        ``carry_poses`` a loaded cycle moves from the dig's end to its own carry pose
+        (``lift``, ``transit_time``) and swings, dumps and returns there, each cycle with
+        its own swing angle and time when ``swing_angles`` / ``swing_times`` are given.
     """
 
     def __init__(self, model: BackhoeModel, times, waypoints, params) -> None:
@@ -408,9 +411,19 @@ class SwingDumpCycle:
             raise ConfigError(f'swing_dump.dump_pose: {exc}') from None
         swing = model.joint_names.index('swing')
         lo, hi = model.lower[swing], model.upper[swing]
-        if not lo <= params.swing_angle <= hi:
-            raise ConfigError(f'swing_dump.swing_angle {params.swing_angle} rad is outside '
-                              f'the swing limits [{lo}, {hi}]')
+        for name, angle in (('swing_angle', params.swing_angle),
+                            *(('swing_angles', a) for a in params.swing_angles)):
+            if not lo <= angle <= hi:
+                raise ConfigError(f'swing_dump.{name} {angle} rad is outside the swing '
+                                  f'limits [{lo}, {hi}]')
+        for c in range(1, params.cycles + 1):
+            pose = params.carry(c)
+            if pose is None:
+                break
+            try:
+                model.planar_inverse(*pose)
+            except KinematicsError as exc:
+                raise ConfigError(f'swing_dump.carry_poses {list(pose)}: {exc}') from None
         psi = params.swing_angle
         zero = np.zeros(4)
         knots_t, knots_p, knots_v, knots_a = [0.0], [np.append(carry, 0.0)], [zero], [zero]
@@ -439,11 +452,16 @@ class SwingDumpCycle:
                 knots_v.append(np.append(dig.task.v[k], 0.0))
                 knots_a.append(np.append(dig.task.a[k], 0.0))
             self.phases.append(Phase('dig', c, start, knots_t[-1]))
-            rest_to(params.swing_time, carry, psi, 'swing-out', c)
-            rest_to(params.dump_time, dump, psi, 'dump', c)
-            rest_to(params.dump_hold, dump, psi, 'dump-hold', c)
-            rest_to(params.dump_time, carry, psi, 'return', c)
-            rest_to(params.swing_time, carry, 0.0, 'swing-back', c)
+            pose, angle, swing_time = params.carry(c), params.angle(c), params.time(c)
+            if pose is None:
+                pose = carry
+            else:  # this cycle carries in its own pose
+                rest_to(params.transit_time, pose, 0.0, 'lift', c)
+            rest_to(swing_time, pose, angle, 'swing-out', c)
+            rest_to(params.dump_time, dump, angle, 'dump', c)
+            rest_to(params.dump_hold, dump, angle, 'dump-hold', c)
+            rest_to(params.dump_time, pose, angle, 'return', c)
+            rest_to(swing_time, pose, 0.0, 'swing-back', c)
         self.task = PiecewiseQuintic(np.array(knots_t), np.array(knots_p), np.array(knots_v),
                                      np.array(knots_a))
 

@@ -112,6 +112,9 @@ class PayloadParams:
         A swing is weighed while the swing joint's rate exceeds this [rad/s].
     publish_period : float
         Sim time between two published payload samples [s].
+    tare_model : {'links', 'arm', 'motion'}
+        How the tare swing's bias carries over to the loaded swings
+        (:class:`~..control.payload.PayloadEstimator`).
     """
 
     com: tuple[float, float, float] = (0.275, 0.0, 0.12)
@@ -120,6 +123,7 @@ class PayloadParams:
     empty_elevation: float = -0.17
     swing_threshold: float = 0.05
     publish_period: float = 0.01
+    tare_model: str = 'links'
 
     def unit_inertia(self) -> Array:
         """Rotational inertia of 1 kg of the box about its centre, bucket frame (3, 3)."""

@@ -195,9 +195,9 @@ def cycle_windows(cfg) -> list[tuple[str, float, float]]:
     if sd.tare:
         out.append(('tare', 0.0, 2.0 * sd.swing_time))
         t = 2.0 * sd.swing_time
-    for c in range(sd.cycles):
-        out.append((f'cycle {c + 1}', t, t + sd.cycle_duration(dig)))
-        t += sd.cycle_duration(dig)
+    for c in range(1, sd.cycles + 1):
+        out.append((f'cycle {c}', t, t + sd.cycle_duration(dig, c)))
+        t += sd.cycle_duration(dig, c)
     return out
 
 

@@ -1,0 +1,118 @@
+"""Weighing on any motion (docs/payload.md): one tare, three loaded swings of different
+carry pose, swing angle and swing time, offline; bad inputs refused with one line."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from backhoe_dob.core.build import make_cycle, make_nominal_model
+from backhoe_dob.core.config import load_config
+from backhoe_dob.core.control.payload import PayloadEstimator, weigh_run, weighing_table
+from backhoe_dob.core.errors import BackhoeError, ConfigError
+from backhoe_dob.core.model.soil import PayloadParams
+from backhoe_dob.core.sim.simulator import simulate
+
+#: The tare as the compact cycles of test_payload (1.5708 rad in 1 s, the dig's carry
+#: pose, the dig at twice its speed), then three loaded cycles unlike it and each other.
+VARIED = {'cycle_times': [0.0, 0.75, 1.15, 1.65, 2.5, 3.25, 4.0],
+          'swing_dump.swing_time': 1.0, 'swing_dump.dump_time': 1.6,
+          'swing_dump.dump_hold': 0.1, 'swing_dump.transit_time': 1.0,
+          'swing_dump.cycles': 3, 'swing_dump.swing_angles': [1.2, 0.6, 1.5],
+          'swing_dump.swing_times': [1.6, 0.9, 1.3],
+          'swing_dump.carry_poses': [1.2, 0.7, -4.05, 0.7, 0.2, -4.25, 1.0, 1.0, -4.1]}
+NOISELESS = {'position_noise': 0.0, 'velocity_noise': 0.0}
+
+
+def _weigh(cfg, run, **changes):
+    cfg = cfg.replace(**changes) if changes else cfg
+    est, _ = weigh_run(cfg, make_nominal_model(cfg), run.t, run.q, run.v, run.tau_dis_hat)
+    return est, weighing_table(est.weighings, lambda t: run.payload[int(round(t * 1e-6))])
+
+
+@pytest.fixture(scope='module')
+def runs():
+    out = {}
+    for name, preset, extra in (('exact', 'dig-swing-dump', {}),
+                                ('mismatch', 'dig-swing-dump-mismatch', {}),
+                                ('noiseless', 'dig-swing-dump-mismatch', NOISELESS)):
+        cfg = load_config(preset=preset, overrides={**VARIED, **extra})
+        out[name] = (cfg, simulate(cfg))
+    return out
+
+
+@pytest.fixture(scope='module')
+def weighed(runs):
+    """Each run weighed with the default tare model (links): estimator and rows."""
+    return {name: _weigh(*run) for name, run in runs.items()}
+
+
+def test_the_varied_cycles_move_as_asked(runs):
+    """Each loaded swing carries in its own pose, swings its own angle in its own time."""
+    cfg, run = runs['exact']
+    cycle = make_cycle(cfg, make_nominal_model(cfg))
+    swings = [p for p in cycle.phases if p.name == 'swing-out']
+    assert [round(p.end - p.start, 9) for p in swings] == [1.6, 0.9, 1.3]
+    assert [p.name for p in cycle.phases if p.cycle == 1][:3] == ['transit', 'dig', 'lift']
+    s = cycle.task
+    for p, angle, pose in zip(swings, [1.2, 0.6, 1.5], np.reshape(VARIED[
+            'swing_dump.carry_poses'], (3, 3))):
+        start, end = s.evaluate(p.start)[0], s.evaluate(p.end)[0]
+        np.testing.assert_allclose(start, [*pose, 0.0], atol=1e-12)
+        np.testing.assert_allclose(end, [*pose, angle], atol=1e-12)
+    assert len(run.t) == int(round(cfg.run_duration / cfg.dt))
+    assert run.payload.max() == pytest.approx(130.0, rel=1e-3)
+
+
+@pytest.mark.parametrize('name, goal', [('exact', 1e-4), ('mismatch', 1.0)])
+def test_one_tare_weighs_three_different_swings(weighed, name, goal):
+    """The goal (≤ 1 % exact, ≤ 3 % mismatch + noise) with a margin: the exact model to
+    1e-4 %, the mismatched one to 1 % (measured: ≤ 0.03 %) and within 4σ."""
+    _, rows = weighed[name]
+    assert [r['cycle'] for r in rows] == [1, 2, 3]
+    for r in rows:
+        assert r['true_kg'] == pytest.approx(130.0, rel=1e-3)
+        assert abs(r['error_pct']) <= goal, rows
+        if name == 'mismatch':
+            assert abs(r['estimated_kg'] - r['true_kg']) <= 4.0 * r['std_kg'], rows
+
+
+def test_the_link_model_carries_the_tare_where_replaying_it_does_not(runs, weighed):
+    """Without noise the 10 % light model's bias is exactly the links' own dynamics times
+    their error, so the links tare model weighs to 1e-4 % on poses and timings the tare
+    never saw, and finds that error (1/0.9 - 1 per link); replaying the tare against the
+    time into the swing (motion) is off by ~0.1 %, and no tare by ~2.5 %."""
+    cfg, run = runs['noiseless']
+    est, rows = weighed['noiseless']
+    np.testing.assert_allclose(est.tare_coefficients, 1.0 / 0.9 - 1.0, rtol=1e-4)
+    assert max(abs(r['error_pct']) for r in rows) <= 1e-4
+    _, arm = _weigh(cfg, run, **{'payload.tare_model': 'arm'})
+    assert max(abs(r['error_pct']) for r in arm) <= 1e-4
+    _, motion = _weigh(cfg, run, **{'payload.tare_model': 'motion'})
+    assert max(abs(r['error_pct']) for r in motion) >= 0.03
+    _, untared = _weigh(cfg, run, **{'swing_dump.tare': False})
+    assert min(abs(r['error_pct']) for r in untared[1:]) >= 1.5
+
+
+@pytest.mark.parametrize('change, words', [
+    ({'swing_dump.carry_poses': [1.0, 0.5, -4.1, 1.0]}, 'triples'),
+    ({'swing_dump.swing_angles': [1.0, -1.0]}, 'swing the way'),
+    ({'swing_dump.swing_angles': [1.0, 0.0]}, 'non-zero'),
+    ({'swing_dump.swing_angles': [2.0]}, 'outside the swing limits'),
+    ({'swing_dump.swing_times': [0.05]}, 'swing_times'),
+    ({'swing_dump.carry_poses': [3.0, 0.0, -4.0]}, 'carry_poses'),
+    ({'payload.tare_model': 'pose'}, 'tare_model'),
+])
+def test_bad_motions_and_tare_models_are_refused_with_one_line(change, words):
+    with pytest.raises(BackhoeError) as info:
+        cfg = load_config(preset='dig-swing-dump', overrides=change)
+        make_cycle(cfg, make_nominal_model(cfg))
+    text = str(info.value)
+    assert words in text and '\n' not in text, text
+
+
+def test_the_estimator_refuses_an_unknown_tare_model():
+    cfg = load_config(preset='dig-swing-dump')
+    with pytest.raises(ConfigError, match='tare_model must be one of') as info:
+        PayloadEstimator(make_nominal_model(cfg), PayloadParams(tare_model='pose'),
+                         k0=cfg.k0)
+    assert '\n' not in str(info.value)
