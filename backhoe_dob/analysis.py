@@ -4,8 +4,9 @@ From ``joint_states`` (measured q), ``reference_trajectory`` (every plan of the 
 state is compared with the plan in force at its stamp, sampled with the controller's
 interpolation), ``disturbance_estimate`` and ``disturbance_true``, aligned by header stamp.
 States repeated by the lockstep keep-alive are counted once (the first message of a stamp).
-A dig-swing-dump bag also gives the payload readings and truth (``payload_estimate``,
-``payload_estimate_std``, ``payload_true``: :func:`payload_cycles`).
+A dig-swing-dump bag also gives the payload readings, the buckets weighed and the truth
+(``payload_estimate``, ``payload_estimate_std``, ``payload_weight``, ``payload_true``:
+:func:`payload_cycles`).
 
 The bag is read batch by batch (a few tens of MB of chunks at a time): the metrics of
 eqs. (15)-(16) accumulate as the batches pass, so :func:`analyze_bag` needs memory for one
@@ -58,7 +59,8 @@ class RunSeries:
     tau_dis_hat: Array
     report: str = ''
     meta: dict = field(default_factory=dict)
-    #: ``{topic: (stamps [ns], masses [kg])}`` of the payload topics, when recorded
+    #: ``{topic: (stamps [ns], masses [kg])}`` of the payload topics, when recorded;
+    #: ``payload_weight``: the buckets weighed, rows of ``read_weight``
     payload: dict = field(default_factory=dict)
 
     @property
@@ -389,7 +391,8 @@ def analyze_bag(path: str | Path, *, keep_series: bool = False,
                        rows[('disturbance_estimate', 'effort')])
             if keep_series:
                 blocks.append(rows)
-        payload = {t: _masses(bag, t) for t in PAYLOAD_TOPICS if present.get(t)}
+        payload = {t: (_weights if t == 'payload_weight' else _masses)(bag, t)
+                   for t in PAYLOAD_TOPICS if present.get(t)}
         report = bag.report
         info = bag.metadata or {}
         custom = dict(info.get('custom_data') or {}) if isinstance(info, dict) else {}
@@ -449,12 +452,44 @@ def _masses(bag, topic: str) -> tuple[NDArray[np.int64], Array]:
     return t, np.array([out[k] for k in t.tolist()], dtype=float)
 
 
+def _weights(bag, topic: str) -> list[dict]:
+    """The buckets weighed on ``payload_weight`` (DiagnosticArray), in stamp order, as rows
+    of :func:`~.core.control.payload.read_weight`; a repeated stamp counts once."""
+    from .core.control.payload import WEIGHT_STATUS, read_weight
+
+    out: dict[int, dict] = {}
+    for _topic, msgtype, _log, data in bag.messages(topic):
+        d = bag.decode(msgtype, data)
+        try:
+            stamp = int(d.header.stamp.sec) * 1_000_000_000 + int(d.header.stamp.nanosec)
+            for st in d.status:
+                if st.name == WEIGHT_STATUS:
+                    out.setdefault(stamp, read_weight(stamp, {kv.key: kv.value
+                                                              for kv in st.values}))
+        except (AttributeError, TypeError, ValueError, KeyError):
+            raise BagError(f'{topic} is not a payload_weight DiagnosticArray') from None
+    return [out[k] for k in sorted(out)]
+
+
 def payload_cycles(run: RunSeries | RunAnalysis) -> list[dict]:
-    """Per loaded swing of a dig-swing-dump bag: estimated vs true payload (see
-    :func:`backhoe_dob.core.control.payload.cycles_from_readings`); [] without payload topics."""
+    """Per loaded swing of a dig-swing-dump bag: estimated vs true payload.
+
+    From the weighings on ``payload_weight`` when the bag has them (the tare used
+    included), else from the last reading of each swing on ``payload_estimate`` (see
+    :func:`backhoe_dob.core.control.payload.cycles_from_readings`); [] without payload
+    topics."""
     from .core.control.payload import cycles_from_readings
 
     p = run.payload
+    if p.get('payload_weight'):
+        tt, true = p.get('payload_true', (np.zeros(0, np.int64), np.zeros(0)))
+        rows = []
+        for w in p['payload_weight']:
+            i = int(np.searchsorted(tt, w['end_ns'], side='right')) - 1
+            m = float(true[i]) if i >= 0 else float('nan')
+            rows.append({**w, 'true_kg': m, 'error_pct':
+                         100.0 * (w['estimated_kg'] - m) / m if m > 0 else None})
+        return rows
     if 'payload_estimate' not in p or 'payload_true' not in p:
         return []
     t, mass = p['payload_estimate']

@@ -10,7 +10,7 @@ import time
 from pathlib import Path
 
 from .core.config import SuiteConfig
-from .core.control.payload import make_payload_estimator, payload_frame
+from .core.control.payload import make_payload_estimator, payload_frame, weight_message
 from .core.sim.simulator import SimulationResult, simulate
 from .core.build import make_nominal_model, make_reference
 from .core.model.wrench import tip_force_from_torque
@@ -104,6 +104,10 @@ def simulate_to_bag(cfg: SuiteConfig, path: str | Path, *, progress=None) -> Sim
             if got is not None:
                 message('/payload_estimate', inertia(t, got.mass), log)
                 message('/payload_estimate_std', inertia(t, got.std), log)
+            if got is not None and got.final:
+                e = estimator
+                message('/payload_weight', weight_message(
+                    e.weighings[-1], e.tare, e.tare_model, e.tare_coefficients, frame), log)
 
         def on_step(meas, tau_hat, ref, tau) -> None:
             t = meas.t_ns

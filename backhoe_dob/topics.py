@@ -100,6 +100,10 @@ TOPICS: tuple[Topic, ...] = (
           'observer → cab display, logs', 'every weighing kept', logged=True),
     Topic('payload_estimate_std', 'geometry_msgs/msg/InertiaStamped', RELIABLE, VOLATILE,
           10, 'observer → logs', 'its uncertainty', logged=True),
+    Topic('payload_weight', 'diagnostic_msgs/msg/DiagnosticArray', RELIABLE,
+          TRANSIENT_LOCAL, 10, 'observer → cab display, fleet, logs', 'one message per '
+          'bucket weighed (mass, 1-σ, cycle, the tare used: docs/payload.md); a display '
+          'that starts late still gets the last ones', logged=True),
     Topic('payload_true', 'geometry_msgs/msg/InertiaStamped', RELIABLE, VOLATILE, 10,
           'plant → logs', 'ground truth', logged=True),
 )
@@ -111,7 +115,8 @@ FORWARD_COMMANDS = Topic('<command_controller>/commands', 'std_msgs/msg/Float64M
                          "the forward_command_controller's own (rclcpp's default QoS)")
 
 #: The payload topics (recorded on the dig-swing-dump cycle).
-PAYLOAD_TOPICS = ('payload_estimate', 'payload_estimate_std', 'payload_true')
+PAYLOAD_TOPICS = ('payload_estimate', 'payload_estimate_std', 'payload_weight',
+                  'payload_true')
 
 TOPIC_BY_NAME = {t.name: t for t in (*TOPICS, FORWARD_COMMANDS)}
 

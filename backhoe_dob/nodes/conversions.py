@@ -5,6 +5,7 @@ import math
 
 import numpy as np
 from builtin_interfaces.msg import Duration
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import InertiaStamped, WrenchStamped
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
@@ -76,6 +77,20 @@ def fill_wrench(msg: WrenchStamped, stamp_ns: int, force) -> WrenchStamped:
     msg.header.frame_id = BASE_FRAME
     fx, fy, fz = (float(x) for x in force)
     msg.wrench.force.x, msg.wrench.force.y, msg.wrench.force.z = fx, fy, fz
+    return msg
+
+
+def fill_diagnostic_array(msg: DiagnosticArray, d: dict) -> DiagnosticArray:
+    """``msg`` filled from the plain dict ``d`` of a DiagnosticArray (payload_weight's, from
+    :func:`~..core.control.payload.weight_message`)."""
+    h = d['header']
+    msg.header.stamp.sec, msg.header.stamp.nanosec = h['stamp']['sec'], h['stamp']['nanosec']
+    msg.header.frame_id = h['frame_id']
+    msg.status = [DiagnosticStatus(
+        level=bytes([st['level']]), name=st['name'], message=st['message'],
+        hardware_id=st['hardware_id'],
+        values=[KeyValue(key=kv['key'], value=kv['value']) for kv in st['values']])
+        for st in d['status']]
     return msg
 
 

@@ -9,8 +9,9 @@ On the dig-swing-dump cycle it also weighs the payload (core PayloadEstimator,
 docs/payload.md): during each loaded swing ``payload_estimate`` (geometry_msgs/
 InertiaStamped in the bucket frame: mass [kg], assumed centre and inertia) and
 ``payload_estimate_std`` (the same with its 1-σ uncertainty as the mass), every
-``payload.publish_period`` of sim time and when the swing ends; the last weighing is on
-``diagnostics``.
+``payload.publish_period`` of sim time and when the swing ends; that bucket's weighing
+(mass, 1-σ, cycle, the tare used) on ``payload_weight`` (diagnostic_msgs/DiagnosticArray,
+transient local) and on ``diagnostics``.
 
 Holds and gaps (realtime): the observer integrates the momentum balance between two
 states with the torque applied in between, which it cannot know across a gap in
@@ -25,17 +26,18 @@ from __future__ import annotations
 import math
 import time
 
+from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import InertiaStamped, WrenchStamped
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
 from ..core.errors import BackhoeError, InputError
-from ..core.control.payload import make_payload_estimator, payload_frame
+from ..core.control.payload import make_payload_estimator, payload_frame, weight_message
 from ..core.build import make_nominal_model, make_observer
 from ..core.control.supervision import HOLD_FRAME, StampGate, implausible_state
 from ..core.model.wrench import tip_force_from_torque
-from .conversions import (JointStateWire, accept_raw_joint_state, fill_payload,
-                          fill_wrench)
+from .conversions import (JointStateWire, accept_raw_joint_state, fill_diagnostic_array,
+                          fill_payload, fill_wrench)
 from .diagnostics import Diagnostics
 from .params import NodeParameters, check_params_files
 from .ros_util import (ThrottledLogger, run_node, topic_qos)
@@ -84,6 +86,8 @@ class ObserverNode(Node):
                 InertiaStamped, 'payload_estimate', topic_qos('payload_estimate', **out))
             self.pub_payload_std = self.create_publisher(
                 InertiaStamped, 'payload_estimate_std', topic_qos('payload_estimate_std', **out))
+            self.pub_weight = self.create_publisher(
+                DiagnosticArray, 'payload_weight', topic_qos('payload_weight', **out))
             self._payload_args = (payload_frame(self.model), cfg.payload.com,
                                   cfg.payload.unit_inertia().tolist())
             self._msg_payload, self._msg_payload_std = InertiaStamped(), InertiaStamped()
@@ -165,9 +169,15 @@ class ObserverNode(Node):
         except InputError as exc:  # as the observer's: the sample is dropped
             self.log.warning('payload', 'payload estimator dropped a sample: %s', exc)
             return
-        if got is None or not (math.isfinite(got.mass) and math.isfinite(got.std)):
+        if got is None:
             return
         frame, com, unit = self._payload_args
+        if got.final:  # the bucket's weighing, for a display or a fleet system
+            est = self.payload
+            self.pub_weight.publish(fill_diagnostic_array(DiagnosticArray(), weight_message(
+                est.weighings[-1], est.tare, est.tare_model, est.tare_coefficients, frame)))
+        if not (math.isfinite(got.mass) and math.isfinite(got.std)):
+            return
         self.pub_payload.publish(fill_payload(self._msg_payload, stamp, got.mass, frame, com,
                                               unit))
         self.pub_payload_std.publish(fill_payload(self._msg_payload_std, stamp, got.std,

@@ -1,13 +1,17 @@
 """Weighing on any motion (docs/payload.md): one tare, three loaded swings of different
-carry pose, swing angle and swing time, offline; bad inputs refused with one line."""
+carry pose, swing angle and swing time, offline; the bucket's weight message read back from
+a bag; bad inputs refused with one line."""
 from __future__ import annotations
+
+import math
 
 import numpy as np
 import pytest
 
 from backhoe_dob.core.build import make_cycle, make_nominal_model
 from backhoe_dob.core.config import load_config
-from backhoe_dob.core.control.payload import PayloadEstimator, weigh_run, weighing_table
+from backhoe_dob.core.control.payload import (PayloadEstimator, read_weight, weigh_run,
+                                              weight_message, weighing_table)
 from backhoe_dob.core.errors import BackhoeError, ConfigError
 from backhoe_dob.core.model.soil import PayloadParams
 from backhoe_dob.core.sim.simulator import simulate
@@ -91,6 +95,49 @@ def test_the_link_model_carries_the_tare_where_replaying_it_does_not(runs, weigh
     assert max(abs(r['error_pct']) for r in motion) >= 0.03
     _, untared = _weigh(cfg, run, **{'swing_dump.tare': False})
     assert min(abs(r['error_pct']) for r in untared[1:]) >= 1.5
+
+
+def test_the_weight_message_reads_back_bit_for_bit(weighed):
+    est, rows = weighed['mismatch']
+    tare = est.tare
+    for w, row in zip([w for w in est.weighings if w.kind == 'loaded'], rows):
+        msg = weight_message(w, tare, est.tare_model, est.tare_coefficients, 'bucket_link')
+        (status,) = msg['status']
+        assert status['level'] == 0 and f'bucket {w.cycle}:' in status['message']
+        stamp = msg['header']['stamp']
+        stamp_ns = stamp['sec'] * 1_000_000_000 + stamp['nanosec']
+        got = read_weight(stamp_ns, {kv['key']: kv['value'] for kv in status['values']})
+        assert got['end_ns'] == w.end_ns
+        for key in ('cycle', 'estimated_kg', 'std_kg', 'tare_kg', 'samples'):
+            assert got[key] == row[key], key
+        assert got['tare_model'] == 'links'
+    bad = weight_message(est.weighings[-1].__class__(
+        'loaded', 4, 0, 10, math.nan, math.inf, 0), None, 'links', [], 'bucket_link')
+    assert bad['status'][0]['level'] == 2
+    assert read_weight(10, {kv['key']: kv['value'] for kv in bad['status'][0]['values']})[
+        'tare_kg'] is None
+
+
+def test_simulate_bag_carries_the_weights_analyze_reports(tmp_path):
+    """simulate --bag writes payload_weight as the observer node does; analyze reads it
+    back: the offline weighings, the tare included, bit for bit (the run ends 0.4 s after
+    the first loaded swing)."""
+    from backhoe_dob.analysis import analyze_bag, payload_cycles
+    from backhoe_dob.sim_bag import simulate_to_bag
+
+    cfg = load_config(preset='dig-swing-dump-mismatch', overrides={
+        **VARIED, 'duration': 10.0, 'record_topics': [
+            'joint_states', 'reference_trajectory', 'disturbance_estimate',
+            'disturbance_true', 'payload_weight', 'payload_true']})
+    result = simulate_to_bag(cfg, tmp_path / 'bag')
+    _, want = _weigh(cfg, result)
+    got = payload_cycles(analyze_bag(tmp_path / 'bag'))
+    assert len(got) == len(want) == 1
+    for g, w in zip(got, want):
+        for key in ('cycle', 'estimated_kg', 'std_kg', 'tare_kg', 'true_kg', 'error_pct',
+                    'samples'):
+            assert g[key] == w[key], key
+        assert g['tare_model'] == 'links'
 
 
 @pytest.mark.parametrize('change, words', [

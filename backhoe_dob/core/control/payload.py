@@ -26,7 +26,8 @@ with ``r_j`` the estimate of an observer of link ``j`` alone fed zero torque, ne
 relative error of each link's mass and inertia, :class:`_BiasModel`); ``arm``, one such
 error for the whole arm; ``motion``, the tare's estimates replayed against the time since
 its window opened (only for swings that move as the tare did).  Swings back (towards the
-dig) are empty and not weighed.
+dig) are empty and not weighed.  :func:`weight_message` is each weighed bucket as the
+observer node publishes it (``payload_weight``).
 
 The uncertainty is the least-squares standard error, with the residuals' lag-1
 autocorrelation ``rho`` reducing the number of independent samples to
@@ -498,6 +499,46 @@ def weigh_run(cfg, model: BackhoeModel, t, q: Array, v: Array, tau_hat: Array
     t = np.asarray(t)
     t_ns = t if t.dtype.kind in 'iu' else np.round(t * 1e9).astype(np.int64)
     return est, est.run(t_ns, q, v, tau_hat)
+
+
+#: ``status[0].name`` of a ``payload_weight`` message (docs/payload.md, "Published").
+WEIGHT_STATUS = 'backhoe_dob/bucket_weight'
+
+
+def weight_message(w: Weighing, tare: Weighing | None, tare_model: str, coefficients,
+                   frame: str) -> dict:
+    """The ``payload_weight`` message of one weighed bucket, as a plain dict of a
+    ``diagnostic_msgs/DiagnosticArray`` (the node and ``simulate --bag`` fill it alike):
+    stamp = the sample that closed the swing, one status whose ``values`` are the keys of
+    docs/payload.md; numbers in ``repr``, so they read back bit for bit."""
+    ok = math.isfinite(w.mass) and math.isfinite(w.std)
+    none = 'none'
+    values = {'cycle': str(w.cycle), 'mass_kg': repr(w.mass), 'std_kg': repr(w.std),
+              'tare_kg': repr(tare.mass) if tare else none,
+              'tare_model': tare_model if tare else none,
+              'tare_coefficients': ' '.join(repr(float(c)) for c in coefficients)
+              if tare else none,
+              'tare_end_ns': str(tare.end_ns) if tare else none,
+              'start_ns': str(w.start_ns), 'samples': str(w.samples)}
+    return {'header': {'stamp': {'sec': w.end_ns // 1_000_000_000,
+                                 'nanosec': w.end_ns % 1_000_000_000}, 'frame_id': frame},
+            'status': [{'level': 0 if ok else 2, 'name': WEIGHT_STATUS,
+                        'message': f'bucket {w.cycle}: {w.mass:.1f} ± {w.std:.1f} kg'
+                        if ok else f'bucket {w.cycle}: not weighed',
+                        'hardware_id': frame,
+                        'values': [{'key': k, 'value': v} for k, v in values.items()]}]}
+
+
+def read_weight(stamp_ns: int, values: dict[str, str]) -> dict:
+    """A ``payload_weight`` message's values back as a row of :func:`weighing_table`
+    (without ``true_kg``/``error_pct``)."""
+    def num(key):
+        v = values.get(key, 'none')
+        return None if v == 'none' else float(v)
+    return {'cycle': int(values['cycle']), 'end_s': stamp_ns * 1e-9,
+            'estimated_kg': float(values['mass_kg']), 'std_kg': float(values['std_kg']),
+            'tare_kg': num('tare_kg'), 'tare_model': values.get('tare_model', 'none'),
+            'samples': int(values.get('samples', 0)), 'end_ns': int(stamp_ns)}
 
 
 def weighing_table(weighings: list[Weighing], true_mass, tare_model: str | None = None
