@@ -163,3 +163,26 @@ def test_the_estimator_refuses_an_unknown_tare_model():
         PayloadEstimator(make_nominal_model(cfg), PayloadParams(tare_model='pose'),
                          k0=cfg.k0)
     assert '\n' not in str(info.value)
+
+
+def test_a_payload_weight_without_its_keys_is_refused_with_one_line(tmp_path):
+    """A bag whose payload_weight lacks the weighing's keys: analyze says so in one line."""
+    from backhoe_dob.analysis import _weights
+    from backhoe_dob.bag.reader import open_bag
+    from backhoe_dob.bag.schemas import BagError
+    from backhoe_dob.bag.writer import BagWriter
+
+    with BagWriter(tmp_path / 'bag') as bag:
+        bag.add_topic('/payload_weight', 'diagnostic_msgs/msg/DiagnosticArray')
+        bag.write_message('/payload_weight', {
+            'header': {'stamp': {'sec': 1, 'nanosec': 0}, 'frame_id': 'bucket_link'},
+            'status': [{'level': 0, 'name': 'backhoe_dob/bucket_weight', 'message': '',
+                        'hardware_id': '', 'values': [{'key': 'mass_kg', 'value': '1.0'}]}]},
+            1)
+    reader = open_bag(tmp_path / 'bag')
+    try:
+        with pytest.raises(BagError) as info:
+            _weights(reader, 'payload_weight')
+    finally:
+        reader.close()
+    assert 'payload_weight' in str(info.value) and '\n' not in str(info.value)

@@ -41,7 +41,8 @@ def cycle_bag(request, tmp_path_factory):
 
 def test_lockstep_whole_cycle_equals_the_offline_simulation(cycle_bag):
     """Bit for bit: the 4-DOF states, the true disturbance with the payload's torque, the
-    estimate, and every payload reading and true payload the nodes published."""
+    estimate, every payload reading and true payload the nodes published, and the bucket's
+    weight (payload_weight)."""
     from backhoe_dob.analysis import load_run
     from backhoe_dob.core.config import load_config
     from backhoe_dob.core.control.payload import weigh_run
@@ -57,8 +58,8 @@ def test_lockstep_whole_cycle_equals_the_offline_simulation(cycle_bag):
     assert len(ros.t) == len(off.t) == int(round(DURATION / cfg.dt))
     for name in ('t', 'q', 'v', 'tau_dis', 'tau_dis_hat'):
         np.testing.assert_array_equal(getattr(ros, name), getattr(off, name), err_msg=name)
-    _, readings = weigh_run(cfg, make_nominal_model(cfg), off.t, off.q, off.v,
-                            off.tau_dis_hat)
+    est, readings = weigh_run(cfg, make_nominal_model(cfg), off.t, off.q, off.v,
+                              off.tau_dis_hat)
     t, mass = ros.payload['payload_estimate']
     ts, std = ros.payload['payload_estimate_std']
     assert len(readings) > 50
@@ -69,6 +70,14 @@ def test_lockstep_whole_cycle_equals_the_offline_simulation(cycle_bag):
     tt, true = ros.payload['payload_true']
     assert len(tt) == int(DURATION / cfg.payload.publish_period)
     np.testing.assert_array_equal(true, off.payload[tt // 1_000_000])
+    # the bucket's weight on payload_weight: simulate's weighing, tare included
+    from backhoe_dob.core.control.payload import weighing_table
+    (want,) = weighing_table(est.weighings, lambda t_ns: off.payload[t_ns // 1_000_000],
+                             est.tare_model)
+    (got,) = ros.payload['payload_weight']
+    for key in ('cycle', 'end_s', 'estimated_kg', 'std_kg', 'tare_kg', 'tare_model',
+                'samples'):
+        assert got[key] == want[key], key
 
 
 def test_the_nodes_weigh_the_bucket_and_dump_it(cycle_bag):
