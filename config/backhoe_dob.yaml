@@ -34,6 +34,9 @@
       transit_time: 2.5                  # carry pose -> first dig waypoint [s]
       cycles: 2                          # cycles per run
       tare: true                         # start with an empty-bucket swing (tare)
+      swing_angles: []                   # each loaded cycle's swing in turn; [] = swing_angle
+      swing_times: []                    # each loaded cycle's swing time [s]; [] = swing_time
+      carry_poses: []                    # x, z, bucket angle triples per loaded cycle; [] = dig's end
     payload:                             # the retained soil, a box in the bucket
       com: [0.275, 0.0, 0.12]            # its centre, bucket frame [m]
       size: [0.45, 0.6, 0.3]             # its extents, bucket frame [m]
@@ -41,6 +44,7 @@
       hold_elevation: 0.35               # plant: all held while the opening faces >= this up [rad]
       empty_elevation: -0.17             # plant: none held at or below this [rad]
       swing_threshold: 0.05              # observer: weigh while the swing rate exceeds this [rad/s]
+      tare_model: links                  # links | arm | motion: the tare on any motion (docs/payload.md)
     hydraulics:                          # actuation hydraulic only (docs/hydraulics.md)
       bore: [0.05, 0.04, 0.04]           # cylinder bores: boom, stick, bucket [m]
       rod: [0.028, 0.022, 0.022]         # rod diameters [m]
