@@ -16,6 +16,17 @@ is subscribed only while its output has a reader (checked ten times a second).  
 are the estimate's (sim time), advanced by the wall time since it arrived.  Non-finite,
 wrongly sized, implausible or wrongly framed inputs are rejected and counted on
 ``diagnostics``; the outputs are always finite.
+
+``haptic.passivity`` says what keeps the force passive: ``guard`` (the default, above),
+``tdpa`` (time-domain passivity at the device's port,
+:mod:`backhoe_dob.core.operator.passivity`: a series damping that dissipates exactly what
+the port gave the hand beyond what it took), ``guard+tdpa`` or ``off``.  The port's
+velocity is the hand's as the teleop driver commands it, ``A twist / haptic.teleop_gain``
+(the inverse of :func:`~backhoe_dob.core.operator.haptic.bucket_velocity_from_hand`; zero
+while no fresh twist), and its force the one published, each force sample stamped by the
+steady clock when it is published.  The passivity observer runs in every mode; its state
+(energy in, out, the credit ``W``, the damping added, the energy dissipated) is on
+``diagnostics``.
 """
 from __future__ import annotations
 
@@ -28,6 +39,7 @@ from sensor_msgs.msg import JointState
 
 from ..core.errors import BackhoeError, InputError
 from ..core.operator.haptic import ForceShaper, HapticConfig, JointFeedbackShaper
+from ..core.operator.passivity import PassivityPort
 from ..core.operator.commands import check_twist_frame
 from .conversions import BASE_FRAME
 from .diagnostics import OK, WARN, Diagnostics
@@ -61,6 +73,8 @@ class HapticBridgeNode(Node):
         self.names = list(cfg.joint_names)
         hc = HapticConfig.from_values(cfg.values, n_joints=len(self.names))
         self.frame_id = cfg.values['haptic.frame_id']
+        self.hc = hc
+        self.port = PassivityPort(hc.tdpa, control=hc.tdpa_on)
         self.force = _Channel(ForceShaper(hc))
         self.joints = _Channel(JointFeedbackShaper(hc, len(self.names)))
         self.period_ns = int(1e9 / cfg.values['haptic.output_rate'])
@@ -83,7 +97,8 @@ class HapticBridgeNode(Node):
         self.health = create_wall_timer(self, 0.1, self.check_health)
         self.check_readers()
         self.get_logger().info(f'haptic bridge ready: max {hc.max_force:g} N, scale '
-                               f'{hc.scale:g} N/N, {cfg.values["haptic.output_rate"]:g} Hz')
+                               f'{hc.scale:g} N/N, {cfg.values["haptic.output_rate"]:g} Hz, '
+                               f'passivity {hc.passivity}')
 
     def check_config(self, cfg) -> None:
         HapticConfig.from_values(cfg.values, n_joints=len(cfg.joint_names))
@@ -95,8 +110,12 @@ class HapticBridgeNode(Node):
         self.joints.shaper.configure(hc)
         self.frame_id = cfg.values['haptic.frame_id']
         self.stale_ns = int(hc.stale_timeout * 1e9)
+        self.hc = hc
+        self.port.configure(hc.tdpa)  # the energies carry on
+        self.port.control = hc.tdpa_on
         self.get_logger().info(f'haptic shaping now max {hc.max_force:g} N, scale '
-                               f'{hc.scale:g} N/N, cut-off {hc.cutoff_hz:g} Hz')
+                               f'{hc.scale:g} N/N, cut-off {hc.cutoff_hz:g} Hz, passivity '
+                               f'{hc.passivity}')
 
     # -- inputs --------------------------------------------------------------------------
     def on_wrench(self, msg: WrenchStamped) -> None:
@@ -106,7 +125,7 @@ class HapticBridgeNode(Node):
         try:
             if frame and frame != BASE_FRAME:
                 raise InputError(f'frame {frame!r} is not {BASE_FRAME!r}')
-            out = self.force.shaper.update(now, (f.x, f.y, f.z), motion=self.motion(now))
+            out = self.force.shaper.update(now, (f.x, f.y, f.z), motion=self.guard(now))
         except InputError as exc:
             self.diag.count('wrenches_rejected')
             self.log.warning('wrench', 'rejected bucket_wrench_estimate: %s', exc)
@@ -144,13 +163,27 @@ class HapticBridgeNode(Node):
         self.twist_motion, self.twist_ns = motion, time.monotonic_ns()
 
     def motion(self, now: int) -> tuple[float, float, float] | None:
-        """The latest commanded tip velocity while fresh, else None (no guard)."""
+        """The latest commanded tip velocity while fresh, else None."""
         if self.twist_motion is None or now - self.twist_ns > self.stale_ns:
             return None
         return self.twist_motion
 
+    def guard(self, now: int) -> tuple[float, float, float] | None:
+        """The motion that guards the force (``haptic.passivity`` guard, guard+tdpa)."""
+        return self.motion(now) if self.hc.guard else None
+
+    def hand_velocity(self, now: int):
+        """The hand's velocity the commanded motion implies (device frame, the inverse of
+        :func:`~backhoe_dob.core.operator.haptic.bucket_velocity_from_hand`), zero without."""
+        motion = self.motion(now)
+        if motion is None:
+            return (0.0, 0.0, 0.0)
+        return self.hc.hand_map @ motion
+
     # -- outputs -------------------------------------------------------------------------
     def publish_force(self, now: int, out) -> None:
+        # the passivity port: observed always, corrected with haptic.passivity tdpa
+        out, _ = self.port.step(now, out, self.hand_velocity(now))
         m = self._msg_force
         ns_to_stamp(self.force.stamp(now), m.header.stamp)
         m.header.frame_id = self.frame_id
@@ -179,7 +212,7 @@ class HapticBridgeNode(Node):
         last, self.last_tick_ns = self.last_tick_ns, now
         self.diag.count('ticks')
         if self.force.published_ns <= last:
-            self.publish_force(now, self.force.shaper.update(now, motion=self.motion(now)))
+            self.publish_force(now, self.force.shaper.update(now, motion=self.guard(now)))
         if self.joints.published_ns <= last:
             self.publish_joints(now, self.joints.shaper.update(now))
 
@@ -218,6 +251,12 @@ class HapticBridgeNode(Node):
         else:
             self.diag.set(OK, 'ok')
         self.diag.values['force_n'] = ', '.join(f'{x:.3f}' for x in self.force.shaper.output)
+        port, obs = self.port, self.port.observer
+        self.diag.values.update(
+            passivity=self.hc.passivity, tdpa_energy_mj=f'{port.energy * 1e3:.4f}',
+            tdpa_in_mj=f'{obs.e_in * 1e3:.4f}', tdpa_out_mj=f'{obs.e_out * 1e3:.4f}',
+            tdpa_damping=f'{port.damping:.3f}', tdpa_dissipated_mj=f'{port.dissipated * 1e3:.4f}',
+            tdpa_active_samples=str(port.active))
 
 
 def main(args: list[str] | None = None) -> None:

@@ -248,3 +248,56 @@ def test_run_with_haptic_starts_the_bridge_and_records_the_feedback(tmp_path):
     assert len(forces) > 1000 and joints > 1000  # an estimate every step, plus keep-alive
     assert np.all(np.isfinite(f)) and f.max() <= 2.0 + 1e-9
     assert f.max() > 0.3  # the cut (from 1.5 s on) is felt
+
+
+def test_tdpa_damps_what_the_port_gives_out_and_off_lets_it_through(ros_procs, ros_client):
+    """``haptic.passivity: tdpa`` over DDS: an estimate whose reaction pushes along the hand
+    that commands the bucket (the active case the guard exists for) is damped so that the
+    published force does no work on the hand, and the observer's energy on ``diagnostics``
+    stays at zero; set to ``off`` at run time, the same exchange pushes the hand and the
+    energy goes negative (so the test fails if the controller does nothing)."""
+    proc = ros_procs.start_module(NODE, '--ros-args', '-p', 'haptic.passivity:=tdpa')
+    proc.wait_for_line('haptic bridge ready', stream='any', timeout=20)
+    client, node = ros_client, ros_client.node
+    got = {'force': [], 'diag': {}}
+
+    def on_diag(msg):
+        for st in msg.status:
+            if st.name.endswith('haptic_bridge_node'):
+                got['diag'] = {kv.key: kv.value for kv in st.values}
+
+    node.create_subscription(WrenchStamped, 'haptic/force_feedback', lambda m: got['force'].append(
+        (m.wrench.force.x, m.wrench.force.y, m.wrench.force.z)), ESTIMATE_QOS)
+    node.create_subscription(DiagnosticArray, 'diagnostics', on_diag, 10)
+    pub_w = node.create_publisher(WrenchStamped, 'bucket_wrench_estimate', ESTIMATE_QOS)
+    pub_t = node.create_publisher(TwistStamped, 'teleop/bucket_twist', COMMAND_QOS)
+    assert client.spin_until(lambda: pub_w.get_subscription_count() > 0
+                             and pub_t.get_subscription_count() > 0, timeout=15)
+    v_hand = np.reshape(TOUCH_AXIS_MAP, (3, 3)) @ [0.2, 0.0, 0.0]  # teleop_gain 1
+    pushing = (-60.0, 0.0, -30.0)
+    assert _steady_force(pushing) @ v_hand > 0.1  # unguarded, it pushes the hand
+
+    def both(k):
+        pub_t.publish(_twist(0.2, 0.0))
+        return _wrench(pushing, k * 2_000_000)
+
+    def diag(key):
+        return float(got['diag'].get(key, 'nan'))
+
+    assert _stream_until(client, pub_w, both,
+                         lambda: len(got['force']) > 300 and diag('tdpa_active_samples') > 100)
+    f = np.array(got['force'][-50:])
+    assert np.all(f @ v_hand <= 1e-6), f @ v_hand      # no work on the hand
+    assert np.linalg.norm(f[-1]) > 0.2                  # the perpendicular part is still felt
+    assert got['diag']['passivity'] == 'tdpa'
+    assert diag('tdpa_energy_mj') >= -1e-3 and diag('tdpa_dissipated_mj') > 0
+    assert diag('tdpa_out_mj') <= diag('tdpa_in_mj') + 1e-3
+    assert all(r.successful for r in client.set_parameters(
+        'haptic_bridge_node', {'haptic.passivity': 'off'}))
+    got['force'].clear()
+    assert _stream_until(client, pub_w, both,
+                         lambda: got['diag'].get('passivity') == 'off'
+                         and diag('tdpa_energy_mj') < -5.0)  # 0.2 W into the hand: 5 mJ
+    f = np.array(got['force'][-50:])
+    assert np.all(f @ v_hand > 0.1)
+    assert proc.returncode is None

@@ -390,6 +390,30 @@ PARAMS: tuple[ParamSpec, ...] = (
        lo=0.0, lo_open=True, length=JOINT, runtime=True),
     _p('haptic.frame_id', 'haptic_bridge_node', 'haptic_device',
        'frame_id of haptic/force_feedback', runtime=True),
+    _p('haptic.passivity', 'haptic_bridge_node', 'guard',
+       'What keeps the rendered force passive: guard (drop the part of the estimate that '
+       'opposes the commanded motion), tdpa (time-domain passivity at the device port: a '
+       'damping that dissipates exactly what the port gave out beyond what it took), '
+       'guard+tdpa, or off; the passivity observer runs in every mode (docs/frontends.md, '
+       'Passivity)', choices=('guard', 'tdpa', 'guard+tdpa', 'off'), runtime=True),
+    _p('haptic.teleop_gain', 'haptic_bridge_node', 1.0,
+       'Bucket m/s per hand m/s of the device driver that commands teleop/bucket_twist: '
+       'the hand velocity the passivity observer takes is A twist / gain', lo=0.0,
+       lo_open=True, runtime=True),
+    _p('haptic.tdpa_velocity_threshold', 'haptic_bridge_node', 1.0e-3,
+       'Below this hand speed the passivity controller adds no damping (noise at low '
+       'speed) [m/s]', lo=0.0, hi=0.1, runtime=True),
+    _p('haptic.tdpa_max_damping', 'haptic_bridge_node', 20.0,
+       'Cap of the damping that pays an energy debt, beyond cancelling the output [N s/m]; '
+       'keep it below 2 m / period of the device and hand', lo=0.0, lo_open=True,
+       hi=1000.0, runtime=True),
+    _p('haptic.tdpa_energy_cap', 'haptic_bridge_node', 0.01,
+       'Largest energy credit the passivity observer keeps, so a long passive stretch '
+       'cannot fund a later active burst [J]; 0 = unbounded', lo=0.0, hi=10.0,
+       runtime=True),
+    _p('haptic.tdpa_debt', 'haptic_bridge_node', 'damp',
+       'While the port owes energy: damp (keep the force, add the damping that pays) or '
+       'withhold (render only that damping)', choices=('damp', 'withhold'), runtime=True),
     # -- trajectory_node teleop mode
     _p('trajectory_mode', 'trajectory_node', 'cycle',
        'cycle: publish the dig cycle; teleop: integrate teleop/bucket_twist into short '

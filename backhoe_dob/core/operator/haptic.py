@@ -75,6 +75,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from ..config.table import checked, section
 from ..errors import InputError
+from .passivity import SERIES, PassivityConfig
 
 Array = NDArray[np.float64]
 
@@ -117,6 +118,17 @@ def bucket_velocity_from_hand(axis_map: ArrayLike, v_hand: ArrayLike, gain: floa
     return gain * (A.T @ np.asarray(v_hand, dtype=float))
 
 
+def hand_velocity_from_bucket(axis_map: ArrayLike, v_bucket: ArrayLike, gain: float = 1.0
+                              ) -> Array:
+    """The inverse of :func:`bucket_velocity_from_hand`: ``v_hand = (Aᵀ)⁺ v_b / gain`` (the
+    pseudo-inverse, so a map that drops an axis gives no velocity along it); ``A v_b / gain``
+    for the shipped maps, which are rotations."""
+    if not gain > 0:
+        raise ValueError(f'gain must be > 0, got {gain}')
+    A = np.asarray(axis_map, dtype=float).reshape(3, 3)
+    return np.linalg.pinv(A.T) @ np.asarray(v_bucket, dtype=float) / gain
+
+
 @dataclass(frozen=True)
 class HapticConfig:
     """Shaping of the bucket force into a device force (see the module docstring).
@@ -143,6 +155,13 @@ class HapticConfig:
         Time to ramp the output to zero once stale [s]; 0 = at once.
     joint_scale : (n,) array
         Loading torque mapped to ±1 on ``haptic/joint_feedback`` [N m], > 0.
+    passivity : str
+        ``guard``, ``tdpa``, ``guard+tdpa`` or ``off`` (``haptic.passivity``).
+    teleop_gain : float
+        ``k`` of :func:`bucket_velocity_from_hand` of the driver that commands the bucket.
+    tdpa : PassivityConfig
+        The device port's observer and controller (series form: the device has impedance
+        causality), from ``haptic.tdpa_*``; ``max_gap`` is ``stale_timeout``.
     """
 
     axis_map: Array
@@ -155,6 +174,24 @@ class HapticConfig:
     stale_timeout: float = 0.1
     stale_ramp_time: float = 0.25
     joint_scale: Array = None  # type: ignore[assignment]
+    passivity: str = 'guard'
+    teleop_gain: float = 1.0
+    tdpa: PassivityConfig = PassivityConfig()
+
+    @cached_property
+    def hand_map(self) -> Array:
+        """(3, 3): the hand velocity per bucket velocity, ``(Aᵀ)⁺ / teleop_gain``."""
+        return np.linalg.pinv(self.axis_map.T) / self.teleop_gain
+
+    @property
+    def guard(self) -> bool:
+        """Whether the commanded motion guards the force (``guard``, ``guard+tdpa``)."""
+        return self.passivity in ('guard', 'guard+tdpa')
+
+    @property
+    def tdpa_on(self) -> bool:
+        """Whether the passivity controller corrects the output (``tdpa``, ``guard+tdpa``)."""
+        return self.passivity in ('tdpa', 'guard+tdpa')
 
     @cached_property
     def joint_scale_list(self) -> list[float]:
@@ -184,7 +221,14 @@ class HapticConfig:
                    scale=v['scale'], deadband=v['deadband'], cutoff_hz=v['cutoff_hz'],
                    rate_limit=v['rate_limit'], max_force=v['max_force'],
                    max_input_force=v['max_input_force'], stale_timeout=v['stale_timeout'],
-                   stale_ramp_time=v['stale_ramp_time'], joint_scale=scale)
+                   stale_ramp_time=v['stale_ramp_time'], joint_scale=scale,
+                   passivity=v['passivity'], teleop_gain=v['teleop_gain'],
+                   tdpa=PassivityConfig(form=SERIES,
+                                        velocity_threshold=v['tdpa_velocity_threshold'],
+                                        max_damping=v['tdpa_max_damping'],
+                                        energy_cap=v['tdpa_energy_cap'],
+                                        debt=v['tdpa_debt'], max_gap=v['stale_timeout'],
+                                        max_force=v['max_force']))
 
 
 class _RampedShaper:
