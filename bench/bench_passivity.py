@@ -5,6 +5,7 @@ operator and device of ``core.operator.virtual_hand`` against a stiff soil conta
 For every round-trip delay and loss, three ways of running the device's port:
 
 - ``off``: the passivity observer only;
+- ``guard``: the haptic bridge's default, no force along the device's motion (observer only);
 - ``tdpa``: Hannaford & Ryu's series controller on the sampled observer ``ΔT Σ f_k v_k``,
   a deficit paid by damping on top of the force (``debt: damp``, what the haptic bridge runs
   by default with ``haptic.passivity: tdpa``);
@@ -41,6 +42,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from backhoe_dob.core.sim.delayed_teleop import TeleopSetup, run_teleop, unstable  # noqa: E402
 
 MODES = {'off': dict(tdpa=False),
+         'guard': dict(tdpa=False, guard=True),
          'tdpa': dict(tdpa=True, settle=False, debt='damp'),
          'tdpa exact': dict(tdpa=True, settle=True, debt='withhold')}
 #: Observed energy below this counts as active for the instability search [J].

@@ -2,6 +2,7 @@
 bilateral loop (core/sim/delayed_teleop.py)."""
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -177,7 +178,8 @@ def test_a_stiff_contact_across_20_ms_is_stable_with_tdpa_and_oscillates_without
 
 
 def test_with_the_exact_observer_the_exact_energy_stays_passive_at_200_ms():
-    on = run_teleop(TeleopSetup(rtt=0.200, loss=0.05, settle=True))
+    s = TeleopSetup(rtt=0.200, loss=0.05, settle=True)
+    on = run_teleop(dataclasses.replace(s, port=dataclasses.replace(s.port, debt='withhold')))
     assert on.min_energy >= -TOL and on.max_excursion < 0.010
     assert not math.isinf(on.decay_time())
     off = run_teleop(TeleopSetup(rtt=0.200, loss=0.05, tdpa=False))

@@ -129,7 +129,7 @@ class PassivityConfig:
     energy_cap: float = 0.0
     max_gap: float = 0.05
     max_force: float = 0.0
-    debt: str = 'withhold'
+    debt: str = 'damp'
 
     def __post_init__(self) -> None:
         if self.form not in (SERIES, PARALLEL):

@@ -121,6 +121,9 @@ class TeleopSetup:
     settle : bool
         Observe the exact energy of each period (:meth:`PassivityPort.settle`) instead of
         ``f_k v_k ΔT``.
+    guard : bool
+        The haptic bridge's guard before the controller: no force along the device's
+        motion (the bridge takes the motion from the commanded twist, here the velocity).
     seed : int
         Of the jitter and loss.
     """
@@ -140,6 +143,7 @@ class TeleopSetup:
     servo_time: float = 0.001
     max_force: float = 3.0
     settle: bool = False
+    guard: bool = False
     seed: int = 1
 
 
@@ -242,6 +246,8 @@ def run_teleop(setup: TeleopSetup) -> TeleopRun:
         # -- operator station: the newest remote force, rendered as its reaction
         got = back.receive(t)
         f = 0.0 if got is None else max(-f_max, min(f_max, -got[0]))
+        if s.guard and f * v_m > 0.0:
+            f = 0.0  # the bridge's guard, 1-D: no force along the motion
         (f,), _ = port.step(k * dt_ns, [f], [v_m])  # limited to f_max again inside
         fwd.send(t, (x_m,))
         aim = min(1.0, t / s.approach) * target
