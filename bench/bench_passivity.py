@@ -16,8 +16,9 @@ Columns: the least observed energy and the least exact energy [mJ] (passive: >= 
 largest distance of the device from where the operator aims it [mm]; the time from first
 contact until the device stays within 0.5 mm of where it rests ("sustained": still
 oscillating in the last 0.5 s); transparency, RMS(force rendered - remote reaction at the
-same instant) after contact, as % of the peak remote force; energy the controller
-dissipated [mJ].  Then, without a controller, the least round-trip delays (1 ms steps) at
+same instant) after contact, as % of the peak remote force; the delay floor, what that
+would be for a rendering that only delayed the remote force by RTT/2 (and clipped it to the
+device's limit): the link's share of the error; energy the controller dissipated [mJ].  Then, without a controller, the least round-trip delays (1 ms steps) at
 which the loop gives out energy and at which it no longer settles.  Deterministic (seeded jitter and loss); the load average
 is printed with the table because the figures are the same under any load.
 
@@ -59,8 +60,9 @@ def setup(rtt: float, loss: float, mode: str, seconds: float) -> TeleopSetup:
 
 
 def row(rtt: float, loss: float, mode: str, seconds: float) -> dict:
-    r = run_teleop(setup(rtt, loss, mode, seconds))
-    return dict(rtt_ms=rtt * 1e3, loss=loss, mode=mode,
+    s = setup(rtt, loss, mode, seconds)
+    r = run_teleop(s)
+    return dict(delay_floor_pct=r.delay_floor(rtt / 2, s.max_force) * 100,rtt_ms=rtt * 1e3, loss=loss, mode=mode,
                 min_observed_mj=r.min_observed * 1e3, min_exact_mj=r.min_energy * 1e3,
                 max_excursion_mm=r.max_excursion * 1e3, decay_s=r.decay_time(),
                 transparency_pct=r.transparency * 100, dissipated_mj=r.dissipated * 1e3)
@@ -105,14 +107,14 @@ def main(argv: list[str] | None = None) -> int:
           f'{s.hand.hand_stiffness:g} N/m, {s.hand.hand_damping:g}+{s.hand.device_damping:g} '
           f'N s/m; jitter {s.jitter:.0%}; {args.seconds:g} s per run')
     print('| RTT ms | loss | mode | min observed mJ | min exact mJ | max excursion mm | '
-          'settles after s | transparency % | dissipated mJ |')
-    print('|---|---|---|---|---|---|---|---|---|')
+          'settles after s | transparency % | delay floor % | dissipated mJ |')
+    print('|---|---|---|---|---|---|---|---|---|---|')
     for r in rows:
         decay = 'sustained' if math.isinf(r['decay_s']) else f'{r["decay_s"]:.2f}'
         print(f'| {r["rtt_ms"]:g} | {r["loss"]:.0%} | {r["mode"]} | '
               f'{r["min_observed_mj"]:.4g} | {r["min_exact_mj"]:.4g} | '
               f'{r["max_excursion_mm"]:.2f} | {decay} | {r["transparency_pct"]:.1f} | '
-              f'{r["dissipated_mj"]:.2f} |')
+              f'{r["delay_floor_pct"]:.1f} | {r["dissipated_mj"]:.2f} |')
     for loss, (active, sustained) in onsets.items():
         def ms(x):
             return '> 40' if x is None else f'{x * 1e3:g}'

@@ -102,6 +102,32 @@ def test_the_parallel_form_corrects_the_velocity():
     assert port.energy == pytest.approx(0.0, abs=1e-15)
 
 
+def test_across_a_channel_the_port_gives_out_at_most_the_credit_received():
+    """The two-port form: the credit is the other side's input energy as it arrives."""
+    port = PassivityPort(PassivityConfig(velocity_threshold=0.0))
+    for k in range(300):  # 10 mW out; 1 mJ put in at the other side, arrived after 50 ms
+        port.step(k * MS, [0.2], [0.05], credit=0.0 if k < 50 else 1e-3)
+    assert port.observer.e_out == pytest.approx(1e-3, rel=1e-9)
+    assert port.energy == pytest.approx(0.0, abs=1e-15)
+    assert port.observer.e_in == 0.0  # nothing of its own: all from the credit
+
+
+def test_the_bridge_maps_the_commanded_twist_back_to_the_hand():
+    """The bridge's port velocity inverts the driver's mapping, for the Touch map and for a
+    map that drops an axis (the pseudo-inverse: nothing along it)."""
+    from backhoe_dob.core.config import PARAMS
+    from backhoe_dob.core.operator.haptic import HapticConfig, bucket_velocity_from_hand
+    values = {p.name: p.default for p in PARAMS}
+    values['haptic.teleop_gain'] = 2.5
+    hc = HapticConfig.from_values(values)
+    v_hand = np.array([0.03, -0.1, 0.2])
+    v_b = bucket_velocity_from_hand(hc.axis_map, v_hand, 2.5)
+    np.testing.assert_allclose(hc.hand_map @ v_b, v_hand, atol=1e-12)
+    values['haptic.axis_map'] = [1.0, 0, 0, 0, 0, 0, 0, 0, 1.0]  # device y unused
+    flat = HapticConfig.from_values(values)
+    np.testing.assert_allclose(flat.hand_map @ [0.5, 0.7, 1.0], [0.2, 0.0, 0.4], atol=1e-12)
+
+
 def test_energy_cap_forgets_credit_above_it():
     port = PassivityPort(PassivityConfig(energy_cap=1e-3))
     for k in range(200):

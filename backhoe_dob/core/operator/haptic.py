@@ -118,17 +118,6 @@ def bucket_velocity_from_hand(axis_map: ArrayLike, v_hand: ArrayLike, gain: floa
     return gain * (A.T @ np.asarray(v_hand, dtype=float))
 
 
-def hand_velocity_from_bucket(axis_map: ArrayLike, v_bucket: ArrayLike, gain: float = 1.0
-                              ) -> Array:
-    """The inverse of :func:`bucket_velocity_from_hand`: ``v_hand = (Aᵀ)⁺ v_b / gain`` (the
-    pseudo-inverse, so a map that drops an axis gives no velocity along it); ``A v_b / gain``
-    for the shipped maps, which are rotations."""
-    if not gain > 0:
-        raise ValueError(f'gain must be > 0, got {gain}')
-    A = np.asarray(axis_map, dtype=float).reshape(3, 3)
-    return np.linalg.pinv(A.T) @ np.asarray(v_bucket, dtype=float) / gain
-
-
 @dataclass(frozen=True)
 class HapticConfig:
     """Shaping of the bucket force into a device force (see the module docstring).
@@ -180,7 +169,10 @@ class HapticConfig:
 
     @cached_property
     def hand_map(self) -> Array:
-        """(3, 3): the hand velocity per bucket velocity, ``(Aᵀ)⁺ / teleop_gain``."""
+        """(3, 3): the hand velocity per bucket velocity, ``(Aᵀ)⁺ / teleop_gain``: the
+        inverse of :func:`bucket_velocity_from_hand` (the pseudo-inverse, so a map that
+        drops an axis gives no velocity along it; ``A / teleop_gain`` for the shipped maps,
+        which are rotations)."""
         return np.linalg.pinv(self.axis_map.T) / self.teleop_gain
 
     @property

@@ -220,6 +220,20 @@ class TeleopRun:
         return float(np.sqrt(np.mean((self.f_m[sel] - self.f_e[sel]) ** 2)) / peak)
 
 
+    def delay_floor(self, delay: float, max_force: float) -> float:
+        """What :attr:`transparency` would be for a rendering that only delayed the remote
+        reaction of this run by ``delay`` [s] and clipped it to ``max_force`` [N]: the part
+        of the error that is the link's, not the controller's."""
+        sel = self.t >= self.contact_at
+        peak = np.max(np.abs(self.f_e[sel])) if sel.any() else 0.0
+        if peak == 0.0:
+            return 0.0
+        d = int(round(delay / (self.t[1] - self.t[0])))
+        late = np.clip(np.concatenate([np.zeros(d), self.f_e[:self.f_e.size - d]]),
+                       -max_force, max_force)
+        return float(np.sqrt(np.mean((late[sel] - self.f_e[sel]) ** 2)) / peak)
+
+
 def run_teleop(setup: TeleopSetup) -> TeleopRun:
     """Run the delayed bilateral loop of the module docstring (1-D, along the contact's
     normal; the device's other axes carry nothing)."""
