@@ -181,6 +181,12 @@
       output_rate: 500.0                 # [Hz] least publishing rate
       joint_scale: [150.0, 150.0, 50.0]  # [N m] reaction shown as -+1 on haptic/joint_feedback
       frame_id: haptic_device
+      passivity: guard                   # guard | tdpa | guard+tdpa | off (docs/frontends.md)
+      teleop_gain: 1.0                   # bucket m/s per hand m/s of the twist's driver
+      tdpa_velocity_threshold: 0.001     # [m/s] no damping below (noise at low speed)
+      tdpa_max_damping: 20.0             # [N s/m] cap of the damping that pays a debt
+      tdpa_energy_cap: 0.01              # [J] largest credit kept; 0 = unbounded
+      tdpa_debt: damp                    # damp | withhold, while the port owes energy
     # -- frontend_node
     frontend:                            # backhoe-dob frontend: WebSocket gateway + page
       host: 127.0.0.1                    # listen address (0.0.0.0 = every interface)
