@@ -164,10 +164,8 @@ def test_the_virtual_hand_settles_where_its_spring_balances_the_force():
     assert np.all(np.abs(v) < 1e-9)
     # undamped, the symplectic step keeps the oscillation's energy (no growth of its own)
     free = VirtualHand(HandParams(hand_damping=0.0, device_damping=0.0), x0=(0.01, 0, 0))
-    m, k = 0.55, 200.0
-    xs = [free.step((0, 0, 0), (0, 0, 0))[0][0] for _ in range(20000)]
+    xs = [free.step((0, 0, 0), (0, 0, 0))[0][0] for _ in range(20000)]  # 20 s, 38 cycles
     assert max(abs(x) for x in xs[-2000:]) == pytest.approx(0.01, rel=0.01)
-    assert m > 0 and k > 0
 
 
 def test_the_channel_delays_jitters_loses_and_keeps_the_newest():
