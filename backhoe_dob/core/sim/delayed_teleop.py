@@ -209,29 +209,27 @@ class TeleopRun:
         away = np.nonzero((np.abs(self.x_m - rest) > tol) & (self.t >= self.contact_at))[0]
         return 0.0 if away.size == 0 else float(self.t[away[-1]] - self.contact_at)
 
-    @property
-    def transparency(self) -> float:
-        """RMS of (rendered - remote reaction) after contact, as a fraction of the peak
-        remote force."""
+    def _error_after_contact(self, rendered: Array) -> float:
+        """RMS of (rendered - remote reaction) after contact / the peak remote force."""
         sel = self.t >= self.contact_at
         peak = np.max(np.abs(self.f_e[sel])) if sel.any() else 0.0
         if peak == 0.0:
             return 0.0
-        return float(np.sqrt(np.mean((self.f_m[sel] - self.f_e[sel]) ** 2)) / peak)
+        return float(np.sqrt(np.mean((rendered[sel] - self.f_e[sel]) ** 2)) / peak)
 
+    @property
+    def transparency(self) -> float:
+        """RMS of (rendered - remote reaction) after contact, as a fraction of the peak
+        remote force."""
+        return self._error_after_contact(self.f_m)
 
     def delay_floor(self, delay: float, max_force: float) -> float:
         """What :attr:`transparency` would be for a rendering that only delayed the remote
         reaction of this run by ``delay`` [s] and clipped it to ``max_force`` [N]: the part
         of the error that is the link's, not the controller's."""
-        sel = self.t >= self.contact_at
-        peak = np.max(np.abs(self.f_e[sel])) if sel.any() else 0.0
-        if peak == 0.0:
-            return 0.0
         d = int(round(delay / (self.t[1] - self.t[0])))
-        late = np.clip(np.concatenate([np.zeros(d), self.f_e[:self.f_e.size - d]]),
-                       -max_force, max_force)
-        return float(np.sqrt(np.mean((late[sel] - self.f_e[sel]) ** 2)) / peak)
+        late = np.concatenate([np.zeros(d), self.f_e[:self.f_e.size - d]])
+        return self._error_after_contact(np.clip(late, -max_force, max_force))
 
 
 def run_teleop(setup: TeleopSetup) -> TeleopRun:
