@@ -73,6 +73,10 @@ def run(args: argparse.Namespace) -> int:
                for dob, r in results.items()}
     main = metrics[cfg.use_dob]
     payload = _payload_cycles(cfg, result)
+    energy = []
+    if result.hydraulic is not None:
+        from ..core.sim.hydraulic_plant import energy_per_cycle
+        energy = energy_per_cycle(cfg, result)
     if args.plots:
         from ..plots import plot_runs
         paths = plot_runs({label(d): series(results[d]) for d in (True, False)},
@@ -89,7 +93,8 @@ def run(args: argparse.Namespace) -> int:
                                 sim_seconds=result.sim_seconds,
                                 wall_seconds=result.wall_seconds,
                                 engine=cfg.engine, **extra,
-                                **({'payload_cycles': payload} if payload else {})))
+                                **({'payload_cycles': payload} if payload else {}),
+                                **({'energy_cycles': energy} if energy else {})))
         return 0
     order = sorted(results, reverse=True)
     print(f'preset: {args.preset or "(parameter file)"}   engine: {cfg.engine}   '
@@ -99,6 +104,9 @@ def run(args: argparse.Namespace) -> int:
     print(format_table([(label(d), metrics[d]) for d in order]))
     if payload:
         print(format_cycles(payload))
+    if energy:
+        from ..core.sim.hydraulic_plant import format_energy
+        print(format_energy(energy))
     if args.plots:
         print('plots: ' + ', '.join(str(p) for p in paths))
     if args.bag:

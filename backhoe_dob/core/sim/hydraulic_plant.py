@@ -290,12 +290,35 @@ def energy_per_cycle(cfg, result, hydraulics: HydraulicModel | None = None) -> l
     ``hydraulics``: the run's actuators (default: built from ``cfg`` on its URDF)."""
     if result.hydraulic is None:
         raise InputError('energy per cycle needs a run with actuation: hydraulic')
+    h = result.hydraulic
+    return energy_of_cycles(cfg, result.t, result.q, result.v, h['pressure_true'],
+                            h['spool'], hydraulics)
+
+
+def energy_of_cycles(cfg, t: Array, q: Array, v: Array, pressure: Array, spool: Array,
+                     hydraulics: HydraulicModel | None = None) -> list[dict]:
+    """:func:`energy_per_cycle` of series given one by one: ``t`` (N,) [s], ``q``, ``v``
+    (N, n), ``pressure`` (N, 2n) [Pa] and ``spool`` (N, n) (a bag's: the measured pressures
+    and the valve commands)."""
     hyd = hydraulics or HydraulicModel(cfg.hydraulics, BackhoeModel(
         cfg.urdf_path, locked_joints=cfg.locked_joints))
-    h = result.hydraulic
     rows = []
+    end = float(t[-1]) if len(t) else 0.0
     for label, t0, t1 in cycle_windows(cfg):
-        e = hydraulic_energy(hyd, result.t, result.q, result.v, h['pressure_true'],
-                             h['spool'], window=(t0, t1))
+        if t0 >= end:
+            break  # a run cut short (duration): its cycles up to where it ended
+        t1 = min(t1, end)
+        e = hydraulic_energy(hyd, t, q, v, pressure, spool, window=(t0, t1))
         rows.append({'cycle': label, 't0': t0, 't1': t1, **e})
     return rows
+
+
+def format_energy(rows: list[dict]) -> str:
+    """One line per cycle: what ``simulate`` and ``analyze`` print of a hydraulic run."""
+    def kj(x: float) -> str:
+        return f'{x * 1e-3:.2f} kJ'
+    return '\n'.join(
+        f'energy, {r["cycle"]} ({r["t0"]:g}-{r["t1"]:g} s): pump {kj(r["pump"])} (p_S Q), '
+        f'throttled {kj(r["throttling"])}, relief {kj(r["relief"])}, into the arm '
+        f'{kj(r["actuator_work"])} (friction {kj(r["friction"])}), return line '
+        f'{kj(r["return_line"])}' for r in rows)
