@@ -475,3 +475,78 @@ def load_run(path: str | Path) -> RunSeries:
     result = analyze_bag(path, keep_series=True)
     assert result.series is not None
     return result.series
+
+
+# -- hydraulic runs (actuation: hydraulic) ---------------------------------------------------
+
+def _by_stamp(bag, topic: str, field: str, names: list[str]) -> dict[int, Array]:
+    """``{stamp: values of field in names' order}`` of a JointState topic, the first
+    message of each stamp (a lockstep keep-alive repeats it)."""
+    out: dict[int, Array] = {}
+    for _topic, _type, _log, data in bag.messages(topic):
+        msg = decode_joint_state(data)
+        if msg.stamp_ns in out:
+            continue
+        values = dict(zip(msg.names, getattr(msg, field)))
+        try:
+            out[msg.stamp_ns] = np.array([values[n] for n in names], dtype=float)
+        except KeyError as exc:
+            raise BagError(f'{topic} has no {exc.args[0]}') from None
+    return out
+
+
+def hydraulic_series(path: str | Path, joint_names: tuple[str, ...]) -> dict[str, Array] | None:
+    """A hydraulic bag's series aligned by stamp (states with their pressures and valve
+    commands): ``t`` [s], ``q``, ``v``, ``pressure`` (measured, (N, 2n), p_A, p_B per joint
+    [Pa]) and ``valve`` (commands, (N, n)); None for a bag without ``chamber_pressures`` and
+    ``valve_command``."""
+    from .topics import chamber_names
+    bag = open_bag(path)
+    try:
+        present = {bare(name) for name, info in bag.topics().items() if info.message_count}
+        if not {'chamber_pressures', 'valve_command'} <= present:
+            return None
+        names = list(joint_names)
+        states = _by_stamp(bag, 'joint_states', 'position', names)
+        rates = _by_stamp(bag, 'joint_states', 'velocity', names)
+        pressure = _by_stamp(bag, 'chamber_pressures', 'effort', chamber_names(names))
+        valve = _by_stamp(bag, 'valve_command', 'position', names)
+    finally:
+        bag.close()
+    stamps = sorted(set(states) & set(pressure) & set(valve))
+    return {'t': np.array(stamps, dtype=float) * 1e-9,
+            'q': np.array([states[k] for k in stamps]).reshape(len(stamps), -1),
+            'v': np.array([rates[k] for k in stamps]).reshape(len(stamps), -1),
+            'pressure': np.array([pressure[k] for k in stamps]).reshape(len(stamps), -1),
+            'valve': np.array([valve[k] for k in stamps]).reshape(len(stamps), -1)}
+
+
+def hydraulic_labels(cfg) -> dict[str, str]:
+    """What a hydraulic run's bag records beyond the others' labels (bag custom_data): its
+    actuation and every value it ran with (``config``, JSON), from which
+    :func:`energy_cycles` rebuilds its actuators; {} for any other run."""
+    import json
+
+    if cfg.actuation != 'hydraulic':
+        return {}
+    return {'actuation': cfg.actuation, 'config': json.dumps(dict(cfg.values))}
+
+
+def energy_cycles(path: str | Path, run: RunAnalysis) -> list[dict]:
+    """Energy per cycle of a hydraulic bag (pump, throttling, relief, ...: the rows of
+    :func:`~.core.sim.hydraulic_plant.energy_of_cycles`), from its measured pressures and
+    valve commands on the actuators of the configuration it records (``config``); [] for
+    any other bag."""
+    import json
+
+    from .core.config import load_config
+    from .core.sim.hydraulic_plant import energy_of_cycles
+
+    custom = run.meta.get('custom', {})
+    if custom.get('actuation') != 'hydraulic' or 'config' not in custom:
+        return []
+    cfg = load_config(overrides=json.loads(custom['config']))
+    h = hydraulic_series(path, tuple(cfg.joint_names))
+    if h is None or len(h['t']) < 2:
+        return []
+    return energy_of_cycles(cfg, h['t'], h['q'], h['v'], h['pressure'], h['valve'])

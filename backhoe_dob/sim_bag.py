@@ -15,7 +15,8 @@ from .core.sim.simulator import SimulationResult, simulate
 from .core.build import make_nominal_model, make_reference
 from .core.model.wrench import tip_force_from_torque
 from .core.errors import ConfigError
-from .topics import PAYLOAD_TOPICS, TOPIC_BY_NAME, bare
+from .analysis import hydraulic_labels
+from .topics import HYDRAULIC_TOPICS, PAYLOAD_TOPICS, TOPIC_BY_NAME, bare, chamber_names
 from .bag.cdr import encode_clock, encode_joint_state, encode_wrench_stamped
 from .bag.options import bag_options
 from .bag.writer import BagWriter
@@ -60,10 +61,13 @@ def simulate_to_bag(cfg: SuiteConfig, path: str | Path, *, progress=None) -> Sim
     base = time.time_ns()
     labels = {'source': 'backhoe-dob simulate', 'preset': cfg.preset, 'mode': 'offline',
               'engine': cfg.engine, 'use_dob': 'true' if cfg.use_dob else 'false',
-              'cycle': cfg.cycle}
+              'cycle': cfg.cycle, **hydraulic_labels(cfg)}
     # the dig-swing-dump cycle's payload, weighed as the observer node weighs it
     estimator = make_payload_estimator(cfg, model)
-    topics = OFFLINE_TOPICS + (PAYLOAD_TOPICS if estimator is not None else ())
+    hydraulic = cfg.actuation == 'hydraulic'
+    topics = OFFLINE_TOPICS + (PAYLOAD_TOPICS if estimator is not None else ()) + (
+        HYDRAULIC_TOPICS if hydraulic else ())
+    chambers = chamber_names(names)
     wanted = [bare(name) for name in cfg.values['record_topics']]
     if wanted:
         missing = sorted(set(wanted) - set(topics))
@@ -105,11 +109,19 @@ def simulate_to_bag(cfg: SuiteConfig, path: str | Path, *, progress=None) -> Sim
                 message('/payload_estimate', inertia(t, got.mass), log)
                 message('/payload_estimate_std', inertia(t, got.std), log)
 
+        valve = {}  # the step's valve commands (on_valve comes just before on_step)
+
+        def on_valve(t_ns: int, u) -> None:
+            valve['u'] = u
+
         def on_step(meas, tau_hat, ref, tau) -> None:
             t = meas.t_ns
             log = base + t
             if estimator is not None:
                 on_payload(meas, tau_hat, log)
+            if hydraulic:  # as the plant and the controller publish them
+                w('/chamber_pressures', encode_joint_state(t, chambers, effort=meas.pressure),
+                  log)
             w('/disturbance_true', encode_joint_state(t, names, effort=meas.tau_dis), log)
             w('/bucket_wrench_true', encode_wrench_stamped(t, meas.force, frame_id=FRAME), log)
             w('/clock', encode_clock(t), log)
@@ -117,6 +129,9 @@ def simulate_to_bag(cfg: SuiteConfig, path: str | Path, *, progress=None) -> Sim
             w('/disturbance_estimate', encode_joint_state(t, names, effort=tau_hat), log)
             w('/bucket_wrench_estimate', encode_wrench_stamped(
                 t, tip_force_from_torque(model, meas.q, tau_hat), frame_id=FRAME), log)
+            if hydraulic:
+                w('/valve_command', encode_joint_state(t, names, valve['u']), log)
             w('/effort_command', encode_joint_state(t, names, effort=tau), log)
 
-        return simulate(cfg, progress=progress, on_step=on_step)
+        return simulate(cfg, progress=progress, on_step=on_step,
+                        on_valve=on_valve if hydraulic else None)

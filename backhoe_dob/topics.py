@@ -102,7 +102,32 @@ TOPICS: tuple[Topic, ...] = (
           10, 'observer → logs', 'its uncertainty', logged=True),
     Topic('payload_true', 'geometry_msgs/msg/InertiaStamped', RELIABLE, VOLATILE, 10,
           'plant → logs', 'ground truth', logged=True),
+    # actuation: hydraulic (docs/hydraulics.md, "On the node graph")
+    Topic('chamber_pressures', 'sensor_msgs/msg/JointState', RELIABLE, VOLATILE, 10,
+          'plant → controller, observer, logs', 'the transducers\' readings, `effort` [Pa] '
+          'per chamber (`boom_cap`, `boom_rod`, …; the swing motor `swing_a`, `swing_b`), '
+          'stamped as the state they belong to: lockstep must not lose one; as joint_states, '
+          'the observer keeps 100, the controller in realtime only the newest', logged=True,
+          readers={'observer_node': 100, 'controller_node/realtime': 1}),
+    Topic('valve_command', 'sensor_msgs/msg/JointState', RELIABLE, VOLATILE, 10,
+          'controller → plant', '`position` = spool command −1..1 of each joint\'s valve, '
+          '`header.stamp` = the stamp of the state it answers', logged=True),
 )
+
+#: The suffixes of a joint's two chambers on ``chamber_pressures``: a cylinder's cap (A)
+#: and rod (B) side, the motor's ports A and B.
+CHAMBER_SUFFIXES = {'cylinder': ('cap', 'rod'), 'motor': ('a', 'b')}
+
+
+def chamber_names(joint_names) -> list[str]:
+    """``chamber_pressures``' names in the core's order, (p_A, p_B) per joint:
+    ``<joint>_cap``, ``<joint>_rod`` for a cylinder, ``<joint>_a``, ``<joint>_b`` for the swing
+    motor."""
+    from .core.model.hydraulics import MOTOR_JOINT
+    return [f'{j}_{side}' for j in joint_names
+            for side in CHAMBER_SUFFIXES['motor' if j == MOTOR_JOINT else 'cylinder']]
+
+
 
 #: ros2_control's forward_command_controller input (``command_interface: forward_command``;
 #: its name is ``<command_controller>/commands``, so it is not a suite topic of its own).
@@ -114,6 +139,9 @@ FORWARD_COMMANDS = Topic('<command_controller>/commands', 'std_msgs/msg/Float64M
 PAYLOAD_TOPICS = ('payload_estimate', 'payload_estimate_std', 'payload_true')
 
 TOPIC_BY_NAME = {t.name: t for t in (*TOPICS, FORWARD_COMMANDS)}
+
+#: What a hydraulic run adds to the recorded topics (``actuation: hydraulic``).
+HYDRAULIC_TOPICS = ('chamber_pressures', 'valve_command')
 
 #: Topics the analysis needs in a bag.
 ANALYSIS_TOPICS = ('joint_states', 'reference_trajectory', 'disturbance_estimate',

@@ -7,14 +7,15 @@ Arguments (``ros2 launch backhoe_dob backhoe_dob.launch.py --show-args``): ``par
 (default: the package's config/backhoe_dob.yaml), ``preset`` (paper-sim, paper-cosim,
 tuned, tuned-mismatch, dig-swing-dump, dig-swing-dump-mismatch), ``mode`` (lockstep |
 realtime), ``cycle`` (dig | dig-swing-dump: the whole cycle with the payload weighed,
-docs/payload.md), ``use_dob`` (true | false), ``record`` (true | false: also start
+docs/payload.md), ``use_dob`` (true | false), ``actuation`` (ideal | hydraulic: the plant
+on valves, docs/hydraulics.md), ``record`` (true | false: also start
 recorder_node), ``bag_path`` (the recorder's bag directory; empty = bags/backhoe_<time>),
 ``namespace``, ``exit_when_done`` (auto | true | false: end the launch when the plant has
 run the cycle; auto = true in lockstep), ``composed`` (true | false: the four suite nodes in
 one process, one executor: the faster lockstep; in realtime on 2 cores the four processes at
 real-time priority keep 1 kHz better, see docs/realtime.md).
 
-``preset``, ``mode``, ``cycle`` and ``use_dob`` are empty by default, which means: as
+``preset``, ``mode``, ``cycle``, ``use_dob`` and ``actuation`` are empty by default, which means: as
 ``params_file`` has it. Only an argument given on the command line reaches the nodes (in a
 block of each node's own name, so it beats every block of ``params_file``), and one that
 contradicts the preset in effect (``preset:=dig-swing-dump cycle:=dig``) is refused: the
@@ -45,7 +46,7 @@ import yaml
 GRAPH = ('plant_node', 'trajectory_node', 'controller_node', 'observer_node')
 BOOLS = ('true', 'false')
 #: Arguments that set a parameter of the same name, empty = as params_file has it.
-PARAMETERS = ('preset', 'mode', 'cycle', 'use_dob')
+PARAMETERS = ('preset', 'mode', 'cycle', 'use_dob', 'actuation')
 #: Arguments of the launch itself, and the values each may take.
 CHOICES = {'record': BOOLS, 'composed': BOOLS, 'exit_when_done': ('auto', *BOOLS)}
 
@@ -210,6 +211,9 @@ def generate_launch_description():
         DeclareLaunchArgument('use_dob', default_value='',
                               description='true or false: the controller adds the disturbance '
                                           'estimate; empty = as params_file has it'),
+        DeclareLaunchArgument('actuation', default_value='',
+                              description='ideal or hydraulic (cylinders, valves, pressures: '
+                                          'docs/hydraulics.md); empty = as params_file has it'),
         DeclareLaunchArgument('record', default_value='false',
                               description='true or false: also record the topics with '
                                           'recorder_node'),

@@ -37,14 +37,16 @@ def write_csv(series, outdir: Path) -> Path:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..analysis import analyze_bag, payload_cycles
+    from ..analysis import analyze_bag, energy_cycles, payload_cycles
     from ..core.control.payload import format_cycles
+    from ..core.sim.hydraulic_plant import format_energy
 
     start = time.perf_counter()
     # the series (memory for the whole run) only when plots or CSV need it
     result = analyze_bag(args.bag, keep_series=bool(args.plots or args.csv))
     m = result.metrics
     payload = payload_cycles(result)
+    energy = energy_cycles(args.bag, result)  # a hydraulic run's, from its pressures
     wall = time.perf_counter() - start
     notes = []
     if result.meta.get('truncated'):
@@ -68,13 +70,16 @@ def run(args: argparse.Namespace) -> int:
                                 truncated=bool(result.meta.get('truncated')),
                                 recovery=result.report, plans=result.meta['plans'],
                                 uncovered=result.meta['uncovered'],
-                                **({'payload_cycles': payload} if payload else {})))
+                                **({'payload_cycles': payload} if payload else {}),
+                                **({'energy_cycles': energy} if energy else {})))
         return 0
     print(f'bag: {args.bag}   samples: {result.samples}   sim: {result.sim_seconds:.2f} s   '
           f'({result.report})')
     print(format_table([('recorded', m)]))
     if payload:
         print(format_cycles(payload))
+    if energy:
+        print(format_energy(energy))
     for line in notes:
         print(line)
     return 0

@@ -42,7 +42,7 @@ from ..core.config import NODES, PARAMS, SHARED, SuiteConfig
 from ..core.errors import BackhoeError
 from ..core.metrics import format_table, metrics_json, run_metrics
 from ..bag.options import bag_options
-from ..topics import ANALYSIS_TOPICS, PAYLOAD_TOPICS, bare
+from ..topics import ANALYSIS_TOPICS, HYDRAULIC_TOPICS, PAYLOAD_TOPICS, bare
 from .common import (Progress, add_config_arguments, config_from_args, print_json,
                      refuse_unread)
 
@@ -108,8 +108,10 @@ def node_command(name: str) -> list[str]:
 
 def run_labels(cfg: SuiteConfig, source: str) -> dict[str, str]:
     """What a bag records about the run that made it (bag custom_data)."""
-    return {'source': source, 'preset': cfg.preset, 'mode': cfg.mode, 'engine': cfg.engine,
-            'use_dob': 'true' if cfg.use_dob else 'false', 'cycle': cfg.cycle}
+    labels = {'source': source, 'preset': cfg.preset, 'mode': cfg.mode, 'engine': cfg.engine,
+              'use_dob': 'true' if cfg.use_dob else 'false', 'cycle': cfg.cycle}
+    from ..analysis import hydraulic_labels  # (the analysis reads them back)
+    return labels | hydraulic_labels(cfg)
 
 
 def pick_domain_id() -> int:
@@ -320,8 +322,9 @@ def run_config(args: argparse.Namespace) -> SuiteConfig:
 def recorded_topics(args: argparse.Namespace, cfg: SuiteConfig) -> list[str]:
     """What run's recorder records: ``record_topics``, or what the run needs and shows."""
     payload = PAYLOAD_TOPICS if cfg.cycle == 'dig-swing-dump' else ()
+    hydraulic = HYDRAULIC_TOPICS if cfg.actuation == 'hydraulic' else ()
     return [bare(t) for t in cfg.values['record_topics']] or \
-        [*RUN_TOPICS, *payload, *HAPTIC_TOPICS * args.haptic]
+        [*RUN_TOPICS, *payload, *hydraulic, *HAPTIC_TOPICS * args.haptic]
 
 
 def run(args: argparse.Namespace) -> int:
@@ -400,7 +403,8 @@ def _run(args: argparse.Namespace, cfg: SuiteConfig, work: Path) -> int:
         plant = graph.procs[essential[0]]
         needed = {'joint_states', 'effort_command', 'reference_trajectory',
                   'disturbance_estimate', 'disturbance_true', 'bucket_wrench_true',
-                  *HAPTIC_TOPICS * args.haptic, *payload} & set(topics)
+                  *HAPTIC_TOPICS * args.haptic, *payload,
+                  *(HYDRAULIC_TOPICS if cfg.actuation == 'hydraulic' else ())} & set(topics)
         # progress watchdog: give up only after `patience` seconds in which nothing moved
         # (a topic matched, a state recorded), never on a fixed budget
         mark, last_progress = None, time.monotonic()

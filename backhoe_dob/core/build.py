@@ -50,10 +50,10 @@ def make_nominal_model(cfg: SuiteConfig) -> BackhoeModel:
 
 
 def make_plant(cfg: SuiteConfig, model: BackhoeModel | None = None) -> Plant:
-    """Plant on the true model, reset at the start of the dig cycle."""
+    """Plant on the true model, reset at the start of the dig cycle: on valves with
+    ``actuation: hydraulic`` (:func:`make_hydraulic_plant`)."""
     if cfg.actuation == 'hydraulic':
-        raise ConfigError('actuation hydraulic runs offline only for now (backhoe-dob '
-                          'simulate): the nodes carry no valve commands and pressures yet')
+        return make_hydraulic_plant(cfg, model)
     model = model or make_true_model(cfg)
     if cfg.engine != 'pinocchio':
         from .sim.mujoco_plant import MujocoPlant  # optional engine, imported on demand

@@ -15,6 +15,17 @@ is answered at once with the latest estimate, whose weight fades to zero over
 ``estimate_fade_time`` once it is older than ``estimate_timeout`` (and back when estimates
 return).  Without a reference or with a stale state nothing is commanded.  Every input is
 checked; a command is published only if finite, and it is saturated to the limits.
+
+With ``actuation: hydraulic`` the controller also runs the inner force loop (core
+ForceLoop, docs/hydraulics.md "Control"): the computed torque τ_d of a state and the
+pressures read with it (``chamber_pressures``, same stamp; the state waits for them as it
+waits for its estimate) give the spool commands, published on ``valve_command``
+(JointState ``position`` per joint, −1..1, stamped as the state) just before τ_d on
+``effort_command``, which the plant then no longer reads (the logs and the analysis do).
+With ``command_interface: forward_command`` the spool commands go to the forward command
+controller instead (a valve driver's ``Float64MultiArray``).  Here rather than in a node of
+its own: it needs the state, the pressures, τ_d and the reference, which are all here at
+that moment, and a fifth node would add a hop each way to every cycle.
 """
 from __future__ import annotations
 
@@ -27,13 +38,14 @@ from std_msgs.msg import Float64MultiArray
 from trajectory_msgs.msg import JointTrajectory
 
 from ..core.errors import BackhoeError, InputError
-from ..core.build import make_controller, make_nominal_model
+from ..core.build import make_controller, make_force_loop, make_nominal_model
 from ..core.control.supervision import (HOLD_FRAME, CompensationFader, StampGate, Watchdog,
                                 implausible_state)
-from .conversions import JointStateWire, accept_raw_joint_state, msg_to_reference
+from .conversions import (JointStateWire, accept_raw_joint_state, decode_pressures,
+                          msg_to_reference)
 from .diagnostics import OK, WARN, Diagnostics
 from .params import NodeParameters, check_params_files
-from ..topics import FORWARD_COMMANDS
+from ..topics import FORWARD_COMMANDS, chamber_names
 from .ros_util import (ThrottledLogger, run_node, stamp_to_ns, topic_qos)
 from .runtime import create_wall_timer
 
@@ -85,6 +97,9 @@ class ControllerNode(Node):
         self.log = ThrottledLogger(self.get_logger())
         self.diag = Diagnostics(self)
         self.forward = cfg.values['command_interface'] == 'forward_command'
+        # actuation: hydraulic: the inner force loop turns each torque into spool commands
+        self.inner = make_force_loop(cfg, self.model) if cfg.actuation == 'hydraulic' else None
+        self.valve_pub = None
         if self.forward:
             # ros2_control: an effort forward_command_controller's topic, in its joint order
             order = list(cfg.values['command_joints']) or self.names
@@ -97,6 +112,10 @@ class ControllerNode(Node):
             self.command_topic = 'effort_command'
             self.pub = self.create_publisher(JointState, 'effort_command', topic_qos(
                 'effort_command', writer=True, mode=cfg.mode))
+            if self.inner is not None:
+                self.valve_pub = self.create_publisher(JointState, 'valve_command', topic_qos(
+                    'valve_command', writer=True, mode=cfg.mode))
+                self.wire_valve = JointStateWire(self.names, ('position',))
         # realtime answers the newest state only: after a stall, a backlog of old states
         # would be answered one by one, each command already stale when it is sent
         me = dict(node='controller_node', mode=cfg.mode)
@@ -112,6 +131,12 @@ class ControllerNode(Node):
         self.wire_effort = JointStateWire(self.names, ('effort',))
         self.create_subscription(JointTrajectory, 'reference_trajectory', self.on_reference,
                                  topic_qos('reference_trajectory', **me))
+        self.press_stamp: int | None = None
+        self.press = None
+        if self.inner is not None:
+            self.wire_pressures = JointStateWire(chamber_names(self.names), ('effort',))
+            self.create_subscription(JointState, 'chamber_pressures', self.on_pressures,
+                                     topic_qos('chamber_pressures', **me), raw=True)
         self.sampler = None
         self.ref_start_ns = 0
         self.state_stamp: int | None = None
@@ -131,7 +156,9 @@ class ControllerNode(Node):
         self.estimates_news = StreamNews()
         self.get_logger().info(
             f'controller ready: {cfg.mode}, kp {cfg.kp.tolist()}, kd {cfg.kd.tolist()}, '
-            f'use_dob {cfg.use_dob}, commands on {self.resolve_topic_name(self.command_topic)}')
+            f'use_dob {cfg.use_dob}, {cfg.actuation} actuation, commands on '
+            f'{self.resolve_topic_name(self.command_topic)}'
+            + (' (spools, valve_command)' if self.valve_pub is not None else ''))
 
     def reconfigure(self, cfg) -> None:
         """New gains, limits or use_dob take effect from the next command."""
@@ -162,6 +189,8 @@ class ControllerNode(Node):
     def on_reference(self, msg: JointTrajectory) -> None:
         try:
             table = msg_to_reference(msg, self.names)
+            if self.inner is not None:  # no dead centre of a cylinder on the way
+                self.inner.hyd.check_travel(table.q.min(axis=0), table.q.max(axis=0))
         except BackhoeError as exc:
             self.diag.count('references_rejected')
             self.get_logger().error(f'rejected reference_trajectory: {exc}')
@@ -194,6 +223,16 @@ class ControllerNode(Node):
         if self.lockstep and self.pending is not None and self.pending[0] == self.est_stamp:
             self.try_command()
 
+    def on_pressures(self, data: bytes) -> None:
+        """The transducers' reading of a state (the force loop's feedback)."""
+        got = decode_pressures(data, self.wire_pressures, self.diag, self.log)
+        if got is None:
+            return
+        stamp, p = got
+        self.press, self.press_stamp = p, stamp
+        if self.pending is not None and self.pending[0] == stamp:
+            self.try_command()
+
     def on_state(self, data: bytes) -> None:
         now = time.monotonic_ns()
         got = accept_raw_joint_state(data, self.wire_state, self.state_gate, now, self.diag,
@@ -218,6 +257,8 @@ class ControllerNode(Node):
             ref = self.sampler.evaluate((stamp - self.ref_start_ns) * 1e-9)
             self.pending = (stamp, q, v, ref)
         use_dob = self.cfg.use_dob
+        if self.inner is not None and self.press_stamp != stamp:
+            return  # its pressures are on their way (published with it)
         if self.lockstep:
             if use_dob and self.est_stamp != stamp:
                 return  # the estimate for this state is on its way
@@ -227,6 +268,8 @@ class ControllerNode(Node):
             hat = self.est * weight if (use_dob and weight > 0.0) else None
         try:
             tau = self.controller.update(q, v, ref[0], ref[1], ref[2], hat)
+            u = None if self.inner is None else self.inner.update(q, v, self.press, tau,
+                                                                  ref[1], ref[2])
         except InputError as exc:
             self.diag.count('commands_withheld')
             self.log.error('nan', 'no command: %s', exc)
@@ -234,10 +277,14 @@ class ControllerNode(Node):
         self.pending = None
         if True in self.controller.saturated.tolist():  # (numpy's any(): ~3 us)
             self.diag.count('commands_saturated')
+        if u is not None and True in self.inner.saturated.tolist():
+            self.diag.count('valves_saturated')
         if self.forward:
-            self._cmd.data = tau[self.command_order].tolist()
+            self._cmd.data = (tau if u is None else u)[self.command_order].tolist()
             self.pub.publish(self._cmd)
         else:
+            if u is not None:  # the spools first: the plant waits for them
+                self.valve_pub.publish(self.wire_valve.encode(stamp, u))
             self.pub.publish(self.wire_effort.encode(stamp, tau))
         self.diag.stamp_ns = stamp
         self.diag.count('commands_published')

@@ -266,3 +266,15 @@ def accept_raw_joint_state(data: bytes, wire: JointStateWire, gate: StampGate, n
     diag.count(f'{what}_rejected')
     log.warning(what, 'rejected %s: %s', what, reason)
     return None
+
+
+def decode_pressures(data: bytes, wire: JointStateWire, diag, log):
+    """``(stamp_ns, (2n,) pressures)`` of a ``chamber_pressures`` message (``wire``: of the
+    chamber names, ``effort``), or None after counting it as ``pressures_rejected``."""
+    try:
+        (p,), stamp, _ = wire.decode(data)
+    except JointStateRejected as exc:
+        diag.count('pressures_rejected')
+        log.warning('pressures', 'rejected chamber_pressures: %s', exc.reason)
+        return None
+    return stamp, p

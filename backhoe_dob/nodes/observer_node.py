@@ -19,6 +19,12 @@ longer than ``GAP_PERIODS`` periods, and at the first state of a hold (marked
 ``frame_id = 'hydraulic_hold'`` by the plant), it restarts from the current momentum and
 keeps its estimate (counted as ``restarts_gap`` / ``restarts_hold``), instead of reading
 the lock's reaction or the missing torque as soil.  Lockstep never has either.
+
+With ``actuation: hydraulic`` the applied torque is not the effort of ``joint_states`` but
+the one the measured pressures give (``chamber_pressures``, core ForceLoop.applied:
+``η (A_A p_A − A_B p_B − F̂_f)`` averaged over the step), as the core does offline: each
+state waits for the pressures with its stamp (they come from the same reading, published
+just before it), so τ̂ holds the soil load plus what the cylinder model misses.
 """
 from __future__ import annotations
 
@@ -31,14 +37,15 @@ from sensor_msgs.msg import JointState
 
 from ..core.errors import BackhoeError, InputError
 from ..core.control.payload import make_payload_estimator, payload_frame
-from ..core.build import make_nominal_model, make_observer
+from ..core.build import make_force_loop, make_nominal_model, make_observer
 from ..core.control.supervision import HOLD_FRAME, StampGate, implausible_state
 from ..core.model.wrench import tip_force_from_torque
-from .conversions import (JointStateWire, accept_raw_joint_state, fill_payload,
-                          fill_wrench)
+from .conversions import (JointStateWire, accept_raw_joint_state, decode_pressures,
+                          fill_payload, fill_wrench)
 from .diagnostics import Diagnostics
 from .params import NodeParameters, check_params_files
 from .ros_util import (ThrottledLogger, run_node, topic_qos)
+from ..topics import chamber_names
 
 FIELDS = ('position', 'velocity', 'effort')
 STALE_NS = 100_000_000  # no state for 0.1 s: the next one may restart the stream
@@ -71,6 +78,16 @@ class ObserverNode(Node):
         self.wire_state = JointStateWire(self.names, FIELDS, frame_ids=('', HOLD_FRAME))
         self.wire_effort = JointStateWire(self.names, ('effort',))
         self._msg_wrench = WrenchStamped()
+        # actuation: hydraulic: the applied torque from the pressures read with the state
+        self.pressure_torque = None
+        self.pending = None  # (stamp, q, v, frame_id): a state waiting for its pressures
+        self.pressures: tuple[int, object] | None = None  # (stamp, (2n,)) the newest
+        if cfg.actuation == 'hydraulic':
+            self.pressure_torque = make_force_loop(cfg, self.model)
+            self.wire_pressures = JointStateWire(chamber_names(self.names), ('effort',))
+            self.create_subscription(JointState, 'chamber_pressures', self.on_pressures,
+                                     topic_qos('chamber_pressures', node='observer_node',
+                                               mode=cfg.mode), raw=True)
         # the bucket wrench (a least-squares solve, ~35 us) only while someone reads it
         self._wrench_heard = True
         self._heard_at = -HEARD_EVERY_NS
@@ -105,6 +122,8 @@ class ObserverNode(Node):
     def restart(self, why: str) -> None:
         """Integrate afresh from the next state's momentum, keeping the estimate."""
         self.observer.reset(self.observer.tau_dis_hat)
+        if self.pressure_torque is not None:
+            self.pressure_torque.reset()  # its average over a step starts afresh too
         if self.payload is not None:
             self.payload.restart()
         self.last_stamp = None
@@ -113,6 +132,8 @@ class ObserverNode(Node):
     def implausible(self, arrays) -> str | None:
         m = self.model
         q, v, tau = arrays
+        if self.pressure_torque is not None:
+            tau = None  # on valves the effort is the plant's log; the pressures are read
         return implausible_state(q, v, tau, lower=m.lower, upper=m.upper,
                                  velocity_limit=m.velocity_limit, effort_limit=m.effort_limit)
 
@@ -123,6 +144,32 @@ class ObserverNode(Node):
         if got is None:
             return
         (q, v, tau), stamp, frame_id = got
+        if self.pressure_torque is None:
+            self.estimate(stamp, q, v, tau, frame_id, now)
+            return
+        self.pending = (stamp, q, v, frame_id)
+        if self.pressures is not None and self.pressures[0] == stamp:
+            self.estimate_from_pressures(now)
+
+    def on_pressures(self, data: bytes) -> None:
+        """The transducers' reading of a state: kept until (or handed to) its state."""
+        got = decode_pressures(data, self.wire_pressures, self.diag, self.log)
+        if got is None:
+            return
+        stamp, p = got
+        self.pressures = (stamp, p)
+        if self.pending is not None and self.pending[0] == stamp:
+            self.estimate_from_pressures(time.monotonic_ns())
+
+    def estimate_from_pressures(self, now: int) -> None:
+        stamp, q, v, frame_id = self.pending
+        self.pending = None
+        self.estimate(stamp, q, v, None, frame_id, now, self.pressures[1])
+
+    def estimate(self, stamp: int, q, v, tau, frame_id: str, now: int,
+                 pressure=None) -> None:
+        """The estimate of one accepted state (``tau``: the torque applied over the step that
+        ended at it; with ``pressure``, the one those pressures give) and what follows."""
         held = frame_id == HOLD_FRAME
         if self.gate.resynced:
             # the stream restarted (or a bad stamp got in): carry the estimate over
@@ -136,6 +183,8 @@ class ObserverNode(Node):
         fresh = stamp != self.last_stamp
         if fresh:
             try:
+                if pressure is not None:  # after a restart: its own, not an average
+                    tau = self.pressure_torque.applied(q, v, pressure)
                 hat = self.observer.update(stamp, q, v, tau)
             except InputError as exc:
                 self.diag.count('states_rejected')

@@ -13,6 +13,14 @@ reading the lock's impact as soil); it says so on ``diagnostics``.  It never ste
 the first valid command.  On the dig-swing-dump cycle it also
 publishes the true payload, ``payload_true`` (geometry_msgs/InertiaStamped, the soil in the
 bucket), every ``payload.publish_period`` of sim time.
+
+With ``actuation: hydraulic`` the plant is the one on valves (core HydraulicPlant): it
+steps on ``valve_command`` (spool commands, JointState ``position`` per joint, −1..1) instead
+of ``effort_command``, and publishes the pressure transducers' readings on
+``chamber_pressures`` (JointState ``effort`` [Pa] per chamber) with each state, just before
+it; the effort of ``joint_states`` is then the torque the cylinders really applied over the
+step.  A valve command that is not finite or outside −1..1 is rejected and counted, as a bad
+effort command is; a hold closes the valves.
 """
 from __future__ import annotations
 
@@ -30,6 +38,7 @@ from ..core.errors import BackhoeError
 from ..core.control.payload import payload_frame
 from ..core.build import make_plant
 from ..core.control.supervision import HOLD_FRAME, WallClock, Watchdog, holding_torque
+from ..topics import chamber_names
 from .conversions import JointStateWire, fill_payload, fill_wrench
 from .diagnostics import OK, WARN, Diagnostics
 from .params import NodeParameters, check_params_files
@@ -44,7 +53,8 @@ ACK_TIMEOUT_S = 5.0  # longest wait at exit for the readers to acknowledge every
 
 
 class PlantNode(Node):
-    """Publishes joint_states, disturbance_true, bucket_wrench_true, clock."""
+    """Publishes joint_states, disturbance_true, bucket_wrench_true, clock (and
+    chamber_pressures on valves)."""
 
     def __init__(self) -> None:
         super().__init__('plant_node')
@@ -61,6 +71,9 @@ class PlantNode(Node):
         self.diag = Diagnostics(self)
         self.diag.values['mode'] = cfg.mode
         self.diag.values['engine'] = cfg.engine
+        self.hydraulic = cfg.actuation == 'hydraulic'
+        self.diag.values['actuation'] = cfg.actuation
+        self.command_topic = 'valve_command' if self.hydraulic else 'effort_command'
         out = dict(writer=True, mode=cfg.mode)
         self.pub_state = self.create_publisher(JointState, 'joint_states',
                                                topic_qos('joint_states', **out))
@@ -70,11 +83,19 @@ class PlantNode(Node):
                                                 topic_qos('bucket_wrench_true', **out))
         self.pub_clock = self.create_publisher(Clock, 'clock', topic_qos('clock', **out))
         # raw CDR both ways on the 1 kHz topics (JointStateWire: ~50 us a message less)
-        self.create_subscription(JointState, 'effort_command', self.on_command, topic_qos(
-            'effort_command', node='plant_node', mode=cfg.mode), raw=True)
+        self.create_subscription(JointState, self.command_topic, self.on_command, topic_qos(
+            self.command_topic, node='plant_node', mode=cfg.mode), raw=True)
         self.wire_state = JointStateWire(self.names, ('position', 'velocity', 'effort'),
                                          frame_ids=('', HOLD_FRAME))
         self.wire_effort = JointStateWire(self.names, ('effort',))
+        # valve commands: the spools' positions asked for; the transducers' readings
+        self.wire_command = (JointStateWire(self.names, ('position',)) if self.hydraulic
+                             else self.wire_effort)
+        self.pub_pressures = None
+        if self.hydraulic:
+            self.pub_pressures = self.create_publisher(
+                JointState, 'chamber_pressures', topic_qos('chamber_pressures', **out))
+            self.wire_pressures = JointStateWire(chamber_names(self.names), ('effort',))
         self._msg_wrench = WrenchStamped()
         self._msg_clock = Clock()
         # topics only logs and frontends read are not sent while nobody reads them (realtime:
@@ -113,8 +134,9 @@ class PlantNode(Node):
         else:
             self.tick_timer = create_wall_timer(self, cfg.dt, self.tick)
         self.get_logger().info(
-            f'plant ready: {cfg.mode}, {cfg.engine}, dt {cfg.dt * 1e3:g} ms, '
-            f'{self.steps_total} steps')
+            f'plant ready: {cfg.mode}, {cfg.engine}, {cfg.actuation} actuation, dt '
+            f'{cfg.dt * 1e3:g} ms, {self.steps_total} steps, commands from '
+            f'{self.command_topic}')
 
     # -- output --------------------------------------------------------------------------
     def publish_state(self) -> None:
@@ -136,8 +158,10 @@ class PlantNode(Node):
             if len(self._pub_order) > 256:
                 self.published_at.pop(self._pub_order.popleft(), None)
         self.published_at[t] = now
-        # the state first: it is what the loop waits for; the logs' topics follow while
-        # the observer and the controller work on it
+        # the state (and its pressures, just before it) first: it is what the loop waits
+        # for; the logs' topics follow while the observer and the controller work on it
+        if self.pub_pressures is not None:
+            self.pub_pressures.publish(self.wire_pressures.encode(t, meas.pressure))
         self.pub_state.publish(state)
         if self.lockstep:
             # every state: a volatile topic's message reaches only the readers matched when
@@ -167,8 +191,10 @@ class PlantNode(Node):
         self.watchdog.timeout_ns = int(cfg.command_timeout * 1e9)
 
     def gates_open(self) -> bool:
-        return (not self.cfg.start_gate and self.pub_state.get_subscription_count()
-                >= self.cfg.wait_for_subscribers)
+        # with hydraulics the pressures have the same readers as the states
+        return (not self.cfg.start_gate and all(
+            p.get_subscription_count() >= self.cfg.wait_for_subscribers
+            for p in (self.pub_state, self.pub_pressures) if p is not None))
 
     def check_ready(self) -> None:
         """Start once ``wait_for_subscribers`` readers of joint_states are matched (and
@@ -196,16 +222,24 @@ class PlantNode(Node):
     def on_command(self, data: bytes) -> None:
         now = time.monotonic_ns()
         try:
-            (tau,), stamp, _ = self.wire_effort.decode(data)
+            (tau,), stamp, _ = self.wire_command.decode(data)
         except JointStateRejected as exc:
             self.diag.count('commands_rejected')
-            self.log.warning('reject', 'rejected effort_command: %s', exc.reason)
+            self.log.warning('reject', 'rejected %s: %s', self.command_topic, exc.reason)
             return
         sent = self.published_at.get(stamp)
         if sent is not None:
             self.latency_ns.append(now - sent)
+        if self.hydraulic:
+            # a spool command is a share of the full opening: beyond ±1 it is no command
+            # a valve driver could take (the controller's force loop clips to ±1)
+            if any(map((1.0).__lt__, map(abs, tau.tolist()))):
+                self.diag.count('commands_rejected')
+                self.log.warning('reject', 'rejected valve_command: a spool command '
+                                 'outside -1..1')
+                return
         # on float lists: numpy's abs, compare and any cost ~5 us for 3 joints, this ~1 us
-        if any(map(float.__lt__, self._limit_list, map(abs, tau.tolist()))):
+        elif any(map(float.__lt__, self._limit_list, map(abs, tau.tolist()))):
             self.diag.count('commands_saturated')
             tau = np.clip(tau, -self.limit, self.limit)
         if self.cfg.mode == 'lockstep':
@@ -272,9 +306,11 @@ class PlantNode(Node):
         held = due - fresh
         if held:
             if not plant.held:
-                diag.set(WARN, 'hydraulic hold: no fresh effort_command')
-                self.get_logger().warning('no fresh effort_command: hydraulic hold')
-                self.hold_tau = holding_torque(plant)  # the joints stay where they are
+                diag.set(WARN, f'hydraulic hold: no fresh {self.command_topic}')
+                self.get_logger().warning(f'no fresh {self.command_topic}: hydraulic hold')
+                # the joints stay where they are (on valves: closed, the plant measures
+                # the torque its oil holds them with)
+                self.hold_tau = None if self.hydraulic else holding_torque(plant)
             for _ in range(held):
                 plant.hold()
             diag.count('cycles_held', held)
@@ -283,7 +319,10 @@ class PlantNode(Node):
             self.finish()
             return
         # the torque applied since the last published state: usually one step's, exactly
-        if not held:
+        # (on valves the plant's own measure of the last step: the command is no torque)
+        if self.hydraulic:
+            pass
+        elif not held:
             self.applied = self.latest_tau
         elif not fresh:
             self.applied = self.hold_tau
@@ -313,8 +352,9 @@ class PlantNode(Node):
             # that lags by a few hundred states (a loaded machine) lost them all when the
             # plant exited at once (seen: 263 of 2500 states missing from a lockstep bag).
             end = time.monotonic() + ACK_TIMEOUT_S
-            unacked = [p.topic_name for p in (self.pub_state, self.pub_true, self.pub_wrench)
-                       if not p.wait_for_all_acked(Duration(
+            unacked = [p.topic_name for p in (self.pub_state, self.pub_true, self.pub_wrench,
+                                              self.pub_pressures)
+                       if p is not None and not p.wait_for_all_acked(Duration(
                            nanoseconds=int(max(0.0, end - time.monotonic()) * 1e9)))]
             if unacked:
                 self.get_logger().warning(

@@ -357,10 +357,15 @@ def test_hydraulic_actuation_runs_fused_on_the_compiled_kernels():
     assert r.meta['loop'] == 'fused' and r.meta['actuation'] == 'hydraulic'
 
 
-def test_the_nodes_refuse_hydraulic_actuation_until_they_carry_its_topics():
-    from backhoe_dob.core.build import make_plant
-    with pytest.raises(ConfigError, match='offline only'):
-        make_plant(load_config(overrides=HYDRAULIC))
+def test_the_nodes_plant_factory_builds_the_plant_on_valves_with_hydraulic_actuation():
+    """make_plant (the plant node's) gives the offline loop's HydraulicPlant: same state."""
+    from backhoe_dob.core.build import make_hydraulic_plant, make_plant
+    from backhoe_dob.core.sim.hydraulic_plant import HydraulicPlant
+    cfg = load_config(overrides=HYDRAULIC)
+    plant, twin = make_plant(cfg), make_hydraulic_plant(cfg)
+    assert isinstance(plant, HydraulicPlant)
+    np.testing.assert_array_equal(plant.pressure, twin.pressure)
+    np.testing.assert_array_equal(plant.q, twin.q)
 
 
 def test_a_second_order_spool_is_read_only_with_its_model_and_hydraulic_actuation():

@@ -100,8 +100,8 @@ def check_executables(ros2):
 def check_show_args(ros2):
     r = ros2.run(f'{LAUNCH} --show-args')
     assert r.returncode == 0, r.stderr
-    for arg in ('params_file', 'preset', 'mode', 'cycle', 'use_dob', 'record', 'bag_path',
-                'namespace', 'exit_when_done', 'composed'):
+    for arg in ('params_file', 'preset', 'mode', 'cycle', 'use_dob', 'actuation', 'record',
+                'bag_path', 'namespace', 'exit_when_done', 'composed'):
         assert f"'{arg}'" in r.stdout, arg
     assert 'lockstep or realtime' in r.stdout and 'dig-swing-dump-mismatch' in r.stdout
 
@@ -235,6 +235,24 @@ def check_composed(ros2):
     assert len(load_run(ros2.cwd / 'bags' / 'composed').t) == 8500
 
 
+def check_hydraulic_launch(ros2):
+    # docs/ros2.md, "Hydraulic actuation": the cycle on valves, to its end, recorded
+    p = ros2.start(f'{LAUNCH} actuation:=hydraulic record:=true bag_path:=bags/hydraulic',
+                   'launch_hydraulic')
+    p.wait(600)
+    log = _clean_exit(ros2, p)
+    for node in GRAPH + ('recorder_node',):
+        assert re.search(rf'\[{node}-\d+\]: process has finished cleanly', log), node
+    bag = ros2.cwd / 'bags' / 'hydraulic'
+    counts = _read_bag(bag)
+    assert counts['/chamber_pressures'] >= 8500 and counts['/valve_command'] >= 8500, counts
+    from backhoe_dob.analysis import analyze_bag, energy_cycles
+
+    run = analyze_bag(bag)
+    assert run.samples == 8500
+    assert [row['cycle'] for row in energy_cycles(bag, run)] == ['dig']
+
+
 EXAMPLES = {
     'colcon build --packages-select backhoe_dob && source install/setup.bash': check_build,
     'ros2 pkg executables backhoe_dob': check_executables,
@@ -261,6 +279,8 @@ EXAMPLES = {
     '-p command_interface:=forward_command -p command_controller:=effort_controller '
     '-p "command_joints:=[bucket, stick, boom]"': check_ros2_control,
     f'{LAUNCH} mode:=realtime params_file:=my_params.yaml': check_realtime_priority,
+    f'{LAUNCH} actuation:=hydraulic record:=true bag_path:=bags/hydraulic':
+        check_hydraulic_launch,
 }
 DOC_EXAMPLES = sorted({c for _, c in examples() if kind(c) == 'ros2'})
 

@@ -96,7 +96,8 @@ PARAMS: tuple[ParamSpec, ...] = (
        'ideal: the joints get the commanded torques; hydraulic: cylinders, swing motor, '
        'valves and supply (hydraulics.*, docs/hydraulics.md) between the controller\'s '
        'torque and the joints, the observer\'s applied torque from the measured pressures '
-       '(offline and in sweeps for now)', choices=('ideal', 'hydraulic')),
+       '(offline, in sweeps and on the node graph: chamber_pressures, valve_command)',
+       choices=('ideal', 'hydraulic')),
     # the whole cycle with the retained soil as a payload (docs/payload.md)
     _p('cycle', SHARED, 'dig',
        'dig: the paper\'s planar dig cycle (swing locked, the soil\'s weight not modelled); '

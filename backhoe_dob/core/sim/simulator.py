@@ -214,7 +214,8 @@ HYD_SERIES = {'pressure': 2, 'pressure_true': 2, 'valve': 1, 'spool': 1, 'tau_ap
 
 
 def simulate(cfg: SuiteConfig, *, progress: Callable[[float], None] | None = None,
-             on_step: StepHook | None = None, fused: bool = True) -> SimulationResult:
+             on_step: StepHook | None = None, fused: bool = True,
+             on_valve: Callable[[int, Array], None] | None = None) -> SimulationResult:
     """Run the dig cycle in one process, no ROS.
 
     Parameters
@@ -230,17 +231,21 @@ def simulate(cfg: SuiteConfig, *, progress: Callable[[float], None] | None = Non
     fused : bool
         With compiled kernels, run the loop in C (default) rather than calling the four
         objects from Python; both give the same numbers bit for bit.
+    on_valve : callable, optional
+        With ``actuation: hydraulic``: ``on_valve(t_ns, u)``, the valve commands of each step
+        (a record: read it only), just before that step's ``on_step`` (``simulate --bag``
+        writes them as the controller publishes them).
     """
     run = _Run.build(cfg)
     if fused and run.fusable:
-        return _simulate_fused(run, progress, on_step)
-    return _simulate_objects(run, progress, on_step)
+        return _simulate_fused(run, progress, on_step, on_valve)
+    return _simulate_objects(run, progress, on_step, on_valve)
 
 
-def _simulate_objects(run: _Run, progress, on_step) -> SimulationResult:
+def _simulate_objects(run: _Run, progress, on_step, on_valve=None) -> SimulationResult:
     """The loop of the node graph, one object call at a time (any kernels, any engine)."""
     if run.inner is not None:
-        return _simulate_hydraulic(run, progress, on_step)
+        return _simulate_hydraulic(run, progress, on_step, on_valve)
     cfg, plant, sampler, observer, controller = (run.cfg, run.plant, run.sampler,
                                                  run.observer, run.controller)
     steps = run.steps
@@ -288,7 +293,7 @@ def _simulate_objects(run: _Run, progress, on_step) -> SimulationResult:
                                                      'kernels': observer.kernels}, **out)
 
 
-def _simulate_hydraulic(run: _Run, progress, on_step) -> SimulationResult:
+def _simulate_hydraulic(run: _Run, progress, on_step, on_valve=None) -> SimulationResult:
     """The object loop with hydraulic actuation (docs/hydraulics.md, "The loop"):
 
     1. plant     ``measure()``      -> q_k, v_k, measured pressures p_k
@@ -326,6 +331,8 @@ def _simulate_hydraulic(run: _Run, progress, on_step) -> SimulationResult:
                        ('spool', spool), ('tau_applied', meas.tau),
                        ('tau_measured', tau_app)):
             extra[key].append(x)
+        if on_valve is not None:
+            on_valve(meas.t_ns, u)
         if on_step is not None:
             on_step(meas, tau_hat, ref, tau)
         if progress is not None and k % every == 0:
@@ -367,7 +374,7 @@ def _hydraulic_meta(run: _Run, steps: int) -> dict:
             'substeps': run.plant.substeps_done / steps if steps else 0.0}
 
 
-def _simulate_fused(run: _Run, progress, on_step) -> SimulationResult:
+def _simulate_fused(run: _Run, progress, on_step, on_valve=None) -> SimulationResult:
     """The same loop in C, in chunks of a hundredth of the run (for progress and hooks)."""
     cfg, plant = run.cfg, run.plant
     steps, n = run.steps, plant.model.nv
@@ -378,7 +385,7 @@ def _simulate_fused(run: _Run, progress, on_step) -> SimulationResult:
     rec = _records(steps, n, a_d=on_step is not None, hydraulic=hydraulic)
     d = run.loop_dict(rec, None)
     sims = [d]
-    every = max(1, steps // 100) if (progress or on_step) else max(1, steps)
+    every = max(1, steps // 100) if (progress or on_step or on_valve) else max(1, steps)
     done = 0
     while done < steps:
         chunk = min(every, steps - done)
@@ -387,8 +394,9 @@ def _simulate_fused(run: _Run, progress, on_step) -> SimulationResult:
         _kern.run(sims, chunk, done)
         if d['error']:
             run.sync(d)
-        if on_step is not None:
-            _replay_hook(on_step, rec, done, done + chunk, t0_ns, plant.dt_ns, tau0)
+        if on_step is not None or (on_valve is not None and hydraulic):
+            _replay_hook(on_step, rec, done, done + chunk, t0_ns, plant.dt_ns, tau0,
+                         on_valve)
         done += chunk
     run.sync(d)
     out = {k: rec[k] for k in SERIES}
@@ -402,11 +410,16 @@ def _simulate_fused(run: _Run, progress, on_step) -> SimulationResult:
                             **out)
 
 
-def _replay_hook(on_step: StepHook, rec: dict[str, Array], lo: int, hi: int, t0_ns: int,
-                 dt_ns: int, tau0: Array) -> None:
-    """Call ``on_step`` for steps lo..hi-1 from the records, as the object loop would."""
+def _replay_hook(on_step: StepHook | None, rec: dict[str, Array], lo: int, hi: int,
+                 t0_ns: int, dt_ns: int, tau0: Array, on_valve=None) -> None:
+    """Call ``on_step`` (and ``on_valve``) for steps lo..hi-1 from the records, as the
+    object loop would."""
     hydraulic = 'pressure' in rec
     for k in range(lo, hi):
+        if on_valve is not None and hydraulic:
+            on_valve(t0_ns + k * dt_ns, rec['valve'][k])
+        if on_step is None:
+            continue
         if hydraulic:  # the plant's torque is the one the valves gave, not the command
             meas = Measurement(t0_ns + k * dt_ns, rec['q'][k], rec['v'][k],
                                rec['tau_applied'][k], rec['tau_dis'][k], rec['force'][k],
