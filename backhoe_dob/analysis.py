@@ -532,7 +532,7 @@ def hydraulic_labels(cfg) -> dict[str, str]:
     return {'actuation': cfg.actuation, 'config': json.dumps(dict(cfg.values))}
 
 
-def energy_cycles(path: str | Path, run: RunAnalysis) -> list[dict]:
+def energy_cycles(path: str | Path, run: RunAnalysis | RunSeries) -> list[dict]:
     """Energy per cycle of a hydraulic bag (pump, throttling, relief, ...: the rows of
     :func:`~.core.sim.hydraulic_plant.energy_of_cycles`), from its measured pressures and
     valve commands on the actuators of the configuration it records (``config``); [] for

@@ -341,7 +341,7 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _run(args: argparse.Namespace, cfg: SuiteConfig, work: Path) -> int:
-    from ..analysis import load_run, payload_cycles
+    from ..analysis import energy_cycles, load_run, payload_cycles
     from ..nodes.recorder_node import Recorder
 
     import rclpy
@@ -477,6 +477,7 @@ def _run(args: argparse.Namespace, cfg: SuiteConfig, work: Path) -> int:
     m = run_metrics(series.joint_names, series.q, series.q_d, series.tau_dis,
                     series.tau_dis_hat)
     payload = payload_cycles(series)
+    energy = energy_cycles(bag_dir, series)  # a hydraulic run's, as simulate prints it
     degraded = degradation.events()
     if args.json:
         print_json(metrics_json(m, preset=args.preset, dob=cfg.use_dob,
@@ -484,7 +485,8 @@ def _run(args: argparse.Namespace, cfg: SuiteConfig, work: Path) -> int:
                                 mode=cfg.mode, engine=cfg.engine, domain_id=domain,
                                 samples=len(series.t), composed=bool(args.composed),
                                 degraded=degraded, bag=str(bag_dir) if args.bag else None,
-                                **({'payload_cycles': payload} if payload else {})))
+                                **({'payload_cycles': payload} if payload else {}),
+                                **({'energy_cycles': energy} if energy else {})))
         return 0
     label = 'CTC + DOB' if cfg.use_dob else 'CTC alone'
     print(f'preset: {args.preset or "(parameter file)"}   mode: {cfg.mode}   engine: '
@@ -494,6 +496,9 @@ def _run(args: argparse.Namespace, cfg: SuiteConfig, work: Path) -> int:
     if payload:
         from ..core.control.payload import format_cycles
         print(format_cycles(payload))
+    if energy:
+        from ..core.sim.hydraulic_plant import format_energy
+        print(format_energy(energy))
     for event in degraded:
         print(f'degraded: {event["what"]} (sim t = {event["sim_time"]} s)')
     if args.bag:

@@ -69,15 +69,16 @@ def test_hydraulic_lockstep_run_equals_the_offline_simulation(hydraulic_run):
 
 
 def test_analyze_reports_the_energy_of_a_hydraulic_bag(hydraulic_run):
-    """analyze prints the energy per cycle from the bag's measured pressures and valve
-    commands: exactly the figure of the offline series it recorded, and within 2 % of the
+    """analyze (and run, of the bag it recorded) prints the energy per cycle from the bag's
+    measured pressures and valve commands: exactly the figure of the offline series it recorded, and within 2 % of the
     one simulate prints from the true pressures and spools."""
     from backhoe_dob.core.sim.hydraulic_plant import energy_of_cycles, energy_per_cycle
 
-    bag, _, cfg, off = hydraulic_run
+    bag, summary, cfg, off = hydraulic_run
     r = cli('analyze', str(bag), '--json')
     assert r.returncode == 0, r.stderr
     rows = json.loads(r.stdout)['energy_cycles']
+    assert summary['energy_cycles'] == rows  # run prints what analyze of its bag does
     same = energy_of_cycles(cfg, off.t, off.q, off.v, off.hydraulic['pressure'],
                             off.hydraulic['valve'])
     assert rows == json.loads(json.dumps(same))
