@@ -521,17 +521,6 @@ def hydraulic_series(path: str | Path, joint_names: tuple[str, ...]) -> dict[str
             'valve': np.array([valve[k] for k in stamps]).reshape(len(stamps), -1)}
 
 
-def hydraulic_labels(cfg) -> dict[str, str]:
-    """What a hydraulic run's bag records beyond the others' labels (bag custom_data): its
-    actuation and every value it ran with (``config``, JSON), from which
-    :func:`energy_cycles` rebuilds its actuators; {} for any other run."""
-    import json
-
-    if cfg.actuation != 'hydraulic':
-        return {}
-    return {'actuation': cfg.actuation, 'config': json.dumps(dict(cfg.values))}
-
-
 def energy_cycles(path: str | Path, run: RunAnalysis | RunSeries) -> list[dict]:
     """Energy per cycle of a hydraulic bag (pump, throttling, relief, ...: the rows of
     :func:`~.core.sim.hydraulic_plant.energy_of_cycles`), from its measured pressures and

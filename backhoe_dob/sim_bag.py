@@ -15,10 +15,9 @@ from .core.sim.simulator import SimulationResult, simulate
 from .core.build import make_nominal_model, make_reference
 from .core.model.wrench import tip_force_from_torque
 from .core.errors import ConfigError
-from .analysis import hydraulic_labels
 from .topics import HYDRAULIC_TOPICS, PAYLOAD_TOPICS, TOPIC_BY_NAME, bare, chamber_names
 from .bag.cdr import encode_clock, encode_joint_state, encode_wrench_stamped
-from .bag.options import bag_options
+from .bag.options import bag_options, hydraulic_labels
 from .bag.writer import BagWriter
 
 FRAME = 'base_link'
@@ -61,7 +60,7 @@ def simulate_to_bag(cfg: SuiteConfig, path: str | Path, *, progress=None) -> Sim
     base = time.time_ns()
     labels = {'source': 'backhoe-dob simulate', 'preset': cfg.preset, 'mode': 'offline',
               'engine': cfg.engine, 'use_dob': 'true' if cfg.use_dob else 'false',
-              'cycle': cfg.cycle, **hydraulic_labels(cfg)}
+              'cycle': cfg.cycle, **hydraulic_labels(cfg.values)}
     # the dig-swing-dump cycle's payload, weighed as the observer node weighs it
     estimator = make_payload_estimator(cfg, model)
     hydraulic = cfg.actuation == 'hydraulic'

@@ -41,7 +41,7 @@ import yaml
 from ..core.config import NODES, PARAMS, SHARED, SuiteConfig
 from ..core.errors import BackhoeError
 from ..core.metrics import format_table, metrics_json, run_metrics
-from ..bag.options import bag_options
+from ..bag.options import bag_options, hydraulic_labels
 from ..topics import ANALYSIS_TOPICS, HYDRAULIC_TOPICS, PAYLOAD_TOPICS, bare
 from .common import (Progress, add_config_arguments, config_from_args, print_json,
                      refuse_unread)
@@ -110,8 +110,7 @@ def run_labels(cfg: SuiteConfig, source: str) -> dict[str, str]:
     """What a bag records about the run that made it (bag custom_data)."""
     labels = {'source': source, 'preset': cfg.preset, 'mode': cfg.mode, 'engine': cfg.engine,
               'use_dob': 'true' if cfg.use_dob else 'false', 'cycle': cfg.cycle}
-    from ..analysis import hydraulic_labels  # (the analysis reads them back)
-    return labels | hydraulic_labels(cfg)
+    return labels | hydraulic_labels(cfg.values)
 
 
 def pick_domain_id() -> int:

@@ -20,7 +20,7 @@ from pathlib import Path
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-from ..bag.options import bag_options
+from ..bag.options import bag_options, hydraulic_labels
 from ..bag.writer import BagWriter
 from ..core.errors import BackhoeError, ConfigError
 from ..topics import TOPIC_BY_NAME, TOPICS, bare
@@ -182,7 +182,9 @@ class RecorderNode(Node):
         cfg = self.params.config.values
         path = Path(cfg['bag_path']) if cfg['bag_path'] else default_bag_path()
         topics = list(cfg['record_topics']) or [t.name for t in TOPICS]
-        self.recorder = Recorder(self, path, topics, **bag_options(cfg))
+        # a hydraulic run's configuration, for the energy analyze reports
+        self.recorder = Recorder(self, path, topics, custom_data=hydraulic_labels(cfg) or None,
+                                 **bag_options(cfg))
         self.get_logger().info(f'recording {len(topics)} topics into {path}')
 
     def destroy_node(self) -> None:
