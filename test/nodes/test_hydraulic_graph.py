@@ -68,6 +68,30 @@ def test_hydraulic_lockstep_run_equals_the_offline_simulation(hydraulic_run):
     assert np.max(np.abs(off.hydraulic['valve'])) > 0.01
 
 
+def test_hydraulic_lockstep_run_on_the_python_kernels_equals_the_offline_simulation(tmp_path):
+    """The same on ``kernels: pinocchio`` (the Python plant on valves, force loop and
+    observer; offline the object loop), over the first 0.4 s (the Python plant is slow)."""
+    from backhoe_dob.analysis import hydraulic_series, load_run
+    from backhoe_dob.core.config import load_config
+    from backhoe_dob.core.sim.simulator import simulate
+
+    bag = tmp_path / 'pinocchio'
+    r = cli('run', *HYDRAULIC, '--set', 'kernels=pinocchio', '--duration', '0.4', '--bag',
+            str(bag), '--json')
+    assert r.returncode == 0, r.stderr
+    cfg = load_config(overrides={'duration': 0.4, 'actuation': 'hydraulic',
+                                 'kernels': 'pinocchio'})
+    off = simulate(cfg)
+    assert off.meta['loop'] == 'objects' and off.meta['kernels'] == 'pinocchio'
+    ros = load_run(bag)
+    assert len(ros.t) == len(off.t) == 400
+    for name in ('q', 'v', 'tau_dis', 'tau_dis_hat'):
+        np.testing.assert_array_equal(getattr(ros, name), getattr(off, name), err_msg=name)
+    h = hydraulic_series(bag, tuple(cfg.joint_names))
+    np.testing.assert_array_equal(h['pressure'], off.hydraulic['pressure'])
+    np.testing.assert_array_equal(h['valve'], off.hydraulic['valve'])
+
+
 def test_analyze_reports_the_energy_of_a_hydraulic_bag(hydraulic_run):
     """analyze (and run, of the bag it recorded) prints the energy per cycle from the bag's
     measured pressures and valve commands: exactly the figure of the offline series it recorded, and within 2 % of the
