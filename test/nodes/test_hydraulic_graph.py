@@ -217,3 +217,39 @@ def test_composed_hydraulic_run_gives_the_same_numbers(hydraulic_run):
     assert one['samples'] == four_processes['samples'] == int(DURATION / 0.001)
     for key in ('position_rms_rad', 'disturbance_rms_nm', 'peak_disturbance_nm'):
         assert one[key] == four_processes[key], key
+
+
+def test_realtime_plant_on_valves_holds_when_the_controller_dies_and_resumes(ros_procs,
+                                                                              ros_client):
+    """No fresh valve command: the valves close (hydraulic hold), the arm rests on its oil
+    (finite, barely moving), and the plant resumes when a controller returns."""
+    from diagnostic_msgs.msg import DiagnosticArray
+    from sensor_msgs.msg import JointState
+
+    args = ('--ros-args', '-p', 'mode:=realtime', '-p', 'duration:=60.0', '-p',
+            'realtime_priority:=10', '-p', 'actuation:=hydraulic')
+    procs = {node: ros_procs.start_module(f'backhoe_dob.nodes.{node}', *args, name=node)
+             for node in ('plant_node', 'trajectory_node', 'controller_node', 'observer_node')}
+    diags, states = [], []
+    ros_client.node.create_subscription(DiagnosticArray, 'diagnostics', diags.append, 50)
+    ros_client.node.create_subscription(JointState, 'joint_states', states.append, 100)
+
+    def plant_status():
+        for m in reversed(diags):
+            for s in m.status:
+                if s.name.endswith('plant_node'):
+                    return s.message, {kv.key: kv.value for kv in s.values}
+        return None
+
+    assert ros_client.spin_until(lambda: (s := plant_status()) is not None
+                                 and int(s[1].get('commands_accepted', 0)) > 500, HANG)
+    procs['controller_node'].stop()
+    assert ros_client.spin_until(lambda: 'hydraulic hold: no fresh valve_command'
+                                 in plant_status()[0], HANG)
+    states.clear()
+    assert ros_client.spin_until(lambda: len(states) >= 100, HANG)
+    q = np.array([m.position for m in states[-100:]])
+    assert np.all(np.isfinite(q)) and np.ptp(q, axis=0).max() < 1e-3  # on its oil
+    assert all(m.header.frame_id == 'hydraulic_hold' for m in states[-100:])
+    ros_procs.start_module('backhoe_dob.nodes.controller_node', *args, name='controller2')
+    assert ros_client.spin_until(lambda: 'resumed' in plant_status()[0], HANG)
