@@ -41,8 +41,8 @@ import yaml
 from ..core.config import NODES, PARAMS, SHARED, SuiteConfig
 from ..core.errors import BackhoeError
 from ..core.metrics import format_table, metrics_json, run_metrics
-from ..bag.options import bag_options
-from ..topics import ANALYSIS_TOPICS, PAYLOAD_TOPICS, bare
+from ..bag.options import bag_options, hydraulic_labels
+from ..topics import ANALYSIS_TOPICS, HYDRAULIC_TOPICS, PAYLOAD_TOPICS, bare
 from .common import (Progress, add_config_arguments, config_from_args, print_json,
                      refuse_unread)
 
@@ -108,8 +108,9 @@ def node_command(name: str) -> list[str]:
 
 def run_labels(cfg: SuiteConfig, source: str) -> dict[str, str]:
     """What a bag records about the run that made it (bag custom_data)."""
-    return {'source': source, 'preset': cfg.preset, 'mode': cfg.mode, 'engine': cfg.engine,
-            'use_dob': 'true' if cfg.use_dob else 'false', 'cycle': cfg.cycle}
+    labels = {'source': source, 'preset': cfg.preset, 'mode': cfg.mode, 'engine': cfg.engine,
+              'use_dob': 'true' if cfg.use_dob else 'false', 'cycle': cfg.cycle}
+    return labels | hydraulic_labels(cfg.values)
 
 
 def pick_domain_id() -> int:
@@ -320,8 +321,9 @@ def run_config(args: argparse.Namespace) -> SuiteConfig:
 def recorded_topics(args: argparse.Namespace, cfg: SuiteConfig) -> list[str]:
     """What run's recorder records: ``record_topics``, or what the run needs and shows."""
     payload = PAYLOAD_TOPICS if cfg.cycle == 'dig-swing-dump' else ()
+    hydraulic = HYDRAULIC_TOPICS if cfg.actuation == 'hydraulic' else ()
     return [bare(t) for t in cfg.values['record_topics']] or \
-        [*RUN_TOPICS, *payload, *HAPTIC_TOPICS * args.haptic]
+        [*RUN_TOPICS, *payload, *hydraulic, *HAPTIC_TOPICS * args.haptic]
 
 
 def run(args: argparse.Namespace) -> int:
@@ -338,7 +340,7 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _run(args: argparse.Namespace, cfg: SuiteConfig, work: Path) -> int:
-    from ..analysis import load_run, payload_cycles
+    from ..analysis import energy_cycles, load_run, payload_cycles
     from ..nodes.recorder_node import Recorder
 
     import rclpy
@@ -400,7 +402,8 @@ def _run(args: argparse.Namespace, cfg: SuiteConfig, work: Path) -> int:
         plant = graph.procs[essential[0]]
         needed = {'joint_states', 'effort_command', 'reference_trajectory',
                   'disturbance_estimate', 'disturbance_true', 'bucket_wrench_true',
-                  *HAPTIC_TOPICS * args.haptic, *payload} & set(topics)
+                  *HAPTIC_TOPICS * args.haptic, *payload,
+                  *(HYDRAULIC_TOPICS if cfg.actuation == 'hydraulic' else ())} & set(topics)
         # progress watchdog: give up only after `patience` seconds in which nothing moved
         # (a topic matched, a state recorded), never on a fixed budget
         mark, last_progress = None, time.monotonic()
@@ -473,6 +476,7 @@ def _run(args: argparse.Namespace, cfg: SuiteConfig, work: Path) -> int:
     m = run_metrics(series.joint_names, series.q, series.q_d, series.tau_dis,
                     series.tau_dis_hat)
     payload = payload_cycles(series)
+    energy = energy_cycles(bag_dir, series)  # a hydraulic run's, as simulate prints it
     degraded = degradation.events()
     if args.json:
         print_json(metrics_json(m, preset=args.preset, dob=cfg.use_dob,
@@ -480,7 +484,8 @@ def _run(args: argparse.Namespace, cfg: SuiteConfig, work: Path) -> int:
                                 mode=cfg.mode, engine=cfg.engine, domain_id=domain,
                                 samples=len(series.t), composed=bool(args.composed),
                                 degraded=degraded, bag=str(bag_dir) if args.bag else None,
-                                **({'payload_cycles': payload} if payload else {})))
+                                **({'payload_cycles': payload} if payload else {}),
+                                **({'energy_cycles': energy} if energy else {})))
         return 0
     label = 'CTC + DOB' if cfg.use_dob else 'CTC alone'
     print(f'preset: {args.preset or "(parameter file)"}   mode: {cfg.mode}   engine: '
@@ -490,6 +495,9 @@ def _run(args: argparse.Namespace, cfg: SuiteConfig, work: Path) -> int:
     if payload:
         from ..core.control.payload import format_cycles
         print(format_cycles(payload))
+    if energy:
+        from ..core.sim.hydraulic_plant import format_energy
+        print(format_energy(energy))
     for event in degraded:
         print(f'degraded: {event["what"]} (sim t = {event["sim_time"]} s)')
     if args.bag:
