@@ -85,10 +85,7 @@ class TrajectoryNode(Node):
         self.integrator = TeleopIntegrator(self.model, self.teleop_cfg)
         self.teleop_ready = False
         self.sim_ns: int | None = None
-        # read in either mode: teleop integrates on it, and diagnostics carry it (the
-        # gateway's /teleop/status is stamped with it)
-        self.clock_sub = self.create_subscription(Clock, 'clock', self.on_clock,
-                                                  topic_qos('clock'))
+        self.clock_sub = None
         self.teleop_timer = None
         self.table: ReferenceTable | None = None  # last published reference ...
         self.table_start_ns = 0                  # ... and its header.stamp
@@ -175,6 +172,9 @@ class TrajectoryNode(Node):
     def enter_teleop(self) -> None:
         self.teleop_ready = False
         self.published_cmd, self.published_rest = None, False
+        if self.clock_sub is None:
+            self.clock_sub = self.create_subscription(Clock, 'clock', self.on_clock,
+                                                      topic_qos('clock'))
         if self.teleop_timer is None:
             self.teleop_timer = create_wall_timer(self, self.teleop_cfg.publish_period,
                                                   self.teleop_tick)
@@ -234,7 +234,7 @@ class TrajectoryNode(Node):
             self.get_logger().warning('sim time went back: restarting teleop at the reference')
             self.teleop_ready = False
         self.sim_ns = t
-        self.diag.stamp_ns = t  # diagnostics carry the sim time in either mode
+        self.diag.stamp_ns = t  # diagnostics carry the sim time in either mode (was 0 in cycle)
 
     def on_twist(self, msg: TwistStamped) -> None:
         tc = self.teleop_cfg

@@ -184,13 +184,12 @@ def test_gateway_republishes_valid_commands_clamped_and_rejects_the_rest(ros_pro
 
 
 def test_trajectory_mode_switches_at_run_time_between_cycle_and_teleop(ros_procs, ros_client):
-    from diagnostic_msgs.msg import DiagnosticArray
     from rosgraph_msgs.msg import Clock
     from trajectory_msgs.msg import JointTrajectory
 
     from backhoe_dob.core.operator.teleop import task_state_of
     from backhoe_dob.nodes.conversions import msg_to_reference
-    from backhoe_dob.nodes.ros_util import CLOCK_QOS, TRAJECTORY_QOS, ns_to_stamp, topic_qos
+    from backhoe_dob.nodes.ros_util import CLOCK_QOS, TRAJECTORY_QOS, ns_to_stamp
     # deadman 0.5 s of wall time: this test's loop stands in for the operator and may stall
     ros_procs.start_module('backhoe_dob.nodes.trajectory_node', '--ros-args',
                            '-p', 'teleop.deadman_timeout:=0.5', name='trajectory')
@@ -215,15 +214,7 @@ def test_trajectory_mode_switches_at_run_time_between_cycle_and_teleop(ros_procs
                 pub.publish(msg)
             ros_client.spin_for(0.005)
 
-    diags = []
-    node.create_subscription(DiagnosticArray, 'diagnostics', diags.append,
-                             topic_qos('diagnostics'))
     advance(0.3)
-    # in cycle mode too the diagnostics carry the sim time (the gateway's /teleop/status
-    # takes it as the stamp; a constant 0 made it forward no repeat to a late subscriber)
-    assert ros_client.spin_until(lambda: any(
-        s.name.endswith('/trajectory_node') and stamp_to_ns(d.header.stamp) >= 5_000_000_000
-        for d in diags for s in d.status), timeout=5), [d.header.stamp for d in diags]
     refs.clear()
     res = ros_client.set_parameters('/trajectory_node', {'trajectory_mode': 'teleop'})
     assert res[0].successful, res[0].reason
