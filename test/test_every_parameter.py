@@ -49,6 +49,7 @@ GIVEN = {
     # bounded by another value (a relation): thinner than the bore, below the relief
     'hydraulics.rod': [0.03, 0.025, 0.025],
     'hydraulics.supply_pressure': 18.0e6,
+    'initial_pose': [1.5, 0.6, -2.0],
 }
 #: What a value needs to be read: the settings the table's `when` names, and those a
 #: relation asks for (forward_command needs realtime).

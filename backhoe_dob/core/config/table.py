@@ -14,11 +14,13 @@ from ..model.hydraulics import HydraulicParams
 from ..model.soil import SoilParams
 from .paths import preset_names
 from .spec import (DISTINCT, FILE, INCREASING, JOINT, JOINT_OR_EMPTY, MIN_BELOW_MAX, NAME, NAMES,
-                   NONZERO, NOT_ALL_ZERO, RELATIONS, REMAPS, SHARED, ParamSpec, check)
+                   NONZERO, NOT_ALL_ZERO, RELATIONS, REMAPS, SHARED, ParamSpec, Rule, check)
 
 CYCLES = ('dig', 'dig-swing-dump')
+_POSE = Rule('empty or x, z, bucket angle', lambda x: len(x) in (0, 3))
 _WHOLE_CYCLE = ('cycle', 'dig-swing-dump')
 _FORWARD = ('command_interface', 'forward_command')
+_ON_REQUEST = ('cycle_start', 'on_request')
 
 
 def _p(name, node, default, description, **kw) -> ParamSpec:
@@ -139,6 +141,15 @@ PARAMS: tuple[ParamSpec, ...] = (
        'Sim time to run [s]; 0 = the dig cycle plus settle_time', lo=0.0),
     _p('settle_time', 'plant_node', 0.5, 'Time simulated after the dig cycle ends [s]',
        lo=0.0, when=('duration', 0.0)),
+    _p('stamp_clock', 'plant_node', 'sim',
+       'sim: joint_states and every other topic of the plant stamped with sim time from 0; '
+       'wall: offset by the wall clock (whole seconds of the epoch) at the plant\'s start, '
+       'as a machine stamps them (a test robot for cycle_start: on_request)',
+       choices=('sim', 'wall'), reads='nodes'),
+    _p('initial_pose', 'plant_node', [],
+       'Bucket tip x [m], z [m] and bucket angle [rad] the plant starts in, at rest; empty '
+       '= the cycle\'s start (a test robot for cycle_start: on_request)',
+       kind='double_array', rules=(_POSE,), reads='nodes'),
     _p('position_noise', 'plant_node', 0.0, 'Encoder noise, standard deviation [rad]',
        lo=0.0),
     _p('velocity_noise', 'plant_node', 0.0, 'Velocity noise, standard deviation [rad/s]',
@@ -188,6 +199,18 @@ PARAMS: tuple[ParamSpec, ...] = (
        'Waypoints x [m], z [m], bucket angle [rad], flattened: approach, three points on '
        'the 30 deg penetration line, end of drag, curl, lift out (each within reach)',
        runtime=True),
+    _p('cycle_start', 'trajectory_node', 'at_zero',
+       'at_zero: publish the cycle at once, timed from t = 0 of the joint_states stamps; '
+       'on_request: publish nothing until ~/start_cycle, which plans a transit from the '
+       'measured state to the cycle\'s start and the cycle, timed from the request in the '
+       'clock of the states (a machine\'s wall clock); ~/stop brings it to rest',
+       choices=('at_zero', 'on_request'), reads='nodes'),
+    _p('start.max_speed', 'trajectory_node', 0.02,
+       'A start is refused while any joint moves faster than this [rad/s]', lo=0.0,
+       lo_open=True, hi=1.0, runtime=True, reads='nodes', when=_ON_REQUEST),
+    _p('start.state_timeout', 'trajectory_node', 0.5,
+       'A start is refused when the newest joint_states is older than this [s]', lo=0.0,
+       lo_open=True, hi=10.0, runtime=True, reads='nodes', when=_ON_REQUEST),
     _p('sample_period', 'trajectory_node', 0.01,
        'Spacing of the published reference samples [s]', lo=1e-4, hi=1.0, runtime=True),
     # controller
