@@ -64,7 +64,8 @@ TOPICS: tuple[Topic, ...] = (
     Topic('joint_states', 'sensor_msgs/msg/JointState', RELIABLE, VOLATILE, 10,
           'plant → all', 'lockstep must not lose a state; the observer keeps 100 (it '
           'integrates every state), the controller in realtime only the newest',
-          logged=True, readers={'observer_node': 100, 'controller_node/realtime': 1}),
+          logged=True, readers={'observer_node': 100, 'controller_node/realtime': 1,
+                                'trajectory_node': FRONTEND_READ}),
     Topic('reference_trajectory', 'trajectory_msgs/msg/JointTrajectory', RELIABLE,
           TRANSIENT_LOCAL, 1, 'trajectory → controller',
           'a controller that starts late still gets the plan'),
@@ -81,6 +82,10 @@ TOPICS: tuple[Topic, ...] = (
           'backlog'),
     Topic('bucket_wrench_true', 'geometry_msgs/msg/WrenchStamped', RELIABLE, VOLATILE, 10,
           'plant → logs', 'ground truth', logged=True),
+    Topic('cycle_status', 'diagnostic_msgs/msg/DiagnosticArray', RELIABLE, TRANSIENT_LOCAL,
+          1, 'trajectory → operator, logs', 'one status of a cycle started on request: '
+          'idle, transit, cycle, stopping or holding, on each change and at 10 Hz; a late '
+          'reader gets the newest'),
     Topic('clock', 'rosgraph_msgs/msg/Clock', BEST_EFFORT, VOLATILE, 1, 'plant → all',
           "as rclcpp's clock QoS and the time source rclpy subscribes with"),
     Topic('diagnostics', 'diagnostic_msgs/msg/DiagnosticArray', RELIABLE, VOLATILE, 10,

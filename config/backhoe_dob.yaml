@@ -97,6 +97,8 @@
     wait_for_subscribers: 0              # start once joint_states has this many readers
     start_gate: false                    # true: hold at t = 0 until set false at run time
     command_timeout: 0.05                # realtime: hydraulic hold after this [s]
+    stamp_clock: sim                     # sim | wall: stamps + the epoch at the start
+    initial_pose: []                     # x [m], z [m], bucket angle [rad]; [] = cycle start
     soil:                                # eq. (5); see docs/method.md "Chosen parameters"
       k_p: 1.0                           # specific resistance factor [-]
       k_s: 250.0                         # specific cutting resistance [N/m^2]
@@ -125,6 +127,10 @@
                       0.80, -0.02, -4.0143,
                       0.90, 0.45, -4.1888]
     sample_period: 0.01                  # spacing of reference samples [s]
+    cycle_start: at_zero                 # at_zero | on_request (~/start_cycle, ~/stop)
+    start:                               # on_request: a start is refused ...
+      max_speed: 0.02                    # ... while a joint moves faster [rad/s]
+      state_timeout: 0.5                 # ... on a joint_states older than this [s]
     trajectory_mode: cycle               # cycle | teleop (switchable at run time)
     teleop:                              # teleop mode: integrates teleop/bucket_twist
       max_tip_speed: 0.3                 # [m/s]

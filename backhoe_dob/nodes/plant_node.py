@@ -10,7 +10,13 @@ fresh command (none for ``command_timeout``) is a hydraulic hold: the joints loc
 they are, the lock's holding torque reported as the applied effort, and the state marked
 ``header.frame_id = 'hydraulic_hold'`` (so an observer restarts from rest instead of
 reading the lock's impact as soil); it says so on ``diagnostics``.  It never steps before
-the first valid command.  On the dig-swing-dump cycle it also
+the first valid command.  In realtime it runs on after ``duration`` (a machine does not stop:
+it keeps publishing, holding when nobody commands, so ``cycle_start: on_request`` can start
+more cycles) unless ``exit_when_done`` ends it there, as ``backhoe-dob run`` does; lockstep
+ends at ``duration``.  ``stamp_clock: wall`` stamps everything it publishes with sim time
+plus the epoch's whole seconds at its start (a test robot with wall-clock stamps; commands
+answer those stamps), and ``initial_pose`` starts it elsewhere than at the cycle's start.
+On the dig-swing-dump cycle it also
 publishes the true payload, ``payload_true`` (geometry_msgs/InertiaStamped, the soil in the
 bucket), every ``payload.publish_period`` of sim time.
 """
@@ -51,6 +57,15 @@ class PlantNode(Node):
         self.params = NodeParameters(self, 'plant_node', on_change=self.reconfigure)
         cfg = self.cfg = self.params.config
         self.plant = make_plant(cfg)
+        pose = cfg.values['initial_pose']
+        if pose:
+            model = self.plant.model
+            q0 = np.zeros(model.nv)
+            q0[list(model.planar_indices)] = model.planar_inverse(*pose)
+            self.plant.reset(q0)
+        #: added to every stamp published, subtracted from every command's [ns]
+        self.offset_ns = (time.time_ns() // 1_000_000_000 * 1_000_000_000
+                          if cfg.values['stamp_clock'] == 'wall' else 0)
         self.names = list(cfg.joint_names)
         self.limit = self.plant.model.effort_limit
         self._limit_list = self.limit.tolist()
@@ -125,9 +140,10 @@ class PlantNode(Node):
         if meas is None or meas.t_ns != self.plant.t_ns:
             meas = self._last_meas = self.plant.measure()
         t = meas.t_ns
+        stamp = t + self.offset_ns
         now = time.monotonic_ns()
         tau = meas.tau if self.applied is None else self.applied
-        state = self.wire_state.encode(t, meas.q, meas.v, tau,
+        state = self.wire_state.encode(stamp, meas.q, meas.v, tau,
                                        frame_id=HOLD_FRAME if self.hold_mark else '')
         if t not in self.published_at:
             # a state re-sent while waiting keeps one entry: the window holds 256 stamps,
@@ -149,16 +165,16 @@ class PlantNode(Node):
             self._heard_at = now
         true, wrench, clock = self._heard
         if true:
-            self.pub_true.publish(self.wire_effort.encode(t, meas.tau_dis))
+            self.pub_true.publish(self.wire_effort.encode(stamp, meas.tau_dis))
         if wrench:
-            self.pub_wrench.publish(fill_wrench(self._msg_wrench, t, meas.force))
+            self.pub_wrench.publish(fill_wrench(self._msg_wrench, stamp, meas.force))
         if clock:
-            ns_to_stamp(t, self._msg_clock.clock)
+            ns_to_stamp(stamp, self._msg_clock.clock)
             self.pub_clock.publish(self._msg_clock)
         if self.pub_payload is not None and t % self._payload_period == 0:
-            self.pub_payload.publish(fill_payload(self._msg_payload, t, meas.payload,
+            self.pub_payload.publish(fill_payload(self._msg_payload, stamp, meas.payload,
                                                   *self._payload_args))
-        self.diag.stamp_ns = t
+        self.diag.stamp_ns = stamp
         self.diag.count('states_published')
 
     def reconfigure(self, cfg) -> None:
@@ -201,6 +217,7 @@ class PlantNode(Node):
             self.diag.count('commands_rejected')
             self.log.warning('reject', 'rejected effort_command: %s', exc.reason)
             return
+        stamp -= self.offset_ns
         sent = self.published_at.get(stamp)
         if sent is not None:
             self.latency_ns.append(now - sent)
@@ -249,7 +266,9 @@ class PlantNode(Node):
         due = clock.due(now, plant.t_ns)
         if due == 0:
             return  # the timer fired a little early: nothing is owed yet
-        due = min(due, self.steps_total - self.steps)
+        ends = self.cfg.exit_when_done  # else a machine: it runs on after duration
+        if ends:
+            due = min(due, self.steps_total - self.steps)
         # the steps whose end is within command_timeout of the latest command apply it (a
         # prefix of the due steps: their ends only grow), the rest are a hydraulic hold
         last_cmd, timeout = self.watchdog.last_ns, self.watchdog.timeout_ns
@@ -279,7 +298,7 @@ class PlantNode(Node):
                 plant.hold()
             diag.count('cycles_held', held)
         self.steps += due
-        if self.steps >= self.steps_total:
+        if ends and self.steps >= self.steps_total:
             self.finish()
             return
         # the torque applied since the last published state: usually one step's, exactly

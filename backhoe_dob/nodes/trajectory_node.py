@@ -33,8 +33,15 @@ When a workspace bound or a joint's margin holds the command back, ``diagnostics
 once (WARN "teleop held at stick upper", value ``limits``; counted as ``limit_holds``), and
 again when the command is free; the gateway shows it on the page.
 
+``cycle_start: on_request`` publishes nothing at the start: ``~/start_cycle`` plans a
+transit from the measured state to the cycle's start and the cycle, timed from the request in
+the clock of ``joint_states`` (a machine's wall clock too), ``~/stop`` brings it to rest, and
+``cycle_status`` says what runs (:mod:`.cycle_requests`).
+
 Switching back to ``cycle`` publishes a rest-to-rest move from the current teleop pose to
-the cycle's first waypoint followed by the cycle, stamped with the current sim time.
+the cycle's first waypoint followed by the cycle, stamped with the current sim time (with
+``cycle_start: on_request``: nothing; the teleop reference ends at rest and a start plans
+from there).
 """
 from __future__ import annotations
 
@@ -54,6 +61,7 @@ from ..core.operator.teleop import TeleopConfig, TeleopIntegrator, task_state_of
 from ..core.operator.commands import ZERO_TWIST, BucketTwist, check_twist_frame, clamp_twist
 from ..core.control.trajectory import DigCycle, ReferenceTable
 from .conversions import reference_to_msg
+from .cycle_requests import CycleRequests
 from .diagnostics import OK, WARN, Diagnostics
 from .params import NodeParameters, check_params_files
 from .ros_util import (ThrottledLogger, run_node, stamp_to_ns, topic_qos)
@@ -98,8 +106,11 @@ class TrajectoryNode(Node):
         self.limits_shown: tuple[str, ...] = ()  # limits last said on diagnostics
         self.pace: deque[tuple[int, int]] = deque()  # (wall ns, sim ns) at the ticks
         self.diag.values['trajectory_mode'] = self.mode
+        self.requests = (CycleRequests(self, cfg, self.model, self._publish)
+                         if cfg.values['cycle_start'] == 'on_request' else None)
         if self.mode == 'cycle':
-            self.publish_cycle(cfg)
+            if self.requests is None:
+                self.publish_cycle(cfg)
         else:
             self.enter_teleop()
 
@@ -123,8 +134,10 @@ class TrajectoryNode(Node):
                 self.enter_teleop()
             else:
                 self.leave_teleop()
-        elif mode == 'cycle' and cycle_changed:
+        elif mode == 'cycle' and cycle_changed and self.requests is None:
             self.publish_cycle(cfg)
+        if self.requests is not None:
+            self.requests.configure(cfg)  # the next start plans the new cycle
         if mode == 'teleop' and self.teleop_timer is not None and \
                 abs(self.teleop_timer.timer_period_ns - self.teleop_cfg.publish_period * 1e9) > 1:
             self.teleop_timer.cancel()
@@ -203,6 +216,9 @@ class TrajectoryNode(Node):
             self.teleop_timer.cancel()
             self.destroy_timer(self.teleop_timer)
             self.teleop_timer = None
+        if self.requests is not None:
+            self.requests.plan = None  # idle: the teleop reference ends at rest
+            return
         if self.sim_ns is None or not self.teleop_ready:
             self.publish_cycle(self.cfg)
             return

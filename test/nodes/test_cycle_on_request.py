@@ -1,0 +1,205 @@
+"""A cycle started on request over real Fast DDS, on a test robot with wall-clock stamps.
+
+The plant (``stamp_clock: wall``: its states carry the epoch, as a machine's do;
+``initial_pose`` away from the cycle's start) never sees t = 0 of the reference; the
+trajectory node (``cycle_start: on_request``) plans from the measured state when
+``~/start_cycle`` is called.  In lockstep (deterministic steps, so the tracking compares
+with today's cycle and not with the shared machine's load) three cycles from three start
+poses track as today's cycle does; in realtime the plant runs on after its duration (a
+machine does not stop), a stop mid-dig brings the arm to rest, it starts again from there,
+and refusals come back with their reason.
+"""
+from __future__ import annotations
+
+import itertools
+import time
+
+import numpy as np
+import pytest
+
+pytestmark = pytest.mark.ros
+
+NODES = ('plant_node', 'trajectory_node', 'controller_node', 'observer_node')
+DT = 0.002  # 500 Hz: less CPU on a shared machine than 1 kHz
+POSE = (1.5, 0.6, -2.0)  # bucket tip x, z [m], bucket angle [rad]: not the cycle's start
+ROBOT = ('--ros-args', '-p', f'dt:={DT}', '-p', 'cycle_start:=on_request',
+         '-p', 'stamp_clock:=wall', '-p', f'initial_pose:={list(POSE)}')
+REALTIME = (*ROBOT, '-p', 'mode:=realtime', '-p', 'duration:=1.0',
+            '-p', 'realtime_priority:=10')
+LOCKSTEP = (*ROBOT, '-p', 'duration:=120.0')
+NAMES = ['boom', 'stick', 'bucket']
+EPOCH_2020 = 1_577_836_800 * 10 ** 9
+REST = 0.02  # rad/s: the arm is at rest below this (start.max_speed's default)
+
+
+def _status(msgs):
+    for m in reversed(msgs):
+        for st in m.status:
+            return {kv.key: kv.value for kv in st.values}
+    return {}
+
+
+def _tracking_rms(states, reference, start_ns, end_ns):
+    """RMS of q - q_d [rad] over the states stamped in [start_ns, end_ns)."""
+    from backhoe_dob.nodes.conversions import msg_to_reference
+    table = msg_to_reference(reference, NAMES)
+    sampler = table.sampler(kernels='pinocchio')
+    ref0 = reference.header.stamp.sec * 10 ** 9 + reference.header.stamp.nanosec
+    err = []
+    for m in states:
+        t = m.header.stamp.sec * 10 ** 9 + m.header.stamp.nanosec
+        if start_ns <= t < end_ns:
+            err.append(np.array(m.position) - sampler.evaluate((t - ref0) * 1e-9)[0])
+    return float(np.sqrt(np.mean(np.square(err)))), len(err)
+
+
+def stamp(m) -> int:
+    return m.header.stamp.sec * 10 ** 9 + m.header.stamp.nanosec
+
+
+class Robot:
+    """The four nodes on `args` and what the test reads of them."""
+
+    def __init__(self, ros_procs, ros_client, args) -> None:
+        from diagnostic_msgs.msg import DiagnosticArray
+        from sensor_msgs.msg import JointState
+        from trajectory_msgs.msg import JointTrajectory
+
+        from backhoe_dob.nodes.ros_util import STATE_QOS, TRAJECTORY_QOS, topic_qos
+
+        self.client = ros_client
+        self.procs = {n: ros_procs.start_module(f'backhoe_dob.nodes.{n}', *args, name=n)
+                      for n in NODES}
+        self.states, self.refs, self.status = [], [], []
+        self.received = []  # steady-clock time of each state's arrival [s]
+        node = ros_client.node
+        node.create_subscription(JointState, 'joint_states', self.on_state, STATE_QOS)
+        node.create_subscription(JointTrajectory, 'reference_trajectory', self.refs.append,
+                                 TRAJECTORY_QOS)
+        node.create_subscription(DiagnosticArray, 'cycle_status', self.status.append,
+                                 topic_qos('cycle_status'))
+
+    def on_state(self, msg) -> None:
+        self.states.append(msg)
+        self.received.append(time.monotonic())
+
+    def call(self, service: str):
+        from std_srvs.srv import Trigger
+        return self.client.call(Trigger, f'/trajectory_node/{service}', Trigger.Request())
+
+    def state(self) -> dict:
+        return _status(self.status)
+
+    def wait(self, condition, timeout: float = 120.0) -> None:
+        assert self.client.spin_until(condition, timeout)
+
+    def wait_for_state(self, name: str) -> dict:
+        self.wait(lambda: self.state().get('state') == name)
+        return self.state()
+
+    def wait_for_stamp(self, t_ns: int) -> None:
+        self.wait(lambda: self.states and stamp(self.states[-1]) >= t_ns)
+
+    def start(self) -> tuple[object, dict]:
+        """Start a cycle; its reference and the status once it runs."""
+        n = len(self.refs)
+        got = self.call('start_cycle')
+        assert got.success, got.message
+        assert 'transit' in got.message
+        self.wait(lambda: len(self.refs) == n + 1)
+        self.wait(lambda: self.state().get('plan_start_ns') == str(stamp(self.refs[-1])))
+        return self.refs[-1], self.state()
+
+    def stop(self) -> tuple[object, dict]:
+        n = len(self.refs)
+        got = self.call('stop')
+        assert got.success and 'stopping' in got.message, got.message
+        self.wait(lambda: len(self.refs) == n + 1)
+        return self.refs[-1], self.wait_for_state('holding')
+
+    def pose_now(self) -> np.ndarray:
+        return np.array(self.states[-1].position)
+
+
+def test_lockstep_cycles_from_three_start_poses_track_as_todays_cycle(ros_procs, ros_client):
+    from backhoe_dob.core.config import load_config
+    from backhoe_dob.core.sim.simulator import simulate
+
+    robot = Robot(ros_procs, ros_client, LOCKSTEP)
+    robot.wait(lambda: robot.states and robot.state().get('state') == 'idle')
+    assert stamp(robot.states[-1]) > EPOCH_2020  # the robot's clock, not sim time from 0
+    assert robot.refs == []  # on request: no reference before a start
+    cycle_ns = int(round(load_config().cycle_duration * 1e9))
+    off = simulate(load_config(overrides={'dt': DT}))
+    k = off.t < cycle_ns * 1e-9
+    rms_today = float(np.sqrt(np.mean(np.square(off.q[k] - off.q_d[k]))))
+    poses, rms = [], []
+
+    def full_cycle():
+        poses.append(robot.pose_now())
+        ref, st = robot.start()
+        end = int(st['plan_end_ns'])
+        robot.wait_for_state('holding')
+        robot.wait_for_stamp(end)
+        got, n = _tracking_rms(robot.states, ref, end - cycle_ns, end)
+        assert n > 0.8 * cycle_ns * 1e-9 / DT
+        rms.append(got)
+
+    full_cycle()                       # from POSE
+    ref, st = robot.start()            # from the cycle's end, stopped in its transit
+    robot.wait_for_stamp(int(st['plan_start_ns']) + 500_000_000)
+    assert robot.state()['state'] == 'transit'
+    robot.stop()
+    full_cycle()                       # from where the transit stopped
+    full_cycle()                       # from the cycle's end
+    assert min(np.abs(a - b).max() for a, b in itertools.combinations(poses, 2)) > 0.1
+    print('tracking RMS [mrad] on request', [round(x * 1e3, 4) for x in rms],
+          f'today {rms_today * 1e3:.4f}')
+    for got in rms:
+        assert 0.8 * rms_today <= got <= 1.2 * rms_today
+
+
+def test_realtime_robot_runs_on_stops_mid_dig_to_rest_and_refuses_with_reasons(
+        ros_procs, ros_client):
+    from backhoe_dob.core.config import load_config
+    from backhoe_dob.nodes.conversions import msg_to_reference
+
+    robot = Robot(ros_procs, ros_client, REALTIME)
+    robot.wait(lambda: robot.states and robot.state().get('state') == 'idle')
+    assert stamp(robot.states[-1]) > EPOCH_2020
+    running, st = robot.start()
+    got = robot.call('start_cycle')
+    assert not got.success and 'a plan is running' in got.message, got.message
+    robot.wait(lambda: robot.state().get('refused') == got.message)
+    # stop mid-dig: 3 s into the dig, between the penetration and the drag
+    cycle_ns = int(round(load_config().cycle_duration * 1e9))
+    mid_dig = int(st['plan_end_ns']) - cycle_ns + 3_000_000_000
+    robot.wait_for_stamp(mid_dig)
+    assert robot.state()['state'] == 'cycle'
+    stop, st = robot.stop()
+    end = int(st['plan_end_ns'])
+    # the plant runs on after its duration (1 s) and after the stop: a machine does not stop
+    robot.wait_for_stamp(end + 1_000_000_000)
+    # the stop's reference is the running one up to its deceleration
+    old = msg_to_reference(running, NAMES).sampler(kernels='pinocchio')
+    new = msg_to_reference(stop, NAMES).sampler(kernels='pinocchio')
+    # (it keeps two samples before the request and STOP_LEAD after it: 70 ms here)
+    for t in np.linspace(stamp(stop) + 1_000_000, stamp(stop) + 60_000_000, 20):
+        np.testing.assert_allclose(new.evaluate((int(t) - stamp(stop)) * 1e-9)[0],
+                                   old.evaluate((int(t) - stamp(running)) * 1e-9)[0],
+                                   atol=1e-9)
+    # at rest and held
+    tail = [m for m in robot.states if stamp(m) > end + 200_000_000]
+    assert len(tail) > 100
+    v = np.array([m.velocity for m in tail])
+    assert np.abs(v).max() < REST, np.abs(v).max()
+    got = robot.call('stop')
+    assert got.success and 'nothing to stop' in got.message, got.message
+    # more cycles can be started: from where the stop left the arm
+    robot.start()
+    robot.stop()
+    # a stale state is refused with its reason
+    robot.procs['plant_node'].stop()
+    robot.wait(lambda: time.monotonic() - robot.received[-1] > 0.6)
+    got = robot.call('start_cycle')
+    assert not got.success and 'stale' in got.message, got.message
