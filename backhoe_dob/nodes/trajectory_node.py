@@ -59,7 +59,7 @@ from ..core.errors import BackhoeError, InputError
 from ..core.build import make_nominal_model, make_reference
 from ..core.operator.teleop import TeleopConfig, TeleopIntegrator, task_state_of
 from ..core.operator.commands import ZERO_TWIST, BucketTwist, check_twist_frame, clamp_twist
-from ..core.control.trajectory import DigCycle, ReferenceTable
+from ..core.control.trajectory import DigCycle, ReferenceTable, joined
 from .conversions import reference_to_msg
 from .cycle_requests import CycleRequests
 from .diagnostics import OK, WARN, Diagnostics
@@ -155,11 +155,7 @@ class TrajectoryNode(Node):
             self.diag.count('cycles_rejected')
             return False
         if lead_in is not None:
-            shift = int(lead_in.t_ns[-1])
-            table = ReferenceTable(
-                t_ns=np.concatenate([lead_in.t_ns, table.t_ns[1:] + shift]),
-                q=np.vstack([lead_in.q, table.q[1:]]), v=np.vstack([lead_in.v, table.v[1:]]),
-                a=np.vstack([lead_in.a, table.a[1:]]), joint_names=table.joint_names)
+            table = joined(lead_in, table)
         self._publish(table, start_ns)
         self.diag.count('cycles_published')
         self.diag.values['duration_s'] = f'{table.duration:.3f}'

@@ -35,7 +35,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ..errors import BackhoeError
-from .trajectory import ReferenceTable, sample_times
+from .trajectory import ReferenceTable, joined, sample_times
 
 Array = NDArray[np.float64]
 
@@ -192,11 +192,8 @@ class CyclePlanner:
         q, v = np.asarray(q, dtype=float), np.asarray(v, dtype=float)
         self.check_state(q, v, stamp_ns, t0_ns)
         lead = self.transit(q)
-        c = self.cycle
+        table = joined(lead, self.cycle)
         shift = int(lead.t_ns[-1])
-        table = ReferenceTable(t_ns=np.concatenate([lead.t_ns, c.t_ns[1:] + shift]),
-                               q=np.vstack([lead.q, c.q[1:]]), v=np.vstack([lead.v, c.v[1:]]),
-                               a=np.vstack([lead.a, c.a[1:]]), joint_names=self.names)
         t0 = int(t0_ns)
         return Plan('start', table, t0, t0 + shift, t0 + int(table.t_ns[-1]))
 

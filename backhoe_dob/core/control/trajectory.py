@@ -219,6 +219,16 @@ class ReferenceTable:
                                 kernels=kernels)
 
 
+def joined(first: ReferenceTable, then: ReferenceTable) -> ReferenceTable:
+    """``first``, then ``then`` shifted to start at ``first``'s last sample (which
+    ``then``'s first sample replaces: the two must meet there, at the same state)."""
+    shift = int(first.t_ns[-1])
+    return ReferenceTable(t_ns=np.concatenate([first.t_ns, then.t_ns[1:] + shift]),
+                          q=np.vstack([first.q, then.q[1:]]),
+                          v=np.vstack([first.v, then.v[1:]]),
+                          a=np.vstack([first.a, then.a[1:]]), joint_names=then.joint_names)
+
+
 def sample_times(duration: float, period: float) -> NDArray[np.int64]:
     """Sample times [ns] every ``period`` from 0, the last one at ``duration``."""
     if not period > 0:
