@@ -203,3 +203,53 @@ def test_realtime_robot_runs_on_stops_mid_dig_to_rest_and_refuses_with_reasons(
     robot.wait(lambda: time.monotonic() - robot.received[-1] > 0.6)
     got = robot.call('start_cycle')
     assert not got.success and 'stale' in got.message, got.message
+
+
+def test_start_refusals_on_a_scripted_robot_name_the_reason(ros_procs, ros_client):
+    """The trajectory node alone, the test publishing the robot's joint_states: a moving arm,
+    a joint outside its limits and a silent robot are refused, each with its reason; a
+    state at rest is accepted and a start in teleop mode refused."""
+    from rclpy.duration import Duration
+    from sensor_msgs.msg import JointState
+    from std_srvs.srv import Trigger
+
+    from backhoe_dob.nodes.ros_util import ns_to_stamp, topic_qos
+
+    ros_procs.start_module('backhoe_dob.nodes.trajectory_node', '--ros-args', '-p',
+                           'cycle_start:=on_request', name='trajectory_node')
+    pub = ros_client.node.create_publisher(JointState, 'joint_states',
+                                           topic_qos('joint_states', writer=True))
+    robot_clock = time.time_ns()  # a machine's stamps
+
+    def publish(position, velocity):
+        msg = JointState(name=['bucket', 'stick', 'boom', 'swing'],  # any order, extra joint
+                         position=[*position[::-1], 0.0], velocity=[*velocity[::-1], 0.0])
+        ns_to_stamp(robot_clock + time.monotonic_ns(), msg.header.stamp)
+        pub.publish(msg)
+
+    def start(position, velocity):
+        # states at 100 Hz while the request waits: the node always has a fresh one
+        timer = ros_client.node.create_timer(0.01, lambda: publish(position, velocity))
+        try:
+            assert ros_client.spin_until(lambda: pub.get_subscription_count() > 0)
+            publish(position, velocity)
+            assert pub.wait_for_all_acked(Duration(seconds=60))  # the node has it
+            return ros_client.call(Trigger, '/trajectory_node/start_cycle', Trigger.Request())
+        finally:
+            ros_client.node.destroy_timer(timer)
+
+    rest = [0.60, -1.50, -1.10]
+    got = start(rest, [0.0, 0.05, 0.0])
+    assert not got.success and got.message.startswith('the arm is moving: stick at 0.050'), \
+        got.message
+    got = start([0.60, -1.50, 0.9], [0.0, 0.0, 0.0])
+    assert not got.success and 'bucket at 0.900 rad is outside its limits' in got.message, \
+        got.message
+    ros_client.spin_for(0.7)  # the robot silent for longer than start.state_timeout
+    got = ros_client.call(Trigger, '/trajectory_node/start_cycle', Trigger.Request())
+    assert not got.success and 'stale' in got.message, got.message
+    got = start(rest, [0.0, 0.01, 0.0])  # below start.max_speed: at rest
+    assert got.success, got.message
+    ros_client.set_parameters('/trajectory_node', {'trajectory_mode': 'teleop'})
+    got = start(rest, [0.0, 0.0, 0.0])
+    assert not got.success and got.message == 'trajectory_mode is teleop', got.message
