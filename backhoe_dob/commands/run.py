@@ -39,6 +39,7 @@ from pathlib import Path
 import yaml
 
 from ..core.config import NODES, PARAMS, SHARED, SuiteConfig
+from ..core.control.cycle_start import NO_STATE_YET
 from ..core.errors import BackhoeError
 from ..core.metrics import format_table, metrics_json, run_metrics
 from ..bag.options import bag_options
@@ -206,27 +207,58 @@ class Graph:
                 pass
 
 
+def call_service(node, executor, srv_type, name: str, request, end: float):
+    """Call service `name` and spin until it answers; None when it is not offered or does
+    not answer by `end` (time.monotonic())."""
+    client = node.create_client(srv_type, name)
+    try:
+        while not client.service_is_ready():
+            executor.spin_once(0.05)
+            if time.monotonic() > end:
+                return None
+        future = client.call_async(request)
+        while not future.done():
+            executor.spin_once(0.05)
+            if time.monotonic() > end:
+                return None
+        return future.result()
+    finally:
+        node.destroy_client(client)
+
+
 def open_start_gate(node, executor, timeout: float) -> None:
     """Set the plant's ``start_gate`` false through its parameter service."""
     from rcl_interfaces.srv import SetParameters
     from rclpy.parameter import Parameter
 
-    client = node.create_client(SetParameters, 'plant_node/set_parameters')
-    end = time.monotonic() + timeout
-    while not client.service_is_ready():
-        executor.spin_once(0.05)
-        if time.monotonic() > end:
-            raise BackhoeError('plant_node offers no parameter service: cannot start it')
-    future = client.call_async(SetParameters.Request(
-        parameters=[Parameter('start_gate', value=False).to_parameter_msg()]))
-    while not future.done():
-        executor.spin_once(0.05)
-        if time.monotonic() > end:
-            raise BackhoeError('plant_node did not answer the start request')
-    result = future.result().results[0]
+    got = call_service(node, executor, SetParameters, 'plant_node/set_parameters',
+                       SetParameters.Request(parameters=[
+                           Parameter('start_gate', value=False).to_parameter_msg()]),
+                       time.monotonic() + timeout)
+    if got is None:
+        raise BackhoeError('plant_node did not answer the start request on its parameter '
+                           'service: cannot start it')
+    result = got.results[0]
     if not result.successful:
         raise BackhoeError(f'plant_node refused to start: {result.reason}')
-    node.destroy_client(client)
+
+
+def request_cycle(node, executor, timeout: float) -> None:
+    """``cycle_start: on_request``: start the cycle through ``trajectory_node/start_cycle``
+    (asked again while the node has no state yet: the plant's first is on its way)."""
+    from std_srvs.srv import Trigger
+
+    end = time.monotonic() + timeout
+    while True:
+        got = call_service(node, executor, Trigger, 'trajectory_node/start_cycle',
+                           Trigger.Request(), end)
+        if got is None:
+            raise BackhoeError('trajectory_node did not answer on start_cycle')
+        if got.success:
+            return
+        if got.message != NO_STATE_YET or time.monotonic() > end:
+            raise BackhoeError(f'trajectory_node refused to start the cycle: {got.message}')
+        executor.spin_once(0.05)
 
 
 class Degradation:
@@ -314,7 +346,9 @@ def run_config(args: argparse.Namespace) -> SuiteConfig:
     # and observer: a reader that matched the writer is not yet always matched by it, and
     # what a reliable volatile writer sends before is lost (seen: a lockstep bag without
     # its first 429 states on a loaded machine)
-    return cfg.replace(exit_when_done=True, start_gate=True, wait_for_subscribers=3)
+    # (with cycle_start: on_request the trajectory node reads joint_states as well)
+    readers = 4 if cfg.values['cycle_start'] == 'on_request' else 3
+    return cfg.replace(exit_when_done=True, start_gate=True, wait_for_subscribers=readers)
 
 
 def recorded_topics(args: argparse.Namespace, cfg: SuiteConfig) -> list[str]:
@@ -421,6 +455,8 @@ def _run(args: argparse.Namespace, cfg: SuiteConfig, work: Path) -> int:
                 raise BackhoeError(f'the nodes did not appear: no progress in {patience:.0f} s '
                                    f'(still unmatched: {", ".join(sorted(missing))}; {logs})')
         open_start_gate(node, executor, patience)
+        if cfg.values['cycle_start'] == 'on_request':
+            request_cycle(node, executor, patience)
         states = node.resolve_topic_name('joint_states')
         mark, last_progress = -1, time.monotonic()
         while plant.poll() is None:

@@ -22,8 +22,8 @@ from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 
 from ..core.build import make_reference
-from ..core.control.cycle_start import (HOLDING, IDLE, CyclePlanner, Plan, StartRefused,
-                                        StartSettings)
+from ..core.control.cycle_start import (HOLDING, IDLE, NO_STATE_YET, CyclePlanner, Plan,
+                                        StartRefused, StartSettings)
 from ..core.errors import BackhoeError
 from .ros_util import JointStateRejected, joint_state_to_arrays, ns_to_stamp, stamp_to_ns
 from .ros_util import topic_qos
@@ -94,7 +94,7 @@ class CycleRequests:
         if self.node.mode != 'cycle':
             return self.refuse(response, f'trajectory_mode is {self.node.mode}', 'start')
         if self.state is None:
-            return self.refuse(response, 'no joint_states received yet', 'start')
+            return self.refuse(response, NO_STATE_YET, 'start')
         phase = self.phase()
         if phase not in (IDLE, HOLDING):
             return self.refuse(response, f'a plan is running ({phase}): call ~/stop first',

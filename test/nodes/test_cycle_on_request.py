@@ -4,14 +4,13 @@ The plant (``stamp_clock: wall``: its states carry the epoch, as a machine's do;
 ``initial_pose`` away from the cycle's start) never sees t = 0 of the reference; the
 trajectory node (``cycle_start: on_request``) plans from the measured state when
 ``~/start_cycle`` is called.  In lockstep (deterministic steps, so the tracking compares
-with today's cycle and not with the shared machine's load) three cycles from three start
-poses track as today's cycle does; in realtime the plant runs on after its duration (a
+with today's cycle and not with the shared machine's load) cycles from three start poses
+track as today's cycle does; in realtime the plant runs on after its duration (a
 machine does not stop), a stop mid-dig brings the arm to rest, it starts again from there,
 and refusals come back with their reason.
 """
 from __future__ import annotations
 
-import itertools
 import time
 
 import numpy as np
@@ -21,12 +20,23 @@ pytestmark = pytest.mark.ros
 
 NODES = ('plant_node', 'trajectory_node', 'controller_node', 'observer_node')
 DT = 0.002  # 500 Hz: less CPU on a shared machine than 1 kHz
-POSE = (1.5, 0.6, -2.0)  # bucket tip x, z [m], bucket angle [rad]: not the cycle's start
-ROBOT = ('--ros-args', '-p', f'dt:={DT}', '-p', 'cycle_start:=on_request',
-         '-p', 'stamp_clock:=wall', '-p', f'initial_pose:={list(POSE)}')
-REALTIME = (*ROBOT, '-p', 'mode:=realtime', '-p', 'duration:=1.0',
+#: start poses, bucket tip x, z [m] and bucket angle [rad]: not the cycle's start
+#: (1.90, 0.45, -1.5708)
+POSES = [(1.5, 0.6, -2.0), (2.1, 0.2, -1.2), (1.2, 0.9, -3.0)]
+POSE = POSES[0]
+
+
+def robot_args(pose) -> tuple[str, ...]:
+    return ('--ros-args', '-p', f'dt:={DT}', '-p', 'cycle_start:=on_request',
+            '-p', 'stamp_clock:=wall', '-p', f'initial_pose:={list(pose)}')
+
+
+def lockstep_args(pose) -> tuple[str, ...]:
+    return (*robot_args(pose), '-p', 'duration:=120.0')
+
+
+REALTIME = (*robot_args(POSE), '-p', 'mode:=realtime', '-p', 'duration:=1.0',
             '-p', 'realtime_priority:=10')
-LOCKSTEP = (*ROBOT, '-p', 'duration:=120.0')
 NAMES = ['boom', 'stick', 'bucket']
 EPOCH_2020 = 1_577_836_800 * 10 ** 9
 REST = 0.02  # rad/s: the arm is at rest below this (start.max_speed's default)
@@ -121,42 +131,39 @@ class Robot:
         return np.array(self.states[-1].position)
 
 
-def test_lockstep_cycles_from_three_start_poses_track_as_todays_cycle(ros_procs, ros_client):
+@pytest.fixture(scope='module')
+def rms_today():
+    """RMS of q - q_d [rad] of today's cycle (offline, from its first waypoint at t = 0)."""
     from backhoe_dob.core.config import load_config
     from backhoe_dob.core.sim.simulator import simulate
 
-    robot = Robot(ros_procs, ros_client, LOCKSTEP)
+    off = simulate(load_config(overrides={'dt': DT}))
+    k = off.t < load_config().cycle_duration
+    return float(np.sqrt(np.mean(np.square(off.q[k] - off.q_d[k]))))
+
+
+@pytest.mark.parametrize('pose', POSES, ids=lambda p: 'x{}-z{}-phi{}'.format(*p))
+def test_lockstep_cycle_from_a_start_pose_tracks_as_todays_cycle(ros_procs, ros_client,
+                                                                 rms_today, pose):
+    """A fresh robot per pose, so each digs with an empty bucket as today's cycle does (the
+    `dig` cycle never dumps: a second dig of one plant meets more filling resistance)."""
+    from backhoe_dob.core.config import load_config
+
+    robot = Robot(ros_procs, ros_client, lockstep_args(pose))
     robot.wait(lambda: robot.states and robot.state().get('state') == 'idle')
     assert stamp(robot.states[-1]) > EPOCH_2020  # the robot's clock, not sim time from 0
     assert robot.refs == []  # on request: no reference before a start
     cycle_ns = int(round(load_config().cycle_duration * 1e9))
-    off = simulate(load_config(overrides={'dt': DT}))
-    k = off.t < cycle_ns * 1e-9
-    rms_today = float(np.sqrt(np.mean(np.square(off.q[k] - off.q_d[k]))))
-    poses, rms = [], []
-
-    def full_cycle():
-        poses.append(robot.pose_now())
-        ref, st = robot.start()
-        end = int(st['plan_end_ns'])
-        robot.wait_for_state('holding')
-        robot.wait_for_stamp(end)
-        got, n = _tracking_rms(robot.states, ref, end - cycle_ns, end)
-        assert n > 0.8 * cycle_ns * 1e-9 / DT
-        rms.append(got)
-
-    full_cycle()                       # from POSE
-    ref, st = robot.start()            # from the cycle's end, stopped in its transit
-    robot.wait_for_stamp(int(st['plan_start_ns']) + 500_000_000)
-    assert robot.state()['state'] == 'transit'
-    robot.stop()
-    full_cycle()                       # from where the transit stopped
-    full_cycle()                       # from the cycle's end
-    assert min(np.abs(a - b).max() for a, b in itertools.combinations(poses, 2)) > 0.1
-    print('tracking RMS [mrad] on request', [round(x * 1e3, 4) for x in rms],
-          f'today {rms_today * 1e3:.4f}')
-    for got in rms:
-        assert 0.8 * rms_today <= got <= 1.2 * rms_today
+    ref, st = robot.start()
+    assert int(st['plan_end_ns']) - int(st['plan_start_ns']) > cycle_ns + 200_000_000
+    end = int(st['plan_end_ns'])
+    robot.wait_for_state('holding')
+    robot.wait_for_stamp(end)
+    rms, n = _tracking_rms(robot.states, ref, end - cycle_ns, end)
+    assert n > 0.8 * cycle_ns * 1e-9 / DT
+    print(f'tracking RMS on request from {pose}: {rms * 1e3:.4f} mrad, today '
+          f'{rms_today * 1e3:.4f} mrad')
+    assert 0.8 * rms_today <= rms <= 1.2 * rms_today
 
 
 def test_realtime_robot_runs_on_stops_mid_dig_to_rest_and_refuses_with_reasons(
@@ -188,6 +195,11 @@ def test_realtime_robot_runs_on_stops_mid_dig_to_rest_and_refuses_with_reasons(
         np.testing.assert_allclose(new.evaluate((int(t) - stamp(stop)) * 1e-9)[0],
                                    old.evaluate((int(t) - stamp(running)) * 1e-9)[0],
                                    atol=1e-9)
+    # its deceleration within the cycle's own accelerations, as the controller samples it
+    from backhoe_dob.core.build import make_reference
+    a_max = np.abs(make_reference(load_config()).a).max(axis=0)
+    t = np.arange(1e-3, msg_to_reference(stop, NAMES).duration, 1e-3)
+    assert np.all(np.abs(new.evaluate_many(t)[2]) <= a_max * (1 + 1e-3))
     # at rest and held
     tail = [m for m in robot.states if stamp(m) > end + 200_000_000]
     assert len(tail) > 100
@@ -253,3 +265,24 @@ def test_start_refusals_on_a_scripted_robot_name_the_reason(ros_procs, ros_clien
     ros_client.set_parameters('/trajectory_node', {'trajectory_mode': 'teleop'})
     got = start(rest, [0.0, 0.0, 0.0])
     assert not got.success and got.message == 'trajectory_mode is teleop', got.message
+
+
+def test_run_starts_the_cycle_on_request_and_analyses_its_bag(tmp_path):
+    """``backhoe-dob run`` with ``cycle_start: on_request`` asks for the cycle itself once
+    the plant is up (else its lockstep plant would wait for a command forever), also on
+    epoch stamps from another start pose."""
+    import json
+    import subprocess
+    import sys
+
+    from rosproc import REPO_ROOT, allocate_domain_id, ros_env
+
+    r = subprocess.run(
+        [sys.executable, '-m', 'backhoe_dob.cli', 'run', '--duration', '3', '--json', '--set',
+         'cycle_start=on_request', '--set', 'stamp_clock=wall', '--set',
+         f'initial_pose={list(POSE)}'], env=ros_env(allocate_domain_id()), cwd=REPO_ROOT,
+        capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    got = json.loads(r.stdout)
+    assert got['samples'] > 0.95 * 3.0 / 0.001
+    assert max(got['position_rms_rad']) < 1e-4  # it tracked a reference from POSE

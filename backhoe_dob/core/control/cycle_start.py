@@ -45,6 +45,8 @@ STATES = (IDLE, TRANSIT, CYCLE, STOPPING, HOLDING)
 #: How far ahead of the request the deceleration of a stop begins [s]: the reference up
 #: to there is the running one, sample for sample.
 STOP_LEAD = 0.05
+#: The refusal of a start before any state: worth asking again (``backhoe-dob run`` does).
+NO_STATE_YET = 'no joint_states received yet'
 _V_PEAK = 1.875               # peak rate of the rest-to-rest quintic, in L / T
 _A_PEAK = 10.0 / math.sqrt(3.0)  # its peak acceleration, in L / T²
 _S = np.linspace(0.0, 1.0, 401)  # where a stop's rate and acceleration are checked
