@@ -43,19 +43,22 @@ never-spun node whose best-effort keep-last-1 readers hold just the newest sampl
 the frame rate — a tenth of the callbacks.  Without estimates (no observer), a timer makes
 the frames.  While no client subscribes to anything, nothing is read at all.  The readers are raw (a message is deserialized only when forwarded) and best
 effort, so the gateway adds no reliable reader to the 1 kHz loop.
+
+The code: this module is the node (frames, time, status, parameters, services, the server's
+callbacks); next to it :mod:`.fox_channels` (the streamed topics' channels, schemas and JSON),
+:mod:`.fox_teleop` (the teleop command input), :mod:`.fox_page` (the page over HTTP),
+:mod:`.fox_relay` (the WebSocket front) and :mod:`.fox_ros` (parameters, services, graph,
+assets, the URDF's frames).
 """
 from __future__ import annotations
 
-import functools
 import json
-import struct
 import threading
 import time
-from http.server import SimpleHTTPRequestHandler, ThreadingHTTPServer
 from pathlib import Path
 
 from diagnostic_msgs.msg import DiagnosticArray
-from geometry_msgs.msg import InertiaStamped, Twist, TwistStamped, WrenchStamped
+from geometry_msgs.msg import TwistStamped
 from rcl_interfaces.msg import ParameterEvent
 import rclpy
 from rclpy.node import Node
@@ -75,186 +78,29 @@ except ImportError:  # reported as a configuration error when the node starts
     ServerListener = object
 
 from ..bag.schemas import message_definition
-from ..core.errors import BackhoeError, ConfigError, InputError
-from ..core.build import make_nominal_model
+from ..core.errors import BackhoeError, ConfigError
 from ..core.config.paths import config_dir
-from ..core.operator.teleop import TeleopConfig
-from ..core.operator.commands import FrontendConfig, parse_twist_json
-from .conversions import BASE_FRAME
+from ..core.operator.commands import FrontendConfig
 from .diagnostics import Diagnostics
+from .fox_channels import (PAYLOAD_STREAMED, STATUS_SCHEMA, STREAMED, TELEOP_STATUS_SCHEMA,
+                           TELEOP_STATUS_TOPIC, Stream, cdr_stamp_ns, json_schema,
+                           make_streams, stamp_json, take_newest)
+from .fox_page import page_config, serve_page
 from .fox_relay import Relay
 from .fox_ros import (SERVICES, ParameterBridge, UrdfFrames, connection_graph,
                       resolve_asset, ros_to_native, run_service)
+from .fox_teleop import TELEOP_TOPIC, TeleopInput
 from .params import NodeParameters, check_params_files
 from .ros_util import (ESTIMATE_QOS, ThrottledLogger, run_node, stamp_to_ns, topic_qos)
 from .runtime import create_wall_timer
-from ..topics import TOPIC_BY_NAME
 
-WEB_DIR = Path(__file__).resolve().parents[1] / 'web'
-TELEOP_TOPIC = 'teleop/bucket_twist'
-#: Teleop commands republished per client per second at most (the latest one is kept).
-MAX_COMMAND_RATE = 200.0
-#: The JSON twin of a streamed topic is advertised as ``/json/<fully qualified name>``: apps
-#: refuse two channels on one topic, so the twin needs a name of its own.
-JSON_PREFIX = '/json'
 #: Least interval between the ``time`` messages broadcast from the plant's clock [ns].
 TIME_PERIOD_NS = 20_000_000
 #: The latest reference is sent again this often [ns] while a client subscribes to it.
 REFERENCE_REPEAT_NS = 1_000_000_000
 
-_TIME = {'type': 'object', 'properties': {'sec': {'type': 'integer'},
-                                          'nsec': {'type': 'integer'}}}
-_HEADER = {'type': 'object', 'properties': {'stamp': _TIME, 'frame_id': {'type': 'string'}}}
-_FLOATS = {'type': 'array', 'items': {'type': 'number'}}
-_VEC3 = {'type': 'object', 'properties': {k: {'type': 'number'} for k in 'xyz'}}
-JOINT_STATE_SCHEMA = {
-    'title': 'sensor_msgs/msg/JointState', 'type': 'object',
-    'properties': {'header': _HEADER, 'name': {'type': 'array', 'items': {'type': 'string'}},
-                   'position': _FLOATS, 'velocity': _FLOATS, 'effort': _FLOATS}}
-WRENCH_SCHEMA = {
-    'title': 'geometry_msgs/msg/WrenchStamped', 'type': 'object',
-    'properties': {'header': _HEADER, 'wrench': {
-        'type': 'object', 'properties': {'force': _VEC3, 'torque': _VEC3}}}}
-INERTIA_SCHEMA = {
-    'title': 'geometry_msgs/msg/InertiaStamped', 'type': 'object',
-    'properties': {'header': _HEADER, 'inertia': {
-        'type': 'object', 'properties': {'m': {'type': 'number'}, 'com': _VEC3,
-                                         **{k: {'type': 'number'} for k in (
-                                             'ixx', 'ixy', 'ixz', 'iyy', 'iyz', 'izz')}}}}}
-STATUS_SCHEMA = {
-    'title': 'backhoe_dob/FrontendStatus', 'type': 'object',
-    'properties': {'stamp': _TIME, 'clients': {'type': 'integer'},
-                   'commands_accepted': {'type': 'integer'},
-                   'commands_rejected': {'type': 'integer'},
-                   'last_rejection': {'type': 'string'}, 'rate': {'type': 'number'}}}
-TELEOP_STATUS_SCHEMA = {
-    'title': 'backhoe_dob/TeleopStatus', 'type': 'object',
-    'properties': {'stamp': _TIME, 'level': {'type': 'integer'},
-                   'message': {'type': 'string'}, 'mode': {'type': 'string'},
-                   'limits': {'type': 'array', 'items': {'type': 'string'}}}}
-#: The channel of the trajectory node's teleop state, from its diagnostics.
-TELEOP_STATUS_TOPIC = 'teleop/status'
-
-#: ROS topic -> (message type, JSON schema) of every streamed topic.
-STREAMED = {
-    'joint_states': (JointState, JOINT_STATE_SCHEMA),
-    'disturbance_estimate': (JointState, JOINT_STATE_SCHEMA),
-    'disturbance_true': (JointState, JOINT_STATE_SCHEMA),
-    'bucket_wrench_estimate': (WrenchStamped, WRENCH_SCHEMA),
-    'bucket_wrench_true': (WrenchStamped, WRENCH_SCHEMA),
-    'haptic/force_feedback': (WrenchStamped, WRENCH_SCHEMA),
-}
-#: Streamed too on the dig-swing-dump cycle: the weighed payload and the true one.
-PAYLOAD_STREAMED = {t: (InertiaStamped, INERTIA_SCHEMA)
-                    for t in ('payload_estimate', 'payload_estimate_std', 'payload_true')}
-
-
-def _stamp(stamp) -> dict:
-    return {'sec': stamp.sec, 'nsec': stamp.nanosec}
-
-
-def joint_state_json(msg: JointState) -> bytes:
-    """A JointState as the gateway's JSON."""
-    return json.dumps({
-        'header': {'stamp': _stamp(msg.header.stamp), 'frame_id': msg.header.frame_id},
-        'name': list(msg.name), 'position': list(msg.position),
-        'velocity': list(msg.velocity), 'effort': list(msg.effort)},
-        separators=(',', ':'), allow_nan=False).encode()
-
-
-def wrench_json(msg: WrenchStamped) -> bytes:
-    """A WrenchStamped as the gateway's JSON."""
-    f, t = msg.wrench.force, msg.wrench.torque
-    return json.dumps({
-        'header': {'stamp': _stamp(msg.header.stamp), 'frame_id': msg.header.frame_id},
-        'wrench': {'force': {'x': f.x, 'y': f.y, 'z': f.z},
-                   'torque': {'x': t.x, 'y': t.y, 'z': t.z}}},
-        separators=(',', ':'), allow_nan=False).encode()
-
-
-def inertia_json(msg: InertiaStamped) -> bytes:
-    """An InertiaStamped as the gateway's JSON."""
-    i, c = msg.inertia, msg.inertia.com
-    return json.dumps({
-        'header': {'stamp': _stamp(msg.header.stamp), 'frame_id': msg.header.frame_id},
-        'inertia': {'m': i.m, 'com': {'x': c.x, 'y': c.y, 'z': c.z}, 'ixx': i.ixx,
-                    'ixy': i.ixy, 'ixz': i.ixz, 'iyy': i.iyy, 'iyz': i.iyz, 'izz': i.izz}},
-        separators=(',', ':'), allow_nan=False).encode()
-
-
-_ENCODE = {JointState: joint_state_json, WrenchStamped: wrench_json,
-           InertiaStamped: inertia_json}
-
 #: The topic whose arrival makes a frame.
 TRIGGER = 'disturbance_estimate'
-
-
-class _Stream:
-    """One streamed topic: its two Foxglove channels (CDR, JSON twin) and, unless it is the
-    trigger, its sampled reader."""
-
-    __slots__ = ('topic', 'name', 'msgtype', 'cdr', 'json', 'encode', 'sub', 'sent',
-                 'cdr_clients', 'json_clients', 'tf_clients')
-
-    def __init__(self, topic, name, msgtype, cdr, json_channel) -> None:
-        self.topic = topic          # as the suite names it (relative)
-        self.name = name            # fully qualified, as in bags
-        self.msgtype = msgtype
-        self.cdr = cdr
-        self.json = json_channel
-        self.encode = _ENCODE[msgtype]
-        self.sub = None
-        self.sent = 0
-        self.cdr_clients = 0  # subscriptions of WebSocket clients, per channel
-        self.json_clients = 0
-        self.tf_clients = 0   # /tf (joint_states only): the model's frames from it
-
-    @property
-    def clients(self) -> int:
-        return self.cdr_clients + self.json_clients + self.tf_clients
-
-    def take(self) -> bytes | None:
-        """The newest sample that arrived since the last take (raw), if any."""
-        return _take(self.sub)
-
-
-def _take(sub) -> bytes | None:
-    if sub is None:
-        return None
-    with sub.handle:
-        taken = sub.handle.take_message(sub.msg_type, True)
-    return None if taken is None else taken[0]
-
-
-def cdr_stamp_ns(raw: bytes) -> int:
-    """``header.stamp`` of a serialized message that starts with a ``std_msgs/Header`` (or the
-    ``clock`` of a ``rosgraph_msgs/Clock``), read from the CDR bytes without deserializing."""
-    order = '<' if raw[1] == 1 else '>'
-    sec, nsec = struct.unpack_from(order + 'iI', raw, 4)
-    return sec * 1_000_000_000 + nsec
-
-
-#: Client messages the gateway republishes: schema names accepted on the teleop channel.
-TWIST_TYPES = {'geometry_msgs/msg/TwistStamped': TwistStamped, 'geometry_msgs/msg/Twist': Twist,
-               'geometry_msgs/TwistStamped': TwistStamped, 'geometry_msgs/Twist': Twist}
-
-
-def _vec(v) -> dict:
-    return {'x': v.x, 'y': v.y, 'z': v.z}
-
-
-def twist_cdr_to_json(data: bytes, msgtype) -> bytes:
-    """A CDR ``TwistStamped``/``Twist`` as the JSON :func:`parse_twist_json` checks, so both
-    encodings pass the one validation."""
-    msg = deserialize_message(bytes(data), msgtype)
-    if msgtype is TwistStamped:
-        out = {'header': {'stamp': {'sec': msg.header.stamp.sec,
-                                    'nanosec': msg.header.stamp.nanosec},
-                          'frame_id': msg.header.frame_id},
-               'twist': {'linear': _vec(msg.twist.linear), 'angular': _vec(msg.twist.angular)}}
-    else:
-        out = {'linear': _vec(msg.linear), 'angular': _vec(msg.angular)}
-    return json.dumps(out, allow_nan=True).encode()
 
 
 class _Listener(ServerListener):
@@ -299,36 +145,7 @@ class _Listener(ServerListener):
         self.node.graph_wanted = False
 
 
-class _PageHandler(SimpleHTTPRequestHandler):
-    """Static files of the page, plus /config.json; GET and HEAD only."""
-
-    config_json = b'{}'
-
-    def do_GET(self) -> None:  # noqa: N802 - http.server API
-        if self.path.split('?', 1)[0] == '/config.json':
-            self.send_response(200)
-            self.send_header('Content-Type', 'application/json')
-            self.send_header('Cache-Control', 'no-store')
-            self.send_header('Content-Length', str(len(self.config_json)))
-            self.end_headers()
-            self.wfile.write(self.config_json)
-            return
-        super().do_GET()
-
-    def end_headers(self) -> None:
-        self.send_header('Cache-Control', 'no-store')
-        super().end_headers()
-
-    def log_message(self, fmt, *args) -> None:  # quiet: one line per request is noise
-        pass
-
-
-def _json_schema(schema: dict) -> 'foxglove.Schema':
-    return foxglove.Schema(name=schema['title'], encoding='jsonschema',
-                           data=json.dumps(schema).encode())
-
-
-class FrontendNode(Node):
+class FrontendNode(TeleopInput, Node):
     """Foxglove WebSocket gateway + HTTP page; publishes teleop/bucket_twist."""
 
     def __init__(self) -> None:
@@ -361,7 +178,7 @@ class FrontendNode(Node):
             raise ConfigError('frontend_node needs the foxglove-sdk package '
                               '(pip install foxglove-sdk==0.30.3)')
         self.fox_context = foxglove.Context()
-        self.streams: dict[str, _Stream] = {}
+        self.streams: dict[str, Stream] = {}
         # readers sampled at the frame rate live on a node no executor spins
         self.sampler = rclpy.create_node(f'{self.get_name()}_sampler',
                                          namespace=self.get_namespace(), context=self.context,
@@ -370,21 +187,12 @@ class FrontendNode(Node):
         streamed = dict(STREAMED)
         if cfg.cycle == 'dig-swing-dump':
             streamed.update(PAYLOAD_STREAMED)
-        for topic, (msgtype, schema) in streamed.items():
-            name = self.resolve_topic_name(topic)
-            ros_type = TOPIC_BY_NAME[topic].msgtype
-            cdr = foxglove.Channel(
-                name, message_encoding='cdr', context=self.fox_context,
-                schema=foxglove.Schema(name=ros_type, encoding='ros2msg',
-                                       data=message_definition(ros_type).encode()))
-            twin = foxglove.Channel(JSON_PREFIX + name, message_encoding='json',
-                                    context=self.fox_context, schema=_json_schema(schema))
-            self.streams[topic] = _Stream(topic, name, msgtype, cdr, twin)
+        self.streams.update(make_streams(self, self.fox_context, streamed))
         self.last_frame = 0
         self.last_trigger = 0
         self.trigger_sub = None  # only while some client listens: idle costs nothing
         self.clock_sub = None    # only while some client is connected
-        self.channels: dict[int, tuple[_Stream, str]] = {}
+        self.channels: dict[int, tuple[Stream, str]] = {}
         for s in self.streams.values():
             self.channels[s.cdr.id()] = (s, 'cdr')
             self.channels[s.json.id()] = (s, 'json')
@@ -408,10 +216,10 @@ class FrontendNode(Node):
         self.reference_sent = 0
         self.status_channel = foxglove.Channel(
             self.resolve_topic_name('frontend/status'), message_encoding='json',
-            context=self.fox_context, schema=_json_schema(STATUS_SCHEMA))
+            context=self.fox_context, schema=json_schema(STATUS_SCHEMA))
         self.teleop_channel = foxglove.Channel(
             self.resolve_topic_name(TELEOP_STATUS_TOPIC), message_encoding='json',
-            context=self.fox_context, schema=_json_schema(TELEOP_STATUS_SCHEMA))
+            context=self.fox_context, schema=json_schema(TELEOP_STATUS_SCHEMA))
         # the trajectory node's status is read always (1 Hz, or on a change): a client that
         # subscribes gets the current one, not a backlog
         self.diag_sub = self.create_subscription(DiagnosticArray, 'diagnostics',
@@ -463,38 +271,15 @@ class FrontendNode(Node):
             handler=lambda req, spec=spec: self.call_service(spec, req))
 
     def start_http(self, cfg) -> None:
-        model = make_nominal_model(cfg)
-        tc = TeleopConfig.from_values(cfg.values)
-        g = model.geometry
-        idx = list(model.planar_indices)
-        page_config = {
-            'ws_port': self.ws_port, 'rate': self.fc.rate,
-            'joint_names': list(cfg.joint_names),
-            'planar_joints': [cfg.joint_names[i] for i in idx],
-            'pivot': g.pivot.tolist(), 'lengths': g.lengths.tolist(),
-            'lower': model.lower[idx].tolist(), 'upper': model.upper[idx].tolist(),
-            'effort_limit': model.effort_limit[idx].tolist(),
-            'ground_x': list(cfg.soil.ground_x), 'ground_z': list(cfg.soil.ground_z),
-            'max_tip_speed': min(self.fc.max_tip_speed, tc.max_tip_speed),
-            'max_curl_rate': min(self.fc.max_curl_rate, tc.max_curl_rate),
-            'teleop_topic': self.teleop_topic, 'cycle': cfg.cycle,
-            'json_prefix': JSON_PREFIX,
-        }
-        handler = type('PageHandler', (_PageHandler,),
-                       {'config_json': json.dumps(page_config).encode()})
+        config = page_config(cfg, self.fc, self.ws_port, self.teleop_topic)
         try:
-            self.http = ThreadingHTTPServer(
-                (self.fc.host, self.fc.http_port),
-                functools.partial(handler, directory=str(WEB_DIR)))
+            self.http = serve_page(self.fc.host, self.fc.http_port, config)
         except OSError as exc:
             self.relay.stop()
             self.server.stop()
             raise ConfigError(f'cannot serve the page on {self.fc.host}:{self.fc.http_port} '
                               f'(frontend.http_port): {exc.strerror or exc}') from None
-        self.http.daemon_threads = True
         self.http_port = self.http.server_address[1]
-        threading.Thread(target=self.http.serve_forever, name='frontend-http',
-                         daemon=True).start()
 
     def reconfigure(self, cfg) -> None:
         self.fc = FrontendConfig.from_values(cfg.values)
@@ -520,7 +305,7 @@ class FrontendNode(Node):
         return self.sim_ns if self.sim_ns is not None else time.time_ns()
 
     def read_clock(self) -> None:
-        raw = _take(self.clock_sub)
+        raw = take_newest(self.clock_sub)
         if raw is None:
             return
         self.sim_ns = cdr_stamp_ns(raw)
@@ -597,7 +382,7 @@ class FrontendNode(Node):
             values = {kv.key: kv.value for kv in st.values}
             limits = values.get('limits', 'none')
             level = st.level[0] if isinstance(st.level, (bytes, bytearray)) else int(st.level)
-            status = {'stamp': _stamp(msg.header.stamp), 'level': level,
+            status = {'stamp': stamp_json(msg.header.stamp), 'level': level,
                       'message': st.message, 'mode': values.get('trajectory_mode', ''),
                       'limits': [] if limits == 'none' else limits.split(', ')}
             stamp = stamp_to_ns(msg.header.stamp) or self.now_ns()
@@ -607,7 +392,7 @@ class FrontendNode(Node):
             self.teleop_last = key
             self.teleop_channel.log(json.dumps(status).encode(), log_time=stamp)
 
-    def forward(self, stream: _Stream, raw: bytes) -> None:
+    def forward(self, stream: Stream, raw: bytes) -> None:
         stamp = cdr_stamp_ns(raw)
         if stream.cdr_clients > 0:
             stream.cdr.log(raw, log_time=stamp)
@@ -783,90 +568,6 @@ class FrontendNode(Node):
             self.server.publish_status(f'refused: {reason}', StatusLevel.Warning)
         except Exception:  # noqa: BLE001 - stopping
             pass
-
-    def client_advertised(self, client_id: int, channel) -> None:
-        if channel.topic not in (TELEOP_TOPIC, self.teleop_topic):
-            self.reject(f'client {client_id} channel {channel.id} on {channel.topic!r}: only '
-                        f'{self.teleop_topic} is accepted')
-            return
-        if channel.encoding == 'json':
-            kind = None
-        elif channel.encoding == 'cdr' and channel.schema_name in TWIST_TYPES:
-            kind = TWIST_TYPES[channel.schema_name]
-        else:
-            self.reject(f'client {client_id} channel {channel.id} on {channel.topic!r}: '
-                        f'encoding {channel.encoding!r} with schema {channel.schema_name!r}; '
-                        'accepted: json, or cdr with geometry_msgs/msg/TwistStamped or Twist')
-            return
-        with self.lock:
-            self.client_channels[(client_id, channel.id)] = kind
-        self.get_logger().info(f'client {client_id} publishes {self.teleop_topic} '
-                               f'({channel.encoding})')
-
-    def client_unadvertised(self, client_id: int, channel_id: int) -> None:
-        key = (client_id, channel_id)
-        with self.lock:
-            self.client_channels.pop(key, None)
-            was_commanding = key in self.commanders
-            self.commanders.discard(key)
-            self.held_commands.pop(client_id, None)
-        if was_commanding:  # the operator went away: stop now, not after the deadman
-            self.publish_twist(0.0, 0.0, 0.0)
-            self.get_logger().info(f'client {client_id} left: teleop stopped')
-
-    def client_message(self, client_id: int, channel_id: int, data: bytes) -> None:
-        try:
-            key = (client_id, channel_id)
-            with self.lock:
-                known = key in self.client_channels
-                kind = self.client_channels.get(key)
-            if not known:
-                self.reject(f'client {client_id}: message on channel {channel_id}, which was '
-                            'not accepted')
-                return
-            now = time.monotonic_ns()
-            if len(data) > self.fc.max_message_bytes:
-                self.reject(f'message of {len(data)} bytes exceeds '
-                            f'{self.fc.max_message_bytes} (frontend.max_message_bytes)')
-                return
-            with self.lock:
-                self.commanders.add(key)
-                last = self.last_command_ns.get(client_id, 0)
-                if now - last < 1e9 / MAX_COMMAND_RATE:
-                    self.held_commands[client_id] = (bytes(data), kind)  # the latest wins
-                    return
-            self.handle_command(client_id, data, kind, now)
-        except Exception as exc:  # noqa: BLE001 - nothing a client sends may kill the server
-            self.reject(f'internal error on a client message: {exc}')
-
-    def handle_command(self, client_id: int, data: bytes, kind, now: int) -> None:
-        try:
-            if kind is not None:
-                try:
-                    data = twist_cdr_to_json(data, kind)
-                except Exception as exc:  # noqa: BLE001 - any malformed CDR
-                    raise InputError(f'not a CDR {kind.__name__}: {exc}') from None
-            tw = parse_twist_json(data, max_bytes=self.fc.max_message_bytes,
-                                  max_tip_speed=self.fc.max_tip_speed,
-                                  max_curl_rate=self.fc.max_curl_rate)
-        except InputError as exc:
-            self.reject(str(exc))
-            return
-        with self.lock:
-            self.last_command_ns[client_id] = now
-        self.publish_twist(*tw)
-        self.diag.count('commands_accepted')
-
-    def publish_twist(self, vx: float, vz: float, wy: float) -> None:
-        with self.lock:
-            msg = self._twist
-            msg.header.stamp = self.get_clock().now().to_msg()
-            msg.header.frame_id = BASE_FRAME
-            msg.twist.linear.x, msg.twist.linear.z, msg.twist.angular.y = vx, vz, wy
-            try:
-                self.pub_twist.publish(msg)
-            except Exception:  # noqa: BLE001 - shutting down
-                pass
 
 
 class _GatewayFacade:
