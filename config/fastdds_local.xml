@@ -15,13 +15,6 @@
     readers have everything only from their answer to a heartbeat, so the plant, which waits
     for its readers' acknowledgement before it exits (nothing may be lost from a bag),
     waited up to 3 s for that (2.2 s measured; with this file 0.2 s).
-  * NACKs of a sample are ignored for 10 ms after it is sent (nackSupressionDuration; Fast
-    DDS's default is 0).  Each reliable reader's proxy in the writer re-arms a timer for that
-    after every sample, and with 0 the timer thread was woken for every sample to every remote
-    reader: a condition-variable signal inside the publishing call and ~3.5 timer-thread
-    wake-ups per lockstep step in each loop process (docs/speed.md, "Lockstep").  With 10 ms
-    it wakes at most 100 times a second per reader.  A lost sample (on one host: a reader's
-    shared-memory port overflowing) is resent at the first heartbeat after that, as before.
   The ROS QoS of each topic still comes from the nodes: rmw_fastrtps starts from these
   default profiles and sets reliability, durability, history and depth on top.
 -->
@@ -41,10 +34,6 @@
     </participant>
     <data_writer profile_name="backhoe_dob_writer" is_default_profile="true">
       <times>
-        <nackSupressionDuration>
-          <sec>0</sec>
-          <nanosec>10000000</nanosec>
-        </nackSupressionDuration>
         <heartbeatPeriod>
           <sec>0</sec>
           <nanosec>100000000</nanosec>

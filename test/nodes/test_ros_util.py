@@ -277,9 +277,6 @@ def test_the_suite_dds_profile_is_used_unless_the_user_chose_one(tmp_path):
     lease = root.find('.//f:participant//f:leaseAnnouncement/f:nanosec', ns)
     beat = root.find('.//f:data_writer//f:heartbeatPeriod/f:nanosec', ns)
     assert int(lease.text) == 250_000_000 and int(beat.text) == 100_000_000
-    # NACKs ignored 10 ms after a send: the timer thread is not woken for every sample
-    nack = root.find('.//f:data_writer//f:nackSupressionDuration/f:nanosec', ns)
-    assert int(nack.text) == 10_000_000 < int(beat.text)
     for var in ('FASTRTPS_DEFAULT_PROFILES_FILE', 'FASTDDS_DEFAULT_PROFILES_FILE'):
         mine = {var: str(tmp_path / 'mine.xml')}
         assert use_suite_dds_profile(mine) == str(tmp_path / 'mine.xml')
