@@ -103,6 +103,13 @@ class Robot:
     def wait(self, condition, timeout: float = 120.0) -> None:
         assert self.client.spin_until(condition, timeout)
 
+    def wait_ready(self) -> None:
+        """Idle, with a state of its own: the status is stamped by the newest state the
+        node has (0 before one), and a start before that is refused as 'no joint_states
+        received yet' (our subscription can match the plant before the node's does)."""
+        self.wait(lambda: self.states and self.status and stamp(self.status[-1]) > 0
+                  and self.state().get('state') == 'idle')
+
     def wait_for_state(self, name: str) -> dict:
         self.wait(lambda: self.state().get('state') == name)
         return self.state()
@@ -150,7 +157,7 @@ def test_lockstep_cycle_from_a_start_pose_tracks_as_todays_cycle(ros_procs, ros_
     from backhoe_dob.core.config import load_config
 
     robot = Robot(ros_procs, ros_client, lockstep_args(pose))
-    robot.wait(lambda: robot.states and robot.state().get('state') == 'idle')
+    robot.wait_ready()
     assert stamp(robot.states[-1]) > EPOCH_2020  # the robot's clock, not sim time from 0
     assert robot.refs == []  # on request: no reference before a start
     cycle_ns = int(round(load_config().cycle_duration * 1e9))
@@ -172,7 +179,7 @@ def test_realtime_robot_runs_on_stops_mid_dig_to_rest_and_refuses_with_reasons(
     from backhoe_dob.nodes.conversions import msg_to_reference
 
     robot = Robot(ros_procs, ros_client, REALTIME)
-    robot.wait(lambda: robot.states and robot.state().get('state') == 'idle')
+    robot.wait_ready()
     assert stamp(robot.states[-1]) > EPOCH_2020
     running, st = robot.start()
     got = robot.call('start_cycle')

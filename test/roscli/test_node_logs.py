@@ -27,7 +27,8 @@ def test_nodes_say_once_that_they_are_ready_and_with_what(ros_procs):
              for n in ('controller_node', 'observer_node')}
     procs['controller_node'].wait_for_line(
         r'controller ready: lockstep, kp \[900.0, 900.0, 900.0\], kd \[60.0, 60.0, 60.0\], '
-        r'use_dob True, commands on /effort_command', timeout=60, stream='any')
+        r'use_dob True, ideal actuation, commands on /effort_command', timeout=60,
+        stream='any')
     procs['observer_node'].wait_for_line(
         r'observer ready: momentum form, k0 \[150.0, 150.0, 150.0\], estimates on '
         r'/disturbance_estimate', timeout=60, stream='any')
