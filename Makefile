@@ -32,12 +32,17 @@ demo: $(STAMP) $(KERNELS)
 	$(PY) -m backhoe_dob.cli run --preset tuned --bag $(DEMO_BAG)
 	$(PY) -m backhoe_dob.cli analyze $(DEMO_BAG) --plots out/demo --csv out/demo
 
+# Two workers, a test file each at a time (module fixtures built once; each worker claims its
+# own block of ROS domain ids, test/rosproc.py): most tests wait on ROS processes, so one
+# worker left a core idle; serial the suite took 17 min here, on two workers 8.7 min.
+XDIST := -n 2 --dist loadfile
+
 test: $(STAMP) $(KERNELS)
-	$(PY) -m pytest -q
+	$(PY) -m pytest -q $(XDIST)
 
 # Also the long soaks (marked slow).
 test-all: $(STAMP) $(KERNELS)
-	$(PY) -m pytest -q -m 'slow or not slow'
+	$(PY) -m pytest -q $(XDIST) -m 'slow or not slow'
 
 # The sanitize tier (docs/kernels.md, "Memory safety"): the kernels built with AddressSanitizer
 # and UBSan into build/sanitize/ (the in-place build is left alone), then test/core and a

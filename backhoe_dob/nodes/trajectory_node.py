@@ -50,6 +50,7 @@ import math
 import time
 
 import numpy as np
+from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import TwistStamped
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
@@ -108,6 +109,11 @@ class TrajectoryNode(Node):
         self.diag.values['trajectory_mode'] = self.mode
         self.requests = (CycleRequests(self, cfg, self.model, self._publish)
                          if cfg.values['cycle_start'] == 'on_request' else None)
+        # Outside teleop the diagnostics carry the plant's sim time from the plant's own
+        # diagnostics (about 1 Hz), not from clock: clock comes with every lockstep step and
+        # reading it cost this node 2 -> 107 us of CPU a step (bench/bench_lockstep.py)
+        self.create_subscription(DiagnosticArray, 'diagnostics', self.on_plant_diagnostics,
+                                 topic_qos('diagnostics', node='trajectory_node'))
         if self.mode == 'cycle':
             if self.requests is None:
                 self.publish_cycle(cfg)
@@ -240,13 +246,19 @@ class TrajectoryNode(Node):
         self.teleop_ready = False
         self.diag.set(OK, 'cycle')
 
+    def on_plant_diagnostics(self, msg: DiagnosticArray) -> None:
+        """Outside teleop: the plant's diagnostics stamp (its sim time) stamps ours."""
+        if self.clock_sub is None and any(st.name.endswith('/plant_node')
+                                          for st in msg.status):
+            self.diag.stamp_ns = max(self.diag.stamp_ns, stamp_to_ns(msg.header.stamp))
+
     def on_clock(self, msg: Clock) -> None:
         t = stamp_to_ns(msg.clock)
         if self.sim_ns is not None and t < self.sim_ns - 1_000_000_000 and self.teleop_ready:
             self.get_logger().warning('sim time went back: restarting teleop at the reference')
             self.teleop_ready = False
         self.sim_ns = t
-        self.diag.stamp_ns = t  # diagnostics carry the sim time in either mode (was 0 in cycle)
+        self.diag.stamp_ns = t  # in teleop; outside it, on_plant_diagnostics
 
     def on_twist(self, msg: TwistStamped) -> None:
         tc = self.teleop_cfg

@@ -182,8 +182,11 @@ async function main() {
   report.clock = { times: ts.length, last_time: lastTime.toString(),
                    last_joint_state: lastStamp.toString(), gap_s: gapS };
   check(gapS < 2.0, "time is the streams' sim time", gapS);
-  const status = await until(() => state.messages.get("/frontend/status")?.at(-1), 5000,
-                             "a frontend/status");
+  // a status sent after the gateway read the clock (one sent before it is stamped with the
+  // wall clock, as the gateway has no sim time yet: seen when the first status came first)
+  const seenStatuses = (state.messages.get("/frontend/status") ?? []).length;
+  const status = await until(() => state.messages.get("/frontend/status")?.[seenStatuses],
+                             5000, "a frontend/status after the clock");
   check(Math.abs(Number(status.timestamp - lastTime)) / 1e9 < 3.0,
         "status channels are stamped in sim time too",
         [status.timestamp.toString(), lastTime.toString()]);

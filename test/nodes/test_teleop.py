@@ -184,12 +184,14 @@ def test_gateway_republishes_valid_commands_clamped_and_rejects_the_rest(ros_pro
 
 
 def test_trajectory_mode_switches_at_run_time_between_cycle_and_teleop(ros_procs, ros_client):
+    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
     from rosgraph_msgs.msg import Clock
     from trajectory_msgs.msg import JointTrajectory
 
     from backhoe_dob.core.operator.teleop import task_state_of
     from backhoe_dob.nodes.conversions import msg_to_reference
-    from backhoe_dob.nodes.ros_util import CLOCK_QOS, TRAJECTORY_QOS, ns_to_stamp
+    from backhoe_dob.nodes.ros_util import (CLOCK_QOS, TRAJECTORY_QOS, ns_to_stamp,
+                                            stamp_to_ns, topic_qos)
     # deadman 0.5 s of wall time: this test's loop stands in for the operator and may stall
     ros_procs.start_module('backhoe_dob.nodes.trajectory_node', '--ros-args',
                            '-p', 'teleop.deadman_timeout:=0.5', name='trajectory')
@@ -198,6 +200,22 @@ def test_trajectory_mode_switches_at_run_time_between_cycle_and_teleop(ros_procs
     node.create_subscription(JointTrajectory, 'reference_trajectory', refs.append,
                              TRAJECTORY_QOS)
     assert ros_client.spin_until(lambda: len(refs) >= 1, timeout=20), ros_procs.output()
+    # in cycle mode the diagnostics carry the plant's sim time, taken from the plant's own
+    # diagnostics (the gateway's /teleop/status is stamped with it; issue 24 saw 0 here)
+    diags = []
+    node.create_subscription(DiagnosticArray, 'diagnostics', diags.append,
+                             topic_qos('diagnostics'))
+    plant_diag = node.create_publisher(DiagnosticArray, 'diagnostics',
+                                       topic_qos('diagnostics', writer=True))
+    plant = DiagnosticArray(status=[DiagnosticStatus(name='backhoe_dob/plant_node')])
+    ns_to_stamp(7_250_000_000, plant.header.stamp)
+
+    def stamped():
+        plant_diag.publish(plant)
+        return any(s.name.endswith('/trajectory_node') and
+                   stamp_to_ns(d.header.stamp) == 7_250_000_000
+                   for d in diags for s in d.status)
+    assert ros_client.spin_until(stamped, timeout=20), [d.header.stamp for d in diags]
     assert len(refs[0].points) > 100  # the dig cycle, from t = 0
     clock = node.create_publisher(Clock, 'clock', CLOCK_QOS)
     pub = node.create_publisher(TwistStamped, 'teleop/bucket_twist', 10)
