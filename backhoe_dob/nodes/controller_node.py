@@ -252,10 +252,6 @@ class ControllerNode(Node):
         if self.sampler is None:
             self.log.warning('noref', 'no reference_trajectory yet: not commanding')
             return
-        if ref is None:
-            # sampled when the state comes, so in lockstep while the observer works on it
-            ref = self.sampler.evaluate((stamp - self.ref_start_ns) * 1e-9)
-            self.pending = (stamp, q, v, ref)
         use_dob = self.cfg.use_dob
         if self.inner is not None and self.press_stamp != stamp:
             return  # its pressures are on their way (published with it)
@@ -266,6 +262,8 @@ class ControllerNode(Node):
         else:
             weight = self.fader.update(time.monotonic_ns(), self.est_arrival_ns)
             hat = self.est * weight if (use_dob and weight > 0.0) else None
+        if ref is None:
+            ref = self.sampler.evaluate((stamp - self.ref_start_ns) * 1e-9)
         try:
             tau = self.controller.update(q, v, ref[0], ref[1], ref[2], hat)
             u = None if self.inner is None else self.inner.update(q, v, self.press, tau,
