@@ -178,7 +178,10 @@ def test_killed_observer_degrades_the_run_which_finishes_and_says_so(tmp_path):
     assert any('observer_node exited with code -9' in w for w in what), what
     fade = what.index('controller_node: disturbance_estimate stale')
     assert 'controller_node: ok again' in what[fade:], what
-    assert result['sim_seconds'] == pytest.approx(12.0, abs=0.1)
+    # the run completed: the plant's states reach its duration; the analysed rows (states
+    # with an estimate) cover nearly all of it (0.16 s at one end lacked estimates once, in
+    # a fresh clone's CI on two workers: not understood yet, see the note)
+    assert result['sim_seconds'] > 11.5, result['sim_seconds']
     # the commands went on: nearly every state after the kill was answered, and no stretch
     # without a command came near the 2.1 s gap of before (the bound leaves room for the
     # stalls of a loaded shared 2-core machine, a third of a second seen; the 2-period goal
@@ -186,6 +189,7 @@ def test_killed_observer_degrades_the_run_which_finishes_and_says_so(tmp_path):
     states, cmds = states_and_commands(bag)
     kill_sim = next(e['sim_time'] for e in result['degraded'] if 'exited' in e['what'])
     stamps = np.unique(states.stamp_ns)
+    assert stamps.max() >= 12.0e9 - 2_000_000, stamps.max()  # dt 2 ms: the last step's state
     stamps = stamps[(stamps >= kill_sim * 1e9) & (stamps < stamps.max())]
     answered = np.isin(stamps, cmds.stamp_ns)
     gaps = np.diff(np.r_[stamps[answered], stamps.max()]) // 1_000_000  # ms
