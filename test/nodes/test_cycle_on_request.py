@@ -75,7 +75,7 @@ class Robot:
         from sensor_msgs.msg import JointState
         from trajectory_msgs.msg import JointTrajectory
 
-        from backhoe_dob.nodes.ros_util import STATE_QOS, TRAJECTORY_QOS, topic_qos
+        from backhoe_dob.nodes.ros_util import TRAJECTORY_QOS, topic_qos
 
         self.client = ros_client
         self.procs = {n: ros_procs.start_module(f'backhoe_dob.nodes.{n}', *args, name=n)
@@ -83,7 +83,11 @@ class Robot:
         self.states, self.refs, self.status = [], [], []
         self.received = []  # steady-clock time of each state's arrival [s]
         node = ros_client.node
-        node.create_subscription(JointState, 'joint_states', self.on_state, STATE_QOS)
+        # a deep history: the test's Python executor falls behind a lockstep plant on a
+        # loaded machine, and a depth of 10 dropped states (3008 of the 3200 the RMS needs)
+        from rclpy.qos import QoSProfile, ReliabilityPolicy
+        deep = QoSProfile(depth=100_000, reliability=ReliabilityPolicy.RELIABLE)
+        node.create_subscription(JointState, 'joint_states', self.on_state, deep)
         node.create_subscription(JointTrajectory, 'reference_trajectory', self.refs.append,
                                  TRAJECTORY_QOS)
         node.create_subscription(DiagnosticArray, 'cycle_status', self.status.append,
