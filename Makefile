@@ -32,10 +32,10 @@ demo: $(STAMP) $(KERNELS)
 	$(PY) -m backhoe_dob.cli run --preset tuned --bag $(DEMO_BAG)
 	$(PY) -m backhoe_dob.cli analyze $(DEMO_BAG) --plots out/demo --csv out/demo
 
-# Two workers, a test file each at a time (module fixtures built once; each worker claims its
-# own block of ROS domain ids, test/rosproc.py): most tests wait on ROS processes, so one
-# worker left a core idle; serial the suite took 17 min here, on two workers 8.7 min.
-XDIST := -n 2 --dist loadfile
+# Serial by default (17 min here). XDIST='-n 2 --dist loadfile' runs the files on two workers
+# (9-10 min here: most tests wait on ROS processes, so one worker leaves a core idle), but
+# each of four such rehearsals hit one load-sensitive test: kept opt-in until those are fixed.
+XDIST ?=
 
 test: $(STAMP) $(KERNELS)
 	$(PY) -m pytest -q $(XDIST)
