@@ -1256,6 +1256,24 @@ static int hyd_substeps_at(const PlantK *P, const HydPlantK *HP, const double *q
     return xn >= (double)SUBSTEPS_MAX ? SUBSTEPS_MAX : (int)ceil(xn);
 }
 
+/* One RK4 stage's trial point: state + c * (the previous stage's derivatives), for the
+ * positions (whose derivative is that stage's velocity), velocities, chamber pressures and
+ * the valve spool's position and speed (-ffp-contract=off in setup.py: each sum rounded
+ * as written, no fused multiply-add). */
+static inline void hyd_rk4_advance(int n, double c, const double *q, const double *v,
+                                   const double *pa, const double *pb, const double *xv,
+                                   const double *xd, const double *dq, const double *dv,
+                                   const double *dpa, const double *dpb, const double *dx,
+                                   const double *dxd, double *qs, double *vs, double *ps_a,
+                                   double *ps_b, double *xs, double *xds)
+{
+    for (int j = 0; j < n; j++) {
+        qs[j] = q[j] + c * dq[j]; vs[j] = v[j] + c * dv[j];
+        ps_a[j] = pa[j] + c * dpa[j]; ps_b[j] = pb[j] + c * dpb[j];
+        xs[j] = xv[j] + c * dx[j]; xds[j] = xd[j] + c * dxd[j];
+    }
+}
+
 /*
  * HydraulicPlant.step: u held over dt, the whole state by RK4 in equal substeps (fixed, or
  * chosen from the first stage).  Returns 0, -1 (mass matrix not positive definite), -2
@@ -1296,27 +1314,18 @@ static int hyd_plant_step_c(const PlantK *P, const HydPlantK *HP, PlantS *S, Hyd
         if (s > 0 && hyd_stage(P, H, q, v, vd, pa, pb, xv, xd, u, t1, a1, &f1, pa1, pb1, x1,
                                xd1))
             return -1;
-        for (int j = 0; j < n; j++) {
-            qs[j] = q[j] + hh * v[j]; v2[j] = v[j] + hh * a1[j];
-            ps_a[j] = pa[j] + hh * pa1[j]; ps_b[j] = pb[j] + hh * pb1[j];
-            xs[j] = xv[j] + hh * x1[j]; xds[j] = xd[j] + hh * xd1[j];
-        }
+        hyd_rk4_advance(n, hh, q, v, pa, pb, xv, xd, v, a1, pa1, pb1, x1, xd1,
+                        qs, v2, ps_a, ps_b, xs, xds);
         if (hyd_stage(P, H, qs, v2, vd + hh * f1, ps_a, ps_b, xs, xds, u, t2, a2, &f2, pa2,
                       pb2, x2, xd2))
             return -1;
-        for (int j = 0; j < n; j++) {
-            qs[j] = q[j] + hh * v2[j]; v3[j] = v[j] + hh * a2[j];
-            ps_a[j] = pa[j] + hh * pa2[j]; ps_b[j] = pb[j] + hh * pb2[j];
-            xs[j] = xv[j] + hh * x2[j]; xds[j] = xd[j] + hh * xd2[j];
-        }
+        hyd_rk4_advance(n, hh, q, v, pa, pb, xv, xd, v2, a2, pa2, pb2, x2, xd2,
+                        qs, v3, ps_a, ps_b, xs, xds);
         if (hyd_stage(P, H, qs, v3, vd + hh * f2, ps_a, ps_b, xs, xds, u, t3, a3, &f3, pa3,
                       pb3, x3, xd3))
             return -1;
-        for (int j = 0; j < n; j++) {
-            qs[j] = q[j] + h * v3[j]; v4[j] = v[j] + h * a3[j];
-            ps_a[j] = pa[j] + h * pa3[j]; ps_b[j] = pb[j] + h * pb3[j];
-            xs[j] = xv[j] + h * x3[j]; xds[j] = xd[j] + h * xd3[j];
-        }
+        hyd_rk4_advance(n, h, q, v, pa, pb, xv, xd, v3, a3, pa3, pb3, x3, xd3,
+                        qs, v4, ps_a, ps_b, xs, xds);
         if (hyd_stage(P, H, qs, v4, vd + h * f3, ps_a, ps_b, xs, xds, u, t4, a4, &f4, pa4,
                       pb4, x4, xd4))
             return -1;
