@@ -25,12 +25,17 @@ def add_engine_arguments(p: argparse.ArgumentParser) -> None:
                    help='progress bar on a terminal, else a line every 10 s (auto)')
 
 
+
+def add_output_arguments(p: argparse.ArgumentParser, *, no_plots: str) -> None:
+    """--no-plots (what is left without them: `no_plots`) and --json (shared with tune)."""
+    p.add_argument('--no-plots', action='store_true', help=no_plots)
+    p.add_argument('--json', action='store_true', help='print one JSON object')
+
 def add_arguments(p: argparse.ArgumentParser) -> None:
     add_engine_arguments(p)
     p.add_argument('--chunk', type=int, metavar='N',
                    help='runs per batch a worker steps together (default: auto, <= 16)')
-    p.add_argument('--no-plots', action='store_true', help='tables and summary only')
-    p.add_argument('--json', action='store_true', help='print one JSON object')
+    add_output_arguments(p, no_plots='tables and summary only')
 
 
 def run(args: argparse.Namespace) -> int:

@@ -6,15 +6,14 @@ import sys
 from pathlib import Path
 
 from .common import print_json
-from .sweep import add_engine_arguments
+from .sweep import add_engine_arguments, add_output_arguments
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     add_engine_arguments(p)
     p.add_argument('--trials', type=int, metavar='N',
                    help='complete trials to reach (default: tune.trials of the spec)')
-    p.add_argument('--no-plots', action='store_true', help='no optimization history plot')
-    p.add_argument('--json', action='store_true', help='print one JSON object')
+    add_output_arguments(p, no_plots='no optimization history plot')
 
 
 def run(args: argparse.Namespace) -> int:

@@ -10,7 +10,7 @@ from pathlib import Path
 from typing import Any
 
 from . import store
-from .engine import Interrupt, Progress, execute, make_engine
+from .engine import Interrupt, Progress, Spent, execute, make_engine
 from .spec import Run, SweepSpec
 
 #: largest chunk sent to a worker: batches of 16 run at ~1.2x the speed of single runs
@@ -56,16 +56,9 @@ def base_row(run: Run, joints: tuple[str, ...]) -> dict[str, Any]:
 
 
 @dataclass
-class Outcome:
+class Outcome(Spent):
     total: int
     resumed: int = 0
-    ran: int = 0
-    interrupted: bool = False
-    wall_s: float = 0.0
-    startup_s: float = 0.0
-    cpu_s: float = 0.0
-    sim_s: float = 0.0
-    engine: str = ''
     frame: Any = None
     report: dict[str, Any] = field(default_factory=dict)
     tables: list[Path] = field(default_factory=list)

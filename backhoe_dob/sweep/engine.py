@@ -25,6 +25,7 @@ import sys
 import threading
 import time
 from concurrent import futures as cf
+from dataclasses import dataclass
 from typing import Any, Callable
 
 from ..core.errors import BackhoeError
@@ -52,6 +53,19 @@ def default_workers() -> int:
         return len(os.sched_getaffinity(0))
     except AttributeError:  # pragma: no cover - not Linux
         return os.cpu_count() or 1
+
+
+@dataclass(kw_only=True)
+class Spent:
+    """What a sweep or a tuning ran and what it cost: runs, wall time of the runs and of the
+    start-up before them, the workers' CPU time, sim time simulated, the engine's name."""
+    interrupted: bool = False
+    ran: int = 0
+    wall_s: float = 0.0
+    startup_s: float = 0.0
+    cpu_s: float = 0.0
+    sim_s: float = 0.0
+    engine: str = ''
 
 
 class LocalEngine:

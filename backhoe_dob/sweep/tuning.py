@@ -41,7 +41,7 @@ import yaml
 from ..core.config import (DEFAULT_PARAMS_FILE, NODES, PARAM_BY_NAME, SHARED, config_dir,
                            read_params_file)
 from . import store
-from .engine import Interrupt, Progress, make_engine
+from .engine import Interrupt, Progress, Spent, make_engine
 from .spec import (SpecError, SweepSpec, Target, _fail, _integer, _mapping, _metric,
                    dimension, parse_spec, parse_target)
 
@@ -194,18 +194,11 @@ def best_params_file(ts: TuneSpec, params: Mapping[str, Any], *, header: str) ->
 
 
 @dataclass
-class TuneOutcome:
+class TuneOutcome(Spent):
     study: Any
     best: Any = None
     best_file: Path | None = None
     best_text: str = ''
-    interrupted: bool = False
-    ran: int = 0
-    wall_s: float = 0.0
-    startup_s: float = 0.0
-    cpu_s: float = 0.0
-    sim_s: float = 0.0
-    engine: str = ''
     written: list[Path] = field(default_factory=list)
     summary: str = ''
 

@@ -32,6 +32,7 @@ from typing import Any, Iterable
 import yaml
 
 from ..errors import ConfigError
+from .spec import kind_of
 
 __all__ = ['RCL_TYPES', 'load', 'merge', 'node_matches', 'param_argument', 'rcl_scalar',
            'rcl_type']
@@ -104,16 +105,8 @@ def rcl_scalar(text: str, quoted: bool = False) -> Any:
 def rcl_type(value: Any) -> str | None:
     """The rcl slot `value` goes into (:data:`RCL_TYPES`); ``None`` for an empty list."""
     if isinstance(value, list):
-        if not value:
-            return None
-        return f'{rcl_type(value[0])}_array'
-    if isinstance(value, bool):
-        return 'bool'
-    if isinstance(value, int):
-        return 'integer'
-    if isinstance(value, float):
-        return 'double'
-    return 'string'
+        return f'{rcl_type(value[0])}_array' if value else None
+    return kind_of(value) if isinstance(value, (bool, int, float)) else 'string'
 
 
 def _node_value(node: yaml.Node, where: str) -> Any:

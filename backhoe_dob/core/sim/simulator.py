@@ -280,11 +280,7 @@ def _simulate_objects(run: _Run, progress, on_step, on_valve=None) -> Simulation
             on_step(meas, tau_hat, ref, tau)
         if progress is not None and k % every == 0:
             progress(k / steps)
-    out = {k: np.array(v, dtype=float).reshape(steps, n) for k, v in rec.items()
-           if k not in (*_SCALAR, 'force')}
-    out['t'] = np.array(t_l, dtype=float).reshape(steps)
-    out['payload'] = np.array(pay_l, dtype=float).reshape(steps)
-    out['force'] = np.array(f_l, dtype=float).reshape(steps, 3)
+    out = _stack(rec, steps, n)
     wall = time.perf_counter() - start  # the stacking is part of the loop's cost
     if progress is not None:
         progress(1.0)
@@ -337,11 +333,7 @@ def _simulate_hydraulic(run: _Run, progress, on_step, on_valve=None) -> Simulati
             on_step(meas, tau_hat, ref, tau)
         if progress is not None and k % every == 0:
             progress(k / steps)
-    out = {k: np.array(v, dtype=float).reshape(steps, n) for k, v in rec.items()
-           if k not in (*_SCALAR, 'force')}
-    out['t'] = np.array(rec['t'], dtype=float).reshape(steps)
-    out['payload'] = np.array(rec['payload'], dtype=float).reshape(steps)
-    out['force'] = np.array(rec['force'], dtype=float).reshape(steps, 3)
+    out = _stack(rec, steps, n)
     series = {k: np.array(v, dtype=float).reshape(steps, -1) for k, v in extra.items()}
     wall = time.perf_counter() - start
     if progress is not None:
@@ -351,6 +343,16 @@ def _simulate_hydraulic(run: _Run, progress, on_step, on_valve=None) -> Simulati
                                                      'kernels': observer.kernels,
                                                      **_hydraulic_meta(run, steps)},
                             hydraulic=series, **out)
+
+
+def _stack(rec: dict[str, list], steps: int, n: int) -> dict[str, Array]:
+    """The object loops' per-step lists of :data:`SERIES` as the result's arrays."""
+    out = {k: np.array(v, dtype=float).reshape(steps, n) for k, v in rec.items()
+           if k not in (*_SCALAR, 'force')}
+    out['t'] = np.array(rec['t'], dtype=float).reshape(steps)
+    out['payload'] = np.array(rec['payload'], dtype=float).reshape(steps)
+    out['force'] = np.array(rec['force'], dtype=float).reshape(steps, 3)
+    return out
 
 
 def _records(steps: int, n: int, *, a_d: bool = False, hydraulic: bool = False
