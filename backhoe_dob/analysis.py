@@ -484,7 +484,9 @@ def payload_cycles(run: RunSeries | RunAnalysis) -> list[dict]:
     if p.get('payload_weight'):
         tt, true = p.get('payload_true', (np.zeros(0, np.int64), np.zeros(0)))
         rows = []
-        for w in p['payload_weight']:
+        # a swing that paused (a hold) is weighed again when it ends: the newest of a cycle
+        newest = {w['cycle']: w for w in p['payload_weight']}
+        for w in newest.values():
             i = int(np.searchsorted(tt, w['end_ns'], side='right')) - 1
             m = float(true[i]) if i >= 0 else float('nan')
             rows.append({**w, 'true_kg': m, 'error_pct':

@@ -263,8 +263,34 @@ def test_the_tare_is_the_first_outward_swing_and_only_that(full_model):
     _swing_samples(est, 0, [0.5] * 600 + [0.0] * 10)         # positive: back, for -1 rad
     assert not est.tared
     _swing_samples(est, 1_000_000_000, [-0.5] * 600 + [0.0] * 10)
-    _swing_samples(est, 2_000_000_000, [-0.5] * 600 + [0.0] * 10)
+    _swing_samples(est, 2_000_000_000, [0.5] * 600 + [0.0] * 10)          # back
+    _swing_samples(est, 3_000_000_000, [-0.5] * 600 + [0.0] * 10)
     assert [w.kind for w in est.weighings] == ['tare', 'loaded'] and est.tared
+
+
+@pytest.mark.parametrize('tare', [True, False])
+def test_a_swing_that_pauses_and_goes_on_is_one_bucket(full_model, tare):
+    """A hold (a link cut, a stall, the operator's stop) halts the swing: when it goes on
+    with no swing back in between, it is the same bucket (or the same tare): one weighing,
+    revised with the samples of both parts, and the next bucket after a swing back is the
+    next cycle."""
+    est = PayloadEstimator(full_model, CFG.payload, k0=np.full(4, 150.0), swing_angle=1.0,
+                           tare=tare)
+    if tare:
+        _swing_samples(est, 0, [0.5] * 300 + [0.0] * 300 + [0.5] * 300 + [0.0] * 10)
+        assert [w.kind for w in est.weighings] == ['tare']
+        _swing_samples(est, 1_000_000_000, [-0.5] * 600 + [0.0] * 10)     # back
+    t0 = 2_000_000_000
+    got = _swing_samples(est, t0, [0.5] * 400 + [0.0] * 300 + [0.5] * 400 + [0.0] * 10)
+    finals = [x for x in got if x is not None and x.final]
+    assert [x.cycle for x in finals] == [1, 1]  # published at the pause, revised at the end
+    loaded = [w for w in est.weighings if w.kind == 'loaded']
+    assert len(loaded) == 1 and loaded[0].cycle == 1
+    assert loaded[0].start_ns == t0 and loaded[0].end_ns == finals[-1].t_ns
+    assert loaded[0].samples > 700  # both parts of the swing
+    _swing_samples(est, 4_000_000_000, [-0.5] * 600 + [0.0] * 10)          # back
+    _swing_samples(est, 5_000_000_000, [0.5] * 600 + [0.0] * 10)
+    assert [w.cycle for w in est.weighings if w.kind == 'loaded'] == [1, 2]
 
 
 @pytest.mark.parametrize('kernels_', ['compiled', 'pinocchio'])

@@ -317,6 +317,9 @@ class PayloadEstimator:
         self._start_ns = 0
         self._fit = _Fit()
         self._loaded = 0
+        #: the outward window that closed last, while no swing back has begun since: a
+        #: swing that paused (a hold, an operator's stop) and goes on is the same bucket
+        self._paused: tuple[str, int, _Fit] | None = None
         self._past: deque[tuple[int, list[float], Array | None]] = deque()
         self.regressor = self._zero
 
@@ -371,6 +374,13 @@ class PayloadEstimator:
 
     def _open(self, t_ns: int, rate: float) -> None:
         outward = rate * self._direction > 0.0
+        if outward and self._paused is not None:
+            # the paused swing goes on: the same window, its fit and its start (the tare's
+            # normal equations and samples too); its weighing is revised when it closes
+            self._window, self._start_ns, self._fit = self._paused
+            self._paused = None
+            return
+        self._paused = None
         if not outward:
             self._window = 'back'
         elif self.tare_enabled and not self.tared:
@@ -398,7 +408,12 @@ class PayloadEstimator:
         w = Weighing(kind=kind, cycle=0 if kind == 'tare' else self._loaded,
                      start_ns=self._start_ns, end_ns=t_ns, mass=fit.mass(),
                      std=fit.std(n), samples=fit.n)
-        self.weighings.append(w)
+        if self.weighings and (self.weighings[-1].kind, self.weighings[-1].start_ns) == \
+                (kind, self._start_ns):
+            self.weighings[-1] = w  # a paused swing's: revised
+        else:
+            self.weighings.append(w)
+        self._paused = (kind, self._start_ns, fit)
         if kind == 'tare':
             if self._ab is not None and len(self.tare_coefficients):
                 a, b = self._ab
