@@ -154,6 +154,7 @@
     estimate_timeout: 0.05               # [s]
     estimate_fade_time: 0.2              # [s]
     state_timeout: 0.05                  # [s]
+    hold_pauses_plan: true               # a hydraulic hold pauses the reference
     command_interface: joint_state       # joint_state | forward_command (ros2_control)
     command_controller: effort_controller  # forward_command: <this>/commands
     command_joints: []                   # forward_command joint order; [] = joint_names

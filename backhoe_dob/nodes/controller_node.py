@@ -39,8 +39,8 @@ from trajectory_msgs.msg import JointTrajectory
 
 from ..core.errors import BackhoeError, InputError
 from ..core.build import make_controller, make_force_loop, make_nominal_model
-from ..core.control.supervision import (HOLD_FRAME, CompensationFader, StampGate, Watchdog,
-                                implausible_state)
+from ..core.control.supervision import (HOLD_FRAME, CompensationFader, PlanClock, StampGate,
+                                        Watchdog, implausible_state)
 from .conversions import (JointStateWire, accept_raw_joint_state, decode_pressures,
                           msg_to_reference)
 from .diagnostics import OK, WARN, Diagnostics
@@ -142,6 +142,10 @@ class ControllerNode(Node):
         self.state_stamp: int | None = None
         # the state to answer: (stamp, q, v, its reference sample or None until sampled)
         self.pending: tuple[int, np.ndarray, np.ndarray, tuple | None] | None = None
+        # the pending state's time in the plan: its stamp less the plant's holds so far
+        self.plan_clock = PlanClock(cfg.hold_pauses_plan and not self.lockstep,
+                                    hold_delay_ns=int(cfg.command_timeout * 1e9))
+        self.plan_ns = 0
         self.est_stamp: int | None = None
         self.est = np.zeros(len(self.names))
         self.est_arrival_ns: int | None = None
@@ -168,6 +172,8 @@ class ControllerNode(Node):
         self.fader.fade_ns = int(cfg.estimate_fade_time * 1e9)
         self.state_watch.timeout_ns = int(cfg.state_timeout * 1e9)
         self.state_gate.stale_ns = int(cfg.state_timeout * 1e9)
+        self.plan_clock.enabled = cfg.hold_pauses_plan and not self.lockstep
+        self.plan_clock.hold_delay_ns = int(cfg.command_timeout * 1e9)
         self.est_gate.stale_ns = int(cfg.estimate_timeout * 1e9)
         self.get_logger().info(f'gains now kp {cfg.kp.tolist()} kd {cfg.kd.tolist()} '
                                f'use_dob {cfg.use_dob}')
@@ -196,7 +202,8 @@ class ControllerNode(Node):
             self.get_logger().error(f'rejected reference_trajectory: {exc}')
             return
         self.sampler = table.sampler(kernels=self.cfg.kernels)
-        self.ref_start_ns = stamp_to_ns(msg.header.stamp)
+        # its start in the plan's time: the holds before it do not delay it
+        self.ref_start_ns = stamp_to_ns(msg.header.stamp) - self.plan_clock.paused_ns
         first = self.diag.counts.get('references_accepted', 0) == 0
         self.diag.count('references_accepted')
         text = f'reference received: {len(table.t_ns)} samples, {table.duration:.2f} s'
@@ -239,8 +246,9 @@ class ControllerNode(Node):
                                      self.log, 'states', check=self.implausible)
         if got is None:
             return
-        (q, v), stamp, _ = got
+        (q, v), stamp, frame_id = got
         self.state_stamp = stamp
+        self.plan_ns = self.plan_clock.update(stamp, frame_id == HOLD_FRAME)
         self.state_watch.feed(now)
         self.diag.count('states_accepted')
         self.pending = (stamp, q, v, None)
@@ -263,7 +271,7 @@ class ControllerNode(Node):
             weight = self.fader.update(time.monotonic_ns(), self.est_arrival_ns)
             hat = self.est * weight if (use_dob and weight > 0.0) else None
         if ref is None:
-            ref = self.sampler.evaluate((stamp - self.ref_start_ns) * 1e-9)
+            ref = self.sampler.evaluate((self.plan_ns - self.ref_start_ns) * 1e-9)
         try:
             tau = self.controller.update(q, v, ref[0], ref[1], ref[2], hat)
             u = None if self.inner is None else self.inner.update(q, v, self.press, tau,
@@ -286,6 +294,7 @@ class ControllerNode(Node):
             self.pub.publish(self.wire_effort.encode(stamp, tau))
         self.diag.stamp_ns = stamp
         self.diag.count('commands_published')
+        self.plan_clock.commanded(stamp)
 
     def log_streams(self, now: int) -> None:
         """Say once when joint_states or disturbance_estimate stops, and once when it

@@ -286,21 +286,57 @@ def held_states(states) -> np.ndarray:
     return np.all(states.velocity == 0.0, axis=1) & (states.stamp_ns > 0)
 
 
+def plan_times(states, stamps, first, commands=None,
+               hold_delay_ns: int = 50_000_000) -> np.ndarray:
+    """The reference's time at each distinct state stamp as the controller's ``PlanClock``
+    has it (``hold_pauses_plan``, the default); `hold_delay_ns` the plant's
+    ``command_timeout``.  With `commands` (the effort_command arrays), the clock runs over
+    the states the controller answered, as it saw them (a realtime controller skips some,
+    and misses those a cut link lost), and each state gets the pause of the newest answered
+    one not after it; without, over every state, commanded once one was not held (the start's
+    hold ends with the first command)."""
+    from backhoe_dob.core.control.supervision import PlanClock
+
+    held = held_states(states)[first]
+    clock = PlanClock(hold_delay_ns=hold_delay_ns)
+    if commands is None:
+        out = np.empty(len(stamps), dtype=np.int64)
+        for k, (s, h) in enumerate(zip(stamps.tolist(), held.tolist())):
+            out[k] = clock.update(s, h)
+            if s > 0 and not h:  # moving: commanded (at rest at the start reads as held)
+                clock.commanded(s)
+        return out
+    seen = np.intersect1d(np.unique(commands.stamp_ns), stamps)
+    held_at = dict(zip(stamps.tolist(), held.tolist()))
+    paused = np.empty(len(seen), dtype=np.int64)
+    moved = False  # at rest at the start a state reads as held here (v exactly 0: the
+    # command is the gravity torque) but is not marked so
+    for k, s in enumerate(seen.tolist()):
+        paused[k] = s - clock.update(s, held_at[s] and moved)
+        clock.commanded(s)
+        moved = moved or (s > 0 and not held_at[s])
+    i = np.searchsorted(seen, stamps, side='right') - 1
+    return stamps - np.where(i >= 0, paused[np.maximum(i, 0)], 0)
+
+
 def tracking_error(states, sampler, start_ns: int, t_from: float, t_to: float, *,
-                   skip_holds: float | None = None) -> np.ndarray:
-    """``q - q_d`` (rad), one row per distinct state stamp in [t_from, t_to] s of sim time.
+                   skip_holds: float | None = None, paused: bool = True,
+                   commands=None) -> np.ndarray:
+    """``q - q_d`` (rad), one row per distinct state stamp in [t_from, t_to] s of sim time,
+    ``q_d`` at the plan's time (:func:`plan_times`, with `commands` if given; `paused`
+    false: at the stamp, for a controller with ``hold_pauses_plan: false``).
 
     With ``skip_holds`` (s), states in a hydraulic hold and for that long after it are left
-    out (the joints are locked while the reference moves on, so the error there measures the
-    hold, not the control loop).
+    out (the joints are locked, so the error there measures the hold, not the control loop).
     """
     stamps, first = np.unique(states.stamp_ns, return_index=True)
+    plan = plan_times(states, stamps, first, commands) if paused else stamps
     keep = (stamps >= t_from * 1e9) & (stamps <= t_to * 1e9)
     if skip_holds is not None:
         for t in stamps[held_states(states)[first] & (stamps > 0)].tolist():
             keep &= ~((stamps >= t) & (stamps <= t + skip_holds * 1e9))
     q = states.position[first[keep]]
-    q_d = np.array([sampler.evaluate((s - start_ns) * 1e-9)[0] for s in stamps[keep].tolist()])
+    q_d = np.array([sampler.evaluate((s - start_ns) * 1e-9)[0] for s in plan[keep].tolist()])
     return q - q_d
 
 

@@ -20,7 +20,7 @@ import numpy as np
 import pytest
 
 from . import (HANG, answered, compensation_terms, decode_states, fault_client,  # noqa: F401
-               realtime_args, reference_sampler, ros_procs, start_graph)
+               plan_times, realtime_args, reference_sampler, ros_procs, start_graph)
 
 pytestmark = pytest.mark.ros
 
@@ -347,3 +347,74 @@ def test_stalled_controller_makes_a_hold_and_the_estimate_stays_true(ros_procs, 
     assert np.all(largest < 1.25 * peak + 2.0), (largest, peak)  # no spike
     assert np.all(settled < 0.1 * peak + 1.0), (settled, peak)
     assert obs.count('restarts_hold') >= 1, obs.values
+
+
+@pytest.mark.parametrize('pause', [True, False], ids=['paused', 'runs-on'])
+def test_a_hold_pauses_the_plan_and_the_arm_resumes_from_where_it_stopped(
+        ros_procs, fault_client, pause):
+    """SIGSTOP of the controller for 0.4 s in the soil: the plant holds.  With
+    ``hold_pauses_plan`` (the default) the reference waits through the hold, so after it the
+    arm follows the reference delayed by the hold, from where it stopped, without the
+    torque limits; with it off the reference runs on and the paused one is left behind."""
+    from backhoe_dob.bag.cdr import decode_joint_state
+    from backhoe_dob.core.control.supervision import HOLD_FRAME
+
+    procs, args, rec = _start(ros_procs, fault_client,
+                              hold_pauses_plan='true' if pause else 'false')
+    assert fault_client.spin_until(lambda: _stamp_of_last(rec['states']) > 2.0, HANG)
+    saturated = fault_client.wait_status('controller_node', lambda s: True,
+                                         timeout=HANG).count('commands_saturated')
+    t_stop = _stamp_of_last(rec['states']) * 1e9
+    ctl = procs['controller_node']
+    ctl.send_signal(signal.SIGSTOP)
+    try:
+        fault_client.spin_for(0.4)
+    finally:
+        ctl.send_signal(signal.SIGCONT)
+    t_cont = _stamp_of_last(rec['states'])
+    assert fault_client.spin_until(lambda: _stamp_of_last(rec['states']) > t_cont + 2.0, HANG)
+    after = time.monotonic()
+    ctl_status = fault_client.wait_status('controller_node', lambda s: True, after=after,
+                                          timeout=HANG)
+    sampler, start_ns = reference_sampler(rec['ref'])
+    seen = {}
+    for _, data in rec['states']:
+        m = decode_joint_state(data)
+        seen.setdefault(m.stamp_ns, m.frame_id == HOLD_FRAME)
+    _, states = decode_states(rec['states'])
+    stamps, first = np.unique(states.stamp_ns, return_index=True)
+    held = np.array([seen[s] for s in stamps.tolist()])
+    q = states.position[first]
+    # the reference's time as the controller's clock had it, over the states it answered
+    plan = plan_times(states, stamps, first, decode_states(rec['cmds'])[1])
+    stall = held & (stamps >= t_stop)
+    assert stall.any(), 'no hold'
+    t_hold, t_release = stamps[stall].min(), stamps[stall].max()
+    paused_ns = int((stamps - plan)[-1])
+
+    def error(times, window):
+        q_d = np.array([sampler.evaluate((t - start_ns) * 1e-9)[0] for t in
+                        times[window].tolist()])
+        return np.abs(q[window] - q_d).max()
+
+    before = (stamps >= t_hold - 1e9) & (stamps < t_hold - 0.1e9)
+    later = (stamps >= t_release + 1e9) & (stamps <= t_release + 2e9)
+    envelope = error(stamps, before)
+    paused, runs_on = error(plan, later), error(stamps, later)
+    print(f'hold {(t_release - t_hold) * 1e-9:.3f} s (plan paused {paused_ns * 1e-9:.3f}'
+          f' s), |q - q_d| before {envelope:.4f} rad; 1-2 s after: '
+          f'{paused:.4f} against the paused reference, {runs_on:.4f} against the one that ran '
+          f'on; commands saturated {saturated} -> {ctl_status.count("commands_saturated")}')
+    assert before.sum() > 100 and later.sum() > 100
+    if pause:
+        assert paused_ns > 0.2e9, paused_ns
+    # the controller, stalled, sees one held state for the whole stall and takes the plant's
+    # command_timeout out of it; the test sees every state: a period or so apart (0.01 rad:
+    # 20 ms of 0.5 rad/s; 0.0000 measured)
+    slack = 0.01
+    if pause:
+        assert paused <= 3.0 * envelope + slack, (paused, envelope)
+        assert runs_on > 3.0 * paused, (runs_on, paused)
+        assert ctl_status.count('commands_saturated') == saturated
+    else:
+        assert paused > 3.0 * envelope + slack, (paused, envelope)

@@ -56,7 +56,8 @@ def fault_metrics(bag: Path, cut_ns: int, restore_ns: int, restored_ns: int | No
 
     Errors are compared on *quiet* states (not held, and `settle_s` of sim time past any
     hold): before the cut, against those from `after_s` of sim time after the loop is back
-    (the arm was locked while the reference moved on, and catches up first), so a hold from
+    (the reference paused for the hold as the controller's did: ``tracking_error`` with the
+    commands, which say which states it answered), so a hold from
     a CPU stall on a loaded machine elsewhere in the run does not count as the cut's.
     ``held_during_cut`` is the fraction of states held from `hold_margin_s` after the cut
     (command_timeout, 50 ms, plus room for a late tick on a loaded machine) to its end.
@@ -93,7 +94,8 @@ def fault_metrics(bag: Path, cut_ns: int, restore_ns: int, restored_ns: int | No
                             if len(c_sorted) > 1 else 0.0)
     # tracking error: before the cut (quiet), its peak after, when it is back, and after
     cut_stamp = stamps[recv < cut_ns].max()
-    err = np.abs(tracking_error(states, sampler, start, 0.0, stamps[-1] * 1e-9))
+    err = np.abs(tracking_error(states, sampler, start, 0.0, stamps[-1] * 1e-9,
+                                commands=cmds))
     pre = quiet & (stamps > 0.3e9) & (stamps < cut_stamp)
     post = quiet & (stamps > back_stamp + after_s * 1e9)
     envelope = 2 * err[pre].max(axis=0) + 1e-4

@@ -213,6 +213,7 @@ class SuiteConfig:
     estimate_timeout: float
     estimate_fade_time: float
     state_timeout: float
+    hold_pauses_plan: bool
     k0: np.ndarray
     observer_form: str
     kernels: str
@@ -258,6 +259,7 @@ class SuiteConfig:
             torque_limit=joints('torque_limit') if v['torque_limit'] else None,
             use_dob=v['use_dob'], estimate_timeout=v['estimate_timeout'],
             estimate_fade_time=v['estimate_fade_time'], state_timeout=v['state_timeout'],
+            hold_pauses_plan=v['hold_pauses_plan'],
             k0=joints('k0'), observer_form=v['observer_form'], kernels=v['kernels'],
             cycle=v['cycle'],
             swing_dump=SwingDump(**{k[11:]: (tuple(x) if isinstance(x, list) else x)

@@ -175,8 +175,10 @@ PARAMS: tuple[ParamSpec, ...] = (
     _p('start_gate', 'plant_node', False,
        'Hold at t = 0 until this is set false at run time (backhoe-dob run opens it once '
        'its recorder is matched with every publisher)', runtime=True, reads='nodes'),
-    _p('command_timeout', 'plant_node', 0.05,
-       'Realtime mode: hydraulic hold when no fresh command for this long [s]',
+    _p('command_timeout', SHARED, 0.05,
+       'Realtime mode: the plant\'s hydraulic hold when no fresh command for this long [s] '
+       '(the controller reads it too: the arm moves on under the last command this long '
+       'before a hold, which hold_pauses_plan does not pause for)',
        lo=1e-4, runtime=True, reads='realtime'),
     _p('payload.hold_elevation', 'plant_node', 0.35,
        'Out of the ground the bucket holds all its soil while its opening faces at least '
@@ -244,6 +246,11 @@ PARAMS: tuple[ParamSpec, ...] = (
        reads='realtime'),
     _p('state_timeout', 'controller_node', 0.05,
        'Stop commanding when joint_states is older than this [s]', lo=1e-4, runtime=True,
+       reads='realtime'),
+    _p('hold_pauses_plan', 'controller_node', True,
+       'A hydraulic hold of the plant (states marked hydraulic_hold: a link cut, a stall) '
+       'pauses the reference, which resumes where it was when the hold ends; false: the '
+       'reference runs on and the arm catches up (docs/deployment.md)', runtime=True,
        reads='realtime'),
     # ros2_control: joint_states from joint_state_broadcaster, commands to an effort
     # forward_command_controller (docs/ros2.md)

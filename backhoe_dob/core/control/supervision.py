@@ -201,6 +201,50 @@ def holding_torque(plant):
     return tau
 
 
+class PlanClock:
+    """The reference's time: a state's stamp less the time the plant spent in hydraulic hold.
+
+    A held plant locks the arm; a reference that ran on meanwhile would leave it behind by
+    the whole hold (0.3-0.5 rad after a 0.5 s link cut) and the arm would catch up against
+    the torque limits.  So the plan's time stops for the holds.  The plant holds once it
+    has had no fresh command for `hold_delay_ns` (its ``command_timeout``), so of the time
+    between two states the controller sees, what lies beyond the last state it commanded
+    (:meth:`commanded`) plus `hold_delay_ns` is taken out, whether or not the state that
+    ends it is still marked held (after a link cut, commands the link kept may reach the
+    plant first and release the hold; a stalled controller may see a stall's states in
+    several pieces); and a stretch within it, whole, when its state is marked held
+    (:data:`HOLD_FRAME`: the commands are lost on their way while the states come).
+
+    So the reference waits where it was and resumes when commands do.  A stamp that goes
+    back (a restarted stream) pauses nothing, nor does anything before the first command
+    (the plant's hold until then is where it starts).  ``enabled`` false: the plan's time
+    is the stamp.
+    """
+
+    def __init__(self, enabled: bool = True, hold_delay_ns: int = 0) -> None:
+        self.enabled = enabled
+        self.hold_delay_ns = hold_delay_ns
+        self.paused_ns = 0
+        self._last: int | None = None
+        self._commanded: int | None = None
+
+    def commanded(self, stamp_ns: int) -> None:
+        """A command for the state stamped `stamp_ns` went out."""
+        self._commanded = stamp_ns
+
+    def update(self, stamp_ns: int, held: bool) -> int:
+        """The plan's time of the state stamped `stamp_ns` [ns]."""
+        last, self._last = self._last, stamp_ns
+        if self.enabled and self._commanded is not None and last is not None \
+                and stamp_ns > last:
+            hold_from = self._commanded + self.hold_delay_ns
+            if stamp_ns > hold_from:
+                self.paused_ns += stamp_ns - max(last, hold_from)
+            elif held:
+                self.paused_ns += stamp_ns - last
+        return stamp_ns - self.paused_ns
+
+
 HOLD_FRAME = 'hydraulic_hold'
 """``header.frame_id`` of a ``joint_states`` message taken while (or since the previous one
 was published) the plant was in hydraulic hold; empty otherwise."""
