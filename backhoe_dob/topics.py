@@ -144,11 +144,40 @@ FORWARD_COMMANDS = Topic('<command_controller>/commands', 'std_msgs/msg/Float64M
                          RELIABLE, VOLATILE, 10, 'controller → ros2_control',
                          "the forward_command_controller's own (rclcpp's default QoS)")
 
+#: The haptic devices' drivers' own topics (``haptic.device``, the presets of
+#: ``core/operator/devices.py``; docs/frontends.md, "Device presets").  Absolute, as each
+#: driver's launch names them; a remap (``-r /fd/ee_pose:=/left/fd/ee_pose``) moves one.
+#: The bridge writes the command reliably (the drivers read with rclcpp's default QoS,
+#: reliable, which a best-effort writer would not match) and reads the state best effort,
+#: the newest only.
+DEVICE_TOPICS: tuple[Topic, ...] = (
+    Topic('/fd/fd_controller/commands', 'std_msgs/msg/Float64MultiArray', RELIABLE,
+          VOLATILE, 10, 'haptic bridge → forcedimension_ros2',
+          "its JointGroupEffortController's input (rclcpp's default QoS): `data` = force "
+          '[N] along fd_x, fd_y, fd_z of `fd_base`, every device period'),
+    Topic('/fd/ee_pose', 'geometry_msgs/msg/PoseStamped', RELIABLE, VOLATILE, 10,
+          'forcedimension_ros2 → haptic bridge', "its ee_pose_broadcaster's (frame "
+          '`fd_base`, m); read best effort, the newest only'),
+    Topic('/fd/joint_states', 'sensor_msgs/msg/JointState', RELIABLE, VOLATILE, 10,
+          'forcedimension_ros2 → haptic bridge', "its joint_state_broadcaster's: fd_x, "
+          'fd_y, fd_z position [m], velocity [m/s]; read best effort, the newest only'),
+    Topic('/omni1/force_command', 'geometry_msgs/msg/WrenchStamped', RELIABLE, VOLATILE,
+          10, 'haptic bridge → geomagic_touch', 'the force [N] in `base` (x forward, y '
+          'left, z up), torque zero, every device period'),
+    Topic('/omni1/pose', 'geometry_msgs/msg/PoseStamped', RELIABLE, VOLATILE, 1,
+          'geomagic_touch → haptic bridge', 'the stylus in `base` [m]; read best effort'),
+    Topic('/omni1/twist', 'geometry_msgs/msg/TwistStamped', RELIABLE, VOLATILE, 1,
+          'geomagic_touch → haptic bridge', 'the stylus velocity in `base` [m/s]: the '
+          "passivity observer's velocity; read best effort"),
+    Topic('/omni1/joint_states', 'sensor_msgs/msg/JointState', RELIABLE, VOLATILE, 1,
+          'geomagic_touch → haptic bridge', 'the six joint angles; read best effort'),
+)
+
 #: The payload topics (recorded on the dig-swing-dump cycle).
 PAYLOAD_TOPICS = ('payload_estimate', 'payload_estimate_std', 'payload_weight',
                   'payload_true')
 
-TOPIC_BY_NAME = {t.name: t for t in (*TOPICS, FORWARD_COMMANDS)}
+TOPIC_BY_NAME = {t.name: t for t in (*TOPICS, FORWARD_COMMANDS, *DEVICE_TOPICS)}
 
 #: What a hydraulic run adds to the recorded topics (``actuation: hydraulic``).
 HYDRAULIC_TOPICS = ('chamber_pressures', 'valve_command')
@@ -174,7 +203,7 @@ def qos_text(topic: Topic) -> str:
 def readme_table() -> str:
     """The README's topic table."""
     rows = ['| topic | type | from → to | QoS and why |', '|---|---|---|---|']
-    for t in (*TOPICS, FORWARD_COMMANDS):
+    for t in (*TOPICS, FORWARD_COMMANDS, *DEVICE_TOPICS):
         pkg, _, name = t.msgtype.split('/')
         rows.append(f'| `{t.name}` | {pkg}/{name} | {t.route} | {qos_text(t)} |')
     rows.append(f'\n¹ Logged topics\' writers keep {LOG_DEPTH["lockstep"]:,} messages in '

@@ -198,6 +198,8 @@
       tdpa_max_damping: 20.0             # [N s/m] cap of the damping that pays a debt
       tdpa_energy_cap: 0.01              # [J] largest credit kept; 0 = unbounded
       tdpa_debt: damp                    # damp | withhold, while the port owes energy
+      device: generic                    # generic | forcedimension | geomagic_touch (driver presets)
+      device_rate: 1000.0                # [Hz] the device loop (not with generic)
     # -- frontend_node
     frontend:                            # backhoe-dob frontend: WebSocket gateway + page
       host: 127.0.0.1                    # listen address (0.0.0.0 = every interface)

@@ -27,10 +27,18 @@ while no fresh twist), and its force the one published, each force sample stampe
 steady clock when it is published.  The passivity observer runs in every mode; its state
 (energy in, out, the credit ``W``, the damping added, the energy dissipated) is on
 ``diagnostics``.
+
+``haptic.device`` other than ``generic`` (a driver's preset,
+:mod:`backhoe_dob.core.operator.devices`) adds a device loop in a thread of its own
+(:mod:`.haptic_device`, ``haptic.device_rate``, 1 kHz): it reads the driver's state and
+writes the driver's force command every period, the estimate held in between; the
+passivity port then runs in that loop with the velocity the device measured, and
+``haptic/force_feedback`` carries what the device was last told.
 """
 from __future__ import annotations
 
 import math
+import threading
 import time
 
 from geometry_msgs.msg import TwistStamped, WrenchStamped
@@ -41,8 +49,11 @@ from ..core.errors import BackhoeError, InputError
 from ..core.operator.haptic import ForceShaper, HapticConfig, JointFeedbackShaper
 from ..core.operator.passivity import PassivityPort
 from ..core.operator.commands import check_twist_frame
+from ..core.operator.devices import device_preset
 from .conversions import BASE_FRAME
 from .diagnostics import OK, WARN, Diagnostics
+from .haptic_device import DeviceLoop
+from .realtime import RealtimeSettings
 from .params import NodeParameters, check_params_files
 from .ros_util import (JointStateRejected, ThrottledLogger, arrays_to_joint_state,
                        joint_state_to_arrays, ns_to_stamp, run_node, stamp_to_ns, topic_qos)
@@ -99,12 +110,29 @@ class HapticBridgeNode(Node):
         self.twist_ns = 0                                            # its arrival
         self._msg_force = WrenchStamped()
         self._msg_joints = JointState()
+        # the device loop (haptic.device other than generic): its own thread, started once
+        # the executor spins; the shaper and the port are shared with it under the lock
+        self.lock = threading.Lock()
+        self.device = None
+        self.device_force = (0.0, 0.0, 0.0)
+        preset = device_preset(cfg.values['haptic.device'])
+        if preset.loop:
+            self.device = DeviceLoop(self, preset, cfg.values['haptic.device_rate'],
+                                     self.render_device, self.stale_ns,
+                                     priority=RealtimeSettings.of_node(self).priority)
         self.timer = create_wall_timer(self, self.period_ns * 1e-9, self.tick)
         self.health = create_wall_timer(self, 0.1, self.check_health)
         self.check_readers()
         self.get_logger().info(f'haptic bridge ready: max {hc.max_force:g} N, scale '
                                f'{hc.scale:g} N/N, {cfg.values["haptic.output_rate"]:g} Hz, '
-                               f'passivity {hc.passivity}')
+                               f'passivity {hc.passivity}, device {preset.name}'
+                               + (f' at {cfg.values["haptic.device_rate"]:g} Hz on '
+                                  f'{preset.command}' if preset.loop else ''))
+
+    def destroy_node(self) -> None:
+        if self.device is not None:
+            self.device.stop()
+        super().destroy_node()
 
     def check_config(self, cfg) -> None:
         HapticConfig.from_values(cfg.values, n_joints=len(cfg.joint_names))
@@ -112,13 +140,14 @@ class HapticBridgeNode(Node):
     def reconfigure(self, cfg) -> None:
         """New shaping from the next update on; the outputs carry on from their values."""
         hc = HapticConfig.from_values(cfg.values, n_joints=len(self.names))
-        self.force.shaper.configure(hc)
-        self.joints.shaper.configure(hc)
-        self.frame_id = cfg.values['haptic.frame_id']
-        self.stale_ns = int(hc.stale_timeout * 1e9)
-        self.hc = hc
-        self.port.configure(hc.tdpa)  # the energies carry on
-        self.port.control = hc.tdpa_on
+        with self.lock:
+            self.force.shaper.configure(hc)
+            self.joints.shaper.configure(hc)
+            self.frame_id = cfg.values['haptic.frame_id']
+            self.stale_ns = int(hc.stale_timeout * 1e9)
+            self.hc = hc
+            self.port.configure(hc.tdpa)  # the energies carry on
+            self.port.control = hc.tdpa_on
         self.get_logger().info(f'haptic shaping now max {hc.max_force:g} N, scale '
                                f'{hc.scale:g} N/N, cut-off {hc.cutoff_hz:g} Hz, passivity '
                                f'{hc.passivity}')
@@ -131,7 +160,8 @@ class HapticBridgeNode(Node):
         try:
             if frame and frame != BASE_FRAME:
                 raise InputError(f'frame {frame!r} is not {BASE_FRAME!r}')
-            out = self.force.shaper.update(now, (f.x, f.y, f.z), motion=self.guard(now))
+            with self.lock:
+                out = self.force.shaper.update(now, (f.x, f.y, f.z), motion=self.guard(now))
         except InputError as exc:
             self.diag.count('wrenches_rejected')
             self.log.warning('wrench', 'rejected bucket_wrench_estimate: %s', exc)
@@ -187,9 +217,23 @@ class HapticBridgeNode(Node):
         return self.hc.hand_map @ motion
 
     # -- outputs -------------------------------------------------------------------------
+    def render_device(self, now: int, v_hand):
+        """The device loop's force at `now` (its thread): the shaped estimate held (the
+        low-pass and the rate limit run on; the stale ramp as on haptic/force_feedback),
+        through the passivity port with the hand velocity the device measured."""
+        with self.lock:
+            out = self.force.shaper.update(now, motion=self.guard(now))
+            out, _ = self.port.step(now, out, v_hand)
+        self.device_force = tuple(float(x) for x in out)
+        return self.device_force
+
     def publish_force(self, now: int, out) -> None:
-        # the passivity port: observed always, corrected with haptic.passivity tdpa
-        out, _ = self.port.step(now, out, self.hand_velocity(now))
+        if self.device is None:
+            # the passivity port: observed always, corrected with haptic.passivity tdpa
+            with self.lock:
+                out, _ = self.port.step(now, out, self.hand_velocity(now))
+        else:
+            out = self.device_force  # what the device renders (its loop owns the port)
         m = self._msg_force
         ns_to_stamp(self.force.stamp(now), m.header.stamp)
         m.header.frame_id = self.frame_id
@@ -218,14 +262,19 @@ class HapticBridgeNode(Node):
         last, self.last_tick_ns = self.last_tick_ns, now
         self.diag.count('ticks')
         if self.force.published_ns <= last:
-            self.publish_force(now, self.force.shaper.update(now, motion=self.guard(now)))
+            if self.device is None:
+                with self.lock:
+                    out = self.force.shaper.update(now, motion=self.guard(now))
+            else:
+                out = self.device_force
+            self.publish_force(now, out)
         if self.joints.published_ns <= last:
             self.publish_joints(now, self.joints.shaper.update(now))
 
     def check_readers(self) -> None:
         """Read an estimate only while its feedback topic has a reader: an idle bridge (no
         device connected) costs the 1 kHz loop's machine nothing."""
-        if self.pub_force.get_subscription_count() > 0:
+        if self.device is not None or self.pub_force.get_subscription_count() > 0:
             if self.sub_wrench is None:
                 self.sub_wrench = self.create_subscription(
                     WrenchStamped, 'bucket_wrench_estimate', self.on_wrench,
@@ -249,11 +298,17 @@ class HapticBridgeNode(Node):
 
     def check_health(self) -> None:
         self.check_readers()
+        if self.device is not None:
+            self.device.start()  # once: the executor spins, real-time settings applied
+            self.diag.values.update(self.device.diagnostics())
         if self.force.shaper.stale:
             self.diag.set(WARN, 'bucket_wrench_estimate stale: force feedback at zero or '
                                 'ramping to it')
         elif self.joints.shaper.stale:
             self.diag.set(WARN, 'disturbance_estimate stale: joint feedback ramped to zero')
+        elif self.device is not None and self.device.state_stale:
+            self.diag.set(WARN, f'no fresh state from the {self.device.preset.name} driver: '
+                                'the passivity observer sees no motion')
         else:
             self.diag.set(OK, 'ok')
         self.diag.values['force_n'] = ', '.join(f'{x:.3f}' for x in self.force.shaper.output)

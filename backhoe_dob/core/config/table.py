@@ -461,6 +461,16 @@ PARAMS: tuple[ParamSpec, ...] = (
     _p('haptic.tdpa_debt', 'haptic_bridge_node', 'damp',
        'While the port owes energy: damp (keep the force, add the damping that pays) or '
        'withhold (render only that damping)', choices=('damp', 'withhold'), runtime=True),
+    _p('haptic.device', 'haptic_bridge_node', 'generic',
+       'The device\'s driver: generic (haptic/force_feedback only), forcedimension '
+       '(forcedimension_ros2) or geomagic_touch; any but generic runs a device loop at '
+       'haptic.device_rate that reads the driver\'s state and writes its force command in '
+       'its own frame and message, with the preset\'s axis map and force limit '
+       '(docs/frontends.md, Device presets)',
+       choices=('generic', 'forcedimension', 'geomagic_touch')),
+    _p('haptic.device_rate', 'haptic_bridge_node', 1000.0,
+       'Rate of the device loop [Hz] (its own thread, at realtime_priority + 1)',
+       lo=100.0, hi=4000.0),
     # -- trajectory_node teleop mode
     _p('trajectory_mode', 'trajectory_node', 'cycle',
        'cycle: publish the dig cycle; teleop: integrate teleop/bucket_twist into short '

@@ -75,6 +75,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from ..config.table import checked, section
 from ..errors import InputError
+from .devices import device_preset
 from .passivity import SERIES, PassivityConfig
 
 Array = NDArray[np.float64]
@@ -148,6 +149,9 @@ class HapticConfig:
         ``guard``, ``tdpa``, ``guard+tdpa`` or ``off`` (``haptic.passivity``).
     teleop_gain : float
         ``k`` of :func:`bucket_velocity_from_hand` of the driver that commands the bucket.
+    device : str
+        ``haptic.device``: a preset of :mod:`backhoe_dob.core.operator.devices`; any but
+        ``generic`` replaces ``axis_map`` by the preset's and caps ``max_force`` by its.
     tdpa : PassivityConfig
         The device port's observer and controller (series form: the device has impedance
         causality), from ``haptic.tdpa_*``; ``max_gap`` is ``stale_timeout``.
@@ -166,6 +170,7 @@ class HapticConfig:
     passivity: str = 'guard'
     teleop_gain: float = 1.0
     tdpa: PassivityConfig = PassivityConfig()
+    device: str = 'generic'
 
     @cached_property
     def hand_map(self) -> Array:
@@ -209,9 +214,12 @@ class HapticConfig:
         scale = np.array(v['joint_scale'], dtype=float)
         if n_joints is not None and scale.size == 1:
             scale = np.full(n_joints, scale[0])
-        return cls(axis_map=np.array(v['axis_map'], dtype=float).reshape(3, 3),
+        preset = device_preset(v.get('device', 'generic'))
+        axis_map = v['axis_map'] if preset.axis_map is None else preset.axis_map
+        max_force = min(v['max_force'], preset.max_force)
+        return cls(axis_map=np.array(axis_map, dtype=float).reshape(3, 3),
                    scale=v['scale'], deadband=v['deadband'], cutoff_hz=v['cutoff_hz'],
-                   rate_limit=v['rate_limit'], max_force=v['max_force'],
+                   rate_limit=v['rate_limit'], max_force=max_force, device=preset.name,
                    max_input_force=v['max_input_force'], stale_timeout=v['stale_timeout'],
                    stale_ramp_time=v['stale_ramp_time'], joint_scale=scale,
                    passivity=v['passivity'], teleop_gain=v['teleop_gain'],
@@ -220,7 +228,7 @@ class HapticConfig:
                                         max_damping=v['tdpa_max_damping'],
                                         energy_cap=v['tdpa_energy_cap'],
                                         debt=v['tdpa_debt'], max_gap=v['stale_timeout'],
-                                        max_force=v['max_force']))
+                                        max_force=max_force))
 
 
 class _RampedShaper:

@@ -1,0 +1,183 @@
+"""haptic.device presets over real DDS: this process is a fake driver (forcedimension_ros2,
+geomagic_touch) that publishes the driver's state messages and reads its force command with
+the driver's own message type and QoS (rclcpp's default: reliable, depth 10), and checks
+each message against what the driver's source documents: type, array order, frame, sign.
+
+The expected forces are worked out by hand from each driver's frame (the operator faces the
+bucket; the device renders the soil's reaction, -scale x the bucket's force), not by the
+bridge's own axis map: 60 N of bucket force render 0.02 x (60 - 5) = 1.1 N (scale 0.02,
+deadband 5 N).
+"""
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+from diagnostic_msgs.msg import DiagnosticArray
+from geometry_msgs.msg import PoseStamped, TwistStamped, WrenchStamped
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray
+
+from backhoe_dob.nodes.ros_util import ESTIMATE_QOS, ns_to_stamp
+
+pytestmark = pytest.mark.ros
+
+NODE = 'backhoe_dob.nodes.haptic_bridge_node'
+#: rclcpp::SystemDefaultsQoS, with which both drivers subscribe and publish
+DRIVER_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+
+#: bucket force (base frame: x forward, y left, z up) -> the force the device must render,
+#: in the driver's frame, worked out by hand
+CASES = {
+    # Force Dimension frame: x towards the operator, y to the operator's right, z up
+    'forcedimension': [((60.0, 0.0, 0.0), (1.1, 0.0, 0.0)),     # pushed back to the operator
+                       ((0.0, 60.0, 0.0), (0.0, 1.1, 0.0)),     # bucket pushes left: right
+                       ((0.0, 0.0, -60.0), (0.0, 0.0, 1.1))],   # bucket pushes down: up
+    # geomagic_touch (its ROS 2 port): x forward, away from the operator, y left, z up
+    'geomagic_touch': [((60.0, 0.0, 0.0), (-1.1, 0.0, 0.0)),
+                       ((0.0, 60.0, 0.0), (0.0, -1.1, 0.0)),
+                       ((0.0, 0.0, -60.0), (0.0, 0.0, 1.1))],
+}
+COMMAND = {'forcedimension': ('/fd/fd_controller/commands', Float64MultiArray,
+                              'std_msgs/msg/Float64MultiArray'),
+           'geomagic_touch': ('/omni1/force_command', WrenchStamped,
+                              'geometry_msgs/msg/WrenchStamped')}
+
+
+def _wrench(force, stamp_ns=0):
+    msg = WrenchStamped()
+    ns_to_stamp(stamp_ns, msg.header.stamp)
+    msg.header.frame_id = 'base_link'
+    msg.wrench.force.x, msg.wrench.force.y, msg.wrench.force.z = force
+    return msg
+
+
+class FakeDriver:
+    """The driver's side of the topics, in the driver's types, frames and QoS."""
+
+    def __init__(self, node, device: str) -> None:
+        self.device = device
+        topic, msgtype, _ = COMMAND[device]
+        self.commands: list = []   # (force 3-vector, frame_id or None, extra) per command
+        node.create_subscription(msgtype, topic, self.on_command, DRIVER_QOS)
+        if device == 'forcedimension':
+            self.pub_pose = node.create_publisher(PoseStamped, '/fd/ee_pose', DRIVER_QOS)
+            self.pub_joints = node.create_publisher(JointState, '/fd/joint_states', DRIVER_QOS)
+            self.frame = 'fd_base'
+        else:
+            self.pub_pose = node.create_publisher(PoseStamped, '/omni1/pose', 1)
+            self.pub_twist = node.create_publisher(TwistStamped, '/omni1/twist', 1)
+            self.pub_joints = node.create_publisher(JointState, '/omni1/joint_states', 1)
+            self.frame = 'base'
+
+    def on_command(self, msg) -> None:
+        if self.device == 'forcedimension':
+            self.commands.append((tuple(msg.data), None, len(msg.data)))
+        else:
+            f, t = msg.wrench.force, msg.wrench.torque
+            self.commands.append(((f.x, f.y, f.z), msg.header.frame_id, (t.x, t.y, t.z)))
+
+    def publish_state(self, position, velocity, frame=None) -> None:
+        frame = self.frame if frame is None else frame
+        pose = PoseStamped()
+        pose.header.frame_id = frame
+        pose.pose.position.x, pose.pose.position.y, pose.pose.position.z = position
+        pose.pose.orientation.w = 1.0
+        self.pub_pose.publish(pose)
+        js = JointState()
+        if self.device == 'forcedimension':
+            # joint_state_broadcaster: the ros2_control joints fd_x, fd_y, fd_z (m, m/s, N)
+            js.name = ['fd_x', 'fd_y', 'fd_z']
+            js.position = list(position)
+            js.velocity = list(velocity)
+            js.effort = [0.0, 0.0, 0.0]
+        else:
+            js.name = ['waist', 'shoulder', 'elbow', 'yaw', 'pitch', 'roll']
+            js.position = [0.0] * 6
+            tw = TwistStamped()
+            tw.header.frame_id = frame
+            tw.twist.linear.x, tw.twist.linear.y, tw.twist.linear.z = velocity
+            self.pub_twist.publish(tw)
+        self.pub_joints.publish(js)
+
+
+@pytest.fixture(params=sorted(CASES))
+def device(request, ros_procs, ros_client):
+    name = request.param
+    proc = ros_procs.start_module(NODE, '--ros-args', '-p', f'haptic.device:={name}',
+                                  '-p', 'haptic.stale_timeout:=0.1',
+                                  '-p', 'haptic.stale_ramp_time:=0.2')
+    proc.wait_for_line('haptic bridge ready', stream='any', timeout=20)
+    node = ros_client.node
+    driver = FakeDriver(node, name)
+    diag: dict = {}
+
+    def on_diag(msg):
+        for st in msg.status:
+            if st.name.endswith('haptic_bridge_node'):
+                diag.clear()
+                diag.update({kv.key: kv.value for kv in st.values})
+    node.create_subscription(DiagnosticArray, 'diagnostics', on_diag, 10)
+    pub_w = node.create_publisher(WrenchStamped, 'bucket_wrench_estimate', ESTIMATE_QOS)
+    assert ros_client.spin_until(lambda: pub_w.get_subscription_count() > 0
+                                 and len(driver.commands) > 0, timeout=15), ros_procs.output()
+    return name, ros_client, pub_w, driver, diag
+
+
+def _hold(client, pub, force, seconds=0.6, period=0.004):
+    end = time.monotonic() + seconds
+    k = 0
+    while time.monotonic() < end:
+        pub.publish(_wrench(force, k * int(period * 1e9)))
+        k += 1
+        client.spin_for(period)
+
+
+def test_each_preset_writes_the_drivers_message_in_its_frame(device):
+    name, client, pub_w, driver, _ = device
+    topic, _, typename = COMMAND[name]
+    types = dict(client.node.get_topic_names_and_types())
+    assert types[topic] == [typename]
+    for bucket, expected in CASES[name]:
+        _hold(client, pub_w, bucket)
+        assert client.spin_until(lambda: len(driver.commands) > 0, timeout=5)
+        force, frame, extra = driver.commands[-1]
+        if name == 'forcedimension':
+            assert extra == 3  # data: the controller's joints fd_x, fd_y, fd_z, in order
+        else:
+            assert frame == 'base' and extra == (0.0, 0.0, 0.0)  # force only
+        np.testing.assert_allclose(force[:3], expected, atol=0.03, err_msg=str(bucket))
+
+
+def test_the_loop_runs_on_without_estimates_and_ramps_to_zero(device):
+    name, client, pub_w, driver, _ = device
+    _hold(client, pub_w, CASES[name][0][0])
+    assert np.linalg.norm(driver.commands[-1][0][:3]) > 1.0
+    driver.commands.clear()
+    # no estimate any more: the device is still written, the force ramps down to zero
+    assert client.spin_until(lambda: len(driver.commands) > 50
+                             and np.linalg.norm(driver.commands[-1][0][:3]) == 0.0,
+                             timeout=10), driver.commands[-3:]
+    mags = [np.linalg.norm(c[0][:3]) for c in driver.commands]
+    assert all(np.isfinite(mags))
+    assert max(np.abs(np.diff(mags))) < 0.2  # a ramp, not a drop
+
+
+def test_the_drivers_state_is_read_in_its_frame_and_a_wrong_frame_rejected(device):
+    name, client, _, driver, diag = device
+    v = (0.01, -0.02, 0.03)
+
+    def seen():
+        driver.publish_state((0.001, 0.002, 0.003), v)
+        return diag.get('device_velocity') == '0.0100, -0.0200, 0.0300' and \
+            diag.get('device_position') == '0.0010, 0.0020, 0.0030'
+    assert client.spin_until(seen, timeout=10), diag
+    assert diag['device'] == name and int(diag['device_periods']) > 0
+
+    def rejected():
+        driver.publish_state((0.0, 0.0, 0.0), v, frame='world')
+        return int(diag.get('device_states_rejected', 0)) > 0
+    assert client.spin_until(rejected, timeout=10), diag
+    assert 'world' in diag['device_last_rejection']
