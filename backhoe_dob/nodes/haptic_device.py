@@ -78,6 +78,8 @@ class PeriodStats:
         self.hist = [0] * (self.BINS + 1)
         self.periods = 0
         self.missed = 0
+        self.stalls = 0           # wake-ups past at least one whole period
+        self.longest_stall = 0    # the most periods skipped at once
         self.max_ns = 0
 
     def add(self, late_ns: int, skipped: int = 0) -> None:
@@ -85,6 +87,9 @@ class PeriodStats:
         `skipped` whole periods without one."""
         self.periods += 1 + skipped
         self.missed += skipped + (late_ns >= self.period_ns)
+        if skipped > 0:
+            self.stalls += 1
+            self.longest_stall = max(self.longest_stall, skipped)
         self.hist[min(max(late_ns, 0) // 1000, self.BINS)] += 1
         if late_ns > self.max_ns:
             self.max_ns = late_ns
@@ -104,6 +109,8 @@ class PeriodStats:
     def summary(self) -> dict[str, str]:
         return {'device_periods': str(self.periods), 'device_missed': str(self.missed),
                 'device_met_pct': f'{100.0 * self.met:.3f}',
+                'device_stalls': str(self.stalls),
+                'device_longest_stall_periods': str(self.longest_stall),
                 'device_late_p50_us': f'{self.percentile_us(50):.0f}',
                 'device_late_p99_us': f'{self.percentile_us(99):.0f}',
                 'device_late_p999_us': f'{self.percentile_us(99.9):.0f}',
