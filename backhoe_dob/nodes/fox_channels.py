@@ -6,6 +6,7 @@ encoding (the ``/json/<topic>`` twins of the ``cdr`` channels), the per-topic :c
 from __future__ import annotations
 
 import json
+import math
 import struct
 
 from geometry_msgs.msg import InertiaStamped, WrenchStamped
@@ -55,6 +56,36 @@ TELEOP_STATUS_SCHEMA = {
                    'limits': {'type': 'array', 'items': {'type': 'string'}}}}
 #: The channel of the trajectory node's teleop state, from its diagnostics.
 TELEOP_STATUS_TOPIC = 'teleop/status'
+#: The haptic bridge's passivity state and device loop, from its diagnostics (1 Hz).
+HAPTIC_STATUS_SCHEMA = {
+    'title': 'backhoe_dob/HapticStatus', 'type': 'object',
+    'properties': {'stamp': _TIME, 'level': {'type': 'integer'},
+                   'message': {'type': 'string'}, 'passivity': {'type': 'string'},
+                   'device': {'type': 'string'},
+                   **{k: {'type': ['number', 'null']} for k in (
+                       'energy_mj', 'in_mj', 'out_mj', 'damping', 'dissipated_mj',
+                       'active_samples', 'device_met_pct')}}}
+HAPTIC_STATUS_TOPIC = 'haptic/status'
+#: HAPTIC_STATUS_SCHEMA's numbers <- the bridge's diagnostics keys.
+HAPTIC_STATUS_KEYS = {'energy_mj': 'tdpa_energy_mj', 'in_mj': 'tdpa_in_mj',
+                      'out_mj': 'tdpa_out_mj', 'damping': 'tdpa_damping',
+                      'dissipated_mj': 'tdpa_dissipated_mj',
+                      'active_samples': 'tdpa_active_samples',
+                      'device_met_pct': 'device_met_pct'}
+
+
+def haptic_status(values: dict, level: int, message: str, stamp) -> dict:
+    """The ``haptic/status`` message from the bridge's diagnostics values (a number that
+    is missing or not finite is ``null``)."""
+    out = {'stamp': stamp_json(stamp), 'level': level, 'message': message,
+           'passivity': values.get('passivity', ''), 'device': values.get('device', 'generic')}
+    for key, diag_key in HAPTIC_STATUS_KEYS.items():
+        try:
+            x = float(values[diag_key])
+        except (KeyError, ValueError):
+            x = None
+        out[key] = x if x is not None and math.isfinite(x) else None
+    return out
 
 #: ROS topic -> (message type, JSON schema) of every streamed topic.
 STREAMED = {

@@ -5,7 +5,9 @@ Streams ``joint_states``, ``disturbance_estimate``, ``disturbance_true``,
 dig-swing-dump cycle, ``payload_estimate``, ``payload_estimate_std``, ``payload_true``
 (InertiaStamped as JSON; docs/payload.md) to WebSocket clients at up to ``frontend.rate``
 messages per second per topic, the trajectory node's teleop state (``teleop/status``: level,
-message, the limits holding the command back) from its ``diagnostics`` as they come, and
+message, the limits holding the command back) and the haptic bridge's passivity state
+(``haptic/status``: mode, port energy, damping added, energy dissipated, the device loop's
+periods met) from their ``diagnostics`` as they come, and
 republishes teleop commands that clients publish as ``teleop/bucket_twist`` (TwistStamped).
 
 Protocol: the Foxglove WebSocket protocol, served by the ``foxglove-sdk`` package behind a
@@ -82,7 +84,8 @@ from ..core.errors import BackhoeError, ConfigError
 from ..core.config.paths import config_dir
 from ..core.operator.commands import FrontendConfig
 from .diagnostics import Diagnostics
-from .fox_channels import (PAYLOAD_STREAMED, STATUS_SCHEMA, STREAMED, TELEOP_STATUS_SCHEMA,
+from .fox_channels import (HAPTIC_STATUS_SCHEMA, HAPTIC_STATUS_TOPIC, haptic_status,
+                           PAYLOAD_STREAMED, STATUS_SCHEMA, STREAMED, TELEOP_STATUS_SCHEMA,
                            TELEOP_STATUS_TOPIC, Stream, cdr_stamp_ns, json_schema,
                            make_streams, stamp_json, take_newest)
 from .fox_page import page_config, serve_page
@@ -220,6 +223,9 @@ class FrontendNode(TeleopInput, Node):
         self.teleop_channel = foxglove.Channel(
             self.resolve_topic_name(TELEOP_STATUS_TOPIC), message_encoding='json',
             context=self.fox_context, schema=json_schema(TELEOP_STATUS_SCHEMA))
+        self.haptic_channel = foxglove.Channel(
+            self.resolve_topic_name(HAPTIC_STATUS_TOPIC), message_encoding='json',
+            context=self.fox_context, schema=json_schema(HAPTIC_STATUS_SCHEMA))
         # the trajectory node's status is read always (1 Hz, or on a change): a client that
         # subscribes gets the current one, not a backlog
         self.diag_sub = self.create_subscription(DiagnosticArray, 'diagnostics',
@@ -377,6 +383,9 @@ class FrontendNode(TeleopInput, Node):
         second), stamped with the node's sim time (the gateway's while the node has read no
         clock); the same message twice is sent once."""
         for st in msg.status:
+            if st.name.endswith('/haptic_bridge_node'):
+                self.forward_haptic(msg, st)
+                continue
             if not st.name.endswith('/trajectory_node'):
                 continue
             values = {kv.key: kv.value for kv in st.values}
@@ -391,6 +400,15 @@ class FrontendNode(TeleopInput, Node):
                 continue
             self.teleop_last = key
             self.teleop_channel.log(json.dumps(status).encode(), log_time=stamp)
+
+    def forward_haptic(self, msg: DiagnosticArray, st) -> None:
+        """The haptic bridge's passivity state (energy, damping added, dissipated) and its
+        device loop to ``haptic/status`` clients, as its diagnostics come (1 Hz)."""
+        values = {kv.key: kv.value for kv in st.values}
+        level = st.level[0] if isinstance(st.level, (bytes, bytearray)) else int(st.level)
+        status = haptic_status(values, level, st.message, msg.header.stamp)
+        self.haptic_channel.log(json.dumps(status).encode(),
+                                log_time=stamp_to_ns(msg.header.stamp) or self.now_ns())
 
     def forward(self, stream: Stream, raw: bytes) -> None:
         stamp = cdr_stamp_ns(raw)

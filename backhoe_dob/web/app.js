@@ -12,7 +12,8 @@
 
 const TOPICS = ['joint_states', 'disturbance_estimate', 'disturbance_true',
                 'bucket_wrench_estimate', 'bucket_wrench_true', 'haptic/force_feedback',
-                'teleop/status', 'payload_estimate', 'payload_estimate_std', 'payload_true'];
+                'teleop/status', 'haptic/status', 'payload_estimate', 'payload_estimate_std',
+                'payload_true'];
 const COMMAND_PERIOD_MS = 33;     // teleop commands while any input is held (deadman 150 ms)
 const PLOT_SECONDS = 10;
 const FORCE_FULL_SCALE = 150;     // N: full rumble, arrow of ARROW_M metres
@@ -25,6 +26,7 @@ const state = window.backhoe = {
   tip: null, msgCount: 0, counts: {}, cmd: [0, 0, 0], commandsSent: 0, input: 'keyboard',
   rumble: 0, rumbleCalls: 0, history: [], peak: 50,
   teleop: null, limits: [],    // the trajectory node's teleop state: what holds it back
+  haptic: null,                // the haptic bridge's passivity state (haptic/status)
   // dig-swing-dump: the weighed payload (kg) and its 1-sigma, the true one, the swing angle
   payload: {est: null, std: null, true: null}, swing: null,
 };
@@ -144,7 +146,9 @@ function onControl(msg) {
 function onMessage(topic, msg) {
   state.msgCount++;
   state.counts[topic] = (state.counts[topic] || 0) + 1;
-  if (topic === 'teleop/status') {
+  if (topic === 'haptic/status') {
+    state.haptic = msg;
+  } else if (topic === 'teleop/status') {
     state.teleop = msg;
     state.limits = Array.isArray(msg.limits) ? msg.limits.map(String) : [];
   } else if (topic === 'joint_states') {
@@ -478,6 +482,17 @@ function drawNumbers() {
   if (state.fHat) setText('force-hat', mag(state.fHat).toFixed(1));
   if (state.fTrue) setText('force-true', mag(state.fTrue).toFixed(1));
   if (state.fHaptic) setText('force-haptic', mag(state.fHaptic).toFixed(2));
+  if (state.haptic) {
+    // the passivity port: its mode, the energy it has taken (< 0: it gave out more than it
+    // took), the damping it adds now and what it has dissipated
+    const h = state.haptic;
+    const num = (x, d) => (typeof x === 'number' ? x.toFixed(d) : '–');
+    setText('passivity', h.device && h.device !== 'generic'
+      ? `${h.passivity} (${h.device}, ${num(h.device_met_pct, 2)} % met)` : h.passivity);
+    setText('port-energy', num(h.energy_mj, 3));
+    setText('port-damping', num(h.damping, 2));
+    setText('port-dissipated', num(h.dissipated_mj, 3));
+  }
   setText('cmd-lin', `${state.cmd[0].toFixed(2)}, ${state.cmd[1].toFixed(2)}`);
   setText('cmd-curl', state.cmd[2].toFixed(2));
   setText('input', state.input);

@@ -278,3 +278,40 @@ def test_the_page_shows_the_limit_that_stops_teleop(ros_procs, ros_client, brows
     run_clock_until("document.getElementById('limit').hidden")
     assert page.evaluate('window.backhoe.limits.length') == 0
     assert page.errors == []
+
+
+def test_the_page_shows_the_passivity_state_of_the_haptic_bridge(ros_procs, ros_client,
+                                                                 browser_page):
+    """The bridge's passivity state on its diagnostics (mode, port energy, damping added,
+    dissipated, the device loop's periods met) reaches the page through /haptic/status; a
+    value that is not a finite number shows as a dash, never as NaN."""
+    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+
+    from backhoe_dob.nodes.ros_util import topic_qos
+    _, ws_port, http_port = start_gateway(ros_procs)
+    node = ros_client.node
+    pub = node.create_publisher(DiagnosticArray, 'diagnostics',
+                                topic_qos('diagnostics', writer=True))
+    assert ros_client.spin_until(lambda: pub.get_subscription_count() > 0, timeout=20)
+    page = browser_page
+    page.goto(f'http://127.0.0.1:{http_port}/')
+    _wait(page, 'window.backhoe && window.backhoe.connected')
+    values = {'passivity': 'guard+tdpa', 'device': 'forcedimension',
+              'device_met_pct': '99.950', 'tdpa_energy_mj': '-1.25', 'tdpa_in_mj': '2.0',
+              'tdpa_out_mj': '3.25', 'tdpa_damping': '3.5', 'tdpa_dissipated_mj': 'nan',
+              'tdpa_active_samples': '12'}
+    msg = DiagnosticArray(status=[DiagnosticStatus(
+        name='backhoe_dob/haptic_bridge_node', message='ok',
+        values=[KeyValue(key=k, value=v) for k, v in values.items()])])
+    end = time.monotonic() + 30
+    while not page.evaluate('window.backhoe.haptic !== null'):
+        assert time.monotonic() < end
+        pub.publish(msg)
+        ros_client.spin_for(0.2)
+    page.wait_for_timeout(300)  # drawn at the next frame
+    assert page.text_content('#passivity') == 'guard+tdpa (forcedimension, 99.95 % met)'
+    assert page.text_content('#port-energy') == '-1.250'
+    assert page.text_content('#port-damping') == '3.50'
+    assert page.text_content('#port-dissipated') == '–'
+    assert page.evaluate('window.backhoe.haptic.active_samples') == 12
+    assert page.errors == []
