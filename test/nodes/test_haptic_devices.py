@@ -103,15 +103,17 @@ class FakeDriver:
         self.pub_joints.publish(js)
 
 
-@pytest.fixture(params=sorted(CASES))
-def device(request, ros_procs, ros_client):
-    name = request.param
-    proc = ros_procs.start_module(NODE, '--ros-args', '-p', f'haptic.device:={name}',
-                                  '-p', 'haptic.stale_timeout:=0.1',
-                                  '-p', 'haptic.stale_ramp_time:=0.2')
+def _start(ros_procs, client, device: str, *params: str):
+    """The bridge with `device` (and `params`, ``name:=value``) in its own process, the
+    fake driver here, the bridge's diagnostics kept (the newest) and an estimate publisher
+    it reads."""
+    args = ['--ros-args', '-p', f'haptic.device:={device}']
+    for p in params:
+        args += ['-p', p]
+    proc = ros_procs.start_module(NODE, *args)
     proc.wait_for_line('haptic bridge ready', stream='any', timeout=20)
-    node = ros_client.node
-    driver = FakeDriver(node, name)
+    node = client.node
+    driver = FakeDriver(node, device)
     diag: dict = {}
 
     def on_diag(msg):
@@ -121,8 +123,18 @@ def device(request, ros_procs, ros_client):
                 diag.update({kv.key: kv.value for kv in st.values})
     node.create_subscription(DiagnosticArray, 'diagnostics', on_diag, 10)
     pub_w = node.create_publisher(WrenchStamped, 'bucket_wrench_estimate', ESTIMATE_QOS)
-    assert ros_client.spin_until(lambda: pub_w.get_subscription_count() > 0
-                                 and len(driver.commands) > 0, timeout=15), ros_procs.output()
+    assert client.spin_until(lambda: pub_w.get_subscription_count() > 0, timeout=15), \
+        ros_procs.output()
+    return driver, pub_w, diag
+
+
+@pytest.fixture(params=sorted(CASES))
+def device(request, ros_procs, ros_client):
+    name = request.param
+    driver, pub_w, diag = _start(ros_procs, ros_client, name, 'haptic.stale_timeout:=0.1',
+                                 'haptic.stale_ramp_time:=0.2')
+    assert ros_client.spin_until(lambda: len(driver.commands) > 0, timeout=15), \
+        ros_procs.output()
     return name, ros_client, pub_w, driver, diag
 
 
@@ -181,3 +193,62 @@ def test_the_drivers_state_is_read_in_its_frame_and_a_wrong_frame_rejected(devic
         return int(diag.get('device_states_rejected', 0)) > 0
     assert client.spin_until(rejected, timeout=10), diag
     assert 'world' in diag['device_last_rejection']
+    n = int(diag['device_states_rejected'])
+
+    def nan_rejected():  # a non-finite velocity is refused and the force stays finite
+        driver.publish_state((0.0, 0.0, 0.0), (float('nan'), 0.0, 0.0))
+        return int(diag.get('device_states_rejected', 0)) > n + 1 and \
+            'non-finite' in diag.get('device_last_rejection', '')
+    assert client.spin_until(nan_rejected, timeout=10), diag
+    assert diag['device_velocity'] == '0.0100, -0.0200, 0.0300'
+    assert all(np.all(np.isfinite(c[0])) for c in driver.commands)
+
+
+def test_period_stats_count_a_stall_as_the_periods_it_skipped():
+    from backhoe_dob.nodes.haptic_device import PeriodStats
+    stats = PeriodStats(1_000_000)
+    for late_us in range(100):                       # 100 periods, 0-99 us late: all met
+        stats.add(late_us * 1000)
+    stats.add(1_500_000)                             # ended after the next deadline
+    stats.add(200_000, skipped=50)                   # woke 50 periods late (a 50 ms stall)
+    assert stats.periods == 152 and stats.missed == 51
+    assert stats.stalls == 1 and stats.longest_stall == 50
+    assert stats.met == pytest.approx(1 - 51 / 152)
+    assert stats.percentile_us(50) == 50.0 and stats.percentile_us(100) == 1500.0
+    assert stats.summary()['device_late_max_us'] == '1500'
+
+
+def test_the_device_loops_passivity_port_takes_the_velocity_the_device_measured(
+        ros_procs, ros_client):
+    """forcedimension, ``haptic.passivity: tdpa``: the driver reports the hand moving along
+    the force the device renders (+x, the reaction pushing it back to the operator while
+    the hand goes that way: the port gives energy out).  With the controller the observed
+    energy stays at zero and the damping is paid; set to ``off`` at run time the same
+    exchange gives the hand energy, so the test fails if the loop's port does not see the
+    measured velocity."""
+    client = ros_client
+    driver, pub_w, diag = _start(ros_procs, client, 'forcedimension', 'haptic.passivity:=tdpa')
+
+    def num(key):
+        return float(diag.get(key, 'nan'))
+
+    def exchange(done, timeout=30.0):
+        end, k = time.monotonic() + timeout, 0
+        while time.monotonic() < end:
+            pub_w.publish(_wrench((60.0, 0.0, 0.0), k * 4_000_000))
+            driver.publish_state((0.0, 0.0, 0.0), (0.05, 0.0, 0.0))
+            k += 1
+            client.spin_for(0.004)
+            if done():
+                return True
+        return False
+
+    assert exchange(lambda: num('tdpa_active_samples') > 200), diag
+    assert diag['passivity'] == 'tdpa' and diag['device_velocity'] == '0.0500, 0.0000, 0.0000'
+    assert num('tdpa_energy_mj') >= -1e-3 and num('tdpa_dissipated_mj') > 0, diag
+    assert all(r.successful for r in client.set_parameters(
+        'haptic_bridge_node', {'haptic.passivity': 'off'}))
+    # 1.1 N x 0.05 m/s = 55 mW into the hand: -5 mJ within a tenth of a second of loop time
+    assert exchange(lambda: diag.get('passivity') == 'off' and num('tdpa_energy_mj') < -5.0), \
+        diag
+    assert np.linalg.norm(driver.commands[-1][0]) > 1.0  # the force itself, undamped
