@@ -52,7 +52,7 @@ WARM = 2.0
 class FakeDriver:
     """forcedimension_ros2 seen from the bridge: its state at 1 kHz, its command read."""
 
-    def __init__(self, probe: Probe) -> None:
+    def __init__(self, probe: Probe, reliable: bool = True) -> None:
         from geometry_msgs.msg import PoseStamped
         from rclpy.qos import QoSProfile, ReliabilityPolicy
         from sensor_msgs.msg import JointState
@@ -70,7 +70,9 @@ class FakeDriver:
             if self.recording:
                 append(now())
         node.create_subscription(Float64MultiArray, '/fd/fd_controller/commands', on_cmd,
-                                 qos, raw=True)
+                                 qos if reliable else QoSProfile(
+                                     depth=10, reliability=ReliabilityPolicy.BEST_EFFORT),
+                                 raw=True)
         self.js = JointState()
         self.js.name = ['fd_x', 'fd_y', 'fd_z']
         self.pose = PoseStamped()
@@ -111,7 +113,8 @@ def _num(values: dict, key: str) -> float:
 
 
 def row(domain: int, seconds: float, priority: int, hogs: int, log_dir: Path,
-        bridge_priority: int | None = None, loop_nodes: bool = True) -> dict:
+        bridge_priority: int | None = None, loop_nodes: bool = True,
+        reliable_driver: bool = True) -> dict:
     bridge_priority = priority if bridge_priority is None else bridge_priority
     params = {'mode': 'realtime', 'dt': 0.001, 'duration': seconds + WARM + 2.0,
               'exit_when_done': 'true'}
@@ -124,7 +127,7 @@ def row(domain: int, seconds: float, priority: int, hogs: int, log_dir: Path,
     graph = Graph(domain, 'lean', params, log_dir)
     hog = Hogs(hogs) if hogs else None  # before this process goes FIFO: they inherit it
     probe = Probe(domain, states=False)
-    driver = FakeDriver(probe)
+    driver = FakeDriver(probe, reliable_driver)
     load0 = os.getloadavg()
     first = last = None
     try:
@@ -169,7 +172,7 @@ def row(domain: int, seconds: float, priority: int, hogs: int, log_dir: Path,
     lost = float(np.sum(np.maximum(0, np.floor(gaps / 1000.0 - 1.0)))) if gaps.size else 0.0
     span_periods = gaps.sum() / 1000.0 if gaps.size else float('nan')
     out = {'seconds': seconds, 'priority': priority, 'bridge_priority': bridge_priority,
-           'hogs': hogs, 'loop_nodes': loop_nodes,
+           'hogs': hogs, 'loop_nodes': loop_nodes, 'reliable_driver': reliable_driver,
            'load_avg_before': [round(x, 2) for x in load0],
            'load_avg_after': [round(x, 2) for x in os.getloadavg()],
            'bridge_periods': int(periods), 'bridge_missed': int(missed),
@@ -204,6 +207,9 @@ def main(argv: list[str] | None = None) -> int:
                    help='realtime_priority of the bridge (default: --priority)')
     p.add_argument('--without-loop-nodes', action='store_true',
                    help='the bridge and the fake driver only (no estimates): the baseline')
+    p.add_argument('--best-effort-driver', action='store_true',
+                   help='the fake driver reads the commands best effort (the real one: '
+                        'reliable): tells a writer blocked on a slow reader from the rest')
     p.add_argument('--hogs', type=int, default=0, help='busy processes during the run')
     p.add_argument('--domain', type=int, default=None)
     p.add_argument('--json', action='store_true')
@@ -215,12 +221,14 @@ def main(argv: list[str] | None = None) -> int:
         args.domain = allocate_domain_id()
     log_dir = Path(tempfile.mkdtemp(prefix='bench_device_loop_'))
     r = row(args.domain, args.seconds, args.priority, args.hogs, log_dir, args.bridge_priority,
-            loop_nodes=not args.without_loop_nodes)
+            loop_nodes=not args.without_loop_nodes,
+            reliable_driver=not args.best_effort_driver)
     if args.json:
         print(json.dumps(r, indent=1))
     else:
         print(f'priority {r["priority"]} (bridge {r["bridge_priority"]}), loop nodes '
-              f'{"on" if r["loop_nodes"] else "off"}, hogs {r["hogs"]}, {r["seconds"]:g} s, load '
+              f'{"on" if r["loop_nodes"] else "off"}, driver reads '
+              f'{"reliable" if r["reliable_driver"] else "best effort"}, hogs {r["hogs"]}, {r["seconds"]:g} s, load '
               f'{r["load_avg_before"]} -> {r["load_avg_after"]}')
         print(f'bridge: {r["bridge_periods"]} periods, {r["bridge_missed"]} missed, met '
               f'{100 * r["bridge_met_fraction"]:.3f} %, lateness us {r["bridge_late_us"]}, '
