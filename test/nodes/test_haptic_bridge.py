@@ -233,13 +233,16 @@ def test_run_with_haptic_starts_the_bridge_and_records_the_feedback(tmp_path):
                        text=True, timeout=240)
     assert r.returncode == 0, r.stderr
     assert json.loads(r.stdout)['samples'] == 3000
-    forces, joints = [], 0
+    forces, joints, passivity = [], 0, []
     with AnyReader([bag], default_typestore=get_typestore(Stores.ROS2_JAZZY)) as reader:
-        conns = [c for c in reader.connections
-                 if c.topic in ('/haptic/force_feedback', '/haptic/joint_feedback')]
+        conns = [c for c in reader.connections if c.topic in (
+            '/haptic/force_feedback', '/haptic/joint_feedback', '/diagnostics')]
         for conn, _, raw in reader.messages(connections=conns):
             msg = reader.deserialize(raw, conn.msgtype)
-            if conn.topic == '/haptic/force_feedback':
+            if conn.topic == '/diagnostics':
+                passivity += [{kv.key: kv.value for kv in st.values} for st in msg.status
+                              if st.name.endswith('haptic_bridge_node')]
+            elif conn.topic == '/haptic/force_feedback':
                 assert msg.header.frame_id == 'haptic_device'
                 forces.append((msg.wrench.force.x, msg.wrench.force.y, msg.wrench.force.z))
             else:
@@ -248,6 +251,12 @@ def test_run_with_haptic_starts_the_bridge_and_records_the_feedback(tmp_path):
     assert len(forces) > 1000 and joints > 1000  # an estimate every step, plus keep-alive
     assert np.all(np.isfinite(f)) and f.max() <= 2.0 + 1e-9
     assert f.max() > 0.3  # the cut (from 1.5 s on) is felt
+    # the passivity state is in the bag too: the bridge's diagnostics, every second
+    assert passivity and passivity[-1]['passivity'] == 'guard'
+    for key in ('tdpa_energy_mj', 'tdpa_in_mj', 'tdpa_out_mj', 'tdpa_damping',
+                'tdpa_dissipated_mj'):
+        assert np.isfinite(float(passivity[-1][key])), (key, passivity[-1])
+    # (zero here: without a teleop twist the port sees no hand velocity)
 
 
 def test_tdpa_damps_what_the_port_gives_out_and_off_lets_it_through(ros_procs, ros_client):
