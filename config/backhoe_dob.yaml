@@ -24,6 +24,7 @@
     realtime_priority: 0                 # SCHED_FIFO 1-99, 0 = off (docs/realtime.md)
     cpu_affinity: []                     # CPUs of the node's threads; [] = all
     lock_memory: false                   # mlockall: no page faults in a cycle
+    lifecycle: autostart                 # controller, observer: autostart | managed (docs/deployment.md)
     cycle: dig                           # dig (the paper's) | dig-swing-dump (docs/payload.md)
     swing_dump:                          # cycle dig-swing-dump only
       swing_angle: 1.5708                # swing to the dump point [rad]

@@ -73,6 +73,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument('--log-dir', metavar='DIR', help='keep each node\'s output in DIR')
     p.add_argument('--composed', action='store_true',
                    help='run the four nodes in one process (one executor) instead of four')
+    p.add_argument('--managed', action='store_true',
+                   help='start controller_node and observer_node unconfigured '
+                        '(lifecycle: managed) and bring them up through their lifecycle '
+                        'services: configure, then activate (observer first)')
     p.add_argument('--haptic', action='store_true',
                    help='also start haptic_bridge_node and record haptic/force_feedback and '
                         'haptic/joint_feedback (the operator\'s whole chain)')
@@ -208,20 +212,25 @@ class Graph:
                 pass
 
 
-def call_service(node, executor, srv_type, name: str, request, end: float):
+def call_service(node, executor, srv_type, name: str, request, end: float, problem=None):
     """Call service `name` and spin until it answers; None when it is not offered or does
-    not answer by `end` (time.monotonic())."""
+    not answer by `end` (time.monotonic()); BackhoeError as soon as ``problem()`` says
+    what went wrong (a node that exited)."""
     client = node.create_client(srv_type, name)
     try:
         while not client.service_is_ready():
             executor.spin_once(0.05)
             if time.monotonic() > end:
                 return None
+            if problem is not None and problem():
+                raise BackhoeError(problem())
         future = client.call_async(request)
         while not future.done():
             executor.spin_once(0.05)
             if time.monotonic() > end:
                 return None
+            if problem is not None and problem():
+                raise BackhoeError(problem())
         return future.result()
     finally:
         node.destroy_client(client)
@@ -242,6 +251,32 @@ def open_start_gate(node, executor, timeout: float) -> None:
     result = got.results[0]
     if not result.successful:
         raise BackhoeError(f'plant_node refused to start: {result.reason}')
+
+
+#: The lifecycle nodes, in the order run brings them up: the estimate before the commands.
+MANAGED = ('observer_node', 'controller_node')
+
+
+def bring_up(node, executor, name: str, timeout: float, problem=None) -> None:
+    """Configure, then activate, the lifecycle node `name` through ``<name>/change_state``;
+    BackhoeError with the transition and the node's state when one fails (or with
+    ``problem()``, a node that exited meanwhile)."""
+    from lifecycle_msgs.msg import Transition
+    from lifecycle_msgs.srv import ChangeState, GetState
+
+    end = time.monotonic() + timeout
+    for label, tid in (('configure', Transition.TRANSITION_CONFIGURE),
+                       ('activate', Transition.TRANSITION_ACTIVATE)):
+        got = call_service(node, executor, ChangeState, f'{name}/change_state',
+                           ChangeState.Request(transition=Transition(id=tid)), end, problem)
+        if got is None:
+            raise BackhoeError(f'{name} did not answer {label} on {name}/change_state in '
+                               f'{timeout:.0f} s')
+        if not got.success:
+            state = call_service(node, executor, GetState, f'{name}/get_state',
+                                 GetState.Request(), time.monotonic() + 5.0)
+            now = f' (now {state.current_state.label})' if state is not None else ''
+            raise BackhoeError(f'{name} refused to {label}{now}: its log says why')
 
 
 def request_cycle(node, executor, timeout: float) -> None:
@@ -319,6 +354,8 @@ def run_config(args: argparse.Namespace) -> SuiteConfig:
     """
     if args.mode:
         args.set = list(args.set) + [f'mode={args.mode}']
+    if getattr(args, 'managed', False):
+        args.set = list(args.set) + ['lifecycle=managed']
     cfg = config_from_args(args)
     # what run's graph reads: the loop's values (the realtime ones in realtime mode), its
     # recorder's, and the bridge's with --haptic; replay and gateway values it refuses
@@ -434,6 +471,10 @@ def _run(args: argparse.Namespace, cfg: SuiteConfig, work: Path) -> int:
         for name in names:
             graph.start(name)
         plant = graph.procs[essential[0]]
+        managed = MANAGED if cfg.values['lifecycle'] == 'managed' else ()
+        for name in managed:  # (composed_node too: its nodes have their own services)
+            bring_up(node, executor, name, patience,
+                     lambda: graph.exited(essential + names)[0])
         needed = {'joint_states', 'effort_command', 'reference_trajectory',
                   'disturbance_estimate', 'disturbance_true', 'bucket_wrench_true',
                   *HAPTIC_TOPICS * args.haptic, *payload,
@@ -475,6 +516,9 @@ def _run(args: argparse.Namespace, cfg: SuiteConfig, work: Path) -> int:
                 # controller fades the compensation out), a hold while the controller is
                 degradation.note(f'{name} exited with code {rc}; started again')
                 graph.start(name)
+                if name in managed:  # it starts unconfigured again
+                    bring_up(node, executor, name, patience,
+                             lambda: graph.exited(essential)[0])
             now = time.monotonic()
             if count != mark:
                 mark, last_progress = count, now

@@ -32,7 +32,6 @@ from __future__ import annotations
 import time
 
 import numpy as np
-from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 from trajectory_msgs.msg import JointTrajectory
@@ -44,6 +43,7 @@ from ..core.control.supervision import (HOLD_FRAME, CompensationFader, StampGate
 from .conversions import (JointStateWire, accept_raw_joint_state, decode_pressures,
                           msg_to_reference)
 from .diagnostics import OK, WARN, Diagnostics
+from .lifecycle import LoopNode
 from .params import NodeParameters, check_params_files
 from ..topics import FORWARD_COMMANDS, chamber_names
 from .ros_util import (ThrottledLogger, run_node, stamp_to_ns, topic_qos)
@@ -83,12 +83,17 @@ class StreamNews:
         return None
 
 
-class ControllerNode(Node):
-    """Publishes effort_command."""
+class ControllerNode(LoopNode):
+    """Publishes effort_command while active (a lifecycle node: `LoopNode`)."""
 
     def __init__(self) -> None:
         super().__init__('controller_node')
-        self.params = NodeParameters(self, 'controller_node', on_change=self.reconfigure)
+        self.params = NodeParameters(self, 'controller_node',
+                                     on_change=self.when_configured(self.reconfigure))
+        self.start()
+
+    def configure(self) -> None:
+        """The lifecycle's configure: the model, its kernels, the topics."""
         cfg = self.cfg = self.params.config
         self.names = list(cfg.joint_names)
         self.model = make_nominal_model(cfg)
@@ -248,6 +253,9 @@ class ControllerNode(Node):
 
     # -- output --------------------------------------------------------------------------
     def try_command(self) -> None:
+        if not self.active:  # unconfigured or inactive: never a command
+            self.diag.count('states_unanswered_inactive')
+            return
         stamp, q, v, ref = self.pending
         if self.sampler is None:
             self.log.warning('noref', 'no reference_trajectory yet: not commanding')
@@ -314,6 +322,9 @@ class ControllerNode(Node):
             self.get_logger().info('disturbance_estimate back: compensating again')
 
     def check_health(self) -> None:
+        if not self.active:
+            self.diag.set(OK, 'inactive: not commanding')
+            return
         now = time.monotonic_ns()
         self.log_streams(now)
         if self.lockstep:

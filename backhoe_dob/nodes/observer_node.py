@@ -34,7 +34,6 @@ import time
 
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import InertiaStamped, WrenchStamped
-from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
 from ..core.errors import BackhoeError, InputError
@@ -45,6 +44,7 @@ from ..core.model.wrench import tip_force_from_torque
 from .conversions import (JointStateWire, accept_raw_joint_state, decode_pressures,
                           fill_diagnostic_array, fill_payload, fill_wrench)
 from .diagnostics import Diagnostics
+from .lifecycle import LoopNode
 from .params import NodeParameters, check_params_files
 from .ros_util import (ThrottledLogger, run_node, topic_qos)
 from ..topics import chamber_names
@@ -55,12 +55,18 @@ GAP_PERIODS = 5  # a longer gap between two states restarts the integration
 HEARD_EVERY_NS = 250_000_000  # how often the readers of bucket_wrench_estimate are counted
 
 
-class ObserverNode(Node):
-    """Publishes disturbance_estimate and bucket_wrench_estimate."""
+class ObserverNode(LoopNode):
+    """Publishes disturbance_estimate and bucket_wrench_estimate while active (a lifecycle
+    node: `LoopNode`)."""
 
     def __init__(self) -> None:
         super().__init__('observer_node')
-        self.params = NodeParameters(self, 'observer_node', on_change=self.reconfigure)
+        self.params = NodeParameters(self, 'observer_node',
+                                     on_change=self.when_configured(self.reconfigure))
+        self.start()
+
+    def configure(self) -> None:
+        """The lifecycle's configure: the model, its kernels, the topics."""
         cfg = self.params.config
         self.names = list(cfg.joint_names)
         self.model = make_nominal_model(cfg)
@@ -123,6 +129,11 @@ class ObserverNode(Node):
         self.last_stamp = None
         self.get_logger().info(f'observer gains now {cfg.k0.tolist()} ({cfg.observer_form})')
 
+    def activate(self) -> None:
+        """Active again after a hold: the states in between were not integrated."""
+        if self.last_stamp is not None:
+            self.restart('restarts_activate')
+
     def restart(self, why: str) -> None:
         """Integrate afresh from the next state's momentum, keeping the estimate."""
         self.observer.reset(self.observer.tau_dis_hat)
@@ -142,6 +153,8 @@ class ObserverNode(Node):
                                  velocity_limit=m.velocity_limit, effort_limit=m.effort_limit)
 
     def on_state(self, data: bytes) -> None:
+        if not self.active:  # inactive: holds its estimate, publishes nothing
+            return
         now = time.monotonic_ns()
         got = accept_raw_joint_state(data, self.wire_state, self.gate, now, self.diag,
                                      self.log, 'states', check=self.implausible)

@@ -400,6 +400,13 @@ PARAMS: tuple[ParamSpec, ...] = (
     _p('lock_memory', SHARED, False,
        'Lock the process\'s memory in RAM (mlockall) so a page fault never stalls a cycle',
        reads='nodes'),
+    # managed bring-up of the loop nodes, docs/deployment.md "Lifecycle"
+    _p('lifecycle', SHARED, 'autostart',
+       'controller_node and observer_node are lifecycle nodes: autostart = they configure '
+       'and activate themselves at start; managed = they start unconfigured and wait for '
+       'configure and activate on ~/change_state (ros2 lifecycle set, backhoe-dob run '
+       '--managed, the launch file\'s lifecycle:=managed); an inactive controller never '
+       'commands', choices=('autostart', 'managed'), reads='nodes'),
     # -- haptic_bridge_node
     _p('haptic.axis_map', 'haptic_bridge_node',
        [0.0, -1.0, 0.0, 0.0, 0.0, 1.0, -1.0, 0.0, 0.0],
