@@ -13,9 +13,11 @@ recorder_node), ``bag_path`` (the recorder's bag directory; empty = bags/backhoe
 ``namespace``, ``exit_when_done`` (auto | true | false: end the launch when the plant has
 run the cycle; auto = true in lockstep), ``composed`` (true | false: the four suite nodes in
 one process, one executor: the faster lockstep; in realtime on 2 cores the four processes at
-real-time priority keep 1 kHz better, see docs/realtime.md).
+real-time priority keep 1 kHz better, see docs/realtime.md), ``lifecycle`` (autostart |
+managed: controller and observer start unconfigured and the launch configures, then
+activates them through their lifecycle services, docs/ros2.md "Lifecycle").
 
-``preset``, ``mode``, ``cycle``, ``use_dob`` and ``actuation`` are empty by default, which means: as
+``preset``, ``mode``, ``cycle``, ``use_dob``, ``actuation`` and ``lifecycle`` are empty by default, which means: as
 ``params_file`` has it. Only an argument given on the command line reaches the nodes (in a
 block of each node's own name, so it beats every block of ``params_file``), and one that
 contradicts the preset in effect (``preset:=dig-swing-dump cycle:=dig``) is refused: the
@@ -46,9 +48,11 @@ import yaml
 GRAPH = ('plant_node', 'trajectory_node', 'controller_node', 'observer_node')
 BOOLS = ('true', 'false')
 #: Arguments that set a parameter of the same name, empty = as params_file has it.
-PARAMETERS = ('preset', 'mode', 'cycle', 'use_dob', 'actuation')
+PARAMETERS = ('preset', 'mode', 'cycle', 'use_dob', 'actuation', 'lifecycle')
 #: Arguments of the launch itself, and the values each may take.
 CHOICES = {'record': BOOLS, 'composed': BOOLS, 'exit_when_done': ('auto', *BOOLS)}
+#: The lifecycle nodes, which lifecycle:=managed brings up (configure, then activate).
+MANAGED = ('observer_node', 'controller_node')
 
 
 def _presets(share):
@@ -121,6 +125,10 @@ def _configuration(arg, lines):
             **given, **({'bag_path': arg['bag_path']} if arg['bag_path'] else {})})
     except ConfigError as exc:
         lines += exc.lines()
+    if cfg is not None and cfg.values['lifecycle'] == 'managed' and arg['composed'] == 'true':
+        lines.append('lifecycle managed: this launch drives one lifecycle node per process; '
+                     'the composed process holds four: bring them up with ros2 lifecycle set '
+                     '(or backhoe-dob run --composed --managed)')
     if lines:
         raise RuntimeError('\n'.join(lines))
     exit_when_done = {'auto': cfg.mode == 'lockstep' or cfg.exit_when_done,
@@ -154,14 +162,14 @@ def _graph(context, share, declared):
              'recorder_node': {'bag_path': arg['bag_path']} if arg['bag_path'] else {}}
     overrides = {name: dict(shared, **extra.get(name, {}))
                  for name in GRAPH + ('recorder_node',)}
+    managed = MANAGED if cfg.values['lifecycle'] == 'managed' else ()
     nodes = {}
     for name in GRAPH + (('recorder_node',) if record else ()):
         # launch_ros writes a dict into a block of the node's own name
-        nodes[name] = Node(package='backhoe_dob', executable=name, name=name,
-                           namespace=arg['namespace'],
-                           parameters=[arg['params_file']]
-                           + ([overrides[name]] if overrides[name] else []),
-                           output='screen', emulate_tty=True)
+        nodes[name] = (_lifecycle_node if name in managed else Node)(
+            package='backhoe_dob', executable=name, name=name, namespace=arg['namespace'],
+            parameters=[arg['params_file']] + ([overrides[name]] if overrides[name] else []),
+            output='screen', emulate_tty=True)
     if composed:
         # one process for the four (no name: it would rename every node in it); each node
         # declares its own parameters from the same files; it ends when its plant is done
@@ -187,7 +195,43 @@ def _graph(context, share, declared):
 
     handlers = [RegisterEventHandler(OnProcessExit(target_action=node, on_exit=on_exit))
                 for node in nodes.values()]
+    handlers += [h for name in managed for h in _bring_up(nodes[name], name)]
     return handlers + list(nodes.values())
+
+
+def _lifecycle_node(**kw):
+    """launch_ros's LifecycleNode (launch_ros has had it since Dashing; wherever this
+    launch file's Node imports, so does it)."""
+    from launch_ros.actions import LifecycleNode
+
+    return LifecycleNode(**kw)
+
+
+def _bring_up(node, name):
+    """configure once the process is up, activate once configured; a failed configure ends
+    the launch (exit code 1, naming the node; its own log line says why)."""
+    from launch.actions import OpaqueFunction
+    from launch.event_handlers import OnProcessStart
+    from launch.events import matches_action
+    from launch_ros.event_handlers import OnStateTransition
+    from launch_ros.events.lifecycle import ChangeState
+    from lifecycle_msgs.msg import Transition
+
+    def change(transition):
+        return EmitEvent(event=ChangeState(lifecycle_node_matcher=matches_action(node),
+                                           transition_id=transition))
+
+    def failed(_context):
+        raise RuntimeError(f'{name} failed to configure (its log above says why)')
+
+    return [RegisterEventHandler(OnProcessStart(
+                target_action=node, on_start=[change(Transition.TRANSITION_CONFIGURE)])),
+            RegisterEventHandler(OnStateTransition(
+                target_lifecycle_node=node, start_state='configuring', goal_state='inactive',
+                entities=[change(Transition.TRANSITION_ACTIVATE)])),
+            RegisterEventHandler(OnStateTransition(
+                target_lifecycle_node=node, start_state='configuring',
+                goal_state='unconfigured', entities=[OpaqueFunction(function=failed)]))]
 
 
 def generate_launch_description():
@@ -226,6 +270,12 @@ def generate_launch_description():
                               description='auto, true or false: end the launch when the plant '
                                           'has run the cycle (auto: in lockstep; in realtime '
                                           "as params_file's exit_when_done)"),
+        DeclareLaunchArgument('lifecycle', default_value='',
+                              description='autostart or managed: controller_node and '
+                                          'observer_node start unconfigured and this launch '
+                                          'configures, then activates them (a failed '
+                                          'configure ends it); empty = as params_file has '
+                                          'it (autostart unless it says managed)'),
         DeclareLaunchArgument('composed', default_value='false',
                               description='true or false: plant, trajectory, controller and '
                                           'observer in one process (composed_node)'),

@@ -253,6 +253,51 @@ def check_hydraulic_launch(ros2):
     assert [row['cycle'] for row in energy_cycles(bag, run)] == ['dig']
 
 
+def check_lifecycle(ros2, command):
+    # docs/ros2.md, "Lifecycle": a managed controller brought up and held by hand
+    p = ros2.start(command, 'controller_managed')
+    assert ros2.wait_for_log(p, 'lifecycle managed: unconfigured', 60), ros2.log(p)
+    steps = (('get', 'unconfigured [1]'), ('set', 'configure', 'Transitioning successful'),
+             ('get', 'inactive [2]'), ('set', 'activate', 'Transitioning successful'),
+             ('get', 'active [3]'), ('set', 'cleanup', 'Unknown transition requested'),
+             ('get', 'active [3]'), ('set', 'deactivate', 'Transitioning successful'),
+             ('get', 'inactive [2]'))
+    for verb, *transition, said in steps:
+        r = ros2.run(' '.join(['ros2 lifecycle', verb, '/controller_node', *transition]),
+                     timeout=60)
+        assert said in r.stdout + r.stderr, (verb, r.stdout + r.stderr, ros2.log(p))
+    r = ros2.run('ros2 topic info /effort_command --no-daemon', timeout=60)
+    assert 'Publisher count: 1' in r.stdout, r.stdout + r.stderr  # configured: its writer
+    log = _stop(ros2, p)
+    assert 'controller ready' in log and 'inactive: holding' in log, log[-3000:]
+
+
+def check_managed_launch(ros2, command):
+    # the launch configures and activates the two, and the cycle runs to its end
+    p = ros2.start(command, 'launch_managed')
+    p.wait(300)
+    log = _clean_exit(ros2, p)
+    for node in ('controller_node', 'observer_node'):
+        assert re.search(rf'\[{node}-\d+\]: process has finished cleanly', log), node
+        assert f'[{node}]: configured' in log and f'[{node}]: active' in log, log[-3000:]
+    from backhoe_dob.analysis import load_run
+
+    assert len(load_run(ros2.cwd / 'bags' / 'managed').t) == 8500
+    # a configure that fails ends the launch, naming the node: the controller alone (its
+    # own block) on a URDF whose joints are named but that no parser builds
+    (ros2.cwd / 'bad.urdf').write_text((REPO_ROOT / 'config' / 'backhoe.urdf').read_text()
+                                       .replace('<parent link="stick_link"/>',
+                                                '<parent link="nowhere"/>'))
+    (ros2.cwd / 'bad_controller.yaml').write_text(
+        'controller_node:\n  ros__parameters:\n    urdf_path: bad.urdf\n')
+    r = ros2.run(f'{LAUNCH} lifecycle:=managed params_file:=bad_controller.yaml',
+                 timeout=180)
+    out = r.stdout + r.stderr
+    assert r.returncode == 1 and 'controller_node failed to configure' in out, out[-4000:]
+    assert 'configure failed: cannot parse URDF' in out, out[-4000:]
+    assert ros2.leftovers() == []
+
+
 EXAMPLES = {
     'colcon build --packages-select backhoe_dob && source install/setup.bash': check_build,
     'ros2 pkg executables backhoe_dob': check_executables,
@@ -281,6 +326,13 @@ EXAMPLES = {
     f'{LAUNCH} mode:=realtime params_file:=my_params.yaml': check_realtime_priority,
     f'{LAUNCH} actuation:=hydraulic record:=true bag_path:=bags/hydraulic':
         check_hydraulic_launch,
+    f'ros2 run backhoe_dob controller_node --ros-args --params-file {CFG} '
+    '-p lifecycle:=managed': check_lifecycle,
+    'ros2 lifecycle get /controller_node': check_lifecycle,
+    'ros2 lifecycle set /controller_node configure': check_lifecycle,
+    'ros2 lifecycle set /controller_node activate': check_lifecycle,
+    'ros2 lifecycle set /controller_node deactivate': check_lifecycle,
+    f'{LAUNCH} lifecycle:=managed record:=true bag_path:=bags/managed': check_managed_launch,
 }
 DOC_EXAMPLES = sorted({c for _, c in examples() if kind(c) == 'ros2'})
 
