@@ -255,28 +255,41 @@ def open_start_gate(node, executor, timeout: float) -> None:
 
 #: The lifecycle nodes, in the order run brings them up: the estimate before the commands.
 MANAGED = ('observer_node', 'controller_node')
+RETRY_S = 2.0  # a lifecycle request unanswered this long is sent again (bring_up)
 
 
 def bring_up(node, executor, name: str, timeout: float, problem=None) -> None:
     """Configure, then activate, the lifecycle node `name` through ``<name>/change_state``;
     BackhoeError with the transition and the node's state when one fails (or with
-    ``problem()``, a node that exited meanwhile)."""
+    ``problem()``, a node that exited meanwhile).
+
+    A request unanswered for `RETRY_S` is sent again: a node restarted after a SIGKILL has
+    a predecessor whose service DDS still lists until its lease ends, and a request that
+    went to it is lost. One that arrived after all is seen in the node's state."""
     from lifecycle_msgs.msg import Transition
     from lifecycle_msgs.srv import ChangeState, GetState
 
     end = time.monotonic() + timeout
-    for label, tid in (('configure', Transition.TRANSITION_CONFIGURE),
-                       ('activate', Transition.TRANSITION_ACTIVATE)):
-        got = call_service(node, executor, ChangeState, f'{name}/change_state',
-                           ChangeState.Request(transition=Transition(id=tid)), end, problem)
-        if got is None:
-            raise BackhoeError(f'{name} did not answer {label} on {name}/change_state in '
-                               f'{timeout:.0f} s')
-        if not got.success:
+    for label, tid, goal in (('configure', Transition.TRANSITION_CONFIGURE, 'inactive'),
+                             ('activate', Transition.TRANSITION_ACTIVATE, 'active')):
+        while True:
+            got = call_service(node, executor, ChangeState, f'{name}/change_state',
+                               ChangeState.Request(transition=Transition(id=tid)),
+                               min(end, time.monotonic() + RETRY_S), problem)
+            if got is not None and got.success:
+                break
             state = call_service(node, executor, GetState, f'{name}/get_state',
-                                 GetState.Request(), time.monotonic() + 5.0)
-            now = f' (now {state.current_state.label})' if state is not None else ''
-            raise BackhoeError(f'{name} refused to {label}{now}: its log says why')
+                                 GetState.Request(), min(end, time.monotonic() + RETRY_S),
+                                 problem)
+            now = None if state is None else state.current_state.label
+            if now == goal:
+                break  # an earlier request did it
+            if got is not None and now is not None:
+                raise BackhoeError(f'{name} refused to {label} (now {now}): its log says '
+                                   'why')
+            if time.monotonic() > end:
+                raise BackhoeError(f'{name} did not answer {label} on {name}/change_state '
+                                   f'in {timeout:.0f} s')
 
 
 def request_cycle(node, executor, timeout: float) -> None:

@@ -148,16 +148,18 @@ def test_run_gives_up_when_nothing_progresses(tmp_path):
     assert 'Traceback' not in err
 
 
-def test_killed_observer_degrades_the_run_which_finishes_and_says_so(tmp_path):
+@pytest.mark.parametrize('managed', [(), ('--managed',)], ids=['autostart', 'managed'])
+def test_killed_observer_degrades_the_run_which_finishes_and_says_so(tmp_path, managed):
     """SIGKILL of the observer halfway: CTC alone goes on (the compensation fades out),
-    run starts the observer again, the compensation comes back, the run completes and its
-    JSON lists what degraded; the plant never lacks a command long enough to hold."""
+    run starts the observer again (--managed: and brings it up again through its lifecycle
+    services), the compensation comes back, the run completes and its JSON lists what
+    degraded; the plant never lacks a command long enough to hold."""
     domain = allocate_domain_id()
     bag = tmp_path / 'bag'
     # at 500 Hz: the four processes need ~1.5 CPUs at 1 kHz (bench/bench_graph.py), more
     # than a shared 2-core machine has to spare
     run = start_run(*RT, '--set', 'dt=0.002', '--duration', '12.0', '--bag', str(bag),
-                    '--json', domain=domain)
+                    '--json', *managed, domain=domain)
     observer = node_pid('observer_node', domain)
     from rosproc import RosClient
     from sensor_msgs.msg import JointState
