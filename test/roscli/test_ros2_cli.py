@@ -375,7 +375,10 @@ def test_a_bad_launch_argument_leaves_nothing_running(ros2):
     for arg, words in (('use_dob:=maybe', "use_dob must be true or false, got 'maybe'"),
                        ('preset:=nope', "unknown preset 'nope'"),
                        ('record:=yes', "record must be one of true, false, got 'yes'"),
-                       ('params_file:=/no/such.yaml', 'parameter file not found')):
+                       ('params_file:=/no/such.yaml', 'parameter file not found'),
+                       ('lifecycle:=sometimes', 'lifecycle must be one of autostart, managed'),
+                       ('lifecycle:=managed composed:=true',
+                        'lifecycle managed: this launch drives one lifecycle node per process')):
         r = ros2.run(f'{LAUNCH} {arg}', timeout=120)
         out = r.stdout + r.stderr
         assert r.returncode == 1 and words in out, (arg, out)
