@@ -73,6 +73,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument('--log-dir', metavar='DIR', help='keep each node\'s output in DIR')
     p.add_argument('--composed', action='store_true',
                    help='run the four nodes in one process (one executor) instead of four')
+    p.add_argument('--managed', action='store_true',
+                   help='start controller_node and observer_node unconfigured '
+                        '(lifecycle: managed) and bring them up through their lifecycle '
+                        'services: configure, then activate (observer first)')
     p.add_argument('--haptic', action='store_true',
                    help='also start haptic_bridge_node and record haptic/force_feedback and '
                         'haptic/joint_feedback (the operator\'s whole chain)')
@@ -208,20 +212,25 @@ class Graph:
                 pass
 
 
-def call_service(node, executor, srv_type, name: str, request, end: float):
+def call_service(node, executor, srv_type, name: str, request, end: float, problem=None):
     """Call service `name` and spin until it answers; None when it is not offered or does
-    not answer by `end` (time.monotonic())."""
+    not answer by `end` (time.monotonic()); BackhoeError as soon as ``problem()`` says
+    what went wrong (a node that exited)."""
     client = node.create_client(srv_type, name)
     try:
         while not client.service_is_ready():
             executor.spin_once(0.05)
             if time.monotonic() > end:
                 return None
+            if problem is not None and problem():
+                raise BackhoeError(problem())
         future = client.call_async(request)
         while not future.done():
             executor.spin_once(0.05)
             if time.monotonic() > end:
                 return None
+            if problem is not None and problem():
+                raise BackhoeError(problem())
         return future.result()
     finally:
         node.destroy_client(client)
@@ -242,6 +251,45 @@ def open_start_gate(node, executor, timeout: float) -> None:
     result = got.results[0]
     if not result.successful:
         raise BackhoeError(f'plant_node refused to start: {result.reason}')
+
+
+#: The lifecycle nodes, in the order run brings them up: the estimate before the commands.
+MANAGED = ('observer_node', 'controller_node')
+RETRY_S = 2.0  # a lifecycle request unanswered this long is sent again (bring_up)
+
+
+def bring_up(node, executor, name: str, timeout: float, problem=None) -> None:
+    """Configure, then activate, the lifecycle node `name` through ``<name>/change_state``;
+    BackhoeError with the transition and the node's state when one fails (or with
+    ``problem()``, a node that exited meanwhile).
+
+    A request unanswered for `RETRY_S` is sent again: a node restarted after a SIGKILL has
+    a predecessor whose service DDS still lists until its lease ends, and a request that
+    went to it is lost. One that arrived after all is seen in the node's state."""
+    from lifecycle_msgs.msg import Transition
+    from lifecycle_msgs.srv import ChangeState, GetState
+
+    end = time.monotonic() + timeout
+    for label, tid, goal in (('configure', Transition.TRANSITION_CONFIGURE, 'inactive'),
+                             ('activate', Transition.TRANSITION_ACTIVATE, 'active')):
+        while True:
+            got = call_service(node, executor, ChangeState, f'{name}/change_state',
+                               ChangeState.Request(transition=Transition(id=tid)),
+                               min(end, time.monotonic() + RETRY_S), problem)
+            if got is not None and got.success:
+                break
+            state = call_service(node, executor, GetState, f'{name}/get_state',
+                                 GetState.Request(), min(end, time.monotonic() + RETRY_S),
+                                 problem)
+            now = None if state is None else state.current_state.label
+            if now == goal:
+                break  # an earlier request did it
+            if got is not None and now is not None:
+                raise BackhoeError(f'{name} refused to {label} (now {now}): its log says '
+                                   'why')
+            if time.monotonic() > end:
+                raise BackhoeError(f'{name} did not answer {label} on {name}/change_state '
+                                   f'in {timeout:.0f} s')
 
 
 def request_cycle(node, executor, timeout: float) -> None:
@@ -319,6 +367,8 @@ def run_config(args: argparse.Namespace) -> SuiteConfig:
     """
     if args.mode:
         args.set = list(args.set) + [f'mode={args.mode}']
+    if getattr(args, 'managed', False):
+        args.set = list(args.set) + ['lifecycle=managed']
     cfg = config_from_args(args)
     # what run's graph reads: the loop's values (the realtime ones in realtime mode), its
     # recorder's, and the bridge's with --haptic; replay and gateway values it refuses
@@ -434,6 +484,10 @@ def _run(args: argparse.Namespace, cfg: SuiteConfig, work: Path) -> int:
         for name in names:
             graph.start(name)
         plant = graph.procs[essential[0]]
+        managed = MANAGED if cfg.values['lifecycle'] == 'managed' else ()
+        for name in managed:  # (composed_node too: its nodes have their own services)
+            bring_up(node, executor, name, patience,
+                     lambda: graph.exited(essential + names)[0])
         needed = {'joint_states', 'effort_command', 'reference_trajectory',
                   'disturbance_estimate', 'disturbance_true', 'bucket_wrench_true',
                   *HAPTIC_TOPICS * args.haptic, *payload,
@@ -475,6 +529,9 @@ def _run(args: argparse.Namespace, cfg: SuiteConfig, work: Path) -> int:
                 # controller fades the compensation out), a hold while the controller is
                 degradation.note(f'{name} exited with code {rc}; started again')
                 graph.start(name)
+                if name in managed:  # it starts unconfigured again
+                    bring_up(node, executor, name, patience,
+                             lambda: graph.exited(essential)[0])
             now = time.monotonic()
             if count != mark:
                 mark, last_progress = count, now
