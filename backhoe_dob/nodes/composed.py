@@ -1,8 +1,9 @@
 """composed: plant, trajectory, controller and observer in one process, one executor.
 
 The same node classes as the four executables, served by one lean executor, so the loop's
-messages never leave the process's DDS participant for another process and the 2-core
-scheduler has one process to run instead of four.  Parameters work as for the separate
+messages never leave the process and the 2-core scheduler has one process to run instead of
+four: a publish hands its bytes to the process's own subscriptions directly and goes over DDS
+only while readers outside the process are matched (nodes/intra_process.py).  Parameters work as for the separate
 nodes (each node reads its own block of the same parameter file).  ``backhoe-dob run
 --composed`` uses it; ``bench/bench_graph.py`` compares it with the four processes.
 """
@@ -15,6 +16,7 @@ from rclpy.executors import ExternalShutdownException
 
 from ..core.errors import BackhoeError
 from .controller_node import ControllerNode
+from .intra_process import IntraProcess
 from .observer_node import ObserverNode
 from .params import check_params_files
 from .plant_node import PlantNode
@@ -47,6 +49,7 @@ def main(args: list[str] | None = None) -> None:
             executor = LeanExecutor()
             for node in nodes:
                 executor.add_node(node)
+            IntraProcess.link(executor, nodes)
             executor.spin()
     except (KeyboardInterrupt, ExternalShutdownException):
         pass

@@ -45,6 +45,7 @@ from __future__ import annotations
 import inspect
 import threading
 import time
+from collections import deque
 from typing import Callable
 
 from rclpy.context import Context
@@ -56,9 +57,11 @@ from rclpy.node import Node
 from rclpy.subscription import Subscription
 from rclpy.utilities import get_default_context
 
+from .deadline_timer import DeadlineTimer
 from .realtime import DEFAULT_TIMER_SLACK_NS, set_timer_slack_ns
 
-__all__ = ['COLD_POLL_S', 'DeadlineTimer', 'LeanExecutor', 'PRIVATE_RCLPY_API']
+__all__ = ['COLD_POLL_S', 'DeadlineTimer', 'LOCAL_POLL_S', 'LeanExecutor',
+           'PRIVATE_RCLPY_API']
 
 
 _WITH_INFO = Subscription.CallbackType.WithMessageInfo
@@ -75,55 +78,12 @@ A request or an event waits at most this long; an idle executor, with nothing ho
 whole period, waits on everything at once."""
 
 
-class DeadlineTimer:
-    """Periodic deadline on ``CLOCK_MONOTONIC`` served by a `LeanExecutor`.
-
-    The executor shortens its wait to the next deadline (minus `busy_wait_ns`), spins the
-    rest and calls `callback`. Deadlines sit on a fixed grid ``t0 + k * period_ns``; when a
-    callback runs more than a period late the missed slots are skipped and counted in
-    `missed`, as rcl timers do.
-
-    Attributes
-    ----------
-    period_ns : int
-        Period (ns).
-    next_ns : int
-        Next deadline, ``time.monotonic_ns()`` time base (ns).
-    lateness_ns : int
-        How late the last call started after its deadline (ns).
-    missed : int
-        Slots skipped because a call came more than a period late.
-    calls : int
-        Callbacks made.
-    """
-
-    __slots__ = ('period_ns', 'next_ns', 'busy_wait_ns', 'callback', 'lateness_ns', 'missed',
-                 'calls', 'canceled')
-
-    def __init__(self, period_ns: int, callback: Callable[[], None], *, busy_wait_ns: int = 0,
-                 start_ns: int | None = None) -> None:
-        if period_ns <= 0:
-            raise ValueError(f'period must be positive, got {period_ns} ns')
-        if not 0 <= busy_wait_ns < period_ns:
-            raise ValueError(f'busy wait must be in [0, period), got {busy_wait_ns} ns')
-        self.period_ns = int(period_ns)
-        self.busy_wait_ns = int(busy_wait_ns)
-        self.callback = callback
-        start = time.monotonic_ns() if start_ns is None else int(start_ns)
-        self.next_ns = start + self.period_ns
-        self.lateness_ns = 0
-        self.missed = 0
-        self.calls = 0
-        self.canceled = False
-
-    def cancel(self) -> None:
-        """Stop calling back until `reset`."""
-        self.canceled = True
-
-    def reset(self) -> None:
-        """Restart the grid one period from now."""
-        self.next_ns = time.monotonic_ns() + self.period_ns
-        self.canceled = False
+LOCAL_POLL_S = 0.001
+"""While messages posted in-process (`LeanExecutor.post`, nodes/intra_process.py) keep a
+`LeanExecutor` busy, it waits (without blocking) on its DDS entities at most this often (s):
+a lockstep loop that never leaves the process would otherwise never see a timer or a
+message from outside."""
+LOCAL_POLL_NS = round(LOCAL_POLL_S * 1e9)
 
 
 PRIVATE_RCLPY_API: dict[str, tuple[str, ...]] = {
@@ -213,6 +173,9 @@ class LeanExecutor:
         self._gc_by_ptr: dict = {}
         self._client_by_ptr: dict = {}
         self._service_by_ptr: dict = {}
+        self._local: deque = deque()  # (callback, message) posted in-process
+        self._local_due_ns = 0  # when the DDS entities are next polled while it is busy
+        self._drain: frozenset = frozenset()  # subscriptions whose every message is taken
         if node is not None:
             self.add_node(node)
 
@@ -284,6 +247,18 @@ class LeanExecutor:
         if timer in self._deadlines:
             self._deadlines.remove(timer)
 
+    def post(self, callback: Callable, msg) -> None:
+        """Call ``callback(msg)`` from the spinning thread, before the next wait; posts run in
+        order (the in-process delivery of nodes/intra_process.py)."""
+        self._local.append((callback, msg))
+        if self._slack_thread != threading.get_ident():
+            self.wake()  # posted from outside the spinning thread: end its wait
+
+    def drain_subscriptions(self, subscriptions) -> None:
+        """Take every message waiting on these subscriptions after a wait, not one (their
+        DDS copies of in-process messages, mostly dropped, must not pile up)."""
+        self._drain = frozenset(sub.handle.pointer for sub in subscriptions)
+
     # -- spinning -------------------------------------------------------------------------
 
     def spin(self) -> None:
@@ -328,41 +303,51 @@ class LeanExecutor:
                 timeout_ns = -1
             else:
                 timeout_ns = int(timeout_sec * 1e9)
-            deadlines = self._deadlines
-            if deadlines:
+            if self._local:
+                if time.monotonic_ns() < self._local_due_ns:
+                    return self._run_local()
+                # busy in-process: a look at DDS, then on with the queue
+                count = self._wait_and_dispatch(0)
+                return count if self._is_shutdown else count + self._run_local()
+            return self._wait_and_dispatch(timeout_ns)
+
+    def _wait_and_dispatch(self, timeout_ns: int) -> int:
+        """The wait of `spin_once` (its lock held) and the callbacks it made ready."""
+        deadlines = self._deadlines
+        if deadlines:
+            now = time.monotonic_ns()
+            for tmr in deadlines:
+                if not tmr.canceled:
+                    left = tmr.next_ns - tmr.busy_wait_ns - now
+                    if left < 0:
+                        left = 0
+                    if timeout_ns < 0 or left < timeout_ns:
+                        timeout_ns = left
+        ws = self._ws
+        if self._cold_period_ns:
+            start = time.monotonic_ns()
+            left = self._cold_due_ns - start
+            if left > 0:
+                # the hot wait: subscriptions, timers, guard conditions, clients
+                hot_ns = left if timeout_ns < 0 or left < timeout_ns else timeout_ns
+                self._wait(ws, hot_ns, cold=False)
+                if self._is_shutdown:
+                    self._release()
+                    return 0
+                count = self._dispatch(ws, cold=False)
                 now = time.monotonic_ns()
-                for tmr in deadlines:
-                    if not tmr.canceled:
-                        left = tmr.next_ns - tmr.busy_wait_ns - now
-                        if left < 0:
-                            left = 0
-                        if timeout_ns < 0 or left < timeout_ns:
-                            timeout_ns = left
-            ws = self._ws
-            if self._cold_period_ns:
-                start = time.monotonic_ns()
-                left = self._cold_due_ns - start
-                if left > 0:
-                    # the hot wait: subscriptions, timers, guard conditions, clients
-                    hot_ns = left if timeout_ns < 0 or left < timeout_ns else timeout_ns
-                    self._wait(ws, hot_ns, cold=False)
-                    if self._is_shutdown:
-                        self._release()
-                        return 0
-                    count = self._dispatch(ws, cold=False)
-                    now = time.monotonic_ns()
-                    if count or hot_ns == timeout_ns or self._dirty or now < self._cold_due_ns:
-                        return count  # work done, the caller's wait over, or woken early
-                    # nothing came before the services and events were due: wait for
-                    # everything for the rest of the caller's time
-                    if timeout_ns >= 0:
-                        timeout_ns = max(0, timeout_ns - (now - start))
-            self._wait(ws, timeout_ns, cold=True)
-            if self._is_shutdown:
-                self._release()
-                return 0
-            self._cold_due_ns = time.monotonic_ns() + self._cold_period_ns
-            return self._dispatch(ws, cold=True)
+                if count or hot_ns == timeout_ns or self._dirty or now < self._cold_due_ns:
+                    return count  # work done, the caller's wait over, or woken early
+                # nothing came before the services and events were due: wait for
+                # everything for the rest of the caller's time
+                if timeout_ns >= 0:
+                    timeout_ns = max(0, timeout_ns - (now - start))
+        self._wait(ws, timeout_ns, cold=True)
+        if self._is_shutdown:
+            self._release()
+            return 0
+        self._cold_due_ns = time.monotonic_ns() + self._cold_period_ns
+        return self._dispatch(ws, cold=True)
 
     def _wait(self, ws, timeout_ns: int, cold: bool) -> None:
         """One ``rcl_wait`` on the hot entities, and on the cold ones if `cold`."""
@@ -384,6 +369,7 @@ class LeanExecutor:
                 ws.add_event(handle)
         try:
             ws.wait(timeout_ns)
+            self._local_due_ns = time.monotonic_ns() + LOCAL_POLL_NS
         except _rclpy.RCLError:
             if not self._ok():  # shut down between the check in spin_once and the wait
                 raise ExternalShutdownException() from None
@@ -437,15 +423,16 @@ class LeanExecutor:
                     continue
                 handle, sub = entry
                 taken = handle.take_message(sub.msg_type, sub.raw)
-                if taken is None:
-                    continue
-                if sub._callback_type is _WITH_INFO:
-                    sub.callback(taken[0], taken[1])
-                else:
-                    sub.callback(taken[0])
-                count += 1
-                if not ctx_ok():
-                    raise ExternalShutdownException()
+                while taken is not None:
+                    if sub._callback_type is _WITH_INFO:
+                        sub.callback(taken[0], taken[1])
+                    else:
+                        sub.callback(taken[0])
+                    count += 1
+                    if not ctx_ok():
+                        raise ExternalShutdownException()
+                    taken = (handle.take_message(sub.msg_type, sub.raw)
+                             if ptr in self._drain else None)
         if len(self._gcs) > 2:
             for ptr in ws.get_ready_entities('guard_condition'):
                 entry = self._gc_by_ptr.get(ptr)
@@ -500,6 +487,18 @@ class LeanExecutor:
                 self._run_coroutine(coro)
         return count
 
+    def _run_local(self) -> int:
+        """Run the posts queued so far (those they post run at the next call)."""
+        ctx_ok = self._ctx_handle.ok
+        local = self._local
+        n = len(local)
+        for _ in range(n):
+            callback, msg = local.popleft()
+            callback(msg)
+            if not ctx_ok():
+                raise ExternalShutdownException()
+        return n
+
     def _ok(self) -> bool:
         # Context.ok() takes a lock and enters the handle; the handle's own ok() is enough
         try:
@@ -525,6 +524,7 @@ class LeanExecutor:
             if node.executor is self:
                 node.executor = None
         self._deadlines = []
+        self._local.clear()
         self._dirty = True
         if self._lock.acquire(blocking=False):
             try:
