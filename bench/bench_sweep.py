@@ -22,6 +22,16 @@ Reported per engine, from one process so the two compare under the same load:
 
     PYTHONPATH=. .venv/bin/python bench/bench_sweep.py --runs 96 --engines local --repeat 3
 
+``--tree NAME=PATH`` (repeat) times instead, in a fresh process of each source tree, what
+``backhoe-dob sweep`` does up to its tables: the imports, reading and expanding the spec,
+the pool's start-up, the runs and the tables (`CLI_SWEEP`: the command without its report,
+whose SALib indices are another matter), in interleaved rounds, each round after one
+``simulate`` in this process; the aggregate is simulated seconds over that process's wall
+time::
+
+    PYTHONPATH=. .venv/bin/python bench/bench_sweep.py --runs 96 --repeat 3 \\
+        --tree before=/tmp/before --tree after=.
+
 Timing goals live here, never in tests.
 """
 from __future__ import annotations
@@ -112,6 +122,72 @@ def measure(kind: str, spec, runs, workers: int, tmp: Path) -> dict:
             'per_cpu_x': o.sim_s / cpu, 'load_before': before, 'load_after': after}
 
 
+CLI_SWEEP = """
+import json, sys, time
+from pathlib import Path
+from backhoe_dob.sweep.driver import run_sweep
+from backhoe_dob.sweep.spec import load_spec
+spec = load_spec(sys.argv[1])
+try:  # as commands/sweep.py starts it, where the tree has it
+    from backhoe_dob.sweep.engine import StartingEngine
+    engine = StartingEngine(None, None)
+except ImportError:
+    engine = None
+try:
+    o = run_sweep(spec, spec.runs(), Path(sys.argv[2]), engine=engine, progress='none',
+                  report=False)
+finally:
+    if engine is not None:
+        engine.close()
+import resource
+ru = resource.getrusage(resource.RUSAGE_SELF)
+print(json.dumps({'sim_s': o.sim_s, 'wall_s': o.wall_s, 'startup_s': o.startup_s,
+                  'cpu_s': ru.ru_utime + ru.ru_stime + o.cpu_s}))
+"""
+
+
+def cli_rounds(trees: list[tuple[str, Path]], n: int, rounds: int, tmp: Path) -> None:
+    """`CLI_SWEEP` in each tree, `rounds` times, interleaved."""
+    import subprocess
+    import numpy as np
+    spec_path = tmp / 'bench.yaml'
+    spec_path.write_text(SPEC.format(n=n))
+    rows = []
+    for rnd in range(1, rounds + 1):
+        single, single_cpu = simulate_rate()
+        for name, root in trees:
+            out = tmp / f'{name}-{rnd}'
+            env = dict(os.environ, PYTHONPATH=str(root))
+            before = loadavg()
+            t0 = time.perf_counter()
+            p = subprocess.run([sys.executable, '-c', CLI_SWEEP, str(spec_path), str(out)],
+                               env=env, cwd=root, capture_output=True, text=True)
+            wall = time.perf_counter() - t0
+            if p.returncode != 0:
+                print(f'round {rnd} {name}: failed: {p.stderr.strip()[-300:]}', flush=True)
+                continue
+            o = json.loads(p.stdout)
+            cpu = o['cpu_s']  # this process's own and the workers' runs (not their start)
+            agg = o['sim_s'] / wall
+            rows.append(dict(tree=name, agg=agg, ratio=agg / single, wall=wall, cpu=cpu,
+                             per_cpu_ratio=o['sim_s'] / cpu / single_cpu))
+            print(f'round {rnd} {name:8s} process {wall:5.2f} s wall, {cpu:5.2f} s CPU: '
+                  f'{agg:4.0f}x aggregate; one simulate {single:4.0f}x ({single_cpu:4.0f}x per '
+                  f'CPU s): sweep/simulate {agg / single:.2f} (per CPU s '
+                  f'{rows[-1]["per_cpu_ratio"]:.2f}); sweep loop {o["wall_s"]:.2f} s + '
+                  f'{o["startup_s"]:.2f} s start-up; load {before} -> {loadavg()}', flush=True)
+    print('\nmedian [range] over the rounds')
+    for name, _ in trees:
+        got = [r for r in rows if r['tree'] == name]
+        if not got:
+            continue
+        ratio = [r['ratio'] for r in got]
+        print(f'{name:8s} sweep/simulate {np.median(ratio):.2f} [{min(ratio):.2f}-'
+              f'{max(ratio):.2f}]  process {np.median([r["wall"] for r in got]):.2f} s wall, '
+              f'{np.median([r["cpu"] for r in got]):.2f} s CPU; per CPU s '
+              f'{np.median([r["per_cpu_ratio"] for r in got]):.2f}')
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument('--runs', type=int, default=1000)
@@ -119,7 +195,18 @@ def main() -> int:
     ap.add_argument('--repeat', type=int, default=1)
     ap.add_argument('--engines', default='local,dask')
     ap.add_argument('--json', action='store_true')
+    ap.add_argument('--tree', action='append', metavar='NAME=PATH',
+                    help='time a sweep up to its tables in a fresh process of this source '
+                         'tree (repeat)')
     args = ap.parse_args()
+    if args.tree:
+        trees = []
+        for text in args.tree:
+            name, _, path = text.partition('=')
+            trees.append((name, Path(path).resolve()))
+        with tempfile.TemporaryDirectory() as d:
+            cli_rounds(trees, args.runs, args.repeat, Path(d))
+        return 0
     from backhoe_dob.sweep.spec import parse_spec
     import yaml
     text = SPEC.format(n=args.runs)

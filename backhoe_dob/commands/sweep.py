@@ -35,15 +35,22 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from ..sweep.driver import run_sweep
+    from ..sweep.engine import StartingEngine, SweepError
     from ..sweep.spec import SpecError
+    if args.workers is not None and args.workers < 1:
+        raise SweepError(f'--workers must be >= 1, got {args.workers}')
     spec = load_spec(args.spec)
     if args.chunk is not None and args.chunk < 1:
         raise SpecError(f'--chunk must be >= 1, got {args.chunk}')
-    runs = spec.runs()  # every run validated before anything starts
-    out = Path(args.out or Path('out') / 'sweeps' / spec.name)
-    outcome = run_sweep(spec, runs, out, scheduler=args.scheduler, workers=args.workers,
-                        resume=args.resume, chunk=args.chunk, progress=args.progress,
-                        plots=not args.no_plots)
+    # the workers start (and import the simulator) while the runs are expanded and checked
+    engine = StartingEngine(args.scheduler, args.workers)
+    try:
+        runs = spec.runs()  # every run validated before anything starts
+        out = Path(args.out or Path('out') / 'sweeps' / spec.name)
+        outcome = run_sweep(spec, runs, out, engine=engine, resume=args.resume,
+                            chunk=args.chunk, progress=args.progress, plots=not args.no_plots)
+    finally:
+        engine.close()
     if args.json:
         print_json({'name': spec.name, 'out': str(out), **outcome.as_json()})
     else:

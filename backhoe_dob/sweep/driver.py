@@ -4,13 +4,14 @@ from __future__ import annotations
 import json
 import math
 import sys
+import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from . import store
-from .engine import Interrupt, Progress, execute, make_engine
+from .engine import Interrupt, Progress, StartingEngine, execute, make_engine
 from .spec import Run, SweepSpec
 
 #: largest chunk sent to a worker: batches of 16 run at ~1.2x the speed of single runs
@@ -98,11 +99,16 @@ def run_sweep(spec: SweepSpec, runs: list[Run], out: Path, *, scheduler: str | N
     """Run what is not in ``out`` yet, stream rows to its journal, write tables and report.
 
     ``report=False`` writes the tables only.  ``engine``: an engine already started (a
-    benchmark's; left open), else one is made from ``scheduler`` and ``workers`` and
-    closed at the end.  Raises SpecError (nothing
-    run) when ``out`` holds another sweep, or results and not ``resume``.
+    benchmark's; left open), or a `StartingEngine` (used, and closed at the end), else one
+    is made from ``scheduler`` and ``workers`` and closed at the end.  Raises SpecError
+    (nothing run) when ``out`` holds another sweep, or results and not ``resume``.
     """
+    starting = engine if isinstance(engine, StartingEngine) else None
+    if starting is not None:
+        engine = None
     own = engine is None
+    # the tables' libraries (pandas, pyarrow: ~0.5 s) load while the workers start and run
+    threading.Thread(target=store.preload, name='preload-tables', daemon=True).start()
     meta = {'name': spec.name, 'spec_path': str(spec.path), 'spec': spec.text,
             'inputs': spec.inputs, 'joint_names': list(spec.joint_names),
             'total': len(runs), 'keys': [r.key for r in runs]}
@@ -117,7 +123,8 @@ def run_sweep(spec: SweepSpec, runs: list[Run], out: Path, *, scheduler: str | N
             print(f'resuming {spec.name}: {len(done)} of {len(runs)} runs already done, '
                   f'{len(pending)} to run', file=sys.stderr)
         t0 = time.perf_counter()
-        engine = engine or make_engine(scheduler, workers)
+        engine = engine or (starting.get() if starting is not None
+                            else make_engine(scheduler, workers))
         # the workers build what the runs share (models, the plan) before the clock starts
         engine.warm(pending[0].values)
         outcome.engine = engine.describe()
@@ -157,8 +164,12 @@ def run_sweep(spec: SweepSpec, runs: list[Run], out: Path, *, scheduler: str | N
             outcome.wall_s = time.perf_counter() - t1
             bar.close()
             journal.close()
-            if own or abort:
+            if starting is not None:
+                starting.close(abort=abort)
+            elif own or abort:
                 engine.close(abort=abort)
+    elif starting is not None:
+        starting.close()  # nothing to run (all resumed)
     rows = journal.read()
     df = store.frame([r for r in rows if r.get('key') in keys], spec.inputs)
     outcome.frame = df

@@ -63,8 +63,7 @@ class LocalEngine:
         import multiprocessing as mp
         self.workers = workers or default_workers()
         ctx = mp.get_context('forkserver')
-        ctx.set_forkserver_preload(['backhoe_dob.sweep.worker', 'backhoe_dob.core.sim.simulator',
-                                    'scipy.fft'])
+        ctx.set_forkserver_preload(['backhoe_dob.sweep.worker', 'backhoe_dob.core.sim.simulator'])
         self.pool = cf.ProcessPoolExecutor(self.workers, mp_context=ctx,
                                            initializer=_ignore_sigint)
         self.slots = 2 * self.workers
@@ -181,6 +180,51 @@ def make_engine(scheduler: str | None, workers: int | None):
     if scheduler:
         return DaskEngine(scheduler, workers)
     return LocalEngine(workers)
+
+
+class StartingEngine:
+    """`make_engine` in a thread: the pool's processes start (the fork server imports the
+    simulator) while this process reads and expands the spec, so start-up overlaps.
+
+    Only the local pool starts in the background (a Dask cluster is made at `get`).
+    `close` may be called any number of times, before or after `get`.
+    """
+
+    def __init__(self, scheduler: str | None, workers: int | None) -> None:
+        self._args = (scheduler, workers)
+        self._engine = None
+        self._error: BaseException | None = None
+        self._closed = False
+        self._thread = None
+        if not scheduler:
+            self._thread = threading.Thread(target=self._start, name='engine-start',
+                                            daemon=True)
+            self._thread.start()
+
+    def _start(self) -> None:
+        try:
+            self._engine = make_engine(*self._args)
+        except BaseException as exc:  # noqa: BLE001 - raised again by get()
+            self._error = exc
+
+    def get(self):
+        """The engine, once started (raises what starting it raised)."""
+        if self._thread is not None:
+            self._thread.join()
+        elif self._engine is None and self._error is None:
+            self._start()
+        if self._error is not None:
+            raise self._error
+        return self._engine
+
+    def close(self, abort: bool = False) -> None:
+        if self._closed:
+            return
+        self._closed = True
+        if self._thread is not None:
+            self._thread.join()
+        if self._engine is not None:
+            self._engine.close(abort=abort)
 
 
 class Interrupt:

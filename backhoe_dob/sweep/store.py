@@ -117,6 +117,12 @@ def frame(rows: list[dict[str, Any]], inputs: list[str]):
     return df[first + rest]
 
 
+def preload() -> None:
+    """Import what `frame` and `write_tables` need (a thread's head start on ~0.5 s)."""
+    import pandas  # noqa: F401
+    import pyarrow.parquet  # noqa: F401
+
+
 def write_tables(df, out: Path) -> list[Path]:
     """``results.parquet`` and ``results.csv`` (written to temporary names, then moved)."""
     paths = []

@@ -65,9 +65,10 @@ def estimate_lag(tau_dis: np.ndarray, tau_hat: np.ndarray, dt: float,
     is the *lumped* disturbance (soil load plus model error): the model error adds an
     offset and a scale to the estimate, which correlation ignores and a fit does not.
     Every lag at once from one FFT cross-correlation and cumulative sums, O(N log N):
-    about 1 ms for a dig cycle's three joints (~4 % of its run).
+    about 1 ms for a dig cycle's three joints (~4 % of its run).  numpy's FFT, not
+    scipy's: importing ``scipy.fft`` cost every worker 0.6 s of its start-up.
     """
-    from scipy import fft
+    fft = np.fft
     x = np.asarray(tau_dis, dtype=float)
     y = np.asarray(tau_hat, dtype=float)
     steps, n = x.shape
@@ -83,7 +84,7 @@ def estimate_lag(tau_dis: np.ndarray, tau_hat: np.ndarray, dt: float,
         dmax = min(D, m // 2)
         if dmax < 2:
             continue
-        L = fft.next_fast_len(2 * m, real=True)
+        L = next_fast_len(2 * m)
         # sab[d] = sum_k a[k] b[k + d], k < m - d
         sab = fft.irfft(np.conj(fft.rfft(a, L)) * fft.rfft(b, L), L)[:dmax + 1]
         d = np.arange(dmax + 1)
@@ -106,6 +107,23 @@ def estimate_lag(tau_dis: np.ndarray, tau_hat: np.ndarray, dt: float,
                 frac = 0.5 * (r[i - 1] - r[i + 1]) / den
         out[j] = (i + frac) * dt
     return out
+
+
+def next_fast_len(n: int) -> int:
+    """The smallest 2^a 3^b 5^c >= n: a length the FFT does fast (``scipy.fft.next_fast_len``
+    for a real transform)."""
+    n = int(n)
+    best = 1 << max(0, (n - 1).bit_length())  # a power of two is always one
+    p5 = 1
+    while p5 < best:
+        p35 = p5
+        while p35 < best:
+            # the smallest power of two that lifts p35 to n or above
+            q = p35 << max(0, (-(-n // p35) - 1).bit_length())
+            best = min(best, q)
+            p35 *= 3
+        p5 *= 5
+    return best
 
 
 def measures(br: Any, joint_names: tuple[str, ...], dt: float) -> dict[str, float]:
@@ -144,7 +162,6 @@ def warm(values: dict[str, Any] | None = None) -> int:
     """Make this worker ready: the simulator and the measures imported, and with ``values``
     (a run's flat parameters) the models and the reference table runs like it share built
     into the worker's cache, so its first chunk costs what the others do.  Returns the pid."""
-    from scipy import fft  # noqa: F401 - the measures' first call imports it
     if values is not None:
         from ..core.config import SuiteConfig
         from ..core.sim.simulator import prepare

@@ -10,7 +10,7 @@ import pytest
 from backhoe_dob.core.config import load_config
 from backhoe_dob.core.errors import ConfigError, InputError
 from backhoe_dob.core.sim.simulator import simulate_batch
-from backhoe_dob.sweep.worker import estimate_lag, metric_names, run_chunk
+from backhoe_dob.sweep.worker import estimate_lag, metric_names, next_fast_len, run_chunk
 
 #: gains that blow the loop up within a few steps (the loop refuses the state)
 WILD = {'kp': [1e9], 'kd': [0.0], 'torque_limit': [1e12, 1e12, 1e12]}
@@ -95,3 +95,26 @@ def test_worker_rows_have_every_measure_and_failed_runs_say_why(cfgs):
         rate, rel=1e-12)
     assert re.search(r'\(step \d+\)$', rows[9]['error']) and np.isnan(rows[9]['pos_rms_max'])
     assert 'dt must be within' in rows[11]['error']
+
+
+def test_next_fast_len_is_scipys_for_a_real_transform():
+    """The worker's FFT length (numpy's FFT: scipy.fft's import cost a worker 0.6 s)."""
+    from scipy.fft import next_fast_len as scipy_len
+    assert [next_fast_len(n) for n in range(1, 5000)] == [
+        scipy_len(n, real=True) for n in range(1, 5000)]
+    assert next_fast_len(np.int64(17001)) == scipy_len(17001, real=True)
+
+
+def test_an_engine_started_in_the_background_reports_its_error_and_closes_once():
+    from backhoe_dob.sweep.engine import StartingEngine, SweepError
+    bad = StartingEngine(None, 0)
+    with pytest.raises(SweepError, match='--workers must be >= 1'):
+        bad.get()
+    bad.close()
+    bad.close()
+    good = StartingEngine(None, 1)
+    engine = good.get()
+    assert engine.kind == 'local' and len(engine.pool._processes) == 1
+    good.close()
+    good.close()
+    assert engine.pool._shutdown_thread
