@@ -104,17 +104,21 @@ def test_lockstep_run_with_sensor_noise_equals_the_offline_simulation(tmp_path):
         np.testing.assert_array_equal(getattr(ros, name), getattr(off, name), err_msg=name)
 
 
-def test_a_stalled_recorder_loses_nothing_of_a_lockstep_run(tmp_path):
+@pytest.mark.parametrize('deployment', [(), ('--composed',)], ids=['four', 'composed'])
+def test_a_stalled_recorder_loses_nothing_of_a_lockstep_run(tmp_path, deployment):
     """Lockstep runs as fast as the loop can; the recorder (in `run`) stopped for 4 s must
     still get every state once it goes on (the writers keep 10,000, the recorder reads
-    KEEP_ALL): stopped for 4 s, it used to lose 1,200-2,700 of 8,000 states."""
+    KEEP_ALL): stopped for 4 s, it used to lose 1,200-2,700 of 8,000 states.  Composed, the
+    loop's messages go to the recorder over DDS and to the process's own nodes directly
+    (nodes/intra_process.py): once each either way."""
     import signal
     from backhoe_dob.analysis import load_run
 
     bag = tmp_path / 'stalled'
     env = ros_env(allocate_domain_id())
     proc = subprocess.Popen([sys.executable, '-m', 'backhoe_dob.cli', 'run', '--duration',
-                             '8.0', '--bag', str(bag), '--json'], env=env, cwd=REPO_ROOT,
+                             '8.0', '--bag', str(bag), '--json', *deployment], env=env,
+                            cwd=REPO_ROOT,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         end = time.monotonic() + 120
