@@ -38,6 +38,7 @@ from .bag.reader import open_bag
 from .bag.schemas import BagError
 from .core.errors import BackhoeError
 from .core.metrics import RunMetrics
+from .core.control.joint_trajectory import from_wire
 from .core.control.trajectory import ReferenceTable, quintic_coefficients
 from .topics import ANALYSIS_TOPICS, PAYLOAD_TOPICS, bare
 
@@ -186,7 +187,7 @@ def _plan_table(msg: Any, names: tuple[str, ...] | None) -> tuple[int, Reference
                 raise BagError(f'a plan point lacks {len(joints)} {key}')
             arrays.append(np.array(rows).reshape(len(pts), len(joints))[:, perm])
         stamp = msg.header.stamp
-        start = int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
+        start, t = from_wire(int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec), t)
         return start, ReferenceTable(t_ns=t, q=arrays[0], v=arrays[1], a=arrays[2],
                                      joint_names=tuple(order))
     except BackhoeError:

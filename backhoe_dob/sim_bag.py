@@ -10,6 +10,7 @@ import time
 from pathlib import Path
 
 from .core.config import SuiteConfig
+from .core.control.joint_trajectory import wire_start
 from .core.control.payload import make_payload_estimator, payload_frame, weight_message
 from .core.sim.simulator import SimulationResult, simulate
 from .core.build import make_nominal_model, make_reference
@@ -40,14 +41,15 @@ def _qos(name: str) -> dict:
 
 
 def reference_message(cfg: SuiteConfig) -> dict:
-    """The trajectory node's JointTrajectory as a dict (header stamp 0: the cycle's start)."""
+    """The trajectory node's JointTrajectory as a dict (starting at t = 0: ``wire_start``)."""
     table = make_reference(cfg)
+    stamp, shift = wire_start(0)
     return {
-        'header': {'stamp': _stamp(0), 'frame_id': 'base_link'},
+        'header': {'stamp': _stamp(stamp), 'frame_id': 'base_link'},
         'joint_names': list(table.joint_names),
         'points': [{'positions': table.q[i], 'velocities': table.v[i],
                     'accelerations': table.a[i], 'time_from_start': _stamp(int(t))}
-                   for i, t in enumerate(table.t_ns.tolist())],
+                   for i, t in enumerate((table.t_ns + shift).tolist())],
     }
 
 

@@ -144,11 +144,22 @@ FORWARD_COMMANDS = Topic('<command_controller>/commands', 'std_msgs/msg/Float64M
                          RELIABLE, VOLATILE, 10, 'controller → ros2_control',
                          "the forward_command_controller's own (rclcpp's default QoS)")
 
+#: topic_based_ros2_control's commands to its robot (``command_interface: topic_based``;
+#: named by ``joint_commands_topic``): the plugin publishes them with ``rclcpp::QoS(1)``.
+TOPIC_BASED_COMMANDS = Topic('<joint_commands_topic>', 'sensor_msgs/msg/JointState',
+                             RELIABLE, VOLATILE, 1, 'controller → topic-based robot',
+                             "topic_based_ros2_control's own (rclcpp::QoS(1): the newest "
+                             'command only)')
+#: What topic_based_ros2_control reads its robot's joint states with (SensorDataQoS:
+#: best effort, depth 5); the controller's joint_states reader with ``topic_based``, so a
+#: robot publishing for that plugin, best effort as its test robot does, is matched.
+TOPIC_BASED_STATES_READ = (BEST_EFFORT, 5)
+
 #: The payload topics (recorded on the dig-swing-dump cycle).
 PAYLOAD_TOPICS = ('payload_estimate', 'payload_estimate_std', 'payload_weight',
                   'payload_true')
 
-TOPIC_BY_NAME = {t.name: t for t in (*TOPICS, FORWARD_COMMANDS)}
+TOPIC_BY_NAME = {t.name: t for t in (*TOPICS, FORWARD_COMMANDS, TOPIC_BASED_COMMANDS)}
 
 #: What a hydraulic run adds to the recorded topics (``actuation: hydraulic``).
 HYDRAULIC_TOPICS = ('chamber_pressures', 'valve_command')
@@ -174,7 +185,7 @@ def qos_text(topic: Topic) -> str:
 def readme_table() -> str:
     """The README's topic table."""
     rows = ['| topic | type | from → to | QoS and why |', '|---|---|---|---|']
-    for t in (*TOPICS, FORWARD_COMMANDS):
+    for t in (*TOPICS, FORWARD_COMMANDS, TOPIC_BASED_COMMANDS):
         pkg, _, name = t.msgtype.split('/')
         rows.append(f'| `{t.name}` | {pkg}/{name} | {t.route} | {qos_text(t)} |')
     rows.append(f'\n¹ Logged topics\' writers keep {LOG_DEPTH["lockstep"]:,} messages in '

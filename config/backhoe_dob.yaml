@@ -154,9 +154,11 @@
     estimate_timeout: 0.05               # [s]
     estimate_fade_time: 0.2              # [s]
     state_timeout: 0.05                  # [s]
-    command_interface: joint_state       # joint_state | forward_command (ros2_control)
+    start_tolerance: 0.1                 # reference_trajectory: refused starting farther [rad]
+    command_interface: joint_state       # joint_state | forward_command | topic_based (ros2_control)
     command_controller: effort_controller  # forward_command: <this>/commands
-    command_joints: []                   # forward_command joint order; [] = joint_names
+    command_joints: []                   # forward_command/topic_based joint order; [] = joint_names
+    joint_commands_topic: joint_commands  # topic_based: its joint_commands_topic
     # -- recorder_node
     bag_path: ''                         # '' = bags/backhoe_<date>_<time>
     record_topics: []                    # [] = every topic of the suite

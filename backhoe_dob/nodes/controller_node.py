@@ -7,7 +7,15 @@ With ``command_interface: forward_command`` it drives a ros2_control robot inste
 ``joint_states`` as ``joint_state_broadcaster`` publishes it (every joint of the robot; the
 others are ignored) and the command as ``std_msgs/Float64MultiArray`` on
 ``<command_controller>/commands`` in ``command_joints`` order, what an effort
-``forward_command_controller`` takes (docs/ros2.md).
+``forward_command_controller`` takes (docs/ros2.md).  With ``command_interface:
+topic_based`` it commands a robot (a simulator) as ``topic_based_ros2_control`` does:
+``sensor_msgs/JointState`` on ``joint_commands_topic``, every joint named, efforts only,
+QoS depth 1; its ``joint_states`` read best effort, as that plugin reads its robot's.
+
+``reference_trajectory`` is taken from anyone as ``joint_trajectory_controller`` takes a
+trajectory (core :mod:`~backhoe_dob.core.control.joint_trajectory`: start, replacement,
+interpolation, refusals); "now" is the stamp of the latest ``joint_states``, so one that
+arrives before any state waits for the first.
 
 Lockstep: the command for the state at t_k waits for the estimate stamped t_k (unless
 ``use_dob`` is false), exactly as the offline simulator orders them.  Realtime: each state
@@ -39,13 +47,15 @@ from trajectory_msgs.msg import JointTrajectory
 
 from ..core.errors import BackhoeError, InputError
 from ..core.build import make_controller, make_force_loop, make_nominal_model
+from ..core.control.joint_trajectory import JointTrajectoryTracker, TrajectoryInput
 from ..core.control.supervision import (HOLD_FRAME, CompensationFader, StampGate, Watchdog,
                                 implausible_state)
 from .conversions import (JointStateWire, accept_raw_joint_state, decode_pressures,
-                          msg_to_reference)
+                          msg_to_input)
 from .diagnostics import OK, WARN, Diagnostics
 from .params import NodeParameters, check_params_files
-from ..topics import FORWARD_COMMANDS, chamber_names
+from ..topics import (FORWARD_COMMANDS, TOPIC_BASED_COMMANDS, TOPIC_BASED_STATES_READ,
+                      chamber_names)
 from .ros_util import (ThrottledLogger, run_node, stamp_to_ns, topic_qos)
 from .runtime import create_wall_timer
 
@@ -97,6 +107,7 @@ class ControllerNode(Node):
         self.log = ThrottledLogger(self.get_logger())
         self.diag = Diagnostics(self)
         self.forward = cfg.values['command_interface'] == 'forward_command'
+        self.topic_based = cfg.values['command_interface'] == 'topic_based'
         # actuation: hydraulic: the inner force loop turns each torque into spool commands
         self.inner = make_force_loop(cfg, self.model) if cfg.actuation == 'hydraulic' else None
         self.valve_pub = None
@@ -108,6 +119,15 @@ class ControllerNode(Node):
             self._cmd = Float64MultiArray()
             self.pub = self.create_publisher(Float64MultiArray, self.command_topic, topic_qos(
                 FORWARD_COMMANDS.name, writer=True, mode=cfg.mode))
+        elif self.topic_based:
+            # topic_based_ros2_control's robot side: JointState efforts on its
+            # joint_commands_topic, every joint named, position and velocity empty
+            order = list(cfg.values['command_joints']) or self.names
+            self.command_order = np.array([self.names.index(n) for n in order])
+            self.command_topic = cfg.values['joint_commands_topic']
+            self.wire_commands = JointStateWire(order, ('effort',))
+            self.pub = self.create_publisher(JointState, self.command_topic, topic_qos(
+                TOPIC_BASED_COMMANDS.name, writer=True, mode=cfg.mode))
         else:
             self.command_topic = 'effort_command'
             self.pub = self.create_publisher(JointState, 'effort_command', topic_qos(
@@ -119,15 +139,17 @@ class ControllerNode(Node):
         # realtime answers the newest state only: after a stall, a backlog of old states
         # would be answered one by one, each command already stale when it is sent
         me = dict(node='controller_node', mode=cfg.mode)
-        self.create_subscription(JointState, 'joint_states', self.on_state,
-                                 topic_qos('joint_states', **me), raw=True)
+        # topic_based: read as topic_based_ros2_control reads its robot (best effort)
+        self.create_subscription(JointState, 'joint_states', self.on_state, topic_qos(
+            'joint_states', **me, read_as=TOPIC_BASED_STATES_READ if self.topic_based
+            else None), raw=True)
         self.create_subscription(JointState, 'disturbance_estimate', self.on_estimate,
                                  topic_qos('disturbance_estimate', **me), raw=True)
         # raw CDR both ways on the 1 kHz topics (JointStateWire: ~50 us a message less)
         self.wire_state = JointStateWire(self.names, ('position', 'velocity'),
                                          layout=('position', 'velocity', 'effort'),
                                          frame_ids=('', HOLD_FRAME),
-                                         allow_extra=self.forward)
+                                         allow_extra=self.forward or self.topic_based)
         self.wire_effort = JointStateWire(self.names, ('effort',))
         self.create_subscription(JointTrajectory, 'reference_trajectory', self.on_reference,
                                  topic_qos('reference_trajectory', **me))
@@ -137,9 +159,14 @@ class ControllerNode(Node):
             self.wire_pressures = JointStateWire(chamber_names(self.names), ('effort',))
             self.create_subscription(JointState, 'chamber_pressures', self.on_pressures,
                                      topic_qos('chamber_pressures', **me), raw=True)
-        self.sampler = None
-        self.ref_start_ns = 0
+        # reference_trajectory from anyone, as joint_trajectory_controller takes it
+        m = self.model
+        self.tracker = JointTrajectoryTracker(self.names, m.lower, m.upper, m.velocity_limit,
+                                              cfg.values['start_tolerance'],
+                                              kernels=cfg.kernels)
+        self.queued: list[TrajectoryInput] = []  # arrived before any state: "now" unknown
         self.state_stamp: int | None = None
+        self.state_q: np.ndarray | None = None
         # the state to answer: (stamp, q, v, its reference sample or None until sampled)
         self.pending: tuple[int, np.ndarray, np.ndarray, tuple | None] | None = None
         self.est_stamp: int | None = None
@@ -164,6 +191,7 @@ class ControllerNode(Node):
         """New gains, limits or use_dob take effect from the next command."""
         self.cfg = cfg
         self.controller = make_controller(cfg, self.model)
+        self.tracker.start_tolerance = float(cfg.values['start_tolerance'])
         self.fader.timeout_ns = int(cfg.estimate_timeout * 1e9)
         self.fader.fade_ns = int(cfg.estimate_fade_time * 1e9)
         self.state_watch.timeout_ns = int(cfg.state_timeout * 1e9)
@@ -187,19 +215,27 @@ class ControllerNode(Node):
         return None
 
     def on_reference(self, msg: JointTrajectory) -> None:
+        traj = msg_to_input(msg)
+        if self.state_stamp is None:  # its start ("now" for a zero stamp) needs a state
+            self.queued.append(traj)
+            return
+        self.take_reference(traj)
+
+    def take_reference(self, traj: TrajectoryInput) -> None:
+        """The trajectory as the reference from its start, or refused with the reason."""
+        check = None if self.inner is None else (  # no dead centre of a cylinder on the way
+            lambda q: self.inner.hyd.check_travel(q.min(axis=0), q.max(axis=0)))
         try:
-            table = msg_to_reference(msg, self.names)
-            if self.inner is not None:  # no dead centre of a cylinder on the way
-                self.inner.hyd.check_travel(table.q.min(axis=0), table.q.max(axis=0))
+            got = self.tracker.receive(traj, self.state_stamp, self.state_q, check=check)
         except BackhoeError as exc:
             self.diag.count('references_rejected')
             self.get_logger().error(f'rejected reference_trajectory: {exc}')
             return
-        self.sampler = table.sampler(kernels=self.cfg.kernels)
-        self.ref_start_ns = stamp_to_ns(msg.header.stamp)
         first = self.diag.counts.get('references_accepted', 0) == 0
         self.diag.count('references_accepted')
-        text = f'reference received: {len(table.t_ns)} samples, {table.duration:.2f} s'
+        text = (f'reference received: {got["points"]} points ({got["interpolation"]}'
+                f'{", from the running reference" if got["lead_in"] else ""}), '
+                f'{got["duration"]:.2f} s from {got["start_ns"] * 1e-9:.3f} s')
         # the first at INFO; then DEBUG: in teleop a segment arrives every 20 ms (wall), and
         # the trajectory node says at INFO what it publishes and when its mode changes
         if first:
@@ -240,16 +276,18 @@ class ControllerNode(Node):
         if got is None:
             return
         (q, v), stamp, _ = got
-        self.state_stamp = stamp
+        self.state_stamp, self.state_q = stamp, q
         self.state_watch.feed(now)
         self.diag.count('states_accepted')
+        while self.queued:  # only before the first state: nothing pending yet
+            self.take_reference(self.queued.pop(0))
         self.pending = (stamp, q, v, None)
         self.try_command()
 
     # -- output --------------------------------------------------------------------------
     def try_command(self) -> None:
         stamp, q, v, ref = self.pending
-        if self.sampler is None:
+        if self.tracker.plan is None:
             self.log.warning('noref', 'no reference_trajectory yet: not commanding')
             return
         use_dob = self.cfg.use_dob
@@ -263,7 +301,7 @@ class ControllerNode(Node):
             weight = self.fader.update(time.monotonic_ns(), self.est_arrival_ns)
             hat = self.est * weight if (use_dob and weight > 0.0) else None
         if ref is None:
-            ref = self.sampler.evaluate((stamp - self.ref_start_ns) * 1e-9)
+            ref = self.tracker.sample(stamp)
         try:
             tau = self.controller.update(q, v, ref[0], ref[1], ref[2], hat)
             u = None if self.inner is None else self.inner.update(q, v, self.press, tau,
@@ -280,6 +318,8 @@ class ControllerNode(Node):
         if self.forward:
             self._cmd.data = (tau if u is None else u)[self.command_order].tolist()
             self.pub.publish(self._cmd)
+        elif self.topic_based:
+            self.pub.publish(self.wire_commands.encode(stamp, tau[self.command_order]))
         else:
             if u is not None:  # the spools first: the plant waits for them
                 self.valve_pub.publish(self.wire_valve.encode(stamp, u))

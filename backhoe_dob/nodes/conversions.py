@@ -12,6 +12,7 @@ from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 from ..core.errors import ConfigError
 from ..core.control.supervision import StampGate
 from ..bag.cdr import encode_joint_state
+from ..core.control.joint_trajectory import TrajectoryInput, wire_start
 from ..core.control.trajectory import ReferenceTable
 from .ros_util import NS_PER_S, JointStateRejected, joint_state_to_arrays, ns_to_stamp, stamp_to_ns
 
@@ -21,15 +22,17 @@ BASE_FRAME = 'base_link'
 def reference_to_msg(table: ReferenceTable, start_ns: int = 0) -> JointTrajectory:
     """The sampled dig cycle as a JointTrajectory (positions, velocities, accelerations).
 
-    ``header.stamp`` is the time the cycle starts (sim time); ``time_from_start`` the
-    sample times, exact to the nanosecond.
+    ``header.stamp`` is the time the cycle starts in the states' clock; ``time_from_start``
+    the sample times, exact to the nanosecond.  A start at t = 0 is written as
+    :func:`~..core.control.joint_trajectory.wire_start` says (a zero stamp means "now").
     """
     msg = JointTrajectory()
-    ns_to_stamp(start_ns, msg.header.stamp)
+    stamp_ns, shift = wire_start(start_ns)
+    ns_to_stamp(stamp_ns, msg.header.stamp)
     msg.header.frame_id = BASE_FRAME
     msg.joint_names = list(table.joint_names)
     points = []
-    for i, t in enumerate(table.t_ns.tolist()):
+    for i, t in enumerate((table.t_ns + shift).tolist()):
         p = JointTrajectoryPoint()
         p.positions = table.q[i].tolist()
         p.velocities = table.v[i].tolist()
@@ -69,6 +72,18 @@ def msg_to_reference(msg: JointTrajectory, joint_names) -> ReferenceTable:
         a[i] = p.accelerations
     return ReferenceTable(t_ns=t, q=q[:, perm], v=v[:, perm], a=a[:, perm],
                           joint_names=tuple(joint_names))
+
+
+def msg_to_input(msg: JointTrajectory) -> TrajectoryInput:
+    """A received JointTrajectory as the core's :class:`TrajectoryInput` (every check is
+    the core's; ``effort`` of the points is not used)."""
+    points = msg.points
+    return TrajectoryInput(
+        joint_names=list(msg.joint_names), stamp_ns=stamp_to_ns(msg.header.stamp),
+        times_ns=[p.time_from_start.sec * NS_PER_S + p.time_from_start.nanosec
+                  for p in points],
+        positions=[p.positions for p in points], velocities=[p.velocities for p in points],
+        accelerations=[p.accelerations for p in points])
 
 
 def fill_wrench(msg: WrenchStamped, stamp_ns: int, force) -> WrenchStamped:

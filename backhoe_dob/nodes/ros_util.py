@@ -59,14 +59,17 @@ NS_PER_S = 1_000_000_000
 JOINT_STATE_FIELDS = ('position', 'velocity', 'effort')
 
 def topic_qos(name: str, *, writer: bool = False, node: str = '', mode: str = 'lockstep',
-              frontend: bool = False) -> QoSProfile:
+              frontend: bool = False, read_as: tuple[str, int] | None = None) -> QoSProfile:
     """The QoS profile of topic `name` (:data:`backhoe_dob.topics.TOPICS`, the one place
     it is written): for a writer (logged topics keep :data:`~backhoe_dob.topics.LOG_DEPTH`
-    of `mode`), for a reader in `node` (its own depth where the table gives one), or for a
-    frontend's reader (best effort, the newest only)."""
+    of `mode`), for a reader in `node` (its own depth where the table gives one), for a
+    frontend's reader (best effort, the newest only) or a reader that asks for
+    ``read_as`` (reliability, depth) from the table (another robot interface's)."""
     topic = TOPIC_BY_NAME[name]
     if writer:
         reliability, depth = topic.reliability, topic.writer_depth(mode)
+    elif read_as is not None:
+        reliability, depth = read_as
     elif frontend:
         reliability, depth = FRONTEND_READ
     else:

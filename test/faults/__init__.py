@@ -271,11 +271,16 @@ def reference_sampler(rows: Sequence[tuple[int, bytes]]):
     from rclpy.serialization import deserialize_message
     from trajectory_msgs.msg import JointTrajectory
 
+    import dataclasses
+
+    from backhoe_dob.core.control.joint_trajectory import from_wire
     from backhoe_dob.nodes.conversions import msg_to_reference
     from backhoe_dob.nodes.ros_util import stamp_to_ns
 
     msg = deserialize_message(rows[-1][1], JointTrajectory)
-    return msg_to_reference(msg, NAMES).sampler(), stamp_to_ns(msg.header.stamp)
+    table = msg_to_reference(msg, NAMES)
+    start, t_ns = from_wire(stamp_to_ns(msg.header.stamp), table.t_ns)
+    return dataclasses.replace(table, t_ns=t_ns).sampler(), start
 
 
 def held_states(states) -> np.ndarray:

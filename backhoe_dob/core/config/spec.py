@@ -320,9 +320,14 @@ RELATIONS: tuple[Relation, ...] = (
     Relation(('cycle_times', 'cycle_waypoints'), 'cycle_waypoints needs 3 values (x, z, '
              'angle) per cycle_times entry',
              lambda v: len(v['cycle_waypoints']) == 3 * len(v['cycle_times'])),
-    Relation(('command_interface', 'mode'), 'command_interface forward_command needs mode '
-             'realtime (a ros2_control robot does not wait for each command)',
-             lambda v: v['command_interface'] != 'forward_command' or v['mode'] == 'realtime'),
+    Relation(('command_interface', 'mode'), 'command_interface forward_command or '
+             'topic_based needs mode realtime (a ros2_control robot does not wait for each '
+             'command)',
+             lambda v: v['command_interface'] == 'joint_state' or v['mode'] == 'realtime'),
+    Relation(('command_interface', 'actuation'), 'command_interface topic_based needs '
+             'actuation ideal (its joints take position, velocity or effort commands, no '
+             'spools)',
+             lambda v: v['command_interface'] != 'topic_based' or v['actuation'] == 'ideal'),
     Relation(('command_joints', 'joint_names'), 'command_joints must be empty or the '
              'joint_names in some order',
              lambda v: not v['command_joints'] or sorted(v['command_joints'])

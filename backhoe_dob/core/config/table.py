@@ -20,6 +20,7 @@ CYCLES = ('dig', 'dig-swing-dump')
 _POSE = Rule('empty or x, z, bucket angle', lambda x: len(x) in (0, 3))
 _WHOLE_CYCLE = ('cycle', 'dig-swing-dump')
 _FORWARD = ('command_interface', 'forward_command')
+_TOPIC_BASED = ('command_interface', 'topic_based')
 _ON_REQUEST = ('cycle_start', 'on_request')
 
 
@@ -247,18 +248,30 @@ PARAMS: tuple[ParamSpec, ...] = (
        reads='realtime'),
     # ros2_control: joint_states from joint_state_broadcaster, commands to an effort
     # forward_command_controller (docs/ros2.md)
+    _p('start_tolerance', 'controller_node', 0.1,
+       'A reference_trajectory is refused if its first point (at time_from_start 0) is '
+       'farther than this from the reference it takes over from (or the measured state '
+       'when none runs), or if a trajectory already under way when it arrives is that far '
+       'from the running reference now [rad]', lo=0.0, lo_open=True, hi=math.pi,
+       runtime=True, reads='nodes'),
     _p('command_interface', 'controller_node', 'joint_state',
        'joint_state: effort_command (sensor_msgs/JointState, by name); forward_command: '
        'std_msgs/Float64MultiArray on <command_controller>/commands in command_joints order, '
-       'for a ros2_control forward_command_controller (needs mode realtime; joint_states may '
-       'then carry other joints too)', choices=('joint_state', 'forward_command'),
-       reads='nodes'),
+       'for a ros2_control forward_command_controller; topic_based: sensor_msgs/JointState '
+       'efforts on joint_commands_topic, what topic_based_ros2_control sends its robot '
+       '(both need mode realtime; joint_states may then carry other joints too)',
+       choices=('joint_state', 'forward_command', 'topic_based'), reads='nodes'),
+    _p('joint_commands_topic', 'controller_node', 'joint_commands',
+       'Topic of the effort commands with command_interface topic_based '
+       '(topic_based_ros2_control\'s joint_commands_topic)', rules=(NAME,), reads='nodes',
+       when=_TOPIC_BASED),
     _p('command_controller', 'controller_node', 'effort_controller',
        'Name of the ros2_control forward_command_controller (forward_command only)',
        rules=(NAME,), reads='nodes', when=_FORWARD),
     _p('command_joints', 'controller_node', [],
-       'Joint order of the commands, the forward_command_controller\'s joints parameter; '
-       'empty = joint_names', kind='string_array', reads='nodes', when=_FORWARD),
+       'Joint order of the commands, the forward_command_controller\'s joints parameter '
+       '(topic_based: the joints of its ros2_control URDF); empty = joint_names',
+       kind='string_array', reads='nodes'),
     # recorder
     _p('bag_path', 'recorder_node', '', 'New bag directory; empty = bags/backhoe_<time>'),
     _p('record_topics', 'recorder_node', [],

@@ -39,6 +39,19 @@ def quintic_coefficients(p0: Array, v0: Array, a0: Array, p1: Array, v1: Array, 
     return np.stack([p0, v0, a0 / 2.0, c3, c4, c5])
 
 
+def segment_matrices(c: Array) -> Array:
+    """Per segment one (6, 3d) matrix K with [1, s, ..., s⁵] @ K = [p, ṗ, p̈] from the
+    coefficients c (segments, 6, d) of p(s) = Σ c_k s^k: a single small matmul per
+    evaluation instead of three Horner loops over arrays."""
+    d = c.shape[2]
+    k = np.arange(6, dtype=float)
+    K = np.zeros((len(c), 6, 3 * d))
+    K[:, :, :d] = c
+    K[:, :5, d:2 * d] = c[:, 1:] * k[1:, None]
+    K[:, :4, 2 * d:] = c[:, 2:] * (k[2:] * (k[2:] - 1))[:, None]
+    return K
+
+
 class PiecewiseQuintic:
     """C² interpolation through knots with given values, rates and accelerations.
 
@@ -68,22 +81,29 @@ class PiecewiseQuintic:
         self.p = np.asarray(p, dtype=float)
         self.v = np.asarray(v, dtype=float)
         self.a = np.asarray(a, dtype=float)
-        self._t_list = t.tolist()
         dt = np.diff(t)[:, None]
-        d = self.p.shape[1]
-        # Per segment one (6, 3d) matrix K with [1, s, ..., s⁵] @ K = [p, ṗ, p̈]: a single
-        # small matmul per evaluation instead of three Horner loops over arrays.  All
-        # segments at once (a dig cycle has ~850; a loop over them cost 32 ms).
-        k = np.arange(6, dtype=float)
+        # All segments at once (a dig cycle has ~850; a loop over them cost 32 ms).
         c = quintic_coefficients(self.p[:-1], self.v[:-1], self.a[:-1], self.p[1:],
                                  self.v[1:], self.a[1:], dt)  # (6, segments, d)
-        c = np.moveaxis(c, 1, 0)  # (segments, 6, d)
-        K = np.zeros((len(dt), 6, 3 * d))
-        K[:, :, :d] = c
-        K[:, :5, d:2 * d] = c[:, 1:] * k[1:, None]
-        K[:, :4, 2 * d:] = c[:, 2:] * (k[2:] * (k[2:] - 1))[:, None]
+        self._setup(t, segment_matrices(np.moveaxis(c, 1, 0)), kernels)
+
+    @classmethod
+    def from_segments(cls, t: Array, K: Array, first: Array, last: Array, *,
+                      kernels: str | None = None) -> 'PiecewiseQuintic':
+        """Pieces given as their :func:`segment_matrices` ``K`` (segments, 6, 3d) on knots
+        ``t`` (checked by the caller: finite, strictly increasing), holding ``first`` before
+        ``t[0]`` and ``last`` after ``t[-1]`` (what a spliced joint trajectory evaluates)."""
+        self = cls.__new__(cls)
+        self.p = np.stack([np.asarray(first, float), np.asarray(last, float)])
+        self._setup(np.asarray(t, dtype=float), np.asarray(K, dtype=float), kernels)
+        return self
+
+    def _setup(self, t: Array, K: Array, kernels: str | None) -> None:
+        self.t = t
+        self._t_list = t.tolist()
+        d = K.shape[2] // 3
         self._K = list(K)
-        self._Kflat = K
+        self._Kflat = np.ascontiguousarray(K)
         self._d = d
         self._zero = np.zeros(d)
         self.kernels = _kern.resolve(kernels)
