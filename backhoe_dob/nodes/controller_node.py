@@ -233,6 +233,8 @@ class ControllerNode(Node):
             return
         first = self.diag.counts.get('references_accepted', 0) == 0
         self.diag.count('references_accepted')
+        # when the running trajectory took over (its start, in the states' clock)
+        self.diag.values['reference_start'] = f'{got["start_ns"] * 1e-9:.9f}'
         text = (f'reference received: {got["points"]} points ({got["interpolation"]}'
                 f'{", from the running reference" if got["lead_in"] else ""}), '
                 f'{got["duration"]:.2f} s from {got["start_ns"] * 1e-9:.3f} s')
