@@ -144,6 +144,14 @@ FORWARD_COMMANDS = Topic('<command_controller>/commands', 'std_msgs/msg/Float64M
                          RELIABLE, VOLATILE, 10, 'controller → ros2_control',
                          "the forward_command_controller's own (rclcpp's default QoS)")
 
+#: joint_trajectory_controller's own input, which the controller also reads: what a sender
+#: with rclcpp's default QoS (volatile; MoveIt's or a script's) can reach, as
+#: reference_trajectory's transient-local reader would refuse a volatile writer.
+JTC_TRAJECTORY = Topic('~/joint_trajectory', 'trajectory_msgs/msg/JointTrajectory', RELIABLE,
+                       VOLATILE, 10, 'anyone → controller',
+                       "joint_trajectory_controller's own (~/joint_trajectory, rclcpp's "
+                       'default QoS): taken as reference_trajectory is')
+
 #: topic_based_ros2_control's commands to its robot (``command_interface: topic_based``;
 #: named by ``joint_commands_topic``): the plugin publishes them with ``rclcpp::QoS(1)``.
 TOPIC_BASED_COMMANDS = Topic('<joint_commands_topic>', 'sensor_msgs/msg/JointState',
@@ -159,7 +167,8 @@ TOPIC_BASED_STATES_READ = (BEST_EFFORT, 5)
 PAYLOAD_TOPICS = ('payload_estimate', 'payload_estimate_std', 'payload_weight',
                   'payload_true')
 
-TOPIC_BY_NAME = {t.name: t for t in (*TOPICS, FORWARD_COMMANDS, TOPIC_BASED_COMMANDS)}
+TOPIC_BY_NAME = {t.name: t for t in (*TOPICS, JTC_TRAJECTORY, FORWARD_COMMANDS,
+                                      TOPIC_BASED_COMMANDS)}
 
 #: What a hydraulic run adds to the recorded topics (``actuation: hydraulic``).
 HYDRAULIC_TOPICS = ('chamber_pressures', 'valve_command')
@@ -185,7 +194,7 @@ def qos_text(topic: Topic) -> str:
 def readme_table() -> str:
     """The README's topic table."""
     rows = ['| topic | type | from → to | QoS and why |', '|---|---|---|---|']
-    for t in (*TOPICS, FORWARD_COMMANDS, TOPIC_BASED_COMMANDS):
+    for t in (*TOPICS, JTC_TRAJECTORY, FORWARD_COMMANDS, TOPIC_BASED_COMMANDS):
         pkg, _, name = t.msgtype.split('/')
         rows.append(f'| `{t.name}` | {pkg}/{name} | {t.route} | {qos_text(t)} |')
     rows.append(f'\n¹ Logged topics\' writers keep {LOG_DEPTH["lockstep"]:,} messages in '

@@ -155,6 +155,7 @@
     estimate_fade_time: 0.2              # [s]
     state_timeout: 0.05                  # [s]
     start_tolerance: 0.1                 # reference_trajectory: refused starting farther [rad]
+    check_velocity_limits: true          # ... and refused faster than the URDF's limits
     command_interface: joint_state       # joint_state | forward_command | topic_based (ros2_control)
     command_controller: effort_controller  # forward_command: <this>/commands
     command_joints: []                   # forward_command/topic_based joint order; [] = joint_names

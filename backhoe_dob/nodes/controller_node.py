@@ -12,7 +12,8 @@ topic_based`` it commands a robot (a simulator) as ``topic_based_ros2_control`` 
 ``sensor_msgs/JointState`` on ``joint_commands_topic``, every joint named, efforts only,
 QoS depth 1; its ``joint_states`` read best effort, as that plugin reads its robot's.
 
-``reference_trajectory`` is taken from anyone as ``joint_trajectory_controller`` takes a
+``reference_trajectory`` (and ``~/joint_trajectory``, volatile, where one sends a
+``joint_trajectory_controller`` its trajectories) is taken from anyone as that controller takes a
 trajectory (core :mod:`~backhoe_dob.core.control.joint_trajectory`: start, replacement,
 interpolation, refusals); "now" is the stamp of the latest ``joint_states``, so one that
 arrives before any state waits for the first.
@@ -54,8 +55,8 @@ from .conversions import (JointStateWire, accept_raw_joint_state, decode_pressur
                           msg_to_input)
 from .diagnostics import OK, WARN, Diagnostics
 from .params import NodeParameters, check_params_files
-from ..topics import (FORWARD_COMMANDS, TOPIC_BASED_COMMANDS, TOPIC_BASED_STATES_READ,
-                      chamber_names)
+from ..topics import (FORWARD_COMMANDS, JTC_TRAJECTORY, TOPIC_BASED_COMMANDS,
+                      TOPIC_BASED_STATES_READ, chamber_names)
 from .ros_util import (ThrottledLogger, run_node, stamp_to_ns, topic_qos)
 from .runtime import create_wall_timer
 
@@ -153,6 +154,9 @@ class ControllerNode(Node):
         self.wire_effort = JointStateWire(self.names, ('effort',))
         self.create_subscription(JointTrajectory, 'reference_trajectory', self.on_reference,
                                  topic_qos('reference_trajectory', **me))
+        # and where one sends a joint_trajectory_controller a trajectory (volatile)
+        self.create_subscription(JointTrajectory, JTC_TRAJECTORY.name, self.on_reference,
+                                 topic_qos(JTC_TRAJECTORY.name, **me))
         self.press_stamp: int | None = None
         self.press = None
         if self.inner is not None:
@@ -161,7 +165,8 @@ class ControllerNode(Node):
                                      topic_qos('chamber_pressures', **me), raw=True)
         # reference_trajectory from anyone, as joint_trajectory_controller takes it
         m = self.model
-        self.tracker = JointTrajectoryTracker(self.names, m.lower, m.upper, m.velocity_limit,
+        self.tracker = JointTrajectoryTracker(self.names, m.lower, m.upper,
+                                              self.reference_velocity_limit(cfg),
                                               cfg.values['start_tolerance'],
                                               kernels=cfg.kernels)
         self.queued: list[TrajectoryInput] = []  # arrived before any state: "now" unknown
@@ -192,6 +197,7 @@ class ControllerNode(Node):
         self.cfg = cfg
         self.controller = make_controller(cfg, self.model)
         self.tracker.start_tolerance = float(cfg.values['start_tolerance'])
+        self.tracker.velocity_limit = self.reference_velocity_limit(cfg)
         self.fader.timeout_ns = int(cfg.estimate_timeout * 1e9)
         self.fader.fade_ns = int(cfg.estimate_fade_time * 1e9)
         self.state_watch.timeout_ns = int(cfg.state_timeout * 1e9)
@@ -199,6 +205,11 @@ class ControllerNode(Node):
         self.est_gate.stale_ns = int(cfg.estimate_timeout * 1e9)
         self.get_logger().info(f'gains now kp {cfg.kp.tolist()} kd {cfg.kd.tolist()} '
                                f'use_dob {cfg.use_dob}')
+
+    def reference_velocity_limit(self, cfg) -> np.ndarray:
+        """What a reference_trajectory's rates are checked against."""
+        lim = self.model.velocity_limit
+        return lim if cfg.values['check_velocity_limits'] else np.full_like(lim, np.inf)
 
     # -- inputs --------------------------------------------------------------------------
     def implausible(self, arrays) -> str | None:

@@ -32,6 +32,7 @@ def cycle_bag(request, tmp_path_factory):
     sets = [a for k, v in COMPACT.items() for a in ('--set', f'{k}={json.dumps(v)}')]
     r = subprocess.run([sys.executable, '-m', 'backhoe_dob.cli', 'run', '--preset',
                         'dig-swing-dump', *sets, '--set', f'kernels={request.param}',
+                        '--set', 'check_velocity_limits=false',  # COMPACT swings fast
                         '--duration', str(DURATION), '--bag', str(bag), '--json'],
                        env=ros_env(allocate_domain_id()), cwd=REPO_ROOT, capture_output=True,
                        text=True, timeout=600)

@@ -8,7 +8,8 @@ before (the controller's response to its own reference), while a step takeover (
 reference jumping to the new first point) would change the torque by about K_p·M·Δq,
 hundreds of times more.  The takeover's period is the controller's ``reference_start``
 on diagnostics.  A trajectory that starts far from the running reference
-is refused first, with the reason on the log and the count on diagnostics.
+is refused first, with the reason on the log and the count on diagnostics (sent on
+``/controller_node/joint_trajectory``, JTC's own topic, volatile).
 """
 from __future__ import annotations
 
@@ -71,10 +72,13 @@ def test_a_trajectory_sent_mid_run_takes_over_without_a_torque_step(ros_procs, r
     ros_client.node.create_subscription(DiagnosticArray, 'diagnostics', diags.append, 50)
     pub = ros_client.node.create_publisher(JointTrajectory, 'reference_trajectory',
                                            TRAJECTORY_QOS)
+    # and joint_trajectory_controller's topic, with rclcpp's default QoS (volatile)
+    jtc = ros_client.node.create_publisher(JointTrajectory, '/controller_node/joint_trajectory',
+                                           10)
     # the order is shuffled: joints are matched by name
     order = [2, 0, 1]
 
-    def send(points):
+    def send(points, to=pub):
         msg = JointTrajectory()  # header.stamp zero: start now
         msg.joint_names = [names[i] for i in order]
         for t, q in points:
@@ -82,13 +86,14 @@ def test_a_trajectory_sent_mid_run_takes_over_without_a_torque_step(ros_procs, r
             p.positions = [float(x) for x in np.asarray(q)[order]]
             p.time_from_start = Duration(sec=int(t), nanosec=int(round((t % 1) * 1e9)))
             msg.points.append(p)
-        pub.publish(msg)
+        to.publish(msg)
 
-    assert ros_client.spin_until(lambda: pub.get_subscription_count() >= 1, HANG)
+    assert ros_client.spin_until(lambda: pub.get_subscription_count() >= 1
+                                 and jtc.get_subscription_count() >= 1, HANG)
     last = lambda: cmds[-1][0] * 1e-9 if cmds else -1.0  # noqa: E731
     assert ros_client.spin_until(lambda: last() >= T_REFUSED, HANG), last()
     far = sampler.evaluate(last())[0] + np.array([0.5, 0.0, 0.0])
-    send([(0.0, far), (1.0, far)])
+    send([(0.0, far), (1.0, far)], to=jtc)
     assert ros_client.spin_until(lambda: int(_counts(diags).get('references_rejected', 0))
                                  >= 1, HANG)
     assert 'rejected reference_trajectory: starts 0.5' in procs['controller_node'].output()

@@ -254,6 +254,11 @@ PARAMS: tuple[ParamSpec, ...] = (
        'when none runs), or if a trajectory already under way when it arrives is that far '
        'from the running reference now [rad]', lo=0.0, lo_open=True, hi=math.pi,
        runtime=True, reads='nodes'),
+    _p('check_velocity_limits', 'controller_node', True,
+       'Refuse a reference_trajectory faster than the URDF velocity limits (positions are '
+       'always checked against the joint limits); false for a test cycle planned faster '
+       '(the compact swing-dump cycle of the tests swings at 3x the swing limit)',
+       runtime=True, reads='nodes'),
     _p('command_interface', 'controller_node', 'joint_state',
        'joint_state: effort_command (sensor_msgs/JointState, by name); forward_command: '
        'std_msgs/Float64MultiArray on <command_controller>/commands in command_joints order, '
