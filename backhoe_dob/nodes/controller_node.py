@@ -57,7 +57,7 @@ from .diagnostics import OK, WARN, Diagnostics
 from .params import NodeParameters, check_params_files
 from ..topics import (FORWARD_COMMANDS, JTC_TRAJECTORY, TOPIC_BASED_COMMANDS,
                       TOPIC_BASED_STATES_READ, chamber_names)
-from .ros_util import (ThrottledLogger, run_node, stamp_to_ns, topic_qos)
+from .ros_util import ThrottledLogger, run_node, topic_qos
 from .runtime import create_wall_timer
 
 
@@ -249,9 +249,10 @@ class ControllerNode(Node):
         text = (f'reference received: {got["points"]} points ({got["interpolation"]}'
                 f'{", from the running reference" if got["lead_in"] else ""}), '
                 f'{got["duration"]:.2f} s from {got["start_ns"] * 1e-9:.3f} s')
-        # the first at INFO; then DEBUG: in teleop a segment arrives every 20 ms (wall), and
+        # the first at INFO, and one sent to start now (someone else's: the trajectory node
+        # stamps its plans); then DEBUG: in teleop a segment arrives every 20 ms (wall), and
         # the trajectory node says at INFO what it publishes and when its mode changes
-        if first:
+        if first or traj.stamp_ns == 0:
             self.get_logger().info(text)
         else:
             self.get_logger().debug(text)

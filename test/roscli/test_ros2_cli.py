@@ -206,6 +206,53 @@ def check_ros2_control(ros2, command):
     _stop(ros2, p)
 
 
+#: docs/ros2.md, "Trajectories from anyone" (and "On a topic-based ros2_control robot")
+TRAJECTORY_PUB = ('ros2 topic pub --once -w 1 /controller_node/joint_trajectory '
+                  'trajectory_msgs/msg/JointTrajectory "{joint_names: [bucket, boom, stick], '
+                  'points: [{positions: [-0.9, 0.45, -1.3], time_from_start: {sec: 2}}]}"')
+REFERENCE_PUB = ('ros2 topic pub --once -w 1 --qos-durability transient_local '
+                 '--qos-reliability reliable /reference_trajectory '
+                 'trajectory_msgs/msg/JointTrajectory "{joint_names: [boom, stick, bucket], '
+                 'points: [{positions: [0.45, -1.3, -0.9], time_from_start: {sec: 2}}]}"')
+TAKEN = 'reference received: 1 points (spline, from the running reference), 2.00 s from'
+ROBOT_STATES = ('ros2 topic pub -r 100 /robot_joint_states sensor_msgs/msg/JointState '
+                '"{header: {stamp: now}, name: [stick, bucket, boom], position: [-1.265, '
+                '-0.808, 0.502], velocity: [0.0, 0.0, 0.0]}"')
+ROBOT_COMMANDS = 'ros2 topic echo --once /robot_joint_commands'
+
+
+def check_joint_trajectory(ros2):
+    p = ros2.start(f'{LAUNCH} mode:=realtime', 'launch_jtc')
+    _node_up(ros2, '/controller_node')
+    assert ros2.wait_for_log(p, 'reference received', 60), ros2.log(p)[-3000:]
+    for command in (TRAJECTORY_PUB, REFERENCE_PUB):
+        before = ros2.log(p).count(TAKEN)
+        r = ros2.run(command, timeout=60)
+        assert r.returncode == 0 and 'publishing #1' in r.stdout, r.stdout + r.stderr
+        _wait(lambda: ros2.log(p).count(TAKEN) > before, 60, 'the trajectory taken')
+    assert 'rejected reference_trajectory' not in ros2.log(p)
+    _stop(ros2, p)
+
+
+def check_topic_based(ros2, command):
+    p = ros2.start(command, 'controller_tb')
+    assert ros2.wait_for_log(p, 'commands on /robot_joint_commands', 60), ros2.log(p)
+    robot = ros2.start(ROBOT_STATES, 'robot_states')
+    r = ros2.run(TRAJECTORY_PUB, timeout=60)
+    assert r.returncode == 0, r.stdout + r.stderr
+    r = ros2.run(ROBOT_COMMANDS, timeout=60)
+    assert r.returncode == 0, r.stdout + r.stderr
+    out = r.stdout
+    assert '- boom\n- stick\n- bucket' in out and 'position: []' in out and \
+        'velocity: []' in out, out
+    efforts = [float(ln[2:]) for ln in out.split('effort:')[1].split('---')[0].splitlines()
+               if ln.startswith('- ')]
+    assert len(efforts) == 3 and all(abs(e) < 1e4 for e in efforts), out
+    ros2.signal_group(robot)  # ros2 topic pub ends on Ctrl-C (its exit code is its own)
+    robot.wait(60)
+    _stop(ros2, p)
+
+
 def check_realtime_priority(ros2, command):
     # docs/realtime.md: "with realtime_priority etc. set"
     (ros2.cwd / 'my_params.yaml').write_text(
@@ -279,6 +326,14 @@ EXAMPLES = {
     '-p command_interface:=forward_command -p command_controller:=effort_controller '
     '-p "command_joints:=[bucket, stick, boom]"': check_ros2_control,
     f'{LAUNCH} mode:=realtime params_file:=my_params.yaml': check_realtime_priority,
+    TRAJECTORY_PUB: check_joint_trajectory,
+    REFERENCE_PUB: check_joint_trajectory,
+    f'ros2 run backhoe_dob controller_node --ros-args --params-file {CFG} -p mode:=realtime '
+    '-p command_interface:=topic_based -p joint_commands_topic:=/robot_joint_commands '
+    '-p "command_joints:=[boom, stick, bucket]" -r joint_states:=/robot_joint_states':
+        check_topic_based,
+    ROBOT_STATES: check_topic_based,
+    ROBOT_COMMANDS: check_topic_based,
     f'{LAUNCH} actuation:=hydraulic record:=true bag_path:=bags/hydraulic':
         check_hydraulic_launch,
 }

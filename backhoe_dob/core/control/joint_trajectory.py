@@ -34,20 +34,21 @@ controller samples, with JTC's semantics:
 The reference is one :class:`~.trajectory.PiecewiseQuintic` (built from its pieces), so the
 controller evaluates it with the same compiled kernel as before; a trajectory with every
 field given and no running one (the dig cycle) is sampled exactly as its
-:class:`~.trajectory.ReferenceTable` is.
+:class:`~.trajectory.ReferenceTable` is.  Pieces of the old reference that ended before
+"now" are dropped at each replacement (stamps only move forward), so a teleop session's
+segment every 20 ms does not grow the reference.
 """
 from __future__ import annotations
 
 from dataclasses import dataclass
-import math
 from typing import Sequence
 
 import numpy as np
 from numpy.typing import NDArray
 
 from ..errors import InputError
-from .trajectory import (PiecewiseQuintic, ReferenceTable, clamped_cubic_derivatives,
-                         quintic_coefficients, segment_matrices)
+from .trajectory import (PiecewiseQuintic, clamped_cubic_derivatives, quintic_coefficients,
+                         segment_matrices)
 
 Array = NDArray[np.float64]
 #: Slack on the limit checks (rounding of a reference planned right at a limit).
@@ -91,11 +92,6 @@ class TrajectoryInput:
     positions: Sequence[Sequence[float]]
     velocities: Sequence[Sequence[float]]
     accelerations: Sequence[Sequence[float]]
-
-    @classmethod
-    def from_table(cls, table: ReferenceTable, stamp_ns: int) -> 'TrajectoryInput':
-        return cls(table.joint_names, stamp_ns, table.t_ns.tolist(), table.q, table.v,
-                   table.a)
 
 
 @dataclass
