@@ -228,6 +228,9 @@ class ControllerNode(Node):
     def on_reference(self, msg: JointTrajectory) -> None:
         traj = msg_to_input(msg)
         if self.state_stamp is None:  # its start ("now" for a zero stamp) needs a state
+            if not self.queued:
+                self.get_logger().info('reference received before any joint_states: taken '
+                                       'with the first')
             self.queued.append(traj)
             return
         self.take_reference(traj)
