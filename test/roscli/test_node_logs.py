@@ -82,17 +82,24 @@ def test_controller_says_the_first_reference_at_info_and_the_next_at_debug(ros_p
     ctl = ros_procs.start_module('backhoe_dob.nodes.controller_node', '--ros-args',
                                  '--log-level', 'controller_node:=debug', name='controller')
     ctl.wait_for_line('controller ready', timeout=60, stream='any')
+    from sensor_msgs.msg import JointState
+
     pub = ros_client.node.create_publisher(JointTrajectory, 'reference_trajectory',
                                            topic_qos('reference_trajectory', writer=True))
+    # a state first: a trajectory is taken at the stamp of the newest state ("now")
+    states = ros_client.node.create_publisher(JointState, 'joint_states', 10)
     msg = reference_to_msg(make_reference(load_config()))
 
     def debug_lines() -> int:
         return len(re.findall(r'\[DEBUG\].*reference received', ctl.stderr() + ctl.stdout()))
     end = time.monotonic() + 60
+    t = 0
     while debug_lines() < 3:
         assert time.monotonic() < end, ctl.output()
+        t += 1_000_000
+        states.publish(_state(t))
         pub.publish(msg)
         ros_client.spin_for(0.2)
     text = ctl.stderr() + ctl.stdout()
-    assert len(re.findall(r'\[INFO\].*reference received: 801 samples, 8.00 s', text)) == 1, \
-        text
+    assert len(re.findall(r'\[INFO\].*reference received: 801 points \(quintic\), 8.00 s',
+                          text)) == 1, text
