@@ -36,6 +36,7 @@ GIVEN = {
         'cycle_waypoints')].default],
     'command_controller': 'my_effort_controller',
     'command_joints': ['bucket', 'stick', 'boom'],
+    'joint_commands_topic': 'my_joint_commands',
     'bag_path': '/tmp/backhoe-test-bag-path',
     'record_topics': ['joint_states', 'reference_trajectory', 'disturbance_estimate',
                       'disturbance_true', 'clock'],
@@ -54,7 +55,8 @@ GIVEN = {
 #: What a value needs to be read: the settings the table's `when` names, and those a
 #: relation asks for (forward_command needs realtime).
 NEEDS = {'command_interface': {'mode': 'realtime'},
-         'command_controller': {'mode': 'realtime'}, 'command_joints': {'mode': 'realtime'}}
+         'command_controller': {'mode': 'realtime'}, 'command_joints': {'mode': 'realtime'},
+         'joint_commands_topic': {'mode': 'realtime'}}
 
 
 def alternative(spec):
