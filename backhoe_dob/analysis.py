@@ -17,7 +17,10 @@ Plans.  ``reference_trajectory`` may carry many plans (the dig cycle once; a tel
 a segment every 20 ms).  The plan in force at stamp t is the one with the latest
 ``header.stamp`` <= t (of plans with equal stamps, the one received last), evaluated at
 ``t - header.stamp`` and holding its first and last point outside its knots, as the
-controller does.  A plan the controller would reject (joints that do not match, fewer than
+controller does (a plan stamped −1 ns is one that starts at t = 0, written so because a
+zero stamp means "now": :func:`~.core.control.joint_trajectory.from_wire`).  The
+controller's splice of a new plan onto the running one (its lead-in from the running
+sample) is not replayed: a plan rules from its stamp as its own values say.  A plan the controller would reject (joints that do not match, fewer than
 two points, times not increasing, non-finite values) is skipped, so the previous one stays
 in force.  States before the first plan's stamp have no reference: they are left out of the
 metrics and the report says how many.  The controller switches when a plan *arrives*, not at
