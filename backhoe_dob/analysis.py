@@ -17,7 +17,10 @@ Plans.  ``reference_trajectory`` may carry many plans (the dig cycle once; a tel
 a segment every 20 ms).  The plan in force at stamp t is the one with the latest
 ``header.stamp`` <= t (of plans with equal stamps, the one received last), evaluated at
 ``t - header.stamp`` and holding its first and last point outside its knots, as the
-controller does.  A plan the controller would reject (joints that do not match, fewer than
+controller does (a plan stamped −1 ns is one that starts at t = 0, written so because a
+zero stamp means "now": :func:`~.core.control.joint_trajectory.from_wire`).  The
+controller's splice of a new plan onto the running one (its lead-in from the running
+sample) is not replayed: a plan rules from its stamp as its own values say.  A plan the controller would reject (joints that do not match, fewer than
 two points, times not increasing, non-finite values) is skipped, so the previous one stays
 in force.  States before the first plan's stamp have no reference: they are left out of the
 metrics and the report says how many.  The controller switches when a plan *arrives*, not at
@@ -38,6 +41,7 @@ from .bag.reader import open_bag
 from .bag.schemas import BagError
 from .core.errors import BackhoeError
 from .core.metrics import RunMetrics
+from .core.control.joint_trajectory import from_wire
 from .core.control.trajectory import ReferenceTable, quintic_coefficients
 from .topics import ANALYSIS_TOPICS, PAYLOAD_TOPICS, bare
 
@@ -186,7 +190,7 @@ def _plan_table(msg: Any, names: tuple[str, ...] | None) -> tuple[int, Reference
                 raise BagError(f'a plan point lacks {len(joints)} {key}')
             arrays.append(np.array(rows).reshape(len(pts), len(joints))[:, perm])
         stamp = msg.header.stamp
-        start = int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
+        start, t = from_wire(int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec), t)
         return start, ReferenceTable(t_ns=t, q=arrays[0], v=arrays[1], a=arrays[2],
                                      joint_names=tuple(order))
     except BackhoeError:

@@ -7,7 +7,16 @@ With ``command_interface: forward_command`` it drives a ros2_control robot inste
 ``joint_states`` as ``joint_state_broadcaster`` publishes it (every joint of the robot; the
 others are ignored) and the command as ``std_msgs/Float64MultiArray`` on
 ``<command_controller>/commands`` in ``command_joints`` order, what an effort
-``forward_command_controller`` takes (docs/ros2.md).
+``forward_command_controller`` takes (docs/ros2.md).  With ``command_interface:
+topic_based`` it commands a robot (a simulator) as ``topic_based_ros2_control`` does:
+``sensor_msgs/JointState`` on ``joint_commands_topic``, every joint named, efforts only,
+QoS depth 1; its ``joint_states`` read best effort, as that plugin reads its robot's.
+
+``reference_trajectory`` (and ``~/joint_trajectory``, volatile, where one sends a
+``joint_trajectory_controller`` its trajectories) is taken from anyone as that controller takes a
+trajectory (core :mod:`~backhoe_dob.core.control.joint_trajectory`: start, replacement,
+interpolation, refusals); "now" is the stamp of the latest ``joint_states``, so one that
+arrives before any state waits for the first.
 
 Lockstep: the command for the state at t_k waits for the estimate stamped t_k (unless
 ``use_dob`` is false), exactly as the offline simulator orders them.  Realtime: each state
@@ -29,6 +38,7 @@ that moment, and a fifth node would add a hop each way to every cycle.
 """
 from __future__ import annotations
 
+import dataclasses
 import time
 
 import numpy as np
@@ -38,15 +48,17 @@ from trajectory_msgs.msg import JointTrajectory
 
 from ..core.errors import BackhoeError, InputError
 from ..core.build import make_controller, make_force_loop, make_nominal_model
+from ..core.control.joint_trajectory import JointTrajectoryTracker, TrajectoryInput
 from ..core.control.supervision import (HOLD_FRAME, CompensationFader, PlanClock, StampGate,
                                         Watchdog, implausible_state)
 from .conversions import (JointStateWire, accept_raw_joint_state, decode_pressures,
-                          msg_to_reference)
+                          msg_to_input)
 from .diagnostics import OK, WARN, Diagnostics
 from .lifecycle import LoopNode
 from .params import NodeParameters, check_params_files
-from ..topics import FORWARD_COMMANDS, chamber_names
-from .ros_util import (ThrottledLogger, run_node, stamp_to_ns, topic_qos)
+from ..topics import (FORWARD_COMMANDS, JTC_TRAJECTORY, TOPIC_BASED_COMMANDS,
+                      TOPIC_BASED_STATES_READ, chamber_names)
+from .ros_util import ThrottledLogger, run_node, topic_qos
 from .runtime import create_wall_timer
 
 
@@ -102,6 +114,7 @@ class ControllerNode(LoopNode):
         self.log = ThrottledLogger(self.get_logger())
         self.diag = Diagnostics(self)
         self.forward = cfg.values['command_interface'] == 'forward_command'
+        self.topic_based = cfg.values['command_interface'] == 'topic_based'
         # actuation: hydraulic: the inner force loop turns each torque into spool commands
         self.inner = make_force_loop(cfg, self.model) if cfg.actuation == 'hydraulic' else None
         self.valve_pub = None
@@ -113,6 +126,15 @@ class ControllerNode(LoopNode):
             self._cmd = Float64MultiArray()
             self.pub = self.create_publisher(Float64MultiArray, self.command_topic, topic_qos(
                 FORWARD_COMMANDS.name, writer=True, mode=cfg.mode))
+        elif self.topic_based:
+            # topic_based_ros2_control's robot side: JointState efforts on its
+            # joint_commands_topic, every joint named, position and velocity empty
+            order = list(cfg.values['command_joints']) or self.names
+            self.command_order = np.array([self.names.index(n) for n in order])
+            self.command_topic = cfg.values['joint_commands_topic']
+            self.wire_commands = JointStateWire(order, ('effort',))
+            self.pub = self.create_publisher(JointState, self.command_topic, topic_qos(
+                TOPIC_BASED_COMMANDS.name, writer=True, mode=cfg.mode))
         else:
             self.command_topic = 'effort_command'
             self.pub = self.create_publisher(JointState, 'effort_command', topic_qos(
@@ -124,27 +146,38 @@ class ControllerNode(LoopNode):
         # realtime answers the newest state only: after a stall, a backlog of old states
         # would be answered one by one, each command already stale when it is sent
         me = dict(node='controller_node', mode=cfg.mode)
-        self.create_subscription(JointState, 'joint_states', self.on_state,
-                                 topic_qos('joint_states', **me), raw=True)
+        # topic_based: read as topic_based_ros2_control reads its robot (best effort)
+        self.create_subscription(JointState, 'joint_states', self.on_state, topic_qos(
+            'joint_states', **me, read_as=TOPIC_BASED_STATES_READ if self.topic_based
+            else None), raw=True)
         self.create_subscription(JointState, 'disturbance_estimate', self.on_estimate,
                                  topic_qos('disturbance_estimate', **me), raw=True)
         # raw CDR both ways on the 1 kHz topics (JointStateWire: ~50 us a message less)
         self.wire_state = JointStateWire(self.names, ('position', 'velocity'),
                                          layout=('position', 'velocity', 'effort'),
                                          frame_ids=('', HOLD_FRAME),
-                                         allow_extra=self.forward)
+                                         allow_extra=self.forward or self.topic_based)
         self.wire_effort = JointStateWire(self.names, ('effort',))
         self.create_subscription(JointTrajectory, 'reference_trajectory', self.on_reference,
                                  topic_qos('reference_trajectory', **me))
+        # and where one sends a joint_trajectory_controller a trajectory (volatile)
+        self.create_subscription(JointTrajectory, JTC_TRAJECTORY.name, self.on_reference,
+                                 topic_qos(JTC_TRAJECTORY.name, **me))
         self.press_stamp: int | None = None
         self.press = None
         if self.inner is not None:
             self.wire_pressures = JointStateWire(chamber_names(self.names), ('effort',))
             self.create_subscription(JointState, 'chamber_pressures', self.on_pressures,
                                      topic_qos('chamber_pressures', **me), raw=True)
-        self.sampler = None
-        self.ref_start_ns = 0
+        # reference_trajectory from anyone, as joint_trajectory_controller takes it
+        m = self.model
+        self.tracker = JointTrajectoryTracker(self.names, m.lower, m.upper,
+                                              self.reference_velocity_limit(cfg),
+                                              cfg.values['start_tolerance'],
+                                              kernels=cfg.kernels)
+        self.queued: list[TrajectoryInput] = []  # arrived before any state: "now" unknown
         self.state_stamp: int | None = None
+        self.state_q: np.ndarray | None = None
         # the state to answer: (stamp, q, v, its reference sample or None until sampled)
         self.pending: tuple[int, np.ndarray, np.ndarray, tuple | None] | None = None
         # the pending state's time in the plan: its stamp less the plant's holds so far
@@ -173,6 +206,8 @@ class ControllerNode(LoopNode):
         """New gains, limits or use_dob take effect from the next command."""
         self.cfg = cfg
         self.controller = make_controller(cfg, self.model)
+        self.tracker.start_tolerance = float(cfg.values['start_tolerance'])
+        self.tracker.velocity_limit = self.reference_velocity_limit(cfg)
         self.fader.timeout_ns = int(cfg.estimate_timeout * 1e9)
         self.fader.fade_ns = int(cfg.estimate_fade_time * 1e9)
         self.state_watch.timeout_ns = int(cfg.state_timeout * 1e9)
@@ -182,6 +217,11 @@ class ControllerNode(LoopNode):
         self.est_gate.stale_ns = int(cfg.estimate_timeout * 1e9)
         self.get_logger().info(f'gains now kp {cfg.kp.tolist()} kd {cfg.kd.tolist()} '
                                f'use_dob {cfg.use_dob}')
+
+    def reference_velocity_limit(self, cfg) -> np.ndarray:
+        """What a reference_trajectory's rates are checked against."""
+        lim = self.model.velocity_limit
+        return lim if cfg.values['check_velocity_limits'] else np.full_like(lim, np.inf)
 
     # -- inputs --------------------------------------------------------------------------
     def implausible(self, arrays) -> str | None:
@@ -198,23 +238,41 @@ class ControllerNode(LoopNode):
         return None
 
     def on_reference(self, msg: JointTrajectory) -> None:
+        traj = msg_to_input(msg)
+        if self.state_stamp is None:  # its start ("now" for a zero stamp) needs a state
+            if not self.queued:
+                self.get_logger().info('reference received before any joint_states: taken '
+                                       'with the first')
+            self.queued.append(traj)
+            return
+        self.take_reference(traj)
+
+    def take_reference(self, traj: TrajectoryInput) -> None:
+        """The trajectory as the reference from its start, or refused with the reason."""
+        check = None if self.inner is None else (  # no dead centre of a cylinder on the way
+            lambda q: self.inner.hyd.check_travel(q.min(axis=0), q.max(axis=0)))
+        # the tracker keeps the plan's time (the states' stamps less the holds so far,
+        # hold_pauses_plan): "now" is the newest state's, a given start moves with the holds
+        paused = self.plan_clock.paused_ns
+        if paused and traj.stamp_ns != 0:
+            traj = dataclasses.replace(traj, stamp_ns=traj.stamp_ns - paused)
         try:
-            table = msg_to_reference(msg, self.names)
-            if self.inner is not None:  # no dead centre of a cylinder on the way
-                self.inner.hyd.check_travel(table.q.min(axis=0), table.q.max(axis=0))
+            got = self.tracker.receive(traj, self.plan_ns, self.state_q, check=check)
         except BackhoeError as exc:
             self.diag.count('references_rejected')
             self.get_logger().error(f'rejected reference_trajectory: {exc}')
             return
-        self.sampler = table.sampler(kernels=self.cfg.kernels)
-        # its start in the plan's time: the holds before it do not delay it
-        self.ref_start_ns = stamp_to_ns(msg.header.stamp) - self.plan_clock.paused_ns
         first = self.diag.counts.get('references_accepted', 0) == 0
         self.diag.count('references_accepted')
-        text = f'reference received: {len(table.t_ns)} samples, {table.duration:.2f} s'
-        # the first at INFO; then DEBUG: in teleop a segment arrives every 20 ms (wall), and
+        # when the running trajectory took over (its start, in the states' clock)
+        self.diag.values['reference_start'] = f'{(got["start_ns"] + paused) * 1e-9:.9f}'
+        text = (f'reference received: {got["points"]} points ({got["interpolation"]}'
+                f'{", from the running reference" if got["lead_in"] else ""}), '
+                f'{got["duration"]:.2f} s from {got["start_ns"] * 1e-9:.3f} s')
+        # the first at INFO, and one sent to start now (someone else's: the trajectory node
+        # stamps its plans); then DEBUG: in teleop a segment arrives every 20 ms (wall), and
         # the trajectory node says at INFO what it publishes and when its mode changes
-        if first:
+        if first or traj.stamp_ns == 0:
             self.get_logger().info(text)
         else:
             self.get_logger().debug(text)
@@ -252,10 +310,12 @@ class ControllerNode(LoopNode):
         if got is None:
             return
         (q, v), stamp, frame_id = got
-        self.state_stamp = stamp
+        self.state_stamp, self.state_q = stamp, q
         self.plan_ns = self.plan_clock.update(stamp, frame_id == HOLD_FRAME)
         self.state_watch.feed(now)
         self.diag.count('states_accepted')
+        while self.queued:  # only before the first state: nothing pending yet
+            self.take_reference(self.queued.pop(0))
         self.pending = (stamp, q, v, None)
         self.try_command()
 
@@ -265,7 +325,7 @@ class ControllerNode(LoopNode):
             self.diag.count('states_unanswered_inactive')
             return
         stamp, q, v, ref = self.pending
-        if self.sampler is None:
+        if self.tracker.plan is None:
             self.log.warning('noref', 'no reference_trajectory yet: not commanding')
             return
         use_dob = self.cfg.use_dob
@@ -279,7 +339,7 @@ class ControllerNode(LoopNode):
             weight = self.fader.update(time.monotonic_ns(), self.est_arrival_ns)
             hat = self.est * weight if (use_dob and weight > 0.0) else None
         if ref is None:
-            ref = self.sampler.evaluate((self.plan_ns - self.ref_start_ns) * 1e-9)
+            ref = self.tracker.sample(self.plan_ns)
         try:
             tau = self.controller.update(q, v, ref[0], ref[1], ref[2], hat)
             u = None if self.inner is None else self.inner.update(q, v, self.press, tau,
@@ -296,6 +356,8 @@ class ControllerNode(LoopNode):
         if self.forward:
             self._cmd.data = (tau if u is None else u)[self.command_order].tolist()
             self.pub.publish(self._cmd)
+        elif self.topic_based:
+            self.pub.publish(self.wire_commands.encode(stamp, tau[self.command_order]))
         else:
             if u is not None:  # the spools first: the plant waits for them
                 self.valve_pub.publish(self.wire_valve.encode(stamp, u))
