@@ -137,5 +137,7 @@ def test_a_trajectory_sent_mid_run_takes_over_without_a_torque_step(ros_procs, r
     assert np.all(jump > 100 * before)
     # and the arm went where the new trajectory said
     st = {s: q for s, q in states}
-    final = st[max(s for s in st if s * 1e-9 <= sent_at + 1.6)]
+    # (its last point is 1.2 s after its start, which is when it arrived: up to 0.5 s of
+    # lockstep sim time after it was sent on a loaded machine)
+    final = st[max(s for s in st if s * 1e-9 <= start + 1.25)]
     assert np.all(np.abs(final - goal) < 0.01), (final, goal)
