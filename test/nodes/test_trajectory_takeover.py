@@ -3,8 +3,10 @@
 The running dig cycle is taken over by a script's trajectory (zero stamp: start now;
 positions only) without a step in the commanded torque: the bound tested is that the
 change of effort_command from the period before the takeover to the takeover's own period
-is within the largest one-period change the running cycle itself caused in the second
-before (the controller's response to its own reference), while a step takeover (the
+is within twice the largest one-period change the running cycle itself caused in the
+second before (the controller's response to its own reference; a takeover period is then
+one more such period: it measured 0.96-1.0 of that largest once, 0.3-0.5 in others, so
+"within it" alone would fail on a cycle whose torque rate is rising), while a step takeover (the
 reference jumping to the new first point) would change the torque by about K_p·M·Δq,
 hundreds of times more.  The takeover's period is the controller's ``reference_start``
 on diagnostics.  A trajectory that starts far from the running reference
@@ -133,7 +135,7 @@ def test_a_trajectory_sent_mid_run_takes_over_without_a_torque_step(ros_procs, r
           f'{np.round(before, 3).tolist()}, at the takeover {np.round(at, 3).tolist()}, '
           f'largest in the 0.7 s after {np.round(step[k:k + 700].max(axis=0), 3).tolist()}; '
           f'a step takeover ~ {np.round(jump, 0).tolist()}')
-    assert np.all(at <= before), (at, before)
+    assert np.all(at <= 2.0 * before), (at, before)
     assert np.all(jump > 100 * before)
     # and the arm went where the new trajectory said
     st = {s: q for s, q in states}
