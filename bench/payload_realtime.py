@@ -57,6 +57,7 @@ def _realtime(preset: str, duration: float, priority: int, domain: int, bag: Pat
     load0 = os.getloadavg()[0]
     r = subprocess.run([sys.executable, '-m', 'backhoe_dob.cli', 'run', '--mode', 'realtime',
                         '--preset', preset, *sets, '--set', f'realtime_priority={priority}',
+                        '--set', 'check_velocity_limits=false',  # the tests' fast tare swing
                         '--duration', str(duration), '--bag', str(bag), '--json'],
                        env=env, cwd=REPO_ROOT, capture_output=True, text=True,
                        timeout=20 * duration + 120)

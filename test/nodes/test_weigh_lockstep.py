@@ -43,7 +43,9 @@ def test_lockstep_weighs_three_unlike_swings_as_simulate_does(tmp_path):
     bag = tmp_path / 'bag'
     sets = [a for k, v in SETTINGS.items() for a in ('--set', f'{k}={json.dumps(v)}')]
     r = subprocess.run([sys.executable, '-m', 'backhoe_dob.cli', 'run', '--preset',
-                        'dig-swing-dump-mismatch', *sets, '--duration', str(duration),
+                        'dig-swing-dump-mismatch', *sets,
+                        '--set', 'check_velocity_limits=false',  # the tare swings fast
+                        '--duration', str(duration),
                         '--bag', str(bag), '--json'],
                        env=ros_env(allocate_domain_id()), cwd=REPO_ROOT, capture_output=True,
                        text=True, timeout=1400)
