@@ -181,7 +181,7 @@ class ControllerNode(LoopNode):
         # the state to answer: (stamp, q, v, its reference sample or None until sampled)
         self.pending: tuple[int, np.ndarray, np.ndarray, tuple | None] | None = None
         # the pending state's time in the plan: its stamp less the plant's holds so far
-        self.plan_clock = PlanClock(cfg.hold_pauses_plan and not self.lockstep,
+        self.plan_clock = PlanClock(self.pauses_plan(cfg),
                                     hold_delay_ns=int(cfg.command_timeout * 1e9))
         self.plan_ns = 0
         self.est_stamp: int | None = None
@@ -202,6 +202,12 @@ class ControllerNode(LoopNode):
             f'{self.resolve_topic_name(self.command_topic)}'
             + (' (spools, valve_command)' if self.valve_pub is not None else ''))
 
+    def pauses_plan(self, cfg) -> bool:
+        """hold_pauses_plan acts on the suite's own plant in realtime (its states say when it
+        held); a ros2_control robot's holds and joint_states rate are its own."""
+        return cfg.hold_pauses_plan and not self.lockstep and not (self.forward
+                                                                   or self.topic_based)
+
     def reconfigure(self, cfg) -> None:
         """New gains, limits or use_dob take effect from the next command."""
         self.cfg = cfg
@@ -212,7 +218,7 @@ class ControllerNode(LoopNode):
         self.fader.fade_ns = int(cfg.estimate_fade_time * 1e9)
         self.state_watch.timeout_ns = int(cfg.state_timeout * 1e9)
         self.state_gate.stale_ns = int(cfg.state_timeout * 1e9)
-        self.plan_clock.enabled = cfg.hold_pauses_plan and not self.lockstep
+        self.plan_clock.enabled = self.pauses_plan(cfg)
         self.plan_clock.hold_delay_ns = int(cfg.command_timeout * 1e9)
         self.est_gate.stale_ns = int(cfg.estimate_timeout * 1e9)
         self.get_logger().info(f'gains now kp {cfg.kp.tolist()} kd {cfg.kd.tolist()} '

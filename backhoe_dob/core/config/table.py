@@ -251,7 +251,8 @@ PARAMS: tuple[ParamSpec, ...] = (
     _p('hold_pauses_plan', 'controller_node', True,
        'A hydraulic hold of the plant (states marked hydraulic_hold: a link cut, a stall) '
        'pauses the reference, which resumes where it was when the hold ends; false: the '
-       'reference runs on and the arm catches up (docs/deployment.md)', runtime=True,
+       'reference runs on and the arm catches up (docs/deployment.md; the suite\'s plant '
+       'only: not with command_interface forward_command or topic_based)', runtime=True,
        reads='realtime'),
     # ros2_control: joint_states from joint_state_broadcaster, commands to an effort
     # forward_command_controller (docs/ros2.md)
