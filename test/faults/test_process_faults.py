@@ -417,4 +417,8 @@ def test_a_hold_pauses_the_plan_and_the_arm_resumes_from_where_it_stopped(
         assert runs_on > 3.0 * paused, (runs_on, paused)
         assert ctl_status.count('commands_saturated') == saturated
     else:
-        assert paused > 3.0 * envelope + slack, (paused, envelope)
+        # (mirrored: tracked as closely as before against the reference that ran on, and far
+        # from the paused one.  Not "far against the envelope": a loaded machine's own short
+        # hold in the second before leaves the arm behind there, 0.066 rad measured once)
+        assert runs_on <= 3.0 * envelope + slack, (runs_on, envelope)
+        assert paused > 3.0 * runs_on + slack, (paused, runs_on)

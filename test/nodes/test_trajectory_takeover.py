@@ -105,6 +105,7 @@ def test_a_trajectory_sent_mid_run_takes_over_without_a_torque_step(ros_procs, r
 
     assert ros_client.spin_until(lambda: last() >= T_TAKEOVER, HANG), last()
     sent_at = last()
+    cmds_sent_ns = cmds[-1][0]
     goal = sampler.evaluate(sent_at + 0.6)[0] + OFFSET
     send([(0.6, goal), (1.2, goal)])
     assert ros_client.spin_until(lambda: int(_counts(diags).get('references_accepted', 0))
@@ -122,7 +123,9 @@ def test_a_trajectory_sent_mid_run_takes_over_without_a_torque_step(ros_procs, r
     ts = t[1:]
     # the takeover: the state the trajectory started at ("now" when it arrived)
     start = float(_counts(diags)['reference_start'])
-    assert sent_at <= start < sent_at + 0.5, (sent_at, start)
+    # in whole nanoseconds: the stamp in seconds times 1e-9 can round above the same stamp
+    # printed as a decimal (4.4990000000000006 against 4.499 once)
+    assert cmds_sent_ns <= round(start * 1e9) < cmds_sent_ns + 500_000_000, (sent_at, start)
     k = int(np.flatnonzero(np.isclose(ts, start, atol=1e-7))[0])
     at = step[k]
     before = step[(ts >= start - 1.0) & (ts < start)].max(axis=0)
