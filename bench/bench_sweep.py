@@ -26,8 +26,12 @@ Reported per engine, from one process so the two compare under the same load:
 ``backhoe-dob sweep`` does up to its tables: the imports, reading and expanding the spec,
 the pool's start-up, the runs and the tables (`CLI_SWEEP`: the command without its report,
 whose SALib indices are another matter), in interleaved rounds, each round after one
-``simulate`` in this process; the aggregate is simulated seconds over that process's wall
-time::
+``simulate`` in this process (the median of three after a first).  Three ratios to that
+simulate, each round: the **loop**'s, as the sweep's own speed line counts its aggregate
+(simulated seconds over the runs' wall time; the issue's 108x was this one); **with
+start-up**, also counting what the pool's start and warm-up still cost once the spec is
+expanded (the start overlaps the expansion); and the **whole process**, from interpreter
+start to the tables written::
 
     PYTHONPATH=. .venv/bin/python bench/bench_sweep.py --runs 96 --repeat 3 \\
         --tree before=/tmp/before --tree after=.
@@ -81,17 +85,23 @@ def worker_pids(engine) -> list[int]:
     return list(engine.client.run(os.getpid).values())
 
 
-def simulate_rate() -> tuple[float, float]:
-    """Real-time factor of one ``simulate`` of the bench's base cycle (tuned, fused): by
-    wall time and by this process's CPU time (which a shared machine's load does not
-    inflate)."""
+def simulate_rate(repeat: int = 3) -> tuple[float, float]:
+    """Real-time factor of one ``simulate`` of the bench's base cycle (tuned, fused), as
+    ``simulate`` reports it (its loop's wall time): the median of `repeat` calls after a
+    first one (so its imports and first-call costs do not flatter the sweep), by wall time
+    and by this process's CPU time (which a shared machine's load does not inflate)."""
+    import statistics
     from backhoe_dob.core.config import load_config
     from backhoe_dob.core.sim.simulator import simulate
-    cfg = load_config(preset='tuned')
-    cpu = time.process_time()
-    r = simulate(cfg)
-    cpu = time.process_time() - cpu
-    return r.sim_seconds / r.wall_seconds, r.sim_seconds / cpu
+    simulate(load_config(preset='tuned'))
+    wall, cpu = [], []
+    for _ in range(repeat):
+        cfg = load_config(preset='tuned')
+        c = time.process_time()
+        r = simulate(cfg)
+        cpu.append(r.sim_seconds / (time.process_time() - c))
+        wall.append(r.sim_seconds / r.wall_seconds)
+    return statistics.median(wall), statistics.median(cpu)
 
 
 def measure(kind: str, spec, runs, workers: int, tmp: Path) -> dict:
@@ -169,21 +179,30 @@ def cli_rounds(trees: list[tuple[str, Path]], n: int, rounds: int, tmp: Path) ->
             o = json.loads(p.stdout)
             cpu = o['cpu_s']  # this process's own and the workers' runs (not their start)
             agg = o['sim_s'] / wall
+            # as the sweep's own speed line has it: the runs' wall time (the loop), and
+            # with the pool's start-up and warm-up in this process
+            loop = o['sim_s'] / o['wall_s'] / single
+            started = o['sim_s'] / (o['wall_s'] + o['startup_s']) / single
             rows.append(dict(tree=name, agg=agg, ratio=agg / single, wall=wall, cpu=cpu,
-                             per_cpu_ratio=o['sim_s'] / cpu / single_cpu))
+                             per_cpu_ratio=o['sim_s'] / cpu / single_cpu, loop=loop,
+                             started=started))
             print(f'round {rnd} {name:8s} process {wall:5.2f} s wall, {cpu:5.2f} s CPU: '
                   f'{agg:4.0f}x aggregate; one simulate {single:4.0f}x ({single_cpu:4.0f}x per '
                   f'CPU s): sweep/simulate {agg / single:.2f} (per CPU s '
                   f'{rows[-1]["per_cpu_ratio"]:.2f}); sweep loop {o["wall_s"]:.2f} s + '
-                  f'{o["startup_s"]:.2f} s start-up; load {before} -> {loadavg()}', flush=True)
+                  f'{o["startup_s"]:.2f} s start-up: loop/simulate {loop:.2f}, with start-up '
+                  f'{started:.2f}; load {before} -> {loadavg()}', flush=True)
     print('\nmedian [range] over the rounds')
     for name, _ in trees:
         got = [r for r in rows if r['tree'] == name]
         if not got:
             continue
-        ratio = [r['ratio'] for r in got]
-        print(f'{name:8s} sweep/simulate {np.median(ratio):.2f} [{min(ratio):.2f}-'
-              f'{max(ratio):.2f}]  process {np.median([r["wall"] for r in got]):.2f} s wall, '
+        def span(key):
+            x = [r[key] for r in got]
+            return f'{np.median(x):.2f} [{min(x):.2f}-{max(x):.2f}]'
+        print(f'{name:8s} sweep/simulate: loop {span("loop")}, with start-up '
+              f'{span("started")}, whole process {span("ratio")};  process '
+              f'{np.median([r["wall"] for r in got]):.2f} s wall, '
               f'{np.median([r["cpu"] for r in got]):.2f} s CPU; per CPU s '
               f'{np.median([r["per_cpu_ratio"] for r in got]):.2f}')
 
