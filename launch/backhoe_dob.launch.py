@@ -15,7 +15,10 @@ run the cycle; auto = true in lockstep), ``composed`` (true | false: the four su
 one process, one executor: the faster lockstep; in realtime on 2 cores the four processes at
 real-time priority keep 1 kHz better, see docs/realtime.md), ``lifecycle`` (autostart |
 managed: controller and observer start unconfigured and the launch configures, then
-activates them through their lifecycle services, docs/ros2.md "Lifecycle").
+activates them through their lifecycle services, docs/ros2.md "Lifecycle"),
+``use_sim_time`` (true | false: rclpy's own parameter, given to every node; the recorder
+then logs each message at the latest ``/clock``, as ``ros2 bag record --use-sim-time``; the
+loop nodes time everything by the states' stamps either way, docs/ros2.md "Sim time").
 
 ``preset``, ``mode``, ``cycle``, ``use_dob``, ``actuation`` and ``lifecycle`` are empty by default, which means: as
 ``params_file`` has it. Only an argument given on the command line reaches the nodes (in a
@@ -50,7 +53,8 @@ BOOLS = ('true', 'false')
 #: Arguments that set a parameter of the same name, empty = as params_file has it.
 PARAMETERS = ('preset', 'mode', 'cycle', 'use_dob', 'actuation', 'lifecycle')
 #: Arguments of the launch itself, and the values each may take.
-CHOICES = {'record': BOOLS, 'composed': BOOLS, 'exit_when_done': ('auto', *BOOLS)}
+CHOICES = {'record': BOOLS, 'composed': BOOLS, 'exit_when_done': ('auto', *BOOLS),
+           'use_sim_time': ('', *BOOLS)}
 #: The lifecycle nodes, which lifecycle:=managed brings up (configure, then activate).
 MANAGED = ('observer_node', 'controller_node')
 
@@ -160,7 +164,9 @@ def _graph(context, share, declared):
     extra = {'plant_node': plant,
              'controller_node': {k: v for k, v in given.items() if k == 'use_dob'},
              'recorder_node': {'bag_path': arg['bag_path']} if arg['bag_path'] else {}}
-    overrides = {name: dict(shared, **extra.get(name, {}))
+    # rclpy's own parameter, for every node (not the suite's: the loader never sees it)
+    ros_own = {'use_sim_time': arg['use_sim_time'] == 'true'} if arg['use_sim_time'] else {}
+    overrides = {name: dict(shared, **extra.get(name, {}), **ros_own)
                  for name in GRAPH + ('recorder_node',)}
     managed = MANAGED if cfg.values['lifecycle'] == 'managed' else ()
     nodes = {}
@@ -276,6 +282,11 @@ def generate_launch_description():
                                           'configures, then activates them (a failed '
                                           'configure ends it); empty = as params_file has '
                                           'it (autostart unless it says managed)'),
+        DeclareLaunchArgument('use_sim_time', default_value='',
+                              description='true or false, for every node: the recorder logs '
+                                          'at the latest /clock (the loop nodes are timed by '
+                                          "the states' stamps either way); empty = as "
+                                          'params_file has it (false unless it says true)'),
         DeclareLaunchArgument('composed', default_value='false',
                               description='true or false: plant, trajectory, controller and '
                                           'observer in one process (composed_node)'),

@@ -9,6 +9,12 @@ in rosbag2's bags).  The bag closes chunks every ``flush_period`` (and a timer f
 quiet topics), so a SIGKILL loses at most that much; SIGINT/SIGTERM finalize the files with
 their summary and index and write ``metadata.yaml``.  ``max_bag_size``/``max_bag_duration``
 split the bag into several files like ``ros2 bag record``.
+
+With ``use_sim_time:=true`` (rclpy's own parameter) the log time is the node's ROS time when
+the message is taken, the latest ``/clock``, as ``ros2 bag record --use-sim-time`` logs it:
+a bag of a simulation then plays back on its own time line.  Messages taken before the first
+``/clock`` are logged at 0 (rosbag2 does not subscribe until then; here nothing is dropped);
+our plant's first ``/clock`` is 0 too.
 """
 from __future__ import annotations
 
@@ -83,15 +89,20 @@ class Recorder:
         ``none``, ``lz4`` or ``zstd`` chunks.
     max_bag_size, max_bag_duration
         Split the bag (bytes, seconds; 0 = never).
+    sim_time : bool
+        Log times from the node's ROS clock (``use_sim_time``: the latest ``/clock``)
+        instead of the middleware's receive timestamps.
     """
 
     def __init__(self, node: Node, path: str | Path, topics, *,
-                 custom_data: dict[str, str] | None = None, **bag_options) -> None:
+                 custom_data: dict[str, str] | None = None, sim_time: bool = False,
+                 **bag_options) -> None:
         unknown = [t for t in topics if t not in TOPIC_BY_NAME]
         if unknown:
             raise ConfigError(f'recorder: unknown topic {unknown[0]!r}; known: '
                               f'{", ".join(TOPIC_BY_NAME)}')
         self.node = node
+        self.sim_time = bool(sim_time)
         # bag_options: BagWriter's, from the parameters (backhoe_dob.bag.options)
         self.bag = BagWriter(path, custom_data=custom_data, **bag_options)
         self.counts: dict[str, int] = {}
@@ -136,14 +147,20 @@ class Recorder:
         counts = self.counts
         declared = self._declared
         now = time.time_ns
+        clock = self.node.get_clock()
 
         def on_message(data: bytes, info: dict) -> None:
             # the middleware's receive and source timestamps (rmw_message_info_t), as
-            # rosbag2 records them; the wall clock only if the rmw gives none
-            log = info['received_timestamp'] or now()
+            # rosbag2 records them; the wall clock only if the rmw gives none; with sim
+            # time the ROS clock's now, as rosbag2 with --use-sim-time
+            if self.sim_time:  # the source timestamp is wall time: publish time = log time
+                log = pub = clock.now().nanoseconds
+            else:
+                log = info['received_timestamp'] or now()
+                pub = info['source_timestamp'] or log
             if resolved not in declared:
                 self._declare(resolved)
-            write(resolved, data, log, info['source_timestamp'] or log)
+            write(resolved, data, log, pub)
             counts[resolved] += 1
         return on_message
 
@@ -183,9 +200,11 @@ class RecorderNode(Node):
         path = Path(cfg['bag_path']) if cfg['bag_path'] else default_bag_path()
         topics = list(cfg['record_topics']) or [t.name for t in TOPICS]
         # a hydraulic run's configuration, for the energy analyze reports
+        sim_time = bool(self.get_parameter('use_sim_time').value)
         self.recorder = Recorder(self, path, topics, custom_data=hydraulic_labels(cfg) or None,
-                                 **bag_options(cfg))
-        self.get_logger().info(f'recording {len(topics)} topics into {path}')
+                                 sim_time=sim_time, **bag_options(cfg))
+        self.get_logger().info(f'recording {len(topics)} topics into {path}'
+                               + (' (log times: /clock, use_sim_time)' if sim_time else ''))
 
     def destroy_node(self) -> None:
         self.recorder.close()

@@ -384,3 +384,50 @@ def test_recorder_takes_both_times_from_the_message_info_and_qos_from_the_publis
     # never received: declared at close with the publishers known then (none)
     assert topics['/effort_command'].offered_qos_profiles == []
     assert topics['/effort_command'].message_count == 0
+
+
+def test_with_use_sim_time_the_recorder_logs_each_message_at_the_clock_topics_time(
+        ros_procs, ros_client, tmp_path):
+    """As ``ros2 bag record --use-sim-time``: the log time is the node's ROS time when a
+    message is taken (the latest ``/clock``), so a simulation's bag plays back on its own
+    time line.  A lockstep graph's sim time starts at 0: the log times follow its stamps,
+    never go back, and are nowhere near the wall clock's epoch."""
+    from faults import start_graph
+    from mcap.reader import make_reader
+    from sensor_msgs.msg import JointState
+
+    from backhoe_dob.bag.cdr import decode_joint_state
+    from backhoe_dob.nodes.ros_util import STATE_QOS
+
+    bag = tmp_path / 'simbag'
+    rec = ros_procs.start_module('backhoe_dob.nodes.recorder_node', '--ros-args', '-p',
+                                 'use_sim_time:=true', '-p', f'bag_path:={bag}', '-p',
+                                 'record_topics:=["joint_states", "clock"]', name='recorder')
+    rec.wait_for_line(r'log times: /clock, use_sim_time', stream='any', timeout=60)
+    last = [0]
+    ros_client.node.create_subscription(
+        JointState, 'joint_states',
+        lambda m: last.__setitem__(0, m.header.stamp.sec * 10**9 + m.header.stamp.nanosec),
+        STATE_QOS)
+    # the plant starts once the controller, the observer and the recorder read its states
+    start_graph(ros_procs, '-p', 'duration:=1.5', '-p', 'wait_for_subscribers:=3')
+    assert ros_client.spin_until(lambda: last[0] >= 1_499_000_000, 120), ros_procs.output()
+    ros_client.spin_for(0.5)  # the last states reach the recorder too
+    rec.send_signal(signal.SIGINT)
+    assert rec.wait(60) == 0, rec.output()
+    logs, stamps = [], []
+    with open(next(bag.glob('*.mcap')), 'rb') as f:
+        for _schema, channel, message in make_reader(f).iter_messages():
+            assert message.publish_time == message.log_time
+            if channel.topic == '/joint_states':
+                logs.append(message.log_time)
+                stamps.append(decode_joint_state(message.data).stamp_ns)
+    logs, stamps = np.array(logs), np.array(stamps)
+    assert len(logs) >= 1000
+    order = np.argsort(logs, kind='stable')  # the file's order is by chunk, then log time
+    assert np.all(np.diff(logs[order]) >= 0)
+    assert 0 <= logs.min() and logs.max() < stamps.max() + 500_000_000  # sim time, not 1.7e18
+    lag = np.abs(logs - stamps) * 1e-9
+    print(f'|log time - stamp| median {np.median(lag) * 1e3:.2f} ms, max {lag.max() * 1e3:.1f} '
+          f'ms over {len(lag)} states')
+    assert np.median(lag) < 0.05

@@ -11,6 +11,7 @@ from __future__ import annotations
 import re
 import signal
 import time
+from pathlib import Path
 
 import pytest
 
@@ -101,7 +102,7 @@ def check_show_args(ros2):
     r = ros2.run(f'{LAUNCH} --show-args')
     assert r.returncode == 0, r.stderr
     for arg in ('params_file', 'preset', 'mode', 'cycle', 'use_dob', 'actuation', 'record',
-                'bag_path', 'namespace', 'exit_when_done', 'composed'):
+                'bag_path', 'namespace', 'exit_when_done', 'composed', 'use_sim_time'):
         assert f"'{arg}'" in r.stdout, arg
     assert 'lockstep or realtime' in r.stdout and 'dig-swing-dump-mismatch' in r.stdout
 
@@ -117,6 +118,25 @@ def check_launch_to_the_end(ros2):
     from backhoe_dob.analysis import load_run
 
     assert len(load_run(bag).t) == 8500  # the whole cycle: a state for every step
+
+
+def _log_times(bag, topic: str) -> list[int]:
+    from mcap.reader import make_reader
+    out = []
+    for path in sorted(Path(bag).glob('*.mcap')):
+        with open(path, 'rb') as f:
+            out += [m.log_time for _s, c, m in make_reader(f).iter_messages(topics=[topic])]
+    return out
+
+
+def check_sim_time_launch(ros2):
+    p = ros2.start(f'{LAUNCH} use_sim_time:=true record:=true bag_path:=bags/sim', 'launch_sim')
+    p.wait(300)
+    _clean_exit(ros2, p)
+    logs = _log_times(ros2.cwd / 'bags' / 'sim', '/joint_states')
+    # on the plant's /clock: the 8.5 s cycle from 0, not the wall clock's epoch
+    assert len(logs) >= 8500 and 0 <= min(logs) and max(logs) < 9_000_000_000, (
+        len(logs), min(logs), max(logs))
 
 
 def check_realtime_ctrl_c(ros2):
@@ -351,6 +371,7 @@ EXAMPLES = {
     f'{LAUNCH} --show-args': check_show_args,
     f'{LAUNCH} preset:=tuned record:=true': check_launch_to_the_end,
     f'{LAUNCH} mode:=realtime record:=true bag_path:=bags/rt': check_realtime_ctrl_c,
+    f'{LAUNCH} use_sim_time:=true record:=true bag_path:=bags/sim': check_sim_time_launch,
     f'{LAUNCH} namespace:=rig1 mode:=realtime': check_two_namespaces,
     f'{LAUNCH} namespace:=rig2 mode:=realtime': check_two_namespaces,
     'ros2 topic list': check_two_namespaces,
