@@ -61,7 +61,8 @@ class CycleRequests:
     def configure(self, cfg) -> None:
         """The planner of `cfg`'s cycle (a running plan goes on as planned)."""
         self.planner = CyclePlanner(make_reference(cfg, self.model), self.model.lower,
-                                    self.model.upper, StartSettings.from_values(cfg.values))
+                                    self.model.upper, StartSettings.from_values(cfg.values),
+                                    model=self.model)
 
     # -- input ---------------------------------------------------------------------------
     def on_state(self, msg: JointState) -> None:

@@ -20,8 +20,9 @@ def setup(request):
     cfg = load_config(overrides={'cycle_start': 'on_request', 'cycle': request.param})
     model = make_nominal_model(cfg)
     cycle = make_reference(cfg, model)
+    # as the node makes it: with the arm's model, so transits move the tip on a line
     return model, cycle, CyclePlanner(cycle, model.lower, model.upper,
-                                      StartSettings.from_values(cfg.values))
+                                      StartSettings.from_values(cfg.values), model=model)
 
 
 def pose_q(model, pose):
@@ -133,3 +134,41 @@ def test_start_is_refused_outside_the_joint_limits_or_on_a_non_finite_state(setu
     q[-1] = np.nan
     with pytest.raises(StartRefused, match='not finite'):
         planner.start(q, np.zeros(model.nv), 0, 0)
+
+
+@pytest.mark.parametrize('pose', POSES + [(2.3, 0.05, -1.0), (1.0, -0.2, -2.5)])
+def test_the_transit_moves_the_bucket_tip_on_a_straight_line(setup, pose):
+    """Never lower than the lower of where it starts and where the cycle starts: the
+    joint-space line from (2.1, 0.2) m to the swing-dump cycle's carry pose took the teeth
+    0.28 m down through the soil (and the empty tare swing weighed 32.5 kg of it)."""
+    model, cycle, planner = setup
+    q0 = pose_q(model, pose)
+    plan = planner.start(q0, np.zeros(model.nv), EPOCH, EPOCH)
+    transit = (plan.phase_ns - plan.start_ns) * 1e-9
+    _t, q, _v, _a = fine(plan, 0.0, transit + FINE)
+    tips = np.array([model.tip_position(x) for x in q[::10]])
+    x0, z0 = model.tip_position(q0)[[0, 2]]
+    x1, z1 = model.tip_position(cycle.q[0])[[0, 2]]
+    assert tips[:, 2].min() >= min(z0, z1) - 1e-6
+    # on the line through both ends (the fine samples between the table's, interpolated)
+    d = np.array([x1 - x0, z1 - z0]) / np.hypot(x1 - x0, z1 - z0)
+    off = (tips[:, 0] - x0) * d[1] - (tips[:, 2] - z0) * d[0]
+    assert np.abs(off).max() < 2e-3, np.abs(off).max()
+    # the straight joint-space line of a planner without the model dips on the swing-dump
+    # cycle from the low start
+    if cycle.q.shape[1] == 4 and pose == (2.1, 0.2, -1.2):
+        bare = CyclePlanner(cycle, model.lower, model.upper, planner.settings)
+        q_line = bare.transit(q0).q
+        assert min(model.tip_position(x)[2] for x in q_line) < z0 - 0.25
+
+
+def test_a_start_whose_tip_line_leaves_the_reach_is_refused_with_the_reason():
+    cfg = load_config(overrides={'cycle_start': 'on_request'})  # the dig
+    model = make_nominal_model(cfg)
+    planner = CyclePlanner(make_reference(cfg, model), model.lower, model.upper,
+                           StartSettings.from_values(cfg.values), model=model)
+    q0 = pose_q(model, (2.2, -0.8, -0.5))  # deep and far: the line cuts the reach's edge
+    with pytest.raises(StartRefused, match=r"the straight bucket-tip path from \(2\.20, "
+                       r"-0\.80\) m to the cycle's start .* leaves the arm's reach or "
+                       r"limits"):
+        planner.start(q0, np.zeros(model.nv), EPOCH, EPOCH)

@@ -64,3 +64,24 @@ def test_lockstep_weighs_three_unlike_swings_as_simulate_does(tmp_path):
         assert abs(g['error_pct']) <= 1e-3  # the goal is 3 %: the model is exact here
     assert [row['estimated_kg'] for row in summary['payload_cycles']] == \
         [w['estimated_kg'] for w in want]
+
+
+def test_a_cycle_started_on_request_from_a_low_bucket_weighs_its_load(tmp_path):
+    """Weighing started by the interface, on a robot with wall-clock stamps, from a bucket
+    left low (2.1, 0.2) m: the transit lifts the tip on a straight line, so the tare swing
+    is empty and the first bucket weighs as it does from the cycle's own start.  (With the
+    old joint-space transit the teeth went 0.28 m through the soil on the way, the tare
+    weighed 32.5 kg of it and the bucket came out 25 % light.)"""
+    bag = tmp_path / 'bag'
+    r = subprocess.run([sys.executable, '-m', 'backhoe_dob.cli', 'run', '--preset',
+                        'dig-swing-dump', '--set', 'cycle_start=on_request',
+                        '--set', 'initial_pose=[2.1, 0.2, -1.2]', '--set', 'stamp_clock=wall',
+                        '--set', 'check_velocity_limits=false',  # the tare swings fast
+                        '--duration', '28', '--bag', str(bag), '--json'],
+                       env=ros_env(allocate_domain_id()), cwd=REPO_ROOT, capture_output=True,
+                       text=True, timeout=1400)
+    assert r.returncode == 0, r.stderr
+    (first,) = json.loads(r.stdout)['payload_cycles']
+    assert first['end_ns'] > 1_577_836_800 * 10 ** 9  # the robot's clock: wall time
+    assert abs(first['tare_kg']) < 0.5, first
+    assert abs(first['error_pct']) <= 1.0, first  # the goal (exact model); 1e-7 % measured

@@ -10,7 +10,14 @@ wherever the operator left it.  :class:`CyclePlanner` plans, from the measured s
    sample, ``q(s) = q + L (10 s³ - 15 s⁴ + 6 s⁵)`` with ``s = (t - t0) / T``, whose peak
    rate ``1.875 L / T`` and peak acceleration ``(10/√3) L / T²`` stay within the cycle's
    own largest rate and acceleration of each joint (T rounded up to whole sample periods);
-   a straight line in joint space never leaves the joint limits' box;
+   a straight line in joint space never leaves the joint limits' box.  With the arm's
+   model (the node's), the transit moves the **bucket tip on a straight line** instead,
+   the bucket angle and the swing in proportion, ``lam(t)`` the same quintic, T from the
+   path's own ``dq/dlam`` and ``d²q/dlam²``: so the tip never goes lower than the lower of
+   where it starts and where the cycle starts.  The joint-space line from a bucket left
+   low (2.1, 0.2) m to the swing-dump cycle's carry pose took the teeth 0.28 m down
+   through the soil, and the empty tare swing after it weighed 32.5 kg of soil; a start
+   whose tip line leaves the reach or the joint limits is refused;
 2. the configured cycle, shifted to start where the transit ends.
 
 :meth:`CyclePlanner.stop` replaces a running plan by one that keeps the running reference's
@@ -124,11 +131,15 @@ class CyclePlanner:
     lower, upper : (n,) arrays
         Joint limits [rad].
     settings : StartSettings
+    model : BackhoeModel, optional
+        The arm, for the bucket tip's height on a transit (without it, transits are
+        straight lines in joint space, unchecked against the ground).
     """
 
     def __init__(self, cycle: ReferenceTable, lower: Array, upper: Array,
-                 settings: StartSettings) -> None:
+                 settings: StartSettings, model=None) -> None:
         self.cycle = cycle
+        self.model = model
         self.lower = np.asarray(lower, dtype=float)
         self.upper = np.asarray(upper, dtype=float)
         self.settings = settings
@@ -157,10 +168,12 @@ class CyclePlanner:
             raise StartRefused(f'{self.names[j]} at {q[j]:.3f} rad is outside its limits '
                                f'[{self.lower[j]:.3f}, {self.upper[j]:.3f}]')
 
-    def transit_time(self, q: Array) -> float:
+    def transit_time(self, q: Array, goal: Array | None = None) -> float:
         """Shortest whole number of sample periods for the rest-to-rest move from ``q`` to
-        the cycle's first sample within the cycle's rates and accelerations [s]."""
-        L = np.abs(self.cycle.q[0] - q)
+        ``goal`` (the cycle's first sample) within the cycle's rates and accelerations
+        [s]."""
+        goal = self.cycle.q[0] if goal is None else goal
+        L = np.abs(goal - q)
         moving = L > 0.0
         if np.any(moving & ((self.v_max <= 0.0) | (self.a_max <= 0.0))):
             j = int(np.nonzero(moving & ((self.v_max <= 0.0) | (self.a_max <= 0.0)))[0][0])
@@ -173,20 +186,88 @@ class CyclePlanner:
         periods = max(1, math.ceil(T / self.settings.sample_period - 1e-9))
         return periods * self.settings.sample_period
 
-    def transit(self, q: Array) -> ReferenceTable:
-        """The rest-to-rest move from ``q`` to the cycle's first sample, from t = 0."""
-        q0 = np.asarray(q, dtype=float)
-        T = self.transit_time(q0)
+    def _tip_pose(self, q: Array) -> tuple[float, float, float]:
+        m = self.model
+        x, z, *_ = m.planar_tip_state(q.tolist(), [0.0] * len(q))
+        return x, z, float(np.sum(q[list(m.planar_indices)]))
+
+    def _task_path(self, q0: Array, goal: Array):
+        """``q(lam)`` for lam in [0, 1]: the tip (x, z) and the bucket angle on the straight
+        line from ``q0``'s to ``goal``'s, the other joints (the swing) on theirs in joint
+        space; StartRefused where the line leaves the reach or the joint limits."""
+        m = self.model
+        idx = list(m.planar_indices)
+        p0, p1 = np.array(self._tip_pose(q0)), np.array(self._tip_pose(goal))
+
+        def q_at(lam: float) -> Array:
+            out = q0 + (goal - q0) * lam
+            x, z, phi = p0 + (p1 - p0) * lam
+            try:
+                out[idx] = m.planar_inverse(x, z, phi)
+            except BackhoeError as exc:
+                raise StartRefused(f'the straight bucket-tip path from ({p0[0]:.2f}, '
+                                   f'{p0[1]:.2f}) m to the cycle\'s start ({p1[0]:.2f}, '
+                                   f'{p1[1]:.2f}) m leaves the arm\'s reach or limits '
+                                   f'({exc}): move the bucket nearer, then start') from None
+            return out
+        return q_at
+
+    def _task_leg(self, q0: Array, goal: Array) -> ReferenceTable:
+        """The rest-to-rest move along :meth:`_task_path`, lam(t) the quintic of the joint
+        legs: its duration from the path's own dq/dlam and d²q/dlam² (on a fine grid) so
+        that every joint stays within the cycle's rates and accelerations."""
+        q_at = self._task_path(q0, goal)
+        lam = np.linspace(0.0, 1.0, 401)
+        path = np.array([q_at(x) for x in lam])
+        d1 = np.gradient(path, lam, axis=0)
+        d2 = np.gradient(d1, lam, axis=0)
+        with np.errstate(divide='ignore', invalid='ignore'):
+            t_v = np.max(_V_PEAK * np.max(np.abs(d1), axis=0) / self.v_max)
+            # |a| <= |q'| lam'' + |q''| lam'^2, each at its own peak
+            t_a = np.max(np.sqrt((_A_PEAK * np.max(np.abs(d1), axis=0)
+                                  + _V_PEAK ** 2 * np.max(np.abs(d2), axis=0)) / self.a_max))
+        T = float(np.nanmax([t_v, t_a, self.settings.sample_period]))
+        if not math.isfinite(T):
+            raise StartRefused('the cycle never moves a joint the transit must move')
+        n = max(1, math.ceil(T / self.settings.sample_period - 1e-9))
+        T = n * self.settings.sample_period
+        t_ns = np.arange(n + 1, dtype=np.int64) * self._period_ns
+        s = t_ns * 1e-9 / T
+        lm = 10 * s ** 3 - 15 * s ** 4 + 6 * s ** 5
+        ld = (30 * s ** 2 - 60 * s ** 3 + 30 * s ** 4) / T
+        ldd = (60 * s - 180 * s ** 2 + 120 * s ** 3) / T ** 2
+        h = 1e-4  # central differences of the path in lam (v, a are 0 at the ends)
+        qs, vs, acc = (np.empty((n + 1, len(q0))) for _ in range(3))
+        for k, x in enumerate(lm):
+            c = min(max(float(x), h), 1.0 - h)
+            q_lo, q_c, q_hi = q_at(c - h), q_at(c), q_at(c + h)
+            dq, ddq = (q_hi - q_lo) / (2 * h), (q_hi - 2 * q_c + q_lo) / h ** 2
+            qs[k], vs[k], acc[k] = q_at(float(x)), dq * ld[k], dq * ldd[k] + ddq * ld[k] ** 2
+        qs[0], vs[0], acc[0] = q0, 0.0, 0.0
+        qs[-1], vs[-1], acc[-1] = goal, 0.0, 0.0  # exactly the cycle's start, at rest
+        return ReferenceTable(t_ns=t_ns, q=qs, v=vs, a=acc, joint_names=self.names)
+
+    def _leg(self, q0: Array, goal: Array) -> ReferenceTable:
+        T = self.transit_time(q0, goal)
         n = int(round(T / self.settings.sample_period))
         t_ns = np.arange(n + 1, dtype=np.int64) * self._period_ns
         s = (t_ns * 1e-9 / T)[:, None]
-        L = self.cycle.q[0] - q0
+        L = goal - q0
         qs = q0 + L * (10 * s ** 3 - 15 * s ** 4 + 6 * s ** 5)
         vs = L / T * (30 * s ** 2 - 60 * s ** 3 + 30 * s ** 4)
         acc = L / T ** 2 * (60 * s - 180 * s ** 2 + 120 * s ** 3)
-        qs[-1], vs[-1], acc[-1] = self.cycle.q[0], 0.0, 0.0  # exactly the cycle's start
+        qs[-1], vs[-1], acc[-1] = goal, 0.0, 0.0  # exactly the goal, at rest
         vs[0] = acc[0] = 0.0
         return ReferenceTable(t_ns=t_ns, q=qs, v=vs, a=acc, joint_names=self.names)
+
+    def transit(self, q: Array) -> ReferenceTable:
+        """The rest-to-rest move from ``q`` to the cycle's first sample, from t = 0: the
+        bucket tip on a straight line with the arm's model, else a straight line in joint
+        space."""
+        q0 = np.asarray(q, dtype=float)
+        if self.model is None:
+            return self._leg(q0, self.cycle.q[0])
+        return self._task_leg(q0, self.cycle.q[0])
 
     def start(self, q: Array, v: Array, stamp_ns: int, t0_ns: int) -> Plan:
         """The transit from the measured ``(q, v)`` (stamped ``stamp_ns``) and the cycle,
