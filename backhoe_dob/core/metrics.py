@@ -49,8 +49,13 @@ class RunMetrics:
 
     @property
     def disturbance_rms_fraction(self) -> Array:
-        """Eq. (16) relative to the peak loading torque of each joint."""
-        return self.disturbance_rms_nm / np.maximum(self.peak_disturbance_nm, 1e-12)
+        """Eq. (16) relative to the peak loading torque of each joint; NaN for a joint
+        that carried no load (peak below 1e-9 N m: the swing of a dig, any joint of a run
+        that ended before the soil), where the ratio only divides rounding by rounding
+        (it printed 6.4e+07 %)."""
+        peak = self.peak_disturbance_nm
+        with np.errstate(divide='ignore', invalid='ignore'):
+            return np.where(peak > 1e-9, self.disturbance_rms_nm / peak, np.nan)
 
 
 def run_metrics(joints: Sequence[str], q: Array, q_d: Array, tau_dis: Array,
@@ -87,7 +92,9 @@ def format_table(runs: Sequence[tuple[str, RunMetrics]], *, paper: bool = True) 
     lines = [head, '-' * len(head)]
 
     def row(label: str, values) -> str:
-        return f'{label:<{label_w}}' + ''.join(f'{v:>{width + 2}.4g}' for v in values)
+        return f'{label:<{label_w}}' + ''.join(
+            f'{v:>{width + 2}.4g}' if np.isfinite(v) else f'{"n/a":>{width + 2}}'
+            for v in values)
 
     for name, m in runs:
         lines.append(row(f'Trajectory tracking (rad) {name}', m.position_rms_rad))

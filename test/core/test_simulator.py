@@ -79,3 +79,18 @@ def test_metrics_are_eq15_and_eq16():
     assert_allclose(m.position_rms_rad, np.sqrt(((q_d - q) ** 2).sum(0) / 200), rtol=1e-12)
     assert_allclose(m.disturbance_rms_nm, rms(d - d_hat), rtol=1e-12)
     assert_allclose(m.peak_disturbance_nm, np.abs(d).max(0), rtol=0)
+
+
+def test_a_joint_that_carried_no_load_has_no_share_of_its_peak():
+    """The dig's swing (or a run that ended before the soil) has a peak loading torque of
+    rounding only: its eq. (16) share is NaN and the table prints n/a, not 6.4e+07 %."""
+    from backhoe_dob.core.metrics import format_table
+    t = np.linspace(0.0, 1.0, 11)[:, None]
+    tau_dis = np.hstack([np.zeros_like(t) + 4e-55, 100.0 * t])
+    m = run_metrics(('swing', 'boom'), np.zeros((11, 2)), np.zeros((11, 2)), tau_dis,
+                    tau_dis + np.hstack([np.zeros_like(t) + 1e-12, np.ones_like(t)]))
+    frac = m.disturbance_rms_fraction
+    assert np.isnan(frac[0]) and frac[1] == pytest.approx(0.01)
+    line = next(ln for ln in format_table([('CTC + DOB', m)]).splitlines()
+                if 'as % of peak' in ln)
+    assert line.split()[-2:] == ['n/a', '1']
