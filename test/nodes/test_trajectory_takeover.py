@@ -27,7 +27,7 @@ pytestmark = pytest.mark.ros
 
 NODES = ('plant_node', 'trajectory_node', 'controller_node', 'observer_node')
 HANG = 120.0
-DURATION = 4.5
+DURATION = 6.0
 T_REFUSED = 1.5   # s of sim time: the far trajectory is sent once commands reach this
 T_TAKEOVER = 2.0  # ... and the second trajectory here
 OFFSET = np.array([0.03, -0.03, 0.03])  # rad: the new pose off the cycle's
@@ -96,8 +96,11 @@ def test_a_trajectory_sent_mid_run_takes_over_without_a_torque_step(ros_procs, r
     assert ros_client.spin_until(lambda: last() >= T_REFUSED, HANG), last()
     far = sampler.evaluate(last())[0] + np.array([0.5, 0.0, 0.0])
     send([(0.0, far), (1.0, far)], to=jtc)
-    assert ros_client.spin_until(lambda: int(_counts(diags).get('references_rejected', 0))
-                                 >= 1, HANG)
+    # the refusal as the controller logs it, at once: its diagnostics come once a second of
+    # wall time, which a fast lockstep run had turned into 2.5 s of sim time, so the
+    # takeover was sent at the run's last step and the arm had no time to reach its goal
+    assert ros_client.spin_until(lambda: 'rejected reference_trajectory' in
+                                 procs['controller_node'].output(), HANG)
     # 0.5 rad from the reference when sent; the running one moved on a little meanwhile
     assert 'rejected reference_trajectory: starts 0.' in procs['controller_node'].output()
     assert 'from the running reference at boom (start_tolerance 0.1 rad)' in \
@@ -125,7 +128,9 @@ def test_a_trajectory_sent_mid_run_takes_over_without_a_torque_step(ros_procs, r
     start = float(_counts(diags)['reference_start'])
     # in whole nanoseconds: the stamp in seconds times 1e-9 can round above the same stamp
     # printed as a decimal (4.4990000000000006 against 4.499 once)
-    assert cmds_sent_ns <= round(start * 1e9) < cmds_sent_ns + 500_000_000, (sent_at, start)
+    # (and within 1.5 s of sim time: 0.54 s once, of a lockstep run several times faster
+    # than real time, where a few tens of ms of delivery are that much)
+    assert cmds_sent_ns <= round(start * 1e9) < cmds_sent_ns + 1_500_000_000, (sent_at, start)
     k = int(np.flatnonzero(np.isclose(ts, start, atol=1e-7))[0])
     at = step[k]
     before = step[(ts >= start - 1.0) & (ts < start)].max(axis=0)
@@ -140,7 +145,10 @@ def test_a_trajectory_sent_mid_run_takes_over_without_a_torque_step(ros_procs, r
           f'largest in the 0.7 s after {np.round(step[k:k + 700].max(axis=0), 3).tolist()}; '
           f'a step takeover ~ {np.round(jump, 0).tolist()}')
     assert np.all(at <= 2.0 * before), (at, before)
-    assert np.all(jump > 100 * before)
+    # and a step takeover would have been seen: 100x what the takeover did.  (Not 100x the
+    # second before: when the send lands later in the cycle on a loaded machine that second
+    # can hold the soil's entry, 26 N m in one period on the boom once)
+    assert np.all(jump > 100 * at), (jump, at)
     # and the arm went where the new trajectory said
     st = {s: q for s, q in states}
     # (its last point is 1.2 s after its start, which is when it arrived: up to 0.5 s of
