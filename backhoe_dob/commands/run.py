@@ -292,6 +292,34 @@ def bring_up(node, executor, name: str, timeout: float, problem=None) -> None:
                                    f'in {timeout:.0f} s')
 
 
+#: What a lockstep loop answers each state with, one message per step: the controller's
+#: command and the observer's estimate.
+ANSWERS = ('effort_command', 'disturbance_estimate')
+
+
+def answered(cfg, topics, degradation) -> dict[str, int]:
+    """The count each of :data:`ANSWERS` must reach in the bag of a lockstep run: the
+    plant's steps (none to expect in realtime, where a late answer is skipped, or after a
+    node was restarted, which missed the steps it was gone)."""
+    if cfg.mode != 'lockstep' or degradation.events():
+        return {}
+    steps = int(round(cfg.run_duration / cfg.dt))
+    return {t: steps for t in ANSWERS if t in topics}
+
+
+def lost(recorder, node, expect: dict[str, int]) -> str | None:
+    """The error of a bag that lacks some of what the loop answered (never silently)."""
+    short = []
+    for topic, n in expect.items():
+        got = recorder.counts.get(node.resolve_topic_name(topic), 0)
+        if got < n:
+            short.append(f'{topic} {got} of {n}')
+    if not short:
+        return None
+    return ('the bag lacks messages the loop sent: ' + ', '.join(short) + ' (the recorder '
+            'fell behind and the writers ended first; docs/limits.md)')
+
+
 def request_cycle(node, executor, timeout: float) -> None:
     """``cycle_start: on_request``: start the cycle through ``trajectory_node/start_cycle``
     (asked again while the node has no state yet: the plant's first is on its way)."""
@@ -545,8 +573,12 @@ def _run(args: argparse.Namespace, cfg: SuiteConfig, work: Path) -> int:
         # loaded machine the recorder can be seconds behind the plant), 30 s at most; the
         # haptic bridge's outputs are a keep-alive stream that never goes quiet (it made
         # every `run --haptic` wait the whole 30 s)
+        expect = answered(cfg, topics, degradation)
         recorder.drain(executor, quiet=0.5, limit=30.0,
-                       ignore=('diagnostics', *(t.rsplit('/', 1)[-1] for t in HAPTIC_TOPICS)))
+                       ignore=('diagnostics', *(t.rsplit('/', 1)[-1] for t in HAPTIC_TOPICS)),
+                       expect=expect)
+        if error is None:
+            error = lost(recorder, node, expect)
     except (KeyboardInterrupt, ExternalShutdownException):
         error = KeyboardInterrupt  # the CLI says 'interrupted' and exits 130
     finally:

@@ -164,15 +164,24 @@ class Recorder:
             counts[resolved] += 1
         return on_message
 
-    def drain(self, executor, *, quiet: float, limit: float, ignore=()) -> None:
+    def drain(self, executor, *, quiet: float, limit: float, ignore=(),
+              expect: dict[str, int] | None = None, patience: float = 5.0) -> None:
         """Spin ``executor`` until no message arrived for ``quiet`` seconds on the recorded
-        topics (but those named in ``ignore``), or for ``limit`` seconds at most."""
+        topics (but those named in ``ignore``), or for ``limit`` seconds at most.
+
+        ``expect`` (bare topic name: count) waits longer for topics still short of their
+        count: quiet must then last ``patience`` seconds.  A writer's backlog after a
+        stalled recorder comes back in bursts of repairs with pauses longer than ``quiet``,
+        and stopping its node then loses the rest (`backhoe-dob run` lost nearly all of one
+        writer's messages in about 1 run in 4 after a 4 s stall)."""
         watched = [t for t in self.counts if bare(t) not in ignore]
+        short = {self.node.resolve_topic_name(t): n for t, n in (expect or {}).items()}
         start = last_change = time.monotonic()
         seen = sum(self.counts[t] for t in watched)
         while True:
             now = time.monotonic()
-            if now - last_change >= quiet or now - start >= limit:
+            behind = any(self.counts.get(t, 0) < n for t, n in short.items())
+            if now - last_change >= (patience if behind else quiet) or now - start >= limit:
                 return
             executor.spin_once(0.02)
             total = sum(self.counts[t] for t in watched)

@@ -110,8 +110,9 @@ def test_lockstep_run_with_sensor_noise_equals_the_offline_simulation(tmp_path):
 # observer's estimates: 2-70 of 8,000 rows left), while the plant's states are whole.  Not
 # the suite's Fast DDS profile (the default profile loses them too), not shared memory (the
 # recorder over UDP only too), not the recorder's depth (20,000 too), not the writers'
-# resource limits (30,000 too).  `run` exits 0 then: it should compare each topic's count
-# with the plant's steps.  See the issue 21 note.
+# resource limits (30,000 too), not the run ending before a backlog arrived (kept alive 5 s
+# more, the counts stayed at 67, 5 and 1 of 8,000).  `run` now fails then with "the bag
+# lacks messages the loop sent" (its counts against the plant's steps): no silent hole.
 @pytest.mark.xfail(strict=False, reason='open defect: a stalled recorder can lose all of one '
                    "writer's later messages (about 1 run in 4; see the comment above)")
 @pytest.mark.parametrize('deployment', [(), ('--composed',)], ids=['four', 'composed'])

@@ -1,0 +1,41 @@
+"""`backhoe-dob run`'s check of its own bag: a lockstep loop answers every state once, so a
+bag short of the controller's commands or the observer's estimates has lost some."""
+from __future__ import annotations
+
+from types import SimpleNamespace
+
+from backhoe_dob.commands.run import ANSWERS, answered, lost
+from backhoe_dob.core.config import load_config
+
+
+class _Node:
+    def resolve_topic_name(self, name: str) -> str:
+        return '/rig/' + name
+
+
+def _degradation(events=()):
+    return SimpleNamespace(events=lambda: list(events))
+
+
+def test_a_lockstep_bag_must_hold_an_answer_for_every_step():
+    cfg = load_config(overrides={'duration': 2.0})
+    topics = ['joint_states', *ANSWERS, 'disturbance_true']
+    expect = answered(cfg, topics, _degradation())
+    assert expect == {'effort_command': 2000, 'disturbance_estimate': 2000}
+    recorder = SimpleNamespace(counts={'/rig/effort_command': 2003,
+                                       '/rig/disturbance_estimate': 2000})
+    assert lost(recorder, _Node(), expect) is None
+    recorder.counts['/rig/effort_command'] = 67
+    assert lost(recorder, _Node(), expect) == (
+        'the bag lacks messages the loop sent: effort_command 67 of 2000 (the recorder fell '
+        'behind and the writers ended first; docs/limits.md)')
+
+
+def test_nothing_is_expected_where_answers_may_rightly_be_missing():
+    lockstep = load_config(overrides={'duration': 2.0})
+    # realtime skips a late answer; a node restarted missed the steps it was gone; a topic
+    # not recorded is not counted
+    assert answered(lockstep.replace(mode='realtime'), list(ANSWERS), _degradation()) == {}
+    assert answered(lockstep, list(ANSWERS), _degradation([(1.0, 'observer exited')])) == {}
+    assert answered(lockstep, ['joint_states', 'effort_command'], _degradation()) == {
+        'effort_command': 2000}
