@@ -91,7 +91,12 @@ BRAKE_ACCEL = 1.5  # m/s², teleop.max_tip_accel
 # An open defect, shown in every summary (XFAIL, or XPASS when it did not strike): since
 # trajectories are taken as joint_trajectory_controller takes them (2026-12-24), the tip
 # moved down at 1.39x the commanded speed (bound 1.1x) in 3 of about 15 runs, each after
-# other ROS tests; alone it passes.  Cause not found; see the closing note of that stop.
+# other ROS tests; alone it passes.  Cause not found.  The likeliest (2026-12-24, not
+# shown): the trajectory node stamps each segment with its own sim time, which lags the
+# loop's by the /clock's delivery and its timer; taken as joint_trajectory_controller takes
+# a trajectory that started in the past, a segment from rest puts the reference ahead by
+# that lag and the tip races to catch up.  Stamping segments "now" (zero) instead broke
+# four tests that read the segments' times from their stamps: not done yet.
 @pytest.mark.xfail(strict=False, reason='open defect: the tip sometimes moves faster than '
                    'commanded (1.39x) since the trajectory takeover semantics; see above')
 def test_twist_moves_the_bucket_tip_and_the_deadman_stops_it(ros_procs, ros_client):
