@@ -303,8 +303,7 @@ def answered(cfg, topics, degradation) -> dict[str, int]:
     node was restarted, which missed the steps it was gone)."""
     if cfg.mode != 'lockstep' or degradation.events():
         return {}
-    steps = int(round(cfg.run_duration / cfg.dt))
-    return {t: steps for t in ANSWERS if t in topics}
+    return {t: cfg.run_steps for t in ANSWERS if t in topics}
 
 
 def lost(recorder, node, expect: dict[str, int]) -> str | None:

@@ -79,7 +79,7 @@ class PlantNode(Node):
         self.names = list(cfg.joint_names)
         self.limit = self.plant.model.effort_limit
         self._limit_list = self.limit.tolist()
-        self.steps_total = int(round(cfg.run_duration / cfg.dt))
+        self.steps_total = cfg.run_steps
         self.steps = 0
         self.done = False
         self.log = ThrottledLogger(self.get_logger())

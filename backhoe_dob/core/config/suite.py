@@ -290,4 +290,10 @@ class SuiteConfig:
         """Sim time of a run [s]: ``duration`` or the cycle plus ``settle_time``."""
         return self.duration if self.duration > 0 else self.cycle_duration + self.settle_time
 
+    @property
+    def run_steps(self) -> int:
+        """Steps of a run: :attr:`run_duration` in whole ``dt``s (the plant's, the offline
+        loop's, and what a lockstep bag must hold an answer for)."""
+        return int(round(self.run_duration / self.dt))
+
 

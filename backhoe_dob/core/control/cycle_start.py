@@ -132,8 +132,8 @@ class CyclePlanner:
         Joint limits [rad].
     settings : StartSettings
     model : BackhoeModel, optional
-        The arm, for the bucket tip's height on a transit (without it, transits are
-        straight lines in joint space, unchecked against the ground).
+        The arm: with it a transit moves the bucket tip on a straight line; without it, on
+        a straight line in joint space.
     """
 
     def __init__(self, cycle: ReferenceTable, lower: Array, upper: Array,
@@ -168,12 +168,10 @@ class CyclePlanner:
             raise StartRefused(f'{self.names[j]} at {q[j]:.3f} rad is outside its limits '
                                f'[{self.lower[j]:.3f}, {self.upper[j]:.3f}]')
 
-    def transit_time(self, q: Array, goal: Array | None = None) -> float:
+    def transit_time(self, q: Array) -> float:
         """Shortest whole number of sample periods for the rest-to-rest move from ``q`` to
-        ``goal`` (the cycle's first sample) within the cycle's rates and accelerations
-        [s]."""
-        goal = self.cycle.q[0] if goal is None else goal
-        L = np.abs(goal - q)
+        the cycle's first sample within the cycle's rates and accelerations [s]."""
+        L = np.abs(self.cycle.q[0] - q)
         moving = L > 0.0
         if np.any(moving & ((self.v_max <= 0.0) | (self.a_max <= 0.0))):
             j = int(np.nonzero(moving & ((self.v_max <= 0.0) | (self.a_max <= 0.0)))[0][0])
@@ -222,11 +220,14 @@ class CyclePlanner:
         d1 = np.gradient(path, lam, axis=0)
         d2 = np.gradient(d1, lam, axis=0)
         with np.errstate(divide='ignore', invalid='ignore'):
-            t_v = np.max(_V_PEAK * np.max(np.abs(d1), axis=0) / self.v_max)
+            # a joint that neither moves is 0/0: no time (nan would hide another's inf)
+            t_v = np.max(np.nan_to_num(_V_PEAK * np.max(np.abs(d1), axis=0) / self.v_max,
+                                       nan=0.0, posinf=np.inf))
             # |a| <= |q'| lam'' + |q''| lam'^2, each at its own peak
-            t_a = np.max(np.sqrt((_A_PEAK * np.max(np.abs(d1), axis=0)
-                                  + _V_PEAK ** 2 * np.max(np.abs(d2), axis=0)) / self.a_max))
-        T = float(np.nanmax([t_v, t_a, self.settings.sample_period]))
+            t_a = np.max(np.nan_to_num(np.sqrt((_A_PEAK * np.max(np.abs(d1), axis=0)
+                                                + _V_PEAK ** 2 * np.max(np.abs(d2), axis=0))
+                                               / self.a_max), nan=0.0, posinf=np.inf))
+        T = float(max(t_v, t_a, self.settings.sample_period))
         if not math.isfinite(T):
             raise StartRefused('the cycle never moves a joint the transit must move')
         n = max(1, math.ceil(T / self.settings.sample_period - 1e-9))
@@ -242,13 +243,16 @@ class CyclePlanner:
             c = min(max(float(x), h), 1.0 - h)
             q_lo, q_c, q_hi = q_at(c - h), q_at(c), q_at(c + h)
             dq, ddq = (q_hi - q_lo) / (2 * h), (q_hi - 2 * q_c + q_lo) / h ** 2
-            qs[k], vs[k], acc[k] = q_at(float(x)), dq * ld[k], dq * ldd[k] + ddq * ld[k] ** 2
+            qs[k] = q_c if c == x else q_at(float(x))
+            vs[k], acc[k] = dq * ld[k], dq * ldd[k] + ddq * ld[k] ** 2
         qs[0], vs[0], acc[0] = q0, 0.0, 0.0
         qs[-1], vs[-1], acc[-1] = goal, 0.0, 0.0  # exactly the cycle's start, at rest
         return ReferenceTable(t_ns=t_ns, q=qs, v=vs, a=acc, joint_names=self.names)
 
-    def _leg(self, q0: Array, goal: Array) -> ReferenceTable:
-        T = self.transit_time(q0, goal)
+    def _joint_leg(self, q0: Array) -> ReferenceTable:
+        """The rest-to-rest quintic in joint space to the cycle's first sample."""
+        goal = self.cycle.q[0]
+        T = self.transit_time(q0)
         n = int(round(T / self.settings.sample_period))
         t_ns = np.arange(n + 1, dtype=np.int64) * self._period_ns
         s = (t_ns * 1e-9 / T)[:, None]
@@ -266,7 +270,7 @@ class CyclePlanner:
         space."""
         q0 = np.asarray(q, dtype=float)
         if self.model is None:
-            return self._leg(q0, self.cycle.q[0])
+            return self._joint_leg(q0)
         return self._task_leg(q0, self.cycle.q[0])
 
     def start(self, q: Array, v: Array, stamp_ns: int, t0_ns: int) -> Plan:

@@ -129,7 +129,7 @@ class _Run:
             inner = make_force_loop(cfg, nominal, hyd_nominal)
             inner.hyd.check_travel(table.q.min(axis=0), table.q.max(axis=0))
         return cls(cfg, plant, sampler, make_observer(cfg, nominal),
-                   make_controller(cfg, nominal), int(round(cfg.run_duration / cfg.dt)),
+                   make_controller(cfg, nominal), cfg.run_steps,
                    inner)
 
     @property
