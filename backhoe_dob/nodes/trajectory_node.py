@@ -17,7 +17,9 @@ when its prediction changed (a new command, the hold of the current one to be ex
 start, the deadman), publishes it as a JointTrajectory stamped with that sim time: the next
 fraction of a second assuming no further command, i.e. the current command until its
 deadline and then the braking to rest.  So the controller always has a reference that ends
-at rest, even if this node or the operator's link dies.  Teleop starts from the current
+at rest, even if this node or the operator's link dies.  The integrator only runs with a
+deadline a published segment carries (:mod:`backhoe_dob.core.operator.teleop_stream`), so
+the controller's reference never parts from it.  Teleop starts from the current
 reference (or the cycle's first waypoint, held by a segment at rest until ``clock``
 arrives).
 
@@ -45,7 +47,6 @@ from there).
 """
 from __future__ import annotations
 
-from collections import deque
 import math
 import time
 
@@ -59,7 +60,8 @@ from trajectory_msgs.msg import JointTrajectory
 from ..core.errors import BackhoeError, InputError
 from ..core.build import make_nominal_model, make_reference
 from ..core.operator.teleop import TeleopConfig, TeleopIntegrator, task_state_of
-from ..core.operator.commands import ZERO_TWIST, BucketTwist, check_twist_frame, clamp_twist
+from ..core.operator.commands import check_twist_frame, clamp_twist
+from ..core.operator.teleop_stream import PaceMeter, SegmentStream
 from ..core.control.trajectory import DigCycle, ReferenceTable, joined
 from .conversions import reference_to_msg
 from .cycle_requests import CycleRequests
@@ -69,9 +71,6 @@ from .ros_util import (ThrottledLogger, run_node, stamp_to_ns, topic_qos)
 from .runtime import create_wall_timer
 
 CYCLE_PARAMS = ('cycle_times', 'cycle_waypoints', 'sample_period')
-#: Wall time over which the sim/wall pace is measured [s].
-PACE_WINDOW = 0.5
-
 
 class TrajectoryNode(Node):
     """Publishes reference_trajectory."""
@@ -99,13 +98,10 @@ class TrajectoryNode(Node):
         self.table: ReferenceTable | None = None  # last published reference ...
         self.table_start_ns = 0                  # ... and its header.stamp
         self.sampler = None
-        self.last_publish = -math.inf            # wall time of the last teleop segment
-        self.published_cmd: BucketTwist | None = None
-        self.published_rest = False
+        self.stream = SegmentStream(self.integrator)  # when a segment goes out
         self.twist_wall_ns: int | None = None    # wall time of the last accepted twist
-        self.moving_cmd = False                  # a non-zero command is in force
         self.limits_shown: tuple[str, ...] = ()  # limits last said on diagnostics
-        self.pace: deque[tuple[int, int]] = deque()  # (wall ns, sim ns) at the ticks
+        self.pace = PaceMeter()                  # sim/wall pace at the ticks
         self.diag.values['trajectory_mode'] = self.mode
         self.requests = (CycleRequests(self, cfg, self.model, self._publish)
                          if cfg.values['cycle_start'] == 'on_request' else None)
@@ -186,7 +182,7 @@ class TrajectoryNode(Node):
     # -- teleop --------------------------------------------------------------------------
     def enter_teleop(self) -> None:
         self.teleop_ready = False
-        self.published_cmd, self.published_rest = None, False
+        self.stream.restart()
         if self.clock_sub is None:
             self.clock_sub = self.create_subscription(Clock, 'clock', self.on_clock,
                                                       topic_qos('clock'))
@@ -291,23 +287,12 @@ class TrajectoryNode(Node):
             self.diag.set(OK, 'teleop')
         self.diag.publish()
 
-    def sim_pace(self, wall_ns: int) -> float:
-        """Sim seconds per wall second over the last PACE_WINDOW (1 until measured)."""
-        pace = self.pace
-        pace.append((wall_ns, self.sim_ns))
-        while len(pace) > 2 and wall_ns - pace[1][0] >= PACE_WINDOW * 1e9:
-            pace.popleft()
-        (w0, s0), (w1, s1) = pace[0], pace[-1]
-        if w1 - w0 < 0.1 * PACE_WINDOW * 1e9 or s1 < s0:
-            return 1.0
-        return (s1 - s0) / (w1 - w0)
-
     def teleop_tick(self) -> None:
         if self.sim_ns is None:
             return
         now = self.sim_ns
         wall_ns = time.monotonic_ns()
-        pace = self.sim_pace(wall_ns)
+        pace = self.pace.update(wall_ns, now)
         if not self.teleop_ready:
             s, sd = self.reference_pose(now)
             try:
@@ -317,7 +302,7 @@ class TrajectoryNode(Node):
                 self.diag.set(WARN, 'teleop: reference pose outside the teleop limits')
                 return
             self.teleop_ready = True
-            self.published_cmd, self.published_rest = None, False
+            self.stream.restart()
             self.diag.set(OK, 'teleop')
             self.get_logger().info('teleop: reference starts at '
                                    f'{np.round(self.integrator.pose, 3).tolist()}')
@@ -325,29 +310,17 @@ class TrajectoryNode(Node):
         # the deadman, on the wall clock
         left_ns = (-1 if self.twist_wall_ns is None else
                    int(self.teleop_cfg.deadman_timeout * 1e9) - (wall_ns - self.twist_wall_ns))
-        if left_ns < 0 and (it.pending or not it.deadman_expired(now)):
-            it.release()
-        pending = it.pending
-        it.step(now, deadline_ns=now + int(max(0, left_ns) * pace))
-        if self.moving_cmd and it.deadman_expired():
+        tick = self.stream.tick(now, wall_ns, left_ns, pace)
+        if tick.deadman_stop:
             self.diag.count('deadman_stops')  # a moving command lapsed: no successor came
-        self.moving_cmd = not it.deadman_expired() and it.cmd != ZERO_TWIST
         if it.limits != self.limits_shown:
             self.show_limits(it.limits)
-        wall = wall_ns * 1e-9
-        resting = it.at_rest and it.deadman_expired()
-        if resting and self.published_rest:
-            return  # the last segment already ends here, at rest
-        changed = self.published_cmd is None or it.cmd != self.published_cmd
-        extend = pending and wall - self.last_publish >= 0.5 * self.teleop_cfg.deadman_timeout
-        if not (changed or extend or (resting and not self.published_rest)):
+        if not tick.publish:
             return
         t_ns, q, v, a = it.segment()
         self._publish(ReferenceTable(t_ns=t_ns, q=q, v=v, a=a,
                                      joint_names=self.model.joint_names), it.t_ns)
-        self.last_publish = wall
-        self.published_cmd = it.cmd
-        self.published_rest = resting
+        self.stream.published(wall_ns)
         self.diag.count('segments_published')
         self.diag.values['tip'] = ', '.join(f'{x:.3f}' for x in it.pose)
         if it.blocked:

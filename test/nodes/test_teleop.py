@@ -88,17 +88,15 @@ SPEED = 0.2  # m/s commanded
 BRAKE_ACCEL = 1.5  # m/s², teleop.max_tip_accel
 
 
-# An open defect, shown in every summary (XFAIL, or XPASS when it did not strike): since
-# trajectories are taken as joint_trajectory_controller takes them (2026-12-24), the tip
-# moved down at 1.39x the commanded speed (bound 1.1x) in 3 of about 15 runs, each after
-# other ROS tests; alone it passes.  Cause not found.  The likeliest (2026-12-24, not
-# shown): the trajectory node stamps each segment with its own sim time, which lags the
-# loop's by the /clock's delivery and its timer; taken as joint_trajectory_controller takes
-# a trajectory that started in the past, a segment from rest puts the reference ahead by
-# that lag and the tip races to catch up.  Stamping segments "now" (zero) instead broke
-# four tests that read the segments' times from their stamps: not done yet.
-@pytest.mark.xfail(strict=False, reason='open defect: the tip sometimes moves faster than '
-                   'commanded (1.39x) since the trajectory takeover semantics; see above')
+# This test's tip moved at 1.39x the commanded speed in about 1 full-suite run in 2 (XFAIL
+# from 2026-12-24 until the cause was found): the trajectory node took every twist's renewed
+# deadline into its integrator but published the renewal only every half deadman of wall
+# time, so when the lockstep pace rose (a loaded machine catching up) the published segment
+# braked at its older deadline while the integrator ran on, and the next segment's
+# reference raced to the integrator.  Now the integrator only runs with a published
+# deadline, and a hold half used up in sim time is renewed: test/core/test_teleop_stream.py
+# reproduces the race offline (0.44 m/s for 0.2 at a pace rising from 0.2 to 1.0, and
+# 0.92 m/s at any deadman stop) and shows it gone.
 def test_twist_moves_the_bucket_tip_and_the_deadman_stops_it(ros_procs, ros_client):
     start_teleop_graph(ros_procs, deadman=DEADMAN_S)
     tip = TipWatch(ros_client)

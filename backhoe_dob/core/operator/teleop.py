@@ -371,6 +371,11 @@ class TeleopIntegrator:
         return self._pending is not None
 
     @property
+    def pending_command(self) -> BucketTwist | None:
+        """The command the next :meth:`step` takes up (clamped), if one arrived."""
+        return self._pending
+
+    @property
     def at_rest(self) -> bool:
         """The reference rate is zero."""
         return all(abs(x) < 1e-12 for x in self.sd)
