@@ -205,6 +205,15 @@
       tdpa_debt: damp                    # damp | withhold, while the port owes energy
       device: generic                    # generic | forcedimension | geomagic_touch (driver presets)
       device_rate: 1000.0                # [Hz] the device loop (not with generic)
+      bilateral: 'off'                   # 'off' | rate | position: the device drives the bucket
+      bilateral_gain: 10.0               # rate: [(m/s)/m] tip velocity per device offset
+      bilateral_deadband: 0.005          # rate: [m] device offset that commands nothing
+      bilateral_scale: 20.0              # position: [m/m] tip offset per device offset
+      bilateral_position_gain: 5.0       # position: [1/s] rate towards the target
+      bilateral_radius: 0.05             # [m] device offset clamped to this ball
+      bilateral_max_speed: 0.3           # [m/s] largest commanded tip speed
+      bilateral_rate: 100.0              # [Hz] teleop/bucket_twist while engaged
+      bilateral_timeout: 0.1             # [s] pose or clutch this old = released
     # -- frontend_node
     frontend:                            # backhoe-dob frontend: WebSocket gateway + page
       host: 127.0.0.1                    # listen address (0.0.0.0 = every interface)

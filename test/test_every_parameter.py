@@ -53,10 +53,11 @@ GIVEN = {
     'initial_pose': [1.5, 0.6, -2.0],
 }
 #: What a value needs to be read: the settings the table's `when` names, and those a
-#: relation asks for (forward_command needs realtime).
+#: relation asks for (forward_command needs realtime, bilateral teleop a device preset).
 NEEDS = {'command_interface': {'mode': 'realtime'},
          'command_controller': {'mode': 'realtime'}, 'command_joints': {'mode': 'realtime'},
-         'joint_commands_topic': {'mode': 'realtime'}}
+         'joint_commands_topic': {'mode': 'realtime'},
+         'haptic.bilateral': {'haptic.device': 'forcedimension'}}
 
 
 def alternative(spec):

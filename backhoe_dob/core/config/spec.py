@@ -338,6 +338,12 @@ RELATIONS: tuple[Relation, ...] = (
     Relation(('haptic.max_input_force', 'haptic.deadband'), 'haptic.max_input_force must '
              'exceed haptic.deadband',
              lambda v: v['haptic.max_input_force'] > v['haptic.deadband']),
+    Relation(('haptic.bilateral', 'haptic.device'), 'haptic.bilateral needs haptic.device '
+             'forcedimension or geomagic_touch (generic gives no pose)',
+             lambda v: v['haptic.bilateral'] == 'off' or v['haptic.device'] != 'generic'),
+    Relation(('haptic.bilateral_deadband', 'haptic.bilateral_radius'),
+             'haptic.bilateral_deadband must be below haptic.bilateral_radius',
+             lambda v: v['haptic.bilateral_deadband'] < v['haptic.bilateral_radius']),
     Relation(('frontend.http_port', 'frontend.port'), 'frontend.http_port must differ from '
              'frontend.port',
              lambda v: v['frontend.http_port'] <= 0 or v['frontend.http_port']

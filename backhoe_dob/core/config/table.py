@@ -504,6 +504,38 @@ PARAMS: tuple[ParamSpec, ...] = (
     _p('haptic.device_rate', 'haptic_bridge_node', 1000.0,
        'Rate of the device loop [Hz] (its own thread, at realtime_priority + 1)',
        lo=100.0, hi=4000.0),
+    _p('haptic.bilateral', 'haptic_bridge_node', 'off',
+       'Bilateral teleoperation: the device\'s position drives the bucket on '
+       'teleop/bucket_twist while its clutch is engaged (needs haptic.device other than '
+       'generic): off, rate (position-rate: the hand\'s offset from the engage point sets '
+       'the tip velocity) or position (position-position: the offset, scaled, is the tip\'s '
+       'offset); docs/frontends.md, Bilateral teleoperation',
+       choices=('off', 'rate', 'position')),
+    _p('haptic.bilateral_gain', 'haptic_bridge_node', 10.0,
+       'position-rate: tip velocity per device offset beyond the deadband [(m/s)/m]',
+       lo=0.0, lo_open=True, hi=1000.0, runtime=True, when=('haptic.bilateral', 'rate')),
+    _p('haptic.bilateral_deadband', 'haptic_bridge_node', 0.005,
+       'position-rate: device offsets from the engage point up to this command no motion '
+       '[m]', lo=0.0, hi=0.1, runtime=True, when=('haptic.bilateral', 'rate')),
+    _p('haptic.bilateral_scale', 'haptic_bridge_node', 20.0,
+       'position-position: tip offset per device offset [m/m]', lo=0.0, lo_open=True,
+       hi=1000.0, runtime=True, when=('haptic.bilateral', 'position')),
+    _p('haptic.bilateral_position_gain', 'haptic_bridge_node', 5.0,
+       'position-position: the commanded rate per metre of the tip short of its target '
+       '[1/s]', lo=0.0, lo_open=True, hi=100.0, runtime=True,
+       when=('haptic.bilateral', 'position')),
+    _p('haptic.bilateral_radius', 'haptic_bridge_node', 0.05,
+       'The device\'s offset from the engage point is clamped to a ball of this radius '
+       '[m]', lo=0.0, lo_open=True, hi=0.5, runtime=True),
+    _p('haptic.bilateral_max_speed', 'haptic_bridge_node', 0.3,
+       'Largest tip speed the bilateral mapping commands [m/s] (the trajectory node clamps '
+       'to teleop.max_tip_speed in any case)', lo=0.0, lo_open=True, hi=5.0, runtime=True),
+    _p('haptic.bilateral_rate', 'haptic_bridge_node', 100.0,
+       'teleop/bucket_twist messages a second while engaged [Hz] (every '
+       'round(haptic.device_rate / this) device periods)', lo=10.0, hi=1000.0),
+    _p('haptic.bilateral_timeout', 'haptic_bridge_node', 0.1,
+       'The device\'s pose and clutch count as released after this long without a message '
+       '[s]', lo=0.0, lo_open=True, hi=1.0, runtime=True),
     # -- trajectory_node teleop mode
     _p('trajectory_mode', 'trajectory_node', 'cycle',
        'cycle: publish the dig cycle; teleop: integrate teleop/bucket_twist into short '
