@@ -97,7 +97,8 @@ TOPICS: tuple[Topic, ...] = (
     Topic('haptic/joint_feedback', 'sensor_msgs/msg/JointState', BEST_EFFORT, VOLATILE, 1,
           'haptic bridge → levers', 'the newest reaction only'),
     Topic('teleop/bucket_twist', 'geometry_msgs/msg/TwistStamped', RELIABLE, VOLATILE, 10,
-          'operator → trajectory, haptic bridge', 'sent reliably; the trajectory node and '
+          'operator, haptic bridge (`haptic.bilateral`) → trajectory, haptic bridge',
+          'sent reliably; the trajectory node and '
           'the bridge read it best effort, the newest command only',
           readers={'trajectory_node': FRONTEND_READ}),
     # the dig-swing-dump cycle's payload (docs/payload.md)
@@ -149,7 +150,8 @@ FORWARD_COMMANDS = Topic('<command_controller>/commands', 'std_msgs/msg/Float64M
 #: driver's launch names them; a remap (``-r /fd/ee_pose:=/left/fd/ee_pose``) moves one.
 #: The bridge writes the command reliably (the drivers read with rclcpp's default QoS,
 #: reliable, which a best-effort writer would not match) and reads the state best effort,
-#: the newest only.
+#: the newest only.  ``haptic/clutch`` is the suite's own (relative), for a driver whose
+#: button message is not a standard type.
 DEVICE_TOPICS: tuple[Topic, ...] = (
     Topic('/fd/fd_controller/commands', 'std_msgs/msg/Float64MultiArray', RELIABLE,
           VOLATILE, 10, 'haptic bridge → forcedimension_ros2',
@@ -171,6 +173,14 @@ DEVICE_TOPICS: tuple[Topic, ...] = (
           "passivity observer's velocity; read best effort"),
     Topic('/omni1/joint_states', 'sensor_msgs/msg/JointState', RELIABLE, VOLATILE, 1,
           'geomagic_touch → haptic bridge', 'the six joint angles; read best effort'),
+    Topic('/fd/fd_clutch', 'std_msgs/msg/Bool', RELIABLE, VOLATILE, 10,
+          'forcedimension_ros2 → haptic bridge', "its fd_clutch_broadcaster's: true while the "
+          'button is pressed (`haptic.bilateral`: motion only then); read best effort, the '
+          'newest only'),
+    Topic('haptic/clutch', 'std_msgs/msg/Bool', RELIABLE, VOLATILE, 10,
+          'pedal / button relay → haptic bridge', 'the clutch of `haptic.bilateral` with '
+          'geomagic_touch: true while engaged, republished at least every '
+          '`haptic.bilateral_timeout` (a deadman); read best effort, the newest only'),
 )
 
 #: joint_trajectory_controller's own input, which the controller also reads: what a sender

@@ -6,7 +6,7 @@ import math
 import numpy as np
 from builtin_interfaces.msg import Duration
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from geometry_msgs.msg import InertiaStamped, WrenchStamped
+from geometry_msgs.msg import InertiaStamped, TwistStamped, WrenchStamped
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
 from ..core.errors import ConfigError
@@ -92,6 +92,17 @@ def fill_wrench(msg: WrenchStamped, stamp_ns: int, force) -> WrenchStamped:
     msg.header.frame_id = BASE_FRAME
     fx, fy, fz = (float(x) for x in force)
     msg.wrench.force.x, msg.wrench.force.y, msg.wrench.force.z = fx, fy, fz
+    return msg
+
+
+def fill_twist(msg: TwistStamped, stamp_ns: int, vx: float, vz: float, wy: float
+               ) -> TwistStamped:
+    """A ``teleop/bucket_twist``: tip velocity (vx, vz) [m/s] and curl rate wy [rad/s] in
+    the base frame; the other components zero."""
+    ns_to_stamp(stamp_ns, msg.header.stamp)
+    msg.header.frame_id = BASE_FRAME
+    msg.twist.linear.x, msg.twist.linear.z, msg.twist.angular.y = (
+        float(vx), float(vz), float(wy))
     return msg
 
 

@@ -14,7 +14,7 @@ from rclpy.serialization import deserialize_message
 
 from ..core.errors import InputError
 from ..core.operator.commands import parse_twist_json
-from .conversions import BASE_FRAME
+from .conversions import fill_twist
 
 TELEOP_TOPIC = 'teleop/bucket_twist'
 #: Teleop commands republished per client per second at most (the latest one is kept).
@@ -123,10 +123,7 @@ class TeleopInput:
 
     def publish_twist(self, vx: float, vz: float, wy: float) -> None:
         with self.lock:
-            msg = self._twist
-            msg.header.stamp = self.get_clock().now().to_msg()
-            msg.header.frame_id = BASE_FRAME
-            msg.twist.linear.x, msg.twist.linear.z, msg.twist.angular.y = vx, vz, wy
+            msg = fill_twist(self._twist, self.get_clock().now().nanoseconds, vx, vz, wy)
             try:
                 self.pub_twist.publish(msg)
             except Exception:  # noqa: BLE001 - shutting down

@@ -34,6 +34,15 @@ steady clock when it is published.  The passivity observer runs in every mode; i
 writes the driver's force command every period, the estimate held in between; the
 passivity port then runs in that loop with the velocity the device measured, and
 ``haptic/force_feedback`` carries what the device was last told.
+
+``haptic.bilateral`` (``rate`` or ``position``, with a device preset) closes the loop the
+other way: every ``round(haptic.device_rate / haptic.bilateral_rate)`` device periods, while
+the preset's clutch (``std_msgs/Bool``: ``/fd/fd_clutch``, ``haptic/clutch``) is engaged and
+the pose fresh (``haptic.bilateral_timeout``), the loop maps the pose into a
+``teleop/bucket_twist`` (base frame, stamped with the node's clock) for the trajectory node
+(:mod:`backhoe_dob.core.operator.bilateral`); on release one zero twist, then nothing, so the
+bucket brakes at once and another frontend may command.  docs/frontends.md, "Bilateral
+teleoperation".
 """
 from __future__ import annotations
 
@@ -46,11 +55,12 @@ from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
 from ..core.errors import BackhoeError, InputError
+from ..core.operator.bilateral import BilateralConfig, BilateralMapping
 from ..core.operator.haptic import ForceShaper, HapticConfig, JointFeedbackShaper
 from ..core.operator.passivity import PassivityPort
 from ..core.operator.commands import check_twist_frame
 from ..core.operator.devices import device_preset
-from .conversions import BASE_FRAME
+from .conversions import BASE_FRAME, fill_twist
 from .diagnostics import OK, WARN, Diagnostics
 from .haptic_device import DeviceLoop
 from .realtime import RealtimeSettings
@@ -116,10 +126,20 @@ class HapticBridgeNode(Node):
         self.device = None
         self.device_force = (0.0, 0.0, 0.0)
         preset = device_preset(cfg.values['haptic.device'])
+        self.bc = BilateralConfig.from_values(cfg.values, hc.axis_map)
+        self.bilateral = None  # the device's pose -> teleop/bucket_twist (haptic.bilateral)
         if preset.loop:
-            self.device = DeviceLoop(self, preset, cfg.values['haptic.device_rate'],
-                                     self.render_device, self.stale_ns,
-                                     priority=RealtimeSettings.of_node(self).priority)
+            rate = cfg.values['haptic.device_rate']
+            if self.bc.on:
+                self.bilateral = BilateralMapping(self.bc)
+                self.pub_twist = self.create_publisher(
+                    TwistStamped, 'teleop/bucket_twist',
+                    topic_qos('teleop/bucket_twist', writer=True))
+                self._msg_twist = TwistStamped()
+            self.device = DeviceLoop(self, preset, rate, self.render_device, self.stale_ns,
+                                     priority=RealtimeSettings.of_node(self).priority,
+                                     teleop=self.teleop_tick if self.bc.on else None,
+                                     teleop_every=round(rate / self.bc.rate))
         self.timer = create_wall_timer(self, self.period_ns * 1e-9, self.tick)
         self.health = create_wall_timer(self, 0.1, self.check_health)
         self.check_readers()
@@ -127,7 +147,9 @@ class HapticBridgeNode(Node):
                                f'{hc.scale:g} N/N, {cfg.values["haptic.output_rate"]:g} Hz, '
                                f'passivity {hc.passivity}, device {preset.name}'
                                + (f' at {cfg.values["haptic.device_rate"]:g} Hz on '
-                                  f'{preset.command}' if preset.loop else ''))
+                                  f'{preset.command}' if preset.loop else '')
+                               + (f', bilateral {self.bc.mode} (clutch {preset.clutch})'
+                                  if self.bilateral is not None else ''))
 
     def destroy_node(self) -> None:
         if self.device is not None:
@@ -135,7 +157,8 @@ class HapticBridgeNode(Node):
         super().destroy_node()
 
     def check_config(self, cfg) -> None:
-        HapticConfig.from_values(cfg.values, n_joints=len(cfg.joint_names))
+        hc = HapticConfig.from_values(cfg.values, n_joints=len(cfg.joint_names))
+        BilateralConfig.from_values(cfg.values, hc.axis_map)
 
     def reconfigure(self, cfg) -> None:
         """New shaping from the next update on; the outputs carry on from their values."""
@@ -148,6 +171,9 @@ class HapticBridgeNode(Node):
             self.hc = hc
             self.port.configure(hc.tdpa)  # the energies carry on
             self.port.control = hc.tdpa_on
+            self.bc = BilateralConfig.from_values(cfg.values, hc.axis_map)
+            if self.bilateral is not None:
+                self.bilateral.configure(self.bc)
         self.get_logger().info(f'haptic shaping now max {hc.max_force:g} N, scale '
                                f'{hc.scale:g} N/N, cut-off {hc.cutoff_hz:g} Hz, passivity '
                                f'{hc.passivity}')
@@ -227,6 +253,23 @@ class HapticBridgeNode(Node):
         self.device_force = tuple(float(x) for x in out)
         return self.device_force
 
+    def teleop_tick(self, now: int) -> None:
+        """Bilateral teleop (the device loop's thread): the newest fresh pose, while the
+        clutch is engaged, as a teleop/bucket_twist; one zero twist on release."""
+        dev, timeout = self.device, int(self.bc.timeout * 1e9)
+        position, engaged = dev.fresh_position(now, timeout), dev.clutch_engaged(now, timeout)
+        with self.lock:
+            try:
+                twist = self.bilateral.update(now, position, engaged)
+            except InputError as exc:  # on_pose refuses such poses already; kept as a guard
+                self.diag.count('bilateral_rejected')
+                self.log.warning('bilateral', 'device pose not used: %s', exc)
+                twist = self.bilateral.release()
+        if twist is not None:
+            fill_twist(self._msg_twist, self.get_clock().now().nanoseconds, *twist)
+            self.pub_twist.publish(self._msg_twist)
+            self.diag.count('bilateral_twists')
+
     def publish_force(self, now: int, out) -> None:
         if self.device is None:
             # the passivity port: observed always, corrected with haptic.passivity tdpa
@@ -301,6 +344,13 @@ class HapticBridgeNode(Node):
         if self.device is not None:
             self.device.start()  # once: the executor spins, real-time settings applied
             self.diag.values.update(self.device.diagnostics())
+        if self.bilateral is not None:
+            b = self.bilateral
+            self.diag.values.update(
+                bilateral=self.bc.mode, bilateral_engaged=str(b.engaged),
+                bilateral_engagements=str(b.engagements),
+                bilateral_twist=', '.join(f'{x:.4f}' for x in b.last),
+                bilateral_offset_m=', '.join(f'{x:.4f}' for x in b.displacement))
         if self.force.shaper.stale:
             self.diag.set(WARN, 'bucket_wrench_estimate stale: force feedback at zero or '
                                 'ramping to it')

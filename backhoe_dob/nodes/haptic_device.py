@@ -16,6 +16,11 @@ is cut to 0.2 ms so a Python thread holding the GIL gives it up within a fifth o
 A period is *met* when its command was published before the next deadline; a thread that
 wakes past whole periods counts them missed and keeps the grid (no burst of catch-up
 commands).  The counts and percentiles of the lateness are on ``diagnostics``.
+
+With ``haptic.bilateral`` on, the loop also reads the preset's clutch (``std_msgs/Bool``)
+and every ``teleop_every`` periods, after the force, calls the bridge's ``teleop(now)``,
+which maps the newest pose into a ``teleop/bucket_twist``
+(:mod:`backhoe_dob.core.operator.bilateral`).
 """
 from __future__ import annotations
 
@@ -32,7 +37,7 @@ from typing import Callable
 from geometry_msgs.msg import PoseStamped, TwistStamped, WrenchStamped
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Float64MultiArray
+from std_msgs.msg import Bool, Float64MultiArray
 
 from ..core.operator.devices import DevicePreset
 from .realtime import DEFAULT_TIMER_SLACK_NS, set_timer_slack_ns
@@ -135,10 +140,14 @@ class DeviceLoop:
         Device state older than this gives no velocity.
     priority : int
         The node's ``realtime_priority``; the thread asks for one more (0: leave it).
+    teleop : callable or None
+        ``teleop(now_ns)``, called every ``teleop_every`` periods after the force (bilateral
+        teleop); with it the loop reads the preset's clutch.
     """
 
     def __init__(self, node: Node, preset: DevicePreset, rate: float, render,
-                 stale_ns: int, priority: int = 0) -> None:
+                 stale_ns: int, priority: int = 0, teleop: Callable[[int], None] | None = None,
+                 teleop_every: int = 1) -> None:
         assert preset.loop
         self.node, self.preset, self.render = node, preset, render
         self.period_ns = int(round(1e9 / rate))
@@ -148,6 +157,10 @@ class DeviceLoop:
         self.velocity = (0.0, 0.0, 0.0)
         self.velocity_ns = 0
         self.position: tuple[float, float, float] | None = None
+        self.position_ns = 0
+        self.clutch = False
+        self.clutch_ns = 0
+        self.teleop, self.teleop_every = teleop, max(1, int(teleop_every))
         self.counts = {'device_states_accepted': 0, 'device_states_rejected': 0,
                        'device_commands': 0}
         self.last_rejection = ''
@@ -174,6 +187,9 @@ class DeviceLoop:
             self.subs.append(node.create_subscription(
                 JointState, preset.joints, self.on_joints,
                 topic_qos(preset.joints, frontend=True)))
+        if teleop is not None and preset.clutch:
+            self.subs.append(node.create_subscription(
+                Bool, preset.clutch, self.on_clutch, topic_qos(preset.clutch, frontend=True)))
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
 
@@ -204,8 +220,21 @@ class DeviceLoop:
         if not all(math.isfinite(x) for x in pos):
             self._reject(f'{self.preset.pose}: non-finite position {pos}')
             return
-        self.position = pos
+        self.position, self.position_ns = pos, time.monotonic_ns()
         self.counts['device_states_accepted'] += 1
+
+    def on_clutch(self, msg: Bool) -> None:
+        self.clutch, self.clutch_ns = bool(msg.data), time.monotonic_ns()
+
+    def fresh_position(self, now_ns: int, timeout_ns: int) -> tuple[float, float, float] | None:
+        """The newest position, None once older than `timeout_ns` (or none yet)."""
+        if self.position is None or now_ns - self.position_ns > timeout_ns:
+            return None
+        return self.position
+
+    def clutch_engaged(self, now_ns: int, timeout_ns: int) -> bool:
+        """The clutch says engaged, and said so within `timeout_ns` (a deadman)."""
+        return self.clutch and now_ns - self.clutch_ns <= timeout_ns
 
     def on_twist(self, msg: TwistStamped) -> None:
         if self._frame_ok(msg.header.frame_id, self.preset.twist):
@@ -274,6 +303,7 @@ class DeviceLoop:
         sleep_until = _sleeper()
         period = self.period_ns
         deadline = time.monotonic_ns() + period
+        k = 0
         while not self._stop.is_set():
             sleep_until(deadline)
             woke = time.monotonic_ns()
@@ -288,6 +318,12 @@ class DeviceLoop:
                 late = period  # no command: a missed period
             self.stats.add(late, max(0, skipped))
             deadline += period
+            k += 1
+            if self.teleop is not None and k % self.teleop_every == 0:
+                try:
+                    self.teleop(woke)
+                except Exception as exc:  # one line on diagnostics, the loop carries on
+                    self._reject(f'teleop: {exc}')
 
     def diagnostics(self) -> dict[str, str]:
         """The loop's counters and timing for ``diagnostics``."""
@@ -298,6 +334,8 @@ class DeviceLoop:
         out['device_velocity'] = ', '.join(f'{x:.4f}' for x in self.velocity)
         if self.position is not None:
             out['device_position'] = ', '.join(f'{x:.4f}' for x in self.position)
+        if self.teleop is not None:
+            out['device_clutch'] = str(self.clutch)
         if self.last_rejection:
             out['device_last_rejection'] = self.last_rejection
         return out

@@ -18,7 +18,7 @@ from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseStamped, TwistStamped, WrenchStamped
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Float64MultiArray
+from std_msgs.msg import Bool, Float64MultiArray
 
 from backhoe_dob.nodes.ros_util import ESTIMATE_QOS, ns_to_stamp
 
@@ -71,6 +71,9 @@ class FakeDriver:
             self.pub_twist = node.create_publisher(TwistStamped, '/omni1/twist', 1)
             self.pub_joints = node.create_publisher(JointState, '/omni1/joint_states', 1)
             self.frame = 'base'
+        # the clutch: fd_clutch_broadcaster's; for the Touch, the suite's haptic/clutch
+        self.pub_clutch = node.create_publisher(
+            Bool, '/fd/fd_clutch' if device == 'forcedimension' else 'haptic/clutch', DRIVER_QOS)
 
     def on_command(self, msg) -> None:
         if self.device == 'forcedimension':
@@ -78,6 +81,9 @@ class FakeDriver:
         else:
             f, t = msg.wrench.force, msg.wrench.torque
             self.commands.append(((f.x, f.y, f.z), msg.header.frame_id, (t.x, t.y, t.z)))
+
+    def publish_clutch(self, engaged: bool) -> None:
+        self.pub_clutch.publish(Bool(data=engaged))
 
     def publish_state(self, position, velocity, frame=None) -> None:
         frame = self.frame if frame is None else frame
@@ -252,3 +258,153 @@ def test_the_device_loops_passivity_port_takes_the_velocity_the_device_measured(
     assert exchange(lambda: diag.get('passivity') == 'off' and num('tdpa_energy_mj') < -5.0), \
         diag
     assert np.linalg.norm(driver.commands[-1][0]) > 1.0  # the force itself, undamped
+
+
+# -- bilateral teleop: the device's pose commands teleop/bucket_twist ------------------------
+#: device x per base x: the Force Dimension's x points to the operator, the Touch's away
+AWAY = {'forcedimension': -1.0, 'geomagic_touch': 1.0}
+P0 = (0.01, 0.02, 0.03)
+
+
+def _bilateral(ros_procs, client, name, *params):
+    driver, _, diag = _start(ros_procs, client, name, 'haptic.bilateral:=rate', *params)
+    twists = []
+    client.node.create_subscription(TwistStamped, 'teleop/bucket_twist', twists.append,
+                                    QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE))
+    assert client.spin_until(lambda: driver.pub_clutch.get_subscription_count() > 0,
+                             timeout=15), ros_procs.output()
+
+    def hold(position, clutch, done, timeout=10.0):
+        """Publish the pose (and the clutch, unless None) every 5 ms until ``done()``."""
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            driver.publish_state(position, (0.0, 0.0, 0.0))
+            if clutch is not None:
+                driver.publish_clutch(clutch)
+            client.spin_for(0.005)
+            if done():
+                return True
+        return False
+    return driver, diag, twists, hold
+
+
+def _v(msg):
+    return (msg.twist.linear.x, msg.twist.linear.z, msg.twist.angular.y)
+
+
+def _zero(msg):
+    return _v(msg) == (0.0, 0.0, 0.0)
+
+
+@pytest.mark.parametrize('name', sorted(CASES))
+def test_bilateral_the_displaced_device_commands_the_twist_and_the_clutch_stops_it(
+        name, ros_procs, ros_client):
+    """Engaged at P0, the hand 20 mm away from the operator and 10 mm up: e = (20, 10) mm,
+    |e| = 22.36 mm, v = 10 x (22.36 - 5) mm along e = (0.15528, 0.07764) m/s, in each
+    driver's own frame.  The clutch opened: one zero twist, then nothing."""
+    client = ros_client
+    driver, diag, twists, hold = _bilateral(ros_procs, client, name)
+    assert not twists  # nothing while not engaged
+    assert hold(P0, True, lambda: len(twists) >= 5), (diag, ros_procs.output())
+    assert all(_zero(m) and m.header.frame_id == 'base_link' for m in twists)
+    p = (P0[0] + AWAY[name] * 0.02, P0[1], P0[2] + 0.01)
+    assert hold(p, True, lambda: not _zero(twists[-1]))
+    assert hold(p, True, lambda: _v(twists[-1]) == _v(twists[-2]) == _v(twists[-3]))
+    np.testing.assert_allclose(_v(twists[-1]), (0.155279, 0.0776393, 0.0), atol=1e-6)
+    assert hold(p, False, lambda: _zero(twists[-1])), _v(twists[-1])   # released
+    n = len(twists)
+    hold(p, False, lambda: False, timeout=0.5)
+    assert len(twists) == n  # one zero twist, then nothing
+    assert client.spin_until(lambda: diag.get('bilateral_engaged') == 'False', timeout=5), diag
+    assert diag['bilateral'] == 'rate' and diag['bilateral_engagements'] == '1'
+
+
+def test_bilateral_a_silent_clutch_or_a_non_finite_pose_stops_the_bucket(ros_procs, ros_client):
+    """The clutch is a deadman: engaged only while it is republished (within
+    haptic.bilateral_timeout, 0.1 s); a non-finite pose is refused, so the pose goes stale
+    and the bucket is stopped the same way.  Each re-engagement takes a new zero."""
+    client = ros_client
+    driver, diag, twists, hold = _bilateral(ros_procs, client, 'forcedimension')
+    forward = (P0[0] - 0.02, P0[1], P0[2])
+    assert hold(P0, True, lambda: len(twists) >= 3)
+    assert hold(forward, True, lambda: twists[-1].twist.linear.x == pytest.approx(0.15))
+    assert hold(forward, None, lambda: _zero(twists[-1]))   # the clutch fell silent
+    n = len(twists)
+    hold(forward, None, lambda: False, timeout=0.5)
+    assert len(twists) == n
+    # engaged again where the hand is: no motion there, 20 mm further on 0.15 m/s again
+    further = (forward[0] - 0.02, P0[1], P0[2])
+    assert hold(forward, True, lambda: len(twists) > n + 3)
+    assert all(_zero(m) for m in twists[n:])
+    assert hold(further, True, lambda: twists[-1].twist.linear.x == pytest.approx(0.15))
+    # non-finite positions, the clutch still held: refused, and the bucket stops
+    bad = (float('nan'), P0[1], P0[2])
+    assert hold(bad, True, lambda: _zero(twists[-1]))
+    n = len(twists)
+    hold(bad, True, lambda: False, timeout=0.5)
+    assert len(twists) == n
+    assert all(np.all(np.isfinite(_v(m))) for m in twists)
+    assert client.spin_until(lambda: diag.get('bilateral_engagements') == '2'
+                             and int(diag.get('device_states_rejected', 0)) > 0, timeout=5), diag
+    assert 'non-finite' in diag['device_last_rejection']
+
+
+def test_bilateral_chain_device_to_bridge_to_trajectory_moves_the_reference(ros_procs,
+                                                                           ros_client):
+    """Fake forcedimension driver -> bridge (position-rate) -> trajectory_node (teleop mode,
+    sim time from this test's ``clock``): the hand 20 mm away from the operator and 10 mm
+    down moves the reference's tip forward and down along (0.894, -0.447), at the 0.1724 m/s
+    the mapping commands; the clutch opened, the reference brakes to rest."""
+    from rosgraph_msgs.msg import Clock
+    from trajectory_msgs.msg import JointTrajectory
+
+    from backhoe_dob.core.build import make_nominal_model
+    from backhoe_dob.core.config import load_config
+    from backhoe_dob.core.operator.teleop import task_state_of
+    from backhoe_dob.nodes.conversions import msg_to_reference
+    from backhoe_dob.nodes.ros_util import CLOCK_QOS, TRAJECTORY_QOS, stamp_to_ns
+
+    client = ros_client
+    ros_procs.start_module('backhoe_dob.nodes.trajectory_node', '--ros-args',
+                           '-p', 'trajectory_mode:=teleop', '-p', 'teleop.deadman_timeout:=0.5',
+                           name='trajectory')
+    driver, diag, twists, _ = _bilateral(ros_procs, client, 'forcedimension')
+    node = client.node
+    segments = []
+    node.create_subscription(JointTrajectory, 'reference_trajectory', segments.append,
+                             TRAJECTORY_QOS)
+    clock = node.create_publisher(Clock, 'clock', CLOCK_QOS)
+    sim = {'t': 1_000_000_000}
+    model = make_nominal_model(load_config())
+    joints = ['boom', 'stick', 'bucket']
+
+    def tip(msg):  # the first sample of a segment: where the reference is, and its rate
+        ref = msg_to_reference(msg, joints)
+        return task_state_of(model, ref.q[0], ref.v[0])
+
+    def drive(position, clutch, done, timeout=60.0):
+        end = time.monotonic() + timeout
+        while not done():
+            assert time.monotonic() < end, (diag, [_v(m) for m in twists[-3:]])
+            sim['t'] += 5_000_000  # sim time at about real time
+            clock.publish(Clock(clock=ns_to_stamp(sim['t'])))
+            driver.publish_state(position, (0.0, 0.0, 0.0))
+            driver.publish_clutch(clutch)
+            client.spin_for(0.005)
+
+    # teleop starts at the reference pose; engaged at P0, nothing moves
+    drive(P0, True, lambda: any(stamp_to_ns(m.header.stamp) > 1_000_000_000 for m in segments)
+          and len(twists) > 3)
+    s0, _ = tip(segments[-1])
+    p = (P0[0] - 0.02, P0[1], P0[2] - 0.01)
+    drive(p, True, lambda: np.hypot(*(tip(segments[-1])[0][:2] - s0[:2])) > 0.1)
+    s1, sd1 = tip(segments[-1])
+    move = s1[:2] - s0[:2]
+    np.testing.assert_allclose(move / np.linalg.norm(move), (0.894427, -0.447214), atol=0.02)
+    np.testing.assert_allclose(sd1[:2], (0.155279, -0.0776393), atol=1e-6)  # the ramp done
+    assert abs(s1[2] - s0[2]) < 1e-6  # no curl commanded
+    # released: one zero twist, and the reference brakes to rest where it is
+    drive(p, False, lambda: np.all(np.abs(tip(segments[-1])[1]) < 1e-9))
+    assert _zero(twists[-1])
+    s2, _ = tip(segments[-1])
+    assert np.linalg.norm(s2[:2] - s1[:2]) < 0.1  # braked, not run on

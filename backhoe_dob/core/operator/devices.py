@@ -20,6 +20,12 @@ says, with the frames and the scaling, is in docs/frontends.md ("Device presets"
   ``omni1/twist`` TwistStamped [m/s], ``omni1/joint_states``), in the frame its ROS 2 port
   publishes: the base frame ``base``, x forward (away from the operator), y left, z up.
 
+The clutch of bilateral teleop (``haptic.bilateral``) is a ``std_msgs/Bool``: the
+forcedimension driver's ``fd_clutch_broadcaster`` publishes ``/fd/fd_clutch`` (true while the
+button is pressed, every controller update); the Touch driver's buttons come in a message of
+its own package (``omni_msgs/OmniButtonEvent``), so for it the suite reads ``haptic/clutch``,
+which a pedal, a relay of the stylus button or a script publishes.
+
 The axis maps are ``A`` of :mod:`backhoe_dob.core.operator.haptic` (device axes per base
 axis, the operator facing the bucket); a preset other than ``generic`` replaces
 ``haptic.axis_map``, and its ``max_force`` caps ``haptic.max_force``.
@@ -60,6 +66,9 @@ class DevicePreset:
         hand's linear velocity (x, y, z) in ``frame_id``.
     frame_id : str
         The driver's device frame: the state's ``header.frame_id``, the command's frame.
+    clutch : str or None
+        The clutch (deadman) of bilateral teleop (``haptic.bilateral``): a ``std_msgs/Bool``
+        topic, true while engaged; the driver's own where it has one in a standard type.
     """
 
     name: str
@@ -73,6 +82,7 @@ class DevicePreset:
     joints: str | None = None
     velocity_joints: tuple[str, ...] = ()
     frame_id: str = ''
+    clutch: str | None = None
 
     @property
     def loop(self) -> bool:
@@ -93,12 +103,13 @@ DEVICES: dict[str, DevicePreset] = {p.name: p for p in (
     DevicePreset('forcedimension', (-1.0, 0.0, 0.0, 0.0, -1.0, 0.0, 0.0, 0.0, 1.0), 12.0,
                  command='/fd/fd_controller/commands', command_kind='array',
                  command_length=3, pose='/fd/ee_pose', joints='/fd/joint_states',
-                 velocity_joints=('fd_x', 'fd_y', 'fd_z'), frame_id='fd_base'),
+                 velocity_joints=('fd_x', 'fd_y', 'fd_z'), frame_id='fd_base',
+                 clutch='/fd/fd_clutch'),
     # x forward (away from the operator) = x_base, y left = y_base, z up
     DevicePreset('geomagic_touch', (1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0), 3.3,
                  command='/omni1/force_command', command_kind='wrench',
                  pose='/omni1/pose', twist='/omni1/twist', joints='/omni1/joint_states',
-                 frame_id='base'),
+                 frame_id='base', clutch='haptic/clutch'),
 )}
 
 
