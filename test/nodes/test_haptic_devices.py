@@ -267,7 +267,12 @@ P0 = (0.01, 0.02, 0.03)
 
 
 def _bilateral(ros_procs, client, name, *params):
-    driver, _, diag = _start(ros_procs, client, name, 'haptic.bilateral:=rate', *params)
+    """The bridge in position-rate with the fake driver.  The clutch and pose count as
+    released after 0.5 s of silence (not 0.1 s): this test's loop stands in for a 1 kHz
+    driver and may stall for longer on a loaded machine (seen: a 0.1 s timeout released the
+    clutch mid-test while the core tests ran beside it)."""
+    driver, _, diag = _start(ros_procs, client, name, 'haptic.bilateral:=rate',
+                             'haptic.bilateral_timeout:=0.5', *params)
     twists = []
     client.node.create_subscription(TwistStamped, 'teleop/bucket_twist', twists.append,
                                     QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE))
@@ -321,7 +326,7 @@ def test_bilateral_the_displaced_device_commands_the_twist_and_the_clutch_stops_
 
 def test_bilateral_a_silent_clutch_or_a_non_finite_pose_stops_the_bucket(ros_procs, ros_client):
     """The clutch is a deadman: engaged only while it is republished (within
-    haptic.bilateral_timeout, 0.1 s); a non-finite pose is refused, so the pose goes stale
+    haptic.bilateral_timeout, 0.5 s here); a non-finite pose is refused, so the pose goes stale
     and the bucket is stopped the same way.  Each re-engagement takes a new zero."""
     client = ros_client
     driver, diag, twists, hold = _bilateral(ros_procs, client, 'forcedimension')
