@@ -474,9 +474,18 @@ PROFILE_VARS = ('FASTRTPS_DEFAULT_PROFILES_FILE', 'FASTDDS_DEFAULT_PROFILES_FILE
 
 
 def use_suite_dds_profile(env: dict | None = None) -> str | None:
-    """Point Fast DDS at the suite's profile (``config/fastdds_local.xml``: 0.25 s
-    participant announcements, 100 ms writer heartbeats) unless the user chose a profile or
-    another RMW. Call before ``rclpy.init``; ``env`` defaults to ``os.environ``.
+    """Point Fast DDS at the suite's profile unless the user chose a profile or another RMW.
+
+    ``config/fastdds_local.xml``: 0.25 s participant announcements, 100 ms writer
+    heartbeats, UDP only (Fast DDS's shared-memory transport stopped a publisher for up to
+    1 s when a peer restarted; the file says how that was measured).  With
+    ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` rmw_fastrtps would add its shared-memory
+    transport to any profile's, so the range becomes ``SYSTEM_DEFAULT`` (rmw leaves the
+    transports to the profile) and the profile ``config/fastdds_loopback.xml``, which does
+    what rmw's LOCALHOST does on UDP alone (127.0.0.1 only, no multicast); not with
+    ``ROS_STATIC_PEERS`` or ``ROS_LOCALHOST_ONLY``, which that file cannot express.  Call
+    before ``rclpy.init``; ``env`` defaults to ``os.environ`` (child processes inherit the
+    choice).
 
     Returns the profile now in force (``None``: not Fast DDS).
     """
@@ -489,10 +498,14 @@ def use_suite_dds_profile(env: dict | None = None) -> str | None:
     for var in PROFILE_VARS:
         if env.get(var):
             return env[var]
-    profile = config_dir() / 'fastdds_local.xml'
+    loopback = (env.get('ROS_AUTOMATIC_DISCOVERY_RANGE') == 'LOCALHOST'
+                and not env.get('ROS_STATIC_PEERS') and env.get('ROS_LOCALHOST_ONLY') != '1')
+    profile = config_dir() / ('fastdds_loopback.xml' if loopback else 'fastdds_local.xml')
     if not profile.is_file():
         return None
     env['FASTRTPS_DEFAULT_PROFILES_FILE'] = str(profile)
+    if loopback:
+        env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'SYSTEM_DEFAULT'
     return str(profile)
 
 

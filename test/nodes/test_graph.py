@@ -104,17 +104,14 @@ def test_lockstep_run_with_sensor_noise_equals_the_offline_simulation(tmp_path):
         np.testing.assert_array_equal(getattr(ros, name), getattr(off, name), err_msg=name)
 
 
-# An open defect, shown in every run's summary (XFAIL, or XPASS when it did not strike): in
-# about 1 run in 4 (each variant; main alone: 1 of 4, 2026-12-24) the bag lacks nearly all
-# of one writer's messages after the stall (the controller's effort_command or the
-# observer's estimates: 2-70 of 8,000 rows left), while the plant's states are whole.  Not
-# the suite's Fast DDS profile (the default profile loses them too), not shared memory (the
-# recorder over UDP only too), not the recorder's depth (20,000 too), not the writers'
-# resource limits (30,000 too), not the run ending before a backlog arrived (kept alive 5 s
-# more, the counts stayed at 67, 5 and 1 of 8,000).  `run` now fails then with "the bag
-# lacks messages the loop sent" (its counts against the plant's steps): no silent hole.
-@pytest.mark.xfail(strict=False, reason='open defect: a stalled recorder can lose all of one '
-                   "writer's later messages (about 1 run in 4; see the comment above)")
+# This lost nearly all of one writer's messages after the stall (the controller's or the
+# observer's: 2-70 of 8,000 rows left, the plant's whole) in about 1 run in 4, XFAIL from
+# 2026-12-24 until the cause was found the same day: Fast DDS's shared-memory transport.
+# With rmw's transports (shared memory on) it failed 5 of 10 runs, with the suite's
+# UDP-only profile 0 of 10 in the same conditions.  The earlier runs that seemed to rule
+# shared memory out had not turned it off (in the LOCALHOST range rmw_fastrtps adds its
+# own shared-memory transport to any profile's: docs/ros2.md, "Discovery and the Fast DDS
+# profile").
 @pytest.mark.parametrize('deployment', [(), ('--composed',)], ids=['four', 'composed'])
 def test_a_stalled_recorder_loses_nothing_of_a_lockstep_run(tmp_path, deployment):
     """Lockstep runs as fast as the loop can; the recorder (in `run`) stopped for 4 s must

@@ -272,16 +272,100 @@ def test_the_suite_dds_profile_is_used_unless_the_user_chose_one(tmp_path):
     env = {}
     profile = use_suite_dds_profile(env)
     assert profile and env == {'FASTRTPS_DEFAULT_PROFILES_FILE': profile}
+    assert profile.endswith('fastdds_local.xml')
     root = ET.parse(profile).getroot()
     ns = {'f': 'http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles'}
     lease = root.find('.//f:participant//f:leaseAnnouncement/f:nanosec', ns)
     beat = root.find('.//f:data_writer//f:heartbeatPeriod/f:nanosec', ns)
     assert int(lease.text) == 250_000_000 and int(beat.text) == 100_000_000
     for var in ('FASTRTPS_DEFAULT_PROFILES_FILE', 'FASTDDS_DEFAULT_PROFILES_FILE'):
-        mine = {var: str(tmp_path / 'mine.xml')}
+        mine = {var: str(tmp_path / 'mine.xml'), 'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST'}
         assert use_suite_dds_profile(mine) == str(tmp_path / 'mine.xml')
-        assert mine == {var: str(tmp_path / 'mine.xml')}
+        assert mine == {var: str(tmp_path / 'mine.xml'),
+                        'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST'}
     other = {'RMW_IMPLEMENTATION': 'rmw_cyclonedds_cpp'}
     assert use_suite_dds_profile(other) is None and 'FASTRTPS_DEFAULT_PROFILES_FILE' not in other
     fast = {'RMW_IMPLEMENTATION': 'rmw_fastrtps_cpp'}
     assert use_suite_dds_profile(fast) == profile
+
+
+def _profile_tree(path):
+    import xml.etree.ElementTree as ET
+    return ET.parse(path).getroot()
+
+
+def test_localhost_discovery_gets_the_loopback_profile_on_udp_alone():
+    """rmw_fastrtps adds its shared-memory transport to any profile's in the LOCALHOST
+    range, so the suite asks for SYSTEM_DEFAULT and a profile that is LOCALHOST on UDP
+    alone; not where that profile cannot say what the user asked (static peers, the old
+    ROS_LOCALHOST_ONLY)."""
+    from backhoe_dob.nodes.ros_util import use_suite_dds_profile
+
+    env = {'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST'}
+    profile = use_suite_dds_profile(env)
+    assert profile.endswith('fastdds_loopback.xml')
+    assert env == {'ROS_AUTOMATIC_DISCOVERY_RANGE': 'SYSTEM_DEFAULT',
+                   'FASTRTPS_DEFAULT_PROFILES_FILE': profile}
+    # a child started with that environment keeps it
+    child = dict(env)
+    assert use_suite_dds_profile(child) == profile and child == env
+    for extra in ({'ROS_STATIC_PEERS': '127.0.0.1'}, {'ROS_LOCALHOST_ONLY': '1'}):
+        env = {'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST', **extra}
+        assert use_suite_dds_profile(env).endswith('fastdds_local.xml')
+        assert env['ROS_AUTOMATIC_DISCOVERY_RANGE'] == 'LOCALHOST'
+    for rng in ('SUBNET', 'SYSTEM_DEFAULT', 'OFF'):
+        env = {'ROS_AUTOMATIC_DISCOVERY_RANGE': rng}
+        assert use_suite_dds_profile(env).endswith('fastdds_local.xml')
+        assert env['ROS_AUTOMATIC_DISCOVERY_RANGE'] == rng
+
+
+def test_the_suite_profiles_use_udp_alone_and_the_loopback_one_differs_only_by_loopback():
+    """Both profiles replace Fast DDS's built-in transports (shared memory and UDP) by one
+    UDPv4 transport; the loopback one is the local one plus rmw's LOCALHOST settings."""
+    from backhoe_dob.core.config import config_dir
+
+    ns = '{http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles}'
+    local, lo = (_profile_tree(config_dir() / f) for f in ('fastdds_local.xml',
+                                                            'fastdds_loopback.xml'))
+    for root in (local, lo):
+        kinds = [t.text for t in root.iter(f'{ns}type')]
+        assert kinds == ['UDPv4']
+        assert root.find(f'.//{ns}useBuiltinTransports').text == 'false'
+        used = [t.text for t in root.find(f'.//{ns}userTransports')]
+        assert used == [root.find(f'.//{ns}transport_descriptor/{ns}transport_id').text]
+    white = lo.find(f'.//{ns}interfaceWhiteList')
+    assert [a.text for a in white] == ['127.0.0.1']
+    peers = lo.find(f'.//{ns}initialPeersList')
+    assert [a.text for a in peers.iter(f'{ns}address')] == ['127.0.0.1']
+    assert lo.find(f'.//{ns}metatrafficUnicastLocatorList/{ns}locator') is not None
+    # take the loopback settings out: the rest is the local profile, element for element
+    for parent in lo.iter():
+        for child in list(parent):
+            if child.tag in (f'{ns}interfaceWhiteList', f'{ns}maxInitialPeersRange',
+                             f'{ns}metatrafficUnicastLocatorList', f'{ns}initialPeersList'):
+                parent.remove(child)
+
+    def flat(root):
+        return [(e.tag, (e.text or '').strip()) for e in root.iter()]
+    assert flat(lo) == flat(local)
+
+def _shm_ports(pid: int) -> set[str]:
+    """The Fast DDS shared-memory ports a process has mapped."""
+    with open(f'/proc/{pid}/maps') as f:
+        return {line.split()[-1] for line in f if '/dev/shm/fastrtps_port' in line}
+
+
+def test_a_node_talks_to_a_localhost_client_over_udp_without_shared_memory(ros_procs,
+                                                                            ros_client):
+    """A plant node started as the tests start every node (LOCALHOST) maps no Fast DDS
+    shared-memory port, and a client in the LOCALHOST range (rmw's shared memory and UDP)
+    still gets its states, over UDP.  The client's own ports show the check can see them."""
+    import os
+
+    got = []
+    ros_client.node.create_subscription(JointState, 'joint_states', got.append, STATE_QOS)
+    plant = ros_procs.start_module('backhoe_dob.nodes.plant_node', '--ros-args', '-p',
+                                   'mode:=realtime', '-p', 'duration:=30.0', name='plant')
+    assert ros_client.spin_until(lambda: len(got) >= 50, timeout=60), ros_procs.output()
+    assert _shm_ports(plant.pid) == set(), ros_procs.output()
+    assert _shm_ports(os.getpid()), 'the LOCALHOST client maps rmw\'s shared-memory ports'
