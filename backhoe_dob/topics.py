@@ -20,6 +20,12 @@ VOLATILE, TRANSIENT_LOCAL = 'volatile', 'transient_local'
 #: 1,000 covered only ~1 s of a stalled recorder (one stopped for 4 s lost 1,225 of 8,000
 #: states of a ``backhoe-dob run`` bag); 10,000 cover ~10 s (~1.5 MB per writer).
 LOG_DEPTH = {'lockstep': 10000, 'realtime': 1000}
+#: The observer's reader of the plant's streams in lockstep: as deep as their writers.
+#: With the DOB the loop waits for its estimate, so it is never more than a state behind;
+#: without (``--no-dob``) the plant and controller run ahead of it, and a 100-deep reader
+#: overwrote states it had not integrated (``backhoe-dob run --no-dob --duration 2``: 57
+#: and 302 of 2,000 estimates missing, ``restarts_gap`` 8, in 2 of 6 runs over UDP).
+OBSERVER_LOCKSTEP = {'observer_node/lockstep': LOG_DEPTH['lockstep']}
 #: How the frontends read an estimate: best effort, the newest only (a best-effort reader
 #: matches a reliable writer; a haptic device wants the newest value, never a backlog).
 FRONTEND_READ = (BEST_EFFORT, 1)
@@ -62,9 +68,11 @@ class Topic:
 
 TOPICS: tuple[Topic, ...] = (
     Topic('joint_states', 'sensor_msgs/msg/JointState', RELIABLE, VOLATILE, 10,
-          'plant → all', 'lockstep must not lose a state; the observer keeps 100 (it '
-          'integrates every state), the controller in realtime only the newest',
-          logged=True, readers={'observer_node': 100, 'controller_node/realtime': 1,
+          'plant → all', 'lockstep must not lose a state; the observer integrates every '
+          'state and keeps 100 in realtime, in lockstep as many as a logged writer (the loop '
+          'does not wait for it without the DOB), the controller in realtime only the newest',
+          logged=True, readers={'observer_node': 100, **OBSERVER_LOCKSTEP,
+                                'controller_node/realtime': 1,
                                 'trajectory_node': FRONTEND_READ}),
     Topic('reference_trajectory', 'trajectory_msgs/msg/JointTrajectory', RELIABLE,
           TRANSIENT_LOCAL, 1, 'trajectory → controller',
@@ -116,9 +124,9 @@ TOPICS: tuple[Topic, ...] = (
     Topic('chamber_pressures', 'sensor_msgs/msg/JointState', RELIABLE, VOLATILE, 10,
           'plant → controller, observer, logs', 'the transducers\' readings, `effort` [Pa] '
           'per chamber (`boom_cap`, `boom_rod`, …; the swing motor `swing_a`, `swing_b`), '
-          'stamped as the state they belong to: lockstep must not lose one; as joint_states, '
-          'the observer keeps 100, the controller in realtime only the newest', logged=True,
-          readers={'observer_node': 100, 'controller_node/realtime': 1}),
+          'stamped as the state they belong to: lockstep must not lose one; the observer and '
+          'the controller read it as joint_states', logged=True,
+          readers={'observer_node': 100, **OBSERVER_LOCKSTEP, 'controller_node/realtime': 1}),
     Topic('valve_command', 'sensor_msgs/msg/JointState', RELIABLE, VOLATILE, 10,
           'controller → plant', '`position` = spool command −1..1 of each joint\'s valve, '
           '`header.stamp` = the stamp of the state it answers', logged=True),

@@ -39,3 +39,17 @@ def test_nothing_is_expected_where_answers_may_rightly_be_missing():
     assert answered(lockstep, list(ANSWERS), _degradation([(1.0, 'observer exited')])) == {}
     assert answered(lockstep, ['joint_states', 'effort_command'], _degradation()) == {
         'effort_command': 2000}
+
+
+def test_the_lockstep_observer_reads_the_plants_streams_as_deep_as_they_are_written():
+    """Without the DOB the lockstep loop does not wait for the observer, which can fall
+    behind the plant: its reader must keep every state the writer keeps, or it skips
+    states, and the bag then rightly lacks their estimates (a 100-deep reader lost 57 and
+    302 of 2,000 in 2 of 6 `run --no-dob --duration 2`, which the check above caught)."""
+    from backhoe_dob.nodes.ros_util import topic_qos
+
+    for name in ('joint_states', 'chamber_pressures'):
+        written = topic_qos(name, writer=True, mode='lockstep').depth
+        assert topic_qos(name, node='observer_node', mode='lockstep').depth == written
+        # in realtime a state that late is of no use to anyone: the reader stays shallow
+        assert topic_qos(name, node='observer_node', mode='realtime').depth < written
