@@ -15,7 +15,9 @@ every joint), sim time over the recorder's receive times of the first and last m
 state (the recorder's own lag on a loaded machine shows in it: the plant's steps follow its
 clock, every stamp is on the dt grid), the longest stretch of sim time
 without an ``effort_command`` (from the bag's stamps; goal: no more than 2 periods beyond
-the fault itself), what ``run`` reported as degraded, and the load average at the start.
+the fault itself), where it began, and in a fault row the longest outside the fault's
+window (``FAULT_AT`` - 0.1 s to ``FAULT_AT`` + ``FAULT_WINDOW``: the run's ordinary
+lateness, against which the fault's share shows), what ``run`` reported as degraded, and the load average at the start.
 
 Usage (from the repository root)::
 
@@ -45,6 +47,9 @@ import numpy as np  # noqa: E402
 from rosproc import node_pids  # noqa: E402
 
 FAULT_AT = 3.0  # s of sim time: the bucket is in the soil
+#: Sim time after FAULT_AT [s] counted as the fault's (a killed observer's restart takes
+#: about 2 s; the injector's clock reader may lag by a few tenths)
+FAULT_WINDOW = 3.0
 
 
 def sim_now(domain: int, stop: threading.Event, seen: dict) -> None:
@@ -106,9 +111,20 @@ def bag_figures(bag: Path, dt: float) -> dict:
     wall = (states.log_time_ns[moving].max() - states.log_time_ns[moving].min()) * 1e-9
     sim = (states.stamp_ns.max() - states.stamp_ns[moving].min()) * 1e-9
     gaps = np.diff(c_stamp) * 1e-9
-    return {'states': int(len(s_stamp)), 'sim_over_wall': sim / wall if wall > 0 else None,
-            'longest_without_command_s': float(gaps.max()) if len(gaps) else None,
-            'periods_without_command': int(round(gaps.max() / dt)) if len(gaps) else None}
+    out = {'states': int(len(s_stamp)), 'sim_over_wall': sim / wall if wall > 0 else None,
+           'longest_without_command_s': float(gaps.max()) if len(gaps) else None,
+           'periods_without_command': int(round(gaps.max() / dt)) if len(gaps) else None}
+    if len(gaps):
+        # where the longest stretch began (sim time from the first moving state), and the
+        # longest one away from FAULT_WINDOW around the fault: the fault's own share
+        # against the run's ordinary lateness
+        t0 = states.stamp_ns[moving].min()
+        at = (c_stamp[:-1] - t0) * 1e-9
+        away = (at < FAULT_AT - 0.1) | (at > FAULT_AT + FAULT_WINDOW)
+        out['longest_without_command_at_s'] = round(float(at[np.argmax(gaps)]), 3)
+        out['periods_without_command_away'] = (int(round(gaps[away].max() / dt))
+                                               if away.any() else None)
+    return out
 
 
 def one_run(label: str, args: list[str], domain: int, fault: str | None, composed: bool,
@@ -165,21 +181,26 @@ def main(argv: list[str] | None = None) -> int:
                                 args.domain, fault, composed, dt))
     base = np.array(rows[0].get('disturbance_rms_nm', [np.nan] * 3))
     print(f'\n{"run":18} {"disturbance RMS [N m]":>26} {"x lockstep":>18} {"rec s/w":>9} '
-          f'{"states":>6} {"no cmd":>8} {"load":>5}  degraded')
+          f'{"states":>6} {"no cmd":>20} {"load":>5}  degraded')
     for r in rows:
         if 'error' in r:
             print(f'{r["label"]:18} error: {r["error"]}')
             continue
         rms = np.array(r['disturbance_rms_nm'])
         gap = r.get('periods_without_command')
+        if gap is not None:
+            gap = f'{gap}@{r["longest_without_command_at_s"]:.2f}'
+            if r.get('fault'):
+                gap += f' ({r["periods_without_command_away"]} away)'
         print(f'{r["label"]:18} {np.array2string(rms, precision=3):>26} '
               f'{np.array2string(rms / base, precision=2):>18} '
               f'{(r["sim_over_wall"] or float("nan")):>9.4f} {r["states"]:>6} '
-              f'{(str(gap) + " dt") if gap is not None else "-":>8} {r["load"]:>5.2f}  '
+              f'{gap if gap is not None else "-":>20} {r["load"]:>5.2f}  '
               f'{"; ".join(e["what"] + " @" + str(e["sim_time"]) for e in r["degraded"])}'
               f'{"  [" + "; ".join(r["fault"]) + "]" if r.get("fault") else ""}')
     print('\n(rec s/w: the plant\'s stamps over the recorder\'s receive times; "no cmd": the '
-          'longest stretch of sim time without an effort_command, in periods)')
+          'longest stretch of sim time without an effort_command, in periods, @ where it began '
+          '[sim s], and the longest away from the fault\'s window)')
     print('rerun: PYTHONPATH=. AMENT_PREFIX_PATH=$PWD/.venv ROS_AUTOMATIC_DISCOVERY_RANGE='
           'LOCALHOST .venv/bin/python bench/bench_run.py ' + ' '.join(
               sys.argv[1:] if argv is None else argv))
