@@ -77,7 +77,13 @@ class RunSeries:
 
 
 def _sim_seconds(t: Array) -> float:
-    return float(t[-1] - t[0] + (t[1] - t[0])) if len(t) > 1 else 0.0
+    """The sim time the states ``t`` cover: first to last, plus one period, the smallest
+    interval between them (a realtime bag holds the last state of each tick, so its first
+    interval can be a stall of the start: 0.86 s once, which counted twice)."""
+    if len(t) < 2:
+        return 0.0
+    steps = np.diff(np.unique(t))
+    return float(t[-1] - t[0] + (steps.min() if steps.size else 0.0))
 
 
 @dataclass
@@ -316,8 +322,9 @@ class _Totals:
         self.sq_q = np.zeros(d)
         self.sq_tau = np.zeros(d)
         self.peak = np.zeros(d)
-        self.t_min: list[int] = []              # the two smallest stamps, and the largest
+        self.t_min: int | None = None           # the smallest stamp, and the largest
         self.t_max: int | None = None
+        self.step: int | None = None            # the smallest interval seen (a period)
 
     def add(self, stamps, q, q_d, dis, hat) -> None:
         if not stamps.shape[0]:
@@ -328,9 +335,14 @@ class _Totals:
         e = dis - hat
         self.sq_tau += np.einsum('ij,ij->j', e, e)
         self.peak = np.maximum(self.peak, np.abs(dis).max(axis=0))
-        self.t_min = sorted(set(self.t_min) | set(np.partition(
-            stamps, min(1, stamps.shape[0] - 1))[:2].tolist()))[:2]
-        top = int(stamps.max())
+        # the period from within each block and across its seam with what came before
+        seen = np.unique(stamps if self.t_max is None else np.r_[stamps, self.t_min,
+                                                                  self.t_max])
+        if seen.size > 1:
+            step = int(np.diff(seen).min())
+            self.step = step if self.step is None else min(self.step, step)
+        low, top = int(stamps.min()), int(stamps.max())
+        self.t_min = low if self.t_min is None else min(self.t_min, low)
         self.t_max = top if self.t_max is None else max(self.t_max, top)
 
     def metrics(self, joints: tuple[str, ...]) -> RunMetrics:
@@ -341,7 +353,7 @@ class _Totals:
     def sim_seconds(self) -> float:
         if self.n < 2:
             return 0.0
-        return (self.t_max - self.t_min[0] + (self.t_min[1] - self.t_min[0])) * 1e-9
+        return (self.t_max - self.t_min + (self.step or 0)) * 1e-9
 
 
 def analyze_bag(path: str | Path, *, keep_series: bool = False,

@@ -192,6 +192,32 @@ def test_streamed_metrics_equal_those_of_the_whole_series(tmp_path, compression)
     assert streamed.sim_seconds == pytest.approx(6.0)
 
 
+def test_sim_seconds_of_a_realtime_bag_count_one_period_not_its_first_interval(tmp_path):
+    """A realtime bag holds the last state of each tick: after a stall at the start its
+    first interval was 0.86 s, and the run's 2 s came out as 2.86 (counted as the period
+    added to first-to-last).  The period is the smallest interval, in the streamed
+    analysis and the loaded series alike."""
+    table = plan([0.5, -0.5, -1.0], [0.05, 0.02, -0.03], seconds=2.0, knots=21)
+    # a stall, then ticks of one step and of three (a late tick publishes its last state)
+    steps = np.r_[0, np.arange(860, 1400), np.arange(1400, 2000, 3), 1999]
+    with BagWriter(tmp_path / 'rt', flush_period_s=0.01) as bag:
+        for topic in ('joint_states', 'disturbance_estimate', 'disturbance_true'):
+            bag.add_topic('/' + topic, 'sensor_msgs/msg/JointState')
+        bag.add_topic('/reference_trajectory', 'trajectory_msgs/msg/JointTrajectory')
+        bag.write_message('/reference_trajectory', plan_message(table, 0), T0)
+        for k in steps:
+            stamp, log = int(k) * MS, T0 + int(k) * MS + MS
+            q = in_force([(0, table)], stamp)
+            bag.write('/joint_states', encode_joint_state(stamp, NAMES, q, q, q), log)
+            bag.write('/disturbance_true', encode_joint_state(stamp, NAMES, effort=q), log + 1)
+            bag.write('/disturbance_estimate', encode_joint_state(stamp, NAMES, effort=q),
+                      log + 2)
+    streamed = analyze_bag(tmp_path / 'rt', batch_bytes=5_000)
+    assert streamed.samples == len(np.unique(steps))
+    assert streamed.sim_seconds == pytest.approx(2.0)
+    assert load_run(tmp_path / 'rt').sim_seconds == pytest.approx(2.0)
+
+
 def test_a_state_the_lockstep_plant_sends_again_is_one_sample(tmp_path):
     """Lockstep: a state nobody answered is sent again every 0.2 s (same stamp, same reading)
     until its command comes, and the observer answers each copy.  A 1 s run is 1000 samples
