@@ -37,6 +37,33 @@ def dig():
     return simulate(load_config(overrides={'duration': 4.6}))
 
 
+#: Records (t, tip x, tip z) each time the page's sim time changes (every animation frame
+#: looks), so a speed is measured on the samples the page had, not on two of them a
+#: polling round trip apart.
+TRACE_JS = """() => { window.__trace = [];
+  const rec = () => { const b = window.backhoe, n = window.__trace;
+    if (!n.length || n[n.length - 1][0] !== b.t) n.push([b.t, b.tip[0], b.tip[1]]);
+    requestAnimationFrame(rec); };
+  rec(); }"""
+#: Braking distance the teleop reference keeps from a workspace bound at 0.3 m/s (it
+#: brakes with 0.8 of 1.5 m/s^2: 3.75 cm), and a margin.
+BRAKING_M = 0.05
+
+
+def _free_speed(trace, axis: int, start: float, sign: int) -> float:
+    """Speed along ``axis`` (1 x, 2 z) of the tip in sim time, fitted to the page's samples
+    from ``start`` on, short of where it stopped by the braking distance: in lockstep the
+    sim runs faster than the page polls, and a 0.4 s wait let the bucket reach the reach
+    limit (2.247 m) and stop there, which read as 0.14 m/s."""
+    tr = np.array(trace, dtype=float)
+    pos = sign * tr[:, axis]
+    # stopped at a bound (the last samples within a millimetre): leave out its braking
+    stopped = len(pos) >= 3 and pos[-1] - pos[-3] < 1e-3
+    free = (pos >= sign * start) & (pos <= pos.max() - (BRAKING_M if stopped else 0.0))
+    assert free.sum() >= 2 and np.ptp(tr[free, 0]) >= 0.15, (tr.tolist(), start)
+    return float(np.polyfit(tr[free, 0], pos[free], 1)[0])
+
+
 def _wait(page, expr, timeout=15.0):
     page.wait_for_function(expr, timeout=timeout * 1000)
 
@@ -164,6 +191,7 @@ def test_a_key_press_moves_the_simulated_bucket(ros_procs, ros_client, browser_p
     page.wait_for_timeout(300)
     x0, z0, phi0 = page.evaluate('window.backhoe.tip')
     t0 = page.evaluate('window.backhoe.t')
+    page.evaluate(TRACE_JS)
     page.keyboard.down('ArrowRight')
     # the bucket starts to move: how soon, in sim time, is the page-to-plan latency (wall
     # time) times the lockstep pace, which a quiet machine makes more than 1: not asserted
@@ -172,10 +200,11 @@ def test_a_key_press_moves_the_simulated_bucket(ros_procs, ros_client, browser_p
     _wait(page, f'window.backhoe.t > {ta} + 0.4', timeout=30)  # sim time: lockstep pace
     x1, z1, phi1 = page.evaluate('window.backhoe.tip')
     t1 = page.evaluate('window.backhoe.t')
+    trace = page.evaluate('window.__trace')  # before the release brakes it
     page.keyboard.up('ArrowRight')
     assert page.evaluate('window.backhoe.commandsSent') > 5
     # then at the commanded 0.3 m/s (clamped: no faster), straight: no lift, no curl
-    speed = (x1 - xa) / (t1 - ta)
+    speed = _free_speed(trace, 1, x0 + 0.03, +1)
     assert 0.5 * 0.3 < speed < 1.1 * 0.3, (t0, x0, ta, xa, t1, x1)
     assert abs(z1 - z0) < 0.02 and abs(phi1 - phi0) < 0.03
     page.wait_for_timeout(1000 * DEADMAN_S + 100)  # released: the deadman's wall time, ...
@@ -183,14 +212,17 @@ def test_a_key_press_moves_the_simulated_bucket(ros_procs, ros_client, browser_p
     x2, t2 = page.evaluate('[window.backhoe.tip[0], window.backhoe.t]')
     _wait(page, f'window.backhoe.t > {t2} + 0.3', timeout=30)
     assert abs(page.evaluate('window.backhoe.tip[0]') - x2) < 0.004
+    page.evaluate('window.__trace = []')
     page.keyboard.down('KeyS')  # down: again, how soon it starts is latency x pace
     z2 = page.evaluate('window.backhoe.tip[1]')
     _wait(page, f'window.backhoe.tip[1] < {z2} - 0.02', timeout=30)
     xb, zb, tb = page.evaluate('[...window.backhoe.tip.slice(0, 2), window.backhoe.t]')
     _wait(page, f'window.backhoe.t > {tb} + 0.4', timeout=30)
     x3, z3, t3 = page.evaluate('[...window.backhoe.tip.slice(0, 2), window.backhoe.t]')
+    trace = page.evaluate('window.__trace')
     page.keyboard.up('KeyS')
-    assert 0.5 * 0.3 < (zb - z3) / (t3 - tb) < 1.1 * 0.3, (t2, z2, tb, zb, t3, z3)
+    speed = _free_speed(trace, 2, z2 - 0.02, -1)
+    assert 0.5 * 0.3 < speed < 1.1 * 0.3, (t2, z2, tb, zb, t3, z3)
     assert abs(x3 - x2) < 0.02
     assert page.errors == []
 
