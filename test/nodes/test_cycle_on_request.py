@@ -35,8 +35,14 @@ def lockstep_args(pose) -> tuple[str, ...]:
     return (*robot_args(pose), '-p', 'duration:=120.0')
 
 
+# at normal priority: at FIFO 10 the plant held now and then and a hold pauses the plan, so
+# the state read 'holding' at mid-dig in 4 of 4 runs on this machine on 2026-12-25 (and in
+# a fresh clone's CI), against 0 of 5 at priority 0. This kernel runs with RT throttling
+# off (sched_rt_runtime_us = its period, and 950000 is refused), so FIFO threads can starve
+# the kernel's own loopback work at normal priority (the suspect, not proven); FIFO is
+# covered by test_run and the hydraulic hold test (docs/realtime.md)
 REALTIME = (*robot_args(POSE), '-p', 'mode:=realtime', '-p', 'duration:=1.0',
-            '-p', 'realtime_priority:=10')
+            '-p', 'realtime_priority:=0')
 NAMES = ['boom', 'stick', 'bucket']
 EPOCH_2020 = 1_577_836_800 * 10 ** 9
 REST = 0.02  # rad/s: the arm is at rest below this (start.max_speed's default)

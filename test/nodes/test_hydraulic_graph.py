@@ -264,9 +264,17 @@ def test_realtime_plant_on_valves_holds_when_the_controller_dies_and_resumes(ros
     assert ros_client.spin_until(lambda: 'hydraulic hold: no fresh valve_command'
                                  in plant_status()[0], HANG)
     states.clear()
-    assert ros_client.spin_until(lambda: len(states) >= 100, HANG)
-    q = np.array([m.position for m in states[-100:]])
-    assert np.all(np.isfinite(q)) and np.ptp(q, axis=0).max() < 1e-3  # on its oil
-    assert all(m.header.frame_id == 'hydraulic_hold' for m in states[-100:])
+
+    def stamp(m):
+        return m.header.stamp.sec * 10**9 + m.header.stamp.nanosec
+    # on its oil: once the closed valves have stopped the moving arm (the oil's spring
+    # took it 2-10 mrad in the first 0.1 s of sim time), within 1 mrad over 0.1 s; by the
+    # stamps, since a late realtime plant publishes one state for several steps
+    assert ros_client.spin_until(
+        lambda: len(states) > 1 and stamp(states[-1]) - stamp(states[0]) > 600_000_000, HANG)
+    held = [m for m in states if stamp(m) >= stamp(states[-1]) - 100_000_000]
+    q = np.array([m.position for m in held])
+    assert len(q) >= 10 and np.all(np.isfinite(q)) and np.ptp(q, axis=0).max() < 1e-3
+    assert all(m.header.frame_id == 'hydraulic_hold' for m in states)
     ros_procs.start_module('backhoe_dob.nodes.controller_node', *args, name='controller2')
     assert ros_client.spin_until(lambda: 'resumed' in plant_status()[0], HANG)
