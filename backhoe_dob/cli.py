@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import importlib.util
 import sys
 
 from .core.errors import BackhoeError
@@ -30,14 +31,23 @@ class _Parser(argparse.ArgumentParser):
         self.exit(2, f'{self.prog}: error: {message}\n')
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(command: str | None = None) -> argparse.ArgumentParser:
+    """Every subcommand's parser; with ``command``, only that one's arguments and the
+    others by name and help (``''``: none's, for the top-level help and usage errors), so
+    a command imports its own module and not all eight: their imports took 1.1 s before
+    any command ran."""
     parser = _Parser(prog='backhoe-dob', description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest='command', required=True, parser_class=_Parser)
     for name, help_text in COMMANDS.items():
+        module_name = f'backhoe_dob.commands.{name}'
+        if command is not None and name != command:
+            if importlib.util.find_spec(module_name) is not None:
+                sub.add_parser(name, help=help_text, description=help_text)
+            continue
         try:
-            module = importlib.import_module(f'backhoe_dob.commands.{name}')
+            module = importlib.import_module(module_name)
         except ModuleNotFoundError as exc:
-            if exc.name == f'backhoe_dob.commands.{name}':
+            if exc.name == module_name:
                 continue  # subcommand not part of this build
             raise
         p = sub.add_parser(name, help=help_text, description=help_text)
@@ -47,7 +57,10 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = build_parser()
+    argv = sys.argv[1:] if argv is None else list(argv)
+    from .sweep.forkserver import prestart
+    prestart(argv)  # a sweep's workers import the simulator while the parser is built
+    parser = build_parser(argv[0] if argv and argv[0] in COMMANDS else '')
     args = parser.parse_args(argv)
     try:
         return int(args._run(args) or 0)

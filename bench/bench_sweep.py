@@ -23,7 +23,8 @@ Reported per engine, from one process so the two compare under the same load:
     PYTHONPATH=. .venv/bin/python bench/bench_sweep.py --runs 96 --engines local --repeat 3
 
 ``--tree NAME=PATH`` (repeat) times instead, in a fresh process of each source tree, what
-``backhoe-dob sweep`` does up to its tables: the imports, reading and expanding the spec,
+``backhoe-dob sweep`` does up to its tables: starting the fork server, building the
+command's parser (its imports), reading and expanding the spec,
 the pool's start-up, the runs and the tables (`CLI_SWEEP`: the command without its report,
 whose SALib indices are another matter), in interleaved rounds, each round after one
 ``simulate`` in this process (the median of three after a first).  Three ratios to that
@@ -135,6 +136,16 @@ def measure(kind: str, spec, runs, workers: int, tmp: Path) -> dict:
 CLI_SWEEP = """
 import json, sys, time
 from pathlib import Path
+try:  # as cli.main starts the fork server, where the tree has it
+    from backhoe_dob.sweep.forkserver import prestart
+    prestart(['sweep', sys.argv[1]])
+except ImportError:
+    pass
+from backhoe_dob.cli import build_parser
+try:  # as cli.main builds it: the sweep's arguments (older trees: every subcommand's)
+    build_parser('sweep')
+except TypeError:
+    build_parser()
 from backhoe_dob.sweep.driver import run_sweep
 from backhoe_dob.sweep.spec import load_spec
 spec = load_spec(sys.argv[1])

@@ -79,3 +79,31 @@ def test_plots_writes_the_four_figures(tmp_path):
     for name in pngs:
         assert (tmp_path / 'figs' / name).read_bytes()[:8] == b'\x89PNG\r\n\x1a\n'
     assert 'CTC + DOB' in out.stdout and 'CTC alone' in out.stdout
+
+
+def test_a_command_imports_only_its_own_module():
+    """The top-level help lists every subcommand without importing any of them, and a
+    command builds only its own arguments: the eight modules' imports (Pinocchio, the bag
+    reader, ...) took 1.1 s before anything ran."""
+    code = ('import sys\nfrom backhoe_dob import cli\n'
+            'try:\n    cli.main(sys.argv[1:])\nexcept SystemExit:\n    pass\n'
+            'print(sorted(n for n in cli.COMMANDS if "backhoe_dob.commands." + n in sys.modules),'
+            ' "pinocchio" in sys.modules)')
+    env = {**os.environ, 'PYTHONPATH': str(REPO_ROOT)}
+
+    def loaded(*argv):
+        p = subprocess.run([sys.executable, '-c', code, *argv], cwd=REPO_ROOT, env=env,
+                           capture_output=True, text=True, timeout=120)
+        return p.stdout.strip().splitlines()[-1], p.stdout + p.stderr
+
+    last, out = loaded('--help')
+    assert last == '[] False' and all(f'    {name}' in out for name in cli_commands()), out
+    last, out = loaded('sweep', '--help')
+    assert last == "['sweep'] False" and '--scheduler' in out, out
+    last, out = loaded('bogus')
+    assert last == '[] False' and "invalid choice: 'bogus'" in out, out
+
+
+def cli_commands():
+    from backhoe_dob.cli import COMMANDS
+    return list(COMMANDS)

@@ -5,7 +5,8 @@ and keep at most two chunks per worker in flight, so results stream back while t
 waits, a kill loses at most those, and Ctrl-C is answered within a chunk's time:
 
 - **local**: :class:`concurrent.futures.ProcessPoolExecutor` with one process per core
-  (``--workers``), started from a fork server that has already imported the simulator.
+  (``--workers``), started from a fork server that has already imported the simulator
+  (:mod:`.forkserver`; the commands start it before they read the spec).
 - **dask**: a ``distributed.Client`` on ``--scheduler tcp://host:8786`` (an existing
   cluster, whose workers need this package and its compiled kernels installed) or, with
   ``--scheduler local``, on a ``LocalCluster`` of processes on TCP loopback.
@@ -29,6 +30,7 @@ from dataclasses import dataclass
 from typing import Any, Callable
 
 from ..core.errors import BackhoeError
+from . import forkserver
 from .worker import run_chunk, warm
 
 
@@ -74,11 +76,8 @@ class LocalEngine:
     kind = 'local'
 
     def __init__(self, workers: int | None = None) -> None:
-        import multiprocessing as mp
         self.workers = workers or default_workers()
-        ctx = mp.get_context('forkserver')
-        ctx.set_forkserver_preload(['backhoe_dob.sweep.worker', 'backhoe_dob.core.sim.simulator'])
-        self.pool = cf.ProcessPoolExecutor(self.workers, mp_context=ctx,
+        self.pool = cf.ProcessPoolExecutor(self.workers, mp_context=forkserver.context(),
                                            initializer=_ignore_sigint)
         self.slots = 2 * self.workers
         self.warm()  # start every process now, so start-up is not counted as sweep time

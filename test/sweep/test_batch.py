@@ -118,3 +118,23 @@ def test_an_engine_started_in_the_background_reports_its_error_and_closes_once()
     good.close()
     good.close()
     assert engine.pool._shutdown_thread
+
+
+def test_the_commands_fork_their_workers_from_the_server_they_started_first():
+    """`cli.main` starts the fork server before it builds its parser, for the local pool
+    of `sweep` and `tune` only; the engine's workers then fork from that server."""
+    import os
+    from multiprocessing import forkserver as mp_forkserver
+
+    from backhoe_dob.sweep import forkserver
+    from backhoe_dob.sweep.engine import LocalEngine
+    for argv in (['simulate'], [], ['sweep', 's.yaml', '--scheduler', 'local'],
+                 ['tune', 's.yaml', '--scheduler=tcp://10.0.0.1:8786'], ['sweep', '-h']):
+        assert not forkserver.prestart(argv), argv
+    assert forkserver.prestart(['sweep', 's.yaml', '--workers', '1'])
+    server = mp_forkserver._forkserver._forkserver_pid  # the stdlib's own record of it
+    engine = LocalEngine(1)
+    try:
+        assert engine.pool.submit(os.getppid).result() == server
+    finally:
+        engine.close()
