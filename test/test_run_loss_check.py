@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from types import SimpleNamespace
 
-from backhoe_dob.commands.run import ANSWERS, answered, lost
+from backhoe_dob.commands.run import ANSWERS, answered, lost, unpublished
 from backhoe_dob.core.config import load_config
 
 
@@ -53,3 +53,21 @@ def test_the_lockstep_observer_reads_the_plants_streams_as_deep_as_they_are_writ
         assert topic_qos(name, node='observer_node', mode='lockstep').depth == written
         # in realtime a state that late is of no use to anyone: the reader stays shallow
         assert topic_qos(name, node='observer_node', mode='realtime').depth < written
+
+
+def test_a_realtime_bag_short_of_the_plants_steps_says_the_machine_fell_behind():
+    """Late ticks run their steps at once and publish the last state: more than 1 % of the
+    steps without a state is a degraded event at the first gap; lockstep never is."""
+    import numpy as np
+    cfg = load_config(overrides={'duration': 2.0}).replace(mode='realtime')
+    every = np.arange(2000) * 1e-3
+    assert unpublished(cfg, every) is None
+    few = np.delete(every, np.arange(500, 515))  # 15 of 2000 steps: under 1 %
+    assert unpublished(cfg, few) is None
+    late = np.r_[every[:700], every[700::4]]  # from 0.7 s one state in four
+    event = unpublished(cfg, late)
+    assert event == {'what': 'plant_node: 972 of 1997 steps without a state (late ticks '
+                             'caught up: this machine did not hold 1000 Hz; '
+                             'docs/realtime.md)', 'sim_time': 0.7}
+    assert unpublished(cfg.replace(mode='lockstep'), late) is None
+    assert unpublished(cfg, late[:1]) is None

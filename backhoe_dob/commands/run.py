@@ -319,6 +319,32 @@ def lost(recorder, node, expect: dict[str, int]) -> str | None:
             'fell behind and the writers ended first; docs/limits.md)')
 
 
+#: share of a realtime run's steps that may lack a state in the bag before `run` says so
+UNPUBLISHED_SHARE = 0.01
+
+
+def unpublished(cfg, t) -> dict | None:
+    """Realtime: the steps the plant ran without publishing a state, as a degraded event.
+
+    A tick that comes late runs every step due at once and publishes only the last state
+    (``plant_node.tick``), so on a machine that cannot hold the rate the bag holds fewer
+    states than steps: the analysis is then of a loop that ran slower than configured.
+    ``t``: the bag's state stamps [s]. None in lockstep, or below :data:`UNPUBLISHED_SHARE`.
+    """
+    import numpy as np
+    if cfg.mode != 'realtime' or len(t) < 2:
+        return None
+    steps = np.rint(np.diff(np.asarray(t, dtype=float)) / cfg.dt).astype(np.int64)
+    missing = int(np.clip(steps - 1, 0, None).sum())
+    total = missing + len(t)
+    if missing <= UNPUBLISHED_SHARE * total:
+        return None
+    first = float(t[int(np.argmax(steps > 1))])
+    return {'what': f'plant_node: {missing} of {total} steps without a state (late ticks '
+                    f'caught up: this machine did not hold {1.0 / cfg.dt:.0f} Hz; '
+                    'docs/realtime.md)', 'sim_time': round(first, 3)}
+
+
 def request_cycle(node, executor, timeout: float) -> None:
     """``cycle_start: on_request``: start the cycle through ``trajectory_node/start_cycle``
     (asked again while the node has no state yet: the plant's first is on its way)."""
@@ -602,6 +628,9 @@ def _run(args: argparse.Namespace, cfg: SuiteConfig, work: Path) -> int:
     payload = payload_cycles(series)
     energy = energy_cycles(bag_dir, series)  # a hydraulic run's, as simulate prints it
     degraded = degradation.events()
+    late = unpublished(cfg, series.t)
+    if late:
+        degraded.append(late)
     if args.json:
         print_json(metrics_json(m, preset=args.preset, dob=cfg.use_dob,
                                 sim_seconds=series.sim_seconds, wall_seconds=wall,
