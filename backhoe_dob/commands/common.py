@@ -78,6 +78,24 @@ def refuse_unread(args: argparse.Namespace, cfg: SuiteConfig, readers: set[str],
     raise_all(errors)
 
 
+def stop_processes(procs, grace: float = 5.0) -> None:
+    """SIGINT to each of `procs` (``subprocess.Popen``) still running, then SIGKILL to any
+    that has not exited `grace` seconds later; each is waited for."""
+    import signal
+    import subprocess
+    import time
+    alive = [p for p in procs if p.poll() is None]
+    for p in alive:
+        p.send_signal(signal.SIGINT)
+    deadline = time.monotonic() + grace
+    for p in alive:
+        try:
+            p.wait(max(0.1, deadline - time.monotonic()))
+        except subprocess.TimeoutExpired:
+            p.kill()
+            p.wait()
+
+
 def print_json(obj: dict[str, Any]) -> None:
     json.dump(obj, sys.stdout, indent=None)
     sys.stdout.write('\n')

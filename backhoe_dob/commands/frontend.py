@@ -14,7 +14,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import signal
 import struct
 import subprocess
 import sys
@@ -23,6 +22,7 @@ import time
 from pathlib import Path
 
 from ..core.errors import BackhoeError
+from .common import stop_processes
 
 DEMO_NODES = ('plant_node', 'trajectory_node', 'controller_node', 'observer_node',
               'haptic_bridge_node')
@@ -82,19 +82,6 @@ def _start_demo(args: argparse.Namespace) -> tuple[list[subprocess.Popen], Path]
     return procs, log_dir
 
 
-def _stop(procs: list[subprocess.Popen], grace: float = 5.0) -> None:
-    for p in procs:
-        if p.poll() is None:
-            p.send_signal(signal.SIGINT)
-    end = time.monotonic() + grace
-    for p in procs:
-        try:
-            p.wait(max(0.1, end - time.monotonic()))
-        except subprocess.TimeoutExpired:
-            p.kill()
-            p.wait()
-
-
 def run(args: argparse.Namespace) -> int:
     if not 0 < args.rate <= 1000:
         raise BackhoeError(f'--rate must be in (0, 1000] Hz, got {args.rate}')
@@ -116,7 +103,7 @@ def run(args: argparse.Namespace) -> int:
     except SystemExit as exc:
         return int(exc.code or 0)
     finally:
-        _stop(procs)
+        stop_processes(procs)
     return 0
 
 

@@ -45,7 +45,7 @@ from ..core.metrics import format_table, metrics_json, run_metrics
 from ..bag.options import bag_options, hydraulic_labels
 from ..topics import ANALYSIS_TOPICS, HYDRAULIC_TOPICS, PAYLOAD_TOPICS, bare
 from .common import (Progress, add_config_arguments, config_from_args, print_json,
-                     refuse_unread)
+                     refuse_unread, stop_processes)
 
 GRAPH = ('plant_node', 'trajectory_node', 'controller_node', 'observer_node')
 COMPOSED = 'composed_node'  # the four in one process: executable of backhoe_dob.nodes.composed
@@ -195,16 +195,7 @@ class Graph:
 
     def stop(self, grace: float = 5.0) -> None:
         """SIGINT to every node, then SIGKILL to the group after `grace` seconds."""
-        alive = [p for p in self.procs.values() if p.poll() is None]
-        for p in alive:
-            p.send_signal(signal.SIGINT)
-        deadline = time.monotonic() + grace
-        for p in alive:
-            try:
-                p.wait(max(0.1, deadline - time.monotonic()))
-            except subprocess.TimeoutExpired:
-                p.kill()
-                p.wait()
+        stop_processes(self.procs.values(), grace)
         if self.pgid:
             try:  # anything a node started and left behind
                 os.killpg(self.pgid, signal.SIGKILL)
@@ -217,20 +208,21 @@ def call_service(node, executor, srv_type, name: str, request, end: float, probl
     not answer by `end` (time.monotonic()); BackhoeError as soon as ``problem()`` says
     what went wrong (a node that exited)."""
     client = node.create_client(srv_type, name)
+
+    def spin_until(ready) -> bool:
+        while not ready():
+            executor.spin_once(0.05)
+            if time.monotonic() > end:
+                return False
+            if problem is not None and problem():
+                raise BackhoeError(problem())
+        return True
     try:
-        while not client.service_is_ready():
-            executor.spin_once(0.05)
-            if time.monotonic() > end:
-                return None
-            if problem is not None and problem():
-                raise BackhoeError(problem())
+        if not spin_until(client.service_is_ready):
+            return None
         future = client.call_async(request)
-        while not future.done():
-            executor.spin_once(0.05)
-            if time.monotonic() > end:
-                return None
-            if problem is not None and problem():
-                raise BackhoeError(problem())
+        if not spin_until(future.done):
+            return None
         return future.result()
     finally:
         node.destroy_client(client)

@@ -442,11 +442,7 @@ class LeanExecutor:
                     entry[1].callback()
                     count += 1
         if self._clients:
-            for ptr in ws.get_ready_entities('client'):
-                entry = self._client_by_ptr.get(ptr)
-                if entry is None or (self._dirty and not _usable(entry[0])):
-                    continue
-                handle, client = entry
+            for handle, client in self._ready(ws, 'client', self._client_by_ptr):
                 header, response = handle.take_response(client.srv_type.Response)
                 if header is None:
                     continue
@@ -457,11 +453,7 @@ class LeanExecutor:
                 future.set_result(response)
                 count += 1
         if cold and self._services:
-            for ptr in ws.get_ready_entities('service'):
-                entry = self._service_by_ptr.get(ptr)
-                if entry is None or (self._dirty and not _usable(entry[0])):
-                    continue
-                handle, srv = entry
+            for handle, srv in self._ready(ws, 'service', self._service_by_ptr):
                 request, header = handle.service_take_request(srv.srv_type.Request)
                 if header is None:
                     continue
@@ -486,6 +478,15 @@ class LeanExecutor:
             for coro in pending:
                 self._run_coroutine(coro)
         return count
+
+    def _ready(self, ws, kind: str, by_ptr: dict):
+        """The (handle, entity) of each `kind` the wait set reports ready that is known and,
+        after a change of entities, still usable (the cold clients and services; the hot
+        kinds do the same inline)."""
+        for ptr in ws.get_ready_entities(kind):
+            entry = by_ptr.get(ptr)
+            if entry is not None and not (self._dirty and not _usable(entry[0])):
+                yield entry
 
     def _run_local(self) -> int:
         """Run the posts queued so far (those they post run at the next call)."""
@@ -525,14 +526,7 @@ class LeanExecutor:
                 node.executor = None
         self._deadlines = []
         self._local.clear()
-        self._dirty = True
-        if self._lock.acquire(blocking=False):
-            try:
-                self._release()
-            finally:
-                self._lock.release()
-        else:
-            self._wake_gc.trigger_guard_condition()
+        self.wake()  # the handles let go now, or by the spinning thread once it wakes
         self._unregister_sigint()
         return True
 

@@ -65,6 +65,31 @@ class Journal:
             self._f = None
 
 
+def previous(out: Path, meta_path: Path, kind: str, *, present: bool,
+             resume: bool) -> dict[str, Any] | None:
+    """The metadata of the `kind` (a sweep, a study) that `out` already holds, to resume it;
+    None when it holds none (``present`` false).  SpecError when it does and ``resume`` was
+    not asked, or its metadata is unreadable."""
+    if not present:
+        return None
+    if not resume:
+        raise SpecError(f'{out} already holds a {kind}; pass --resume to continue it or '
+                        'choose another --out')
+    try:
+        return json.loads(meta_path.read_text())
+    except (OSError, ValueError):
+        raise SpecError(f'{out}/{meta_path.name} is missing or unreadable; cannot '
+                        'resume') from None
+
+
+def write_meta(meta_path: Path, meta: dict[str, Any]) -> None:
+    """A new output folder with its metadata (written whole or not at all)."""
+    meta_path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = meta_path.with_suffix('.tmp')
+    tmp.write_text(json.dumps(meta, indent=1))
+    os.replace(tmp, meta_path)
+
+
 def prepare(out: Path, meta: dict[str, Any], *, resume: bool) -> list[dict[str, Any]]:
     """Make (or reopen, with ``resume``) an output folder; the rows already finished.
 
@@ -72,25 +97,16 @@ def prepare(out: Path, meta: dict[str, Any], *, resume: bool) -> list[dict[str, 
     """
     journal = Journal(out / JOURNAL)
     meta_path = out / META
-    if meta_path.is_file() or journal.path.is_file():
-        if not resume:
-            raise SpecError(f'{out} already holds a sweep; pass --resume to continue it or '
-                            'choose another --out')
-        try:
-            old = json.loads(meta_path.read_text())
-        except (OSError, ValueError):
-            raise SpecError(f'{out}/{META} is missing or unreadable; cannot resume') from None
-        if old.get('keys') != meta['keys']:
-            raise SpecError(f'{out} holds a different sweep (spec {old.get("spec_path")!r}, '
-                            f'{len(old.get("keys", []))} runs): its runs do not match this '
-                            'spec; choose another --out')
-        rows = journal.read()
-        return rows
-    out.mkdir(parents=True, exist_ok=True)
-    tmp = meta_path.with_suffix('.tmp')
-    tmp.write_text(json.dumps(meta, indent=1))
-    os.replace(tmp, meta_path)
-    return []
+    old = previous(out, meta_path, 'sweep', resume=resume,
+                   present=meta_path.is_file() or journal.path.is_file())
+    if old is None:
+        write_meta(meta_path, meta)
+        return []
+    if old.get('keys') != meta['keys']:
+        raise SpecError(f'{out} holds a different sweep (spec {old.get("spec_path")!r}, '
+                        f'{len(old.get("keys", []))} runs): its runs do not match this '
+                        'spec; choose another --out')
+    return journal.read()
 
 
 def _cell(v: Any) -> Any:

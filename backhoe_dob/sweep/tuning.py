@@ -212,22 +212,14 @@ def _storage(out: Path):
 def _prepare(out: Path, ts: TuneSpec, resume: bool) -> None:
     meta = {'name': ts.spec.name, 'spec_path': str(ts.spec.path), 'spec': ts.spec.text}
     path = out / 'tune.json'
-    if path.is_file() or (out / 'study.log').is_file():
-        if not resume:
-            raise SpecError(f'{out} already holds a study; pass --resume to continue it or '
-                            'choose another --out')
-        try:
-            old = json.loads(path.read_text())
-        except (OSError, ValueError):
-            raise SpecError(f'{out}/tune.json is missing or unreadable; cannot resume') \
-                from None
-        # the same study: the same spec, comments and layout aside
-        if yaml.safe_load(old.get('spec') or '') != yaml.safe_load(meta['spec']):
-            raise SpecError(f'{out} holds a study of another spec ({old.get("spec_path")}); '
-                            'choose another --out')
-        return
-    out.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(meta, indent=1))
+    old = store.previous(out, path, 'study', resume=resume,
+                         present=path.is_file() or (out / 'study.log').is_file())
+    if old is None:
+        store.write_meta(path, meta)
+    # the same study: the same spec, comments and layout aside
+    elif yaml.safe_load(old.get('spec') or '') != yaml.safe_load(meta['spec']):
+        raise SpecError(f'{out} holds a study of another spec ({old.get("spec_path")}); '
+                        'choose another --out')
 
 
 def run_tune(ts: TuneSpec, out: Path, *, scheduler: str | None = None,
