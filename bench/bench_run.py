@@ -4,7 +4,8 @@ true when cycles are late, held or lost?
 Rows, each one ``backhoe-dob run --preset tuned --json --bag`` of the whole dig cycle:
 
 - ``lockstep``: the reference (equal to the offline simulation);
-- ``realtime``: four processes at 1 kHz (``--set realtime_priority=P`` with ``--priority``);
+- ``realtime``: four processes at 1 kHz (``--set realtime_priority=P`` with ``--priority``;
+  ``--dt 0.002``: every row at 500 Hz);
 - ``realtime+stall``: the same with the controller stopped for 0.3 s (SIGSTOP/SIGCONT) at
   3 s of sim time, in the soil: the plant holds;
 - ``realtime+kill``: the observer SIGKILLed at 3 s of sim time; ``run`` starts it again;
@@ -166,12 +167,16 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument('--rows', nargs='+', default=['realtime', 'stall', 'kill'],
                    choices=['realtime', 'stall', 'kill'])
     p.add_argument('--domain', type=int, default=int(os.environ.get('ROS_DOMAIN_ID') or 117))
+    p.add_argument('--dt', type=float, default=0.001,
+                   help='step of every row [s] (0.002: 500 Hz, where a machine does not '
+                        'hold 1 kHz)')
     p.add_argument('--json', metavar='FILE')
     args = p.parse_args(argv)
-    dt = 0.001
-    rt = ['--mode', 'realtime'] + (['--set', f'realtime_priority={args.priority}']
-                                   if args.priority else [])
-    rows = [one_run('lockstep', [], args.domain, None, False, dt)]
+    dt = args.dt
+    step = [] if dt == 0.001 else ['--set', f'dt={dt}']
+    rt = step + ['--mode', 'realtime'] + (['--set', f'realtime_priority={args.priority}']
+                                          if args.priority else [])
+    rows = [one_run('lockstep', step, args.domain, None, False, dt)]
     for composed in ([False, True] if args.composed else [False]):
         extra = rt + (['--composed'] if composed else [])
         name = 'composed' if composed else 'realtime'

@@ -321,7 +321,8 @@ def unpublished(cfg, t) -> dict | None:
     A tick that comes late runs every step due at once and publishes only the last state
     (``plant_node.tick``), so on a machine that cannot hold the rate the bag holds fewer
     states than steps: the analysis is then of a loop that ran slower than configured.
-    ``t``: the bag's state stamps [s]. None in lockstep, or below :data:`UNPUBLISHED_SHARE`.
+    ``t``: the bag's state stamps [s] (:func:`state_stamps`). None in lockstep, or below
+    :data:`UNPUBLISHED_SHARE`.
     """
     import numpy as np
     if cfg.mode != 'realtime' or len(t) < 2:
@@ -335,6 +336,19 @@ def unpublished(cfg, t) -> dict | None:
     return {'what': f'plant_node: {missing} of {total} steps without a state (late ticks '
                     f'caught up: this machine did not hold {1.0 / cfg.dt:.0f} Hz; '
                     'docs/realtime.md)', 'sim_time': round(first, 3)}
+
+
+def state_stamps(bag_dir) -> 'np.ndarray':
+    """The distinct stamps [s] of the bag's joint_states, every state the plant published
+    (the analysed series keeps only those with an estimate and a plan)."""
+    import numpy as np
+    from ..bag.reader import open_bag
+    bag = open_bag(bag_dir)
+    try:
+        stamps = bag.joint_states('joint_states').stamp_ns
+    finally:
+        bag.close()
+    return np.unique(stamps[stamps > 0]) * 1e-9
 
 
 def request_cycle(node, executor, timeout: float) -> None:
@@ -620,7 +634,7 @@ def _run(args: argparse.Namespace, cfg: SuiteConfig, work: Path) -> int:
     payload = payload_cycles(series)
     energy = energy_cycles(bag_dir, series)  # a hydraulic run's, as simulate prints it
     degraded = degradation.events()
-    late = unpublished(cfg, series.t)
+    late = unpublished(cfg, state_stamps(bag_dir)) if cfg.mode == 'realtime' else None
     if late:
         degraded.append(late)
     if args.json:
