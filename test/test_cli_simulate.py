@@ -8,6 +8,8 @@ import sys
 
 import pytest
 
+from backhoe_dob.cli import COMMANDS
+
 from .conftest import REPO_ROOT
 
 JSON_KEYS = {'preset', 'dob', 'joints', 'position_rms_rad', 'disturbance_rms_nm',
@@ -97,13 +99,8 @@ def test_a_command_imports_only_its_own_module():
         return p.stdout.strip().splitlines()[-1], p.stdout + p.stderr
 
     last, out = loaded('--help')
-    assert last == '[] False' and all(f'    {name}' in out for name in cli_commands()), out
+    assert last == '[] False' and all(f'    {name}' in out for name in COMMANDS), out
     last, out = loaded('sweep', '--help')
     assert last == "['sweep'] False" and '--scheduler' in out, out
     last, out = loaded('bogus')
     assert last == '[] False' and "invalid choice: 'bogus'" in out, out
-
-
-def cli_commands():
-    from backhoe_dob.cli import COMMANDS
-    return list(COMMANDS)

@@ -3,7 +3,10 @@ from __future__ import annotations
 
 import argparse
 import json
+import signal
+import subprocess
 import sys
+import time
 from typing import Any
 
 import yaml
@@ -81,9 +84,6 @@ def refuse_unread(args: argparse.Namespace, cfg: SuiteConfig, readers: set[str],
 def stop_processes(procs, grace: float = 5.0) -> None:
     """SIGINT to each of `procs` (``subprocess.Popen``) still running, then SIGKILL to any
     that has not exited `grace` seconds later; each is waited for."""
-    import signal
-    import subprocess
-    import time
     alive = [p for p in procs if p.poll() is None]
     for p in alive:
         p.send_signal(signal.SIGINT)

@@ -338,7 +338,7 @@ def unpublished(cfg, t) -> dict | None:
                     'docs/realtime.md)', 'sim_time': round(first, 3)}
 
 
-def state_stamps(bag_dir) -> 'np.ndarray':
+def state_stamps(bag_dir):
     """The distinct stamps [s] of the bag's joint_states, every state the plant published
     (the analysed series keeps only those with an estimate and a plan)."""
     import numpy as np
@@ -634,6 +634,7 @@ def _run(args: argparse.Namespace, cfg: SuiteConfig, work: Path) -> int:
     payload = payload_cycles(series)
     energy = energy_cycles(bag_dir, series)  # a hydraulic run's, as simulate prints it
     degraded = degradation.events()
+    # (only realtime: lockstep publishes every step, and reading the bag again costs)
     late = unpublished(cfg, state_stamps(bag_dir)) if cfg.mode == 'realtime' else None
     if late:
         degraded.append(late)
