@@ -44,6 +44,13 @@ HANG = 60.0
 """Default deadline (s) of every wait on a condition: tests wait for counts, stamps and
 lines, never for a wall-clock budget, so a deadline only bounds a hang and may be generous
 (a shared 2-core machine under load is slow, not wrong)."""
+#: The one timeout `RosClient.spin_for` waits with [s].  rclpy's executor keeps the callbacks
+#: one wait made ready across ``spin_once`` calls only while the call's arguments stay the
+#: same: a timeout that shrinks from call to call makes every call wait afresh and run the
+#: first ready callback in creation order alone, so a subscription made early and always
+#: ready (a fake driver's 1 kHz force commands) starved every later one (a test saw no
+#: twist, segment or diagnostics for 3-20 s, then a burst).
+SPIN_SLICE_S = 0.002
 
 _counter = itertools.count()
 
@@ -371,7 +378,7 @@ class RosClient:
         """Serve the node's callbacks for `seconds`."""
         end = time.monotonic() + seconds
         while time.monotonic() < end:
-            self.executor.spin_once(timeout_sec=max(0.0, min(0.05, end - time.monotonic())))
+            self.executor.spin_once(timeout_sec=SPIN_SLICE_S)
 
     def spin_until(self, condition: Callable[[], bool], timeout: float = HANG) -> bool:
         """Serve callbacks until `condition()` is true; ``False`` on timeout."""
@@ -400,8 +407,9 @@ class RosClient:
             if not client.wait_for_service(timeout_sec=timeout):
                 raise TimeoutError(f'service {service} not available in {timeout} s')
             future = client.call_async(request)
-            self.executor.spin_until_future_complete(future, timeout_sec=timeout)
-            if not future.done():
+            # not spin_until_future_complete: its shrinking timeout starves the response
+            # behind any always-ready subscription (SPIN_SLICE_S)
+            if not self.spin_until(future.done, timeout):
                 raise TimeoutError(f'no response from {service} in {timeout} s')
             return future.result()
         finally:
