@@ -198,7 +198,10 @@ def test_realtime_robot_runs_on_stops_mid_dig_to_rest_and_refuses_with_reasons(
     # stop mid-dig: 3 s into the dig, between the penetration and the drag
     cycle_ns = int(round(load_config().cycle_duration * 1e9))
     mid_dig = int(st['plan_end_ns']) - cycle_ns + 3_000_000_000
-    robot.wait_for_stamp(mid_dig)
+    # on the node's status, stamped by the newest state the node has: this test's copy of
+    # the states (deep, 1 kHz) lagged behind the present on a loaded machine, and the cycle
+    # had ended ('holding') when they reached mid-dig (two workers, load 7)
+    robot.wait(lambda: stamp(robot.status[-1]) >= mid_dig)
     assert robot.state()['state'] == 'cycle'
     stop, st = robot.stop()
     end = int(st['plan_end_ns'])
