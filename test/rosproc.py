@@ -44,8 +44,7 @@ HANG = 60.0
 """Default deadline (s) of every wait on a condition: tests wait for counts, stamps and
 lines, never for a wall-clock budget, so a deadline only bounds a hang and may be generous
 (a shared 2-core machine under load is slow, not wrong)."""
-#: The one timeout `RosClient.spin_for` waits with [s], whichever executor it has.  rclpy's
-#: SingleThreadedExecutor keeps the callbacks
+#: The one timeout `RosClient.spin_for` waits with [s].  rclpy's executor keeps the callbacks
 #: one wait made ready across ``spin_once`` calls only while the call's arguments stay the
 #: same: a timeout that shrinks from call to call makes every call wait afresh and run the
 #: first ready callback in creation order alone, so a subscription made early and always
@@ -365,18 +364,15 @@ class RosClient:
     def __init__(self, domain_id: int, name: str = 'test_client') -> None:
         import rclpy
         from rclpy.context import Context
-
-        from backhoe_dob.nodes.lean_executor import LeanExecutor
+        from rclpy.executors import SingleThreadedExecutor
 
         os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
         self.context = Context()
         rclpy.init(context=self.context, domain_id=domain_id)
         self.node = rclpy.create_node(name, context=self.context,
                                       start_parameter_services=False)
-        # the suite's executor, not rclpy's SingleThreadedExecutor: it runs every callback one
-        # wait made ready, at about half the CPU per message (bench/bench_executor.py), so
-        # this process keeps up with a 1 kHz graph on a loaded machine for longer
-        self.executor = LeanExecutor(self.node)
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
 
     def spin_for(self, seconds: float) -> None:
         """Serve the node's callbacks for `seconds`."""
