@@ -144,10 +144,11 @@ def device(request, ros_procs, ros_client):
     return name, ros_client, pub_w, driver, diag
 
 
-def _hold(client, pub, force, seconds=0.6, period=0.004):
+def _hold(client, pub, force, seconds=0.6, period=0.004, until=None):
+    """Publish `force` as the estimate every `period` for `seconds`, or until ``until()``."""
     end = time.monotonic() + seconds
     k = 0
-    while time.monotonic() < end:
+    while time.monotonic() < end and not (until is not None and until()):
         pub.publish(_wrench(force, k * int(period * 1e9)))
         k += 1
         client.spin_for(period)
@@ -159,8 +160,14 @@ def test_each_preset_writes_the_drivers_message_in_its_frame(device):
     types = dict(client.node.get_topic_names_and_types())
     assert types[topic] == [typename]
     for bucket, expected in CASES[name]:
-        _hold(client, pub_w, bucket)
-        assert client.spin_until(lambda: len(driver.commands) > 0, timeout=5)
+        # held until the force has come round to the new direction (the shaping's low-pass
+        # and rate limit), not for a fixed 0.6 s: a stall of this process longer than the
+        # stale timeout (0.1 s) ramps the force down, and a read at the end of a fixed hold
+        # then saw 0.87 N of 1.1 once in a fresh-clone CI
+        driver.commands.clear()
+        _hold(client, pub_w, bucket, seconds=10.0, until=lambda: driver.commands and np.allclose(
+            driver.commands[-1][0][:3], expected, atol=0.03))
+        assert driver.commands
         force, frame, extra = driver.commands[-1]
         if name == 'forcedimension':
             assert extra == 3  # data: the controller's joints fd_x, fd_y, fd_z, in order
