@@ -32,9 +32,10 @@ demo: $(STAMP) $(KERNELS)
 	$(PY) -m backhoe_dob.cli run --preset tuned --bag $(DEMO_BAG)
 	$(PY) -m backhoe_dob.cli analyze $(DEMO_BAG) --plots out/demo --csv out/demo
 
-# Serial by default (29-30 min in a fresh clone here, 2026-12-25). XDIST='-n 2 --dist loadfile' runs the files on two workers
-# (9-10 min here: most tests wait on ROS processes, so one worker leaves a core idle), but
-# each of four such rehearsals hit one load-sensitive test: kept opt-in until those are fixed.
+# Serial by default (24 min in a fresh clone here, 2026-12-25, load 1.5-3.9). XDIST='-n 2 --dist loadfile' runs the files on two workers
+# (9-10 min on an earlier tree: most tests wait on ROS processes, so one worker leaves a core
+# idle; 21.5 min at load up to 7 on e1306b6), but each of five such rehearsals hit one or two
+# load-sensitive tests: kept opt-in until those are fixed.
 XDIST ?=
 
 test: $(STAMP) $(KERNELS)
