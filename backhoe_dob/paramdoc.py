@@ -54,7 +54,9 @@ values equal to the defaults below) and what `ros2 param describe` shows all com
   a list of numbers is meant as a list of one (`kp: 900.0`, `ros2 param set
   /controller_node kp 5.0`: 5 for every joint), and an empty list is the empty array of the
   parameter's type. A set of another type is refused with rclpy's reason (`ros2 param set
-  /controller_node kp fast`: `Wrong parameter type`).
+  /controller_node kp fast`: `Wrong parameter type`). The words YAML reads as booleans
+  are the choice they spell where a parameter has it (`-p haptic.passivity:=off`, `ros2
+  param set /haptic_bridge_node haptic.passivity off`, `haptic.bilateral: off` in a file).
 - **One validation.** Start-up values and run-time changes go through the same checks as
   the offline simulator (`SuiteConfig`): an invalid value stops a node at start-up with one
   line and exit code 2, and a run-time change is refused with the reason (e.g.

@@ -157,6 +157,22 @@ def test_parameter_file_values_are_used(tmp_path):
     assert np.array_equal(cfg.kp, load_config().kp)  # the rest are the defaults
 
 
+def test_a_yaml_boolean_is_the_choice_it_was_written_as(tmp_path):
+    """YAML 1.1 reads `off` as false (and rcl reads every value as YAML, `-p x:=off` and
+    `ros2 param set` too): a choice parameter with `off` among its choices takes it as that
+    word; one without refuses it, naming the parameter."""
+    path = write(tmp_path, 'haptic_bridge_node:\n  ros__parameters:\n'
+                           '    haptic.passivity: off\n    haptic.bilateral: off\n')
+    cfg = load_config(path)
+    assert cfg.values['haptic.passivity'] == 'off' and cfg.values['haptic.bilateral'] == 'off'
+    assert SuiteConfig.from_values({'haptic.passivity': False}).values['haptic.passivity'] \
+        == 'off'
+    with pytest.raises(ConfigError, match='haptic.passivity'):
+        SuiteConfig.from_values({'haptic.passivity': True})   # no `on` among its choices
+    with pytest.raises(ConfigError, match='integrator'):
+        SuiteConfig.from_values({'integrator': False})
+
+
 def test_run_duration_defaults_to_the_cycle_plus_settle_time():
     cfg = load_config()
     assert cfg.run_duration == pytest.approx(cfg.cycle_times[-1] + cfg.settle_time)

@@ -301,8 +301,10 @@ def test_tdpa_damps_what_the_port_gives_out_and_off_lets_it_through(ros_procs, r
     assert got['diag']['passivity'] == 'tdpa'
     assert diag('tdpa_energy_mj') >= -1e-3 and diag('tdpa_dissipated_mj') > 0
     assert diag('tdpa_out_mj') <= diag('tdpa_in_mj') + 1e-3
+    # as `ros2 param set /haptic_bridge_node haptic.passivity off` sends it: YAML reads the
+    # word as a bool, and the bridge takes it as the choice it was written as
     assert all(r.successful for r in client.set_parameters(
-        'haptic_bridge_node', {'haptic.passivity': 'off'}))
+        'haptic_bridge_node', {'haptic.passivity': False}))
     got['force'].clear()
     assert _stream_until(client, pub_w, both,
                          lambda: got['diag'].get('passivity') == 'off'

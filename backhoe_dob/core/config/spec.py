@@ -187,10 +187,22 @@ def _is_num(x: Any) -> bool:
         hasattr(x, 'dtype') and getattr(x, 'ndim', 1) == 0 and x.dtype.kind in 'iuf')
 
 
+#: The words YAML 1.1 reads as booleans, by the value it gives them: ``-p
+#: haptic.passivity:=off``, ``ros2 param set … off`` and ``key: off`` in a parameter file all
+#: reach the node as ``False`` (rcl parses values as YAML), so a string parameter that has
+#: one of these words among its choices takes the bool as that word.
+YAML_BOOL_WORDS = {False: ('off', 'no', 'false', 'n'), True: ('on', 'yes', 'true', 'y')}
+
+
 def typed(spec: ParamSpec, value: Any) -> Any:
     """`value` as the spec's type (integers widened where a double is meant, a number where
-    a list of numbers is meant as a list of one, tuples and arrays as lists), or a
-    ConfigError saying what type it must be."""
+    a list of numbers is meant as a list of one, tuples and arrays as lists, a YAML boolean
+    as the choice it was written as: :data:`YAML_BOOL_WORDS`), or a ConfigError saying what
+    type it must be."""
+    if spec.kind == 'string' and isinstance(value, bool) and spec.choices:
+        word = next((w for w in YAML_BOOL_WORDS[value] if w in spec.choices), None)
+        if word is not None:
+            return word
     if hasattr(value, 'tolist'):  # numpy, array.array from a message
         value = value.tolist()
     if isinstance(value, tuple):
