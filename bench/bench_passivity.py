@@ -10,7 +10,16 @@ For every round-trip delay and loss, three ways of running the device's port:
   a deficit paid by damping on top of the force (``debt: damp``, what the haptic bridge runs
   by default with ``haptic.passivity: tdpa``);
 - ``tdpa exact``: the observer settled with the exact energy of the held force,
-  ``f_k (x_{k+1} - x_k)``, and while in debt only the damping rendered (``debt: withhold``).
+  ``f_k (x_{k+1} - x_k)``, and while in debt only the damping rendered (``debt: withhold``);
+- ``tdpa device``: the series controller credited with the device's own reports (its
+  position and the force it was applying, ``observe='device'``: what the bridge does with
+  a driver that reports its force, ``haptic.tdpa_observer``), and the same with ``debt:
+  withhold``.
+
+``--hop N`` puts N periods each way between the port and the device (a driver over DDS:
+the port's velocity arrives late and its force lands late); ``--bridge-port`` runs the port
+with the bridge's defaults (``haptic.tdpa_*`` from the parameter table) instead of the
+bench's noise-free virtual device's (velocity threshold 0.1 mm/s, damping cap 200 N s/m).
 
 Columns: the least observed energy and the least exact energy [mJ] (passive: >= 0); the
 largest distance of the device from where the operator aims it [mm]; the time from first
@@ -26,6 +35,7 @@ Run from the repository root::
 
     PYTHONPATH=. .venv/bin/python bench/bench_passivity.py
     PYTHONPATH=. .venv/bin/python bench/bench_passivity.py --rtt 0 20 100 200 --loss 0 0.05 --json
+    PYTHONPATH=. .venv/bin/python bench/bench_passivity.py --hop 2 --bridge-port --seconds 6
 """
 from __future__ import annotations
 
@@ -45,22 +55,34 @@ from backhoe_dob.core.sim.delayed_teleop import TeleopSetup, run_teleop, unstabl
 MODES = {'off': dict(tdpa=False),
          'guard': dict(tdpa=False, guard=True),
          'tdpa': dict(tdpa=True, settle=False, debt='damp'),
-         'tdpa exact': dict(tdpa=True, settle=True, debt='withhold')}
+         'tdpa exact': dict(tdpa=True, settle=True, debt='withhold'),
+         'tdpa device': dict(tdpa=True, observe='device'),
+         'tdpa device withhold': dict(tdpa=True, observe='device', debt='withhold')}
 #: Observed energy below this counts as active for the instability search [J].
 TOL = 5e-5
 
 
-def setup(rtt: float, loss: float, mode: str, seconds: float) -> TeleopSetup:
+def bridge_port():
+    """The haptic bridge's port settings, from the parameter table's defaults."""
+    from backhoe_dob.core.config import SuiteConfig
+    from backhoe_dob.core.operator.haptic import HapticConfig
+    return HapticConfig.from_values(SuiteConfig.from_values({}).values).tdpa
+
+
+def setup(rtt: float, loss: float, mode: str, seconds: float, hop: int = 0,
+          port=None) -> TeleopSetup:
     m = dict(MODES[mode])
     debt = m.pop('debt', None)
-    s = TeleopSetup(rtt=rtt, loss=loss, seconds=seconds, **m)
+    s = TeleopSetup(rtt=rtt, loss=loss, seconds=seconds, hop=hop, **m)
+    if port is not None:
+        s = dataclasses.replace(s, port=port)
     if debt:
         s = dataclasses.replace(s, port=dataclasses.replace(s.port, debt=debt))
     return s
 
 
-def row(rtt: float, loss: float, mode: str, seconds: float) -> dict:
-    s = setup(rtt, loss, mode, seconds)
+def row(rtt: float, loss: float, mode: str, seconds: float, hop: int = 0, port=None) -> dict:
+    s = setup(rtt, loss, mode, seconds, hop, port)
     r = run_teleop(s)
     return dict(delay_floor_pct=r.delay_floor(rtt / 2, s.max_force) * 100,rtt_ms=rtt * 1e3, loss=loss, mode=mode,
                 min_observed_mj=r.min_observed * 1e3, min_exact_mj=r.min_energy * 1e3,
@@ -68,12 +90,13 @@ def row(rtt: float, loss: float, mode: str, seconds: float) -> dict:
                 transparency_pct=r.transparency * 100, dissipated_mj=r.dissipated * 1e3)
 
 
-def onset(loss: float, seconds: float, hi_ms: int = 40) -> tuple[float | None, float | None]:
+def onset(loss: float, seconds: float, hi_ms: int = 40, hop: int = 0
+          ) -> tuple[float | None, float | None]:
     """Least RTTs [s] (1 ms steps) at which the loop without a controller gives out energy
     (observed below ``-TOL``) and at which it no longer settles (sustained oscillation)."""
     active = sustained = None
     for ms in range(0, hi_ms + 1):
-        r = run_teleop(setup(ms * 1e-3, loss, 'off', seconds))
+        r = run_teleop(setup(ms * 1e-3, loss, 'off', seconds, hop))
         if active is None and unstable(r, TOL):
             active = ms * 1e-3
         if math.isinf(r.decay_time()):
@@ -88,12 +111,18 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument('--loss', type=float, nargs='+', default=[0.0, 0.05])
     ap.add_argument('--seconds', type=float, default=4.0)
     ap.add_argument('--json', action='store_true')
+    ap.add_argument('--hop', type=int, default=0,
+                    help='periods each way between the port and the device')
+    ap.add_argument('--bridge-port', action='store_true',
+                    help="the port with the bridge's defaults (haptic.tdpa_*)")
+    ap.add_argument('--modes', nargs='+', choices=list(MODES), default=list(MODES))
     args = ap.parse_args(argv)
+    port = bridge_port() if args.bridge_port else None
     load0 = os.getloadavg()
     t0 = time.perf_counter()
-    rows = [row(rtt * 1e-3, loss, mode, args.seconds)
-            for loss in args.loss for rtt in args.rtt for mode in MODES]
-    onsets = {loss: onset(loss, args.seconds) for loss in args.loss}
+    rows = [row(rtt * 1e-3, loss, mode, args.seconds, args.hop, port)
+            for loss in args.loss for rtt in args.rtt for mode in args.modes]
+    onsets = {loss: onset(loss, args.seconds, hop=args.hop) for loss in args.loss}
     wall = time.perf_counter() - t0
     load1 = os.getloadavg()
     if args.json:
@@ -105,7 +134,8 @@ def main(argv: list[str] | None = None) -> int:
     print(f'contact {s.stiffness:g} N/m (device-equivalent), device limit {s.max_force:g} N, '
           f'hand {s.hand.hand_mass:g}+{s.hand.device_mass:g} kg, '
           f'{s.hand.hand_stiffness:g} N/m, {s.hand.hand_damping:g}+{s.hand.device_damping:g} '
-          f'N s/m; jitter {s.jitter:.0%}; {args.seconds:g} s per run')
+          f'N s/m; jitter {s.jitter:.0%}; {args.seconds:g} s per run; hop {args.hop} '
+          f'period(s) each way; port: {"the bridge" if args.bridge_port else "the bench"}\'s')
     print('| RTT ms | loss | mode | min observed mJ | min exact mJ | max excursion mm | '
           'settles after s | transparency % | delay floor % | dissipated mJ |')
     print('|---|---|---|---|---|---|---|---|---|---|')

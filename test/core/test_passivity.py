@@ -152,6 +152,8 @@ def test_a_bad_form_or_bound_is_refused():
         PassivityConfig(max_damping=0.0)
     with pytest.raises(ValueError):
         PassivityConfig(debt='forget')
+    with pytest.raises(ValueError):
+        PassivityConfig(observe='guess')
 
 
 def test_the_virtual_hand_settles_where_its_spring_balances_the_force():
@@ -208,3 +210,62 @@ def test_with_the_exact_observer_the_exact_energy_stays_passive_at_200_ms():
     assert not math.isinf(on.decay_time())
     off = run_teleop(TeleopSetup(rtt=0.200, loss=0.05, tdpa=False))
     assert off.min_energy < -0.1 and math.isinf(off.decay_time())
+
+
+def test_measure_counts_the_reported_force_over_the_displacement_it_made():
+    """The device's own reports: each interval exchanged the force the report reads back
+    times the displacement since the previous one (out of the network when along it); a
+    non-finite report is skipped and the next one measures from the last good one."""
+    port = PassivityPort(PassivityConfig(observe='device'), control=False)
+    port.measure([0.0, 0.0], [5.0, 0.0])             # the first: a reference only
+    port.measure([0.001, 0.0], [2.0, 1.0])           # 2 N along 1 mm: 2 mJ out
+    assert port.meter.e_out == pytest.approx(2e-3) and port.meter.e_in == 0.0
+    port.measure([float('nan'), 0.0], [2.0, 1.0])    # skipped
+    port.measure([0.0, 0.002], [3.0, -1.0])          # from (1 mm, 0): 3*-1e-3 - 1*2e-3
+    assert port.meter.e_in == pytest.approx(5e-3)
+    assert port.energy == pytest.approx(3e-3) and port.reports == 3
+    assert port.observer.e_in == port.observer.e_out == 0.0  # the sampled side saw nothing
+
+
+def test_the_device_observer_damps_what_the_device_reports_though_the_samples_look_passive():
+    """The samples the port exchanges say input (force against the velocity it was given),
+    the device reports that its force pushed the hand along: observe='device' believes the
+    device and damps; observe='sample' does not."""
+    def run(observe):
+        port = PassivityPort(PassivityConfig(observe=observe, max_damping=50.0))
+        out = []
+        for k in range(50):
+            port.measure([1e-4 * k], [1.0])           # pushed along: 0.1 mJ a period out
+            f, _ = port.step(k * MS, [1.0], [-0.1])   # the stale velocity says "input"
+            out.append(f[0])
+        return port, out
+    device, f_device = run('device')
+    sample, f_sample = run('sample')
+    assert sample.energy > 0 and sample.active == 0 and f_sample[-1] == 1.0
+    assert device.active > 0 and f_device[-1] > 1.0   # damping against the stale velocity
+    assert device.energy < 0 < sample.energy           # the report is what it believes
+
+
+#: The hop the DDS loop has between the device and the bridge's port (each way, periods):
+#: measured there as 2-3 ms both ways together (docs/frontends.md).
+HOP = 2
+#: The bridge's port defaults (haptic.tdpa_*).
+BRIDGE_PORT = PassivityConfig(velocity_threshold=1e-3, max_damping=20.0, energy_cap=0.01)
+
+
+def test_across_a_hop_the_sampled_observer_lets_the_contact_oscillate_and_the_device_one_settles():
+    """A driver over DDS: the port's velocity arrives and its force lands a few periods
+    late.  Sampled, the observer still sees input while the hand is pushed out, and the
+    contact bounces for good (20 ms round trip); credited with the device's reports the
+    controller settles the contact, the energy's deficit bounded at 30 mJ (without any
+    controller the link gives out half a joule)."""
+    base = TeleopSetup(rtt=0.020, hop=HOP, port=BRIDGE_PORT, seconds=6.0)
+    off = run_teleop(dataclasses.replace(base, tdpa=False))
+    sampled = run_teleop(base)
+    device = run_teleop(dataclasses.replace(base, observe='device'))
+    assert math.isinf(off.decay_time()) and off.min_energy < -0.3
+    assert math.isinf(sampled.decay_time()) and sampled.min_observed >= -TOL
+    assert sampled.min_energy < -0.03                   # what the hand really got
+    assert device.decay_time() < 2.0 and device.max_excursion < 0.010
+    assert device.min_observed == pytest.approx(device.min_energy, abs=1e-3)  # exact at last
+    assert device.min_energy > -0.03

@@ -74,6 +74,20 @@ sai2-primitives).  The energy dissipated, ``(p - p') Δt``, is kept.
   in ``forgotten``), so ``W <= energy_cap``: an active burst is caught after at most that
   much energy.  It must exceed the energy a contact legitimately stores and gives back
   (a spring pushed and released), or releasing it feels sticky.
+- *A delay inside the port*: the observer is only as good as the pairing of force and
+  velocity.  Where the device sits behind a hop (a driver in another process, over DDS),
+  the velocity that reaches the controller is a millisecond or more old and the force it
+  decides lands a millisecond or more later, so ``f_k v_k ΔT`` is not what the hand
+  exchanged: with a stiff contact the hand is then pushed out while the sampled energy
+  stays positive (measured over DDS and offline, ``docs/frontends.md``).  With ``observe =
+  'device'`` the controller is credited with what the device itself reports instead:
+  :meth:`PassivityPort.measure` takes each of its state reports (position, and the force it
+  was applying) and counts ``f_i · (x_i - x_{i-1})``, the force held over the interval
+  times the displacement, both measured at the device (a ros2_control driver reads its
+  state, then writes the new command: the force a report reads back is the one written
+  after the previous read, which moved the device from there); the controller acts on
+  that energy (a report late) with the velocity it has.  The sampled observer runs on beside it
+  (``observer``), for comparison.
 - *Position drift*: what the controller withholds the device (or a parallel-form slave)
   does not follow; the caller decides how to make it up.  In the bench the remote side
   follows the device's *position*, so nothing accumulates on the link, and the hand sinks
@@ -88,6 +102,8 @@ from typing import Sequence
 SERIES, PARALLEL = 'series', 'parallel'
 #: What the controller does while the port owes energy (``W < 0``): see ``debt``.
 DEBTS = ('damp', 'withhold')
+#: Whose energy the controller is credited with: see ``observe``.
+OBSERVES = ('sample', 'device')
 
 
 @dataclass(frozen=True)
@@ -119,6 +135,10 @@ class PassivityConfig:
         capped damping): ``'damp'`` keeps the force and adds the damping that pays
         (Hannaford & Ryu); ``'withhold'`` renders only that damping, not the network's
         force (velocity), until the debt is paid.
+    observe : str
+        ``'sample'``: the energy of the samples the port exchanges, ``f_k · v_k ΔT``;
+        ``'device'``: the energy the device reports through :meth:`PassivityPort.measure`
+        (module docstring, a delay inside the port).
     """
 
     form: str = SERIES
@@ -130,6 +150,7 @@ class PassivityConfig:
     max_gap: float = 0.05
     max_force: float = 0.0
     debt: str = 'damp'
+    observe: str = 'sample'
 
     def __post_init__(self) -> None:
         if self.form not in (SERIES, PARALLEL):
@@ -142,6 +163,8 @@ class PassivityConfig:
                 raise ValueError(f'{name} must be > 0')
         if self.debt not in DEBTS:
             raise ValueError(f'debt must be one of {DEBTS}, got {self.debt!r}')
+        if self.observe not in OBSERVES:
+            raise ValueError(f'observe must be one of {OBSERVES}, got {self.observe!r}')
 
 
 def _dot(a: Sequence[float], b: Sequence[float]) -> float:
@@ -228,6 +251,10 @@ class PassivityPort:
     Attributes
     ----------
     observer : PassivityObserver
+        The sampled exchange, ``f_k · v_k ΔT`` (with ``observe = 'sample'`` the one ``W``
+        is taken from).
+    meter : PassivityObserver
+        The device's reports (:meth:`measure`; ``W`` with ``observe = 'device'``).
     damping : float
         ``α`` (series, [N s/m]) or ``β`` (parallel, [m/(N s)]) of the last sample.
     dissipated : float
@@ -242,10 +269,14 @@ class PassivityPort:
         self.cfg = cfg
         self.control = control
         self.observer = PassivityObserver(cfg.max_gap)
+        self.meter = PassivityObserver(cfg.max_gap)
         self.reset()
 
     def reset(self) -> None:
         self.observer.reset()
+        self.meter.reset()
+        self._reported: list[float] | None = None
+        self.reports = 0
         self.damping = self.dissipated = self.energy = 0.0
         self.active = 0
         self._provisional = 0.0
@@ -254,7 +285,32 @@ class PassivityPort:
     def configure(self, cfg: PassivityConfig) -> None:
         """New settings from the next sample on; the energies carry on."""
         self.cfg = cfg
-        self.observer.max_gap = cfg.max_gap
+        self.observer.max_gap = self.meter.max_gap = cfg.max_gap
+
+    @property
+    def source(self) -> PassivityObserver:
+        """The observer ``W`` is taken from (``observe``)."""
+        return self.meter if self.cfg.observe == 'device' else self.observer
+
+    def _available(self, credit: float | None) -> float:
+        return self.source.available(credit, self.cfg.energy_cap)
+
+    def measure(self, position: Sequence[float], force: Sequence[float]) -> None:
+        """One state report of the device: its `position` and the `force` it was applying
+        to the hand (what the hardware reads back: the command written after the previous
+        report).  The interval since the previous report exchanged that force times the
+        displacement, out of the network [J]; a non-finite report is skipped (the next one
+        measures from the last good one)."""
+        x = [float(a) for a in position]
+        f = [float(a) for a in force]
+        if not all(math.isfinite(a) for a in x + f) or len(x) != len(f):
+            return
+        if self._reported is not None:
+            self.meter.add_energy(_dot(f, [a - b for a, b in zip(x, self._reported)]))
+        self._reported = x
+        self.reports += 1
+        if self.cfg.observe == 'device':
+            self.energy = self._available(self._credit)
 
     def step(self, t_ns: int, force: Sequence[float], velocity: Sequence[float],
              credit: float | None = None) -> tuple[list[float], list[float]]:
@@ -280,7 +336,7 @@ class PassivityPort:
         f = [float(x) for x in force]
         v = [float(x) for x in velocity]
         dt = obs.period(t_ns)
-        w = obs.available(credit, cfg.energy_cap)
+        w = self._available(credit)
         p = _dot(f, v)
         gain = 0.0
         if self.control and dt > 0.0 and w < 0.0 and cfg.debt == 'withhold':
@@ -319,7 +375,7 @@ class PassivityPort:
         if gain > 0.0:
             self.active += 1
             self.dissipated += (p - p2) * dt
-        self.energy = obs.available(credit, cfg.energy_cap)
+        self.energy = self._available(credit)
         return f, v
 
     def settle(self, energy: float) -> None:
@@ -336,4 +392,4 @@ class PassivityPort:
             obs.e_in += self._provisional
         obs.add_energy(energy)
         self._provisional = energy
-        self.energy = obs.available(self._credit, self.cfg.energy_cap)
+        self.energy = self._available(self._credit)

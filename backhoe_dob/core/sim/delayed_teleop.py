@@ -33,6 +33,13 @@ period is counted as input and is output), which only the device's own damping o
 loop absorbs; the hand's excursion from where the operator aims it; the oscillation after
 contact; transparency.
 
+**The hop inside the port** (``hop``): a driver in its own process reaches the bridge over
+DDS, so the velocity the port sees is ``hop`` + 1 periods old and the force it decides
+lands ``hop`` periods later.  The sampled observer then no longer pairs what the hand
+exchanged; ``observe='device'`` credits the controller with the device's own reports
+instead (its position and the force it was applying, :meth:`PassivityPort.measure`), as
+the bridge does with a driver that reports its force.
+
 The delay of each packet is ``RTT/2 (1 + u)``, ``u`` uniform in ``[-jitter, jitter]``;
 packets are lost with probability ``loss``; a receiver keeps the newest packet by its send
 stamp (an overtaken one is dropped) and holds it.  The device side runs first in a period,
@@ -41,6 +48,7 @@ so RTT 0 is a 1 ms loop delay.
 from __future__ import annotations
 
 import dataclasses
+from collections import deque
 import heapq
 import math
 import random
@@ -126,6 +134,12 @@ class TeleopSetup:
         motion (the bridge takes the motion from the commanded twist, here the velocity).
     seed : int
         Of the jitter and loss.
+    hop : int
+        Periods between the port and the device each way (0: the port sees the velocity
+        of the period before and its force is rendered at once).
+    observe : str
+        The port's ``observe``: ``'sample'`` or ``'device'`` (the device's reports, a
+        hop late).
     """
 
     rtt: float = 0.0
@@ -145,6 +159,8 @@ class TeleopSetup:
     settle: bool = False
     guard: bool = False
     seed: int = 1
+    hop: int = 0
+    observe: str = 'sample'
 
 
 @dataclass
@@ -242,8 +258,11 @@ def run_teleop(setup: TeleopSetup) -> TeleopRun:
     fwd = DelayedChannel(s.rtt / 2, s.jitter, s.loss, rng)
     back = DelayedChannel(s.rtt / 2, s.jitter, s.loss, rng)
     hand = VirtualHand(s.hand)
-    port = PassivityPort(dataclasses.replace(s.port, form=SERIES, max_force=s.max_force),
-                         s.tdpa)
+    port = PassivityPort(dataclasses.replace(s.port, form=SERIES, max_force=s.max_force,
+                                             observe=s.observe), s.tdpa)
+    # the hop: states (x, v, the force that moved it) to the port, forces to the device
+    to_port = deque([(0.0, 0.0, 0.0)] * (s.hop + 1))
+    to_device = deque([0.0] * s.hop)
     obs = port.observer
     n = int(round(s.seconds / dt))
     out = {k: np.zeros(n) for k in ('t', 'x_m', 'x_ref', 'v_m', 'f_m', 'f_e', 'energy',
@@ -255,13 +274,18 @@ def run_teleop(setup: TeleopSetup) -> TeleopRun:
     f_max = s.max_force if s.max_force > 0 else math.inf
     for k in range(n):
         t = k * dt
-        # -- operator station: the newest remote force, rendered as its reaction
+        # -- operator station: the newest remote force, rendered as its reaction, through
+        # the port with the state the hop delivers
+        x_p, v_p, f_p = to_port.popleft()
+        port.measure([x_p], [f_p])
         got = back.receive(t)
         f = 0.0 if got is None else max(-f_max, min(f_max, -got[0]))
-        if s.guard and f * v_m > 0.0:
+        if s.guard and f * v_p > 0.0:
             f = 0.0  # the bridge's guard, 1-D: no force along the motion
-        (f,), _ = port.step(k * dt_ns, [f], [v_m])  # limited to f_max again inside
-        fwd.send(t, (x_m,))
+        (f,), _ = port.step(k * dt_ns, [f], [v_p])  # limited to f_max again inside
+        to_device.append(f)
+        f = to_device.popleft()
+        fwd.send(t, (x_p,))
         aim = min(1.0, t / s.approach) * target
         out['t'][k], out['x_m'][k], out['x_ref'][k], out['v_m'][k] = t, x_m, aim, v_m
         out['f_m'][k], out['damping'][k], x0 = f, port.damping, x_m
@@ -271,8 +295,9 @@ def run_teleop(setup: TeleopSetup) -> TeleopRun:
         exact -= f * (x_m - x0)  # the held force times the displacement: exact
         if s.settle:
             port.settle(f * (x_m - x0))
+        to_port.append((x_m, v_m, f))
         out['energy'][k] = exact
-        out['observed'][k] = obs.e_in - obs.e_out
+        out['observed'][k] = port.energy if s.observe == 'device' else obs.e_in - obs.e_out
         # -- remote side: move towards the newest position, push into the soil
         got = fwd.receive(t)
         x_s += servo * ((x_s if got is None else got[0]) - x_s)
