@@ -203,6 +203,7 @@
       tdpa_max_damping: 20.0             # [N s/m] cap of the damping that pays a debt
       tdpa_energy_cap: 0.01              # [J] largest credit kept; 0 = unbounded
       tdpa_debt: damp                    # damp | withhold, while the port owes energy
+      tdpa_observer: auto                # auto | sample | device: whose energy the controller is credited with
       device: generic                    # generic | forcedimension | geomagic_touch (driver presets)
       device_rate: 1000.0                # [Hz] the device loop (not with generic)
       bilateral: 'off'                   # 'off' | rate | position: the device drives the bucket

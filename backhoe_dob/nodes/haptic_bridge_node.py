@@ -139,7 +139,8 @@ class HapticBridgeNode(Node):
             self.device = DeviceLoop(self, preset, rate, self.render_device, self.stale_ns,
                                      priority=RealtimeSettings.of_node(self).priority,
                                      teleop=self.teleop_tick if self.bc.on else None,
-                                     teleop_every=round(rate / self.bc.rate))
+                                     teleop_every=round(rate / self.bc.rate),
+                                     measure=self.measure_device)
         self.timer = create_wall_timer(self, self.period_ns * 1e-9, self.tick)
         self.health = create_wall_timer(self, 0.1, self.check_health)
         self.check_readers()
@@ -253,6 +254,12 @@ class HapticBridgeNode(Node):
         self.device_force = tuple(float(x) for x in out)
         return self.device_force
 
+    def measure_device(self, position, force) -> None:
+        """A state report of a driver that reports its force (executor thread): the
+        passivity port's meter (``haptic.tdpa_observer``)."""
+        with self.lock:
+            self.port.measure(position, force)
+
     def teleop_tick(self, now: int) -> None:
         """Bilateral teleop (the device loop's thread): the newest fresh pose, while the
         clutch is engaged, as a teleop/bucket_twist; one zero twist on release."""
@@ -359,12 +366,21 @@ class HapticBridgeNode(Node):
         elif self.device is not None and self.device.state_stale:
             self.diag.set(WARN, f'no fresh state from the {self.device.preset.name} driver: '
                                 'the passivity observer sees no motion')
+        elif (self.hc.tdpa.observe == 'device' and self.port.reports == 0
+              and self.device is not None
+              and self.device.counts['device_states_accepted'] > 100):
+            self.diag.set(WARN, f'the {self.device.preset.name} driver reports no force '
+                                '(joint_states effort): the device observer is credited with '
+                                'nothing; set haptic.tdpa_observer: sample')
         else:
             self.diag.set(OK, 'ok')
         self.diag.values['force_n'] = ', '.join(f'{x:.3f}' for x in self.force.shaper.output)
-        port, obs = self.port, self.port.observer
+        port, obs = self.port, self.port.source
         self.diag.values.update(
-            passivity=self.hc.passivity, tdpa_energy_mj=f'{port.energy * 1e3:.4f}',
+            passivity=self.hc.passivity, tdpa_observer=self.hc.tdpa.observe,
+            tdpa_device_reports=str(port.reports),
+            tdpa_sampled_mj=f'{(port.observer.e_in - port.observer.e_out) * 1e3:.4f}',
+            tdpa_energy_mj=f'{port.energy * 1e3:.4f}',
             tdpa_in_mj=f'{obs.e_in * 1e3:.4f}', tdpa_out_mj=f'{obs.e_out * 1e3:.4f}',
             tdpa_damping=f'{port.damping:.3f}', tdpa_dissipated_mj=f'{port.dissipated * 1e3:.4f}',
             tdpa_active_samples=str(port.active))

@@ -143,11 +143,15 @@ class DeviceLoop:
     teleop : callable or None
         ``teleop(now_ns)``, called every ``teleop_every`` periods after the force (bilateral
         teleop); with it the loop reads the preset's clutch.
+    measure : callable or None
+        ``measure(position, force)`` for every joint state of a driver that reports its
+        force (``preset.reports_force``), on the executor's thread: the device's own
+        position and applied force, for the passivity port's meter.
     """
 
     def __init__(self, node: Node, preset: DevicePreset, rate: float, render,
                  stale_ns: int, priority: int = 0, teleop: Callable[[int], None] | None = None,
-                 teleop_every: int = 1) -> None:
+                 teleop_every: int = 1, measure: Callable | None = None) -> None:
         assert preset.loop
         self.node, self.preset, self.render = node, preset, render
         self.period_ns = int(round(1e9 / rate))
@@ -161,6 +165,7 @@ class DeviceLoop:
         self.clutch = False
         self.clutch_ns = 0
         self.teleop, self.teleop_every = teleop, max(1, int(teleop_every))
+        self.measure = measure if preset.reports_force else None
         self.counts = {'device_states_accepted': 0, 'device_states_rejected': 0,
                        'device_commands': 0}
         self.last_rejection = ''
@@ -251,6 +256,15 @@ class DeviceLoop:
                          f'{list(self.preset.velocity_joints)} in {names}')
             return
         self._set_velocity(v, self.preset.joints)
+        if self.measure is not None:
+            try:
+                x = [msg.position[i] for i in idx]
+                f = [msg.effort[i] for i in idx]
+            except IndexError:
+                self.counts['device_force_reports_missing'] = \
+                    self.counts.get('device_force_reports_missing', 0) + 1
+                return
+            self.measure(x, f)  # the port skips a non-finite report
 
     def hand_velocity(self, now_ns: int) -> tuple[float, float, float]:
         """The newest measured velocity, zero once older than the stale time."""

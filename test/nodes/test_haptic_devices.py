@@ -85,7 +85,7 @@ class FakeDriver:
     def publish_clutch(self, engaged: bool) -> None:
         self.pub_clutch.publish(Bool(data=engaged))
 
-    def publish_state(self, position, velocity, frame=None) -> None:
+    def publish_state(self, position, velocity, frame=None, effort=(0.0, 0.0, 0.0)) -> None:
         frame = self.frame if frame is None else frame
         pose = PoseStamped()
         pose.header.frame_id = frame
@@ -98,7 +98,7 @@ class FakeDriver:
             js.name = ['fd_x', 'fd_y', 'fd_z']
             js.position = list(position)
             js.velocity = list(velocity)
-            js.effort = [0.0, 0.0, 0.0]
+            js.effort = list(effort)  # the force the device applies, as the hardware reads it
         else:
             js.name = ['waist', 'shoulder', 'elbow', 'yaw', 'pitch', 'roll']
             js.position = [0.0] * 6
@@ -238,9 +238,11 @@ def test_the_device_loops_passivity_port_takes_the_velocity_the_device_measured(
     the hand goes that way: the port gives energy out).  With the controller the observed
     energy stays at zero and the damping is paid; set to ``off`` at run time the same
     exchange gives the hand energy, so the test fails if the loop's port does not see the
-    measured velocity."""
+    measured velocity.  (The sampled observer: the driver's reports below would show no
+    motion, which the device observer would believe.)"""
     client = ros_client
-    driver, pub_w, diag = _start(ros_procs, client, 'forcedimension', 'haptic.passivity:=tdpa')
+    driver, pub_w, diag = _start(ros_procs, client, 'forcedimension', 'haptic.passivity:=tdpa',
+                                 'haptic.tdpa_observer:=sample')
 
     def num(key):
         return float(diag.get(key, 'nan'))
@@ -265,6 +267,45 @@ def test_the_device_loops_passivity_port_takes_the_velocity_the_device_measured(
     assert exchange(lambda: diag.get('passivity') == 'off' and num('tdpa_energy_mj') < -5.0), \
         diag
     assert np.linalg.norm(driver.commands[-1][0]) > 1.0  # the force itself, undamped
+
+
+def test_the_device_observer_believes_what_the_driver_reports(ros_procs, ros_client):
+    """forcedimension with ``haptic.tdpa_observer`` left at auto: the port is credited with
+    the driver's reports, its position and the force it applies (the last command, read
+    back).  The driver reports being pushed along +x by the 1.1 N it renders while its
+    velocity says it stands still: the sampled exchange shows nothing, the energy on
+    diagnostics falls below -5 mJ (``haptic.passivity: off``).  Set to ``tdpa`` with the
+    velocity reported too, the controller pays that debt: the force no longer pushes along
+    the motion."""
+    client = ros_client
+    driver, pub_w, diag = _start(ros_procs, client, 'forcedimension', 'haptic.passivity:=off')
+
+    def num(key):
+        return float(diag.get(key, 'nan'))
+
+    x = [0.0]
+
+    def exchange(done, v=0.0, timeout=30.0):
+        end, k = time.monotonic() + timeout, 0
+        while time.monotonic() < end:
+            pub_w.publish(_wrench((60.0, 0.0, 0.0), k * 4_000_000))
+            f = driver.commands[-1][0] if driver.commands else (0.0, 0.0, 0.0)
+            x[0] += 0.05 * 0.004 * (f[0] > 0.2)  # pushed along +x while the force pushes
+            driver.publish_state((x[0], 0.0, 0.0), (v, 0.0, 0.0), effort=f)
+            k += 1
+            client.spin_for(0.004)
+            if done():
+                return True
+        return False
+
+    # 1.1 N along 0.05 m/s = 55 mW out of the network: -5 mJ within 0.1 s of pushing
+    assert exchange(lambda: num('tdpa_energy_mj') < -5.0), diag
+    assert diag['tdpa_observer'] == 'device' and num('tdpa_sampled_mj') == 0.0, diag
+    assert num('tdpa_device_reports') > 20, diag
+    assert all(r.successful for r in client.set_parameters(
+        'haptic_bridge_node', {'haptic.passivity': 'tdpa'}))
+    assert exchange(lambda: diag.get('passivity') == 'tdpa' and num('tdpa_active_samples') > 50
+                    and driver.commands[-1][0][0] < 0.2, v=0.05), diag
 
 
 # -- bilateral teleop: the device's pose commands teleop/bucket_twist ------------------------

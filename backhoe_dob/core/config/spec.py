@@ -16,6 +16,7 @@ from pathlib import Path
 from typing import Any, Callable, Mapping, Sequence
 
 from ..errors import ConfigError
+from ..operator.devices import device_preset
 
 #: ROS parameter types (rcl_interfaces/ParameterType names, lower case).
 KINDS = ('bool', 'integer', 'double', 'string', 'integer_array', 'double_array',
@@ -353,6 +354,10 @@ RELATIONS: tuple[Relation, ...] = (
     Relation(('haptic.bilateral', 'haptic.device'), 'haptic.bilateral needs haptic.device '
              'forcedimension or geomagic_touch (generic gives no pose)',
              lambda v: v['haptic.bilateral'] == 'off' or v['haptic.device'] != 'generic'),
+    Relation(('haptic.tdpa_observer', 'haptic.device'), 'haptic.tdpa_observer device needs '
+             'a haptic.device whose state reports the force it applies (forcedimension)',
+             lambda v: v['haptic.tdpa_observer'] != 'device'
+             or device_preset(v['haptic.device']).reports_force),
     Relation(('haptic.bilateral_deadband', 'haptic.bilateral_radius'),
              'haptic.bilateral_deadband must be below haptic.bilateral_radius',
              lambda v: v['haptic.bilateral_deadband'] < v['haptic.bilateral_radius']),

@@ -494,6 +494,13 @@ PARAMS: tuple[ParamSpec, ...] = (
     _p('haptic.tdpa_debt', 'haptic_bridge_node', 'damp',
        'While the port owes energy: damp (keep the force, add the damping that pays) or '
        'withhold (render only that damping)', choices=('damp', 'withhold'), runtime=True),
+    _p('haptic.tdpa_observer', 'haptic_bridge_node', 'auto',
+       'Whose energy the passivity controller is credited with: sample (the force and '
+       'velocity the bridge exchanges, f v dt), device (what the device reports: the force '
+       'it was applying times its displacement, from its own state; needs a driver that '
+       'reports its force, haptic.device forcedimension) or auto (device where the driver '
+       'reports its force, else sample); docs/frontends.md, Passivity',
+       choices=('auto', 'sample', 'device'), runtime=True),
     _p('haptic.device', 'haptic_bridge_node', 'generic',
        'The device\'s driver: generic (haptic/force_feedback only), forcedimension '
        '(forcedimension_ros2) or geomagic_touch; any but generic runs a device loop at '

@@ -69,6 +69,10 @@ class DevicePreset:
     clutch : str or None
         The clutch (deadman) of bilateral teleop (``haptic.bilateral``): a ``std_msgs/Bool``
         topic, true while engaged; the driver's own where it has one in a standard type.
+    reports_force : bool
+        The ``joints`` state carries, for ``velocity_joints``, the position [m] and the force
+        the device is applying [N] (``effort``, as the hardware reads it back), in one
+        message: what ``haptic.tdpa_observer: device`` measures the port's energy from.
     """
 
     name: str
@@ -83,6 +87,7 @@ class DevicePreset:
     velocity_joints: tuple[str, ...] = ()
     frame_id: str = ''
     clutch: str | None = None
+    reports_force: bool = False
 
     @property
     def loop(self) -> bool:
@@ -104,7 +109,7 @@ DEVICES: dict[str, DevicePreset] = {p.name: p for p in (
                  command='/fd/fd_controller/commands', command_kind='array',
                  command_length=3, pose='/fd/ee_pose', joints='/fd/joint_states',
                  velocity_joints=('fd_x', 'fd_y', 'fd_z'), frame_id='fd_base',
-                 clutch='/fd/fd_clutch'),
+                 clutch='/fd/fd_clutch', reports_force=True),
     # x forward (away from the operator) = x_base, y left = y_base, z up
     DevicePreset('geomagic_touch', (1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0), 3.3,
                  command='/omni1/force_command', command_kind='wrench',

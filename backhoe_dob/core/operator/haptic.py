@@ -228,7 +228,16 @@ class HapticConfig:
                                         max_damping=v['tdpa_max_damping'],
                                         energy_cap=v['tdpa_energy_cap'],
                                         debt=v['tdpa_debt'], max_gap=v['stale_timeout'],
-                                        max_force=max_force))
+                                        max_force=max_force,
+                                        observe=tdpa_observe(v['tdpa_observer'], preset)))
+
+
+def tdpa_observe(choice: str, preset) -> str:
+    """``haptic.tdpa_observer`` resolved for `preset`: ``auto`` is ``device`` where the
+    driver reports the force it applies, else ``sample``."""
+    if choice == 'auto':
+        return 'device' if preset.reports_force else 'sample'
+    return choice
 
 
 class _RampedShaper:
