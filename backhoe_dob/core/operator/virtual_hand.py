@@ -69,13 +69,17 @@ class VirtualHand:
     def __init__(self, params: HandParams = HandParams(), x0: Sequence[float] | None = None
                  ) -> None:
         self.p = params
-        self.x: Array = np.zeros(3) if x0 is None else np.array(x0, dtype=float)
-        self.v: Array = np.zeros(3)
+        self._x = [0.0, 0.0, 0.0] if x0 is None else [float(a) for a in x0]
+        self._v = [0.0, 0.0, 0.0]
         self.t = 0.0
 
     def step(self, force: Sequence[float], x_ref: Sequence[float],
              v_ref: Sequence[float] | None = None) -> tuple[Array, Array]:
         """Advance one period with the rendered ``force`` held.
+
+        Plain float arithmetic on the three axes: numpy's per-call overhead made a step
+        cost 76 us, too much for a virtual device publishing at 1 kHz beside the bridge on
+        a 2-core machine.
 
         Returns
         -------
@@ -83,12 +87,22 @@ class VirtualHand:
             The device's pose [m] and velocity [m/s] at the end of the period (copies).
         """
         p = self.p
-        x_ref = np.asarray(x_ref, dtype=float)
-        v_ref = np.zeros(3) if v_ref is None else np.asarray(v_ref, dtype=float)
-        a = (p.hand_stiffness * (x_ref - self.x) + p.hand_damping * (v_ref - self.v)
-             - p.device_damping * self.v + np.asarray(force, dtype=float)) \
-            / (p.hand_mass + p.device_mass)
-        self.v = self.v + p.dt * a
-        self.x = self.x + p.dt * self.v
-        self.t += p.dt
-        return self.x.copy(), self.v.copy()
+        k, b, bd, dt = p.hand_stiffness, p.hand_damping, p.device_damping, p.dt
+        m = p.hand_mass + p.device_mass
+        vr = (0.0, 0.0, 0.0) if v_ref is None else v_ref
+        x, v = self._x, self._v
+        for i, (xr, vri, f) in enumerate(zip(x_ref, vr, force)):
+            v[i] += dt * (k * (xr - x[i]) + b * (vri - v[i]) - bd * v[i] + f) / m
+            x[i] += dt * v[i]
+        self.t += dt
+        return np.array(x), np.array(v)
+
+    @property
+    def x(self) -> Array:
+        """The device's pose [m] (a copy)."""
+        return np.array(self._x)
+
+    @property
+    def v(self) -> Array:
+        """The device's velocity [m/s] (a copy)."""
+        return np.array(self._v)
