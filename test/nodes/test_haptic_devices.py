@@ -368,8 +368,11 @@ def test_bilateral_the_displaced_device_commands_the_twist_and_the_clutch_stops_
     n = len(twists)
     hold(p, False, lambda: False, timeout=0.5)
     assert len(twists) == n  # one zero twist, then nothing
-    assert client.spin_until(lambda: diag.get('bilateral_engaged') == 'False', timeout=5), diag
-    assert diag['bilateral'] == 'rate' and diag['bilateral_engagements'] == '1'
+    # the diagnostics after the release: a report from before the engagement also says
+    # engaged False (with no engagement), and the newest one may still be that
+    assert client.spin_until(lambda: diag.get('bilateral_engaged') == 'False'
+                             and diag.get('bilateral_engagements') == '1', timeout=5), diag
+    assert diag['bilateral'] == 'rate'
 
 
 def test_bilateral_a_silent_clutch_or_a_non_finite_pose_stops_the_bucket(ros_procs, ros_client):
