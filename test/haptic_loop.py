@@ -31,7 +31,6 @@ same definitions (excursion, settling, transparency) as ``bench/bench_passivity.
 from __future__ import annotations
 
 import argparse
-import heapq
 import math
 import os
 from pathlib import Path
@@ -176,27 +175,26 @@ def run_operator(args) -> None:
 
 
 class _Delay:
-    """Hold each item ``delay`` (± jitter) s; deliver the newest by send order only."""
+    """The offline bench's channel (``DelayedChannel``: newest by send time, held) read as
+    "the newest item due by `now` that was not taken yet, or None"."""
 
     def __init__(self, delay: float, jitter: float, rng: random.Random) -> None:
-        self.delay, self.jitter, self.rng = delay, jitter, rng
-        self.heap: list = []
+        from backhoe_dob.core.sim.delayed_teleop import DelayedChannel
+        self.channel = DelayedChannel(delay, jitter, 0.0, rng)
         self.sent = 0
-        self.delivered = -1
+        self.taken = -1
 
     def put(self, now: float, item) -> None:
-        d = self.delay * (1.0 + self.rng.uniform(-self.jitter, self.jitter))
-        heapq.heappush(self.heap, (now + d, self.sent, item))
+        self.channel.send(now, (self.sent, item))
         self.sent += 1
 
     def take(self, now: float):
         """The newest item due by `now`, or None."""
-        out = None
-        while self.heap and self.heap[0][0] <= now:
-            _, seq, item = heapq.heappop(self.heap)
-            if seq > self.delivered:
-                self.delivered, out = seq, item
-        return out
+        got = self.channel.receive(now)
+        if got is None or got[0] == self.taken:
+            return None
+        self.taken = got[0]
+        return got[1]
 
 
 def run_contact(args) -> None:
