@@ -20,8 +20,8 @@ from .sim.plant import Plant
 
 Array = NDArray[np.float64]
 
-__all__ = ['initial_position', 'make_controller', 'make_cycle', 'make_dig_cycle',
-           'make_force_loop', 'make_hydraulic_model', 'make_hydraulic_plant',
+__all__ = ['cycle_start_pose', 'initial_position', 'make_controller', 'make_cycle',
+           'make_dig_cycle', 'make_force_loop', 'make_hydraulic_model', 'make_hydraulic_plant',
            'make_nominal_model', 'make_observer', 'make_plant', 'make_reference',
            'make_sampler', 'make_true_model']
 
@@ -67,12 +67,16 @@ def make_plant(cfg: SuiteConfig, model: BackhoeModel | None = None) -> Plant:
     return plant
 
 
+def cycle_start_pose(cfg: SuiteConfig) -> tuple[float, float, float]:
+    """The bucket pose (x, z, phi) where the cycle starts, at rest, the swing at 0: the
+    dig's first waypoint, or for dig-swing-dump the carry pose (the dig's last waypoint)."""
+    return tuple(cfg.cycle_waypoints[-1 if cfg.cycle == 'dig-swing-dump' else 0])
+
+
 def initial_position(cfg: SuiteConfig, model: BackhoeModel) -> Array:
-    """Joint angles where the cycle starts, at rest: the dig's first waypoint, or for
-    dig-swing-dump the carry pose (the dig's last waypoint) with the swing at 0."""
+    """Joint angles where the cycle starts, at rest (:func:`cycle_start_pose`)."""
     q = np.zeros(model.nv)
-    start = cfg.cycle_waypoints[-1 if cfg.cycle == 'dig-swing-dump' else 0]
-    q[list(model.planar_indices)] = model.planar_inverse(*start)
+    q[list(model.planar_indices)] = model.planar_inverse(*cycle_start_pose(cfg))
     return q
 
 

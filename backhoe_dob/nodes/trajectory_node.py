@@ -20,8 +20,8 @@ deadline and then the braking to rest.  So the controller always has a reference
 at rest, even if this node or the operator's link dies.  The integrator only runs with a
 deadline a published segment carries (:mod:`backhoe_dob.core.operator.teleop_stream`), so
 the controller's reference never parts from it.  Teleop starts from the current
-reference (or the cycle's first waypoint, held by a segment at rest until ``clock``
-arrives).
+reference (or the cycle's start pose, where the plant starts, held by a segment at rest
+until ``clock`` arrives).
 
 The deadman runs on the wall clock (a safety function must not slow down with the
 simulation): ``teleop.deadman_timeout`` of wall time after the last accepted twist the
@@ -58,7 +58,7 @@ from rosgraph_msgs.msg import Clock
 from trajectory_msgs.msg import JointTrajectory
 
 from ..core.errors import BackhoeError, InputError
-from ..core.build import make_nominal_model, make_reference
+from ..core.build import cycle_start_pose, make_nominal_model, make_reference
 from ..core.operator.teleop import TeleopConfig, TeleopIntegrator, task_state_of
 from ..core.operator.commands import check_twist_frame, clamp_twist
 from ..core.operator.teleop_stream import PaceMeter, SegmentStream
@@ -173,7 +173,7 @@ class TrajectoryNode(Node):
         """Task pose and rate of the last published reference at sim time ``t_ns`` (the
         cycle's first waypoint before any)."""
         if self.table is None:
-            return np.array(self.cfg.cycle_waypoints[0]), np.zeros(3)
+            return np.array(cycle_start_pose(self.cfg)), np.zeros(3)
         if self.sampler is None:
             self.sampler = self.table.sampler(kernels=self.cfg.kernels)
         q, v, _ = self.sampler.evaluate((t_ns - self.table_start_ns) * 1e-9)
@@ -222,7 +222,7 @@ class TrajectoryNode(Node):
             return
         self.integrator.step(self.sim_ns)
         s0 = self.integrator.pose
-        w0 = np.array(self.cfg.cycle_waypoints[0])
+        w0 = np.array(cycle_start_pose(self.cfg))
         tc = self.teleop_cfg
         dist = max(math.hypot(*(w0[:2] - s0[:2])) / tc.max_tip_speed,
                    abs(w0[2] - s0[2]) / tc.max_curl_rate)
