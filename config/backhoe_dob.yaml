@@ -143,6 +143,8 @@
       max_curl_rate: 0.8                 # [rad/s]
       max_tip_accel: 1.5                 # [m/s^2]
       max_curl_accel: 4.0                # [rad/s^2]
+      max_swing_rate: 0.6                # [rad/s] angular.z (a chain with a swing joint)
+      max_swing_accel: 1.0               # [rad/s^2]
       deadman_timeout: 0.15              # [s] wall time without a command -> brake to rest
       workspace: [0.6, 2.3, -0.4, 1.4]   # tip box x_min, x_max, z_min, z_max [m]
       phi_range: [-4.5, -1.0]            # absolute bucket angle [rad]
@@ -224,3 +226,4 @@
       max_message_bytes: 4096            # larger client messages are rejected
       max_tip_speed: 0.3                 # [m/s] client commands clamped to this
       max_curl_rate: 0.8                 # [rad/s]
+      max_swing_rate: 0.6                # [rad/s]

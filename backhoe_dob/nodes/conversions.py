@@ -95,14 +95,15 @@ def fill_wrench(msg: WrenchStamped, stamp_ns: int, force) -> WrenchStamped:
     return msg
 
 
-def fill_twist(msg: TwistStamped, stamp_ns: int, vx: float, vz: float, wy: float
-               ) -> TwistStamped:
-    """A ``teleop/bucket_twist``: tip velocity (vx, vz) [m/s] and curl rate wy [rad/s] in
-    the base frame; the other components zero."""
+def fill_twist(msg: TwistStamped, stamp_ns: int, vx: float, vz: float, wy: float,
+               wz: float = 0.0) -> TwistStamped:
+    """A ``teleop/bucket_twist``: tip velocity (vx, vz) [m/s], curl rate wy and swing rate
+    wz [rad/s] (:class:`~backhoe_dob.core.operator.commands.BucketTwist`); the other
+    components zero."""
     ns_to_stamp(stamp_ns, msg.header.stamp)
     msg.header.frame_id = BASE_FRAME
-    msg.twist.linear.x, msg.twist.linear.z, msg.twist.angular.y = (
-        float(vx), float(vz), float(wy))
+    msg.twist.linear.x, msg.twist.linear.z, msg.twist.angular.y, msg.twist.angular.z = (
+        float(vx), float(vz), float(wy), float(wz))
     return msg
 
 

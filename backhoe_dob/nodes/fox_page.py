@@ -57,6 +57,8 @@ def page_config(cfg, fc, ws_port: int, teleop_topic: str) -> dict:
         'ground_x': list(cfg.soil.ground_x), 'ground_z': list(cfg.soil.ground_z),
         'max_tip_speed': min(fc.max_tip_speed, tc.max_tip_speed),
         'max_curl_rate': min(fc.max_curl_rate, tc.max_curl_rate),
+        'max_swing_rate': (min(fc.max_swing_rate, tc.max_swing_rate)
+                           if 'swing' in model.joint_names else 0.0),
         'teleop_topic': teleop_topic, 'cycle': cfg.cycle,
         'json_prefix': JSON_PREFIX,
     }

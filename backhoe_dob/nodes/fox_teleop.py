@@ -75,7 +75,7 @@ class TeleopInput:
             self.commanders.discard(key)
             self.held_commands.pop(client_id, None)
         if was_commanding:  # the operator went away: stop now, not after the deadman
-            self.publish_twist(0.0, 0.0, 0.0)
+            self.publish_twist(0.0, 0.0, 0.0, 0.0)
             self.get_logger().info(f'client {client_id} left: teleop stopped')
 
     def client_message(self, client_id: int, channel_id: int, data: bytes) -> None:
@@ -112,7 +112,8 @@ class TeleopInput:
                     raise InputError(f'not a CDR {kind.__name__}: {exc}') from None
             tw = parse_twist_json(data, max_bytes=self.fc.max_message_bytes,
                                   max_tip_speed=self.fc.max_tip_speed,
-                                  max_curl_rate=self.fc.max_curl_rate)
+                                  max_curl_rate=self.fc.max_curl_rate,
+                                  max_swing_rate=self.fc.max_swing_rate)
         except InputError as exc:
             self.reject(str(exc))
             return
@@ -121,9 +122,9 @@ class TeleopInput:
         self.publish_twist(*tw)
         self.diag.count('commands_accepted')
 
-    def publish_twist(self, vx: float, vz: float, wy: float) -> None:
+    def publish_twist(self, vx: float, vz: float, wy: float, wz: float = 0.0) -> None:
         with self.lock:
-            msg = fill_twist(self._twist, self.get_clock().now().nanoseconds, vx, vz, wy)
+            msg = fill_twist(self._twist, self.get_clock().now().nanoseconds, vx, vz, wy, wz)
             try:
                 self.pub_twist.publish(msg)
             except Exception:  # noqa: BLE001 - shutting down

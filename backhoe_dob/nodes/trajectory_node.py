@@ -8,7 +8,8 @@ after a run-time change of the cycle parameters.
 
 ``trajectory_mode: teleop`` (settable at run time, e.g. ``ros2 param set /trajectory_node
 trajectory_mode teleop``): ``teleop/bucket_twist`` (TwistStamped: linear.x, linear.z = tip
-velocity in the dig plane [m/s], angular.y = bucket curl rate [rad/s]) is integrated by
+velocity in the dig plane [m/s], angular.y = bucket curl rate [rad/s], angular.z = swing
+rate [rad/s] on a chain with a swing joint) is integrated by
 :class:`backhoe_dob.core.operator.teleop.TeleopIntegrator` into a reference that stays inside
 ``teleop.workspace``, ``teleop.phi_range``, the reach and the joint limits, with the speed
 and acceleration limits ``teleop.*``.  Sim time comes from ``clock``.  Every
@@ -59,10 +60,11 @@ from trajectory_msgs.msg import JointTrajectory
 
 from ..core.errors import BackhoeError, InputError
 from ..core.build import cycle_start_pose, make_nominal_model, make_reference
-from ..core.operator.teleop import TeleopConfig, TeleopIntegrator, task_state_of
+from ..core.operator.teleop import (TeleopConfig, TeleopIntegrator, swing_state_of,
+                                    task_state_of)
 from ..core.operator.commands import check_twist_frame, clamp_twist
 from ..core.operator.teleop_stream import PaceMeter, SegmentStream
-from ..core.control.trajectory import DigCycle, ReferenceTable, joined
+from ..core.control.trajectory import DigCycle, ReferenceTable, joined, with_rest_to_rest
 from .conversions import reference_to_msg
 from .cycle_requests import CycleRequests
 from .diagnostics import OK, WARN, Diagnostics
@@ -169,15 +171,16 @@ class TrajectoryNode(Node):
         self.pub.publish(reference_to_msg(table, start_ns))
         self.table, self.table_start_ns, self.sampler = table, int(start_ns), None
 
-    def reference_pose(self, t_ns: int) -> tuple[np.ndarray, np.ndarray]:
-        """Task pose and rate of the last published reference at sim time ``t_ns`` (the
-        cycle's first waypoint before any)."""
+    def reference_pose(self, t_ns: int
+                       ) -> tuple[np.ndarray, np.ndarray, tuple[float, float]]:
+        """Task pose and rate, and the swing's angle and rate, of the last published
+        reference at sim time ``t_ns`` (the cycle's first waypoint before any)."""
         if self.table is None:
-            return np.array(cycle_start_pose(self.cfg)), np.zeros(3)
+            return np.array(cycle_start_pose(self.cfg)), np.zeros(3), (0.0, 0.0)
         if self.sampler is None:
             self.sampler = self.table.sampler(kernels=self.cfg.kernels)
         q, v, _ = self.sampler.evaluate((t_ns - self.table_start_ns) * 1e-9)
-        return task_state_of(self.model, q, v)
+        return (*task_state_of(self.model, q, v), swing_state_of(self.model, q, v))
 
     # -- teleop --------------------------------------------------------------------------
     def enter_teleop(self) -> None:
@@ -196,10 +199,10 @@ class TrajectoryNode(Node):
     def publish_rest(self, start_ns: int) -> None:
         """Hold the reference pose: a two-sample segment at rest, until teleop runs (so the
         controller has a reference from the start, as in cycle mode)."""
-        s, _ = self.reference_pose(start_ns)
+        s, _, (psi, _) = self.reference_pose(start_ns)
         it = TeleopIntegrator(self.model, self.teleop_cfg)
         try:
-            it.reset(start_ns, s)
+            it.reset(start_ns, s, swing=(psi, 0.0))
         except BackhoeError as exc:
             self.get_logger().error(f'teleop start pose not usable: {exc}')
             return
@@ -224,12 +227,16 @@ class TrajectoryNode(Node):
         s0 = self.integrator.pose
         w0 = np.array(cycle_start_pose(self.cfg))
         tc = self.teleop_cfg
+        psi0 = self.integrator.swing  # the cycle starts at swing zero
         dist = max(math.hypot(*(w0[:2] - s0[:2])) / tc.max_tip_speed,
-                   abs(w0[2] - s0[2]) / tc.max_curl_rate)
+                   abs(w0[2] - s0[2]) / tc.max_curl_rate, abs(psi0) / tc.max_swing_rate)
         duration = max(1.0, 1.875 * dist)  # peak rate of a rest-to-rest quintic: 1.875 L/T
         try:
             lead_in = DigCycle(self.model, [0.0, duration], [s0, w0]).table(
                 self.cfg.sample_period)
+            if 'swing' in self.model.joint_names:
+                lead_in = with_rest_to_rest(lead_in, self.model.joint_names.index('swing'),
+                                            psi0, 0.0)
         except BackhoeError as exc:
             self.get_logger().error(f'cannot move from the teleop pose to the cycle start: '
                                     f'{exc}; holding still (teleop closer to '
@@ -261,7 +268,8 @@ class TrajectoryNode(Node):
         try:
             check_twist_frame(msg.header.frame_id)
             tw = clamp_twist(msg.twist.linear.x, msg.twist.linear.z, msg.twist.angular.y,
-                             max_tip_speed=tc.max_tip_speed, max_curl_rate=tc.max_curl_rate)
+                             msg.twist.angular.z, max_tip_speed=tc.max_tip_speed,
+                             max_curl_rate=tc.max_curl_rate, max_swing_rate=tc.max_swing_rate)
         except InputError as exc:
             self.diag.count('twists_rejected')
             self.log.warning('twist', 'rejected teleop/bucket_twist: %s', exc)
@@ -294,9 +302,9 @@ class TrajectoryNode(Node):
         wall_ns = time.monotonic_ns()
         pace = self.pace.update(wall_ns, now)
         if not self.teleop_ready:
-            s, sd = self.reference_pose(now)
+            s, sd, swing = self.reference_pose(now)
             try:
-                self.integrator.reset(now, s, sd)
+                self.integrator.reset(now, s, sd, swing)
             except BackhoeError as exc:
                 self.log.error('start', 'teleop cannot start: %s', exc)
                 self.diag.set(WARN, 'teleop: reference pose outside the teleop limits')

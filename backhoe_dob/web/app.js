@@ -23,7 +23,7 @@ const GAMEPAD_DEADZONE = 0.15;
 const state = window.backhoe = {
   config: null, connected: false, t: null, q: null, names: null,
   tauHat: null, tauTrue: null, fHat: null, fTrue: null, fHaptic: null,
-  tip: null, msgCount: 0, counts: {}, cmd: [0, 0, 0], commandsSent: 0, input: 'keyboard',
+  tip: null, msgCount: 0, counts: {}, cmd: [0, 0, 0, 0], commandsSent: 0, input: 'keyboard',
   rumble: 0, rumbleCalls: 0, history: [], peak: 50,
   teleop: null, limits: [],    // the trajectory node's teleop state: what holds it back
   haptic: null,                // the haptic bridge's passivity state (haptic/status)
@@ -36,7 +36,7 @@ const DEFAULT_CONFIG = {
   planar_joints: ['boom', 'stick', 'bucket'], pivot: [0.15, 0.80],
   lengths: [1.42, 0.699, 0.55], lower: [-1.2, -2.8, -2.6], upper: [1.0, -0.2, 0.6],
   effort_limit: [3000, 1500, 800], ground_x: [-1, 6], ground_z: [0, 0],
-  max_tip_speed: 0.3, max_curl_rate: 0.8, teleop_topic: 'teleop/bucket_twist',
+  max_tip_speed: 0.3, max_curl_rate: 0.8, max_swing_rate: 0, teleop_topic: 'teleop/bucket_twist',
 };
 
 // -- kinematics -------------------------------------------------------------------------
@@ -183,12 +183,12 @@ function onMessage(topic, msg) {
   }
 }
 
-function publishTwist(vx, vz, wy) {
+function publishTwist(vx, vz, wy, wz) {
   if (!ws || ws.readyState !== WebSocket.OPEN || cmdChannel === null) return;
   const now = Date.now();
   const msg = {header: {stamp: {sec: Math.floor(now / 1000), nanosec: (now % 1000) * 1e6},
                         frame_id: 'base_link'},
-               twist: {linear: {x: vx, y: 0, z: vz}, angular: {x: 0, y: wy, z: 0}}};
+               twist: {linear: {x: vx, y: 0, z: vz}, angular: {x: 0, y: wy, z: wz}}};
   const payload = encoder.encode(JSON.stringify(msg));
   const buf = new Uint8Array(5 + payload.length);
   buf[0] = 1;
@@ -202,7 +202,7 @@ function publishTwist(vx, vz, wy) {
 const keys = new Set();
 const KEYMAP = {ArrowRight: 'fwd', KeyD: 'fwd', ArrowLeft: 'back', KeyA: 'back',
                 ArrowUp: 'up', KeyW: 'up', ArrowDown: 'down', KeyS: 'down',
-                KeyQ: 'curlIn', KeyE: 'curlOut'};
+                KeyQ: 'curlIn', KeyE: 'curlOut', KeyZ: 'swingLeft', KeyC: 'swingRight'};
 let shift = false;
 window.addEventListener('keydown', (e) => {
   shift = e.shiftKey;
@@ -232,18 +232,22 @@ function readInput() {
   let vz = ((keys.has('up') ? 1 : 0) - (keys.has('down') ? 1 : 0)) * c.max_tip_speed * slow;
   let wy = ((keys.has('curlOut') ? 1 : 0) - (keys.has('curlIn') ? 1 : 0)) * c.max_curl_rate
            * slow;
+  // the swing (0 on a chain without one): counterclockwise seen from above is left
+  let wz = ((keys.has('swingLeft') ? 1 : 0) - (keys.has('swingRight') ? 1 : 0))
+           * c.max_swing_rate * slow;
   state.input = 'keyboard';
   const pad = gamepad();
-  if (pad && !(vx || vz || wy)) {
+  if (pad && !(vx || vz || wy || wz)) {
     const ax = pad.axes;
     vx = dz(ax[0]) * c.max_tip_speed;
     vz = -dz(ax[1]) * c.max_tip_speed;
     wy = (ax.length > 2 ? dz(ax[2]) : 0) * c.max_curl_rate;
+    wz = (ax.length > 3 ? -dz(ax[3]) : 0) * c.max_swing_rate;
     state.input = `gamepad: ${pad.id.slice(0, 32)}`;
   }
   const speed = Math.hypot(vx, vz);
   if (speed > c.max_tip_speed) { vx *= c.max_tip_speed / speed; vz *= c.max_tip_speed / speed; }
-  return [vx, vz, wy];
+  return [vx, vz, wy, wz];
 }
 
 let lastSend = 0;
@@ -256,7 +260,7 @@ function teleopTick() {
     publishTwist(...cmd);
     lastSend = now;
   } else if (!moving && wasMoving) {
-    publishTwist(0, 0, 0);  // released: stop now rather than at the deadman
+    publishTwist(0, 0, 0, 0);  // released: stop now rather than at the deadman
     lastSend = now;
   }
   wasMoving = moving;
@@ -495,6 +499,7 @@ function drawNumbers() {
   }
   setText('cmd-lin', `${state.cmd[0].toFixed(2)}, ${state.cmd[1].toFixed(2)}`);
   setText('cmd-curl', state.cmd[2].toFixed(2));
+  setText('cmd-swing', state.cmd[3].toFixed(2));
   setText('input', state.input);
   setText('rumble', `${(100 * state.rumble).toFixed(0)} %`);
   // a limit that holds the command back: say which, or the operator cannot tell why the

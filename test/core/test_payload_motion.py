@@ -97,6 +97,51 @@ def test_the_link_model_carries_the_tare_where_replaying_it_does_not(runs, weigh
     assert min(abs(r['error_pct']) for r in untared[1:]) >= 1.5
 
 
+def _operator_script(cfg):
+    """An operator's dig cycle as teleop twists (held per leg, sent at 50 Hz): swing out
+    and back empty, dig along the cycle's waypoints at the teleop speed limits, swing out
+    loaded.  Returns the script and its length [s]."""
+    w = [np.array(p) for p in cfg.cycle_waypoints]
+    t = cfg.cycle_times
+    legs = [(2.5, (0, 0, 0, 0.5)), (0.6, (0, 0, 0, 0)), (2.5, (0, 0, 0, -0.5)),
+            (0.6, (0, 0, 0, 0))]
+    for i in range(len(w) - 1):
+        d = w[i + 1] - w[i]
+        dur = max(t[i + 1] - t[i], math.hypot(d[0], d[1]) / 0.28, abs(d[2]) / 0.75)
+        legs.append((dur, (*(d / dur), 0.0)))
+    legs += [(0.6, (0, 0, 0, 0)), (2.5, (0, 0, 0, 0.5)), (1.0, (0, 0, 0, 0))]
+    ends = np.cumsum([leg[0] for leg in legs])
+
+    def script(time_s):
+        return legs[min(int(np.searchsorted(ends, time_s, side='right')), len(legs) - 1)][1]
+    return script, float(ends[-1])
+
+
+def test_an_operator_swinging_by_teleop_starts_the_weighing(tmp_path):
+    """Teleop's swing rate (angular.z) swings the arm, and the estimator weighs whoever
+    swings: the tare made in the dig's start pose, the load weighed in the carry pose the
+    operator curled up to, at 0.5 rad/s (mismatched model and sensor noise)."""
+    from backhoe_dob.core.sim.teleop_dig import teleop_dig
+
+    cfg = load_config(preset='dig-swing-dump-mismatch')
+    script, seconds = _operator_script(cfg)
+    start = cfg.cycle_waypoints[0]
+    steps = list(teleop_dig(cfg, script, start, seconds))
+    t = np.array([s.t_ns for s in steps])
+    q, v, tau_hat = (np.array([getattr(s, k) for s in steps]) for k in ('q', 'v', 'tau_hat'))
+    est, _ = weigh_run(cfg, make_nominal_model(cfg), t, q, v, tau_hat)
+    kinds = [w.kind for w in est.weighings]
+    assert kinds == ['tare', 'loaded'], est.weighings
+    tare, loaded = est.weighings
+    model = make_nominal_model(cfg)
+    at = lambda w: model.planar_forward(q[int(np.searchsorted(t, w.start_ns))])  # noqa: E731
+    assert np.hypot(*(at(tare) - at(loaded))[:2]) > 0.9  # the carry pose is not the tare's
+    true = steps[int(np.searchsorted(t, loaded.end_ns))].payload
+    assert true > 100.0  # the operator's dig filled the bucket
+    assert abs(loaded.mass - true) <= 0.03 * true, (loaded, true)  # the mismatch goal
+    assert abs(tare.mass) > 1.0  # the tare did have a bias to take out
+
+
 def test_the_weight_message_reads_back_bit_for_bit(weighed):
     est, rows = weighed['mismatch']
     tare = est.tare

@@ -48,33 +48,41 @@ def _drive(it, twist, t0_ms, t1_ms, every_ms=20):
 
 
 # -- commands -----------------------------------------------------------------------------
-def test_clamp_twist_keeps_the_tip_direction_and_bounds_the_curl_rate():
-    tw = clamp_twist(3.0, 4.0, -9.0, max_tip_speed=0.5, max_curl_rate=1.0)
-    assert tw == pytest.approx((0.3, 0.4, -1.0))
-    assert clamp_twist(0.1, 0.0, 0.2, max_tip_speed=0.5, max_curl_rate=1.0) == (0.1, 0.0, 0.2)
+CLAMP = dict(max_tip_speed=0.5, max_curl_rate=1.0, max_swing_rate=0.4)
+
+
+def test_clamp_twist_keeps_the_tip_direction_and_bounds_the_curl_and_swing_rates():
+    tw = clamp_twist(3.0, 4.0, -9.0, 2.0, **CLAMP)
+    assert tw == pytest.approx((0.3, 0.4, -1.0, 0.4))
+    assert clamp_twist(0.1, 0.0, 0.2, -0.3, **CLAMP) == (0.1, 0.0, 0.2, -0.3)
+    assert clamp_twist(0.1, 0.0, 0.2, -3.0, **CLAMP).wz == -0.4
+    assert clamp_twist(0.1, 0.0, 0.2, **CLAMP) == (0.1, 0.0, 0.2, 0.0)  # no swing given
 
 
 @pytest.mark.parametrize('bad', [(math.nan, 0.0, 0.0), (0.0, math.inf, 0.0), (0, 0, -math.inf),
-                                 ('1', 0, 0), (True, 0, 0), (None, 0, 0)])
+                                 ('1', 0, 0), (True, 0, 0), (None, 0, 0), (0, 0, 0, math.nan),
+                                 (0, 0, 0, '0.1')])
 def test_clamp_twist_rejects_non_finite_or_non_numbers(bad):
     with pytest.raises(InputError):
-        clamp_twist(*bad, max_tip_speed=0.5, max_curl_rate=1.0)
+        clamp_twist(*bad, **CLAMP)
 
 
-LIMITS = dict(max_bytes=4096, max_tip_speed=0.3, max_curl_rate=0.8)
+LIMITS = dict(max_bytes=4096, max_tip_speed=0.3, max_curl_rate=0.8, max_swing_rate=0.6)
 
 
 @pytest.mark.parametrize('text,expected', [
     ('{"twist": {"linear": {"x": 0.1, "y": 0, "z": -0.05}, "angular": {"y": 0.2}}}',
-     (0.1, -0.05, 0.2)),
+     (0.1, -0.05, 0.2, 0.0)),
     ('{"header": {"stamp": {"sec": 1, "nanosec": 2}, "frame_id": ""},'
-     ' "twist": {"linear": {"x": 0.1}}}', (0.1, 0.0, 0.0)),
+     ' "twist": {"linear": {"x": 0.1}}}', (0.1, 0.0, 0.0, 0.0)),
     ('{"linear": {"x": 0, "y": 0, "z": 0.1}, "angular": {"x": 0, "y": -0.3, "z": 0.5}}',
-     (0.0, 0.1, -0.3)),
-    ('{"linear": {"x": 30.0, "z": 40.0}, "angular": {"y": 5}}', (0.18, 0.24, 0.8)),
+     (0.0, 0.1, -0.3, 0.5)),
+    ('{"linear": {"x": 30.0, "z": 40.0}, "angular": {"y": 5, "z": -7}}',
+     (0.18, 0.24, 0.8, -0.6)),
     ('{"header": {"stamp": {"sec": 3, "nsec": 4}, "frame_id": "base_link"},'
-     ' "twist": {"angular": {"y": 0.1}}}', (0.0, 0.0, 0.1)),
-    ('{"header": {"frame_id": "base_link"}, "twist": {"linear": {"z": 0.1}}}', (0.0, 0.1, 0.0)),
+     ' "twist": {"angular": {"y": 0.1}}}', (0.0, 0.0, 0.1, 0.0)),
+    ('{"header": {"frame_id": "base_link"}, "twist": {"linear": {"z": 0.1}}}',
+     (0.0, 0.1, 0.0, 0.0)),
 ])
 def test_parse_twist_json_reads_twist_and_twist_stamped_and_clamps(text, expected):
     assert parse_twist_json(text.encode(), **LIMITS) == pytest.approx(expected)
@@ -263,6 +271,85 @@ def test_reset_clamps_into_the_workspace_and_rejects_unreachable_poses(model, cf
         it.reset(0, (0.6, 1.4, -4.5))  # in the box, but beyond the joint limits
     with pytest.raises(KinematicsError):
         joint_state_of(model, (9.0, 0.0, 0.0), (0, 0, 0))
+
+
+# -- the swing (a chain with a swing joint) ------------------------------------------------
+@pytest.fixture(scope='module')
+def swing_model():
+    return make_nominal_model(load_config(preset='dig-swing-dump'))
+
+
+def _swing_drive(it, wz, t0_ms, t1_ms, every_ms=20, twist=(0.0, 0.0, 0.0)):
+    """Command (twist, wz) every `every_ms` and step each ms; (t, psi, rate, accel) per ms."""
+    path = []
+    for t in range(t0_ms, t1_ms + 1):
+        if wz is not None and (t - t0_ms) % every_ms == 0:
+            it.command(BucketTwist(*twist, wz))
+        it.step(t * MS)
+        path.append((t, *it.psi))
+    return np.array(path)
+
+
+def test_a_swing_command_turns_the_swing_at_its_rate_and_leaves_the_dig_plane_pose(
+        swing_model, cfg):
+    it = TeleopIntegrator(swing_model, cfg)
+    it.reset(0, START, swing=(0.2, 0.0))
+    path = _swing_drive(it, -0.3, 0, 1500)
+    rate, acc = path[:, 2], path[:, 3]
+    assert rate[-1] == pytest.approx(-0.3)  # at the commanded rate
+    assert np.max(np.abs(acc)) <= cfg.max_swing_accel + 1e-9  # rate limited from rest
+    assert it.swing == pytest.approx(0.2 - 0.3 * (1.5 - 0.5 * 0.3 / cfg.max_swing_accel),
+                                     abs=2e-3)
+    np.testing.assert_allclose(it.s, START, atol=1e-12)  # the dig-plane pose stays
+    # too fast a command is clamped to the swing's limit
+    it.command(BucketTwist(0.0, 0.0, 0.0, -5.0))
+    assert it.pending_command.wz == -cfg.max_swing_rate
+
+
+def test_the_swing_stops_before_its_joint_limit_and_the_deadman_brakes_it(swing_model, cfg):
+    it = TeleopIntegrator(swing_model, cfg)
+    it.reset(0, START)
+    i = swing_model.joint_names.index('swing')
+    hi = swing_model.upper[i] - JOINT_MARGIN
+    path = _swing_drive(it, cfg.max_swing_rate, 0, 6000)
+    assert hi - 1e-3 < path[-1, 1] <= hi + 1e-12 and abs(path[-1, 2]) < 1e-3
+    assert np.all(path[:, 1] <= hi + 1e-12)
+    # braked into it: no step in the rate (the last mrad/s is dropped at the stop)
+    assert np.max(np.abs(np.diff(path[:, 2]))) < 3e-3 * cfg.max_swing_accel
+    assert 'swing upper' in it.limits
+    # away from the limit, the deadman brakes a swinging reference to rest, smoothly
+    it.reset(6000 * MS, START)
+    path = np.concatenate([_swing_drive(it, -0.5, 6000, 7000),
+                           _swing_drive(it, None, 7001, 8500)])
+    assert path[1000, 2] == pytest.approx(-0.5) and abs(path[-1, 2]) < 1e-12
+    assert np.max(np.abs(path[:, 3])) <= cfg.max_swing_accel + 1e-9
+
+
+def test_a_segment_carries_the_swing_in_joint_space_and_ends_at_rest(swing_model, cfg):
+    it = TeleopIntegrator(swing_model, cfg)
+    it.reset(0, START, swing=(-0.4, 0.0))
+    _swing_drive(it, 0.4, 0, 500, twist=(0.1, 0.0, 0.0))
+    i = swing_model.joint_names.index('swing')
+    t, q, v, a = it.segment(knot_period=0.0)
+    samples = it.rollout()
+    assert len(t) == len(samples)
+    np.testing.assert_allclose(q[:, i], [p.swing[0] for p in samples])
+    np.testing.assert_allclose(v[:, i], [p.swing[1] for p in samples])
+    assert q[0, i] == pytest.approx(it.swing) and v[0, i] == pytest.approx(it.psi[1])
+    assert v[-1, i] == 0.0 and a[-1, i] == 0.0 and v[-2, i] == pytest.approx(0.0, abs=1e-12)
+    # the planar joints are the dig-plane pose's, whatever the swing
+    s, _ = task_state_of(swing_model, q[0], v[0])
+    np.testing.assert_allclose(s, it.s, atol=1e-9)
+    # the rollout is long enough for the swing to brake from its top rate
+    braking = cfg.horizon_of(swing=True) - cfg.deadman_timeout - cfg.sample_period
+    assert braking > cfg.horizon - cfg.deadman_timeout and samples[-1].t_ns * 1e-9 >= braking
+
+
+def test_a_chain_without_a_swing_ignores_the_swing_rate(model, cfg):
+    it = TeleopIntegrator(model, cfg)
+    it.reset(0, START, swing=(0.5, 0.1))
+    _swing_drive(it, 0.5, 0, 300)
+    assert it.psi == [0.0, 0.0, 0.0] and it.at_rest
 
 
 # -- parameters ---------------------------------------------------------------------------

@@ -9,7 +9,8 @@ from numpy.testing import assert_allclose
 
 from backhoe_dob.core.config import load_config
 from backhoe_dob.core.errors import ConfigError
-from backhoe_dob.core.control.trajectory import DigCycle, PiecewiseQuintic, ReferenceTable
+from backhoe_dob.core.control.trajectory import (DigCycle, PiecewiseQuintic, ReferenceTable,
+                                                with_rest_to_rest)
 
 from ..tolerance import assert_close_on_scale
 
@@ -200,3 +201,20 @@ def test_vectorized_sampling_equals_pointwise_sampling_in_any_order():
     # vectorized numpy against scalar evaluation: q, v and a each on its own scale
     for name, m, o in zip(('q', 'v', 'a'), many, one):
         assert_close_on_scale(m, o, rel=1e-10, floor=1.0, err_msg=name)
+
+
+def test_a_joint_moved_rest_to_rest_over_a_table_leaves_the_others_and_is_smooth():
+    """The teleop-to-cycle lead-in brings the swing back to zero this way."""
+    t = np.arange(0, 2_000_000_001, 10_000_000, dtype=np.int64)
+    m = len(t)
+    base = ReferenceTable(t_ns=t, q=np.tile([0.0, 0.3, -1.0], (m, 1)), v=np.zeros((m, 3)),
+                          a=np.zeros((m, 3)), joint_names=('swing', 'boom', 'stick'))
+    out = with_rest_to_rest(base, 0, 0.8, 0.0)
+    assert_allclose(out.q[:, 1:], base.q[:, 1:])
+    assert out.q[0, 0] == 0.8 and out.q[-1, 0] == pytest.approx(0.0, abs=1e-15)
+    assert_allclose([out.v[0, 0], out.v[-1, 0], out.a[0, 0], out.a[-1, 0]], 0.0, atol=1e-12)
+    assert np.min(out.v[:, 0]) == pytest.approx(-1.875 * 0.8 / 2.0, rel=1e-3)
+    h = 0.01
+    assert_allclose(np.gradient(out.q[:, 0], h)[1:-1], out.v[1:-1, 0], atol=2e-4)
+    assert_allclose(np.gradient(out.v[:, 0], h)[1:-1], out.a[1:-1, 0], atol=2e-3)
+    assert base.q[0, 0] == 0.0  # the table given is not changed

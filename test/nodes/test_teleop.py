@@ -75,7 +75,8 @@ def drive(client, pub, tip, twist, sim_seconds=None, *, until=None, wall_seconds
         assert time.monotonic() < end, 'sim time stalled' if until is None else 'no motion'
         if twist is not None:
             msg = TwistStamped()
-            msg.twist.linear.x, msg.twist.linear.z, msg.twist.angular.y = twist
+            msg.twist.linear.x, msg.twist.linear.z, msg.twist.angular.y = twist[:3]
+            msg.twist.angular.z = twist[3] if len(twist) > 3 else 0.0
             pub.publish(msg)
         client.spin_for(period)
 
@@ -136,6 +137,51 @@ def test_twist_moves_the_bucket_tip_and_the_deadman_stops_it(ros_procs, ros_clie
     s4, t4 = tip.s.copy(), tip.t_ns
     assert 0.5 * SPEED < (sb[1] - s4[1]) / ((t4 - tb) * 1e-9) < 1.1 * SPEED, (sb, tb, s4, t4)
     assert abs(s4[0] - s3[0]) < 0.02, (s3, s4)
+
+
+class SwingWatch(TipWatch):
+    """Latest swing angle, bucket-tip pose and sim time of the 4-DOF chain's joint_states."""
+
+    JOINTS = ['swing', 'boom', 'stick', 'bucket']
+
+    def __init__(self, client) -> None:
+        self.psi = None
+        super().__init__(client)
+        self.model = make_nominal_model(load_config(preset='dig-swing-dump'))
+
+    def _on(self, msg) -> None:
+        (q,) = joint_state_to_arrays(msg, self.JOINTS, ('position',))
+        self.psi, self.s = q[0], self.model.planar_forward(q)
+        self.t_ns = stamp_to_ns(msg.header.stamp)
+
+
+def test_a_swing_twist_turns_the_arm_at_its_rate_and_the_deadman_stops_it(ros_procs,
+                                                                          ros_client):
+    """angular.z swings the 4-DOF chain (dig-swing-dump's) about the base, at the commanded
+    rate, with the bucket's pose in the arm's plane held; the deadman brakes it to rest."""
+    start_teleop_graph(ros_procs, mode=(*MODE, '-p', 'preset:=dig-swing-dump'),
+                       deadman=DEADMAN_S)
+    arm = SwingWatch(ros_client)
+    pub = ros_client.node.create_publisher(TwistStamped, 'teleop/bucket_twist', 10)
+    assert ros_client.spin_until(lambda: arm.t_ns > 300_000_000, timeout=30), \
+        ros_procs.output()
+    psi0, s0 = arm.psi, arm.s.copy()
+    assert abs(psi0) < 0.01, psi0
+    rate = 0.4  # rad/s commanded (teleop.max_swing_rate 0.6)
+    swing = (0.0, 0.0, 0.0, rate)
+    drive(ros_client, pub, arm, swing, until=lambda: arm.psi > psi0 + 0.05)
+    pa, ta = arm.psi, arm.t_ns
+    drive(ros_client, pub, arm, swing, 0.5)
+    pb, tb = arm.psi, arm.t_ns
+    assert 0.5 * rate < (pb - pa) / ((tb - ta) * 1e-9) < 1.1 * rate, (pa, ta, pb, tb)
+    np.testing.assert_allclose(arm.s, s0, atol=0.02)  # the arm's own pose held
+    drive(ros_client, pub, arm, None, wall_seconds=DEADMAN_S + 0.2)
+    drive(ros_client, pub, arm, None, 0.8)  # braking from 0.4 rad/s takes 0.4 s
+    p2 = arm.psi
+    drive(ros_client, pub, arm, None, 0.3)
+    assert abs(arm.psi - p2) < 0.005, (p2, arm.psi)  # at rest, and it stays
+    # and back the other way: the swing reverses on command
+    drive(ros_client, pub, arm, (0.0, 0.0, 0.0, -rate), until=lambda: arm.psi < p2 - 0.05)
 
 
 def test_gateway_republishes_valid_commands_clamped_and_rejects_the_rest(ros_procs,

@@ -142,9 +142,11 @@ def test_page_loads_and_its_numbers_follow_a_replayed_dig(ros_procs, ros_client,
     assert page.errors == []
 
 
-def test_gamepad_stick_sends_teleop_commands(ros_procs, ros_client, browser_page):
+def test_gamepad_stick_and_swing_keys_send_teleop_commands(ros_procs, ros_client,
+                                                           browser_page):
     from geometry_msgs.msg import TwistStamped
-    _, ws_port, http_port = start_gateway(ros_procs)
+    # the 4-DOF chain, so the page offers the swing (frontend.max_swing_rate 0.6)
+    _, ws_port, http_port = start_gateway(ros_procs, '-p', 'preset:=dig-swing-dump')
     got = []
     sub = ros_client.node.create_subscription(TwistStamped, 'teleop/bucket_twist', got.append,
                                               10)
@@ -154,15 +156,23 @@ def test_gamepad_stick_sends_teleop_commands(ros_procs, ros_client, browser_page
     page.goto(f'http://127.0.0.1:{http_port}/')
     _wait(page, 'window.backhoe && window.backhoe.connected')
     page.wait_for_timeout(300)  # the client channel is advertised
-    page.evaluate('window.__pad.axes = [1.0, -1.0, -0.5, 0]')
+    page.evaluate('window.__pad.axes = [1.0, -1.0, -0.5, -0.5]')
     assert ros_client.spin_until(lambda: len(got) >= 5, timeout=10)
     t = got[-1].twist
-    # full forward and up: clamped to the tip speed, direction kept; curl from the right stick
+    # full forward and up: clamped to the tip speed, direction kept; curl from the right
+    # stick's x, swing (left: counterclockwise) from its y, up
     assert (t.linear.x, t.linear.z) == pytest.approx((0.3 / 2 ** 0.5, 0.3 / 2 ** 0.5),
                                                      abs=1e-6)
     assert t.angular.y == pytest.approx(-0.8 * (0.5 - 0.15) / 0.85, abs=1e-6)
+    assert t.angular.z == pytest.approx(0.6 * (0.5 - 0.15) / 0.85, abs=1e-6)
     page.evaluate('window.__pad.axes = [0, 0, 0, 0]')
     assert ros_client.spin_until(lambda: got[-1].twist.linear.x == 0.0, timeout=5)
+    page.keyboard.down('KeyC')  # swing right: clockwise, at the full rate
+    assert ros_client.spin_until(lambda: got[-1].twist.angular.z == pytest.approx(-0.6),
+                                 timeout=5)
+    assert (got[-1].twist.linear.x, got[-1].twist.angular.y) == (0.0, 0.0)
+    page.keyboard.up('KeyC')
+    assert ros_client.spin_until(lambda: got[-1].twist.angular.z == 0.0, timeout=5)
     assert page.errors == []
 
 

@@ -557,6 +557,13 @@ PARAMS: tuple[ParamSpec, ...] = (
     _p('teleop.max_curl_accel', 'trajectory_node', 4.0,
        'Largest curl acceleration [rad/s²]', lo=0.0, lo_open=True, hi=1000.0, runtime=True,
        reads='nodes'),
+    _p('teleop.max_swing_rate', 'trajectory_node', 0.6,
+       'Largest swing rate [rad/s] (angular.z of teleop/bucket_twist; a chain with a swing '
+       'joint only, held JOINT_MARGIN inside its limits)', lo=0.0, lo_open=True, hi=10.0,
+       runtime=True, reads='nodes'),
+    _p('teleop.max_swing_accel', 'trajectory_node', 1.0,
+       'Largest swing acceleration [rad/s²]', lo=0.0, lo_open=True, hi=100.0, runtime=True,
+       reads='nodes'),
     _p('teleop.deadman_timeout', 'trajectory_node', 0.15,
        'Without a teleop/bucket_twist for this long (wall time, however fast the simulation '
        'runs) the reference brakes to rest [s]', lo=0.0, lo_open=True, hi=10.0,
@@ -590,6 +597,9 @@ PARAMS: tuple[ParamSpec, ...] = (
     _p('frontend.max_curl_rate', 'frontend_node', 0.8,
        'Client teleop commands are clamped to this curl rate [rad/s]', lo=0.0, lo_open=True,
        hi=10.0, runtime=True),
+    _p('frontend.max_swing_rate', 'frontend_node', 0.6,
+       'Client teleop commands are clamped to this swing rate [rad/s]', lo=0.0,
+       lo_open=True, hi=10.0, runtime=True),
 )
 
 PARAM_BY_NAME: dict[str, ParamSpec] = {p.name: p for p in PARAMS}

@@ -249,6 +249,21 @@ def joined(first: ReferenceTable, then: ReferenceTable) -> ReferenceTable:
                           a=np.vstack([first.a, then.a[1:]]), joint_names=then.joint_names)
 
 
+def with_rest_to_rest(table: ReferenceTable, joint: int, start: float, end: float
+                      ) -> ReferenceTable:
+    """``table`` with joint ``joint`` moved rest to rest from ``start`` to ``end`` over the
+    table's whole duration (the quintic ``10τ³ − 15τ⁴ + 6τ⁵``: no rate or acceleration at
+    either end; its peak rate is 1.875 (end − start) / duration)."""
+    T = table.duration
+    tau = table.t_ns.astype(float) * 1e-9 / T
+    d = end - start
+    q, v, a = table.q.copy(), table.v.copy(), table.a.copy()
+    q[:, joint] = start + d * tau ** 3 * (10 - 15 * tau + 6 * tau ** 2)
+    v[:, joint] = d / T * 30 * tau ** 2 * (1 - tau) ** 2
+    a[:, joint] = d / T ** 2 * 60 * tau * (1 - tau) * (1 - 2 * tau)
+    return ReferenceTable(t_ns=table.t_ns, q=q, v=v, a=a, joint_names=table.joint_names)
+
+
 def sample_times(duration: float, period: float) -> NDArray[np.int64]:
     """Sample times [ns] every ``period`` from 0, the last one at ``duration``."""
     if not period > 0:

@@ -2,10 +2,11 @@
 gateway's settings.
 
 ROS-free.  A command (a ``teleop/bucket_twist`` from a joystick driver, or a JSON message
-from the gateway's clients) is a tip velocity in the dig plane and a bucket curl rate.
-Everything from outside passes :func:`clamp_twist` — finite numbers only, tip speed and
-curl rate clamped — and the JSON ones :func:`parse_twist_json` first, which bounds their
-size and shape.
+from the gateway's clients) is a tip velocity in the dig plane, a bucket curl rate and a swing rate
+(the dig plane turning about the base's vertical axis, on a chain with a swing joint).
+Everything from outside passes :func:`clamp_twist` — finite numbers only, tip speed, curl
+rate and swing rate clamped — and the JSON ones :func:`parse_twist_json` first, which bounds
+their size and shape.
 """
 from __future__ import annotations
 
@@ -35,20 +36,23 @@ def check_twist_frame(frame_id: Any) -> None:
 
 
 class BucketTwist(NamedTuple):
-    """A teleop command: tip velocity in the dig plane [m/s] and bucket curl rate [rad/s]."""
+    """A teleop command: tip velocity in the dig plane [m/s] (linear.x along the arm, out
+    from the swing axis; linear.z up), bucket curl rate [rad/s] (angular.y) and swing rate
+    [rad/s] (angular.z, counterclockwise seen from above: the swing joint's axis)."""
 
     vx: float
     vz: float
     wy: float
+    wz: float = 0.0
 
 
-ZERO_TWIST = BucketTwist(0.0, 0.0, 0.0)
+ZERO_TWIST = BucketTwist(0.0, 0.0, 0.0, 0.0)
 
 
-def clamp_twist(vx: float, vz: float, wy: float, *, max_tip_speed: float,
-                max_curl_rate: float) -> BucketTwist:
-    """A command inside the limits: tip speed clamped by its norm (direction kept), curl rate
-    by its magnitude.
+def clamp_twist(vx: float, vz: float, wy: float, wz: float = 0.0, *, max_tip_speed: float,
+                max_curl_rate: float, max_swing_rate: float) -> BucketTwist:
+    """A command inside the limits: tip speed clamped by its norm (direction kept), curl and
+    swing rate by their magnitudes.
 
     Raises
     ------
@@ -56,19 +60,21 @@ def clamp_twist(vx: float, vz: float, wy: float, *, max_tip_speed: float,
         A component that is not a finite number.
     """
     vals = []
-    for name, x in (('linear.x', vx), ('linear.z', vz), ('angular.y', wy)):
+    for name, x in (('linear.x', vx), ('linear.z', vz), ('angular.y', wy),
+                    ('angular.z', wz)):
         if isinstance(x, bool) or not isinstance(x, (int, float)):
             raise InputError(f'{name} must be a number, got {type(x).__name__}')
         x = float(x)
         if not math.isfinite(x):
             raise InputError(f'{name} is not finite ({x})')
         vals.append(x)
-    vx, vz, wy = vals
+    vx, vz, wy, wz = vals
     speed = math.hypot(vx, vz)
     if speed > max_tip_speed:
         vx, vz = vx * max_tip_speed / speed, vz * max_tip_speed / speed
     wy = min(max(wy, -max_curl_rate), max_curl_rate)
-    return BucketTwist(vx, vz, wy)
+    wz = min(max(wz, -max_swing_rate), max_swing_rate)
+    return BucketTwist(vx, vz, wy, wz)
 
 
 def _vector(obj: Any, where: str) -> tuple[float, float, float]:
@@ -91,18 +97,19 @@ def _vector(obj: Any, where: str) -> tuple[float, float, float]:
 
 
 def parse_twist_json(data: bytes | str, *, max_bytes: int, max_tip_speed: float,
-                     max_curl_rate: float) -> BucketTwist:
+                     max_curl_rate: float, max_swing_rate: float) -> BucketTwist:
     """A teleop command from JSON: a ``geometry_msgs/TwistStamped`` or ``Twist`` as JSON.
 
     Accepted shapes, and nothing else::
 
         {"header": {"stamp": {"sec": 1, "nanosec": 0}, "frame_id": "base_link"},
-         "twist": {"linear": {"x": 0.1, "z": 0.0}, "angular": {"y": 0.2}}}
+         "twist": {"linear": {"x": 0.1, "z": 0.0}, "angular": {"y": 0.2, "z": 0.1}}}
         {"linear": {"x": 0.1, "y": 0, "z": 0.0}, "angular": {"x": 0, "y": 0.2, "z": 0}}
 
     ``header`` is optional (so are ``stamp``, which may say ``nsec`` for ``nanosec``, and
-    ``frame_id``); the frame must be one of :data:`TWIST_FRAMES`.  Only linear.x, linear.z
-    and angular.y are used (the dig plane); the others must be numbers but are ignored.
+    ``frame_id``); the frame must be one of :data:`TWIST_FRAMES`.  Only linear.x, linear.z,
+    angular.y and angular.z (the swing) are used; linear.y and angular.x must be numbers but
+    are ignored.
     Missing components are zero.  A field of any other name, at any level, is rejected.  The
     result is clamped (:func:`clamp_twist`).
 
@@ -135,8 +142,8 @@ def parse_twist_json(data: bytes | str, *, max_bytes: int, max_tip_speed: float,
         raise InputError('a twist needs "linear" and/or "angular" (or "twist": {...})')
     lin = _vector(body.get('linear'), 'linear')
     ang = _vector(body.get('angular'), 'angular')
-    return clamp_twist(lin[0], lin[2], ang[1], max_tip_speed=max_tip_speed,
-                       max_curl_rate=max_curl_rate)
+    return clamp_twist(lin[0], lin[2], ang[1], ang[2], max_tip_speed=max_tip_speed,
+                       max_curl_rate=max_curl_rate, max_swing_rate=max_swing_rate)
 
 
 def _only(obj: dict, allowed: tuple[str, ...], what: str) -> None:
@@ -181,6 +188,7 @@ class FrontendConfig:
     max_message_bytes: int = 4096
     max_tip_speed: float = 0.3
     max_curl_rate: float = 0.8
+    max_swing_rate: float = 0.6
 
     @classmethod
     def from_values(cls, values: Mapping[str, Any]) -> FrontendConfig:

@@ -3,7 +3,9 @@
 ROS-free.  Symbols (SI units): task coordinates ``s = (x, z, phi)`` — bucket-tip position in
 the dig plane [m] (x forward, z up) and absolute bucket angle [rad] (sum of the joint angles,
 counted from +x towards +z); ``u`` the commanded rate ``(ẋ, ż, φ̇)`` from a
-``teleop/bucket_twist`` (linear.x, linear.z [m/s], angular.y [rad/s]); times ``t`` integer
+``teleop/bucket_twist`` (linear.x, linear.z [m/s], angular.y [rad/s]); on a chain with a
+swing joint also the swing angle ``psi`` and its commanded rate (angular.z [rad/s]): the dig
+plane turns with the swing, so x stays along the arm whatever the swing; times ``t`` integer
 nanoseconds (the trajectory node uses sim time).
 
 The deadman is a safety function and runs on the wall clock in the trajectory node: each
@@ -24,8 +26,11 @@ substep of length h::
            axes) uniformly: a limit stops the motion that drives into it, never steers it
     s   <- s + (ṡ_old + ṡ) h / 2            (exact for constant acceleration over h)
 
-so the reference rate is continuous, its acceleration bounded, and it never leaves the
-workspace, the reach or the joint limits (a substep that would, short of rounding, is not
+and the swing on its own axis the same way: its rate follows the command within
+``max_swing_accel`` and is held to the braking curve of its joint limits (JOINT_MARGIN
+inside them, at ``max_swing_accel``) and to ``max_swing_rate`` (at most VELOCITY_FRACTION of
+the URDF's).  So the reference rate is continuous, its acceleration bounded, and it never
+leaves the workspace, the reach or the joint limits (a substep that would, short of rounding, is not
 taken: the reference stays and its rate drops to zero).  :meth:`TeleopIntegrator.rollout`
 predicts the next ``horizon`` seconds as if no further command came: the current command
 until its deadline, then the braking to rest.  The trajectory node publishes
@@ -87,6 +92,8 @@ class TeleopConfig:
         Largest tip acceleration [m/s²].
     max_curl_accel : float
         Largest |φ̈| [rad/s²].
+    max_swing_rate, max_swing_accel : float
+        Largest swing rate [rad/s] and acceleration [rad/s²] (a chain with a swing joint).
     deadman_timeout : float
         A command older than this is replaced by zero [s].
     workspace : (4,) array
@@ -103,6 +110,8 @@ class TeleopConfig:
     max_curl_rate: float = 0.8
     max_tip_accel: float = 1.5
     max_curl_accel: float = 4.0
+    max_swing_rate: float = 0.6
+    max_swing_accel: float = 1.0
     deadman_timeout: float = 0.15
     workspace: Array = None  # type: ignore[assignment]
     phi_range: Array = None  # type: ignore[assignment]
@@ -123,6 +132,8 @@ class TeleopConfig:
                    max_curl_rate=v['teleop.max_curl_rate'],
                    max_tip_accel=v['teleop.max_tip_accel'],
                    max_curl_accel=v['teleop.max_curl_accel'],
+                   max_swing_rate=v['teleop.max_swing_rate'],
+                   max_swing_accel=v['teleop.max_swing_accel'],
                    deadman_timeout=v['teleop.deadman_timeout'],
                    workspace=np.array(v['teleop.workspace']),
                    phi_range=np.array(v['teleop.phi_range']),
@@ -131,9 +142,15 @@ class TeleopConfig:
 
     @property
     def horizon(self) -> float:
-        """Length of a predicted segment [s]: the deadman window, the braking, two samples."""
+        """Length of a predicted segment [s] on a planar chain: the deadman window, the
+        braking, two samples."""
+        return self.horizon_of(swing=False)
+
+    def horizon_of(self, swing: bool) -> float:
+        """:attr:`horizon`, with the swing's braking when the chain has one."""
         stop = max(self.max_tip_speed / self.max_tip_accel,
-                   self.max_curl_rate / self.max_curl_accel)
+                   self.max_curl_rate / self.max_curl_accel,
+                   self.max_swing_rate / self.max_swing_accel if swing else 0.0)
         return self.deadman_timeout + stop / BRAKE_FRACTION + 2 * self.sample_period
 
 
@@ -144,6 +161,8 @@ class PlanarArm:
     ``ik`` and ``jacobian`` are the model's ``planar_inverse`` (elbow-up branch) and
     ``planar_jacobian`` without building arrays; ``lower``/``upper`` are the planar joints'
     limits and ``vmax`` their usable velocity limits (VELOCITY_FRACTION of the URDF's).
+    ``swing`` is the swing joint's index (None on a chain without one), ``swing_limits`` its
+    limits and ``swing_vmax`` its usable velocity limit.
     """
 
     def __init__(self, model: BackhoeModel) -> None:
@@ -157,8 +176,13 @@ class PlanarArm:
         self.lower = tuple(float(x) for x in model.lower[self.idx])
         self.upper = tuple(float(x) for x in model.upper[self.idx])
         vl = model.velocity_limit[self.idx]
-        self.vmax = tuple(VELOCITY_FRACTION * float(v) if math.isfinite(v) and v > 0
-                          else math.inf for v in vl)
+        self.vmax = tuple(_usable(v) for v in vl)
+        self.swing = (model.joint_names.index('swing') if 'swing' in model.joint_names
+                      else None)
+        if self.swing is not None:
+            i = self.swing
+            self.swing_limits = (float(model.lower[i]), float(model.upper[i]))
+            self.swing_vmax = _usable(model.velocity_limit[i])
 
     def ik(self, x: float, z: float, phi: float) -> tuple[float, float, float] | None:
         """Planar joint angles of the pose, or None when out of reach (limits unchecked)."""
@@ -197,6 +221,12 @@ class PlanarArm:
         return _inv3(J)
 
 
+def _usable(v) -> float:
+    """VELOCITY_FRACTION of a URDF velocity limit (inf where it has none)."""
+    v = float(v)
+    return VELOCITY_FRACTION * v if math.isfinite(v) and v > 0 else math.inf
+
+
 def _inv3(m: list[list[float]]) -> list[list[float]] | None:
     (a, b, c), (d, e, f), (g, h, i) = m
     A, B, C = e * i - f * h, -(d * i - f * g), d * h - e * g
@@ -225,11 +255,14 @@ def _joint_scale(R, sd, ups, downs) -> float:
     return max(0.0, k)
 
 
-def joint_state_of(model: BackhoeModel, s, sd, sdd=None, arm: PlanarArm | None = None
-                   ) -> tuple[Array, Array, Array]:
+def joint_state_of(model: BackhoeModel, s, sd, sdd=None, arm: PlanarArm | None = None,
+                   swing=None) -> tuple[Array, Array, Array]:
     """Joint angles, rates and accelerations (full vectors of ``model``) of a task state.
 
-    ``q = IK(s)``, ``v = J⁻¹ ṡ``, ``a = J⁻¹ (s̈ - J̇ v)``; joints outside the dig plane are 0.
+    ``q = IK(s)``, ``v = J⁻¹ ṡ``, ``a = J⁻¹ (s̈ - J̇ v)``; the swing joint (if the chain has
+    one) takes ``swing`` = (psi, psi rate, psi acceleration) as it is (the planar chain sits
+    in the swing plane, so its IK does not depend on the swing); joints outside the dig
+    plane are otherwise 0.
 
     Raises
     ------
@@ -246,6 +279,9 @@ def joint_state_of(model: BackhoeModel, s, sd, sdd=None, arm: PlanarArm | None =
     q, v, a = np.zeros(model.nv), np.zeros(model.nv), np.zeros(model.nv)
     q[arm.idx] = qp
     v[arm.idx] = vp
+    if swing is not None and arm.swing is not None:
+        q[arm.swing], v[arm.swing] = swing[0], swing[1]
+        a[arm.swing] = swing[2] if sdd is not None else 0.0
     if sdd is not None:
         _, phi = arm.jacobian(qp)
         w = (vp[0], vp[0] + vp[1], vp[0] + vp[1] + vp[2])
@@ -263,15 +299,26 @@ def task_state_of(model: BackhoeModel, q: Array, v: Array) -> tuple[Array, Array
     return s, J @ np.array([v[i] for i in model.planar_indices])
 
 
+def swing_state_of(model: BackhoeModel, q: Array, v: Array) -> tuple[float, float]:
+    """The swing angle and rate of joint angles/rates (full vectors); (0, 0) on a chain
+    without a swing joint."""
+    if 'swing' not in model.joint_names:
+        return 0.0, 0.0
+    i = model.joint_names.index('swing')
+    return float(q[i]), float(v[i])
+
+
 # -- the integrator -------------------------------------------------------------------------
 @dataclass(frozen=True)
 class TaskSample:
-    """One point of a predicted segment: time from its start [ns], s, ṡ, s̈ (3,) each."""
+    """One point of a predicted segment: time from its start [ns], s, ṡ, s̈ (3,) each, and
+    the swing (angle, rate, acceleration; zeros on a chain without one)."""
 
     t_ns: int
     s: Array
     sd: Array
     sdd: Array
+    swing: tuple[float, float, float] = (0.0, 0.0, 0.0)
 
 
 class TeleopIntegrator:
@@ -305,6 +352,8 @@ class TeleopIntegrator:
         self.s = [0.0, 0.0, 0.0]
         self.sd = [0.0, 0.0, 0.0]
         self.sdd = [0.0, 0.0, 0.0]
+        #: the swing's angle, rate and acceleration (all zero on a chain without one)
+        self.psi = [0.0, 0.0, 0.0]
         self.cmd = ZERO_TWIST
         self.cmd_ns: int | None = None        # when the command was taken up (sim time)
         self.deadline_ns: int | None = None   # when it lapses (sim time)
@@ -322,8 +371,10 @@ class TeleopIntegrator:
         """New limits from the next step on."""
         self.cfg = cfg
 
-    def reset(self, t_ns: int, s, sd=None) -> None:
-        """Start at pose ``s`` (clamped into the workspace) with rate ``sd`` (default rest).
+    def reset(self, t_ns: int, s, sd=None, swing=None) -> None:
+        """Start at pose ``s`` (clamped into the workspace) with rate ``sd`` (default rest),
+        and the swing at ``swing`` = (angle, rate) (default (0, 0); ignored on a chain
+        without a swing joint).
 
         Raises
         ------
@@ -339,6 +390,11 @@ class TeleopIntegrator:
         sd = [0.0, 0.0, 0.0] if sd is None else [float(x) for x in sd]
         self.sd = sd if all(math.isfinite(x) for x in sd) else [0.0, 0.0, 0.0]
         self.sdd = [0.0, 0.0, 0.0]
+        psi, rate = (0.0, 0.0) if swing is None or self.arm.swing is None else \
+            (float(swing[0]), float(swing[1]))
+        if not math.isfinite(psi):
+            raise KinematicsError(f'teleop cannot start at swing {psi}')
+        self.psi = [psi, rate if math.isfinite(rate) else 0.0, 0.0]
         self.release()
 
     def clamp_pose(self, s) -> list[float]:
@@ -350,9 +406,10 @@ class TeleopIntegrator:
 
     def command(self, twist: BucketTwist) -> None:
         """A new command (clamped to the limits); applies from the next :meth:`step`, which
-        also sets its deadline."""
+        also sets its deadline.  Its swing rate moves nothing on a chain without a swing."""
         self._pending = clamp_twist(*twist, max_tip_speed=self.cfg.max_tip_speed,
-                                    max_curl_rate=self.cfg.max_curl_rate)
+                                    max_curl_rate=self.cfg.max_curl_rate,
+                                    max_swing_rate=self.cfg.max_swing_rate)
 
     def release(self) -> None:
         """The deadman: drop the current and any pending command now; the rate brakes to
@@ -377,13 +434,18 @@ class TeleopIntegrator:
 
     @property
     def at_rest(self) -> bool:
-        """The reference rate is zero."""
-        return all(abs(x) < 1e-12 for x in self.sd)
+        """The reference rate is zero (the swing's too)."""
+        return all(abs(x) < 1e-12 for x in self.sd) and abs(self.psi[1]) < 1e-12
 
     @property
     def pose(self) -> Array:
         """Current s = (x, z, phi) as an array."""
         return np.array(self.s)
+
+    @property
+    def swing(self) -> float:
+        """Current swing angle [rad] (0 on a chain without a swing joint)."""
+        return self.psi[0]
 
     # -- integration --------------------------------------------------------------------
     def step(self, t_ns: int, deadline_ns: int | None = None) -> None:
@@ -486,8 +548,31 @@ class TeleopIntegrator:
         else:
             self.sdd = [(sd[i] - sd0[i]) / h for i in range(3)]
             self.s, self.sd = s_new, sd
+        if arm.swing is not None:
+            self._swing_substep(h, limits)
         self.t_ns += h_ns
         self.limits = tuple(limits)
+
+    def _swing_substep(self, h: float, limits: list[str]) -> None:
+        """The swing over one substep: its own axis, braked into its joint limits."""
+        arm, cfg = self.arm, self.cfg
+        psi, w0 = self.psi[0], self.psi[1]
+        lo, hi = arm.swing_limits[0] + JOINT_MARGIN, arm.swing_limits[1] - JOINT_MARGIN
+        acc = cfg.max_swing_accel
+        up, down = max(0.0, hi - psi), max(0.0, psi - lo)
+        want = 0.0 if self.deadman_expired() else self.cmd.wz
+        a = BRAKE_FRACTION * acc
+        u = min(max(want, -math.sqrt(2.0 * a * down)), math.sqrt(2.0 * a * up))
+        if u != want:
+            limits.append(f'swing {"upper" if want > 0 else "lower"}')
+        d = min(max(u - w0, -acc * h), acc * h)
+        vm = min(arm.swing_vmax, cfg.max_swing_rate)
+        w = min(max(w0 + d, -min(math.sqrt(2.0 * acc * down), down / h, vm)),
+                min(math.sqrt(2.0 * acc * up), up / h, vm))
+        new = psi + (w0 + w) * 0.5 * h
+        # never further out than the margin, nor than where it started (a start outside it)
+        new = min(max(new, min(psi, lo)), max(psi, hi))
+        self.psi = [new, w, (w - w0) / h]
 
     # -- prediction ---------------------------------------------------------------------
     def rollout(self, horizon: float | None = None, period: float | None = None
@@ -509,29 +594,31 @@ class TeleopIntegrator:
         t0 = sim.t_ns
         if horizon is None:
             hold = 0.0 if sim.deadline_ns is None else max(0, sim.deadline_ns - t0) * 1e-9
-            horizon = hold + cfg.horizon - cfg.deadman_timeout
+            horizon = hold + cfg.horizon_of(self.arm.swing is not None) - cfg.deadman_timeout
         n = max(2, int(math.ceil(horizon * 1e9 / step_ns)) + 1)
-        out = [TaskSample(0, np.array(sim.s), np.array(sim.sd), np.array(sim.sdd))]
+        out = [TaskSample(0, np.array(sim.s), np.array(sim.sd), np.array(sim.sdd),
+                          tuple(sim.psi))]
         for k in range(1, n):
             if sim.at_rest and sim.deadman_expired(t0 + k * step_ns):
                 rest = np.array(sim.s)  # nothing moves any more: no need to integrate
-                out.extend(TaskSample(i * step_ns, rest, np.zeros(3), np.zeros(3))
+                swing = (sim.psi[0], 0.0, 0.0)
+                out.extend(TaskSample(i * step_ns, rest, np.zeros(3), np.zeros(3), swing)
                            for i in range(k, n))
                 break
             sim._advance(t0 + k * step_ns)
             out.append(TaskSample(k * step_ns, np.array(sim.s), np.array(sim.sd),
-                                  np.array(sim.sdd)))
+                                  np.array(sim.sdd), tuple(sim.psi)))
         last = out[-1]
-        if np.any(np.abs(last.sd) > 1e-12):
-            out[-1] = replace(last, sd=np.zeros(3), sdd=np.zeros(3))
-        if np.any(np.abs(out[-1].sdd) > 0):
-            out[-1] = replace(out[-1], sdd=np.zeros(3))
+        # the last sample at rest (a shorter horizon than the braking's is cut there)
+        out[-1] = replace(last, sd=np.zeros(3), sdd=np.zeros(3),
+                          swing=(last.swing[0], 0.0, 0.0))
         return out
 
     def _copy(self) -> TeleopIntegrator:
         other = TeleopIntegrator.__new__(TeleopIntegrator)
         other.__dict__.update(self.__dict__)
         other.s, other.sd, other.sdd = list(self.s), list(self.sd), list(self.sdd)
+        other.psi = list(self.psi)
         return other
 
     def segment(self, horizon: float | None = None, period: float | None = None,
@@ -550,5 +637,6 @@ class TeleopIntegrator:
         t = np.array([p.t_ns for p in samples], dtype=np.int64)
         q, v, a = np.zeros((m, nv)), np.zeros((m, nv)), np.zeros((m, nv))
         for i, p in enumerate(samples):
-            q[i], v[i], a[i] = joint_state_of(self.model, p.s, p.sd, p.sdd, self.arm)
+            q[i], v[i], a[i] = joint_state_of(self.model, p.s, p.sd, p.sdd, self.arm,
+                                              p.swing)
         return t, q, v, a
