@@ -210,9 +210,10 @@
       device_rate: 1000.0                # [Hz] the device loop (not with generic)
       bilateral: 'off'                   # 'off' | rate | position: the device drives the bucket
       bilateral_gain: 10.0               # rate: [(m/s)/m] tip velocity per device offset
-      bilateral_deadband: 0.005          # rate: [m] device offset that commands nothing
+      bilateral_deadband: 0.005          # [m] device offset that commands nothing (rate; swing)
       bilateral_scale: 20.0              # position: [m/m] tip offset per device offset
       bilateral_position_gain: 5.0       # position: [1/s] rate towards the target
+      bilateral_swing_gain: 12.0         # [(rad/s)/m] swing rate per sideways offset; 0 = none
       bilateral_radius: 0.05             # [m] device offset clamped to this ball
       bilateral_max_speed: 0.3           # [m/s] largest commanded tip speed
       bilateral_rate: 100.0              # [Hz] teleop/bucket_twist while engaged

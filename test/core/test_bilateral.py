@@ -68,6 +68,25 @@ def test_position_rate_by_hand(d, expected):
     assert tw.wy == 0.0
 
 
+@pytest.mark.parametrize('mode', ['rate', 'position'])
+@pytest.mark.parametrize('device', ['forcedimension', 'geomagic_touch'])
+def test_the_hand_sideways_swings_the_arm_its_way(mode, device):
+    """Left (base +y) is counterclockwise (+angular.z), in both modes, for both presets;
+    the rate is continuous at the deadband, and a swing gain of 0 swings nothing."""
+    cfg = _cfg(mode=mode, device=device)
+    A = np.asarray(cfg.axis_map).reshape(3, 3)
+    for side in (+1.0, -1.0):
+        d = A @ (0.0, side * 0.02, 0.0)  # 20 mm to the base's left / right, device frame
+        tw = _engaged(cfg).update(10 * MS, _at(*d), True)
+        assert tw.wz == pytest.approx(side * 12.0 * 0.015)
+        assert math.hypot(tw.vx, tw.vz) == pytest.approx(0.0, abs=1e-12)
+    m = _engaged(cfg)
+    assert m.update(MS, _at(*(A @ (0.0, 0.0049, 0.0))), True).wz == 0.0
+    assert m.update(2 * MS, _at(*(A @ (0.0, 0.0051, 0.0))), True).wz == pytest.approx(12e-4, rel=1e-9)
+    off = _engaged(mode=mode, device=device, swing_gain=0.0)
+    assert off.update(MS, _at(*(A @ (0.0, 0.03, 0.0))), True).wz == 0.0
+
+
 def test_the_deadband_is_continuous():
     m = _engaged()
     just_in = m.update(MS, _at(0.0, 0.0, 0.005), True)
@@ -87,8 +106,11 @@ def test_the_radius_clamps_the_device_displacement():
     tw = _engaged(max_speed=5.0).update(MS, _at(0.0, 0.0, 0.2), True)
     assert tw.vz == pytest.approx(0.45)
     # clamped in 3D: 100 mm to the side and 10 mm up is scaled to 50 mm, whose vertical
-    # part (4.975 mm) is inside the deadband, so nothing moves (0.05 m/s unclamped)
-    assert _engaged(max_speed=5.0).update(MS, _at(0.0, 0.1, 0.01), True) == ZERO_TWIST
+    # part (4.975 mm) is inside the deadband, so the tip does not move (0.05 m/s
+    # unclamped); the sideways 49.75 mm swings it right at 12 x 44.75 mm
+    tw = _engaged(max_speed=5.0).update(MS, _at(0.0, 0.1, 0.01), True)
+    assert (tw.vx, tw.vz, tw.wy) == (0.0, 0.0, 0.0)
+    assert tw.wz == pytest.approx(-12.0 * (0.1 * 0.05 / math.hypot(0.1, 0.01) - 0.005))
 
 
 def test_the_bucket_goes_where_the_hand_goes():
@@ -181,4 +203,4 @@ def test_the_twist_is_finite_and_within_the_speed_limit(mode, device, poses, clu
         tw = m.update(k * 7 * MS, p, c)
         if tw is not None:
             assert all(np.isfinite(tw)) and math.hypot(tw.vx, tw.vz) <= 0.3 + 1e-12
-            assert tw.wy == 0.0
+            assert tw.wy == 0.0 and abs(tw.wz) <= 12.0 * 0.05 + 1e-12  # within the radius

@@ -311,6 +311,8 @@ def test_the_device_observer_believes_what_the_driver_reports(ros_procs, ros_cli
 # -- bilateral teleop: the device's pose commands teleop/bucket_twist ------------------------
 #: device x per base x: the Force Dimension's x points to the operator, the Touch's away
 AWAY = {'forcedimension': -1.0, 'geomagic_touch': 1.0}
+#: the sign of the device's y for the hand to the operator's left (base +y)
+LEFT = {'forcedimension': -1.0, 'geomagic_touch': 1.0}
 P0 = (0.01, 0.02, 0.03)
 
 
@@ -342,28 +344,29 @@ def _bilateral(ros_procs, client, name, *params):
 
 
 def _v(msg):
-    return (msg.twist.linear.x, msg.twist.linear.z, msg.twist.angular.y)
+    return (msg.twist.linear.x, msg.twist.linear.z, msg.twist.angular.y, msg.twist.angular.z)
 
 
 def _zero(msg):
-    return _v(msg) == (0.0, 0.0, 0.0)
+    return _v(msg) == (0.0, 0.0, 0.0, 0.0)
 
 
 @pytest.mark.parametrize('name', sorted(CASES))
 def test_bilateral_the_displaced_device_commands_the_twist_and_the_clutch_stops_it(
         name, ros_procs, ros_client):
-    """Engaged at P0, the hand 20 mm away from the operator and 10 mm up: e = (20, 10) mm,
-    |e| = 22.36 mm, v = 10 x (22.36 - 5) mm along e = (0.15528, 0.07764) m/s, in each
-    driver's own frame.  The clutch opened: one zero twist, then nothing."""
+    """Engaged at P0, the hand 20 mm away from the operator, 10 mm up and 15 mm to the left:
+    e = (20, 10) mm, |e| = 22.36 mm, v = 10 x (22.36 - 5) mm along e = (0.15528, 0.07764)
+    m/s, and the swing left at 12 x (15 - 5) mm = 0.12 rad/s, in each driver's own frame.
+    The clutch opened: one zero twist, then nothing."""
     client = ros_client
     driver, diag, twists, hold = _bilateral(ros_procs, client, name)
     assert not twists  # nothing while not engaged
     assert hold(P0, True, lambda: len(twists) >= 5), (diag, ros_procs.output())
     assert all(_zero(m) and m.header.frame_id == 'base_link' for m in twists)
-    p = (P0[0] + AWAY[name] * 0.02, P0[1], P0[2] + 0.01)
+    p = (P0[0] + AWAY[name] * 0.02, P0[1] + LEFT[name] * 0.015, P0[2] + 0.01)
     assert hold(p, True, lambda: not _zero(twists[-1]))
     assert hold(p, True, lambda: _v(twists[-1]) == _v(twists[-2]) == _v(twists[-3]))
-    np.testing.assert_allclose(_v(twists[-1]), (0.155279, 0.0776393, 0.0), atol=1e-6)
+    np.testing.assert_allclose(_v(twists[-1]), (0.155279, 0.0776393, 0.0, 0.12), atol=1e-6)
     assert hold(p, False, lambda: _zero(twists[-1])), _v(twists[-1])   # released
     n = len(twists)
     hold(p, False, lambda: False, timeout=0.5)

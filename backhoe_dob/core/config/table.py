@@ -522,8 +522,9 @@ PARAMS: tuple[ParamSpec, ...] = (
        'position-rate: tip velocity per device offset beyond the deadband [(m/s)/m]',
        lo=0.0, lo_open=True, hi=1000.0, runtime=True, when=('haptic.bilateral', 'rate')),
     _p('haptic.bilateral_deadband', 'haptic_bridge_node', 0.005,
-       'position-rate: device offsets from the engage point up to this command no motion '
-       '[m]', lo=0.0, hi=0.1, runtime=True, when=('haptic.bilateral', 'rate')),
+       'Device offsets from the engage point up to this command no motion [m] (position-'
+       'rate: of the tip; the swing\'s sideways offset in both modes)', lo=0.0, hi=0.1,
+       runtime=True),
     _p('haptic.bilateral_scale', 'haptic_bridge_node', 20.0,
        'position-position: tip offset per device offset [m/m]', lo=0.0, lo_open=True,
        hi=1000.0, runtime=True, when=('haptic.bilateral', 'position')),
@@ -531,6 +532,11 @@ PARAMS: tuple[ParamSpec, ...] = (
        'position-position: the commanded rate per metre of the tip short of its target '
        '[1/s]', lo=0.0, lo_open=True, hi=100.0, runtime=True,
        when=('haptic.bilateral', 'position')),
+    _p('haptic.bilateral_swing_gain', 'haptic_bridge_node', 12.0,
+       'Swing rate per sideways device offset beyond the deadband [(rad/s)/m], in rate and '
+       'position mode alike (left: counterclockwise); 0 = the device does not swing (the '
+       'trajectory node clamps to teleop.max_swing_rate, and a chain without a swing '
+       'joint ignores it)', lo=0.0, hi=1000.0, runtime=True),
     _p('haptic.bilateral_radius', 'haptic_bridge_node', 0.05,
        'The device\'s offset from the engage point is clamped to a ball of this radius '
        '[m]', lo=0.0, lo_open=True, hi=0.5, runtime=True),

@@ -29,6 +29,12 @@ twist still goes through the integrator, whose clamps stay in force; where one h
 bucket back ``r`` runs ahead of the bucket, and the correspondence shifts by that much (as
 after a clutch re-index).
 
+**The swing** is rate-controlled in both modes, as an excavator's swing lever is: the
+sideways part ``e_y`` of ``Aᵀ d`` (base y, left) sets the swing rate
+``ω = k_s sign(e_y) (|e_y| - δ)⁺`` (``k_s`` [rad/s per device m], 0: no swing; left is
+counterclockwise seen from above, so the bucket goes where the hand goes).  The trajectory
+node clamps it to ``teleop.max_swing_rate``; on a chain without a swing it moves nothing.
+
 **Clutch.**  Motion is commanded only while the clutch is engaged and the pose fresh.  At
 each engagement ``p0`` is taken anew (re-indexing: the operator can re-centre the hand with
 the clutch open), ``r`` is zeroed.  When the clutch opens, the pose goes stale or turns
@@ -72,6 +78,8 @@ class BilateralConfig:
         ``c`` of ``position`` [bucket m per device m], > 0.
     position_gain : float
         ``k_p`` of ``position`` [1/s], > 0.
+    swing_gain : float
+        ``k_s`` [swing rad/s per device m], >= 0.
     max_speed : float
         ``v_max`` [m/s], > 0.
     rate : float
@@ -87,6 +95,7 @@ class BilateralConfig:
     radius: float
     scale: float
     position_gain: float
+    swing_gain: float
     max_speed: float
     rate: float
     timeout: float
@@ -139,6 +148,7 @@ class BilateralMapping:
         self.last = ZERO_TWIST       # the twist last returned
         self.t_ns: int | None = None
         self.displacement = (0.0, 0.0)  # e, the clamped dig-plane displacement [m]
+        self.lateral = 0.0              # e_y, its sideways part (base y) [m]
         self.engagements = 0
         self._stop_owed = False      # a rejected position ended an engagement
 
@@ -152,11 +162,19 @@ class BilateralMapping:
         was = self.engaged or self._stop_owed
         self.engaged, self.origin, self.t_ns, self._stop_owed = False, None, None, False
         self.offset, self.last, self.displacement = (0.0, 0.0), ZERO_TWIST, (0.0, 0.0)
+        self.lateral = 0.0
         return ZERO_TWIST if was else None
 
     def plane_displacement(self, p: tuple[float, float, float]) -> tuple[float, float]:
         """``e``: the displacement from the engage point, clamped to the radius (device
         frame, 3D), in the base frame's dig plane (x, z)."""
+        bx, _, bz = self.base_displacement(p)
+        return bx, bz
+
+    def base_displacement(self, p: tuple[float, float, float]
+                          ) -> tuple[float, float, float]:
+        """``Aᵀ d``: the displacement from the engage point, clamped to the radius (device
+        frame, 3D), in the base frame (x forward, y left, z up)."""
         o = self.origin
         d = [p[0] - o[0], p[1] - o[1], p[2] - o[2]]
         n = math.sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2])
@@ -165,8 +183,9 @@ class BilateralMapping:
             d = [x * R / n for x in d]
         A = self.cfg.axis_map  # row i: device axis i per base axis; Aᵀ d = sum_i d_i A[i, :]
         bx = d[0] * A[0] + d[1] * A[3] + d[2] * A[6]
+        by = d[0] * A[1] + d[1] * A[4] + d[2] * A[7]
         bz = d[0] * A[2] + d[1] * A[5] + d[2] * A[8]
-        return bx, bz
+        return bx, by, bz
 
     def update(self, t_ns: int, position: Sequence[float] | None, engaged: bool
                ) -> BucketTwist | None:
@@ -197,7 +216,8 @@ class BilateralMapping:
             self.engagements += 1
         dt = min(max(0, t_ns - self.t_ns) * 1e-9, cfg.timeout)
         self.t_ns = max(self.t_ns, t_ns)
-        ex, ez = self.displacement = self.plane_displacement(p)
+        ex, ey, ez = self.base_displacement(p)
+        self.displacement, self.lateral = (ex, ez), ey
         if cfg.mode == 'position':
             # r: what the twists sent so far asked for, each held until the next
             rx = self.offset[0] + self.last.vx * dt
@@ -213,5 +233,6 @@ class BilateralMapping:
                 g = cfg.gain * (mag - cfg.deadband) / mag
                 vx, vz = g * ex, g * ez
         vx, vz = _saturate(vx, vz, cfg.max_speed)
-        self.last = BucketTwist(vx, vz, 0.0)
+        wz = math.copysign(cfg.swing_gain * max(0.0, abs(ey) - cfg.deadband), ey)
+        self.last = BucketTwist(vx, vz, 0.0, wz)
         return self.last
