@@ -14,6 +14,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from rosproc import REPO_ROOT, allocate_domain_id, ros_env  # noqa: E402
 from test.core.test_payload_motion import NOISELESS, VARIED  # noqa: E402
+#: the compact cycle (the dig at twice its speed, 1 s swings): 12 s of sim time reach past
+#: the first loaded swing after the transit, where the default timing needs 28
+from test.nodes.test_cycle_lockstep import COMPACT  # noqa: E402
 
 #: ~33 s of sim time through four processes: minutes on a loaded 2-core machine
 pytestmark = [pytest.mark.ros, pytest.mark.timeout(1500)]
@@ -73,15 +76,16 @@ def test_a_cycle_started_on_request_from_a_low_bucket_weighs_its_load(tmp_path):
     old joint-space transit the teeth went 0.28 m through the soil on the way, the tare
     weighed 32.5 kg of it and the bucket came out 25 % light.)"""
     bag = tmp_path / 'bag'
+    sets = [a for k, v in COMPACT.items() for a in ('--set', f'{k}={json.dumps(v)}')]
     r = subprocess.run([sys.executable, '-m', 'backhoe_dob.cli', 'run', '--preset',
                         'dig-swing-dump', '--set', 'cycle_start=on_request',
                         '--set', 'initial_pose=[2.1, 0.2, -1.2]', '--set', 'stamp_clock=wall',
                         '--set', 'check_velocity_limits=false',  # the tare swings fast
-                        '--duration', '28', '--bag', str(bag), '--json'],
+                        *sets, '--duration', '12', '--bag', str(bag), '--json'],
                        env=ros_env(allocate_domain_id()), cwd=REPO_ROOT, capture_output=True,
                        text=True, timeout=1400)
     assert r.returncode == 0, r.stderr
     (first,) = json.loads(r.stdout)['payload_cycles']
     assert first['end_ns'] > 1_577_836_800 * 10 ** 9  # the robot's clock: wall time
     assert abs(first['tare_kg']) < 0.5, first
-    assert abs(first['error_pct']) <= 1.0, first  # the goal (exact model); 1e-7 % measured
+    assert abs(first['error_pct']) <= 1.0, first  # the goal (exact model); 7e-6 % measured
