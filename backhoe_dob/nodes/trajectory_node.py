@@ -331,6 +331,8 @@ class TrajectoryNode(Node):
         self.stream.published(wall_ns)
         self.diag.count('segments_published')
         self.diag.values['tip'] = ', '.join(f'{x:.3f}' for x in it.pose)
+        if it.arm.swing is not None:
+            self.diag.values['swing'] = f'{it.swing:.3f}'
         if it.blocked:
             self.diag.values['steps_blocked'] = str(it.blocked)
 
