@@ -144,10 +144,17 @@ class Graph:
         log = self.log_dir / (f'{name}.log' if n == 0 else f'{name}.{n}.log')
         self.logs[name] = log
         self.starts[name] = n + 1
+        from ..nodes.entry import START_IDLE_ENV
         with open(log, 'wb') as out:
             cmd = node_command(name) + ['--ros-args', '--params-file', str(self.params_file)]
+            # a replacement starts up in SCHED_IDLE, behind the loop nodes still running
+            # (BACKHOE_START_IDLE=0 in run's own environment: as any other start)
+            idle = n > 0 and os.environ.get(START_IDLE_ENV) != '0'
+            env = {k: v for k, v in self.env.items() if k != START_IDLE_ENV}
+            if idle:
+                env[START_IDLE_ENV] = '1'
             kw = dict(stdout=out, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                      env=self.env)
+                      env=env)
             try:
                 p = subprocess.Popen(cmd, process_group=self.pgid, **kw)
             except (PermissionError, ProcessLookupError, subprocess.SubprocessError):

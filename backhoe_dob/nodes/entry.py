@@ -11,6 +11,7 @@ then ends at once and quietly, as for a signal at any later moment.
 from __future__ import annotations
 
 import importlib
+import os
 import signal
 import sys
 
@@ -30,6 +31,41 @@ MODULES = {
 #: Signals that arrived before `ShutdownSignals` was installed.
 RECEIVED: list[int] = []
 
+#: In a node's environment (``backhoe-dob run`` sets it for a node it restarts): start up in
+#: SCHED_IDLE, so the import and the model build of a replacement take only what the running
+#: loop nodes leave of the CPU, and go back to normal scheduling when the node spins
+#: (`backhoe_dob.nodes.realtime.leave_start_idle`).  Only where normal scheduling may be
+#: taken back (root, or an RLIMIT_NICE that allows the nice value), else ignored.
+START_IDLE_ENV = 'BACKHOE_START_IDLE'
+#: Whether this process started in SCHED_IDLE.
+STARTED_IDLE = False
+
+
+def may_leave_idle() -> bool:
+    """Whether this process could switch from SCHED_IDLE back to SCHED_OTHER (Linux allows
+    it with CAP_SYS_NICE, taken here as root, or an RLIMIT_NICE of at least 20 - nice)."""
+    import resource
+    try:
+        soft = resource.getrlimit(resource.RLIMIT_NICE)[0]
+        return os.geteuid() == 0 or soft == resource.RLIM_INFINITY or \
+            soft >= 20 - os.nice(0)
+    except (OSError, AttributeError, ValueError):
+        return False
+
+
+def start_idle() -> bool:
+    """SCHED_IDLE for this process's start-up, if :data:`START_IDLE_ENV` asks and it may be
+    left again; True when it was entered (threads started later inherit it)."""
+    global STARTED_IDLE
+    if os.environ.get(START_IDLE_ENV) != '1' or not may_leave_idle():
+        return False
+    try:
+        os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))
+    except (OSError, AttributeError):
+        return False
+    STARTED_IDLE = True
+    return True
+
 
 def _note(signum, frame) -> None:
     RECEIVED.append(signum)
@@ -39,6 +75,7 @@ def run(executable: str, args: list[str] | None = None):
     """Take the signals, import the node's module and run its ``main``."""
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, _note)
+    start_idle()
     module = importlib.import_module(f'backhoe_dob.nodes.{MODULES[executable]}')
     return module.main(args)
 

@@ -13,7 +13,7 @@ import sys
 from rclpy.node import Node
 
 __all__ = ['DEFAULT_TIMER_SLACK_NS', 'RealtimeSettings', 'apply_node_realtime',
-           'apply_realtime', 'set_timer_slack_ns']
+           'apply_realtime', 'leave_start_idle', 'set_timer_slack_ns']
 
 
 DEFAULT_TIMER_SLACK_NS = 1_000
@@ -150,6 +150,26 @@ def apply_realtime(settings: RealtimeSettings) -> tuple[list[str], list[str]]:
             problems.append(f'cannot lock memory ({getattr(exc, "strerror", None) or exc}; '
                             'needs CAP_IPC_LOCK or a memlock limit)')
     return done, problems
+
+
+def leave_start_idle() -> int:
+    """Back to normal scheduling (SCHED_OTHER) for every thread of a process that started
+    in SCHED_IDLE (`backhoe_dob.nodes.entry.start_idle`: a node ``backhoe-dob run``
+    restarted), before it spins; the DDS threads made meanwhile inherited SCHED_IDLE.
+    Returns how many threads were switched (0 for a process that did not start idle)."""
+    from . import entry
+    if not entry.STARTED_IDLE:
+        return 0
+    n = 0
+    for tid in _threads():
+        try:
+            if os.sched_getscheduler(tid) == os.SCHED_IDLE:
+                os.sched_setscheduler(tid, os.SCHED_OTHER, os.sched_param(0))
+                n += 1
+        except ProcessLookupError:
+            pass  # the thread ended since we listed it
+    entry.STARTED_IDLE = False
+    return n
 
 
 def apply_node_realtime(node: Node, settings: RealtimeSettings | None = None) -> None:

@@ -17,7 +17,8 @@ from rclpy.task import Future
 from rclpy.timer import Timer
 
 from .lean_executor import LeanExecutor
-from .realtime import DEFAULT_TIMER_SLACK_NS, apply_node_realtime, set_timer_slack_ns
+from .realtime import (DEFAULT_TIMER_SLACK_NS, apply_node_realtime, leave_start_idle,
+                       set_timer_slack_ns)
 
 __all__ = ['EVENTS_SPIN_SLICE_S', 'ExecutorKind', 'create_wall_timer', 'make_executor', 'spin']
 
@@ -105,10 +106,15 @@ def spin(node: Node, *, executor: ExecutorKind = 'lean',
          timer_slack_ns: int | None = DEFAULT_TIMER_SLACK_NS) -> None:
     """Spin `node` until its context shuts down (SIGINT, SIGTERM, ``rclpy.shutdown``).
 
-    Applies the node's real-time parameters first (`apply_node_realtime`). Returns normally
+    Leaves a restarted node's start-up SCHED_IDLE (`leave_start_idle`) and applies the
+    node's real-time parameters first (`apply_node_realtime`). Returns normally
     on shutdown, for every executor kind (see `make_executor`); an ``EventsExecutor`` is
     spun in slices of `EVENTS_SPIN_SLICE_S`, never without a timeout.
     """
+    n = leave_start_idle()
+    if n:
+        node.get_logger().info(f'start-up in SCHED_IDLE over: normal scheduling on {n} '
+                               'threads')
     apply_node_realtime(node)
     exe = make_executor(node, executor, timer_slack_ns=timer_slack_ns)
     try:

@@ -199,3 +199,26 @@ def test_killed_observer_degrades_the_run_which_finishes_and_says_so(tmp_path, m
           f'stretch without a command {gaps.max()} ms of sim time')
     assert answered.mean() > 0.9
     assert gaps.max() < 1000
+
+
+def test_a_node_asked_to_start_idle_starts_in_sched_idle_and_spins_normally(ros_procs):
+    """What ``run`` asks of a node it restarts (BACKHOE_START_IDLE=1): the import and the
+    model build in SCHED_IDLE, behind the loop nodes still running; every thread back to
+    SCHED_OTHER once it spins (DDS's threads, made meanwhile, inherited SCHED_IDLE)."""
+    from backhoe_dob.nodes.entry import START_IDLE_ENV, may_leave_idle
+
+    if not may_leave_idle():
+        pytest.skip('this user may not go back from SCHED_IDLE (needs root or RLIMIT_NICE)')
+    probe = subprocess.run(
+        [sys.executable, '-c', 'import os; from backhoe_dob.nodes import entry; '
+         'print(entry.start_idle(), os.sched_getscheduler(0) == os.SCHED_IDLE)'],
+        env=dict(os.environ, **{START_IDLE_ENV: '1'}), capture_output=True, text=True,
+        cwd=REPO_ROOT, timeout=60)
+    assert probe.stdout.split() == ['True', 'True'], probe
+    node = ros_procs.start_module('backhoe_dob.nodes.entry', 'observer_node',
+                                  env={START_IDLE_ENV: '1'}, name='observer')
+    node.wait_for_line(r'start-up in SCHED_IDLE over: normal scheduling on (\d+) threads',
+                       stream='any', timeout=60)
+    tasks = os.listdir(f'/proc/{node.popen.pid}/task')
+    assert len(tasks) > 3  # the executor's and DDS's threads
+    assert {os.sched_getscheduler(int(t)) for t in tasks} == {os.SCHED_OTHER}
