@@ -32,7 +32,8 @@ demo: $(STAMP) $(KERNELS)
 	$(PY) -m backhoe_dob.cli run --preset tuned --bag $(DEMO_BAG)
 	$(PY) -m backhoe_dob.cli analyze $(DEMO_BAG) --plots out/demo --csv out/demo
 
-# Serial by default (35 min in a fresh clone of d14b1ef here, 2026-12-25, load 1.4-3.7; 24 min
+# Serial by default (29 min in a fresh clone of dc89ddb here, 2026-12-25, load 1.7-3.4; 35 min
+# on d14b1ef that morning, load 1.4-3.7; 24 min
 # on a913d1d earlier that day, load 1.5-3.9). XDIST='-n 2 --dist loadfile' runs the files on two workers
 # (9-10 min on an earlier tree: most tests wait on ROS processes, so one worker leaves a core
 # idle; 21.5 min at load up to 7 on e1306b6), but each of five such rehearsals hit one or two
