@@ -73,19 +73,26 @@ class Recording:
     def __init__(self, proc: RosProcess, bag: Path) -> None:
         self.proc, self.bag = proc, bag
 
-    def counts(self) -> dict[str, int]:
-        """Messages recorded per topic, as last printed."""
-        lines = [ln for ln in self.proc.stdout().splitlines() if ln.startswith('counts ')]
+    def _last(self, prefix: str) -> dict[str, int]:
+        """The newest whole line starting with `prefix`, as ``{key: int}``.  A line the
+        recorder is still writing is not read: a fresh clone's suite once caught one half
+        written (``stamps joint_sta``) and failed on it."""
+        text = self.proc.stdout()
+        whole = text.splitlines()
+        if whole and not text.endswith('\n'):
+            whole.pop()
+        lines = [ln for ln in whole if ln.startswith(prefix)]
         if not lines:
             return {}
         return {k: int(v) for k, v in (kv.split('=') for kv in lines[-1].split()[1:])}
 
+    def counts(self) -> dict[str, int]:
+        """Messages recorded per topic, as last printed."""
+        return self._last('counts ')
+
     def stamps(self) -> dict[str, int]:
         """Newest header stamp recorded per topic [ns], as last printed."""
-        lines = [ln for ln in self.proc.stdout().splitlines() if ln.startswith('stamps ')]
-        if not lines:
-            return {}
-        return {k: int(v) for k, v in (kv.split('=') for kv in lines[-1].split()[1:])}
+        return self._last('stamps ')
 
     def wait_stamps(self, topics: Sequence[str], stamp_ns: int, timeout: float = 60.0) -> None:
         """Until every topic of `topics` has a message stamped `stamp_ns` or later."""
