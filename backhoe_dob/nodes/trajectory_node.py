@@ -234,9 +234,8 @@ class TrajectoryNode(Node):
         try:
             lead_in = DigCycle(self.model, [0.0, duration], [s0, w0]).table(
                 self.cfg.sample_period)
-            if 'swing' in self.model.joint_names:
-                lead_in = with_rest_to_rest(lead_in, self.model.joint_names.index('swing'),
-                                            psi0, 0.0)
+            if self.model.swing_index is not None:
+                lead_in = with_rest_to_rest(lead_in, self.model.swing_index, psi0, 0.0)
         except BackhoeError as exc:
             self.get_logger().error(f'cannot move from the teleop pose to the cycle start: '
                                     f'{exc}; holding still (teleop closer to '

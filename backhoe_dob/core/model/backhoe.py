@@ -413,3 +413,8 @@ class BackhoeModel:
     def planar_indices(self) -> tuple[int, ...]:
         """Indices of boom, stick and bucket in this model's joint vector."""
         return self._planar_idx
+
+    @property
+    def swing_index(self) -> int | None:
+        """Index of the swing joint in this model's joint vector (None without one)."""
+        return self._swing_idx

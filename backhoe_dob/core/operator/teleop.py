@@ -30,8 +30,8 @@ and the swing on its own axis the same way: its rate follows the command within
 ``max_swing_accel`` and is held to the braking curve of its joint limits (JOINT_MARGIN
 inside them, at ``max_swing_accel``) and to ``max_swing_rate`` (at most VELOCITY_FRACTION of
 the URDF's).  So the reference rate is continuous, its acceleration bounded, and it never
-leaves the workspace, the reach or the joint limits (a substep that would, short of rounding, is not
-taken: the reference stays and its rate drops to zero).  :meth:`TeleopIntegrator.rollout`
+leaves the workspace, the reach or the joint limits (a substep that would, short of
+rounding, is not taken: the reference stays and its rate drops to zero).  :meth:`TeleopIntegrator.rollout`
 predicts the next ``horizon`` seconds as if no further command came: the current command
 until its deadline, then the braking to rest.  The trajectory node publishes
 that prediction as a short JointTrajectory; a new command takes effect from the next
@@ -177,8 +177,7 @@ class PlanarArm:
         self.upper = tuple(float(x) for x in model.upper[self.idx])
         vl = model.velocity_limit[self.idx]
         self.vmax = tuple(_usable(v) for v in vl)
-        self.swing = (model.joint_names.index('swing') if 'swing' in model.joint_names
-                      else None)
+        self.swing = model.swing_index
         if self.swing is not None:
             i = self.swing
             self.swing_limits = (float(model.lower[i]), float(model.upper[i]))
@@ -302,9 +301,9 @@ def task_state_of(model: BackhoeModel, q: Array, v: Array) -> tuple[Array, Array
 def swing_state_of(model: BackhoeModel, q: Array, v: Array) -> tuple[float, float]:
     """The swing angle and rate of joint angles/rates (full vectors); (0, 0) on a chain
     without a swing joint."""
-    if 'swing' not in model.joint_names:
+    i = model.swing_index
+    if i is None:
         return 0.0, 0.0
-    i = model.joint_names.index('swing')
     return float(q[i]), float(v[i])
 
 
